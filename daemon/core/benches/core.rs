@@ -1,0 +1,2 @@
+//! Criterion benchmarks of the control core (filled in once every module exists).
+fn main() {}

@@ -1,0 +1,20 @@
+//! hiprehab control core.
+//!
+//! Pure maths over plain data, no processes, no I/O, no heap in the cycle:
+//! - [`kinematics`]: closed-form inverse and Newton/Broyden forward kinematics of the 3-RRPS/S mechanism.
+//! - [`fuzzy`]: the Mamdani engine of the paper's section 3, with an exact centroid.
+//! - [`controller`]: the fuzzy adaptive PD per motor (eqs. 12, 14, 15) and the plain PD.
+//! - [`plant`]: the geared DC motor of section 4.1 (eqs. 16-18), encoder, load.
+//! - [`sim`]: the closed loop trajectory → IK → controller → plant → encoder → FK.
+//! - [`config`]: the TOML configuration shared by every process.
+//!
+//! Conventions (frames, signs, units) are written once, in `docs/CONVENTIONS.md`.
+
+pub mod config;
+pub mod controller;
+pub mod fuzzy;
+pub mod kinematics;
+pub mod plant;
+pub mod sim;
+pub mod trajectory;
+pub mod units;
