@@ -1,1 +1,226 @@
-fn main() {}
+//! `hiprehab`: the command line. Thin: parsing and formatting only, the work is in the core.
+
+mod offline;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use hiprehab::config::Config;
+use hiprehab::kinematics::{FkMethod, Leg};
+use std::path::PathBuf;
+
+/// hiprehab — control stack of the 3-RRPS/S parallel hip rehabilitation robot.
+#[derive(Parser, Debug)]
+#[command(name = "hiprehab", version, about, propagate_version = true)]
+struct Cli {
+    /// Configuration file (default config/hiprehab.toml; built-in defaults if that file is absent).
+    #[arg(long, global = true)]
+    config: Option<PathBuf>,
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Inverse kinematics: pose (α, β, γ) → actuated joints (θ11, θ21, θ31) and passive joints.
+    Ik(IkArgs),
+    /// Forward kinematics: actuated joints → pose, by Newton (or Broyden) iteration.
+    Fk(FkArgs),
+    /// Fuzzy inference of the adaptive PD: (E, Ec) → (U_kp, U_kd); `fuzzy surface` prints Fig. 4.
+    Fuzzy(FuzzyArgs),
+    /// Closed-loop simulation without processes: the paper's Fig. 9/10 and Table 4.
+    Sim(SimArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct IkArgs {
+    /// Pose in degrees: α,β,γ (flexion, abduction, rotation).
+    #[arg(long, value_name = "A,B,G", allow_hyphen_values = true, conflicts_with = "trajectory")]
+    pose_deg: Option<String>,
+    /// Offline IK of a CSV trajectory with header t_s,alpha_deg,beta_deg,gamma_deg.
+    #[arg(long, value_name = "CSV")]
+    trajectory: Option<PathBuf>,
+    /// Output CSV for --trajectory (default: stdout).
+    #[arg(long, short)]
+    output: Option<PathBuf>,
+    /// Leg (default: the first leg of the config).
+    #[arg(long, value_enum)]
+    leg: Option<LegArg>,
+    /// JSON output.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct FkArgs {
+    /// Actuated joints in degrees: θ11,θ21,θ31.
+    #[arg(long, value_name = "T1,T2,T3", allow_hyphen_values = true)]
+    joints_deg: String,
+    /// Initial guess in degrees (default 0,0,0).
+    #[arg(long, value_name = "A,B,G", allow_hyphen_values = true)]
+    guess_deg: Option<String>,
+    /// Iteration method.
+    #[arg(long, value_enum, default_value_t = MethodArg::Newton)]
+    method: MethodArg,
+    /// Leg (default: the first leg of the config).
+    #[arg(long, value_enum)]
+    leg: Option<LegArg>,
+    /// JSON output.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args, Debug)]
+#[command(args_conflicts_with_subcommands = true)]
+struct FuzzyArgs {
+    #[command(subcommand)]
+    sub: Option<FuzzySub>,
+    /// Fuzzy input E (already quantised, universe [-3, 3]; clipped).
+    #[arg(long, allow_negative_numbers = true)]
+    e: Option<f64>,
+    /// Fuzzy input Ec (already quantised, universe [-3, 3]; clipped).
+    #[arg(long, allow_negative_numbers = true)]
+    ec: Option<f64>,
+    /// JSON output.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Subcommand, Debug)]
+enum FuzzySub {
+    /// The inference surfaces of the paper's Fig. 4 as CSV e,ec,u_kp,u_kd.
+    Surface {
+        /// Grid points per axis over [-3, 3].
+        #[arg(long, default_value_t = 61)]
+        n: usize,
+        /// Output file (default: stdout).
+        #[arg(long, short)]
+        output: Option<PathBuf>,
+    },
+}
+
+#[derive(clap::Args, Debug)]
+struct SimArgs {
+    /// Scenario.
+    #[arg(long, value_enum, default_value_t = Scenario::All)]
+    scenario: Scenario,
+    /// Output directory for the CSV files and summary.md.
+    #[arg(long, default_value = "out/sim")]
+    out: PathBuf,
+    /// Leg (default: the first leg of the config).
+    #[arg(long, value_enum)]
+    leg: Option<LegArg>,
+    /// JSON summary on stdout instead of tables.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum Scenario {
+    /// Fig. 9/10: motor reference 15°·sin(0.5πt), PD against fuzzy PD.
+    Fig9,
+    /// Table 4: pose 30°·sin(2πt) about X, Y, Z.
+    Table4,
+    /// Both.
+    All,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug)]
+enum LegArg {
+    Right,
+    Left,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug)]
+enum MethodArg {
+    Newton,
+    Broyden,
+}
+
+fn load_config(path: &Option<PathBuf>) -> Result<Config> {
+    match path {
+        Some(p) => Ok(Config::load(p)?),
+        None => {
+            let default = PathBuf::from("config/hiprehab.toml");
+            if default.exists() {
+                Ok(Config::load(&default)?)
+            } else {
+                Ok(Config::default())
+            }
+        }
+    }
+}
+
+fn leg_of(cfg: &Config, arg: Option<LegArg>) -> Leg {
+    match arg {
+        Some(LegArg::Right) => Leg::Right,
+        Some(LegArg::Left) => Leg::Left,
+        None => cfg.robot.legs[0],
+    }
+}
+
+/// Parse "a,b,c" into three finite numbers.
+pub fn parse_triple(what: &str, s: &str) -> Result<[f64; 3]> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != 3 {
+        bail!("{what}: expected three comma-separated numbers, got {s:?}");
+    }
+    let mut out = [0.0; 3];
+    for (i, p) in parts.iter().enumerate() {
+        let v: f64 = p.parse().with_context(|| format!("{what}: {p:?} is not a number"))?;
+        if !v.is_finite() {
+            bail!("{what}: {p:?} is not a finite number");
+        }
+        out[i] = v;
+    }
+    Ok(out)
+}
+
+fn run(cli: Cli) -> Result<()> {
+    let cfg = load_config(&cli.config)?;
+    match cli.cmd {
+        Cmd::Ik(a) => {
+            let leg = leg_of(&cfg, a.leg);
+            if let Some(path) = a.trajectory {
+                return offline::ik_trajectory(&cfg, leg, &path, a.output.as_deref());
+            }
+            let Some(p) = a.pose_deg else { bail!("ik: give --pose-deg A,B,G or --trajectory CSV") };
+            offline::ik_pose(&cfg, leg, parse_triple("--pose-deg", &p)?, a.json)
+        }
+        Cmd::Fk(a) => {
+            let leg = leg_of(&cfg, a.leg);
+            let joints = parse_triple("--joints-deg", &a.joints_deg)?;
+            let guess = match a.guess_deg {
+                Some(g) => parse_triple("--guess-deg", &g)?,
+                None => [0.0; 3],
+            };
+            let method = match a.method {
+                MethodArg::Newton => FkMethod::Newton,
+                MethodArg::Broyden => FkMethod::Broyden,
+            };
+            offline::fk(&cfg, leg, joints, guess, method, a.json)
+        }
+        Cmd::Fuzzy(a) => match a.sub {
+            Some(FuzzySub::Surface { n, output }) => offline::fuzzy_surface(n, output.as_deref()),
+            None => {
+                let (Some(e), Some(ec)) = (a.e, a.ec) else { bail!("fuzzy: give --e and --ec, or `fuzzy surface`") };
+                if !e.is_finite() || !ec.is_finite() {
+                    bail!("fuzzy: --e and --ec must be finite numbers");
+                }
+                offline::fuzzy_point(e, ec, a.json)
+            }
+        },
+        Cmd::Sim(a) => {
+            let leg = leg_of(&cfg, a.leg);
+            offline::sim(&cfg, leg, a.scenario == Scenario::Fig9 || a.scenario == Scenario::All,
+                a.scenario == Scenario::Table4 || a.scenario == Scenario::All, &a.out, a.json)
+        }
+    }
+}
+
+fn main() {
+    let cli = Cli::parse();
+    if let Err(e) = run(cli) {
+        eprintln!("hiprehab: error: {e:#}");
+        std::process::exit(1);
+    }
+}

@@ -1,0 +1,391 @@
+//! The TOML configuration shared by every process (`config/hiprehab.toml`).
+//!
+//! Every section has documented defaults; unknown keys are errors; [`Config::validate`] checks
+//! every value and names the offending key. Nothing here allocates after start-up.
+
+use crate::controller::ControllerConfig;
+use crate::kinematics::{FkMethod, GeometryConfig, Leg};
+use crate::plant::PlantConfig;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The whole configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Which legs, the control period.
+    pub robot: RobotConfig,
+    /// Mechanism geometry (right-leg coordinates; the left leg is mirrored).
+    pub geometry: GeometryConfig,
+    /// Fuzzy adaptive PD, per motor (the same for every motor).
+    pub controller: ControllerConfig,
+    /// The motor model (simulation and emulator).
+    pub plant: PlantConfig,
+    /// Range of motion and safety bounds.
+    pub limits: LimitsConfig,
+    /// Real-time daemon settings.
+    pub daemon: DaemonConfig,
+    /// Motor I/O process settings.
+    pub motor_io: MotorIoConfig,
+}
+
+/// Robot-level settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotConfig {
+    /// The legs driven by this controller, one or both (`["right"]`, `["left"]`, `["right", "left"]`).
+    pub legs: Vec<Leg>,
+    /// Control period (s); 0.001 = 1 kHz.
+    pub period_s: f64,
+    /// Forward-kinematics method.
+    pub fk_method: FkMethod,
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        Self { legs: vec![Leg::Right], period_s: 0.001, fk_method: FkMethod::Newton }
+    }
+}
+
+/// Range of motion, rate limits and safety bounds. Angles in degrees for readability.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LimitsConfig {
+    /// Flexion (+)/extension (−) range [min, max] (deg).
+    pub alpha_deg: [f64; 2],
+    /// Abduction/adduction range about Y [min, max] (deg).
+    pub beta_deg: [f64; 2],
+    /// Internal/external rotation range about Z [min, max] (deg).
+    pub gamma_deg: [f64; 2],
+    /// Largest pose rate on any axis (deg/s).
+    pub max_rate_deg_s: f64,
+    /// Largest pose acceleration on any axis (deg/s²).
+    pub max_accel_deg_s2: f64,
+    /// Actuated joint range [min, max] (deg), every motor.
+    pub joint_deg: [f64; 2],
+    /// Tracking error above which the daemon faults (deg, any motor).
+    pub max_tracking_error_deg: f64,
+    /// Forward-kinematics Jacobian condition number above which a pose is refused (near-singular).
+    pub max_condition: f64,
+    /// Largest difference between the FK pose of the measured joints and the range of motion (deg).
+    pub pose_margin_deg: f64,
+}
+
+impl Default for LimitsConfig {
+    fn default() -> Self {
+        Self {
+            alpha_deg: [-35.0, 35.0],
+            beta_deg: [-35.0, 35.0],
+            gamma_deg: [-35.0, 35.0],
+            max_rate_deg_s: 250.0,
+            max_accel_deg_s2: 2500.0,
+            joint_deg: [-60.0, 60.0],
+            max_tracking_error_deg: 5.0,
+            max_condition: 100.0,
+            pose_margin_deg: 3.0,
+        }
+    }
+}
+
+/// A pose or joint outside its configured range.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum LimitError {
+    /// A pose angle is outside the range of motion.
+    #[error("{axis} = {value_deg:.3}° outside the range of motion [{min_deg}°, {max_deg}°]")]
+    RangeOfMotion { axis: &'static str, value_deg: f64, min_deg: f64, max_deg: f64 },
+    /// An actuated joint is outside its range.
+    #[error("motor {motor} = {value_deg:.3}° outside the joint range [{min_deg}°, {max_deg}°]")]
+    Joint { motor: usize, value_deg: f64, min_deg: f64, max_deg: f64 },
+}
+
+impl LimitsConfig {
+    /// Check a pose (rad) against the range of motion widened by `margin_deg`.
+    pub fn check_pose(&self, pose_rad: [f64; 3], margin_deg: f64) -> Result<(), LimitError> {
+        let names = ["α", "β", "γ"];
+        let ranges = [self.alpha_deg, self.beta_deg, self.gamma_deg];
+        for k in 0..3 {
+            let v = pose_rad[k].to_degrees();
+            let (lo, hi) = (ranges[k][0] - margin_deg, ranges[k][1] + margin_deg);
+            if !(v >= lo && v <= hi) {
+                return Err(LimitError::RangeOfMotion { axis: names[k], value_deg: v, min_deg: lo, max_deg: hi });
+            }
+        }
+        Ok(())
+    }
+
+    /// Check actuated joints (rad); `first_motor` numbers the motors in the message.
+    pub fn check_joints(&self, joints_rad: &[f64], first_motor: usize) -> Result<(), LimitError> {
+        for (i, j) in joints_rad.iter().enumerate() {
+            let v = j.to_degrees();
+            if !(v >= self.joint_deg[0] && v <= self.joint_deg[1]) {
+                return Err(LimitError::Joint { motor: first_motor + i, value_deg: v, min_deg: self.joint_deg[0], max_deg: self.joint_deg[1] });
+            }
+        }
+        Ok(())
+    }
+
+    /// Range of motion per axis in rad, [min, max].
+    pub fn rom_rad(&self) -> [[f64; 2]; 3] {
+        let c = |r: [f64; 2]| [r[0].to_radians(), r[1].to_radians()];
+        [c(self.alpha_deg), c(self.beta_deg), c(self.gamma_deg)]
+    }
+}
+
+/// What the daemon does when it lacks real-time rights.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RtPolicy {
+    /// Refuse to start without SCHED_FIFO, affinity and mlockall.
+    Require,
+    /// Run without them, with a loud warning (development, CI, demos without root).
+    Degrade,
+}
+
+/// Real-time daemon settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DaemonConfig {
+    /// CPU core the control thread is pinned to.
+    pub cpu: usize,
+    /// SCHED_FIFO priority of the control thread (1..=99).
+    pub priority: u8,
+    /// Refuse or degrade when real-time rights are missing.
+    pub rt_policy: RtPolicy,
+    /// Feedback older than this many executed cycles faults the robot.
+    pub feedback_timeout_cycles: u32,
+    /// A setpoint stream silent for this long (s) is stale: hold the last pose ...
+    pub setpoint_hold_s: f64,
+    /// ... then ramp the velocity to zero over this time (s) (a smooth stop).
+    pub setpoint_stop_s: f64,
+    /// Motor-io liveness: no feedback for this long (s) while its node is gone means it is dead.
+    pub motor_io_dead_s: f64,
+    /// Directory for `.hgrm` percentile files at shutdown (empty = none).
+    pub hgrm_dir: String,
+}
+
+impl Default for DaemonConfig {
+    fn default() -> Self {
+        Self {
+            cpu: 1,
+            priority: 80,
+            rt_policy: RtPolicy::Require,
+            feedback_timeout_cycles: 3,
+            setpoint_hold_s: 0.1,
+            setpoint_stop_s: 0.5,
+            motor_io_dead_s: 0.05,
+            hgrm_dir: String::new(),
+        }
+    }
+}
+
+/// Motor-I/O process settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MotorIoConfig {
+    /// Backend: `sim`, `serial` or `can`.
+    pub backend: String,
+    /// CPU core of the motor-io thread.
+    pub cpu: usize,
+    /// SCHED_FIFO priority of the motor-io thread.
+    pub priority: u8,
+    /// Serial device (`serial` backend).
+    pub serial_device: String,
+    /// Serial baud rate.
+    pub serial_baud: u32,
+    /// CAN interface per leg (`can` backend): one bus per leg.
+    pub can_ifaces: Vec<String>,
+    /// CAN bitrate (bit/s), for the bus-load budget.
+    pub can_bitrate_bps: u32,
+    /// CANopen node ids of the three motors of each leg (right: 1–3, left: 4–6).
+    pub node_ids: Vec<[u8; 3]>,
+    /// How long to wait for the feedback of one command inside the cycle (s).
+    pub feedback_timeout_s: f64,
+}
+
+impl Default for MotorIoConfig {
+    fn default() -> Self {
+        Self {
+            backend: "sim".into(),
+            cpu: 0,
+            priority: 70,
+            serial_device: "/dev/ttyUSB0".into(),
+            serial_baud: 2_000_000,
+            can_ifaces: vec!["can0".into(), "can1".into()],
+            can_bitrate_bps: 1_000_000,
+            node_ids: vec![[1, 2, 3], [4, 5, 6]],
+            feedback_timeout_s: 0.0005,
+        }
+    }
+}
+
+/// A configuration error: which key, what is wrong.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config {path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    /// TOML syntax or type error (the message names the key and line).
+    #[error("config {path}: {message}")]
+    Parse { path: String, message: String },
+    /// A value is out of range.
+    #[error("config: {0}")]
+    Invalid(String),
+}
+
+fn check_range(key: &str, r: [f64; 2]) -> Result<(), ConfigError> {
+    if !(r[0].is_finite() && r[1].is_finite()) || r[0] >= r[1] {
+        return Err(ConfigError::Invalid(format!("{key}: need finite [min, max] with min < max, got {r:?}")));
+    }
+    Ok(())
+}
+
+fn check_positive(key: &str, v: f64) -> Result<(), ConfigError> {
+    if !v.is_finite() || v <= 0.0 {
+        return Err(ConfigError::Invalid(format!("{key}: must be a finite number > 0, got {v}")));
+    }
+    Ok(())
+}
+
+impl Config {
+    /// Parse TOML text and validate it. `origin` names the source in error messages.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: Config = toml::from_str(text)
+            .map_err(|e| ConfigError::Parse { path: origin.to_string(), message: e.to_string() })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Read, parse and validate a file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Io { path: path.display().to_string(), source })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// Number of motors driven (3 per leg).
+    pub fn motor_count(&self) -> usize {
+        3 * self.robot.legs.len()
+    }
+
+    /// Check every value; the error names the key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let r = &self.robot;
+        if r.legs.is_empty() || r.legs.len() > 2 {
+            return Err(ConfigError::Invalid(format!("robot.legs: need one or two legs, got {}", r.legs.len())));
+        }
+        if r.legs.len() == 2 && r.legs[0] == r.legs[1] {
+            return Err(ConfigError::Invalid("robot.legs: the same leg is listed twice".into()));
+        }
+        check_positive("robot.period_s", r.period_s)?;
+        if r.period_s > 0.1 {
+            return Err(ConfigError::Invalid(format!("robot.period_s: {} s is not a control period (max 0.1 s)", r.period_s)));
+        }
+        self.geometry.validate().map_err(|e| ConfigError::Invalid(e.to_string()))?;
+        self.controller.validate().map_err(|e| ConfigError::Invalid(format!("controller: {e}")))?;
+        self.plant.validate().map_err(|e| ConfigError::Invalid(format!("plant: {e}")))?;
+        let l = &self.limits;
+        check_range("limits.alpha_deg", l.alpha_deg)?;
+        check_range("limits.beta_deg", l.beta_deg)?;
+        check_range("limits.gamma_deg", l.gamma_deg)?;
+        check_range("limits.joint_deg", l.joint_deg)?;
+        for (k, v) in [("limits.alpha_deg", l.alpha_deg), ("limits.beta_deg", l.beta_deg), ("limits.gamma_deg", l.gamma_deg)] {
+            if v[0] < -90.0 || v[1] > 90.0 {
+                return Err(ConfigError::Invalid(format!("{k}: range of motion beyond ±90° ({v:?}) is not a hip motion")));
+            }
+        }
+        check_positive("limits.max_rate_deg_s", l.max_rate_deg_s)?;
+        check_positive("limits.max_accel_deg_s2", l.max_accel_deg_s2)?;
+        check_positive("limits.max_tracking_error_deg", l.max_tracking_error_deg)?;
+        check_positive("limits.pose_margin_deg", l.pose_margin_deg)?;
+        if !l.max_condition.is_finite() || l.max_condition < 1.0 {
+            return Err(ConfigError::Invalid(format!("limits.max_condition: must be ≥ 1, got {}", l.max_condition)));
+        }
+        let d = &self.daemon;
+        if d.priority == 0 || d.priority > 99 {
+            return Err(ConfigError::Invalid(format!("daemon.priority: SCHED_FIFO priority must be 1..=99, got {}", d.priority)));
+        }
+        if d.feedback_timeout_cycles == 0 {
+            return Err(ConfigError::Invalid("daemon.feedback_timeout_cycles: must be ≥ 1".into()));
+        }
+        check_positive("daemon.setpoint_hold_s", d.setpoint_hold_s)?;
+        check_positive("daemon.setpoint_stop_s", d.setpoint_stop_s)?;
+        check_positive("daemon.motor_io_dead_s", d.motor_io_dead_s)?;
+        let m = &self.motor_io;
+        if !["sim", "serial", "can"].contains(&m.backend.as_str()) {
+            return Err(ConfigError::Invalid(format!("motor_io.backend: one of sim, serial, can; got {:?}", m.backend)));
+        }
+        if m.priority == 0 || m.priority > 99 {
+            return Err(ConfigError::Invalid(format!("motor_io.priority: must be 1..=99, got {}", m.priority)));
+        }
+        check_positive("motor_io.feedback_timeout_s", m.feedback_timeout_s)?;
+        if m.feedback_timeout_s >= r.period_s {
+            return Err(ConfigError::Invalid(format!(
+                "motor_io.feedback_timeout_s: {} s must be shorter than the period {} s",
+                m.feedback_timeout_s, r.period_s
+            )));
+        }
+        if m.node_ids.len() < r.legs.len() {
+            return Err(ConfigError::Invalid(format!("motor_io.node_ids: need one [id, id, id] per leg ({} legs)", r.legs.len())));
+        }
+        let mut seen = [false; 128];
+        for ids in &m.node_ids {
+            for &id in ids {
+                if id == 0 || id > 127 {
+                    return Err(ConfigError::Invalid(format!("motor_io.node_ids: CANopen node id must be 1..=127, got {id}")));
+                }
+                if seen[id as usize] {
+                    return Err(ConfigError::Invalid(format!("motor_io.node_ids: node id {id} used twice")));
+                }
+                seen[id as usize] = true;
+            }
+        }
+        if m.serial_baud == 0 || m.can_bitrate_bps == 0 {
+            return Err(ConfigError::Invalid("motor_io.serial_baud / can_bitrate_bps: must be > 0".into()));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_config_is_valid_and_equals_the_defaults_where_documented() {
+        let text = include_str!("../../../config/hiprehab.toml");
+        let cfg = Config::from_toml_str(text, "config/hiprehab.toml").unwrap();
+        assert_eq!(cfg.geometry, GeometryConfig::default());
+        assert_eq!(cfg.controller, ControllerConfig::default());
+        assert_eq!(cfg.robot.legs, vec![Leg::Right]);
+    }
+
+    #[test]
+    fn empty_file_is_the_defaults() {
+        let cfg = Config::from_toml_str("", "empty").unwrap();
+        assert_eq!(cfg, Config::default());
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let e = Config::from_toml_str("[geometry]\nfoo_m = 1.0\n", "t").unwrap_err().to_string();
+        assert!(e.contains("foo_m"), "{e}");
+    }
+
+    #[test]
+    fn bad_values_name_the_key() {
+        for (text, key) in [
+            ("[robot]\nperiod_s = -1.0\n", "robot.period_s"),
+            ("[robot]\nlegs = []\n", "robot.legs"),
+            ("[limits]\nalpha_deg = [10.0, -10.0]\n", "limits.alpha_deg"),
+            ("[daemon]\npriority = 0\n", "daemon.priority"),
+            ("[geometry]\nr_m = -0.09\n", "geometry.r_m"),
+            ("[motor_io]\nbackend = \"usb\"\n", "motor_io.backend"),
+            ("[motor_io]\nnode_ids = [[1, 2, 2]]\n", "motor_io.node_ids"),
+        ] {
+            let e = Config::from_toml_str(text, "t").unwrap_err().to_string();
+            assert!(e.contains(key), "{text:?} → {e}");
+        }
+        let e = Config::from_toml_str("[robot]\nperiod_s = \"fast\"\n", "t").unwrap_err().to_string();
+        assert!(e.contains("period_s"), "{e}");
+    }
+}
