@@ -676,6 +676,23 @@ mod tests {
     }
 
     #[test]
+    fn pose_signs_are_right_hand_rotations() {
+        let below = Vector3::new(0.0, 0.0, -1.0);
+        let front = Vector3::new(0.0, 1.0, 0.0);
+        let a = Pose::from_deg(10.0, 0.0, 0.0).rotation() * below;
+        assert!(a.y > 0.0 && a.x.abs() < 1e-15);
+        let b = Pose::from_deg(0.0, 10.0, 0.0).rotation() * below;
+        assert!(b.x < 0.0 && b.y.abs() < 1e-15);
+        let g = Pose::from_deg(0.0, 0.0, 10.0).rotation() * front;
+        assert!(g.x < 0.0);
+        // Z-Y-X order: R = Rz·Ry·Rx.
+        let p = Pose::from_deg(10.0, 20.0, 30.0);
+        let r = rot_z(p.gamma_rad) * rot_y(p.beta_rad) * rot_x(p.alpha_rad);
+        assert!((p.rotation().matrix() - r.matrix()).amax() < 1e-15);
+        assert!((r.matrix()[(2, 0)] + p.beta_rad.sin()).abs() < 1e-15); // eq. (1): R31 = −sβ
+    }
+
+    #[test]
     fn non_finite_pose_is_an_error() {
         let m = mech(Leg::Right);
         assert_eq!(m.ik(&Pose::new(f64::NAN, 0.0, 0.0)), Err(IkError::NonFinite));
@@ -685,8 +702,18 @@ mod tests {
 
     #[test]
     fn unreachable_pose_is_an_error() {
+        let mut g = GeometryConfig::default();
+        g.prismatic_max_m = 0.19;
+        let e = Mechanism::new(&g, Leg::Right).ik(&Pose::ZERO).unwrap_err();
+        assert!(matches!(e, IkError::PrismaticOutOfRange { chain: 1, .. }), "{e:?}");
+        let mut g = GeometryConfig::default();
+        g.l_m = 0.3;
+        let e = Mechanism::new(&g, Leg::Right).ik(&Pose::ZERO).unwrap_err();
+        assert!(matches!(e, IkError::InsideLink { chain: 1 }), "{e:?}");
+        // A pose that rotates D2 onto the chain-2 axis is singular.
         let m = mech(Leg::Right);
-        assert!(m.ik(&Pose::from_deg(120.0, 0.0, 0.0)).is_err());
+        let bad = (0..3600).map(|k| Pose::from_deg(k as f64 * 0.05, 0.0, 0.0)).find(|p| m.ik(p).is_err());
+        assert!(bad.is_some());
     }
 
     #[test]

@@ -1,0 +1,66 @@
+//! The control core never touches the heap in its cycle functions: a counting global allocator
+//! proves it for IK, FK (Newton and Broyden), fuzzy inference, the controller and the plant.
+
+use hiprehab::controller::{ControlMode, ControllerConfig, MotorController};
+use hiprehab::fuzzy;
+use hiprehab::kinematics::{FkMethod, GeometryConfig, Leg, Mechanism, Pose};
+use hiprehab::plant::{MotorPlant, PlantConfig};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+struct Counting;
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn control_cycle_functions_do_not_allocate() {
+    let mech = Mechanism::new(&GeometryConfig::default(), Leg::Left);
+    let mut ctrls = [ControlMode::FuzzyPd, ControlMode::Pd, ControlMode::FuzzyPd].map(|mode| {
+        MotorController::new(ControllerConfig { mode, ..ControllerConfig::default() }, 0.001)
+    });
+    let mut plants = [(); 3].map(|_| MotorPlant::new(PlantConfig::default()));
+    let mut guess = Pose::ZERO;
+    // Warm up once (nothing lazily initialised may hide in the first call).
+    let _ = mech.ik(&Pose::ZERO);
+    let before = ALLOCS.load(Ordering::SeqCst);
+    let mut checksum = 0.0;
+    for k in 0..5000 {
+        let t = k as f64 * 0.001;
+        let pose = Pose::new(0.5 * (6.283 * t).sin(), 0.2 * (3.1 * t).sin(), 0.1 * (1.3 * t).cos());
+        let ik = mech.ik(&pose).unwrap();
+        let mut meas = [0.0; 3];
+        for i in 0..3 {
+            meas[i] = plants[i].encoder_joint_angle_rad();
+            let out = ctrls[i].step(ik.theta_rad[i], 0.0, meas[i]);
+            plants[i].step(out.u_v, 0.001, 0.0);
+            checksum += out.u_v;
+        }
+        let method = if k % 2 == 0 { FkMethod::Newton } else { FkMethod::Broyden };
+        if let Ok(fk) = mech.fk(&meas, &guess, method) {
+            guess = fk.pose;
+        }
+        let f = fuzzy::infer(t.sin() * 3.0, t.cos() * 3.0);
+        checksum += f.u_kp + f.u_kd;
+        let _ = mech.ik(&Pose::new(f64::NAN, 0.0, 0.0));
+        let _ = mech.ik(&Pose::from_deg(150.0, 0.0, 0.0));
+    }
+    let after = ALLOCS.load(Ordering::SeqCst);
+    assert!(checksum.is_finite());
+    assert_eq!(after - before, 0, "heap allocations in the control cycle");
+}
