@@ -69,6 +69,13 @@ pub struct LimitsConfig {
     pub max_condition: f64,
     /// Largest difference between the FK pose of the measured joints and the range of motion (deg).
     pub pose_margin_deg: f64,
+    /// A setpoint may differ from the previous accepted one by rate × elapsed time plus this (deg);
+    /// a larger jump is rejected and counted.
+    pub setpoint_jump_deg: f64,
+    /// Motor current above which the daemon faults (A).
+    pub max_current_a: f64,
+    /// Admissible supply voltage [min, max] (V), checked when the drives report it (> 0).
+    pub supply_v: [f64; 2],
 }
 
 impl Default for LimitsConfig {
@@ -83,6 +90,9 @@ impl Default for LimitsConfig {
             max_tracking_error_deg: 5.0,
             max_condition: 100.0,
             pose_margin_deg: 3.0,
+            setpoint_jump_deg: 2.0,
+            max_current_a: 5.0,
+            supply_v: [12.0, 30.0],
         }
     }
 }
@@ -297,6 +307,9 @@ impl Config {
         check_positive("limits.max_accel_deg_s2", l.max_accel_deg_s2)?;
         check_positive("limits.max_tracking_error_deg", l.max_tracking_error_deg)?;
         check_positive("limits.pose_margin_deg", l.pose_margin_deg)?;
+        check_positive("limits.setpoint_jump_deg", l.setpoint_jump_deg)?;
+        check_positive("limits.max_current_a", l.max_current_a)?;
+        check_range("limits.supply_v", l.supply_v)?;
         if !l.max_condition.is_finite() || l.max_condition < 1.0 {
             return Err(ConfigError::Invalid(format!("limits.max_condition: must be ≥ 1, got {}", l.max_condition)));
         }

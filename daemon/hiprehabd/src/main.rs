@@ -1,1 +1,77 @@
-fn main() {}
+//! `hiprehabd` — thin binary over the `hiprehabd` library.
+
+use clap::{Parser, ValueEnum};
+use hiprehab::config::{Config, RtPolicy};
+use hiprehabd::rt_alloc::RtAllocator;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[global_allocator]
+static ALLOC: RtAllocator = RtAllocator;
+
+/// The hiprehab 1 kHz real-time control daemon.
+#[derive(Parser, Debug)]
+#[command(name = "hiprehabd", version, about)]
+struct Args {
+    /// Configuration file.
+    #[arg(long, default_value = "config/hiprehab.toml")]
+    config: PathBuf,
+    /// Without real-time rights: refuse (require) or run with a loud warning (degrade).
+    /// Default: `daemon.rt_policy` of the config.
+    #[arg(long, value_enum)]
+    rt: Option<RtArg>,
+    /// Stop after this many seconds (benchmarks); default: run until SIGINT/SIGTERM.
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Write wake_latency.hgrm, compute.hgrm, round_trip.hgrm here at shutdown.
+    #[arg(long)]
+    hgrm_dir: Option<PathBuf>,
+    /// Print the shutdown summary as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug)]
+enum RtArg {
+    Require,
+    Degrade,
+}
+
+fn main() {
+    let args = Args::parse();
+    let cfg = match Config::load(&args.config) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("hiprehabd: {e}");
+            std::process::exit(2);
+        }
+    };
+    if let Some(d) = args.duration_s {
+        if !(d.is_finite() && d > 0.0) {
+            eprintln!("hiprehabd: --duration-s must be a positive number, got {d}");
+            std::process::exit(2);
+        }
+    }
+    let opts = hiprehabd::daemon::Options {
+        rt_policy: args.rt.map(|r| match r {
+            RtArg::Require => RtPolicy::Require,
+            RtArg::Degrade => RtPolicy::Degrade,
+        }),
+        duration: args.duration_s.map(Duration::from_secs_f64),
+        hgrm_dir: args.hgrm_dir,
+        json_summary: args.json,
+    };
+    match hiprehabd::daemon::run(cfg, opts) {
+        Ok(summary) => {
+            if args.json {
+                println!("{summary}");
+            } else {
+                eprint!("{summary}");
+            }
+        }
+        Err(e) => {
+            eprintln!("hiprehabd: error: {e:#}");
+            std::process::exit(1);
+        }
+    }
+}

@@ -1,0 +1,560 @@
+//! One control cycle, ros2_control style: **read** (newest feedback and setpoints, validated) →
+//! **update** (shaped reference → IK → fuzzy PD per motor → saturate) → **write** (the command),
+//! then **post** (warm-started FK of the measured joints, safety checks, telemetry).
+//!
+//! Pure code over plain data (shm-types structs in, shm-types structs out): no I/O, no clock, no
+//! allocation, no lock, no print. The process glue in [`crate::rt`] moves samples in and out.
+//!
+//! Invariants:
+//! - Not Enabled ⇒ every motor command is 0 V (Disabled) or brake (EStop); controllers are reset
+//!   and the reference is re-anchored at the measured pose, so enabling never jumps.
+//! - Invalid input (setpoint or feedback) never reaches a motor: it is rejected and counted.
+//! - Feedback staleness is counted in cycles the daemon actually ran (a stalled machine does not
+//!   produce spurious faults; a dead motor-io does within `feedback_timeout_cycles`).
+
+use crate::setpoint::{SetpointReject, Shaper, ShaperParams};
+use crate::supervisor::{Refusal, Supervisor};
+use hiprehab::config::Config;
+use hiprehab::controller::MotorController;
+use hiprehab::kinematics::{FkMethod, Leg, Mechanism, Pose};
+use hiprehab_shm::{
+    fault, motor_count_for_mask, ControlCommand, Counters, MotorCommand, MotorDrive, MotorFeedback, PoseSetpoint, State,
+    Telemetry, LEG_LEFT, LEG_RIGHT, MAX_LEGS, MAX_MOTORS,
+};
+
+/// Size of the ring of command send times used for the round-trip measurement.
+const SENT_RING: usize = 64;
+
+/// Static parameters of the cycle, from the configuration.
+#[derive(Debug, Clone)]
+pub struct CycleParams {
+    /// Control period, s.
+    pub period_s: f64,
+    /// Legs present, bit `1 << leg`.
+    pub leg_mask: u8,
+    /// Feedback older than this many executed cycles faults.
+    pub feedback_timeout_cycles: u32,
+    /// FK method.
+    pub fk_method: FkMethod,
+    /// Tracking error limit, rad.
+    pub max_tracking_error_rad: f64,
+    /// Jacobian condition limit.
+    pub max_condition: f64,
+    /// Joint range [min, max], rad.
+    pub joint_rad: [f64; 2],
+    /// Range of motion widened by the pose margin, rad.
+    pub rom_margin_rad: [[f64; 2]; 3],
+    /// Motor current limit, A.
+    pub max_current_a: f64,
+    /// Supply range, V.
+    pub supply_v: [f64; 2],
+}
+
+impl CycleParams {
+    /// From a validated configuration.
+    pub fn from_config(cfg: &Config) -> Self {
+        let l = &cfg.limits;
+        let mut leg_mask = 0u8;
+        for leg in &cfg.robot.legs {
+            leg_mask |= 1 << leg_index(*leg);
+        }
+        let m = l.pose_margin_deg;
+        let rom = |r: [f64; 2]| [(r[0] - m).to_radians(), (r[1] + m).to_radians()];
+        Self {
+            period_s: cfg.robot.period_s,
+            leg_mask,
+            feedback_timeout_cycles: cfg.daemon.feedback_timeout_cycles,
+            fk_method: cfg.robot.fk_method,
+            max_tracking_error_rad: l.max_tracking_error_deg.to_radians(),
+            max_condition: l.max_condition,
+            joint_rad: [l.joint_deg[0].to_radians(), l.joint_deg[1].to_radians()],
+            rom_margin_rad: [rom(l.alpha_deg), rom(l.beta_deg), rom(l.gamma_deg)],
+            max_current_a: l.max_current_a,
+            supply_v: l.supply_v,
+        }
+    }
+}
+
+/// Shared-memory leg index of a leg.
+pub fn leg_index(leg: Leg) -> u8 {
+    match leg {
+        Leg::Right => LEG_RIGHT,
+        Leg::Left => LEG_LEFT,
+    }
+}
+
+/// What an operator request did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RequestOutcome {
+    /// Executed.
+    Accepted,
+    /// Refused, with the reason.
+    Refused(Refusal),
+    /// Refused: no motor feedback seen yet (enable needs to know where the robot is).
+    NoFeedback,
+    /// Not a state command (handled elsewhere).
+    NotApplicable,
+}
+
+/// The control cycle of every configured leg.
+pub struct Cycle {
+    p: CycleParams,
+    mechs: [Option<Mechanism>; MAX_LEGS],
+    ctrls: [MotorController; MAX_MOTORS],
+    shapers: [Shaper; MAX_LEGS],
+    sup: Supervisor,
+    counters: Counters,
+    // read side
+    fb: MotorFeedback,
+    have_fb: bool,
+    fb_seq: u64,
+    cycles_since_fb: u32,
+    fb_bad_since_last: bool,
+    setpoint_seq: u64,
+    setpoint_ts_ns: u64,
+    last_reject: Option<SetpointReject>,
+    sent: [(u64, u64); SENT_RING],
+    last_rtt_ns: u64,
+    // update/post side
+    cycle: u64,
+    now_ns: u64,
+    pre: u32,
+    post: u32,
+    fk_pose: [Pose; MAX_LEGS],
+    fk_iter: [u32; MAX_LEGS],
+    fk_cond: [f64; MAX_LEGS],
+    refs: [(f64, f64); MAX_MOTORS],
+    outs: [hiprehab::controller::ControlOutput; MAX_MOTORS],
+    motor_io_alive: bool,
+}
+
+impl Cycle {
+    /// Build from a validated configuration. Allocation happens here, never in the cycle.
+    pub fn new(cfg: &Config) -> Self {
+        let p = CycleParams::from_config(cfg);
+        let mut mechs = [None, None];
+        for leg in &cfg.robot.legs {
+            mechs[leg_index(*leg) as usize] = Some(Mechanism::new(&cfg.geometry, *leg));
+        }
+        let sp = ShaperParams::from_limits(&cfg.limits, cfg.limits.setpoint_jump_deg, cfg.daemon.setpoint_hold_s);
+        let ctrl = MotorController::new(cfg.controller, cfg.robot.period_s);
+        Self {
+            mechs,
+            ctrls: std::array::from_fn(|_| ctrl.clone()),
+            shapers: [Shaper::new(sp, [0.0; 3]); MAX_LEGS],
+            sup: Supervisor::new(),
+            counters: Counters::zeroed(),
+            fb: MotorFeedback::for_legs(p.leg_mask),
+            have_fb: false,
+            fb_seq: 0,
+            cycles_since_fb: 0,
+            fb_bad_since_last: false,
+            setpoint_seq: 0,
+            setpoint_ts_ns: 0,
+            last_reject: None,
+            sent: [(u64::MAX, 0); SENT_RING],
+            last_rtt_ns: 0,
+            cycle: 0,
+            now_ns: 0,
+            pre: 0,
+            post: 0,
+            fk_pose: [Pose::ZERO; MAX_LEGS],
+            fk_iter: [0; MAX_LEGS],
+            fk_cond: [0.0; MAX_LEGS],
+            refs: [(0.0, 0.0); MAX_MOTORS],
+            outs: [Default::default(); MAX_MOTORS],
+            motor_io_alive: true,
+            p,
+        }
+    }
+
+    /// Current state.
+    pub fn state(&self) -> State {
+        self.sup.state()
+    }
+
+    /// Latched faults.
+    pub fn faults(&self) -> u32 {
+        self.sup.latched()
+    }
+
+    /// Counters.
+    pub fn counters(&self) -> Counters {
+        let mut c = self.counters;
+        c.fault_events = self.sup.fault_events();
+        c
+    }
+
+    /// Mutable counters (the glue adds deadline misses and overruns).
+    pub fn counters_mut(&mut self) -> &mut Counters {
+        &mut self.counters
+    }
+
+    /// The last setpoint rejection, for the operator.
+    pub fn last_reject(&self) -> Option<SetpointReject> {
+        self.last_reject
+    }
+
+    /// Leg mask.
+    pub fn leg_mask(&self) -> u8 {
+        self.p.leg_mask
+    }
+
+    /// Round trip of the newest feedback that echoed a command of ours, ns (0 if none).
+    pub fn last_round_trip_ns(&self) -> u64 {
+        self.last_rtt_ns
+    }
+
+    // ---------------------------------------------------------------- read
+
+    /// Offer one received feedback sample. Returns the round trip (ns) it proves, if any.
+    pub fn on_feedback(&mut self, fb: &MotorFeedback) -> Option<u64> {
+        if fb.validate(self.p.leg_mask).is_err() {
+            self.counters.stale_feedback += 1;
+            self.fb_bad_since_last = true;
+            return None;
+        }
+        if self.have_fb && fb.sequence <= self.fb_seq {
+            self.counters.stale_feedback += 1;
+            return None;
+        }
+        self.counters.feedback_received += 1;
+        self.fb = *fb;
+        self.fb_seq = fb.sequence;
+        // Fresh = it answers a recent command (or it is motor-io's start-up sample).
+        let recent = fb.cycle == 0 || fb.cycle + u64::from(self.p.feedback_timeout_cycles) >= self.cycle;
+        if recent {
+            self.have_fb = true;
+            self.cycles_since_fb = 0;
+        }
+        let slot = self.sent[(fb.cycle as usize) % SENT_RING];
+        if slot.0 == fb.cycle && fb.timestamp_ns >= slot.1 {
+            self.last_rtt_ns = fb.timestamp_ns - slot.1;
+            return Some(self.last_rtt_ns);
+        }
+        None
+    }
+
+    /// Offer one received setpoint sample at `now_ns`.
+    pub fn on_setpoint(&mut self, sp: &PoseSetpoint, now_ns: u64) -> Result<(), SetpointReject> {
+        let r = self.offer_setpoint(sp, now_ns);
+        match r {
+            Ok(()) => {
+                self.counters.accepted_setpoints += 1;
+                self.setpoint_seq = sp.sequence;
+                self.setpoint_ts_ns = sp.timestamp_ns;
+            }
+            Err(e) => {
+                self.counters.rejected_setpoints += 1;
+                self.last_reject = Some(e);
+            }
+        }
+        r
+    }
+
+    fn offer_setpoint(&mut self, sp: &PoseSetpoint, now_ns: u64) -> Result<(), SetpointReject> {
+        if let Err(e) = sp.validate_for(self.p.leg_mask) {
+            return Err(match e {
+                hiprehab_shm::ValidationError::NonFinite { .. } => SetpointReject::NonFinite,
+                _ => SetpointReject::Structure,
+            });
+        }
+        // Setpoints only count while enabled: a stream received while disabled must not make the
+        // robot jump when it is enabled (the reference re-anchors at the measured pose).
+        if !self.sup.is_enabled() {
+            return Err(SetpointReject::NotEnabled);
+        }
+        // All legs of the sample are checked before any is taken (atomic update).
+        let mut trial = self.shapers;
+        for leg in 0..MAX_LEGS {
+            if sp.leg_mask & (1 << leg) != 0 {
+                let lp = &sp.legs[leg];
+                trial[leg].offer(sp.sequence, lp.angle_rad, lp.rate_rad_s, now_ns)?;
+            }
+        }
+        self.shapers = trial;
+        Ok(())
+    }
+
+    /// Apply an operator request (state commands only).
+    pub fn request(&mut self, cmd: ControlCommand) -> RequestOutcome {
+        match cmd {
+            ControlCommand::Enable => {
+                if !self.have_fb {
+                    return RequestOutcome::NoFeedback;
+                }
+                match self.sup.enable() {
+                    Ok(()) => {
+                        self.anchor_at_measured_pose();
+                        RequestOutcome::Accepted
+                    }
+                    Err(e) => RequestOutcome::Refused(e),
+                }
+            }
+            ControlCommand::Disable => {
+                self.sup.disable();
+                RequestOutcome::Accepted
+            }
+            ControlCommand::EStop => {
+                self.sup.estop();
+                RequestOutcome::Accepted
+            }
+            ControlCommand::Reset => match self.sup.reset() {
+                Ok(()) => {
+                    self.post = 0;
+                    RequestOutcome::Accepted
+                }
+                Err(e) => RequestOutcome::Refused(e),
+            },
+            _ => RequestOutcome::NotApplicable,
+        }
+    }
+
+    fn anchor_at_measured_pose(&mut self) {
+        for leg in 0..MAX_LEGS {
+            if self.mechs[leg].is_some() {
+                self.shapers[leg].reset(self.fk_pose[leg].to_array());
+            }
+        }
+        for c in &mut self.ctrls {
+            c.reset();
+        }
+    }
+
+    // ---------------------------------------------------------------- update + write
+
+    /// Compute the command of executed cycle `cycle` at `now_ns`. `motor_io_alive` comes from the
+    /// glue's node monitor.
+    pub fn update(&mut self, cycle: u64, now_ns: u64, motor_io_alive: bool, cmd: &mut MotorCommand) {
+        self.cycle = cycle;
+        self.now_ns = now_ns;
+        self.motor_io_alive = motor_io_alive;
+        self.counters.cycles += 1;
+        self.cycles_since_fb = self.cycles_since_fb.saturating_add(1);
+        let mut pre = 0u32;
+        if self.have_fb && self.cycles_since_fb > self.p.feedback_timeout_cycles {
+            pre |= fault::FEEDBACK_STALE;
+        }
+        if !motor_io_alive {
+            pre |= fault::MOTOR_IO_DEAD;
+        }
+        if self.have_fb {
+            if self.fb.any_motor_fault() != 0 {
+                pre |= fault::MOTOR_FAULT;
+            }
+            if self.fb.supply_voltage_v > 0.0
+                && (self.fb.supply_voltage_v > self.p.supply_v[1])
+            {
+                pre |= fault::OVERVOLTAGE;
+            }
+            if self.fb.supply_voltage_v > 0.0 && self.fb.supply_voltage_v < self.p.supply_v[0] {
+                pre |= fault::UNDERVOLTAGE;
+            }
+            if self.fb.bus.bus_off_count > 0 {
+                pre |= fault::BUS_FAULT;
+            }
+        }
+        if self.fb_bad_since_last {
+            // Feedback that fails validation (wrong legs, non-finite values) is a configuration or
+            // wire problem: never control on it.
+            pre |= fault::CONFIG_MISMATCH;
+            self.fb_bad_since_last = false;
+        }
+        self.pre = pre;
+        self.sup.update(pre | self.post);
+
+        *cmd = MotorCommand::disabled(cycle, now_ns, self.p.leg_mask);
+        cmd.motor_count = motor_count_for_mask(self.p.leg_mask);
+        match self.sup.state() {
+            State::Enabled => self.drive(cmd),
+            State::EStop => {
+                for leg in 0..MAX_LEGS {
+                    if self.mechs[leg].is_some() {
+                        for j in 0..3 {
+                            cmd.motors[leg * 3 + j] = MotorDrive::brake();
+                        }
+                    }
+                }
+                self.hold_outputs();
+            }
+            State::Disabled | State::Fault => self.hold_outputs(),
+        }
+    }
+
+    fn hold_outputs(&mut self) {
+        for c in &mut self.ctrls {
+            c.reset();
+        }
+        self.outs = [Default::default(); MAX_MOTORS];
+        for leg in 0..MAX_LEGS {
+            if self.mechs[leg].is_some() {
+                let pose = self.fk_pose[leg].to_array();
+                self.shapers[leg].reset(pose);
+                for j in 0..3 {
+                    self.refs[leg * 3 + j] = (self.fb.motors[leg * 3 + j].angle_rad, 0.0);
+                }
+            }
+        }
+    }
+
+    fn drive(&mut self, cmd: &mut MotorCommand) {
+        let dt = self.p.period_s;
+        let mut causes = 0u32;
+        let mut thetas = [[0.0f64; 3]; MAX_LEGS];
+        let mut rates = [[0.0f64; 3]; MAX_LEGS];
+        for leg in 0..MAX_LEGS {
+            let Some(mech) = self.mechs[leg] else { continue };
+            self.shapers[leg].advance(dt, self.now_ns);
+            let p = self.shapers[leg].pos_rad();
+            let v = self.shapers[leg].vel_rad_s();
+            let pose = Pose::new(p[0], p[1], p[2]);
+            match (mech.ik(&pose), mech.joint_jacobian(&pose)) {
+                (Ok(ik), Ok(jac)) => {
+                    let thd = jac * nalgebra::Vector3::new(v[0], v[1], v[2]);
+                    for j in 0..3 {
+                        let th = ik.theta_rad[j];
+                        if !(th >= self.p.joint_rad[0] && th <= self.p.joint_rad[1]) {
+                            causes |= fault::JOINT_LIMIT;
+                        }
+                        thetas[leg][j] = th;
+                        rates[leg][j] = thd[j];
+                    }
+                }
+                _ => causes |= fault::IK_FAILURE,
+            }
+        }
+        if causes != 0 {
+            self.pre |= causes;
+            self.sup.update(self.pre | self.post);
+            self.hold_outputs();
+            return;
+        }
+        cmd.enable = 1;
+        for leg in 0..MAX_LEGS {
+            if self.mechs[leg].is_none() {
+                continue;
+            }
+            for j in 0..3 {
+                let slot = leg * 3 + j;
+                let meas = self.fb.motors[slot].angle_rad;
+                let out = self.ctrls[slot].step(thetas[leg][j], rates[leg][j], meas);
+                self.refs[slot] = (thetas[leg][j], rates[leg][j]);
+                self.outs[slot] = out;
+                cmd.motors[slot] = MotorDrive::voltage(out.u_v);
+            }
+        }
+    }
+
+    /// Record when the command of `cycle` was published (for the round trip).
+    pub fn command_sent(&mut self, cycle: u64, t_ns: u64) {
+        self.sent[(cycle as usize) % SENT_RING] = (cycle, t_ns);
+    }
+
+    // ---------------------------------------------------------------- post
+
+    /// FK of the measured joints, safety checks, telemetry.
+    pub fn post(&mut self, tel: &mut Telemetry) {
+        let mut post = 0u32;
+        for leg in 0..MAX_LEGS {
+            let Some(mech) = self.mechs[leg] else { continue };
+            if !self.have_fb {
+                continue;
+            }
+            let m = [self.fb.motors[leg * 3].angle_rad, self.fb.motors[leg * 3 + 1].angle_rad, self.fb.motors[leg * 3 + 2].angle_rad];
+            for (j, th) in m.iter().enumerate() {
+                if !(*th >= self.p.joint_rad[0] && *th <= self.p.joint_rad[1]) {
+                    post |= fault::JOINT_LIMIT;
+                }
+                if self.fb.motors[leg * 3 + j].current_a.abs() > self.p.max_current_a {
+                    post |= fault::OVERCURRENT;
+                }
+            }
+            match mech.fk(&m, &self.fk_pose[leg], self.p.fk_method) {
+                Ok(s) => {
+                    self.fk_pose[leg] = s.pose;
+                    self.fk_iter[leg] = s.iterations;
+                    self.fk_cond[leg] = s.condition;
+                    if s.condition > self.p.max_condition {
+                        post |= fault::SINGULARITY;
+                    }
+                    let q = s.pose.to_array();
+                    for k in 0..3 {
+                        let [lo, hi] = self.p.rom_margin_rad[k];
+                        if !(q[k] >= lo && q[k] <= hi) {
+                            post |= fault::POSE_LIMIT;
+                        }
+                    }
+                }
+                Err(_) => {
+                    // Retry from the initial pose once (e.g. after a motor-io restart) before failing.
+                    match mech.fk(&m, &Pose::ZERO, self.p.fk_method) {
+                        Ok(s) => {
+                            self.fk_pose[leg] = s.pose;
+                            self.fk_iter[leg] = s.iterations;
+                            self.fk_cond[leg] = s.condition;
+                        }
+                        Err(_) => post |= fault::FK_FAILURE,
+                    }
+                }
+            }
+            if self.sup.is_enabled() {
+                for j in 0..3 {
+                    if self.outs[leg * 3 + j].e_rad.abs() > self.p.max_tracking_error_rad {
+                        post |= fault::TRACKING_ERROR;
+                    }
+                }
+            }
+        }
+        self.post = post;
+        self.sup.update(self.pre | post);
+        self.fill_telemetry(tel);
+    }
+
+    fn fill_telemetry(&self, tel: &mut Telemetry) {
+        *tel = Telemetry::zeroed();
+        tel.cycle = self.cycle;
+        tel.timestamp_ns = self.now_ns;
+        tel.setpoint_sequence = self.setpoint_seq;
+        tel.setpoint_timestamp_ns = self.setpoint_ts_ns;
+        tel.feedback_cycle = self.fb.cycle;
+        tel.feedback_timestamp_ns = self.fb.timestamp_ns;
+        tel.round_trip_ns = self.last_rtt_ns;
+        tel.supply_voltage_v = self.fb.supply_voltage_v;
+        tel.fault_bits = self.sup.latched();
+        tel.state = self.sup.state().as_u8();
+        tel.leg_mask = self.p.leg_mask;
+        tel.motor_count = motor_count_for_mask(self.p.leg_mask);
+        tel.counters = self.counters();
+        tel.bus = self.fb.bus;
+        for leg in 0..MAX_LEGS {
+            if self.mechs[leg].is_none() {
+                continue;
+            }
+            let lt = &mut tel.legs[leg];
+            lt.pose_ref_rad = self.shapers[leg].pos_rad();
+            lt.pose_ref_rate_rad_s = self.shapers[leg].vel_rad_s();
+            lt.pose_fk_rad = self.fk_pose[leg].to_array();
+            lt.jacobian_condition = self.fk_cond[leg];
+            lt.fk_iterations = self.fk_iter[leg];
+            for j in 0..3 {
+                let slot = leg * 3 + j;
+                let mt = &mut tel.motors[slot];
+                let o = &self.outs[slot];
+                let fm = &self.fb.motors[slot];
+                mt.ref_rad = self.refs[slot].0;
+                mt.ref_vel_rad_s = self.refs[slot].1;
+                mt.meas_rad = fm.angle_rad;
+                mt.meas_vel_rad_s = fm.velocity_rad_s;
+                mt.e_rad = if self.sup.is_enabled() { o.e_rad } else { 0.0 };
+                mt.edot_rad_s = o.edot_rad_s;
+                mt.kp_v_per_rad = o.kp_v_per_rad;
+                mt.kd_v_per_rad_s = o.kd_v_per_rad_s;
+                mt.u_v = o.u_v;
+                mt.u_unsat_v = o.u_unsat_v;
+                mt.current_a = fm.current_a;
+                mt.status = fm.status;
+                mt.fault = fm.fault;
+            }
+        }
+    }
+}

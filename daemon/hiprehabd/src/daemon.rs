@@ -1,0 +1,553 @@
+//! The daemon process: three threads.
+//!
+//! - **real-time thread** (SCHED_FIFO, pinned, memory locked, TLSF allocator): the 1 kHz loop —
+//!   wait on the absolute grid → drain feedback and setpoints → [`Cycle::update`] → publish the
+//!   command and notify motor-io → [`Cycle::post`] → publish telemetry → push a [`CycleReport`].
+//!   It never prints, logs, locks or blocks on a peer; its only I/O are its iceoryx2 samples.
+//! - **service thread** (normal priority): the operator request-response server, histograms,
+//!   motor-io liveness (iceoryx2 node list, dead-node clean-up), systemd watchdog.
+//! - **main thread**: start-up, signals, shutdown summary.
+//!
+//! The threads talk through wait-free SPSC rings (rtrb) and atomics only.
+
+use crate::cycle::{Cycle, RequestOutcome};
+use crate::rt::{self, Grid};
+use crate::rt_alloc::RtAllocator;
+use crate::timing::{Histograms, TimingSample};
+use anyhow::{bail, Context, Result};
+use hiprehab::config::{Config, RtPolicy};
+use hiprehab_shm::iceoryx2::node::NodeView;
+use hiprehab_shm::iceoryx2::prelude::*;
+use hiprehab_shm::{
+    error_code, qos, ControlCommand, ControlResponse, Counters, MotorCommand, State, Telemetry, PROTOCOL_VERSION,
+};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Name of the daemon's real-time node (motor-io and tests look for it).
+pub const NODE_RT: &str = "hiprehabd";
+/// Name of the daemon's service node.
+pub const NODE_SERVICE: &str = "hiprehabd-service";
+/// Node name prefix of motor-io processes.
+pub const MOTOR_IO_NODE_PREFIX: &str = "hiprehab-motor-io";
+
+/// Run-time options beyond the config file.
+#[derive(Debug, Clone, Default)]
+pub struct Options {
+    /// Override `daemon.rt_policy`.
+    pub rt_policy: Option<RtPolicy>,
+    /// Stop after this long (benchmarks); `None` = until SIGINT/SIGTERM.
+    pub duration: Option<Duration>,
+    /// Write `.hgrm` files here at shutdown (overrides `daemon.hgrm_dir`).
+    pub hgrm_dir: Option<std::path::PathBuf>,
+    /// Print the summary as JSON.
+    pub json_summary: bool,
+}
+
+/// What the real-time thread reports every cycle.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CycleReport {
+    /// Timing.
+    pub timing: TimingSample,
+    /// Executed cycle number.
+    pub cycle: u64,
+    /// State after the cycle.
+    pub state: u8,
+    /// Latched faults.
+    pub faults: u32,
+    /// Counters.
+    pub counters: Counters,
+}
+
+/// An operator command forwarded to the real-time thread.
+#[derive(Debug, Clone, Copy)]
+struct CommandMsg {
+    request_id: u64,
+    command: ControlCommand,
+}
+
+/// Its result.
+#[derive(Debug, Clone, Copy)]
+struct CommandResult {
+    request_id: u64,
+    outcome: RequestOutcome,
+    state: State,
+    faults: u32,
+    last_reject: [u8; 64],
+}
+
+struct Shared {
+    stop: AtomicBool,
+    rt_ready: AtomicBool,
+    rt_failed: AtomicBool,
+    motor_io_alive: AtomicBool,
+    cycles: AtomicU64,
+}
+
+fn report_rt_problem(policy: RtPolicy, what: &str, err: &dyn std::fmt::Display) -> Result<()> {
+    match policy {
+        RtPolicy::Require => bail!("{what}: {err}\n  (set daemon.rt_policy = \"degrade\" or pass --rt degrade to run without it, with worse timing)"),
+        RtPolicy::Degrade => {
+            eprintln!("hiprehabd: WARNING: running DEGRADED, without real-time guarantees: {what}: {err}");
+            Ok(())
+        }
+    }
+}
+
+/// Run the daemon until SIGINT/SIGTERM (or `opts.duration`). Returns the shutdown summary text.
+pub fn run(cfg: Config, opts: Options) -> Result<String> {
+    let policy = opts.rt_policy.unwrap_or(cfg.daemon.rt_policy);
+    let iox = hiprehab_shm::config_from_env().context("iceoryx2 configuration")?;
+    let cleaned = hiprehab_shm::cleanup_dead_nodes::<ipc::Service>(&iox).context("dead-node clean-up")?;
+    if cleaned.cleaned > 0 {
+        eprintln!("hiprehabd: removed the stale resources of {} dead iceoryx2 node(s)", cleaned.cleaned);
+    }
+    if let Err(e) = rt::lock_memory() {
+        report_rt_problem(policy, "memory locking", &e)?;
+    }
+    RtAllocator::init();
+
+    let shared = Arc::new(Shared {
+        stop: AtomicBool::new(false),
+        rt_ready: AtomicBool::new(false),
+        rt_failed: AtomicBool::new(false),
+        motor_io_alive: AtomicBool::new(true),
+        cycles: AtomicU64::new(0),
+    });
+    {
+        let s = shared.clone();
+        ctrlc::set_handler(move || s.stop.store(true, Ordering::SeqCst)).context("installing the SIGINT/SIGTERM handler")?;
+    }
+
+    let (report_tx, report_rx) = rtrb::RingBuffer::<CycleReport>::new(16_384);
+    let (cmd_tx, cmd_rx) = rtrb::RingBuffer::<CommandMsg>::new(64);
+    let (res_tx, res_rx) = rtrb::RingBuffer::<CommandResult>::new(64);
+
+    // Real-time set-up happens inside the thread; its result comes back on this channel.
+    let (setup_tx, setup_rx) = std::sync::mpsc::channel::<Result<(), String>>();
+    let rt_cfg = cfg.clone();
+    let rt_shared = shared.clone();
+    let rt_thread = std::thread::Builder::new()
+        .name("hiprehabd-rt".into())
+        .stack_size(2 << 20)
+        .spawn(move || rt_main(rt_cfg, policy, rt_shared, report_tx, cmd_rx, res_tx, setup_tx))
+        .context("spawning the real-time thread")?;
+    match setup_rx.recv_timeout(Duration::from_secs(20)) {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => {
+            let _ = rt_thread.join();
+            bail!("{e}");
+        }
+        Err(_) => bail!("the real-time thread did not start within 20 s"),
+    }
+
+    let svc_cfg = cfg.clone();
+    let svc_shared = shared.clone();
+    let started = Instant::now();
+    let svc_thread = std::thread::Builder::new()
+        .name("hiprehabd-svc".into())
+        .spawn(move || service_main(svc_cfg, svc_shared, report_rx, cmd_tx, res_rx, started))
+        .context("spawning the service thread")?;
+
+    let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+    eprintln!(
+        "hiprehabd: ready — {} leg(s), {} Hz, cpu {}, SCHED_FIFO {} ({}), state disabled",
+        cfg.robot.legs.len(),
+        (1.0 / cfg.robot.period_s).round(),
+        cfg.daemon.cpu,
+        cfg.daemon.priority,
+        match policy {
+            RtPolicy::Require => "required",
+            RtPolicy::Degrade => "degrade allowed",
+        }
+    );
+    let deadline = opts.duration.map(|d| Instant::now() + d);
+    while !shared.stop.load(Ordering::SeqCst) && !shared.rt_failed.load(Ordering::SeqCst) {
+        std::thread::sleep(Duration::from_millis(20));
+        if deadline.is_some_and(|d| Instant::now() >= d) {
+            shared.stop.store(true, Ordering::SeqCst);
+        }
+    }
+    shared.stop.store(true, Ordering::SeqCst);
+    let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
+    let rt_result = rt_thread.join().map_err(|_| anyhow::anyhow!("real-time thread panicked"))?;
+    let hist = svc_thread.join().map_err(|_| anyhow::anyhow!("service thread panicked"))?;
+    rt_result?;
+
+    let mut out = String::new();
+    if opts.json_summary {
+        let s = |h: &hdrhistogram::Histogram<u64>| {
+            let st = Histograms::stats(h);
+            serde_json::json!({"count": st.count, "p50_ns": st.p50_ns, "p99_ns": st.p99_ns, "p999_ns": st.p999_ns, "p9999_ns": st.p9999_ns, "max_ns": st.max_ns})
+        };
+        out = serde_json::to_string_pretty(&serde_json::json!({
+            "cycles": shared.cycles.load(Ordering::SeqCst),
+            "wake_latency": s(&hist.wake), "compute": s(&hist.compute), "round_trip": s(&hist.round_trip),
+            "late_wakeups": hist.late_wakeups, "dropped_samples": hist.dropped,
+            "rt_alloc": format!("{:?}", RtAllocator::stats()),
+        }))?;
+    } else {
+        out.push_str(&format!("hiprehabd: {} cycles\n", shared.cycles.load(Ordering::SeqCst)));
+        out.push_str(&hist.summary());
+    }
+    let dir = opts.hgrm_dir.or_else(|| (!cfg.daemon.hgrm_dir.is_empty()).then(|| cfg.daemon.hgrm_dir.clone().into()));
+    if let Some(dir) = dir {
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        for (name, h) in [("wake_latency", &hist.wake), ("compute", &hist.compute), ("round_trip", &hist.round_trip)] {
+            let p = dir.join(format!("{name}.hgrm"));
+            std::fs::write(&p, crate::timing::hgrm(h)).with_context(|| format!("writing {}", p.display()))?;
+        }
+    }
+    Ok(out)
+}
+
+fn fixed_text(s: &str) -> [u8; 64] {
+    let mut b = [0u8; 64];
+    let n = s.len().min(63);
+    b[..n].copy_from_slice(&s.as_bytes()[..n]);
+    b
+}
+
+/// The real-time thread. Set-up errors go back on `setup`; afterwards nothing here prints.
+fn rt_main(
+    cfg: Config,
+    policy: RtPolicy,
+    shared: Arc<Shared>,
+    mut reports: rtrb::Producer<CycleReport>,
+    mut commands: rtrb::Consumer<CommandMsg>,
+    mut results: rtrb::Producer<CommandResult>,
+    setup: std::sync::mpsc::Sender<Result<(), String>>,
+) -> Result<()> {
+    let fail = |e: String| {
+        let _ = setup.send(Err(e.clone()));
+        anyhow::anyhow!(e)
+    };
+    // Scheduling: refuse or degrade, per policy.
+    if let Err(e) = rt::set_fifo(cfg.daemon.priority) {
+        if let Err(e) = report_rt_problem(policy, "real-time scheduling", &e) {
+            return Err(fail(format!("{e:#}")));
+        }
+    }
+    if let Err(e) = rt::pin_to_cpu(cfg.daemon.cpu) {
+        if let Err(e) = report_rt_problem(policy, "CPU pinning", &e) {
+            return Err(fail(format!("{e:#}")));
+        }
+    }
+    rt::prefault_stack(512 * 1024);
+    let iox = hiprehab_shm::config_from_env().map_err(|e| fail(e.to_string()))?;
+    let node = hiprehab_shm::create_node::<ipc::Service>(NODE_RT, &iox, SignalHandlingMode::Disabled)
+        .map_err(|e| fail(format!("{e}")))?;
+    let sp_service = qos::open_setpoint_service(&node).map_err(|e| fail(format!("{e}")))?;
+    let cmd_service = qos::open_command_service(&node).map_err(|e| fail(format!("{e}")))?;
+    let fb_service = qos::open_feedback_service(&node).map_err(|e| fail(format!("{e}")))?;
+    let tel_service = qos::open_telemetry_service(&node).map_err(|e| fail(format!("{e}")))?;
+    let cmd_event = qos::open_command_event(&node).map_err(|e| fail(format!("{e}")))?;
+    let tel_event = qos::open_telemetry_event(&node).map_err(|e| fail(format!("{e}")))?;
+    let sp_sub = qos::subscriber(&sp_service, None).map_err(|e| fail(format!("setpoint subscriber: {e}")))?;
+    let fb_sub = qos::subscriber(&fb_service, None).map_err(|e| fail(format!("feedback subscriber: {e}")))?;
+    let cmd_pub = qos::publisher(&cmd_service, &qos::MOTOR_COMMAND)
+        .map_err(|e| fail(format!("motor command publisher: {e} (is another hiprehabd running with the same iceoryx2 prefix?)")))?;
+    let tel_pub = qos::publisher(&tel_service, &qos::TELEMETRY).map_err(|e| fail(format!("telemetry publisher: {e}")))?;
+    let cmd_notifier = qos::notifier(&cmd_event).map_err(|e| fail(format!("command notifier: {e}")))?;
+    let tel_notifier = qos::notifier(&tel_event).map_err(|e| fail(format!("telemetry notifier: {e}")))?;
+
+    let mut cycle = Cycle::new(&cfg);
+    let mut cmd = MotorCommand::default();
+    let mut tel = Telemetry::zeroed();
+    let period = Duration::from_secs_f64(cfg.robot.period_s);
+    let mut grid = Grid::new(rt::now_ns(), period);
+    let _ = setup.send(Ok(()));
+    shared.rt_ready.store(true, Ordering::SeqCst);
+
+    // From here on: no print, no log, no lock, heap only from the TLSF pool.
+    RtAllocator::enter_rt();
+    let mut executed: u64 = 0;
+    let mut dropped_reports: u64 = 0;
+    while !shared.stop.load(Ordering::Relaxed) {
+        let wake = grid.wait();
+        executed += 1;
+        let counters = cycle.counters_mut();
+        counters.deadline_misses += wake.missed;
+
+        // read
+        let mut rtt = 0u64;
+        while let Ok(Some(s)) = fb_sub.receive() {
+            if let Some(r) = cycle.on_feedback(s.payload()) {
+                rtt = r;
+            }
+        }
+        while let Ok(Some(s)) = sp_sub.receive() {
+            let _ = cycle.on_setpoint(s.payload(), wake.woke_ns);
+        }
+        while let Ok(m) = commands.pop() {
+            let outcome = cycle.request(m.command);
+            let reject = match outcome {
+                RequestOutcome::Refused(r) => fixed_text(match r {
+                    crate::supervisor::Refusal::FaultLatched => "faults latched: reset first",
+                    crate::supervisor::Refusal::CauseActive => "a fault cause is still active",
+                    crate::supervisor::Refusal::InvalidState(_) => "not allowed in this state",
+                }),
+                RequestOutcome::NoFeedback => fixed_text("no motor feedback yet: is hiprehab-motor-io running?"),
+                _ => [0; 64],
+            };
+            let _ = results.push(CommandResult {
+                request_id: m.request_id,
+                outcome,
+                state: cycle.state(),
+                faults: cycle.faults(),
+                last_reject: reject,
+            });
+        }
+
+        // update + write
+        let alive = shared.motor_io_alive.load(Ordering::Relaxed);
+        cycle.update(executed, wake.woke_ns, alive, &mut cmd);
+        if let Ok(sample) = cmd_pub.loan_uninit() {
+            let sample = sample.write_payload(cmd);
+            let _ = sample.send();
+        }
+        let sent_ns = rt::now_ns();
+        cycle.command_sent(executed, sent_ns);
+        let _ = cmd_notifier.notify();
+        let compute_ns = sent_ns.saturating_sub(wake.woke_ns);
+
+        // post: FK, safety, telemetry
+        cycle.post(&mut tel);
+        tel.wake_latency_ns = wake.woke_ns - wake.scheduled_ns;
+        tel.compute_ns = compute_ns;
+        if let Ok(sample) = tel_pub.loan_uninit() {
+            let _ = sample.write_payload(tel).send();
+        }
+        let _ = tel_notifier.notify();
+        let end_ns = rt::now_ns();
+        let overrun = end_ns > grid.next_ns();
+        if overrun {
+            cycle.counters_mut().overruns += 1;
+        }
+        let report = CycleReport {
+            timing: TimingSample { wake_latency_ns: tel.wake_latency_ns, compute_ns, round_trip_ns: rtt, missed: wake.missed, overrun },
+            cycle: executed,
+            state: cycle.state().as_u8(),
+            faults: cycle.faults(),
+            counters: cycle.counters(),
+        };
+        if reports.push(report).is_err() {
+            dropped_reports += 1;
+        }
+        shared.cycles.store(executed, Ordering::Relaxed);
+    }
+    // Shutdown: a last zero command, so motor-io stops driving at once.
+    cmd = MotorCommand::disabled(executed + 1, rt::now_ns(), cycle.leg_mask());
+    cmd.motor_count = hiprehab_shm::motor_count_for_mask(cycle.leg_mask());
+    if let Ok(sample) = cmd_pub.loan_uninit() {
+        let _ = sample.write_payload(cmd).send();
+    }
+    let _ = cmd_notifier.notify();
+    RtAllocator::leave_rt();
+    let _ = dropped_reports;
+    Ok(())
+}
+
+/// The service thread; returns the histograms at shutdown.
+fn service_main(
+    cfg: Config,
+    shared: Arc<Shared>,
+    mut reports: rtrb::Consumer<CycleReport>,
+    mut commands: rtrb::Producer<CommandMsg>,
+    mut results: rtrb::Consumer<CommandResult>,
+    started: Instant,
+) -> Histograms {
+    let mut hist = Histograms::new();
+    let period_ns = (cfg.robot.period_s * 1e9) as u64;
+    let iox = match hiprehab_shm::config_from_env() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("hiprehabd: service thread: {e}");
+            return hist;
+        }
+    };
+    let node = match hiprehab_shm::create_node::<ipc::Service>(NODE_SERVICE, &iox, SignalHandlingMode::Disabled) {
+        Ok(n) => n,
+        Err(e) => {
+            eprintln!("hiprehabd: service thread: {e}");
+            shared.rt_failed.store(true, Ordering::SeqCst);
+            return hist;
+        }
+    };
+    let server = match qos::open_control_service(&node).and_then(|s| qos::control_server(&s)) {
+        Ok(s) => Some(s),
+        Err(e) => {
+            eprintln!("hiprehabd: WARNING: operator control unavailable: {e}");
+            None
+        }
+    };
+    let mut last = CycleReport::default();
+    let mut last_watchdog = Instant::now();
+    let mut last_watchdog_cycle = 0u64;
+    let mut last_scan = Instant::now() - Duration::from_secs(1);
+    let mut seen_motor_io = false;
+    let dead_after = Duration::from_secs_f64(cfg.daemon.motor_io_dead_s.max(0.01));
+    let mut missing_since: Option<Instant> = None;
+    let mut pending: Vec<(u64, hiprehab_shm::iceoryx2::active_request::ActiveRequest<ipc::Service, hiprehab_shm::ControlRequest, (), ControlResponse, ()>)> = Vec::new();
+    let mut next_id = 1u64;
+    while !shared.stop.load(Ordering::SeqCst) {
+        while let Ok(r) = reports.pop() {
+            hist.record(&r.timing, period_ns);
+            last = r;
+        }
+        // motor-io liveness: a motor-io node that is dead (crashed), or none at all after one was seen.
+        if last_scan.elapsed() >= Duration::from_millis(20) {
+            last_scan = Instant::now();
+            let mut alive = 0usize;
+            let mut dead = 0usize;
+            let _ = Node::<ipc::Service>::list(&iox, |state| {
+                match state {
+                    NodeState::Alive(v) => {
+                        if v.details().as_ref().is_some_and(|d| d.name().as_str().starts_with(MOTOR_IO_NODE_PREFIX)) {
+                            alive += 1;
+                        }
+                    }
+                    NodeState::Dead(v) => {
+                        if v.details().as_ref().is_some_and(|d| d.name().as_str().starts_with(MOTOR_IO_NODE_PREFIX)) {
+                            dead += 1;
+                        }
+                        let _ = v.try_remove_stale_resources();
+                    }
+                    _ => {}
+                }
+                CallbackProgression::Continue
+            });
+            if alive > 0 {
+                seen_motor_io = true;
+                missing_since = None;
+                shared.motor_io_alive.store(true, Ordering::SeqCst);
+            } else if dead > 0 || seen_motor_io {
+                let since = *missing_since.get_or_insert_with(Instant::now);
+                if dead > 0 || since.elapsed() >= dead_after {
+                    shared.motor_io_alive.store(false, Ordering::SeqCst);
+                }
+            }
+        }
+        // systemd watchdog: only while the loop makes progress.
+        if last_watchdog.elapsed() >= Duration::from_millis(100) {
+            let c = shared.cycles.load(Ordering::Relaxed);
+            if c > last_watchdog_cycle {
+                let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
+            }
+            last_watchdog_cycle = c;
+            last_watchdog = Instant::now();
+        }
+        // Operator requests.
+        if let Some(server) = &server {
+            while let Ok(Some(req)) = server.receive() {
+                let r = *req.payload();
+                let mut resp = ControlResponse::answering(&r);
+                resp.protocol_version = PROTOCOL_VERSION;
+                resp.leg_mask = cfg_leg_mask(&cfg);
+                let fill = |resp: &mut ControlResponse, last: &CycleReport| {
+                    resp.uptime_ns = started.elapsed().as_nanos() as u64;
+                    resp.cycle = last.cycle;
+                    resp.state = last.state;
+                    resp.fault_bits = last.faults;
+                    resp.counters = last.counters;
+                };
+                if r.protocol_version != PROTOCOL_VERSION {
+                    fill(&mut resp, &last);
+                    resp.error_code = error_code::PROTOCOL_MISMATCH;
+                    resp.set_message(&format!("protocol {} not supported (daemon speaks {PROTOCOL_VERSION})", r.protocol_version));
+                    let _ = req.send_copy(resp);
+                    continue;
+                }
+                match r.command() {
+                    Some(ControlCommand::Status) => {
+                        fill(&mut resp, &last);
+                        resp.accepted = 1;
+                        resp.set_message(&status_text(&last));
+                        let _ = req.send_copy(resp);
+                    }
+                    Some(ControlCommand::Stats) => {
+                        fill(&mut resp, &last);
+                        resp.accepted = 1;
+                        resp.wake_latency = Histograms::stats(&hist.wake);
+                        resp.compute = Histograms::stats(&hist.compute);
+                        resp.round_trip = Histograms::stats(&hist.round_trip);
+                        resp.set_message(&format!("late wake-ups {} dropped samples {}", hist.late_wakeups, hist.dropped));
+                        let _ = req.send_copy(resp);
+                    }
+                    Some(ControlCommand::ResetStats) => {
+                        hist.reset();
+                        fill(&mut resp, &last);
+                        resp.accepted = 1;
+                        let _ = req.send_copy(resp);
+                    }
+                    Some(c @ (ControlCommand::Enable | ControlCommand::Disable | ControlCommand::EStop | ControlCommand::Reset)) => {
+                        let id = next_id;
+                        next_id += 1;
+                        if commands.push(CommandMsg { request_id: id, command: c }).is_ok() {
+                            pending.push((id, req));
+                        } else {
+                            fill(&mut resp, &last);
+                            resp.error_code = error_code::INTERNAL;
+                            resp.set_message("command queue full");
+                            let _ = req.send_copy(resp);
+                        }
+                    }
+                    None => {
+                        fill(&mut resp, &last);
+                        resp.error_code = error_code::UNKNOWN_COMMAND;
+                        resp.set_message(&format!("unknown command code {}", r.command));
+                        let _ = req.send_copy(resp);
+                    }
+                }
+            }
+            while let Ok(res) = results.pop() {
+                if let Some(pos) = pending.iter().position(|(id, _)| *id == res.request_id) {
+                    let (_, req) = pending.swap_remove(pos);
+                    let r = *req.payload();
+                    let mut resp = ControlResponse::answering(&r);
+                    resp.protocol_version = PROTOCOL_VERSION;
+                    resp.leg_mask = cfg_leg_mask(&cfg);
+                    resp.uptime_ns = started.elapsed().as_nanos() as u64;
+                    resp.cycle = last.cycle;
+                    resp.counters = last.counters;
+                    resp.state = res.state.as_u8();
+                    resp.fault_bits = res.faults;
+                    match res.outcome {
+                        RequestOutcome::Accepted | RequestOutcome::NotApplicable => {
+                            resp.accepted = 1;
+                            resp.set_message(&format!("state {}", res.state));
+                        }
+                        RequestOutcome::Refused(_) | RequestOutcome::NoFeedback => {
+                            resp.error_code = if matches!(res.outcome, RequestOutcome::NoFeedback) {
+                                error_code::NOT_READY
+                            } else {
+                                error_code::FAULT_ACTIVE
+                            };
+                            let n = res.last_reject.iter().position(|b| *b == 0).unwrap_or(64);
+                            let why = String::from_utf8_lossy(&res.last_reject[..n]).to_string();
+                            let faults = hiprehab_shm::codes::join_names(hiprehab_shm::fault_names(res.faults));
+                            resp.set_message(&format!("refused: {why}; faults: {faults}"));
+                        }
+                    }
+                    let _ = req.send_copy(resp);
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    while let Ok(r) = reports.pop() {
+        hist.record(&r.timing, period_ns);
+    }
+    hist
+}
+
+fn cfg_leg_mask(cfg: &Config) -> u8 {
+    cfg.robot.legs.iter().fold(0, |m, l| m | 1 << crate::cycle::leg_index(*l))
+}
+
+fn status_text(last: &CycleReport) -> String {
+    let state = State::from_u8(last.state).map(|s| s.as_str()).unwrap_or("?");
+    let faults = hiprehab_shm::codes::join_names(hiprehab_shm::fault_names(last.faults));
+    format!("state {state}; faults: {}", if last.faults == 0 { "none".to_string() } else { faults })
+}
