@@ -1,5 +1,6 @@
 //! `hiprehab`: the command line. Thin: parsing and formatting only, the work is in the core.
 
+mod control;
 mod offline;
 
 use anyhow::{bail, Context, Result};
@@ -29,6 +30,35 @@ enum Cmd {
     Fuzzy(FuzzyArgs),
     /// Closed-loop simulation without processes: the paper's Fig. 9/10 and Table 4.
     Sim(SimArgs),
+    /// Daemon state, faults and counters.
+    Status(JsonArg),
+    /// Enable the motors (only from Disabled, with no fault latched and motor feedback present).
+    Enable(JsonArg),
+    /// Disable the motors (zero voltage).
+    Disable(JsonArg),
+    /// Emergency stop: brake, latched until reset.
+    Estop(JsonArg),
+    /// Clear latched faults (only when their causes are gone); never enables.
+    Reset(JsonArg),
+    /// Timing percentiles (wake-up latency, compute, round trip) and counters.
+    Stats(StatsArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct JsonArg {
+    /// JSON output.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct StatsArgs {
+    /// JSON output.
+    #[arg(long)]
+    json: bool,
+    /// Reset the histograms after reading them.
+    #[arg(long)]
+    reset: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -176,8 +206,25 @@ pub fn parse_triple(what: &str, s: &str) -> Result<[f64; 3]> {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    use hiprehab_shm::ControlCommand as C;
+    match &cli.cmd {
+        Cmd::Status(a) => return control::run(C::Status, a.json),
+        Cmd::Enable(a) => return control::run(C::Enable, a.json),
+        Cmd::Disable(a) => return control::run(C::Disable, a.json),
+        Cmd::Estop(a) => return control::run(C::EStop, a.json),
+        Cmd::Reset(a) => return control::run(C::Reset, a.json),
+        Cmd::Stats(a) => {
+            control::run(C::Stats, a.json)?;
+            if a.reset {
+                control::request(C::ResetStats, std::time::Duration::from_secs(2))?;
+            }
+            return Ok(());
+        }
+        _ => {}
+    }
     let cfg = load_config(&cli.config)?;
     match cli.cmd {
+        Cmd::Status(_) | Cmd::Enable(_) | Cmd::Disable(_) | Cmd::Estop(_) | Cmd::Reset(_) | Cmd::Stats(_) => unreachable!("handled above"),
         Cmd::Ik(a) => {
             let leg = leg_of(&cfg, a.leg);
             if let Some(path) = a.trajectory {
