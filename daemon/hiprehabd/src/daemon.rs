@@ -83,7 +83,16 @@ struct Shared {
     rt_failed: AtomicBool,
     motor_io_alive: AtomicBool,
     cycles: AtomicU64,
+    /// System-allocator allocations of the real-time thread after its warm-up (must be 0).
+    rt_system_allocs_steady: AtomicU64,
+    /// Pool allocations minus frees over the steady window (bounded: samples in flight).
+    rt_pool_balance_steady: AtomicU64,
+    /// Cycles in the steady window.
+    rt_steady_cycles: AtomicU64,
 }
+
+/// Cycles after which the real-time thread is in steady state (services connected, pools warm).
+pub const WARMUP_CYCLES: u64 = 1000;
 
 fn report_rt_problem(policy: RtPolicy, what: &str, err: &dyn std::fmt::Display) -> Result<()> {
     match policy {
@@ -114,6 +123,9 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
         rt_failed: AtomicBool::new(false),
         motor_io_alive: AtomicBool::new(true),
         cycles: AtomicU64::new(0),
+        rt_system_allocs_steady: AtomicU64::new(0),
+        rt_pool_balance_steady: AtomicU64::new(0),
+        rt_steady_cycles: AtomicU64::new(0),
     });
     {
         let s = shared.clone();
@@ -185,11 +197,21 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
             "cycles": shared.cycles.load(Ordering::SeqCst),
             "wake_latency": s(&hist.wake), "compute": s(&hist.compute), "round_trip": s(&hist.round_trip),
             "late_wakeups": hist.late_wakeups, "dropped_samples": hist.dropped,
-            "rt_alloc": format!("{:?}", RtAllocator::stats()),
+            "rt_steady_cycles": shared.rt_steady_cycles.load(Ordering::SeqCst),
+            "rt_system_allocs_steady": shared.rt_system_allocs_steady.load(Ordering::SeqCst),
+            "rt_pool_balance_steady": shared.rt_pool_balance_steady.load(Ordering::SeqCst),
+            "rt_pool_allocs": RtAllocator::stats().pool_allocs,
+            "rt_pool_fallbacks": RtAllocator::stats().pool_fallbacks,
         }))?;
     } else {
         out.push_str(&format!("hiprehabd: {} cycles\n", shared.cycles.load(Ordering::SeqCst)));
         out.push_str(&hist.summary());
+        out.push_str(&format!(
+            "real-time thread after warm-up: {} system allocations, {} TLSF allocations outstanding, over {} cycles\n",
+            shared.rt_system_allocs_steady.load(Ordering::SeqCst),
+            shared.rt_pool_balance_steady.load(Ordering::SeqCst),
+            shared.rt_steady_cycles.load(Ordering::SeqCst)
+        ));
     }
     let dir = opts.hgrm_dir.or_else(|| (!cfg.daemon.hgrm_dir.is_empty()).then(|| cfg.daemon.hgrm_dir.clone().into()));
     if let Some(dir) = dir {
@@ -264,9 +286,14 @@ fn rt_main(
     RtAllocator::enter_rt();
     let mut executed: u64 = 0;
     let mut dropped_reports: u64 = 0;
+    let mut steady_start = (0u64, 0u64, 0u64);
     while !shared.stop.load(Ordering::Relaxed) {
         let wake = grid.wait();
         executed += 1;
+        if executed == WARMUP_CYCLES {
+            let st = RtAllocator::stats();
+            steady_start = (RtAllocator::thread_system_allocs(), st.pool_allocs, st.pool_frees);
+        }
         let counters = cycle.counters_mut();
         counters.deadline_misses += wake.missed;
 
@@ -336,6 +363,15 @@ fn rt_main(
             dropped_reports += 1;
         }
         shared.cycles.store(executed, Ordering::Relaxed);
+    }
+    if executed >= WARMUP_CYCLES {
+        let st = RtAllocator::stats();
+        let sys = RtAllocator::thread_system_allocs() - steady_start.0;
+        let allocs = st.pool_allocs - steady_start.1;
+        let frees = st.pool_frees - steady_start.2;
+        shared.rt_system_allocs_steady.store(sys, Ordering::SeqCst);
+        shared.rt_pool_balance_steady.store(allocs.saturating_sub(frees), Ordering::SeqCst);
+        shared.rt_steady_cycles.store(executed - WARMUP_CYCLES, Ordering::SeqCst);
     }
     // Shutdown: a last zero command, so motor-io stops driving at once.
     cmd = MotorCommand::disabled(executed + 1, rt::now_ns(), cycle.leg_mask());

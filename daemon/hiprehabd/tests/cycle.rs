@@ -1,0 +1,323 @@
+//! The control cycle over plain data, with the core's plant standing in for motor-io: tracking,
+//! state transitions, watchdogs, rejected setpoints, and zero heap allocations per cycle.
+
+use hiprehab::config::Config;
+use hiprehab::kinematics::{GeometryConfig, Leg, Mechanism, Pose};
+use hiprehab::plant::MotorPlant;
+use hiprehab_shm::{fault, ControlCommand, MotorCommand, MotorFeedback, MotorMode, PoseSetpoint, State, Telemetry};
+use hiprehabd::cycle::{Cycle, RequestOutcome};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+struct Counting;
+thread_local! { static ALLOCS: Cell<u64> = const { Cell::new(0) }; }
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+}
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+fn allocs() -> u64 {
+    ALLOCS.with(|c| c.get())
+}
+
+const MS: u64 = 1_000_000;
+
+/// A simulated motor-io: the core plant per motor, answering each command.
+struct Bench {
+    cfg: Config,
+    cycle: Cycle,
+    plants: Vec<MotorPlant>,
+    fb: MotorFeedback,
+    cmd: MotorCommand,
+    tel: Telemetry,
+    k: u64,
+    seq: u64,
+    motor_io_alive: bool,
+    answer: bool,
+}
+
+impl Bench {
+    fn new(cfg: Config) -> Self {
+        let n = cfg.motor_count();
+        let mask = hiprehabd::cycle::CycleParams::from_config(&cfg).leg_mask;
+        let mut b = Self {
+            cycle: Cycle::new(&cfg),
+            plants: (0..n).map(|_| MotorPlant::new(cfg.plant)).collect(),
+            fb: MotorFeedback::for_legs(mask),
+            cmd: MotorCommand::default(),
+            tel: Telemetry::zeroed(),
+            k: 0,
+            seq: 0,
+            motor_io_alive: true,
+            answer: true,
+            cfg,
+        };
+        b.publish_feedback(0);
+        b
+    }
+
+    fn slots(&self) -> impl Iterator<Item = usize> {
+        let mask = self.fb.leg_mask;
+        (0..6usize).filter(move |s| mask & (1 << (s / 3)) != 0)
+    }
+
+    fn publish_feedback(&mut self, cycle: u64) {
+        self.seq += 1;
+        self.fb.cycle = cycle;
+        self.fb.sequence = self.seq;
+        self.fb.timestamp_ns = self.k * MS + 200_000 + 1;
+        for (i, s) in self.slots().enumerate() {
+            self.fb.motors[s].angle_rad = self.plants[i].encoder_joint_angle_rad();
+            self.fb.motors[s].velocity_rad_s = self.plants[i].joint_velocity_rad_s();
+            self.fb.motors[s].current_a = self.plants[i].current_a();
+        }
+        let fb = self.fb;
+        self.cycle.on_feedback(&fb);
+    }
+
+    /// One executed cycle; returns the command.
+    fn step(&mut self, setpoint: Option<PoseSetpoint>) -> MotorCommand {
+        self.k += 1;
+        let now = self.k * MS;
+        if let Some(sp) = setpoint {
+            let _ = self.cycle.on_setpoint(&sp, now);
+        }
+        let mut cmd = self.cmd;
+        self.cycle.update(self.k, now, self.motor_io_alive, &mut cmd);
+        self.cycle.command_sent(self.k, now + 10_000);
+        let mut tel = self.tel;
+        self.cycle.post(&mut tel);
+        self.tel = tel;
+        self.cmd = cmd;
+        for (i, s) in self.slots().enumerate() {
+            let u = match MotorMode::from_u8(cmd.motors[s].mode) {
+                Some(MotorMode::Voltage) => cmd.motors[s].voltage_v,
+                _ => 0.0,
+            };
+            self.plants[i].step(u, 0.001, 0.0);
+        }
+        if self.answer {
+            self.publish_feedback(self.k);
+        }
+        cmd
+    }
+
+    fn request(&mut self, c: ControlCommand) -> RequestOutcome {
+        self.cycle.request(c)
+    }
+}
+
+fn setpoint(seq: u64, t_ns: u64, leg: u8, angle: [f64; 3], rate: [f64; 3]) -> PoseSetpoint {
+    PoseSetpoint::new(seq, t_ns).with_leg(leg, angle, rate)
+}
+
+fn all_zero(cmd: &MotorCommand) -> bool {
+    cmd.enable == 0 && cmd.motors.iter().all(|m| m.voltage_v == 0.0)
+}
+
+#[test]
+fn starts_disabled_commands_zero_and_ignores_setpoints_until_enabled() {
+    let mut b = Bench::new(Config::default());
+    for k in 1..500u64 {
+        let cmd = b.step(Some(setpoint(k, k * MS, 0, [0.1, 0.0, 0.0], [0.0; 3])));
+        assert!(all_zero(&cmd));
+        assert_eq!(b.cycle.state(), State::Disabled);
+    }
+    assert_eq!(b.cycle.counters().accepted_setpoints, 0);
+    assert!(b.cycle.counters().rejected_setpoints > 0);
+    assert!(b.plants.iter().all(|p| p.joint_angle_rad() == 0.0));
+}
+
+#[test]
+fn enable_needs_feedback() {
+    let cfg = Config::default();
+    let mut c = Cycle::new(&cfg);
+    assert_eq!(c.request(ControlCommand::Enable), RequestOutcome::NoFeedback);
+}
+
+fn track_flexion(leg: Leg) -> f64 {
+    let mut cfg = Config::default();
+    cfg.robot.legs = vec![leg];
+    let li = hiprehabd::cycle::leg_index(leg);
+    let mut b = Bench::new(cfg);
+    b.step(None);
+    assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
+    let mech = Mechanism::new(&GeometryConfig::default(), leg);
+    let mut worst: f64 = 0.0;
+    let amp = 20f64.to_radians();
+    for k in 1..=3000u64 {
+        let t = k as f64 * 0.001;
+        // 20°·sin(2πt/2) ramped in over 0.5 s (a velocity step is not a valid setpoint stream).
+        let ramp = (t / 0.5).min(1.0);
+        let w = std::f64::consts::PI;
+        let a = amp * ramp * (w * t).sin();
+        let v = amp * ramp * w * (w * t).cos() + if t < 0.5 { amp / 0.5 * (w * t).sin() } else { 0.0 };
+        b.step(Some(setpoint(k, b.k * MS + MS, li, [a, 0.0, 0.0], [v, 0.0, 0.0])));
+        assert_eq!(b.cycle.state(), State::Enabled, "faults {:?}", hiprehab_shm::fault_names(b.cycle.faults()).collect::<Vec<_>>());
+        if t > 1.0 {
+            let th = mech.ik(&Pose::new(a, 0.0, 0.0)).unwrap().theta_rad;
+            for j in 0..3 {
+                let m = b.tel.motors[li as usize * 3 + j].meas_rad;
+                worst = worst.max((m - th[j]).abs());
+            }
+            let fk = b.tel.legs[li as usize].pose_fk_rad;
+            assert!((fk[0] - a).abs().to_degrees() < 1.0);
+        }
+    }
+    worst.to_degrees()
+}
+
+#[test]
+fn tracks_a_flexion_stream_both_legs() {
+    for leg in [Leg::Right, Leg::Left] {
+        let worst = track_flexion(leg);
+        assert!(worst < 0.5, "{leg:?}: worst joint error {worst}°");
+    }
+}
+
+#[test]
+fn two_legs_in_one_loop() {
+    let mut cfg = Config::default();
+    cfg.robot.legs = vec![Leg::Right, Leg::Left];
+    let mut b = Bench::new(cfg);
+    b.step(None);
+    assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
+    for k in 1..=1500u64 {
+        let t = k as f64 * 0.001;
+        let a = 5f64.to_radians() * (t / 1.5).min(1.0);
+        let sp = PoseSetpoint::new(k, b.k * MS + MS)
+            .with_leg(0, [a, 0.0, 0.0], [5f64.to_radians() / 1.5, 0.0, 0.0])
+            .with_leg(1, [0.0, a, 0.0], [0.0, 5f64.to_radians() / 1.5, 0.0]);
+        let cmd = b.step(Some(sp));
+        assert_eq!(cmd.motor_count, 6);
+    }
+    assert_eq!(b.cycle.state(), State::Enabled);
+    assert!(b.tel.legs[0].pose_fk_rad[0].to_degrees() > 4.0);
+    assert!(b.tel.legs[1].pose_fk_rad[1].to_degrees() > 4.0);
+}
+
+#[test]
+fn bad_setpoints_are_rejected_without_motion() {
+    let mut b = Bench::new(Config::default());
+    b.step(None);
+    b.request(ControlCommand::Enable);
+    let bad = [
+        setpoint(1, 2 * MS, 0, [f64::NAN, 0.0, 0.0], [0.0; 3]),
+        setpoint(2, 3 * MS, 0, [50f64.to_radians(), 0.0, 0.0], [0.0; 3]),
+        setpoint(3, 4 * MS, 0, [30f64.to_radians(), 0.0, 0.0], [0.0; 3]),
+        setpoint(4, 5 * MS, 1, [0.0; 3], [0.0; 3]), // left leg not configured
+    ];
+    for sp in bad {
+        b.step(Some(sp));
+    }
+    for _ in 0..500 {
+        b.step(None);
+    }
+    assert_eq!(b.cycle.counters().rejected_setpoints, 4);
+    assert_eq!(b.cycle.counters().accepted_setpoints, 0);
+    assert_eq!(b.cycle.state(), State::Enabled);
+    for p in &b.plants {
+        assert!(p.joint_angle_rad().abs().to_degrees() < 0.01, "moved {}", p.joint_angle_rad().to_degrees());
+    }
+}
+
+#[test]
+fn stale_feedback_faults_within_the_bound_with_zero_command() {
+    let cfg = Config::default();
+    let n = cfg.daemon.feedback_timeout_cycles as u64;
+    let mut b = Bench::new(cfg);
+    b.step(None);
+    b.request(ControlCommand::Enable);
+    for _ in 0..10 {
+        b.step(None);
+    }
+    b.answer = false;
+    let mut faulted_at = None;
+    for k in 1..=20u64 {
+        let cmd = b.step(None);
+        if b.cycle.state() == State::Fault && faulted_at.is_none() {
+            faulted_at = Some(k);
+        }
+        if faulted_at.is_some_and(|f| k > f) {
+            assert!(all_zero(&cmd));
+        }
+    }
+    let f = faulted_at.expect("no fault");
+    assert!(f <= n + 1, "faulted after {f} cycles, bound {n}");
+    assert!(b.cycle.faults() & fault::FEEDBACK_STALE != 0);
+    // Reset refused while the cause is active, accepted once feedback returns; never re-enables.
+    assert!(matches!(b.request(ControlCommand::Reset), RequestOutcome::Refused(_)));
+    b.answer = true;
+    b.step(None);
+    b.step(None);
+    assert_eq!(b.request(ControlCommand::Reset), RequestOutcome::Accepted);
+    let cmd = b.step(None);
+    assert_eq!(b.cycle.state(), State::Disabled);
+    assert!(all_zero(&cmd));
+}
+
+#[test]
+fn motor_io_dead_faults_immediately() {
+    let mut b = Bench::new(Config::default());
+    b.step(None);
+    b.request(ControlCommand::Enable);
+    b.motor_io_alive = false;
+    b.step(None);
+    assert_eq!(b.cycle.state(), State::Fault);
+    assert!(b.cycle.faults() & fault::MOTOR_IO_DEAD != 0);
+}
+
+#[test]
+fn estop_brakes_and_latches() {
+    let mut b = Bench::new(Config::default());
+    b.step(None);
+    b.request(ControlCommand::Enable);
+    b.request(ControlCommand::EStop);
+    let cmd = b.step(None);
+    assert_eq!(b.cycle.state(), State::EStop);
+    assert!(cmd.motors[..3].iter().all(|m| m.mode == MotorMode::Brake as u8 && m.voltage_v == 0.0));
+    assert!(matches!(b.request(ControlCommand::Enable), RequestOutcome::Refused(_)));
+    assert_eq!(b.request(ControlCommand::Reset), RequestOutcome::Accepted);
+    b.step(None);
+    assert_eq!(b.cycle.state(), State::Disabled);
+}
+
+#[test]
+fn non_finite_feedback_is_never_used() {
+    let mut b = Bench::new(Config::default());
+    b.step(None);
+    b.request(ControlCommand::Enable);
+    let mut bad = b.fb;
+    bad.sequence += 100;
+    bad.motors[0].angle_rad = f64::NAN;
+    b.cycle.on_feedback(&bad);
+    let cmd = b.step(None);
+    assert_eq!(b.cycle.state(), State::Fault);
+    assert!(b.cycle.faults() & fault::CONFIG_MISMATCH != 0);
+    assert!(all_zero(&cmd));
+}
+
+#[test]
+fn the_cycle_does_not_allocate() {
+    let mut b = Bench::new(Config::default());
+    b.step(None);
+    b.request(ControlCommand::Enable);
+    for k in 1..200u64 {
+        b.step(Some(setpoint(k, b.k * MS + MS, 0, [0.0; 3], [0.0; 3])));
+    }
+    let before = allocs();
+    for k in 200..3200u64 {
+        let t = k as f64 * 0.001;
+        let a = 0.05 * (t - 0.2).min(1.0) * (3.0 * t).sin();
+        b.step(Some(setpoint(k, b.k * MS + MS, 0, [a, 0.0, 0.0], [0.0; 3])));
+        let _ = b.cycle.on_setpoint(&setpoint(k, 0, 0, [f64::NAN; 3], [0.0; 3]), b.k * MS);
+    }
+    assert_eq!(allocs() - before, 0, "heap allocations in 3000 cycles");
+    assert_eq!(b.cycle.state(), State::Enabled);
+}
