@@ -1,0 +1,385 @@
+//! Bus-load budgets: does a motor configuration fit in one control cycle?
+//!
+//! Both checks compare the worst-case traffic of one cycle with what the link
+//! carries in one cycle and refuse loads above `max_load` (by default
+//! [`DEFAULT_MAX_LOAD`] = 70 %, leaving room for EMCY, NMT, retransmissions
+//! and jitter). A bus with two legs is checked as two separate buses.
+//!
+//! **CAN** (classic 2.0A, 11-bit id): a frame with `s` data bytes has
+//! `47 + 8 s` bits without stuffing (SOF, id, RTR, IDE, r0, DLC, data, CRC,
+//! CRC delimiter, ACK slot and delimiter, EOF, 3-bit intermission). The
+//! `34 + 8 s` bits from SOF to the CRC are subject to stuffing, at worst one
+//! stuff bit per 4 bits after the first, so the worst case is
+//! `47 + 8 s + ⌊(34 + 8 s − 1) / 4⌋` (Davis et al., "Controller Area Network
+//! (CAN) schedulability analysis: refuted, revisited and revised", 2007):
+//! 55 bits for DLC 0, 65 for DLC 1, 135 for DLC 8 (111 unstuffed).
+//!
+//! Per motor and cycle the protocol sends one command (DLC 8) and one TPDO1
+//! (DLC 8), one TPDO2 (DLC 8) every [`TPDO2_EVERY_N_CYCLES`] cycles and one
+//! heartbeat (DLC 1) every [`HEARTBEAT_PERIOD_MS`].
+//!
+//! **Serial** (8N1, 10 bits per byte): per cycle one command frame out and one
+//! feedback frame back, each COBS encoded (+1 byte) with a delimiter (+1
+//! byte). Both directions are added up: the drive side answers after the
+//! command has arrived, so command and feedback must both fit in one cycle
+//! (this also holds for a half-duplex RS-485 link).
+//!
+//! [`TPDO2_EVERY_N_CYCLES`]: crate::can::TPDO2_EVERY_N_CYCLES
+//! [`HEARTBEAT_PERIOD_MS`]: crate::can::HEARTBEAT_PERIOD_MS
+
+use core::fmt;
+
+use crate::can::{HEARTBEAT_PERIOD_MS, TPDO2_EVERY_N_CYCLES};
+use crate::fmt_util::{BitRate, Millis, Num, Percent};
+use crate::serial::{command_body_len, feedback_body_len, wire_len, SERIAL_MAX_MOTORS};
+
+/// Default load limit: 70 % of the link's capacity.
+pub const DEFAULT_MAX_LOAD: f64 = 0.70;
+/// UART bits per byte with 8N1 framing (start, 8 data, stop).
+pub const UART_BITS_PER_BYTE: u32 = 10;
+/// Highest classic CAN bit rate.
+pub const CAN_MAX_BITRATE_BPS: u32 = 1_000_000;
+
+/// Common UART rates, used to suggest a rate in error messages.
+const STANDARD_BAUD: [u32; 14] = [
+    9_600, 19_200, 38_400, 57_600, 115_200, 230_400, 460_800, 500_000, 921_600, 1_000_000,
+    1_500_000, 2_000_000, 3_000_000, 4_000_000,
+];
+
+/// Bits of a classic CAN 2.0A data frame with `dlc` data bytes, before bit
+/// stuffing: `47 + 8 · dlc` (DLC above 8 means 8 bytes).
+pub const fn classic_frame_bits_unstuffed(dlc: u8) -> u32 {
+    let s = if dlc > 8 { 8 } else { dlc as u32 };
+    47 + 8 * s
+}
+
+/// Worst-case bits of a classic CAN 2.0A data frame with `dlc` data bytes,
+/// maximal bit stuffing and the 3-bit intermission included:
+/// `47 + 8 · dlc + ⌊(34 + 8 · dlc − 1) / 4⌋` (135 for DLC 8).
+pub const fn classic_frame_bits_worst_case(dlc: u8) -> u32 {
+    let s = if dlc > 8 { 8 } else { dlc as u32 };
+    47 + 8 * s + (34 + 8 * s - 1) / 4
+}
+
+/// Load (fraction of capacity, 1.0 = saturated) of sending one frame per
+/// entry of `frame_dlcs` every `period_s` on a bus of `bitrate_bps`, worst-case
+/// stuffing. `f64::INFINITY` if the capacity is zero or not finite.
+pub fn can_bus_load(bitrate_bps: u32, frame_dlcs: &[u8], period_s: f64) -> f64 {
+    let bits = frame_dlcs
+        .iter()
+        .map(|&dlc| u64::from(classic_frame_bits_worst_case(dlc)))
+        .fold(0u64, u64::saturating_add);
+    let capacity = f64::from(bitrate_bps) * period_s;
+    if capacity.is_finite() && capacity > 0.0 {
+        bits as f64 / capacity
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// A configuration that fits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BusLoad {
+    /// Worst-case traffic of one cycle, bits (fractional: periodic frames
+    /// slower than the cycle are averaged over their period).
+    pub bits_per_cycle: f64,
+    /// What the link carries in one cycle, bits.
+    pub capacity_bits_per_cycle: f64,
+    /// `bits_per_cycle / capacity_bits_per_cycle`.
+    pub load: f64,
+}
+
+/// A CAN configuration that does not fit; its `Display` says why and what
+/// would.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CanOverBudget {
+    /// Motors on the bus.
+    pub motors: usize,
+    /// Bus bit rate.
+    pub bitrate_bps: u32,
+    /// Control cycle.
+    pub period_s: f64,
+    /// Worst-case traffic of one cycle.
+    pub bits_per_cycle: f64,
+    /// Resulting load.
+    pub load: f64,
+    /// Limit it exceeds.
+    pub max_load: f64,
+    /// Most motors one bus carries at this rate and cycle.
+    pub max_motors_per_bus: usize,
+    /// Shortest cycle at which these motors fit on one bus, if any does.
+    pub min_period_s: Option<f64>,
+}
+
+/// A serial configuration that does not fit; its `Display` says why and what
+/// would.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SerialOverBudget {
+    /// Motors on the link.
+    pub motors: usize,
+    /// Link rate.
+    pub baud: u32,
+    /// Control cycle.
+    pub period_s: f64,
+    /// Command frame on the wire, bytes.
+    pub command_bytes: usize,
+    /// Feedback frame on the wire, bytes.
+    pub feedback_bytes: usize,
+    /// `(command_bytes + feedback_bytes) · 10`.
+    pub bits_per_cycle: f64,
+    /// Resulting load.
+    pub load: f64,
+    /// Limit it exceeds.
+    pub max_load: f64,
+    /// Lowest rate at which it fits.
+    pub min_baud: u64,
+    /// Shortest cycle at which it fits at this rate.
+    pub min_period_s: f64,
+}
+
+/// Why a budget check failed.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum BudgetError {
+    /// A parameter is out of range.
+    #[error("invalid budget parameter: {reason}")]
+    InvalidInput {
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// CAN traffic exceeds the limit.
+    #[error("{0}")]
+    CanOverBudget(CanOverBudget),
+    /// Serial traffic exceeds the limit.
+    #[error("{0}")]
+    SerialOverBudget(SerialOverBudget),
+}
+
+const CAN_DATA_FRAME_BITS: f64 = classic_frame_bits_worst_case(8) as f64;
+const CAN_HEARTBEAT_BITS: f64 = classic_frame_bits_worst_case(1) as f64;
+const HEARTBEAT_PERIOD_S: f64 = HEARTBEAT_PERIOD_MS as f64 / 1000.0;
+
+/// Per motor, bits that occur once per cycle (command + TPDO1 + averaged TPDO2).
+const fn can_cycle_bits_per_motor() -> f64 {
+    2.0 * CAN_DATA_FRAME_BITS + CAN_DATA_FRAME_BITS / TPDO2_EVERY_N_CYCLES as f64
+}
+
+/// Per motor, bits per second that do not depend on the cycle (heartbeat).
+const fn can_bits_per_s_per_motor() -> f64 {
+    CAN_HEARTBEAT_BITS / HEARTBEAT_PERIOD_S
+}
+
+fn validate(period_s: f64, max_load: f64) -> Result<(), BudgetError> {
+    if !(period_s.is_finite() && period_s > 0.0) {
+        return Err(BudgetError::InvalidInput {
+            reason: "period_s must be finite and > 0",
+        });
+    }
+    if !(max_load.is_finite() && max_load > 0.0 && max_load <= 1.0) {
+        return Err(BudgetError::InvalidInput {
+            reason: "max_load must be in (0, 1]",
+        });
+    }
+    Ok(())
+}
+
+/// `x` rounded down to an integer, saturating (`x` finite, ≥ 0 expected).
+fn floor_usize(x: f64) -> usize {
+    if x.is_nan() || x <= 0.0 {
+        0
+    } else {
+        x as usize
+    }
+}
+
+/// `x` rounded up to an integer, saturating.
+fn ceil_u64(x: f64) -> u64 {
+    if x.is_nan() || x <= 0.0 {
+        return 0;
+    }
+    let t = x as u64;
+    if (t as f64) < x {
+        t.saturating_add(1)
+    } else {
+        t
+    }
+}
+
+/// Check one CAN bus carrying `motors` drives at `bitrate_bps` with one
+/// command per motor every `period_s`, against `max_load` (use
+/// [`DEFAULT_MAX_LOAD`]). Check each bus separately when the motors are split
+/// over several buses.
+pub fn check_can_budget(
+    bitrate_bps: u32,
+    motors: usize,
+    period_s: f64,
+    max_load: f64,
+) -> Result<BusLoad, BudgetError> {
+    if bitrate_bps == 0 || bitrate_bps > CAN_MAX_BITRATE_BPS {
+        return Err(BudgetError::InvalidInput {
+            reason: "classic CAN bit rate must be in 1..=1000000 bit/s",
+        });
+    }
+    if !(1..=127).contains(&motors) {
+        return Err(BudgetError::InvalidInput {
+            reason: "a CAN bus carries 1..=127 motors",
+        });
+    }
+    validate(period_s, max_load)?;
+    let per_motor = can_cycle_bits_per_motor() + can_bits_per_s_per_motor() * period_s;
+    let bits_per_cycle = motors as f64 * per_motor;
+    let capacity = f64::from(bitrate_bps) * period_s;
+    let load = bits_per_cycle / capacity;
+    if load <= max_load {
+        return Ok(BusLoad {
+            bits_per_cycle,
+            capacity_bits_per_cycle: capacity,
+            load,
+        });
+    }
+    // motors · (F + H · p) ≤ L · B · p  ⇔  p ≥ motors · F / (L · B − motors · H)
+    let denominator =
+        max_load * f64::from(bitrate_bps) - motors as f64 * can_bits_per_s_per_motor();
+    let min_period_s =
+        (denominator > 0.0).then(|| motors as f64 * can_cycle_bits_per_motor() / denominator);
+    Err(BudgetError::CanOverBudget(CanOverBudget {
+        motors,
+        bitrate_bps,
+        period_s,
+        bits_per_cycle,
+        load,
+        max_load,
+        max_motors_per_bus: floor_usize(max_load * capacity / per_motor),
+        min_period_s,
+    }))
+}
+
+/// Check one serial link carrying `motors` (1..=6) at `baud` with one command
+/// and one feedback frame every `period_s`, against `max_load` (use
+/// [`DEFAULT_MAX_LOAD`]).
+pub fn check_serial_budget(
+    baud: u32,
+    motors: usize,
+    period_s: f64,
+    max_load: f64,
+) -> Result<BusLoad, BudgetError> {
+    if baud == 0 {
+        return Err(BudgetError::InvalidInput {
+            reason: "baud must be > 0",
+        });
+    }
+    if !(1..=SERIAL_MAX_MOTORS).contains(&motors) {
+        return Err(BudgetError::InvalidInput {
+            reason: "a serial link carries 1..=6 motors",
+        });
+    }
+    validate(period_s, max_load)?;
+    let command_bytes = wire_len(command_body_len(motors));
+    let feedback_bytes = wire_len(feedback_body_len(motors));
+    let bits_per_cycle = ((command_bytes + feedback_bytes) as u32 * UART_BITS_PER_BYTE) as f64;
+    let capacity = f64::from(baud) * period_s;
+    let load = bits_per_cycle / capacity;
+    if load <= max_load {
+        return Ok(BusLoad {
+            bits_per_cycle,
+            capacity_bits_per_cycle: capacity,
+            load,
+        });
+    }
+    Err(BudgetError::SerialOverBudget(SerialOverBudget {
+        motors,
+        baud,
+        period_s,
+        command_bytes,
+        feedback_bytes,
+        bits_per_cycle,
+        load,
+        max_load,
+        min_baud: ceil_u64(bits_per_cycle / (max_load * period_s)),
+        min_period_s: bits_per_cycle / (max_load * f64::from(baud)),
+    }))
+}
+
+impl fmt::Display for CanOverBudget {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let heartbeats_per_cycle = self.period_s / HEARTBEAT_PERIOD_S;
+        write!(
+            f,
+            "{} motor{} need{} {} × ({} command + {} TPDO1 + {}/{} TPDO2 + {} × {} heartbeat) \
+             = {} bits per {} cycle = {} of {} (worst-case bit stuffing), limit {}: ",
+            self.motors,
+            if self.motors == 1 { "" } else { "s" },
+            if self.motors == 1 { "s" } else { "" },
+            self.motors,
+            CAN_DATA_FRAME_BITS,
+            CAN_DATA_FRAME_BITS,
+            CAN_DATA_FRAME_BITS,
+            TPDO2_EVERY_N_CYCLES,
+            CAN_HEARTBEAT_BITS,
+            Num(heartbeats_per_cycle, 4),
+            Num(self.bits_per_cycle, 2),
+            Millis(self.period_s),
+            Percent(self.load),
+            BitRate(self.bitrate_bps),
+            Percent(self.max_load),
+        )?;
+        if self.max_motors_per_bus == 0 {
+            write!(f, "not even one motor fits on a bus at this cycle")?;
+        } else {
+            let buses = self.motors.div_ceil(self.max_motors_per_bus);
+            write!(
+                f,
+                "at most {} motor{} fit{} on one bus at this cycle, use {} buses",
+                self.max_motors_per_bus,
+                if self.max_motors_per_bus == 1 {
+                    ""
+                } else {
+                    "s"
+                },
+                if self.max_motors_per_bus == 1 {
+                    "s"
+                } else {
+                    ""
+                },
+                buses,
+            )?;
+            // The robot's six motors split into two buses of three.
+            if self.motors == 6 && buses == 2 {
+                write!(f, " (one per leg)")?;
+            }
+        }
+        if let Some(p) = self.min_period_s {
+            write!(f, ", or a cycle of at least {}", Millis(p))?;
+        }
+        Ok(())
+    }
+}
+
+impl fmt::Display for SerialOverBudget {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{} motor{} need{} {} B command + {} B feedback = {} B × {} bit (8N1) = {} bits per {} cycle \
+             = {} of {} baud, limit {}: use at least {} baud",
+            self.motors,
+            if self.motors == 1 { "" } else { "s" },
+            if self.motors == 1 { "s" } else { "" },
+            self.command_bytes,
+            self.feedback_bytes,
+            self.command_bytes + self.feedback_bytes,
+            UART_BITS_PER_BYTE,
+            Num(self.bits_per_cycle, 0),
+            Millis(self.period_s),
+            Percent(self.load),
+            self.baud,
+            Percent(self.max_load),
+            self.min_baud,
+        )?;
+        if let Some(std) = STANDARD_BAUD
+            .iter()
+            .find(|&&b| u64::from(b) >= self.min_baud)
+        {
+            write!(f, " (e.g. {std})")?;
+        }
+        write!(f, ", or a cycle of at least {}", Millis(self.min_period_s))
+    }
+}

@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# The test command of README.md: everything CI runs, in order, failing loudly.
+#   1. set-up (apt packages), 2. cargo tests of the whole workspace (unit, property,
+#   integration with real processes), 3. examples compile, 4. systemd units verify,
+#   5. the PREEMPT_RT VM test (whole stack over SocketCAN vcan in qemu).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+step() { echo; echo "=== $* ==="; }
+step "set-up"
+tests/setup.sh
+step "cargo test (workspace)"
+cargo test --workspace --locked -- --test-threads=2
+step "examples build, benches type-check"
+cargo build --workspace --locked --examples
+cargo check --workspace --locked --benches
+step "release binaries"
+cargo build --workspace --release --locked --bins
+step "systemd units"
+systemd/verify.sh
+if [[ -x tests/vm/run-vm-test.sh ]]; then
+    step "PREEMPT_RT VM"
+    if [[ -f tests/vm/payload-stack.sh ]]; then
+        HIPREHAB_BIN_DIR=target/release HIPREHAB_VM_CONFIG_DIR=config tests/vm/run-vm-test.sh stack
+    else
+        tests/vm/run-vm-test.sh smoke
+    fi
+fi
+echo
+echo "=== all tests passed ==="
