@@ -1,1 +1,269 @@
+//! Harness for multi-process tests: an isolated iceoryx2 domain (unique prefix and root), a test
+//! config, the real binaries as child processes, and in-test iceoryx2 ports to publish setpoints
+//! and watch commands and telemetry.
+//!
+//! The binaries come from the same target directory as the test (`cargo test --workspace`
+//! builds them); a missing binary is a loud failure naming the build command.
 
+use hiprehab::config::{Config, RtPolicy};
+use hiprehab_shm::iceoryx2::prelude::*;
+use hiprehab_shm::testing::TestDomain;
+use hiprehab_shm::{qos, MotorCommand, PoseSetpoint, State, Telemetry};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output};
+use std::time::{Duration, Instant};
+
+/// Directory of the workspace binaries (target/<profile>).
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("current exe");
+    // target/<profile>/deps/<test> → target/<profile>
+    exe.parent().and_then(Path::parent).expect("target dir").to_path_buf()
+}
+
+/// Path of a workspace binary; panics with the build command if it is missing.
+pub fn bin(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(p.exists(), "{} not built: run `cargo build --workspace` (or `cargo test --workspace`)", p.display());
+    p
+}
+
+/// Repository root.
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repo root").to_path_buf()
+}
+
+/// A test configuration: the shipped config with test-friendly real-time settings. Production
+/// defaults stay strict; tests widen the feedback watchdog because this shared VM stalls
+/// single processes for 4–20 ms (see BENCHMARKS.md), and run degraded when not root.
+pub fn test_config() -> Config {
+    let mut cfg = Config::load(&repo_root().join("config/hiprehab.toml")).expect("shipped config");
+    cfg.daemon.rt_policy = RtPolicy::Degrade;
+    cfg.daemon.feedback_timeout_cycles = 50;
+    cfg.daemon.motor_io_dead_s = 0.1;
+    cfg
+}
+
+/// A running stack in its own iceoryx2 domain.
+pub struct Stack {
+    /// The isolated domain.
+    pub dom: TestDomain,
+    /// Scratch directory (config, logs).
+    pub tmp: tempfile::TempDir,
+    /// The config file the processes read.
+    pub cfg_path: PathBuf,
+    /// The config.
+    pub cfg: Config,
+    children: Vec<(String, Child)>,
+}
+
+impl Stack {
+    /// A new domain with `cfg` written to a temporary file.
+    pub fn new(tag: &str, cfg: Config) -> Self {
+        let dom = TestDomain::new(tag);
+        let tmp = tempfile::tempdir().expect("tempdir");
+        let cfg_path = tmp.path().join("hiprehab.toml");
+        std::fs::write(&cfg_path, toml::to_string(&cfg).expect("serialise config")).expect("write config");
+        Self { dom, tmp, cfg_path, cfg, children: Vec::new() }
+    }
+
+    /// A command for a workspace binary with the domain's environment.
+    pub fn command(&self, binary: &str) -> Command {
+        let mut c = Command::new(bin(binary));
+        for (k, v) in self.dom.env() {
+            c.env(k, v);
+        }
+        c.current_dir(self.tmp.path());
+        c
+    }
+
+    /// Spawn a child, stdout/stderr into files `<name>.out` / `<name>.err` in the scratch dir.
+    pub fn spawn(&mut self, name: &str, binary: &str, args: &[&str]) {
+        let out = std::fs::File::create(self.tmp.path().join(format!("{name}.out"))).unwrap();
+        let err = std::fs::File::create(self.tmp.path().join(format!("{name}.err"))).unwrap();
+        let child = self.command(binary).args(args).stdout(out).stderr(err).spawn().unwrap_or_else(|e| panic!("spawn {binary}: {e}"));
+        self.children.push((name.to_string(), child));
+    }
+
+    /// Start hiprehabd.
+    pub fn start_daemon(&mut self) {
+        let cfg = self.cfg_path.display().to_string();
+        self.spawn("hiprehabd", "hiprehabd", &["--config", &cfg, "--rt", "degrade"]);
+    }
+
+    /// Start motor-io with the sim backend.
+    pub fn start_motor_io(&mut self) {
+        let cfg = self.cfg_path.display().to_string();
+        self.spawn("motor-io", "hiprehab-motor-io", &["--config", &cfg, "--backend", "sim", "--rt", "degrade"]);
+    }
+
+    /// Run the CLI to completion.
+    pub fn cli(&self, args: &[&str]) -> Output {
+        self.command("hiprehab").args(args).output().expect("run hiprehab")
+    }
+
+    /// Run the CLI with --json and parse stdout.
+    pub fn cli_json(&self, args: &[&str]) -> (bool, serde_json::Value) {
+        let mut a = args.to_vec();
+        a.push("--json");
+        let o = self.cli(&a);
+        let v = serde_json::from_slice(&o.stdout).unwrap_or_else(|e| {
+            panic!("hiprehab {args:?}: bad JSON ({e}): stdout {:?} stderr {:?}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+        });
+        (o.status.success(), v)
+    }
+
+    /// Send a signal to a child.
+    pub fn signal(&mut self, name: &str, sig: nix::sys::signal::Signal) {
+        let child = &self.children.iter().find(|(n, _)| n == name).unwrap_or_else(|| panic!("no child {name}")).1;
+        nix::sys::signal::kill(nix::unistd::Pid::from_raw(child.id() as i32), sig).expect("kill");
+    }
+
+    /// Wait for a child to exit (and forget it).
+    pub fn wait(&mut self, name: &str, timeout: Duration) -> std::process::ExitStatus {
+        let i = self.children.iter().position(|(n, _)| n == name).unwrap_or_else(|| panic!("no child {name}"));
+        let start = Instant::now();
+        loop {
+            if let Some(st) = self.children[i].1.try_wait().expect("try_wait") {
+                self.children.remove(i);
+                return st;
+            }
+            assert!(start.elapsed() < timeout, "{name} did not exit within {timeout:?}\n{}", self.logs(name));
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// A child's stderr so far.
+    pub fn logs(&self, name: &str) -> String {
+        std::fs::read_to_string(self.tmp.path().join(format!("{name}.err"))).unwrap_or_default()
+    }
+
+    /// Stop every child with SIGTERM and wait.
+    pub fn shutdown(&mut self) -> Vec<(String, std::process::ExitStatus)> {
+        let names: Vec<String> = self.children.iter().map(|(n, _)| n.clone()).collect();
+        let mut out = Vec::new();
+        for n in names.iter().rev() {
+            self.signal(n, nix::sys::signal::Signal::SIGTERM);
+            out.push((n.clone(), self.wait(n, Duration::from_secs(10))));
+        }
+        out
+    }
+}
+
+impl Drop for Stack {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.children {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// In-test iceoryx2 ports on a stack's domain.
+pub struct Probe {
+    /// Node (kept for the ports' lifetime).
+    pub node: Node<ipc::Service>,
+    tel: qos::HiSubscriber<Telemetry>,
+    cmd: qos::HiSubscriber<MotorCommand>,
+    setpoint: Option<qos::HiPublisher<PoseSetpoint>>,
+    /// Last telemetry seen.
+    pub last: Telemetry,
+    /// Every command seen since the last `take_commands`.
+    pub commands: Vec<MotorCommand>,
+    seq: u64,
+}
+
+impl Probe {
+    /// Open the probe; with `publish_setpoints` it takes the (single) setpoint publisher slot.
+    pub fn new(stack: &Stack, publish_setpoints: bool) -> Self {
+        let node = stack.dom.node(&format!("test-probe-{}", std::process::id()));
+        let tel_s = qos::open_telemetry_service(&node).expect("telemetry service");
+        let cmd_s = qos::open_command_service(&node).expect("command service");
+        let tel = qos::subscriber(&tel_s, None).expect("telemetry subscriber");
+        let cmd = qos::subscriber(&cmd_s, None).expect("command subscriber");
+        let setpoint = publish_setpoints.then(|| {
+            let s = qos::open_setpoint_service(&node).expect("setpoint service");
+            qos::publisher(&s, &qos::POSE_SETPOINT).expect("setpoint publisher")
+        });
+        Self { node, tel, cmd, setpoint, last: Telemetry::zeroed(), commands: Vec::new(), seq: 0 }
+    }
+
+    /// Drain telemetry and commands.
+    pub fn poll(&mut self) {
+        while let Ok(Some(s)) = self.tel.receive() {
+            self.last = *s.payload();
+        }
+        while let Ok(Some(s)) = self.cmd.receive() {
+            self.commands.push(*s.payload());
+        }
+    }
+
+    /// Poll until `pred(last telemetry)` holds or the timeout passes.
+    pub fn wait_for(&mut self, timeout: Duration, what: &str, mut pred: impl FnMut(&Telemetry) -> bool) -> Telemetry {
+        let start = Instant::now();
+        loop {
+            self.poll();
+            if self.last.cycle > 0 && pred(&self.last) {
+                return self.last;
+            }
+            assert!(start.elapsed() < timeout, "timeout waiting for {what}; last telemetry: state {:?} faults {:?} cycle {} fb cycle {}",
+                self.last.state(), hiprehab_shm::fault_names(self.last.fault_bits).collect::<Vec<_>>(), self.last.cycle, self.last.feedback_cycle);
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
+    /// Publish a setpoint for leg 0 (right).
+    pub fn send_pose(&mut self, angle_rad: [f64; 3], rate_rad_s: [f64; 3]) {
+        self.seq += 1;
+        let sp = PoseSetpoint::new(self.seq, hiprehab_shm::monotonic_now_ns()).with_leg(0, angle_rad, rate_rad_s);
+        let p = self.setpoint.as_ref().expect("probe without setpoint publisher");
+        p.send_copy(sp).expect("send setpoint");
+    }
+
+    /// Take the commands collected so far.
+    pub fn take_commands(&mut self) -> Vec<MotorCommand> {
+        self.poll();
+        std::mem::take(&mut self.commands)
+    }
+
+    /// State of the last telemetry.
+    pub fn state(&self) -> Option<State> {
+        self.last.state()
+    }
+}
+
+/// Stream a ramped sine about `axis` for `duration` at 1 kHz, returning the worst |e| (deg) of
+/// any motor after `settle_s` and the worst |FK − reference pose| (deg).
+pub fn stream_sine(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, duration: Duration, settle_s: f64) -> (f64, f64) {
+    let start = Instant::now();
+    let amp = amp_deg.to_radians();
+    let w = std::f64::consts::TAU * freq_hz;
+    let ramp_s = 0.5;
+    let mut worst_e: f64 = 0.0;
+    let mut worst_fk: f64 = 0.0;
+    let mut next = Instant::now();
+    while start.elapsed() < duration {
+        let t = start.elapsed().as_secs_f64();
+        let r = (t / ramp_s).min(1.0);
+        let dr = if t < ramp_s { 1.0 / ramp_s } else { 0.0 };
+        let mut a = [0.0; 3];
+        let mut v = [0.0; 3];
+        a[axis] = amp * r * (w * t).sin();
+        v[axis] = amp * (r * w * (w * t).cos() + dr * (w * t).sin());
+        probe.send_pose(a, v);
+        probe.poll();
+        if t > settle_s && probe.state() == Some(State::Enabled) {
+            for m in &probe.last.motors[..3] {
+                worst_e = worst_e.max(m.e_rad.abs().to_degrees());
+            }
+            let l = &probe.last.legs[0];
+            for k in 0..3 {
+                worst_fk = worst_fk.max((l.pose_fk_rad[k] - l.pose_ref_rad[k]).abs().to_degrees());
+            }
+        }
+        next += Duration::from_millis(1);
+        if let Some(d) = next.checked_duration_since(Instant::now()) {
+            std::thread::sleep(d);
+        }
+    }
+    (worst_e, worst_fk)
+}

@@ -1,0 +1,180 @@
+//! hiprehabd + hiprehab-motor-io (sim backend) as real processes, driven through the CLI and
+//! in-test iceoryx2 ports (issue: the 1 kHz daemon).
+
+use hiprehab_shm::{fault, qos, State};
+use hiprehab_tests::{stream_sine, test_config, Probe, Stack};
+use nix::sys::signal::Signal;
+use std::time::{Duration, Instant};
+
+const T: Duration = Duration::from_secs(10);
+
+fn start(tag: &str) -> (Stack, Probe) {
+    let mut s = Stack::new(tag, test_config());
+    s.start_daemon();
+    s.start_motor_io();
+    let mut p = Probe::new(&s, true);
+    p.wait_for(T, "motor feedback in telemetry", |t| t.counters.feedback_received > 10);
+    (s, p)
+}
+
+fn all_zero(c: &hiprehab_shm::MotorCommand) -> bool {
+    c.enable == 0 && c.motors.iter().all(|m| m.voltage_v == 0.0)
+}
+
+#[test]
+fn enable_track_disable_and_clean_shutdown() {
+    let (mut s, mut p) = start("track");
+    let (ok, v) = s.cli_json(&["status"]);
+    assert!(ok, "{v}");
+    assert_eq!(v["state"], "disabled");
+    // Nothing moves before enable, whatever arrives.
+    p.send_pose([0.05, 0.0, 0.0], [0.0; 3]);
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(p.take_commands().iter().all(all_zero));
+    let (ok, v) = s.cli_json(&["enable"]);
+    assert!(ok, "enable refused: {v}");
+    p.wait_for(T, "Enabled", |t| t.state == State::Enabled as u8);
+    let (worst_e, worst_fk) = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(4), 1.0);
+    assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", hiprehab_shm::fault_names(p.last.fault_bits).collect::<Vec<_>>());
+    assert!(worst_e < 0.5, "tracking error {worst_e}°");
+    assert!(worst_fk < 0.5, "FK vs reference {worst_fk}°");
+    // Real motion happened.
+    assert!(p.last.motors[0].meas_rad.abs() > 0.0 || p.last.motors[0].ref_rad != 0.0);
+    let (ok, _) = s.cli_json(&["disable"]);
+    assert!(ok);
+    p.wait_for(T, "Disabled", |t| t.state == State::Disabled as u8);
+    p.take_commands();
+    std::thread::sleep(Duration::from_millis(100));
+    let after = p.take_commands();
+    assert!(!after.is_empty() && after.iter().all(all_zero), "commands after disable must be zero");
+    let (ok, v) = s.cli_json(&["stats"]);
+    assert!(ok);
+    assert!(v["round_trip"]["count"].as_u64().unwrap() > 1000, "{v}");
+    assert!(v["wake_latency"]["p50_ns"].as_u64().unwrap() > 0);
+    // Clean shutdown: both exit 0 and leave nothing behind in the domain.
+    drop(p);
+    for (name, st) in s.shutdown() {
+        assert!(st.success(), "{name} exited with {st}: {}", s.logs(&name));
+    }
+    s.dom.assert_clean();
+}
+
+#[test]
+fn killed_motor_io_faults_with_zero_command_and_restart_does_not_move() {
+    let (mut s, mut p) = start("kill");
+    assert!(s.cli_json(&["enable"]).0);
+    p.wait_for(T, "Enabled", |t| t.state == State::Enabled as u8);
+    for _ in 0..300 {
+        p.send_pose([0.0; 3], [0.0; 3]);
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    p.poll();
+    let last_fresh_cycle = p.last.cycle;
+    s.signal("motor-io", Signal::SIGKILL);
+    s.wait("motor-io", T);
+    let t = p.wait_for(T, "Fault after SIGKILL", |t| t.state == State::Fault as u8);
+    let bound = s.cfg.daemon.feedback_timeout_cycles as u64;
+    assert!(t.fault_bits & (fault::FEEDBACK_STALE | fault::MOTOR_IO_DEAD) != 0, "{:?}", hiprehab_shm::fault_names(t.fault_bits).collect::<Vec<_>>());
+    // Within the watchdog bound, counted in executed cycles (plus the poll granularity).
+    assert!(t.cycle <= last_fresh_cycle + bound + 20, "fault at cycle {} after last fresh {}", t.cycle, last_fresh_cycle);
+    p.take_commands();
+    std::thread::sleep(Duration::from_millis(100));
+    let cmds = p.take_commands();
+    assert!(!cmds.is_empty() && cmds.iter().all(all_zero), "zero command in Fault");
+    // Restart motor-io: still Fault, reset goes to Disabled, nothing moves until enable.
+    s.start_motor_io();
+    p.wait_for(T, "fresh feedback again", |t| t.feedback_cycle + 5 >= t.cycle && t.feedback_cycle > 0);
+    std::thread::sleep(Duration::from_millis(200));
+    p.poll();
+    assert_eq!(p.state(), Some(State::Fault));
+    let (ok, v) = s.cli_json(&["reset"]);
+    assert!(ok, "reset refused: {v}");
+    p.wait_for(T, "Disabled after reset", |t| t.state == State::Disabled as u8);
+    p.take_commands();
+    std::thread::sleep(Duration::from_millis(300));
+    let cmds = p.take_commands();
+    assert!(cmds.iter().all(all_zero), "no motion after restart until enable");
+    p.poll();
+    assert_eq!(p.state(), Some(State::Disabled));
+}
+
+#[test]
+fn bad_setpoints_are_rejected_without_motion() {
+    let (s, mut p) = start("badsp");
+    assert!(s.cli_json(&["enable"]).0);
+    p.wait_for(T, "Enabled", |t| t.state == State::Enabled as u8);
+    for _ in 0..100 {
+        p.send_pose([0.0; 3], [0.0; 3]);
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    p.poll();
+    let before = p.last.counters.rejected_setpoints;
+    let angle0 = p.last.motors[0].meas_rad;
+    p.send_pose([f64::NAN, 0.0, 0.0], [0.0; 3]);
+    std::thread::sleep(Duration::from_millis(5));
+    p.send_pose([60f64.to_radians(), 0.0, 0.0], [0.0; 3]);
+    std::thread::sleep(Duration::from_millis(5));
+    p.send_pose([30f64.to_radians(), 0.0, 0.0], [0.0; 3]); // a 30° jump inside the range
+    std::thread::sleep(Duration::from_millis(5));
+    let t = p.wait_for(T, "3 rejections", |t| t.counters.rejected_setpoints >= before + 3);
+    assert_eq!(t.counters.rejected_setpoints, before + 3);
+    std::thread::sleep(Duration::from_millis(300));
+    p.poll();
+    assert_eq!(p.state(), Some(State::Enabled));
+    for m in &p.last.motors[..3] {
+        assert!((m.meas_rad - angle0).abs().to_degrees() < 0.2, "moved to {}°", m.meas_rad.to_degrees());
+        assert!(m.ref_rad.abs().to_degrees() < 0.2);
+    }
+}
+
+#[test]
+fn second_setpoint_publisher_is_refused() {
+    let (s, p) = start("rogue");
+    let node = s.dom.node("rogue-planner");
+    let svc = qos::open_setpoint_service(&node).expect("open");
+    let second = qos::publisher(&svc, &qos::POSE_SETPOINT);
+    assert!(second.is_err(), "a second setpoint publisher must be refused");
+    // The command service is the daemon's: a rogue command publisher is refused too.
+    let csvc = qos::open_command_service(&node).expect("open");
+    assert!(qos::publisher(&csvc, &qos::MOTOR_COMMAND).is_err());
+    drop(p);
+}
+
+#[test]
+fn enable_refused_without_motor_io_and_a_second_daemon_is_refused() {
+    let mut s = Stack::new("nomio", test_config());
+    s.start_daemon();
+    let mut p = Probe::new(&s, false);
+    p.wait_for(T, "telemetry", |t| t.cycle > 50);
+    let (ok, v) = s.cli_json(&["enable"]);
+    assert!(!ok, "{v}");
+    assert_eq!(v["accepted"], false);
+    assert!(v["message"].as_str().unwrap().contains("no motor feedback"), "{v}");
+    // A second daemon in the same domain cannot take the command publisher.
+    let cfg = s.cfg_path.display().to_string();
+    let o = s.command("hiprehabd").args(["--config", &cfg, "--rt", "degrade", "--duration-s", "2"]).output().unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("publisher"), "{err}");
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_millis(200) {
+        p.poll();
+    }
+    assert_eq!(p.state(), Some(State::Disabled));
+}
+
+#[test]
+fn steady_state_real_time_thread_does_no_system_allocation() {
+    let mut s = Stack::new("alloc", test_config());
+    s.start_motor_io();
+    let cfg = s.cfg_path.display().to_string();
+    let o = s.command("hiprehabd").args(["--config", &cfg, "--rt", "degrade", "--duration-s", "4", "--json"]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json summary");
+    assert!(v["rt_steady_cycles"].as_u64().unwrap() > 1000, "{v}");
+    assert_eq!(v["rt_system_allocs_steady"], 0, "{v}");
+    assert_eq!(v["rt_pool_fallbacks"], 0, "{v}");
+    // Pool allocations balance (nothing leaks per cycle): at most a couple of samples in flight.
+    assert!(v["rt_pool_balance_steady"].as_u64().unwrap() <= 4, "{v}");
+    assert!(v["round_trip"]["count"].as_u64().unwrap() > 1000, "motor-io answered: {v}");
+}
