@@ -206,20 +206,37 @@ impl Pose {
         self.alpha_rad.is_finite() && self.beta_rad.is_finite() && self.gamma_rad.is_finite()
     }
 
-    /// R = Rz(γ)·Ry(β)·Rx(α).
+    /// R = Rz(γ)·Ry(β)·Rx(α), written out as the paper's eq. (1) (six sin/cos, no products of
+    /// general rotations).
     pub fn rotation(self) -> Rotation3<f64> {
-        rot_z(self.gamma_rad) * rot_y(self.beta_rad) * rot_x(self.alpha_rad)
+        let (sa, ca) = self.alpha_rad.sin_cos();
+        let (sb, cb) = self.beta_rad.sin_cos();
+        let (sg, cg) = self.gamma_rad.sin_cos();
+        Rotation3::from_matrix_unchecked(Matrix3::new(
+            cb * cg,
+            -ca * sg + sa * sb * cg,
+            sa * sg + ca * sb * cg,
+            cb * sg,
+            ca * cg + sa * sb * sg,
+            -sa * cg + ca * sb * sg,
+            -sb,
+            sa * cb,
+            ca * cb,
+        ))
     }
 }
 
 fn rot_x(a: f64) -> Rotation3<f64> {
-    Rotation3::from_axis_angle(&Vector3::x_axis(), a)
+    let (s, c) = a.sin_cos();
+    Rotation3::from_matrix_unchecked(Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c))
 }
 fn rot_y(a: f64) -> Rotation3<f64> {
-    Rotation3::from_axis_angle(&Vector3::y_axis(), a)
+    let (s, c) = a.sin_cos();
+    Rotation3::from_matrix_unchecked(Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c))
 }
 fn rot_z(a: f64) -> Rotation3<f64> {
-    Rotation3::from_axis_angle(&Vector3::z_axis(), a)
+    let (s, c) = a.sin_cos();
+    Rotation3::from_matrix_unchecked(Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0))
 }
 
 /// Why inverse kinematics refused a pose.
@@ -328,6 +345,21 @@ pub struct Mechanism {
 }
 
 fn wrap_pi(x: f64) -> f64 {
+    // Arguments are differences of two atan2 results, so |x| < 2π: one conditional step suffices
+    // (no fmod on the hot path); anything else falls back to the general reduction.
+    if x > PI {
+        let y = x - 2.0 * PI;
+        if y > -PI && y <= PI {
+            return y;
+        }
+    } else if x <= -PI {
+        let y = x + 2.0 * PI;
+        if y > -PI && y <= PI {
+            return y;
+        }
+    } else {
+        return x;
+    }
     let mut y = x % (2.0 * PI);
     if y > PI {
         y -= 2.0 * PI;
@@ -423,9 +455,10 @@ impl Mechanism {
         let mut out = IkSolution::default();
         for i in 0..3 {
             let w = self.o + r * self.v[i] - self.a[i];
-            let along = w.dot(&self.s[i]);
-            let w_perp = w - along * self.s[i];
-            let dist = w_perp.norm();
+            // The actuated axes are +X (chains 1, 3) and +Y (chain 2): the projections onto the
+            // axis and onto the in-plane frame (−Z, s × −Z) are plain components.
+            let (along, side, down) = if i == 1 { (w.y, -w.x, -w.z) } else { (w.x, w.y, -w.z) };
+            let dist = (side * side + down * down).sqrt();
             if dist < self.min_axis_distance_m {
                 return Err(IkError::Singular { chain: i + 1, distance_m: dist, min_m: self.min_axis_distance_m });
             }
@@ -442,7 +475,7 @@ impl Mechanism {
                     max_m: self.prismatic_max_m,
                 });
             }
-            out.theta_rad[i] = wrap_pi(self.plane_angle(i, &w) - self.plane0_rad[i]);
+            out.theta_rad[i] = wrap_pi(side.atan2(down) - self.plane0_rad[i]);
             out.passive_rad[i] = wrap_pi(along.atan2(radial) - self.passive0_rad[i]);
             out.prismatic_m[i] = len;
         }
@@ -643,6 +676,19 @@ mod tests {
 
     fn mech(leg: Leg) -> Mechanism {
         Mechanism::new(&GeometryConfig::default(), leg)
+    }
+
+    #[test]
+    fn wrap_pi_maps_into_the_half_open_interval() {
+        for k in -2000..=2000 {
+            let x = k as f64 * 0.01;
+            let y = wrap_pi(x);
+            assert!(y > -PI && y <= PI, "{x} → {y}");
+            let n = ((x - y) / (2.0 * PI)).round();
+            assert!((x - y - n * 2.0 * PI).abs() < 1e-12);
+        }
+        assert_eq!(wrap_pi(PI), PI);
+        assert_eq!(wrap_pi(-PI), PI);
     }
 
     #[test]
