@@ -1,0 +1,392 @@
+//! The process: configuration, iceoryx2 ports, real-time set-up, the event-driven loop and a
+//! clean shutdown.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context};
+use hiprehab::config::Config;
+use hiprehab_shm::iceoryx2::port::listener::{Listener, ListenerWaitError};
+use hiprehab_shm::iceoryx2::port::notifier::Notifier;
+use hiprehab_shm::iceoryx2::port::publisher::PublisherCreateError;
+use hiprehab_shm::iceoryx2::prelude::{ipc, FileDescriptorBased, Node, SignalHandlingMode};
+use hiprehab_shm::iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+use hiprehab_shm::qos::{self, HiPublisher, HiSubscriber};
+use hiprehab_shm::{
+    backend, cleanup_dead_nodes, config_from_env, create_node, monotonic_now_ns, MotorCommand,
+    MotorFeedback, ShmError, ENV_PREFIX, PROTOCOL_VERSION,
+};
+
+use crate::backend::MotorBackend;
+use crate::cli::{Args, BackendKind};
+use crate::engine::{EngineConfig, MotorIo, Stats, DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS};
+use crate::rt::{setup_realtime, RtPolicy};
+use crate::sim::SimBackend;
+use crate::{leg_mask_of, legs_text};
+
+/// iceoryx2 node name of motor-io.
+pub const NODE_NAME: &str = "hiprehab-motor-io";
+
+/// Longest single wait: SIGINT/SIGTERM delivered to the handler's thread do not interrupt the
+/// wait, so the shutdown flag is seen within this time whatever the command timeout. An idle
+/// wake-up costs one drain and one watchdog check.
+const MAX_WAIT_NS: u64 = 10_000_000;
+
+/// Blocks until the command event fires or `timeout_ns` passed, then consumes the pending
+/// notifications without blocking.
+///
+/// `Listener::timed_wait` would block in `recvfrom` with `SO_RCVTIMEO`, whose timeout the kernel
+/// rounds to scheduler ticks (10 ms became 16–20 ms on the development machine, too coarse for
+/// a 20 ms watchdog). Instead this `ppoll`s the listener's file descriptor (the synchronous
+/// multiplexing iceoryx2's own WaitSet relies on; hrtimer precision, no timer slack for
+/// `SCHED_FIFO`) and then calls `try_wait`, which empties the socket and the event bit set. A
+/// notification racing with the drain leaves a datagram behind and makes the next `ppoll`
+/// return at once, so none is lost; the loop drains the subscriber after every wake-up anyway.
+fn wait_for_command_event(
+    listener: &Listener<ipc::Service>,
+    timeout_ns: u64,
+) -> anyhow::Result<()> {
+    // SAFETY: the descriptor is owned by `listener`, which outlives this call; it is only polled.
+    let fd = unsafe { listener.file_descriptor().native_handle() };
+    let mut pfd = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
+    let rc = unsafe { libc::ppoll(&mut pfd, 1, &ts, core::ptr::null()) };
+    if rc < 0 {
+        let err = std::io::Error::last_os_error();
+        if err.raw_os_error() == Some(libc::EINTR) {
+            return Ok(()); // a signal: the caller looks at the shutdown flag
+        }
+        return Err(anyhow!("polling the command event: {err}"));
+    }
+    if pfd.revents & (libc::POLLERR | libc::POLLNVAL) != 0 {
+        // would make every ppoll return at once: never spin on it
+        return Err(anyhow!(
+            "command event descriptor failed (revents {:#x})",
+            pfd.revents
+        ));
+    }
+    match listener.try_wait(|_| {}) {
+        Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
+        Err(e) => Err(anyhow!("consuming the command event: {e}")),
+    }
+}
+
+/// What one run did (printed by the binary on exit).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Summary {
+    /// Backend name.
+    pub backend: &'static str,
+    /// Wall time of the loop.
+    pub runtime: Duration,
+    /// The loop's counters.
+    pub stats: Stats,
+    /// Feedback samples sent.
+    pub feedback_published: u64,
+    /// Feedback sends that failed.
+    pub publish_errors: u64,
+    /// Feedback notifications that failed.
+    pub notify_errors: u64,
+    /// Command receive errors.
+    pub receive_errors: u64,
+    /// System allocations while the loop ran (start-up and shutdown feedback excluded); `None`
+    /// without the binary's counting allocator.
+    pub loop_allocations: Option<u64>,
+}
+
+impl core::fmt::Display for Summary {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let s = &self.stats;
+        write!(
+            f,
+            "hiprehab-motor-io: stopped after {:.1} s ({}): {} commands received ({} applied, {} invalid \
+             of which {} stale, {} superseded), {} watchdog timeouts, {} feedback published, \
+             {} publish/{} notify/{} receive errors, {} backend errors",
+            self.runtime.as_secs_f64(),
+            self.backend,
+            s.commands_received,
+            s.commands_applied,
+            s.invalid_commands,
+            s.stale_commands,
+            s.commands_superseded,
+            s.timeouts,
+            self.feedback_published,
+            self.publish_errors,
+            self.notify_errors,
+            self.receive_errors,
+            s.backend_errors,
+        )?;
+        if let Some(n) = self.loop_allocations {
+            write!(f, ", {n} allocations in the loop")?;
+        }
+        if let Some(e) = s.last_invalid {
+            write!(f, "; last invalid command: {e}")?;
+        }
+        if let Some(e) = s.last_backend_error {
+            write!(f, "; last backend error: {e}")?;
+        }
+        Ok(())
+    }
+}
+
+/// The iceoryx2 side. Fields drop in declaration order: ports, then services, then the node.
+struct Ports {
+    commands: HiSubscriber<MotorCommand>,
+    feedback: HiPublisher<MotorFeedback>,
+    command_event: Listener<ipc::Service>,
+    feedback_event: Notifier<ipc::Service>,
+    _services: (
+        qos::MotorCommandService,
+        qos::MotorFeedbackService,
+        qos::EventService,
+        qos::EventService,
+    ),
+    _node: Node<ipc::Service>,
+}
+
+/// Error text for an iceoryx2 helper failure, with the likely cause spelled out.
+fn explain(e: ShmError) -> anyhow::Error {
+    let hint = match &e {
+        ShmError::Publisher(PublisherCreateError::ExceedsMaxSupportedPublishers) => Some(
+            "another process (a second motor-io or the emulator) already publishes motor feedback \
+             in this iceoryx2 domain",
+        ),
+        ShmError::PublishSubscribe {
+            source:
+                PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(PublishSubscribeOpenError::IncompatibleTypes),
+            ..
+        } => Some("protocol mismatch: the service was created by a process of another hiprehab protocol version"),
+        ShmError::PublishSubscribe { .. } | ShmError::Event { .. } => {
+            Some("the service exists with another QoS or is corrupted (a process of another version?)")
+        }
+        _ => None,
+    };
+    match hint {
+        Some(h) => anyhow!("{e}: {h} (protocol v{PROTOCOL_VERSION})"),
+        None => anyhow!(e),
+    }
+}
+
+fn open_ports() -> anyhow::Result<(Ports, usize)> {
+    let config = config_from_env().map_err(explain)?;
+    let cleaned = cleanup_dead_nodes::<ipc::Service>(&config)
+        .map_err(explain)?
+        .cleaned;
+    let node = create_node::<ipc::Service>(NODE_NAME, &config, SignalHandlingMode::Disabled)
+        .map_err(explain)?;
+    let command_service = qos::open_command_service(&node).map_err(explain)?;
+    let feedback_service = qos::open_feedback_service(&node).map_err(explain)?;
+    let command_event_service = qos::open_command_event(&node).map_err(explain)?;
+    let feedback_event_service = qos::open_feedback_event(&node).map_err(explain)?;
+    let commands = qos::subscriber(&command_service, None).map_err(explain)?;
+    let feedback = qos::publisher(&feedback_service, &qos::MOTOR_FEEDBACK).map_err(explain)?;
+    let command_event = qos::listener(&command_event_service).map_err(explain)?;
+    let feedback_event = qos::notifier(&feedback_event_service).map_err(explain)?;
+    Ok((
+        Ports {
+            commands,
+            feedback,
+            command_event,
+            feedback_event,
+            _services: (
+                command_service,
+                feedback_service,
+                command_event_service,
+                feedback_event_service,
+            ),
+            _node: node,
+        },
+        cleaned,
+    ))
+}
+
+#[derive(Debug, Default)]
+struct IoCounters {
+    published: u64,
+    publish_errors: u64,
+    notify_errors: u64,
+    receive_errors: u64,
+}
+
+impl Ports {
+    /// Sends `fb` stamped with the publish time, then wakes the daemon. Never blocks: the
+    /// publisher discards on a full receiver and the service overwrites the oldest sample.
+    fn publish(&self, fb: &MotorFeedback, io: &mut IoCounters) {
+        let mut sample = *fb;
+        sample.timestamp_ns = monotonic_now_ns();
+        match self.feedback.send_copy(sample) {
+            Ok(_) => io.published += 1,
+            Err(_) => io.publish_errors += 1,
+        }
+        if self.feedback_event.notify().is_err() {
+            io.notify_errors += 1;
+        }
+    }
+
+    /// Drains the command buffer: the newest sample and how many there were.
+    fn drain_commands(&self, io: &mut IoCounters) -> (Option<MotorCommand>, u64) {
+        let mut newest = None;
+        let mut n = 0;
+        loop {
+            match self.commands.receive() {
+                Ok(Some(sample)) => {
+                    newest = Some(*sample.payload());
+                    n += 1;
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    io.receive_errors += 1;
+                    break;
+                }
+            }
+        }
+        (newest, n)
+    }
+}
+
+/// Runs motor-io until SIGINT/SIGTERM (or a fatal middleware error). Prints the one-line
+/// start-up message; the caller prints the returned summary.
+pub fn run(args: &Args) -> anyhow::Result<Summary> {
+    let config = Config::load(&args.config).map_err(|e| anyhow!(e))?;
+    let kind = match args.backend {
+        Some(k) => k,
+        None => BackendKind::from_config_name(&config.motor_io.backend).ok_or_else(|| {
+            anyhow!(
+                "config: motor_io.backend {:?} unknown",
+                config.motor_io.backend
+            )
+        })?,
+    };
+    let period_ns = (config.robot.period_s * 1e9).round() as u64;
+    let command_timeout_ns = args.command_timeout_ms * 1_000_000;
+    if command_timeout_ns < 2 * period_ns {
+        bail!(
+            "--command-timeout-ms {} must be at least two control periods ({} ms)",
+            args.command_timeout_ms,
+            2.0 * config.robot.period_s * 1e3
+        );
+    }
+    let engine_cfg = EngineConfig {
+        leg_mask: leg_mask_of(&config.robot.legs),
+        command_timeout_ns,
+        timeout_feedback_period_ns: DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS,
+    };
+    match kind {
+        BackendKind::Sim => {
+            let sim = SimBackend::from_config(&config).map_err(|e| anyhow!("config: {e}"))?;
+            run_with(args, &config, engine_cfg, sim)
+        }
+        BackendKind::Serial | BackendKind::Can => bail!(
+            "backend {:?} is not implemented yet in this build (only \"sim\" is)",
+            kind.as_str()
+        ),
+    }
+}
+
+fn run_with<B: MotorBackend>(
+    args: &Args,
+    config: &Config,
+    engine_cfg: EngineConfig,
+    backend_impl: B,
+) -> anyhow::Result<Summary> {
+    // The signal handler's thread first, so it does not inherit SCHED_FIFO.
+    let shutdown = Arc::new(AtomicBool::new(false));
+    {
+        let flag = Arc::clone(&shutdown);
+        ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+            .context("installing the SIGINT/SIGTERM handler")?;
+    }
+
+    let (ports, cleaned) = open_ports()?;
+
+    // After the shared memory is mapped, so mlockall(MCL_CURRENT) locks it too.
+    let cpu = args.cpu.unwrap_or(config.motor_io.cpu);
+    let priority = args.priority.unwrap_or(config.motor_io.priority);
+    let rt = setup_realtime(cpu, priority);
+    if !rt.is_complete() {
+        let problems: Vec<String> = rt.problems.iter().map(ToString::to_string).collect();
+        match args.rt {
+            RtPolicy::Require => bail!(
+                "real-time set-up failed (--rt require): {}; grant the missing rights or run with --rt degrade",
+                problems.join("; ")
+            ),
+            RtPolicy::Degrade => eprintln!(
+                "hiprehab-motor-io: WARNING: running WITHOUT real-time guarantees (--rt degrade), \
+                 NOT FOR USE WITH A PATIENT: {}",
+                problems.join("; ")
+            ),
+        }
+    }
+
+    let start_ns = monotonic_now_ns();
+    let mut engine = MotorIo::new(backend_impl, engine_cfg, start_ns);
+    let prefix = std::env::var(ENV_PREFIX)
+        .ok()
+        .filter(|s| !s.is_empty())
+        .unwrap_or_else(|| hiprehab_shm::DEFAULT_PREFIX.into());
+    println!(
+        "hiprehab-motor-io: backend {} ({}), legs {} ({} motors), command timeout {} ms, {}; iceoryx2 prefix {:?}{}",
+        engine.backend().name(),
+        backend::name(engine.backend().backend_id()),
+        legs_text(engine_cfg.leg_mask),
+        hiprehab_shm::motor_count_for_mask(engine_cfg.leg_mask),
+        args.command_timeout_ms,
+        rt.summary(),
+        prefix,
+        if cleaned > 0 { format!(", {cleaned} dead node(s) cleaned") } else { String::new() },
+    );
+
+    let mut io = IoCounters::default();
+    let started = Instant::now();
+    ports.publish(engine.startup(monotonic_now_ns()), &mut io);
+    let allocations_before = crate::alloc_count::allocations();
+
+    let mut fatal = None;
+    while !shutdown.load(Ordering::SeqCst) {
+        let budget_ns = engine.wait_budget_ns(monotonic_now_ns()).min(MAX_WAIT_NS);
+        if let Err(e) = wait_for_command_event(&ports.command_event, budget_ns) {
+            fatal = Some(e);
+            break;
+        }
+        let (newest, received) = ports.drain_commands(&mut io);
+        let now_ns = monotonic_now_ns();
+        if let Some(cmd) = newest {
+            ports.publish(engine.on_command(&cmd, received, now_ns), &mut io);
+        }
+        if let Some(fb) = engine.poll(now_ns) {
+            ports.publish(fb, &mut io);
+        }
+    }
+
+    let loop_allocations = crate::alloc_count::allocations()
+        .zip(allocations_before)
+        .map(|(after, before)| after - before);
+    // Motors off and a last feedback before the ports go.
+    ports.publish(engine.shutdown(monotonic_now_ns()), &mut io);
+    let runtime = started.elapsed();
+    drop(ports);
+
+    if let Some(e) = fatal {
+        return Err(e);
+    }
+    Ok(Summary {
+        backend: engine.backend().name(),
+        runtime,
+        stats: *engine.stats(),
+        feedback_published: io.published,
+        publish_errors: io.publish_errors,
+        notify_errors: io.notify_errors,
+        receive_errors: io.receive_errors,
+        loop_allocations,
+    })
+}

@@ -1,0 +1,75 @@
+//! Command line of `hiprehab-motor-io`.
+
+use std::path::PathBuf;
+
+use clap::Parser;
+
+use crate::rt::RtPolicy;
+
+/// Which [`crate::MotorBackend`] to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BackendKind {
+    /// The core's plant in-process, paced by real time (`SimBackend`).
+    Sim,
+    /// MCU serial link (not implemented yet).
+    Serial,
+    /// SocketCAN, one bus per leg (not implemented yet).
+    Can,
+}
+
+impl BackendKind {
+    /// The name used in the config file and on the command line.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            BackendKind::Sim => "sim",
+            BackendKind::Serial => "serial",
+            BackendKind::Can => "can",
+        }
+    }
+
+    /// Parses `motor_io.backend` of the config.
+    pub fn from_config_name(name: &str) -> Option<Self> {
+        match name {
+            "sim" => Some(BackendKind::Sim),
+            "serial" => Some(BackendKind::Serial),
+            "can" => Some(BackendKind::Can),
+            _ => None,
+        }
+    }
+}
+
+/// hiprehab motor I/O: subscribes to the daemon's motor commands, drives the motors through one
+/// backend and publishes their feedback; stops every motor when commands stop.
+///
+/// The iceoryx2 domain comes from HIPREHAB_IOX2_PREFIX / HIPREHAB_IOX2_ROOT, as for every
+/// hiprehab process.
+#[derive(Debug, Clone, Parser)]
+#[command(name = "hiprehab-motor-io", version)]
+pub struct Args {
+    /// Configuration file (sections robot.legs, plant, motor_io are used).
+    #[arg(long, default_value = "config/hiprehab.toml")]
+    pub config: PathBuf,
+
+    /// Motor backend [default: motor_io.backend of the config].
+    #[arg(long, value_enum)]
+    pub backend: Option<BackendKind>,
+
+    /// CPU core to pin the loop thread to [default: motor_io.cpu].
+    #[arg(long)]
+    pub cpu: Option<usize>,
+
+    /// SCHED_FIFO priority of the loop thread, 1..=99 [default: motor_io.priority].
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
+    pub priority: Option<u8>,
+
+    /// Missing real-time rights (CAP_SYS_NICE/RLIMIT_RTPRIO, RLIMIT_MEMLOCK, CPU): refuse to
+    /// start, or warn once and run degraded.
+    #[arg(long, value_enum, default_value_t = RtPolicy::Require)]
+    pub rt: RtPolicy,
+
+    /// Watchdog: no valid command for this long stops every motor (0 V) and sets
+    /// CommandTimeout in the feedback; also the largest accepted command age. At least two
+    /// control periods.
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=10_000))]
+    pub command_timeout_ms: u64,
+}

@@ -1,0 +1,108 @@
+//! # hiprehab-motor-io
+//!
+//! The process between the 1 kHz daemon `hiprehabd` and the motors. It subscribes to
+//! [`hiprehab_shm::MotorCommand`] samples, drives the motors through one [`MotorBackend`] and
+//! publishes one [`hiprehab_shm::MotorFeedback`] per command, then notifies the feedback event.
+//! It is woken by the command event the daemon notifies after each command; it never spins (a
+//! spinning `SCHED_FIFO` thread would be throttled by the kernel's RT throttling).
+//!
+//! ```text
+//! hiprehab-motor-io --config config/hiprehab.toml --backend sim [--cpu N] [--priority P]
+//!                   [--rt require|degrade] [--command-timeout-ms 20]
+//! ```
+//!
+//! * [`backend`]: the [`MotorBackend`] trait (ros2_control style: `write` the command, `read`
+//!   the feedback; the serial and CAN backends come later through the same trait).
+//! * [`sim`]: the `sim` backend: the core's [`hiprehab::plant::MotorPlant`], three per configured
+//!   leg, in-process, paced by real time (timing and drive model documented there).
+//! * [`command`]: [`ValidatedCommand`], the only form of a command a backend ever sees.
+//! * [`engine`]: [`MotorIo`], the loop logic without I/O: validation, watchdog, feedback.
+//! * [`rt`]: `mlockall`, pinning, `SCHED_FIFO`, with messages that name a missing right.
+//! * [`app`]: the process: config, iceoryx2 ports, the event loop, clean shutdown.
+//! * [`alloc_count`]: the binary's counting allocator behind the summary's allocation count.
+//!
+//! ## Invariants
+//!
+//! * **Never moves on stale or invalid commands.** A command is applied only if it passes
+//!   [`hiprehab_shm::MotorCommand::validate`] for the configured legs (leg mask, motor count,
+//!   enable flag, timestamp, modes, finite voltages) and is younger than the command timeout. An
+//!   invalid or stale command is answered with zero output for that cycle, counted, and visible
+//!   to the daemon as `bus.rx_errors` of the feedback (the backend's own receive errors plus
+//!   motor-io's rejected commands). Protocol-version mismatches cannot connect at all (the
+//!   version is part of every message's type name). If no *valid* command arrives for the
+//!   command timeout (default 20 ms) the watchdog sets every motor to zero output and reports
+//!   [`hiprehab_shm::motor_fault::COMMAND_TIMEOUT`] on every present motor in a feedback
+//!   published every 10 ms, until a valid command arrives. The watchdog is armed from start-up,
+//!   so a daemon started later still sees the positions. `enable == 0` and
+//!   [`hiprehab_shm::MotorMode::Disabled`] are zero output; voltages are clamped to the rated
+//!   voltage and reported as `SATURATED`.
+//! * **Never blocks on a dead peer.** Every port comes from the shm-types QoS helpers (the same
+//!   QoS as every process): the feedback publisher discards instead of waiting, the services
+//!   overwrite the oldest sample, there is no history. The only blocking call is the wait on
+//!   the command event, bounded by the watchdog's next deadline. Stale resources of crashed
+//!   processes are removed at start-up ([`hiprehab_shm::cleanup_dead_nodes`]).
+//! * **Never allocates in the loop** (motor-io's own code). [`MotorIo`], [`ValidatedCommand`],
+//!   the backends and their errors are plain fixed-size data; feedback is assembled in a
+//!   preallocated buffer and copied into the shared-memory sample (proven with a counting
+//!   allocator in `tests/no_alloc.rs`). Receiving, `ppoll` and the event drain allocate nothing.
+//!   iceoryx2 0.10 itself allocates one small bookkeeping object per *published* sample (the
+//!   `Arc` of a loaned sample's shared state, in `Publisher::loan_uninit`); the binary installs a
+//!   counting allocator ([`alloc_count`]) and reports every system allocation made while the
+//!   loop ran in its exit summary (the process test checks it stays at most one per feedback).
+//!   With memory locked these are served from glibc's thread cache without system calls; the
+//!   daemon serves the same iceoryx2 allocations from a static TLSF pool
+//!   (`daemon/hiprehabd/src/rt_alloc.rs`), which motor-io should share once it lives in a
+//!   common crate.
+//! * **Stops cleanly.** On SIGINT/SIGTERM: zero output, a last feedback, then every port and the
+//!   node are dropped so no iceoryx2 resources remain.
+//!
+//! ## Feedback
+//!
+//! `cycle` echoes the command answered (0 at start-up and before the first command; while the
+//! watchdog is active, the last command seen), so the daemon measures the true round trip;
+//! `sequence` counts feedback samples from 1; `timestamp_ns` is `CLOCK_MONOTONIC` at publish;
+//! `backend_id`, `leg_mask` and `motor_count` come from the backend and the config.
+
+#![warn(missing_docs)]
+
+pub mod alloc_count;
+pub mod app;
+pub mod backend;
+pub mod cli;
+pub mod command;
+pub mod engine;
+pub mod rt;
+pub mod sim;
+
+pub use backend::{BackendError, MotorBackend};
+pub use command::{CommandError, Drive, ValidatedCommand};
+pub use engine::{
+    EngineConfig, MotorIo, Stats, DEFAULT_COMMAND_TIMEOUT_NS, DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS,
+};
+pub use sim::SimBackend;
+
+use hiprehab::kinematics::Leg;
+use hiprehab_shm::{LEG_LEFT, LEG_MASK_LEFT, LEG_MASK_RIGHT};
+
+/// `leg_mask` of the configured legs (`[robot] legs`).
+pub fn leg_mask_of(legs: &[Leg]) -> u8 {
+    legs.iter().fold(0, |m, leg| {
+        m | match leg {
+            Leg::Right => LEG_MASK_RIGHT,
+            Leg::Left => LEG_MASK_LEFT,
+        }
+    })
+}
+
+/// `"right"`, `"left"` or `"right+left"`.
+pub fn legs_text(leg_mask: u8) -> &'static str {
+    match leg_mask {
+        LEG_MASK_RIGHT => "right",
+        LEG_MASK_LEFT => "left",
+        m if m == LEG_MASK_RIGHT | LEG_MASK_LEFT => "right+left",
+        _ => "none",
+    }
+}
+
+// `LEG_LEFT` is the slot base of the left leg (slots 3..6); keep the mapping in one place.
+const _: () = assert!(hiprehab_shm::motor_slot(LEG_LEFT, 0) == 3);
