@@ -18,7 +18,7 @@ use hiprehab::config::Config;
 use hiprehab::controller::MotorController;
 use hiprehab::kinematics::{FkMethod, Leg, Mechanism, Pose};
 use hiprehab_shm::{
-    fault, motor_count_for_mask, ControlCommand, Counters, MotorCommand, MotorDrive, MotorFeedback, PoseSetpoint, State,
+    fault, motor_count_for_mask, motor_fault, ControlCommand, Counters, MotorCommand, MotorDrive, MotorFeedback, PoseSetpoint, State,
     Telemetry, LEG_LEFT, LEG_RIGHT, MAX_LEGS, MAX_MOTORS,
 };
 
@@ -339,8 +339,14 @@ impl Cycle {
             pre |= fault::MOTOR_IO_DEAD;
         }
         if self.have_fb {
-            if self.fb.any_motor_fault() != 0 {
+            // COMMAND_TIMEOUT means motor-io stopped the motors because commands were missing
+            // (e.g. before this daemon started): the command path is judged by the freshness of
+            // the echoed cycle instead, so it is not a motor fault by itself.
+            if self.fb.any_motor_fault() & !motor_fault::COMMAND_TIMEOUT != 0 {
                 pre |= fault::MOTOR_FAULT;
+            }
+            if self.fb.any_motor_fault() & motor_fault::OVERCURRENT != 0 {
+                pre |= fault::OVERCURRENT;
             }
             if self.fb.supply_voltage_v > 0.0
                 && (self.fb.supply_voltage_v > self.p.supply_v[1])

@@ -321,3 +321,21 @@ fn the_cycle_does_not_allocate() {
     assert_eq!(allocs() - before, 0, "heap allocations in 3000 cycles");
     assert_eq!(b.cycle.state(), State::Enabled);
 }
+
+#[test]
+fn motor_io_command_timeout_before_we_command_is_not_a_fault_but_a_driver_fault_is() {
+    let mut b = Bench::new(Config::default());
+    b.fb.motors[0].fault = hiprehab_shm::motor_fault::COMMAND_TIMEOUT;
+    for _ in 0..5 {
+        b.step(None);
+    }
+    assert_eq!(b.cycle.state(), State::Disabled);
+    b.fb.motors[0].fault = 0;
+    b.step(None);
+    assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
+    b.fb.motors[1].fault = hiprehab_shm::motor_fault::OVERCURRENT;
+    b.step(None);
+    b.step(None);
+    assert_eq!(b.cycle.state(), State::Fault);
+    assert!(b.cycle.faults() & fault::MOTOR_FAULT != 0 && b.cycle.faults() & fault::OVERCURRENT != 0);
+}
