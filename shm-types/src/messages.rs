@@ -183,8 +183,9 @@ impl MotorDrive {
 #[repr(C)]
 #[type_name("hiprehab::v1::MotorCommand")]
 pub struct MotorCommand {
-    /// Control cycle number of the daemon (starts at 1, +1 per period; skipped periods skip
-    /// numbers). Echoed in [`MotorFeedback::cycle`].
+    /// Control cycle number of the daemon (starts at 1, +1 per executed cycle; a period skipped
+    /// after a late wake-up gets no number and is counted in `Counters::deadline_misses`).
+    /// Echoed in [`MotorFeedback::cycle`].
     pub cycle: u64,
     /// When the command was published, `CLOCK_MONOTONIC` ns.
     pub timestamp_ns: u64,
@@ -408,9 +409,9 @@ impl MotorFeedback {
 pub struct Counters {
     /// Control cycles run.
     pub cycles: u64,
-    /// Cycles whose command was published after the cycle's deadline (wake + budget).
+    /// Periods skipped because the wake-up came one period or more late (never caught up).
     pub deadline_misses: u64,
-    /// Periods skipped entirely because a cycle ran past the next period's wake-up.
+    /// Cycles whose work ran past the next period's scheduled wake-up.
     pub overruns: u64,
     /// Setpoints rejected by validation (NaN/inf, leg mask, range of motion, stale).
     pub rejected_setpoints: u64,

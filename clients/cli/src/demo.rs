@@ -258,7 +258,12 @@ pub fn run(opts: DemoOptions) -> Result<()> {
         println!("log: {}", log.display());
         let plots = out.join("plots");
         match hiprehab_log::report(&log, &plots) {
-            Ok(paths) => println!("plots: {}", paths),
+            Ok(paths) => {
+                for p in &paths.png {
+                    println!("plot: {}", p.display());
+                }
+                println!("report summary: {}", paths.summary_md.display());
+            }
             Err(e) => eprintln!("warning: report failed: {e:#}"),
         }
     } else {

@@ -1,6 +1,7 @@
 //! `hiprehab`: the command line. Thin: parsing and formatting only, the work is in the core.
 
 mod control;
+mod demo;
 mod offline;
 
 use anyhow::{bail, Context, Result};
@@ -30,6 +31,11 @@ enum Cmd {
     Fuzzy(FuzzyArgs),
     /// Closed-loop simulation without processes: the paper's Fig. 9/10 and Table 4.
     Sim(SimArgs),
+    /// The whole stack on the motor emulator (no hardware): emulator, motor-io, hiprehabd,
+    /// logger, planner; enable, run the session, disable, shut down, print the results.
+    Demo(DemoArgs),
+    /// Render a log (MCAP or CSV from hiprehab-logger) as PNG/SVG plots and a Markdown summary.
+    Report(ReportArgs),
     /// Daemon state, faults and counters.
     Status(JsonArg),
     /// Enable the motors (only from Disabled, with no fault latched and motor feedback present).
@@ -42,6 +48,28 @@ enum Cmd {
     Reset(JsonArg),
     /// Timing percentiles (wake-up latency, compute, round trip) and counters.
     Stats(StatsArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct DemoArgs {
+    /// Planner session (exercises).
+    #[arg(long, default_value = "config/sessions/paper.toml")]
+    session: PathBuf,
+    /// Output directory (logs, plots, timing histograms, process logs).
+    #[arg(long, default_value = "out/demo")]
+    out: PathBuf,
+    /// Motor side: the emulator over a pty and motor-io's serial backend, or motor-io's in-process plant.
+    #[arg(long, value_parser = ["serial", "sim"], default_value = "serial")]
+    backend: String,
+}
+
+#[derive(clap::Args, Debug)]
+struct ReportArgs {
+    /// The log (first part of a session, .mcap or .csv).
+    log: PathBuf,
+    /// Output directory (default: next to the log, `<session>_report`).
+    #[arg(long)]
+    out_dir: Option<PathBuf>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -125,6 +153,9 @@ enum FuzzySub {
         /// Output file (default: stdout).
         #[arg(long, short)]
         output: Option<PathBuf>,
+        /// Also render the surfaces (Fig. 4) to this PNG/SVG file or directory.
+        #[arg(long)]
+        plot: Option<PathBuf>,
     },
 }
 
@@ -222,8 +253,25 @@ fn run(cli: Cli) -> Result<()> {
         }
         _ => {}
     }
+    if let Cmd::Demo(a) = &cli.cmd {
+        return demo::run(demo::DemoOptions {
+            config: cli.config.clone().unwrap_or_else(|| PathBuf::from("config/hiprehab.toml")),
+            session: a.session.clone(),
+            out: a.out.clone(),
+            backend: a.backend.clone(),
+        });
+    }
+    if let Cmd::Report(a) = &cli.cmd {
+        let out = a.out_dir.clone().unwrap_or_else(|| hiprehab_log::plot::default_report_dir(&a.log));
+        let paths = hiprehab_log::report(&a.log, &out)?;
+        for p in paths.all() {
+            println!("{}", p.display());
+        }
+        return Ok(());
+    }
     let cfg = load_config(&cli.config)?;
     match cli.cmd {
+        Cmd::Demo(_) | Cmd::Report(_) => unreachable!("handled above"),
         Cmd::Status(_) | Cmd::Enable(_) | Cmd::Disable(_) | Cmd::Estop(_) | Cmd::Reset(_) | Cmd::Stats(_) => unreachable!("handled above"),
         Cmd::Ik(a) => {
             let leg = leg_of(&cfg, a.leg);
@@ -247,7 +295,19 @@ fn run(cli: Cli) -> Result<()> {
             offline::fk(&cfg, leg, joints, guess, method, a.json)
         }
         Cmd::Fuzzy(a) => match a.sub {
-            Some(FuzzySub::Surface { n, output }) => offline::fuzzy_surface(n, output.as_deref()),
+            Some(FuzzySub::Surface { n, output, plot }) => {
+            offline::fuzzy_surface(n, output.as_deref())?;
+            if let Some(p) = plot {
+                let csv = match &output {
+                    Some(o) => o.clone(),
+                    None => bail!("--plot needs --output (the CSV to plot)"),
+                };
+                for f in hiprehab_log::plot_fuzzy_surface(&csv, &p)? {
+                    eprintln!("{}", f.display());
+                }
+            }
+            Ok(())
+        }
             None => {
                 let (Some(e), Some(ec)) = (a.e, a.ec) else { bail!("fuzzy: give --e and --ec, or `fuzzy surface`") };
                 if !e.is_finite() || !ec.is_finite() {

@@ -1,0 +1,200 @@
+//! `report()` on a synthetic log made from the core's closed-loop Table-4 simulation (30°·sin(2πt)
+//! about X, Y, Z, two periods each, separated by holds), with a gap and a fault at the end:
+//! every figure is a real, non-trivial PNG (and SVG), the summary finds the three exercises and
+//! its Table-4 metrics equal those of `hiprehab::sim::motor_metrics` on the same records.
+//!
+//! `HIPREHAB_LOGGER_TEST_OUT=DIR` keeps the rendered files in DIR for a look.
+
+#![allow(clippy::field_reassign_with_default)]
+
+use std::path::{Path, PathBuf};
+
+use hiprehab::config::Config;
+use hiprehab::kinematics::Leg;
+use hiprehab::sim::{table4, Record, Table4Motion};
+use hiprehab_log::mcap_io::{LogOptions, LogWriter};
+use hiprehab_log::summary::Summary;
+use hiprehab_shm::{fault, State, Telemetry};
+
+struct Synth {
+    w: LogWriter,
+    cycle: u64,
+    t_ns: u64,
+}
+
+impl Synth {
+    fn push(&mut self, state: State, fault_bits: u32, rec: Option<&Record>) {
+        self.cycle += 1;
+        self.t_ns += 1_000_000;
+        let c = self.cycle;
+        let mut t = Telemetry::default();
+        t.cycle = c;
+        t.timestamp_ns = self.t_ns + (c * 7919 % 9000);
+        t.state = state.as_u8();
+        t.fault_bits = fault_bits;
+        t.counters.cycles = c;
+        // a plausible timing distribution with a rare tail
+        t.wake_latency_ns = 8_000 + c * 7919 % 14_000 + if c.is_multiple_of(997) { 90_000 } else { 0 };
+        t.compute_ns = 6_000 + c * 104_729 % 5_000;
+        t.round_trip_ns = if c.is_multiple_of(50) { 0 } else { 60_000 + c * 15_485_863 % 40_000 + if c.is_multiple_of(4999) { 300_000 } else { 0 } };
+        t.supply_voltage_v = 24.0;
+        if let Some(r) = rec {
+            for m in 0..3 {
+                let x = &mut t.motors[m];
+                x.ref_rad = r.ref_rad[m];
+                x.meas_rad = r.meas_rad[m];
+                x.e_rad = r.err_rad[m];
+                x.u_v = r.u_v[m];
+                x.kp_v_per_rad = r.kp_v_per_rad[m];
+                x.kd_v_per_rad_s = r.kd_v_per_rad_s[m];
+                x.current_a = r.current_a[m];
+            }
+            t.legs[0].pose_ref_rad = r.pose_ref;
+            t.legs[0].pose_fk_rad = r.pose_fk;
+        }
+        self.w.write(&t).unwrap();
+    }
+
+    fn skip(&mut self, n: u64) {
+        self.cycle += n;
+        self.t_ns += n * 1_000_000;
+    }
+}
+
+/// Writes the synthetic session into `dir`; returns its first part and the Table-4 motions.
+fn synthetic_log(dir: &Path) -> (PathBuf, Vec<Table4Motion>) {
+    let motions = table4(&Config::default(), Leg::Right).expect("table4 simulation");
+    let mut opts = LogOptions::new(dir);
+    opts.csv = true;
+    let w = LogWriter::create(opts, "20250102T030405Z").unwrap();
+    let session = w.session().to_owned();
+    let mut s = Synth { w, cycle: 0, t_ns: 100_000_000_000 };
+    for _ in 0..300 {
+        s.push(State::Disabled, 0, None);
+    }
+    for (i, m) in motions.iter().enumerate() {
+        for _ in 0..700 {
+            s.push(State::Enabled, 0, None); // hold at the initial pose
+        }
+        for r in &m.records {
+            s.push(State::Enabled, 0, Some(r));
+        }
+        for _ in 0..600 {
+            s.push(State::Enabled, 0, m.records.last()); // hold where the motion ended
+        }
+        if i == 0 {
+            s.skip(5); // a gap of 5 cycles between the first and second exercise
+        }
+    }
+    for _ in 0..200 {
+        s.push(State::Fault, fault::TRACKING_ERROR, None);
+    }
+    for _ in 0..100 {
+        s.push(State::EStop, fault::TRACKING_ERROR | fault::ESTOP, None);
+    }
+    let parts = s.w.finish().unwrap();
+    assert_eq!(parts.len(), 1);
+    let _ = session;
+    (parts[0].mcap.clone(), motions)
+}
+
+fn png_size(path: &Path) -> (u32, u32) {
+    let b = std::fs::read(path).unwrap();
+    assert_eq!(&b[..8], b"\x89PNG\r\n\x1a\n", "{} is not a PNG", path.display());
+    assert_eq!(&b[12..16], b"IHDR");
+    let w = u32::from_be_bytes(b[16..20].try_into().unwrap());
+    let h = u32::from_be_bytes(b[20..24].try_into().unwrap());
+    (w, h)
+}
+
+fn out_dir(tmp: &Path, name: &str) -> PathBuf {
+    match std::env::var_os("HIPREHAB_LOGGER_TEST_OUT") {
+        Some(d) => PathBuf::from(d).join(name),
+        None => tmp.join(name),
+    }
+}
+
+#[test]
+fn report_renders_the_figures_and_the_table4_summary() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (log, motions) = synthetic_log(tmp.path());
+    let out = out_dir(tmp.path(), "report");
+    let paths = hiprehab_log::report(&log, &out).unwrap();
+
+    let names: Vec<String> = paths.png.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
+    assert_eq!(names, ["angles_right.png", "error_right.png", "pose_right.png", "latency.png"]);
+    for png in &paths.png {
+        let (w, h) = png_size(png);
+        assert!(w >= 1200 && h >= 700, "{}: {w}×{h}", png.display());
+        let bytes = std::fs::metadata(png).unwrap().len();
+        assert!(bytes > 30_000, "{}: only {bytes} bytes", png.display());
+    }
+    for svg in &paths.svg {
+        let text = std::fs::read_to_string(svg).unwrap();
+        assert!(text.starts_with("<svg") && text.len() > 5_000, "{}: {} bytes", svg.display(), text.len());
+    }
+    let angles = std::fs::read_to_string(out.join("angles_right.svg")).unwrap();
+    assert!(angles.contains("desired θ_ref") && angles.contains("time (s)") && angles.contains("flexion"));
+    let latency = std::fs::read_to_string(out.join("latency.svg")).unwrap();
+    assert!(latency.contains("99.9%") && latency.contains("round trip") && latency.contains("time (µs"));
+
+    // the summary
+    let summary: Summary = serde_json::from_str(&std::fs::read_to_string(&paths.summary_json).unwrap()).unwrap();
+    let a = &summary.analysis;
+    assert_eq!(a.counts.gaps, 1);
+    assert_eq!(a.gaps[0].count, 5);
+    let names: Vec<&str> = a.segments.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(names, ["flexion", "abduction", "rotation"]);
+    for (seg, motion) in a.segments.iter().zip(&motions) {
+        assert_eq!(seg.samples, motion.records.len(), "{}", seg.name);
+        assert!((seg.period_s - 1.0).abs() < 2e-3, "{}: period {}", seg.name, seg.period_s);
+        assert!(seg.second_period_complete);
+        for (m, core) in seg.motors.iter().zip(&motion.metrics) {
+            let mine = &m.metrics;
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-5 * b.abs().max(1e-3);
+            assert!(close(mine.max_error_deg, core.max_error_deg), "{} {}: {mine:?} vs {core:?}", seg.name, m.name);
+            assert!(close(mine.stable_deg, core.stable_deg), "{} {}: {mine:?} vs {core:?}", seg.name, m.name);
+            assert!(close(mine.max_error_after_first_period_deg, core.max_error_after_first_period_deg));
+            let both_nan = mine.convergence_s.is_nan() && core.convergence_s.is_nan();
+            assert!(both_nan || (mine.convergence_s - core.convergence_s).abs() <= 2e-3, "{} {}: {mine:?} vs {core:?}", seg.name, m.name);
+        }
+    }
+    assert!(a.fault_events.iter().any(|e| e.to_state == "fault" && e.faults == ["TrackingError"]));
+    assert!(a.fault_events.iter().any(|e| e.to_state == "estop" && e.new_faults == ["EStop"]));
+    assert!(a.timing.wake_latency_ns.max_ns >= 98_000);
+    let md = std::fs::read_to_string(&paths.summary_md).unwrap();
+    assert!(md.contains("stable convergence value") && md.contains("| right motor 1 |"));
+}
+
+#[test]
+fn report_reads_the_csv_too() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (log, _) = synthetic_log(tmp.path());
+    let csv = log.with_extension("csv");
+    let out = out_dir(tmp.path(), "report_csv");
+    let paths = hiprehab_log::report(&csv, &out).unwrap();
+    assert_eq!(paths.png.len(), 4);
+    let summary: Summary = serde_json::from_str(&std::fs::read_to_string(&paths.summary_json).unwrap()).unwrap();
+    assert_eq!(summary.analysis.segments.len(), 3);
+    assert_eq!(summary.analysis.counts.gaps, 1);
+}
+
+#[test]
+fn fuzzy_surface_heatmaps() {
+    let tmp = tempfile::tempdir().unwrap();
+    // the CSV `hiprehab fuzzy surface` prints, from the core's inference
+    let n = 41;
+    let mut csv = String::from("e,ec,u_kp,u_kd\n");
+    hiprehab::fuzzy::surface(n, |e, ec, kp, kd| csv.push_str(&format!("{e:.6},{ec:.6},{kp:.9},{kd:.9}\n")));
+    let csv_path = tmp.path().join("surface.csv");
+    std::fs::write(&csv_path, csv).unwrap();
+    let out = out_dir(tmp.path(), "fuzzy");
+    let files = hiprehab_log::plot_fuzzy_surface(&csv_path, &out).unwrap();
+    assert_eq!(files.len(), 2);
+    let (w, h) = png_size(&files[0]);
+    assert_eq!((w, h), (1600, 720));
+    assert!(std::fs::metadata(&files[0]).unwrap().len() > 30_000);
+    // a file target writes both formats next to it
+    let files = hiprehab_log::plot_fuzzy_surface(&csv_path, &out.join("fig4.png")).unwrap();
+    assert!(files[1].ends_with("fig4.svg") && files[1].exists());
+}
