@@ -138,9 +138,23 @@ pub fn run(opts: DemoOptions) -> Result<()> {
     }
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
     let out = std::fs::canonicalize(&opts.out)?;
-    let cfg = std::fs::canonicalize(&opts.config).with_context(|| format!("config {}", opts.config.display()))?;
+    let user_cfg = std::fs::canonicalize(&opts.config).with_context(|| format!("config {}", opts.config.display()))?;
     let session = std::fs::canonicalize(&opts.session).with_context(|| format!("session {}", opts.session.display()))?;
-    hiprehab::config::Config::load(&cfg)?;
+    let mut demo_cfg = hiprehab::config::Config::load(&user_cfg)?;
+    // The demo runs on an unprepared desktop or VM, where one process can stall for 4–20 ms
+    // while the others run: a 3-cycle feedback watchdog (the production default, for a
+    // PREEMPT_RT controller) would fault on such a stall. The demo widens it, says so, and
+    // leaves config/hiprehab.toml strict.
+    let widened = demo_cfg.daemon.feedback_timeout_cycles.max(50);
+    if widened != demo_cfg.daemon.feedback_timeout_cycles {
+        println!(
+            "hiprehab demo: feedback watchdog widened from {} to {widened} cycles for this non-RT machine (production default unchanged)",
+            demo_cfg.daemon.feedback_timeout_cycles
+        );
+        demo_cfg.daemon.feedback_timeout_cycles = widened;
+    }
+    let cfg = out.join("demo-config.toml");
+    std::fs::write(&cfg, toml::to_string(&demo_cfg)?).with_context(|| format!("writing {}", cfg.display()))?;
     let bin_dir = std::env::current_exe()?.parent().map(Path::to_path_buf).context("binary directory")?;
     // A private iceoryx2 domain: a production stack on the same machine is never touched.
     let prefix = format!("hrdemo{}_", std::process::id());

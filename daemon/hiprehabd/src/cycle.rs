@@ -136,7 +136,7 @@ impl Cycle {
         for leg in &cfg.robot.legs {
             mechs[leg_index(*leg) as usize] = Some(Mechanism::new(&cfg.geometry, *leg));
         }
-        let sp = ShaperParams::from_limits(&cfg.limits, cfg.limits.setpoint_jump_deg, cfg.daemon.setpoint_hold_s);
+        let sp = ShaperParams::from_limits(&cfg.limits, cfg.limits.setpoint_jump_deg, cfg.daemon.setpoint_hold_s, cfg.daemon.setpoint_stop_s);
         let ctrl = MotorController::new(cfg.controller, cfg.robot.period_s);
         Self {
             mechs,

@@ -58,6 +58,8 @@ pub struct CycleReport {
     pub faults: u32,
     /// Counters.
     pub counters: Counters,
+    /// The last setpoint rejection (shown by `status`).
+    pub last_reject: Option<crate::setpoint::SetpointReject>,
 }
 
 /// An operator command forwarded to the real-time thread.
@@ -358,6 +360,7 @@ fn rt_main(
             state: cycle.state().as_u8(),
             faults: cycle.faults(),
             counters: cycle.counters(),
+            last_reject: cycle.last_reject(),
         };
         if reports.push(report).is_err() {
             dropped_reports += 1;
@@ -585,5 +588,9 @@ fn cfg_leg_mask(cfg: &Config) -> u8 {
 fn status_text(last: &CycleReport) -> String {
     let state = State::from_u8(last.state).map(|s| s.as_str()).unwrap_or("?");
     let faults = hiprehab_shm::codes::join_names(hiprehab_shm::fault_names(last.faults));
-    format!("state {state}; faults: {}", if last.faults == 0 { "none".to_string() } else { faults })
+    let reject = match last.last_reject {
+        Some(r) => format!("; last rejected setpoint: {r}"),
+        None => String::new(),
+    };
+    format!("state {state}; faults: {}{reject}", if last.faults == 0 { "none".to_string() } else { faults })
 }

@@ -48,11 +48,14 @@ pub struct ShaperParams {
     pub hold_s: f64,
     /// Time constant pulling the reference onto the setpoint, s.
     pub tau_s: f64,
+    /// A stale stream's motion comes to rest over this time (deceleration = |v| / stop_s, at most
+    /// the acceleration limit), s.
+    pub stop_s: f64,
 }
 
 impl ShaperParams {
     /// From the configuration.
-    pub fn from_limits(l: &LimitsConfig, jump_tolerance_deg: f64, hold_s: f64) -> Self {
+    pub fn from_limits(l: &LimitsConfig, jump_tolerance_deg: f64, hold_s: f64, stop_s: f64) -> Self {
         Self {
             rom_rad: l.rom_rad(),
             max_rate_rad_s: l.max_rate_deg_s.to_radians(),
@@ -60,6 +63,7 @@ impl ShaperParams {
             jump_tolerance_rad: jump_tolerance_deg.to_radians(),
             hold_s,
             tau_s: 0.01,
+            stop_s,
         }
     }
 }
@@ -78,6 +82,8 @@ pub struct Shaper {
     last_seq: u64,
     has_target: bool,
     stale: bool,
+    /// Deceleration of the current stale stop, per axis, rad/s².
+    stop_decel_rad_s2: [f64; 3],
 }
 
 /// What happened to the stream this cycle.
@@ -102,15 +108,15 @@ impl Shaper {
             last_seq: 0,
             has_target: false,
             stale: false,
+            stop_decel_rad_s2: [0.0; 3],
         }
     }
 
-    /// Restart at rest at `pose_rad` (on enable: the reference starts where the robot is), and
-    /// forget the stream: the next setpoint must be near this pose.
+    /// Restart at rest at `pose_rad` and forget the stream (its sequence numbers too): the next
+    /// setpoint must be near this pose. Called while not enabled and on enable, so every enabled
+    /// session starts a fresh stream (a planner may number from 1).
     pub fn reset(&mut self, pose_rad: [f64; 3]) {
-        let seq = self.last_seq;
         *self = Self::new(self.p, pose_rad);
-        self.last_seq = seq;
     }
 
     /// The shaped reference pose (rad).
@@ -166,11 +172,23 @@ impl Shaper {
     pub fn advance(&mut self, dt_s: f64, now_ns: u64) -> ShaperStatus {
         let mut status = ShaperStatus::default();
         let age_s = now_ns.saturating_sub(self.target_time_ns) as f64 * 1e-9;
+        let was_stale = self.stale;
         self.stale = self.has_target && age_s > self.p.hold_s;
         status.stale = self.stale;
-        let a_max = self.p.max_accel_rad_s2;
+        if self.stale && !was_stale {
+            for k in 0..3 {
+                // Over stop_s, but never so gently that the stop would cross the range of motion.
+                let v = self.vel_rad_s[k];
+                let [lo, hi] = self.p.rom_rad[k];
+                let room = if v > 0.0 { hi - self.pos_rad[k] } else { self.pos_rad[k] - lo };
+                let needed = if room > 1e-9 { 1.2 * v * v / (2.0 * room) } else { self.p.max_accel_rad_s2 };
+                self.stop_decel_rad_s2[k] = (v.abs() / self.p.stop_s).max(needed).clamp(1e-3, self.p.max_accel_rad_s2);
+            }
+        }
+        let a_lim = self.p.max_accel_rad_s2;
         let v_max = self.p.max_rate_rad_s;
         for k in 0..3 {
+            let a_max = if self.stale { self.stop_decel_rad_s2[k] } else { a_lim };
             // Target: the setpoint extrapolated by its rate while fresh; held (rate 0) when stale.
             let (tp, tv) = if !self.has_target {
                 (self.pos_rad[k], 0.0)
@@ -209,7 +227,7 @@ mod tests {
     use super::*;
 
     fn params() -> ShaperParams {
-        ShaperParams::from_limits(&LimitsConfig::default(), 2.0, 0.1)
+        ShaperParams::from_limits(&LimitsConfig::default(), 2.0, 0.1, 0.5)
     }
 
     const MS: u64 = 1_000_000;
@@ -297,7 +315,7 @@ mod tests {
             let st = s.advance(0.001, k * MS);
             saw_stale |= st.stale;
             let v = s.vel_rad_s()[0];
-            assert!((v - prev_v).abs() <= p.max_accel_rad_s2 * 0.001 + 1e-12, "acceleration step");
+            assert!((v - prev_v).abs() <= p.max_accel_rad_s2 * 0.001 + 1e-12, "acceleration step at k={k}: {prev_v} -> {v}, stale {}", st.stale);
             prev_v = v;
         }
         assert!(saw_stale);
