@@ -6,21 +6,31 @@ use hiprehab::fuzzy;
 use hiprehab::kinematics::{FkMethod, GeometryConfig, Leg, Mechanism, Pose};
 use hiprehab::plant::{MotorPlant, PlantConfig};
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::cell::Cell;
 
+/// Counts the allocations of the calling thread only (the test harness's own threads allocate
+/// concurrently and must not be counted).
 struct Counting;
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
+thread_local! { static ALLOCS: Cell<u64> = const { Cell::new(0) }; }
+
+fn count() {
+    let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+}
+
+fn allocs() -> u64 {
+    ALLOCS.with(|c| c.get())
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        count();
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        count();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -38,7 +48,7 @@ fn control_cycle_functions_do_not_allocate() {
     let mut guess = Pose::ZERO;
     // Warm up once (nothing lazily initialised may hide in the first call).
     let _ = mech.ik(&Pose::ZERO);
-    let before = ALLOCS.load(Ordering::SeqCst);
+    let before = allocs();
     let mut checksum = 0.0;
     for k in 0..5000 {
         let t = k as f64 * 0.001;
@@ -60,7 +70,7 @@ fn control_cycle_functions_do_not_allocate() {
         let _ = mech.ik(&Pose::new(f64::NAN, 0.0, 0.0));
         let _ = mech.ik(&Pose::from_deg(150.0, 0.0, 0.0));
     }
-    let after = ALLOCS.load(Ordering::SeqCst);
+    let after = allocs();
     assert!(checksum.is_finite());
     assert_eq!(after - before, 0, "heap allocations in the control cycle");
 }
