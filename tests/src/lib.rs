@@ -96,6 +96,43 @@ impl Stack {
         self.spawn("motor-io", "hiprehab-motor-io", &["--config", &cfg, "--backend", "sim", "--rt", "degrade"]);
     }
 
+    /// Start `hiprehab-emulator --pty` (plus `extra` flags: `--gravity`, fault injection) as
+    /// child `emulator` and return the pty slave path it serves (read from its `--pty-link`).
+    pub fn start_emulator_pty(&mut self, extra: &[&str]) -> String {
+        let cfg = self.cfg_path.display().to_string();
+        let link = self.tmp.path().join("emulator.pty");
+        let _ = std::fs::remove_file(&link);
+        let link_s = link.display().to_string();
+        let mut args = vec!["--config", cfg.as_str(), "--pty", "--pty-link", link_s.as_str()];
+        args.extend_from_slice(extra);
+        self.spawn("emulator", "hiprehab-emulator", &args);
+        let start = Instant::now();
+        loop {
+            if let Ok(p) = std::fs::read_to_string(&link) {
+                if !p.trim().is_empty() {
+                    return p.trim().to_string();
+                }
+            }
+            assert!(start.elapsed() < Duration::from_secs(10), "emulator wrote no pty path\n{}", self.logs("emulator"));
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Start motor-io with the serial backend on `device`.
+    pub fn start_motor_io_serial(&mut self, device: &str) {
+        let cfg = self.cfg_path.display().to_string();
+        self.spawn(
+            "motor-io",
+            "hiprehab-motor-io",
+            &["--config", &cfg, "--backend", "serial", "--serial-device", device, "--rt", "degrade"],
+        );
+    }
+
+    /// A child's stdout so far.
+    pub fn stdout(&self, name: &str) -> String {
+        std::fs::read_to_string(self.tmp.path().join(format!("{name}.out"))).unwrap_or_default()
+    }
+
     /// Run the CLI to completion.
     pub fn cli(&self, args: &[&str]) -> Output {
         self.command("hiprehab").args(args).output().expect("run hiprehab")

@@ -14,9 +14,12 @@
 //! (CAN) schedulability analysis: refuted, revisited and revised", 2007):
 //! 55 bits for DLC 0, 65 for DLC 1, 135 for DLC 8 (111 unstuffed).
 //!
-//! Per motor and cycle the protocol sends one command (DLC 8) and one TPDO1
-//! (DLC 8), one TPDO2 (DLC 8) every [`TPDO2_EVERY_N_CYCLES`] cycles and one
-//! heartbeat (DLC 1) every [`HEARTBEAT_PERIOD_MS`].
+//! Per motor and cycle the protocol sends one command (RPDO1, DLC 4: 95 bits)
+//! and one TPDO1 (DLC 8: 135 bits), one TPDO2 (DLC 8) every
+//! [`TPDO2_EVERY_N_CYCLES`] cycles and one heartbeat (DLC 1) every
+//! [`HEARTBEAT_PERIOD_MS`]: 232 bits per motor and 1 ms cycle, so one leg
+//! (3 motors) at 1 kHz on 1 Mbit/s is 69.6 % and fits the 70 % limit; two legs
+//! need one bus each.
 //!
 //! **Serial** (8N1, 10 bits per byte): per cycle one command frame out and one
 //! feedback frame back, each COBS encoded (+1 byte) with a delimiter (+1
@@ -29,7 +32,7 @@
 
 use core::fmt;
 
-use crate::can::{HEARTBEAT_PERIOD_MS, TPDO2_EVERY_N_CYCLES};
+use crate::can::{HEARTBEAT_PERIOD_MS, RPDO1_DLC, TPDO2_EVERY_N_CYCLES};
 use crate::fmt_util::{BitRate, Millis, Num, Percent};
 use crate::serial::{command_body_len, feedback_body_len, wire_len, SERIAL_MAX_MOTORS};
 
@@ -155,12 +158,13 @@ pub enum BudgetError {
 }
 
 const CAN_DATA_FRAME_BITS: f64 = classic_frame_bits_worst_case(8) as f64;
+const CAN_COMMAND_BITS: f64 = classic_frame_bits_worst_case(RPDO1_DLC) as f64;
 const CAN_HEARTBEAT_BITS: f64 = classic_frame_bits_worst_case(1) as f64;
 const HEARTBEAT_PERIOD_S: f64 = HEARTBEAT_PERIOD_MS as f64 / 1000.0;
 
 /// Per motor, bits that occur once per cycle (command + TPDO1 + averaged TPDO2).
 const fn can_cycle_bits_per_motor() -> f64 {
-    2.0 * CAN_DATA_FRAME_BITS + CAN_DATA_FRAME_BITS / TPDO2_EVERY_N_CYCLES as f64
+    CAN_COMMAND_BITS + CAN_DATA_FRAME_BITS + CAN_DATA_FRAME_BITS / TPDO2_EVERY_N_CYCLES as f64
 }
 
 /// Per motor, bits per second that do not depend on the cycle (heartbeat).
@@ -310,7 +314,7 @@ impl fmt::Display for CanOverBudget {
             if self.motors == 1 { "" } else { "s" },
             if self.motors == 1 { "s" } else { "" },
             self.motors,
-            CAN_DATA_FRAME_BITS,
+            CAN_COMMAND_BITS,
             CAN_DATA_FRAME_BITS,
             CAN_DATA_FRAME_BITS,
             TPDO2_EVERY_N_CYCLES,

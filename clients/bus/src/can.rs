@@ -8,14 +8,20 @@
 //! | [`Nmt`] | `0x000` | 2 | master → drives | start-up / shutdown |
 //! | [`Emergency`] | `0x080 + node` | 8 | drive → master | on fault set / clear |
 //! | [`CanFeedback`] (TPDO1) | `0x180 + node` | 8 | drive → master | every command |
-//! | [`CanCommand`] (RPDO1) | `0x200 + node` | 8 | master → drive | every cycle |
+//! | [`CanCommand`] (RPDO1) | `0x200 + node` | 4 | master → drive | every cycle |
 //! | [`CanFeedbackExt`] (TPDO2) | `0x280 + node` | 8 | drive → master | every [`TPDO2_EVERY_N_CYCLES`]th command |
 //! | [`Heartbeat`] | `0x700 + node` | 1 | drive → master | every [`HEARTBEAT_PERIOD_MS`] |
 //!
 //! The command's sequence byte is, by definition, the low byte of its cycle
-//! number. The drive echoes it in TPDO1, so [`CanFeedback::answered_cycle`]
-//! maps any feedback to the exact command cycle it answers without state on
-//! the master side; TPDO2 echoes the full 32-bit cycle as a cross-check.
+//! number (the command carries nothing else of the cycle: DLC 4 keeps one leg
+//! at 1 kHz inside the 70 % bus budget, see [`crate::budget`]). The drive
+//! echoes it in TPDO1, so [`CanFeedback::answered_cycle`] maps any feedback to
+//! the exact command cycle it answers without state on the master side. The
+//! drive extends the sequence bytes it receives to 32 bits
+//! ([`DriveCycleCounter`]) and echoes that in TPDO2 every
+//! [`TPDO2_EVERY_N_CYCLES`]th cycle as a cross-check (the master sees a
+//! constant offset to its own cycle; a change means a loss of more than 127
+//! consecutive commands).
 //!
 //! [`CanFrame`] is a plain value; the `motor-io` process converts it to and
 //! from socketcan frames and drops remote, error and extended frames before
@@ -50,9 +56,12 @@ pub const HEARTBEAT_TIMEOUT_MS: u32 = 250;
 /// sets [`DriveStatus::COMMAND_TIMEOUT`] and sends EMCY
 /// [`EmcyCode::GUARDING`], milliseconds.
 pub const COMMAND_TIMEOUT_MS: u32 = 5;
-/// The drive sends TPDO2 after TPDO1 when the answered command's
-/// `cycle % TPDO2_EVERY_N_CYCLES == 0`.
-pub const TPDO2_EVERY_N_CYCLES: u32 = 10;
+/// The drive sends TPDO2 after TPDO1 when its extended cycle of the answered
+/// command ([`DriveCycleCounter`]) is a multiple of this (every 100 ms at
+/// 1 kHz).
+pub const TPDO2_EVERY_N_CYCLES: u32 = 100;
+/// Data length of RPDO1 (command).
+pub const RPDO1_DLC: u8 = 4;
 
 /// A classic CAN data frame with an 11-bit identifier.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
@@ -184,28 +193,71 @@ impl NodeSet {
     }
 }
 
-/// RPDO1: one motor's command for one cycle. COB-ID `0x200 + node`, DLC 8.
+/// RPDO1: one motor's command for one cycle. COB-ID `0x200 + node`, DLC 4.
 ///
 /// | byte | field |
 /// |------|-------|
 /// | 0–1 | `voltage_mv` i16 LE |
 /// | 2 | mode u8 ([`DriveMode`]) |
 /// | 3 | sequence u8 = `cycle & 0xFF` |
-/// | 4–7 | `cycle` u32 LE |
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct CanCommand {
     /// Addressed drive.
     pub node: NodeId,
-    /// Low 32 bits of the daemon's control cycle number.
-    pub cycle: u32,
+    /// The wrapping sequence byte: the low byte of the daemon's cycle.
+    pub seq: u8,
     /// What to apply.
     pub motor: MotorCommand,
 }
 
 impl CanCommand {
-    /// The wrapping sequence byte sent on the wire: the cycle's low byte.
-    pub const fn seq(&self) -> u8 {
-        self.cycle as u8
+    /// The command of `cycle` (only its low byte goes on the wire).
+    pub const fn for_cycle(node: NodeId, cycle: u64, motor: MotorCommand) -> Self {
+        Self {
+            node,
+            seq: cycle as u8,
+            motor,
+        }
+    }
+}
+
+/// The drive side's 32-bit extension of the received 8-bit sequence bytes:
+/// the low byte is the last sequence, the upper 24 bits count the wraps since
+/// [`DriveCycleCounter::new`] (start-up or NMT reset). Exact while fewer than
+/// 128 consecutive commands are lost (a larger jump backwards is taken as
+/// reordering and ignored). It is the `cycle_echo` of TPDO2.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct DriveCycleCounter {
+    last: Option<u32>,
+}
+
+impl DriveCycleCounter {
+    /// A counter that has seen no command.
+    pub const fn new() -> Self {
+        Self { last: None }
+    }
+
+    /// Extends `seq` (the sequence byte of a received command) and returns the
+    /// extended cycle. A sequence up to 127 behind the last one (a late or
+    /// repeated frame) maps to the past without moving the counter.
+    pub fn extend(&mut self, seq: u8) -> u32 {
+        let Some(last) = self.last else {
+            self.last = Some(u32::from(seq));
+            return u32::from(seq);
+        };
+        let d = seq.wrapping_sub(last as u8);
+        if d < 128 {
+            let next = last.wrapping_add(u32::from(d));
+            self.last = Some(next);
+            next
+        } else {
+            last.wrapping_sub(u32::from(d.wrapping_neg()))
+        }
+    }
+
+    /// The newest extended cycle, `None` before the first command.
+    pub const fn last(&self) -> Option<u32> {
+        self.last
     }
 }
 
@@ -240,9 +292,10 @@ impl CanFeedback {
     }
 }
 
-/// TPDO2: the full echoed cycle plus slow drive diagnostics. COB-ID
-/// `0x280 + node`, DLC 8. Sent right after TPDO1 when the answered
-/// command's `cycle % TPDO2_EVERY_N_CYCLES == 0`.
+/// TPDO2: the drive's extended cycle plus slow drive diagnostics. COB-ID
+/// `0x280 + node`, DLC 8. Sent right after TPDO1 when the drive's extended
+/// cycle of the answered command ([`DriveCycleCounter`]) is a multiple of
+/// [`TPDO2_EVERY_N_CYCLES`].
 ///
 /// | byte | field |
 /// |------|-------|
@@ -253,7 +306,8 @@ impl CanFeedback {
 pub struct CanFeedbackExt {
     /// Sending drive.
     pub node: NodeId,
-    /// Cycle of the answered command, all 32 bits.
+    /// The drive's extended cycle of the answered command
+    /// ([`DriveCycleCounter`]): its low byte is the answered sequence byte.
     pub cycle_echo: u32,
     /// Power-stage temperature, 0.1 °C.
     pub drive_temp_decidegc: i16,
@@ -475,8 +529,6 @@ pub enum CanMessage {
 pub enum CanField {
     /// Command mode byte.
     Mode,
-    /// Command sequence byte (must equal the cycle's low byte).
-    Sequence,
     /// Feedback status byte (reserved bit set).
     Status,
     /// Heartbeat NMT state.
@@ -493,7 +545,6 @@ impl fmt::Display for CanField {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(match self {
             Self::Mode => "mode",
-            Self::Sequence => "sequence (must equal cycle low byte)",
             Self::Status => "status (reserved bit)",
             Self::NmtState => "NMT state",
             Self::ErrorRegister => "error register (reserved bit)",
@@ -659,8 +710,7 @@ impl CanMessage {
             Self::Command(m) => {
                 w.i16(m.motor.voltage_mv);
                 w.u8(m.motor.mode.as_u8());
-                w.u8(m.seq());
-                w.u32(m.cycle);
+                w.u8(m.seq);
                 COB_RPDO1 + u16::from(m.node.0)
             }
             Self::Feedback(m) => {
@@ -744,7 +794,8 @@ impl Kind {
         match self {
             Self::Nmt => 2,
             Self::Heartbeat => 1,
-            Self::Emcy | Self::Tpdo1 | Self::Rpdo1 | Self::Tpdo2 => 8,
+            Self::Rpdo1 => RPDO1_DLC,
+            Self::Emcy | Self::Tpdo1 | Self::Tpdo2 => 8,
         }
     }
 }
@@ -817,14 +868,10 @@ pub fn decode(frame: &CanFrame, nodes: NodeSet) -> Result<CanMessage, CanDecodeE
             let voltage_mv = r.i16().ok_or(short)?;
             let mode = r.u8().ok_or(short)?;
             let seq = r.u8().ok_or(short)?;
-            let cycle = r.u32().ok_or(short)?;
             let mode = DriveMode::from_u8(mode).ok_or(bad(CanField::Mode, mode.into()))?;
-            if seq != cycle as u8 {
-                return Err(bad(CanField::Sequence, seq.into()));
-            }
             CanMessage::Command(CanCommand {
                 node,
-                cycle,
+                seq,
                 motor: MotorCommand { voltage_mv, mode },
             })
         }

@@ -14,6 +14,7 @@
 //! * [`budget`]: bus-load budgets for both links, with errors that say why a
 //!   configuration does not fit.
 //! * [`crc`]: the CRC-16 used by the serial link.
+//! * [`units`]: wire integers (mV, mA, wrapping counts) ↔ SI values.
 //!
 //! Properties the whole crate keeps:
 //!
@@ -46,6 +47,7 @@ mod fmt_util;
 mod motor;
 pub mod seq;
 pub mod serial;
+pub mod units;
 mod wire;
 
 pub use motor::{DriveMode, DriveStatus, MotorCommand, MotorFeedback};

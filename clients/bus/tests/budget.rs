@@ -5,7 +5,10 @@ use hiprehab_bus::budget::{
     can_bus_load, check_can_budget, check_serial_budget, classic_frame_bits_unstuffed,
     classic_frame_bits_worst_case, BudgetError, CanOverBudget, SerialOverBudget, DEFAULT_MAX_LOAD,
 };
-use hiprehab_bus::can::{CanCommand, CanMessage, Heartbeat, NmtState, NodeId};
+use hiprehab_bus::can::{
+    CanCommand, CanFeedback, CanMessage, Heartbeat, NmtState, NodeId, HEARTBEAT_PERIOD_MS,
+    TPDO2_EVERY_N_CYCLES,
+};
 use hiprehab_bus::serial::{SerialCommand, SerialFeedback};
 use hiprehab_bus::{DriveStatus, MotorCommand, MotorFeedback};
 
@@ -43,10 +46,15 @@ fn frame_bits() {
 #[test]
 fn protocol_frames_are_the_budgeted_sizes() {
     let n = NodeId::new(1).unwrap();
-    let cmd = CanMessage::from(CanCommand {
+    let cmd = CanMessage::from(CanCommand::for_cycle(n, 0, MotorCommand::DISABLED)).encode();
+    let fb = CanMessage::from(CanFeedback {
         node: n,
-        cycle: 0,
-        motor: MotorCommand::DISABLED,
+        seq_echo: 0,
+        feedback: MotorFeedback {
+            encoder_counts: 0,
+            current_ma: 0,
+            status: DriveStatus::EMPTY,
+        },
     })
     .encode();
     let hb = CanMessage::from(Heartbeat {
@@ -54,8 +62,17 @@ fn protocol_frames_are_the_budgeted_sizes() {
         state: NmtState::Operational,
     })
     .encode();
-    assert_eq!(classic_frame_bits_worst_case(cmd.len), 135);
+    assert_eq!(classic_frame_bits_worst_case(cmd.len), 95);
+    assert_eq!(classic_frame_bits_worst_case(fb.len), 135);
     assert_eq!(classic_frame_bits_worst_case(hb.len), 65);
+    // The budget of one motor is built from exactly these frames.
+    let per_motor = check_can_budget(1_000_000, 1, MS, DEFAULT_MAX_LOAD).unwrap();
+    let expected = f64::from(classic_frame_bits_worst_case(cmd.len))
+        + f64::from(classic_frame_bits_worst_case(fb.len))
+        + 135.0 / f64::from(TPDO2_EVERY_N_CYCLES)
+        + 65.0 * MS / (f64::from(HEARTBEAT_PERIOD_MS) / 1000.0);
+    assert!(close(per_motor.bits_per_cycle, expected));
+    assert!(close(per_motor.bits_per_cycle, 232.0));
     // Serial: the budget's byte counts are what the encoder really writes.
     for motors in 1..=6 {
         let Err(BudgetError::SerialOverBudget(e)) = check_serial_budget(9_600, motors, MS, 0.7)
@@ -77,10 +94,13 @@ fn protocol_frames_are_the_budgeted_sizes() {
 
 #[test]
 fn can_bus_load_of_frame_sets() {
-    // The two 8-byte frames of 3 motors per 1 ms: 810 bits of 1000.
+    // Command (DLC 4) + TPDO1 (DLC 8) of 3 motors per 1 ms: 690 bits of 1000.
+    assert!(close(
+        can_bus_load(1_000_000, &[4, 8, 4, 8, 4, 8], MS),
+        0.69
+    ));
+    // The old 8-byte command: 810 bits, 81 %.
     assert!(close(can_bus_load(1_000_000, &[8; 6], MS), 0.81));
-    // The same for 6 motors: 1620 bits, 162 %.
-    assert!(close(can_bus_load(1_000_000, &[8; 12], MS), 1.62));
     assert!(close(can_bus_load(500_000, &[1], MS), 0.13));
     assert_eq!(can_bus_load(1_000_000, &[], MS), 0.0);
     assert_eq!(can_bus_load(0, &[8], MS), f64::INFINITY);
@@ -89,56 +109,70 @@ fn can_bus_load_of_frame_sets() {
 }
 
 #[test]
-fn can_one_leg_at_1khz_does_not_fit_70_percent() {
-    // Per motor and 1 ms cycle: 135 + 135 + 135/10 + 65/100 = 284.15 bits.
-    let e = can_err(check_can_budget(1_000_000, 3, MS, DEFAULT_MAX_LOAD));
-    assert!(close(e.bits_per_cycle, 852.45));
-    assert!(close(e.load, 0.85245));
-    assert_eq!(e.max_motors_per_bus, 2);
-    assert!(close(e.min_period_s.unwrap(), 850.5 / 698_050.0));
-    assert_eq!(
-        BudgetError::CanOverBudget(e).to_string(),
-        "3 motors need 3 × (135 command + 135 TPDO1 + 135/10 TPDO2 + 65 × 0.01 heartbeat) \
-         = 852.45 bits per 1 ms cycle = 85.2 % of 1 Mbit/s (worst-case bit stuffing), limit 70 %: \
-         at most 2 motors fit on one bus at this cycle, use 2 buses, or a cycle of at least 1.218 ms"
-    );
-    // It fits with a 90 % limit ...
-    let ok = check_can_budget(1_000_000, 3, MS, 0.90).unwrap();
-    assert!(close(ok.load, 0.85245));
+fn can_one_leg_per_bus_at_1khz_fits_70_percent() {
+    // Per motor and 1 ms cycle: 95 + 135 + 135/100 + 65/100 = 232 bits.
+    let ok = check_can_budget(1_000_000, 3, MS, DEFAULT_MAX_LOAD).unwrap();
+    assert!(close(ok.bits_per_cycle, 696.0));
+    assert!(close(ok.load, 0.696));
     assert!(close(ok.capacity_bits_per_cycle, 1000.0));
-    // ... or at 800 Hz: 3 × (283.5 + 0.8125) = 852.9375 bits per 1.25 ms.
+    // One and two motors fit with room to spare.
+    assert!(close(
+        check_can_budget(1_000_000, 1, MS, DEFAULT_MAX_LOAD)
+            .unwrap()
+            .load,
+        0.232
+    ));
+    assert!(close(
+        check_can_budget(1_000_000, 2, MS, DEFAULT_MAX_LOAD)
+            .unwrap()
+            .load,
+        0.464
+    ));
+    // A 4th motor does not: 928 bits, 92.8 %.
+    let e = can_err(check_can_budget(1_000_000, 4, MS, DEFAULT_MAX_LOAD));
+    assert!(close(e.bits_per_cycle, 928.0));
+    assert_eq!(e.max_motors_per_bus, 3);
+    assert!(close(e.min_period_s.unwrap(), 4.0 * 231.35 / 697_400.0));
+    // The margin is thin: at a 69 % limit one leg is refused.
+    let e = can_err(check_can_budget(1_000_000, 3, MS, 0.69));
+    assert_eq!(e.max_motors_per_bus, 2);
+    // 800 Hz: 3 × (231.35 + 0.8125) = 696.4875 bits per 1.25 ms, 55.7 %.
     let ok = check_can_budget(1_000_000, 3, 1.25 * MS, DEFAULT_MAX_LOAD).unwrap();
-    assert!(close(ok.bits_per_cycle, 852.9375));
-    assert!(close(ok.load, 0.68235));
-    // ... or at 500 Hz: 42.7 %.
-    let ok = check_can_budget(1_000_000, 3, 2.0 * MS, DEFAULT_MAX_LOAD).unwrap();
-    assert!(close(ok.load, 0.4272));
-    // Two motors per bus fit at 1 kHz: 56.8 %.
-    let ok = check_can_budget(1_000_000, 2, MS, DEFAULT_MAX_LOAD).unwrap();
-    assert!(close(ok.bits_per_cycle, 568.3));
+    assert!(close(ok.bits_per_cycle, 696.4875));
+    assert!(close(ok.load, 0.55719));
 }
 
 #[test]
-fn can_six_motors_on_one_bus_refused() {
+fn can_both_legs_on_one_bus_refused() {
     let e = can_err(check_can_budget(1_000_000, 6, MS, DEFAULT_MAX_LOAD));
-    assert!(close(e.bits_per_cycle, 1704.9));
-    assert_eq!(e.max_motors_per_bus, 2);
+    assert!(close(e.bits_per_cycle, 1392.0));
+    assert!(close(e.load, 1.392));
+    assert_eq!(e.max_motors_per_bus, 3);
+    assert!(close(e.min_period_s.unwrap(), 6.0 * 231.35 / 696_100.0));
     assert_eq!(
-        e.to_string(),
-        "6 motors need 6 × (135 command + 135 TPDO1 + 135/10 TPDO2 + 65 × 0.01 heartbeat) \
-         = 1704.9 bits per 1 ms cycle = 170.5 % of 1 Mbit/s (worst-case bit stuffing), limit 70 %: \
-         at most 2 motors fit on one bus at this cycle, use 3 buses, or a cycle of at least 2.444 ms"
+        BudgetError::CanOverBudget(e).to_string(),
+        "6 motors need 6 × (95 command + 135 TPDO1 + 135/100 TPDO2 + 65 × 0.01 heartbeat) \
+         = 1392 bits per 1 ms cycle = 139.2 % of 1 Mbit/s (worst-case bit stuffing), limit 70 %: \
+         at most 3 motors fit on one bus at this cycle, use 2 buses (one per leg), \
+         or a cycle of at least 1.994 ms"
     );
-    // At 500 Hz one bus per leg is enough.
-    let e = can_err(check_can_budget(1_000_000, 6, 2.0 * MS, DEFAULT_MAX_LOAD));
-    assert_eq!(e.max_motors_per_bus, 4);
-    assert!(e.to_string().contains("use 2 buses (one per leg)"), "{e}");
-    assert!(check_can_budget(1_000_000, 3, 2.0 * MS, DEFAULT_MAX_LOAD).is_ok());
+    // At 500 Hz both legs share one bus: 6 × (231.35 + 1.3) = 1395.9 bits per 2 ms.
+    let ok = check_can_budget(1_000_000, 6, 2.0 * MS, DEFAULT_MAX_LOAD).unwrap();
+    assert!(close(ok.bits_per_cycle, 1395.9));
+    // 500 kbit/s carries one motor at 1 kHz.
+    let e = can_err(check_can_budget(500_000, 3, MS, DEFAULT_MAX_LOAD));
+    assert_eq!(e.max_motors_per_bus, 1);
+    assert!(e.to_string().contains("of 500 kbit/s"), "{e}");
+    assert!(e.to_string().contains("use 3 buses"), "{e}");
     // Nothing fits at 125 kbit/s and 1 kHz.
     let e = can_err(check_can_budget(125_000, 1, MS, DEFAULT_MAX_LOAD));
     assert_eq!(e.max_motors_per_bus, 0);
     assert!(e.to_string().contains("of 125 kbit/s"));
     assert!(e.to_string().contains("not even one motor fits"));
+    assert!(
+        e.to_string().contains("1 motor needs 1 × (95 command"),
+        "{e}"
+    );
 }
 
 #[test]

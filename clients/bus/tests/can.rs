@@ -2,8 +2,8 @@
 
 use hiprehab_bus::can::{
     decode, CanCommand, CanDecodeError, CanDecodeStats, CanDecoder, CanFeedback, CanFeedbackExt,
-    CanField, CanFrame, CanMessage, EmcyCode, Emergency, ErrorRegister, Heartbeat, Nmt, NmtCommand,
-    NmtState, NodeId, NodeSet, NodeSetError,
+    CanField, CanFrame, CanMessage, DriveCycleCounter, EmcyCode, Emergency, ErrorRegister,
+    Heartbeat, Nmt, NmtCommand, NmtState, NodeId, NodeSet, NodeSetError,
 };
 use hiprehab_bus::{DriveMode, DriveStatus, MotorCommand, MotorFeedback};
 use proptest::prelude::*;
@@ -23,13 +23,8 @@ fn all_nodes() -> NodeSet {
 fn golden() -> Vec<(CanMessage, CanFrame)> {
     vec![
         (
-            CanCommand {
-                node: node(1),
-                cycle: 0x1234_5678,
-                motor: MotorCommand::voltage(-1000),
-            }
-            .into(),
-            frame(0x201, &[0x18, 0xFC, 0x01, 0x78, 0x78, 0x56, 0x34, 0x12]),
+            CanCommand::for_cycle(node(1), 0x1234_5678, MotorCommand::voltage(-1000)).into(),
+            frame(0x201, &[0x18, 0xFC, 0x01, 0x78]),
         ),
         (
             CanFeedback {
@@ -117,13 +112,35 @@ fn golden_frames() {
 
 #[test]
 fn command_seq_is_cycle_low_byte() {
-    let c = CanCommand {
-        node: node(1),
-        cycle: 0xDEAD_BE01,
-        motor: MotorCommand::DISABLED,
-    };
-    assert_eq!(c.seq(), 0x01);
-    assert_eq!(CanMessage::from(c).encode().data[3], 0x01);
+    let c = CanCommand::for_cycle(node(1), 0x1_DEAD_BE01, MotorCommand::DISABLED);
+    assert_eq!(c.seq, 0x01);
+    let f = CanMessage::from(c).encode();
+    assert_eq!((f.len, f.data[3]), (4, 0x01));
+    assert_eq!(f.len, hiprehab_bus::can::RPDO1_DLC);
+}
+
+#[test]
+fn drive_cycle_counter_extends_the_sequence() {
+    let mut c = DriveCycleCounter::new();
+    assert_eq!(c.last(), None);
+    assert_eq!(c.extend(0xFE), 0xFE);
+    assert_eq!(c.extend(0xFF), 0xFF);
+    assert_eq!(c.extend(0x00), 0x100); // wrap
+    assert_eq!(c.extend(0x05), 0x105); // 4 lost
+    assert_eq!(c.extend(0x04), 0x104); // late: mapped to the past
+    assert_eq!(c.last(), Some(0x105));
+    assert_eq!(c.extend(0x05), 0x105); // repeated
+    assert_eq!(c.extend(0x84), 0x184); // 127 lost: still exact
+    assert_eq!(c.last(), Some(0x184));
+    // Master cycle 0x1234_5600 + k ↔ drive cycle 0x100 + k: a constant offset
+    // that is a multiple of 256, and the low bytes agree.
+    let mut c = DriveCycleCounter::new();
+    for k in 0..1000u64 {
+        let master = 0x1234_5600u64 + k;
+        let ext = c.extend(master as u8);
+        assert_eq!(ext as u8, master as u8);
+        assert_eq!(master - u64::from(ext), 0x1234_5600);
+    }
 }
 
 #[test]
@@ -241,11 +258,11 @@ fn every_rejection_is_typed_and_counted() {
             NodeNotConfigured { id: 0, node: 4 },
         ),
         (
-            frame(0x201, &[0; 7]),
+            frame(0x201, &[0; 8]),
             BadDlc {
                 id: 0x201,
-                expected: 8,
-                got: 7,
+                expected: 4,
+                got: 8,
             },
         ),
         (
@@ -292,14 +309,7 @@ fn every_rejection_is_typed_and_counted() {
                 got: 9,
             },
         ),
-        (
-            frame(0x201, &[0, 0, 3, 0, 0, 0, 0, 0]),
-            bad(0x201, CanField::Mode, 3),
-        ),
-        (
-            frame(0x201, &[0, 0, 1, 7, 8, 0, 0, 0]),
-            bad(0x201, CanField::Sequence, 7),
-        ),
+        (frame(0x201, &[0, 0, 3, 0]), bad(0x201, CanField::Mode, 3)),
         (
             frame(0x182, &[0, 0, 0, 0, 0, 0, 0x80, 0]),
             bad(0x182, CanField::Status, 0x80),
@@ -329,7 +339,7 @@ fn every_rejection_is_typed_and_counted() {
             unknown_id: 6,
             node_not_configured: 3,
             bad_dlc: 6,
-            bad_value: 7,
+            bad_value: 6,
         }
     );
     assert_eq!(dec.stats().errors(), cases.len() as u64);
@@ -341,11 +351,11 @@ fn error_text_names_the_frame() {
     assert_eq!(
         CanDecodeError::BadDlc {
             id: 0x201,
-            expected: 8,
-            got: 7
+            expected: 4,
+            got: 8
         }
         .to_string(),
-        "CAN id 0x201: DLC 7, expected 8"
+        "CAN id 0x201: DLC 8, expected 4"
     );
     assert_eq!(
         CanDecodeError::NodeNotConfigured { id: 0x184, node: 4 }.to_string(),
@@ -392,15 +402,13 @@ fn can_message() -> impl Strategy<Value = CanMessage> {
         Just(NmtCommand::ResetCommunication)
     ];
     prop_oneof![
-        (node_id(), any::<u32>(), any::<i16>(), mode).prop_map(
-            |(node, cycle, voltage_mv, mode)| {
-                CanMessage::Command(CanCommand {
-                    node,
-                    cycle,
-                    motor: MotorCommand { voltage_mv, mode },
-                })
-            }
-        ),
+        (node_id(), any::<u8>(), any::<i16>(), mode).prop_map(|(node, seq, voltage_mv, mode)| {
+            CanMessage::Command(CanCommand {
+                node,
+                seq,
+                motor: MotorCommand { voltage_mv, mode },
+            })
+        }),
         (node_id(), any::<u8>(), motor_feedback()).prop_map(|(node, seq_echo, feedback)| {
             CanMessage::Feedback(CanFeedback {
                 node,

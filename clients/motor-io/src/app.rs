@@ -21,9 +21,12 @@ use hiprehab_shm::{
 };
 
 use crate::backend::MotorBackend;
+use crate::can::{budget_text, CanBackend, CanSettings};
 use crate::cli::{Args, BackendKind};
 use crate::engine::{EngineConfig, MotorIo, Stats, DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS};
+use crate::link::FeedbackGate;
 use crate::rt::{setup_realtime, RtPolicy};
+use crate::serial::{SerialBackend, SerialSettings};
 use crate::sim::SimBackend;
 use crate::{leg_mask_of, legs_text};
 
@@ -102,6 +105,10 @@ pub struct Summary {
     /// System allocations while the loop ran (start-up and shutdown feedback excluded); `None`
     /// without the binary's counting allocator.
     pub loop_allocations: Option<u64>,
+    /// Reads whose result was not published (a bus answer missing within the timeout).
+    pub unpublished_reads: u64,
+    /// The backend's own counters (bus backends).
+    pub backend_summary: Option<String>,
 }
 
 impl core::fmt::Display for Summary {
@@ -128,6 +135,16 @@ impl core::fmt::Display for Summary {
         )?;
         if let Some(n) = self.loop_allocations {
             write!(f, ", {n} allocations in the loop")?;
+        }
+        if self.unpublished_reads > 0 {
+            write!(
+                f,
+                ", {} reads without a new answer (not published)",
+                self.unpublished_reads
+            )?;
+        }
+        if let Some(b) = &self.backend_summary {
+            write!(f, "; {b}")?;
         }
         if let Some(e) = s.last_invalid {
             write!(f, "; last invalid command: {e}")?;
@@ -216,6 +233,7 @@ struct IoCounters {
     publish_errors: u64,
     notify_errors: u64,
     receive_errors: u64,
+    unpublished: u64,
 }
 
 impl Ports {
@@ -230,6 +248,23 @@ impl Ports {
         }
         if self.feedback_event.notify().is_err() {
             io.notify_errors += 1;
+        }
+    }
+
+    /// Publishes `fb` (just produced by the engine from `backend`) if the backend's
+    /// [`FeedbackGate`] says there is something new, with the cycle the data answers.
+    fn publish_gated<B: FeedbackGate>(&self, backend: &B, fb: &MotorFeedback, io: &mut IoCounters) {
+        if !backend.publishable() {
+            io.unpublished += 1;
+            return;
+        }
+        match backend.answered_cycle() {
+            Some(cycle) if cycle != fb.cycle => {
+                let mut sample = *fb;
+                sample.cycle = cycle;
+                self.publish(&sample, io);
+            }
+            _ => self.publish(fb, io),
         }
     }
 
@@ -286,14 +321,36 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
             let sim = SimBackend::from_config(&config).map_err(|e| anyhow!("config: {e}"))?;
             run_with(args, &config, engine_cfg, sim)
         }
-        BackendKind::Serial | BackendKind::Can => bail!(
-            "backend {:?} is not implemented yet in this build (only \"sim\" is)",
-            kind.as_str()
-        ),
+        BackendKind::Serial => {
+            let settings =
+                SerialSettings::from_config(&config, args.serial_device.as_deref(), args.baud);
+            let load = settings.check_budget().map_err(|e| anyhow!(e))?;
+            let serial =
+                SerialBackend::open(settings, monotonic_now_ns()).map_err(|e| anyhow!(e))?;
+            eprintln!(
+                "hiprehab-motor-io: serial {} at {} baud, {} motors, link load {:.1} % of the cycle, \
+                 feedback timeout {} µs",
+                serial.settings().device,
+                serial.settings().baud,
+                serial.settings().motors(),
+                load.load * 100.0,
+                serial.settings().feedback_timeout_ns / 1000,
+            );
+            run_with(args, &config, engine_cfg, serial)
+        }
+        BackendKind::Can => {
+            let settings =
+                CanSettings::from_config(&config, args.iface.as_deref()).map_err(|e| anyhow!(e))?;
+            settings.check_budget().map_err(|e| anyhow!(e))?;
+            let text = budget_text(&settings);
+            let can = CanBackend::open(settings).map_err(|e| anyhow!(e))?;
+            eprintln!("hiprehab-motor-io: CAN bus load (worst case) {text}");
+            run_with(args, &config, engine_cfg, can)
+        }
     }
 }
 
-fn run_with<B: MotorBackend>(
+fn run_with<B: MotorBackend + FeedbackGate>(
     args: &Args,
     config: &Config,
     engine_cfg: EngineConfig,
@@ -348,7 +405,8 @@ fn run_with<B: MotorBackend>(
 
     let mut io = IoCounters::default();
     let started = Instant::now();
-    ports.publish(engine.startup(monotonic_now_ns()), &mut io);
+    let fb = *engine.startup(monotonic_now_ns());
+    ports.publish_gated(engine.backend(), &fb, &mut io);
     let allocations_before = crate::alloc_count::allocations();
 
     let mut fatal = None;
@@ -361,10 +419,11 @@ fn run_with<B: MotorBackend>(
         let (newest, received) = ports.drain_commands(&mut io);
         let now_ns = monotonic_now_ns();
         if let Some(cmd) = newest {
-            ports.publish(engine.on_command(&cmd, received, now_ns), &mut io);
+            let fb = *engine.on_command(&cmd, received, now_ns);
+            ports.publish_gated(engine.backend(), &fb, &mut io);
         }
-        if let Some(fb) = engine.poll(now_ns) {
-            ports.publish(fb, &mut io);
+        if let Some(fb) = engine.poll(now_ns).copied() {
+            ports.publish_gated(engine.backend(), &fb, &mut io);
         }
     }
 
@@ -372,7 +431,8 @@ fn run_with<B: MotorBackend>(
         .zip(allocations_before)
         .map(|(after, before)| after - before);
     // Motors off and a last feedback before the ports go.
-    ports.publish(engine.shutdown(monotonic_now_ns()), &mut io);
+    let fb = *engine.shutdown(monotonic_now_ns());
+    ports.publish_gated(engine.backend(), &fb, &mut io);
     let runtime = started.elapsed();
     drop(ports);
 
@@ -388,5 +448,7 @@ fn run_with<B: MotorBackend>(
         notify_errors: io.notify_errors,
         receive_errors: io.receive_errors,
         loop_allocations,
+        unpublished_reads: io.unpublished,
+        backend_summary: engine.backend().summary(),
     })
 }

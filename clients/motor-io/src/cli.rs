@@ -11,9 +11,9 @@ use crate::rt::RtPolicy;
 pub enum BackendKind {
     /// The core's plant in-process, paced by real time (`SimBackend`).
     Sim,
-    /// MCU serial link (not implemented yet).
+    /// MCU serial link, COBS + CRC-16 (`SerialBackend`).
     Serial,
-    /// SocketCAN, one bus per leg (not implemented yet).
+    /// SocketCAN, one bus per leg, CANopen-style (`CanBackend`).
     Can,
 }
 
@@ -72,4 +72,17 @@ pub struct Args {
     /// control periods.
     #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=10_000))]
     pub command_timeout_ms: u64,
+
+    /// `serial` backend: the device [default: motor_io.serial_device].
+    #[arg(long, value_name = "PATH")]
+    pub serial_device: Option<String>,
+
+    /// `serial` backend: the baud rate [default: motor_io.serial_baud].
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    pub baud: Option<u32>,
+
+    /// `can` backend with one leg: the CAN interface [default: motor_io.can_ifaces, one per
+    /// leg].
+    #[arg(long, value_name = "IFACE")]
+    pub iface: Option<String>,
 }

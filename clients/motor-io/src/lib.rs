@@ -9,12 +9,21 @@
 //! ```text
 //! hiprehab-motor-io --config config/hiprehab.toml --backend sim [--cpu N] [--priority P]
 //!                   [--rt require|degrade] [--command-timeout-ms 20]
+//! hiprehab-motor-io --backend serial [--serial-device /dev/ttyUSB0] [--baud 2000000] ...
+//! hiprehab-motor-io --backend can [--iface vcan0] ...      # one leg; two legs: motor_io.can_ifaces
 //! ```
 //!
 //! * [`backend`]: the [`MotorBackend`] trait (ros2_control style: `write` the command, `read`
-//!   the feedback; the serial and CAN backends come later through the same trait).
+//!   the feedback), implemented by the three backends below.
 //! * [`sim`]: the `sim` backend: the core's [`hiprehab::plant::MotorPlant`], three per configured
 //!   leg, in-process, paced by real time (timing and drive model documented there).
+//! * [`serial`]: the `serial` backend: the MCU link of docs/PROTOCOL.md §3 (COBS, CRC-16, one
+//!   frame per cycle each way), bounded `ppoll` for the answer, byte budget checked at start.
+//! * [`can`]: the `can` backend: SocketCAN, one bus per leg, CANopen-style (§2), NMT start-up,
+//!   heartbeat and EMCY supervision, bus-off / error-passive, ENOBUFS; budget checked at start.
+//! * [`link`]: what the bus backends share: feedback → shm state, status → fault bits, and the
+//!   [`FeedbackGate`] (publish only new answers, with the cycle they answer).
+//! * [`units`]: the one place where the bus backends convert counts ↔ rad, mA ↔ A, mV ↔ V.
 //! * [`command`]: [`ValidatedCommand`], the only form of a command a backend ever sees.
 //! * [`engine`]: [`MotorIo`], the loop logic without I/O: validation, watchdog, feedback.
 //! * [`rt`]: `mlockall`, pinning, `SCHED_FIFO`, with messages that name a missing right.
@@ -68,17 +77,24 @@
 pub mod alloc_count;
 pub mod app;
 pub mod backend;
+pub mod can;
 pub mod cli;
 pub mod command;
 pub mod engine;
+pub mod link;
 pub mod rt;
+pub mod serial;
 pub mod sim;
+pub mod units;
 
 pub use backend::{BackendError, MotorBackend};
 pub use command::{CommandError, Drive, ValidatedCommand};
 pub use engine::{
     EngineConfig, MotorIo, Stats, DEFAULT_COMMAND_TIMEOUT_NS, DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS,
 };
+pub use can::CanBackend;
+pub use link::FeedbackGate;
+pub use serial::SerialBackend;
 pub use sim::SimBackend;
 
 use hiprehab::kinematics::Leg;

@@ -2,25 +2,29 @@
 //! the engine with the `sim` backend (valid, invalid and stale commands, the watchdog, shutdown).
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::cell::Cell;
 
 use hiprehab::plant::PlantConfig;
 use hiprehab_motor_io::{EngineConfig, MotorIo, SimBackend};
 use hiprehab_shm::{MotorCommand, MotorDrive, LEG_MASK_BOTH};
 
+/// Counts the calling thread's allocations only (the test harness allocates concurrently).
 struct Counting;
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
+thread_local! { static ALLOCS: Cell<u64> = const { Cell::new(0) }; }
+fn count() {
+    let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        count();
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
+        count();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -37,7 +41,7 @@ fn the_cycle_does_not_allocate() {
     io.startup(t0);
     let mut now = t0;
     let mut checksum = 0.0;
-    let before = ALLOCS.load(Ordering::SeqCst);
+    let before = ALLOCS.with(|c| c.get());
     for k in 1..=3000u64 {
         now += MS;
         let mut c = MotorCommand::disabled(k, now - 10_000, LEG_MASK_BOTH);
@@ -66,7 +70,7 @@ fn the_cycle_does_not_allocate() {
         checksum += io.wait_budget_ns(now) as f64;
     }
     checksum += io.shutdown(now + MS).motors[3].angle_rad;
-    let after = ALLOCS.load(Ordering::SeqCst);
+    let after = ALLOCS.with(|c| c.get());
     assert!(checksum.is_finite());
     assert!(
         io.stats().invalid_commands > 100 && io.stats().timeouts == 1,

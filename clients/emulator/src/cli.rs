@@ -1,0 +1,189 @@
+//! Command line of `hiprehab-emulator`.
+
+use std::path::PathBuf;
+
+use clap::Parser;
+
+/// A stuck encoder: motor number (1-based, in the config's leg order: motors 1–3 of the first
+/// leg, 4–6 of the second) and when it sticks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StuckEncoder {
+    /// 1-based motor number.
+    pub motor: usize,
+    /// Seconds after start.
+    pub after_s: f64,
+}
+
+fn parse_stuck(s: &str) -> Result<StuckEncoder, String> {
+    let (m, t) = match s.split_once(':') {
+        Some((m, t)) => (m, Some(t)),
+        None => (s, None),
+    };
+    let motor: usize = m
+        .parse()
+        .map_err(|_| format!("motor number {m:?} is not an integer"))?;
+    if !(1..=6).contains(&motor) {
+        return Err(format!("motor number {motor} is not in 1..=6"));
+    }
+    let after_s = match t {
+        Some(t) => t
+            .parse::<f64>()
+            .map_err(|_| format!("{t:?} is not a number of seconds"))?,
+        None => 0.0,
+    };
+    if !(after_s.is_finite() && after_s >= 0.0) {
+        return Err(format!("{after_s} s is not a time ≥ 0"));
+    }
+    Ok(StuckEncoder { motor, after_s })
+}
+
+fn parse_rate(s: &str) -> Result<f64, String> {
+    let p: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if (0.0..=1.0).contains(&p) {
+        Ok(p)
+    } else {
+        Err(format!("{p} is not a probability in 0..=1"))
+    }
+}
+
+fn parse_seconds(s: &str) -> Result<f64, String> {
+    let t: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if t.is_finite() && t >= 0.0 {
+        Ok(t)
+    } else {
+        Err(format!("{t} is not a time ≥ 0 s"))
+    }
+}
+
+/// hiprehab drive emulator: plays the motor drives on the far side of a bus (the MCU of the
+/// serial link, or the CANopen drives of one CAN bus per leg), running the core's DC motor
+/// plant (3 per configured leg) in real time, with the human leg's load and fault injection.
+#[derive(Debug, Clone, Parser)]
+#[command(name = "hiprehab-emulator", version)]
+#[command(group(clap::ArgGroup::new("link").required(true).args(["serial", "pty", "can"])))]
+pub struct Args {
+    /// Configuration file (robot.legs, geometry, plant, motor_io.node_ids / serial_baud).
+    #[arg(long, default_value = "config/hiprehab.toml")]
+    pub config: PathBuf,
+
+    /// Serve the serial link on this existing port (a UART, or one end of a pty pair).
+    #[arg(long, value_name = "PATH")]
+    pub serial: Option<PathBuf>,
+
+    /// Create a pseudo-terminal pair and serve the serial link on it; the slave path (what
+    /// `hiprehab-motor-io --serial-device` opens) is printed and written to --pty-link.
+    #[arg(long)]
+    pub pty: bool,
+
+    /// With --pty: write the slave path to this file (replaced atomically).
+    #[arg(long, value_name = "FILE")]
+    pub pty_link: Option<PathBuf>,
+
+    /// Serial baud rate [default: motor_io.serial_baud] (ignored on a pty).
+    #[arg(long)]
+    pub baud: Option<u32>,
+
+    /// Serve CAN on this interface; repeat once per configured leg (config order).
+    #[arg(long, value_name = "IFACE")]
+    pub can: Vec<String>,
+
+    /// Add the leg's pose-dependent gravity load (besides the plant's constant load_current_a).
+    #[arg(long)]
+    pub gravity: bool,
+
+    /// Leg mass (thigh + shank + foot), kg.
+    #[arg(long, default_value_t = crate::gravity::LegGravity::DEFAULT_MASS_KG)]
+    pub leg_mass_kg: f64,
+
+    /// Leg centre of mass below the hip centre in the initial pose, m.
+    #[arg(long, default_value_t = crate::gravity::LegGravity::DEFAULT_COM_M)]
+    pub leg_com_m: f64,
+
+    /// Fraction of the leg's weight carried by the strap / orthosis, 0..=1.
+    #[arg(long, default_value_t = crate::gravity::LegGravity::DEFAULT_SUPPORT, value_parser = parse_rate)]
+    pub leg_support: f64,
+
+    /// Drop this fraction of the frames the emulator sends.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_rate)]
+    pub drop_rate: f64,
+
+    /// Send every frame this many µs late.
+    #[arg(long, default_value_t = 0)]
+    pub delay_us: u64,
+
+    /// Corrupt this fraction of the frames the emulator sends.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_rate)]
+    pub corrupt_rate: f64,
+
+    /// Freeze the encoder of MOTOR (1-based) AFTER_S seconds after start (default 0).
+    #[arg(long, value_name = "MOTOR[:AFTER_S]", value_parser = parse_stuck)]
+    pub stuck_encoder: Option<StuckEncoder>,
+
+    /// Stop sending anything (feedback, heartbeats, EMCY) this many seconds after start.
+    #[arg(long, value_name = "S", value_parser = parse_seconds)]
+    pub silent_after: Option<f64>,
+
+    /// Latch an over-current fault on motor 1 this many seconds after start (CAN: EMCY 0x2310).
+    #[arg(long, value_name = "S", value_parser = parse_seconds)]
+    pub overcurrent_after: Option<f64>,
+
+    /// Seed of the fault-injection PRNG.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+
+    /// Stop after this many seconds (default: run until SIGINT/SIGTERM).
+    #[arg(long, value_parser = parse_seconds)]
+    pub duration_s: Option<f64>,
+
+    /// Run the loop with SCHED_FIFO at this priority (needs CAP_SYS_NICE; a warning otherwise).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
+    pub priority: Option<u8>,
+
+    /// Pin the loop to this CPU.
+    #[arg(long)]
+    pub cpu: Option<usize>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flags() {
+        let a = Args::try_parse_from([
+            "e",
+            "--pty",
+            "--stuck-encoder",
+            "2:1.5",
+            "--drop-rate",
+            "0.01",
+        ])
+        .unwrap();
+        assert!(a.pty);
+        assert_eq!(
+            a.stuck_encoder,
+            Some(StuckEncoder {
+                motor: 2,
+                after_s: 1.5
+            })
+        );
+        assert_eq!(a.drop_rate, 0.01);
+        assert_eq!(a.leg_support, 0.9);
+        let a = Args::try_parse_from([
+            "e",
+            "--can",
+            "vcan0",
+            "--can",
+            "vcan1",
+            "--stuck-encoder",
+            "3",
+        ])
+        .unwrap();
+        assert_eq!(a.can, ["vcan0", "vcan1"]);
+        assert_eq!(a.stuck_encoder.unwrap().after_s, 0.0);
+        assert!(Args::try_parse_from(["e"]).is_err(), "a link is required");
+        assert!(Args::try_parse_from(["e", "--pty", "--can", "vcan0"]).is_err());
+        assert!(Args::try_parse_from(["e", "--pty", "--drop-rate", "1.5"]).is_err());
+        assert!(Args::try_parse_from(["e", "--pty", "--stuck-encoder", "7"]).is_err());
+    }
+}

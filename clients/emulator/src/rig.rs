@@ -1,0 +1,478 @@
+//! The drive side of every motor: the core's [`MotorPlant`] (3 per configured leg, gearbox and
+//! encoder quantisation included), the drive's output stage and guarding, the leg's gravity load
+//! and the injected motor faults. Shared by the serial MCU and the CAN drives.
+//!
+//! # Timing
+//!
+//! [`Rig::step_to`] advances every plant by the real elapsed time since the last step, with the
+//! voltage latched by the previous command (what the output stage applied during that interval)
+//! and the gravity load at the pose where the interval starts. A drive answering a command first
+//! steps to the command's arrival, samples (encoder, current, status: the feedback it answers
+//! with), then latches the new command ([`Rig::apply`]). Between commands the process keeps
+//! stepping at ≥ 1 kHz. A step longer than [`MAX_STEP_NS`] (the emulator descheduled) is clamped
+//! and counted.
+//!
+//! # Drive model
+//!
+//! * Voltage mode: the voltage clamped to ±`plant.rated_voltage_v`, then the plant's current
+//!   limit. Brake and disabled: 0 V at the terminals (as motor-io's sim backend).
+//! * Guarding: a motor that received no command for [`COMMAND_TIMEOUT_MS`] (armed by its first
+//!   command) turns its output off and reports `COMMAND_TIMEOUT`. With
+//!   [`Guarding::Latched`] (CAN) it also latches `FAULT` until [`Rig::reset`] (NMT reset node);
+//!   with [`Guarding::UntilNextCommand`] (serial MCU) the next valid command clears it.
+//! * Injected over-current ([`MotorFaults::overcurrent_after_s`]): `FAULT | OVER_CURRENT`
+//!   latched on motor 1, output off.
+//! * Injected stuck encoder ([`MotorFaults::stuck_encoder`]): that motor's count freezes (the
+//!   drive does not notice: only the daemon's tracking check can).
+
+use hiprehab::config::Config;
+use hiprehab::kinematics::{FkMethod, Leg, Mechanism};
+use hiprehab::plant::{MotorPlant, PlantConfig, PlantConfigError};
+use hiprehab_bus::can::{EmcyCode, COMMAND_TIMEOUT_MS};
+use hiprehab_bus::units::{amps_to_ma, counts_to_wire, mv_to_volts};
+use hiprehab_bus::{DriveMode, DriveStatus, MotorCommand, MotorFeedback};
+
+use crate::gravity::{LegGravity, LegLoad};
+
+/// Most motors of a rig (two legs).
+pub const MAX_MOTORS: usize = 6;
+/// Largest single plant step, ns; a longer gap is clamped and counted.
+pub const MAX_STEP_NS: u64 = 10_000_000;
+/// Guarding time, ns.
+pub const COMMAND_TIMEOUT_NS: u64 = COMMAND_TIMEOUT_MS as u64 * 1_000_000;
+
+/// How a drive's command timeout ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Guarding {
+    /// `FAULT | COMMAND_TIMEOUT` latched until [`Rig::reset`] (CANopen drives).
+    Latched,
+    /// `COMMAND_TIMEOUT` until the next valid command (the serial MCU).
+    UntilNextCommand,
+}
+
+/// Injected motor faults (the link faults are the links' business).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct MotorFaults {
+    /// Freeze the encoder of this motor (0-based rig index) this many seconds after start.
+    pub stuck_encoder: Option<(usize, f64)>,
+    /// Latch an over-current fault on motor index 0 this many seconds after start.
+    pub overcurrent_after_s: Option<f64>,
+}
+
+/// A fault event the drive reports (CAN: as EMCY).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DriveEvent {
+    /// Rig motor index.
+    pub motor: usize,
+    /// What happened.
+    pub code: EmcyCode,
+}
+
+#[derive(Debug, Clone)]
+struct Motor {
+    plant: MotorPlant,
+    /// Latched command (mode and voltage), applied since the last command.
+    cmd: MotorCommand,
+    /// Guarding armed (a command was received since start / reset) and the last one's time.
+    last_cmd_ns: Option<u64>,
+    timed_out: bool,
+    /// Latched fault bits (FAULT and its causes).
+    latched: DriveStatus,
+    stuck_at: Option<i64>,
+}
+
+impl Motor {
+    fn output_enabled(&self) -> bool {
+        !self.timed_out
+            && !self.latched.contains(DriveStatus::FAULT)
+            && self.cmd.mode != DriveMode::Disabled
+    }
+}
+
+/// What the rig counted.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RigStats {
+    /// Steps clamped to [`MAX_STEP_NS`].
+    pub clamped_steps: u64,
+    /// Guarding trips.
+    pub command_timeouts: u64,
+    /// Injected faults that fired (stuck encoder, over-current).
+    pub faults_injected: u64,
+    /// FK / Jacobian failures of the gravity model.
+    pub gravity_failures: u64,
+}
+
+/// Every motor of the configured legs, in shm slot order (`leg · 3 + joint`), compacted: rig
+/// index `i` is the `i`-th motor of the configured legs in config order.
+#[derive(Debug, Clone)]
+pub struct Rig {
+    plant_cfg: PlantConfig,
+    motors: Vec<Motor>,
+    legs: Vec<(Leg, Option<LegLoad>)>,
+    guarding: Guarding,
+    faults: MotorFaults,
+    start_ns: u64,
+    last_step_ns: u64,
+    events: Vec<DriveEvent>,
+    stats: RigStats,
+}
+
+impl Rig {
+    /// The motors of `legs` (3 each) with `plant`, at joint angle 0, at rest, off, starting at
+    /// `now_ns`. `gravity`: the leg load model (None = only the plant's constant load).
+    pub fn new(
+        plant: PlantConfig,
+        legs: &[(Leg, Mechanism)],
+        gravity: Option<LegGravity>,
+        fk_method: FkMethod,
+        guarding: Guarding,
+        faults: MotorFaults,
+        now_ns: u64,
+    ) -> Result<Self, PlantConfigError> {
+        let proto = MotorPlant::try_new(plant)?;
+        let motors = (0..legs.len() * 3)
+            .map(|_| Motor {
+                plant: proto.clone(),
+                cmd: MotorCommand::DISABLED,
+                last_cmd_ns: None,
+                timed_out: false,
+                latched: DriveStatus::EMPTY,
+                stuck_at: None,
+            })
+            .collect();
+        let legs = legs
+            .iter()
+            .map(|&(leg, mech)| (leg, gravity.map(|g| LegLoad::new(mech, g, fk_method))))
+            .collect();
+        Ok(Self {
+            plant_cfg: plant,
+            motors,
+            legs,
+            guarding,
+            faults,
+            start_ns: now_ns,
+            last_step_ns: now_ns,
+            events: Vec::with_capacity(8),
+            stats: RigStats::default(),
+        })
+    }
+
+    /// The rig of `config`'s legs and plant.
+    pub fn from_config(
+        config: &Config,
+        gravity: Option<LegGravity>,
+        guarding: Guarding,
+        faults: MotorFaults,
+        now_ns: u64,
+    ) -> Result<Self, PlantConfigError> {
+        let legs: Vec<(Leg, Mechanism)> = config
+            .robot
+            .legs
+            .iter()
+            .map(|&l| (l, Mechanism::new(&config.geometry, l)))
+            .collect();
+        Self::new(
+            config.plant,
+            &legs,
+            gravity,
+            config.robot.fk_method,
+            guarding,
+            faults,
+            now_ns,
+        )
+    }
+
+    /// Number of motors.
+    pub fn len(&self) -> usize {
+        self.motors.len()
+    }
+
+    /// `true` without motors.
+    pub fn is_empty(&self) -> bool {
+        self.motors.is_empty()
+    }
+
+    /// The legs, in config order.
+    pub fn legs(&self) -> impl Iterator<Item = Leg> + '_ {
+        self.legs.iter().map(|(l, _)| *l)
+    }
+
+    /// The plant configuration.
+    pub fn plant_config(&self) -> &PlantConfig {
+        &self.plant_cfg
+    }
+
+    /// The plant of motor `i`.
+    pub fn plant(&self, i: usize) -> Option<&MotorPlant> {
+        self.motors.get(i).map(|m| &m.plant)
+    }
+
+    /// Initial condition: motor `i` at joint angle `rad`, at rest.
+    pub fn set_joint_angle_rad(&mut self, i: usize, rad: f64) {
+        if let Some(m) = self.motors.get_mut(i) {
+            m.plant.set_joint_angle_rad(rad);
+        }
+    }
+
+    /// The counters.
+    pub fn stats(&self) -> RigStats {
+        let mut s = self.stats;
+        s.gravity_failures = self
+            .legs
+            .iter()
+            .filter_map(|(_, l)| l.as_ref())
+            .map(|l| l.failures)
+            .sum();
+        s
+    }
+
+    /// Fault events since the last call (CAN drives turn them into EMCY).
+    pub fn take_events(&mut self) -> impl Iterator<Item = DriveEvent> + '_ {
+        self.events.drain(..)
+    }
+
+    /// Advance every plant to `now_ns` (see the module documentation), then run the drive-side
+    /// checks (guarding, injected faults).
+    pub fn step_to(&mut self, now_ns: u64) {
+        let elapsed = now_ns.saturating_sub(self.last_step_ns);
+        self.last_step_ns = self.last_step_ns.max(now_ns);
+        let step_ns = if elapsed > MAX_STEP_NS {
+            self.stats.clamped_steps += 1;
+            MAX_STEP_NS
+        } else {
+            elapsed
+        };
+        if step_ns > 0 {
+            let dt_s = step_ns as f64 * 1e-9;
+            let rated = self.plant_cfg.rated_voltage_v;
+            for (leg_i, (_, load)) in self.legs.iter_mut().enumerate() {
+                let base = leg_i * 3;
+                let loads = match load {
+                    Some(l) => {
+                        let theta = [
+                            self.motors[base].plant.joint_angle_rad(),
+                            self.motors[base + 1].plant.joint_angle_rad(),
+                            self.motors[base + 2].plant.joint_angle_rad(),
+                        ];
+                        l.update(&theta)
+                    }
+                    None => [0.0; 3],
+                };
+                for (j, m) in self.motors[base..base + 3].iter_mut().enumerate() {
+                    let v = if m.output_enabled() && m.cmd.mode == DriveMode::Voltage {
+                        mv_to_volts(m.cmd.voltage_mv).clamp(-rated, rated)
+                    } else {
+                        0.0
+                    };
+                    m.plant.step(v, dt_s, loads[j]);
+                }
+            }
+        }
+        self.check(now_ns);
+    }
+
+    fn check(&mut self, now_ns: u64) {
+        let t_s = now_ns.saturating_sub(self.start_ns) as f64 * 1e-9;
+        if let Some((i, after_s)) = self.faults.stuck_encoder {
+            if t_s >= after_s {
+                if let Some(m) = self.motors.get_mut(i) {
+                    if m.stuck_at.is_none() {
+                        m.stuck_at = Some(m.plant.encoder_count());
+                        self.stats.faults_injected += 1;
+                    }
+                }
+            }
+        }
+        if let Some(after_s) = self.faults.overcurrent_after_s {
+            if t_s >= after_s {
+                if let Some(m) = self.motors.get_mut(0) {
+                    if !m.latched.contains(DriveStatus::OVER_CURRENT) {
+                        m.latched = m.latched | DriveStatus::FAULT | DriveStatus::OVER_CURRENT;
+                        self.stats.faults_injected += 1;
+                        self.events.push(DriveEvent {
+                            motor: 0,
+                            code: EmcyCode::OVER_CURRENT,
+                        });
+                    }
+                }
+            }
+        }
+        for (i, m) in self.motors.iter_mut().enumerate() {
+            let Some(last) = m.last_cmd_ns else { continue };
+            if !m.timed_out && now_ns.saturating_sub(last) > COMMAND_TIMEOUT_NS {
+                m.timed_out = true;
+                self.stats.command_timeouts += 1;
+                if self.guarding == Guarding::Latched {
+                    m.latched = m.latched | DriveStatus::FAULT | DriveStatus::COMMAND_TIMEOUT;
+                }
+                self.events.push(DriveEvent {
+                    motor: i,
+                    code: EmcyCode::GUARDING,
+                });
+            }
+        }
+    }
+
+    /// The feedback of motor `i` now: encoder count (frozen if stuck), current, status.
+    pub fn sample(&self, i: usize) -> MotorFeedback {
+        let Some(m) = self.motors.get(i) else {
+            return MotorFeedback {
+                encoder_counts: 0,
+                current_ma: 0,
+                status: DriveStatus::FAULT,
+            };
+        };
+        let counts = m.stuck_at.unwrap_or_else(|| m.plant.encoder_count());
+        let mut status = m.latched;
+        if m.timed_out {
+            status = status | DriveStatus::COMMAND_TIMEOUT;
+        }
+        if m.output_enabled() {
+            status = status | DriveStatus::ENABLED;
+        }
+        MotorFeedback {
+            encoder_counts: counts_to_wire(counts),
+            current_ma: amps_to_ma(m.plant.current_a()),
+            status,
+        }
+    }
+
+    /// Latch `cmd` for motor `i`, received at `now_ns` (arms / feeds the guarding).
+    pub fn apply(&mut self, i: usize, cmd: MotorCommand, now_ns: u64) {
+        if let Some(m) = self.motors.get_mut(i) {
+            m.cmd = cmd;
+            m.last_cmd_ns = Some(now_ns);
+            // A latched guarding fault stays until the reset.
+            if self.guarding == Guarding::UntilNextCommand
+                || !m.latched.contains(DriveStatus::COMMAND_TIMEOUT)
+            {
+                m.timed_out = false;
+            }
+        }
+    }
+
+    /// Drive reset of motor `i` (NMT reset node): output off, guarding disarmed, latched faults
+    /// cleared; the injected over-current fires again only if still due and not yet reported.
+    /// Returns `true` if no fault remains.
+    pub fn reset(&mut self, i: usize) -> bool {
+        if let Some(m) = self.motors.get_mut(i) {
+            m.cmd = MotorCommand::DISABLED;
+            m.last_cmd_ns = None;
+            m.timed_out = false;
+            // An injected over-current is permanent (a broken power stage): it stays.
+            let keep = if m.latched.contains(DriveStatus::OVER_CURRENT) {
+                DriveStatus::FAULT | DriveStatus::OVER_CURRENT
+            } else {
+                DriveStatus::EMPTY
+            };
+            m.latched = keep;
+            return keep == DriveStatus::EMPTY;
+        }
+        false
+    }
+
+    /// Current of motor `i`, A (EMCY manufacturer bytes).
+    pub fn current_a(&self, i: usize) -> f64 {
+        self.motors.get(i).map_or(0.0, |m| m.plant.current_a())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    fn rig(guarding: Guarding, faults: MotorFaults) -> Rig {
+        Rig::from_config(&Config::default(), None, guarding, faults, 0).unwrap()
+    }
+
+    #[test]
+    fn voltage_moves_the_motor_and_sampling_sees_it() {
+        let mut r = rig(Guarding::UntilNextCommand, MotorFaults::default());
+        assert_eq!(r.len(), 3);
+        assert_eq!(r.sample(0).status, DriveStatus::EMPTY);
+        r.apply(0, MotorCommand::voltage(6000), 0);
+        for k in 1..=50 {
+            r.step_to(k * MS);
+            r.apply(0, MotorCommand::voltage(6000), k * MS);
+        }
+        let s = r.sample(0);
+        assert!(s.encoder_counts > 100, "{s:?}");
+        assert!(s.current_ma > 0);
+        assert_eq!(s.status, DriveStatus::ENABLED);
+        // The encoder count is the plant's.
+        assert_eq!(
+            i64::from(s.encoder_counts),
+            r.plant(0).unwrap().encoder_count()
+        );
+        // Motors without a command do not move.
+        assert_eq!(r.sample(1).encoder_counts, 0);
+    }
+
+    #[test]
+    fn guarding_until_next_command_and_latched() {
+        let mut r = rig(Guarding::UntilNextCommand, MotorFaults::default());
+        r.apply(0, MotorCommand::voltage(3000), 0);
+        r.step_to(5 * MS);
+        assert!(!r.sample(0).status.contains(DriveStatus::COMMAND_TIMEOUT));
+        r.step_to(6 * MS);
+        let s = r.sample(0);
+        assert!(
+            s.status.contains(DriveStatus::COMMAND_TIMEOUT)
+                && !s.status.contains(DriveStatus::ENABLED)
+        );
+        assert_eq!(
+            r.take_events().collect::<Vec<_>>(),
+            [DriveEvent {
+                motor: 0,
+                code: EmcyCode::GUARDING
+            }]
+        );
+        r.apply(0, MotorCommand::voltage(3000), 6 * MS);
+        assert_eq!(r.sample(0).status, DriveStatus::ENABLED);
+
+        let mut r = rig(Guarding::Latched, MotorFaults::default());
+        r.apply(1, MotorCommand::voltage(3000), 0);
+        r.step_to(10 * MS);
+        r.apply(1, MotorCommand::voltage(3000), 10 * MS);
+        let s = r.sample(1);
+        assert!(s
+            .status
+            .contains(DriveStatus::FAULT | DriveStatus::COMMAND_TIMEOUT));
+        assert!(!s.status.contains(DriveStatus::ENABLED));
+        assert!(r.reset(1));
+        assert_eq!(r.sample(1).status, DriveStatus::EMPTY);
+        assert_eq!(r.stats().command_timeouts, 1);
+    }
+
+    #[test]
+    fn injected_faults() {
+        let faults = MotorFaults {
+            stuck_encoder: Some((2, 0.01)),
+            overcurrent_after_s: Some(0.02),
+        };
+        let mut r = rig(Guarding::UntilNextCommand, faults);
+        for k in 0..40 {
+            for i in 0..3 {
+                r.apply(i, MotorCommand::voltage(6000), k * MS);
+            }
+            r.step_to((k + 1) * MS);
+        }
+        // Motor 3 stuck at 10 ms while motor 2 kept moving.
+        assert!(r.sample(1).encoder_counts > r.sample(2).encoder_counts + 100);
+        assert!(i64::from(r.sample(2).encoder_counts) < r.plant(2).unwrap().encoder_count());
+        let s = r.sample(0);
+        assert!(s
+            .status
+            .contains(DriveStatus::FAULT | DriveStatus::OVER_CURRENT));
+        assert!(!s.status.contains(DriveStatus::ENABLED));
+        assert!(r.take_events().any(|e| e
+            == DriveEvent {
+                motor: 0,
+                code: EmcyCode::OVER_CURRENT
+            }));
+        assert!(!r.reset(0), "an injected over-current survives a reset");
+        assert_eq!(r.stats().faults_injected, 2);
+    }
+}

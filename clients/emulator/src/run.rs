@@ -1,0 +1,661 @@
+//! The process: configuration, the link (pty, serial port or CAN sockets), the real-time loop,
+//! signals and the exit summary.
+//!
+//! The loop `ppoll`s the link's descriptors with a timeout up to the next 1 ms tick (or the next
+//! delayed frame). A received command is answered at once (after stepping the plant to its
+//! arrival); at every tick the plant is stepped (0 V or the last command, the drive-side guarding
+//! applies) and the CAN drives send their heartbeats. SIGINT/SIGTERM end the loop within a tick.
+
+use std::collections::VecDeque;
+use std::os::fd::{AsFd, AsRawFd, OwnedFd, RawFd};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::{anyhow, bail, Context};
+use hiprehab::config::Config;
+use hiprehab_bus::can::{CanFrame, NodeId};
+
+use crate::can_drives::CanDrives;
+use crate::cli::Args;
+use crate::gravity::LegGravity;
+use crate::inject::{Injector, LinkFaults};
+use crate::rig::{Guarding, MotorFaults, Rig};
+use crate::serial_mcu::SerialMcu;
+
+/// Tick of the plant stepping, ns (1 kHz).
+pub const TICK_NS: u64 = 1_000_000;
+
+/// `CLOCK_MONOTONIC`, ns.
+pub fn monotonic_now_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: valid pointer to a timespec.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// What one run did.
+#[derive(Debug, Clone, Default)]
+pub struct Summary {
+    /// Seconds the loop ran.
+    pub runtime_s: f64,
+    /// Frames received and accepted.
+    pub frames_rx: u64,
+    /// Frames sent.
+    pub frames_tx: u64,
+    /// Frames received and rejected.
+    pub frames_bad: u64,
+    /// Frames the port / socket refused (full buffer: the peer is not reading).
+    pub tx_overflow: u64,
+    /// Injected: dropped, corrupted, silenced frames.
+    pub injected: crate::inject::InjectStats,
+    /// Injected motor faults that fired.
+    pub faults_injected: u64,
+    /// Drive-side command timeouts.
+    pub command_timeouts: u64,
+    /// Plant steps clamped (the emulator was descheduled > 10 ms).
+    pub clamped_steps: u64,
+}
+
+impl core::fmt::Display for Summary {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "hiprehab-emulator: stopped after {:.1} s: frames rx {} / tx {} / bad {}, {} tx overflow; \
+             injected: {} dropped, {} corrupted, {} silenced, {} motor faults; {} drive command timeouts, \
+             {} clamped plant steps",
+            self.runtime_s,
+            self.frames_rx,
+            self.frames_tx,
+            self.frames_bad,
+            self.tx_overflow,
+            self.injected.dropped,
+            self.injected.corrupted,
+            self.injected.silenced,
+            self.faults_injected,
+            self.command_timeouts,
+            self.clamped_steps,
+        )
+    }
+}
+
+/// Applies `--priority` / `--cpu`; problems are warnings (the emulator is a test tool).
+fn setup_realtime(args: &Args) {
+    if let Some(cpu) = args.cpu {
+        // SAFETY: a zeroed cpu_set_t filled with CPU_SET, for the calling thread.
+        unsafe {
+            let mut set: libc::cpu_set_t = core::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            if libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                eprintln!(
+                    "hiprehab-emulator: warning: cannot pin to CPU {cpu}: {}",
+                    std::io::Error::last_os_error()
+                );
+            }
+        }
+    }
+    if let Some(p) = args.priority {
+        let param = libc::sched_param {
+            sched_priority: i32::from(p),
+        };
+        // SAFETY: valid sched_param for the calling thread.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
+            eprintln!(
+                "hiprehab-emulator: warning: no SCHED_FIFO {p}: {}",
+                std::io::Error::last_os_error()
+            );
+        }
+        // SAFETY: plain syscall.
+        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+            eprintln!(
+                "hiprehab-emulator: warning: mlockall: {}",
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+}
+
+/// `ppoll` on `fds` for at most `timeout_ns`; returns which are readable.
+fn wait_readable(fds: &[RawFd], timeout_ns: u64, readable: &mut [bool]) -> std::io::Result<()> {
+    let mut pfds: Vec<libc::pollfd> = fds
+        .iter()
+        .map(|&fd| libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        })
+        .collect();
+    let ts = libc::timespec {
+        tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: valid pollfd array and timespec.
+    let rc = unsafe {
+        libc::ppoll(
+            pfds.as_mut_ptr(),
+            pfds.len() as libc::nfds_t,
+            &ts,
+            core::ptr::null(),
+        )
+    };
+    for r in readable.iter_mut() {
+        *r = false;
+    }
+    if rc < 0 {
+        let e = std::io::Error::last_os_error();
+        return if e.raw_os_error() == Some(libc::EINTR) {
+            Ok(())
+        } else {
+            Err(e)
+        };
+    }
+    for (r, p) in readable.iter_mut().zip(&pfds) {
+        *r = p.revents & (libc::POLLIN | libc::POLLERR | libc::POLLHUP) != 0;
+    }
+    Ok(())
+}
+
+/// Sets `O_NONBLOCK` on `fd`.
+pub fn set_nonblocking(fd: RawFd) -> std::io::Result<()> {
+    // SAFETY: fcntl on a descriptor we own.
+    unsafe {
+        let flags = libc::fcntl(fd, libc::F_GETFL);
+        if flags < 0 || libc::fcntl(fd, libc::F_SETFL, flags | libc::O_NONBLOCK) < 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+    }
+    Ok(())
+}
+
+/// A serial endpoint: the pty master (with the slave kept open so the master never sees a
+/// hang-up while motor-io restarts), or a real port.
+pub enum SerialEndpoint {
+    /// Pseudo-terminal pair.
+    Pty {
+        /// The emulator's end.
+        master: OwnedFd,
+        /// Held open; motor-io opens the slave by path.
+        _slave: OwnedFd,
+        /// Slave path.
+        path: PathBuf,
+    },
+    /// A serial port opened by path.
+    Port(serialport::TTYPort),
+}
+
+impl SerialEndpoint {
+    /// Descriptor to poll, read and write.
+    pub fn fd(&self) -> RawFd {
+        match self {
+            Self::Pty { master, .. } => master.as_raw_fd(),
+            Self::Port(p) => p.as_raw_fd(),
+        }
+    }
+
+    /// Human description.
+    pub fn describe(&self) -> String {
+        match self {
+            Self::Pty { path, .. } => format!("pty {}", path.display()),
+            Self::Port(p) => format!(
+                "serial {}",
+                serialport::SerialPort::name(p).unwrap_or_default()
+            ),
+        }
+    }
+}
+
+/// Create a pty pair in raw mode; the master is non-blocking.
+pub fn open_pty() -> anyhow::Result<SerialEndpoint> {
+    use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
+    let pty = nix::pty::openpty(None, None).context("openpty")?;
+    let mut t = tcgetattr(pty.slave.as_fd()).context("tcgetattr on the pty slave")?;
+    cfmakeraw(&mut t);
+    tcsetattr(pty.slave.as_fd(), SetArg::TCSANOW, &t).context("raw mode on the pty slave")?;
+    let path = nix::unistd::ttyname(pty.slave.as_fd()).context("name of the pty slave")?;
+    set_nonblocking(pty.master.as_raw_fd()).context("non-blocking pty master")?;
+    Ok(SerialEndpoint::Pty {
+        master: pty.master,
+        _slave: pty.slave,
+        path,
+    })
+}
+
+/// Open a serial port 8N1 raw at `baud`, non-blocking.
+pub fn open_serial(path: &Path, baud: u32) -> anyhow::Result<SerialEndpoint> {
+    let port = serialport::new(path.to_string_lossy(), baud)
+        .data_bits(serialport::DataBits::Eight)
+        .parity(serialport::Parity::None)
+        .stop_bits(serialport::StopBits::One)
+        .flow_control(serialport::FlowControl::None)
+        .open_native()
+        .with_context(|| format!("opening serial port {} at {baud} baud", path.display()))?;
+    set_nonblocking(port.as_raw_fd()).context("non-blocking serial port")?;
+    Ok(SerialEndpoint::Port(port))
+}
+
+fn write_link_file(file: &Path, target: &Path) -> anyhow::Result<()> {
+    let tmp = file.with_extension("tmp");
+    std::fs::write(&tmp, format!("{}\n", target.display()))
+        .with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, file).with_context(|| format!("renaming to {}", file.display()))?;
+    Ok(())
+}
+
+/// Writes `bytes` without blocking; `false` if the peer's buffer is full (nothing or part
+/// written: a partial frame is resynchronised by the receiver at the next delimiter).
+fn write_nonblocking(fd: RawFd, bytes: &[u8]) -> bool {
+    // SAFETY: valid buffer.
+    let n = unsafe { libc::write(fd, bytes.as_ptr().cast(), bytes.len()) };
+    n == bytes.len() as isize
+}
+
+/// Opens a raw CAN socket on `iface` with the drive-side filters of `nodes` (NMT and their
+/// RPDO1), non-blocking. Fails clearly without kernel CAN support or without the interface.
+pub fn open_can(iface: &str, nodes: &[NodeId]) -> anyhow::Result<socketcan::CanSocket> {
+    use socketcan::{CanFilter, Socket, SocketOptions};
+    probe_kernel_can()?;
+    let sock = socketcan::CanSocket::open(iface).map_err(|e| {
+        anyhow!(
+            "opening CAN interface {iface:?}: {e} (does it exist and is it up? e.g. `ip link add dev {iface} type vcan && ip link set up {iface}`)"
+        )
+    })?;
+    let mut filters = vec![CanFilter::new(0x000, 0x7FF)];
+    for n in nodes {
+        filters.push(CanFilter::new(
+            u32::from(hiprehab_bus::can::COB_RPDO1 + u16::from(n.get())),
+            0x7FF,
+        ));
+    }
+    sock.set_filters(&filters).context("CAN receive filters")?;
+    sock.set_nonblocking(true)
+        .context("non-blocking CAN socket")?;
+    Ok(sock)
+}
+
+/// `Err` with the reason when this kernel cannot open a raw CAN socket at all.
+pub fn probe_kernel_can() -> anyhow::Result<()> {
+    // SAFETY: plain socket(2); the descriptor is closed right away.
+    let fd = unsafe { libc::socket(libc::PF_CAN, libc::SOCK_RAW, libc::CAN_RAW) };
+    if fd < 0 {
+        let e = std::io::Error::last_os_error();
+        if matches!(
+            e.raw_os_error(),
+            Some(libc::EAFNOSUPPORT) | Some(libc::EPROTONOSUPPORT)
+        ) {
+            bail!("this kernel has no CAN (modprobe can-raw / vcan?): socket(PF_CAN, SOCK_RAW, CAN_RAW): {e}");
+        }
+        bail!("cannot open a CAN socket: {e}");
+    }
+    // SAFETY: we own fd.
+    unsafe { libc::close(fd) };
+    Ok(())
+}
+
+/// A received raw frame as a protocol frame: `None` for extended, remote and error frames.
+pub fn from_raw(raw: &libc::can_frame) -> Option<CanFrame> {
+    const FLAGS: u32 = libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG | libc::CAN_ERR_FLAG;
+    if raw.can_id & FLAGS != 0 {
+        return None;
+    }
+    Some(CanFrame {
+        id: (raw.can_id & 0x7FF) as u16,
+        len: raw.can_dlc.min(8),
+        data: raw.data,
+    })
+}
+
+fn send_can(sock: &socketcan::CanSocket, f: &CanFrame) -> std::io::Result<()> {
+    use socketcan::{EmbeddedFrame, Socket, StandardId};
+    let id = StandardId::new(f.id).ok_or_else(|| std::io::Error::other("CAN id beyond 11 bits"))?;
+    let frame = socketcan::CanDataFrame::new(id, f.payload())
+        .ok_or_else(|| std::io::Error::other("CAN payload beyond 8 bytes"))?;
+    sock.write_frame(&frame)
+}
+
+/// Sends `f`, counting a refused send (ENOBUFS: the queue is full, nobody acknowledges).
+fn send(sock: &socketcan::CanSocket, f: &CanFrame, tx_overflow: &mut u64) {
+    if send_can(sock, f).is_err() {
+        *tx_overflow += 1;
+    }
+}
+
+/// Runs the emulator until SIGINT/SIGTERM (or `--duration-s`).
+pub fn run(args: &Args) -> anyhow::Result<Summary> {
+    let config = Config::load(&args.config).map_err(|e| anyhow!(e))?;
+    if args.pty_link.is_some() && !args.pty {
+        bail!("--pty-link needs --pty");
+    }
+    let shutdown = Arc::new(AtomicBool::new(false));
+    {
+        let flag = Arc::clone(&shutdown);
+        ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+            .context("installing the signal handler")?;
+    }
+    let gravity = args.gravity.then_some(LegGravity {
+        mass_kg: args.leg_mass_kg,
+        com_m: args.leg_com_m,
+        support: args.leg_support,
+    });
+    let motors = config.robot.legs.len() * 3;
+    let stuck_encoder = match args.stuck_encoder {
+        Some(s) if s.motor > motors => bail!(
+            "--stuck-encoder {}: the config has {motors} motors",
+            s.motor
+        ),
+        Some(s) => Some((s.motor - 1, s.after_s)),
+        None => None,
+    };
+    let motor_faults = MotorFaults {
+        stuck_encoder,
+        overcurrent_after_s: args.overcurrent_after,
+    };
+    let link_faults = LinkFaults {
+        drop_rate: args.drop_rate,
+        corrupt_rate: args.corrupt_rate,
+        delay_us: args.delay_us,
+        silent_after_s: args.silent_after,
+        seed: args.seed,
+    };
+    let legs_text: Vec<String> = config
+        .robot
+        .legs
+        .iter()
+        .map(|l| format!("{l:?}").to_lowercase())
+        .collect();
+    let gravity_text = match gravity {
+        Some(g) => format!(
+            "gravity {} kg, COM {} m, {:.0} % supported",
+            g.mass_kg,
+            g.com_m,
+            g.support * 100.0
+        ),
+        None => "no gravity".into(),
+    };
+    let faults_text = describe_faults(&link_faults, &motor_faults);
+    setup_realtime(args);
+    let start_ns = monotonic_now_ns();
+    let is_can = !args.can.is_empty();
+    let guarding = if is_can {
+        Guarding::Latched
+    } else {
+        Guarding::UntilNextCommand
+    };
+    let mut rig = Rig::from_config(&config, gravity, guarding, motor_faults, start_ns)
+        .map_err(|e| anyhow!("config: {e}"))?;
+    let mut inj = Injector::new(link_faults, start_ns);
+    let deadline_ns = args.duration_s.map(|d| start_ns + (d * 1e9) as u64);
+    if is_can {
+        if args.can.len() != config.robot.legs.len() {
+            bail!(
+                "{} --can interface(s) for {} configured leg(s): one bus per leg (config order)",
+                args.can.len(),
+                config.robot.legs.len()
+            );
+        }
+        let mut buses = Vec::new();
+        for (leg_i, iface) in args.can.iter().enumerate() {
+            let ids: Vec<NodeId> = config.motor_io.node_ids[leg_i]
+                .iter()
+                .map(|&i| NodeId::new(i).ok_or_else(|| anyhow!("node id {i}")))
+                .collect::<anyhow::Result<_>>()?;
+            let sock = open_can(iface, &ids)?;
+            buses.push((
+                iface.clone(),
+                sock,
+                CanDrives::new(&ids, leg_i * 3, start_ns),
+            ));
+        }
+        println!(
+            "hiprehab-emulator: CAN {} ({} motors, legs {}), {}, faults: {}",
+            args.can.join(", "),
+            motors,
+            legs_text.join("+"),
+            gravity_text,
+            faults_text
+        );
+        run_can(
+            &mut rig,
+            &mut inj,
+            &mut buses,
+            &shutdown,
+            deadline_ns,
+            start_ns,
+        )
+    } else {
+        let ep = if args.pty {
+            open_pty()?
+        } else {
+            let path = args
+                .serial
+                .as_ref()
+                .ok_or_else(|| anyhow!("--serial PATH, --pty or --can IFACE"))?;
+            open_serial(path, args.baud.unwrap_or(config.motor_io.serial_baud))?
+        };
+        if let (SerialEndpoint::Pty { path, .. }, Some(link)) = (&ep, &args.pty_link) {
+            write_link_file(link, path)?;
+        }
+        println!(
+            "hiprehab-emulator: {} ({} motors, legs {}), {}, faults: {}",
+            ep.describe(),
+            motors,
+            legs_text.join("+"),
+            gravity_text,
+            faults_text
+        );
+        serve_serial(
+            &mut rig,
+            &mut inj,
+            ep.fd(),
+            &shutdown,
+            deadline_ns,
+            start_ns,
+        )
+    }
+}
+
+fn describe_faults(l: &LinkFaults, m: &MotorFaults) -> String {
+    let mut parts = Vec::new();
+    if l.drop_rate > 0.0 {
+        parts.push(format!("drop {}", l.drop_rate));
+    }
+    if l.corrupt_rate > 0.0 {
+        parts.push(format!("corrupt {}", l.corrupt_rate));
+    }
+    if l.delay_us > 0 {
+        parts.push(format!("delay {} µs", l.delay_us));
+    }
+    if let Some(s) = l.silent_after_s {
+        parts.push(format!("silent after {s} s"));
+    }
+    if let Some((i, s)) = m.stuck_encoder {
+        parts.push(format!("encoder {} stuck after {s} s", i + 1));
+    }
+    if let Some(s) = m.overcurrent_after_s {
+        parts.push(format!("over-current after {s} s"));
+    }
+    if parts.is_empty() {
+        "none".into()
+    } else {
+        format!("{} (seed {})", parts.join(", "), l.seed)
+    }
+}
+
+/// The serial MCU loop on the non-blocking descriptor `fd` (a pty master or a port) until
+/// `shutdown` is set or `deadline_ns` passes; the rig and injector started at `start_ns`.
+pub fn serve_serial(
+    rig: &mut Rig,
+    inj: &mut Injector,
+    fd: RawFd,
+    shutdown: &AtomicBool,
+    deadline_ns: Option<u64>,
+    start_ns: u64,
+) -> anyhow::Result<Summary> {
+    let mut mcu = SerialMcu::new();
+    let delay_ns = inj.config().delay_us * 1000;
+    let mut delayed: VecDeque<(u64, Vec<u8>)> = VecDeque::new();
+    let mut out = Vec::with_capacity(256);
+    let mut buf = [0u8; 4096];
+    let mut readable = [false];
+    let mut next_tick = start_ns + TICK_NS;
+    let mut tx_overflow = 0u64;
+    // A sender that opens its port first sends one delimiter (PROTOCOL.md §3.1).
+    write_nonblocking(fd, &[0]);
+    while !shutdown.load(Ordering::SeqCst) {
+        let now = monotonic_now_ns();
+        if deadline_ns.is_some_and(|d| now >= d) {
+            break;
+        }
+        let mut wake = next_tick;
+        if let Some((due, _)) = delayed.front() {
+            wake = wake.min(*due);
+        }
+        wait_readable(&[fd], wake.saturating_sub(now), &mut readable).context("ppoll")?;
+        let now = monotonic_now_ns();
+        if readable[0] {
+            loop {
+                // SAFETY: valid buffer; non-blocking descriptor.
+                let n = unsafe { libc::read(fd, buf.as_mut_ptr().cast(), buf.len()) };
+                if n <= 0 {
+                    // EAGAIN: drained; EIO on a pty master: no slave open (cannot happen while
+                    // we hold it), treated as nothing to read.
+                    break;
+                }
+                out.clear();
+                mcu.on_bytes(rig, inj, &buf[..n as usize], now, &mut out);
+                if !out.is_empty() {
+                    if delay_ns == 0 {
+                        if !write_nonblocking(fd, &out) {
+                            tx_overflow += 1;
+                        }
+                    } else {
+                        delayed.push_back((now + delay_ns, out.clone()));
+                    }
+                }
+            }
+        }
+        while delayed.front().is_some_and(|(due, _)| *due <= now) {
+            if let Some((_, bytes)) = delayed.pop_front() {
+                if !write_nonblocking(fd, &bytes) {
+                    tx_overflow += 1;
+                }
+            }
+        }
+        if now >= next_tick {
+            rig.step_to(now);
+            // Drain events (serial has no EMCY; the status bits carry them).
+            rig.take_events().for_each(drop);
+            next_tick = if now - next_tick > TICK_NS {
+                now + TICK_NS
+            } else {
+                next_tick + TICK_NS
+            };
+        }
+    }
+    let s = mcu.stats();
+    let r = rig.stats();
+    Ok(Summary {
+        runtime_s: (monotonic_now_ns() - start_ns) as f64 * 1e-9,
+        frames_rx: s.frames_rx,
+        frames_tx: s.frames_tx,
+        frames_bad: s.frames_bad,
+        tx_overflow,
+        injected: inj.stats(),
+        faults_injected: r.faults_injected,
+        command_timeouts: r.command_timeouts,
+        clamped_steps: r.clamped_steps,
+    })
+}
+
+fn run_can(
+    rig: &mut Rig,
+    inj: &mut Injector,
+    buses: &mut [(String, socketcan::CanSocket, CanDrives)],
+    shutdown: &AtomicBool,
+    deadline_ns: Option<u64>,
+    start_ns: u64,
+) -> anyhow::Result<Summary> {
+    let fds: Vec<RawFd> = buses.iter().map(|(_, s, _)| s.as_raw_fd()).collect();
+    let delay_ns = inj.config().delay_us * 1000;
+    let mut delayed: VecDeque<(u64, usize, CanFrame)> = VecDeque::new();
+    let mut readable = vec![false; fds.len()];
+    let mut out = Vec::with_capacity(16);
+    let mut next_tick = start_ns;
+    let mut tx_overflow = 0u64;
+    while !shutdown.load(Ordering::SeqCst) {
+        let now = monotonic_now_ns();
+        if deadline_ns.is_some_and(|d| now >= d) {
+            break;
+        }
+        let mut wake = next_tick;
+        if let Some((due, _, _)) = delayed.front() {
+            wake = wake.min(*due);
+        }
+        wait_readable(&fds, wake.saturating_sub(now), &mut readable).context("ppoll")?;
+        let now = monotonic_now_ns();
+        for b in 0..buses.len() {
+            if !readable[b] {
+                continue;
+            }
+            // Until EAGAIN: drained.
+            while let Ok(raw) = buses[b].1.read_raw_frame() {
+                let Some(frame) = from_raw(&raw) else {
+                    continue;
+                };
+                out.clear();
+                let (_, sock, drives) = &mut buses[b];
+                drives.on_frame(rig, inj, &frame, now, &mut out);
+                for f in &out {
+                    if delay_ns == 0 {
+                        send(sock, f, &mut tx_overflow);
+                    } else {
+                        delayed.push_back((now + delay_ns, b, *f));
+                    }
+                }
+            }
+        }
+        while delayed.front().is_some_and(|(due, _, _)| *due <= now) {
+            if let Some((_, b, f)) = delayed.pop_front() {
+                send(&buses[b].1, &f, &mut tx_overflow);
+            }
+        }
+        if now >= next_tick {
+            rig.step_to(now);
+            for (b, (_, sock, drives)) in buses.iter_mut().enumerate() {
+                out.clear();
+                drives.tick(rig, inj, now, &mut out);
+                for f in &out {
+                    if delay_ns == 0 {
+                        send(sock, f, &mut tx_overflow);
+                    } else {
+                        delayed.push_back((now + delay_ns, b, *f));
+                    }
+                }
+            }
+            next_tick = if now - next_tick > TICK_NS {
+                now + TICK_NS
+            } else {
+                next_tick + TICK_NS
+            };
+        }
+    }
+    let mut s = Summary {
+        runtime_s: (monotonic_now_ns() - start_ns) as f64 * 1e-9,
+        tx_overflow,
+        injected: inj.stats(),
+        ..Summary::default()
+    };
+    for (_, _, d) in buses.iter() {
+        let st = d.stats();
+        s.frames_rx += st.frames_rx;
+        s.frames_tx += st.frames_tx;
+        s.frames_bad += st.frames_bad;
+    }
+    let r = rig.stats();
+    s.faults_injected = r.faults_injected;
+    s.command_timeouts = r.command_timeouts;
+    s.clamped_steps = r.clamped_steps;
+    Ok(s)
+}

@@ -1,0 +1,285 @@
+//! The MCU at the far end of the serial link (docs/PROTOCOL.md §3): decodes command frames,
+//! answers each valid one with one feedback frame, counts what it rejects in the trailer.
+//!
+//! Pure: bytes in, bytes out; the process ([`crate::run`]) moves them to and from the port.
+
+use hiprehab_bus::seq::SequenceTracker;
+use hiprehab_bus::serial::{
+    SerialDecodeError, SerialDecoder, SerialFeedback, SerialMessage, SERIAL_MAX_MOTORS,
+    SERIAL_MAX_WIRE_LEN,
+};
+use hiprehab_bus::MotorFeedback;
+
+use crate::inject::{Injector, Verdict};
+use crate::rig::Rig;
+
+/// Counters of the MCU.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct McuStats {
+    /// Valid command frames received.
+    pub frames_rx: u64,
+    /// Feedback frames sent (after injection).
+    pub frames_tx: u64,
+    /// Frames rejected (any decode error, wrong type, wrong motor count).
+    pub frames_bad: u64,
+    /// Command `seq` gaps seen (sum of missing frames).
+    pub missing_commands: u64,
+}
+
+/// The serial MCU.
+#[derive(Debug)]
+pub struct SerialMcu {
+    decoder: SerialDecoder,
+    tx_seq: u16,
+    rx_seq: SequenceTracker<u16>,
+    rx_crc_errors: u16,
+    rx_frame_errors: u16,
+    stats: McuStats,
+}
+
+impl Default for SerialMcu {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl SerialMcu {
+    /// An MCU that has received nothing.
+    pub fn new() -> Self {
+        Self {
+            decoder: SerialDecoder::new(),
+            tx_seq: 0,
+            rx_seq: SequenceTracker::new(),
+            rx_crc_errors: 0,
+            rx_frame_errors: 0,
+            stats: McuStats::default(),
+        }
+    }
+
+    /// The counters.
+    pub fn stats(&self) -> McuStats {
+        self.stats
+    }
+
+    /// Feed received `bytes` at `now_ns`; the answers (whole wire frames) are appended to
+    /// `out`. Returns the number of valid commands.
+    pub fn on_bytes(
+        &mut self,
+        rig: &mut Rig,
+        inj: &mut Injector,
+        bytes: &[u8],
+        now_ns: u64,
+        out: &mut Vec<u8>,
+    ) -> usize {
+        let mut commands = 0;
+        for &b in bytes {
+            let Some(outcome) = self.decoder.push_byte(b) else {
+                continue;
+            };
+            let cmd = match outcome {
+                Ok(SerialMessage::Command(c)) if c.motors().len() == rig.len() => c,
+                Ok(_) => {
+                    // A feedback frame, or a command for another number of motors.
+                    self.reject(false);
+                    continue;
+                }
+                Err(e) => {
+                    self.reject(matches!(e, SerialDecodeError::BadCrc { .. }));
+                    continue;
+                }
+            };
+            commands += 1;
+            self.stats.frames_rx += 1;
+            if let hiprehab_bus::seq::SeqClass::Gap { missing } = self.rx_seq.observe(cmd.seq) {
+                self.stats.missing_commands += u64::from(missing);
+            }
+            rig.step_to(now_ns);
+            let mut fb = [MotorFeedback {
+                encoder_counts: 0,
+                current_ma: 0,
+                status: hiprehab_bus::DriveStatus::EMPTY,
+            }; SERIAL_MAX_MOTORS];
+            let n = rig.len();
+            for (i, slot) in fb.iter_mut().enumerate().take(n) {
+                *slot = rig.sample(i);
+            }
+            for (i, m) in cmd.motors().iter().enumerate() {
+                rig.apply(i, *m, now_ns);
+            }
+            let seq = self.tx_seq;
+            self.tx_seq = self.tx_seq.wrapping_add(1);
+            let Ok(frame) = SerialFeedback::new(
+                seq,
+                cmd.cycle,
+                &fb[..n],
+                self.rx_crc_errors,
+                self.rx_frame_errors,
+            ) else {
+                continue;
+            };
+            let mut buf = [0u8; SERIAL_MAX_WIRE_LEN];
+            let Ok(len) = frame.encode(&mut buf) else {
+                continue;
+            };
+            match inj.outgoing(now_ns) {
+                Verdict::Drop => continue,
+                Verdict::Corrupt => {
+                    // Any byte but the delimiter; never create a 0x00 inside the frame.
+                    let i = inj.pick(len - 1);
+                    let x = inj.nonzero_byte();
+                    let flipped = buf[i] ^ x;
+                    buf[i] = if flipped == 0 { !buf[i] | 1 } else { flipped };
+                }
+                Verdict::Send => {}
+            }
+            out.extend_from_slice(&buf[..len]);
+            self.stats.frames_tx += 1;
+        }
+        commands
+    }
+
+    fn reject(&mut self, crc: bool) {
+        self.stats.frames_bad += 1;
+        if crc {
+            self.rx_crc_errors = self.rx_crc_errors.wrapping_add(1);
+        } else {
+            self.rx_frame_errors = self.rx_frame_errors.wrapping_add(1);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::inject::LinkFaults;
+    use crate::rig::{Guarding, MotorFaults};
+    use hiprehab::config::Config;
+    use hiprehab_bus::serial::SerialCommand;
+    use hiprehab_bus::MotorCommand;
+
+    fn setup() -> (Rig, Injector, SerialMcu) {
+        let rig = Rig::from_config(
+            &Config::default(),
+            None,
+            Guarding::UntilNextCommand,
+            MotorFaults::default(),
+            0,
+        )
+        .unwrap();
+        (
+            rig,
+            Injector::new(LinkFaults::default(), 0),
+            SerialMcu::new(),
+        )
+    }
+
+    fn command(seq: u16, cycle: u32, mv: i16) -> Vec<u8> {
+        let c = SerialCommand::new(seq, cycle, &[MotorCommand::voltage(mv); 3]).unwrap();
+        let mut buf = [0u8; 64];
+        let n = c.encode(&mut buf).unwrap();
+        buf[..n].to_vec()
+    }
+
+    fn answers(out: &[u8]) -> Vec<SerialFeedback> {
+        let mut d = SerialDecoder::new();
+        d.feed(out)
+            .map(|r| match r.unwrap() {
+                SerialMessage::Feedback(f) => f,
+                m => panic!("{m:?}"),
+            })
+            .collect()
+    }
+
+    #[test]
+    fn answers_every_command_with_its_cycle() {
+        let (mut rig, mut inj, mut mcu) = setup();
+        let mut out = Vec::new();
+        for k in 0..20u32 {
+            let n = mcu.on_bytes(
+                &mut rig,
+                &mut inj,
+                &command(k as u16, 1000 + k, 5000),
+                u64::from(k) * 1_000_000,
+                &mut out,
+            );
+            assert_eq!(n, 1);
+        }
+        let fb = answers(&out);
+        assert_eq!(fb.len(), 20);
+        for (k, f) in fb.iter().enumerate() {
+            assert_eq!(f.cycle_echo, 1000 + k as u32);
+            assert_eq!(f.seq, k as u16);
+            assert_eq!(f.motors().len(), 3);
+        }
+        // Sampled before the new command is applied: the first answer is at rest and off.
+        assert_eq!(fb[0].motors()[0].encoder_counts, 0);
+        assert!(fb[19].motors()[0].encoder_counts > 0);
+        assert_eq!(mcu.stats().frames_tx, 20);
+    }
+
+    #[test]
+    fn rejections_are_counted_in_the_trailer_and_get_no_answer() {
+        let (mut rig, mut inj, mut mcu) = setup();
+        let mut out = Vec::new();
+        let mut bad_crc = command(0, 1, 1234);
+        let crc_byte = bad_crc.len() - 2; // the CRC's high byte (non-zero here)
+        bad_crc[crc_byte] ^= 0x01;
+        mcu.on_bytes(&mut rig, &mut inj, &bad_crc, 0, &mut out);
+        // A command for 1 motor on a 3-motor link, and garbage.
+        let one = SerialCommand::new(1, 2, &[MotorCommand::DISABLED]).unwrap();
+        let mut buf = [0u8; 64];
+        let n = one.encode(&mut buf).unwrap();
+        mcu.on_bytes(&mut rig, &mut inj, &buf[..n], 0, &mut out);
+        mcu.on_bytes(&mut rig, &mut inj, &[0x13, 0x37, 0x00], 0, &mut out);
+        assert!(out.is_empty());
+        mcu.on_bytes(&mut rig, &mut inj, &command(2, 3, 0), 0, &mut out);
+        let fb = answers(&out);
+        assert_eq!(fb.len(), 1);
+        assert_eq!((fb[0].rx_crc_errors, fb[0].rx_frame_errors), (1, 2));
+        assert_eq!(mcu.stats().frames_bad, 3);
+    }
+
+    #[test]
+    fn injected_drop_corrupt_and_silence() {
+        let (mut rig, _, mut mcu) = setup();
+        let mut inj = Injector::new(
+            LinkFaults {
+                drop_rate: 0.2,
+                corrupt_rate: 0.2,
+                silent_after_s: Some(1.0),
+                seed: 7,
+                ..Default::default()
+            },
+            0,
+        );
+        let mut out = Vec::new();
+        for k in 0..1000u32 {
+            mcu.on_bytes(
+                &mut rig,
+                &mut inj,
+                &command(k as u16, k, 0),
+                u64::from(k) * 1_000_000,
+                &mut out,
+            );
+        }
+        let mut d = SerialDecoder::new();
+        let results: Vec<_> = d.feed(&out).collect();
+        let ok = results.iter().filter(|r| r.is_ok()).count();
+        let s = inj.stats();
+        assert!(s.dropped > 100 && s.corrupted > 100, "{s:?}");
+        // Every corrupted frame is rejected, every other one decodes.
+        assert_eq!(results.len() as u64, 1000 - s.dropped);
+        assert_eq!(ok as u64, 1000 - s.dropped - s.corrupted);
+        // Silent after 1 s.
+        let before = out.len();
+        mcu.on_bytes(
+            &mut rig,
+            &mut inj,
+            &command(1000, 1000, 0),
+            1_000_000_000,
+            &mut out,
+        );
+        assert_eq!(out.len(), before);
+        assert_eq!(inj.stats().silenced, 1);
+    }
+}

@@ -1,0 +1,204 @@
+//! The bus backends' per-cycle path (write + read, through the engine) never touches the heap:
+//! a counting global allocator that counts only the test thread's allocations, and only outside
+//! the emulator code standing in for the drives (its own thread for serial, paused inside the
+//! fake CAN port).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::collections::VecDeque;
+use std::os::fd::{AsFd, AsRawFd};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use hiprehab::config::Config;
+use hiprehab_bus::can::{CanFrame, NodeId};
+use hiprehab_emulator::can_drives::CanDrives;
+use hiprehab_emulator::inject::{Injector, LinkFaults};
+use hiprehab_emulator::rig::{Guarding, MotorFaults, Rig};
+use hiprehab_motor_io::can::{CanBackend, CanPort, CanSettings, RxFrame, TxError};
+use hiprehab_motor_io::serial::{SerialBackend, SerialSettings};
+use hiprehab_motor_io::{EngineConfig, FeedbackGate, MotorBackend, MotorIo};
+use hiprehab_shm::{monotonic_now_ns, MotorCommand, MotorDrive, LEG_MASK_RIGHT};
+
+struct Counting;
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+thread_local!(static COUNTING: Cell<bool> = const { Cell::new(false) });
+
+fn count() {
+    if COUNTING.with(Cell::get) {
+        ALLOCS.fetch_add(1, Ordering::SeqCst);
+    }
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        count();
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        count();
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn set_counting(on: bool) -> bool {
+    COUNTING.with(|c| c.replace(on))
+}
+
+fn drive_loop<B: MotorBackend + FeedbackGate>(io: &mut MotorIo<B>, cycles: u64) -> (u64, u64) {
+    let mut published = 0;
+    let before = ALLOCS.load(Ordering::SeqCst);
+    set_counting(true);
+    for k in 1..=cycles {
+        let now = monotonic_now_ns();
+        let mut c = MotorCommand::disabled(k, now - 1_000, LEG_MASK_RIGHT);
+        c.enable = 1;
+        for s in 0..3 {
+            c.motors[s] = MotorDrive::voltage(((k as f64) * 0.01).sin() * 5.0);
+        }
+        let fb = io.on_command(&c, 1, now);
+        std::hint::black_box(fb.motors[0].angle_rad);
+        if io.backend().publishable() {
+            published += 1;
+        }
+        let _ = io.poll(monotonic_now_ns());
+        set_counting(false);
+        std::thread::sleep(Duration::from_micros(800));
+        set_counting(true);
+    }
+    set_counting(false);
+    (ALLOCS.load(Ordering::SeqCst) - before, published)
+}
+
+#[test]
+fn serial_cycle_does_not_allocate() {
+    use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
+    let pty = nix::pty::openpty(None, None).unwrap();
+    let mut t = tcgetattr(pty.slave.as_fd()).unwrap();
+    cfmakeraw(&mut t);
+    tcsetattr(pty.slave.as_fd(), SetArg::TCSANOW, &t).unwrap();
+    let path = nix::unistd::ttyname(pty.slave.as_fd())
+        .unwrap()
+        .display()
+        .to_string();
+    hiprehab_emulator::run::set_nonblocking(pty.master.as_raw_fd()).unwrap();
+    let master = Arc::new(pty.master);
+    let stop = Arc::new(AtomicBool::new(false));
+    let (m, s) = (Arc::clone(&master), Arc::clone(&stop));
+    let emu = std::thread::spawn(move || {
+        let start = monotonic_now_ns();
+        let mut rig = Rig::from_config(
+            &Config::default(),
+            None,
+            Guarding::UntilNextCommand,
+            MotorFaults::default(),
+            start,
+        )
+        .unwrap();
+        let mut inj = Injector::new(LinkFaults::default(), start);
+        hiprehab_emulator::run::serve_serial(&mut rig, &mut inj, m.as_raw_fd(), &s, None, start)
+            .unwrap()
+    });
+    let mut cfg = Config::default();
+    cfg.motor_io.feedback_timeout_s = 0.0009;
+    let settings = SerialSettings::from_config(&cfg, Some(&path), None);
+    let backend = SerialBackend::open(settings, monotonic_now_ns()).unwrap();
+    let mut io = MotorIo::new(
+        backend,
+        EngineConfig::new(LEG_MASK_RIGHT),
+        monotonic_now_ns(),
+    );
+    io.startup(monotonic_now_ns());
+    let (allocs, published) = drive_loop(&mut io, 1000);
+    stop.store(true, Ordering::SeqCst);
+    emu.join().unwrap();
+    assert!(published > 800, "{published}");
+    assert_eq!(allocs, 0, "allocations in the serial cycle");
+}
+
+/// The drives behind a synchronous fake port; their own (allocating) code runs uncounted.
+struct FakeBus {
+    rig: Rig,
+    inj: Injector,
+    drives: CanDrives,
+    rx: VecDeque<RxFrame>,
+    out: Vec<CanFrame>,
+}
+
+impl FakeBus {
+    fn deliver(&mut self) {
+        for f in self.out.drain(..) {
+            self.rx.push_back(RxFrame::Data(f));
+        }
+    }
+}
+
+impl CanPort for FakeBus {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), TxError> {
+        let was = set_counting(false);
+        self.drives.on_frame(
+            &mut self.rig,
+            &mut self.inj,
+            frame,
+            monotonic_now_ns(),
+            &mut self.out,
+        );
+        self.deliver();
+        set_counting(was);
+        Ok(())
+    }
+
+    fn recv(&mut self) -> Result<Option<RxFrame>, std::io::ErrorKind> {
+        let was = set_counting(false);
+        let now = monotonic_now_ns();
+        self.rig.step_to(now);
+        self.drives
+            .tick(&mut self.rig, &mut self.inj, now, &mut self.out);
+        self.deliver();
+        let f = self.rx.pop_front();
+        set_counting(was);
+        Ok(f)
+    }
+
+    fn raw_fd(&self) -> Option<std::os::fd::RawFd> {
+        None
+    }
+}
+
+#[test]
+fn can_cycle_does_not_allocate() {
+    let now = monotonic_now_ns();
+    let ids: Vec<NodeId> = [1, 2, 3].iter().map(|&i| NodeId::new(i).unwrap()).collect();
+    let fake = FakeBus {
+        rig: Rig::from_config(
+            &Config::default(),
+            None,
+            Guarding::Latched,
+            MotorFaults::default(),
+            now,
+        )
+        .unwrap(),
+        inj: Injector::new(LinkFaults::default(), now),
+        drives: CanDrives::new(&ids, 0, now),
+        rx: VecDeque::with_capacity(64),
+        out: Vec::with_capacity(64),
+    };
+    let settings = CanSettings::from_config(&Config::default(), Some("fake0")).unwrap();
+    let backend = CanBackend::with_ports(settings, vec![fake]).unwrap();
+    let mut io = MotorIo::new(
+        backend,
+        EngineConfig::new(LEG_MASK_RIGHT),
+        monotonic_now_ns(),
+    );
+    io.startup(monotonic_now_ns());
+    let (allocs, published) = drive_loop(&mut io, 1000);
+    assert!(published > 900, "{published}");
+    assert_eq!(allocs, 0, "allocations in the CAN cycle");
+}

@@ -1,0 +1,457 @@
+//! The CAN backend's frame-level logic without sockets: a fake [`CanPort`] with the emulator's
+//! CANopen drives (`hiprehab_emulator::can_drives`) and plant behind it. Start-up sequence,
+//! frames → MotorFeedback, TPDO2 cross-check, heartbeat timeout, EMCY, ENOBUFS, bus-off and
+//! error-passive, drive-side guarding recovery, budget and configuration errors, and the clear
+//! error of a kernel without CAN.
+
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use hiprehab::config::Config;
+use hiprehab::kinematics::Leg;
+use hiprehab_bus::can::{
+    decode, CanFrame, CanMessage, EmcyCode, Emergency, ErrorRegister, NodeId, NodeSet,
+};
+use hiprehab_bus::DriveMode;
+use hiprehab_emulator::can_drives::CanDrives;
+use hiprehab_emulator::inject::{Injector, LinkFaults};
+use hiprehab_emulator::rig::{Guarding, MotorFaults, Rig};
+use hiprehab_motor_io::can::{
+    classify_raw, err, CanBackend, CanPort, CanSettings, RxFrame, SocketPort, TxError,
+};
+use hiprehab_motor_io::{BackendError, FeedbackGate, MotorBackend, ValidatedCommand};
+use hiprehab_shm::{
+    monotonic_now_ns, motor_fault, motor_status, MotorCommand, MotorDrive, MotorFeedback,
+    LEG_MASK_RIGHT,
+};
+
+/// The drives of one bus behind a synchronous fake port.
+struct FakeBus {
+    rig: Rig,
+    inj: Injector,
+    drives: CanDrives,
+    rx: VecDeque<RxFrame>,
+    /// Refuse this many sends with ENOBUFS.
+    queue_full: usize,
+    /// Frames from these nodes are swallowed (a dead drive).
+    mute: Vec<u8>,
+    /// Every command the drives received (decoded), newest last.
+    commands: Vec<(u8, DriveMode)>,
+}
+
+impl FakeBus {
+    fn new(faults: MotorFaults, ids: &[u8]) -> Self {
+        let now = monotonic_now_ns();
+        let rig =
+            Rig::from_config(&Config::default(), None, Guarding::Latched, faults, now).unwrap();
+        let ids: Vec<NodeId> = ids.iter().map(|&i| NodeId::new(i).unwrap()).collect();
+        Self {
+            rig,
+            inj: Injector::new(LinkFaults::default(), now),
+            drives: CanDrives::new(&ids, 0, now),
+            rx: VecDeque::new(),
+            queue_full: 0,
+            mute: Vec::new(),
+            commands: Vec::new(),
+        }
+    }
+
+    fn deliver(&mut self, out: Vec<CanFrame>) {
+        for f in out {
+            let node = (f.id & 0x7F) as u8;
+            if !self.mute.contains(&node) {
+                self.rx.push_back(RxFrame::Data(f));
+            }
+        }
+    }
+}
+
+impl CanPort for FakeBus {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), TxError> {
+        if self.queue_full > 0 {
+            self.queue_full -= 1;
+            return Err(TxError::QueueFull);
+        }
+        if let Ok(CanMessage::Command(c)) = decode(frame, NodeSet::BOTH_LEGS) {
+            self.commands.push((c.node.get(), c.motor.mode));
+        }
+        let mut out = Vec::new();
+        let now = monotonic_now_ns();
+        self.drives
+            .on_frame(&mut self.rig, &mut self.inj, frame, now, &mut out);
+        self.deliver(out);
+        Ok(())
+    }
+
+    fn recv(&mut self) -> Result<Option<RxFrame>, std::io::ErrorKind> {
+        let mut out = Vec::new();
+        let now = monotonic_now_ns();
+        self.rig.step_to(now);
+        self.drives
+            .tick(&mut self.rig, &mut self.inj, now, &mut out);
+        self.deliver(out);
+        Ok(self.rx.pop_front())
+    }
+
+    fn raw_fd(&self) -> Option<std::os::fd::RawFd> {
+        None
+    }
+}
+
+fn config() -> Config {
+    let mut cfg = Config::default();
+    cfg.daemon.feedback_timeout_cycles = 50;
+    cfg
+}
+
+fn settings() -> CanSettings {
+    CanSettings::from_config(&config(), Some("fake0")).unwrap()
+}
+
+fn backend(faults: MotorFaults) -> CanBackend<FakeBus> {
+    CanBackend::with_ports(settings(), vec![FakeBus::new(faults, &[1, 2, 3])]).unwrap()
+}
+
+fn command(cycle: u64, drive: MotorDrive) -> ValidatedCommand {
+    let now = monotonic_now_ns();
+    let mut c = MotorCommand::disabled(cycle, now, LEG_MASK_RIGHT);
+    c.enable = 1;
+    for s in 0..3 {
+        c.motors[s] = drive;
+    }
+    ValidatedCommand::from_command(&c, LEG_MASK_RIGHT, now, 20_000_000).unwrap()
+}
+
+struct Step {
+    fb: MotorFeedback,
+    publish: bool,
+    cycle: Option<u64>,
+    result: Result<(), BackendError>,
+}
+
+fn step(b: &mut CanBackend<FakeBus>, cycle: u64, drive: MotorDrive) -> Step {
+    b.write(&command(cycle, drive), monotonic_now_ns()).unwrap();
+    let mut fb = MotorFeedback::for_legs(LEG_MASK_RIGHT);
+    let result = b.read(monotonic_now_ns(), &mut fb);
+    Step {
+        fb,
+        publish: b.publishable(),
+        cycle: b.answered_cycle(),
+        result,
+    }
+}
+
+fn run(b: &mut CanBackend<FakeBus>, cycles: std::ops::Range<u64>, drive: MotorDrive) -> Step {
+    let mut last = None;
+    for c in cycles {
+        last = Some(step(b, c, drive));
+        std::thread::sleep(Duration::from_micros(900));
+    }
+    last.unwrap()
+}
+
+#[test]
+fn start_up_and_feedback_mapping() {
+    let mut b = backend(MotorFaults::default());
+    let port = b.port_mut(0).unwrap();
+    let id = |i| NodeId::new(i).unwrap();
+    assert!(
+        (1..=3).all(|i| port.drives.state(id(i)) == Some(hiprehab_bus::can::NmtState::Operational))
+    );
+    // Cycles across a low-byte wrap: 0x1F0..0x2F0.
+    let s = run(&mut b, 0x1F0..0x2F0, MotorDrive::voltage(6.0));
+    assert!(s.result.is_ok(), "{:?}", s.result);
+    assert!(s.publish);
+    assert_eq!(s.cycle, Some(0x2EF));
+    let m = &s.fb.motors[0];
+    assert!(m.angle_rad > 0.02, "{m:?}");
+    assert!(m.velocity_rad_s > 0.0);
+    assert_eq!(m.fault, 0);
+    assert_eq!(
+        m.status,
+        motor_status::ONLINE
+            | motor_status::CALIBRATED
+            | motor_status::ENABLED
+            | motor_status::VOLTAGE_MODE
+    );
+    // The three motors got the same voltage: the same motion.
+    assert_eq!(s.fb.motors[0].angle_rad, s.fb.motors[2].angle_rad);
+    // TPDO2 (every 100th drive cycle) carried the supply and agreed with the TPDO1 mapping.
+    assert_eq!(s.fb.supply_voltage_v, 24.0);
+    assert_eq!(b.stats().tpdo2_mismatch, 0);
+    assert_eq!(b.stats().timeouts, 0);
+    assert_eq!(s.fb.bus.total(), 0, "{:?}", s.fb.bus);
+    // Saturation: 30 V is clamped to the rated 24 V and reported.
+    let s = step(&mut b, 0x2F0, MotorDrive::voltage(30.0));
+    assert!(s.fb.motors[0].status & motor_status::SATURATED != 0);
+}
+
+#[test]
+fn a_missing_drive_refuses_the_start() {
+    let e = CanBackend::with_ports(
+        settings(),
+        vec![FakeBus::new(MotorFaults::default(), &[1, 3])],
+    )
+    .err()
+    .expect("node 2 is missing");
+    assert!(e.contains("node 2 sent no heartbeat"), "{e}");
+}
+
+#[test]
+fn heartbeat_loss_faults_the_motor_and_stops_the_leg() {
+    let mut b = backend(MotorFaults::default());
+    run(&mut b, 1..20, MotorDrive::voltage(3.0));
+    b.port_mut(0).unwrap().mute.push(2);
+    // Answers of node 2 stop at once (not published), its heartbeat stops: > 250 ms later it is
+    // lost (the link timeout of 50 ms trips first).
+    let s = run(&mut b, 20..30, MotorDrive::voltage(3.0));
+    assert!(!s.publish || s.result.is_err());
+    std::thread::sleep(Duration::from_millis(300));
+    let s = step(&mut b, 30, MotorDrive::voltage(3.0));
+    assert!(
+        matches!(
+            s.result,
+            Err(BackendError::Timeout {
+                missing_slots: 0b010
+            })
+        ),
+        "{:?}",
+        s.result
+    );
+    assert!(s.publish);
+    assert_ne!(s.fb.motors[1].fault & motor_fault::COMM_TIMEOUT, 0);
+    // (The others' drives latched their guarding during the 300 ms without commands.)
+    assert_eq!(s.fb.motors[0].fault & !motor_fault::COMMAND_TIMEOUT, 0);
+    assert_eq!(s.fb.motors[1].status & motor_status::ONLINE, 0);
+    assert!(b.stats().heartbeat_losses >= 1);
+    // The whole leg gets mode 0.
+    let cmds = &b.port_mut(0).unwrap().commands;
+    let last3: Vec<_> = cmds[cmds.len() - 3..].to_vec();
+    assert!(
+        last3.iter().all(|(_, m)| *m == DriveMode::Disabled),
+        "{last3:?}"
+    );
+}
+
+#[test]
+fn emcy_sets_fault_bits_until_cleared() {
+    let mut b = backend(MotorFaults {
+        overcurrent_after_s: Some(0.05),
+        ..Default::default()
+    });
+    let s = run(&mut b, 1..100, MotorDrive::voltage(3.0));
+    assert_ne!(
+        s.fb.motors[0].fault & motor_fault::OVERCURRENT,
+        0,
+        "{:?}",
+        s.fb.motors[0]
+    );
+    assert_eq!(s.fb.motors[0].status & motor_status::ENABLED, 0);
+    assert!(b.stats().emcy >= 1);
+    // An EMCY of another drive (encoder) → ENCODER; its EMCY 0x0000 clears it.
+    let emcy = |code| {
+        RxFrame::Data(
+            CanMessage::from(Emergency {
+                node: NodeId::new(3).unwrap(),
+                code,
+                error_register: ErrorRegister::GENERIC,
+                manufacturer: [0; 5],
+            })
+            .encode(),
+        )
+    };
+    b.port_mut(0).unwrap().rx.push_back(emcy(EmcyCode::ENCODER));
+    let s = step(&mut b, 100, MotorDrive::voltage(0.0));
+    assert_eq!(s.fb.motors[2].fault, motor_fault::ENCODER);
+    b.port_mut(0)
+        .unwrap()
+        .rx
+        .push_back(emcy(EmcyCode::NO_ERROR));
+    let s = step(&mut b, 101, MotorDrive::voltage(0.0));
+    assert_eq!(s.fb.motors[2].fault, 0);
+    // Unknown codes are DRIVER faults; CAN overrun is only counted.
+    b.port_mut(0).unwrap().rx.push_back(emcy(EmcyCode(0xFF00)));
+    b.port_mut(0)
+        .unwrap()
+        .rx
+        .push_back(emcy(EmcyCode::CAN_OVERRUN));
+    let s = step(&mut b, 102, MotorDrive::voltage(0.0));
+    assert_eq!(s.fb.motors[2].fault, motor_fault::DRIVER);
+    assert_eq!(s.fb.bus.dropped_frames, 1);
+}
+
+#[test]
+fn enobufs_is_counted_and_the_next_cycle_sends_again() {
+    let mut b = backend(MotorFaults::default());
+    run(&mut b, 1..10, MotorDrive::voltage(1.0));
+    b.port_mut(0).unwrap().queue_full = 1;
+    let s = step(&mut b, 10, MotorDrive::voltage(1.0));
+    // Node 1 refused, nodes 2 and 3 not tried: 3 tx errors, 3 answers missing, not published.
+    assert_eq!(s.fb.bus.tx_errors, 3);
+    assert_eq!(s.fb.bus.dropped_frames, 3);
+    assert!(!s.publish);
+    assert!(s.result.is_ok());
+    assert_eq!((b.stats().queue_full, b.stats().not_sent), (1, 2));
+    let s = step(&mut b, 11, MotorDrive::voltage(1.0));
+    assert!(s.publish && s.result.is_ok());
+    assert_eq!(s.cycle, Some(11));
+    assert_eq!(s.fb.bus.tx_errors, 3);
+}
+
+#[test]
+fn bus_off_and_error_passive_from_error_frames() {
+    let mut b = backend(MotorFaults::default());
+    run(&mut b, 1..10, MotorDrive::voltage(1.0));
+    let error = |class: u32, d1: u8| RxFrame::Error {
+        class,
+        data: [0, d1, 0, 0, 0, 0, 0, 0],
+    };
+    b.port_mut(0).unwrap().rx.push_back(error(err::BUSOFF, 0));
+    let s = step(&mut b, 10, MotorDrive::voltage(1.0));
+    assert_eq!(s.fb.bus.bus_off_count, 1);
+    assert!(s.publish);
+    assert!(s.fb.motors[..3]
+        .iter()
+        .all(|m| m.fault & motor_fault::COMM_TIMEOUT != 0));
+    // Bus-off stops the leg: the next commands are mode 0.
+    step(&mut b, 11, MotorDrive::voltage(1.0));
+    let cmds = &b.port_mut(0).unwrap().commands;
+    assert!(cmds[cmds.len() - 3..]
+        .iter()
+        .all(|(_, m)| *m == DriveMode::Disabled));
+    // Restarted: the fault bits go, the count stays (the daemon latched BusFault).
+    b.port_mut(0)
+        .unwrap()
+        .rx
+        .push_back(error(err::RESTARTED, 0));
+    let s = step(&mut b, 12, MotorDrive::voltage(1.0));
+    assert_eq!(s.fb.bus.bus_off_count, 1);
+    assert!(
+        s.fb.motors[..3].iter().all(|m| m.fault == 0),
+        "{:?}",
+        s.fb.motors[0]
+    );
+    // Error-passive → faults, error-active → clean; an overflow counts a dropped frame.
+    b.port_mut(0)
+        .unwrap()
+        .rx
+        .push_back(error(err::CRTL, err::CRTL_TX_PASSIVE));
+    let s = step(&mut b, 13, MotorDrive::voltage(1.0));
+    assert!(s.fb.motors[..3]
+        .iter()
+        .all(|m| m.fault & motor_fault::COMM_TIMEOUT != 0));
+    b.port_mut(0)
+        .unwrap()
+        .rx
+        .push_back(error(err::CRTL, err::CRTL_ACTIVE | err::CRTL_RX_OVERFLOW));
+    let s = step(&mut b, 14, MotorDrive::voltage(1.0));
+    assert!(s.fb.motors[..3].iter().all(|m| m.fault == 0));
+    assert_eq!(s.fb.bus.dropped_frames, 1);
+    b.port_mut(0)
+        .unwrap()
+        .rx
+        .push_back(error(err::PROT | err::ACK, 0));
+    let s = step(&mut b, 15, MotorDrive::voltage(1.0));
+    assert_eq!((s.fb.bus.rx_errors, s.fb.bus.tx_errors), (1, 1));
+}
+
+#[test]
+fn guarding_fault_is_reset_while_commanded_off() {
+    let mut b = backend(MotorFaults::default());
+    run(&mut b, 1..10, MotorDrive::voltage(1.0));
+    // motor-io's watchdog rate (every 10 ms): the drives latch FAULT | COMMAND_TIMEOUT.
+    std::thread::sleep(Duration::from_millis(12));
+    let s = step(&mut b, 10, MotorDrive::zeroed());
+    assert!(
+        s.fb.motors[..3]
+            .iter()
+            .all(|m| m.fault & motor_fault::COMMAND_TIMEOUT != 0),
+        "{:?}",
+        s.fb.motors[0]
+    );
+    // Not a motor fault: only COMMAND_TIMEOUT.
+    assert!(s.fb.motors[..3]
+        .iter()
+        .all(|m| m.fault & !motor_fault::COMMAND_TIMEOUT == 0));
+    // Commanded off at 1 kHz: reset node, boot-up, NMT start, healthy answers again.
+    let s = run(&mut b, 11..400, MotorDrive::zeroed());
+    assert!(s.result.is_ok(), "{:?}", s.result);
+    assert!(
+        s.fb.motors[..3].iter().all(|m| m.fault == 0),
+        "{:?}",
+        s.fb.motors[0]
+    );
+    assert!(b.stats().recoveries >= 3, "{:?}", b.stats());
+    let s = run(&mut b, 400..450, MotorDrive::voltage(2.0));
+    assert!(s.fb.motors[0].status & motor_status::ENABLED != 0);
+}
+
+#[test]
+fn budget_configuration_and_kernel_errors() {
+    let mut cfg = config();
+    cfg.motor_io.can_bitrate_bps = 500_000;
+    let s = CanSettings::from_config(&cfg, Some("vcan0")).unwrap();
+    let e = s.check_budget().unwrap_err();
+    assert!(
+        e.contains("CAN bus vcan0 does not fit") && e.contains("139.2 % of 500 kbit/s"),
+        "{e}"
+    );
+    assert!(
+        CanBackend::with_ports(s, vec![FakeBus::new(MotorFaults::default(), &[1, 2, 3])]).is_err()
+    );
+    // One leg per bus: 69.6 % at 1 Mbit/s.
+    let loads = settings().check_budget().unwrap();
+    assert!((loads[0].load - 0.696).abs() < 1e-9);
+    // Two legs: two interfaces, nodes 1–3 and 4–6, slots 0–2 and 3–5.
+    let mut two = config();
+    two.robot.legs = vec![Leg::Right, Leg::Left];
+    two.motor_io.can_ifaces = vec!["vcan0".into(), "vcan1".into()];
+    let s = CanSettings::from_config(&two, None).unwrap();
+    assert_eq!(s.buses.len(), 2);
+    assert_eq!(
+        (
+            s.buses[1].iface.as_str(),
+            s.buses[1].nodes[0].get(),
+            s.buses[1].first_slot
+        ),
+        ("vcan1", 4, 3)
+    );
+    assert!(CanSettings::from_config(&two, Some("vcan0"))
+        .unwrap_err()
+        .contains("one bus per leg"));
+    two.motor_io.can_ifaces = vec!["vcan0".into()];
+    assert!(CanSettings::from_config(&two, None).is_err());
+    // This machine's kernel may have no CAN at all: the error says so.
+    match SocketPort::open("vcan0", &[NodeId::new(1).unwrap()]) {
+        Err(e) if hiprehab_motor_io::can::probe_kernel_can().is_err() => {
+            assert!(
+                e.contains("this kernel has no CAN (modprobe can-raw / vcan?)"),
+                "{e}"
+            )
+        }
+        Err(e) => assert!(e.contains("vcan0"), "{e}"),
+        Ok(_) => {}
+    }
+}
+
+#[test]
+fn raw_frames_are_classified() {
+    let mut raw: libc::can_frame = unsafe { std::mem::zeroed() };
+    raw.can_id = 0x181;
+    raw.can_dlc = 8;
+    raw.data = [1, 2, 3, 4, 5, 6, 7, 8];
+    assert_eq!(
+        classify_raw(&raw),
+        RxFrame::Data(CanFrame {
+            id: 0x181,
+            len: 8,
+            data: [1, 2, 3, 4, 5, 6, 7, 8]
+        })
+    );
+    raw.can_id = libc::CAN_ERR_FLAG | err::BUSOFF;
+    assert!(matches!(classify_raw(&raw), RxFrame::Error { class, .. } if class == err::BUSOFF));
+    raw.can_id = libc::CAN_EFF_FLAG | 0x181;
+    assert_eq!(classify_raw(&raw), RxFrame::Other);
+    raw.can_id = libc::CAN_RTR_FLAG | 0x181;
+    assert_eq!(classify_raw(&raw), RxFrame::Other);
+}

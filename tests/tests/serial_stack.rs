@@ -1,0 +1,171 @@
+//! hiprehabd + `hiprehab-motor-io --backend serial` + `hiprehab-emulator --pty` as real
+//! processes on this host: the whole stack over a real (pseudo-terminal) serial link, with the
+//! emulator playing the MCU and the motors (the core's plant, with the leg's gravity load).
+//!
+//! Tracking through the link, then one test per injected fault: the daemon reacts as specified
+//! and never drives the motors on bad data (every command after a fault is zero).
+
+use hiprehab_shm::{fault, fault_names, MotorCommand, State, Telemetry};
+use hiprehab_tests::{stream_sine, test_config, Probe, Stack};
+use std::time::{Duration, Instant};
+
+const T: Duration = Duration::from_secs(10);
+
+fn start(tag: &str, emulator_args: &[&str]) -> (Stack, Probe) {
+    let mut s = Stack::new(tag, test_config());
+    let pty = s.start_emulator_pty(emulator_args);
+    s.start_daemon();
+    s.start_motor_io_serial(&pty);
+    let mut p = Probe::new(&s, true);
+    p.wait_for(T, "serial motor feedback in telemetry", |t| t.counters.feedback_received > 10);
+    (s, p)
+}
+
+fn enable(s: &Stack, p: &mut Probe) {
+    let mut o = s.cli(&["enable", "--json"]);
+    // On this 2-core machine, with five stacks at once, the CLI has been seen once to find the
+    // control service without its server for a moment: retry that case only, a few times.
+    for _ in 0..5 {
+        if o.status.success() || !String::from_utf8_lossy(&o.stderr).contains("is not running") {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        o = s.cli(&["enable", "--json"]);
+    }
+    assert!(
+        o.status.success(),
+        "enable refused: {} {}\nhiprehabd: {}\nmotor-io: {}\nemulator: {}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+        s.logs("hiprehabd"),
+        s.logs("motor-io"),
+        s.logs("emulator")
+    );
+    p.wait_for(T, "Enabled", |t| t.state == State::Enabled as u8);
+}
+
+fn all_zero(c: &MotorCommand) -> bool {
+    c.enable == 0 && c.motors.iter().all(|m| m.voltage_v == 0.0)
+}
+
+fn names(bits: u32) -> Vec<&'static str> {
+    fault_names(bits).collect()
+}
+
+/// Holds the initial pose (setpoints at 1 kHz) until `pred` or `timeout`; returns the telemetry
+/// that satisfied it and the last cycle whose feedback was fresh before it.
+fn hold_until(p: &mut Probe, timeout: Duration, what: &str, pred: impl Fn(&Telemetry) -> bool) -> (Telemetry, u64) {
+    let start = Instant::now();
+    let mut last_fresh_cycle = 0;
+    let mut last_fb_cycle = 0;
+    loop {
+        p.send_pose([0.0; 3], [0.0; 3]);
+        p.poll();
+        let t = p.last;
+        if pred(&t) {
+            return (t, last_fresh_cycle);
+        }
+        if t.feedback_cycle != last_fb_cycle {
+            last_fb_cycle = t.feedback_cycle;
+            last_fresh_cycle = t.cycle;
+        }
+        assert!(start.elapsed() < timeout, "timeout waiting for {what}: state {:?} faults {:?}", t.state(), names(t.fault_bits));
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+/// After a fault: every command the daemon sends is zero, and the state stays Fault.
+fn assert_zero_commands(p: &mut Probe) {
+    p.take_commands();
+    std::thread::sleep(Duration::from_millis(150));
+    let cmds = p.take_commands();
+    assert!(!cmds.is_empty() && cmds.iter().all(all_zero), "commands after the fault must be zero");
+    p.poll();
+    assert_eq!(p.state(), Some(State::Fault));
+}
+
+#[test]
+fn tracks_a_flexion_sine_over_the_serial_link() {
+    let (mut s, mut p) = start("ser-track", &["--gravity"]);
+    // Nothing moves before enable.
+    p.take_commands();
+    std::thread::sleep(Duration::from_millis(100));
+    assert!(p.take_commands().iter().all(all_zero));
+    enable(&s, &mut p);
+    let (worst_e, worst_fk) = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(4), 1.0);
+    eprintln!("serial tracking: worst |e| {worst_e:.3}°, worst |FK − ref| {worst_fk:.3}°");
+    assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", names(p.last.fault_bits));
+    assert!(worst_e < 1.0, "tracking error {worst_e}°");
+    assert!(worst_fk < 1.0, "FK vs reference {worst_fk}°");
+    // Real motion happened: both flexion motors followed the reference.
+    let m = p.last.motors;
+    assert!(m[0].meas_rad.abs() > 1e-3 || m[0].ref_rad.abs() < 1e-3, "{:?}", m[0]);
+    let (ok, v) = s.cli_json(&["stats"]);
+    assert!(ok);
+    assert!(v["round_trip"]["count"].as_u64().unwrap() > 2000, "{v}");
+    // The round trip through motor-io, the pty and the emulator stays well inside the cycle.
+    eprintln!("round trip: {}", v["round_trip"]);
+    assert!(v["round_trip"]["p50_ns"].as_u64().unwrap() < 1_000_000, "{v}");
+    assert!(s.cli_json(&["disable"]).0);
+    p.wait_for(T, "Disabled", |t| t.state == State::Disabled as u8);
+    drop(p);
+    for (name, st) in s.shutdown() {
+        assert!(st.success(), "{name} exited with {st}: {}", s.logs(&name));
+    }
+    let emu = s.stdout("emulator");
+    assert!(emu.contains("hiprehab-emulator: pty /dev/pts/") && emu.contains("stopped after"), "{emu}");
+    assert!(s.stdout("motor-io").contains("serial"), "{}", s.stdout("motor-io"));
+    s.dom.assert_clean();
+}
+
+#[test]
+fn dropped_and_corrupted_frames_are_counted_and_tolerated() {
+    let (s, mut p) = start("ser-lossy", &["--drop-rate", "0.01", "--corrupt-rate", "0.01", "--seed", "7"]);
+    enable(&s, &mut p);
+    let (worst_e, _) = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(4), 1.0);
+    p.poll();
+    let t = p.last;
+    assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", names(t.fault_bits));
+    eprintln!("lossy link: worst |e| {worst_e:.3}°, bus {:?}", t.bus);
+    assert!(worst_e < 1.5, "tracking error {worst_e}° with 2 % bad frames");
+    assert!(t.bus.dropped_frames > 10, "dropped {:?}", t.bus);
+    assert!(t.bus.crc_errors + t.bus.rx_errors > 5, "corrupted {:?}", t.bus);
+}
+
+#[test]
+fn silent_drive_faults_within_the_watchdog_bound_with_zero_command() {
+    let (s, mut p) = start("ser-silent", &["--silent-after", "4"]);
+    enable(&s, &mut p);
+    let (t, last_fresh) = hold_until(&mut p, T, "Fault after the drive went silent", |t| t.state == State::Fault as u8);
+    assert!(t.fault_bits & (fault::FEEDBACK_STALE | fault::MOTOR_FAULT) != 0, "{:?}", names(t.fault_bits));
+    let bound = u64::from(s.cfg.daemon.feedback_timeout_cycles);
+    eprintln!("silent drive: fault {:?} at cycle {} (last fresh {last_fresh}, bound {bound})", names(t.fault_bits), t.cycle);
+    assert!(t.cycle <= last_fresh + bound + 20, "fault at cycle {} after last fresh {}", t.cycle, last_fresh);
+    assert_zero_commands(&mut p);
+}
+
+#[test]
+fn stuck_encoder_trips_the_tracking_error_fault_with_zero_command() {
+    let (s, mut p) = start("ser-stuck", &["--stuck-encoder", "1:3", "--gravity"]);
+    enable(&s, &mut p);
+    let start = Instant::now();
+    // Track a sine; the frozen encoder of motor 1 makes its error grow until the limit.
+    while p.state() != Some(State::Fault) {
+        assert!(start.elapsed() < Duration::from_secs(15), "no fault: {:?}", names(p.last.fault_bits));
+        stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_millis(500), 100.0);
+    }
+    let t = p.last;
+    assert!(t.fault_bits & fault::TRACKING_ERROR != 0, "{:?}", names(t.fault_bits));
+    assert_zero_commands(&mut p);
+}
+
+#[test]
+fn overcurrent_faults_with_zero_command() {
+    let (s, mut p) = start("ser-ocp", &["--overcurrent-after", "4"]);
+    enable(&s, &mut p);
+    let (t, _) = hold_until(&mut p, T, "Fault after the over-current", |t| t.state == State::Fault as u8);
+    assert!(t.fault_bits & fault::MOTOR_FAULT != 0, "{:?}", names(t.fault_bits));
+    assert!(t.fault_bits & fault::OVERCURRENT != 0, "{:?}", names(t.fault_bits));
+    assert_ne!(t.motors[0].fault & hiprehab_shm::motor_fault::OVERCURRENT, 0);
+    assert_zero_commands(&mut p);
+}
