@@ -20,7 +20,7 @@ systemd/verify.sh
 if [[ -x tests/vm/run-vm-test.sh ]]; then
     step "PREEMPT_RT VM"
     if [[ -f tests/vm/payload-stack.sh ]]; then
-        HIPREHAB_BIN_DIR=target/release HIPREHAB_VM_CONFIG_DIR=tests/vm/stack-config HIPREHAB_VM_TIMEOUT=600 tests/vm/run-vm-test.sh stack
+        HIPREHAB_BIN_DIR=target/release HIPREHAB_VM_CONFIG_DIR=tests/vm/stack-config HIPREHAB_VM_TIMEOUT=420 HIPREHAB_VM_APPEND=noirqdebug tests/vm/run-vm-test.sh stack
     else
         tests/vm/run-vm-test.sh smoke
     fi

@@ -115,6 +115,8 @@ pub struct Rig {
     last_step_ns: u64,
     events: Vec<DriveEvent>,
     stats: RigStats,
+    /// A drive without a command for this long stops and faults (`motor_io.drive_command_timeout_ms`).
+    command_timeout_ns: u64,
 }
 
 impl Rig {
@@ -154,6 +156,7 @@ impl Rig {
             last_step_ns: now_ns,
             events: Vec::with_capacity(8),
             stats: RigStats::default(),
+            command_timeout_ns: COMMAND_TIMEOUT_NS,
         })
     }
 
@@ -171,7 +174,7 @@ impl Rig {
             .iter()
             .map(|&l| (l, Mechanism::new(&config.geometry, l)))
             .collect();
-        Self::new(
+        let mut rig = Self::new(
             config.plant,
             &legs,
             gravity,
@@ -179,7 +182,9 @@ impl Rig {
             guarding,
             faults,
             now_ns,
-        )
+        )?;
+        rig.command_timeout_ns = u64::from(config.motor_io.drive_command_timeout_ms) * 1_000_000;
+        Ok(rig)
     }
 
     /// Number of motors.
@@ -299,7 +304,7 @@ impl Rig {
         }
         for (i, m) in self.motors.iter_mut().enumerate() {
             let Some(last) = m.last_cmd_ns else { continue };
-            if !m.timed_out && now_ns.saturating_sub(last) > COMMAND_TIMEOUT_NS {
+            if !m.timed_out && now_ns.saturating_sub(last) > self.command_timeout_ns {
                 m.timed_out = true;
                 self.stats.command_timeouts += 1;
                 if self.guarding == Guarding::Latched {

@@ -106,7 +106,6 @@ pub mod err {
 
 /// A NMT reset of a drive stuck in a guarding fault is retried at most this often, ns.
 pub const RECOVERY_PERIOD_NS: u64 = 1_000_000_000;
-const HEARTBEAT_TIMEOUT_NS: u64 = HEARTBEAT_TIMEOUT_MS as u64 * 1_000_000;
 const HEARTBEAT_PERIOD_NS: u64 = HEARTBEAT_PERIOD_MS as u64 * 1_000_000;
 /// Start-up: wait this long for a heartbeat of every node.
 pub const BOOT_WAIT_NS: u64 = 1_000_000_000;
@@ -277,6 +276,8 @@ pub struct CanSettings {
     pub link_timeout_ns: u64,
     /// ... and this many commands in a row unanswered.
     pub link_timeout_misses: u32,
+    /// No heartbeat for this long → the drive is lost, ns (`motor_io.heartbeat_timeout_ms`).
+    pub heartbeat_timeout_ns: u64,
     /// Motor units.
     pub units: DriveUnits,
 }
@@ -335,6 +336,7 @@ impl CanSettings {
             feedback_timeout_ns: (config.motor_io.feedback_timeout_s * 1e9).round() as u64,
             link_timeout_ns: u64::from(config.daemon.feedback_timeout_cycles) * period_ns,
             link_timeout_misses: config.daemon.feedback_timeout_cycles,
+            heartbeat_timeout_ns: u64::from(config.motor_io.heartbeat_timeout_ms) * 1_000_000,
             units: DriveUnits::new(config.plant),
         })
     }
@@ -752,7 +754,7 @@ impl<P: CanPort> CanBackend<P> {
     }
 
     fn heartbeat_lost(&self, node: &Node, t: u64) -> bool {
-        t.saturating_sub(node.last_heartbeat_ns.unwrap_or(self.started_ns)) > HEARTBEAT_TIMEOUT_NS
+        t.saturating_sub(node.last_heartbeat_ns.unwrap_or(self.started_ns)) > self.settings.heartbeat_timeout_ns
     }
 
     /// Fault reset of drives in a guarding fault while commanded off, NMT start of drives that

@@ -210,6 +210,12 @@ pub struct MotorIoConfig {
     pub node_ids: Vec<[u8; 3]>,
     /// How long to wait for the feedback of one command inside the cycle (s).
     pub feedback_timeout_s: f64,
+    /// A drive (or the emulator playing it) with no command for this long stops its motor and
+    /// raises a command-timeout fault (ms). CANopen drives latch it until an NMT reset.
+    pub drive_command_timeout_ms: u32,
+    /// motor-io declares a CAN drive lost after no heartbeat for this long (ms; heartbeats come
+    /// every 100 ms).
+    pub heartbeat_timeout_ms: u32,
 }
 
 impl Default for MotorIoConfig {
@@ -224,6 +230,8 @@ impl Default for MotorIoConfig {
             can_bitrate_bps: 1_000_000,
             node_ids: vec![[1, 2, 3], [4, 5, 6]],
             feedback_timeout_s: 0.0005,
+            drive_command_timeout_ms: 5,
+            heartbeat_timeout_ms: 250,
         }
     }
 }
@@ -335,6 +343,19 @@ impl Config {
             return Err(ConfigError::Invalid(format!(
                 "motor_io.feedback_timeout_s: {} s must be shorter than the period {} s",
                 m.feedback_timeout_s, r.period_s
+            )));
+        }
+        let min_cmd_ms = (2.0 * r.period_s * 1000.0).ceil() as u32;
+        if m.drive_command_timeout_ms < min_cmd_ms {
+            return Err(ConfigError::Invalid(format!(
+                "motor_io.drive_command_timeout_ms: {} ms must be at least two control periods ({min_cmd_ms} ms)",
+                m.drive_command_timeout_ms
+            )));
+        }
+        if m.heartbeat_timeout_ms <= 100 {
+            return Err(ConfigError::Invalid(format!(
+                "motor_io.heartbeat_timeout_ms: {} ms must exceed the 100 ms heartbeat period",
+                m.heartbeat_timeout_ms
             )));
         }
         if m.node_ids.len() < r.legs.len() {

@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# Host-side assertions for payload-stack.sh: PREEMPT_RT confirmed, CAN frames both ways with
+# the protocol's ids, no fault, tracking within a TCG-sized bound, a complete log, clean exits.
+# Timing under TCG is printed, never asserted.
+set -euo pipefail
+out=${1:?usage: check-stack.sh <out-dir>}
+fail() { echo "check-stack: FAIL: $*" >&2; exit 1; }
+[[ $(cat "$out/realtime.txt") == 1 ]] || fail "/sys/kernel/realtime is not 1"
+grep -q PREEMPT_RT "$out/uname.txt" || fail "uname does not say PREEMPT_RT"
+log=$out/candump.log
+[[ -s $log ]] || fail "no candump log"
+for id in 201 202 203; do grep -Eq "vcan0 $id#" "$log" || fail "no command frames 0x$id (RPDO, node ${id:2})"; done
+for id in 181 182 183; do grep -Eq "vcan0 $id#" "$log" || fail "no feedback frames 0x$id (TPDO, node ${id:2})"; done
+grep -Eq "vcan0 70[123]#" "$log" || fail "no heartbeat frames 0x701-0x703"
+ncmd=$(grep -Ec 'vcan0 20[123]#' "$log" || true); nfb=$(grep -Ec 'vcan0 18[123]#' "$log" || true)
+(( ncmd > 3000 && nfb > 3000 )) || fail "too few frames: $ncmd commands, $nfb feedback"
+while read -r name rc; do [[ $rc == 0 ]] || fail "$name exited with $rc"; done < "$out/exit-codes.txt"
+python3 - "$out" <<'PY'
+import glob, json, sys
+out = sys.argv[1]
+def fail(m):
+    print("check-stack: FAIL:", m, file=sys.stderr); sys.exit(1)
+end = json.load(open(f"{out}/status-end.json"))
+if end["state"] != "enabled" or end["faults"]:
+    fail(f"end of motion: state {end['state']} faults {end['faults']}")
+if end["counters"]["rejected_setpoints"] != 0:
+    fail(f"{end['counters']['rejected_setpoints']} setpoints rejected")
+sums = glob.glob(f"{out}/logs/*.summary.json")
+if not sums: fail("no logger summary")
+s = json.load(open(sums[0]))
+c = s["counts"]
+if c["missing"] != 0 or c["gaps"] != 0:
+    fail(f"log incomplete: {c}")
+if c["samples"] < 1500: fail(f"log too short (250 Hz in the VM): {c}")
+segs = [g for g in s["segments"] if g["name"] == "flexion"]
+if not segs: fail("no flexion segment in the log")
+worst = max(m["max_error_after_first_period_deg"] for g in segs for m in g["motors"])
+BOUND = 5.0   # degrees: under TCG the command→feedback round trip is ~2 ms p50, ~7 ms p99 (host: 0.04 ms); the host bound is 0.5°
+if worst > BOUND: fail(f"tracking error {worst:.3f}° > {BOUND}° under TCG")
+st = json.load(open(f"{out}/stats.json"))
+us = lambda k, q: st[k][q] / 1000.0
+print(f"check-stack: OK: {c['samples']} cycles logged, no gaps, worst tracking error {worst:.3f}°; "
+      f"TCG timing (reported, not asserted): wake p50 {us('wake_latency','p50_ns'):.0f} µs p99 {us('wake_latency','p99_ns'):.0f} µs, "
+      f"compute p50 {us('compute','p50_ns'):.0f} µs, round trip p50 {us('round_trip','p50_ns'):.0f} µs p99 {us('round_trip','p99_ns'):.0f} µs")
+PY
+echo "check-stack: $(grep -Ec 'vcan0 20[123]#' "$log") command and $(grep -Ec 'vcan0 18[123]#' "$log") feedback frames on vcan0"
