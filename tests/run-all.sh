@@ -8,6 +8,8 @@ cd "$(dirname "$0")/.."
 step() { echo; echo "=== $* ==="; }
 step "set-up"
 tests/setup.sh
+step "build every binary (the multi-process tests start them from target/debug)"
+cargo build --workspace --locked --bins
 step "cargo test (workspace)"
 cargo test --workspace --locked -- --test-threads=2
 step "examples build, benches type-check"
