@@ -11,7 +11,7 @@ tests/setup.sh
 step "build every binary (the multi-process tests start them from target/debug)"
 cargo build --workspace --locked --bins
 step "cargo test (workspace)"
-cargo test --workspace --locked -- --test-threads=2
+cargo test --workspace --locked --no-fail-fast -- --test-threads=2
 step "examples build, benches type-check"
 cargo build --workspace --locked --examples
 cargo check --workspace --locked --benches

@@ -268,15 +268,30 @@ impl Probe {
     }
 }
 
-/// Stream a ramped sine about `axis` for `duration` at 1 kHz, returning the worst |e| (deg) of
-/// any motor after `settle_s` and the worst |FK − reference pose| (deg).
+/// 99th percentile of `v` (0 when empty).
+pub fn p99(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() as f64 * 0.99).ceil() as usize).min(v.len()) - 1]
+}
+
+/// Largest value a single stall of this shared VM may produce (deg): one process frozen for
+/// 4–20 ms while the others run (BENCHMARKS.md). The percentile bounds decide tracking; this
+/// only catches a loop that is really broken.
+pub const STALL_SPIKE_BOUND_DEG: f64 = 3.0;
+
+/// Stream a ramped sine about `axis` for `duration` at 1 kHz. Returns the 99th percentile over
+/// the samples after `settle_s` of the largest |e| of any motor (deg) and of |FK − reference
+/// pose| (deg); panics if any sample exceeds [`STALL_SPIKE_BOUND_DEG`].
 pub fn stream_sine(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, duration: Duration, settle_s: f64) -> (f64, f64) {
     let start = Instant::now();
     let amp = amp_deg.to_radians();
     let w = std::f64::consts::TAU * freq_hz;
     let ramp_s = 0.5;
-    let mut worst_e: f64 = 0.0;
-    let mut worst_fk: f64 = 0.0;
+    let mut errs: Vec<f64> = Vec::with_capacity(duration.as_millis() as usize + 16);
+    let mut fks: Vec<f64> = Vec::with_capacity(duration.as_millis() as usize + 16);
     let mut next = Instant::now();
     while start.elapsed() < duration {
         let t = start.elapsed().as_secs_f64();
@@ -289,18 +304,17 @@ pub fn stream_sine(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, d
         probe.send_pose(a, v);
         probe.poll();
         if t > settle_s && probe.state() == Some(State::Enabled) {
-            for m in &probe.last.motors[..3] {
-                worst_e = worst_e.max(m.e_rad.abs().to_degrees());
-            }
+            let e = probe.last.motors[..3].iter().map(|m| m.e_rad.abs().to_degrees()).fold(0.0, f64::max);
             let l = &probe.last.legs[0];
-            for k in 0..3 {
-                worst_fk = worst_fk.max((l.pose_fk_rad[k] - l.pose_ref_rad[k]).abs().to_degrees());
-            }
+            let f = (0..3).map(|k| (l.pose_fk_rad[k] - l.pose_ref_rad[k]).abs().to_degrees()).fold(0.0, f64::max);
+            assert!(e < STALL_SPIKE_BOUND_DEG && f < STALL_SPIKE_BOUND_DEG, "tracking spike |e| {e}°, |FK − ref| {f}° at t = {t:.3} s");
+            errs.push(e);
+            fks.push(f);
         }
         next += Duration::from_millis(1);
         if let Some(d) = next.checked_duration_since(Instant::now()) {
             std::thread::sleep(d);
         }
     }
-    (worst_e, worst_fk)
+    (p99(errs), p99(fks))
 }

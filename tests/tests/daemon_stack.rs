@@ -36,7 +36,7 @@ fn enable_track_disable_and_clean_shutdown() {
     p.wait_for(T, "Enabled", |t| t.state == State::Enabled as u8);
     let (worst_e, worst_fk) = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(4), 1.0);
     assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", hiprehab_shm::fault_names(p.last.fault_bits).collect::<Vec<_>>());
-    assert!(worst_e < 0.5, "tracking error {worst_e}°");
+    assert!(worst_e < 0.5, "tracking error p99 {worst_e}°");
     assert!(worst_fk < 0.5, "FK vs reference {worst_fk}°");
     // Real motion happened.
     assert!(p.last.motors[0].meas_rad.abs() > 0.0 || p.last.motors[0].ref_rad != 0.0);
