@@ -57,7 +57,6 @@ use hiprehab_bus::budget::{check_can_budget, BusLoad, DEFAULT_MAX_LOAD};
 use hiprehab_bus::can::{
     CanCommand, CanDecoder, CanFrame, CanMessage, EmcyCode, Nmt, NmtCommand, NmtState, NodeId,
     NodeSet, COB_EMCY, COB_HEARTBEAT, COB_TPDO1, COB_TPDO2, HEARTBEAT_PERIOD_MS,
-    HEARTBEAT_TIMEOUT_MS,
 };
 use hiprehab_bus::DriveStatus;
 use hiprehab_shm::{backend, motor_fault, BusCounters, MotorFeedback, MAX_MOTORS, MOTORS_PER_LEG};
