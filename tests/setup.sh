@@ -6,9 +6,14 @@ need=()
 for pkg in qemu-system-x86 busybox-static can-utils rt-tests python3-venv; do
     dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || need+=("$pkg")
 done
+if [[ $(id -u) -ne 0 ]]; then SUDO=sudo; else SUDO=; fi
+# `apt-get download` (the RT kernel, udev for systemd/verify.sh) needs package lists.
+if ! compgen -G "/var/lib/apt/lists/*Packages*" >/dev/null; then
+    echo "[setup] apt-get update (no package lists yet)"
+    $SUDO apt-get update -qq
+fi
 if ((${#need[@]})); then
     echo "[setup] installing: ${need[*]}"
-    if [[ $(id -u) -ne 0 ]]; then SUDO=sudo; else SUDO=; fi
     $SUDO apt-get update -qq
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${need[@]}"
 fi
