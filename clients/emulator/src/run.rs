@@ -272,7 +272,44 @@ pub fn open_can(iface: &str, nodes: &[NodeId]) -> anyhow::Result<socketcan::CanS
     sock.set_filters(&filters).context("CAN receive filters")?;
     sock.set_nonblocking(true)
         .context("non-blocking CAN socket")?;
+    // Kernel arrival time of every frame (SO_TIMESTAMPNS): a drive handles a frame when it
+    // arrives, so the emulator judges guarding and samples the plant at that time, not at the
+    // time this process got round to reading it (it may be descheduled, e.g. under TCG).
+    sock.set_recv_timestamp(true)
+        .context("SO_TIMESTAMPNS on the CAN socket")?;
     Ok(sock)
+}
+
+/// `CLOCK_MONOTONIC` time of a frame that arrived at wall-clock time `arrived`, given a pair of
+/// readings of both clocks taken together (`wall_now`, `mono_now_ns`). Never later than
+/// `mono_now_ns`; a wall clock stepped backwards gives `mono_now_ns`.
+pub fn arrival_mono_ns(
+    arrived: std::time::SystemTime,
+    wall_now: std::time::SystemTime,
+    mono_now_ns: u64,
+) -> u64 {
+    let age = wall_now.duration_since(arrived).unwrap_or_default();
+    mono_now_ns.saturating_sub(u64::try_from(age.as_nanos()).unwrap_or(u64::MAX))
+}
+
+/// A received socketcan frame as a protocol frame: `None` for extended, remote and error frames.
+pub fn from_socketcan(frame: &socketcan::CanFrame) -> Option<CanFrame> {
+    use socketcan::{EmbeddedFrame, Id};
+    let socketcan::CanFrame::Data(d) = frame else {
+        return None;
+    };
+    let Id::Standard(id) = d.id() else {
+        return None;
+    };
+    let payload = d.data();
+    let mut data = [0u8; 8];
+    let len = payload.len().min(8);
+    data[..len].copy_from_slice(&payload[..len]);
+    Some(CanFrame {
+        id: id.as_raw(),
+        len: len as u8,
+        data,
+    })
 }
 
 /// `Err` with the reason when this kernel cannot open a raw CAN socket at all.
@@ -292,19 +329,6 @@ pub fn probe_kernel_can() -> anyhow::Result<()> {
     // SAFETY: we own fd.
     unsafe { libc::close(fd) };
     Ok(())
-}
-
-/// A received raw frame as a protocol frame: `None` for extended, remote and error frames.
-pub fn from_raw(raw: &libc::can_frame) -> Option<CanFrame> {
-    const FLAGS: u32 = libc::CAN_EFF_FLAG | libc::CAN_RTR_FLAG | libc::CAN_ERR_FLAG;
-    if raw.can_id & FLAGS != 0 {
-        return None;
-    }
-    Some(CanFrame {
-        id: (raw.can_id & 0x7FF) as u16,
-        len: raw.can_dlc.min(8),
-        data: raw.data,
-    })
 }
 
 fn send_can(sock: &socketcan::CanSocket, f: &CanFrame) -> std::io::Result<()> {
@@ -595,18 +619,22 @@ fn run_can(
         }
         wait_readable(&fds, wake.saturating_sub(now), &mut readable).context("ppoll")?;
         let now = monotonic_now_ns();
+        let wall_now = std::time::SystemTime::now();
         for b in 0..buses.len() {
             if !readable[b] {
                 continue;
             }
-            // Until EAGAIN: drained.
-            while let Ok(raw) = buses[b].1.read_raw_frame() {
-                let Some(frame) = from_raw(&raw) else {
+            // Until EAGAIN: drained. Each frame is handled at its kernel arrival time.
+            while let Ok((frame, ts)) = socketcan::Socket::read_frame_with_timestamps(&buses[b].1) {
+                let Some(frame) = from_socketcan(&frame) else {
                     continue;
                 };
+                let at = ts
+                    .socket
+                    .map_or(now, |t| arrival_mono_ns(t, wall_now, now));
                 out.clear();
                 let (_, sock, drives) = &mut buses[b];
-                drives.on_frame(rig, inj, &frame, now, &mut out);
+                drives.on_frame(rig, inj, &frame, at, &mut out);
                 for f in &out {
                     if delay_ns == 0 {
                         send(sock, f, &mut tx_overflow);
@@ -658,4 +686,33 @@ fn run_can(
     s.command_timeouts = r.command_timeouts;
     s.clamped_steps = r.clamped_steps;
     Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::{Duration, SystemTime};
+
+    #[test]
+    fn arrival_time_maps_the_wall_clock_age_onto_the_monotonic_clock() {
+        let wall = SystemTime::UNIX_EPOCH + Duration::from_secs(1_800_000_000);
+        let mono = 5_000_000_000;
+        assert_eq!(arrival_mono_ns(wall - Duration::from_millis(250), wall, mono), 4_750_000_000);
+        assert_eq!(arrival_mono_ns(wall, wall, mono), mono);
+        // Never in the future (wall clock stepped back), never below zero.
+        assert_eq!(arrival_mono_ns(wall + Duration::from_secs(3), wall, mono), mono);
+        assert_eq!(arrival_mono_ns(SystemTime::UNIX_EPOCH, wall, mono), 0);
+    }
+
+    #[test]
+    fn only_standard_data_frames_become_protocol_frames() {
+        use socketcan::{EmbeddedFrame, ExtendedId, StandardId};
+        let d = socketcan::CanDataFrame::new(StandardId::new(0x201).unwrap(), &[1, 2, 3, 4]).unwrap();
+        let f = from_socketcan(&socketcan::CanFrame::Data(d)).unwrap();
+        assert_eq!((f.id, f.len, &f.data[..4]), (0x201, 4, &[1u8, 2, 3, 4][..]));
+        let e = socketcan::CanDataFrame::new(ExtendedId::new(0x201).unwrap(), &[1]).unwrap();
+        assert!(from_socketcan(&socketcan::CanFrame::Data(e)).is_none());
+        let r = socketcan::CanRemoteFrame::new_remote(StandardId::new(0x201).unwrap(), 0).unwrap();
+        assert!(from_socketcan(&socketcan::CanFrame::Remote(r)).is_none());
+    }
 }
