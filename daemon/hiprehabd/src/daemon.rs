@@ -11,10 +11,9 @@
 //! The threads talk through wait-free SPSC rings (rtrb) and atomics only.
 
 use crate::cycle::{Cycle, RequestOutcome};
-use crate::rt::{self, Grid};
-use crate::rt_alloc::RtAllocator;
 use crate::timing::{Histograms, TimingSample};
 use anyhow::{bail, Context, Result};
+use hiprehab_rt::{self as rt, Grid, RtAllocator};
 use hiprehab::config::{Config, RtPolicy};
 use hiprehab_shm::iceoryx2::node::NodeView;
 use hiprehab_shm::iceoryx2::prelude::*;
@@ -279,8 +278,8 @@ fn rt_main(
     let mut cycle = Cycle::new(&cfg);
     let mut cmd = MotorCommand::default();
     let mut tel = Telemetry::zeroed();
-    let period = Duration::from_secs_f64(cfg.robot.period_s);
-    let mut grid = Grid::new(rt::now_ns(), period);
+    let period_ns = Duration::from_secs_f64(cfg.robot.period_s).as_nanos() as u64;
+    let mut grid = Grid::new(rt::now_ns() + period_ns, period_ns);
     let _ = setup.send(Ok(()));
     shared.rt_ready.store(true, Ordering::SeqCst);
 

@@ -2,7 +2,7 @@
 
 use clap::{Parser, ValueEnum};
 use hiprehab::config::{Config, RtPolicy};
-use hiprehabd::rt_alloc::RtAllocator;
+use hiprehab_rt::RtAllocator;
 use std::path::PathBuf;
 use std::time::Duration;
 

@@ -6,25 +6,11 @@ use hiprehab::kinematics::{GeometryConfig, Leg, Mechanism, Pose};
 use hiprehab::plant::MotorPlant;
 use hiprehab_shm::{fault, ControlCommand, MotorCommand, MotorFeedback, MotorMode, PoseSetpoint, State, Telemetry};
 use hiprehabd::cycle::{Cycle, RequestOutcome};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use hiprehab_rt::alloc_count::{self, CountingAllocator};
 
-struct Counting;
-thread_local! { static ALLOCS: Cell<u64> = const { Cell::new(0) }; }
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-}
+/// Counts the calling thread's allocations (the test harness allocates concurrently).
 #[global_allocator]
-static GLOBAL: Counting = Counting;
-fn allocs() -> u64 {
-    ALLOCS.with(|c| c.get())
-}
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 const MS: u64 = 1_000_000;
 
@@ -311,14 +297,15 @@ fn the_cycle_does_not_allocate() {
     for k in 1..200u64 {
         b.step(Some(setpoint(k, b.k * MS + MS, 0, [0.0; 3], [0.0; 3])));
     }
-    let before = allocs();
+    assert!(alloc_count::is_active(), "the counting allocator must count this thread");
+    let before = alloc_count::thread_allocs();
     for k in 200..3200u64 {
         let t = k as f64 * 0.001;
         let a = 0.05 * (t - 0.2).min(1.0) * (3.0 * t).sin();
         b.step(Some(setpoint(k, b.k * MS + MS, 0, [a, 0.0, 0.0], [0.0; 3])));
         let _ = b.cycle.on_setpoint(&setpoint(k, 0, 0, [f64::NAN; 3], [0.0; 3]), b.k * MS);
     }
-    assert_eq!(allocs() - before, 0, "heap allocations in 3000 cycles");
+    assert_eq!(alloc_count::thread_allocs() - before, 0, "heap allocations in 3000 cycles");
     assert_eq!(b.cycle.state(), State::Enabled);
 }
 

@@ -6,8 +6,12 @@
 //! `mlockall` plus pre-faulting keeps it resident). Every other thread uses the system allocator.
 //!
 //! Install it as the global allocator in the binary (`#[global_allocator] static A: RtAllocator`),
-//! call [`RtAllocator::enter_rt`] on the real-time thread after start-up. The counters prove the
-//! invariant "no system allocation on the real-time thread in steady state" in tests.
+//! call [`RtAllocator::init`] at start-up (after `mlockall`) and [`RtAllocator::enter_rt`] on the
+//! real-time thread before its loop. The counters prove the invariant "no system allocation on
+//! the real-time thread in steady state": [`RtAllocator::thread_system_allocs`] counts the calling
+//! thread's system-allocator allocations (the same per-thread counter as
+//! [`crate::alloc_count`]), [`RtAllocator::serves_this_thread`] checks that the pool really serves
+//! the thread (so a count of 0 is not the count of an allocator that is not installed).
 //!
 //! Exclusive access to the pool: only the real-time thread allocates from it; a free of pool
 //! memory from another thread is possible in principle (a sample dropped elsewhere) and is
@@ -38,7 +42,6 @@ static GUARD: AtomicBool = AtomicBool::new(false);
 
 thread_local! {
     static IN_RT: Cell<bool> = const { Cell::new(false) };
-    static THREAD_SYSTEM_ALLOCS: Cell<u64> = const { Cell::new(0) };
 }
 
 /// Allocation statistics.
@@ -92,9 +95,17 @@ impl RtAllocator {
         IN_RT.with(|c| c.set(false));
     }
 
-    /// System-allocator allocations made by the calling thread so far.
+    /// System-allocator allocations made by the calling thread so far (pool fallbacks included).
     pub fn thread_system_allocs() -> u64 {
-        THREAD_SYSTEM_ALLOCS.with(|c| c.get())
+        crate::alloc_count::thread_allocs()
+    }
+
+    /// `true` when an allocation made now on the calling thread comes from the pool: this is the
+    /// global allocator, the pool is initialised and the thread is in real-time mode. Costs one
+    /// small pool allocation.
+    pub fn serves_this_thread() -> bool {
+        let probe = std::hint::black_box(Box::new(0u8));
+        in_pool(&*probe as *const u8 as *mut u8)
     }
 
     /// Pool statistics.
@@ -125,11 +136,6 @@ fn in_pool(ptr: *mut u8) -> bool {
     p >= start && p < start + POOL_BYTES
 }
 
-fn count_system() {
-    // `try_with`: thread-locals may be gone during thread teardown.
-    let _ = THREAD_SYSTEM_ALLOCS.try_with(|c| c.set(c.get() + 1));
-}
-
 unsafe impl GlobalAlloc for RtAllocator {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         let rt = IN_RT.try_with(|c| c.get()).unwrap_or(false);
@@ -144,7 +150,7 @@ unsafe impl GlobalAlloc for RtAllocator {
             }
             POOL_FALLBACKS.fetch_add(1, Ordering::Relaxed);
         }
-        count_system();
+        crate::alloc_count::record();
         unsafe { System.alloc(layout) }
     }
 
