@@ -107,8 +107,8 @@
 pub mod check;
 pub mod motion;
 pub mod plan;
-pub mod rt;
 pub mod session;
+pub mod signal;
 pub mod stream;
 pub mod waypoints;
 

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use clap::{ArgGroup, Parser};
 use hiprehab::config::Config;
 use hiprehab_planner::stream::exit_code;
-use hiprehab_planner::{rt, validate_rate, Checker, Plan, RunOptions, Session, Streamer};
+use hiprehab_planner::{signal, validate_rate, Checker, Plan, RunOptions, Session, Streamer};
 
 /// Streams checked exercise trajectories to hiprehabd as pose setpoints.
 #[derive(Parser, Debug)]
@@ -104,7 +104,7 @@ fn run() -> i32 {
         };
     }
 
-    if let Err(e) = rt::install_signal_handlers() {
+    if let Err(e) = signal::install_signal_handlers() {
         return fail(exit_code::RUNTIME, format!("installing SIGINT/SIGTERM handlers: {e}"));
     }
     let streamer = match Streamer::open() {

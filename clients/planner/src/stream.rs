@@ -24,7 +24,8 @@ use hiprehab_shm::{active_motor_slots, fault_names, qos, PoseSetpoint, ShmError,
 
 use crate::check::{Checker, Violation};
 use crate::plan::{leg_index, leg_name, Plan, SegmentKind, StopRamp};
-use crate::rt::{self, Grid};
+use crate::signal;
+use hiprehab_rt::{self as rt, Grid};
 use crate::session::Session;
 
 /// iceoryx2 node name of the planner.
@@ -310,8 +311,8 @@ impl Streamer {
         let mut last_note = 0u64;
         loop {
             watch.drain(&self.telemetry)?;
-            if let Some(sig) = rt::take_signal() {
-                w(out, format!("{}: stopped before streaming (nothing was published)", rt::signal_name(sig)));
+            if let Some(sig) = signal::take_signal() {
+                w(out, format!("{}: stopped before streaming (nothing was published)", signal::signal_name(sig)));
                 return Ok(RunReport { setpoints: 0, sequences: (0, 0), plan_time_s: 0.0, plan_duration_s: 0.0, peak_tracking_error_deg: None, rejected_by_daemon: None, missed_slots: 0, signal: Some(sig) });
             }
             let waited_s = (rt::now_ns() - started) as f64 * 1e-9;
@@ -496,15 +497,15 @@ impl Streamer {
             }
 
             // Signals: first → smooth stop along the path, second → stop at once.
-            if let Some(sig) = rt::take_signal() {
+            if let Some(sig) = signal::take_signal() {
                 if stop.is_some() {
                     newline(out);
-                    w(out, format!("{}: second signal, streaming stopped at once (the daemon holds the last pose and stops smoothly)", rt::signal_name(sig)));
+                    w(out, format!("{}: second signal, streaming stopped at once (the daemon holds the last pose and stops smoothly)", signal::signal_name(sig)));
                     return Ok(report(seq, plan_t, &watch, missed, Some(sig)));
                 }
                 let ramp = StopRamp::choose(&plan, plan_t, checker.accel_limit_rad_s2());
                 newline(out);
-                w(out, format!("{}: stopping smoothly over {} s at t = {plan_t:.3} s ({})", rt::signal_name(sig), ramp.duration_s, segment()));
+                w(out, format!("{}: stopping smoothly over {} s at t = {plan_t:.3} s ({})", signal::signal_name(sig), ramp.duration_s, segment()));
                 stop = Some((ramp, wake.slot, sig));
             }
 
