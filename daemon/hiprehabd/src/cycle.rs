@@ -92,6 +92,10 @@ pub enum RequestOutcome {
     Refused(Refusal),
     /// Refused: no motor feedback seen yet (enable needs to know where the robot is).
     NoFeedback,
+    /// Refused: a drive reports `CommandTimeout` (it stopped itself: guarding or motor-io's
+    /// watchdog). motor-io recovers it while the daemon commands the motors off; enable again
+    /// once the feedback is clean. Carries the OR of the motors' fault bits.
+    DrivesNotReady(u32),
     /// Not a state command (handled elsewhere).
     NotApplicable,
 }
@@ -283,6 +287,10 @@ impl Cycle {
                 if !self.have_fb {
                     return RequestOutcome::NoFeedback;
                 }
+                let drive_faults = self.fb.any_motor_fault();
+                if drive_faults & motor_fault::COMMAND_TIMEOUT != 0 {
+                    return RequestOutcome::DrivesNotReady(drive_faults);
+                }
                 match self.sup.enable() {
                     Ok(()) => {
                         self.anchor_at_measured_pose();
@@ -339,10 +347,16 @@ impl Cycle {
             pre |= fault::MOTOR_IO_DEAD;
         }
         if self.have_fb {
-            // COMMAND_TIMEOUT means motor-io stopped the motors because commands were missing
-            // (e.g. before this daemon started): the command path is judged by the freshness of
-            // the echoed cycle instead, so it is not a motor fault by itself.
-            if self.fb.any_motor_fault() & !motor_fault::COMMAND_TIMEOUT != 0 {
+            // COMMAND_TIMEOUT means a drive stopped itself because commands were missing (drive
+            // guarding, or motor-io's watchdog), e.g. before this daemon started. While disabled
+            // that is expected and motor-io recovers it (enable is refused until it has). While
+            // enabled it means a motor no longer follows its command: a latched motor fault.
+            let tolerated = if self.sup.is_enabled() {
+                0
+            } else {
+                motor_fault::COMMAND_TIMEOUT
+            };
+            if self.fb.any_motor_fault() & !tolerated != 0 {
                 pre |= fault::MOTOR_FAULT;
             }
             if self.fb.any_motor_fault() & motor_fault::OVERCURRENT != 0 {

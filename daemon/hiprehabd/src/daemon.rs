@@ -317,6 +317,9 @@ fn rt_main(
                     crate::supervisor::Refusal::InvalidState(_) => "not allowed in this state",
                 }),
                 RequestOutcome::NoFeedback => fixed_text("no motor feedback yet: is hiprehab-motor-io running?"),
+                RequestOutcome::DrivesNotReady(_) => {
+                    fixed_text("drive stopped (CommandTimeout): motor-io recovers it, retry")
+                }
                 _ => [0; 64],
             };
             let _ = results.push(CommandResult {
@@ -556,8 +559,13 @@ fn service_main(
                             resp.accepted = 1;
                             resp.set_message(&format!("state {}", res.state));
                         }
-                        RequestOutcome::Refused(_) | RequestOutcome::NoFeedback => {
-                            resp.error_code = if matches!(res.outcome, RequestOutcome::NoFeedback) {
+                        RequestOutcome::Refused(_)
+                        | RequestOutcome::NoFeedback
+                        | RequestOutcome::DrivesNotReady(_) => {
+                            resp.error_code = if matches!(
+                                res.outcome,
+                                RequestOutcome::NoFeedback | RequestOutcome::DrivesNotReady(_)
+                            ) {
                                 error_code::NOT_READY
                             } else {
                                 error_code::FAULT_ACTIVE

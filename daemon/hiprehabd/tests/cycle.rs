@@ -326,3 +326,47 @@ fn motor_io_command_timeout_before_we_command_is_not_a_fault_but_a_driver_fault_
     assert_eq!(b.cycle.state(), State::Fault);
     assert!(b.cycle.faults() & fault::MOTOR_FAULT != 0 && b.cycle.faults() & fault::OVERCURRENT != 0);
 }
+
+#[test]
+fn enable_is_refused_while_a_drive_reports_command_timeout() {
+    let mut b = Bench::new(Config::default());
+    b.fb.motors[2].fault = hiprehab_shm::motor_fault::COMMAND_TIMEOUT;
+    b.step(None);
+    assert_eq!(
+        b.request(ControlCommand::Enable),
+        RequestOutcome::DrivesNotReady(hiprehab_shm::motor_fault::COMMAND_TIMEOUT)
+    );
+    let cmd = b.step(None);
+    assert_eq!(b.cycle.state(), State::Disabled);
+    assert!(all_zero(&cmd));
+    // Recovered by motor-io: enable goes through.
+    b.fb.motors[2].fault = 0;
+    b.step(None);
+    assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
+}
+
+#[test]
+fn a_drive_that_stops_itself_while_enabled_latches_a_motor_fault() {
+    // A drive's guarding (or motor-io's watchdog) stopped a motor while we command it: that motor
+    // no longer follows, so the daemon must not carry on as if it did.
+    let mut b = Bench::new(Config::default());
+    b.step(None);
+    assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
+    for _ in 0..10 {
+        b.step(None);
+    }
+    assert_eq!(b.cycle.state(), State::Enabled);
+    b.fb.motors[1].fault = hiprehab_shm::motor_fault::COMMAND_TIMEOUT;
+    b.step(None);
+    let cmd = b.step(None);
+    assert_eq!(b.cycle.state(), State::Fault);
+    assert!(b.cycle.faults() & fault::MOTOR_FAULT != 0);
+    assert!(all_zero(&cmd));
+    // Latched: the bit going away does not re-enable anything; reset then needs the cause gone.
+    b.fb.motors[1].fault = 0;
+    b.step(None);
+    assert_eq!(b.cycle.state(), State::Fault);
+    assert_eq!(b.request(ControlCommand::Reset), RequestOutcome::Accepted);
+    b.step(None);
+    assert_eq!(b.cycle.state(), State::Disabled);
+}
