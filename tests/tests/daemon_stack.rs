@@ -178,3 +178,35 @@ fn steady_state_real_time_thread_does_no_system_allocation() {
     assert!(v["rt_pool_balance_steady"].as_u64().unwrap() <= 4, "{v}");
     assert!(v["round_trip"]["count"].as_u64().unwrap() > 1000, "motor-io answered: {v}");
 }
+
+/// The number just before `suffix` in `text` (panics naming the suffix if it is missing).
+fn number_before(text: &str, suffix: &str) -> u64 {
+    let head = &text[..text.find(suffix).unwrap_or_else(|| panic!("{suffix:?} missing in {text:?}"))];
+    head.rsplit(|c: char| !c.is_ascii_digit()).next().unwrap().parse().unwrap_or_else(|e| panic!("number before {suffix:?} in {text:?}: {e}"))
+}
+
+#[test]
+fn steady_state_motor_io_loop_does_no_system_allocation() {
+    // motor-io's loop thread is served by the TLSF pool (hiprehab_rt::RtAllocator), so iceoryx2's
+    // per-sample bookkeeping costs no system allocation; its exit summary reports both counts.
+    let (mut s, mut p) = start("mioalloc");
+    assert!(s.cli_json(&["enable"]).0);
+    p.wait_for(T, "Enabled", |t| t.state == State::Enabled as u8);
+    let (worst_e, _) = stream_sine(&mut p, 0, 5.0, 0.5, Duration::from_secs(2), 1.0);
+    assert!(worst_e < 0.5, "tracking error p99 {worst_e}°");
+    assert!(s.cli_json(&["disable"]).0);
+    p.wait_for(T, "Disabled", |t| t.state == State::Disabled as u8);
+    s.signal("motor-io", Signal::SIGTERM);
+    let st = s.wait("motor-io", T);
+    assert!(st.success(), "motor-io exited with {st}: {}", s.logs("motor-io"));
+    let out = s.stdout("motor-io");
+    let summary = out.lines().find(|l| l.contains("stopped after")).unwrap_or_else(|| panic!("no summary: {out}"));
+    eprintln!("{summary}");
+    let published = number_before(summary, " feedback published");
+    let system = number_before(summary, " system allocations in the loop");
+    let pool = number_before(summary, " from the TLSF pool");
+    assert!(published > 1000, "motor-io answered the daemon's cycles: {summary}");
+    assert_eq!(system, 0, "system allocations on motor-io's loop thread: {summary}");
+    // Not vacuous: the loop's iceoryx2 allocations were seen, and served by the pool.
+    assert!(pool >= published - 2, "{pool} pool allocations for {published} feedback samples: {summary}");
+}

@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context};
 use hiprehab::config::Config;
+use hiprehab_rt::{setup_realtime, RtAllocator};
 use hiprehab_shm::iceoryx2::port::listener::{Listener, ListenerWaitError};
 use hiprehab_shm::iceoryx2::port::notifier::Notifier;
 use hiprehab_shm::iceoryx2::port::publisher::PublisherCreateError;
@@ -22,10 +23,9 @@ use hiprehab_shm::{
 
 use crate::backend::MotorBackend;
 use crate::can::{budget_text, CanBackend, CanSettings};
-use crate::cli::{Args, BackendKind};
+use crate::cli::{Args, BackendKind, RtPolicy};
 use crate::engine::{EngineConfig, MotorIo, Stats, DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS};
 use crate::link::FeedbackGate;
-use crate::rt::{setup_realtime, RtPolicy};
 use crate::serial::{SerialBackend, SerialSettings};
 use crate::sim::SimBackend;
 use crate::{leg_mask_of, legs_text};
@@ -102,9 +102,13 @@ pub struct Summary {
     pub notify_errors: u64,
     /// Command receive errors.
     pub receive_errors: u64,
-    /// System allocations while the loop ran (start-up and shutdown feedback excluded); `None`
-    /// without the binary's counting allocator.
+    /// System-allocator allocations of the loop thread while the loop ran (start-up and
+    /// shutdown feedback excluded; must be 0); `None` when the TLSF pool did not serve the loop
+    /// thread (the binary's [`hiprehab_rt::RtAllocator`] not installed), so nothing was proven.
     pub loop_allocations: Option<u64>,
+    /// Allocations of the loop thread served by the TLSF pool while the loop ran (iceoryx2's
+    /// bookkeeping, one per published sample).
+    pub loop_pool_allocations: u64,
     /// Reads whose result was not published (a bus answer missing within the timeout).
     pub unpublished_reads: u64,
     /// The backend's own counters (bus backends).
@@ -134,7 +138,11 @@ impl core::fmt::Display for Summary {
             s.backend_errors,
         )?;
         if let Some(n) = self.loop_allocations {
-            write!(f, ", {n} allocations in the loop")?;
+            write!(
+                f,
+                ", {n} system allocations in the loop ({} from the TLSF pool)",
+                self.loop_pool_allocations
+            )?;
         }
         if self.unpublished_reads > 0 {
             write!(
@@ -385,6 +393,9 @@ fn run_with<B: MotorBackend + FeedbackGate>(
         }
     }
 
+    // Pre-fault the pool after mlockall (MCL_FUTURE locks it too); the loop thread uses it below.
+    RtAllocator::init();
+
     let start_ns = monotonic_now_ns();
     let mut engine = MotorIo::new(backend_impl, engine_cfg, start_ns);
     let prefix = std::env::var(ENV_PREFIX)
@@ -407,7 +418,12 @@ fn run_with<B: MotorBackend + FeedbackGate>(
     let started = Instant::now();
     let fb = *engine.startup(monotonic_now_ns());
     ports.publish_gated(engine.backend(), &fb, &mut io);
-    let allocations_before = crate::alloc_count::allocations();
+    // From here until the loop ends, this thread's heap comes from the TLSF pool: the
+    // steady-state cycle makes no system allocation.
+    RtAllocator::enter_rt();
+    let pool_serves_loop = RtAllocator::serves_this_thread();
+    let system_before = RtAllocator::thread_system_allocs();
+    let pool_before = RtAllocator::stats().pool_allocs;
 
     let mut fatal = None;
     while !shutdown.load(Ordering::SeqCst) {
@@ -427,9 +443,10 @@ fn run_with<B: MotorBackend + FeedbackGate>(
         }
     }
 
-    let loop_allocations = crate::alloc_count::allocations()
-        .zip(allocations_before)
-        .map(|(after, before)| after - before);
+    let system_after = RtAllocator::thread_system_allocs();
+    let loop_pool_allocations = RtAllocator::stats().pool_allocs - pool_before;
+    RtAllocator::leave_rt();
+    let loop_allocations = pool_serves_loop.then(|| system_after - system_before);
     // Motors off and a last feedback before the ports go.
     let fb = *engine.shutdown(monotonic_now_ns());
     ports.publish_gated(engine.backend(), &fb, &mut io);
@@ -448,6 +465,7 @@ fn run_with<B: MotorBackend + FeedbackGate>(
         notify_errors: io.notify_errors,
         receive_errors: io.receive_errors,
         loop_allocations,
+        loop_pool_allocations,
         unpublished_reads: io.unpublished,
         backend_summary: engine.backend().summary(),
     })

@@ -4,7 +4,14 @@ use std::path::PathBuf;
 
 use clap::Parser;
 
-use crate::rt::RtPolicy;
+/// What to do when a real-time right is missing (the set-up itself is `hiprehab-rt`'s).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RtPolicy {
+    /// Refuse to start (production: the robot must not run on a best-effort thread).
+    Require,
+    /// Print one loud warning to stderr and run without what is missing (development, CI).
+    Degrade,
+}
 
 /// Which [`crate::MotorBackend`] to run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

@@ -26,9 +26,13 @@
 //! * [`units`]: the one place where the bus backends convert counts ↔ rad, mA ↔ A, mV ↔ V.
 //! * [`command`]: [`ValidatedCommand`], the only form of a command a backend ever sees.
 //! * [`engine`]: [`MotorIo`], the loop logic without I/O: validation, watchdog, feedback.
-//! * [`rt`]: `mlockall`, pinning, `SCHED_FIFO`, with messages that name a missing right.
 //! * [`app`]: the process: config, iceoryx2 ports, the event loop, clean shutdown.
-//! * [`alloc_count`]: the binary's counting allocator behind the summary's allocation count.
+//! * [`cli`]: the command line, and the `--rt require|degrade` policy.
+//!
+//! The real-time plumbing is the shared `hiprehab-rt` crate: `mlockall`, pinning and
+//! `SCHED_FIFO` with messages that name a missing right (`hiprehab_rt::setup_realtime`), and the
+//! binary's global allocator `hiprehab_rt::RtAllocator`, which serves the loop thread from a
+//! static TLSF pool.
 //!
 //! ## Invariants
 //!
@@ -53,15 +57,14 @@
 //! * **Never allocates in the loop** (motor-io's own code). [`MotorIo`], [`ValidatedCommand`],
 //!   the backends and their errors are plain fixed-size data; feedback is assembled in a
 //!   preallocated buffer and copied into the shared-memory sample (proven with a counting
-//!   allocator in `tests/no_alloc.rs`). Receiving, `ppoll` and the event drain allocate nothing.
-//!   iceoryx2 0.10 itself allocates one small bookkeeping object per *published* sample (the
-//!   `Arc` of a loaned sample's shared state, in `Publisher::loan_uninit`); the binary installs a
-//!   counting allocator ([`alloc_count`]) and reports every system allocation made while the
-//!   loop ran in its exit summary (the process test checks it stays at most one per feedback).
-//!   With memory locked these are served from glibc's thread cache without system calls; the
-//!   daemon serves the same iceoryx2 allocations from a static TLSF pool
-//!   (`daemon/hiprehabd/src/rt_alloc.rs`), which motor-io should share once it lives in a
-//!   common crate.
+//!   allocator in `tests/no_alloc.rs` and `tests/bus_no_alloc.rs`). Receiving, `ppoll` and the
+//!   event drain allocate nothing. iceoryx2 0.10 itself allocates one small bookkeeping object
+//!   per *published* sample (the `Arc` of a loaned sample's shared state, in
+//!   `Publisher::loan_uninit`); the binary's global allocator, `hiprehab_rt::RtAllocator` (the
+//!   daemon's), serves those from a static, pre-faulted TLSF pool while the loop runs (O(1), no
+//!   system call), so the loop thread makes **no system allocation** in steady state. The exit
+//!   summary reports the loop thread's system allocations (must be 0) and its pool allocations;
+//!   the process tests check both.
 //! * **Stops cleanly.** On SIGINT/SIGTERM: zero output, a last feedback, then every port and the
 //!   node are dropped so no iceoryx2 resources remain.
 //!
@@ -74,7 +77,6 @@
 
 #![warn(missing_docs)]
 
-pub mod alloc_count;
 pub mod app;
 pub mod backend;
 pub mod can;
@@ -82,7 +84,6 @@ pub mod cli;
 pub mod command;
 pub mod engine;
 pub mod link;
-pub mod rt;
 pub mod serial;
 pub mod sim;
 pub mod units;

@@ -4,9 +4,10 @@ use std::process::ExitCode;
 
 use clap::Parser;
 
+/// The loop thread allocates from a static TLSF pool (iceoryx2's per-sample bookkeeping), every
+/// other thread from the system allocator; see `hiprehab_rt::rt_alloc`.
 #[global_allocator]
-static ALLOCATOR: hiprehab_motor_io::alloc_count::CountingAllocator =
-    hiprehab_motor_io::alloc_count::CountingAllocator;
+static ALLOCATOR: hiprehab_rt::RtAllocator = hiprehab_rt::RtAllocator;
 
 fn main() -> ExitCode {
     let args = hiprehab_motor_io::cli::Args::parse();

@@ -377,12 +377,15 @@ fn drives_the_sim_echoes_cycles_times_out_and_exits_cleanly() {
         "{out}"
     );
     // motor-io's own loop allocates nothing; iceoryx2 0.10 allocates one bookkeeping object per
-    // published sample (see the crate docs). Anything beyond that is a regression.
+    // published sample (see the crate docs), served by the TLSF pool: no system allocation at
+    // all on the loop thread. The pool count proves the allocator really served the loop.
     let published = number_before(lines[1], " feedback published");
-    let allocations = number_before(lines[1], " allocations in the loop");
+    let system = number_before(lines[1], " system allocations in the loop");
+    let pool = number_before(lines[1], " from the TLSF pool");
+    assert_eq!(system, 0, "system allocations in the loop: {out}");
     assert!(
-        allocations <= published,
-        "{allocations} allocations for {published} samples: {out}"
+        pool >= published.saturating_sub(2),
+        "{pool} pool allocations for {published} samples: {out}"
     );
     assert_nothing_left(&domain, daemon);
 }
