@@ -1,13 +1,11 @@
 //! The bus backends' per-cycle path (write + read, through the engine) never touches the heap:
 //! a counting global allocator that counts only the test thread's allocations, and only outside
 //! the emulator code standing in for the drives (its own thread for serial, paused inside the
-//! fake CAN port).
+//! fake CAN port) and the sleep between cycles.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::collections::VecDeque;
 use std::os::fd::{AsFd, AsRawFd};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -19,43 +17,22 @@ use hiprehab_emulator::rig::{Guarding, MotorFaults, Rig};
 use hiprehab_motor_io::can::{CanBackend, CanPort, CanSettings, RxFrame, TxError};
 use hiprehab_motor_io::serial::{SerialBackend, SerialSettings};
 use hiprehab_motor_io::{EngineConfig, FeedbackGate, MotorBackend, MotorIo};
+use hiprehab_rt::alloc_count::{self, set_thread_counting as set_counting, CountingAllocator};
 use hiprehab_shm::{monotonic_now_ns, MotorCommand, MotorDrive, LEG_MASK_RIGHT};
 
-struct Counting;
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-thread_local!(static COUNTING: Cell<bool> = const { Cell::new(false) });
-
-fn count() {
-    if COUNTING.with(Cell::get) {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
-fn set_counting(on: bool) -> bool {
-    COUNTING.with(|c| c.replace(on))
-}
-
+/// Runs `cycles` cycles on this thread; returns the allocations counted and the feedback that
+/// would have been published.
 fn drive_loop<B: MotorBackend + FeedbackGate>(io: &mut MotorIo<B>, cycles: u64) -> (u64, u64) {
     let mut published = 0;
-    let before = ALLOCS.load(Ordering::SeqCst);
     set_counting(true);
+    assert!(
+        alloc_count::is_active(),
+        "the counting allocator must count this thread"
+    );
+    let before = alloc_count::thread_allocs();
     for k in 1..=cycles {
         let now = monotonic_now_ns();
         let mut c = MotorCommand::disabled(k, now - 1_000, LEG_MASK_RIGHT);
@@ -73,8 +50,9 @@ fn drive_loop<B: MotorBackend + FeedbackGate>(io: &mut MotorIo<B>, cycles: u64) 
         std::thread::sleep(Duration::from_micros(800));
         set_counting(true);
     }
+    let allocs = alloc_count::thread_allocs() - before;
     set_counting(false);
-    (ALLOCS.load(Ordering::SeqCst) - before, published)
+    (allocs, published)
 }
 
 #[test]

@@ -1,36 +1,14 @@
 //! motor-io's per-cycle path never touches the heap: a counting global allocator proves it for
 //! the engine with the `sim` backend (valid, invalid and stale commands, the watchdog, shutdown).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use hiprehab::plant::PlantConfig;
 use hiprehab_motor_io::{EngineConfig, MotorIo, SimBackend};
+use hiprehab_rt::alloc_count::{self, CountingAllocator};
 use hiprehab_shm::{MotorCommand, MotorDrive, LEG_MASK_BOTH};
 
 /// Counts the calling thread's allocations only (the test harness allocates concurrently).
-struct Counting;
-thread_local! { static ALLOCS: Cell<u64> = const { Cell::new(0) }; }
-fn count() {
-    let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 #[test]
 fn the_cycle_does_not_allocate() {
@@ -41,7 +19,11 @@ fn the_cycle_does_not_allocate() {
     io.startup(t0);
     let mut now = t0;
     let mut checksum = 0.0;
-    let before = ALLOCS.with(|c| c.get());
+    assert!(
+        alloc_count::is_active(),
+        "the counting allocator must count this thread"
+    );
+    let before = alloc_count::thread_allocs();
     for k in 1..=3000u64 {
         now += MS;
         let mut c = MotorCommand::disabled(k, now - 10_000, LEG_MASK_BOTH);
@@ -70,7 +52,7 @@ fn the_cycle_does_not_allocate() {
         checksum += io.wait_budget_ns(now) as f64;
     }
     checksum += io.shutdown(now + MS).motors[3].angle_rad;
-    let after = ALLOCS.with(|c| c.get());
+    let after = alloc_count::thread_allocs();
     assert!(checksum.is_finite());
     assert!(
         io.stats().invalid_commands > 100 && io.stats().timeouts == 1,

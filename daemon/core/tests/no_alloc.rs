@@ -5,38 +5,12 @@ use hiprehab::controller::{ControlMode, ControllerConfig, MotorController};
 use hiprehab::fuzzy;
 use hiprehab::kinematics::{FkMethod, GeometryConfig, Leg, Mechanism, Pose};
 use hiprehab::plant::{MotorPlant, PlantConfig};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use hiprehab_rt::alloc_count::{self, CountingAllocator};
 
 /// Counts the allocations of the calling thread only (the test harness's own threads allocate
 /// concurrently and must not be counted).
-struct Counting;
-thread_local! { static ALLOCS: Cell<u64> = const { Cell::new(0) }; }
-
-fn count() {
-    let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-}
-
-fn allocs() -> u64 {
-    ALLOCS.with(|c| c.get())
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 #[test]
 fn control_cycle_functions_do_not_allocate() {
@@ -48,7 +22,8 @@ fn control_cycle_functions_do_not_allocate() {
     let mut guess = Pose::ZERO;
     // Warm up once (nothing lazily initialised may hide in the first call).
     let _ = mech.ik(&Pose::ZERO);
-    let before = allocs();
+    assert!(alloc_count::is_active(), "the counting allocator must count this thread");
+    let before = alloc_count::thread_allocs();
     let mut checksum = 0.0;
     for k in 0..5000 {
         let t = k as f64 * 0.001;
@@ -70,7 +45,7 @@ fn control_cycle_functions_do_not_allocate() {
         let _ = mech.ik(&Pose::new(f64::NAN, 0.0, 0.0));
         let _ = mech.ik(&Pose::from_deg(150.0, 0.0, 0.0));
     }
-    let after = allocs();
+    let after = alloc_count::thread_allocs();
     assert!(checksum.is_finite());
     assert_eq!(after - before, 0, "heap allocations in the control cycle");
 }
