@@ -37,7 +37,7 @@ fn benches(c: &mut Criterion) {
     c.bench_function("controller_step_3_motors_ik_fuzzy_pd_warm_fk", |b| {
         b.iter(|| {
             t += 0.001;
-            let p = Pose::new(0.3 * (6.283 * t).sin(), 0.1 * (3.0 * t).sin(), 0.05);
+            let p = Pose::new(0.3 * (std::f64::consts::TAU * t).sin(), 0.1 * (3.0 * t).sin(), 0.05);
             let ik = mech.ik(black_box(&p)).unwrap();
             let mut meas = [0.0; 3];
             for i in 0..3 {

@@ -27,7 +27,7 @@ fn control_cycle_functions_do_not_allocate() {
     let mut checksum = 0.0;
     for k in 0..5000 {
         let t = k as f64 * 0.001;
-        let pose = Pose::new(0.5 * (6.283 * t).sin(), 0.2 * (3.1 * t).sin(), 0.1 * (1.3 * t).cos());
+        let pose = Pose::new(0.5 * (std::f64::consts::TAU * t).sin(), 0.2 * (3.1 * t).sin(), 0.1 * (1.3 * t).cos());
         let ik = mech.ik(&pose).unwrap();
         let mut meas = [0.0; 3];
         for i in 0..3 {
