@@ -443,6 +443,7 @@ mod tests {
         out.clear();
         // 6 ms later: guarding trips, EMCY 0x8130 with the latched status.
         rig.step_to(8 * MS);
+        rig.guard(8 * MS);
         d.tick(&mut rig, &mut inj, 8 * MS, &mut out);
         let m = msgs(&mut out);
         let emcy = m

@@ -12,6 +12,10 @@
 //! stepping at ≥ 1 kHz. A step longer than [`MAX_STEP_NS`] (the emulator descheduled) is clamped
 //! and counted.
 //!
+//! Guarding is judged by [`Rig::guard`], which the process calls at its tick *after* draining
+//! the link: commands that the master sent in time but this process read late (it was
+//! descheduled, e.g. under TCG) are not a master silence. Only a link that stayed empty is.
+//!
 //! # Drive model
 //!
 //! * Voltage mode: the voltage clamped to ±`plant.rated_voltage_v`, then the plant's current
@@ -236,8 +240,8 @@ impl Rig {
         self.events.drain(..)
     }
 
-    /// Advance every plant to `now_ns` (see the module documentation), then run the drive-side
-    /// checks (guarding, injected faults).
+    /// Advance every plant to `now_ns` (see the module documentation), then fire the injected
+    /// faults that are due. Guarding is [`Rig::guard`]'s job.
     pub fn step_to(&mut self, now_ns: u64) {
         let elapsed = now_ns.saturating_sub(self.last_step_ns);
         self.last_step_ns = self.last_step_ns.max(now_ns);
@@ -273,10 +277,10 @@ impl Rig {
                 }
             }
         }
-        self.check(now_ns);
+        self.inject(now_ns);
     }
 
-    fn check(&mut self, now_ns: u64) {
+    fn inject(&mut self, now_ns: u64) {
         let t_s = now_ns.saturating_sub(self.start_ns) as f64 * 1e-9;
         if let Some((i, after_s)) = self.faults.stuck_encoder {
             if t_s >= after_s {
@@ -302,6 +306,13 @@ impl Rig {
                 }
             }
         }
+    }
+
+    /// The drives' guarding at `now_ns`: a motor whose last command arrived more than the
+    /// command timeout ago turns its output off and reports `COMMAND_TIMEOUT` (see the module
+    /// documentation). Call it after the link is drained, so every command that has arrived by
+    /// `now_ns` has been [`Rig::apply`]'d.
+    pub fn guard(&mut self, now_ns: u64) {
         for (i, m) in self.motors.iter_mut().enumerate() {
             let Some(last) = m.last_cmd_ns else { continue };
             if !m.timed_out && now_ns.saturating_sub(last) > self.command_timeout_ns {
@@ -420,8 +431,12 @@ mod tests {
         let mut r = rig(Guarding::UntilNextCommand, MotorFaults::default());
         r.apply(0, MotorCommand::voltage(3000), 0);
         r.step_to(5 * MS);
+        r.guard(5 * MS);
         assert!(!r.sample(0).status.contains(DriveStatus::COMMAND_TIMEOUT));
         r.step_to(6 * MS);
+        // Stepping alone never trips the guarding: the link may still hold a command.
+        assert!(!r.sample(0).status.contains(DriveStatus::COMMAND_TIMEOUT));
+        r.guard(6 * MS);
         let s = r.sample(0);
         assert!(
             s.status.contains(DriveStatus::COMMAND_TIMEOUT)
@@ -440,6 +455,7 @@ mod tests {
         let mut r = rig(Guarding::Latched, MotorFaults::default());
         r.apply(1, MotorCommand::voltage(3000), 0);
         r.step_to(10 * MS);
+        r.guard(10 * MS);
         r.apply(1, MotorCommand::voltage(3000), 10 * MS);
         let s = r.sample(1);
         assert!(s
@@ -448,6 +464,32 @@ mod tests {
         assert!(!s.status.contains(DriveStatus::ENABLED));
         assert!(r.reset(1));
         assert_eq!(r.sample(1).status, DriveStatus::EMPTY);
+        assert_eq!(r.stats().command_timeouts, 1);
+    }
+
+    #[test]
+    fn a_command_read_late_but_sent_in_time_does_not_trip_the_guarding() {
+        // Commands every ms; the emulator is descheduled from 2 to 40 ms and then reads the
+        // queued commands (arrival times 3..=39 ms) before its tick at 40 ms.
+        let mut r = rig(Guarding::Latched, MotorFaults::default());
+        for k in 0..=2 {
+            r.step_to(k * MS);
+            r.apply(0, MotorCommand::voltage(1000), k * MS);
+        }
+        r.guard(2 * MS);
+        for k in 3..40 {
+            r.step_to(k * MS);
+            r.apply(0, MotorCommand::voltage(1000), k * MS);
+        }
+        r.step_to(40 * MS);
+        r.guard(40 * MS);
+        assert!(!r.sample(0).status.contains(DriveStatus::COMMAND_TIMEOUT));
+        assert_eq!(r.take_events().count(), 0);
+        assert_eq!(r.stats().command_timeouts, 0);
+        // A master that really went silent for longer than the timeout still trips it.
+        r.step_to(50 * MS);
+        r.guard(50 * MS);
+        assert!(r.sample(0).status.contains(DriveStatus::FAULT | DriveStatus::COMMAND_TIMEOUT));
         assert_eq!(r.stats().command_timeouts, 1);
     }
 

@@ -277,7 +277,37 @@ pub fn open_can(iface: &str, nodes: &[NodeId]) -> anyhow::Result<socketcan::CanS
     // time this process got round to reading it (it may be descheduled, e.g. under TCG).
     sock.set_recv_timestamp(true)
         .context("SO_TIMESTAMPNS on the CAN socket")?;
+    // Room for ~1 s of commands at 1 kHz, so a descheduled emulator reads late but loses nothing
+    // (a lost frame would look like a silent master to the guarding).
+    set_rcvbuf(sock.as_raw_fd(), CAN_RCVBUF_BYTES);
     Ok(sock)
+}
+
+/// Receive buffer asked for on every CAN socket, bytes (a classic frame's socket buffer costs
+/// ~1 KiB of it).
+pub const CAN_RCVBUF_BYTES: libc::c_int = 8 << 20;
+
+/// `SO_RCVBUFFORCE` (root: beyond `net.core.rmem_max`), else `SO_RCVBUF` (capped by the
+/// kernel); a refusal keeps the default and says so.
+fn set_rcvbuf(fd: RawFd, bytes: libc::c_int) {
+    let set = |opt| {
+        // SAFETY: setsockopt with a valid int option value.
+        unsafe {
+            libc::setsockopt(
+                fd,
+                libc::SOL_SOCKET,
+                opt,
+                (&bytes as *const libc::c_int).cast(),
+                std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+            )
+        }
+    };
+    if set(libc::SO_RCVBUFFORCE) != 0 && set(libc::SO_RCVBUF) != 0 {
+        eprintln!(
+            "hiprehab-emulator: warning: cannot enlarge the CAN receive buffer: {}",
+            std::io::Error::last_os_error()
+        );
+    }
 }
 
 /// `CLOCK_MONOTONIC` time of a frame that arrived at wall-clock time `arrived`, given a pair of
@@ -569,6 +599,8 @@ pub fn serve_serial(
         }
         if now >= next_tick {
             rig.step_to(now);
+            // The link is drained: judge the drives' guarding now (see crate::rig).
+            rig.guard(now);
             // Drain events (serial has no EMCY; the status bits carry them).
             rig.take_events().for_each(drop);
             next_tick = if now - next_tick > TICK_NS {
@@ -651,6 +683,8 @@ fn run_can(
         }
         if now >= next_tick {
             rig.step_to(now);
+            // The link is drained: judge the drives' guarding now (see crate::rig).
+            rig.guard(now);
             for (b, (_, sock, drives)) in buses.iter_mut().enumerate() {
                 out.clear();
                 drives.tick(rig, inj, now, &mut out);

@@ -114,6 +114,8 @@ pub struct Cycle {
     fb_seq: u64,
     cycles_since_fb: u32,
     fb_bad_since_last: bool,
+    /// Feedback samples in a row, while enabled, in which a drive reports `COMMAND_TIMEOUT`.
+    drive_stopped_samples: u32,
     setpoint_seq: u64,
     setpoint_ts_ns: u64,
     last_reject: Option<SetpointReject>,
@@ -153,6 +155,7 @@ impl Cycle {
             fb_seq: 0,
             cycles_since_fb: 0,
             fb_bad_since_last: false,
+            drive_stopped_samples: 0,
             setpoint_seq: 0,
             setpoint_ts_ns: 0,
             last_reject: None,
@@ -223,6 +226,15 @@ impl Cycle {
             return None;
         }
         self.counters.feedback_received += 1;
+        // A drive that stopped itself (guarding, motor-io's watchdog) while we command it: one
+        // sample is a transient stop that the next command ended (a serial MCU resumes, and the
+        // loop tolerates a stall, e.g. a stalled machine); several in a row mean the drive no
+        // longer follows (a CANopen drive latches its guarding fault). See `update`.
+        if self.sup.is_enabled() && fb.any_motor_fault() & motor_fault::COMMAND_TIMEOUT != 0 {
+            self.drive_stopped_samples = self.drive_stopped_samples.saturating_add(1);
+        } else {
+            self.drive_stopped_samples = 0;
+        }
         self.fb = *fb;
         self.fb_seq = fb.sequence;
         // Fresh = it answers a recent command (or it is motor-io's start-up sample).
@@ -293,6 +305,7 @@ impl Cycle {
                 }
                 match self.sup.enable() {
                     Ok(()) => {
+                        self.drive_stopped_samples = 0;
                         self.anchor_at_measured_pose();
                         RequestOutcome::Accepted
                     }
@@ -350,13 +363,11 @@ impl Cycle {
             // COMMAND_TIMEOUT means a drive stopped itself because commands were missing (drive
             // guarding, or motor-io's watchdog), e.g. before this daemon started. While disabled
             // that is expected and motor-io recovers it (enable is refused until it has). While
-            // enabled it means a motor no longer follows its command: a latched motor fault.
-            let tolerated = if self.sup.is_enabled() {
-                0
-            } else {
-                motor_fault::COMMAND_TIMEOUT
-            };
-            if self.fb.any_motor_fault() & !tolerated != 0 {
+            // enabled, in more than `feedback_timeout_cycles` feedback samples in a row, a motor
+            // no longer follows its command: a latched motor fault.
+            let stopped_for_good =
+                self.sup.is_enabled() && self.drive_stopped_samples > self.p.feedback_timeout_cycles;
+            if self.fb.any_motor_fault() & !motor_fault::COMMAND_TIMEOUT != 0 || stopped_for_good {
                 pre |= fault::MOTOR_FAULT;
             }
             if self.fb.any_motor_fault() & motor_fault::OVERCURRENT != 0 {

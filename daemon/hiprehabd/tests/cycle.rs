@@ -356,7 +356,22 @@ fn a_drive_that_stops_itself_while_enabled_latches_a_motor_fault() {
         b.step(None);
     }
     assert_eq!(b.cycle.state(), State::Enabled);
+    // One sample with the bit (a drive that resumed with the next command, e.g. after the
+    // machine stalled): tolerated.
     b.fb.motors[1].fault = hiprehab_shm::motor_fault::COMMAND_TIMEOUT;
+    b.step(None);
+    b.fb.motors[1].fault = 0;
+    for _ in 0..10 {
+        b.step(None);
+    }
+    assert_eq!(b.cycle.state(), State::Enabled);
+    // A drive that stays stopped: MotorFault after feedback_timeout_cycles samples in a row.
+    let n = Config::default().daemon.feedback_timeout_cycles;
+    b.fb.motors[1].fault = hiprehab_shm::motor_fault::COMMAND_TIMEOUT;
+    for _ in 0..n {
+        b.step(None);
+    }
+    assert_eq!(b.cycle.state(), State::Enabled);
     b.step(None);
     let cmd = b.step(None);
     assert_eq!(b.cycle.state(), State::Fault);
