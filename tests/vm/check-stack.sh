@@ -35,7 +35,10 @@ if c["samples"] < 1500: fail(f"log too short (250 Hz in the VM): {c}")
 segs = [g for g in s["segments"] if g["name"] == "flexion"]
 if not segs: fail("no flexion segment in the log")
 worst = max(m["max_error_after_first_period_deg"] for g in segs for m in g["motors"])
-BOUND = 8.0   # degrees: under TCG the command→feedback round trip is ~2 ms p50 and 7–20 ms p99 (host: 0.04 ms); the host bound is 0.5°
+BOUND = 8.0   # degrees: under TCG the command→feedback round trip is ~2-8 ms p50 and 7–100 ms p99 (host: 0.04 ms); the host bound is 0.5°
+# The bound must stay well below the motion's joint amplitude, or a motor that never moved would pass.
+amp = max(abs(v) for g in segs for p in g["pose"] for v in p["amplitude_deg"])
+if amp < 2 * BOUND: fail(f"reference amplitude {amp:.1f}° too small for a {BOUND}° tracking bound to prove motion")
 if worst > BOUND: fail(f"tracking error {worst:.3f}° > {BOUND}° under TCG")
 st = json.load(open(f"{out}/stats.json"))
 us = lambda k, q: st[k][q] / 1000.0

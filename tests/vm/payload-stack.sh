@@ -27,7 +27,9 @@ sleep 1
 start emulator hiprehab-emulator --config "$cfg" --can "$IF"
 start hiprehabd hiprehabd --config "$cfg" --rt require --hgrm-dir "$R/timing"
 sleep 3
-start motor-io hiprehab-motor-io --config "$cfg" --backend can --iface "$IF" --rt require
+# --command-timeout-ms: motor-io's watchdog (20 ms on the robot) widened for TCG, which stalls the
+# daemon for tens of ms; a watchdog trip while enabled latches MotorFault in the daemon.
+start motor-io hiprehab-motor-io --config "$cfg" --backend can --iface "$IF" --rt require --command-timeout-ms 250
 start logger hiprehab-logger --config "$cfg" --out-dir "$R/logs" --name vm
 # wait for motor feedback to flow (TCG is slow)
 i=0
@@ -49,7 +51,7 @@ until hiprehab enable --json > enable.json 2>&1; do
     hiprehab reset --json > reset-$i.json 2>&1 || true
     sleep 1
 done
-hiprehab-planner --config "$cfg" --exercise "sine:axis=x,amp_deg=10,freq_hz=0.5,cycles=2" --rate-hz 250 --wait-enabled-s 30 > planner.log 2>&1 || { echo "planner failed:"; cat planner.log; hiprehab status; exit 1; }
+hiprehab-planner --config "$cfg" --exercise "sine:axis=x,amp_deg=20,freq_hz=0.25,cycles=2" --rate-hz 250 --wait-enabled-s 30 > planner.log 2>&1 || { echo "planner failed:"; cat planner.log; hiprehab status; exit 1; }
 hiprehab status --json > status-end.json
 hiprehab stats --json > stats.json
 hiprehab disable --json > disable.json
