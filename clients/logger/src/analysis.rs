@@ -48,7 +48,14 @@
 use std::collections::HashMap;
 
 use hdrhistogram::Histogram;
-use hiprehab_shm::{active_legs, active_motor_slots, fault_names, Counters, State, Telemetry, MAX_MOTORS};
+use hiprehab_shm::{
+    active_legs, active_motor_slots, codes::bit_names, fault_names, motor_fault, Counters, State, Telemetry,
+    MAX_MOTORS,
+};
+
+fn motor_fault_names(bits: u32) -> impl Iterator<Item = &'static str> + Clone {
+    bit_names(bits, motor_fault::ALL)
+}
 use serde::{Deserialize, Serialize};
 
 use crate::record::{motor_label, state_name, AXIS_NAMES, LEG_NAMES, MOTOR_NAMES};
@@ -188,6 +195,25 @@ pub struct FaultEvent {
     /// Names of the latched faults.
     pub faults: Vec<String>,
     /// Names of faults that were not latched before.
+    pub new_faults: Vec<String>,
+}
+
+/// A drive-reported motor fault bit ([`hiprehab_shm::motor_fault`]) that appeared in the
+/// feedback of one motor. Also the ones the daemon tolerates (a drive that stopped itself for one
+/// sample and resumed with the next command): nothing the drives report goes unrecorded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MotorFaultEvent {
+    /// Cycle of the first sample with the new bits.
+    pub cycle: u64,
+    /// s since the first sample.
+    pub t_s: f64,
+    /// Motor (`right1` …).
+    pub motor: String,
+    /// Daemon state in that sample.
+    pub state: String,
+    /// The motor's fault bits in that sample.
+    pub bits: u32,
+    /// Names of the bits that were not set in the previous sample.
     pub new_faults: Vec<String>,
 }
 
@@ -463,6 +489,12 @@ pub struct Analysis {
     pub fault_events: Vec<FaultEvent>,
     /// State timeline (at most [`MAX_LISTED`]).
     pub state_runs: Vec<StateRun>,
+    /// Onsets of drive-reported motor fault bits, per motor (at most [`MAX_LISTED`]).
+    #[serde(default)]
+    pub motor_fault_events: Vec<MotorFaultEvent>,
+    /// Number of such onsets (all counted, also beyond [`MAX_LISTED`]).
+    #[serde(default)]
+    pub motor_fault_onsets: u64,
     /// Exercise segments with their Table-4 metrics.
     pub segments: Vec<Segment>,
     /// Daemon counters.
@@ -667,6 +699,26 @@ impl Analyzer {
                 self.out.fault_events.push(ev);
             }
         }
+        // drive-reported motor faults: every onset, per motor
+        for slot in active_motor_slots(t.leg_mask) {
+            let prev = if restart { 0 } else { self.last.map_or(0, |p| p.motors[slot].fault) };
+            let bits = t.motors[slot].fault;
+            let new = bits & !prev;
+            if new != 0 {
+                self.out.motor_fault_onsets += 1;
+                if self.out.motor_fault_events.len() < MAX_LISTED {
+                    self.out.motor_fault_events.push(MotorFaultEvent {
+                        cycle: t.cycle,
+                        t_s,
+                        motor: MOTOR_NAMES[slot].to_owned(),
+                        state: state_name(t.state).to_owned(),
+                        bits,
+                        new_faults: motor_fault_names(new).map(str::to_owned).collect(),
+                    });
+                }
+            }
+        }
+
         if state_changed {
             if self.out.state_runs.len() < MAX_LISTED {
                 self.out.state_runs.push(StateRun {
@@ -1039,6 +1091,44 @@ mod tests {
         assert_eq!(an.counts.expected, 1004);
         assert_eq!(an.gaps[3].cause, GapCause::NotReceived);
         assert_eq!(an.gaps[3].next_timestamp_ns, None);
+    }
+
+    #[test]
+    fn every_onset_of_a_drive_reported_motor_fault_is_counted_and_listed() {
+        let mut a = Analyzer::new(AnalyzerConfig::default(), vec![]);
+        for c in 1..=100u64 {
+            let mut t = tel(c, c as f64 * 1e-3);
+            t.leg_mask = 1;
+            // right2: a one-sample drive stop at 10, another at 50; right3: CommTimeout 60..=70,
+            // with Encoder joining at 65.
+            if c == 10 || c == 50 {
+                t.motors[1].fault = motor_fault::COMMAND_TIMEOUT;
+            }
+            if (60..=70).contains(&c) {
+                t.motors[2].fault = motor_fault::COMM_TIMEOUT;
+            }
+            if (65..=70).contains(&c) {
+                t.motors[2].fault |= motor_fault::ENCODER;
+            }
+            a.push(&t);
+        }
+        let (an, _) = a.finish(None);
+        assert_eq!(an.motor_fault_onsets, 4);
+        let got: Vec<_> = an
+            .motor_fault_events
+            .iter()
+            .map(|e| (e.cycle, e.motor.as_str(), e.new_faults.join("|")))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                (10, "right2", "CommandTimeout".to_owned()),
+                (50, "right2", "CommandTimeout".to_owned()),
+                (60, "right3", "CommTimeout".to_owned()),
+                (65, "right3", "Encoder".to_owned()),
+            ]
+        );
+        assert!(an.motor_fault_events.iter().all(|e| e.state == "enabled"));
     }
 
     #[test]

@@ -11,6 +11,9 @@ use crate::analysis::{Analysis, TimingStats};
 use crate::mcap_io::PartInfo;
 use crate::record::{motor_label, MOTOR_NAMES};
 
+/// Most rows of a Markdown event table (the JSON summary lists up to `MAX_LISTED`).
+const MARKDOWN_ROWS: usize = 50;
+
 /// What the logger process itself measured.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct LoggerStats {
@@ -227,6 +230,27 @@ impl Summary {
         timing_row(&mut md, "compute", &a.timing.compute_ns);
         timing_row(&mut md, "round trip", &a.timing.round_trip_ns);
         writeln!(md).unwrap();
+
+        writeln!(md, "## Drive-reported motor faults\n").unwrap();
+        if a.motor_fault_onsets == 0 {
+            writeln!(md, "None.\n").unwrap();
+        } else {
+            writeln!(
+                md,
+                "{} onsets (a drive that stopped itself for one sample and resumed is listed too).\n",
+                a.motor_fault_onsets
+            )
+            .unwrap();
+            writeln!(md, "| t (s) | cycle | motor | state | new |\n|---|---|---|---|---|").unwrap();
+            for e in a.motor_fault_events.iter().take(MARKDOWN_ROWS) {
+                writeln!(md, "| {:.3} | {} | {} | {} | {} |", e.t_s, e.cycle, e.motor, e.state, e.new_faults.join(", "))
+                    .unwrap();
+            }
+            if a.motor_fault_events.len() > MARKDOWN_ROWS {
+                writeln!(md, "\n… {} more in the JSON summary.", a.motor_fault_events.len() - MARKDOWN_ROWS).unwrap();
+            }
+            writeln!(md).unwrap();
+        }
 
         writeln!(md, "## State and fault events\n").unwrap();
         if a.fault_events.is_empty() {
