@@ -109,7 +109,8 @@ pub mod fault {
         UNDERVOLTAGE = 6, "Undervoltage", "supply voltage below the configured minimum";
         /// A motor current above the configured limit.
         OVERCURRENT = 7, "Overcurrent", "motor current above the configured limit";
-        /// A motor velocity or pose rate above the configured limit.
+        /// A motor velocity or pose rate above the configured limit. Reserved: not raised by this
+        /// daemon version (pose rates are shaped, never passed through; see docs/SHM.md).
         VELOCITY_LIMIT = 8, "VelocityLimit", "motor or pose rate above the configured limit";
         /// The forward kinematics did not converge.
         FK_FAILURE = 9, "FkFailure", "forward kinematics did not converge";
@@ -117,22 +118,24 @@ pub mod fault {
         IK_FAILURE = 10, "IkFailure", "inverse kinematics has no solution for the reference pose";
         /// The Jacobian condition number is above the configured limit (near a singularity).
         SINGULARITY = 11, "Singularity", "Jacobian condition number above the configured limit";
-        /// A setpoint failed validation and the configured policy latches that as a fault
-        /// (otherwise it is only counted in `rejected_setpoints`).
+        /// A setpoint failed validation and the configured policy latches that as a fault.
+        /// Reserved: this daemon version rejects and counts (`rejected_setpoints`), never latches.
         SETPOINT_INVALID = 12, "SetpointInvalid", "a setpoint failed validation";
-        /// No new setpoint within the configured timeout while enabled.
+        /// No new setpoint within the configured timeout while enabled. Reserved: this daemon
+        /// version holds the last pose, then stops smoothly (docs/SETPOINT_API.md), never latches.
         SETPOINT_STALE = 13, "SetpointStale", "no new setpoint within the configured timeout";
         /// Motor bus error: bus-off, or error counters rising faster than allowed.
         BUS_FAULT = 14, "BusFault", "motor bus error (bus-off or error counters rising)";
         /// A motor reported fault bits ([`crate::motor_fault`]) in its feedback.
         MOTOR_FAULT = 15, "MotorFault", "a motor reported a fault in its feedback";
-        /// Too many consecutive control-cycle deadline misses.
+        /// More than `daemon.max_late_cycles_in_row` control cycles in a row woke late.
         DEADLINE_MISS = 16, "DeadlineMiss", "too many consecutive control-cycle deadline misses";
         /// Feedback disagrees with the daemon configuration (leg mask, motor count, backend).
         CONFIG_MISMATCH = 17, "ConfigMismatch", "feedback disagrees with the configuration (legs, motors, backend)";
         /// Emergency stop requested (operator `EStop` command or hardware input).
         ESTOP = 18, "EStop", "emergency stop requested";
-        /// Internal error: a bug or an unexpected middleware failure.
+        /// Internal error: a bug or an unexpected middleware failure. Reserved: not raised by this
+        /// daemon version (middleware errors are counted in its summary).
         INTERNAL = 19, "Internal", "internal error";
     }
 }

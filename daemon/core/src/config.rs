@@ -163,6 +163,10 @@ pub struct DaemonConfig {
     pub rt_policy: RtPolicy,
     /// Feedback older than this many executed cycles faults the robot.
     pub feedback_timeout_cycles: u32,
+    /// More than this many executed cycles in a row that woke one period or more late latch
+    /// `DeadlineMiss`: the machine cannot keep the rate. One long stall is one late cycle (its
+    /// skipped periods are counted in `deadline_misses`, never caught up).
+    pub max_late_cycles_in_row: u32,
     /// A setpoint stream silent for this long (s) is stale: hold the last pose ...
     pub setpoint_hold_s: f64,
     /// ... then ramp the velocity to zero over this time (s) (a smooth stop).
@@ -180,6 +184,7 @@ impl Default for DaemonConfig {
             priority: 80,
             rt_policy: RtPolicy::Require,
             feedback_timeout_cycles: 3,
+            max_late_cycles_in_row: 10,
             setpoint_hold_s: 0.1,
             setpoint_stop_s: 0.5,
             motor_io_dead_s: 0.05,
@@ -327,6 +332,11 @@ impl Config {
         }
         if d.feedback_timeout_cycles == 0 {
             return Err(ConfigError::Invalid("daemon.feedback_timeout_cycles: must be ≥ 1".into()));
+        }
+        if d.max_late_cycles_in_row == 0 {
+            return Err(ConfigError::Invalid(
+                "daemon.max_late_cycles_in_row: must be ≥ 1".into(),
+            ));
         }
         check_positive("daemon.setpoint_hold_s", d.setpoint_hold_s)?;
         check_positive("daemon.setpoint_stop_s", d.setpoint_stop_s)?;

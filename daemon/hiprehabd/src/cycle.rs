@@ -34,6 +34,8 @@ pub struct CycleParams {
     pub leg_mask: u8,
     /// Feedback older than this many executed cycles faults.
     pub feedback_timeout_cycles: u32,
+    /// More late cycles in a row than this latch `DeadlineMiss`.
+    pub max_late_cycles_in_row: u32,
     /// FK method.
     pub fk_method: FkMethod,
     /// Tracking error limit, rad.
@@ -64,6 +66,7 @@ impl CycleParams {
             period_s: cfg.robot.period_s,
             leg_mask,
             feedback_timeout_cycles: cfg.daemon.feedback_timeout_cycles,
+            max_late_cycles_in_row: cfg.daemon.max_late_cycles_in_row,
             fk_method: cfg.robot.fk_method,
             max_tracking_error_rad: l.max_tracking_error_deg.to_radians(),
             max_condition: l.max_condition,
@@ -116,6 +119,8 @@ pub struct Cycle {
     fb_bad_since_last: bool,
     /// Feedback samples in a row, while enabled, in which a drive reports `COMMAND_TIMEOUT`.
     drive_stopped_samples: u32,
+    /// Executed cycles in a row that woke one period or more late.
+    late_cycles_in_row: u32,
     setpoint_seq: u64,
     setpoint_ts_ns: u64,
     last_reject: Option<SetpointReject>,
@@ -156,6 +161,7 @@ impl Cycle {
             cycles_since_fb: 0,
             fb_bad_since_last: false,
             drive_stopped_samples: 0,
+            late_cycles_in_row: 0,
             setpoint_seq: 0,
             setpoint_ts_ns: 0,
             last_reject: None,
@@ -213,6 +219,16 @@ impl Cycle {
     }
 
     // ---------------------------------------------------------------- read
+
+    /// Account this cycle's wake-up: `missed` periods were skipped before it (0: on time).
+    /// Call once per executed cycle, before [`Cycle::update`].
+    pub fn note_wake(&mut self, missed: u64) {
+        self.late_cycles_in_row = if missed > 0 {
+            self.late_cycles_in_row.saturating_add(1)
+        } else {
+            0
+        };
+    }
 
     /// Offer one received feedback sample. Returns the round trip (ns) it proves, if any.
     pub fn on_feedback(&mut self, fb: &MotorFeedback) -> Option<u64> {
@@ -358,6 +374,9 @@ impl Cycle {
         }
         if !motor_io_alive {
             pre |= fault::MOTOR_IO_DEAD;
+        }
+        if self.late_cycles_in_row > self.p.max_late_cycles_in_row {
+            pre |= fault::DEADLINE_MISS;
         }
         if self.have_fb {
             // COMMAND_TIMEOUT means a drive stopped itself because commands were missing (drive

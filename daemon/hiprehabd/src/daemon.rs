@@ -295,6 +295,7 @@ fn rt_main(
             let st = RtAllocator::stats();
             steady_start = (RtAllocator::thread_system_allocs(), st.pool_allocs, st.pool_frees);
         }
+        cycle.note_wake(wake.missed);
         let counters = cycle.counters_mut();
         counters.deadline_misses += wake.missed;
 

@@ -385,3 +385,35 @@ fn a_drive_that_stops_itself_while_enabled_latches_a_motor_fault() {
     b.step(None);
     assert_eq!(b.cycle.state(), State::Disabled);
 }
+
+#[test]
+fn late_wake_ups_in_a_row_latch_deadline_miss_but_one_long_stall_does_not() {
+    let max = Config::default().daemon.max_late_cycles_in_row;
+    let mut b = Bench::new(Config::default());
+    b.step(None);
+    assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
+    // One stall of 20 periods, then on time: one late cycle, tolerated.
+    b.cycle.note_wake(20);
+    b.step(None);
+    for _ in 0..5 {
+        b.cycle.note_wake(0);
+        b.step(None);
+    }
+    assert_eq!(b.cycle.state(), State::Enabled);
+    // `max` late cycles in a row: still tolerated; one more: DeadlineMiss.
+    for _ in 0..max {
+        b.cycle.note_wake(1);
+        b.step(None);
+    }
+    assert_eq!(b.cycle.state(), State::Enabled);
+    b.cycle.note_wake(1);
+    let cmd = b.step(None);
+    assert_eq!(b.cycle.state(), State::Fault);
+    assert!(b.cycle.faults() & fault::DEADLINE_MISS != 0);
+    assert!(all_zero(&cmd));
+    // Reset needs the cause gone: refused while still late, accepted once on time.
+    assert_ne!(b.request(ControlCommand::Reset), RequestOutcome::Accepted);
+    b.cycle.note_wake(0);
+    b.step(None);
+    assert_eq!(b.request(ControlCommand::Reset), RequestOutcome::Accepted);
+}
