@@ -135,7 +135,8 @@ pub struct Args {
     #[arg(long, value_parser = parse_seconds)]
     pub duration_s: Option<f64>,
 
-    /// Run the loop with SCHED_FIFO at this priority (needs CAP_SYS_NICE; a warning otherwise).
+    /// Run the loop with SCHED_FIFO at this priority, memory locked (needs CAP_SYS_NICE and
+    /// CAP_IPC_LOCK or the rlimits; a warning otherwise).
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
     pub priority: Option<u8>,
 

@@ -82,39 +82,25 @@ impl core::fmt::Display for Summary {
     }
 }
 
-/// Applies `--priority` / `--cpu`; problems are warnings (the emulator is a test tool).
+/// Applies `--cpu` / `--priority` with `hiprehab-rt`'s steps, in the order of
+/// [`hiprehab_rt::setup_realtime`] and each only when asked for: with `--priority` the memory is
+/// locked and the stack pre-faulted, with `--cpu` the thread is pinned, then it becomes
+/// `SCHED_FIFO`. A failure is a warning naming the missing right (the emulator is a test tool and
+/// runs without it).
 fn setup_realtime(args: &Args) {
-    if let Some(cpu) = args.cpu {
-        // SAFETY: a zeroed cpu_set_t filled with CPU_SET, for the calling thread.
-        unsafe {
-            let mut set: libc::cpu_set_t = core::mem::zeroed();
-            libc::CPU_SET(cpu, &mut set);
-            if libc::sched_setaffinity(0, core::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-                eprintln!(
-                    "hiprehab-emulator: warning: cannot pin to CPU {cpu}: {}",
-                    std::io::Error::last_os_error()
-                );
-            }
-        }
+    let mut problems = Vec::new();
+    if args.priority.is_some() {
+        problems.extend(hiprehab_rt::lock_memory().err());
+        hiprehab_rt::prefault_stack(hiprehab_rt::setup::SETUP_STACK_PREFAULT_BYTES);
     }
-    if let Some(p) = args.priority {
-        let param = libc::sched_param {
-            sched_priority: i32::from(p),
-        };
-        // SAFETY: valid sched_param for the calling thread.
-        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
-            eprintln!(
-                "hiprehab-emulator: warning: no SCHED_FIFO {p}: {}",
-                std::io::Error::last_os_error()
-            );
-        }
-        // SAFETY: plain syscall.
-        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
-            eprintln!(
-                "hiprehab-emulator: warning: mlockall: {}",
-                std::io::Error::last_os_error()
-            );
-        }
+    if let Some(cpu) = args.cpu {
+        problems.extend(hiprehab_rt::pin_to_cpu(cpu).err());
+    }
+    if let Some(priority) = args.priority {
+        problems.extend(hiprehab_rt::set_fifo(priority).err());
+    }
+    for p in problems {
+        eprintln!("hiprehab-emulator: warning: {p}; running without it");
     }
 }
 

@@ -1,7 +1,8 @@
 //! # hiprehab-rt: real-time process plumbing
 //!
 //! The one implementation of what every hiprehab process with a periodic or real-time loop
-//! needs from the operating system (hiprehabd, hiprehab-motor-io, hiprehab-planner):
+//! needs from the operating system (hiprehabd, hiprehab-motor-io, hiprehab-planner,
+//! hiprehab-emulator):
 //!
 //! * [`clock`]: [`now_ns`] (`CLOCK_MONOTONIC`), [`sleep_until_ns`] (`clock_nanosleep` with
 //!   `TIMER_ABSTIME`) and the absolute period [`Grid`]: no drift, no spinning, a late wake-up
@@ -26,4 +27,6 @@ pub mod setup;
 
 pub use clock::{now_ns, sleep_until_ns, Grid, Wake};
 pub use rt_alloc::{RtAllocStats, RtAllocator};
-pub use setup::{lock_memory, pin_to_cpu, prefault_stack, set_fifo, setup_realtime, RtProblem, RtSetup};
+pub use setup::{
+    lock_memory, pin_to_cpu, prefault_stack, set_fifo, setup_realtime, RtProblem, RtSetup,
+};
