@@ -143,17 +143,9 @@ pub fn cleanup_dead_nodes<S: Service>(config: &Config) -> Result<CleanupReport, 
 }
 
 /// `CLOCK_MONOTONIC` now, ns: the clock of every `*_ns` timestamp in the protocol (shared by
-/// all processes of the host, not affected by wall-clock changes).
-pub fn monotonic_now_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC is always supported on Linux.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    debug_assert_eq!(rc, 0);
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
+/// all processes of the host, not affected by wall-clock changes). The one implementation is
+/// [`hiprehab_rt::now_ns`]; this is its name in the protocol.
+pub use hiprehab_rt::now_ns as monotonic_now_ns;
 
 /// Age of a protocol timestamp at `now_ns`: `None` if `stamp_ns` is unset (0) or in the future.
 pub const fn age_ns(now_ns: u64, stamp_ns: u64) -> Option<u64> {
