@@ -18,8 +18,8 @@ use hiprehab::config::Config;
 use hiprehab::controller::MotorController;
 use hiprehab::kinematics::{FkMethod, Leg, Mechanism, Pose};
 use hiprehab_shm::{
-    fault, motor_count_for_mask, motor_fault, ControlCommand, Counters, MotorCommand, MotorDrive, MotorFeedback, PoseSetpoint, State,
-    Telemetry, LEG_LEFT, LEG_RIGHT, MAX_LEGS, MAX_MOTORS,
+    fault, motor_count_for_mask, motor_fault, ControlCommand, Counters, MotorCommand, MotorDrive,
+    MotorFeedback, PoseSetpoint, State, Telemetry, LEG_LEFT, LEG_RIGHT, MAX_LEGS, MAX_MOTORS,
 };
 
 /// Size of the ring of command send times used for the round-trip measurement.
@@ -121,6 +121,8 @@ pub struct Cycle {
     drive_stopped_samples: u32,
     /// Executed cycles in a row that woke one period or more late.
     late_cycles_in_row: u32,
+    /// The longest such run so far.
+    late_cycles_in_row_max: u32,
     setpoint_seq: u64,
     setpoint_ts_ns: u64,
     last_reject: Option<SetpointReject>,
@@ -147,7 +149,12 @@ impl Cycle {
         for leg in &cfg.robot.legs {
             mechs[leg_index(*leg) as usize] = Some(Mechanism::new(&cfg.geometry, *leg));
         }
-        let sp = ShaperParams::from_limits(&cfg.limits, cfg.limits.setpoint_jump_deg, cfg.daemon.setpoint_hold_s, cfg.daemon.setpoint_stop_s);
+        let sp = ShaperParams::from_limits(
+            &cfg.limits,
+            cfg.limits.setpoint_jump_deg,
+            cfg.daemon.setpoint_hold_s,
+            cfg.daemon.setpoint_stop_s,
+        );
         let ctrl = MotorController::new(cfg.controller, cfg.robot.period_s);
         Self {
             mechs,
@@ -162,6 +169,7 @@ impl Cycle {
             fb_bad_since_last: false,
             drive_stopped_samples: 0,
             late_cycles_in_row: 0,
+            late_cycles_in_row_max: 0,
             setpoint_seq: 0,
             setpoint_ts_ns: 0,
             last_reject: None,
@@ -220,6 +228,11 @@ impl Cycle {
 
     // ---------------------------------------------------------------- read
 
+    /// The longest run of late wake-ups in a row so far (see [`Cycle::note_wake`]).
+    pub fn late_cycles_in_row_max(&self) -> u32 {
+        self.late_cycles_in_row_max
+    }
+
     /// Account this cycle's wake-up: `missed` periods were skipped before it (0: on time).
     /// Call once per executed cycle, before [`Cycle::update`].
     pub fn note_wake(&mut self, missed: u64) {
@@ -228,6 +241,7 @@ impl Cycle {
         } else {
             0
         };
+        self.late_cycles_in_row_max = self.late_cycles_in_row_max.max(self.late_cycles_in_row);
     }
 
     /// Offer one received feedback sample. Returns the round trip (ns) it proves, if any.
@@ -254,7 +268,8 @@ impl Cycle {
         self.fb = *fb;
         self.fb_seq = fb.sequence;
         // Fresh = it answers a recent command (or it is motor-io's start-up sample).
-        let recent = fb.cycle == 0 || fb.cycle + u64::from(self.p.feedback_timeout_cycles) >= self.cycle;
+        let recent =
+            fb.cycle == 0 || fb.cycle + u64::from(self.p.feedback_timeout_cycles) >= self.cycle;
         if recent {
             self.have_fb = true;
             self.cycles_since_fb = 0;
@@ -362,7 +377,13 @@ impl Cycle {
 
     /// Compute the command of executed cycle `cycle` at `now_ns`. `motor_io_alive` comes from the
     /// glue's node monitor.
-    pub fn update(&mut self, cycle: u64, now_ns: u64, motor_io_alive: bool, cmd: &mut MotorCommand) {
+    pub fn update(
+        &mut self,
+        cycle: u64,
+        now_ns: u64,
+        motor_io_alive: bool,
+        cmd: &mut MotorCommand,
+    ) {
         self.cycle = cycle;
         self.now_ns = now_ns;
         self.motor_io_alive = motor_io_alive;
@@ -384,17 +405,15 @@ impl Cycle {
             // that is expected and motor-io recovers it (enable is refused until it has). While
             // enabled, in more than `feedback_timeout_cycles` feedback samples in a row, a motor
             // no longer follows its command: a latched motor fault.
-            let stopped_for_good =
-                self.sup.is_enabled() && self.drive_stopped_samples > self.p.feedback_timeout_cycles;
+            let stopped_for_good = self.sup.is_enabled()
+                && self.drive_stopped_samples > self.p.feedback_timeout_cycles;
             if self.fb.any_motor_fault() & !motor_fault::COMMAND_TIMEOUT != 0 || stopped_for_good {
                 pre |= fault::MOTOR_FAULT;
             }
             if self.fb.any_motor_fault() & motor_fault::OVERCURRENT != 0 {
                 pre |= fault::OVERCURRENT;
             }
-            if self.fb.supply_voltage_v > 0.0
-                && (self.fb.supply_voltage_v > self.p.supply_v[1])
-            {
+            if self.fb.supply_voltage_v > 0.0 && (self.fb.supply_voltage_v > self.p.supply_v[1]) {
                 pre |= fault::OVERVOLTAGE;
             }
             if self.fb.supply_voltage_v > 0.0 && self.fb.supply_voltage_v < self.p.supply_v[0] {
@@ -453,7 +472,9 @@ impl Cycle {
         let mut thetas = [[0.0f64; 3]; MAX_LEGS];
         let mut rates = [[0.0f64; 3]; MAX_LEGS];
         for leg in 0..MAX_LEGS {
-            let Some(mech) = self.mechs[leg] else { continue };
+            let Some(mech) = self.mechs[leg] else {
+                continue;
+            };
             self.shapers[leg].advance(dt, self.now_ns);
             let p = self.shapers[leg].pos_rad();
             let v = self.shapers[leg].vel_rad_s();
@@ -506,11 +527,17 @@ impl Cycle {
     pub fn post(&mut self, tel: &mut Telemetry) {
         let mut post = 0u32;
         for leg in 0..MAX_LEGS {
-            let Some(mech) = self.mechs[leg] else { continue };
+            let Some(mech) = self.mechs[leg] else {
+                continue;
+            };
             if !self.have_fb {
                 continue;
             }
-            let m = [self.fb.motors[leg * 3].angle_rad, self.fb.motors[leg * 3 + 1].angle_rad, self.fb.motors[leg * 3 + 2].angle_rad];
+            let m = [
+                self.fb.motors[leg * 3].angle_rad,
+                self.fb.motors[leg * 3 + 1].angle_rad,
+                self.fb.motors[leg * 3 + 2].angle_rad,
+            ];
             for (j, th) in m.iter().enumerate() {
                 if !(*th >= self.p.joint_rad[0] && *th <= self.p.joint_rad[1]) {
                     post |= fault::JOINT_LIMIT;

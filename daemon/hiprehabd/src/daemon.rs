@@ -90,6 +90,8 @@ struct Shared {
     rt_pool_balance_steady: AtomicU64,
     /// Cycles in the steady window.
     rt_steady_cycles: AtomicU64,
+    /// Longest run of late wake-ups in a row (`daemon.max_late_cycles_in_row` is the limit).
+    late_cycles_in_row_max: AtomicU64,
 }
 
 /// Cycles after which the real-time thread is in steady state (services connected, pools warm).
@@ -127,6 +129,7 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
         rt_system_allocs_steady: AtomicU64::new(0),
         rt_pool_balance_steady: AtomicU64::new(0),
         rt_steady_cycles: AtomicU64::new(0),
+        late_cycles_in_row_max: AtomicU64::new(0),
     });
     {
         let s = shared.clone();
@@ -198,6 +201,7 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
             "cycles": shared.cycles.load(Ordering::SeqCst),
             "wake_latency": s(&hist.wake), "compute": s(&hist.compute), "round_trip": s(&hist.round_trip),
             "late_wakeups": hist.late_wakeups, "dropped_samples": hist.dropped,
+            "late_cycles_in_row_max": shared.late_cycles_in_row_max.load(Ordering::SeqCst),
             "rt_steady_cycles": shared.rt_steady_cycles.load(Ordering::SeqCst),
             "rt_system_allocs_steady": shared.rt_system_allocs_steady.load(Ordering::SeqCst),
             "rt_pool_balance_steady": shared.rt_pool_balance_steady.load(Ordering::SeqCst),
@@ -207,6 +211,11 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
     } else {
         out.push_str(&format!("hiprehabd: {} cycles\n", shared.cycles.load(Ordering::SeqCst)));
         out.push_str(&hist.summary());
+        out.push_str(&format!(
+            "longest run of late wake-ups in a row: {} (limit daemon.max_late_cycles_in_row = {})\n",
+            shared.late_cycles_in_row_max.load(Ordering::SeqCst),
+            cfg.daemon.max_late_cycles_in_row
+        ));
         out.push_str(&format!(
             "real-time thread after warm-up: {} system allocations, {} TLSF allocations outstanding, over {} cycles\n",
             shared.rt_system_allocs_steady.load(Ordering::SeqCst),
@@ -379,6 +388,9 @@ fn rt_main(
         shared.rt_pool_balance_steady.store(allocs.saturating_sub(frees), Ordering::SeqCst);
         shared.rt_steady_cycles.store(executed - WARMUP_CYCLES, Ordering::SeqCst);
     }
+    shared
+        .late_cycles_in_row_max
+        .store(u64::from(cycle.late_cycles_in_row_max()), Ordering::SeqCst);
     // Shutdown: a last zero command, so motor-io stops driving at once.
     cmd = MotorCommand::disabled(executed + 1, rt::now_ns(), cycle.leg_mask());
     cmd.motor_count = hiprehab_shm::motor_count_for_mask(cycle.leg_mask());

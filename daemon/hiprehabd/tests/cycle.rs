@@ -411,6 +411,7 @@ fn late_wake_ups_in_a_row_latch_deadline_miss_but_one_long_stall_does_not() {
     assert_eq!(b.cycle.state(), State::Fault);
     assert!(b.cycle.faults() & fault::DEADLINE_MISS != 0);
     assert!(all_zero(&cmd));
+    assert_eq!(b.cycle.late_cycles_in_row_max(), max + 1);
     // Reset needs the cause gone: refused while still late, accepted once on time.
     assert_ne!(b.request(ControlCommand::Reset), RequestOutcome::Accepted);
     b.cycle.note_wake(0);
