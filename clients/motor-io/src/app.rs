@@ -6,7 +6,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context};
-use hiprehab::config::Config;
+use hiprehab::config::{Config, RtPolicy};
 use hiprehab_rt::{setup_realtime, RtAllocator};
 use hiprehab_shm::iceoryx2::port::listener::{Listener, ListenerWaitError};
 use hiprehab_shm::iceoryx2::port::notifier::Notifier;
@@ -23,7 +23,7 @@ use hiprehab_shm::{
 
 use crate::backend::MotorBackend;
 use crate::can::{budget_text, CanBackend, CanSettings};
-use crate::cli::{Args, BackendKind, RtPolicy};
+use crate::cli::{Args, BackendKind};
 use crate::engine::{EngineConfig, MotorIo, Stats, DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS};
 use crate::link::FeedbackGate;
 use crate::serial::{SerialBackend, SerialSettings};

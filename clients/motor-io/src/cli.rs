@@ -3,15 +3,7 @@
 use std::path::PathBuf;
 
 use clap::Parser;
-
-/// What to do when a real-time right is missing (the set-up itself is `hiprehab-rt`'s).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum RtPolicy {
-    /// Refuse to start (production: the robot must not run on a best-effort thread).
-    Require,
-    /// Print one loud warning to stderr and run without what is missing (development, CI).
-    Degrade,
-}
+use hiprehab::config::RtPolicy;
 
 /// Which [`crate::MotorBackend`] to run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

@@ -27,7 +27,8 @@
 //! * [`command`]: [`ValidatedCommand`], the only form of a command a backend ever sees.
 //! * [`engine`]: [`MotorIo`], the loop logic without I/O: validation, watchdog, feedback.
 //! * [`app`]: the process: config, iceoryx2 ports, the event loop, clean shutdown.
-//! * [`cli`]: the command line, and the `--rt require|degrade` policy.
+//! * [`cli`]: the command line; `--rt require|degrade` takes the core's
+//!   [`RtPolicy`](hiprehab::config::RtPolicy), as `daemon.rt_policy` and hiprehabd's `--rt` do.
 //!
 //! The real-time plumbing is the shared `hiprehab-rt` crate: `mlockall`, pinning and
 //! `SCHED_FIFO` with messages that name a missing right (`hiprehab_rt::setup_realtime`), and the
@@ -89,11 +90,11 @@ pub mod sim;
 pub mod units;
 
 pub use backend::{BackendError, MotorBackend};
+pub use can::CanBackend;
 pub use command::{CommandError, Drive, ValidatedCommand};
 pub use engine::{
     EngineConfig, MotorIo, Stats, DEFAULT_COMMAND_TIMEOUT_NS, DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS,
 };
-pub use can::CanBackend;
 pub use link::FeedbackGate;
 pub use serial::SerialBackend;
 pub use sim::SimBackend;

@@ -141,11 +141,14 @@ impl LimitsConfig {
     }
 }
 
-/// What the daemon does when it lacks real-time rights.
+/// What a real-time process does when it lacks real-time rights: `daemon.rt_policy`, and `--rt`
+/// of hiprehabd and hiprehab-motor-io (a clap `ValueEnum` with this crate's `clap` feature).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum RtPolicy {
-    /// Refuse to start without SCHED_FIFO, affinity and mlockall.
+    /// Refuse to start without SCHED_FIFO, CPU pinning and mlockall (production: the robot must
+    /// not run on a best-effort thread).
     Require,
     /// Run without them, with a loud warning (development, CI, demos without root).
     Degrade,

@@ -1,6 +1,6 @@
 //! `hiprehabd` — thin binary over the `hiprehabd` library.
 
-use clap::{Parser, ValueEnum};
+use clap::Parser;
 use hiprehab::config::{Config, RtPolicy};
 use hiprehab_rt::RtAllocator;
 use std::path::PathBuf;
@@ -19,7 +19,7 @@ struct Args {
     /// Without real-time rights: refuse (require) or run with a loud warning (degrade).
     /// Default: `daemon.rt_policy` of the config.
     #[arg(long, value_enum)]
-    rt: Option<RtArg>,
+    rt: Option<RtPolicy>,
     /// Stop after this many seconds (benchmarks); default: run until SIGINT/SIGTERM.
     #[arg(long)]
     duration_s: Option<f64>,
@@ -29,12 +29,6 @@ struct Args {
     /// Print the shutdown summary as JSON on stdout.
     #[arg(long)]
     json: bool,
-}
-
-#[derive(ValueEnum, Clone, Copy, Debug)]
-enum RtArg {
-    Require,
-    Degrade,
 }
 
 fn main() {
@@ -53,10 +47,7 @@ fn main() {
         }
     }
     let opts = hiprehabd::daemon::Options {
-        rt_policy: args.rt.map(|r| match r {
-            RtArg::Require => RtPolicy::Require,
-            RtArg::Degrade => RtPolicy::Degrade,
-        }),
+        rt_policy: args.rt,
         duration: args.duration_s.map(Duration::from_secs_f64),
         hgrm_dir: args.hgrm_dir,
         json_summary: args.json,
