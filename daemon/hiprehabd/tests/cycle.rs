@@ -16,7 +16,6 @@ const MS: u64 = 1_000_000;
 
 /// A simulated motor-io: the core plant per motor, answering each command.
 struct Bench {
-    cfg: Config,
     cycle: Cycle,
     plants: Vec<MotorPlant>,
     fb: MotorFeedback,
@@ -42,7 +41,6 @@ impl Bench {
             seq: 0,
             motor_io_alive: true,
             answer: true,
-            cfg,
         };
         b.publish_feedback(0);
         b
@@ -148,9 +146,9 @@ fn track_flexion(leg: Leg) -> f64 {
         assert_eq!(b.cycle.state(), State::Enabled, "faults {:?}", hiprehab_shm::fault_names(b.cycle.faults()).collect::<Vec<_>>());
         if t > 1.0 {
             let th = mech.ik(&Pose::new(a, 0.0, 0.0)).unwrap().theta_rad;
-            for j in 0..3 {
+            for (j, th_j) in th.iter().enumerate() {
                 let m = b.tel.motors[li as usize * 3 + j].meas_rad;
-                worst = worst.max((m - th[j]).abs());
+                worst = worst.max((m - th_j).abs());
             }
             let fk = b.tel.legs[li as usize].pose_fk_rad;
             assert!((fk[0] - a).abs().to_degrees() < 1.0);
