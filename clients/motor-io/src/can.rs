@@ -22,10 +22,11 @@
 //!   bus's frames of this cycle are dropped and the next cycle sends fresh commands. A bus with a
 //!   drive whose heartbeat is lost, or that is bus-off, gets mode 0 for every motor (§2.5).
 //! * `read`: `ppoll`s the sockets until every drive answered this cycle (TPDO1 echo = the
-//!   cycle's low byte, mapped back to the full cycle by [`CanFeedback::answered_cycle`]) or
-//!   `[motor_io] feedback_timeout_s` after the write. Missing answers count as
-//!   `bus.dropped_frames`; what is published when is the [`FeedbackGate`] rule of
-//!   [`crate::link`] (every drive answered → one feedback echoing the oldest answered cycle).
+//!   cycle's low byte, mapped back to the newest cycle sent with that low byte; the oldest of
+//!   the drives' is [`FeedbackGate::answered_cycle`]) or `[motor_io] feedback_timeout_s` after
+//!   the write. Missing answers count as `bus.dropped_frames`; what is published when is the
+//!   [`FeedbackGate`] rule of [`crate::link`] (every drive answered → one feedback echoing the
+//!   oldest answered cycle).
 //!
 //! # Faults reported in the feedback
 //!
@@ -33,7 +34,7 @@
 //! |-------|-------------|
 //! | drive status bits (TPDO1) | [`crate::link::status_faults`] |
 //! | EMCY (latched until EMCY `0x0000` of that drive) | `0x2310` → `OVERCURRENT`, `0x3210` → `OVERVOLTAGE`, `0x3220` → `UNDERVOLTAGE`, `0x4210` → `OVERTEMPERATURE`, `0x7305` → `ENCODER`, `0x8130` → `COMMAND_TIMEOUT`, `0x8110` → counted in `dropped_frames` only, any other → `DRIVER` |
-//! | heartbeat older than [`HEARTBEAT_TIMEOUT_MS`] | `COMM_TIMEOUT` on that motor, mode 0 for its leg |
+//! | heartbeat older than `motor_io.heartbeat_timeout_ms` ([`CanSettings::heartbeat_timeout_ns`]) | `COMM_TIMEOUT` on that motor, mode 0 for its leg |
 //! | `daemon.feedback_timeout_cycles` commands in a row unanswered, and no answer for as many periods | `COMM_TIMEOUT` on that motor ([`BackendError::Timeout`]) |
 //! | error frame bus-off | `bus.bus_off_count` +1 (the daemon latches `BusFault`), `COMM_TIMEOUT` on every motor of the bus until the controller reports it restarted |
 //! | error frame error-passive (RX or TX) | `COMM_TIMEOUT` on every motor of the bus until error-active again |
@@ -753,7 +754,8 @@ impl<P: CanPort> CanBackend<P> {
     }
 
     fn heartbeat_lost(&self, node: &Node, t: u64) -> bool {
-        t.saturating_sub(node.last_heartbeat_ns.unwrap_or(self.started_ns)) > self.settings.heartbeat_timeout_ns
+        t.saturating_sub(node.last_heartbeat_ns.unwrap_or(self.started_ns))
+            > self.settings.heartbeat_timeout_ns
     }
 
     /// Fault reset of drives in a guarding fault while commanded off, NMT start of drives that

@@ -3,7 +3,7 @@
 //! then **post** (warm-started FK of the measured joints, safety checks, telemetry).
 //!
 //! Pure code over plain data (shm-types structs in, shm-types structs out): no I/O, no clock, no
-//! allocation, no lock, no print. The process glue in [`crate::rt`] moves samples in and out.
+//! allocation, no lock, no print. The process glue in [`crate::daemon`] moves samples in and out.
 //!
 //! Invariants:
 //! - Not Enabled ⇒ every motor command is 0 V (Disabled) or brake (EStop); controllers are reset
