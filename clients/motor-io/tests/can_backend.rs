@@ -42,8 +42,7 @@ struct FakeBus {
 impl FakeBus {
     fn new(faults: MotorFaults, ids: &[u8]) -> Self {
         let now = monotonic_now_ns();
-        let rig =
-            Rig::from_config(&Config::default(), None, Guarding::Latched, faults, now).unwrap();
+        let rig = Rig::from_config(&config(), None, Guarding::Latched, faults, now).unwrap();
         let ids: Vec<NodeId> = ids.iter().map(|&i| NodeId::new(i).unwrap()).collect();
         Self {
             rig,
@@ -87,6 +86,9 @@ impl CanPort for FakeBus {
         let mut out = Vec::new();
         let now = monotonic_now_ns();
         self.rig.step_to(now);
+        // Every frame sent so far has been delivered (send() hands it over at once): the
+        // drives' guarding is judged now, as the emulator does after draining its socket.
+        self.rig.guard(now);
         self.drives
             .tick(&mut self.rig, &mut self.inj, now, &mut out);
         self.deliver(out);
@@ -98,9 +100,14 @@ impl CanPort for FakeBus {
     }
 }
 
+/// Drive guarding of the fake drives, ms: far above this machine's stalls (up to ~20 ms), so a
+/// descheduled test thread never trips it; the guarding tests wait longer than this on purpose.
+const GUARDING_MS: u64 = 100;
+
 fn config() -> Config {
     let mut cfg = Config::default();
     cfg.daemon.feedback_timeout_cycles = 50;
+    cfg.motor_io.drive_command_timeout_ms = GUARDING_MS as _;
     cfg
 }
 
@@ -359,8 +366,8 @@ fn bus_off_and_error_passive_from_error_frames() {
 fn guarding_fault_is_reset_while_commanded_off() {
     let mut b = backend(MotorFaults::default());
     run(&mut b, 1..10, MotorDrive::voltage(1.0));
-    // motor-io's watchdog rate (every 10 ms): the drives latch FAULT | COMMAND_TIMEOUT.
-    std::thread::sleep(Duration::from_millis(12));
+    // No command for longer than the drives' guarding: they latch FAULT | COMMAND_TIMEOUT.
+    std::thread::sleep(Duration::from_millis(GUARDING_MS + 20));
     let s = step(&mut b, 10, MotorDrive::zeroed());
     assert!(
         s.fb.motors[..3]
