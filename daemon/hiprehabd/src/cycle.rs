@@ -313,10 +313,9 @@ impl Cycle {
         }
         // All legs of the sample are checked before any is taken (atomic update).
         let mut trial = self.shapers;
-        for leg in 0..MAX_LEGS {
+        for (leg, (shaper, lp)) in trial.iter_mut().zip(&sp.legs).enumerate() {
             if sp.leg_mask & (1 << leg) != 0 {
-                let lp = &sp.legs[leg];
-                trial[leg].offer(sp.sequence, lp.angle_rad, lp.rate_rad_s, now_ns)?;
+                shaper.offer(sp.sequence, lp.angle_rad, lp.rate_rad_s, now_ns)?;
             }
         }
         self.shapers = trial;
@@ -555,9 +554,8 @@ impl Cycle {
                         post |= fault::SINGULARITY;
                     }
                     let q = s.pose.to_array();
-                    for k in 0..3 {
-                        let [lo, hi] = self.p.rom_margin_rad[k];
-                        if !(q[k] >= lo && q[k] <= hi) {
+                    for (&q_k, [lo, hi]) in q.iter().zip(self.p.rom_margin_rad) {
+                        if !(q_k >= lo && q_k <= hi) {
                             post |= fault::POSE_LIMIT;
                         }
                     }
