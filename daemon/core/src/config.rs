@@ -43,7 +43,11 @@ pub struct RobotConfig {
 
 impl Default for RobotConfig {
     fn default() -> Self {
-        Self { legs: vec![Leg::Right], period_s: 0.001, fk_method: FkMethod::Newton }
+        Self {
+            legs: vec![Leg::Right],
+            period_s: 0.001,
+            fk_method: FkMethod::Newton,
+        }
     }
 }
 
@@ -102,10 +106,20 @@ impl Default for LimitsConfig {
 pub enum LimitError {
     /// A pose angle is outside the range of motion.
     #[error("{axis} = {value_deg:.3}° outside the range of motion [{min_deg}°, {max_deg}°]")]
-    RangeOfMotion { axis: &'static str, value_deg: f64, min_deg: f64, max_deg: f64 },
+    RangeOfMotion {
+        axis: &'static str,
+        value_deg: f64,
+        min_deg: f64,
+        max_deg: f64,
+    },
     /// An actuated joint is outside its range.
     #[error("motor {motor} = {value_deg:.3}° outside the joint range [{min_deg}°, {max_deg}°]")]
-    Joint { motor: usize, value_deg: f64, min_deg: f64, max_deg: f64 },
+    Joint {
+        motor: usize,
+        value_deg: f64,
+        min_deg: f64,
+        max_deg: f64,
+    },
 }
 
 impl LimitsConfig {
@@ -117,7 +131,12 @@ impl LimitsConfig {
             let v = pose_rad[k].to_degrees();
             let (lo, hi) = (ranges[k][0] - margin_deg, ranges[k][1] + margin_deg);
             if !(v >= lo && v <= hi) {
-                return Err(LimitError::RangeOfMotion { axis: names[k], value_deg: v, min_deg: lo, max_deg: hi });
+                return Err(LimitError::RangeOfMotion {
+                    axis: names[k],
+                    value_deg: v,
+                    min_deg: lo,
+                    max_deg: hi,
+                });
             }
         }
         Ok(())
@@ -128,7 +147,12 @@ impl LimitsConfig {
         for (i, j) in joints_rad.iter().enumerate() {
             let v = j.to_degrees();
             if !(v >= self.joint_deg[0] && v <= self.joint_deg[1]) {
-                return Err(LimitError::Joint { motor: first_motor + i, value_deg: v, min_deg: self.joint_deg[0], max_deg: self.joint_deg[1] });
+                return Err(LimitError::Joint {
+                    motor: first_motor + i,
+                    value_deg: v,
+                    min_deg: self.joint_deg[0],
+                    max_deg: self.joint_deg[1],
+                });
             }
         }
         Ok(())
@@ -249,7 +273,10 @@ impl Default for MotorIoConfig {
 pub enum ConfigError {
     /// The file could not be read.
     #[error("cannot read config {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     /// TOML syntax or type error (the message names the key and line).
     #[error("config {path}: {message}")]
     Parse { path: String, message: String },
@@ -260,14 +287,18 @@ pub enum ConfigError {
 
 fn check_range(key: &str, r: [f64; 2]) -> Result<(), ConfigError> {
     if !(r[0].is_finite() && r[1].is_finite()) || r[0] >= r[1] {
-        return Err(ConfigError::Invalid(format!("{key}: need finite [min, max] with min < max, got {r:?}")));
+        return Err(ConfigError::Invalid(format!(
+            "{key}: need finite [min, max] with min < max, got {r:?}"
+        )));
     }
     Ok(())
 }
 
 fn check_positive(key: &str, v: f64) -> Result<(), ConfigError> {
     if !v.is_finite() || v <= 0.0 {
-        return Err(ConfigError::Invalid(format!("{key}: must be a finite number > 0, got {v}")));
+        return Err(ConfigError::Invalid(format!(
+            "{key}: must be a finite number > 0, got {v}"
+        )));
     }
     Ok(())
 }
@@ -275,16 +306,20 @@ fn check_positive(key: &str, v: f64) -> Result<(), ConfigError> {
 impl Config {
     /// Parse TOML text and validate it. `origin` names the source in error messages.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let cfg: Config = toml::from_str(text)
-            .map_err(|e| ConfigError::Parse { path: origin.to_string(), message: e.to_string() })?;
+        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: origin.to_string(),
+            message: e.to_string(),
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }
 
     /// Read, parse and validate a file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ConfigError::Io { path: path.display().to_string(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
@@ -297,26 +332,46 @@ impl Config {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let r = &self.robot;
         if r.legs.is_empty() || r.legs.len() > 2 {
-            return Err(ConfigError::Invalid(format!("robot.legs: need one or two legs, got {}", r.legs.len())));
+            return Err(ConfigError::Invalid(format!(
+                "robot.legs: need one or two legs, got {}",
+                r.legs.len()
+            )));
         }
         if r.legs.len() == 2 && r.legs[0] == r.legs[1] {
-            return Err(ConfigError::Invalid("robot.legs: the same leg is listed twice".into()));
+            return Err(ConfigError::Invalid(
+                "robot.legs: the same leg is listed twice".into(),
+            ));
         }
         check_positive("robot.period_s", r.period_s)?;
         if r.period_s > 0.1 {
-            return Err(ConfigError::Invalid(format!("robot.period_s: {} s is not a control period (max 0.1 s)", r.period_s)));
+            return Err(ConfigError::Invalid(format!(
+                "robot.period_s: {} s is not a control period (max 0.1 s)",
+                r.period_s
+            )));
         }
-        self.geometry.validate().map_err(|e| ConfigError::Invalid(e.to_string()))?;
-        self.controller.validate().map_err(|e| ConfigError::Invalid(format!("controller: {e}")))?;
-        self.plant.validate().map_err(|e| ConfigError::Invalid(format!("plant: {e}")))?;
+        self.geometry
+            .validate()
+            .map_err(|e| ConfigError::Invalid(e.to_string()))?;
+        self.controller
+            .validate()
+            .map_err(|e| ConfigError::Invalid(format!("controller: {e}")))?;
+        self.plant
+            .validate()
+            .map_err(|e| ConfigError::Invalid(format!("plant: {e}")))?;
         let l = &self.limits;
         check_range("limits.alpha_deg", l.alpha_deg)?;
         check_range("limits.beta_deg", l.beta_deg)?;
         check_range("limits.gamma_deg", l.gamma_deg)?;
         check_range("limits.joint_deg", l.joint_deg)?;
-        for (k, v) in [("limits.alpha_deg", l.alpha_deg), ("limits.beta_deg", l.beta_deg), ("limits.gamma_deg", l.gamma_deg)] {
+        for (k, v) in [
+            ("limits.alpha_deg", l.alpha_deg),
+            ("limits.beta_deg", l.beta_deg),
+            ("limits.gamma_deg", l.gamma_deg),
+        ] {
             if v[0] < -90.0 || v[1] > 90.0 {
-                return Err(ConfigError::Invalid(format!("{k}: range of motion beyond ±90° ({v:?}) is not a hip motion")));
+                return Err(ConfigError::Invalid(format!(
+                    "{k}: range of motion beyond ±90° ({v:?}) is not a hip motion"
+                )));
             }
         }
         check_positive("limits.max_rate_deg_s", l.max_rate_deg_s)?;
@@ -327,14 +382,22 @@ impl Config {
         check_positive("limits.max_current_a", l.max_current_a)?;
         check_range("limits.supply_v", l.supply_v)?;
         if !l.max_condition.is_finite() || l.max_condition < 1.0 {
-            return Err(ConfigError::Invalid(format!("limits.max_condition: must be ≥ 1, got {}", l.max_condition)));
+            return Err(ConfigError::Invalid(format!(
+                "limits.max_condition: must be ≥ 1, got {}",
+                l.max_condition
+            )));
         }
         let d = &self.daemon;
         if d.priority == 0 || d.priority > 99 {
-            return Err(ConfigError::Invalid(format!("daemon.priority: SCHED_FIFO priority must be 1..=99, got {}", d.priority)));
+            return Err(ConfigError::Invalid(format!(
+                "daemon.priority: SCHED_FIFO priority must be 1..=99, got {}",
+                d.priority
+            )));
         }
         if d.feedback_timeout_cycles == 0 {
-            return Err(ConfigError::Invalid("daemon.feedback_timeout_cycles: must be ≥ 1".into()));
+            return Err(ConfigError::Invalid(
+                "daemon.feedback_timeout_cycles: must be ≥ 1".into(),
+            ));
         }
         if d.max_late_cycles_in_row == 0 {
             return Err(ConfigError::Invalid(
@@ -346,10 +409,16 @@ impl Config {
         check_positive("daemon.motor_io_dead_s", d.motor_io_dead_s)?;
         let m = &self.motor_io;
         if !["sim", "serial", "can"].contains(&m.backend.as_str()) {
-            return Err(ConfigError::Invalid(format!("motor_io.backend: one of sim, serial, can; got {:?}", m.backend)));
+            return Err(ConfigError::Invalid(format!(
+                "motor_io.backend: one of sim, serial, can; got {:?}",
+                m.backend
+            )));
         }
         if m.priority == 0 || m.priority > 99 {
-            return Err(ConfigError::Invalid(format!("motor_io.priority: must be 1..=99, got {}", m.priority)));
+            return Err(ConfigError::Invalid(format!(
+                "motor_io.priority: must be 1..=99, got {}",
+                m.priority
+            )));
         }
         check_positive("motor_io.feedback_timeout_s", m.feedback_timeout_s)?;
         if m.feedback_timeout_s >= r.period_s {
@@ -372,22 +441,31 @@ impl Config {
             )));
         }
         if m.node_ids.len() < r.legs.len() {
-            return Err(ConfigError::Invalid(format!("motor_io.node_ids: need one [id, id, id] per leg ({} legs)", r.legs.len())));
+            return Err(ConfigError::Invalid(format!(
+                "motor_io.node_ids: need one [id, id, id] per leg ({} legs)",
+                r.legs.len()
+            )));
         }
         let mut seen = [false; 128];
         for ids in &m.node_ids {
             for &id in ids {
                 if id == 0 || id > 127 {
-                    return Err(ConfigError::Invalid(format!("motor_io.node_ids: CANopen node id must be 1..=127, got {id}")));
+                    return Err(ConfigError::Invalid(format!(
+                        "motor_io.node_ids: CANopen node id must be 1..=127, got {id}"
+                    )));
                 }
                 if seen[id as usize] {
-                    return Err(ConfigError::Invalid(format!("motor_io.node_ids: node id {id} used twice")));
+                    return Err(ConfigError::Invalid(format!(
+                        "motor_io.node_ids: node id {id} used twice"
+                    )));
                 }
                 seen[id as usize] = true;
             }
         }
         if m.serial_baud == 0 || m.can_bitrate_bps == 0 {
-            return Err(ConfigError::Invalid("motor_io.serial_baud / can_bitrate_bps: must be > 0".into()));
+            return Err(ConfigError::Invalid(
+                "motor_io.serial_baud / can_bitrate_bps: must be > 0".into(),
+            ));
         }
         Ok(())
     }
@@ -414,7 +492,9 @@ mod tests {
 
     #[test]
     fn unknown_key_is_named() {
-        let e = Config::from_toml_str("[geometry]\nfoo_m = 1.0\n", "t").unwrap_err().to_string();
+        let e = Config::from_toml_str("[geometry]\nfoo_m = 1.0\n", "t")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("foo_m"), "{e}");
     }
 
@@ -432,7 +512,9 @@ mod tests {
             let e = Config::from_toml_str(text, "t").unwrap_err().to_string();
             assert!(e.contains(key), "{text:?} → {e}");
         }
-        let e = Config::from_toml_str("[robot]\nperiod_s = \"fast\"\n", "t").unwrap_err().to_string();
+        let e = Config::from_toml_str("[robot]\nperiod_s = \"fast\"\n", "t")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("period_s"), "{e}");
     }
 }

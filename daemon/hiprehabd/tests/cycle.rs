@@ -4,9 +4,11 @@
 use hiprehab::config::Config;
 use hiprehab::kinematics::{GeometryConfig, Leg, Mechanism, Pose};
 use hiprehab::plant::MotorPlant;
-use hiprehab_shm::{fault, ControlCommand, MotorCommand, MotorFeedback, MotorMode, PoseSetpoint, State, Telemetry};
-use hiprehabd::cycle::{Cycle, RequestOutcome};
 use hiprehab_rt::alloc_count::{self, CountingAllocator};
+use hiprehab_shm::{
+    fault, ControlCommand, MotorCommand, MotorFeedback, MotorMode, PoseSetpoint, State, Telemetry,
+};
+use hiprehabd::cycle::{Cycle, RequestOutcome};
 
 /// Counts the calling thread's allocations (the test harness allocates concurrently).
 #[global_allocator]
@@ -73,7 +75,8 @@ impl Bench {
             let _ = self.cycle.on_setpoint(&sp, now);
         }
         let mut cmd = self.cmd;
-        self.cycle.update(self.k, now, self.motor_io_alive, &mut cmd);
+        self.cycle
+            .update(self.k, now, self.motor_io_alive, &mut cmd);
         self.cycle.command_sent(self.k, now + 10_000);
         let mut tel = self.tel;
         self.cycle.post(&mut tel);
@@ -122,7 +125,10 @@ fn starts_disabled_commands_zero_and_ignores_setpoints_until_enabled() {
 fn enable_needs_feedback() {
     let cfg = Config::default();
     let mut c = Cycle::new(&cfg);
-    assert_eq!(c.request(ControlCommand::Enable), RequestOutcome::NoFeedback);
+    assert_eq!(
+        c.request(ControlCommand::Enable),
+        RequestOutcome::NoFeedback
+    );
 }
 
 fn track_flexion(leg: Leg) -> f64 {
@@ -141,9 +147,25 @@ fn track_flexion(leg: Leg) -> f64 {
         let ramp = (t / 0.5).min(1.0);
         let w = std::f64::consts::PI;
         let a = amp * ramp * (w * t).sin();
-        let v = amp * ramp * w * (w * t).cos() + if t < 0.5 { amp / 0.5 * (w * t).sin() } else { 0.0 };
-        b.step(Some(setpoint(k, b.k * MS + MS, li, [a, 0.0, 0.0], [v, 0.0, 0.0])));
-        assert_eq!(b.cycle.state(), State::Enabled, "faults {:?}", hiprehab_shm::fault_names(b.cycle.faults()).collect::<Vec<_>>());
+        let v = amp * ramp * w * (w * t).cos()
+            + if t < 0.5 {
+                amp / 0.5 * (w * t).sin()
+            } else {
+                0.0
+            };
+        b.step(Some(setpoint(
+            k,
+            b.k * MS + MS,
+            li,
+            [a, 0.0, 0.0],
+            [v, 0.0, 0.0],
+        )));
+        assert_eq!(
+            b.cycle.state(),
+            State::Enabled,
+            "faults {:?}",
+            hiprehab_shm::fault_names(b.cycle.faults()).collect::<Vec<_>>()
+        );
         if t > 1.0 {
             let th = mech.ik(&Pose::new(a, 0.0, 0.0)).unwrap().theta_rad;
             for (j, th_j) in th.iter().enumerate() {
@@ -207,7 +229,11 @@ fn bad_setpoints_are_rejected_without_motion() {
     assert_eq!(b.cycle.counters().accepted_setpoints, 0);
     assert_eq!(b.cycle.state(), State::Enabled);
     for p in &b.plants {
-        assert!(p.joint_angle_rad().abs().to_degrees() < 0.01, "moved {}", p.joint_angle_rad().to_degrees());
+        assert!(
+            p.joint_angle_rad().abs().to_degrees() < 0.01,
+            "moved {}",
+            p.joint_angle_rad().to_degrees()
+        );
     }
 }
 
@@ -236,7 +262,10 @@ fn stale_feedback_faults_within_the_bound_with_zero_command() {
     assert!(f <= n + 1, "faulted after {f} cycles, bound {n}");
     assert!(b.cycle.faults() & fault::FEEDBACK_STALE != 0);
     // Reset refused while the cause is active, accepted once feedback returns; never re-enables.
-    assert!(matches!(b.request(ControlCommand::Reset), RequestOutcome::Refused(_)));
+    assert!(matches!(
+        b.request(ControlCommand::Reset),
+        RequestOutcome::Refused(_)
+    ));
     b.answer = true;
     b.step(None);
     b.step(None);
@@ -265,8 +294,13 @@ fn estop_brakes_and_latches() {
     b.request(ControlCommand::EStop);
     let cmd = b.step(None);
     assert_eq!(b.cycle.state(), State::EStop);
-    assert!(cmd.motors[..3].iter().all(|m| m.mode == MotorMode::Brake as u8 && m.voltage_v == 0.0));
-    assert!(matches!(b.request(ControlCommand::Enable), RequestOutcome::Refused(_)));
+    assert!(cmd.motors[..3]
+        .iter()
+        .all(|m| m.mode == MotorMode::Brake as u8 && m.voltage_v == 0.0));
+    assert!(matches!(
+        b.request(ControlCommand::Enable),
+        RequestOutcome::Refused(_)
+    ));
     assert_eq!(b.request(ControlCommand::Reset), RequestOutcome::Accepted);
     b.step(None);
     assert_eq!(b.cycle.state(), State::Disabled);
@@ -295,15 +329,24 @@ fn the_cycle_does_not_allocate() {
     for k in 1..200u64 {
         b.step(Some(setpoint(k, b.k * MS + MS, 0, [0.0; 3], [0.0; 3])));
     }
-    assert!(alloc_count::is_active(), "the counting allocator must count this thread");
+    assert!(
+        alloc_count::is_active(),
+        "the counting allocator must count this thread"
+    );
     let before = alloc_count::thread_allocs();
     for k in 200..3200u64 {
         let t = k as f64 * 0.001;
         let a = 0.05 * (t - 0.2).min(1.0) * (3.0 * t).sin();
         b.step(Some(setpoint(k, b.k * MS + MS, 0, [a, 0.0, 0.0], [0.0; 3])));
-        let _ = b.cycle.on_setpoint(&setpoint(k, 0, 0, [f64::NAN; 3], [0.0; 3]), b.k * MS);
+        let _ = b
+            .cycle
+            .on_setpoint(&setpoint(k, 0, 0, [f64::NAN; 3], [0.0; 3]), b.k * MS);
     }
-    assert_eq!(alloc_count::thread_allocs() - before, 0, "heap allocations in 3000 cycles");
+    assert_eq!(
+        alloc_count::thread_allocs() - before,
+        0,
+        "heap allocations in 3000 cycles"
+    );
     assert_eq!(b.cycle.state(), State::Enabled);
 }
 
@@ -322,7 +365,9 @@ fn motor_io_command_timeout_before_we_command_is_not_a_fault_but_a_driver_fault_
     b.step(None);
     b.step(None);
     assert_eq!(b.cycle.state(), State::Fault);
-    assert!(b.cycle.faults() & fault::MOTOR_FAULT != 0 && b.cycle.faults() & fault::OVERCURRENT != 0);
+    assert!(
+        b.cycle.faults() & fault::MOTOR_FAULT != 0 && b.cycle.faults() & fault::OVERCURRENT != 0
+    );
 }
 
 #[test]
