@@ -3,9 +3,11 @@
 //! emulator playing the MCU and the motors (the core's plant, with the leg's gravity load).
 //!
 //! Tracking through the link, then one test per injected fault: the daemon reacts as specified
-//! and never drives the motors on bad data (every command after a fault is zero).
+//! and never drives the motors on bad data (every command after a fault is zero). Last, the link
+//! hangs up (the emulator killed) and comes back (restarted): motor-io reopens the port by
+//! itself, the robot stays in Fault until the operator resets and enables.
 
-use hiprehab_shm::{fault, fault_names, MotorCommand, State, Telemetry};
+use hiprehab_shm::{fault, fault_names, motor_fault, motor_status, MotorCommand, State, Telemetry};
 use hiprehab_tests::{stream_sine, test_config, Probe, Stack};
 use std::time::{Duration, Instant};
 
@@ -168,4 +170,101 @@ fn overcurrent_faults_with_zero_command() {
     assert!(t.fault_bits & fault::OVERCURRENT != 0, "{:?}", names(t.fault_bits));
     assert_ne!(t.motors[0].fault & hiprehab_shm::motor_fault::OVERCURRENT, 0);
     assert_zero_commands(&mut p);
+}
+
+/// Points `link` at `target` atomically, as udev does for a `/dev/serial/by-id` name.
+fn relink(link: &std::path::Path, target: &str) {
+    let tmp = link.with_extension("new");
+    let _ = std::fs::remove_file(&tmp);
+    std::os::unix::fs::symlink(target, &tmp).unwrap();
+    std::fs::rename(&tmp, link).unwrap();
+}
+
+/// The number just before `what` in `text` (`"… 3 reopened …"` → 3).
+fn count_before(text: &str, what: &str) -> u64 {
+    let i = text.find(what).unwrap_or_else(|| panic!("{what:?} not in {text}"));
+    text[..i].rsplit(' ').next().and_then(|n| n.parse().ok()).unwrap_or_else(|| panic!("no number before {what:?} in {text}"))
+}
+
+#[test]
+fn link_hang_up_faults_then_reconnects_without_moving_until_reset_and_enable() {
+    let mut s = Stack::new("ser-replug", test_config());
+    let pty = s.start_emulator_pty(&[]);
+    // motor-io opens a stable name, as it would /dev/serial/by-id/… for a USB adapter: the
+    // emulator's pty changes with every start (its --pty-link file holds the path as text).
+    let dev = s.tmp.path().join("ttyMCU");
+    relink(&dev, &pty);
+    s.start_daemon();
+    s.start_motor_io_serial(dev.to_str().unwrap());
+    let mut p = Probe::new(&s, true);
+    p.wait_for(T, "serial motor feedback in telemetry", |t| t.counters.feedback_received > 10);
+    enable(&s, &mut p);
+    // One full period (ends at the initial pose).
+    let (worst_e, _) = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(2), 0.5);
+    assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", names(p.last.fault_bits));
+    assert!(worst_e < 1.0, "tracking error {worst_e}° before the hang-up");
+
+    // Unplugged: the name goes and the far end dies without a word.
+    std::fs::remove_file(&dev).unwrap();
+    s.signal("emulator", nix::sys::signal::Signal::SIGKILL);
+    s.wait("emulator", T);
+    let (t, _) = hold_until(&mut p, T, "Fault after the link hung up", |t| t.state == State::Fault as u8);
+    assert!(t.fault_bits & (fault::MOTOR_FAULT | fault::FEEDBACK_STALE) != 0, "{:?}", names(t.fault_bits));
+    let t = p.wait_for(T, "COMM_TIMEOUT on every motor, offline", |t| {
+        t.motors[..3].iter().all(|m| m.fault & motor_fault::COMM_TIMEOUT != 0 && m.status & motor_status::ONLINE == 0)
+    });
+    eprintln!("hang-up: faults {:?}, motor faults {:#x}", names(t.fault_bits), t.motors[0].fault);
+    assert_zero_commands(&mut p);
+    // Reset is refused while the link is down.
+    let (ok, v) = s.cli_json(&["reset"]);
+    assert!(!ok, "reset accepted with the link down: {v}");
+
+    // Plugged in again, after more than one reopen period: a new emulator (a new pty, its plant
+    // at the initial pose), the same name.
+    std::thread::sleep(Duration::from_millis(800));
+    let pty2 = s.start_emulator_pty(&[]);
+    relink(&dev, &pty2);
+    let t = p.wait_for(T, "fresh feedback over the reopened link", |t| {
+        t.feedback_cycle + 5 >= t.cycle && t.motors[..3].iter().all(|m| m.fault == 0 && m.status & motor_status::ONLINE != 0)
+    });
+    eprintln!("reconnected: pty {pty} → {pty2}, state {:?}, latched {:?}", t.state(), names(t.fault_bits));
+    // The robot does not move on its own: still Fault, zero commands, while feedback flows.
+    let fb_before = p.last.counters.feedback_received;
+    assert_zero_commands(&mut p);
+    std::thread::sleep(Duration::from_millis(500));
+    let cmds = p.take_commands();
+    assert!(!cmds.is_empty() && cmds.iter().all(all_zero), "commands after the reconnect must be zero");
+    assert_eq!(p.state(), Some(State::Fault));
+    assert!(p.last.counters.feedback_received > fb_before + 300, "feedback stopped: {:?}", p.last.counters);
+
+    // Operator: reset (now accepted), enable; tracking resumes.
+    let (ok, v) = s.cli_json(&["reset"]);
+    assert!(ok, "reset refused after the reconnect: {v}\nhiprehabd: {}", s.logs("hiprehabd"));
+    p.wait_for(T, "Disabled after reset", |t| t.state == State::Disabled as u8);
+    enable(&s, &mut p);
+    let (worst_e, _) = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(2), 0.5);
+    assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", names(p.last.fault_bits));
+    assert!(worst_e < 1.0, "tracking error {worst_e}° after the reconnect");
+    assert!(s.cli_json(&["disable"]).0);
+    p.wait_for(T, "Disabled", |t| t.state == State::Disabled as u8);
+    drop(p);
+    // motor-io first: stopping the emulator first would be another hang-up.
+    s.signal("motor-io", nix::sys::signal::Signal::SIGTERM);
+    let st = s.wait("motor-io", T);
+    assert!(st.success(), "motor-io exited with {st}: {}", s.logs("motor-io"));
+    for (name, st) in s.shutdown() {
+        assert!(st.success(), "{name} exited with {st}: {}", s.logs(&name));
+    }
+    let out = s.stdout("motor-io");
+    eprintln!("{out}");
+    assert_eq!(count_before(&out, " hang-ups"), 1, "{out}");
+    assert_eq!(count_before(&out, " reopened"), 1, "{out}");
+    // At least one attempt found no device (the name was gone for longer than the reopen
+    // period), at most one per 500 ms while the link was down (a few seconds at most).
+    let attempts = count_before(&out, " reopen attempts");
+    assert!((2..=20).contains(&attempts), "{out}");
+    assert!(out.contains("last reopen failure: Io(NotFound)"), "{out}");
+    assert!(!out.contains("port closed at exit"), "{out}");
+    // The reopen ran on the loop thread from the TLSF pool: still no system allocation there.
+    assert_eq!(count_before(&out, " system allocations in the loop"), 0, "{out}");
 }
