@@ -487,7 +487,7 @@ mod tests {
     #[test]
     fn overcurrent_emcy() {
         let (mut rig, mut inj, mut d) = setup(MotorFaults {
-            overcurrent_after_s: Some(0.005),
+            overcurrent: Some((0, 0.005)),
             ..Default::default()
         });
         let mut out = Vec::new();

@@ -123,9 +123,15 @@ pub struct Args {
     #[arg(long, value_name = "S", value_parser = parse_seconds)]
     pub silent_after: Option<f64>,
 
-    /// Latch an over-current fault on motor 1 this many seconds after start (CAN: EMCY 0x2310).
+    /// Latch an over-current fault this many seconds after start (CAN: EMCY 0x2310), on the
+    /// motor of `--overcurrent-motor`.
     #[arg(long, value_name = "S", value_parser = parse_seconds)]
     pub overcurrent_after: Option<f64>,
+
+    /// The motor (1-based, as for `--stuck-encoder`) of `--overcurrent-after`.
+    #[arg(long, value_name = "MOTOR", default_value_t = 1, requires = "overcurrent_after",
+          value_parser = clap::value_parser!(u64).range(1..=6))]
+    pub overcurrent_motor: u64,
 
     /// Seed of the fault-injection PRNG.
     #[arg(long, default_value_t = 1)]
@@ -186,5 +192,34 @@ mod tests {
         assert!(Args::try_parse_from(["e", "--pty", "--can", "vcan0"]).is_err());
         assert!(Args::try_parse_from(["e", "--pty", "--drop-rate", "1.5"]).is_err());
         assert!(Args::try_parse_from(["e", "--pty", "--stuck-encoder", "7"]).is_err());
+        let a = Args::try_parse_from([
+            "e",
+            "--pty",
+            "--overcurrent-after",
+            "2",
+            "--overcurrent-motor",
+            "3",
+        ])
+        .unwrap();
+        assert_eq!((a.overcurrent_after, a.overcurrent_motor), (Some(2.0), 3));
+        assert_eq!(
+            Args::try_parse_from(["e", "--pty", "--overcurrent-after", "2"])
+                .unwrap()
+                .overcurrent_motor,
+            1
+        );
+        assert!(
+            Args::try_parse_from(["e", "--pty", "--overcurrent-motor", "2"]).is_err(),
+            "needs --overcurrent-after"
+        );
+        assert!(Args::try_parse_from([
+            "e",
+            "--pty",
+            "--overcurrent-after",
+            "1",
+            "--overcurrent-motor",
+            "7"
+        ])
+        .is_err());
     }
 }

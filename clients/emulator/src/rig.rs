@@ -24,8 +24,8 @@
 //!   command) turns its output off and reports `COMMAND_TIMEOUT`. With
 //!   [`Guarding::Latched`] (CAN) it also latches `FAULT` until [`Rig::reset`] (NMT reset node);
 //!   with [`Guarding::UntilNextCommand`] (serial MCU) the next valid command clears it.
-//! * Injected over-current ([`MotorFaults::overcurrent_after_s`]): `FAULT | OVER_CURRENT`
-//!   latched on motor 1, output off.
+//! * Injected over-current ([`MotorFaults::overcurrent`]): `FAULT | OVER_CURRENT` latched on
+//!   the chosen motor, output off.
 //! * Injected stuck encoder ([`MotorFaults::stuck_encoder`]): that motor's count freezes (the
 //!   drive does not notice: only the daemon's tracking check can).
 
@@ -59,8 +59,9 @@ pub enum Guarding {
 pub struct MotorFaults {
     /// Freeze the encoder of this motor (0-based rig index) this many seconds after start.
     pub stuck_encoder: Option<(usize, f64)>,
-    /// Latch an over-current fault on motor index 0 this many seconds after start.
-    pub overcurrent_after_s: Option<f64>,
+    /// Latch an over-current fault on this motor (0-based rig index) this many seconds after
+    /// start.
+    pub overcurrent: Option<(usize, f64)>,
 }
 
 /// A fault event the drive reports (CAN: as EMCY).
@@ -292,14 +293,14 @@ impl Rig {
                 }
             }
         }
-        if let Some(after_s) = self.faults.overcurrent_after_s {
+        if let Some((i, after_s)) = self.faults.overcurrent {
             if t_s >= after_s {
-                if let Some(m) = self.motors.get_mut(0) {
+                if let Some(m) = self.motors.get_mut(i) {
                     if !m.latched.contains(DriveStatus::OVER_CURRENT) {
                         m.latched = m.latched | DriveStatus::FAULT | DriveStatus::OVER_CURRENT;
                         self.stats.faults_injected += 1;
                         self.events.push(DriveEvent {
-                            motor: 0,
+                            motor: i,
                             code: EmcyCode::OVER_CURRENT,
                         });
                     }
@@ -489,7 +490,10 @@ mod tests {
         // A master that really went silent for longer than the timeout still trips it.
         r.step_to(50 * MS);
         r.guard(50 * MS);
-        assert!(r.sample(0).status.contains(DriveStatus::FAULT | DriveStatus::COMMAND_TIMEOUT));
+        assert!(r
+            .sample(0)
+            .status
+            .contains(DriveStatus::FAULT | DriveStatus::COMMAND_TIMEOUT));
         assert_eq!(r.stats().command_timeouts, 1);
     }
 
@@ -497,7 +501,7 @@ mod tests {
     fn injected_faults() {
         let faults = MotorFaults {
             stuck_encoder: Some((2, 0.01)),
-            overcurrent_after_s: Some(0.02),
+            overcurrent: Some((2, 0.02)),
         };
         let mut r = rig(Guarding::UntilNextCommand, faults);
         for k in 0..40 {
@@ -509,17 +513,19 @@ mod tests {
         // Motor 3 stuck at 10 ms while motor 2 kept moving.
         assert!(r.sample(1).encoder_counts > r.sample(2).encoder_counts + 100);
         assert!(i64::from(r.sample(2).encoder_counts) < r.plant(2).unwrap().encoder_count());
-        let s = r.sample(0);
+        // The over-current hit motor 3 only.
+        let s = r.sample(2);
         assert!(s
             .status
             .contains(DriveStatus::FAULT | DriveStatus::OVER_CURRENT));
         assert!(!s.status.contains(DriveStatus::ENABLED));
+        assert_eq!(r.sample(0).status, DriveStatus::ENABLED);
         assert!(r.take_events().any(|e| e
             == DriveEvent {
-                motor: 0,
+                motor: 2,
                 code: EmcyCode::OVER_CURRENT
             }));
-        assert!(!r.reset(0), "an injected over-current survives a reset");
+        assert!(!r.reset(2), "an injected over-current survives a reset");
         assert_eq!(r.stats().faults_injected, 2);
     }
 }

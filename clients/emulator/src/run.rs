@@ -26,16 +26,8 @@ use crate::serial_mcu::SerialMcu;
 /// Tick of the plant stepping, ns (1 kHz).
 pub const TICK_NS: u64 = 1_000_000;
 
-/// `CLOCK_MONOTONIC`, ns.
-pub fn monotonic_now_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: valid pointer to a timespec.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
+/// `CLOCK_MONOTONIC`, ns (the one clock of every hiprehab process).
+pub use hiprehab_rt::now_ns as monotonic_now_ns;
 
 /// What one run did.
 #[derive(Debug, Clone, Default)]
@@ -388,9 +380,17 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
         Some(s) => Some((s.motor - 1, s.after_s)),
         None => None,
     };
+    if args.overcurrent_motor as usize > motors {
+        bail!(
+            "--overcurrent-motor {}: the config has {motors} motors",
+            args.overcurrent_motor
+        );
+    }
     let motor_faults = MotorFaults {
         stuck_encoder,
-        overcurrent_after_s: args.overcurrent_after,
+        overcurrent: args
+            .overcurrent_after
+            .map(|s| (args.overcurrent_motor as usize - 1, s)),
     };
     let link_faults = LinkFaults {
         drop_rate: args.drop_rate,
@@ -513,8 +513,8 @@ fn describe_faults(l: &LinkFaults, m: &MotorFaults) -> String {
     if let Some((i, s)) = m.stuck_encoder {
         parts.push(format!("encoder {} stuck after {s} s", i + 1));
     }
-    if let Some(s) = m.overcurrent_after_s {
-        parts.push(format!("over-current after {s} s"));
+    if let Some((i, s)) = m.overcurrent {
+        parts.push(format!("over-current on motor {} after {s} s", i + 1));
     }
     if parts.is_empty() {
         "none".into()
@@ -647,9 +647,7 @@ fn run_can(
                 let Some(frame) = from_socketcan(&frame) else {
                     continue;
                 };
-                let at = ts
-                    .socket
-                    .map_or(now, |t| arrival_mono_ns(t, wall_now, now));
+                let at = ts.socket.map_or(now, |t| arrival_mono_ns(t, wall_now, now));
                 out.clear();
                 let (_, sock, drives) = &mut buses[b];
                 drives.on_frame(rig, inj, &frame, at, &mut out);
@@ -717,17 +715,24 @@ mod tests {
     fn arrival_time_maps_the_wall_clock_age_onto_the_monotonic_clock() {
         let wall = SystemTime::UNIX_EPOCH + Duration::from_secs(1_800_000_000);
         let mono = 5_000_000_000;
-        assert_eq!(arrival_mono_ns(wall - Duration::from_millis(250), wall, mono), 4_750_000_000);
+        assert_eq!(
+            arrival_mono_ns(wall - Duration::from_millis(250), wall, mono),
+            4_750_000_000
+        );
         assert_eq!(arrival_mono_ns(wall, wall, mono), mono);
         // Never in the future (wall clock stepped back), never below zero.
-        assert_eq!(arrival_mono_ns(wall + Duration::from_secs(3), wall, mono), mono);
+        assert_eq!(
+            arrival_mono_ns(wall + Duration::from_secs(3), wall, mono),
+            mono
+        );
         assert_eq!(arrival_mono_ns(SystemTime::UNIX_EPOCH, wall, mono), 0);
     }
 
     #[test]
     fn only_standard_data_frames_become_protocol_frames() {
         use socketcan::{EmbeddedFrame, ExtendedId, StandardId};
-        let d = socketcan::CanDataFrame::new(StandardId::new(0x201).unwrap(), &[1, 2, 3, 4]).unwrap();
+        let d =
+            socketcan::CanDataFrame::new(StandardId::new(0x201).unwrap(), &[1, 2, 3, 4]).unwrap();
         let f = from_socketcan(&socketcan::CanFrame::Data(d)).unwrap();
         assert_eq!((f.id, f.len, &f.data[..4]), (0x201, 4, &[1u8, 2, 3, 4][..]));
         let e = socketcan::CanDataFrame::new(ExtendedId::new(0x201).unwrap(), &[1]).unwrap();

@@ -243,7 +243,7 @@ fn heartbeat_loss_faults_the_motor_and_stops_the_leg() {
 #[test]
 fn emcy_sets_fault_bits_until_cleared() {
     let mut b = backend(MotorFaults {
-        overcurrent_after_s: Some(0.05),
+        overcurrent: Some((0, 0.05)),
         ..Default::default()
     });
     let s = run(&mut b, 1..100, MotorDrive::voltage(3.0));
