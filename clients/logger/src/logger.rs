@@ -44,10 +44,10 @@ pub struct LoggerArgs {
     /// Directory of the log files.
     #[arg(long, value_name = "DIR", default_value = "out/logs")]
     pub out_dir: PathBuf,
-    /// File name prefix: files are <out-dir>/<name>_<UTC start>_NNN.mcap.
+    /// File name prefix: files are `<out-dir>/<name>_<UTC start>_NNN.mcap`.
     #[arg(long = "name", value_name = "PREFIX", default_value = "hiprehab")]
     pub name: String,
-    /// Also write CSV (<session>_NNN.csv; angles in degrees).
+    /// Also write CSV (`<session>_NNN.csv`; angles in degrees).
     #[arg(long)]
     pub csv: bool,
     /// Start a new part when a file reaches this size, MB (10^6 bytes).

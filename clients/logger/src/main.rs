@@ -33,7 +33,7 @@ enum Command {
     Report {
         /// A log file.
         log: PathBuf,
-        /// Output directory (default: <log session>_report next to the log).
+        /// Output directory (default: `<log session>_report` next to the log).
         #[arg(long, value_name = "DIR")]
         out_dir: Option<PathBuf>,
     },
