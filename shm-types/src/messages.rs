@@ -263,7 +263,9 @@ pub struct BusCounters {
     pub crc_errors: u32,
     /// Frames lost (RX queue overflow, timeouts without answer).
     pub dropped_frames: u32,
-    /// Times the bus went bus-off (CAN) or the port had to be reopened (serial).
+    /// Times the bus went bus-off (CAN; cumulative, never decreases). Serial: 0 (hang-ups and
+    /// reopens are in motor-io's summary; the motors report `CommTimeout` meanwhile). The
+    /// daemon latches `BusFault` when it changes.
     pub bus_off_count: u32,
     /// Zero.
     pub _reserved0: u32,

@@ -55,9 +55,9 @@
 //! counted as errors and its first answer makes no velocity spike. The link being up again
 //! does not move anything: the daemon's latched fault needs an operator reset and enable.
 //!
-//! Reopens are deliberately *not* counted in `bus.bus_off_count`: the daemon treats any
-//! non-zero value as an active `BusFault` cause, which would refuse every reset until motor-io
-//! restarts.
+//! Reopens are not counted in `bus.bus_off_count` (a CAN counter; 0 on serial): the hang-up
+//! already reaches the daemon as `CommTimeout` on every motor, and the counts are in the exit
+//! summary.
 //!
 //! Nothing in `write`/`read` allocates while the link is up: the frame buffers are arrays, the
 //! decoder is fixed-size. A hang-up and a reopen attempt may (the `serialport` open); they are

@@ -121,6 +121,9 @@ pub struct Cycle {
     drive_stopped_samples: u32,
     /// Executed cycles in a row that woke one period or more late.
     late_cycles_in_row: u32,
+    /// motor-io's cumulative bus-off count at the last check (0 at start: a bus-off before this
+    /// daemon started is latched too).
+    bus_off_seen: u32,
     /// The longest such run so far.
     late_cycles_in_row_max: u32,
     setpoint_seq: u64,
@@ -169,6 +172,7 @@ impl Cycle {
             fb_bad_since_last: false,
             drive_stopped_samples: 0,
             late_cycles_in_row: 0,
+            bus_off_seen: 0,
             late_cycles_in_row_max: 0,
             setpoint_seq: 0,
             setpoint_ts_ns: 0,
@@ -418,8 +422,12 @@ impl Cycle {
             if self.fb.supply_voltage_v > 0.0 && self.fb.supply_voltage_v < self.p.supply_v[0] {
                 pre |= fault::UNDERVOLTAGE;
             }
-            if self.fb.bus.bus_off_count > 0 {
+            // A bus-off since the previous feedback: latched. The cause is the event, not the
+            // cumulative count (which never goes down), so a reset is possible once the bus is
+            // back; while it is still off, motor-io reports CommTimeout on its motors.
+            if self.fb.bus.bus_off_count != self.bus_off_seen {
                 pre |= fault::BUS_FAULT;
+                self.bus_off_seen = self.fb.bus.bus_off_count;
             }
         }
         if self.fb_bad_since_last {

@@ -461,3 +461,31 @@ fn late_wake_ups_in_a_row_latch_deadline_miss_but_one_long_stall_does_not() {
     b.step(None);
     assert_eq!(b.request(ControlCommand::Reset), RequestOutcome::Accepted);
 }
+
+#[test]
+fn a_bus_off_latches_bus_fault_and_reset_works_once_the_bus_is_back() {
+    let mut b = Bench::new(Config::default());
+    b.step(None);
+    assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
+    b.step(None);
+    // motor-io counts one bus-off (cumulative counter).
+    b.fb.bus.bus_off_count = 1;
+    b.step(None);
+    let cmd = b.step(None);
+    assert_eq!(b.cycle.state(), State::Fault);
+    assert!(b.cycle.faults() & fault::BUS_FAULT != 0);
+    assert!(all_zero(&cmd));
+    // The count stays at 1 (it never goes down): the cause is the event, so reset is possible.
+    b.step(None);
+    assert_eq!(b.request(ControlCommand::Reset), RequestOutcome::Accepted);
+    b.step(None);
+    assert_eq!(b.cycle.state(), State::Disabled);
+    assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
+    b.step(None);
+    assert_eq!(b.cycle.state(), State::Enabled);
+    // A second bus-off latches again.
+    b.fb.bus.bus_off_count = 2;
+    b.step(None);
+    b.step(None);
+    assert_eq!(b.cycle.state(), State::Fault);
+}
