@@ -212,7 +212,20 @@ pub struct Probe {
 impl Probe {
     /// Open the probe; with `publish_setpoints` it takes the (single) setpoint publisher slot.
     pub fn new(stack: &Stack, publish_setpoints: bool) -> Self {
-        let node = stack.dom.node(&format!("test-probe-{}", std::process::id()));
+        Self::with_node(stack.dom.node(&format!("test-probe-{}", std::process::id())), publish_setpoints)
+    }
+
+    /// Open the probe in a domain this test did not create (e.g. `hiprehab demo`'s private
+    /// one), given its iceoryx2 prefix and root directory.
+    pub fn attach(prefix: &str, root: &Path, publish_setpoints: bool) -> Self {
+        let cfg = hiprehab_shm::iceoryx2_config(Some(prefix), Some(root)).expect("iceoryx2 config of the domain");
+        let node = hiprehab_shm::create_node::<ipc::Service>(&format!("test-probe-{}", std::process::id()), &cfg, SignalHandlingMode::Disabled)
+            .expect("probe node");
+        Self::with_node(node, publish_setpoints)
+    }
+
+    /// Open the probe's ports on `node`.
+    pub fn with_node(node: Node<ipc::Service>, publish_setpoints: bool) -> Self {
         let tel_s = qos::open_telemetry_service(&node).expect("telemetry service");
         let cmd_s = qos::open_command_service(&node).expect("command service");
         let tel = qos::subscriber(&tel_s, None).expect("telemetry subscriber");
@@ -232,6 +245,21 @@ impl Probe {
         while let Ok(Some(s)) = self.cmd.receive() {
             self.commands.push(*s.payload());
         }
+    }
+
+    /// Drain telemetry (every sample, oldest first; also updates `last`) and commands.
+    pub fn poll_all(&mut self) -> Vec<Telemetry> {
+        let mut out = Vec::new();
+        while let Ok(Some(s)) = self.tel.receive() {
+            out.push(*s.payload());
+        }
+        if let Some(t) = out.last() {
+            self.last = *t;
+        }
+        while let Ok(Some(s)) = self.cmd.receive() {
+            self.commands.push(*s.payload());
+        }
+        out
     }
 
     /// Poll until `pred(last telemetry)` holds or the timeout passes.
@@ -317,4 +345,91 @@ pub fn stream_sine(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, d
         }
     }
     (p99(errs), p99(fks))
+}
+
+/// A process found by [`domain_processes`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DomainProcess {
+    /// Process id.
+    pub pid: i32,
+    /// Start time (clock ticks since boot, `/proc/<pid>/stat` field 22): tells a recycled pid apart.
+    pub start_ticks: u64,
+    /// Base name of `argv[0]`.
+    pub name: String,
+    /// Real user id.
+    pub uid: u32,
+}
+
+/// Start time of `pid` (see [`DomainProcess::start_ticks`]), `None` if there is no such process
+/// or it is a zombie.
+pub fn proc_start_ticks(pid: i32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // "pid (comm) state ppid …": comm may contain spaces; fields after the last ')'.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let fields: Vec<&str> = rest.split(' ').collect();
+    if fields.first() == Some(&"Z") {
+        return None;
+    }
+    fields.get(19)?.parse().ok() // field 22 overall = index 19 after "pid (comm)"
+}
+
+/// Every live process whose environment has `HIPREHAB_IOX2_PREFIX=<prefix>` (the children of a
+/// stack in that domain, whoever started them). Processes whose environment this test cannot
+/// read (other users, when not root) are not listed.
+pub fn domain_processes(prefix: &str) -> Vec<DomainProcess> {
+    let needle = format!("{}={prefix}", hiprehab_shm::ENV_PREFIX);
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<i32>().ok()) else { continue };
+        let Ok(env) = std::fs::read(format!("/proc/{pid}/environ")) else { continue };
+        if !env.split(|b| *b == 0).any(|v| v == needle.as_bytes()) {
+            continue;
+        }
+        let Some(start_ticks) = proc_start_ticks(pid) else { continue };
+        let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+        let argv0 = cmdline.split(|b| *b == 0).next().map(|a| String::from_utf8_lossy(a).into_owned()).unwrap_or_default();
+        let name = Path::new(&argv0).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or(argv0);
+        let uid = std::fs::read_to_string(format!("/proc/{pid}/status"))
+            .ok()
+            .and_then(|s| s.lines().find_map(|l| l.strip_prefix("Uid:").and_then(|v| v.split_whitespace().next()?.parse().ok())))
+            .unwrap_or(u32::MAX);
+        out.push(DomainProcess { pid, start_ticks, name, uid });
+    }
+    out.sort_by_key(|p| p.pid);
+    out
+}
+
+/// SIGKILL every process of [`domain_processes`] (clean-up after a failed test).
+pub fn kill_domain_processes(prefix: &str) {
+    for p in domain_processes(prefix) {
+        let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(p.pid), nix::sys::signal::Signal::SIGKILL);
+    }
+}
+
+/// What is left of an iceoryx2 domain: its objects in /dev/shm (including the persistent
+/// `.global_mgmt` segment) and every file or directory under its root directory (including the
+/// root itself, if it still exists).
+pub fn iceoryx2_leftovers(prefix: &str, root: &Path) -> Vec<String> {
+    let mut out: Vec<String> = std::fs::read_dir("/dev/shm")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(prefix))
+        .map(|n| format!("/dev/shm/{n}"))
+        .collect();
+    if root.exists() {
+        out.push(root.display().to_string());
+        let mut dirs = vec![root.to_path_buf()];
+        while let Some(d) = dirs.pop() {
+            for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+                if e.file_type().is_ok_and(|t| t.is_dir()) {
+                    dirs.push(e.path());
+                }
+                out.push(e.path().display().to_string());
+            }
+        }
+    }
+    out.sort();
+    out
 }

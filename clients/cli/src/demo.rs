@@ -1,15 +1,33 @@
 //! `hiprehab demo`: the whole stack on the motor emulator, as child processes, in a private
 //! iceoryx2 domain — emulator (pty) → motor-io (serial backend) → hiprehabd → logger → planner.
 //! Enables, runs the session, disables, shuts everything down, prints the Table-4 style summary,
-//! the timing percentiles and the paths of the log and the plots. Ctrl-C at any time ramps the
-//! motion down (planner), disables, then stops every process.
+//! the timing percentiles and the paths of the log and the plots.
+//!
+//! * **Ctrl-C (SIGINT) or SIGTERM at any time** stops the motion safely, then every process:
+//!   before the robot is enabled it only stops the processes; while the session runs, the
+//!   planner ramps the motion down to rest, the daemon is disabled (0 V), then the planner,
+//!   logger, hiprehabd, motor-io and the emulator are stopped in that order. The children run in
+//!   their own process groups, so a terminal's Ctrl-C reaches only the demo (which orders the
+//!   shutdown) and not every process at once; each child gets SIGTERM if the demo itself dies
+//!   (`PR_SET_PDEATHSIG`). The log written so far and its summary are kept.
+//! * **Exit status**: 0 when the session completed; 130 after SIGINT, 143 after SIGTERM; 1 on
+//!   any failure (a process failed, the daemon left Enabled, …).
+//! * **Private iceoryx2 domain**: prefix `hrdemo<pid>_` and root directory `/tmp/hrdemo<pid>`
+//!   (`HIPREHAB_IOX2_PREFIX` / `HIPREHAB_IOX2_ROOT` for every child, printed at start so operator
+//!   commands can join it); a production stack on the same machine is never touched, and the
+//!   domain's shared memory and root directory are removed at the end (anything left behind by a
+//!   process is named in a warning).
+//! * **Real-time privileges**: with them (root, or CAP_SYS_NICE + CAP_IPC_LOCK / RLIMIT_RTPRIO +
+//!   unlimited RLIMIT_MEMLOCK) every process runs with `--rt require`; without them (checked by
+//!   trying SCHED_FIFO, not by the user id, so root in a container without CAP_SYS_NICE counts as
+//!   without) the demo prints a WARNING and runs every process with `--rt degrade`.
 
 use anyhow::{bail, Context, Result};
 use hiprehab_shm::{ControlCommand, State};
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicI32, Ordering};
 use std::time::{Duration, Instant};
 
 /// Options of the demo.
@@ -25,6 +43,190 @@ pub struct DemoOptions {
     pub backend: String,
 }
 
+/// The demo was stopped by a signal; the process exits with [`Interrupted::exit_code`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Interrupted {
+    /// The signal (SIGINT or SIGTERM).
+    pub signal: i32,
+}
+
+impl Interrupted {
+    /// `128 + signal`: 130 for SIGINT, 143 for SIGTERM.
+    pub fn exit_code(&self) -> i32 {
+        128 + self.signal
+    }
+}
+
+impl Interrupted {
+    /// "SIGINT (Ctrl-C)", "SIGTERM".
+    pub fn signal_name(&self) -> String {
+        match self.signal {
+            libc::SIGINT => "SIGINT (Ctrl-C)".into(),
+            libc::SIGTERM => "SIGTERM".into(),
+            s => format!("signal {s}"),
+        }
+    }
+}
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "stopped by {}", self.signal_name())
+    }
+}
+
+impl std::error::Error for Interrupted {}
+
+/// First SIGINT/SIGTERM received (0 = none). Written only by the signal handler.
+static SIGNAL: AtomicI32 = AtomicI32::new(0);
+
+extern "C" fn on_signal(sig: libc::c_int) {
+    // Async-signal-safe: one atomic operation. Keeps the first signal.
+    let _ = SIGNAL.compare_exchange(0, sig, Ordering::SeqCst, Ordering::SeqCst);
+}
+
+fn install_signal_handlers() -> Result<()> {
+    for sig in [libc::SIGINT, libc::SIGTERM] {
+        // SAFETY: a zeroed sigaction with a handler that only does an atomic store; SA_RESTART
+        // so that system calls of the orchestration are not interrupted.
+        let rc = unsafe {
+            let mut sa: libc::sigaction = std::mem::zeroed();
+            sa.sa_sigaction = on_signal as extern "C" fn(libc::c_int) as usize;
+            sa.sa_flags = libc::SA_RESTART;
+            libc::sigemptyset(&mut sa.sa_mask);
+            libc::sigaction(sig, &sa, std::ptr::null_mut())
+        };
+        if rc != 0 {
+            bail!("installing the handler of signal {sig}: {}", std::io::Error::last_os_error());
+        }
+    }
+    Ok(())
+}
+
+/// The signal received so far, if any.
+fn signal() -> Option<Interrupted> {
+    match SIGNAL.load(Ordering::SeqCst) {
+        0 => None,
+        signal => Some(Interrupted { signal }),
+    }
+}
+
+/// `Err(Interrupted)` once a signal arrived: the start-up steps stop there.
+fn check_signal() -> Result<()> {
+    match signal() {
+        Some(i) => Err(i.into()),
+        None => Ok(()),
+    }
+}
+
+fn cap_effective(bit: u32) -> bool {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| s.lines().find_map(|l| l.strip_prefix("CapEff:").map(|v| v.trim().to_string())))
+        .and_then(|hex| u64::from_str_radix(&hex, 16).ok())
+        .is_some_and(|caps| caps & (1u64 << bit) != 0)
+}
+
+/// Whether this process — and so its children, which inherit credentials and limits — may run
+/// SCHED_FIFO at `priority` and lock its memory. `Err` names what is missing.
+fn rt_privileges(priority: i32) -> std::result::Result<(), String> {
+    let mut missing = Vec::new();
+    // SCHED_FIFO, tried on a short-lived thread: covers CAP_SYS_NICE, RLIMIT_RTPRIO and a cgroup
+    // without a real-time budget alike.
+    let fifo = std::thread::spawn(move || {
+        // SAFETY: sched_setscheduler(0, …) changes only the calling (throwaway) thread.
+        let rc = unsafe {
+            let mut p: libc::sched_param = std::mem::zeroed();
+            p.sched_priority = priority;
+            libc::sched_setscheduler(0, libc::SCHED_FIFO, &p)
+        };
+        if rc == 0 {
+            Ok(())
+        } else {
+            Err(std::io::Error::last_os_error())
+        }
+    })
+    .join();
+    match fifo {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => missing.push(format!("SCHED_FIFO {priority} refused ({e}; needs CAP_SYS_NICE or RLIMIT_RTPRIO >= {priority})")),
+        Err(_) => missing.push("SCHED_FIFO check failed".into()),
+    }
+    // Memory locking of a whole process: CAP_IPC_LOCK or no RLIMIT_MEMLOCK.
+    const CAP_IPC_LOCK: u32 = 14;
+    let mut lim = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    // SAFETY: `lim` is a valid, writable rlimit.
+    let unlimited = unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut lim) } == 0 && lim.rlim_cur == libc::RLIM_INFINITY;
+    if !cap_effective(CAP_IPC_LOCK) && !unlimited {
+        missing.push(format!("no memory locking (no CAP_IPC_LOCK, RLIMIT_MEMLOCK {} KiB)", lim.rlim_cur / 1024));
+    }
+    if missing.is_empty() {
+        Ok(())
+    } else {
+        Err(missing.join("; "))
+    }
+}
+
+/// The private iceoryx2 domain of one demo run (prefix + root directory), removed at the end.
+struct Domain {
+    prefix: String,
+    root: PathBuf,
+}
+
+impl Domain {
+    /// Creates the root directory and sets both variables for this process and its children.
+    fn new() -> Result<Self> {
+        let pid = std::process::id();
+        let prefix = format!("hrdemo{pid}_");
+        let mut base = std::env::temp_dir();
+        if base.as_os_str().len() > 24 {
+            base = PathBuf::from("/tmp"); // root + prefix must fit a Unix socket path
+        }
+        let root = base.join(format!("hrdemo{pid}"));
+        // Same pid, same name: a leftover of a demo that was killed; nothing else uses it.
+        let _ = std::fs::remove_dir_all(&root);
+        std::fs::create_dir_all(&root).with_context(|| format!("creating the iceoryx2 root {}", root.display()))?;
+        std::env::set_var(hiprehab_shm::ENV_PREFIX, &prefix);
+        std::env::set_var(hiprehab_shm::ENV_ROOT, &root);
+        Ok(Self { prefix, root })
+    }
+
+    fn env(&self) -> Vec<(String, String)> {
+        vec![
+            (hiprehab_shm::ENV_PREFIX.to_string(), self.prefix.clone()),
+            (hiprehab_shm::ENV_ROOT.to_string(), self.root.display().to_string()),
+        ]
+    }
+
+    /// Removes everything of the domain; returns what a process left behind (stale resources).
+    /// The per-domain `.global_mgmt` segment, which iceoryx2 keeps on purpose, is not stale.
+    fn cleanup(&self) -> Vec<String> {
+        if let Ok(iox) = hiprehab_shm::config_from_env() {
+            let _ = hiprehab_shm::cleanup_dead_nodes::<hiprehab_shm::iceoryx2::prelude::ipc::Service>(&iox);
+        }
+        let mut stale = Vec::new();
+        let shm: Vec<String> = std::fs::read_dir("/dev/shm")
+            .map(|d| d.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.starts_with(&self.prefix)).collect())
+            .unwrap_or_default();
+        for n in shm {
+            if !n.ends_with(hiprehab_shm::testing::GLOBAL_MGMT_SUFFIX) {
+                stale.push(format!("/dev/shm/{n}"));
+            }
+            let _ = std::fs::remove_file(Path::new("/dev/shm").join(&n));
+        }
+        let mut dirs = vec![self.root.clone()];
+        while let Some(d) = dirs.pop() {
+            for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+                match e.file_type() {
+                    Ok(t) if t.is_dir() => dirs.push(e.path()),
+                    _ => stale.push(e.path().display().to_string()),
+                }
+            }
+        }
+        let _ = std::fs::remove_dir_all(&self.root);
+        stale
+    }
+}
+
 struct Proc {
     name: &'static str,
     child: Child,
@@ -37,6 +239,15 @@ struct Procs {
     bin_dir: PathBuf,
 }
 
+/// Stop order and patience: motion source first, the motor side last.
+const STOP_ORDER: [(&str, Duration); 5] = [
+    ("planner", Duration::from_secs(3)),
+    ("logger", Duration::from_secs(20)),
+    ("hiprehabd", Duration::from_secs(10)),
+    ("motor-io", Duration::from_secs(5)),
+    ("emulator", Duration::from_secs(5)),
+];
+
 impl Procs {
     fn spawn(&mut self, name: &'static str, bin: &str, args: &[String]) -> Result<()> {
         let path = self.bin_dir.join(bin);
@@ -45,14 +256,31 @@ impl Procs {
         }
         let log = std::fs::File::create(self.dir.join(format!("{name}.log")))?;
         let log2 = log.try_clone()?;
-        let child = Command::new(&path)
-            .args(args)
+        // SAFETY: getpid has no preconditions.
+        let parent = unsafe { libc::getpid() };
+        let mut cmd = Command::new(&path);
+        cmd.args(args)
             .envs(self.env.iter().map(|(k, v)| (k.as_str(), v.as_str())))
             .stdin(Stdio::null())
             .stdout(log)
             .stderr(log2)
-            .spawn()
-            .with_context(|| format!("starting {bin}"))?;
+            // Own process group: a terminal's Ctrl-C reaches only the demo, which stops the
+            // children in order (ramp down, disable, then the processes).
+            .process_group(0);
+        // SAFETY: only async-signal-safe calls (prctl, getppid) between fork and exec.
+        unsafe {
+            cmd.pre_exec(move || {
+                // If the demo dies without stopping its children, they get SIGTERM.
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong, 0, 0, 0) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                if libc::getppid() != parent {
+                    return Err(std::io::Error::other("the demo exited during the start"));
+                }
+                Ok(())
+            });
+        }
+        let child = cmd.spawn().with_context(|| format!("starting {bin}"))?;
         self.list.push(Proc { name, child });
         Ok(())
     }
@@ -61,31 +289,57 @@ impl Procs {
         self.list.iter_mut().find(|p| p.name == name).is_some_and(|p| matches!(p.child.try_wait(), Ok(None)))
     }
 
-    fn exit_status(&mut self, name: &str) -> Option<std::process::ExitStatus> {
+    fn exit_status(&mut self, name: &str) -> Option<ExitStatus> {
         self.list.iter_mut().find(|p| p.name == name).and_then(|p| p.child.try_wait().ok().flatten())
     }
 
+    /// kill(2) on a child that has not been reaped yet (its pid cannot have been reused).
     fn signal(&mut self, name: &str, sig: libc::c_int) {
         if let Some(p) = self.list.iter_mut().find(|p| p.name == name) {
-            // SAFETY: plain kill(2) on our own child.
-            unsafe { libc::kill(p.child.id() as libc::pid_t, sig) };
+            if matches!(p.child.try_wait(), Ok(None)) {
+                // SAFETY: plain kill(2) on our own, still unreaped child.
+                unsafe { libc::kill(p.child.id() as libc::pid_t, sig) };
+            }
         }
     }
 
-    fn stop(&mut self, name: &str, timeout: Duration) -> Option<std::process::ExitStatus> {
+    /// SIGTERM, wait up to `timeout`, then SIGKILL; the child is forgotten afterwards.
+    fn stop(&mut self, name: &str, timeout: Duration) -> Option<ExitStatus> {
         self.signal(name, libc::SIGTERM);
+        let i = self.list.iter().position(|p| p.name == name)?;
+        let mut p = self.list.remove(i);
         let start = Instant::now();
-        let p = self.list.iter_mut().find(|p| p.name == name)?;
         loop {
             if let Ok(Some(st)) = p.child.try_wait() {
                 return Some(st);
             }
             if start.elapsed() > timeout {
+                eprintln!("warning: {name} did not stop within {timeout:?} after SIGTERM: killed");
                 let _ = p.child.kill();
                 return p.child.wait().ok();
             }
             std::thread::sleep(Duration::from_millis(10));
         }
+    }
+
+    /// Stops every child still listed, in [`STOP_ORDER`]; disables the daemon once the planner
+    /// is gone (it is already disabled on the normal path). Returns the exit statuses.
+    fn stop_all(&mut self) -> Vec<(&'static str, Option<ExitStatus>)> {
+        let mut out = Vec::new();
+        for (name, timeout) in STOP_ORDER {
+            if name == "hiprehabd" && self.alive("hiprehabd") {
+                let _ = request(ControlCommand::Disable);
+            }
+            if self.list.iter().any(|p| p.name == name) {
+                out.push((name, self.stop(name, timeout)));
+            }
+        }
+        // Anything not in the order (none today) goes last.
+        while let Some(p) = self.list.last() {
+            let name = p.name;
+            out.push((name, self.stop(name, Duration::from_secs(5))));
+        }
+        out
     }
 
     fn log(&self, name: &str) -> String {
@@ -94,20 +348,10 @@ impl Procs {
 }
 
 impl Drop for Procs {
+    /// Error paths: the same orderly stop (planner ramps down, disable, then the rest).
     fn drop(&mut self) {
-        for p in self.list.iter_mut().rev() {
-            if matches!(p.child.try_wait(), Ok(None)) {
-                // SAFETY: kill(2) on our own child.
-                unsafe { libc::kill(p.child.id() as libc::pid_t, libc::SIGTERM) };
-            }
-        }
-        for p in self.list.iter_mut().rev() {
-            let start = Instant::now();
-            while matches!(p.child.try_wait(), Ok(None)) && start.elapsed() < Duration::from_secs(5) {
-                std::thread::sleep(Duration::from_millis(10));
-            }
-            let _ = p.child.kill();
-            let _ = p.child.wait();
+        if !self.list.is_empty() {
+            self.stop_all();
         }
     }
 }
@@ -116,9 +360,11 @@ fn request(cmd: ControlCommand) -> Result<hiprehab_shm::ControlResponse> {
     crate::control::request(cmd, Duration::from_secs(2))
 }
 
+/// Polls `f` every 20 ms; gives up after `timeout` or at a signal.
 fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> Result<bool>) -> Result<()> {
     let start = Instant::now();
     loop {
+        check_signal()?;
         if f()? {
             return Ok(());
         }
@@ -129,18 +375,27 @@ fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> Result<bool>
     }
 }
 
-/// Run the demo.
+/// Run the demo. `Err(Interrupted)` (see [`Interrupted::exit_code`]) after SIGINT/SIGTERM.
 pub fn run(opts: DemoOptions) -> Result<()> {
-    let root = unsafe { libc::geteuid() } == 0;
-    let rt = if root { "require" } else { "degrade" };
-    if !root {
-        eprintln!("hiprehab demo: WARNING: not root — no SCHED_FIFO, no pinning, no memory locking: running DEGRADED (timing figures will be worse)");
-    }
+    install_signal_handlers()?;
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
     let out = std::fs::canonicalize(&opts.out)?;
     let user_cfg = std::fs::canonicalize(&opts.config).with_context(|| format!("config {}", opts.config.display()))?;
     let session = std::fs::canonicalize(&opts.session).with_context(|| format!("session {}", opts.session.display()))?;
     let mut demo_cfg = hiprehab::config::Config::load(&user_cfg)?;
+    let priority = demo_cfg.daemon.priority.max(demo_cfg.motor_io.priority);
+    let degraded = rt_privileges(i32::from(priority)).err();
+    let rt = match &degraded {
+        None => "require",
+        Some(why) => {
+            eprintln!(
+                "hiprehab demo: WARNING: no real-time privileges ({why}): running DEGRADED — every process \
+                 starts with --rt degrade (no SCHED_FIFO, no memory locking), timing figures will be worse. \
+                 Run as root (or with CAP_SYS_NICE and CAP_IPC_LOCK) for real-time scheduling."
+            );
+            "degrade"
+        }
+    };
     // The demo runs on an unprepared desktop or VM, where one process can stall for 4–20 ms
     // while the others run: a 3-cycle feedback watchdog (the production default, for a
     // PREEMPT_RT controller) would fault on such a stall. The demo widens it, says so, and
@@ -157,18 +412,38 @@ pub fn run(opts: DemoOptions) -> Result<()> {
     std::fs::write(&cfg, toml::to_string(&demo_cfg)?).with_context(|| format!("writing {}", cfg.display()))?;
     let bin_dir = std::env::current_exe()?.parent().map(Path::to_path_buf).context("binary directory")?;
     // A private iceoryx2 domain: a production stack on the same machine is never touched.
-    let prefix = format!("hrdemo{}_", std::process::id());
-    std::env::set_var(hiprehab_shm::ENV_PREFIX, &prefix);
-    let env = vec![(hiprehab_shm::ENV_PREFIX.to_string(), prefix.clone())];
-    let mut procs = Procs { list: Vec::new(), dir: out.clone(), env, bin_dir };
+    let domain = Domain::new()?;
+    println!(
+        "hiprehab demo: private iceoryx2 domain {}={} {}={}, output in {}",
+        hiprehab_shm::ENV_PREFIX,
+        domain.prefix,
+        hiprehab_shm::ENV_ROOT,
+        domain.root.display(),
+        out.display()
+    );
+    let procs = Procs { list: Vec::new(), dir: out.clone(), env: domain.env(), bin_dir };
+    let mut outcome = run_stack(procs, &opts, rt, &cfg, &out, &session);
 
-    let interrupted = Arc::new(AtomicBool::new(false));
-    {
-        let f = interrupted.clone();
-        ctrlc::set_handler(move || f.store(true, Ordering::SeqCst)).context("Ctrl-C handler")?;
+    // No stale iceoryx2 resources of the demo domain may remain.
+    for n in domain.cleanup() {
+        eprintln!("warning: stale iceoryx2 resource {n} (removed)");
     }
+    if let Some(why) = &degraded {
+        eprintln!("hiprehab demo: WARNING: this run was DEGRADED, without real-time privileges ({why})");
+    }
+    // A signal during the summary still makes the run an interrupted one.
+    if outcome.is_ok() {
+        if let Some(i) = signal() {
+            outcome = Err(i.into());
+        }
+    }
+    outcome
+}
+
+/// Starts the stack, runs the session, stops everything (also on every error path, through
+/// `Procs`' `Drop`) and prints the summary.
+fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &Path, session: &Path) -> Result<()> {
     let c = cfg.display().to_string();
-    println!("hiprehab demo: private iceoryx2 domain {prefix:?}, output in {}", out.display());
 
     // Motor side.
     let mut mio_args = vec!["--config".into(), c.clone(), "--rt".into(), rt.into()];
@@ -176,8 +451,11 @@ pub fn run(opts: DemoOptions) -> Result<()> {
         let link = out.join("emulator.pty");
         let _ = std::fs::remove_file(&link);
         procs.spawn("emulator", "hiprehab-emulator", &["--config".into(), c.clone(), "--pty".into(), "--pty-link".into(), link.display().to_string()])?;
-        wait_until("the emulator's pty", Duration::from_secs(10), || Ok(link.exists() && !std::fs::read_to_string(&link)?.trim().is_empty()))
-            .map_err(|e| anyhow::anyhow!("{e}\nemulator log:\n{}", procs.log("emulator")))?;
+        wait_until("the emulator's pty", Duration::from_secs(10), || {
+            running(&mut procs, "emulator")?;
+            Ok(link.exists() && !std::fs::read_to_string(&link)?.trim().is_empty())
+        })
+        .map_err(|e| with_log(e, "emulator", &procs))?;
         let pty = std::fs::read_to_string(&link)?.trim().to_string();
         println!("  emulator on {pty}");
         mio_args.extend(["--backend".into(), "serial".into(), "--serial-device".into(), pty]);
@@ -185,36 +463,45 @@ pub fn run(opts: DemoOptions) -> Result<()> {
         mio_args.extend(["--backend".into(), "sim".into()]);
     }
     procs.spawn("hiprehabd", "hiprehabd", &["--config".into(), c.clone(), "--rt".into(), rt.into(), "--hgrm-dir".into(), out.join("timing").display().to_string()])?;
-    wait_until("hiprehabd", Duration::from_secs(10), || Ok(request(ControlCommand::Status).is_ok()))
-        .map_err(|e| anyhow::anyhow!("{e}\nhiprehabd log:\n{}", procs.log("hiprehabd")))?;
+    wait_until("hiprehabd", Duration::from_secs(10), || {
+        running(&mut procs, "hiprehabd")?;
+        Ok(request(ControlCommand::Status).is_ok())
+    })
+    .map_err(|e| with_log(e, "hiprehabd", &procs))?;
     procs.spawn("motor-io", "hiprehab-motor-io", &mio_args)?;
-    wait_until("motor feedback", Duration::from_secs(10), || Ok(request(ControlCommand::Status)?.counters.feedback_received > 100))
-        .map_err(|e| anyhow::anyhow!("{e}\nmotor-io log:\n{}", procs.log("motor-io")))?;
+    wait_until("motor feedback", Duration::from_secs(10), || {
+        running(&mut procs, "motor-io")?;
+        Ok(request(ControlCommand::Status)?.counters.feedback_received > 100)
+    })
+    .map_err(|e| with_log(e, "motor-io", &procs))?;
     let logs = out.join("logs");
     procs.spawn("logger", "hiprehab-logger", &["--config".into(), c.clone(), "--out-dir".into(), logs.display().to_string(), "--name".into(), "demo".into()])?;
     std::thread::sleep(Duration::from_millis(300));
     if !procs.alive("logger") {
         bail!("the logger exited at start:\n{}", procs.log("logger"));
     }
+    // No enable after a Ctrl-C during the start-up.
+    check_signal()?;
     let r = request(ControlCommand::Enable)?;
     if !r.is_accepted() {
         bail!("enable refused: {}", r.message());
     }
+    check_signal()?; // `Drop` disables
     println!("  enabled; running session {}", session.display());
     procs.spawn("planner", "hiprehab-planner", &["--config".into(), c.clone(), "--session".into(), session.display().to_string()])?;
 
-    // Run until the planner finishes, the daemon leaves Enabled, or Ctrl-C.
+    // Run until the planner finishes, the daemon leaves Enabled, or a signal.
     let started = Instant::now();
     let mut outcome = Ok(());
     loop {
-        if interrupted.load(Ordering::SeqCst) {
-            println!("\n  Ctrl-C: ramping the motion down, then stopping every process");
+        if let Some(i) = signal() {
+            println!("\n  {}: ramping the motion down, disabling, then stopping every process", i.signal_name());
             procs.signal("planner", libc::SIGINT);
             let t = Instant::now();
             while procs.alive("planner") && t.elapsed() < Duration::from_secs(3) {
                 std::thread::sleep(Duration::from_millis(20));
             }
-            outcome = Err(anyhow::anyhow!("interrupted"));
+            outcome = Err(i.into());
             break;
         }
         if let Some(st) = procs.exit_status("planner") {
@@ -231,15 +518,14 @@ pub fn run(opts: DemoOptions) -> Result<()> {
         }
         std::thread::sleep(Duration::from_millis(100));
     }
-    let _ = request(ControlCommand::Disable);
+    let disabled = request(ControlCommand::Disable);
+    if let Err(e) = &disabled {
+        eprintln!("warning: disable request failed: {e:#}");
+    }
     let stats = request(ControlCommand::Stats).ok();
     let final_status = request(ControlCommand::Status).ok();
     let run_s = started.elapsed().as_secs_f64();
-    procs.stop("planner", Duration::from_secs(3));
-    let logger_st = procs.stop("logger", Duration::from_secs(20));
-    let daemon_st = procs.stop("hiprehabd", Duration::from_secs(10));
-    procs.stop("motor-io", Duration::from_secs(5));
-    procs.stop("emulator", Duration::from_secs(5));
+    let statuses = procs.stop_all();
     drop(procs);
 
     // Summary.
@@ -249,6 +535,8 @@ pub fn run(opts: DemoOptions) -> Result<()> {
         println!("final state {}, faults: {}", s.state().map(|s| s.as_str()).unwrap_or("?"), if faults.is_empty() { "none".into() } else { faults.join(", ") });
         let c = &s.counters;
         println!("cycles {}  deadline misses {}  overruns {}  setpoints accepted {} rejected {}", c.cycles, c.deadline_misses, c.overruns, c.accepted_setpoints, c.rejected_setpoints);
+    } else {
+        eprintln!("warning: no final status from hiprehabd");
     }
     if let Some(st) = &stats {
         println!("\ntiming (µs)      count       p50       p99     p99.9    p99.99       max");
@@ -257,12 +545,12 @@ pub fn run(opts: DemoOptions) -> Result<()> {
             println!("{:<12} {:>9} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}", n, s.count, us(s.p50_ns), us(s.p99_ns), us(s.p999_ns), us(s.p9999_ns), us(s.max_ns));
         }
     }
-    match logger_st {
-        Some(st) if st.success() => {}
-        other => eprintln!("warning: the logger exited with {other:?}"),
-    }
-    if daemon_st.is_some_and(|s| !s.success()) {
-        eprintln!("warning: hiprehabd exited with {daemon_st:?}");
+    // The planner's status was judged above (and is 130/143 after a signal).
+    for (name, st) in statuses.iter().filter(|(n, _)| *n != "planner") {
+        match st {
+            Some(st) if st.success() => {}
+            other => eprintln!("warning: {name} exited with {other:?}"),
+        }
     }
     let summary = find_with_ext(&logs, "md");
     if let Some(md) = &summary {
@@ -285,20 +573,23 @@ pub fn run(opts: DemoOptions) -> Result<()> {
     }
     println!("timing histograms (.hgrm): {}", out.join("timing").display());
     println!("process logs: {}/*.log", out.display());
-    // No stale iceoryx2 resources of the demo domain may remain.
-    let iox = hiprehab_shm::config_from_env()?;
-    let _ = hiprehab_shm::cleanup_dead_nodes::<hiprehab_shm::iceoryx2::prelude::ipc::Service>(&iox);
-    let leftovers: Vec<String> = std::fs::read_dir("/dev/shm")
-        .map(|d| d.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.starts_with(&prefix)).collect())
-        .unwrap_or_default();
-    for n in &leftovers {
-        // The per-domain management segment iceoryx2 keeps on purpose; nothing else should be here.
-        if !n.ends_with(".global_mgmt") {
-            eprintln!("warning: stale iceoryx2 object {n}");
-        }
-        let _ = std::fs::remove_file(Path::new("/dev/shm").join(n));
-    }
     outcome
+}
+
+/// `Err` if the child `name` has exited (a start-up wait need not run into its timeout).
+fn running(procs: &mut Procs, name: &str) -> Result<()> {
+    match procs.exit_status(name) {
+        Some(st) => bail!("{name} exited at start ({st})"),
+        None => Ok(()),
+    }
+}
+
+fn with_log(e: anyhow::Error, name: &str, procs: &Procs) -> anyhow::Error {
+    if e.is::<Interrupted>() {
+        e
+    } else {
+        anyhow::anyhow!("{e}\n{name} log:\n{}", procs.log(name))
+    }
 }
 
 fn find_with_ext(dir: &Path, ext: &str) -> Option<PathBuf> {

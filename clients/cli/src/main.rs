@@ -33,6 +33,11 @@ enum Cmd {
     Sim(SimArgs),
     /// The whole stack on the motor emulator (no hardware): emulator, motor-io, hiprehabd,
     /// logger, planner; enable, run the session, disable, shut down, print the results.
+    ///
+    /// Runs in a private iceoryx2 domain (printed at start; removed at the end). Ctrl-C at any
+    /// time ramps the motion down, disables, then stops every process. Without real-time
+    /// privileges (SCHED_FIFO, memory locking) it warns and runs degraded.
+    /// Exit status: 0 session completed, 130 stopped by Ctrl-C (SIGINT), 143 by SIGTERM, 1 failure.
     Demo(DemoArgs),
     /// Render a log (MCAP or CSV from hiprehab-logger) as PNG/SVG plots and a Markdown summary.
     Report(ReportArgs),
@@ -327,6 +332,10 @@ fn run(cli: Cli) -> Result<()> {
 fn main() {
     let cli = Cli::parse();
     if let Err(e) = run(cli) {
+        if let Some(i) = e.downcast_ref::<demo::Interrupted>() {
+            eprintln!("hiprehab demo: {i}");
+            std::process::exit(i.exit_code());
+        }
         eprintln!("hiprehab: error: {e:#}");
         std::process::exit(1);
     }
