@@ -68,6 +68,9 @@ impl Demo {
             .stderr(std::fs::File::create(&stderr_path).unwrap())
             .env_remove(hiprehab_shm::ENV_PREFIX)
             .env_remove(hiprehab_shm::ENV_ROOT)
+            // Not "under cargo": the demo would build its sibling binaries first (README's
+            // `cargo run`), which the test has done already (and `nobody` could not).
+            .env_remove("CARGO")
             .process_group(0);
         let child = cmd.spawn().expect("start hiprehab demo");
         Demo { child: Some(child), out, stdout_path, stderr_path, domain: None }

@@ -408,9 +408,20 @@ pub fn run(opts: DemoOptions) -> Result<()> {
         );
         demo_cfg.daemon.feedback_timeout_cycles = widened;
     }
+    // The same for the drives' guarding (5 ms on the robot): the emulator plays the drives as an
+    // ordinary process on the same two cores.
+    let guarding_ms = demo_cfg.motor_io.drive_command_timeout_ms.max(DEMO_DRIVE_GUARDING_MS);
+    if guarding_ms != demo_cfg.motor_io.drive_command_timeout_ms {
+        println!(
+            "hiprehab demo: drive guarding widened from {} to {guarding_ms} ms for the emulated drives (production default unchanged)",
+            demo_cfg.motor_io.drive_command_timeout_ms
+        );
+        demo_cfg.motor_io.drive_command_timeout_ms = guarding_ms;
+    }
     let cfg = out.join("demo-config.toml");
     std::fs::write(&cfg, toml::to_string(&demo_cfg)?).with_context(|| format!("writing {}", cfg.display()))?;
     let bin_dir = std::env::current_exe()?.parent().map(Path::to_path_buf).context("binary directory")?;
+    build_siblings_under_cargo(&bin_dir)?;
     // A private iceoryx2 domain: a production stack on the same machine is never touched.
     let domain = Domain::new()?;
     println!(
@@ -440,6 +451,44 @@ pub fn run(opts: DemoOptions) -> Result<()> {
     outcome
 }
 
+/// SCHED_FIFO priority of the demo's emulator when the demo has real-time rights.
+const DEMO_EMULATOR_PRIORITY: u8 = 60;
+
+/// The demo's drive guarding, ms (see `run`).
+const DEMO_DRIVE_GUARDING_MS: u32 = 50;
+
+/// The binaries the demo starts, next to its own.
+const STACK_BINS: [&str; 5] =
+    ["hiprehabd", "hiprehab-motor-io", "hiprehab-emulator", "hiprehab-logger", "hiprehab-planner"];
+
+/// Under `cargo run` (README's main command), `cargo` built only this binary: build the other
+/// binaries of the workspace with the same profile first, so a fresh clone works and a changed
+/// tree never runs stale processes. Outside cargo (an installed stack) nothing is built; missing
+/// binaries are reported when they are started.
+fn build_siblings_under_cargo(bin_dir: &Path) -> Result<()> {
+    let Some(cargo) = std::env::var_os("CARGO") else { return Ok(()) };
+    let profile = bin_dir.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+    let mut cmd = Command::new(cargo);
+    cmd.args(["build", "--workspace", "--bins"]);
+    match profile {
+        "release" => {
+            cmd.arg("--release");
+        }
+        "debug" => {}
+        // Another profile or layout: leave it to the user.
+        _ => return Ok(()),
+    }
+    if let Some(manifest_dir) = option_env!("CARGO_MANIFEST_DIR") {
+        cmd.current_dir(manifest_dir);
+    }
+    println!("hiprehab demo: building the stack's binaries ({}) …", STACK_BINS.join(", "));
+    let status = cmd.status().context("running cargo build for the stack's binaries")?;
+    if !status.success() {
+        bail!("cargo build --workspace --bins failed ({status}): the demo needs {}", STACK_BINS.join(", "));
+    }
+    Ok(())
+}
+
 /// Starts the stack, runs the session, stops everything (also on every error path, through
 /// `Procs`' `Drop`) and prints the summary.
 fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &Path, session: &Path) -> Result<()> {
@@ -450,7 +499,13 @@ fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &P
     if opts.backend == "serial" {
         let link = out.join("emulator.pty");
         let _ = std::fs::remove_file(&link);
-        procs.spawn("emulator", "hiprehab-emulator", &["--config".into(), c.clone(), "--pty".into(), "--pty-link".into(), link.display().to_string()])?;
+        let mut emu_args = vec!["--config".into(), c.clone(), "--pty".into(), "--pty-link".into(), link.display().to_string()];
+        if rt == "require" {
+            // Real-time rights: the emulated drives run as real-time as the drives they play,
+            // below motor-io on its core.
+            emu_args.extend(["--priority".into(), DEMO_EMULATOR_PRIORITY.to_string()]);
+        }
+        procs.spawn("emulator", "hiprehab-emulator", &emu_args)?;
         wait_until("the emulator's pty", Duration::from_secs(10), || {
             running(&mut procs, "emulator")?;
             Ok(link.exists() && !std::fs::read_to_string(&link)?.trim().is_empty())
