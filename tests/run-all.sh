@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The test command of README.md: everything CI runs, in order, failing loudly.
 #   1. set-up (apt packages), 2. cargo tests of the whole workspace (unit, property,
-#   integration with real processes), 3. examples compile, 4. systemd units verify,
+#   integration with real processes), 3. examples compile, API docs warning-free, 4. systemd units verify,
 #   5. the PREEMPT_RT VM test (whole stack over SocketCAN vcan in qemu).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -12,9 +12,10 @@ step "build every binary (the multi-process tests start them from target/debug)"
 cargo build --workspace --locked --bins
 step "cargo test (workspace)"
 cargo test --workspace --locked --no-fail-fast -- --test-threads=2
-step "examples build, benches type-check"
+step "examples build, benches type-check, API docs without warnings"
 cargo build --workspace --locked --examples
 cargo check --workspace --locked --benches
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --locked --no-deps
 step "release binaries"
 cargo build --workspace --release --locked --bins
 step "systemd units"
