@@ -96,40 +96,11 @@ fn setup_realtime(args: &Args) {
     }
 }
 
-/// `ppoll` on `fds` for at most `timeout_ns`; returns which are readable.
+/// `ppoll` on `fds` for at most `timeout_ns`; returns which are readable (or failed: the read
+/// then reports why).
 fn wait_readable(fds: &[RawFd], timeout_ns: u64, readable: &mut [bool]) -> std::io::Result<()> {
-    let mut pfds: Vec<libc::pollfd> = fds
-        .iter()
-        .map(|&fd| libc::pollfd {
-            fd,
-            events: libc::POLLIN,
-            revents: 0,
-        })
-        .collect();
-    let ts = libc::timespec {
-        tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
-    };
-    // SAFETY: valid pollfd array and timespec.
-    let rc = unsafe {
-        libc::ppoll(
-            pfds.as_mut_ptr(),
-            pfds.len() as libc::nfds_t,
-            &ts,
-            core::ptr::null(),
-        )
-    };
-    for r in readable.iter_mut() {
-        *r = false;
-    }
-    if rc < 0 {
-        let e = std::io::Error::last_os_error();
-        return if e.raw_os_error() == Some(libc::EINTR) {
-            Ok(())
-        } else {
-            Err(e)
-        };
-    }
+    let mut pfds: Vec<libc::pollfd> = fds.iter().map(|&fd| hiprehab_rt::poll_in(fd)).collect();
+    hiprehab_rt::ppoll_ns(&mut pfds, timeout_ns)?;
     for (r, p) in readable.iter_mut().zip(&pfds) {
         *r = p.revents & (libc::POLLIN | libc::POLLERR | libc::POLLHUP) != 0;
     }

@@ -54,24 +54,11 @@ fn wait_for_command_event(
 ) -> anyhow::Result<()> {
     // SAFETY: the descriptor is owned by `listener`, which outlives this call; it is only polled.
     let fd = unsafe { listener.file_descriptor().native_handle() };
-    let mut pfd = libc::pollfd {
-        fd,
-        events: libc::POLLIN,
-        revents: 0,
-    };
-    let ts = libc::timespec {
-        tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
-    };
-    // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
-    let rc = unsafe { libc::ppoll(&mut pfd, 1, &ts, core::ptr::null()) };
-    if rc < 0 {
-        let err = std::io::Error::last_os_error();
-        if err.raw_os_error() == Some(libc::EINTR) {
-            return Ok(()); // a signal: the caller looks at the shutdown flag
-        }
-        return Err(anyhow!("polling the command event: {err}"));
-    }
+    let mut pfd = [hiprehab_rt::poll_in(fd)];
+    // A signal ends the wait with Ok(0): the caller looks at the shutdown flag.
+    hiprehab_rt::ppoll_ns(&mut pfd, timeout_ns)
+        .map_err(|err| anyhow!("polling the command event: {err}"))?;
+    let pfd = pfd[0];
     if pfd.revents & (libc::POLLERR | libc::POLLNVAL) != 0 {
         // would make every ppoll return at once: never spin on it
         return Err(anyhow!(

@@ -436,28 +436,9 @@ impl SerialBackend {
     /// `ppoll` for readability up to `timeout_ns`. `POLLHUP`/`POLLERR`/`POLLNVAL` without
     /// input (which would make every poll return at once) hangs the port up.
     fn wait_readable(&mut self, timeout_ns: u64, now_ns: u64) -> Result<(), BackendError> {
-        let mut pfd = libc::pollfd {
-            fd: self.fd,
-            events: libc::POLLIN,
-            revents: 0,
-        };
-        let ts = libc::timespec {
-            tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
-            tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
-        };
-        // SAFETY: one valid pollfd and timespec.
-        let rc = unsafe { libc::ppoll(&mut pfd, 1, &ts, core::ptr::null()) };
-        if rc < 0 {
-            let e = std::io::Error::last_os_error();
-            return if e.kind() == std::io::ErrorKind::Interrupted {
-                Ok(())
-            } else {
-                Err(BackendError::Io(e.kind()))
-            };
-        }
-        if pfd.revents & libc::POLLIN == 0
-            && pfd.revents & (libc::POLLERR | libc::POLLHUP | libc::POLLNVAL) != 0
-        {
+        let mut pfd = [hiprehab_rt::poll_in(self.fd)];
+        hiprehab_rt::ppoll_ns(&mut pfd, timeout_ns).map_err(|e| BackendError::Io(e.kind()))?;
+        if hiprehab_rt::failed_without_input(&pfd[0]) {
             self.hang_up(now_ns);
             return Err(BackendError::Io(std::io::ErrorKind::BrokenPipe));
         }
@@ -676,7 +657,7 @@ impl FeedbackGate for SerialBackend {
 mod tests {
     //! Hang-up and reopen without processes: the test plays the MCU on the master side of real
     //! pty pairs, and a symlink plays the stable device name (udev's `/dev/serial/by-id`).
-    use std::os::fd::{AsFd, AsRawFd, OwnedFd};
+    use std::os::fd::{AsRawFd, OwnedFd};
     use std::path::Path;
     use std::time::{Duration, Instant};
 
@@ -700,20 +681,16 @@ mod tests {
 
     impl Mcu {
         fn new(first_seq: u16) -> Self {
-            use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
-            let pty = nix::pty::openpty(None, None).unwrap();
-            let mut t = tcgetattr(pty.slave.as_fd()).unwrap();
-            cfmakeraw(&mut t);
-            tcsetattr(pty.slave.as_fd(), SetArg::TCSANOW, &t).unwrap();
-            let path = nix::unistd::ttyname(pty.slave.as_fd())
-                .unwrap()
-                .display()
-                .to_string();
-            set_nonblocking(pty.master.as_raw_fd()).unwrap();
+            // The emulator's raw pty pair (master non-blocking): the test plays the MCU on it.
+            let hiprehab_emulator::run::SerialEndpoint::Pty { master, _slave, path } =
+                hiprehab_emulator::run::open_pty().unwrap()
+            else {
+                unreachable!("open_pty returns a pty")
+            };
             Self {
-                master: pty.master,
-                _slave: pty.slave,
-                path,
+                master,
+                _slave,
+                path: path.display().to_string(),
                 decoder: SerialDecoder::new(),
                 seq: first_seq,
                 commands: Vec::new(),

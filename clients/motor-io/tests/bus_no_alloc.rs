@@ -4,7 +4,7 @@
 //! fake CAN port) and the sleep between cycles.
 
 use std::collections::VecDeque;
-use std::os::fd::{AsFd, AsRawFd};
+use std::os::fd::AsRawFd;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -57,17 +57,13 @@ fn drive_loop<B: MotorBackend + FeedbackGate>(io: &mut MotorIo<B>, cycles: u64) 
 
 #[test]
 fn serial_cycle_does_not_allocate() {
-    use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
-    let pty = nix::pty::openpty(None, None).unwrap();
-    let mut t = tcgetattr(pty.slave.as_fd()).unwrap();
-    cfmakeraw(&mut t);
-    tcsetattr(pty.slave.as_fd(), SetArg::TCSANOW, &t).unwrap();
-    let path = nix::unistd::ttyname(pty.slave.as_fd())
-        .unwrap()
-        .display()
-        .to_string();
-    hiprehab_emulator::run::set_nonblocking(pty.master.as_raw_fd()).unwrap();
-    let master = Arc::new(pty.master);
+    let hiprehab_emulator::run::SerialEndpoint::Pty { master, _slave, path } =
+        hiprehab_emulator::run::open_pty().unwrap()
+    else {
+        unreachable!("open_pty returns a pty")
+    };
+    let path = path.display().to_string();
+    let master = Arc::new(master);
     let stop = Arc::new(AtomicBool::new(false));
     let (m, s) = (Arc::clone(&master), Arc::clone(&stop));
     let emu = std::thread::spawn(move || {

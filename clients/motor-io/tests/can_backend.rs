@@ -181,8 +181,16 @@ fn start_up_and_feedback_mapping() {
             | motor_status::ENABLED
             | motor_status::VOLTAGE_MODE
     );
-    // The three motors got the same voltage: the same motion.
-    assert_eq!(s.fb.motors[0].angle_rad, s.fb.motors[2].angle_rad);
+    // The three motors got the same voltage: the same motion. Each drive samples its encoder
+    // when its own command frame arrives (a few µs apart), so the two may straddle one encoder
+    // count (2π / (2000 CPR · 4 · gear 100) = 7.9 µrad at the joint).
+    let count_rad = std::f64::consts::TAU / (2000.0 * 4.0 * 100.0);
+    assert!(
+        (s.fb.motors[0].angle_rad - s.fb.motors[2].angle_rad).abs() <= count_rad * 1.001,
+        "{} vs {}",
+        s.fb.motors[0].angle_rad,
+        s.fb.motors[2].angle_rad
+    );
     // TPDO2 (every 100th drive cycle) carried the supply and agreed with the TPDO1 mapping.
     assert_eq!(s.fb.supply_voltage_v, 24.0);
     assert_eq!(b.stats().tpdo2_mismatch, 0);

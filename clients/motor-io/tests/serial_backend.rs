@@ -3,7 +3,7 @@
 //! bounded wait, counted and tolerated garbage / corruption / drops, the link timeout, and the
 //! budget refusal.
 
-use std::os::fd::{AsFd, AsRawFd, OwnedFd};
+use std::os::fd::{AsRawFd, OwnedFd};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
@@ -29,17 +29,13 @@ struct Emulator {
 
 impl Emulator {
     fn start(link: LinkFaults, motor: MotorFaults) -> Self {
-        use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
-        let pty = nix::pty::openpty(None, None).unwrap();
-        let mut t = tcgetattr(pty.slave.as_fd()).unwrap();
-        cfmakeraw(&mut t);
-        tcsetattr(pty.slave.as_fd(), SetArg::TCSANOW, &t).unwrap();
-        let path = nix::unistd::ttyname(pty.slave.as_fd())
-            .unwrap()
-            .display()
-            .to_string();
-        hiprehab_emulator::run::set_nonblocking(pty.master.as_raw_fd()).unwrap();
-        let master = Arc::new(pty.master);
+        let hiprehab_emulator::run::SerialEndpoint::Pty { master, _slave, path } =
+            hiprehab_emulator::run::open_pty().unwrap()
+        else {
+            unreachable!("open_pty returns a pty")
+        };
+        let path = path.display().to_string();
+        let master = Arc::new(master);
         let stop = Arc::new(AtomicBool::new(false));
         let (m, s) = (Arc::clone(&master), Arc::clone(&stop));
         let thread = std::thread::spawn(move || {
@@ -60,7 +56,7 @@ impl Emulator {
             stop,
             thread: Some(thread),
             _master: master,
-            _slave: pty.slave,
+            _slave,
             path,
         }
     }

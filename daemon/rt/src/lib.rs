@@ -7,6 +7,8 @@
 //! * [`clock`]: [`now_ns`] (`CLOCK_MONOTONIC`), [`sleep_until_ns`] (`clock_nanosleep` with
 //!   `TIMER_ABSTIME`) and the absolute period [`Grid`]: no drift, no spinning, a late wake-up
 //!   skips the missed slots (counted in [`Wake::missed`]) instead of running them in a burst.
+//! * [`poll`]: [`ppoll_ns`], the bounded wait on descriptors of every loop that waits for input
+//!   with a deadline, and [`failed_without_input`] (a descriptor that would make it spin).
 //! * [`setup`]: [`lock_memory`] (`mlockall`), [`pin_to_cpu`], [`set_fifo`] (`SCHED_FIFO`),
 //!   [`prefault_stack`], each failing with an [`RtProblem`] that names the missing right, and
 //!   [`setup_realtime`], all of them in order with the failures collected ([`RtSetup`]). Whether
@@ -22,10 +24,12 @@
 
 pub mod alloc_count;
 pub mod clock;
+pub mod poll;
 pub mod rt_alloc;
 pub mod setup;
 
 pub use clock::{now_ns, sleep_until_ns, Grid, Wake};
+pub use poll::{failed_without_input, poll_in, ppoll_ns};
 pub use rt_alloc::{RtAllocStats, RtAllocator};
 pub use setup::{
     lock_memory, pin_to_cpu, prefault_stack, set_fifo, setup_realtime, RtProblem, RtSetup,
