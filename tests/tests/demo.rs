@@ -243,6 +243,17 @@ fn demo_command(program: &Path, session: &Path, config: &Path, out: &Path) -> Co
     c
 }
 
+/// The short demo session with the shipped config, run from the repository root; output in a
+/// fresh temporary directory (returned first: keep it alive).
+fn short_demo_as_root() -> (tempfile::TempDir, PathBuf, Command) {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let repo = repo_root();
+    let mut cmd = demo_command(&bin("hiprehab"), &repo.join("config/sessions/demo-short.toml"), &repo.join("config/hiprehab.toml"), &out);
+    cmd.current_dir(&repo);
+    (tmp, out, cmd)
+}
+
 fn deg(rad: f64) -> f64 {
     rad.to_degrees()
 }
@@ -254,11 +265,7 @@ fn max_abs_deg(v: &[f64; 3]) -> f64 {
 #[test]
 fn ctrl_c_mid_motion_stops_safely_then_every_process() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let tmp = tempfile::tempdir().unwrap();
-    let out = tmp.path().join("out");
-    let repo = repo_root();
-    let mut cmd = demo_command(&bin("hiprehab"), &repo.join("config/sessions/demo-short.toml"), &repo.join("config/hiprehab.toml"), &out);
-    cmd.current_dir(&repo);
+    let (tmp, out, cmd) = short_demo_as_root();
     let test_start = Instant::now();
     let mut demo = Demo::start(cmd, out, tmp.path());
     let (prefix, root) = demo.domain();
@@ -372,11 +379,7 @@ fn ctrl_c_mid_motion_stops_safely_then_every_process() {
 #[test]
 fn ctrl_c_during_start_up_never_enables() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let tmp = tempfile::tempdir().unwrap();
-    let out = tmp.path().join("out");
-    let repo = repo_root();
-    let mut cmd = demo_command(&bin("hiprehab"), &repo.join("config/sessions/demo-short.toml"), &repo.join("config/hiprehab.toml"), &out);
-    cmd.current_dir(&repo);
+    let (tmp, out, cmd) = short_demo_as_root();
     let mut demo = Demo::start(cmd, out, tmp.path());
     let (prefix, _) = demo.domain();
     // The emulator is up; hiprehabd and motor-io are starting.

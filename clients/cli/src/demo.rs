@@ -408,6 +408,16 @@ pub fn run(opts: DemoOptions) -> Result<()> {
         );
         demo_cfg.daemon.feedback_timeout_cycles = widened;
     }
+    // And for the late-cycle check: without SCHED_FIFO (a degraded run) the loop can come late
+    // several cycles in a row on a busy desktop.
+    let late = demo_cfg.daemon.max_late_cycles_in_row.max(DEMO_MAX_LATE_CYCLES_IN_ROW);
+    if late != demo_cfg.daemon.max_late_cycles_in_row {
+        println!(
+            "hiprehab demo: late-cycle limit widened from {} to {late} cycles in a row for this non-RT machine (production default unchanged)",
+            demo_cfg.daemon.max_late_cycles_in_row
+        );
+        demo_cfg.daemon.max_late_cycles_in_row = late;
+    }
     // The same for the drives' guarding (5 ms on the robot): the emulator plays the drives as an
     // ordinary process on the same two cores.
     let guarding_ms = demo_cfg.motor_io.drive_command_timeout_ms.max(DEMO_DRIVE_GUARDING_MS);
@@ -453,6 +463,9 @@ pub fn run(opts: DemoOptions) -> Result<()> {
 
 /// SCHED_FIFO priority of the demo's emulator when the demo has real-time rights.
 const DEMO_EMULATOR_PRIORITY: u8 = 60;
+
+/// The demo's `daemon.max_late_cycles_in_row` (see `run`).
+const DEMO_MAX_LATE_CYCLES_IN_ROW: u32 = 100;
 
 /// The demo's drive guarding, ms (see `run`).
 const DEMO_DRIVE_GUARDING_MS: u32 = 50;

@@ -158,6 +158,17 @@ impl SerialEndpoint {
 
 /// Create a pty pair in raw mode; the master is non-blocking.
 pub fn open_pty() -> anyhow::Result<SerialEndpoint> {
+    let (master, slave, path) = open_pty_parts()?;
+    Ok(SerialEndpoint::Pty {
+        master,
+        _slave: slave,
+        path,
+    })
+}
+
+/// [`open_pty`] as plain parts, for a test that plays one side: the master (non-blocking), the
+/// slave (keep it open while the other side uses the path) and the slave's path.
+pub fn open_pty_parts() -> anyhow::Result<(OwnedFd, OwnedFd, PathBuf)> {
     use nix::sys::termios::{cfmakeraw, tcgetattr, tcsetattr, SetArg};
     let pty = nix::pty::openpty(None, None).context("openpty")?;
     let mut t = tcgetattr(pty.slave.as_fd()).context("tcgetattr on the pty slave")?;
@@ -165,11 +176,7 @@ pub fn open_pty() -> anyhow::Result<SerialEndpoint> {
     tcsetattr(pty.slave.as_fd(), SetArg::TCSANOW, &t).context("raw mode on the pty slave")?;
     let path = nix::unistd::ttyname(pty.slave.as_fd()).context("name of the pty slave")?;
     set_nonblocking(pty.master.as_raw_fd()).context("non-blocking pty master")?;
-    Ok(SerialEndpoint::Pty {
-        master: pty.master,
-        _slave: pty.slave,
-        path,
-    })
+    Ok((pty.master, pty.slave, path))
 }
 
 /// Open a serial port 8N1 raw at `baud`, non-blocking.

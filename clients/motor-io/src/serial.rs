@@ -682,11 +682,7 @@ mod tests {
     impl Mcu {
         fn new(first_seq: u16) -> Self {
             // The emulator's raw pty pair (master non-blocking): the test plays the MCU on it.
-            let hiprehab_emulator::run::SerialEndpoint::Pty { master, _slave, path } =
-                hiprehab_emulator::run::open_pty().unwrap()
-            else {
-                unreachable!("open_pty returns a pty")
-            };
+            let (master, _slave, path) = hiprehab_emulator::run::open_pty_parts().unwrap();
             Self {
                 master,
                 _slave,

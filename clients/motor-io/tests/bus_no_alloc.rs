@@ -57,11 +57,7 @@ fn drive_loop<B: MotorBackend + FeedbackGate>(io: &mut MotorIo<B>, cycles: u64) 
 
 #[test]
 fn serial_cycle_does_not_allocate() {
-    let hiprehab_emulator::run::SerialEndpoint::Pty { master, _slave, path } =
-        hiprehab_emulator::run::open_pty().unwrap()
-    else {
-        unreachable!("open_pty returns a pty")
-    };
+    let (master, _slave, path) = hiprehab_emulator::run::open_pty_parts().unwrap();
     let path = path.display().to_string();
     let master = Arc::new(master);
     let stop = Arc::new(AtomicBool::new(false));

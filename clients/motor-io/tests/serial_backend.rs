@@ -29,11 +29,7 @@ struct Emulator {
 
 impl Emulator {
     fn start(link: LinkFaults, motor: MotorFaults) -> Self {
-        let hiprehab_emulator::run::SerialEndpoint::Pty { master, _slave, path } =
-            hiprehab_emulator::run::open_pty().unwrap()
-        else {
-            unreachable!("open_pty returns a pty")
-        };
+        let (master, _slave, path) = hiprehab_emulator::run::open_pty_parts().unwrap();
         let path = path.display().to_string();
         let master = Arc::new(master);
         let stop = Arc::new(AtomicBool::new(false));
