@@ -397,37 +397,14 @@ pub fn run(opts: DemoOptions) -> Result<()> {
         }
     };
     // The demo runs on an unprepared desktop or VM, where one process can stall for 4–20 ms
-    // while the others run: a 3-cycle feedback watchdog (the production default, for a
-    // PREEMPT_RT controller) would fault on such a stall. The demo widens it, says so, and
-    // leaves config/hiprehab.toml strict.
-    let widened = demo_cfg.daemon.feedback_timeout_cycles.max(50);
-    if widened != demo_cfg.daemon.feedback_timeout_cycles {
-        println!(
-            "hiprehab demo: feedback watchdog widened from {} to {widened} cycles for this non-RT machine (production default unchanged)",
-            demo_cfg.daemon.feedback_timeout_cycles
-        );
-        demo_cfg.daemon.feedback_timeout_cycles = widened;
-    }
-    // And for the late-cycle check: without SCHED_FIFO (a degraded run) the loop can come late
-    // several cycles in a row on a busy desktop.
-    let late = demo_cfg.daemon.max_late_cycles_in_row.max(DEMO_MAX_LATE_CYCLES_IN_ROW);
-    if late != demo_cfg.daemon.max_late_cycles_in_row {
-        println!(
-            "hiprehab demo: late-cycle limit widened from {} to {late} cycles in a row for this non-RT machine (production default unchanged)",
-            demo_cfg.daemon.max_late_cycles_in_row
-        );
-        demo_cfg.daemon.max_late_cycles_in_row = late;
-    }
-    // The same for the drives' guarding (5 ms on the robot): the emulator plays the drives as an
-    // ordinary process on the same two cores.
-    let guarding_ms = demo_cfg.motor_io.drive_command_timeout_ms.max(DEMO_DRIVE_GUARDING_MS);
-    if guarding_ms != demo_cfg.motor_io.drive_command_timeout_ms {
-        println!(
-            "hiprehab demo: drive guarding widened from {} to {guarding_ms} ms for the emulated drives (production default unchanged)",
-            demo_cfg.motor_io.drive_command_timeout_ms
-        );
-        demo_cfg.motor_io.drive_command_timeout_ms = guarding_ms;
-    }
+    // while the others run and the emulator plays the drives as an ordinary process on the same
+    // cores: the production bounds (for a PREEMPT_RT controller with real drives) would fault on
+    // such a stall. The demo widens them, says so, and leaves config/hiprehab.toml strict.
+    let d = &mut demo_cfg.daemon;
+    widen("feedback watchdog", "cycles", &mut d.feedback_timeout_cycles, DEMO_FEEDBACK_TIMEOUT_CYCLES);
+    // Without SCHED_FIFO (a degraded run) the loop can come late several cycles in a row.
+    widen("late-cycle limit", "cycles in a row", &mut d.max_late_cycles_in_row, DEMO_MAX_LATE_CYCLES_IN_ROW);
+    widen("drive guarding", "ms", &mut demo_cfg.motor_io.drive_command_timeout_ms, DEMO_DRIVE_GUARDING_MS);
     let cfg = out.join("demo-config.toml");
     std::fs::write(&cfg, toml::to_string(&demo_cfg)?).with_context(|| format!("writing {}", cfg.display()))?;
     let bin_dir = std::env::current_exe()?.parent().map(Path::to_path_buf).context("binary directory")?;
@@ -463,6 +440,17 @@ pub fn run(opts: DemoOptions) -> Result<()> {
 
 /// SCHED_FIFO priority of the demo's emulator when the demo has real-time rights.
 const DEMO_EMULATOR_PRIORITY: u8 = 60;
+
+/// Raises `value` to at least `min` and says so (a demo bound, see `run`).
+fn widen(what: &str, unit: &str, value: &mut u32, min: u32) {
+    if *value < min {
+        println!("hiprehab demo: {what} widened from {value} to {min} {unit} for this non-RT machine (production default unchanged)");
+        *value = min;
+    }
+}
+
+/// The demo's `daemon.feedback_timeout_cycles` (see `run`).
+const DEMO_FEEDBACK_TIMEOUT_CYCLES: u32 = 50;
 
 /// The demo's `daemon.max_late_cycles_in_row` (see `run`).
 const DEMO_MAX_LATE_CYCLES_IN_ROW: u32 = 100;
