@@ -300,21 +300,7 @@ pub fn from_socketcan(frame: &socketcan::CanFrame) -> Option<CanFrame> {
 
 /// `Err` with the reason when this kernel cannot open a raw CAN socket at all.
 pub fn probe_kernel_can() -> anyhow::Result<()> {
-    // SAFETY: plain socket(2); the descriptor is closed right away.
-    let fd = unsafe { libc::socket(libc::PF_CAN, libc::SOCK_RAW, libc::CAN_RAW) };
-    if fd < 0 {
-        let e = std::io::Error::last_os_error();
-        if matches!(
-            e.raw_os_error(),
-            Some(libc::EAFNOSUPPORT) | Some(libc::EPROTONOSUPPORT)
-        ) {
-            bail!("this kernel has no CAN (modprobe can-raw / vcan?): socket(PF_CAN, SOCK_RAW, CAN_RAW): {e}");
-        }
-        bail!("cannot open a CAN socket: {e}");
-    }
-    // SAFETY: we own fd.
-    unsafe { libc::close(fd) };
-    Ok(())
+    hiprehab_rt::kernel::probe_can_raw().map_err(|e| anyhow!(e))
 }
 
 fn send_can(sock: &socketcan::CanSocket, f: &CanFrame) -> std::io::Result<()> {

@@ -154,25 +154,7 @@ pub struct SocketPort {
 }
 
 /// `Err` with the reason when this kernel cannot open a raw CAN socket at all.
-pub fn probe_kernel_can() -> Result<(), String> {
-    // SAFETY: plain socket(2); the descriptor is closed right away.
-    let fd = unsafe { libc::socket(libc::PF_CAN, libc::SOCK_RAW, libc::CAN_RAW) };
-    if fd < 0 {
-        let e = std::io::Error::last_os_error();
-        if matches!(
-            e.raw_os_error(),
-            Some(libc::EAFNOSUPPORT) | Some(libc::EPROTONOSUPPORT)
-        ) {
-            return Err(format!(
-                "this kernel has no CAN (modprobe can-raw / vcan?): socket(PF_CAN, SOCK_RAW, CAN_RAW): {e}"
-            ));
-        }
-        return Err(format!("cannot open a CAN socket: {e}"));
-    }
-    // SAFETY: we own fd.
-    unsafe { libc::close(fd) };
-    Ok(())
-}
+pub use hiprehab_rt::kernel::probe_can_raw as probe_kernel_can;
 
 impl SocketPort {
     /// Opens `iface` with the master's filters for `nodes` (see the module documentation).

@@ -9,6 +9,7 @@
 //!   skips the missed slots (counted in [`Wake::missed`]) instead of running them in a burst.
 //! * [`poll`]: [`ppoll_ns`], the bounded wait on descriptors of every loop that waits for input
 //!   with a deadline, and [`failed_without_input`] (a descriptor that would make it spin).
+//! * [`kernel`]: [`kernel::probe_can_raw`], whether this kernel can open a raw CAN socket.
 //! * [`setup`]: [`lock_memory`] (`mlockall`), [`pin_to_cpu`], [`set_fifo`] (`SCHED_FIFO`),
 //!   [`prefault_stack`], each failing with an [`RtProblem`] that names the missing right, and
 //!   [`setup_realtime`], all of them in order with the failures collected ([`RtSetup`]). Whether
@@ -24,6 +25,7 @@
 
 pub mod alloc_count;
 pub mod clock;
+pub mod kernel;
 pub mod poll;
 pub mod rt_alloc;
 pub mod setup;
