@@ -13,6 +13,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output};
 use std::time::{Duration, Instant};
 
+pub mod tracking;
+pub use tracking::{Tracking, TrackingJudge};
+
 /// Directory of the workspace binaries (`target/<profile>`).
 pub fn bin_dir() -> PathBuf {
     let exe = std::env::current_exe().expect("current exe");
@@ -37,11 +40,15 @@ pub fn repo_root() -> PathBuf {
 /// single processes for 4–20 ms (see BENCHMARKS.md), and run degraded when not root.
 pub fn test_config() -> Config {
     let mut cfg = Config::load(&repo_root().join("config/hiprehab.toml")).expect("shipped config");
+    assert_eq!((cfg.robot.period_s * 1e9).round() as u64, PERIOD_NS, "the shipped period is the tests' PERIOD_NS");
     cfg.daemon.rt_policy = RtPolicy::Degrade;
     cfg.daemon.feedback_timeout_cycles = 50;
     cfg.daemon.motor_io_dead_s = 0.1;
     cfg
 }
+
+/// SCHED_FIFO priority of the emulator in the tests (motor-io 70, the daemon 80).
+pub const EMULATOR_PRIORITY: &str = "60";
 
 /// A running stack in its own iceoryx2 domain.
 pub struct Stack {
@@ -104,6 +111,11 @@ impl Stack {
         let _ = std::fs::remove_file(&link);
         let link_s = link.display().to_string();
         let mut args = vec!["--config", cfg.as_str(), "--pty", "--pty-link", link_s.as_str()];
+        // The emulator plays the drives and their MCU, hardware that the host's scheduler never
+        // delays: SCHED_FIFO when this test may (below motor-io and the daemon, as in the demo),
+        // so that the busy processes of a loaded machine do not starve it. Without the right it
+        // warns and runs as it is.
+        args.extend(["--priority", EMULATOR_PRIORITY]);
         args.extend_from_slice(extra);
         self.spawn("emulator", "hiprehab-emulator", &args);
         let start = Instant::now();
@@ -188,9 +200,27 @@ impl Stack {
 
 impl Drop for Stack {
     fn drop(&mut self) {
+        let failed = std::thread::panicking();
+        if failed {
+            // Stopped with SIGTERM first, in reverse start order, so that each child writes its
+            // exit summary into the logs kept below.
+            for (_, c) in self.children.iter_mut().rev() {
+                let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(c.id() as i32), nix::sys::signal::Signal::SIGTERM);
+                let start = Instant::now();
+                while matches!(c.try_wait(), Ok(None)) && start.elapsed() < Duration::from_secs(2) {
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+            }
+        }
         for (_, c) in &mut self.children {
             let _ = c.kill();
             let _ = c.wait();
+        }
+        if failed {
+            // A failed test keeps its scratch directory (config, every child's stdout and
+            // stderr with their exit summaries) for the post-mortem, and says where.
+            let kept = std::mem::replace(&mut self.tmp, tempfile::tempdir().expect("tempdir")).keep();
+            eprintln!("test failed: the stack's config and logs are kept in {}", kept.display());
         }
     }
 }
@@ -305,21 +335,28 @@ pub fn p99(mut v: Vec<f64>) -> f64 {
     v[((v.len() as f64 * 0.99).ceil() as usize).min(v.len()) - 1]
 }
 
-/// Largest value a single stall of this shared VM may produce (deg): one process frozen for
-/// 4–20 ms while the others run (BENCHMARKS.md). The percentile bounds decide tracking; this
-/// only catches a loop that is really broken.
+/// Largest |e| (and |FK − reference|) of any sample that [`TrackingJudge`] judges, deg: only
+/// catches a loop that is really broken; the percentile bounds of each test decide tracking.
 pub const STALL_SPIKE_BOUND_DEG: f64 = 3.0;
 
-/// Stream a ramped sine about `axis` for `duration` at 1 kHz. Returns the 99th percentile over
-/// the samples after `settle_s` of the largest |e| of any motor (deg) and of |FK − reference
-/// pose| (deg); panics if any sample exceeds [`STALL_SPIKE_BOUND_DEG`].
-pub fn stream_sine(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, duration: Duration, settle_s: f64) -> (f64, f64) {
+/// The control period of [`test_config`], ns.
+pub const PERIOD_NS: u64 = 1_000_000;
+
+/// Stream a ramped sine about `axis` for `duration` at 1 kHz and judge every telemetry sample
+/// after `settle_s` with a [`TrackingJudge`] (see [`tracking`]).
+pub fn stream_sine(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, duration: Duration, settle_s: f64) -> Tracking {
+    let mut judge = TrackingJudge::new(PERIOD_NS, settle_s);
+    drive_sine(probe, axis, amp_deg, freq_hz, duration, |t| judge.observe(t));
+    judge.finish()
+}
+
+/// Stream a sine about `axis` (amplitude ramped up over 0.5 s) for `duration` at 1 kHz, handing
+/// every telemetry sample to `each`, oldest first.
+pub fn drive_sine(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, duration: Duration, mut each: impl FnMut(&Telemetry)) {
     let start = Instant::now();
     let amp = amp_deg.to_radians();
     let w = std::f64::consts::TAU * freq_hz;
     let ramp_s = 0.5;
-    let mut errs: Vec<f64> = Vec::with_capacity(duration.as_millis() as usize + 16);
-    let mut fks: Vec<f64> = Vec::with_capacity(duration.as_millis() as usize + 16);
     let mut next = Instant::now();
     while start.elapsed() < duration {
         let t = start.elapsed().as_secs_f64();
@@ -330,21 +367,14 @@ pub fn stream_sine(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, d
         a[axis] = amp * r * (w * t).sin();
         v[axis] = amp * (r * w * (w * t).cos() + dr * (w * t).sin());
         probe.send_pose(a, v);
-        probe.poll();
-        if t > settle_s && probe.state() == Some(State::Enabled) {
-            let e = probe.last.motors[..3].iter().map(|m| m.e_rad.abs().to_degrees()).fold(0.0, f64::max);
-            let l = &probe.last.legs[0];
-            let f = (0..3).map(|k| (l.pose_fk_rad[k] - l.pose_ref_rad[k]).abs().to_degrees()).fold(0.0, f64::max);
-            assert!(e < STALL_SPIKE_BOUND_DEG && f < STALL_SPIKE_BOUND_DEG, "tracking spike |e| {e}°, |FK − ref| {f}° at t = {t:.3} s");
-            errs.push(e);
-            fks.push(f);
+        for sample in probe.poll_all() {
+            each(&sample);
         }
         next += Duration::from_millis(1);
         if let Some(d) = next.checked_duration_since(Instant::now()) {
             std::thread::sleep(d);
         }
     }
-    (p99(errs), p99(fks))
 }
 
 /// A process found by [`domain_processes`].

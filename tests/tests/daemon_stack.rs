@@ -34,10 +34,11 @@ fn enable_track_disable_and_clean_shutdown() {
     let (ok, v) = s.cli_json(&["enable"]);
     assert!(ok, "enable refused: {v}");
     p.wait_for(T, "Enabled", |t| t.state == State::Enabled as u8);
-    let (worst_e, worst_fk) = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(4), 1.0);
+    let tr = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(4), 1.0);
+    eprintln!("sim tracking: {tr}");
     assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", hiprehab_shm::fault_names(p.last.fault_bits).collect::<Vec<_>>());
-    assert!(worst_e < 0.5, "tracking error p99 {worst_e}°");
-    assert!(worst_fk < 0.5, "FK vs reference {worst_fk}°");
+    assert!(tr.p99_e_deg < 0.5, "tracking error: {tr}");
+    assert!(tr.p99_fk_deg < 0.5, "FK vs reference: {tr}");
     // Real motion happened.
     assert!(p.last.motors[0].meas_rad.abs() > 0.0 || p.last.motors[0].ref_rad != 0.0);
     let (ok, _) = s.cli_json(&["disable"]);
@@ -192,8 +193,8 @@ fn steady_state_motor_io_loop_does_no_system_allocation() {
     let (mut s, mut p) = start("mioalloc");
     assert!(s.cli_json(&["enable"]).0);
     p.wait_for(T, "Enabled", |t| t.state == State::Enabled as u8);
-    let (worst_e, _) = stream_sine(&mut p, 0, 5.0, 0.5, Duration::from_secs(2), 1.0);
-    assert!(worst_e < 0.5, "tracking error p99 {worst_e}°");
+    let tr = stream_sine(&mut p, 0, 5.0, 0.5, Duration::from_secs(2), 1.0);
+    assert!(tr.p99_e_deg < 0.5, "tracking error: {tr}");
     assert!(s.cli_json(&["disable"]).0);
     p.wait_for(T, "Disabled", |t| t.state == State::Disabled as u8);
     s.signal("motor-io", Signal::SIGTERM);

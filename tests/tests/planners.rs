@@ -2,36 +2,34 @@
 //! mirror of PoseSetpoint) and the hiprehab-planner binary, with tracking checked from telemetry.
 
 use hiprehab_shm::State;
-use hiprehab_tests::{p99, repo_root, test_config, Probe, Stack, STALL_SPIKE_BOUND_DEG};
+use hiprehab_tests::{repo_root, test_config, Probe, Stack, Tracking, TrackingJudge, PERIOD_NS};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
 const T: Duration = Duration::from_secs(15);
 
-/// Run `cmd` to completion while watching telemetry; returns (output, p99 of the largest motor
-/// |e| in degrees while Enabled, peak |pose ref α| in degrees). A single sample above
-/// STALL_SPIKE_BOUND_DEG fails (a machine stall may cause a spike, not a broken loop).
-fn drive(p: &mut Probe, mut cmd: Command, timeout: Duration) -> (std::process::Output, f64, f64) {
+/// Run `cmd` to completion while judging every telemetry sample (a [`TrackingJudge`]); returns
+/// the output, the tracking found and the peak |pose ref α| in degrees while Enabled.
+fn drive(p: &mut Probe, mut cmd: Command, rate_hz: f64, timeout: Duration) -> (std::process::Output, Tracking, f64) {
     let child = cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().expect("spawn planner");
     let start = Instant::now();
     let pid = child.id();
     let handle = std::thread::spawn(move || child.wait_with_output().expect("planner output"));
-    let mut errs: Vec<f64> = Vec::new();
+    let mut judge = TrackingJudge::new(PERIOD_NS, 0.0).setpoint_period_ns((1e9 / rate_hz) as u64);
     let mut peak: f64 = 0.0;
     while !handle.is_finished() {
-        p.poll();
-        if p.state() == Some(State::Enabled) {
-            let e = p.last.motors[..3].iter().map(|m| m.e_rad.abs().to_degrees()).fold(0.0, f64::max);
-            assert!(e < STALL_SPIKE_BOUND_DEG, "tracking spike {e}°");
-            errs.push(e);
-            peak = peak.max(p.last.legs[0].pose_ref_rad[0].abs().to_degrees());
+        for t in p.poll_all() {
+            judge.observe(&t);
+            if t.state == State::Enabled as u8 {
+                peak = peak.max(t.legs[0].pose_ref_rad[0].abs().to_degrees());
+            }
         }
         if start.elapsed() > timeout {
             let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), nix::sys::signal::Signal::SIGKILL);
         }
         std::thread::sleep(Duration::from_millis(2));
     }
-    (handle.join().unwrap(), p99(errs), peak)
+    (handle.join().unwrap(), judge.finish(), peak)
 }
 
 fn enabled_stack(tag: &str) -> (Stack, Probe) {
@@ -51,14 +49,15 @@ fn python_planner_drives_the_daemon_and_the_robot_tracks() {
     let (s, mut p) = enabled_stack("py");
     let mut cmd = Command::new(repo_root().join("tests/python_planner.sh"));
     cmd.arg(repo_root().join("clients/python/hiprehab_planner.py"))
-        .args(["--config", &s.cfg_path.display().to_string(), "--axis", "x", "--amp-deg", "10", "--freq-hz", "0.5", "--cycles", "2", "--ramp-s", "0.5"]);
+        .args(["--config", &s.cfg_path.display().to_string(), "--axis", "x", "--amp-deg", "10", "--freq-hz", "0.5", "--cycles", "2", "--ramp-s", "0.5", "--rate-hz", "200"]);
     for (k, v) in s.dom.env() {
         cmd.env(k, v);
     }
-    let (out, worst, peak) = drive(&mut p, cmd, Duration::from_secs(60));
+    let (out, tr, peak) = drive(&mut p, cmd, 200.0, Duration::from_secs(60));
     assert!(out.status.success(), "python planner failed: {}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    eprintln!("python planner: {tr}");
     assert!(peak > 9.0, "the reference did not follow the Python stream (peak α {peak}°)");
-    assert!(worst < 0.5, "tracking error p99 {worst}°");
+    assert!(tr.p99_e_deg < 0.5, "tracking error: {tr}");
     p.poll();
     assert_eq!(p.state(), Some(State::Enabled));
     assert_eq!(p.last.counters.rejected_setpoints, 0, "every Python setpoint accepted");
@@ -69,10 +68,11 @@ fn planner_binary_runs_the_short_session() {
     let (s, mut p) = enabled_stack("plan");
     let mut cmd = s.command("hiprehab-planner");
     cmd.args(["--config", &s.cfg_path.display().to_string(), "--session", &repo_root().join("config/sessions/demo-short.toml").display().to_string()]);
-    let (out, worst, peak) = drive(&mut p, cmd, Duration::from_secs(60));
+    let (out, tr, peak) = drive(&mut p, cmd, 1000.0, Duration::from_secs(60));
     assert!(out.status.success(), "planner failed: {}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    eprintln!("planner binary: {tr}");
     assert!(peak > 9.0, "peak α {peak}°");
-    assert!(worst < 0.5, "tracking error p99 {worst}°");
+    assert!(tr.p99_e_deg < 0.5, "tracking error: {tr}");
     p.poll();
     assert_eq!(p.last.counters.rejected_setpoints, 0);
     // A planner refuses an out-of-range exercise before publishing anything.

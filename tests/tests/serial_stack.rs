@@ -8,7 +8,7 @@
 //! itself, the robot stays in Fault until the operator resets and enables.
 
 use hiprehab_shm::{fault, fault_names, motor_fault, motor_status, MotorCommand, State, Telemetry};
-use hiprehab_tests::{stream_sine, test_config, Probe, Stack};
+use hiprehab_tests::{drive_sine, stream_sine, test_config, Probe, Stack};
 use std::time::{Duration, Instant};
 
 const T: Duration = Duration::from_secs(10);
@@ -94,11 +94,11 @@ fn tracks_a_flexion_sine_over_the_serial_link() {
     std::thread::sleep(Duration::from_millis(100));
     assert!(p.take_commands().iter().all(all_zero));
     enable(&s, &mut p);
-    let (worst_e, worst_fk) = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(4), 1.0);
-    eprintln!("serial tracking: worst |e| {worst_e:.3}°, worst |FK − ref| {worst_fk:.3}°");
+    let tr = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(4), 1.0);
+    eprintln!("serial tracking: {tr}");
     assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", names(p.last.fault_bits));
-    assert!(worst_e < 1.0, "tracking error {worst_e}°");
-    assert!(worst_fk < 1.0, "FK vs reference {worst_fk}°");
+    assert!(tr.p99_e_deg < 1.0, "tracking error: {tr}");
+    assert!(tr.p99_fk_deg < 1.0, "FK vs reference: {tr}");
     // Real motion happened: both flexion motors followed the reference.
     let m = p.last.motors;
     assert!(m[0].meas_rad.abs() > 1e-3 || m[0].ref_rad.abs() < 1e-3, "{:?}", m[0]);
@@ -124,12 +124,12 @@ fn tracks_a_flexion_sine_over_the_serial_link() {
 fn dropped_and_corrupted_frames_are_counted_and_tolerated() {
     let (s, mut p) = start("ser-lossy", &["--drop-rate", "0.01", "--corrupt-rate", "0.01", "--seed", "7"]);
     enable(&s, &mut p);
-    let (worst_e, _) = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(4), 1.0);
+    let tr = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(4), 1.0);
     p.poll();
     let t = p.last;
     assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", names(t.fault_bits));
-    eprintln!("lossy link: worst |e| {worst_e:.3}°, bus {:?}", t.bus);
-    assert!(worst_e < 1.5, "tracking error {worst_e}° with 2 % bad frames");
+    eprintln!("lossy link: {tr}; bus {:?}", t.bus);
+    assert!(tr.p99_e_deg < 1.5, "tracking error with 2 % bad frames: {tr}");
     assert!(t.bus.dropped_frames > 10, "dropped {:?}", t.bus);
     assert!(t.bus.crc_errors + t.bus.rx_errors > 5, "corrupted {:?}", t.bus);
 }
@@ -154,7 +154,7 @@ fn stuck_encoder_trips_the_tracking_error_fault_with_zero_command() {
     // Track a sine; the frozen encoder of motor 1 makes its error grow until the limit.
     while p.state() != Some(State::Fault) {
         assert!(start.elapsed() < Duration::from_secs(15), "no fault: {:?}", names(p.last.fault_bits));
-        stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_millis(500), 100.0);
+        drive_sine(&mut p, 0, 10.0, 0.5, Duration::from_millis(500), |_| {});
     }
     let t = p.last;
     assert!(t.fault_bits & fault::TRACKING_ERROR != 0, "{:?}", names(t.fault_bits));
@@ -200,9 +200,9 @@ fn link_hang_up_faults_then_reconnects_without_moving_until_reset_and_enable() {
     p.wait_for(T, "serial motor feedback in telemetry", |t| t.counters.feedback_received > 10);
     enable(&s, &mut p);
     // One full period (ends at the initial pose).
-    let (worst_e, _) = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(2), 0.5);
+    let tr = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(2), 0.5);
     assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", names(p.last.fault_bits));
-    assert!(worst_e < 1.0, "tracking error {worst_e}° before the hang-up");
+    assert!(tr.p99_e_deg < 1.0, "tracking error before the hang-up: {tr}");
 
     // Unplugged: the name goes and the far end dies without a word.
     std::fs::remove_file(&dev).unwrap();
@@ -242,9 +242,9 @@ fn link_hang_up_faults_then_reconnects_without_moving_until_reset_and_enable() {
     assert!(ok, "reset refused after the reconnect: {v}\nhiprehabd: {}", s.logs("hiprehabd"));
     p.wait_for(T, "Disabled after reset", |t| t.state == State::Disabled as u8);
     enable(&s, &mut p);
-    let (worst_e, _) = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(2), 0.5);
+    let tr = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(2), 0.5);
     assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", names(p.last.fault_bits));
-    assert!(worst_e < 1.0, "tracking error {worst_e}° after the reconnect");
+    assert!(tr.p99_e_deg < 1.0, "tracking error after the reconnect: {tr}");
     assert!(s.cli_json(&["disable"]).0);
     p.wait_for(T, "Disabled", |t| t.state == State::Disabled as u8);
     drop(p);
