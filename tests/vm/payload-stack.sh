@@ -24,7 +24,10 @@ uname -a > uname.txt
 cat /sys/kernel/realtime > realtime.txt
 candump -L "$IF" > candump.log 2> candump.err & pid_candump=$!; pids="$pid_candump $pids"
 sleep 1
-start emulator hiprehab-emulator --config "$cfg" --can "$IF"
+# The emulator plays the drives, hardware that no scheduler delays: SCHED_FIFO 60, below motor-io
+# (70) and the daemon (80). At SCHED_OTHER, TCG's slow CPUs left it to the real-time threads'
+# leftovers: 135-583 plant steps of >10 ms per run, 500 ms guarding trips (BENCHMARKS.md §4).
+start emulator hiprehab-emulator --config "$cfg" --can "$IF" --priority 60
 start hiprehabd hiprehabd --config "$cfg" --rt require --hgrm-dir "$R/timing"
 sleep 3
 # --command-timeout-ms: motor-io's watchdog (20 ms on the robot) widened for TCG, which stalls the
