@@ -101,8 +101,8 @@ pub mod fault {
         JOINT_LIMIT = 2, "JointLimit", "motor angle outside the configured joint range";
         /// The pose reference or the FK pose outside the configured range of motion.
         POSE_LIMIT = 3, "PoseLimit", "pose outside the configured range of motion";
-        /// |e| of a motor above the configured limit for longer than the configured time.
-        TRACKING_ERROR = 4, "TrackingError", "tracking error above the configured limit for too long";
+        /// |e| of a motor above `limits.max_tracking_error_deg` while Enabled (latched at once).
+        TRACKING_ERROR = 4, "TrackingError", "motor tracking error above the configured limit";
         /// Supply voltage above the configured maximum.
         OVERVOLTAGE = 5, "Overvoltage", "supply voltage above the configured maximum";
         /// Supply voltage below the configured minimum.

@@ -342,23 +342,76 @@ pub const STALL_SPIKE_BOUND_DEG: f64 = 3.0;
 /// The control period of [`test_config`], ns.
 pub const PERIOD_NS: u64 = 1_000_000;
 
-/// Stream a ramped sine about `axis` for `duration` at 1 kHz and judge every telemetry sample
-/// after `settle_s` with a [`TrackingJudge`] (see [`tracking`]).
-pub fn stream_sine(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, duration: Duration, settle_s: f64) -> Tracking {
+/// Attempts of [`Stack::track_sine`] after a fault that a detected disturbance explains.
+pub const MAX_STALL_RETRIES: usize = 2;
+
+/// How long [`stream_sine`] may stream, in multiples of the requested duration, to collect
+/// enough judged samples on a stalling machine.
+pub const MAX_STREAM_FACTOR: u32 = 3;
+
+/// How a judged stream ended.
+#[derive(Debug)]
+pub enum Streamed {
+    /// Enough samples judged: the result.
+    Judged(Tracking),
+    /// The daemon left Enabled (a fault) at `cycle`; `explained`: within the recovery window of
+    /// a detected disturbance (the machine stalled), not by the loop alone.
+    Faulted {
+        /// Latched fault bits.
+        fault_bits: u32,
+        /// Cycle of the first non-Enabled sample.
+        cycle: u64,
+        /// A disturbance was detected within [`tracking::RECOVERY_CYCLES`] before it.
+        explained: bool,
+        /// What the judge had found so far.
+        so_far: Tracking,
+    },
+}
+
+/// Stream a ramped sine about `axis` at 1 kHz and judge every telemetry sample after `settle_s`
+/// with a [`TrackingJudge`] (see [`tracking`]): for `duration`, longer (up to
+/// [`MAX_STREAM_FACTOR`] × `duration`) until half of `duration`'s samples were judged; stops at
+/// the first sample that is not Enabled after having been Enabled.
+pub fn stream_sine(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, duration: Duration, settle_s: f64) -> Streamed {
     let mut judge = TrackingJudge::new(PERIOD_NS, settle_s);
-    drive_sine(probe, axis, amp_deg, freq_hz, duration, |t| judge.observe(t));
-    judge.finish()
+    let wanted = ((duration.as_secs_f64() - settle_s).max(0.0) * 1e9 / PERIOD_NS as f64 * tracking::MIN_JUDGED_FRACTION) as usize;
+    let mut was_enabled = false;
+    let mut left: Option<Telemetry> = None;
+    drive_sine_until(probe, axis, amp_deg, freq_hz, |samples, elapsed| {
+        for t in samples {
+            judge.observe(t);
+            if t.state == State::Enabled as u8 {
+                was_enabled = true;
+            } else if was_enabled {
+                left = Some(*t);
+                return true;
+            }
+        }
+        (elapsed >= duration && judge.judged() >= wanted) || elapsed >= duration * MAX_STREAM_FACTOR
+    });
+    match left {
+        Some(t) => Streamed::Faulted { fault_bits: t.fault_bits, cycle: t.cycle, explained: judge.disturbed_at(t.cycle), so_far: judge.so_far() },
+        None => Streamed::Judged(judge.finish_with(wanted.max(1))),
+    }
 }
 
 /// Stream a sine about `axis` (amplitude ramped up over 0.5 s) for `duration` at 1 kHz, handing
 /// every telemetry sample to `each`, oldest first.
 pub fn drive_sine(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, duration: Duration, mut each: impl FnMut(&Telemetry)) {
+    drive_sine_until(probe, axis, amp_deg, freq_hz, |samples, elapsed| {
+        samples.iter().for_each(&mut each);
+        elapsed >= duration
+    });
+}
+
+/// The setpoint stream of [`drive_sine`] until `stop(new telemetry samples, elapsed)`.
+fn drive_sine_until(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, mut stop: impl FnMut(&[Telemetry], Duration) -> bool) {
     let start = Instant::now();
     let amp = amp_deg.to_radians();
     let w = std::f64::consts::TAU * freq_hz;
     let ramp_s = 0.5;
     let mut next = Instant::now();
-    while start.elapsed() < duration {
+    loop {
         let t = start.elapsed().as_secs_f64();
         let r = (t / ramp_s).min(1.0);
         let dr = if t < ramp_s { 1.0 / ramp_s } else { 0.0 };
@@ -367,13 +420,48 @@ pub fn drive_sine(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, du
         a[axis] = amp * r * (w * t).sin();
         v[axis] = amp * (r * w * (w * t).cos() + dr * (w * t).sin());
         probe.send_pose(a, v);
-        for sample in probe.poll_all() {
-            each(&sample);
+        if stop(&probe.poll_all(), start.elapsed()) {
+            return;
         }
         next += Duration::from_millis(1);
         if let Some(d) = next.checked_duration_since(Instant::now()) {
             std::thread::sleep(d);
         }
+    }
+}
+
+impl Stack {
+    /// [`stream_sine`] on an Enabled stack; a fault that a detected disturbance explains (the
+    /// machine stalled, see [`tracking`]) is reported, reset and enabled again, and the sine
+    /// streamed again, up to [`MAX_STALL_RETRIES`] times ([`Tracking::retries`]). A fault no
+    /// disturbance explains fails at once, as does one more explained fault.
+    pub fn track_sine(&self, probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, duration: Duration, settle_s: f64) -> Tracking {
+        for attempt in 0..=MAX_STALL_RETRIES {
+            match stream_sine(probe, axis, amp_deg, freq_hz, duration, settle_s) {
+                Streamed::Judged(mut tr) => {
+                    tr.retries = attempt;
+                    return tr;
+                }
+                Streamed::Faulted { fault_bits, cycle, explained, so_far } => {
+                    let faults: Vec<_> = hiprehab_shm::fault_names(fault_bits).collect();
+                    assert!(
+                        explained && attempt < MAX_STALL_RETRIES,
+                        "fault {faults:?} at cycle {cycle} while tracking ({}; attempt {}): {so_far}\nhiprehabd: {}",
+                        if explained { "after a detected disturbance, retries exhausted" } else { "no disturbance detected before it" },
+                        attempt + 1,
+                        self.logs("hiprehabd")
+                    );
+                    eprintln!("track_sine: fault {faults:?} at cycle {cycle} right after a detected disturbance ({so_far}): reset, enable, stream again");
+                    let (ok, v) = self.cli_json(&["reset"]);
+                    assert!(ok, "reset refused after a stall-explained fault: {v}");
+                    probe.wait_for(Duration::from_secs(10), "Disabled after reset", |t| t.state == State::Disabled as u8);
+                    let (ok, v) = self.cli_json(&["enable"]);
+                    assert!(ok, "enable refused after a stall-explained fault: {v}");
+                    probe.wait_for(Duration::from_secs(10), "Enabled again", |t| t.state == State::Enabled as u8);
+                }
+            }
+        }
+        unreachable!("the last attempt returns or fails")
     }
 }
 

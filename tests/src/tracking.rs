@@ -59,6 +59,9 @@ pub struct Tracking {
     /// The disturbances by cause (the table of the module documentation), in order of first
     /// appearance.
     pub causes: Vec<(&'static str, usize)>,
+    /// Faults explained by a disturbance that were reset and streamed again
+    /// (`Stack::track_sine`).
+    pub retries: usize,
 }
 
 impl core::fmt::Display for Tracking {
@@ -71,6 +74,13 @@ impl core::fmt::Display for Tracking {
         for (i, (why, n)) in self.causes.iter().enumerate() {
             write!(f, "{} {n}× {why}", if i == 0 { ":" } else { "," })?;
         }
+        if self.retries > 0 {
+            write!(
+                f,
+                "; after {} stall-explained fault(s), reset and streamed again",
+                self.retries
+            )?;
+        }
         Ok(())
     }
 }
@@ -79,6 +89,7 @@ impl core::fmt::Display for Tracking {
 #[derive(Debug)]
 pub struct TrackingJudge {
     period_ns: u64,
+    spike_check: bool,
     max_setpoint_age_ns: u64,
     judge_from_ns: Option<u64>,
     settle_s: f64,
@@ -97,6 +108,7 @@ impl TrackingJudge {
     pub fn new(period_ns: u64, settle_s: f64) -> Self {
         Self {
             period_ns,
+            spike_check: true,
             max_setpoint_age_ns: 2 * period_ns + SETPOINT_AGE_MARGIN_NS,
             judge_from_ns: None,
             settle_s,
@@ -113,6 +125,13 @@ impl TrackingJudge {
     /// The setpoint source publishes every `ns` (a planner at `--rate-hz`).
     pub fn setpoint_period_ns(mut self, ns: u64) -> Self {
         self.max_setpoint_age_ns = 2 * ns + SETPOINT_AGE_MARGIN_NS;
+        self
+    }
+
+    /// Detects disturbances only: no sample is held to [`crate::STALL_SPIKE_BOUND_DEG`] (a test
+    /// whose error grows on purpose, e.g. a frozen encoder).
+    pub fn detect_only(mut self) -> Self {
+        self.spike_check = false;
         self
     }
 
@@ -191,7 +210,7 @@ impl TrackingJudge {
             return;
         }
         let bound = crate::STALL_SPIKE_BOUND_DEG;
-        if !(e < bound && fk < bound) {
+        if self.spike_check && !(e < bound && fk < bound) {
             let ctx: Vec<&str> = self.context.iter().map(String::as_str).collect();
             panic!("tracking spike |e| {e}°, |FK − ref| {fk}° (bound {bound}°) in an undisturbed sample; the samples before it:\n{}", ctx.join("\n"));
         }
@@ -201,14 +220,42 @@ impl TrackingJudge {
         self.fks.push(fk);
     }
 
+    /// Samples judged so far.
+    pub fn judged(&self) -> usize {
+        self.out.judged
+    }
+
+    /// `true` if `cycle` lies within the recovery window of the latest disturbance seen so far
+    /// (at or after it, less than [`RECOVERY_CYCLES`] later).
+    pub fn disturbed_at(&self, cycle: u64) -> bool {
+        self.quiet_from_cycle
+            .checked_sub(RECOVERY_CYCLES)
+            .is_some_and(|last| {
+                self.quiet_from_cycle > 0 && (last..self.quiet_from_cycle).contains(&cycle)
+            })
+    }
+
+    /// The counts so far (no percentiles), for a report.
+    pub fn so_far(&self) -> Tracking {
+        self.out.clone()
+    }
+
     /// The result. Panics if less than [`MIN_JUDGED_FRACTION`] of the samples after the settling
     /// time could be judged.
-    pub fn finish(mut self) -> Tracking {
+    pub fn finish(self) -> Tracking {
+        let total = self.out.judged + self.out.unjudged;
+        let min = (MIN_JUDGED_FRACTION * total as f64).ceil() as usize;
+        self.finish_with(min.max(1))
+    }
+
+    /// The result. Panics if fewer than `min_judged` samples could be judged.
+    pub fn finish_with(mut self, min_judged: usize) -> Tracking {
         let total = self.out.judged + self.out.unjudged;
         assert!(total > 0, "no Enabled telemetry after the settling time");
         assert!(
-            self.out.judged as f64 >= MIN_JUDGED_FRACTION * total as f64,
-            "too disturbed to judge tracking: {} of {total} samples inside a disturbance's recovery window ({} disturbance(s): {:?}); the machine stalled too often",
+            self.out.judged >= min_judged,
+            "too disturbed to judge tracking: {} samples judged, {min_judged} needed; {} of {total} inside a disturbance's recovery window ({} disturbance(s): {:?}); the machine stalled too often",
+            self.out.judged,
             self.out.unjudged,
             self.out.disturbances,
             self.out.causes
@@ -335,5 +382,35 @@ mod tests {
         }
         let r = j.finish();
         assert_eq!((r.judged, r.unjudged), (700, 0), "{r}");
+    }
+
+    #[test]
+    fn a_fault_is_explained_only_inside_a_recovery_window() {
+        let mut j = TrackingJudge::new(1_000_000, 0.0);
+        for c in 1..=300 {
+            let mut t = sample(c, 0.1);
+            if c == 150 {
+                t.feedback_cycle = c - 10;
+            }
+            j.observe(&t);
+        }
+        assert!(
+            !j.disturbed_at(149)
+                && j.disturbed_at(150)
+                && j.disturbed_at(249)
+                && !j.disturbed_at(250)
+        );
+        assert_eq!(j.judged(), 200);
+        // Enough judged samples is a count: 200 judged of 300 passes for 200, fails for 201.
+        assert_eq!(j.so_far().judged, 200);
+        let r = std::panic::catch_unwind(|| {
+            let mut j = TrackingJudge::new(1_000_000, 0.0);
+            for c in 1..=300 {
+                j.observe(&sample(c, 0.1));
+            }
+            j.finish_with(301)
+        });
+        assert!(r.is_err());
+        assert_eq!(j.finish_with(200).judged, 200);
     }
 }

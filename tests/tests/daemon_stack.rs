@@ -2,7 +2,7 @@
 //! in-test iceoryx2 ports (issue: the 1 kHz daemon).
 
 use hiprehab_shm::{fault, qos, State};
-use hiprehab_tests::{stream_sine, test_config, Probe, Stack};
+use hiprehab_tests::{test_config, Probe, Stack};
 use nix::sys::signal::Signal;
 use std::time::{Duration, Instant};
 
@@ -34,7 +34,7 @@ fn enable_track_disable_and_clean_shutdown() {
     let (ok, v) = s.cli_json(&["enable"]);
     assert!(ok, "enable refused: {v}");
     p.wait_for(T, "Enabled", |t| t.state == State::Enabled as u8);
-    let tr = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(4), 1.0);
+    let tr = s.track_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(4), 1.0);
     eprintln!("sim tracking: {tr}");
     assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", hiprehab_shm::fault_names(p.last.fault_bits).collect::<Vec<_>>());
     assert!(tr.p99_e_deg < 0.5, "tracking error: {tr}");
@@ -193,7 +193,7 @@ fn steady_state_motor_io_loop_does_no_system_allocation() {
     let (mut s, mut p) = start("mioalloc");
     assert!(s.cli_json(&["enable"]).0);
     p.wait_for(T, "Enabled", |t| t.state == State::Enabled as u8);
-    let tr = stream_sine(&mut p, 0, 5.0, 0.5, Duration::from_secs(2), 1.0);
+    let tr = s.track_sine(&mut p, 0, 5.0, 0.5, Duration::from_secs(2), 1.0);
     assert!(tr.p99_e_deg < 0.5, "tracking error: {tr}");
     assert!(s.cli_json(&["disable"]).0);
     p.wait_for(T, "Disabled", |t| t.state == State::Disabled as u8);

@@ -8,7 +8,7 @@
 //! itself, the robot stays in Fault until the operator resets and enables.
 
 use hiprehab_shm::{fault, fault_names, motor_fault, motor_status, MotorCommand, State, Telemetry};
-use hiprehab_tests::{drive_sine, stream_sine, test_config, Probe, Stack};
+use hiprehab_tests::{drive_sine, test_config, Probe, Stack, TrackingJudge, MAX_STALL_RETRIES, PERIOD_NS};
 use std::time::{Duration, Instant};
 
 const T: Duration = Duration::from_secs(10);
@@ -94,7 +94,7 @@ fn tracks_a_flexion_sine_over_the_serial_link() {
     std::thread::sleep(Duration::from_millis(100));
     assert!(p.take_commands().iter().all(all_zero));
     enable(&s, &mut p);
-    let tr = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(4), 1.0);
+    let tr = s.track_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(4), 1.0);
     eprintln!("serial tracking: {tr}");
     assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", names(p.last.fault_bits));
     assert!(tr.p99_e_deg < 1.0, "tracking error: {tr}");
@@ -124,7 +124,7 @@ fn tracks_a_flexion_sine_over_the_serial_link() {
 fn dropped_and_corrupted_frames_are_counted_and_tolerated() {
     let (s, mut p) = start("ser-lossy", &["--drop-rate", "0.01", "--corrupt-rate", "0.01", "--seed", "7"]);
     enable(&s, &mut p);
-    let tr = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(4), 1.0);
+    let tr = s.track_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(4), 1.0);
     p.poll();
     let t = p.last;
     assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", names(t.fault_bits));
@@ -151,13 +151,33 @@ fn stuck_encoder_trips_the_tracking_error_fault_with_zero_command() {
     let (s, mut p) = start("ser-stuck", &["--stuck-encoder", "1:3", "--gravity"]);
     enable(&s, &mut p);
     let start = Instant::now();
-    // Track a sine; the frozen encoder of motor 1 makes its error grow until the limit.
-    while p.state() != Some(State::Fault) {
-        assert!(start.elapsed() < Duration::from_secs(15), "no fault: {:?}", names(p.last.fault_bits));
-        drive_sine(&mut p, 0, 10.0, 0.5, Duration::from_millis(500), |_| {});
+    let mut retries = 0;
+    loop {
+        // Track a sine; the frozen encoder of motor 1 makes its error grow until the limit.
+        let mut judge = TrackingJudge::new(PERIOD_NS, 0.0).detect_only();
+        while p.state() != Some(State::Fault) {
+            assert!(start.elapsed() < Duration::from_secs(20), "no fault: {:?}", names(p.last.fault_bits));
+            drive_sine(&mut p, 0, 10.0, 0.5, Duration::from_millis(500), |t| judge.observe(t));
+        }
+        let t = p.last;
+        if t.fault_bits & fault::TRACKING_ERROR != 0 {
+            break;
+        }
+        // Another fault right after a stall of this machine (e.g. FeedbackStale before the encoder
+        // froze): as in `Stack::track_sine`, reset, enable and go on, a bounded number of times.
+        assert!(
+            judge.disturbed_at(t.cycle) && retries < MAX_STALL_RETRIES,
+            "fault {:?} instead of TrackingError ({}): {}",
+            names(t.fault_bits),
+            if judge.disturbed_at(t.cycle) { "after a detected disturbance, retries exhausted" } else { "no disturbance detected before it" },
+            judge.so_far()
+        );
+        retries += 1;
+        eprintln!("stuck encoder: fault {:?} right after a detected disturbance ({}): reset, enable, go on", names(t.fault_bits), judge.so_far());
+        assert!(s.cli_json(&["reset"]).0);
+        p.wait_for(T, "Disabled after reset", |t| t.state == State::Disabled as u8);
+        enable(&s, &mut p);
     }
-    let t = p.last;
-    assert!(t.fault_bits & fault::TRACKING_ERROR != 0, "{:?}", names(t.fault_bits));
     assert_zero_commands(&mut p);
 }
 
@@ -165,11 +185,21 @@ fn stuck_encoder_trips_the_tracking_error_fault_with_zero_command() {
 fn overcurrent_faults_with_zero_command() {
     let (s, mut p) = start("ser-ocp", &["--overcurrent-after", "4"]);
     enable(&s, &mut p);
-    let (t, _) = hold_until(&mut p, T, "Fault after the over-current", |t| t.state == State::Fault as u8);
+    // Waits for the bit, not for Fault: a stall of this machine may latch FeedbackStale first.
+    let (t, _) = hold_until(&mut p, T, "OverCurrent latched", |t| t.fault_bits & fault::OVERCURRENT != 0);
+    assert_eq!(t.state(), Some(State::Fault));
     assert!(t.fault_bits & fault::MOTOR_FAULT != 0, "{:?}", names(t.fault_bits));
     assert!(t.fault_bits & fault::OVERCURRENT != 0, "{:?}", names(t.fault_bits));
     assert_ne!(t.motors[0].fault & hiprehab_shm::motor_fault::OVERCURRENT, 0);
     assert_zero_commands(&mut p);
+    // The daemon's journal says when and why the robot stopped.
+    let journal = s.logs("hiprehabd");
+    assert!(journal.contains("state enabled → fault; fault latched:"), "no fault transition in the journal:\n{journal}");
+    let line = journal
+        .lines()
+        .find(|l| l.contains("fault latched:") && l.contains("Overcurrent"))
+        .unwrap_or_else(|| panic!("no Overcurrent latch in the journal:\n{journal}"));
+    assert!(line.contains("MotorFault") && line.contains("drives report: Overcurrent"), "{line}");
 }
 
 /// Points `link` at `target` atomically, as udev does for a `/dev/serial/by-id` name.
@@ -200,7 +230,7 @@ fn link_hang_up_faults_then_reconnects_without_moving_until_reset_and_enable() {
     p.wait_for(T, "serial motor feedback in telemetry", |t| t.counters.feedback_received > 10);
     enable(&s, &mut p);
     // One full period (ends at the initial pose).
-    let tr = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(2), 0.5);
+    let tr = s.track_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(2), 0.5);
     assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", names(p.last.fault_bits));
     assert!(tr.p99_e_deg < 1.0, "tracking error before the hang-up: {tr}");
 
@@ -242,7 +272,7 @@ fn link_hang_up_faults_then_reconnects_without_moving_until_reset_and_enable() {
     assert!(ok, "reset refused after the reconnect: {v}\nhiprehabd: {}", s.logs("hiprehabd"));
     p.wait_for(T, "Disabled after reset", |t| t.state == State::Disabled as u8);
     enable(&s, &mut p);
-    let tr = stream_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(2), 0.5);
+    let tr = s.track_sine(&mut p, 0, 10.0, 0.5, Duration::from_secs(2), 0.5);
     assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", names(p.last.fault_bits));
     assert!(tr.p99_e_deg < 1.0, "tracking error after the reconnect: {tr}");
     assert!(s.cli_json(&["disable"]).0);

@@ -404,7 +404,12 @@ pub fn run(opts: DemoOptions) -> Result<()> {
     widen("feedback watchdog", "cycles", &mut d.feedback_timeout_cycles, DEMO_FEEDBACK_TIMEOUT_CYCLES);
     // Without SCHED_FIFO (a degraded run) the loop can come late several cycles in a row.
     widen("late-cycle limit", "cycles in a row", &mut d.max_late_cycles_in_row, DEMO_MAX_LATE_CYCLES_IN_ROW);
-    widen("drive guarding", "ms", &mut demo_cfg.motor_io.drive_command_timeout_ms, DEMO_DRIVE_GUARDING_MS);
+    // The drives' guarding keeps its production value (5 ms): a drive that holds the last,
+    // often saturated, voltage through a stall of the daemon is what makes the leg jerk. With
+    // 50 ms, a 16 ms stall of this VM drove the emulated leg past its range of motion
+    // (PoseLimit, TrackingError) in 1 of 5 noisy runs; with 5 ms the drive stops and the daemon
+    // resumes from rest (0 of 5). The emulator judges guarding after draining its link, so a
+    // command it read late is not a master silence.
     let cfg = out.join("demo-config.toml");
     std::fs::write(&cfg, toml::to_string(&demo_cfg)?).with_context(|| format!("writing {}", cfg.display()))?;
     let bin_dir = std::env::current_exe()?.parent().map(Path::to_path_buf).context("binary directory")?;
@@ -454,9 +459,6 @@ const DEMO_FEEDBACK_TIMEOUT_CYCLES: u32 = 50;
 
 /// The demo's `daemon.max_late_cycles_in_row` (see `run`).
 const DEMO_MAX_LATE_CYCLES_IN_ROW: u32 = 100;
-
-/// The demo's drive guarding, ms (see `run`).
-const DEMO_DRIVE_GUARDING_MS: u32 = 50;
 
 /// The binaries the demo starts, next to its own.
 const STACK_BINS: [&str; 5] =

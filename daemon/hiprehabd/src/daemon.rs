@@ -59,6 +59,8 @@ pub struct CycleReport {
     pub counters: Counters,
     /// The last setpoint rejection (shown by `status`).
     pub last_reject: Option<crate::setpoint::SetpointReject>,
+    /// The drives' [`hiprehab_shm::motor_fault`] bits of the cycle, ORed over the motors.
+    pub motor_faults: u32,
 }
 
 /// An operator command forwarded to the real-time thread.
@@ -373,6 +375,7 @@ fn rt_main(
             faults: cycle.faults(),
             counters: cycle.counters(),
             last_reject: cycle.last_reject(),
+            motor_faults: tel.motors.iter().fold(0, |acc, m| acc | m.fault),
         };
         if reports.push(report).is_err() {
             dropped_reports += 1;
@@ -448,6 +451,9 @@ fn service_main(
     while !shared.stop.load(Ordering::SeqCst) {
         while let Ok(r) = reports.pop() {
             hist.record(&r.timing, period_ns);
+            if let Some(line) = transition_text(&last, &r) {
+                eprintln!("hiprehabd: {line}");
+            }
             last = r;
         }
         // motor-io liveness: a motor-io node that is dead (crashed), or none at all after one was seen.
@@ -605,6 +611,32 @@ fn cfg_leg_mask(cfg: &Config) -> u8 {
     cfg.robot.legs.iter().fold(0, |m, l| m | 1 << crate::cycle::leg_index(*l))
 }
 
+/// The journal line for a change of state or of the latched faults between two reports (the
+/// operator's record of why the robot stopped; the real-time thread never prints).
+fn transition_text(prev: &CycleReport, now: &CycleReport) -> Option<String> {
+    if prev.state == now.state && prev.faults == now.faults {
+        return None;
+    }
+    let name = |s: u8| State::from_u8(s).map(|s| s.as_str()).unwrap_or("?");
+    let mut line = format!("cycle {}: state {}", now.cycle, name(now.state));
+    if prev.state != now.state {
+        line = format!("cycle {}: state {} → {}", now.cycle, name(prev.state), name(now.state));
+    }
+    let new = now.faults & !prev.faults;
+    if new != 0 {
+        line.push_str(&format!("; fault latched: {}", hiprehab_shm::codes::join_names(hiprehab_shm::fault_names(new))));
+        if now.motor_faults != 0 {
+            line.push_str(&format!(
+                " (drives report: {})",
+                hiprehab_shm::codes::join_names(hiprehab_shm::codes::bit_names(now.motor_faults, hiprehab_shm::motor_fault::ALL))
+            ));
+        }
+    } else if now.faults == 0 && prev.faults != 0 {
+        line.push_str("; faults cleared");
+    }
+    Some(line)
+}
+
 fn status_text(last: &CycleReport) -> String {
     let state = State::from_u8(last.state).map(|s| s.as_str()).unwrap_or("?");
     let faults = hiprehab_shm::codes::join_names(hiprehab_shm::fault_names(last.faults));
@@ -613,4 +645,32 @@ fn status_text(last: &CycleReport) -> String {
         None => String::new(),
     };
     format!("state {state}; faults: {}{reject}", if last.faults == 0 { "none".to_string() } else { faults })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hiprehab_shm::{fault, motor_fault};
+
+    fn report(cycle: u64, state: State, faults: u32, motor_faults: u32) -> CycleReport {
+        CycleReport { cycle, state: state.as_u8(), faults, motor_faults, ..CycleReport::default() }
+    }
+
+    #[test]
+    fn the_journal_names_each_transition_and_the_faults_it_latched() {
+        let disabled = report(10, State::Disabled, 0, 0);
+        assert_eq!(transition_text(&disabled, &report(11, State::Disabled, 0, 0)), None);
+        let enabled = report(20, State::Enabled, 0, 0);
+        assert_eq!(transition_text(&disabled, &enabled).as_deref(), Some("cycle 20: state disabled → enabled"));
+        let fault = report(30, State::Fault, fault::MOTOR_FAULT | fault::OVERCURRENT, motor_fault::OVERCURRENT);
+        assert_eq!(
+            transition_text(&enabled, &fault).as_deref(),
+            Some("cycle 30: state enabled → fault; fault latched: Overcurrent|MotorFault (drives report: Overcurrent)")
+        );
+        // A further cause while already in Fault: only the new bit.
+        let more = report(31, State::Fault, fault::MOTOR_FAULT | fault::OVERCURRENT | fault::FEEDBACK_STALE, 0);
+        assert_eq!(transition_text(&fault, &more).as_deref(), Some("cycle 31: state fault; fault latched: FeedbackStale"));
+        let reset = report(40, State::Disabled, 0, 0);
+        assert_eq!(transition_text(&more, &reset).as_deref(), Some("cycle 40: state fault → disabled; faults cleared"));
+    }
 }
