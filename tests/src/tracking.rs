@@ -296,9 +296,12 @@ mod tests {
         );
     }
 
+    /// A detector's name and how to make a sample trip it.
+    type Case = (&'static str, fn(&mut Telemetry));
+
     #[test]
     fn each_detector_opens_a_recovery_window() {
-        let cases: [(&str, fn(&mut Telemetry)); 4] = [
+        let cases: [Case; 4] = [
             ("daemon woke late", |t| t.wake_latency_ns = 3_000_000),
             ("feedback late", |t| t.feedback_cycle = t.cycle - 5),
             ("a drive stopped (CommandTimeout)", |t| {
