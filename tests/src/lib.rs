@@ -452,8 +452,16 @@ impl Stack {
                         self.logs("hiprehabd")
                     );
                     eprintln!("track_sine: fault {faults:?} at cycle {cycle} right after a detected disturbance ({so_far}): reset, enable, stream again");
-                    let (ok, v) = self.cli_json(&["reset"]);
-                    assert!(ok, "reset refused after a stall-explained fault: {v}");
+                    // Reset is refused while the cause lasts (the stall may not be over yet).
+                    let mut reset = self.cli_json(&["reset"]);
+                    for _ in 0..20 {
+                        if reset.0 {
+                            break;
+                        }
+                        std::thread::sleep(Duration::from_millis(100));
+                        reset = self.cli_json(&["reset"]);
+                    }
+                    assert!(reset.0, "reset refused for 2 s after a stall-explained fault: {}", reset.1);
                     probe.wait_for(Duration::from_secs(10), "Disabled after reset", |t| t.state == State::Disabled as u8);
                     let (ok, v) = self.cli_json(&["enable"]);
                     assert!(ok, "enable refused after a stall-explained fault: {v}");
