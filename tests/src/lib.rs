@@ -431,6 +431,24 @@ fn drive_sine_until(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, 
 }
 
 impl Stack {
+    /// The operator's way out of a fault that a stall explains: reset (retried for up to 2 s, as
+    /// it is refused while the cause lasts), then enable; returns once Enabled.
+    pub fn reset_and_enable(&self, probe: &mut Probe) {
+        let mut reset = self.cli_json(&["reset"]);
+        for _ in 0..20 {
+            if reset.0 {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+            reset = self.cli_json(&["reset"]);
+        }
+        assert!(reset.0, "reset refused for 2 s after a stall-explained fault: {}", reset.1);
+        probe.wait_for(Duration::from_secs(10), "Disabled after reset", |t| t.state == State::Disabled as u8);
+        let (ok, v) = self.cli_json(&["enable"]);
+        assert!(ok, "enable refused after a stall-explained fault: {v}");
+        probe.wait_for(Duration::from_secs(10), "Enabled again", |t| t.state == State::Enabled as u8);
+    }
+
     /// [`stream_sine`] on an Enabled stack; a fault that a detected disturbance explains (the
     /// machine stalled, see [`tracking`]) is reported, reset and enabled again, and the sine
     /// streamed again, up to [`MAX_STALL_RETRIES`] times ([`Tracking::retries`]). A fault no
@@ -452,20 +470,7 @@ impl Stack {
                         self.logs("hiprehabd")
                     );
                     eprintln!("track_sine: fault {faults:?} at cycle {cycle} right after a detected disturbance ({so_far}): reset, enable, stream again");
-                    // Reset is refused while the cause lasts (the stall may not be over yet).
-                    let mut reset = self.cli_json(&["reset"]);
-                    for _ in 0..20 {
-                        if reset.0 {
-                            break;
-                        }
-                        std::thread::sleep(Duration::from_millis(100));
-                        reset = self.cli_json(&["reset"]);
-                    }
-                    assert!(reset.0, "reset refused for 2 s after a stall-explained fault: {}", reset.1);
-                    probe.wait_for(Duration::from_secs(10), "Disabled after reset", |t| t.state == State::Disabled as u8);
-                    let (ok, v) = self.cli_json(&["enable"]);
-                    assert!(ok, "enable refused after a stall-explained fault: {v}");
-                    probe.wait_for(Duration::from_secs(10), "Enabled again", |t| t.state == State::Enabled as u8);
+                    self.reset_and_enable(probe);
                 }
             }
         }

@@ -96,6 +96,7 @@ pub struct TrackingJudge {
     start_ns: Option<u64>,
     last_cycle: Option<u64>,
     quiet_from_cycle: u64,
+    last_disturbance: Option<u64>,
     errs: Vec<f64>,
     fks: Vec<f64>,
     out: Tracking,
@@ -115,6 +116,7 @@ impl TrackingJudge {
             start_ns: None,
             last_cycle: None,
             quiet_from_cycle: 0,
+            last_disturbance: None,
             errs: Vec::with_capacity(8192),
             fks: Vec::with_capacity(8192),
             out: Tracking::default(),
@@ -173,6 +175,7 @@ impl TrackingJudge {
         self.last_cycle = Some(t.cycle);
         if why.is_some() {
             self.quiet_from_cycle = t.cycle + RECOVERY_CYCLES;
+            self.last_disturbance = Some(t.cycle);
         }
         let e = t.motors[..3]
             .iter()
@@ -228,11 +231,8 @@ impl TrackingJudge {
     /// `true` if `cycle` lies within the recovery window of the latest disturbance seen so far
     /// (at or after it, less than [`RECOVERY_CYCLES`] later).
     pub fn disturbed_at(&self, cycle: u64) -> bool {
-        self.quiet_from_cycle
-            .checked_sub(RECOVERY_CYCLES)
-            .is_some_and(|last| {
-                self.quiet_from_cycle > 0 && (last..self.quiet_from_cycle).contains(&cycle)
-            })
+        self.last_disturbance
+            .is_some_and(|d| (d..d + RECOVERY_CYCLES).contains(&cycle))
     }
 
     /// The counts so far (no percentiles), for a report.

@@ -174,9 +174,7 @@ fn stuck_encoder_trips_the_tracking_error_fault_with_zero_command() {
         );
         retries += 1;
         eprintln!("stuck encoder: fault {:?} right after a detected disturbance ({}): reset, enable, go on", names(t.fault_bits), judge.so_far());
-        assert!(s.cli_json(&["reset"]).0);
-        p.wait_for(T, "Disabled after reset", |t| t.state == State::Disabled as u8);
-        enable(&s, &mut p);
+        s.reset_and_enable(&mut p);
     }
     assert_zero_commands(&mut p);
 }
