@@ -107,22 +107,26 @@ class LegTelemetry(C.Structure):
 class MotorTelemetry(C.Structure):
     _fields_ = [(n, C.c_double) for n in (
         "ref_rad", "ref_vel_rad_s", "meas_rad", "meas_vel_rad_s", "e_rad", "edot_rad_s",
-        "kp_v_per_rad", "kd_v_per_rad_s", "u_v", "u_unsat_v", "current_a")] + [
+        "kp_v_per_rad", "kd_v_per_rad_s", "u_v", "u_unsat_v", "u_ff_v", "i2t_frac",
+        "current_limit_a", "current_a")] + [
         ("status", C.c_uint32), ("fault", C.c_uint32)]
 
 
 class Telemetry(C.Structure):
-    """hiprehab::v1::Telemetry, 928 bytes, align 8: daemon -> everyone, 1 kHz."""
+    """hiprehab::v1::Telemetry, 1088 bytes, align 8: daemon -> everyone, 1 kHz."""
 
     _fields_ = [(n, C.c_uint64) for n in (
         "cycle", "timestamp_ns", "setpoint_sequence", "setpoint_timestamp_ns", "feedback_cycle",
-        "feedback_timestamp_ns", "wake_latency_ns", "compute_ns", "round_trip_ns")] + [
+        "feedback_timestamp_ns", "wake_latency_ns", "compute_ns", "round_trip_ns",
+        "feedback_age_ns")] + [
         ("supply_voltage_v", C.c_double),
         ("fault_bits", C.c_uint32),
         ("state", C.c_uint8),
         ("leg_mask", C.c_uint8),
         ("motor_count", C.c_uint8),
         ("_reserved0", C.c_uint8),
+        ("warning_bits", C.c_uint32),
+        ("_reserved1", C.c_uint32),
         ("counters", Counters),
         ("bus", BusCounters),
         ("legs", LegTelemetry * 2),
@@ -141,8 +145,8 @@ assert (PoseSetpoint.sequence.offset, PoseSetpoint.timestamp_ns.offset, PoseSetp
         PoseSetpoint._reserved0.offset, PoseSetpoint.legs.offset) == (0, 8, 16, 17, 24)
 assert LegPose.rate_rad_s.offset == 24
 assert C.sizeof(Counters) == 64 and C.sizeof(BusCounters) == 24
-assert C.sizeof(LegTelemetry) == 88 and C.sizeof(MotorTelemetry) == 96
-assert C.sizeof(Telemetry) == 928 and C.alignment(Telemetry) == 8
+assert C.sizeof(LegTelemetry) == 88 and C.sizeof(MotorTelemetry) == 120
+assert C.sizeof(Telemetry) == 1088 and C.alignment(Telemetry) == 8
 assert (Telemetry.setpoint_sequence.offset, Telemetry.fault_bits.offset, Telemetry.state.offset,
         Telemetry.leg_mask.offset, Telemetry.counters.offset, Telemetry.bus.offset,
         Telemetry.legs.offset, Telemetry.motors.offset) == (16, 80, 84, 85, 88, 152, 176, 352)

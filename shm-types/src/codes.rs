@@ -140,6 +140,18 @@ pub mod fault {
     }
 }
 
+/// Warning bits (`u32`): [`crate::Telemetry::warning_bits`]. Active while their cause lasts, never
+/// latched and never a fault by themselves: they tell the operator that a protection is close to
+/// acting (the fault that follows, if any, is a [`fault`] bit).
+pub mod warning {
+    bit_set! {
+        /// A motor's I²t thermal load is above the warning level (`limits.i2t_warn_frac`).
+        THERMAL = 0, "Thermal", "a motor's I²t thermal load is above its warning level";
+        /// A motor's current limit is derated because of its I²t thermal load.
+        THERMAL_DERATE = 1, "ThermalDerate", "a motor's current limit is derated by its I²t thermal load";
+    }
+}
+
 /// Per-motor status bits (`u32`): [`crate::MotorState::status`],
 /// [`crate::MotorTelemetry::status`]. Informational, not faults.
 pub mod motor_status {

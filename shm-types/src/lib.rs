@@ -57,8 +57,8 @@ pub mod testing;
 mod validate;
 
 pub use codes::{
-    backend, error_code, fault, fault_names, motor_fault, motor_status, ControlCommand, MotorMode,
-    State,
+    backend, error_code, fault, fault_names, motor_fault, motor_status, warning, ControlCommand,
+    MotorMode, State,
 };
 pub use error::ShmError;
 pub use messages::*;

@@ -514,6 +514,15 @@ pub struct MotorTelemetry {
     pub u_v: f64,
     /// Controller output before saturation, V.
     pub u_unsat_v: f64,
+    /// Model feed-forward part of `u_unsat_v` (back-EMF, inertia, friction, gravity from the
+    /// shaped reference), V; 0 when the feed-forward is off.
+    pub u_ff_v: f64,
+    /// Thermal (I²t) load of the motor winding: the daemon's I²t state over its trip level
+    /// (0 = cold, 1 = trip). See docs/CONTROL.md.
+    pub i2t_frac: f64,
+    /// Current the daemon allows this motor now, A: the drive's peak limit while cool, derated
+    /// towards the rated current as the I²t load rises.
+    pub current_limit_a: f64,
     /// Measured current, A.
     pub current_a: f64,
     /// [`crate::motor_status`] bits from the feedback.
@@ -534,6 +543,9 @@ assert_no_padding!(
     kd_v_per_rad_s,
     u_v,
     u_unsat_v,
+    u_ff_v,
+    i2t_frac,
+    current_limit_a,
     current_a,
     status,
     fault
@@ -571,6 +583,9 @@ pub struct Telemetry {
     /// Round trip: command of the cycle echoed by feedback published → received, ns
     /// (0 if that feedback has not arrived yet in this cycle).
     pub round_trip_ns: u64,
+    /// Feedback age: this cycle's wake-up minus the time the drives sampled the feedback used
+    /// ([`MotorFeedback::timestamp_ns`]), ns (0 before the first feedback).
+    pub feedback_age_ns: u64,
     /// Supply voltage from the feedback, V.
     pub supply_voltage_v: f64,
     /// Latched system [`crate::fault`] bits.
@@ -583,6 +598,10 @@ pub struct Telemetry {
     pub motor_count: u8,
     /// Zero.
     pub _reserved0: u8,
+    /// Active (not latched) [`crate::warning`] bits of this cycle.
+    pub warning_bits: u32,
+    /// Zero.
+    pub _reserved1: u32,
     /// Event counters.
     pub counters: Counters,
     /// Bus counters from the latest feedback.
@@ -604,12 +623,15 @@ assert_no_padding!(
     wake_latency_ns,
     compute_ns,
     round_trip_ns,
+    feedback_age_ns,
     supply_voltage_v,
     fault_bits,
     state,
     leg_mask,
     motor_count,
     _reserved0,
+    warning_bits,
+    _reserved1,
     counters,
     bus,
     legs,
