@@ -6,6 +6,7 @@
 use crate::controller::ControllerConfig;
 use crate::kinematics::{FkMethod, GeometryConfig, Leg};
 use crate::plant::PlantConfig;
+use crate::thermal::ThermalConfig;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -23,6 +24,9 @@ pub struct Config {
     pub plant: PlantConfig,
     /// Range of motion and safety bounds.
     pub limits: LimitsConfig,
+    /// Motor thermal protection (I²t estimator, derating, trip) and the winding time constant
+    /// the emulator models too.
+    pub thermal: ThermalConfig,
     /// Real-time daemon settings.
     pub daemon: DaemonConfig,
     /// Motor I/O process settings.
@@ -358,6 +362,14 @@ impl Config {
         self.plant
             .validate()
             .map_err(|e| ConfigError::Invalid(format!("plant: {e}")))?;
+        self.thermal.validate().map_err(ConfigError::Invalid)?;
+        if !(self.plant.current_limit_a >= self.plant.rated_current_a) {
+            return Err(ConfigError::Invalid(format!(
+                "plant.current_limit_a: the drive's peak ({} A) must be at least the rated current \
+                 plant.rated_current_a ({} A): the thermal derating runs from the one to the other",
+                self.plant.current_limit_a, self.plant.rated_current_a
+            )));
+        }
         let l = &self.limits;
         check_range("limits.alpha_deg", l.alpha_deg)?;
         check_range("limits.beta_deg", l.beta_deg)?;
@@ -481,6 +493,7 @@ mod tests {
         let cfg = Config::from_toml_str(text, "config/hiprehab.toml").unwrap();
         assert_eq!(cfg.geometry, GeometryConfig::default());
         assert_eq!(cfg.controller, ControllerConfig::default());
+        assert_eq!(cfg.thermal, ThermalConfig::default());
         assert_eq!(cfg.robot.legs, vec![Leg::Right]);
     }
 
@@ -508,6 +521,9 @@ mod tests {
             ("[geometry]\nr_m = -0.09\n", "geometry.r_m"),
             ("[motor_io]\nbackend = \"usb\"\n", "motor_io.backend"),
             ("[motor_io]\nnode_ids = [[1, 2, 2]]\n", "motor_io.node_ids"),
+            ("[thermal]\nwinding_time_constant_s = 0.0\n", "thermal.winding_time_constant_s"),
+            ("[thermal]\ni2t_derate_frac = 0.6\n", "thermal.i2t_warn_frac"),
+            ("[plant]\ncurrent_limit_a = 2.0\n", "plant.current_limit_a"),
         ] {
             let e = Config::from_toml_str(text, "t").unwrap_err().to_string();
             assert!(e.contains(key), "{text:?} → {e}");

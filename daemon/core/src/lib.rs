@@ -6,6 +6,7 @@
 //! - [`controller`]: the fuzzy adaptive PD per motor (eqs. 12, 14, 15) and the plain PD.
 //! - [`plant`]: the geared DC motor of section 4.1 (eqs. 16-18), encoder, load.
 //! - [`sim`]: the closed loop trajectory → IK → controller → plant → encoder → FK.
+//! - [`thermal`]: the per-motor I²t winding estimator, derated current limit, voltage clamp.
 //! - [`config`]: the TOML configuration shared by every process.
 //!
 //! Conventions (frames, signs, units) are written once, in `docs/CONVENTIONS.md`.
@@ -15,6 +16,7 @@ pub mod controller;
 pub mod fuzzy;
 pub mod kinematics;
 pub mod plant;
+pub mod thermal;
 pub mod sim;
 pub mod trajectory;
 pub mod units;
