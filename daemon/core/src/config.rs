@@ -252,6 +252,10 @@ pub struct MotorIoConfig {
     /// motor-io declares a CAN drive lost after no heartbeat for this long (ms; heartbeats come
     /// every 100 ms).
     pub heartbeat_timeout_ms: u32,
+    /// How long before each daemon wake-up motor-io has the drives sampled (µs): the phase of
+    /// the sample request on the shared aligned grid (docs/PROTOCOL.md §7), the feedback age the
+    /// daemon computes on. Must cover the link's request → answer → publish time.
+    pub sample_lead_us: u32,
 }
 
 impl Default for MotorIoConfig {
@@ -268,6 +272,7 @@ impl Default for MotorIoConfig {
             feedback_timeout_s: 0.0005,
             drive_command_timeout_ms: 5,
             heartbeat_timeout_ms: 250,
+            sample_lead_us: 500,
         }
     }
 }
@@ -474,6 +479,15 @@ impl Config {
                 seen[id as usize] = true;
             }
         }
+        let period_us = r.period_s * 1e6;
+        if m.sample_lead_us == 0 || f64::from(m.sample_lead_us) > period_us / 2.0 {
+            return Err(ConfigError::Invalid(format!(
+                "motor_io.sample_lead_us: {} µs must be > 0 and at most half the period ({} µs): \
+                 the other half is the daemon's compute and the command's way to the drives",
+                m.sample_lead_us,
+                period_us / 2.0
+            )));
+        }
         if m.serial_baud == 0 || m.can_bitrate_bps == 0 {
             return Err(ConfigError::Invalid(
                 "motor_io.serial_baud / can_bitrate_bps: must be > 0".into(),
@@ -521,6 +535,8 @@ mod tests {
             ("[geometry]\nr_m = -0.09\n", "geometry.r_m"),
             ("[motor_io]\nbackend = \"usb\"\n", "motor_io.backend"),
             ("[motor_io]\nnode_ids = [[1, 2, 2]]\n", "motor_io.node_ids"),
+            ("[motor_io]\nsample_lead_us = 0\n", "motor_io.sample_lead_us"),
+            ("[motor_io]\nsample_lead_us = 501\n", "motor_io.sample_lead_us"),
             ("[thermal]\nwinding_time_constant_s = 0.0\n", "thermal.winding_time_constant_s"),
             ("[thermal]\ni2t_derate_frac = 0.6\n", "thermal.i2t_warn_frac"),
             ("[plant]\ncurrent_limit_a = 2.0\n", "plant.current_limit_a"),

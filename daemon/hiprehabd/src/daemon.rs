@@ -290,7 +290,9 @@ fn rt_main(
     let mut cmd = MotorCommand::default();
     let mut tel = Telemetry::zeroed();
     let period_ns = Duration::from_secs_f64(cfg.robot.period_s).as_nanos() as u64;
-    let mut grid = Grid::new(rt::now_ns() + period_ns, period_ns);
+    // Slots at multiples of the period on CLOCK_MONOTONIC: motor-io samples the drives
+    // `motor_io.sample_lead_us` before each of them on its own aligned grid (PROTOCOL.md §7).
+    let mut grid = Grid::aligned(period_ns, 0, rt::now_ns());
     let _ = setup.send(Ok(()));
     shared.rt_ready.store(true, Ordering::SeqCst);
 

@@ -3,6 +3,11 @@
 //! Waiting is `clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)` on an absolute grid
 //! t0 + k·period: no drift, no spinning (a spinning SCHED_FIFO thread is throttled by the kernel),
 //! and a late wake-up skips the slots it missed instead of running them in a burst.
+//!
+//! Processes that must share a phase (the daemon and motor-io: motor-io samples the drives
+//! `motor_io.sample_lead_us` before the daemon wakes, docs/PROTOCOL.md §7) each build their grid
+//! with [`Grid::aligned`]: slot times are `k·period + offset` on `CLOCK_MONOTONIC` itself, so
+//! both agree on the phase without exchanging any message.
 
 /// `CLOCK_MONOTONIC` now, ns (the clock of every hiprehab timestamp).
 #[inline]
@@ -25,6 +30,16 @@ pub fn sleep_until_ns(t_ns: u64) {
             break;
         }
     }
+}
+
+/// The first time strictly after `after_ns` of the form `k·period_ns + offset_ns` (offset taken
+/// modulo the period): the phase both [`Grid::aligned`] users agree on.
+pub fn next_aligned_ns(period_ns: u64, offset_ns: u64, after_ns: u64) -> u64 {
+    assert!(period_ns > 0, "grid period must be positive");
+    let offset_ns = offset_ns % period_ns;
+    // k·period + offset > after  ⇔  k > (after − offset) / period
+    let k = if after_ns < offset_ns { 0 } else { (after_ns - offset_ns) / period_ns + 1 };
+    k * period_ns + offset_ns
 }
 
 /// The absolute period grid: slot k is due at t0 + k·period. A late wake-up skips the missed
@@ -57,6 +72,15 @@ impl Grid {
     pub fn new(t0_ns: u64, period_ns: u64) -> Self {
         assert!(period_ns > 0, "grid period must be positive");
         Self { t0_ns, period_ns, slot: 0 }
+    }
+
+    /// A grid on the phase `offset_ns` of `CLOCK_MONOTONIC`: slot times are `k·period_ns +
+    /// offset_ns` (k an integer), slot 0 being the first such time strictly after `after_ns`.
+    /// Two processes that use the same period see the same slot times, so an offset of
+    /// `period_ns - lead_ns` wakes `lead_ns` before the grid of offset 0. `offset_ns` is taken
+    /// modulo the period.
+    pub fn aligned(period_ns: u64, offset_ns: u64, after_ns: u64) -> Self {
+        Self::new(next_aligned_ns(period_ns, offset_ns, after_ns), period_ns)
     }
 
     /// Time of slot 0, ns.
@@ -109,6 +133,41 @@ mod tests {
         // Early (or exactly on time): no slot missed.
         let w = g.account(6_900_000);
         assert_eq!((w.slot, w.missed), (6, 0));
+    }
+
+    #[test]
+    fn aligned_grids_share_the_phase_of_the_clock() {
+        const T: u64 = 1_000_000;
+        // Strictly after: a time on the grid gives the next slot.
+        assert_eq!(next_aligned_ns(T, 0, 5_000_000), 6_000_000);
+        assert_eq!(next_aligned_ns(T, 0, 5_000_001), 6_000_000);
+        assert_eq!(next_aligned_ns(T, 0, 0), T);
+        assert_eq!(next_aligned_ns(T, 300_000, 0), 300_000);
+        assert_eq!(next_aligned_ns(T, 300_000, 299_999), 300_000);
+        assert_eq!(next_aligned_ns(T, 300_000, 300_000), 1_300_000);
+        // The offset is taken modulo the period.
+        assert_eq!(next_aligned_ns(T, T + 300_000, 5_400_000), 6_300_000);
+        // Two processes starting at different times: the same slot times; a lead of 400 µs
+        // (offset T − 400 µs) wakes 400 µs before each slot of the offset-0 grid.
+        let lead = 400_000;
+        let daemon = Grid::aligned(T, 0, 123_456_789);
+        let io = Grid::aligned(T, T - lead, 987_654);
+        assert_eq!(daemon.t0_ns() % T, 0);
+        assert_eq!((io.t0_ns() + lead) % T, 0);
+        let mut d = daemon;
+        let mut m = io;
+        for k in 0..5 {
+            let dw = d.account(d.next_ns());
+            // motor-io's slot that precedes the daemon's wake-up by exactly the lead
+            while m.next_ns() + lead < dw.scheduled_ns {
+                m.account(m.next_ns());
+            }
+            assert_eq!(m.next_ns() + lead, dw.scheduled_ns, "slot {k}");
+        }
+        // A huge clock value does not overflow.
+        let t = u64::MAX / 2;
+        let n = next_aligned_ns(T, 7, t);
+        assert!(n > t && n - t <= T && n % T == 7);
     }
 
     #[test]

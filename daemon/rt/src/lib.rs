@@ -6,7 +6,8 @@
 //!
 //! * [`clock`]: [`now_ns`] (`CLOCK_MONOTONIC`), [`sleep_until_ns`] (`clock_nanosleep` with
 //!   `TIMER_ABSTIME`) and the absolute period [`Grid`]: no drift, no spinning, a late wake-up
-//!   skips the missed slots (counted in [`Wake::missed`]) instead of running them in a burst.
+//!   skips the missed slots (counted in [`Wake::missed`]) instead of running them in a burst;
+//!   [`Grid::aligned`] puts the slots on a phase of the clock itself, so processes share it.
 //! * [`poll`]: [`ppoll_ns`], the bounded wait on descriptors of every loop that waits for input
 //!   with a deadline, and [`failed_without_input`] (a descriptor that would make it spin).
 //! * [`kernel`]: [`kernel::probe_can_raw`], whether this kernel can open a raw CAN socket.
@@ -30,7 +31,7 @@ pub mod poll;
 pub mod rt_alloc;
 pub mod setup;
 
-pub use clock::{now_ns, sleep_until_ns, Grid, Wake};
+pub use clock::{next_aligned_ns, now_ns, sleep_until_ns, Grid, Wake};
 pub use poll::{failed_without_input, poll_in, ppoll_ns};
 pub use rt_alloc::{RtAllocStats, RtAllocator};
 pub use setup::{
