@@ -21,11 +21,12 @@
 //! (3 motors) at 1 kHz on 1 Mbit/s is 69.6 % and fits the 70 % limit; two legs
 //! need one bus each.
 //!
-//! **Serial** (8N1, 10 bits per byte): per cycle one command frame out and one
-//! feedback frame back, each COBS encoded (+1 byte) with a delimiter (+1
-//! byte). Both directions are added up: the drive side answers after the
-//! command has arrived, so command and feedback must both fit in one cycle
-//! (this also holds for a half-duplex RS-485 link).
+//! **Serial** (8N1, 10 bits per byte): per cycle one command frame and one
+//! sample request out, one feedback frame back (the answer to the request;
+//! commands are not answered), each COBS encoded (+1 byte) with a delimiter
+//! (+1 byte). All three are added up, so they fit in one cycle even on a
+//! half-duplex RS-485 link. The request and its answer must moreover fit in
+//! the sample lead ([`check_serial_sample_lead`]).
 //!
 //! [`TPDO2_EVERY_N_CYCLES`]: crate::can::TPDO2_EVERY_N_CYCLES
 //! [`HEARTBEAT_PERIOD_MS`]: crate::can::HEARTBEAT_PERIOD_MS
@@ -34,7 +35,9 @@ use core::fmt;
 
 use crate::can::{HEARTBEAT_PERIOD_MS, RPDO1_DLC, TPDO2_EVERY_N_CYCLES};
 use crate::fmt_util::{BitRate, Millis, Num, Percent};
-use crate::serial::{command_body_len, feedback_body_len, wire_len, SERIAL_MAX_MOTORS};
+use crate::serial::{
+    command_body_len, feedback_body_len, sample_body_len, wire_len, SERIAL_MAX_MOTORS,
+};
 
 /// Default load limit: 70 % of the link's capacity.
 pub const DEFAULT_MAX_LOAD: f64 = 0.70;
@@ -126,9 +129,11 @@ pub struct SerialOverBudget {
     pub period_s: f64,
     /// Command frame on the wire, bytes.
     pub command_bytes: usize,
+    /// Sample request on the wire, bytes.
+    pub request_bytes: usize,
     /// Feedback frame on the wire, bytes.
     pub feedback_bytes: usize,
-    /// `(command_bytes + feedback_bytes) · 10`.
+    /// `(command_bytes + request_bytes + feedback_bytes) · 10`.
     pub bits_per_cycle: f64,
     /// Resulting load.
     pub load: f64,
@@ -257,9 +262,9 @@ pub fn check_can_budget(
     }))
 }
 
-/// Check one serial link carrying `motors` (1..=6) at `baud` with one command
-/// and one feedback frame every `period_s`, against `max_load` (use
-/// [`DEFAULT_MAX_LOAD`]).
+/// Check one serial link carrying `motors` (1..=6) at `baud` with one command,
+/// one sample request and one feedback frame every `period_s`, against
+/// `max_load` (use [`DEFAULT_MAX_LOAD`]).
 pub fn check_serial_budget(
     baud: u32,
     motors: usize,
@@ -278,8 +283,10 @@ pub fn check_serial_budget(
     }
     validate(period_s, max_load)?;
     let command_bytes = wire_len(command_body_len(motors));
+    let request_bytes = wire_len(sample_body_len());
     let feedback_bytes = wire_len(feedback_body_len(motors));
-    let bits_per_cycle = ((command_bytes + feedback_bytes) as u32 * UART_BITS_PER_BYTE) as f64;
+    let bits_per_cycle =
+        ((command_bytes + request_bytes + feedback_bytes) as u32 * UART_BITS_PER_BYTE) as f64;
     let capacity = f64::from(baud) * period_s;
     let load = bits_per_cycle / capacity;
     if load <= max_load {
@@ -294,6 +301,7 @@ pub fn check_serial_budget(
         baud,
         period_s,
         command_bytes,
+        request_bytes,
         feedback_bytes,
         bits_per_cycle,
         load,
@@ -301,6 +309,60 @@ pub fn check_serial_budget(
         min_baud: ceil_u64(bits_per_cycle / (max_load * period_s)),
         min_period_s: bits_per_cycle / (max_load * f64::from(baud)),
     }))
+}
+
+/// Time on the wire of one sample exchange of a serial link of `motors`
+/// motors at `baud`: the sample request out, its feedback frame back, ns
+/// (the drive side's turnaround not included).
+pub fn serial_sample_exchange_ns(baud: u32, motors: usize) -> u64 {
+    let bytes = wire_len(sample_body_len()) + wire_len(feedback_body_len(motors));
+    let bits = bytes as u64 * u64::from(UART_BITS_PER_BYTE);
+    (bits * 1_000_000_000).div_ceil(u64::from(baud.max(1)))
+}
+
+/// A sample lead too short for the link; its `Display` says why and what
+/// would fit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "sample lead {lead_us} µs is too short: the sample request and its feedback take {exchange_us} µs \
+     on the wire at {baud} baud ({motors} motors), which must be at most 70 % of the lead: \
+     use a lead of at least {min_lead_us} µs or a faster link"
+)]
+pub struct SampleLeadTooShort {
+    /// The lead asked for, µs.
+    pub lead_us: u32,
+    /// Wire time of one exchange, µs (rounded up).
+    pub exchange_us: u64,
+    /// Link rate.
+    pub baud: u32,
+    /// Motors on the link.
+    pub motors: usize,
+    /// Shortest lead that fits, µs.
+    pub min_lead_us: u64,
+}
+
+/// Check that a serial sample exchange ([`serial_sample_exchange_ns`]) fits
+/// in `lead_us` with the margin of [`DEFAULT_MAX_LOAD`]: motor-io sends the
+/// request `lead_us` before the daemon's wake-up and the answer must be
+/// published before it, the rest of the lead being the drive side's
+/// turnaround and motor-io's own scheduling.
+pub fn check_serial_sample_lead(
+    baud: u32,
+    motors: usize,
+    lead_us: u32,
+) -> Result<(), SampleLeadTooShort> {
+    let exchange_ns = serial_sample_exchange_ns(baud, motors);
+    let min_lead_ns = ceil_u64(exchange_ns as f64 / DEFAULT_MAX_LOAD);
+    if u64::from(lead_us) * 1000 >= min_lead_ns {
+        return Ok(());
+    }
+    Err(SampleLeadTooShort {
+        lead_us,
+        exchange_us: exchange_ns.div_ceil(1000),
+        baud,
+        motors,
+        min_lead_us: min_lead_ns.div_ceil(1000),
+    })
 }
 
 impl fmt::Display for CanOverBudget {
@@ -362,14 +424,15 @@ impl fmt::Display for SerialOverBudget {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "{} motor{} need{} {} B command + {} B feedback = {} B × {} bit (8N1) = {} bits per {} cycle \
-             = {} of {} baud, limit {}: use at least {} baud",
+            "{} motor{} need{} {} B command + {} B sample request + {} B feedback = {} B × {} bit (8N1) \
+             = {} bits per {} cycle = {} of {} baud, limit {}: use at least {} baud",
             self.motors,
             if self.motors == 1 { "" } else { "s" },
             if self.motors == 1 { "s" } else { "" },
             self.command_bytes,
+            self.request_bytes,
             self.feedback_bytes,
-            self.command_bytes + self.feedback_bytes,
+            self.command_bytes + self.request_bytes + self.feedback_bytes,
             UART_BITS_PER_BYTE,
             Num(self.bits_per_cycle, 0),
             Millis(self.period_s),

@@ -1,14 +1,15 @@
 //! The MCU serial link: one command frame for all motors of the link per
-//! cycle, one feedback frame back.
+//! cycle (not answered), and one sample request per cycle, answered by one
+//! feedback frame sampled when the request arrived (docs/PROTOCOL.md §3.3).
 //!
 //! On the wire every frame is `COBS(body) 0x00`. The body is
 //!
 //! | offset | size | field |
 //! |--------|------|-------|
 //! | 0 | 1 | version, [`SERIAL_VERSION`] |
-//! | 1 | 1 | message type, [`MSG_COMMAND`] or [`MSG_FEEDBACK`] |
+//! | 1 | 1 | message type, [`MSG_COMMAND`], [`MSG_FEEDBACK`] or [`MSG_SAMPLE`] |
 //! | 2 | 2 | `seq` u16 LE: the sender's frame counter, +1 per frame sent |
-//! | 4 | 4 | `cycle` u32 LE: command cycle; in feedback the answered command's cycle |
+//! | 4 | 4 | `cycle` u32 LE: command → its cycle; feedback → the cycle of the last command applied when sampled; sample request → the cycle of the last command sent |
 //! | 8 | 1 | motor count `n`, `1..=6` |
 //! | 9 | … | `n` per-motor records, then message trailer |
 //! | end − 2 | 2 | CRC-16/CCITT-FALSE u16 LE over all preceding body bytes |
@@ -20,6 +21,9 @@
 //! status u8. Trailer: `rx_crc_errors` u16 LE, `rx_frame_errors` u16 LE (the
 //! drive side's free-running, wrapping receive error counters). Body length
 //! `15 + 7 n`.
+//!
+//! Sample request: no record, no trailer. Body length `11` (`n` is the
+//! link's motor count, checked by the MCU like a command's).
 //!
 //! COBS is the `cobs` crate (no_std, no alloc); bodies are at most 57 bytes,
 //! so COBS adds exactly one byte.
@@ -36,6 +40,8 @@ pub const SERIAL_VERSION: u8 = 0x01;
 pub const MSG_COMMAND: u8 = 0x01;
 /// Message type of [`SerialFeedback`].
 pub const MSG_FEEDBACK: u8 = 0x02;
+/// Message type of [`SerialSampleRequest`].
+pub const MSG_SAMPLE: u8 = 0x03;
 /// Most motors one link carries.
 pub const SERIAL_MAX_MOTORS: usize = 6;
 /// Frame delimiter.
@@ -56,6 +62,12 @@ const MAX_BODY_LEN: usize = feedback_body_len(SERIAL_MAX_MOTORS);
 /// Body length (before COBS, CRC included) of a command for `motors` motors.
 pub const fn command_body_len(motors: usize) -> usize {
     HEADER_LEN + COMMAND_RECORD_LEN * motors + CRC_LEN
+}
+
+/// Body length (before COBS, CRC included) of a sample request (any motor
+/// count): 11.
+pub const fn sample_body_len() -> usize {
+    HEADER_LEN + CRC_LEN
 }
 
 /// Body length (before COBS, CRC included) of a feedback for `motors` motors.
@@ -239,6 +251,47 @@ pub struct SerialFeedback {
     motors: [MotorFeedback; SERIAL_MAX_MOTORS],
 }
 
+/// Sample request: the drive side samples every motor when it arrives and
+/// answers with one [`SerialFeedback`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct SerialSampleRequest {
+    /// Sender's frame counter (the same counter as the command frames').
+    pub seq: u16,
+    /// Low 32 bits of the cycle of the last command frame sent (0: none yet).
+    pub cycle: u32,
+    count: u8,
+}
+
+impl SerialSampleRequest {
+    /// Request for a link of `motors` motors (1 to 6).
+    pub fn new(seq: u16, cycle: u32, motors: usize) -> Result<Self, SerialEncodeError> {
+        Ok(Self {
+            seq,
+            cycle,
+            count: motor_count(motors)?,
+        })
+    }
+
+    /// Motors of the link the request is for.
+    pub fn motor_count(&self) -> usize {
+        usize::from(self.count)
+    }
+
+    /// Bytes [`encode`](Self::encode) writes: 13.
+    pub fn wire_len(&self) -> usize {
+        wire_len(sample_body_len())
+    }
+
+    /// Write `COBS(body) 0x00` to the start of `out`; returns the length.
+    pub fn encode(&self, out: &mut [u8]) -> Result<usize, SerialEncodeError> {
+        let mut body = [0u8; MAX_BODY_LEN];
+        let mut w = Writer::new(&mut body);
+        header(&mut w, MSG_SAMPLE, self.seq, self.cycle, self.count);
+        let body_len = append_crc(w, self.count)?;
+        cobs_frame(body.get(..body_len).unwrap_or(&[]), out)
+    }
+}
+
 /// Any serial message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum SerialMessage {
@@ -246,6 +299,8 @@ pub enum SerialMessage {
     Command(SerialCommand),
     /// Drive side → master.
     Feedback(SerialFeedback),
+    /// Master → drive side.
+    Sample(SerialSampleRequest),
 }
 
 const EMPTY_FEEDBACK: MotorFeedback = MotorFeedback {
@@ -360,6 +415,7 @@ impl SerialMessage {
         match self {
             Self::Command(m) => m.encode(out),
             Self::Feedback(m) => m.encode(out),
+            Self::Sample(m) => m.encode(out),
         }
     }
 }
@@ -509,7 +565,7 @@ fn parse(body: &[u8]) -> Result<SerialMessage, SerialDecodeError> {
         return Err(SerialDecodeError::BadVersion { version });
     }
     let msg_type = r.u8().ok_or(bad_length)?;
-    if msg_type != MSG_COMMAND && msg_type != MSG_FEEDBACK {
+    if ![MSG_COMMAND, MSG_FEEDBACK, MSG_SAMPLE].contains(&msg_type) {
         return Err(SerialDecodeError::BadType { msg_type });
     }
     let seq = r.u16().ok_or(bad_length)?;
@@ -519,10 +575,10 @@ fn parse(body: &[u8]) -> Result<SerialMessage, SerialDecodeError> {
     if !(1..=SERIAL_MAX_MOTORS).contains(&n) {
         return Err(SerialDecodeError::BadMotorCount { count });
     }
-    let expected_len = if msg_type == MSG_COMMAND {
-        command_body_len(n)
-    } else {
-        feedback_body_len(n)
+    let expected_len = match msg_type {
+        MSG_COMMAND => command_body_len(n),
+        MSG_SAMPLE => sample_body_len(),
+        _ => feedback_body_len(n),
     };
     if body.len() != expected_len {
         return Err(bad_length);
@@ -532,7 +588,9 @@ fn parse(body: &[u8]) -> Result<SerialMessage, SerialDecodeError> {
         motor: motor as u8,
         value,
     };
-    if msg_type == MSG_COMMAND {
+    if msg_type == MSG_SAMPLE {
+        Ok(SerialMessage::Sample(SerialSampleRequest { seq, cycle, count }))
+    } else if msg_type == MSG_COMMAND {
         let mut motors = [MotorCommand::DISABLED; SERIAL_MAX_MOTORS];
         for (i, slot) in motors.iter_mut().take(n).enumerate() {
             let voltage_mv = r.i16().ok_or(bad_length)?;

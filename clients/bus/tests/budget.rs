@@ -2,14 +2,15 @@
 //! docs/PROTOCOL.md.
 
 use hiprehab_bus::budget::{
-    can_bus_load, check_can_budget, check_serial_budget, classic_frame_bits_unstuffed,
+    can_bus_load, check_can_budget, check_serial_budget, check_serial_sample_lead,
+    classic_frame_bits_unstuffed, serial_sample_exchange_ns,
     classic_frame_bits_worst_case, BudgetError, CanOverBudget, SerialOverBudget, DEFAULT_MAX_LOAD,
 };
 use hiprehab_bus::can::{
     CanCommand, CanFeedback, CanMessage, Heartbeat, NmtState, NodeId, HEARTBEAT_PERIOD_MS,
     TPDO2_EVERY_N_CYCLES,
 };
-use hiprehab_bus::serial::{SerialCommand, SerialFeedback};
+use hiprehab_bus::serial::{SerialCommand, SerialFeedback, SerialSampleRequest};
 use hiprehab_bus::{DriveStatus, MotorCommand, MotorFeedback};
 
 const MS: f64 = 1e-3;
@@ -87,8 +88,15 @@ fn protocol_frames_are_the_budgeted_sizes() {
             status: DriveStatus::EMPTY,
         };
         let f = SerialFeedback::new(0, 0, &vec![fb; motors], 0, 0).unwrap();
+        let r = SerialSampleRequest::new(0, 0, motors).unwrap();
         assert_eq!(c.encode(&mut buf).unwrap(), e.command_bytes);
+        assert_eq!(r.encode(&mut buf).unwrap(), e.request_bytes);
         assert_eq!(f.encode(&mut buf).unwrap(), e.feedback_bytes);
+        // The exchange inside the sample lead: request + feedback.
+        assert_eq!(
+            serial_sample_exchange_ns(1_000_000, motors),
+            (e.request_bytes + e.feedback_bytes) as u64 * 10 * 1000
+        );
     }
 }
 
@@ -178,35 +186,66 @@ fn can_both_legs_on_one_bus_refused() {
 #[test]
 fn serial_115200_too_small_for_1khz() {
     let e = serial_err(check_serial_budget(115_200, 3, MS, DEFAULT_MAX_LOAD));
-    assert_eq!((e.command_bytes, e.feedback_bytes), (22, 38));
-    assert_eq!(e.bits_per_cycle, 600.0);
-    assert!(close(e.load, 600.0 / 115.2));
-    assert_eq!(e.min_baud, 857_143);
+    assert_eq!(
+        (e.command_bytes, e.request_bytes, e.feedback_bytes),
+        (22, 13, 38)
+    );
+    assert_eq!(e.bits_per_cycle, 730.0);
+    assert!(close(e.load, 730.0 / 115.2));
+    assert_eq!(e.min_baud, 1_042_858);
     assert_eq!(
         e.to_string(),
-        "3 motors need 22 B command + 38 B feedback = 60 B × 10 bit (8N1) = 600 bits per 1 ms cycle \
-         = 520.8 % of 115200 baud, limit 70 %: use at least 857143 baud (e.g. 921600), \
-         or a cycle of at least 7.44 ms"
+        "3 motors need 22 B command + 13 B sample request + 38 B feedback = 73 B × 10 bit (8N1) \
+         = 730 bits per 1 ms cycle = 633.7 % of 115200 baud, limit 70 %: use at least 1042858 baud \
+         (e.g. 1500000), or a cycle of at least 9.053 ms"
     );
-    // Even one motor does not fit: 16 + 24 bytes = 400 bits > 115.2.
+    // Even one motor does not fit: 16 + 13 + 24 bytes = 530 bits > 115.2.
     let e = serial_err(check_serial_budget(115_200, 1, MS, DEFAULT_MAX_LOAD));
-    assert_eq!(e.bits_per_cycle, 400.0);
+    assert_eq!(e.bits_per_cycle, 530.0);
 }
 
 #[test]
 fn serial_fast_links_fit() {
     let ok = check_serial_budget(2_000_000, 3, MS, DEFAULT_MAX_LOAD).unwrap();
-    assert!(close(ok.load, 0.30));
-    let ok = check_serial_budget(921_600, 3, MS, DEFAULT_MAX_LOAD).unwrap();
-    assert!(close(ok.load, 600.0 / 921.6));
-    // All six motors on one link: 31 + 59 bytes = 900 bits.
+    assert!(close(ok.load, 0.365));
+    // The sample request costs 13 B: 921 600 and 1 000 000 baud no longer fit three motors.
+    let e = serial_err(check_serial_budget(921_600, 3, MS, DEFAULT_MAX_LOAD));
+    assert!(close(e.load, 730.0 / 921.6));
+    let e = serial_err(check_serial_budget(1_000_000, 3, MS, DEFAULT_MAX_LOAD));
+    assert!(close(e.load, 0.73));
+    let ok = check_serial_budget(1_500_000, 3, MS, DEFAULT_MAX_LOAD).unwrap();
+    assert!(close(ok.load, 730.0 / 1500.0));
+    // All six motors on one link: 31 + 13 + 59 bytes = 1030 bits.
     let ok = check_serial_budget(2_000_000, 6, MS, DEFAULT_MAX_LOAD).unwrap();
-    assert!(close(ok.bits_per_cycle, 900.0));
-    assert!(close(ok.load, 0.45));
+    assert!(close(ok.bits_per_cycle, 1030.0));
+    assert!(close(ok.load, 0.515));
     let e = serial_err(check_serial_budget(1_000_000, 6, MS, DEFAULT_MAX_LOAD));
-    assert!(close(e.load, 0.90));
-    assert_eq!(e.min_baud, 1_285_715);
+    assert!(close(e.load, 1.03));
+    assert_eq!(e.min_baud, 1_471_429);
     assert!(e.to_string().contains("(e.g. 1500000)"), "{e}");
+}
+
+#[test]
+fn serial_sample_lead_covers_the_exchange() {
+    // 3 motors at 2 Mbaud: (13 + 38) B × 10 bit = 510 bits = 255 µs; / 70 % = 365 µs.
+    assert_eq!(serial_sample_exchange_ns(2_000_000, 3), 255_000);
+    assert!(check_serial_sample_lead(2_000_000, 3, 500).is_ok());
+    assert!(check_serial_sample_lead(2_000_000, 3, 365).is_ok());
+    let e = check_serial_sample_lead(2_000_000, 3, 364).unwrap_err();
+    assert_eq!((e.exchange_us, e.min_lead_us), (255, 365));
+    assert_eq!(
+        e.to_string(),
+        "sample lead 364 µs is too short: the sample request and its feedback take 255 µs on the \
+         wire at 2000000 baud (3 motors), which must be at most 70 % of the lead: use a lead of at \
+         least 365 µs or a faster link"
+    );
+    // Six motors at 2 Mbaud: (13 + 59) B = 360 µs → at least 515 µs.
+    assert_eq!(
+        check_serial_sample_lead(2_000_000, 6, 500)
+            .unwrap_err()
+            .min_lead_us,
+        515
+    );
 }
 
 #[test]

@@ -6,9 +6,9 @@ mod common;
 use common::{cobs_reference, crc16_reference, frame_with_crc};
 use hiprehab_bus::crc::crc16_ccitt_false;
 use hiprehab_bus::serial::{
-    command_body_len, feedback_body_len, wire_len, SerialCommand, SerialDecodeError,
-    SerialDecodeStats, SerialDecoder, SerialEncodeError, SerialFeedback, SerialField,
-    SerialMessage, SERIAL_MAX_MOTORS, SERIAL_MAX_WIRE_LEN, SERIAL_RX_BUFFER_LEN,
+    command_body_len, feedback_body_len, sample_body_len, wire_len, SerialCommand,
+    SerialDecodeError, SerialDecodeStats, SerialDecoder, SerialEncodeError, SerialFeedback,
+    SerialField, SerialMessage, SerialSampleRequest, SERIAL_MAX_MOTORS, SERIAL_MAX_WIRE_LEN, SERIAL_RX_BUFFER_LEN,
 };
 use hiprehab_bus::{DriveMode, DriveStatus, MotorCommand, MotorFeedback};
 use proptest::prelude::*;
@@ -55,6 +55,9 @@ fn golden_feedback() -> SerialFeedback {
 }
 
 // Computed independently (Python struct + bitwise CRC + textbook COBS).
+const GOLDEN_SAMPLE_WIRE: [u8; 13] = [
+    0x0C, 0x01, 0x03, 0x03, 0x01, 0x0D, 0x0C, 0x0B, 0x0A, 0x03, 0x17, 0xE7, 0x00,
+];
 const GOLDEN_COMMAND_WIRE: [u8; 22] = [
     0x0D, 0x01, 0x01, 0x02, 0x01, 0x0D, 0x0C, 0x0B, 0x0A, 0x03, 0xE8, 0x03, 0x01, 0x01, 0x07, 0x02,
     0xFF, 0xFF, 0x01, 0xD9, 0xAA, 0x00,
@@ -138,6 +141,40 @@ fn frame_lengths() {
         assert_eq!(wire_len(command_body_len(n)), command_body_len(n) + 2);
     }
     assert_eq!(SERIAL_MAX_WIRE_LEN, feedback_body_len(6) + 2);
+    assert_eq!(sample_body_len(), 11);
+    for n in 1..=SERIAL_MAX_MOTORS {
+        let req = SerialSampleRequest::new(0, 0, n).unwrap();
+        assert_eq!(encode(&SerialMessage::Sample(req)).len(), 13);
+        assert_eq!(req.wire_len(), 13);
+    }
+}
+
+/// The sample request of PROTOCOL.md §3.2: seq `0x0103`, last command cycle `0x0A0B0C0D`, a
+/// three-motor link.
+#[test]
+fn golden_sample_request() {
+    const BODY: [u8; 11] = [0x01, 0x03, 0x03, 0x01, 0x0D, 0x0C, 0x0B, 0x0A, 0x03, 0x00, 0x00];
+    let req = SerialSampleRequest::new(0x0103, 0x0A0B_0C0D, 3).unwrap();
+    let wire = encode(&SerialMessage::Sample(req));
+    assert_eq!(wire.len(), 13);
+    // The CRC over the first nine bytes, little-endian, then COBS.
+    let crc = crc16_ccitt_false(&BODY[..9]);
+    let mut body = BODY;
+    body[9..].copy_from_slice(&crc.to_le_bytes());
+    assert_eq!(decode_cobs_reference(&wire), body.to_vec());
+    assert_eq!(wire, GOLDEN_SAMPLE_WIRE);
+    let mut dec = SerialDecoder::new();
+    let got: Vec<_> = dec.feed(&wire).collect();
+    assert_eq!(got, vec![Ok(SerialMessage::Sample(req))]);
+    assert_eq!(req.motor_count(), 3);
+    assert_eq!(
+        SerialSampleRequest::new(0, 0, 0),
+        Err(SerialEncodeError::BadMotorCount { count: 0 })
+    );
+    assert_eq!(
+        SerialSampleRequest::new(0, 0, 7),
+        Err(SerialEncodeError::BadMotorCount { count: 7 })
+    );
 }
 
 #[test]
@@ -313,8 +350,17 @@ fn every_error_path_is_counted() {
             SerialDecodeError::BadVersion { version: 2 },
         ),
         (
+            frame_with_crc(&command_body(1, 4, 1, &[(5, 1)])),
+            SerialDecodeError::BadType { msg_type: 4 },
+        ),
+        (
+            // a sample request with a record
             frame_with_crc(&command_body(1, 3, 1, &[(5, 1)])),
-            SerialDecodeError::BadType { msg_type: 3 },
+            SerialDecodeError::BadLength { len: 14 },
+        ),
+        (
+            frame_with_crc(&command_body(1, 3, 0, &[])),
+            SerialDecodeError::BadMotorCount { count: 0 },
         ),
         (
             frame_with_crc(&command_body(1, 1, 0, &[])),
@@ -367,11 +413,11 @@ fn every_error_path_is_counted() {
             frames_ok: cases.len() as u64,
             bad_cobs: 1,
             oversize: 1,
-            bad_length: 3,
+            bad_length: 4,
             bad_crc: 1,
             bad_version: 1,
             bad_type: 1,
-            bad_motor_count: 2,
+            bad_motor_count: 3,
             bad_value: 2,
         }
     );
@@ -431,6 +477,9 @@ fn serial_message() -> impl Strategy<Value = SerialMessage> {
             .prop_map(|(seq, cycle, m, crc, fr)| SerialMessage::Feedback(
                 SerialFeedback::new(seq, cycle, &m, crc, fr).unwrap()
             )),
+        (any::<u16>(), any::<u32>(), 1..=6usize).prop_map(|(seq, cycle, n)| SerialMessage::Sample(
+            SerialSampleRequest::new(seq, cycle, n).unwrap()
+        )),
     ]
 }
 
@@ -450,6 +499,7 @@ proptest! {
         let expected_len = match &msg {
             SerialMessage::Command(c) => command_body_len(c.motors().len()),
             SerialMessage::Feedback(f) => feedback_body_len(f.motors().len()),
+            SerialMessage::Sample(_) => sample_body_len(),
         };
         prop_assert_eq!(body_len, expected_len);
         let mut dec = SerialDecoder::new();
