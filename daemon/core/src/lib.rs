@@ -7,6 +7,7 @@
 //! - [`plant`]: the geared DC motor of section 4.1 (eqs. 16-18), encoder, load.
 //! - [`sim`]: the closed loop trajectory → IK → controller → plant → encoder → FK.
 //! - [`thermal`]: the per-motor I²t winding estimator, derated current limit, voltage clamp.
+//! - [`quality`]: control-quality figures (Table-4 tracking figure, the paper's Table 4, saturation, RMS current, HF power, feedback age).
 //! - [`config`]: the TOML configuration shared by every process.
 //!
 //! Conventions (frames, signs, units) are written once, in `docs/CONVENTIONS.md`.
@@ -18,5 +19,6 @@ pub mod kinematics;
 pub mod plant;
 pub mod thermal;
 pub mod sim;
+pub mod quality;
 pub mod trajectory;
 pub mod units;
