@@ -21,6 +21,8 @@ pub struct Record {
     pub meas_rad: [f64; 3],
     /// Tracking errors ref − meas (rad).
     pub err_rad: [f64; 3],
+    /// Motor reference rates (rad/s, joint side).
+    pub ref_vel_rad_s: [f64; 3],
     /// Applied voltages (V).
     pub u_v: [f64; 3],
     /// Effective gains.
@@ -98,6 +100,7 @@ impl Leg3 {
             let meas = self.plants[i].encoder_joint_angle_rad();
             let out = self.ctrls[i].step(refs[i].0, refs[i].1, meas);
             rec.ref_rad[i] = refs[i].0;
+            rec.ref_vel_rad_s[i] = refs[i].1;
             rec.meas_rad[i] = meas;
             rec.err_rad[i] = out.e_rad;
             rec.u_v[i] = out.u_v;
