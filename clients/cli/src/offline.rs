@@ -3,8 +3,9 @@
 use anyhow::{bail, Context, Result};
 use hiprehab::config::Config;
 use hiprehab::kinematics::{FkMethod, Leg, Mechanism, Pose};
+use hiprehab::quality::{self, MotorQuality, MotorSignals, Table4Motion};
 use hiprehab::sim::{self, Record};
-use hiprehab::{fuzzy, trajectory::Axis};
+use hiprehab::{fuzzy, trajectory::{Axis, Sine}};
 use serde_json::json;
 use std::fmt::Write as _;
 use std::io::Write;
@@ -178,6 +179,32 @@ fn write_records(path: &Path, records: &[Record]) -> Result<()> {
     std::fs::write(path, s).with_context(|| format!("cannot write {}", path.display()))
 }
 
+/// The quality figures ([`hiprehab::quality`]) of motor `m` of a simulated run. The simulation's
+/// command is the controller's output clamped at `u_max_v`, so the rail test on `u_v` is its
+/// saturation test (`u_unsat_v` = `u_v`); the motion's reference speed is that of the leg's
+/// three motor references.
+fn record_quality(records: &[Record], m: usize, period_s: f64, cfg: &Config) -> MotorQuality {
+    let col = |f: &dyn Fn(&Record) -> f64| records.iter().map(f).collect::<Vec<f64>>();
+    let t = col(&|r| r.t_s);
+    let e = col(&|r| r.err_rad[m]);
+    let u = col(&|r| r.u_v[m]);
+    let i = col(&|r| r.current_a[m]);
+    let speed = col(&|r| quality::motion_ref_speed_rad_s(&r.ref_vel_rad_s));
+    let s = MotorSignals { t_s: &t, e_rad: &e, u_v: &u, u_unsat_v: &u, current_a: &i, speed_rad_s: &speed };
+    quality::motor_quality(&s, Some(period_s), cfg.robot.period_s, cfg.controller.u_max_v)
+}
+
+/// `x` with `decimals`, "—" for `None`.
+fn opt(x: Option<f64>, decimals: usize) -> String {
+    x.map_or_else(|| "—".to_owned(), |v| format!("{v:.decimals$}"))
+}
+
+fn quality_json(q: &MotorQuality) -> serde_json::Value {
+    json!({"tracking_deg": q.tracking_deg, "saturation_frac": q.saturation_frac,
+           "rms_current_moving_a": q.rms_current_moving_a, "hf_power_frac": q.hf_power_frac,
+           "samples": q.samples, "moving_samples": q.moving_samples})
+}
+
 fn axis_name(a: Axis) -> &'static str {
     match a {
         Axis::X => "Flexion/extension (X)",
@@ -204,6 +231,15 @@ pub fn sim(cfg: &Config, leg: Leg, fig9: bool, table4: bool, out: &Path, as_json
                 json!({"peak_error_deg": m.peak_error_deg, "overshoot_deg": m.overshoot_deg,
                        "catch_up_s": m.catch_up_s, "iae_deg_s": m.iae_deg_s}),
             );
+        }
+        let period_s = Sine::paper_motor_reference().period_s();
+        writeln!(md, "\nControl quality of motor 1 ([`hiprehab::quality`]; moving = reference speed > {} rad/s):\n", quality::MOVING_REF_SPEED_RAD_S).unwrap();
+        writeln!(md, "| controller | saturated while moving (%) | RMS current while moving (A) | command power > {} Hz (fraction) |", quality::HF_CUTOFF_HZ).unwrap();
+        writeln!(md, "|---|---|---|---|").unwrap();
+        for (name, key, recs) in [("PD (Kp 2200, Kd 200)", "fig9_pd", &r.pd), ("fuzzy adaptive PD", "fig9_fuzzy", &r.fuzzy)] {
+            let q = record_quality(recs, 0, period_s, cfg);
+            writeln!(md, "| {name} | {} | {} | {} |", opt(q.saturation_frac.map(|f| 100.0 * f), 1), opt(q.rms_current_moving_a, 3), opt(q.hf_power_frac, 3)).unwrap();
+            js[key]["quality"] = quality_json(&q);
         }
         md.push('\n');
     }
@@ -238,6 +274,44 @@ pub fn sim(cfg: &Config, leg: Leg, fig9: bool, table4: bool, out: &Path, as_json
             }
         }
         js.insert("table4".into(), serde_json::Value::Array(rows));
+        let period_s = Sine::paper_pose_motion().period_s();
+        writeln!(md, "\nControl quality ([`hiprehab::quality`]): tracking figure = median over the periods after the first of each period's max |e|, against the paper's max error (a 0 cell is bounded by {}°); moving = reference speed > {} rad/s:\n", quality::PAPER_ZERO_BOUND_DEG, quality::MOVING_REF_SPEED_RAD_S).unwrap();
+        writeln!(md, "| motion | motor | tracking figure (°) | paper max error (°) | ours / paper | within | within half | saturated while moving (%) | RMS current while moving (A) | command power > {} Hz (fraction) |", quality::HF_CUTOFF_HZ).unwrap();
+        writeln!(md, "|---|---|---|---|---|---|---|---|---|---|").unwrap();
+        let mut qrows = Vec::new();
+        for m in &motions {
+            let motion = Table4Motion::from_axis_index(m.axis.index()).expect("three axes, three motions");
+            for (i, paper) in motion.paper().iter().enumerate() {
+                let q = record_quality(&m.records, i, period_s, cfg);
+                let c = q.tracking_deg.map(|f| quality::compare_deg(f, paper.max_error_deg));
+                let yes = |b: bool| if b { "yes" } else { "no" };
+                writeln!(
+                    md,
+                    "| {} | motor {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                    axis_name(m.axis),
+                    i + 1,
+                    opt(q.tracking_deg, 4),
+                    paper.max_error_deg,
+                    opt(c.map(|c| c.ratio), 2),
+                    c.map_or("—", |c| yes(c.within)),
+                    c.map_or("—", |c| yes(c.within_half)),
+                    opt(q.saturation_frac.map(|f| 100.0 * f), 1),
+                    opt(q.rms_current_moving_a, 3),
+                    opt(q.hf_power_frac, 3)
+                )
+                .unwrap();
+                let mut row = quality_json(&q);
+                row["axis"] = json!(m.axis);
+                row["motion"] = json!(motion.name());
+                row["motor"] = json!(i + 1);
+                row["paper"] = json!({"max_error_deg": paper.max_error_deg, "stable_deg": paper.stable_deg, "convergence_s": paper.convergence_s});
+                if let Some(c) = c {
+                    row["comparison"] = json!({"bound_deg": c.bound_deg, "ratio": c.ratio, "within": c.within, "within_half": c.within_half});
+                }
+                qrows.push(row);
+            }
+        }
+        js.insert("table4_quality".into(), serde_json::Value::Array(qrows));
     }
     std::fs::write(out.join("summary.md"), &md)?;
     if as_json {

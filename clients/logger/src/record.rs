@@ -10,12 +10,13 @@
 //! ```text
 //! cycle, timestamp_ns, state, state_name, fault_bits, faults, leg_mask, motor_count,
 //! setpoint_sequence, setpoint_timestamp_ns, feedback_cycle, feedback_timestamp_ns,
-//! wake_latency_ns, compute_ns, round_trip_ns, supply_voltage_v,
+//! wake_latency_ns, compute_ns, round_trip_ns, feedback_age_ns, supply_voltage_v, warning_bits,
 //! counters.{cycles, deadline_misses, …}, bus.{rx_errors, …},
 //! legs.right.pose_ref_rad.{alpha,beta,gamma}, legs.right.pose_ref_rate_rad_s.…,
 //! legs.right.pose_fk_rad.…, legs.right.jacobian_condition, legs.right.fk_iterations,
 //! motors.right1.{ref_rad, ref_vel_rad_s, meas_rad, meas_vel_rad_s, e_rad, edot_rad_s,
-//!                kp_v_per_rad, kd_v_per_rad_s, u_v, u_unsat_v, current_a, status, fault}, …
+//!                kp_v_per_rad, kd_v_per_rad_s, u_v, u_unsat_v, u_ff_v, i2t_frac,
+//!                current_limit_a, current_a, status, fault}, …
 //! ```
 //!
 //! Only the legs in `leg_mask` and their motors (`right1..3` = slots 0..2, `left1..3` = slots
@@ -165,6 +166,9 @@ pub struct MotorJson {
     pub kd_v_per_rad_s: F,
     pub u_v: F,
     pub u_unsat_v: F,
+    pub u_ff_v: F,
+    pub i2t_frac: F,
+    pub current_limit_a: F,
     pub current_a: F,
     pub status: u32,
     pub fault: u32,
@@ -183,6 +187,9 @@ impl From<&MotorTelemetry> for MotorJson {
             kd_v_per_rad_s: F(m.kd_v_per_rad_s),
             u_v: F(m.u_v),
             u_unsat_v: F(m.u_unsat_v),
+            u_ff_v: F(m.u_ff_v),
+            i2t_frac: F(m.i2t_frac),
+            current_limit_a: F(m.current_limit_a),
             current_a: F(m.current_a),
             status: m.status,
             fault: m.fault,
@@ -203,6 +210,9 @@ impl From<&MotorJson> for MotorTelemetry {
             kd_v_per_rad_s: m.kd_v_per_rad_s.0,
             u_v: m.u_v.0,
             u_unsat_v: m.u_unsat_v.0,
+            u_ff_v: m.u_ff_v.0,
+            i2t_frac: m.i2t_frac.0,
+            current_limit_a: m.current_limit_a.0,
             current_a: m.current_a.0,
             status: m.status,
             fault: m.fault,
@@ -310,7 +320,9 @@ pub struct TelemetryJson {
     pub wake_latency_ns: u64,
     pub compute_ns: u64,
     pub round_trip_ns: u64,
+    pub feedback_age_ns: u64,
     pub supply_voltage_v: F,
+    pub warning_bits: u32,
     pub counters: CountersJson,
     pub bus: BusJson,
     pub legs: LegsJson,
@@ -355,7 +367,9 @@ impl From<&Telemetry> for TelemetryJson {
             wake_latency_ns: t.wake_latency_ns,
             compute_ns: t.compute_ns,
             round_trip_ns: t.round_trip_ns,
+            feedback_age_ns: t.feedback_age_ns,
             supply_voltage_v: F(t.supply_voltage_v),
+            warning_bits: t.warning_bits,
             counters: CountersJson {
                 cycles: c.cycles,
                 deadline_misses: c.deadline_misses,
@@ -395,7 +409,9 @@ impl From<&TelemetryJson> for Telemetry {
         t.wake_latency_ns = j.wake_latency_ns;
         t.compute_ns = j.compute_ns;
         t.round_trip_ns = j.round_trip_ns;
+        t.feedback_age_ns = j.feedback_age_ns;
         t.supply_voltage_v = j.supply_voltage_v.0;
+        t.warning_bits = j.warning_bits;
         let c = &j.counters;
         t.counters = Counters {
             cycles: c.cycles,
@@ -508,6 +524,9 @@ pub fn telemetry_json_schema() -> Value {
             ("kd_v_per_rad_s", num("effective derivative gain, V/(rad/s)")),
             ("u_v", num("commanded voltage after saturation, V")),
             ("u_unsat_v", num("controller output before saturation, V")),
+            ("u_ff_v", num("model feed-forward part of u_unsat_v, V (0 = feed-forward off)")),
+            ("i2t_frac", num("thermal I²t load of the winding over its trip level (0 cold, 1 trip)")),
+            ("current_limit_a", num("current the daemon allows this motor now, A")),
             ("current_a", num("measured current, A")),
             ("status", int("motor_status bits")),
             ("fault", int("motor_fault bits")),
@@ -567,7 +586,9 @@ pub fn telemetry_json_schema() -> Value {
             ("wake_latency_ns", int("actual − scheduled wake-up, ns")),
             ("compute_ns", int("wake-up → command published, ns")),
             ("round_trip_ns", int("command published → feedback received, ns (0 = not yet)")),
+            ("feedback_age_ns", int("wake-up − sampling time of the feedback used, ns (0 = no feedback yet)")),
             ("supply_voltage_v", num("supply voltage, V")),
+            ("warning_bits", int("active (not latched) warning bits of this cycle")),
             ("counters", counters),
             ("bus", bus),
             ("legs", legs),
@@ -609,7 +630,7 @@ pub fn csv_header(leg_mask: u8) -> String {
     let mut h = String::from(
         "cycle,timestamp_ns,state,state_name,fault_bits,faults,leg_mask,motor_count,\
          setpoint_sequence,setpoint_timestamp_ns,feedback_cycle,feedback_timestamp_ns,\
-         wake_latency_ns,compute_ns,round_trip_ns,supply_voltage_v,\
+         wake_latency_ns,compute_ns,round_trip_ns,feedback_age_ns,supply_voltage_v,warning_bits,\
          cycles,deadline_misses,overruns,rejected_setpoints,stale_feedback,accepted_setpoints,\
          feedback_received,fault_events,\
          bus_rx_errors,bus_tx_errors,bus_crc_errors,bus_dropped_frames,bus_bus_off_count",
@@ -636,6 +657,9 @@ pub fn csv_header(leg_mask: u8) -> String {
             "kd_v_per_rad_s",
             "u_v",
             "u_unsat_v",
+            "u_ff_v",
+            "i2t_frac",
+            "current_limit_a",
             "current_a",
             "status",
             "fault",
@@ -661,7 +685,7 @@ pub fn csv_row(t: &Telemetry, leg_mask: u8, out: &mut String) {
     let b = &t.bus;
     write!(
         out,
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         t.cycle,
         t.timestamp_ns,
         t.state,
@@ -676,13 +700,15 @@ pub fn csv_row(t: &Telemetry, leg_mask: u8, out: &mut String) {
         t.feedback_timestamp_ns,
         t.wake_latency_ns,
         t.compute_ns,
-        t.round_trip_ns
+        t.round_trip_ns,
+        t.feedback_age_ns
     )
     .unwrap();
     fnum(out, t.supply_voltage_v);
     write!(
         out,
-        ",{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        ",{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        t.warning_bits,
         c.cycles,
         c.deadline_misses,
         c.overruns,
@@ -719,6 +745,9 @@ pub fn csv_row(t: &Telemetry, leg_mask: u8, out: &mut String) {
             m.kd_v_per_rad_s,
             m.u_v,
             m.u_unsat_v,
+            m.u_ff_v,
+            m.i2t_frac,
+            m.current_limit_a,
             m.current_a,
         ] {
             fnum(out, v);
@@ -779,7 +808,9 @@ fn set_csv_field(t: &mut Telemetry, name: &str, v: &str) -> anyhow::Result<()> {
         "wake_latency_ns" => t.wake_latency_ns = u()?,
         "compute_ns" => t.compute_ns = u()?,
         "round_trip_ns" => t.round_trip_ns = u()?,
+        "feedback_age_ns" => t.feedback_age_ns = u()?,
         "supply_voltage_v" => t.supply_voltage_v = f()?,
+        "warning_bits" => t.warning_bits = u()? as u32,
         "cycles" => t.counters.cycles = u()?,
         "deadline_misses" => t.counters.deadline_misses = u()?,
         "overruns" => t.counters.overruns = u()?,
@@ -809,6 +840,9 @@ fn set_csv_field(t: &mut Telemetry, name: &str, v: &str) -> anyhow::Result<()> {
                     "kd_v_per_rad_s" => m.kd_v_per_rad_s = f()?,
                     "u_v" => m.u_v = f()?,
                     "u_unsat_v" => m.u_unsat_v = f()?,
+                    "u_ff_v" => m.u_ff_v = f()?,
+                    "i2t_frac" => m.i2t_frac = f()?,
+                    "current_limit_a" => m.current_limit_a = f()?,
                     "current_a" => m.current_a = f()?,
                     "status" => m.status = u()? as u32,
                     "fault" => m.fault = u()? as u32,
@@ -854,6 +888,8 @@ mod tests {
         t.wake_latency_ns = 12_345 + cycle;
         t.compute_ns = 4_321;
         t.round_trip_ns = 99_000;
+        t.feedback_age_ns = 654_321 + cycle;
+        t.warning_bits = 0x5 | 1 << 30;
         t.supply_voltage_v = 24.125;
         t.counters.cycles = cycle;
         t.counters.deadline_misses = 3;
@@ -869,6 +905,10 @@ mod tests {
             x.e_rad = 1e-4;
             x.kp_v_per_rad = 2200.0;
             x.u_v = -3.5;
+            x.u_unsat_v = -7.25;
+            x.u_ff_v = 1.5 - m as f64 * 0.125;
+            x.i2t_frac = 0.375 + m as f64 * 0.0625;
+            x.current_limit_a = 4.5 - m as f64 * 0.5;
             x.current_a = 0.25;
             x.status = 0x21;
         }
@@ -947,6 +987,12 @@ mod tests {
             assert!((a.motors[1].ref_rad - b.motors[1].ref_rad).abs() < 1e-12);
             assert!((a.legs[0].pose_fk_rad[2] - b.legs[0].pose_fk_rad[2]).abs() < 1e-12);
             assert_eq!(a.motors[2].status, b.motors[2].status);
+            assert_eq!(a.feedback_age_ns, b.feedback_age_ns);
+            assert_eq!(a.warning_bits, b.warning_bits);
+            for m in 0..3 {
+                let (x, y) = (&a.motors[m], &b.motors[m]);
+                assert_eq!((x.u_unsat_v, x.u_ff_v, x.i2t_frac, x.current_limit_a), (y.u_unsat_v, y.u_ff_v, y.i2t_frac, y.current_limit_a));
+            }
         }
         assert_eq!(s.lines().next().unwrap().split(',').count(), s.lines().nth(1).unwrap().split(',').count());
     }
