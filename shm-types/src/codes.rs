@@ -137,6 +137,10 @@ pub mod fault {
         /// Internal error: a bug or an unexpected middleware failure. Reserved: not raised by this
         /// daemon version (middleware errors are counted in its summary).
         INTERNAL = 19, "Internal", "internal error";
+        /// A motor's I²t thermal load reached its trip level (`i2t_frac ≥ 1`, docs/THERMAL.md).
+        /// The cause stays active until the load has fallen to `thermal.i2t_reset_frac`, so a
+        /// reset is refused while the winding is still hot.
+        THERMAL_OVERLOAD = 20, "ThermalOverload", "a motor's I²t thermal load reached its trip level";
     }
 }
 
@@ -145,9 +149,10 @@ pub mod fault {
 /// acting (the fault that follows, if any, is a [`fault`] bit).
 pub mod warning {
     bit_set! {
-        /// A motor's I²t thermal load is above the warning level (`limits.i2t_warn_frac`).
+        /// A motor's I²t thermal load is at or above the warning level (`thermal.i2t_warn_frac`).
         THERMAL = 0, "Thermal", "a motor's I²t thermal load is above its warning level";
-        /// A motor's current limit is derated because of its I²t thermal load.
+        /// A motor's current limit is derated because of its I²t thermal load (above
+        /// `thermal.i2t_derate_frac`).
         THERMAL_DERATE = 1, "ThermalDerate", "a motor's current limit is derated by its I²t thermal load";
     }
 }

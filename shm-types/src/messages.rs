@@ -518,7 +518,7 @@ pub struct MotorTelemetry {
     /// shaped reference), V; 0 when the feed-forward is off.
     pub u_ff_v: f64,
     /// Thermal (I²t) load of the motor winding: the daemon's I²t state over its trip level
-    /// (0 = cold, 1 = trip). See docs/CONTROL.md.
+    /// (0 = cold, 1 = trip). See docs/THERMAL.md.
     pub i2t_frac: f64,
     /// Current the daemon allows this motor now, A: the drive's peak limit while cool, derated
     /// towards the rated current as the I²t load rises.

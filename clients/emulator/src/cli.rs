@@ -37,6 +37,35 @@ fn parse_stuck(s: &str) -> Result<StuckEncoder, String> {
     Ok(StuckEncoder { motor, after_s })
 }
 
+/// An end stop: motor number (1-based, as for `--stuck-encoder`) and the joint angle it blocks
+/// in the positive direction.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EndStop {
+    /// 1-based motor number.
+    pub motor: usize,
+    /// Joint angle of the stop, degrees.
+    pub angle_deg: f64,
+}
+
+fn parse_end_stop(s: &str) -> Result<EndStop, String> {
+    let (m, a) = s
+        .split_once(':')
+        .ok_or_else(|| format!("{s:?}: need MOTOR:ANGLE_DEG"))?;
+    let motor: usize = m
+        .parse()
+        .map_err(|_| format!("motor number {m:?} is not an integer"))?;
+    if !(1..=6).contains(&motor) {
+        return Err(format!("motor number {motor} is not in 1..=6"));
+    }
+    let angle_deg: f64 = a
+        .parse()
+        .map_err(|_| format!("{a:?} is not an angle in degrees"))?;
+    if !(angle_deg.is_finite() && angle_deg.abs() <= 180.0) {
+        return Err(format!("{angle_deg}° is not a joint angle in [-180, 180]"));
+    }
+    Ok(EndStop { motor, angle_deg })
+}
+
 fn parse_rate(s: &str) -> Result<f64, String> {
     let p: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
     if (0.0..=1.0).contains(&p) {
@@ -133,6 +162,12 @@ pub struct Args {
           value_parser = clap::value_parser!(u64).range(1..=6))]
     pub overcurrent_motor: u64,
 
+    /// An end stop on MOTOR (1-based) at ANGLE_DEG (joint side): the joint cannot pass it in the
+    /// positive direction (a stiff spring; a mechanical stop or a patient's contracture). A motor
+    /// driven against it draws a sustained current (thermal protection tests).
+    #[arg(long, value_name = "MOTOR:ANGLE_DEG", value_parser = parse_end_stop)]
+    pub end_stop: Option<EndStop>,
+
     /// Seed of the fault-injection PRNG.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -221,5 +256,19 @@ mod tests {
             "7"
         ])
         .is_err());
+        let a = Args::try_parse_from(["e", "--pty", "--end-stop", "2:0.5"]).unwrap();
+        assert_eq!(
+            a.end_stop,
+            Some(EndStop {
+                motor: 2,
+                angle_deg: 0.5
+            })
+        );
+        for bad in ["2", "0:1", "7:1", "2:x", "2:inf", "2:200"] {
+            assert!(
+                Args::try_parse_from(["e", "--pty", "--end-stop", bad]).is_err(),
+                "{bad}"
+            );
+        }
     }
 }

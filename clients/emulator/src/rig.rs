@@ -28,6 +28,22 @@
 //!   the chosen motor, output off.
 //! * Injected stuck encoder ([`MotorFaults::stuck_encoder`]): that motor's count freezes (the
 //!   drive does not notice: only the daemon's tracking check can).
+//! * End stop ([`MotorFaults::end_stop`]): a stiff spring ([`END_STOP_STIFFNESS_NM_PER_RAD`])
+//!   that keeps one joint from passing an angle in the positive direction (a mechanical stop, or
+//!   a patient's contracture): a motor driven against it draws a sustained current.
+//!
+//! # Winding temperature
+//!
+//! Each motor has a first-order thermal network, winding → ambient:
+//! `C_th·dT/dt = I²·R − (T − T_amb)/R_th`, with `R = plant.resistance_ohm` and the time constant
+//! `τ = R_th·C_th = thermal.winding_time_constant_s` (the same motor property the daemon's
+//! estimator uses). `R_th` follows from the rated-current assumption: the rated current
+//! continuously gives the rated rise, `R_th = RATED_RISE_K/(I_r²·R)` (5.53 K/W for Table 3's
+//! 2.3 A and 3.42 Ω), so `C_th = τ/R_th` (5.4 J/K at τ = 30 s). Integrated exactly per step
+//! with the mean of I² at the step's ends. Above [`INSULATION_LIMIT_C`] the drive reports
+//! `OVER_TEMPERATURE` (CAN: EMCY 0x4210), latched with `FAULT`, output off; a reset clears it
+//! only once the winding is back below the limit. The daemon's I²t trip (at the rated rise,
+//! [`WINDING_RATED_C`]) must act first: the exit summary gives each motor's hottest winding.
 
 use hiprehab::config::Config;
 use hiprehab::kinematics::{FkMethod, Leg, Mechanism};
@@ -44,6 +60,21 @@ pub const MAX_MOTORS: usize = 6;
 pub const MAX_STEP_NS: u64 = 10_000_000;
 /// Guarding time, ns.
 pub const COMMAND_TIMEOUT_NS: u64 = COMMAND_TIMEOUT_MS as u64 * 1_000_000;
+/// Ambient (and start) temperature of the windings, °C.
+pub const AMBIENT_C: f64 = 25.0;
+/// Steady winding rise at the rated current, K (assumption: the datasheet convention, the rated
+/// continuous current heats the winding to its permitted temperature [`WINDING_RATED_C`] at
+/// 25 °C ambient).
+pub const RATED_RISE_K: f64 = 100.0;
+/// The winding temperature of the rated continuous current, °C (125 °C, the permitted winding
+/// temperature of typical small brushed motors).
+pub const WINDING_RATED_C: f64 = AMBIENT_C + RATED_RISE_K;
+/// Insulation limit of the winding, °C (thermal class F: 155 °C). Above it the drive reports
+/// `OVER_TEMPERATURE`.
+pub const INSULATION_LIMIT_C: f64 = 155.0;
+/// Stiffness of an end stop ([`MotorFaults::end_stop`]), N·m/rad at the joint: the motor's peak
+/// torque (4.6 A · Ct · N = 11.4 N·m) deflects it by 0.65°.
+pub const END_STOP_STIFFNESS_NM_PER_RAD: f64 = 1000.0;
 
 /// How a drive's command timeout ends.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -62,6 +93,9 @@ pub struct MotorFaults {
     /// Latch an over-current fault on this motor (0-based rig index) this many seconds after
     /// start.
     pub overcurrent: Option<(usize, f64)>,
+    /// An end stop on this motor (0-based rig index) at this joint angle (rad): the joint cannot
+    /// pass it in the positive direction (a spring of [`END_STOP_STIFFNESS_NM_PER_RAD`]).
+    pub end_stop: Option<(usize, f64)>,
 }
 
 /// A fault event the drive reports (CAN: as EMCY).
@@ -84,6 +118,10 @@ struct Motor {
     /// Latched fault bits (FAULT and its causes).
     latched: DriveStatus,
     stuck_at: Option<i64>,
+    /// Winding temperature, °C.
+    winding_c: f64,
+    /// Its largest value so far, °C.
+    winding_max_c: f64,
 }
 
 impl Motor {
@@ -105,6 +143,8 @@ pub struct RigStats {
     pub faults_injected: u64,
     /// FK / Jacobian failures of the gravity model.
     pub gravity_failures: u64,
+    /// Windings that passed [`INSULATION_LIMIT_C`] (over-temperature trips).
+    pub overtemperature_trips: u64,
 }
 
 /// Every motor of the configured legs, in shm slot order (`leg · 3 + joint`), compacted: rig
@@ -122,6 +162,8 @@ pub struct Rig {
     stats: RigStats,
     /// A drive without a command for this long stops and faults (`motor_io.drive_command_timeout_ms`).
     command_timeout_ns: u64,
+    /// Winding thermal time constant, s (`thermal.winding_time_constant_s`).
+    winding_time_constant_s: f64,
 }
 
 impl Rig {
@@ -145,6 +187,8 @@ impl Rig {
                 timed_out: false,
                 latched: DriveStatus::EMPTY,
                 stuck_at: None,
+                winding_c: AMBIENT_C,
+                winding_max_c: AMBIENT_C,
             })
             .collect();
         let legs = legs
@@ -162,6 +206,8 @@ impl Rig {
             events: Vec::with_capacity(8),
             stats: RigStats::default(),
             command_timeout_ns: COMMAND_TIMEOUT_NS,
+            winding_time_constant_s: hiprehab::thermal::ThermalConfig::default()
+                .winding_time_constant_s,
         })
     }
 
@@ -189,6 +235,7 @@ impl Rig {
             now_ns,
         )?;
         rig.command_timeout_ns = u64::from(config.motor_io.drive_command_timeout_ms) * 1_000_000;
+        rig.winding_time_constant_s = config.thermal.winding_time_constant_s;
         Ok(rig)
     }
 
@@ -274,11 +321,54 @@ impl Rig {
                     } else {
                         0.0
                     };
-                    m.plant.step(v, dt_s, loads[j]);
+                    let mut load = loads[j];
+                    if let Some((i, stop_rad)) = self.faults.end_stop {
+                        if i == base + j {
+                            load += end_stop_torque_nm(m.plant.joint_angle_rad(), stop_rad);
+                        }
+                    }
+                    let i0 = m.plant.current_a();
+                    m.plant.step(v, dt_s, load);
+                    let i1 = m.plant.current_a();
+                    m.winding_c = winding_step_c(
+                        &self.plant_cfg,
+                        self.winding_time_constant_s,
+                        m.winding_c,
+                        0.5 * (i0 * i0 + i1 * i1),
+                        dt_s,
+                    );
+                    m.winding_max_c = m.winding_max_c.max(m.winding_c);
                 }
             }
         }
         self.inject(now_ns);
+        self.check_temperature();
+    }
+
+    /// Latches `OVER_TEMPERATURE` on every winding above the insulation limit.
+    fn check_temperature(&mut self) {
+        for (i, m) in self.motors.iter_mut().enumerate() {
+            if m.winding_c > INSULATION_LIMIT_C
+                && !m.latched.contains(DriveStatus::OVER_TEMPERATURE)
+            {
+                m.latched = m.latched | DriveStatus::FAULT | DriveStatus::OVER_TEMPERATURE;
+                self.stats.overtemperature_trips += 1;
+                self.events.push(DriveEvent {
+                    motor: i,
+                    code: EmcyCode::OVER_TEMPERATURE,
+                });
+            }
+        }
+    }
+
+    /// Winding temperature of motor `i`, °C.
+    pub fn winding_c(&self, i: usize) -> Option<f64> {
+        self.motors.get(i).map(|m| m.winding_c)
+    }
+
+    /// The hottest winding temperature of each motor so far, °C (rig order).
+    pub fn winding_max_c(&self) -> Vec<f64> {
+        self.motors.iter().map(|m| m.winding_max_c).collect()
     }
 
     fn inject(&mut self, now_ns: u64) {
@@ -376,12 +466,16 @@ impl Rig {
             m.cmd = MotorCommand::DISABLED;
             m.last_cmd_ns = None;
             m.timed_out = false;
-            // An injected over-current is permanent (a broken power stage): it stays.
-            let keep = if m.latched.contains(DriveStatus::OVER_CURRENT) {
+            // An injected over-current is permanent (a broken power stage): it stays. An
+            // over-temperature stays while the winding is above the limit.
+            let mut keep = if m.latched.contains(DriveStatus::OVER_CURRENT) {
                 DriveStatus::FAULT | DriveStatus::OVER_CURRENT
             } else {
                 DriveStatus::EMPTY
             };
+            if m.winding_c > INSULATION_LIMIT_C {
+                keep = keep | DriveStatus::FAULT | DriveStatus::OVER_TEMPERATURE;
+            }
             m.latched = keep;
             return keep == DriveStatus::EMPTY;
         }
@@ -392,6 +486,25 @@ impl Rig {
     pub fn current_a(&self, i: usize) -> f64 {
         self.motors.get(i).map_or(0.0, |m| m.plant.current_a())
     }
+}
+
+/// The load torque of an end stop at `stop_rad` on a joint at `joint_rad`, N·m (a load:
+/// positive opposes positive rotation): a spring past the stop, nothing before it.
+pub fn end_stop_torque_nm(joint_rad: f64, stop_rad: f64) -> f64 {
+    if joint_rad > stop_rad {
+        END_STOP_STIFFNESS_NM_PER_RAD * (joint_rad - stop_rad)
+    } else {
+        0.0
+    }
+}
+
+/// One exact step of the winding network (module documentation): temperature `t_c` after `dt_s`
+/// with the mean squared current `i2_a2`. `R_th = RATED_RISE_K/(I_r²·R)`, so the steady
+/// temperature is `T_amb + RATED_RISE_K·I²/I_r²`.
+pub fn winding_step_c(plant: &PlantConfig, tau_s: f64, t_c: f64, i2_a2: f64, dt_s: f64) -> f64 {
+    let steady_c =
+        AMBIENT_C + RATED_RISE_K * i2_a2 / (plant.rated_current_a * plant.rated_current_a);
+    steady_c + (t_c - steady_c) * (-dt_s / tau_s).exp()
 }
 
 #[cfg(test)]
@@ -502,6 +615,7 @@ mod tests {
         let faults = MotorFaults {
             stuck_encoder: Some((2, 0.01)),
             overcurrent: Some((2, 0.02)),
+            ..Default::default()
         };
         let mut r = rig(Guarding::UntilNextCommand, faults);
         for k in 0..40 {
@@ -527,5 +641,78 @@ mod tests {
             }));
         assert!(!r.reset(2), "an injected over-current survives a reset");
         assert_eq!(r.stats().faults_injected, 2);
+    }
+
+    #[test]
+    fn winding_network_reaches_the_rated_rise_at_the_rated_current_with_the_time_constant() {
+        let c = PlantConfig::default();
+        let tau = 30.0;
+        // One time constant at the rated current from ambient: 25 + 100·(1 − e⁻¹) = 88.21 °C.
+        let t = winding_step_c(&c, tau, AMBIENT_C, 2.3 * 2.3, tau);
+        assert!(
+            (t - (25.0 + 100.0 * (1.0 - (-1.0f64).exp()))).abs() < 1e-9,
+            "{t}"
+        );
+        // Steady state: the rated rise at the rated current, 4 × it at the drive's peak.
+        assert!(
+            (winding_step_c(&c, tau, AMBIENT_C, 2.3 * 2.3, 40.0 * tau) - WINDING_RATED_C).abs()
+                < 1e-9
+        );
+        assert!((winding_step_c(&c, tau, AMBIENT_C, 4.6 * 4.6, 40.0 * tau) - 425.0).abs() < 1e-9);
+        // The thermal resistance of the documentation: R_th = 100 K / (2.3² A² · 3.42 Ω).
+        let r_th = RATED_RISE_K / (2.3 * 2.3 * 3.42);
+        assert!((r_th - 5.527).abs() < 1e-3, "{r_th}");
+        // Cooling at 0 A.
+        let t = winding_step_c(&c, tau, 125.0, 0.0, tau * 2f64.ln());
+        assert!((t - 75.0).abs() < 1e-9, "{t}");
+    }
+
+    #[test]
+    fn a_motor_blocked_by_an_end_stop_heats_until_over_temperature_and_a_reset_waits_for_it_to_cool(
+    ) {
+        let mut config = Config::default();
+        config.thermal.winding_time_constant_s = 0.2;
+        let faults = MotorFaults {
+            end_stop: Some((1, 0.01)),
+            ..Default::default()
+        };
+        let mut r = Rig::from_config(&config, None, Guarding::UntilNextCommand, faults, 0).unwrap();
+        // 12 V against the stop: the drive's 4.6 A peak, 4 × the rated heat, steady 425 °C.
+        let mut k = 0;
+        while r.sample(1).status.contains(DriveStatus::ENABLED) || k == 0 {
+            r.apply(1, MotorCommand::voltage(12_000), k * MS);
+            k += 1;
+            r.step_to(k * MS);
+            assert!(k < 1000, "no over-temperature after 1 s");
+        }
+        // The joint is held near the stop (12 V stall: 3.5 A·Ct·N = 8.7 N·m → 0.5° past it).
+        let th = r.plant(1).unwrap().joint_angle_rad();
+        assert!(th > 0.01 && th < 0.01 + 0.02, "{th}");
+        // Over the insulation limit, 1.3 × the rated rise above ambient.
+        let s = r.sample(1);
+        assert!(
+            s.status
+                .contains(DriveStatus::FAULT | DriveStatus::OVER_TEMPERATURE),
+            "{s:?}"
+        );
+        assert!(r.winding_c(1).unwrap() > INSULATION_LIMIT_C);
+        assert_eq!(r.stats().overtemperature_trips, 1);
+        assert!(r.take_events().any(|e| e
+            == DriveEvent {
+                motor: 1,
+                code: EmcyCode::OVER_TEMPERATURE
+            }));
+        // Output off: it cools. A reset while still hot keeps the fault.
+        assert!(!r.reset(1));
+        for _ in 0..2000 {
+            k += 1;
+            r.step_to(k * MS);
+        }
+        assert!(r.winding_c(1).unwrap() < 30.0);
+        assert!(r.reset(1));
+        assert!(r.winding_max_c()[1] > INSULATION_LIMIT_C && r.winding_max_c()[0] == AMBIENT_C);
+        // The other motors are unaffected: no stop, no heat.
+        assert_eq!(end_stop_torque_nm(0.0, 0.01), 0.0);
+        assert!((end_stop_torque_nm(0.02, 0.01) - 10.0).abs() < 1e-12);
     }
 }

@@ -50,6 +50,10 @@ pub struct Summary {
     pub command_timeouts: u64,
     /// Plant steps clamped (the emulator was descheduled > 10 ms).
     pub clamped_steps: u64,
+    /// The hottest winding of each motor, °C (rig order; `crate::rig` documents the model).
+    pub winding_max_c: Vec<f64>,
+    /// Windings that passed the insulation limit.
+    pub overtemperature_trips: u64,
 }
 
 impl core::fmt::Display for Summary {
@@ -70,6 +74,19 @@ impl core::fmt::Display for Summary {
             self.faults_injected,
             self.command_timeouts,
             self.clamped_steps,
+        )?;
+        let hottest: Vec<String> = self
+            .winding_max_c
+            .iter()
+            .enumerate()
+            .map(|(i, t)| format!("motor {} {t:.1} °C", i + 1))
+            .collect();
+        write!(
+            f,
+            "; hottest winding: {} (insulation limit {} °C, {} over-temperature trips)",
+            hottest.join(", "),
+            crate::rig::INSULATION_LIMIT_C,
+            self.overtemperature_trips
         )
     }
 }
@@ -350,11 +367,20 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
             args.overcurrent_motor
         );
     }
+    let end_stop = match args.end_stop {
+        Some(s) if s.motor > motors => bail!(
+            "--end-stop {}: the config has {motors} motors",
+            s.motor
+        ),
+        Some(s) => Some((s.motor - 1, s.angle_deg.to_radians())),
+        None => None,
+    };
     let motor_faults = MotorFaults {
         stuck_encoder,
         overcurrent: args
             .overcurrent_after
             .map(|s| (args.overcurrent_motor as usize - 1, s)),
+        end_stop,
     };
     let link_faults = LinkFaults {
         drop_rate: args.drop_rate,
@@ -572,6 +598,8 @@ pub fn serve_serial(
         faults_injected: r.faults_injected,
         command_timeouts: r.command_timeouts,
         clamped_steps: r.clamped_steps,
+        winding_max_c: rig.winding_max_c(),
+        overtemperature_trips: r.overtemperature_trips,
     })
 }
 
@@ -667,6 +695,8 @@ fn run_can(
     s.faults_injected = r.faults_injected;
     s.command_timeouts = r.command_timeouts;
     s.clamped_steps = r.clamped_steps;
+    s.winding_max_c = rig.winding_max_c();
+    s.overtemperature_trips = r.overtemperature_trips;
     Ok(s)
 }
 

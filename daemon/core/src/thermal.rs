@@ -88,7 +88,11 @@ impl ThermalConfig {
                  {MAX_WINDING_TIME_CONSTANT_S}] s, got {tau}"
             ));
         }
-        let (r, w, d) = (self.i2t_reset_frac, self.i2t_warn_frac, self.i2t_derate_frac);
+        let (r, w, d) = (
+            self.i2t_reset_frac,
+            self.i2t_warn_frac,
+            self.i2t_derate_frac,
+        );
         for (key, v) in [
             ("thermal.i2t_reset_frac", r),
             ("thermal.i2t_warn_frac", w),
@@ -256,9 +260,17 @@ pub fn limit_voltage(
     current_limit_a: f64,
     plant: &PlantConfig,
 ) -> (f64, bool) {
-    let w = if joint_velocity_rad_s.is_finite() { joint_velocity_rad_s } else { 0.0 };
+    let w = if joint_velocity_rad_s.is_finite() {
+        joint_velocity_rad_s
+    } else {
+        0.0
+    };
     let emf_v = plant.ke_v_s_per_rad() * plant.gear_ratio * w;
-    let i_lim = if current_limit_a.is_finite() && current_limit_a > 0.0 { current_limit_a } else { 0.0 };
+    let i_lim = if current_limit_a.is_finite() && current_limit_a > 0.0 {
+        current_limit_a
+    } else {
+        0.0
+    };
     let span_v = plant.resistance_ohm * i_lim;
     let (lo, hi) = (emf_v - span_v, emf_v + span_v);
     if !u_v.is_finite() {
@@ -296,15 +308,69 @@ mod tests {
         ThermalConfig::default().validate().unwrap();
         let d = ThermalConfig::default();
         for (c, key) in [
-            (ThermalConfig { winding_time_constant_s: 0.0, ..d }, "thermal.winding_time_constant_s"),
-            (ThermalConfig { winding_time_constant_s: f64::NAN, ..d }, "thermal.winding_time_constant_s"),
-            (ThermalConfig { i2t_warn_frac: 1.0, ..d }, "thermal.i2t_warn_frac"),
-            (ThermalConfig { i2t_warn_frac: 0.9, ..d }, "thermal.i2t_warn_frac"),
-            (ThermalConfig { i2t_derate_frac: f64::INFINITY, ..d }, "thermal.i2t_derate_frac"),
-            (ThermalConfig { i2t_reset_frac: 0.75, ..d }, "thermal.i2t_reset_frac"),
-            (ThermalConfig { i2t_reset_frac: 0.0, ..d }, "thermal.i2t_reset_frac"),
-            (ThermalConfig { trip_rise_frac: 1.1, ..d }, "thermal.trip_rise_frac"),
-            (ThermalConfig { trip_rise_frac: f64::NAN, ..d }, "thermal.trip_rise_frac"),
+            (
+                ThermalConfig {
+                    winding_time_constant_s: 0.0,
+                    ..d
+                },
+                "thermal.winding_time_constant_s",
+            ),
+            (
+                ThermalConfig {
+                    winding_time_constant_s: f64::NAN,
+                    ..d
+                },
+                "thermal.winding_time_constant_s",
+            ),
+            (
+                ThermalConfig {
+                    i2t_warn_frac: 1.0,
+                    ..d
+                },
+                "thermal.i2t_warn_frac",
+            ),
+            (
+                ThermalConfig {
+                    i2t_warn_frac: 0.9,
+                    ..d
+                },
+                "thermal.i2t_warn_frac",
+            ),
+            (
+                ThermalConfig {
+                    i2t_derate_frac: f64::INFINITY,
+                    ..d
+                },
+                "thermal.i2t_derate_frac",
+            ),
+            (
+                ThermalConfig {
+                    i2t_reset_frac: 0.75,
+                    ..d
+                },
+                "thermal.i2t_reset_frac",
+            ),
+            (
+                ThermalConfig {
+                    i2t_reset_frac: 0.0,
+                    ..d
+                },
+                "thermal.i2t_reset_frac",
+            ),
+            (
+                ThermalConfig {
+                    trip_rise_frac: 1.1,
+                    ..d
+                },
+                "thermal.trip_rise_frac",
+            ),
+            (
+                ThermalConfig {
+                    trip_rise_frac: f64::NAN,
+                    ..d
+                },
+                "thermal.trip_rise_frac",
+            ),
         ] {
             let e = c.validate().unwrap_err();
             assert!(e.starts_with(key), "{c:?} → {e}");
@@ -323,7 +389,10 @@ mod tests {
         // The rated current is the permitted continuous load: it never trips (x → 1 from below).
         let mut s = ThermalState::default();
         let st = run(&mut s, &p, 2.3, 10.0 * p.tau_s);
-        assert!(!st.overload && st.i2t_frac < 1.0 && st.i2t_frac > 0.9999, "{st:?}");
+        assert!(
+            !st.overload && st.i2t_frac < 1.0 && st.i2t_frac > 0.9999,
+            "{st:?}"
+        );
     }
 
     #[test]
@@ -332,7 +401,11 @@ mod tests {
         let mut s = ThermalState::default();
         // From cold at the rated current: x(τ) = 1 − e⁻¹ = 0.632121.
         run(&mut s, &p, 2.3, p.tau_s);
-        assert!((s.rise_frac - (1.0 - (-1.0f64).exp())).abs() < 1e-9, "{}", s.rise_frac);
+        assert!(
+            (s.rise_frac - (1.0 - (-1.0f64).exp())).abs() < 1e-9,
+            "{}",
+            s.rise_frac
+        );
         // One long step equals many short ones (exact integration).
         let mut a = ThermalState::default();
         let mut b = ThermalState::default();
@@ -351,7 +424,10 @@ mod tests {
     fn warn_derate_and_trip_thresholds() {
         let p = params();
         let at = |f: f64| {
-            let s = ThermalState { rise_frac: f * p.trip_rise_frac, tripped: false };
+            let s = ThermalState {
+                rise_frac: f * p.trip_rise_frac,
+                tripped: false,
+            };
             status(&s, &p)
         };
         assert!(!at(0.69).warn && at(0.7).warn);
@@ -363,20 +439,32 @@ mod tests {
         assert_eq!(at(1.5).current_limit_a, 2.3);
         assert_eq!(allowed_current_a(f64::NAN, &p), 2.3);
         // The trip latches at 1 in step and its cause lasts down to the reset level.
-        let mut s = ThermalState { rise_frac: 0.999_999, tripped: false };
+        let mut s = ThermalState {
+            rise_frac: 0.999_999,
+            tripped: false,
+        };
         assert!(!step(&mut s, &p, 2.3, 0.0).overload);
         let st = step(&mut s, &p, 4.6, 1e-3);
         assert!(st.overload && st.i2t_frac >= 1.0);
         // A lower trip level scales the published load.
-        let q = ThermalParams { trip_rise_frac: 0.9, ..p };
-        let s = ThermalState { rise_frac: 0.9, tripped: false };
+        let q = ThermalParams {
+            trip_rise_frac: 0.9,
+            ..p
+        };
+        let s = ThermalState {
+            rise_frac: 0.9,
+            tripped: false,
+        };
         assert!((status(&s, &q).i2t_frac - 1.0).abs() < 1e-12);
     }
 
     #[test]
     fn cooling_releases_the_trip_only_at_the_reset_level() {
         let p = params();
-        let mut s = ThermalState { rise_frac: 1.0, tripped: true };
+        let mut s = ThermalState {
+            rise_frac: 1.0,
+            tripped: true,
+        };
         // Cooling at 0 A: x = e^(−t/τ) reaches 0.5 at τ·ln 2 = 20.79 s.
         let t_reset = p.tau_s * 2f64.ln();
         let st = run(&mut s, &p, 0.0, t_reset - 0.01);
@@ -403,7 +491,10 @@ mod tests {
         let st = step(&mut s, &p, 1e300, 1.0);
         assert!(st.i2t_frac.is_finite() && st.overload);
         // A corrupted state is taken as hot.
-        let mut s = ThermalState { rise_frac: f64::NAN, tripped: false };
+        let mut s = ThermalState {
+            rise_frac: f64::NAN,
+            tripped: false,
+        };
         assert!(step(&mut s, &p, 0.0, 0.0).overload);
     }
 
@@ -427,7 +518,10 @@ mod tests {
         assert!(((u - ke_n) / 3.42 - 4.6).abs() < 1e-12);
         // Non-finite inputs.
         assert_eq!(limit_voltage(f64::NAN, 1.0, 2.3, &c), (ke_n, true));
-        assert_eq!(limit_voltage(20.0, f64::INFINITY, 2.3, &c), (3.42 * 2.3, true));
+        assert_eq!(
+            limit_voltage(20.0, f64::INFINITY, 2.3, &c),
+            (3.42 * 2.3, true)
+        );
         assert_eq!(limit_voltage(1.0, 0.0, f64::NAN, &c), (0.0, true));
         assert_eq!(limit_voltage(-1.0, 0.0, -3.0, &c), (0.0, true));
     }

@@ -17,8 +17,10 @@ use crate::supervisor::{Refusal, Supervisor};
 use hiprehab::config::Config;
 use hiprehab::controller::MotorController;
 use hiprehab::kinematics::{FkMethod, Leg, Mechanism, Pose};
+use hiprehab::plant::PlantConfig;
+use hiprehab::thermal::{self, ThermalParams, ThermalState, ThermalStatus};
 use hiprehab_shm::{
-    fault, motor_count_for_mask, motor_fault, ControlCommand, Counters, MotorCommand, MotorDrive,
+    fault, motor_count_for_mask, motor_fault, warning, ControlCommand, Counters, MotorCommand, MotorDrive,
     MotorFeedback, PoseSetpoint, State, Telemetry, LEG_LEFT, LEG_RIGHT, MAX_LEGS, MAX_MOTORS,
 };
 
@@ -142,6 +144,17 @@ pub struct Cycle {
     refs: [(f64, f64); MAX_MOTORS],
     outs: [hiprehab::controller::ControlOutput; MAX_MOTORS],
     motor_io_alive: bool,
+    // thermal protection (docs/THERMAL.md): one I²t estimator per motor slot, run every cycle in
+    // every state, never reset by reset/enable.
+    plant: PlantConfig,
+    thermal_p: ThermalParams,
+    thermal: [ThermalState; MAX_MOTORS],
+    thermal_st: [ThermalStatus; MAX_MOTORS],
+    i2t_frac_max: [f64; MAX_MOTORS],
+    /// `now_ns` of the previous thermal update (0: none yet).
+    thermal_last_ns: u64,
+    /// Active `warning` bits of this cycle.
+    warnings: u32,
 }
 
 impl Cycle {
@@ -189,8 +202,66 @@ impl Cycle {
             refs: [(0.0, 0.0); MAX_MOTORS],
             outs: [Default::default(); MAX_MOTORS],
             motor_io_alive: true,
+            plant: cfg.plant,
+            thermal_p: ThermalParams::new(&cfg.thermal, &cfg.plant),
+            thermal: [ThermalState::default(); MAX_MOTORS],
+            thermal_st: [thermal::status(&ThermalState::default(), &ThermalParams::new(&cfg.thermal, &cfg.plant)); MAX_MOTORS],
+            i2t_frac_max: [0.0; MAX_MOTORS],
+            thermal_last_ns: 0,
+            warnings: 0,
             p,
         }
+    }
+
+    /// The thermal status of motor slot `slot` after the last update (docs/THERMAL.md).
+    pub fn thermal_status(&self, slot: usize) -> Option<ThermalStatus> {
+        self.thermal_st.get(slot).copied()
+    }
+
+    /// The largest `i2t_frac` of each motor slot so far (for the exit summary).
+    pub fn i2t_frac_max(&self) -> [f64; MAX_MOTORS] {
+        self.i2t_frac_max
+    }
+
+    /// Active [`warning`] bits of the last cycle.
+    pub fn warnings(&self) -> u32 {
+        self.warnings
+    }
+
+    /// Advance every configured motor's I²t estimator to `now_ns` with its latest measured
+    /// current (held since the previous cycle; the last known one while the feedback is stale,
+    /// which overestimates a motor that motor-io stopped). Returns the fault causes.
+    fn update_thermal(&mut self, now_ns: u64) -> u32 {
+        let dt_s = if self.thermal_last_ns == 0 {
+            self.p.period_s
+        } else {
+            now_ns.saturating_sub(self.thermal_last_ns) as f64 * 1e-9
+        };
+        self.thermal_last_ns = now_ns;
+        let mut causes = 0;
+        self.warnings = 0;
+        for leg in 0..MAX_LEGS {
+            if self.mechs[leg].is_none() {
+                continue;
+            }
+            for j in 0..3 {
+                let slot = leg * 3 + j;
+                let i_a = if self.have_fb { self.fb.motors[slot].current_a } else { 0.0 };
+                let st = thermal::step(&mut self.thermal[slot], &self.thermal_p, i_a, dt_s);
+                self.thermal_st[slot] = st;
+                self.i2t_frac_max[slot] = self.i2t_frac_max[slot].max(st.i2t_frac);
+                if st.warn {
+                    self.warnings |= warning::THERMAL;
+                }
+                if st.derate {
+                    self.warnings |= warning::THERMAL_DERATE;
+                }
+                if st.overload {
+                    causes |= fault::THERMAL_OVERLOAD;
+                }
+            }
+        }
+        causes
     }
 
     /// Current state.
@@ -402,6 +473,7 @@ impl Cycle {
         if self.late_cycles_in_row > self.p.max_late_cycles_in_row {
             pre |= fault::DEADLINE_MISS;
         }
+        pre |= self.update_thermal(now_ns);
         if self.have_fb {
             // COMMAND_TIMEOUT means a drive stopped itself because commands were missing (drive
             // guarding, or motor-io's watchdog), e.g. before this daemon started. While disabled
@@ -518,7 +590,18 @@ impl Cycle {
                 let out = self.ctrls[slot].step(thetas[leg][j], rates[leg][j], meas);
                 self.refs[slot] = (thetas[leg][j], rates[leg][j]);
                 self.outs[slot] = out;
-                cmd.motors[slot] = MotorDrive::voltage(out.u_v);
+                // Thermal derating: the steady current stays within the allowed current. While
+                // the allowed current is the drive's peak, the drive's own limit enforces it
+                // within each sample period (a steady-state clamp would only cut its transients).
+                let th = self.thermal_st[slot];
+                let u_v = if th.derate {
+                    let w = self.fb.motors[slot].velocity_rad_s;
+                    thermal::limit_voltage(out.u_v, w, th.current_limit_a, &self.plant).0
+                } else {
+                    out.u_v
+                };
+                self.outs[slot].u_v = u_v;
+                cmd.motors[slot] = MotorDrive::voltage(u_v);
             }
         }
     }
@@ -604,6 +687,7 @@ impl Cycle {
         tel.round_trip_ns = self.last_rtt_ns;
         tel.supply_voltage_v = self.fb.supply_voltage_v;
         tel.fault_bits = self.sup.latched();
+        tel.warning_bits = self.warnings;
         tel.state = self.sup.state().as_u8();
         tel.leg_mask = self.p.leg_mask;
         tel.motor_count = motor_count_for_mask(self.p.leg_mask);
@@ -634,6 +718,8 @@ impl Cycle {
                 mt.kd_v_per_rad_s = o.kd_v_per_rad_s;
                 mt.u_v = o.u_v;
                 mt.u_unsat_v = o.u_unsat_v;
+                mt.i2t_frac = self.thermal_st[slot].i2t_frac;
+                mt.current_limit_a = self.thermal_st[slot].current_limit_a;
                 mt.current_a = fm.current_a;
                 mt.status = fm.status;
                 mt.fault = fm.fault;

@@ -61,6 +61,10 @@ pub struct CycleReport {
     pub last_reject: Option<crate::setpoint::SetpointReject>,
     /// The drives' [`hiprehab_shm::motor_fault`] bits of the cycle, ORed over the motors.
     pub motor_faults: u32,
+    /// Active [`hiprehab_shm::warning`] bits of the cycle.
+    pub warnings: u32,
+    /// Each motor slot's I²t load (`MotorTelemetry::i2t_frac`), for the journal.
+    pub i2t_frac: [f64; hiprehab_shm::MAX_MOTORS],
 }
 
 /// An operator command forwarded to the real-time thread.
@@ -94,6 +98,8 @@ struct Shared {
     rt_steady_cycles: AtomicU64,
     /// Longest run of late wake-ups in a row (`daemon.max_late_cycles_in_row` is the limit).
     late_cycles_in_row_max: AtomicU64,
+    /// Largest `i2t_frac` per motor slot over the run (`f64::to_bits`).
+    i2t_frac_max: [AtomicU64; hiprehab_shm::MAX_MOTORS],
 }
 
 /// Cycles after which the real-time thread is in steady state (services connected, pools warm).
@@ -132,6 +138,7 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
         rt_pool_balance_steady: AtomicU64::new(0),
         rt_steady_cycles: AtomicU64::new(0),
         late_cycles_in_row_max: AtomicU64::new(0),
+        i2t_frac_max: std::array::from_fn(|_| AtomicU64::new(0f64.to_bits())),
     });
     {
         let s = shared.clone();
@@ -209,6 +216,7 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
             "rt_pool_balance_steady": shared.rt_pool_balance_steady.load(Ordering::SeqCst),
             "rt_pool_allocs": RtAllocator::stats().pool_allocs,
             "rt_pool_fallbacks": RtAllocator::stats().pool_fallbacks,
+            "i2t_frac_max": i2t_frac_max(&cfg, &shared).iter().map(|(m, f)| serde_json::json!({"motor": m, "i2t_frac_max": f})).collect::<Vec<_>>(),
         }))?;
     } else {
         out.push_str(&format!("hiprehabd: {} cycles\n", shared.cycles.load(Ordering::SeqCst)));
@@ -224,6 +232,7 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
             shared.rt_pool_balance_steady.load(Ordering::SeqCst),
             shared.rt_steady_cycles.load(Ordering::SeqCst)
         ));
+        out.push_str(&thermal_summary(&i2t_frac_max(&cfg, &shared)));
     }
     let dir = opts.hgrm_dir.or_else(|| (!cfg.daemon.hgrm_dir.is_empty()).then(|| cfg.daemon.hgrm_dir.clone().into()));
     if let Some(dir) = dir {
@@ -378,6 +387,8 @@ fn rt_main(
             counters: cycle.counters(),
             last_reject: cycle.last_reject(),
             motor_faults: tel.motors.iter().fold(0, |acc, m| acc | m.fault),
+            warnings: tel.warning_bits,
+            i2t_frac: std::array::from_fn(|k| tel.motors[k].i2t_frac),
         };
         if reports.push(report).is_err() {
             dropped_reports += 1;
@@ -396,6 +407,9 @@ fn rt_main(
     shared
         .late_cycles_in_row_max
         .store(u64::from(cycle.late_cycles_in_row_max()), Ordering::SeqCst);
+    for (a, f) in shared.i2t_frac_max.iter().zip(cycle.i2t_frac_max()) {
+        a.store(f.to_bits(), Ordering::SeqCst);
+    }
     // Shutdown: a last zero command, so motor-io stops driving at once.
     cmd = MotorCommand::disabled(executed + 1, rt::now_ns(), cycle.leg_mask());
     cmd.motor_count = hiprehab_shm::motor_count_for_mask(cycle.leg_mask());
@@ -613,12 +627,68 @@ fn cfg_leg_mask(cfg: &Config) -> u8 {
     cfg.robot.legs.iter().fold(0, |m, l| m | 1 << crate::cycle::leg_index(*l))
 }
 
-/// The journal line for a change of state or of the latched faults between two reports (the
-/// operator's record of why the robot stopped; the real-time thread never prints).
+/// The configured motors (1-based, config leg order as in the emulator) with their largest
+/// `i2t_frac` of the run.
+fn i2t_frac_max(cfg: &Config, shared: &Shared) -> Vec<(usize, f64)> {
+    let mut out = Vec::new();
+    for leg in &cfg.robot.legs {
+        let base = usize::from(crate::cycle::leg_index(*leg)) * 3;
+        for j in 0..3 {
+            out.push((out.len() + 1, f64::from_bits(shared.i2t_frac_max[base + j].load(Ordering::SeqCst))));
+        }
+    }
+    out
+}
+
+/// The exit summary's thermal line.
+fn thermal_summary(max: &[(usize, f64)]) -> String {
+    let per: Vec<String> = max.iter().map(|(m, f)| format!("motor {m} {f:.3}")).collect();
+    format!("thermal: largest I²t load i2t_frac (1 = trip): {}\n", per.join(", "))
+}
+
+/// The journal line for a change of state, of the latched faults or of the warnings between two
+/// reports (the operator's record of why the robot stopped or derated; the real-time thread
+/// never prints).
 fn transition_text(prev: &CycleReport, now: &CycleReport) -> Option<String> {
     if prev.state == now.state && prev.faults == now.faults {
+        return warning_text(prev, now).map(|w| format!("cycle {}: {w}", now.cycle));
+    }
+    let line = state_text(prev, now);
+    Some(match warning_text(prev, now) {
+        Some(w) => format!("{line}; {w}"),
+        None => line,
+    })
+}
+
+/// The warnings that came or went between two reports, with every motor's I²t load.
+fn warning_text(prev: &CycleReport, now: &CycleReport) -> Option<String> {
+    if prev.warnings == now.warnings {
         return None;
     }
+    let names = |b: u32| hiprehab_shm::codes::join_names(hiprehab_shm::warning::names(b));
+    let on = now.warnings & !prev.warnings;
+    let off = prev.warnings & !now.warnings;
+    let mut parts = Vec::new();
+    if on != 0 {
+        parts.push(format!("warning on: {}", names(on)));
+    }
+    if off != 0 {
+        parts.push(format!("warning off: {}", names(off)));
+    }
+    let loads: Vec<String> = now
+        .i2t_frac
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| **f > 0.0)
+        .map(|(k, f)| format!("slot {k} {f:.3}"))
+        .collect();
+    if !loads.is_empty() {
+        parts.push(format!("i2t_frac {}", loads.join(", ")));
+    }
+    Some(parts.join("; "))
+}
+
+fn state_text(prev: &CycleReport, now: &CycleReport) -> String {
     let name = |s: u8| State::from_u8(s).map(|s| s.as_str()).unwrap_or("?");
     let mut line = format!("cycle {}: state {}", now.cycle, name(now.state));
     if prev.state != now.state {
@@ -636,7 +706,7 @@ fn transition_text(prev: &CycleReport, now: &CycleReport) -> Option<String> {
     } else if now.faults == 0 && prev.faults != 0 {
         line.push_str("; faults cleared");
     }
-    Some(line)
+    line
 }
 
 fn status_text(last: &CycleReport) -> String {
@@ -674,5 +744,41 @@ mod tests {
         assert_eq!(transition_text(&fault, &more).as_deref(), Some("cycle 31: state fault; fault latched: FeedbackStale"));
         let reset = report(40, State::Disabled, 0, 0);
         assert_eq!(transition_text(&more, &reset).as_deref(), Some("cycle 40: state fault → disabled; faults cleared"));
+    }
+
+    #[test]
+    fn the_journal_names_thermal_warnings_derating_and_the_trip() {
+        use hiprehab_shm::warning;
+        let thermal = |cycle, state, faults, warnings, i2t: f64| CycleReport {
+            warnings,
+            i2t_frac: [i2t, 0.01, 0.0, 0.0, 0.0, 0.0],
+            ..report(cycle, state, faults, 0)
+        };
+        let cool = thermal(1, State::Enabled, 0, 0, 0.5);
+        let warm = thermal(2, State::Enabled, 0, warning::THERMAL, 0.7);
+        assert_eq!(
+            transition_text(&cool, &warm).as_deref(),
+            Some("cycle 2: warning on: Thermal; i2t_frac slot 0 0.700, slot 1 0.010")
+        );
+        let derate = thermal(3, State::Enabled, 0, warning::THERMAL | warning::THERMAL_DERATE, 0.8001);
+        assert_eq!(
+            transition_text(&warm, &derate).as_deref(),
+            Some("cycle 3: warning on: ThermalDerate; i2t_frac slot 0 0.800, slot 1 0.010")
+        );
+        assert_eq!(transition_text(&derate, &thermal(4, State::Enabled, 0, derate.warnings, 0.9)), None);
+        let trip = thermal(5, State::Fault, fault::THERMAL_OVERLOAD, derate.warnings, 1.0);
+        assert_eq!(
+            transition_text(&derate, &trip).as_deref(),
+            Some("cycle 5: state enabled → fault; fault latched: ThermalOverload")
+        );
+        let cooled = thermal(6, State::Fault, fault::THERMAL_OVERLOAD, 0, 0.69);
+        assert_eq!(
+            transition_text(&trip, &cooled).as_deref(),
+            Some("cycle 6: warning off: Thermal|ThermalDerate; i2t_frac slot 0 0.690, slot 1 0.010")
+        );
+        assert_eq!(
+            thermal_summary(&[(1, 1.0), (2, 0.0123), (3, 0.0)]),
+            "thermal: largest I²t load i2t_frac (1 = trip): motor 1 1.000, motor 2 0.012, motor 3 0.000\n"
+        );
     }
 }

@@ -489,3 +489,180 @@ fn a_bus_off_latches_bus_fault_and_reset_works_once_the_bus_is_back() {
     b.step(None);
     assert_eq!(b.cycle.state(), State::Fault);
 }
+
+/// A leg whose three motors are blocked at 0 rad (a mechanical stop): each draws the current of
+/// a stalled DC motor under its command, `I⁺ = a·I + (1 − a)·u/R` over the 1 ms period
+/// (`a = exp(−T·R/L)`, exact for a constant voltage), clamped to the drive's peak.
+struct BlockedLeg {
+    cycle: Cycle,
+    cfg: Config,
+    fb: MotorFeedback,
+    current_a: [f64; 3],
+    k: u64,
+}
+
+impl BlockedLeg {
+    fn new(cfg: Config) -> Self {
+        let mut b = Self {
+            cycle: Cycle::new(&cfg),
+            fb: MotorFeedback::for_legs(1),
+            cfg,
+            current_a: [0.0; 3],
+            k: 0,
+        };
+        b.answer(0);
+        b
+    }
+
+    fn answer(&mut self, cycle: u64) {
+        self.fb.cycle = cycle;
+        self.fb.sequence = cycle + 1;
+        self.fb.timestamp_ns = self.k * MS + 200_000 + 1;
+        for j in 0..3 {
+            self.fb.motors[j].current_a = self.current_a[j];
+        }
+        let fb = self.fb;
+        self.cycle.on_feedback(&fb);
+    }
+
+    /// One cycle holding pose `alpha_rad`; returns the command and the telemetry.
+    fn step(&mut self, alpha_rad: f64) -> (MotorCommand, Telemetry) {
+        self.k += 1;
+        let now = self.k * MS;
+        let _ = self.cycle.on_setpoint(&setpoint(self.k, now, 0, [alpha_rad, 0.0, 0.0], [0.0; 3]), now);
+        let mut cmd = MotorCommand::default();
+        self.cycle.update(self.k, now, true, &mut cmd);
+        let mut tel = Telemetry::zeroed();
+        self.cycle.post(&mut tel);
+        let p = &self.cfg.plant;
+        let a = (-0.001 * p.resistance_ohm / p.inductance_h).exp();
+        for j in 0..3 {
+            let u = if cmd.motors[j].mode == MotorMode::Voltage as u8 { cmd.motors[j].voltage_v } else { 0.0 };
+            let i = a * self.current_a[j] + (1.0 - a) * u / p.resistance_ohm;
+            self.current_a[j] = i.clamp(-p.current_limit_a, p.current_limit_a);
+        }
+        self.answer(self.k);
+        (cmd, tel)
+    }
+}
+
+/// τ and the trip level as given; a plain PD of 2200 V/rad (the paper's comparison law), so that
+/// 1° of error saturates the command whatever the controller's tuning.
+fn thermal_config(tau_s: f64, trip_rise_frac: f64) -> Config {
+    let mut cfg = Config::default();
+    cfg.controller.mode = hiprehab::controller::ControlMode::Pd;
+    cfg.controller.kp0_v_per_rad = 2200.0;
+    cfg.thermal.winding_time_constant_s = tau_s;
+    cfg.thermal.trip_rise_frac = trip_rise_frac;
+    cfg
+}
+
+#[test]
+fn a_blocked_motor_warns_then_derates_to_the_rated_current_and_never_passes_its_permitted_load() {
+    use hiprehab_shm::warning;
+    // τ = 1 s, trip at the rated steady rise (the shipped trip level).
+    let mut b = BlockedLeg::new(thermal_config(1.0, 1.0));
+    b.step(0.0);
+    assert_eq!(b.cycle.request(ControlCommand::Enable), RequestOutcome::Accepted);
+    let alpha = 1f64.to_radians();
+    let r = b.cfg.plant.resistance_ohm;
+    let (mut warn_at, mut derate_at) = (None, None);
+    let mut last_limit = f64::INFINITY;
+    let mut prev_limit = b.cfg.plant.current_limit_a;
+    for k in 1..=10_000u64 {
+        let (cmd, tel) = b.step(alpha);
+        assert_eq!(b.cycle.state(), State::Enabled, "cycle {k}: {:?}", hiprehab_shm::fault_names(b.cycle.faults()).collect::<Vec<_>>());
+        let m = tel.motors[0];
+        if tel.warning_bits & warning::THERMAL != 0 {
+            warn_at.get_or_insert(k);
+        }
+        if tel.warning_bits & warning::THERMAL_DERATE != 0 {
+            derate_at.get_or_insert(k);
+            // The command keeps the steady current within the allowed one (blocked: no back-EMF) …
+            assert!(cmd.motors[0].voltage_v.abs() <= r * m.current_limit_a + 1e-9, "cycle {k}: {m:?}");
+            // … and the allowed current only falls while the load rises.
+            assert!(m.current_limit_a <= last_limit + 1e-12);
+            last_limit = m.current_limit_a;
+        }
+        // The measured current answers the previous cycle's command, made with the previous
+        // cycle's limit; the winding's current lags it by a = exp(−T·R/L) = 0.26 of one cycle's
+        // fall of the limit (≤ 37 A/s at τ = 1 s: 0.01 A).
+        assert!(m.current_a.abs() <= prev_limit + 0.015, "cycle {k}: {m:?}, previous limit {prev_limit}");
+        prev_limit = m.current_limit_a;
+        assert!(m.i2t_frac < 1.0, "cycle {k}: {m:?}");
+    }
+    // At the drive's peak (4 × the rated heat) from cold, x = 4(1 − e^(−t/τ)): the warning at
+    // 0.7 after τ·ln(4/3.3) = 192 ms, the derating at 0.8 after τ·ln(4/3.2) = 223 ms, 30.8 ms
+    // later. The shaped reference takes a few tens of ms to saturate the command: later, never
+    // sooner.
+    let (warn_at, derate_at) = (warn_at.unwrap(), derate_at.unwrap());
+    assert!((192..=250).contains(&warn_at), "warning at cycle {warn_at}");
+    assert!((30..=32).contains(&(derate_at - warn_at)), "warning at {warn_at}, derating at {derate_at}");
+    // Settled at the rated current, just below the permitted load.
+    let st = b.cycle.thermal_status(0).unwrap();
+    assert!(st.i2t_frac > 0.99 && st.current_limit_a < 2.35, "{st:?}");
+    assert!((b.current_a[0].abs() - st.current_limit_a).abs() < 0.01);
+    assert!(b.cycle.i2t_frac_max()[0] < 1.0);
+}
+
+#[test]
+fn a_thermal_trip_latches_zeroes_the_motors_refuses_reset_until_cooled_and_survives_reset() {
+    use hiprehab_shm::warning;
+    // Trip at 0.9 of the rated rise: the derated rated current (x → 1) passes it.
+    let mut b = BlockedLeg::new(thermal_config(1.0, 0.9));
+    b.step(0.0);
+    assert_eq!(b.cycle.request(ControlCommand::Enable), RequestOutcome::Accepted);
+    let alpha = 1f64.to_radians();
+    for _ in 0..100 {
+        b.step(alpha);
+    }
+    assert!(alloc_count::is_active());
+    let before = alloc_count::thread_allocs();
+    let mut tripped_at = None;
+    for k in 1..=10_000u64 {
+        let (cmd, tel) = b.step(alpha);
+        if tel.fault_bits & fault::THERMAL_OVERLOAD != 0 {
+            tripped_at = Some(k);
+            assert_eq!(tel.state, State::Fault as u8);
+            assert!(tel.motors[0].i2t_frac >= 1.0 && tel.warning_bits & warning::THERMAL_DERATE != 0);
+            break;
+        }
+        assert!(cmd.enable == 1, "cycle {k}");
+    }
+    assert!(tripped_at.is_some(), "no trip in 10 s");
+    // From now on: zero commands; reset refused while the load is above the reset level (0.5).
+    let mut refused = 0;
+    let mut cooled_at = None;
+    for k in 1..=5_000u64 {
+        let (cmd, tel) = b.step(alpha);
+        assert!(all_zero(&cmd), "cycle {k}");
+        let f = tel.motors[0].i2t_frac;
+        match b.cycle.request(ControlCommand::Reset) {
+            RequestOutcome::Refused(hiprehabd::supervisor::Refusal::CauseActive) => {
+                assert!(f > 0.5, "cycle {k}: refused at {f}");
+                refused += 1;
+            }
+            RequestOutcome::Accepted => {
+                assert!(f <= 0.5 + 1e-3, "cycle {k}: accepted at {f}");
+                cooled_at = Some(k);
+                break;
+            }
+            o => panic!("cycle {k}: {o:?}"),
+        }
+    }
+    // Cooling at 0 A from x ≥ 0.9 to 0.45 (= 0.5 × 0.9): τ·ln 2 = 693 ms.
+    let cooled_at = cooled_at.expect("reset never accepted");
+    assert!(refused > 600 && (690..=700).contains(&cooled_at), "{refused} refusals, accepted at {cooled_at}");
+    assert_eq!(b.cycle.state(), State::Disabled);
+    // Reset did not reset the estimator.
+    let st = b.cycle.thermal_status(0).unwrap();
+    assert!(st.i2t_frac > 0.49 && st.i2t_frac <= 0.5 + 1e-3, "{st:?}");
+    assert!(b.cycle.i2t_frac_max()[0] >= 1.0);
+    assert_eq!(alloc_count::thread_allocs() - before, 0, "heap allocations through warn, derate, trip and reset");
+    // It keeps cooling while disabled, and enable works again.
+    for _ in 0..100 {
+        b.step(0.0);
+    }
+    assert!(b.cycle.thermal_status(0).unwrap().i2t_frac < st.i2t_frac);
+    assert_eq!(b.cycle.request(ControlCommand::Enable), RequestOutcome::Accepted);
+}
