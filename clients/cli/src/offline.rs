@@ -3,7 +3,7 @@
 use anyhow::{bail, Context, Result};
 use hiprehab::config::Config;
 use hiprehab::kinematics::{FkMethod, Leg, Mechanism, Pose};
-use hiprehab::quality::{self, MotorQuality, MotorSignals, Table4Motion};
+use hiprehab::quality::{self, MotorQuality, MotorSignals, PaperMotion};
 use hiprehab::sim::{self, Record};
 use hiprehab::{fuzzy, trajectory::{Axis, Sine}};
 use serde_json::json;
@@ -280,7 +280,7 @@ pub fn sim(cfg: &Config, leg: Leg, fig9: bool, table4: bool, out: &Path, as_json
         writeln!(md, "|---|---|---|---|---|---|---|---|---|---|").unwrap();
         let mut qrows = Vec::new();
         for m in &motions {
-            let motion = Table4Motion::from_axis_index(m.axis.index()).expect("three axes, three motions");
+            let motion = PaperMotion::from_axis_index(m.axis.index()).expect("three axes, three motions");
             for (i, paper) in motion.paper().iter().enumerate() {
                 let q = record_quality(&m.records, i, period_s, cfg);
                 let c = q.tracking_deg.map(|f| quality::compare_deg(f, paper.max_error_deg));

@@ -44,6 +44,21 @@
 //!
 //! A segment shorter than 2P has an incomplete second period (`second_period_complete: false`);
 //! the stable value is then the mean over [P, end).
+//!
+//! # Control quality
+//!
+//! Per segment and motor also the figures of `hiprehab::quality` (daemon/core/src/quality.rs, one
+//! definition for the simulation, the logs and the stack tests), over the segment's samples with
+//! the same t: the **tracking figure** (median over the whole periods after the first of each
+//! period's max |e|; only with a period estimated from crossings) and, for a `flexion`,
+//! `abduction` or `rotation` segment, its comparison with the paper's Table-4 max-error cell of
+//! that motor (0.05° bounds a 0 cell); the **saturation fraction** and the **RMS current** of the
+//! moving samples (moving: the largest |ref_vel_rad_s| of the leg's motors above
+//! `hiprehab::quality::MOVING_REF_SPEED_RAD_S`; the rail is [`AnalyzerConfig::u_max_v`]); the
+//! **HF power fraction** of `u_v` (spectral power above 50 Hz over the total, mean removed, Hann
+//! window over the segment); the largest `i2t_frac`. Per run, the **feedback age**
+//! (`Telemetry.feedback_age_ns`, non-zero samples) is a fourth timing distribution, kept like the
+//! other three in an HdrHistogram (3 significant digits), so a long run needs no more memory.
 
 use std::collections::HashMap;
 
@@ -59,6 +74,7 @@ fn motor_fault_names(bits: u32) -> impl Iterator<Item = &'static str> + Clone {
 use serde::{Deserialize, Serialize};
 
 use crate::record::{motor_label, state_name, AXIS_NAMES, LEG_NAMES, MOTOR_NAMES};
+use hiprehab::quality::{self, MotorSignals, PaperMotion};
 
 /// Thresholds of the segmentation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -80,6 +96,14 @@ pub struct AnalyzerConfig {
     /// A |Δ pose_ref| (sum over axes and legs, rad) above this between consecutive samples
     /// counts as motion.
     pub motion_eps_rad: f64,
+    /// The command's rail, V (`controller.u_max_v`): the saturation fraction counts samples at it.
+    #[serde(default = "default_u_max_v")]
+    pub u_max_v: f64,
+}
+
+/// The controller's default rail (`hiprehab::controller::ControllerConfig::default().u_max_v`), V.
+pub fn default_u_max_v() -> f64 {
+    hiprehab::controller::ControllerConfig::default().u_max_v
 }
 
 impl Default for AnalyzerConfig {
@@ -93,6 +117,7 @@ impl Default for AnalyzerConfig {
             dominant_share: 0.8,
             max_run_s: 600.0,
             motion_eps_rad: 1e-9,
+            u_max_v: default_u_max_v(),
         }
     }
 }
@@ -284,6 +309,10 @@ pub struct Timing {
     pub compute_ns: TimingStats,
     /// Command published → feedback received (non-zero samples only).
     pub round_trip_ns: TimingStats,
+    /// Feedback age: wake-up − the drives' sampling time of the feedback used (non-zero samples
+    /// only).
+    #[serde(default)]
+    pub feedback_age_ns: TimingStats,
 }
 
 /// Table-4 metrics of one motor in one segment (definitions: module docs, `sim::motor_metrics`).
@@ -345,6 +374,40 @@ pub fn motor_metrics(samples: impl Iterator<Item = (f64, f64)> + Clone, period_s
     out
 }
 
+/// Our tracking figure against the paper's Table-4 max-error cell (`hiprehab::quality::compare_deg`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PaperComparison {
+    /// The paper's max error of this motor in this motion (deg).
+    pub paper_max_error_deg: f64,
+    /// The bound: the cell, 0.05° for a 0 cell (deg).
+    pub bound_deg: f64,
+    /// tracking figure / bound.
+    pub ratio: f64,
+    /// tracking figure ≤ bound.
+    pub within: bool,
+    /// tracking figure ≤ bound / 2.
+    pub within_half: bool,
+}
+
+/// Control-quality figures of one motor in a segment (module docs, `hiprehab::quality`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct SegmentQuality {
+    /// Median over the whole periods after the first of each period's max |e| (deg).
+    pub tracking_deg: Option<f64>,
+    /// Against the paper's cell (named Table-4 motions only).
+    pub paper: Option<PaperComparison>,
+    /// Share of the moving samples at the rail.
+    pub saturation_frac: Option<f64>,
+    /// RMS current of the moving samples (A).
+    pub rms_current_moving_a: Option<f64>,
+    /// Spectral power of `u_v` above 50 Hz over its total.
+    pub hf_power_frac: Option<f64>,
+    /// Largest `i2t_frac` in the segment.
+    pub max_i2t_frac: Option<f64>,
+    /// Moving samples.
+    pub moving_samples: usize,
+}
+
 /// Metrics of one motor in a segment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SegmentMotor {
@@ -355,6 +418,9 @@ pub struct SegmentMotor {
     /// Table-4 metrics.
     #[serde(flatten)]
     pub metrics: MotorMetrics,
+    /// Control-quality figures.
+    #[serde(default)]
+    pub quality: SegmentQuality,
 }
 
 /// Pose tracking of one leg in a segment: max |pose_ref − pose_fk| per axis.
@@ -512,6 +578,11 @@ struct RunRec {
     cycle: u64,
     t_s: f64,
     e_rad: [f32; MAX_MOTORS],
+    u_v: [f32; MAX_MOTORS],
+    u_unsat_v: [f32; MAX_MOTORS],
+    current_a: [f32; MAX_MOTORS],
+    ref_vel_rad_s: [f32; MAX_MOTORS],
+    i2t_frac: [f32; MAX_MOTORS],
     pose_ref: [[f64; 3]; 2],
     pose_fk: [[f32; 3]; 2],
 }
@@ -526,6 +597,7 @@ pub struct Analyzer {
     run: Vec<RunRec>,
     run_leg_mask: u8,
     hist: [Histogram<u64>; 3],
+    age_hist: Histogram<u64>,
     known_drops: Vec<(u64, u64)>,
     known_causes: HashMap<u64, GapCause>,
     counter_first: Option<Counters>,
@@ -548,6 +620,7 @@ impl Analyzer {
             run: Vec::new(),
             run_leg_mask: 0,
             hist: [h(), h(), h()],
+            age_hist: h(),
             known_drops: Vec::new(),
             known_causes: HashMap::new(),
             counter_first: None,
@@ -670,6 +743,9 @@ impl Analyzer {
         if t.round_trip_ns != 0 {
             let _ = self.hist[2].record(t.round_trip_ns);
         }
+        if t.feedback_age_ns != 0 {
+            let _ = self.age_hist.record(t.feedback_age_ns);
+        }
 
         // counters
         if let Some(prev) = &self.last {
@@ -749,10 +825,8 @@ impl Analyzer {
                 self.run_start_cycle = t.cycle;
                 self.run_leg_mask = t.leg_mask;
             }
-            let mut e = [0f32; MAX_MOTORS];
-            for s in 0..MAX_MOTORS {
-                e[s] = t.motors[s].e_rad as f32;
-            }
+            let per_motor = |f: fn(&hiprehab_shm::MotorTelemetry) -> f64| t.motors.each_ref().map(|m| f(m) as f32);
+            let e = per_motor(|m| m.e_rad);
             let mut pr = [[0f64; 3]; 2];
             let mut pf = [[0f32; 3]; 2];
             for leg in 0..2 {
@@ -761,7 +835,18 @@ impl Analyzer {
                     pf[leg][a] = t.legs[leg].pose_fk_rad[a] as f32;
                 }
             }
-            self.run.push(RunRec { cycle: t.cycle, t_s, e_rad: e, pose_ref: pr, pose_fk: pf });
+            self.run.push(RunRec {
+                cycle: t.cycle,
+                t_s,
+                e_rad: e,
+                u_v: per_motor(|m| m.u_v),
+                u_unsat_v: per_motor(|m| m.u_unsat_v),
+                current_a: per_motor(|m| m.current_a),
+                ref_vel_rad_s: per_motor(|m| m.ref_vel_rad_s),
+                i2t_frac: per_motor(|m| m.i2t_frac),
+                pose_ref: pr,
+                pose_fk: pf,
+            });
         }
         self.last = Some(*t);
         gap
@@ -772,7 +857,7 @@ impl Analyzer {
         let segs = if self.marks.is_empty() {
             segment_run(&run, self.run_leg_mask, &self.cfg)
         } else {
-            mark_segments(&run, self.run_leg_mask, &self.marks, self.cfg.period_s)
+            mark_segments(&run, self.run_leg_mask, &self.marks, self.cfg.period_s, self.cfg.u_max_v)
         };
         for mut s in segs {
             s.index = self.out.segments.len() + 1;
@@ -796,6 +881,7 @@ impl Analyzer {
             wake_latency_ns: TimingStats::from_histogram(&self.hist[0]),
             compute_ns: TimingStats::from_histogram(&self.hist[1]),
             round_trip_ns: TimingStats::from_histogram(&self.hist[2]),
+            feedback_age_ns: TimingStats::from_histogram(&self.age_hist),
         };
         if let (Some(f), Some(l)) = (self.counter_first, self.last) {
             self.out.counters.first = (&f).into();
@@ -834,7 +920,42 @@ fn estimate_period(t: &[f64], x: &[f64]) -> Option<f64> {
     (half > 0.0).then_some(2.0 * half)
 }
 
-fn build_segment(recs: &[RunRec], leg_mask: u8, name: Option<&str>, source: &str, period_s: f64) -> Option<Segment> {
+/// The control-quality figures of motor `slot` over a segment's samples at scheduled times `t`
+/// (module docs); `period` only when estimated from crossings; `name` the segment's name.
+fn segment_quality(recs: &[RunRec], t: &[f64], slot: usize, period: Option<f64>, name: &str, cfg_period_s: f64, u_max_v: f64) -> SegmentQuality {
+    let col = |f: &dyn Fn(&RunRec) -> f32| recs.iter().map(|r| f(r) as f64).collect::<Vec<f64>>();
+    let leg = slot / hiprehab_shm::MOTORS_PER_LEG * hiprehab_shm::MOTORS_PER_LEG;
+    let speed: Vec<f64> = recs
+        .iter()
+        .map(|r| {
+            let v = [0, 1, 2].map(|j| r.ref_vel_rad_s[leg + j] as f64);
+            quality::motion_ref_speed_rad_s(&v)
+        })
+        .collect();
+    let (e, u, uu, i) = (col(&|r| r.e_rad[slot]), col(&|r| r.u_v[slot]), col(&|r| r.u_unsat_v[slot]), col(&|r| r.current_a[slot]));
+    let q = quality::motor_quality(
+        &MotorSignals { t_s: t, e_rad: &e, u_v: &u, u_unsat_v: &uu, current_a: &i, speed_rad_s: &speed },
+        period,
+        cfg_period_s,
+        u_max_v,
+    );
+    let paper = PaperMotion::from_name(name).zip(q.tracking_deg).map(|(m, fig)| {
+        let c = quality::compare_deg(fig, m.paper()[slot % hiprehab_shm::MOTORS_PER_LEG].max_error_deg);
+        PaperComparison { paper_max_error_deg: c.paper_deg, bound_deg: c.bound_deg, ratio: c.ratio, within: c.within, within_half: c.within_half }
+    });
+    let max_i2t = recs.iter().map(|r| r.i2t_frac[slot] as f64).filter(|x| x.is_finite()).reduce(f64::max);
+    SegmentQuality {
+        tracking_deg: q.tracking_deg,
+        paper,
+        saturation_frac: q.saturation_frac,
+        rms_current_moving_a: q.rms_current_moving_a,
+        hf_power_frac: q.hf_power_frac,
+        max_i2t_frac: max_i2t,
+        moving_samples: q.moving_samples,
+    }
+}
+
+fn build_segment(recs: &[RunRec], leg_mask: u8, name: Option<&str>, source: &str, period_s: f64, u_max_v: f64) -> Option<Segment> {
     if recs.len() < 2 {
         return None;
     }
@@ -871,6 +992,9 @@ fn build_segment(recs: &[RunRec], leg_mask: u8, name: Option<&str>, source: &str
         None => (0.5 * duration, "half_segment"),
     };
     let dt = if recs.len() > 1 { duration / (recs.len() - 1) as f64 } else { 0.0 };
+    let default_name = if share >= 0.0 && sum > 0.0 { axis_motion_name(axis) } else { "hold" };
+    let seg_name = name.unwrap_or(default_name);
+    let quality_period = (period_source == "crossings").then_some(period);
     let motors = active_motor_slots(leg_mask)
         .map(|slot| SegmentMotor {
             slot,
@@ -879,6 +1003,7 @@ fn build_segment(recs: &[RunRec], leg_mask: u8, name: Option<&str>, source: &str
                 t.iter().zip(recs).map(move |(ti, r)| (*ti, (r.e_rad[slot] as f64).abs().to_degrees())),
                 period,
             ),
+            quality: segment_quality(recs, &t, slot, quality_period, seg_name, period_s, u_max_v),
         })
         .collect();
     let pose = active_legs(leg_mask)
@@ -899,10 +1024,9 @@ fn build_segment(recs: &[RunRec], leg_mask: u8, name: Option<&str>, source: &str
             SegmentPose { leg: LEG_NAMES[l].to_owned(), max_pose_error_deg: err, amplitude_deg: amp }
         })
         .collect();
-    let default_name = if share >= 0.0 && sum > 0.0 { axis_motion_name(axis) } else { "hold" };
     Some(Segment {
         index: 0,
-        name: name.map(str::to_owned).unwrap_or_else(|| default_name.to_owned()),
+        name: seg_name.to_owned(),
         dominant_axis: AXIS_NAMES[axis].to_owned(),
         dominant_share: share,
         source: source.to_owned(),
@@ -1020,9 +1144,13 @@ fn segment_run(run: &[RunRec], leg_mask: u8, cfg: &AnalyzerConfig) -> Vec<Segmen
             }
         }
         for (r0, r1, _) in runs {
-            if let Some(mut seg) = build_segment(&run[r0..=r1], leg_mask, None, "motion", cfg.period_s) {
+            if let Some(mut seg) = build_segment(&run[r0..=r1], leg_mask, None, "motion", cfg.period_s, cfg.u_max_v) {
                 if seg.dominant_share < cfg.dominant_share {
                     seg.name = "mixed".to_owned();
+                    // Not one of the paper's motions: no Table-4 cell to compare with.
+                    for m in &mut seg.motors {
+                        m.quality.paper = None;
+                    }
                 }
                 out.push(seg);
             }
@@ -1031,13 +1159,13 @@ fn segment_run(run: &[RunRec], leg_mask: u8, cfg: &AnalyzerConfig) -> Vec<Segmen
     out
 }
 
-fn mark_segments(run: &[RunRec], leg_mask: u8, marks: &[ExerciseMark], period_s: f64) -> Vec<Segment> {
+fn mark_segments(run: &[RunRec], leg_mask: u8, marks: &[ExerciseMark], period_s: f64, u_max_v: f64) -> Vec<Segment> {
     let mut out = Vec::new();
     for m in marks {
         let s = run.partition_point(|r| r.t_s < m.start_s);
         let e = run.partition_point(|r| r.t_s <= m.end_s);
         if e > s + 1 {
-            if let Some(seg) = build_segment(&run[s..e], leg_mask, Some(&m.name), "mark", period_s) {
+            if let Some(seg) = build_segment(&run[s..e], leg_mask, Some(&m.name), "mark", period_s, u_max_v) {
                 out.push(seg);
             }
         }

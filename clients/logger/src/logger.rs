@@ -25,7 +25,7 @@ use hiprehab_shm::iceoryx2::port::listener::ListenerWaitError;
 use hiprehab_shm::iceoryx2::prelude::{ipc, SignalHandlingMode};
 use hiprehab_shm::{config_from_env, create_node, qos, Telemetry, LEG_MASK_LEFT, LEG_MASK_RIGHT};
 
-use crate::analysis::{parse_marks, Analyzer, AnalyzerConfig, ExerciseMark};
+use crate::analysis::{default_u_max_v, parse_marks, Analyzer, AnalyzerConfig, ExerciseMark};
 use crate::mcap_io::{clock_pair, utc_rfc3339, utc_stamp, LogEvent, LogOptions, LogWriter, PartInfo};
 use crate::summary::{LoggerStats, Summary};
 
@@ -109,9 +109,12 @@ pub struct RobotConfig {
     pub period_s: f64,
     /// `robot.legs` as a leg mask.
     pub leg_mask: Option<u8>,
+    /// `controller.u_max_v` (the controller's default when absent), V: the rail of the
+    /// saturation figure.
+    pub u_max_v: f64,
 }
 
-/// Reads `robot.period_s` and `robot.legs` from a hiprehab TOML file (other sections are the
+/// Reads `robot.period_s`, `robot.legs` and `controller.u_max_v` from a hiprehab TOML file (other sections are the
 /// other processes' business and are not checked here). The hiprehab configuration has no
 /// `[logger]` section (the core's `Config` refuses unknown keys): the logger's settings are its
 /// command-line options.
@@ -141,7 +144,16 @@ pub fn read_robot_config(path: &Path) -> Result<RobotConfig> {
             Some(mask)
         }
     };
-    Ok(RobotConfig { period_s, leg_mask })
+    let u_max_v = v
+        .get("controller")
+        .and_then(|c| c.get("u_max_v"))
+        .map(|u| u.as_float().ok_or_else(|| anyhow!("controller.u_max_v must be a number")))
+        .transpose()?
+        .unwrap_or_else(default_u_max_v);
+    if !(u_max_v > 0.0 && u_max_v.is_finite()) {
+        bail!("controller.u_max_v = {u_max_v} is out of range");
+    }
+    Ok(RobotConfig { period_s, leg_mask, u_max_v })
 }
 
 #[derive(Debug, Default)]
@@ -378,7 +390,7 @@ pub struct RunResult {
 pub fn run(args: &LoggerArgs, stop: Arc<AtomicBool>) -> Result<RunResult> {
     let (robot, config_path) = match &args.config {
         Some(p) => (read_robot_config(p)?, Some(p.display().to_string())),
-        None => (RobotConfig { period_s: 0.001, leg_mask: None }, None),
+        None => (RobotConfig { period_s: 0.001, leg_mask: None, u_max_v: default_u_max_v() }, None),
     };
     let marks: Vec<ExerciseMark> = match &args.exercise_marks {
         Some(p) => parse_marks(&std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?)?,
@@ -399,6 +411,7 @@ pub fn run(args: &LoggerArgs, stop: Arc<AtomicBool>) -> Result<RunResult> {
     opts.metadata.insert("session_started_unix_ns".into(), unix_ns.to_string());
     opts.metadata.insert("session_started_monotonic_ns".into(), mono_ns.to_string());
     opts.metadata.insert("period_s".into(), robot.period_s.to_string());
+    opts.metadata.insert("u_max_v".into(), robot.u_max_v.to_string());
     opts.metadata.insert("host".into(), hostname());
     if let Some(c) = &config_path {
         opts.metadata.insert("config".into(), c.clone());
@@ -411,7 +424,7 @@ pub fn run(args: &LoggerArgs, stop: Arc<AtomicBool>) -> Result<RunResult> {
     let summary_md = writer.summary_path("md");
     let summary_json = writer.summary_path("json");
 
-    let acfg = AnalyzerConfig { period_s: robot.period_s, ..Default::default() };
+    let acfg = AnalyzerConfig { period_s: robot.period_s, u_max_v: robot.u_max_v, ..Default::default() };
     let analyzer = Analyzer::new(acfg, marks);
     let shared = Arc::new(Shared {
         drops: Mutex::new(Vec::new()),
@@ -527,11 +540,14 @@ mod tests {
     fn reads_the_repository_config() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/hiprehab.toml");
         let c = read_robot_config(&path).unwrap();
-        assert_eq!(c, RobotConfig { period_s: 0.001, leg_mask: Some(LEG_MASK_RIGHT) });
+        let full = hiprehab::config::Config::load(&path).unwrap();
+        assert_eq!(c, RobotConfig { period_s: 0.001, leg_mask: Some(LEG_MASK_RIGHT), u_max_v: full.controller.u_max_v });
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("c.toml");
         std::fs::write(&p, "[robot]\nlegs = [\"right\", \"left\"]\nperiod_s = 0.002\n").unwrap();
-        assert_eq!(read_robot_config(&p).unwrap(), RobotConfig { period_s: 0.002, leg_mask: Some(3) });
+        assert_eq!(read_robot_config(&p).unwrap(), RobotConfig { period_s: 0.002, leg_mask: Some(3), u_max_v: default_u_max_v() });
+        std::fs::write(&p, "[robot]\nperiod_s = 0.002\n[controller]\nu_max_v = 12.0\n").unwrap();
+        assert_eq!(read_robot_config(&p).unwrap().u_max_v, 12.0);
         std::fs::write(&p, "[robot]\nlegs = [\"middle\"]\n").unwrap();
         assert!(read_robot_config(&p).is_err());
     }

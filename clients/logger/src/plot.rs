@@ -113,14 +113,18 @@ pub fn report(log: &Path, out_dir: &Path) -> Result<ReportPaths> {
     // first pass: the logger's events (gap causes) and metadata (control period)
     let mut events: Vec<LogEvent> = Vec::new();
     let mut period_s = 0.001;
+    let mut u_max_v = crate::analysis::default_u_max_v();
     for part in parts.iter().filter(|p| !is_csv(p)) {
         let (ev, stats) = read_mcap_events(part).with_context(|| format!("reading {}", part.display()))?;
         events.extend(ev);
         if let Some(p) = stats.metadata.get("period_s").and_then(|v| v.parse::<f64>().ok()) {
             period_s = p;
         }
+        if let Some(u) = stats.metadata.get("u_max_v").and_then(|v| v.parse::<f64>().ok()) {
+            u_max_v = u;
+        }
     }
-    let mut analyzer = Analyzer::new(AnalyzerConfig { period_s, ..Default::default() }, Vec::new());
+    let mut analyzer = Analyzer::new(AnalyzerConfig { period_s, u_max_v, ..Default::default() }, Vec::new());
     for e in events.iter().filter(|e| e.kind == "gap") {
         if let Some(c) = e.cause.as_deref().and_then(GapCause::parse) {
             analyzer.note_gap_cause(e.first_cycle, c);

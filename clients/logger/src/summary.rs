@@ -86,6 +86,11 @@ fn timing_row(md: &mut String, name: &str, t: &TimingStats) {
     .unwrap();
 }
 
+/// `Some(v)` with `digits` (scaled by `k`), "—" for `None`.
+fn some(v: Option<f64>, k: f64, digits: usize) -> String {
+    v.map_or_else(|| "—".to_owned(), |v| format!("{:.digits$}", v * k))
+}
+
 fn opt(v: f64, digits: usize) -> String {
     if v.is_finite() {
         format!("{v:.digits$}")
@@ -199,6 +204,30 @@ impl Summary {
                 )
                 .unwrap();
             }
+            writeln!(
+                md,
+                "\n| motor | tracking figure (°) | paper max error (°) | ours / paper | within | within half | saturated while moving (%) | RMS current while moving (A) | command power > 50 Hz | max I²t |\n|---|---|---|---|---|---|---|---|---|---|"
+            )
+            .unwrap();
+            for m in &s.motors {
+                let q = &m.quality;
+                let yes = |b: bool| if b { "yes" } else { "no" };
+                writeln!(
+                    md,
+                    "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                    motor_label(m.slot),
+                    some(q.tracking_deg, 1.0, 4),
+                    q.paper.map_or("—".to_owned(), |p| p.paper_max_error_deg.to_string()),
+                    some(q.paper.map(|p| p.ratio), 1.0, 2),
+                    q.paper.map_or("—", |p| yes(p.within)),
+                    q.paper.map_or("—", |p| yes(p.within_half)),
+                    some(q.saturation_frac, 100.0, 1),
+                    some(q.rms_current_moving_a, 1.0, 3),
+                    some(q.hf_power_frac, 1.0, 3),
+                    some(q.max_i2t_frac, 1.0, 3)
+                )
+                .unwrap();
+            }
             for p in &s.pose {
                 writeln!(
                     md,
@@ -223,12 +252,28 @@ impl Summary {
              segment start, P from the reference's mid-line crossings.\n"
         )
         .unwrap();
+        writeln!(
+            md,
+            "Control quality (as `hiprehab::quality`, the same in `hiprehab sim`): tracking figure = median over the \
+             whole periods after the first of each period's max |e| (P from crossings only), against the paper's Table-4 \
+             max error of that motor and motion ({}° bounds a 0 cell); moving = the leg's largest |reference velocity| > \
+             {} rad/s; saturated = |u| within {} V of u_max = {} V or |u_unsat| beyond it; command power > {} Hz = \
+             spectral power of u above {} Hz over its total (mean removed, Hann window over the segment).\n",
+            hiprehab::quality::PAPER_ZERO_BOUND_DEG,
+            hiprehab::quality::MOVING_REF_SPEED_RAD_S,
+            hiprehab::quality::SATURATION_EPS_V,
+            a.config.u_max_v,
+            hiprehab::quality::HF_CUTOFF_HZ,
+            hiprehab::quality::HF_CUTOFF_HZ
+        )
+        .unwrap();
 
         writeln!(md, "## Timing (µs)\n").unwrap();
         writeln!(md, "| quantity | samples | p50 | p90 | p99 | p99.9 | p99.99 | max | mean |\n|---|---|---|---|---|---|---|---|---|").unwrap();
         timing_row(&mut md, "wake latency", &a.timing.wake_latency_ns);
         timing_row(&mut md, "compute", &a.timing.compute_ns);
         timing_row(&mut md, "round trip", &a.timing.round_trip_ns);
+        timing_row(&mut md, "feedback age", &a.timing.feedback_age_ns);
         writeln!(md).unwrap();
 
         writeln!(md, "## Drive-reported motor faults\n").unwrap();

@@ -16,6 +16,16 @@ use hiprehab_log::mcap_io::{LogOptions, LogWriter};
 use hiprehab_log::summary::Summary;
 use hiprehab_shm::{fault, State, Telemetry};
 
+/// A plausible feedback age of cycle `c` (ns): 150–450 µs with a rare 2 ms tail.
+fn feedback_age_ns(c: u64) -> u64 {
+    150_000 + c * 7919 % 300_000 + if c.is_multiple_of(1009) { 2_000_000 } else { 0 }
+}
+
+/// A made-up I²t load of motor `m` in cycle `c`, rising with the cycle.
+fn i2t_frac(c: u64, m: usize) -> f64 {
+    (c % 10_000) as f64 * 1e-5 + 0.1 * m as f64
+}
+
 struct Synth {
     w: LogWriter,
     cycle: u64,
@@ -38,6 +48,7 @@ impl Synth {
         t.compute_ns = 6_000 + c * 104_729 % 5_000;
         t.round_trip_ns = if c.is_multiple_of(50) { 0 } else { 60_000 + c * 15_485_863 % 40_000 + if c.is_multiple_of(4999) { 300_000 } else { 0 } };
         t.supply_voltage_v = 24.0;
+        t.feedback_age_ns = if c.is_multiple_of(40) { 0 } else { feedback_age_ns(c) };
         if let Some(r) = rec {
             for m in 0..3 {
                 let x = &mut t.motors[m];
@@ -45,6 +56,10 @@ impl Synth {
                 x.meas_rad = r.meas_rad[m];
                 x.e_rad = r.err_rad[m];
                 x.u_v = r.u_v[m];
+                // The simulation's command is the clamp of the controller output.
+                x.u_unsat_v = r.u_v[m];
+                x.ref_vel_rad_s = r.ref_vel_rad_s[m];
+                x.i2t_frac = i2t_frac(c, m);
                 x.kp_v_per_rad = r.kp_v_per_rad[m];
                 x.kd_v_per_rad_s = r.kd_v_per_rad_s[m];
                 x.current_a = r.current_a[m];
@@ -164,6 +179,73 @@ fn report_renders_the_figures_and_the_table4_summary() {
     assert!(a.timing.wake_latency_ns.max_ns >= 98_000);
     let md = std::fs::read_to_string(&paths.summary_md).unwrap();
     assert!(md.contains("stable convergence value") && md.contains("| right motor 1 |"));
+    assert!(md.contains("tracking figure") && md.contains("| feedback age |"));
+}
+
+/// The summary's control-quality figures are `hiprehab::quality`'s on the same samples: per
+/// segment and motor the tracking figure (with the segment's period), its comparison with the
+/// paper's cell, saturation, RMS current while moving, HF power fraction and the largest I²t;
+/// per run the feedback-age percentiles (HdrHistogram, within its 0.1 %).
+#[test]
+fn summary_has_the_quality_figures_of_hiprehab_quality() {
+    use hiprehab::quality::{self, MotorSignals, PaperMotion};
+    let tmp = tempfile::tempdir().unwrap();
+    let (log, motions) = synthetic_log(tmp.path());
+    let paths = hiprehab_log::report(&log, &out_dir(tmp.path(), "quality")).unwrap();
+    let summary: Summary = serde_json::from_str(&std::fs::read_to_string(&paths.summary_json).unwrap()).unwrap();
+    let a = &summary.analysis;
+    let u_max_v = Config::default().controller.u_max_v;
+    assert_eq!(a.config.u_max_v, u_max_v);
+    assert_eq!(a.segments.len(), 3);
+    let close = |x: f64, y: f64| (x - y).abs() <= 1e-5 * y.abs().max(1e-3);
+    for (seg, motion) in a.segments.iter().zip(&motions) {
+        let recs = &motion.records;
+        let paper = PaperMotion::from_name(&seg.name).expect("a Table-4 motion");
+        // the cycle of the segment's first sample
+        let c0 = seg.first_cycle;
+        for (k, m) in seg.motors.iter().enumerate() {
+            let col = |f: &dyn Fn(&Record) -> f64| recs.iter().map(f).collect::<Vec<f64>>();
+            let t: Vec<f64> = (0..recs.len()).map(|i| i as f64 * 1e-3).collect();
+            let (e, u, i) = (col(&|r| r.err_rad[k]), col(&|r| r.u_v[k]), col(&|r| r.current_a[k]));
+            let speed = col(&|r| quality::motion_ref_speed_rad_s(&r.ref_vel_rad_s));
+            let want = quality::motor_quality(
+                &MotorSignals { t_s: &t, e_rad: &e, u_v: &u, u_unsat_v: &u, current_a: &i, speed_rad_s: &speed },
+                Some(seg.period_s),
+                1e-3,
+                u_max_v,
+            );
+            let q = &m.quality;
+            let name = format!("{} {}", seg.name, m.name);
+            let same = |x: Option<f64>, y: Option<f64>| match (x, y) {
+                (Some(x), Some(y)) => close(x, y),
+                (None, None) => true,
+                _ => false,
+            };
+            assert!(same(q.tracking_deg, want.tracking_deg), "{name}: {q:?} vs {want:?}");
+            assert!(same(q.saturation_frac, want.saturation_frac), "{name}: {q:?} vs {want:?}");
+            assert!(same(q.rms_current_moving_a, want.rms_current_moving_a), "{name}: {q:?} vs {want:?}");
+            assert!(same(q.hf_power_frac, want.hf_power_frac), "{name}: {q:?} vs {want:?}");
+            assert_eq!(q.moving_samples, want.moving_samples, "{name}");
+            assert!(q.moving_samples > recs.len() * 9 / 10, "{name}: the motion moves");
+            let fig = want.tracking_deg.expect("two periods");
+            let cmp = quality::compare_deg(fig, paper.paper()[k].max_error_deg);
+            let p = q.paper.expect("a Table-4 motion has a paper cell");
+            assert_eq!((p.paper_max_error_deg, p.bound_deg, p.within, p.within_half), (cmp.paper_deg, cmp.bound_deg, cmp.within, cmp.within_half), "{name}");
+            let want_i2t = (c0..c0 + recs.len() as u64).map(|c| i2t_frac(c, k)).fold(f64::NAN, f64::max);
+            assert!(close(q.max_i2t_frac.unwrap(), want_i2t), "{name}: {:?} vs {want_i2t}", q.max_i2t_frac);
+        }
+    }
+    // feedback age over every sample of the log (zero = no feedback yet is left out)
+    let last = a.counts.last_cycle.unwrap();
+    let logged = 1..=last;
+    let gap = &a.gaps[0];
+    let ages = logged.filter(|c| !(gap.first_missing..=gap.last_missing).contains(c)).map(|c| if c.is_multiple_of(40) { 0 } else { feedback_age_ns(c) });
+    let want = quality::FeedbackAge::from_ns(ages).unwrap();
+    let got = &a.timing.feedback_age_ns;
+    assert_eq!(got.count as usize, want.count);
+    let within_hdr = |x: u64, y: u64| (x as f64 - y as f64).abs() <= 1e-3 * y as f64;
+    assert!(within_hdr(got.p50_ns, want.p50_ns) && within_hdr(got.p99_ns, want.p99_ns) && within_hdr(got.max_ns, want.max_ns), "{got:?} vs {want:?}");
+    assert!(want.max_ns >= 2_000_000, "the tail is in the log");
 }
 
 #[test]

@@ -220,7 +220,7 @@ pub struct PaperCell {
 
 /// The motions of Table 4, in its row order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Table4Motion {
+pub enum PaperMotion {
     /// Flexion/extension, about X (α).
     Flexion,
     /// Abduction/adduction, about Y (β).
@@ -229,9 +229,9 @@ pub enum Table4Motion {
     Rotation,
 }
 
-impl Table4Motion {
+impl PaperMotion {
     /// All motions in the paper's order.
-    pub const ALL: [Table4Motion; 3] = [Table4Motion::Flexion, Table4Motion::Abduction, Table4Motion::Rotation];
+    pub const ALL: [PaperMotion; 3] = [PaperMotion::Flexion, PaperMotion::Abduction, PaperMotion::Rotation];
 
     /// The motion about pose axis `index` (0 α, 1 β, 2 γ).
     pub fn from_axis_index(index: usize) -> Option<Self> {
@@ -246,9 +246,9 @@ impl Table4Motion {
     /// Short name, as the logger names segments.
     pub fn name(self) -> &'static str {
         match self {
-            Table4Motion::Flexion => "flexion",
-            Table4Motion::Abduction => "abduction",
-            Table4Motion::Rotation => "rotation",
+            PaperMotion::Flexion => "flexion",
+            PaperMotion::Abduction => "abduction",
+            PaperMotion::Rotation => "rotation",
         }
     }
 
@@ -263,7 +263,7 @@ const fn cell(max_error_deg: f64, stable_deg: f64, convergence_s: f64) -> PaperC
 }
 
 /// The paper's Table 4 ("motor motion error information in the experiment", section 4.3, the
-/// left leg, 30°·sin(2πt) about X, Y, Z): `[motion][motor 1–3]` in [`Table4Motion`] order.
+/// left leg, 30°·sin(2πt) about X, Y, Z): `[motion][motor 1–3]` in [`PaperMotion`] order.
 pub const PAPER_TABLE4: [[PaperCell; 3]; 3] = [
     [cell(0.386, 0.1360, 0.022), cell(0.0, 0.0, 0.0), cell(0.390, 0.1430, 0.154)],
     [cell(0.048, 0.016, 0.035), cell(0.421, 0.1407, 0.021), cell(0.033, 0.0142, 0.45)],
@@ -484,19 +484,19 @@ mod tests {
 
     #[test]
     fn paper_table4_cells_and_comparison() {
-        let f = Table4Motion::Flexion.paper();
+        let f = PaperMotion::Flexion.paper();
         assert_eq!(f[0].max_error_deg, 0.386);
         assert_eq!(f[1], cell(0.0, 0.0, 0.0));
-        assert_eq!(Table4Motion::Abduction.paper()[1].max_error_deg, 0.421);
-        assert_eq!(Table4Motion::Abduction.paper()[2].convergence_s, 0.45);
-        assert_eq!(Table4Motion::Rotation.paper()[1].stable_deg, 0.0836);
+        assert_eq!(PaperMotion::Abduction.paper()[1].max_error_deg, 0.421);
+        assert_eq!(PaperMotion::Abduction.paper()[2].convergence_s, 0.45);
+        assert_eq!(PaperMotion::Rotation.paper()[1].stable_deg, 0.0836);
         // The largest error of the experiment is 0.421° and the largest stable value 0.143°.
         let cells = || PAPER_TABLE4.iter().flatten();
         assert_eq!(cells().map(|c| c.max_error_deg).fold(0.0, f64::max), 0.421);
         assert_eq!(cells().map(|c| c.stable_deg).fold(0.0, f64::max), 0.1430);
-        assert_eq!(Table4Motion::from_axis_index(1), Some(Table4Motion::Abduction));
-        assert_eq!(Table4Motion::from_name("rotation"), Some(Table4Motion::Rotation));
-        assert_eq!(Table4Motion::from_name("mixed"), None);
+        assert_eq!(PaperMotion::from_axis_index(1), Some(PaperMotion::Abduction));
+        assert_eq!(PaperMotion::from_name("rotation"), Some(PaperMotion::Rotation));
+        assert_eq!(PaperMotion::from_name("mixed"), None);
 
         let c = compare_deg(0.2, 0.386);
         assert!(c.within && !c.within_half && (c.ratio - 0.2 / 0.386).abs() < 1e-12);
