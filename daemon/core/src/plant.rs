@@ -103,6 +103,11 @@ pub const SUBSTEP_TIME_CONSTANT_FRACTION: f64 = 0.1;
 /// overflowing the state. Larger inputs are saturated and counted.
 pub const MAX_EXTERNAL_JOINT_TORQUE_NM: f64 = 1e4;
 
+/// Joint speed over which [`PlantConfig::feedforward_v`] smooths the Coulomb friction's sign
+/// (tanh), rad/s: 0.005 rad/s is 0.3 °/s, passed in well under a millisecond at a reversal of
+/// the paper's motions.
+pub const FEEDFORWARD_COULOMB_SMOOTHING_RAD_S: f64 = 0.005;
+
 /// Quadrature decoding: counts per encoder line.
 pub const QUADRATURE_FACTOR: u32 = 4;
 
@@ -363,6 +368,33 @@ impl PlantConfig {
             / (self.ke_v_s_per_rad() + self.resistance_ohm * self.viscous_nm_s_per_rad / ct);
         if w > 0.0 {
             w / self.gear_ratio
+        } else {
+            0.0
+        }
+    }
+
+    /// Model feed-forward voltage for a joint motion, V: the terminal voltage that makes this
+    /// motor follow `vel_joint_rad_s`, `acc_joint_rad_s2` against `load_joint_nm` (a load in the
+    /// sense of [`MotorPlant::step`]'s external torque: positive opposes positive rotation):
+    ///
+    /// ```text
+    /// ω = N·θ̇,  I = (J·N·θ̈ + b·ω + Fc·tanh(θ̇/v_c) + τ_load/(N·η)) / Ct,  U = R·I + Ke·ω
+    /// ```
+    ///
+    /// with `v_c` = [`FEEDFORWARD_COULOMB_SMOOTHING_RAD_S`] (Coulomb friction smoothed through
+    /// zero speed, so a reversal does not step the command) and the inductive term `L·dI/dt` left
+    /// out (the electrical time constant, 0.74 ms, is below the control period). Non-finite
+    /// inputs give 0.
+    pub fn feedforward_v(&self, vel_joint_rad_s: f64, acc_joint_rad_s2: f64, load_joint_nm: f64) -> f64 {
+        let n = self.gear_ratio;
+        let w = n * vel_joint_rad_s;
+        let torque = self.motor_side_inertia_kg_m2() * n * acc_joint_rad_s2
+            + self.viscous_nm_s_per_rad * w
+            + self.breakaway_torque_nm() * (vel_joint_rad_s / FEEDFORWARD_COULOMB_SMOOTHING_RAD_S).tanh()
+            + load_joint_nm / (n * self.gear_efficiency);
+        let u = self.resistance_ohm * torque / self.ct_nm_per_a() + self.ke_v_s_per_rad() * w;
+        if u.is_finite() {
+            u
         } else {
             0.0
         }

@@ -5,7 +5,8 @@
 //! [`crate::controller::MotorController`] is what the daemon runs.
 
 use crate::config::Config;
-use crate::controller::{ControlMode, ControllerConfig, MotorController};
+use crate::analysis::LoopTiming;
+use crate::controller::{reference_at_sample, ControlMode, ControllerConfig, FeedForward, MotorController, StepInput};
 use crate::kinematics::{Leg, Mechanism, Pose};
 use crate::plant::MotorPlant;
 use crate::trajectory::{Axis, Sine};
@@ -23,8 +24,14 @@ pub struct Record {
     pub err_rad: [f64; 3],
     /// Motor reference rates (rad/s, joint side).
     pub ref_vel_rad_s: [f64; 3],
-    /// Applied voltages (V).
+    /// Commanded voltages (V, after saturation).
     pub u_v: [f64; 3],
+    /// Controller output before saturation (V).
+    pub u_unsat_v: [f64; 3],
+    /// Feed-forward part of the command (V).
+    pub u_ff_v: [f64; 3],
+    /// The command was clamped at the voltage limit.
+    pub saturated: [bool; 3],
     /// Effective gains.
     pub kp_v_per_rad: [f64; 3],
     /// Effective gains.
@@ -78,58 +85,135 @@ pub enum SimError {
     Fk { t_s: f64, source: crate::kinematics::FkError },
 }
 
-/// A leg of three motors with their controllers.
+/// Sub-steps per control period of the simulation's timing grid (50 µs at 1 kHz): feedback age
+/// and command delay are resolved to this grid.
+pub const SIM_SUBSTEPS_PER_PERIOD: usize = 20;
+
+/// Ring of past encoder readings, long enough for a 20-period feedback age.
+const HISTORY: usize = SIM_SUBSTEPS_PER_PERIOD * 21;
+
+/// A leg of three motors with their controllers, on the stack's timing: the drives sample
+/// `feedback_age` before the cycle, the command acts `command_delay` after it (both from
+/// [`LoopTiming`]), exactly as `hiprehabd` sees them.
 struct Leg3 {
     plants: [MotorPlant; 3],
     ctrls: [MotorController; 3],
+    ffs: [FeedForward; 3],
+    dt_s: f64,
+    age_steps: usize,
+    delay_steps: usize,
+    /// Encoder angle at every sub-step (ring), for the aged measurement.
+    history: Vec<[f64; 3]>,
+    /// Commands waiting for their actuation sub-step.
+    pending: std::collections::VecDeque<(usize, [f64; 3])>,
+    u_applied: [f64; 3],
+    substep: usize,
 }
 
 impl Leg3 {
-    fn new(cfg: &Config, ctrl: ControllerConfig) -> Self {
+    fn new(cfg: &Config, ctrl: ControllerConfig, timing: &LoopTiming) -> Self {
         let dt = cfg.robot.period_s;
+        let h = dt / SIM_SUBSTEPS_PER_PERIOD as f64;
+        let steps = |s: f64| ((s / h).round().max(0.0) as usize).min(HISTORY - 1);
         Self {
             plants: [MotorPlant::new(cfg.plant), MotorPlant::new(cfg.plant), MotorPlant::new(cfg.plant)],
             ctrls: [MotorController::new(ctrl, dt), MotorController::new(ctrl, dt), MotorController::new(ctrl, dt)],
+            ffs: [FeedForward::new(cfg.plant, dt), FeedForward::new(cfg.plant, dt), FeedForward::new(cfg.plant, dt)],
+            dt_s: dt,
+            age_steps: steps(timing.feedback_age_s),
+            delay_steps: steps(timing.command_delay_s),
+            history: vec![[0.0; 3]; HISTORY],
+            pending: std::collections::VecDeque::new(),
+            u_applied: [0.0; 3],
+            substep: 0,
         }
     }
 
-    /// One control cycle: read encoders → controller → apply voltage over one period.
-    fn cycle(&mut self, dt_s: f64, t_s: f64, refs: [(f64, f64); 3], rec: &mut Record) {
+    /// One control cycle at `t_s`: read the aged encoders → controller → queue the command, then
+    /// run the plants over one period (the command acting after the delay).
+    fn cycle(&mut self, t_s: f64, refs: [(f64, f64); 3], rec: &mut Record) {
         rec.t_s = t_s;
+        let h = self.dt_s / SIM_SUBSTEPS_PER_PERIOD as f64;
+        let sample_step = self.substep.saturating_sub(self.age_steps);
+        let meas_all = self.history[sample_step % HISTORY];
+        let age_s = (self.substep - sample_step) as f64 * h;
+        let sample_ns = (sample_step as f64 * h * 1e9).round() as u64;
+        let mut u = [0.0; 3];
         for i in 0..3 {
-            let meas = self.plants[i].encoder_joint_angle_rad();
-            let out = self.ctrls[i].step(refs[i].0, refs[i].1, meas);
+            let meas = if self.substep == 0 { self.plants[i].encoder_joint_angle_rad() } else { meas_all[i] };
+            let cfg = *self.ctrls[i].config();
+            let u_ff = self.ffs[i].update(refs[i].1, 0.0, cfg.feedforward_lead_s);
+            let (r_s, v_s) = reference_at_sample(refs[i].0, refs[i].1, self.ffs[i].acc_rad_s2(), age_s);
+            let out = self.ctrls[i].step_at(&StepInput {
+                ref_rad: r_s,
+                ref_vel_rad_s: v_s,
+                meas_rad: meas,
+                meas_sample_ns: sample_ns,
+                ref_acc_rad_s2: self.ffs[i].acc_rad_s2(),
+                u_ff_v: u_ff,
+            });
             rec.ref_rad[i] = refs[i].0;
             rec.ref_vel_rad_s[i] = refs[i].1;
             rec.meas_rad[i] = meas;
             rec.err_rad[i] = out.e_rad;
             rec.u_v[i] = out.u_v;
+            rec.u_ff_v[i] = out.u_ff_v;
+            rec.u_unsat_v[i] = out.u_unsat_v;
+            rec.saturated[i] = out.saturated;
             rec.kp_v_per_rad[i] = out.kp_v_per_rad;
             rec.kd_v_per_rad_s[i] = out.kd_v_per_rad_s;
             rec.current_a[i] = self.plants[i].current_a();
-            self.plants[i].step(out.u_v, dt_s, 0.0);
+            u[i] = out.u_v;
+        }
+        self.pending.push_back((self.substep + self.delay_steps, u));
+        for _ in 0..SIM_SUBSTEPS_PER_PERIOD {
+            while let Some(&(at, cmd)) = self.pending.front() {
+                if at > self.substep {
+                    break;
+                }
+                self.u_applied = cmd;
+                self.pending.pop_front();
+            }
+            for i in 0..3 {
+                self.plants[i].step(self.u_applied[i], h, 0.0);
+            }
+            self.substep += 1;
+            let enc = [0, 1, 2].map(|i| self.plants[i].encoder_joint_angle_rad());
+            self.history[self.substep % HISTORY] = enc;
         }
     }
 }
 
-/// Simulate every motor of one leg tracking the same joint-space reference (Fig. 9).
+/// Simulate every motor of one leg tracking the same joint-space reference (Fig. 9), on the
+/// stack's timing.
 pub fn run_joint_reference(cfg: &Config, ctrl: ControllerConfig, reference: Sine, duration_s: f64) -> Vec<Record> {
+    run_joint_reference_timed(cfg, ctrl, reference, duration_s, &LoopTiming::stack(cfg.robot.period_s))
+}
+
+/// [`run_joint_reference`] with explicit timing.
+pub fn run_joint_reference_timed(
+    cfg: &Config,
+    ctrl: ControllerConfig,
+    reference: Sine,
+    duration_s: f64,
+    timing: &LoopTiming,
+) -> Vec<Record> {
     let dt = cfg.robot.period_s;
     let n = (duration_s / dt).round() as usize;
-    let mut leg = Leg3::new(cfg, ctrl);
+    let mut leg = Leg3::new(cfg, ctrl, timing);
     let mut out = Vec::with_capacity(n);
     for k in 0..n {
         let t = k as f64 * dt;
         let s = reference.sample(t);
         let mut rec = Record::default();
-        leg.cycle(dt, t, [(s.pos_rad, s.vel_rad_s); 3], &mut rec);
+        leg.cycle(t, [(s.pos_rad, s.vel_rad_s); 3], &mut rec);
         out.push(rec);
     }
     out
 }
 
 /// Simulate a pose motion `A·sin(2πft)` about one axis through IK, the controllers, the plants and
-/// FK of the encoder angles (Table 4).
+/// FK of the encoder angles (Table 4), on the stack's timing.
 pub fn run_pose_sine(
     cfg: &Config,
     leg: Leg,
@@ -138,10 +222,23 @@ pub fn run_pose_sine(
     motion: Sine,
     duration_s: f64,
 ) -> Result<Vec<Record>, SimError> {
+    run_pose_sine_timed(cfg, leg, ctrl, axis, motion, duration_s, &LoopTiming::stack(cfg.robot.period_s))
+}
+
+/// [`run_pose_sine`] with explicit timing.
+pub fn run_pose_sine_timed(
+    cfg: &Config,
+    leg: Leg,
+    ctrl: ControllerConfig,
+    axis: Axis,
+    motion: Sine,
+    duration_s: f64,
+    timing: &LoopTiming,
+) -> Result<Vec<Record>, SimError> {
     let dt = cfg.robot.period_s;
     let mech = Mechanism::new(&cfg.geometry, leg);
     let n = (duration_s / dt).round() as usize;
-    let mut legs = Leg3::new(cfg, ctrl);
+    let mut legs = Leg3::new(cfg, ctrl, timing);
     let mut out = Vec::with_capacity(n);
     let mut fk_guess = Pose::ZERO;
     for k in 0..n {
@@ -160,7 +257,7 @@ pub fn run_pose_sine(
         let thd = jac * qd;
         let refs = [(ik.theta_rad[0], thd[0]), (ik.theta_rad[1], thd[1]), (ik.theta_rad[2], thd[2])];
         let mut rec = Record::default();
-        legs.cycle(dt, t, refs, &mut rec);
+        legs.cycle(t, refs, &mut rec);
         rec.pose_ref = pose.to_array();
         let fk = mech
             .fk(&rec.meas_rad, &fk_guess, cfg.robot.fk_method)
@@ -170,6 +267,24 @@ pub fn run_pose_sine(
         out.push(rec);
     }
     Ok(out)
+}
+
+/// The control-quality figures ([`crate::quality`]) of motor `m` over `records`, for a reference
+/// of period `period_s` (`None`: no period, no tracking figure).
+pub fn motor_quality(records: &[Record], m: usize, period_s: Option<f64>, dt_s: f64, u_max_v: f64) -> crate::quality::MotorQuality {
+    let col = |f: &dyn Fn(&Record) -> f64| records.iter().map(f).collect::<Vec<f64>>();
+    let t = col(&|r| r.t_s);
+    let e = col(&|r| r.err_rad[m]);
+    let u = col(&|r| r.u_v[m]);
+    let uu = col(&|r| r.u_unsat_v[m]);
+    let i = col(&|r| r.current_a[m]);
+    let speed: Vec<f64> = records.iter().map(|r| crate::quality::motion_ref_speed_rad_s(&r.ref_vel_rad_s)).collect();
+    crate::quality::motor_quality(
+        &crate::quality::MotorSignals { t_s: &t, e_rad: &e, u_v: &u, u_unsat_v: &uu, current_a: &i, speed_rad_s: &speed },
+        period_s,
+        dt_s,
+        u_max_v,
+    )
 }
 
 /// Table-4 metrics of motor `m` for a run whose reference has period `period_s`.
@@ -245,14 +360,15 @@ pub struct Fig9Result {
 /// Settling band of the Fig. 9 comparison (deg).
 pub const FIG9_BAND_DEG: f64 = 0.01;
 
-/// The paper's Fig. 9/10: 15°·sin(0.5πt), plain PD (Kp 2200, Kd 200) against the configured fuzzy PD.
+/// The paper's Fig. 9/10: 15°·sin(0.5πt), the configured controller as plain PD (fuzzy off) against the same controller with the fuzzy adaptation.
 pub fn fig9(cfg: &Config, duration_s: f64) -> Fig9Result {
     let reference = Sine::paper_motor_reference();
     let mut fuzzy_cfg = cfg.controller;
     fuzzy_cfg.mode = ControlMode::FuzzyPd;
-    let mut pd_cfg = ControllerConfig::paper_pd();
-    pd_cfg.u_max_v = cfg.controller.u_max_v;
-    pd_cfg.derivative_cutoff_hz = cfg.controller.derivative_cutoff_hz;
+    // The same controller with the fuzzy adaptation off (the paper's comparison, eq. 12 with
+    // ΔKp = ΔKd = 0).
+    let mut pd_cfg = cfg.controller;
+    pd_cfg.mode = ControlMode::Pd;
     let pd = run_joint_reference(cfg, pd_cfg, reference, duration_s);
     let fuzzy = run_joint_reference(cfg, fuzzy_cfg, reference, duration_s);
     let dt = cfg.robot.period_s;

@@ -157,14 +157,14 @@ fn toml_round_trip() {
         kd0_v_per_rad_s: 0.1 + 0.2,
         derivative_cutoff_hz: 0.0,
         velocity_ff_v_per_rad_s: 1.0 / 3.0,
-        ..ControllerConfig::default()
+        ..ControllerConfig::paper_literal()
     };
     let text = toml::to_string(&cfg).unwrap();
     assert!(text.contains("mode = \"pd\""), "{text}");
     let back: ControllerConfig = toml::from_str(&text).unwrap();
     assert_eq!(back, cfg);
 
-    let d = ControllerConfig::default();
+    let d = ControllerConfig::paper_literal();
     let back: ControllerConfig = toml::from_str(&toml::to_string(&d).unwrap()).unwrap();
     assert_eq!(back, d);
 }
@@ -227,7 +227,7 @@ const FIELDS: [&str; 13] = [
 fn validation_errors_name_the_field() {
     for field in FIELDS {
         for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
-            let mut c = ControllerConfig::default();
+            let mut c = ControllerConfig::paper_literal();
             set_field(&mut c, field, bad);
             let err = c.validate().unwrap_err();
             assert!(
@@ -238,7 +238,7 @@ fn validation_errors_name_the_field() {
             assert!(err.to_string().contains(field), "{err}");
             assert!(err.to_string().contains("finite"), "{err}");
         }
-        let mut c = ControllerConfig::default();
+        let mut c = ControllerConfig::paper_literal();
         set_field(&mut c, field, -1.0);
         let err = c.validate().unwrap_err();
         assert!(
@@ -254,7 +254,7 @@ fn validation_errors_name_the_field() {
 
     let c = ControllerConfig {
         u_max_v: 0.0,
-        ..ControllerConfig::default()
+        ..ControllerConfig::paper_literal()
     };
     assert_eq!(
         c.validate().unwrap_err(),
@@ -267,7 +267,7 @@ fn validation_errors_name_the_field() {
     let c = ControllerConfig {
         kp_min_v_per_rad: 5.0,
         kp_max_v_per_rad: 4.0,
-        ..ControllerConfig::default()
+        ..ControllerConfig::paper_literal()
     };
     let err = c.validate().unwrap_err();
     assert_eq!(err.field(), "kp_min_v_per_rad");
@@ -276,7 +276,7 @@ fn validation_errors_name_the_field() {
     let c = ControllerConfig {
         kd_min_v_per_rad_s: 5.0,
         kd_max_v_per_rad_s: 4.0,
-        ..ControllerConfig::default()
+        ..ControllerConfig::paper_literal()
     };
     let err = c.validate().unwrap_err();
     assert_eq!(err.field(), "kd_min_v_per_rad_s");
@@ -287,13 +287,13 @@ fn validation_errors_name_the_field() {
         kp_min_v_per_rad: 4.0,
         kp_max_v_per_rad: 4.0,
         derivative_cutoff_hz: 0.0,
-        ..ControllerConfig::default()
+        ..ControllerConfig::paper_literal()
     };
     c.validate().unwrap();
     assert!(MotorController::try_new(c, 1e-3).is_ok());
     let bad = ControllerConfig {
         kd0_v_per_rad_s: -3.0,
-        ..ControllerConfig::default()
+        ..ControllerConfig::paper_literal()
     };
     assert_eq!(
         MotorController::try_new(bad, 1e-3).unwrap_err().field(),
@@ -313,14 +313,14 @@ fn derivative_probe(cutoff_hz: f64, dt_s: f64) -> MotorController {
         kd0_v_per_rad_s: 1.0,
         derivative_cutoff_hz: cutoff_hz,
         u_max_v: 1e12,
-        ..ControllerConfig::default()
+        ..ControllerConfig::paper_literal()
     };
     MotorController::try_new(cfg, dt_s).unwrap()
 }
 
 #[test]
 fn first_step_has_no_derivative_kick() {
-    let mut c = MotorController::new(ControllerConfig::default(), 1e-3);
+    let mut c = MotorController::new(ControllerConfig::paper_literal(), 1e-3);
     let o = c.step(0.002, 0.0, 0.0);
     assert_eq!(o.edot_rad_s, 0.0);
     let o2 = c.step(0.002, 0.0, 0.0);
@@ -427,7 +427,7 @@ fn pd_mode_equals_hand_computation_with_saturation() {
 
 #[test]
 fn effective_gains_stay_in_bounds_for_any_input() {
-    let mut c = MotorController::new(ControllerConfig::default(), 1e-3);
+    let mut c = MotorController::new(ControllerConfig::paper_literal(), 1e-3);
     let mut seed = 0x1234_5678_9abc_def0u64;
     let mut next = || {
         seed ^= seed << 13;
@@ -536,7 +536,7 @@ fn paper_sine(t: f64) -> (f64, f64) {
 
 #[test]
 fn fuzzy_pd_tracks_the_paper_sine_on_a_delayed_double_integrator() {
-    let fz = run_closed_loop(ControllerConfig::default(), paper_sine, 12.0, 2.0);
+    let fz = run_closed_loop(ControllerConfig::paper_literal(), paper_sine, 12.0, 2.0);
     let pd = run_closed_loop(ControllerConfig::paper_pd(), paper_sine, 12.0, 2.0);
     for (name, st) in [("fuzzy", &fz), ("pd", &pd)] {
         // Initial transient: the plant starts at rest while θ̇_ref(0) = 23.6 °/s.
@@ -564,7 +564,7 @@ fn fuzzy_pd_step_response_settles() {
     // large step: while E is large and Ec = NB (error shrinking fast) table 2 gives ΔKd = NB, and
     // with Kkd = 200 V·s/rad this drives Kd to its floor (0), so braking only starts near E = ZO.
     let target = 5f64.to_radians();
-    let fz = run_closed_loop(ControllerConfig::default(), |_| (target, 0.0), 4.0, 2.0);
+    let fz = run_closed_loop(ControllerConfig::paper_literal(), |_| (target, 0.0), 4.0, 2.0);
     let pd = run_closed_loop(ControllerConfig::paper_pd(), |_| (target, 0.0), 4.0, 2.0);
     for (name, st) in [("fuzzy", &fz), ("pd", &pd)] {
         assert!(

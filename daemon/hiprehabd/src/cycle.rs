@@ -15,7 +15,7 @@
 use crate::setpoint::{SetpointReject, Shaper, ShaperParams};
 use crate::supervisor::{Refusal, Supervisor};
 use hiprehab::config::Config;
-use hiprehab::controller::MotorController;
+use hiprehab::controller::{reference_at_sample, FeedForward, MotorController, StepInput};
 use hiprehab::kinematics::{FkMethod, Leg, Mechanism, Pose};
 use hiprehab::plant::PlantConfig;
 use hiprehab::thermal::{self, ThermalParams, ThermalState, ThermalStatus};
@@ -143,6 +143,8 @@ pub struct Cycle {
     fk_cond: [f64; MAX_LEGS],
     refs: [(f64, f64); MAX_MOTORS],
     outs: [hiprehab::controller::ControlOutput; MAX_MOTORS],
+    /// Model feed-forward per motor slot (reference acceleration by difference, plant model).
+    ffs: [FeedForward; MAX_MOTORS],
     motor_io_alive: bool,
     // thermal protection (docs/THERMAL.md): one I²t estimator per motor slot, run every cycle in
     // every state, never reset by reset/enable.
@@ -201,6 +203,7 @@ impl Cycle {
             fk_cond: [0.0; MAX_LEGS],
             refs: [(0.0, 0.0); MAX_MOTORS],
             outs: [Default::default(); MAX_MOTORS],
+            ffs: std::array::from_fn(|_| FeedForward::new(cfg.plant, cfg.robot.period_s)),
             motor_io_alive: true,
             plant: cfg.plant,
             thermal_p: ThermalParams::new(&cfg.thermal, &cfg.plant),
@@ -533,6 +536,9 @@ impl Cycle {
         for c in &mut self.ctrls {
             c.reset();
         }
+        for f in &mut self.ffs {
+            f.reset();
+        }
         self.outs = [Default::default(); MAX_MOTORS];
         for leg in 0..MAX_LEGS {
             if self.mechs[leg].is_some() {
@@ -587,7 +593,19 @@ impl Cycle {
             for j in 0..3 {
                 let slot = leg * 3 + j;
                 let meas = self.fb.motors[slot].angle_rad;
-                let out = self.ctrls[slot].step(thetas[leg][j], rates[leg][j], meas);
+                // The reference at the measurement's sample time (docs/CONTROL.md): the
+                // feedback is `age` old at the wake-up.
+                let u_ff_v = self.ffs[slot].update(rates[leg][j], 0.0, self.ctrls[slot].config().feedforward_lead_s);
+                let acc = self.ffs[slot].acc_rad_s2();
+                let (r_s, v_s) = reference_at_sample(thetas[leg][j], rates[leg][j], acc, self.feedback_age_s());
+                let out = self.ctrls[slot].step_at(&StepInput {
+                    ref_rad: r_s,
+                    ref_vel_rad_s: v_s,
+                    meas_rad: meas,
+                    meas_sample_ns: self.fb.timestamp_ns,
+                    ref_acc_rad_s2: acc,
+                    u_ff_v,
+                });
                 self.refs[slot] = (thetas[leg][j], rates[leg][j]);
                 self.outs[slot] = out;
                 // Thermal derating: the steady current stays within the allowed current. While
@@ -604,6 +622,14 @@ impl Cycle {
                 cmd.motors[slot] = MotorDrive::voltage(u_v);
             }
         }
+    }
+
+    /// Age of the feedback in use at this cycle's wake-up, s: wake-up minus the drives' sample
+    /// time, clamped to [0, 20 periods] (a clock mismatch or a long-dead feedback never
+    /// extrapolates the reference far).
+    fn feedback_age_s(&self) -> f64 {
+        let age_ns = self.now_ns.saturating_sub(self.fb.timestamp_ns);
+        (age_ns as f64 * 1e-9).min(20.0 * self.p.period_s)
     }
 
     /// Record when the command of `cycle` was published (for the round trip).
@@ -718,6 +744,7 @@ impl Cycle {
                 mt.kd_v_per_rad_s = o.kd_v_per_rad_s;
                 mt.u_v = o.u_v;
                 mt.u_unsat_v = o.u_unsat_v;
+                mt.u_ff_v = o.u_ff_v;
                 mt.i2t_frac = self.thermal_st[slot].i2t_frac;
                 mt.current_limit_a = self.thermal_st[slot].current_limit_a;
                 mt.current_a = fm.current_a;
