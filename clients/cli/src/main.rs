@@ -1,5 +1,6 @@
 //! `hiprehab`: the command line. Thin: parsing and formatting only, the work is in the core.
 
+mod analyze;
 mod control;
 mod demo;
 mod offline;
@@ -31,6 +32,11 @@ enum Cmd {
     Fuzzy(FuzzyArgs),
     /// Closed-loop simulation without processes: the paper's Fig. 9/10 and Table 4.
     Sim(SimArgs),
+    /// Discrete-time loop analysis of one motor (docs/CONTROL.md): gain and phase margins,
+    /// crossovers, bandwidth and closed-loop poles over the whole fuzzy gain range, at the stack's
+    /// timing; writes a Bode plot PNG and a JSON report. Exit status 1 when the ≥ 6 dB / ≥ 45°
+    /// requirement is not met.
+    Analyze(AnalyzeArgs),
     /// The whole stack on the motor emulator (no hardware): emulator, motor-io, hiprehabd,
     /// logger, planner; enable, run the session, disable, shut down, print the results.
     ///
@@ -162,6 +168,25 @@ enum FuzzySub {
         #[arg(long)]
         plot: Option<PathBuf>,
     },
+}
+
+#[derive(clap::Args, Debug)]
+struct AnalyzeArgs {
+    /// Which controller: the configured one, or the paper's presets taken literally.
+    #[arg(long, value_enum, default_value_t = analyze::Preset::Configured)]
+    preset: analyze::Preset,
+    /// Feedback age at the daemon's wake-up, µs (default: the stack's measured value).
+    #[arg(long)]
+    feedback_age_us: Option<f64>,
+    /// Wake-up to the command acting at the drive, µs (default: the stack's measured value).
+    #[arg(long)]
+    command_delay_us: Option<f64>,
+    /// Output directory for bode.png and analysis.json.
+    #[arg(long, default_value = "out/analyze")]
+    out: PathBuf,
+    /// JSON output.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -321,6 +346,19 @@ fn run(cli: Cli) -> Result<()> {
                 offline::fuzzy_point(e, ec, a.json)
             }
         },
+        Cmd::Analyze(a) => {
+            let mut timing = hiprehab::analysis::LoopTiming::stack(cfg.robot.period_s);
+            if let Some(us) = a.feedback_age_us {
+                timing.feedback_age_s = us * 1e-6;
+            }
+            if let Some(us) = a.command_delay_us {
+                timing.command_delay_s = us * 1e-6;
+            }
+            if !analyze::analyze(&cfg, a.preset, timing, &a.out, a.json)? {
+                std::process::exit(1);
+            }
+            Ok(())
+        }
         Cmd::Sim(a) => {
             let leg = leg_of(&cfg, a.leg);
             offline::sim(&cfg, leg, a.scenario == Scenario::Fig9 || a.scenario == Scenario::All,

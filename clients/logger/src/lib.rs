@@ -23,6 +23,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod analysis;
+pub mod bode;
 pub mod logger;
 pub mod mcap_io;
 pub mod plot;

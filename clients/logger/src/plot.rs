@@ -28,9 +28,9 @@ use crate::record::LEG_NAMES;
 use crate::summary::Summary;
 
 static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
-const FONT_NAME: &str = "sans-serif";
+pub(crate) const FONT_NAME: &str = "sans-serif";
 
-fn register_font() {
+pub(crate) fn register_font() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         // SAFETY-free: a static, valid TTF; the only failure is a corrupt asset.

@@ -466,6 +466,18 @@ impl RangeReport {
     }
 }
 
+/// Volts that one encoder count (`2π/(4·cpr·N)` rad at the joint) puts on the command through
+/// the derivative term in the first sample after it, at the nominal Kd0: `Kd0·g·count` with
+/// `g = (1−a)/T` for the low-passed difference and `g = β/T` for the α–β observer.
+pub fn kd_volts_per_count(ctrl: &ControllerConfig, plant: &PlantConfig, period_s: f64) -> f64 {
+    let count_rad = core::f64::consts::TAU / (plant.counts_per_motor_rev() as f64 * plant.gear_ratio);
+    let g = match ctrl.velocity_estimator() {
+        VelocityEstimator::Difference { cutoff_hz } => (1.0 - crate::controller::lowpass_pole(cutoff_hz, period_s)) / period_s,
+        VelocityEstimator::Observer { bandwidth_hz } => crate::controller::alpha_beta_gains(bandwidth_hz, period_s).1 / period_s,
+    };
+    ctrl.kd0_v_per_rad_s * g * count_rad
+}
+
 /// Points per gain axis of [`analyze_range`]'s grid.
 pub const RANGE_GRID: usize = 5;
 
