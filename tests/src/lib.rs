@@ -13,6 +13,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output};
 use std::time::{Duration, Instant};
 
+pub mod quality;
 pub mod tracking;
 pub use tracking::{Tracking, TrackingJudge};
 
