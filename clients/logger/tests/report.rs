@@ -246,6 +246,12 @@ fn summary_has_the_quality_figures_of_hiprehab_quality() {
     let within_hdr = |x: u64, y: u64| (x as f64 - y as f64).abs() <= 1e-3 * y as f64;
     assert!(within_hdr(got.p50_ns, want.p50_ns) && within_hdr(got.p99_ns, want.p99_ns) && within_hdr(got.max_ns, want.max_ns), "{got:?} vs {want:?}");
     assert!(want.max_ns >= 2_000_000, "the tail is in the log");
+    // the demo's console table: one row per segment and motor, then the feedback age
+    let text = summary.quality_text();
+    let rows: Vec<&str> = text.lines().filter(|l| l.contains(" right motor ")).collect();
+    assert_eq!(rows.len(), 9, "{text}");
+    assert!(rows[0].starts_with("1. flexion") && rows[0].contains("0.386"), "{text}");
+    assert!(text.contains(&format!("feedback age (µs): p50 {:.1} ", got.p50_ns as f64 / 1000.0)), "{text}");
 }
 
 #[test]
