@@ -35,7 +35,8 @@
 
 pub mod can_drives;
 pub mod cli;
-pub mod gravity;
+/// The leg's gravity model lives in the core (the daemon's feed-forward uses it too).
+pub use hiprehab::gravity;
 pub mod inject;
 pub mod rig;
 pub mod rng;

@@ -6,6 +6,7 @@
 use crate::controller::ControllerConfig;
 use crate::kinematics::{FkMethod, GeometryConfig, Leg};
 use crate::plant::PlantConfig;
+use crate::gravity::GravityConfig;
 use crate::thermal::ThermalConfig;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -27,6 +28,8 @@ pub struct Config {
     /// Motor thermal protection (I²t estimator, derating, trip) and the winding time constant
     /// the emulator models too.
     pub thermal: ThermalConfig,
+    /// The daemon's model of the leg's gravity, for the feed-forward (off by default).
+    pub gravity: GravityConfig,
     /// Real-time daemon settings.
     pub daemon: DaemonConfig,
     /// Motor I/O process settings.
@@ -368,6 +371,7 @@ impl Config {
             .validate()
             .map_err(|e| ConfigError::Invalid(format!("plant: {e}")))?;
         self.thermal.validate().map_err(ConfigError::Invalid)?;
+        self.gravity.validate().map_err(ConfigError::Invalid)?;
         if !(self.plant.current_limit_a >= self.plant.rated_current_a) {
             return Err(ConfigError::Invalid(format!(
                 "plant.current_limit_a: the drive's peak ({} A) must be at least the rated current \
@@ -508,6 +512,7 @@ mod tests {
         assert_eq!(cfg.geometry, GeometryConfig::default());
         assert_eq!(cfg.controller, ControllerConfig::default());
         assert_eq!(cfg.thermal, ThermalConfig::default());
+        assert_eq!(cfg.gravity, GravityConfig::default());
         assert_eq!(cfg.robot.legs, vec![Leg::Right]);
     }
 
@@ -535,11 +540,13 @@ mod tests {
             ("[geometry]\nr_m = -0.09\n", "geometry.r_m"),
             ("[motor_io]\nbackend = \"usb\"\n", "motor_io.backend"),
             ("[motor_io]\nnode_ids = [[1, 2, 2]]\n", "motor_io.node_ids"),
-            ("[motor_io]\nsample_lead_us = 0\n", "motor_io.sample_lead_us"),
-            ("[motor_io]\nsample_lead_us = 501\n", "motor_io.sample_lead_us"),
             ("[thermal]\nwinding_time_constant_s = 0.0\n", "thermal.winding_time_constant_s"),
+            ("[gravity]\nleg_support = 1.5\n", "gravity.leg_support"),
+            ("[gravity]\nleg_mass_kg = nan\n", "gravity.leg_mass_kg"),
             ("[thermal]\ni2t_derate_frac = 0.6\n", "thermal.i2t_warn_frac"),
             ("[plant]\ncurrent_limit_a = 2.0\n", "plant.current_limit_a"),
+            ("[motor_io]\nsample_lead_us = 0\n", "motor_io.sample_lead_us"),
+            ("[motor_io]\nsample_lead_us = 501\n", "motor_io.sample_lead_us"),
         ] {
             let e = Config::from_toml_str(text, "t").unwrap_err().to_string();
             assert!(e.contains(key), "{text:?} → {e}");

@@ -35,11 +35,12 @@
 //! ```
 //!
 //! is the joint-side load of each motor (positive opposes positive θ_i1), passed to
-//! [`hiprehab::plant::MotorPlant::step`] as `external_joint_torque_nm` unchanged. The pose comes
+//! [`crate::plant::MotorPlant::step`] as `external_joint_torque_nm` unchanged. The pose comes
 //! from the forward kinematics of the current (true) joint angles, warm-started from the last
 //! pose; where FK or the Jacobian fails (singular pose) the last load is kept.
 
-use hiprehab::kinematics::{FkMethod, Mechanism, Pose};
+use crate::kinematics::{FkMethod, Mechanism, Pose};
+use nalgebra::Matrix3;
 
 /// Standard gravity, m/s².
 pub const G_M_S2: f64 = 9.806_65;
@@ -96,10 +97,65 @@ impl LegGravity {
     /// Joint-side load of each motor at `pose`, `τ_θ = J⁻ᵀ τ_q`; `None` at a singular pose.
     pub fn joint_loads_nm(&self, mech: &Mechanism, pose: &Pose) -> Option<[f64; 3]> {
         let jac = mech.joint_jacobian(pose).ok()?;
+        self.joint_loads_with_jacobian_nm(&jac, pose)
+    }
+
+    /// [`LegGravity::joint_loads_nm`] with the Jacobian `J = ∂θ/∂q` at `pose` already known (the
+    /// daemon's cycle has it from the reference velocity). No allocation.
+    pub fn joint_loads_with_jacobian_nm(&self, jac: &Matrix3<f64>, pose: &Pose) -> Option<[f64; 3]> {
         let inv_t = jac.transpose().try_inverse()?;
         let tq = self.pose_load_nm(pose);
         let t = inv_t * nalgebra::Vector3::new(tq[0], tq[1], tq[2]);
         t.iter().all(|v| v.is_finite()).then(|| [t[0], t[1], t[2]])
+    }
+}
+
+/// The daemon's gravity model (`[gravity]` in the configuration): when `feedforward` is on, the
+/// leg's gravity load at the reference pose, through `J⁻ᵀ`, is part of the model feed-forward
+/// (docs/CONTROL.md). Off by default: the strap's support and the patient's mass are set per
+/// patient.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GravityConfig {
+    /// Add the gravity load to the feed-forward.
+    pub feedforward: bool,
+    /// Leg mass (thigh + shank + foot), kg.
+    pub leg_mass_kg: f64,
+    /// COM distance below the hip centre in the initial pose, m.
+    pub leg_com_m: f64,
+    /// Fraction carried by the strap / orthosis, 0..=1.
+    pub leg_support: f64,
+}
+
+impl Default for GravityConfig {
+    fn default() -> Self {
+        Self {
+            feedforward: false,
+            leg_mass_kg: LegGravity::DEFAULT_MASS_KG,
+            leg_com_m: LegGravity::DEFAULT_COM_M,
+            leg_support: LegGravity::DEFAULT_SUPPORT,
+        }
+    }
+}
+
+impl GravityConfig {
+    /// The model, `None` when the feed-forward is off.
+    pub fn model(&self) -> Option<LegGravity> {
+        self.feedforward.then_some(LegGravity { mass_kg: self.leg_mass_kg, com_m: self.leg_com_m, support: self.leg_support })
+    }
+
+    /// Every value finite and in range; the error names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        for (key, v, lo, hi) in [
+            ("gravity.leg_mass_kg", self.leg_mass_kg, 0.0, 100.0),
+            ("gravity.leg_com_m", self.leg_com_m, 0.0, 1.5),
+            ("gravity.leg_support", self.leg_support, 0.0, 1.0),
+        ] {
+            if !(v.is_finite() && v >= lo && v <= hi) {
+                return Err(format!("{key} must be in [{lo}, {hi}] (got {v})"));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -156,8 +212,8 @@ impl LegLoad {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use hiprehab::config::Config;
-    use hiprehab::kinematics::Leg;
+    use crate::config::Config;
+    use crate::kinematics::Leg;
 
     fn mech() -> Mechanism {
         Mechanism::new(&Config::default().geometry, Leg::Right)

@@ -5,6 +5,7 @@
 //! - [`fuzzy`]: the Mamdani engine of the paper's section 3, with an exact centroid.
 //! - [`analysis`]: linearised discrete-time loop analysis (margins, bandwidth, Bode).
 //! - [`controller`]: the fuzzy adaptive PD per motor (eqs. 12, 14, 15) and the plain PD.
+//! - [`gravity`]: the human leg's weight as a pose-dependent load on the motors (J⁻ᵀ).
 //! - [`plant`]: the geared DC motor of section 4.1 (eqs. 16-18), encoder, load.
 //! - [`sim`]: the closed loop trajectory → IK → controller → plant → encoder → FK.
 //! - [`quality`]: control-quality figures (Table-4 tracking figure, the paper's Table 4, saturation, RMS current, HF power, feedback age).
@@ -17,6 +18,7 @@ pub mod analysis;
 pub mod config;
 pub mod controller;
 pub mod fuzzy;
+pub mod gravity;
 pub mod kinematics;
 pub mod plant;
 pub mod quality;

@@ -145,6 +145,8 @@ pub struct Cycle {
     outs: [hiprehab::controller::ControlOutput; MAX_MOTORS],
     /// Model feed-forward per motor slot (reference acceleration by difference, plant model).
     ffs: [FeedForward; MAX_MOTORS],
+    /// The leg's gravity model of the feed-forward (`[gravity]`, None = off).
+    gravity: Option<hiprehab::gravity::LegGravity>,
     motor_io_alive: bool,
     // thermal protection (docs/THERMAL.md): one I²t estimator per motor slot, run every cycle in
     // every state, never reset by reset/enable.
@@ -204,6 +206,7 @@ impl Cycle {
             refs: [(0.0, 0.0); MAX_MOTORS],
             outs: [Default::default(); MAX_MOTORS],
             ffs: std::array::from_fn(|_| FeedForward::new(cfg.plant, cfg.robot.period_s)),
+            gravity: cfg.gravity.model(),
             motor_io_alive: true,
             plant: cfg.plant,
             thermal_p: ThermalParams::new(&cfg.thermal, &cfg.plant),
@@ -556,6 +559,7 @@ impl Cycle {
         let mut causes = 0u32;
         let mut thetas = [[0.0f64; 3]; MAX_LEGS];
         let mut rates = [[0.0f64; 3]; MAX_LEGS];
+        let mut loads = [[0.0f64; 3]; MAX_LEGS];
         for leg in 0..MAX_LEGS {
             let Some(mech) = self.mechs[leg] else {
                 continue;
@@ -567,6 +571,11 @@ impl Cycle {
             match (mech.ik(&pose), mech.joint_jacobian(&pose)) {
                 (Ok(ik), Ok(jac)) => {
                     let thd = jac * nalgebra::Vector3::new(v[0], v[1], v[2]);
+                    // The leg's gravity at the reference pose, when modelled (a singular pose
+                    // keeps no load: the feed-forward only helps, the PD still corrects).
+                    if let Some(g) = &self.gravity {
+                        loads[leg] = g.joint_loads_with_jacobian_nm(&jac, &pose).unwrap_or([0.0; 3]);
+                    }
                     for j in 0..3 {
                         let th = ik.theta_rad[j];
                         if !(th >= self.p.joint_rad[0] && th <= self.p.joint_rad[1]) {
@@ -595,7 +604,7 @@ impl Cycle {
                 let meas = self.fb.motors[slot].angle_rad;
                 // The reference at the measurement's sample time (docs/CONTROL.md): the
                 // feedback is `age` old at the wake-up.
-                let u_ff_v = self.ffs[slot].update(rates[leg][j], 0.0, self.ctrls[slot].config().feedforward_lead_s);
+                let u_ff_v = self.ffs[slot].update(rates[leg][j], loads[leg][j], self.ctrls[slot].config().feedforward_lead_s);
                 let acc = self.ffs[slot].acc_rad_s2();
                 let (r_s, v_s) = reference_at_sample(thetas[leg][j], rates[leg][j], acc, self.feedback_age_s());
                 let out = self.ctrls[slot].step_at(&StepInput {
@@ -710,6 +719,7 @@ impl Cycle {
         tel.setpoint_timestamp_ns = self.setpoint_ts_ns;
         tel.feedback_cycle = self.fb.cycle;
         tel.feedback_timestamp_ns = self.fb.timestamp_ns;
+        tel.feedback_age_ns = if self.have_fb { self.now_ns.saturating_sub(self.fb.timestamp_ns) } else { 0 };
         tel.round_trip_ns = self.last_rtt_ns;
         tel.supply_voltage_v = self.fb.supply_voltage_v;
         tel.fault_bits = self.sup.latched();
