@@ -1,12 +1,14 @@
-//! The MCU at the far end of the serial link (docs/PROTOCOL.md §3): decodes command frames,
-//! answers each valid one with one feedback frame, counts what it rejects in the trailer.
+//! The MCU at the far end of the serial link (docs/PROTOCOL.md §3): decodes command frames and
+//! applies them (no answer), answers each valid sample request with one feedback frame sampled
+//! on its arrival (echoing the cycle of the last command applied), counts what it rejects in the
+//! trailer.
 //!
 //! Pure: bytes in, bytes out; the process ([`crate::run`]) moves them to and from the port.
 
 use hiprehab_bus::seq::SequenceTracker;
 use hiprehab_bus::serial::{
-    SerialDecodeError, SerialDecoder, SerialFeedback, SerialMessage, SERIAL_MAX_MOTORS,
-    SERIAL_MAX_WIRE_LEN,
+    SerialCommand, SerialDecodeError, SerialDecoder, SerialFeedback, SerialMessage,
+    SERIAL_MAX_MOTORS, SERIAL_MAX_WIRE_LEN,
 };
 use hiprehab_bus::MotorFeedback;
 
@@ -18,6 +20,8 @@ use crate::rig::Rig;
 pub struct McuStats {
     /// Valid command frames received.
     pub frames_rx: u64,
+    /// Valid sample requests received (each answered, unless injection drops the answer).
+    pub samples_rx: u64,
     /// Feedback frames sent (after injection).
     pub frames_tx: u64,
     /// Frames rejected (any decode error, wrong type, wrong motor count).
@@ -34,6 +38,8 @@ pub struct SerialMcu {
     rx_seq: SequenceTracker<u16>,
     rx_crc_errors: u16,
     rx_frame_errors: u16,
+    /// Cycle of the last command applied (0: none yet), echoed in every feedback.
+    last_cycle: u32,
     stats: McuStats,
 }
 
@@ -52,6 +58,7 @@ impl SerialMcu {
             rx_seq: SequenceTracker::new(),
             rx_crc_errors: 0,
             rx_frame_errors: 0,
+            last_cycle: 0,
             stats: McuStats::default(),
         }
     }
@@ -62,7 +69,7 @@ impl SerialMcu {
     }
 
     /// Feed received `bytes` at `now_ns`; the answers (whole wire frames) are appended to
-    /// `out`. Returns the number of valid commands.
+    /// `out`. Returns the number of valid frames (commands and sample requests).
     pub fn on_bytes(
         &mut self,
         rig: &mut Rig,
@@ -71,15 +78,23 @@ impl SerialMcu {
         now_ns: u64,
         out: &mut Vec<u8>,
     ) -> usize {
-        let mut commands = 0;
+        let mut valid = 0;
         for &b in bytes {
             let Some(outcome) = self.decoder.push_byte(b) else {
                 continue;
             };
-            let cmd = match outcome {
-                Ok(SerialMessage::Command(c)) if c.motors().len() == rig.len() => c,
+            match outcome {
+                Ok(SerialMessage::Command(c)) if c.motors().len() == rig.len() => {
+                    self.observe_seq(c.seq);
+                    self.on_command(rig, &c, now_ns);
+                }
+                Ok(SerialMessage::Sample(r)) if r.motor_count() == rig.len() => {
+                    self.observe_seq(r.seq);
+                    self.stats.samples_rx += 1;
+                    self.answer(rig, inj, now_ns, out);
+                }
                 Ok(_) => {
-                    // A feedback frame, or a command for another number of motors.
+                    // A feedback frame, or a frame for another number of motors.
                     self.reject(false);
                     continue;
                 }
@@ -87,55 +102,69 @@ impl SerialMcu {
                     self.reject(matches!(e, SerialDecodeError::BadCrc { .. }));
                     continue;
                 }
-            };
-            commands += 1;
-            self.stats.frames_rx += 1;
-            if let hiprehab_bus::seq::SeqClass::Gap { missing } = self.rx_seq.observe(cmd.seq) {
-                self.stats.missing_commands += u64::from(missing);
             }
-            rig.step_to(now_ns);
-            let mut fb = [MotorFeedback {
-                encoder_counts: 0,
-                current_ma: 0,
-                status: hiprehab_bus::DriveStatus::EMPTY,
-            }; SERIAL_MAX_MOTORS];
-            let n = rig.len();
-            for (i, slot) in fb.iter_mut().enumerate().take(n) {
-                *slot = rig.sample(i);
-            }
-            for (i, m) in cmd.motors().iter().enumerate() {
-                rig.apply(i, *m, now_ns);
-            }
-            let seq = self.tx_seq;
-            self.tx_seq = self.tx_seq.wrapping_add(1);
-            let Ok(frame) = SerialFeedback::new(
-                seq,
-                cmd.cycle,
-                &fb[..n],
-                self.rx_crc_errors,
-                self.rx_frame_errors,
-            ) else {
-                continue;
-            };
-            let mut buf = [0u8; SERIAL_MAX_WIRE_LEN];
-            let Ok(len) = frame.encode(&mut buf) else {
-                continue;
-            };
-            match inj.outgoing(now_ns) {
-                Verdict::Drop => continue,
-                Verdict::Corrupt => {
-                    // Any byte but the delimiter; never create a 0x00 inside the frame.
-                    let i = inj.pick(len - 1);
-                    let x = inj.nonzero_byte();
-                    let flipped = buf[i] ^ x;
-                    buf[i] = if flipped == 0 { !buf[i] | 1 } else { flipped };
-                }
-                Verdict::Send => {}
-            }
-            out.extend_from_slice(&buf[..len]);
-            self.stats.frames_tx += 1;
+            valid += 1;
         }
-        commands
+        valid
+    }
+
+    /// Commands and sample requests share the master's frame counter.
+    fn observe_seq(&mut self, seq: u16) {
+        if let hiprehab_bus::seq::SeqClass::Gap { missing } = self.rx_seq.observe(seq) {
+            self.stats.missing_commands += u64::from(missing);
+        }
+    }
+
+    /// Steps the plants to the command's arrival under the previous command, then applies it.
+    fn on_command(&mut self, rig: &mut Rig, cmd: &SerialCommand, now_ns: u64) {
+        self.stats.frames_rx += 1;
+        rig.step_to(now_ns);
+        for (i, m) in cmd.motors().iter().enumerate() {
+            rig.apply(i, *m, now_ns);
+        }
+        self.last_cycle = cmd.cycle;
+    }
+
+    /// Samples every motor at the request's arrival and appends the feedback frame.
+    fn answer(&mut self, rig: &mut Rig, inj: &mut Injector, now_ns: u64, out: &mut Vec<u8>) {
+        rig.step_to(now_ns);
+        let mut fb = [MotorFeedback {
+            encoder_counts: 0,
+            current_ma: 0,
+            status: hiprehab_bus::DriveStatus::EMPTY,
+        }; SERIAL_MAX_MOTORS];
+        let n = rig.len();
+        for (i, slot) in fb.iter_mut().enumerate().take(n) {
+            *slot = rig.sample(i);
+        }
+        let seq = self.tx_seq;
+        self.tx_seq = self.tx_seq.wrapping_add(1);
+        let Ok(frame) = SerialFeedback::new(
+            seq,
+            self.last_cycle,
+            &fb[..n],
+            self.rx_crc_errors,
+            self.rx_frame_errors,
+        ) else {
+            return;
+        };
+        let mut buf = [0u8; SERIAL_MAX_WIRE_LEN];
+        let Ok(len) = frame.encode(&mut buf) else {
+            return;
+        };
+        match inj.outgoing(now_ns) {
+            Verdict::Drop => return,
+            Verdict::Corrupt => {
+                // Any byte but the delimiter; never create a 0x00 inside the frame.
+                let i = inj.pick(len - 1);
+                let x = inj.nonzero_byte();
+                let flipped = buf[i] ^ x;
+                buf[i] = if flipped == 0 { !buf[i] | 1 } else { flipped };
+            }
+            Verdict::Send => {}
+        }
+        out.extend_from_slice(&buf[..len]);
+        self.stats.frames_tx += 1;
     }
 
     fn reject(&mut self, crc: bool) {
@@ -154,7 +183,7 @@ mod tests {
     use crate::inject::LinkFaults;
     use crate::rig::{Guarding, MotorFaults};
     use hiprehab::config::Config;
-    use hiprehab_bus::serial::SerialCommand;
+    use hiprehab_bus::serial::{SerialCommand, SerialSampleRequest};
     use hiprehab_bus::MotorCommand;
 
     fn setup() -> (Rig, Injector, SerialMcu) {
@@ -180,6 +209,13 @@ mod tests {
         buf[..n].to_vec()
     }
 
+    fn sample(seq: u16, cycle: u32) -> Vec<u8> {
+        let r = SerialSampleRequest::new(seq, cycle, 3).unwrap();
+        let mut buf = [0u8; 64];
+        let n = r.encode(&mut buf).unwrap();
+        buf[..n].to_vec()
+    }
+
     fn answers(out: &[u8]) -> Vec<SerialFeedback> {
         let mut d = SerialDecoder::new();
         d.feed(out)
@@ -191,30 +227,40 @@ mod tests {
     }
 
     #[test]
-    fn answers_every_command_with_its_cycle() {
+    fn commands_are_applied_unanswered_and_each_sample_request_answered() {
         let (mut rig, mut inj, mut mcu) = setup();
         let mut out = Vec::new();
+        // Before any command: the answer echoes cycle 0, at rest.
+        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &sample(0, 0), 0, &mut out), 1);
         for k in 0..20u32 {
-            let n = mcu.on_bytes(
-                &mut rig,
-                &mut inj,
-                &command(k as u16, 1000 + k, 5000),
-                u64::from(k) * 1_000_000,
-                &mut out,
-            );
+            let t = u64::from(k) * 1_000_000;
+            // The command at the start of the period, the request 0.5 ms later.
+            let n = mcu.on_bytes(&mut rig, &mut inj, &command(1 + 2 * k as u16, 1000 + k, 5000), t, &mut out);
+            assert_eq!(n, 1);
+            let n = mcu.on_bytes(&mut rig, &mut inj, &sample(2 + 2 * k as u16, 1000 + k), t + 500_000, &mut out);
             assert_eq!(n, 1);
         }
         let fb = answers(&out);
-        assert_eq!(fb.len(), 20);
-        for (k, f) in fb.iter().enumerate() {
-            assert_eq!(f.cycle_echo, 1000 + k as u32);
-            assert_eq!(f.seq, k as u16);
+        assert_eq!(fb.len(), 21, "one answer per request, none per command");
+        assert_eq!(fb[0].cycle_echo, 0);
+        assert_eq!(fb[0].motors()[0].encoder_counts, 0);
+        for (k, f) in fb[1..].iter().enumerate() {
+            assert_eq!(f.cycle_echo, 1000 + k as u32, "the last command applied");
+            assert_eq!(f.seq, k as u16 + 1);
             assert_eq!(f.motors().len(), 3);
         }
-        // Sampled before the new command is applied: the first answer is at rest and off.
-        assert_eq!(fb[0].motors()[0].encoder_counts, 0);
-        assert!(fb[19].motors()[0].encoder_counts > 0);
-        assert_eq!(mcu.stats().frames_tx, 20);
+        // Sampled at the request, 0.5 ms after the first +5 V: already moving.
+        assert!(fb[20].motors()[0].encoder_counts > fb[1].motors()[0].encoder_counts);
+        let s = mcu.stats();
+        assert_eq!((s.frames_rx, s.samples_rx, s.frames_tx, s.missing_commands), (20, 21, 21, 0));
+        // A request for another motor count is rejected like such a command.
+        let r = SerialSampleRequest::new(99, 0, 2).unwrap();
+        let mut buf = [0u8; 64];
+        let n = r.encode(&mut buf).unwrap();
+        out.clear();
+        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &buf[..n], 30_000_000, &mut out), 0);
+        assert!(out.is_empty());
+        assert_eq!(mcu.stats().frames_bad, 1);
     }
 
     #[test]
@@ -233,8 +279,11 @@ mod tests {
         mcu.on_bytes(&mut rig, &mut inj, &[0x13, 0x37, 0x00], 0, &mut out);
         assert!(out.is_empty());
         mcu.on_bytes(&mut rig, &mut inj, &command(2, 3, 0), 0, &mut out);
+        assert!(out.is_empty(), "commands are not answered");
+        mcu.on_bytes(&mut rig, &mut inj, &sample(3, 3), 0, &mut out);
         let fb = answers(&out);
         assert_eq!(fb.len(), 1);
+        assert_eq!(fb[0].cycle_echo, 3);
         assert_eq!((fb[0].rx_crc_errors, fb[0].rx_frame_errors), (1, 2));
         assert_eq!(mcu.stats().frames_bad, 3);
     }
@@ -257,7 +306,7 @@ mod tests {
             mcu.on_bytes(
                 &mut rig,
                 &mut inj,
-                &command(k as u16, k, 0),
+                &sample(k as u16, k),
                 u64::from(k) * 1_000_000,
                 &mut out,
             );
@@ -275,7 +324,7 @@ mod tests {
         mcu.on_bytes(
             &mut rig,
             &mut inj,
-            &command(1000, 1000, 0),
+            &sample(1000, 1000),
             1_000_000_000,
             &mut out,
         );

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context};
 use hiprehab::config::{Config, RtPolicy};
-use hiprehab_rt::{setup_realtime, RtAllocator};
+use hiprehab_rt::{setup_realtime, Grid, RtAllocator};
 use hiprehab_shm::iceoryx2::port::listener::{Listener, ListenerWaitError};
 use hiprehab_shm::iceoryx2::port::notifier::Notifier;
 use hiprehab_shm::iceoryx2::port::publisher::PublisherCreateError;
@@ -98,6 +98,10 @@ pub struct Summary {
     pub loop_pool_allocations: u64,
     /// Reads whose result was not published (a bus answer missing within the timeout).
     pub unpublished_reads: u64,
+    /// Samples taken on the sample grid (`motor_io.sample_lead_us` before the daemon's slots).
+    pub grid_samples: u64,
+    /// Slots of the sample grid skipped because motor-io woke a period or more late.
+    pub missed_sample_slots: u64,
     /// The backend's own counters (bus backends).
     pub backend_summary: Option<String>,
 }
@@ -131,6 +135,11 @@ impl core::fmt::Display for Summary {
                 self.loop_pool_allocations
             )?;
         }
+        write!(
+            f,
+            ", {} samples on the grid ({} slots missed)",
+            self.grid_samples, self.missed_sample_slots
+        )?;
         if self.unpublished_reads > 0 {
             write!(
                 f,
@@ -229,15 +238,16 @@ struct IoCounters {
     notify_errors: u64,
     receive_errors: u64,
     unpublished: u64,
+    samples: u64,
+    missed_slots: u64,
 }
 
 impl Ports {
-    /// Sends `fb` stamped with the publish time, then wakes the daemon. Never blocks: the
-    /// publisher discards on a full receiver and the service overwrites the oldest sample.
+    /// Sends `fb` (stamped by the engine with the drives' sample time), then wakes the daemon.
+    /// Never blocks: the publisher discards on a full receiver and the service overwrites the
+    /// oldest sample.
     fn publish(&self, fb: &MotorFeedback, io: &mut IoCounters) {
-        let mut sample = *fb;
-        sample.timestamp_ns = monotonic_now_ns();
-        match self.feedback.send_copy(sample) {
+        match self.feedback.send_copy(*fb) {
             Ok(_) => io.published += 1,
             Err(_) => io.publish_errors += 1,
         }
@@ -345,6 +355,15 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
     }
 }
 
+/// motor-io's sample grid: one slot `motor_io.sample_lead_us` before each slot of the daemon's
+/// grid (both [`Grid::aligned`] on `CLOCK_MONOTONIC`, docs/PROTOCOL.md §7), the first after
+/// `now_ns`.
+pub fn sample_grid(config: &Config, now_ns: u64) -> Grid {
+    let period_ns = (config.robot.period_s * 1e9).round() as u64;
+    let lead_ns = u64::from(config.motor_io.sample_lead_us) * 1000;
+    Grid::aligned(period_ns, period_ns - lead_ns % period_ns, now_ns)
+}
+
 fn run_with<B: MotorBackend + FeedbackGate>(
     args: &Args,
     config: &Config,
@@ -413,19 +432,34 @@ fn run_with<B: MotorBackend + FeedbackGate>(
     let pool_before = RtAllocator::stats().pool_allocs;
 
     let mut fatal = None;
+    let mut grid = sample_grid(config, monotonic_now_ns());
     while !shutdown.load(Ordering::SeqCst) {
-        let budget_ns = engine.wait_budget_ns(monotonic_now_ns()).min(MAX_WAIT_NS);
+        let now_ns = monotonic_now_ns();
+        let budget_ns = engine
+            .wait_budget_ns(now_ns)
+            .min(MAX_WAIT_NS)
+            .min(grid.next_ns().saturating_sub(now_ns));
         if let Err(e) = wait_for_command_event(&ports.command_event, budget_ns) {
             fatal = Some(e);
             break;
         }
+        // Commands are forwarded at once; a command and a due sample in the same wake-up: the
+        // command first, so the sample shows it applied.
         let (newest, received) = ports.drain_commands(&mut io);
         let now_ns = monotonic_now_ns();
         if let Some(cmd) = newest {
-            let fb = *engine.on_command(&cmd, received, now_ns);
-            ports.publish_gated(engine.backend(), &fb, &mut io);
+            engine.on_command(&cmd, received, now_ns);
         }
-        if let Some(fb) = engine.poll(now_ns).copied() {
+        if now_ns >= grid.next_ns() {
+            let wake = grid.account(now_ns);
+            io.missed_slots += wake.missed;
+            if engine.sample_due() {
+                io.samples += 1;
+                let fb = *engine.sample(now_ns);
+                ports.publish_gated(engine.backend(), &fb, &mut io);
+            }
+        }
+        if let Some(fb) = engine.poll(monotonic_now_ns()).copied() {
             ports.publish_gated(engine.backend(), &fb, &mut io);
         }
     }
@@ -454,6 +488,8 @@ fn run_with<B: MotorBackend + FeedbackGate>(
         loop_allocations,
         loop_pool_allocations,
         unpublished_reads: io.unpublished,
+        grid_samples: io.samples,
+        missed_sample_slots: io.missed_slots,
         backend_summary: engine.backend().summary(),
     })
 }

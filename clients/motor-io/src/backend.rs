@@ -45,10 +45,14 @@ impl BackendError {
 /// The motors behind one interface: the simulated plant ([`crate::sim::SimBackend`]) now, the
 /// serial and CAN drives later.
 ///
-/// Per command the loop calls `write` (apply the command: a bus backend sends its frames), then
-/// `read` (sample the motors: a bus backend collects the feedback frames, bounded by its own
-/// timeout, never blocking longer). While the watchdog holds the motors stopped it calls both
-/// with [`ValidatedCommand::zero`] at a slow rate. Both run on the real-time thread:
+/// Per command the loop calls `write` at once (apply the command: a bus backend sends its frames,
+/// which the drives do not answer). On its own grid, `motor_io.sample_lead_us` before each
+/// daemon wake-up (docs/PROTOCOL.md §7), it calls `request_sample` (a bus backend asks the drives
+/// to sample), then `read` (collect the sample: a bus backend waits for the answer, bounded by
+/// its own timeout, never blocking longer), and stamps the feedback with [`MotorBackend::
+/// sample_time_ns`]. While the watchdog holds the motors stopped it writes
+/// [`ValidatedCommand::zero`] and samples at a slow rate. All of them run on the real-time
+/// thread:
 ///
 /// * **allocation-free** and bounded in time (no unbounded waits, no blocking on a dead peer);
 /// * `now_ns` is `CLOCK_MONOTONIC` ([`hiprehab_shm::monotonic_now_ns`]) taken by the loop just
@@ -71,8 +75,16 @@ pub trait MotorBackend {
     /// Applies `cmd` (every present slot; absent slots are [`crate::Drive::Off`]).
     fn write(&mut self, cmd: &ValidatedCommand, now_ns: u64) -> Result<(), BackendError>;
 
+    /// Asks the drives to sample now (a bus backend sends its sample request; the in-process
+    /// plant samples in `read`). On `Err` the following `read` reports the failure.
+    fn request_sample(&mut self, now_ns: u64) -> Result<(), BackendError>;
+
     /// Samples every present motor into `out` (see the trait documentation for the fields).
     fn read(&mut self, now_ns: u64, out: &mut MotorFeedback) -> Result<(), BackendError>;
+
+    /// When the data of the last `read` was sampled by the drives (`CLOCK_MONOTONIC`, ns; each
+    /// backend documents its estimate); `None`: at the `read` itself (the in-process plant).
+    fn sample_time_ns(&self) -> Option<u64>;
 }
 
 impl<B: MotorBackend + ?Sized> MotorBackend for Box<B> {
@@ -85,7 +97,13 @@ impl<B: MotorBackend + ?Sized> MotorBackend for Box<B> {
     fn write(&mut self, cmd: &ValidatedCommand, now_ns: u64) -> Result<(), BackendError> {
         (**self).write(cmd, now_ns)
     }
+    fn request_sample(&mut self, now_ns: u64) -> Result<(), BackendError> {
+        (**self).request_sample(now_ns)
+    }
     fn read(&mut self, now_ns: u64, out: &mut MotorFeedback) -> Result<(), BackendError> {
         (**self).read(now_ns, out)
+    }
+    fn sample_time_ns(&self) -> Option<u64> {
+        (**self).sample_time_ns()
     }
 }

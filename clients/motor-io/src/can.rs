@@ -21,6 +21,9 @@
 //!   (`ENOBUFS` / `EAGAIN`) is counted (`bus.tx_errors`) and not waited for: the rest of that
 //!   bus's frames of this cycle are dropped and the next cycle sends fresh commands. A bus with a
 //!   drive whose heartbeat is lost, or that is bus-off, gets mode 0 for every motor (§2.5).
+//! * `request_sample` has nothing to send and `read` runs on motor-io's sample grid
+//!   (docs/PROTOCOL.md §7): these drives sample when the command arrives, so the sample is as old
+//!   as the command (`sample_time_ns` = its send time), not `motor_io.sample_lead_us`.
 //! * `read`: `ppoll`s the sockets until every drive answered this cycle (TPDO1 echo = the
 //!   cycle's low byte, mapped back to the newest cycle sent with that low byte; the oldest of
 //!   the drives' is [`FeedbackGate::answered_cycle`]) or `[motor_io] feedback_timeout_s` after
@@ -396,6 +399,8 @@ pub struct CanBackend<P: CanPort> {
     settings: CanSettings,
     buses: Vec<Bus<P>>,
     latest_sent: Option<u64>,
+    /// The answers to the latest write were judged by a read (misses counted once per write).
+    judged: bool,
     last_send_ns: u64,
     started_ns: u64,
     stats: CanStats,
@@ -483,6 +488,7 @@ impl<P: CanPort> CanBackend<P> {
             settings,
             buses,
             latest_sent: None,
+            judged: true,
             last_send_ns: t,
             started_ns: t,
             stats: CanStats::default(),
@@ -836,8 +842,19 @@ impl<P: CanPort> MotorBackend for CanBackend<P> {
             self.recover(b, t);
         }
         self.latest_sent = Some(cycle);
+        self.judged = false;
         self.last_send_ns = now_ns;
         result
+    }
+
+    /// Nothing to send: these drives sample when a command arrives and answer it (§2.8).
+    fn request_sample(&mut self, _now_ns: u64) -> Result<(), BackendError> {
+        Ok(())
+    }
+
+    /// The send time of the answered commands (the drives sample on their arrival).
+    fn sample_time_ns(&self) -> Option<u64> {
+        self.latest_sent.map(|_| self.last_send_ns)
     }
 
     fn read(&mut self, now_ns: u64, out: &mut MotorFeedback) -> Result<(), BackendError> {
@@ -852,7 +869,9 @@ impl<P: CanPort> MotorBackend for CanBackend<P> {
                 .iter()
                 .all(|b| b.nodes.iter().all(|n| answered(n, s.latest_sent)))
         };
-        if self.latest_sent.is_some() {
+        self.drain_all();
+        if self.latest_sent.is_some() && !self.judged {
+            self.judged = true;
             loop {
                 self.drain_all();
                 if all_answered(self) {

@@ -4,9 +4,15 @@
 //! `CLOCK_MONOTONIC` times, so every rule below is tested without processes or shared memory.
 //!
 //! * [`MotorIo::startup`]: zero output, one feedback with `cycle = 0` (the initial positions).
-//! * [`MotorIo::on_command`]: the newest command of a wake-up; valid → applied, invalid or
-//!   stale → zero output for that cycle, counted in [`Stats::invalid_commands`] and in the
-//!   feedback's `bus.rx_errors`; either way one feedback echoing its `cycle`.
+//! * [`MotorIo::on_command`]: the newest command of a wake-up, forwarded at once; valid →
+//!   applied, invalid or stale → zero output for that cycle, counted in
+//!   [`Stats::invalid_commands`] and in the feedback's `bus.rx_errors`. No feedback: the drives
+//!   are sampled on the sample grid.
+//! * [`MotorIo::sample`]: the sample of one slot of motor-io's grid, `motor_io.sample_lead_us`
+//!   before the daemon's wake-up (docs/PROTOCOL.md §7): the backend's sample request, its
+//!   answer, one feedback echoing the `cycle` of the last command, stamped with the drives'
+//!   sample time ([`MotorBackend::sample_time_ns`]). The loop calls it while
+//!   [`MotorIo::sample_due`] (not while the watchdog holds the motors stopped).
 //! * [`MotorIo::poll`]: the watchdog. No *valid* command for `command_timeout_ns` → zero output,
 //!   [`motor_fault::COMMAND_TIMEOUT`] on every present motor, and a feedback every
 //!   `timeout_feedback_period_ns` until a valid command arrives (which clears the bit in its own
@@ -146,8 +152,9 @@ impl<B: MotorBackend> MotorIo<B> {
     }
 
     /// Handles the newest command of a wake-up; `received` is how many samples were drained
-    /// (≥ 1; all but the newest count as superseded). Returns the feedback to publish.
-    pub fn on_command(&mut self, cmd: &MotorCommand, received: u64, now_ns: u64) -> &MotorFeedback {
+    /// (≥ 1; all but the newest count as superseded). The drives are sampled by
+    /// [`MotorIo::sample`], not here.
+    pub fn on_command(&mut self, cmd: &MotorCommand, received: u64, now_ns: u64) {
         let received = received.max(1);
         self.stats.commands_received += received;
         self.stats.commands_superseded += received - 1;
@@ -176,7 +183,19 @@ impl<B: MotorBackend> MotorIo<B> {
             }
         }
         self.last_cycle = cmd.cycle;
-        self.produce(cmd.cycle, now_ns)
+    }
+
+    /// `true` while the loop samples on every slot of its grid: a valid command came within the
+    /// command timeout (while the watchdog holds the motors stopped, [`MotorIo::poll`] samples
+    /// at its slow period instead).
+    pub fn sample_due(&self) -> bool {
+        !self.timed_out
+    }
+
+    /// One sample of the drives at `now_ns` (a slot of the sample grid): the feedback to
+    /// publish, echoing the last command's cycle.
+    pub fn sample(&mut self, now_ns: u64) -> &MotorFeedback {
+        self.produce(self.last_cycle, now_ns)
     }
 
     /// The watchdog; call after every wake-up (with or without a command). Returns a feedback
@@ -228,18 +247,22 @@ impl<B: MotorBackend> MotorIo<B> {
         self.stats.last_backend_error = Some(e);
     }
 
-    /// Reads the backend into the feedback buffer and fills the header.
+    /// Has the drives sampled, reads the backend into the feedback buffer and fills the header.
     fn produce(&mut self, cycle: u64, now_ns: u64) -> &MotorFeedback {
         let leg_mask = self.cfg.leg_mask;
         self.feedback = MotorFeedback::for_legs(leg_mask);
+        let requested = self.backend.request_sample(now_ns);
         let read = self.backend.read(now_ns, &mut self.feedback);
+        // A failed request fails the sample even if `read` found nothing wrong.
+        let read = read.and(requested);
+        let sampled_ns = self.backend.sample_time_ns().unwrap_or(now_ns);
         self.sequence += 1;
         self.stats.feedback_produced += 1;
         let fb = &mut self.feedback;
         // The header is the loop's, whatever the backend wrote.
         fb.cycle = cycle;
         fb.sequence = self.sequence;
-        fb.timestamp_ns = now_ns;
+        fb.timestamp_ns = sampled_ns;
         fb.backend_id = self.backend.backend_id();
         fb.leg_mask = leg_mask;
         fb.motor_count = hiprehab_shm::motor_count_for_mask(leg_mask);

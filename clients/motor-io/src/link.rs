@@ -104,6 +104,9 @@ pub struct MotorLink {
     pub status: DriveStatus,
     /// Cycle the last answer answers (None: no answer yet).
     pub answered_cycle: Option<u64>,
+    /// Sample number of the last answer (the cycle for drives that answer commands), the time
+    /// base of the velocity.
+    pub sample: Option<u64>,
     /// When the last answer arrived, ns.
     pub last_answer_ns: Option<u64>,
     /// A new answer since the last publish.
@@ -128,6 +131,7 @@ impl Default for MotorLink {
             current_a: 0.0,
             status: DriveStatus::EMPTY,
             answered_cycle: None,
+            sample: None,
             last_answer_ns: None,
             fresh: false,
             misses: 0,
@@ -139,8 +143,8 @@ impl Default for MotorLink {
 }
 
 impl MotorLink {
-    /// Take one answer (`fb`, answering `cycle`, arrived at `now_ns`). An answer older than the
-    /// last one taken (reordered) is ignored; returns whether it was taken.
+    /// Take one answer to a command (`fb`, answering `cycle`, arrived at `now_ns`): a sample per
+    /// command, [`MotorLink::on_sample`] with the cycle as the sample number.
     pub fn on_feedback(
         &mut self,
         units: &DriveUnits,
@@ -149,13 +153,29 @@ impl MotorLink {
         now_ns: u64,
         period_s: f64,
     ) -> bool {
-        if self.answered_cycle.is_some_and(|c| cycle < c) {
+        self.on_sample(units, fb, cycle, cycle, now_ns, period_s)
+    }
+
+    /// Take one sample (`fb`, sample number `sample` — one per period —, the drive having
+    /// applied the command of `cycle`, arrived at `now_ns`). The velocity is the angle difference
+    /// over the sample-number difference × period. A sample older than the last one taken
+    /// (reordered) is ignored; returns whether it was taken.
+    pub fn on_sample(
+        &mut self,
+        units: &DriveUnits,
+        fb: &hiprehab_bus::MotorFeedback,
+        sample: u64,
+        cycle: u64,
+        now_ns: u64,
+        period_s: f64,
+    ) -> bool {
+        if self.sample.is_some_and(|s| sample < s) {
             return false;
         }
         let counts = self.unwrap.unwrap(fb.encoder_counts);
         let angle = units.joint_rad(counts);
-        if let Some(prev) = self.answered_cycle {
-            let dc = cycle.saturating_sub(prev);
+        if let Some(prev) = self.sample {
+            let dc = sample.saturating_sub(prev);
             if dc > 0 {
                 self.velocity_rad_s = (angle - self.angle_rad) / (dc as f64 * period_s);
             }
@@ -165,6 +185,7 @@ impl MotorLink {
         self.current_a = units.current_a(fb.current_ma);
         self.status = fb.status;
         self.answered_cycle = Some(cycle);
+        self.sample = Some(sample);
         self.last_answer_ns = Some(now_ns);
         self.fresh = true;
         self.misses = 0;

@@ -7,25 +7,32 @@
 //!   ([`DriveUnits::command`]: rated clamp, mV), one command frame (`seq` +1 per frame, `cycle`
 //!   = the daemon's cycle's low 32 bits) is written without blocking (a full output buffer is a
 //!   `tx_errors` count, never a wait).
-//! * [`MotorBackend::read`]: collects the answer with a bound inside the cycle: the port's
-//!   descriptor is `ppoll`ed until the feedback echoing this command's cycle has arrived or
-//!   `[motor_io] feedback_timeout_s` (0.5 ms by default) after the write has passed. A missing
-//!   answer is counted (`bus.dropped_frames`) and not waited for; a late answer arriving during a
-//!   later read is used if it is the newest (and counted as late). The streaming decoder
+//!   The MCU does not answer commands.
+//! * [`MotorBackend::request_sample`] (on motor-io's sample grid, `motor_io.sample_lead_us`
+//!   before the daemon's wake-up): one sample request frame (same `seq` counter, `cycle` = the
+//!   last command sent); the MCU samples on its arrival and answers with one feedback frame
+//!   echoing the cycle of the last command it applied.
+//! * [`MotorBackend::read`]: collects that answer with a bound: the port's descriptor is
+//!   `ppoll`ed until the answer has arrived or `[motor_io] feedback_timeout_s` (0.5 ms by
+//!   default) after the request has passed. A missing answer is counted (`bus.dropped_frames`)
+//!   and not waited for; a late answer arriving during a later read is used (and counted as
+//!   late). [`MotorBackend::sample_time_ns`]: the request's send time plus its wire time at the
+//!   configured baud (when the MCU has it whole), capped at the answer's arrival. The streaming decoder
 //!   resynchronises at the next `0x00` after garbage or a partial frame; rejected frames count as
 //!   `bus.crc_errors` (bad CRC) or `bus.rx_errors` (any other reason), and the MCU's own receive
 //!   error counters from the feedback trailer are added to the same two counters.
 //!
 //! What is published when is documented in [`crate::link`] (the [`FeedbackGate`]): one feedback
 //! per answer, echoing the cycle it answers, and `COMM_TIMEOUT` on every motor of the link once
-//! the MCU left `daemon.feedback_timeout_cycles` commands in a row unanswered (and as many
+//! the MCU left `daemon.feedback_timeout_cycles` sample requests in a row unanswered (and as many
 //! periods passed).
 //!
 //! # Start-up
 //!
-//! [`SerialBackend::open`] checks the byte budget of the link ([`check_serial_budget`]: command
-//! plus feedback frame within 70 % of the cycle at the configured baud) and refuses a
-//! configuration that does not fit with the numbers, then opens the port 8N1 raw (the
+//! [`SerialBackend::open`] checks the byte budget of the link ([`check_serial_budget`]: command,
+//! sample request and feedback frame within 70 % of the cycle at the configured baud;
+//! [`check_serial_sample_lead`]: request and feedback within 70 % of the sample lead) and
+//! refuses a configuration that does not fit with the numbers, then opens the port 8N1 raw (the
 //! `serialport` crate; a pty works too), makes it non-blocking, drops stale input and sends one
 //! `0x00` so that the MCU discards any partial frame (§3.1).
 //!
@@ -67,9 +74,11 @@ use std::os::fd::{AsRawFd, RawFd};
 
 use hiprehab::config::Config;
 use hiprehab_bus::budget::{check_serial_budget, BusLoad, DEFAULT_MAX_LOAD};
+use hiprehab_bus::budget::{check_serial_sample_lead, UART_BITS_PER_BYTE};
 use hiprehab_bus::seq::{SeqClass, SequenceTracker};
 use hiprehab_bus::serial::{
-    SerialCommand, SerialDecodeError, SerialDecoder, SerialMessage, SERIAL_MAX_WIRE_LEN,
+    sample_body_len, wire_len, SerialCommand, SerialDecodeError, SerialDecoder, SerialMessage,
+    SerialSampleRequest, SERIAL_MAX_WIRE_LEN,
 };
 use hiprehab_bus::MotorCommand;
 use hiprehab_shm::{
@@ -104,6 +113,9 @@ pub struct SerialSettings {
     pub period_s: f64,
     /// Bound on the wait for one answer, ns.
     pub feedback_timeout_ns: u64,
+    /// How long before the daemon's wake-up the MCU is asked to sample, µs
+    /// (`motor_io.sample_lead_us`; the exchange must fit, [`check_serial_sample_lead`]).
+    pub sample_lead_us: u32,
     /// No valid answer for this long → `COMM_TIMEOUT`, ns ...
     pub link_timeout_ns: u64,
     /// ... and this many commands in a row unanswered.
@@ -127,6 +139,7 @@ impl SerialSettings {
             leg_mask: leg_mask_of(&config.robot.legs),
             period_s: config.robot.period_s,
             feedback_timeout_ns: (config.motor_io.feedback_timeout_s * 1e9).round() as u64,
+            sample_lead_us: config.motor_io.sample_lead_us,
             link_timeout_ns: u64::from(config.daemon.feedback_timeout_cycles) * period_ns,
             link_timeout_misses: config.daemon.feedback_timeout_cycles,
             reopen_period_ns: DEFAULT_REOPEN_PERIOD_NS,
@@ -139,10 +152,15 @@ impl SerialSettings {
         usize::from(motor_count_for_mask(self.leg_mask))
     }
 
-    /// The budget check of [`SerialBackend::open`]: `Err` with the explanation.
+    /// The budget check of [`SerialBackend::open`]: the link's traffic within 70 % of the cycle
+    /// and the sample exchange within 70 % of `motor_io.sample_lead_us`; `Err` with the
+    /// explanation.
     pub fn check_budget(&self) -> Result<BusLoad, String> {
-        check_serial_budget(self.baud, self.motors(), self.period_s, DEFAULT_MAX_LOAD)
-            .map_err(|e| format!("serial link {} does not fit the cycle: {e}", self.device))
+        let load = check_serial_budget(self.baud, self.motors(), self.period_s, DEFAULT_MAX_LOAD)
+            .map_err(|e| format!("serial link {} does not fit the cycle: {e}", self.device))?;
+        check_serial_sample_lead(self.baud, self.motors(), self.sample_lead_us)
+            .map_err(|e| format!("serial link {}: motor_io.sample_lead_us: {e}", self.device))?;
+        Ok(load)
     }
 }
 
@@ -151,6 +169,8 @@ impl SerialSettings {
 pub struct SerialStats {
     /// Command frames written.
     pub frames_tx: u64,
+    /// Sample requests written.
+    pub requests_tx: u64,
     /// Feedback frames accepted.
     pub frames_rx: u64,
     /// Commands whose answer did not arrive within the feedback timeout.
@@ -190,8 +210,14 @@ pub struct SerialBackend {
     n: usize,
     motors: [MotorLink; MAX_MOTORS],
     latest_sent: Option<u64>,
+    /// The last sample request is answered (or given up on).
     latest_answered: bool,
+    /// When the last sample request was sent, ns.
     last_send_ns: u64,
+    /// Sample requests sent (the index of the newest one).
+    requests: u64,
+    /// Sample time of the data of the last answer taken (see [`SerialBackend::sample_time_ns`]).
+    sampled_ns: Option<u64>,
     started_ns: u64,
     counters: BusCounters,
     stats: SerialStats,
@@ -283,6 +309,8 @@ impl SerialBackend {
             latest_sent: None,
             latest_answered: true,
             last_send_ns: now_ns,
+            requests: 0,
+            sampled_ns: None,
             started_ns: now_ns,
             counters: BusCounters::zeroed(),
             stats: SerialStats::default(),
@@ -367,6 +395,7 @@ impl SerialBackend {
         self.latest_sent = None;
         self.latest_answered = true;
         self.last_send_ns = now_ns;
+        self.sampled_ns = None;
         self.started_ns = now_ns;
         self.motors = [MotorLink::default(); MAX_MOTORS];
         self.answered = None;
@@ -396,9 +425,12 @@ impl SerialBackend {
         Ok(())
     }
 
-    /// Maps a 32-bit echo to the daemon cycle: the newest sent cycle with these low 32 bits.
+    /// Maps a 32-bit echo to the daemon cycle: the newest sent cycle with these low 32 bits
+    /// (0 before the first command: the MCU has applied none).
     fn full_cycle(&self, echo: u32) -> Option<u64> {
-        let latest = self.latest_sent?;
+        let Some(latest) = self.latest_sent else {
+            return (echo == 0).then_some(0);
+        };
         let behind = (latest as u32).wrapping_sub(echo);
         (u64::from(behind) <= latest && behind < 1 << 31).then(|| latest - u64::from(behind))
     }
@@ -480,14 +512,22 @@ impl SerialBackend {
         add_wrapping(&mut self.counters.crc_errors, u64::from(d_crc));
         add_wrapping(&mut self.counters.rx_errors, u64::from(d_frame));
         let t = clock_ns();
-        if Some(cycle) == self.latest_sent {
-            self.latest_answered = true;
-        } else {
+        if self.latest_answered {
+            // An answer after its request's timeout (or one nobody asked for).
             self.stats.late += 1;
+        } else {
+            self.latest_answered = true;
         }
+        // The MCU samples when the request's last byte has arrived: its wire time after the
+        // send, and never later than the answer's arrival (a pty has no wire time).
+        let request_wire_ns = u64::try_from(wire_len(sample_body_len())).unwrap_or(u64::MAX)
+            * u64::from(UART_BITS_PER_BYTE)
+            * 1_000_000_000
+            / u64::from(self.settings.baud.max(1));
+        self.sampled_ns = Some(t.min(self.last_send_ns.saturating_add(request_wire_ns)));
         let units = self.settings.units;
         for (k, m) in fb.motors().iter().enumerate() {
-            self.motors[k].on_feedback(&units, m, cycle, t, self.settings.period_s);
+            self.motors[k].on_sample(&units, m, self.requests, cycle, t, self.settings.period_s);
         }
     }
 }
@@ -532,15 +572,46 @@ impl MotorBackend for SerialBackend {
         }
         self.tx_seq = self.tx_seq.wrapping_add(1);
         self.latest_sent = Some(cmd.cycle());
-        self.latest_answered = false;
-        self.last_send_ns = now_ns;
         self.stats.frames_tx += 1;
         self.write_bytes(&buf[..len], now_ns)
     }
 
+    /// Sends the sample request (`cycle` = the last command sent); the MCU answers it with one
+    /// feedback frame sampled on its arrival. While the port is closed: as `write`.
+    fn request_sample(&mut self, now_ns: u64) -> Result<(), BackendError> {
+        if !self.ensure_open(now_ns) {
+            self.stats.unsent += 1;
+            return Err(NOT_CONNECTED);
+        }
+        let cycle = self.latest_sent.unwrap_or(0) as u32;
+        let frame = SerialSampleRequest::new(self.tx_seq, cycle, self.n)
+            .map_err(|_| BackendError::Failure("serial sample request"))?;
+        let mut buf = [0u8; SERIAL_MAX_WIRE_LEN];
+        let len = frame
+            .encode(&mut buf)
+            .map_err(|_| BackendError::Failure("serial sample request encoding"))?;
+        // A late answer to the previous request is taken (and counted) before this one goes out.
+        if let Err(e) = self.drain(now_ns) {
+            self.stats.unsent += 1;
+            return Err(e);
+        }
+        self.tx_seq = self.tx_seq.wrapping_add(1);
+        self.requests += 1;
+        self.latest_answered = false;
+        self.last_send_ns = now_ns;
+        self.stats.requests_tx += 1;
+        self.write_bytes(&buf[..len], now_ns)
+    }
+
+    /// The request's send time plus its wire time at the configured baud (when the MCU has
+    /// received it whole and samples), capped at the answer's arrival; `None` before any answer.
+    fn sample_time_ns(&self) -> Option<u64> {
+        self.sampled_ns
+    }
+
     fn read(&mut self, now_ns: u64, out: &mut MotorFeedback) -> Result<(), BackendError> {
         let mut result = Ok(());
-        if self.is_open() && self.latest_sent.is_some() {
+        if self.is_open() && !self.latest_answered {
             let deadline = self
                 .last_send_ns
                 .saturating_add(self.settings.feedback_timeout_ns);
@@ -693,30 +764,39 @@ mod tests {
             }
         }
 
-        /// Waits (bounded) for the next command frame and answers it with every motor at
-        /// `counts`; returns the command.
+        /// Waits (bounded) for the next sample request (taking the commands before it) and
+        /// answers it with every motor at `counts`, echoing the last command; returns that
+        /// command.
         fn answer(&mut self, counts: i32) -> SerialCommand {
             let start = Instant::now();
-            let cmd = loop {
+            loop {
                 let mut buf = [0u8; 256];
                 // SAFETY: valid buffer, non-blocking descriptor.
                 let n =
                     unsafe { libc::read(self.master.as_raw_fd(), buf.as_mut_ptr().cast(), 256) };
-                let mut got = None;
+                let mut requested = false;
                 for &b in &buf[..n.max(0) as usize] {
                     match self.decoder.push_byte(b) {
-                        Some(Ok(SerialMessage::Command(c))) => got = Some(c),
+                        Some(Ok(SerialMessage::Command(c))) => self.commands.push(c),
+                        Some(Ok(SerialMessage::Sample(r))) => {
+                            assert_eq!(r.motor_count(), 3);
+                            assert_eq!(r.cycle, self.commands.last().map_or(0, |c| c.cycle));
+                            requested = true;
+                        }
                         Some(other) => panic!("MCU received {other:?}"),
                         None => {}
                     }
                 }
-                if let Some(c) = got {
-                    break c;
+                if requested {
+                    break;
                 }
-                assert!(start.elapsed() < Duration::from_secs(5), "no command");
+                assert!(
+                    start.elapsed() < Duration::from_secs(5),
+                    "no sample request"
+                );
                 std::thread::sleep(Duration::from_micros(200));
-            };
-            self.commands.push(cmd);
+            }
+            let cmd = *self.commands.last().expect("a command before the request");
             let m = hiprehab_bus::MotorFeedback {
                 encoder_counts: counts,
                 current_ma: 100,
@@ -767,6 +847,7 @@ mod tests {
         counts: i32,
     ) -> (Result<(), BackendError>, MotorFeedback) {
         b.write(&command(cycle), clock_ns()).unwrap();
+        b.request_sample(clock_ns()).unwrap();
         assert_eq!(mcu.answer(counts).cycle, cycle as u32);
         let mut fb = MotorFeedback::for_legs(LEG_MASK_RIGHT);
         let r = b.read(clock_ns(), &mut fb);
@@ -908,8 +989,9 @@ mod tests {
         );
         let (r, _) = exchange(&mut b, &mut a, 1, 0);
         assert!(r.is_ok(), "{r:?}");
-        // The far end closes while a command waits for its answer: the read sees the hang-up.
+        // The far end closes while a request waits for its answer: the read sees the hang-up.
         b.write(&command(2), clock_ns()).unwrap();
+        b.request_sample(clock_ns()).unwrap();
         let _ = a.answer(0);
         drop(a);
         let _ = read(&mut b);

@@ -6,11 +6,14 @@
 //! [`MotorBackend::write`] latches the drive of every motor. [`MotorBackend::read`] advances
 //! every plant by the real elapsed `CLOCK_MONOTONIC` time since the previous read (the plant
 //! sub-steps it itself, 10 µs by default), with the latched terminal voltage, then samples it.
-//! So on each command the plants are stepped by the time since the last step *with that
-//! command's voltage*, and its feedback already shows the motion under it. This is the discrete
-//! timing of [`hiprehab::sim`] (measure → control → plant over one period → measure): the daemon
-//! in the loop with this backend sees the same plant as the offline simulation; a real bus adds
-//! up to one period of transport delay on top.
+//! The loop reads on the same sample grid as for a bus (`motor_io.sample_lead_us` before each
+//! daemon wake-up, docs/PROTOCOL.md §7; [`MotorBackend::request_sample`] has nothing to do and
+//! the sample time is the read's), so the daemon computes on feedback of the same age as over a
+//! bus. Each sample steps the plants over the interval since the previous one *with the latest
+//! command's voltage*, i.e. from the previous sample on rather than from the command's arrival
+//! `lead + compute` later: the discrete timing of [`hiprehab::sim`] (measure → control → plant
+//! over one period → measure), so the daemon in the loop with this backend sees the same plant
+//! as the offline simulation; a bus adds the command's transport delay on top.
 //!
 //! The step is clamped to [`DEFAULT_MAX_STEP_NS`] (10 ms, configurable): a longer gap (motor-io
 //! descheduled, a stalled daemon) is not integrated in one go, the excess is dropped and counted
@@ -176,6 +179,16 @@ impl MotorBackend for SimBackend {
             };
         }
         Ok(())
+    }
+
+    /// Nothing to ask: the plant is sampled in `read`.
+    fn request_sample(&mut self, _now_ns: u64) -> Result<(), BackendError> {
+        Ok(())
+    }
+
+    /// Sampled at the `read` itself.
+    fn sample_time_ns(&self) -> Option<u64> {
+        None
     }
 
     fn read(&mut self, now_ns: u64, out: &mut MotorFeedback) -> Result<(), BackendError> {

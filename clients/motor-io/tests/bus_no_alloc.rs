@@ -1,4 +1,4 @@
-//! The bus backends' per-cycle path (write + read, through the engine) never touches the heap:
+//! The bus backends' per-cycle path (write, sample request + read, through the engine) never touches the heap:
 //! a counting global allocator that counts only the test thread's allocations, and only outside
 //! the emulator code standing in for the drives (its own thread for serial, paused inside the
 //! fake CAN port) and the sleep between cycles.
@@ -40,14 +40,19 @@ fn drive_loop<B: MotorBackend + FeedbackGate>(io: &mut MotorIo<B>, cycles: u64) 
         for s in 0..3 {
             c.motors[s] = MotorDrive::voltage(((k as f64) * 0.01).sin() * 5.0);
         }
-        let fb = io.on_command(&c, 1, now);
+        io.on_command(&c, 1, now);
+        // The sample of this period, half a period after the command (the loop's grid).
+        set_counting(false);
+        std::thread::sleep(Duration::from_micros(400));
+        set_counting(true);
+        let fb = io.sample(monotonic_now_ns());
         std::hint::black_box(fb.motors[0].angle_rad);
         if io.backend().publishable() {
             published += 1;
         }
         let _ = io.poll(monotonic_now_ns());
         set_counting(false);
-        std::thread::sleep(Duration::from_micros(800));
+        std::thread::sleep(Duration::from_micros(400));
         set_counting(true);
     }
     let allocs = alloc_count::thread_allocs() - before;

@@ -30,6 +30,18 @@ fn command(cycle: u64, at: u64, leg_mask: u8, drives: [MotorDrive; MAX_MOTORS]) 
     c
 }
 
+/// `c` forwarded at `now`, then the drives sampled at that instant (the loop samples on its
+/// grid; the sim backend steps the plant with the latched command in the sample's read).
+fn command_and_sample<'a>(
+    io: &'a mut MotorIo<SimBackend>,
+    c: &MotorCommand,
+    received: u64,
+    now: u64,
+) -> &'a MotorFeedback {
+    io.on_command(c, received, now);
+    io.sample(now)
+}
+
 fn all(drive: MotorDrive) -> [MotorDrive; MAX_MOTORS] {
     [drive; MAX_MOTORS]
 }
@@ -47,7 +59,7 @@ fn run(
     for k in 0..cycles {
         *now += MS;
         let c = command(first_cycle + k, *now, leg_mask, drives);
-        fb = *io.on_command(&c, 1, *now);
+        fb = *command_and_sample(io, &c, 1, *now);
         assert_eq!(
             fb.cycle,
             first_cycle + k,
@@ -147,7 +159,7 @@ fn brake_disabled_and_enable_zero_do_not_drive() {
             now += MS;
             let mut c = command(k, now, LEG_MASK_RIGHT, all(drive));
             c.enable = enable;
-            fb = *io.on_command(&c, 1, now);
+            fb = *command_and_sample(&mut io, &c, 1, now);
         }
         for s in 0..3 {
             let m = fb.motors[s];
@@ -290,7 +302,8 @@ fn watchdog_stops_the_motors_and_reports_command_timeout() {
 
     // A valid command resumes and clears the bit in its own feedback.
     now += MS;
-    let fb = *io.on_command(
+    let fb = *command_and_sample(
+        &mut io,
         &command(201, now, LEG_MASK_RIGHT, all(MotorDrive::voltage(3.0))),
         1,
         now,
@@ -362,7 +375,7 @@ fn invalid_commands_give_zero_output_and_are_counted() {
         let cycle = 100 + i as u64;
         let mut c = good(cycle, now);
         spoil(&mut c, now);
-        let fb = *io.on_command(&c, 1, now);
+        let fb = *command_and_sample(&mut io, &c, 1, now);
         assert_eq!(fb.cycle, cycle, "{what}: answered");
         assert_eq!(
             fb.bus.rx_errors,
@@ -404,7 +417,7 @@ fn a_stream_of_invalid_commands_trips_the_watchdog() {
         now += MS;
         let mut c = command(100 + k, now, LEG_MASK_RIGHT, all(MotorDrive::voltage(12.0)));
         c.motors[0].voltage_v = f64::NAN;
-        let fb = *io.on_command(&c, 1, now);
+        let fb = *command_and_sample(&mut io, &c, 1, now);
         assert_eq!(io.backend().drive(0), Drive::Off);
         if tripped.is_some() {
             assert_eq!(
@@ -427,7 +440,8 @@ fn superseded_samples_are_counted_and_only_the_newest_applies() {
     let mut io = engine(LEG_MASK_RIGHT);
     io.startup(T0);
     let now = T0 + MS;
-    let fb = *io.on_command(
+    let fb = *command_and_sample(
+        &mut io,
         &command(5, now, LEG_MASK_RIGHT, all(MotorDrive::voltage(1.0))),
         3,
         now,
@@ -468,7 +482,8 @@ fn two_legs_give_six_motors_and_one_leg_only_its_slots() {
     }
     // A one-leg command is invalid for a two-leg motor-io.
     now += MS;
-    let fb = *io.on_command(
+    let fb = *command_and_sample(
+        &mut io,
         &command(101, now, LEG_MASK_RIGHT, all(MotorDrive::voltage(6.0))),
         1,
         now,
@@ -508,7 +523,8 @@ fn the_plant_is_paced_by_the_elapsed_time_and_the_step_is_clamped() {
         let mut fb = *io.feedback();
         for k in 1..=n {
             now += step;
-            fb = *io.on_command(
+            fb = *command_and_sample(
+                &mut io,
                 &command(k, now, LEG_MASK_RIGHT, all(MotorDrive::voltage(12.0))),
                 1,
                 now,
@@ -523,7 +539,8 @@ fn the_plant_is_paced_by_the_elapsed_time_and_the_step_is_clamped() {
     let mut io = engine(LEG_MASK_RIGHT);
     io.startup(T0);
     let now = T0 + 1_000 * MS;
-    io.on_command(
+    command_and_sample(
+        &mut io,
         &command(1, now, LEG_MASK_RIGHT, all(MotorDrive::voltage(24.0))),
         1,
         now,

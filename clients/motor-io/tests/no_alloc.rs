@@ -46,7 +46,8 @@ fn the_cycle_does_not_allocate() {
             checksum += io.poll(now).map_or(0.0, |fb| fb.motors[0].angle_rad);
             continue;
         }
-        let fb = io.on_command(&c, 1 + k % 3, now);
+        io.on_command(&c, 1 + k % 3, now);
+        let fb = io.sample(now);
         checksum += fb.motors[0].angle_rad + fb.motors[5].current_a;
         checksum += io.poll(now).map_or(0.0, |fb| fb.motors[1].velocity_rad_s);
         checksum += io.wait_budget_ns(now) as f64;

@@ -249,7 +249,9 @@ fn drives_the_sim_echoes_cycles_times_out_and_exits_cleanly() {
     let mut last_seq = start.sequence;
     let mut last_angle = 0.0;
     let mut fb = start;
+    let mut last_sent_ns = 0;
     for k in 1..=300 {
+        last_sent_ns = monotonic_now_ns();
         daemon.send(enabled(k, LEG_MASK_RIGHT, MotorDrive::voltage(12.0)));
         fb = daemon.wait_for("echoing the command", |fb| fb.cycle == k);
         assert!(fb.sequence > last_seq, "sequence increases");
@@ -316,8 +318,10 @@ fn drives_the_sim_echoes_cycles_times_out_and_exits_cleanly() {
         median < 13_000_000,
         "slow feedback every 10 ms, median gap {median} ns"
     );
-    // The trip itself: 50 ms after the last command was handled (not tick-rounded).
-    let trip_ns = timeout.timestamp_ns - fb.timestamp_ns;
+    // The trip itself: 50 ms after the last command was handled (not tick-rounded); the
+    // feedback is stamped with the sample time (for the sim: when motor-io sampled).
+    assert!(fb.timestamp_ns >= last_sent_ns, "sampled after the last command");
+    let trip_ns = timeout.timestamp_ns - last_sent_ns;
     assert!(
         (50_000_000..100_000_000).contains(&trip_ns),
         "tripped {trip_ns} ns after the last command"

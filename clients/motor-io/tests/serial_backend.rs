@@ -85,7 +85,7 @@ fn command(cycle: u64, volts: f64) -> ValidatedCommand {
 /// result.
 type Exchange = (MotorFeedback, bool, Option<u64>, Result<(), BackendError>);
 
-/// Runs `cycles` write/read exchanges at 1 kHz.
+/// Runs `cycles` exchanges at 1 kHz: a command, half a period later a sample request and its read.
 fn exchange(b: &mut SerialBackend, first: u64, cycles: u64, volts: f64) -> Vec<Exchange> {
     let mut out = Vec::new();
     let t0 = monotonic_now_ns();
@@ -96,8 +96,19 @@ fn exchange(b: &mut SerialBackend, first: u64, cycles: u64, volts: f64) -> Vec<E
         }
         let cmd = command(first + k, volts);
         b.write(&cmd, monotonic_now_ns()).unwrap();
+        // The sample half a period later (the loop's sample grid).
+        while monotonic_now_ns() < due + 500_000 {
+            std::thread::sleep(Duration::from_micros(100));
+        }
+        let requested_ns = monotonic_now_ns();
+        b.request_sample(requested_ns).unwrap();
         let mut fb = MotorFeedback::for_legs(LEG_MASK_RIGHT);
         let r = b.read(monotonic_now_ns(), &mut fb);
+        if b.publishable() && r.is_ok() {
+            // Sampled after the request went out, before the read returned.
+            let t = b.sample_time_ns().unwrap();
+            assert!(t >= requested_ns && t <= monotonic_now_ns(), "sample time {t}");
+        }
         out.push((fb, b.publishable(), b.answered_cycle(), r));
     }
     out
@@ -235,7 +246,20 @@ fn budget_is_checked_before_opening() {
     )
     .unwrap_err();
     assert!(
-        e.contains("does not fit") && e.contains("520.8 % of 115200 baud") && e.contains("857143"),
+        e.contains("does not fit") && e.contains("633.7 % of 115200 baud") && e.contains("1042858"),
+        "{e}"
+    );
+    // The sample request and its answer must fit in the lead: 255 µs at 2 Mbaud → ≥ 365 µs.
+    let e = SerialBackend::open(
+        SerialSettings {
+            sample_lead_us: 300,
+            ..settings("/nonexistent")
+        },
+        monotonic_now_ns(),
+    )
+    .unwrap_err();
+    assert!(
+        e.contains("motor_io.sample_lead_us") && e.contains("at least 365 µs"),
         "{e}"
     );
     let e = SerialBackend::open(settings("/nonexistent/tty"), monotonic_now_ns()).unwrap_err();

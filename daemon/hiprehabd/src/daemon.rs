@@ -209,6 +209,7 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
         out = serde_json::to_string_pretty(&serde_json::json!({
             "cycles": shared.cycles.load(Ordering::SeqCst),
             "wake_latency": s(&hist.wake), "compute": s(&hist.compute), "round_trip": s(&hist.round_trip),
+            "feedback_age": s(&hist.feedback_age),
             "late_wakeups": hist.late_wakeups, "dropped_samples": hist.dropped,
             "late_cycles_in_row_max": shared.late_cycles_in_row_max.load(Ordering::SeqCst),
             "rt_steady_cycles": shared.rt_steady_cycles.load(Ordering::SeqCst),
@@ -237,7 +238,12 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
     let dir = opts.hgrm_dir.or_else(|| (!cfg.daemon.hgrm_dir.is_empty()).then(|| cfg.daemon.hgrm_dir.clone().into()));
     if let Some(dir) = dir {
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        for (name, h) in [("wake_latency", &hist.wake), ("compute", &hist.compute), ("round_trip", &hist.round_trip)] {
+        for (name, h) in [
+            ("wake_latency", &hist.wake),
+            ("compute", &hist.compute),
+            ("round_trip", &hist.round_trip),
+            ("feedback_age", &hist.feedback_age),
+        ] {
             let p = dir.join(format!("{name}.hgrm"));
             std::fs::write(&p, crate::timing::hgrm(h)).with_context(|| format!("writing {}", p.display()))?;
         }
@@ -380,7 +386,14 @@ fn rt_main(
             cycle.counters_mut().overruns += 1;
         }
         let report = CycleReport {
-            timing: TimingSample { wake_latency_ns: tel.wake_latency_ns, compute_ns, round_trip_ns: rtt, missed: wake.missed, overrun },
+            timing: TimingSample {
+                wake_latency_ns: tel.wake_latency_ns,
+                compute_ns,
+                round_trip_ns: rtt,
+                feedback_age_ns: tel.feedback_age_ns,
+                missed: wake.missed,
+                overrun,
+            },
             cycle: executed,
             state: cycle.state().as_u8(),
             faults: cycle.faults(),
@@ -548,7 +561,15 @@ fn service_main(
                         resp.wake_latency = Histograms::stats(&hist.wake);
                         resp.compute = Histograms::stats(&hist.compute);
                         resp.round_trip = Histograms::stats(&hist.round_trip);
-                        resp.set_message(&format!("late wake-ups {} dropped samples {}", hist.late_wakeups, hist.dropped));
+                        // The response has no feedback-age field (SHM.md): its median and p99 in the text.
+                        let age = Histograms::stats(&hist.feedback_age);
+                        resp.set_message(&format!(
+                            "late wake-ups {} dropped samples {} feedback age p50 {:.1} µs p99 {:.1} µs",
+                            hist.late_wakeups,
+                            hist.dropped,
+                            age.p50_ns as f64 / 1000.0,
+                            age.p99_ns as f64 / 1000.0
+                        ));
                         let _ = req.send_copy(resp);
                     }
                     Some(ControlCommand::ResetStats) => {

@@ -1,4 +1,5 @@
-//! Timing histograms (hdrhistogram): wake-up latency, compute time, command → feedback round trip.
+//! Timing histograms (hdrhistogram): wake-up latency, compute time, command → feedback round trip,
+//! feedback age (wake-up − the drives' sample time of the feedback computed on).
 //!
 //! The real-time thread never touches a histogram: it pushes one [`TimingSample`] per cycle into a
 //! wait-free SPSC ring (rtrb); the service thread records them. A full ring drops samples and
@@ -17,13 +18,16 @@ pub struct TimingSample {
     pub compute_ns: u64,
     /// Command published → its feedback published (0 = none this cycle), ns.
     pub round_trip_ns: u64,
+    /// Wake-up − the drives' sample time of the feedback in use (`Telemetry.feedback_age_ns`;
+    /// 0 = no feedback yet, not recorded), ns.
+    pub feedback_age_ns: u64,
     /// Slots missed before this wake-up.
     pub missed: u64,
     /// The cycle ran past the next slot.
     pub overrun: bool,
 }
 
-/// The three distributions.
+/// The four distributions.
 pub struct Histograms {
     /// Wake-up latency.
     pub wake: Histogram<u64>,
@@ -31,6 +35,8 @@ pub struct Histograms {
     pub compute: Histogram<u64>,
     /// Round trip.
     pub round_trip: Histogram<u64>,
+    /// Feedback age.
+    pub feedback_age: Histogram<u64>,
     /// Wake-ups later than one period (deadline misses).
     pub late_wakeups: u64,
     /// Samples lost because the ring was full.
@@ -51,7 +57,14 @@ impl Default for Histograms {
 impl Histograms {
     /// Empty histograms.
     pub fn new() -> Self {
-        Self { wake: new_hist(), compute: new_hist(), round_trip: new_hist(), late_wakeups: 0, dropped: 0 }
+        Self {
+            wake: new_hist(),
+            compute: new_hist(),
+            round_trip: new_hist(),
+            feedback_age: new_hist(),
+            late_wakeups: 0,
+            dropped: 0,
+        }
     }
 
     /// Record one sample.
@@ -60,6 +73,9 @@ impl Histograms {
         self.compute.saturating_record(s.compute_ns.max(1));
         if s.round_trip_ns > 0 {
             self.round_trip.saturating_record(s.round_trip_ns);
+        }
+        if s.feedback_age_ns > 0 {
+            self.feedback_age.saturating_record(s.feedback_age_ns);
         }
         if s.missed > 0 || s.wake_latency_ns >= period_ns {
             self.late_wakeups += 1;
@@ -71,6 +87,7 @@ impl Histograms {
         self.wake.reset();
         self.compute.reset();
         self.round_trip.reset();
+        self.feedback_age.reset();
         self.late_wakeups = 0;
         self.dropped = 0;
     }
@@ -94,7 +111,12 @@ impl Histograms {
     pub fn summary(&self) -> String {
         let mut s = String::new();
         writeln!(s, "{:<12} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}", "µs", "count", "p50", "p99", "p99.9", "p99.99", "max").unwrap();
-        for (name, h) in [("wake", &self.wake), ("compute", &self.compute), ("round trip", &self.round_trip)] {
+        for (name, h) in [
+            ("wake", &self.wake),
+            ("compute", &self.compute),
+            ("round trip", &self.round_trip),
+            ("feedback age", &self.feedback_age),
+        ] {
             let st = Self::stats(h);
             let us = |ns: u64| ns as f64 / 1000.0;
             writeln!(
@@ -134,17 +156,38 @@ mod tests {
     fn percentiles_and_late_wakeups() {
         let mut h = Histograms::new();
         for i in 0..1000u64 {
-            h.record(&TimingSample { wake_latency_ns: 10_000 + i, compute_ns: 5_000, round_trip_ns: if i % 2 == 0 { 100_000 } else { 0 }, missed: 0, overrun: false }, 1_000_000);
+            h.record(
+                &TimingSample {
+                    wake_latency_ns: 10_000 + i,
+                    compute_ns: 5_000,
+                    round_trip_ns: if i % 2 == 0 { 100_000 } else { 0 },
+                    feedback_age_ns: if i < 10 { 0 } else { 500_000 + i },
+                    missed: 0,
+                    overrun: false,
+                },
+                1_000_000,
+            );
         }
-        h.record(&TimingSample { wake_latency_ns: 4_000_000, compute_ns: 5_000, round_trip_ns: 0, missed: 3, overrun: false }, 1_000_000);
+        h.record(
+            &TimingSample { wake_latency_ns: 4_000_000, compute_ns: 5_000, round_trip_ns: 0, feedback_age_ns: 0, missed: 3, overrun: false },
+            1_000_000,
+        );
         let w = Histograms::stats(&h.wake);
         assert_eq!(w.count, 1001);
         assert!(w.p50_ns >= 10_400 && w.p50_ns <= 10_600, "{w:?}");
         assert!(w.max_ns >= 3_990_000);
         assert_eq!(Histograms::stats(&h.round_trip).count, 500);
+        // No feedback yet (age 0) is not an age.
+        let a = Histograms::stats(&h.feedback_age);
+        assert_eq!(a.count, 990);
+        // 3 significant digits: buckets of 256 ns at 0.5 ms.
+        assert!(a.p50_ns >= 500_000 && a.p50_ns <= 501_000, "{a:?}");
+        assert!(h.summary().contains("feedback age"));
         assert_eq!(h.late_wakeups, 1);
         let text = hgrm(&h.wake);
         assert!(text.contains("Total count    =         1001"));
         assert!(h.summary().contains("late wake-ups (> 1 period): 1"));
+        h.reset();
+        assert_eq!(Histograms::stats(&h.feedback_age).count, 0);
     }
 }
