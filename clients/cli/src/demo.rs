@@ -41,6 +41,9 @@ pub struct DemoOptions {
     pub out: PathBuf,
     /// Motor side: `serial` (emulator over a pty, default) or `sim` (plant inside motor-io).
     pub backend: String,
+    /// The patient's leg weighs on the motors: the emulator loads them with the leg's gravity
+    /// and the daemon's feed-forward models it (`[gravity]` of the config, switched on).
+    pub gravity: bool,
 }
 
 /// The demo was stopped by a signal; the process exits with [`Interrupted::exit_code`].
@@ -410,6 +413,17 @@ pub fn run(opts: DemoOptions) -> Result<()> {
     // (PoseLimit, TrackingError) in 1 of 5 noisy runs; with 5 ms the drive stops and the daemon
     // resumes from rest (0 of 5). The emulator judges guarding after draining its link, so a
     // command it read late is not a master silence.
+    if opts.gravity {
+        if opts.backend != "serial" {
+            anyhow::bail!("--gravity needs --backend serial (the emulator carries the leg's load)");
+        }
+        demo_cfg.gravity.feedforward = true;
+        let g = &demo_cfg.gravity;
+        println!(
+            "hiprehab demo: the leg's gravity loads the emulated motors ({} kg, COM {} m, {:.0} % supported) and the daemon's feed-forward models it",
+            g.leg_mass_kg, g.leg_com_m, g.leg_support * 100.0
+        );
+    }
     let cfg = out.join("demo-config.toml");
     std::fs::write(&cfg, toml::to_string(&demo_cfg)?).with_context(|| format!("writing {}", cfg.display()))?;
     let bin_dir = std::env::current_exe()?.parent().map(Path::to_path_buf).context("binary directory")?;
@@ -503,6 +517,20 @@ fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &P
         let link = out.join("emulator.pty");
         let _ = std::fs::remove_file(&link);
         let mut emu_args = vec!["--config".into(), c.clone(), "--pty".into(), "--pty-link".into(), link.display().to_string()];
+        if opts.gravity {
+            // The emulated patient: the same leg as the daemon's model (demo-config.toml's
+            // [gravity]); a real patient differs, and the PD corrects what the model misses.
+            let g = hiprehab::config::Config::load(cfg)?.gravity;
+            emu_args.extend([
+                "--gravity".into(),
+                "--leg-mass-kg".into(),
+                g.leg_mass_kg.to_string(),
+                "--leg-com-m".into(),
+                g.leg_com_m.to_string(),
+                "--leg-support".into(),
+                g.leg_support.to_string(),
+            ]);
+        }
         if rt == "require" {
             // Real-time rights: the emulated drives run as real-time as the drives they play,
             // below motor-io on its core.
@@ -613,6 +641,12 @@ fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &P
     let summary = find_with_ext(&logs, "md");
     if let Some(md) = &summary {
         println!("\n{}", std::fs::read_to_string(md).unwrap_or_default());
+    }
+    match find_with_ext(&logs, "json").map(|p| std::fs::read_to_string(&p).map(|t| serde_json::from_str::<hiprehab_log::summary::Summary>(&t))) {
+        Some(Ok(Ok(s))) => println!("{}", s.quality_text()),
+        Some(Ok(Err(e))) => eprintln!("warning: the logger's JSON summary does not parse: {e}"),
+        Some(Err(e)) => eprintln!("warning: cannot read the logger's JSON summary: {e}"),
+        None => eprintln!("warning: no JSON summary in {}", logs.display()),
     }
     if let Some(log) = find_with_ext(&logs, "mcap") {
         println!("log: {}", log.display());

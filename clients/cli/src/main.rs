@@ -72,6 +72,10 @@ struct DemoArgs {
     /// Motor side: the emulator over a pty and motor-io's serial backend, or motor-io's in-process plant.
     #[arg(long, value_parser = ["serial", "sim"], default_value = "serial")]
     backend: String,
+    /// The leg's weight loads the emulated motors and the daemon's feed-forward models it
+    /// (serial backend only).
+    #[arg(long)]
+    gravity: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -289,6 +293,7 @@ fn run(cli: Cli) -> Result<()> {
             session: a.session.clone(),
             out: a.out.clone(),
             backend: a.backend.clone(),
+            gravity: a.gravity,
         });
     }
     if let Cmd::Report(a) = &cli.cmd {
