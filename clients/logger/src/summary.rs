@@ -355,6 +355,52 @@ impl Summary {
         md
     }
 
+    /// The control-quality figures in a compact console table: per segment and motor the
+    /// tracking figure against the paper's Table-4 cell, saturation, RMS current while moving,
+    /// HF power fraction and the largest I²t; then the run's feedback age.
+    pub fn quality_text(&self) -> String {
+        let a = &self.analysis;
+        let mut s = String::new();
+        writeln!(s, "control quality (hiprehab::quality)").unwrap();
+        writeln!(
+            s,
+            "{:<14} {:<14} {:>9} {:>7} {:>6} {:>11} {:>7} {:>8} {:>7} {:>6}",
+            "segment", "motor", "track (°)", "paper", "ratio", "within", "sat %", "I rms A", "HF>50", "I²t"
+        )
+        .unwrap();
+        for seg in &a.segments {
+            for m in &seg.motors {
+                let q = &m.quality;
+                let within = q.paper.map_or("—", |p| if p.within_half { "yes (½)" } else if p.within { "yes" } else { "no" });
+                writeln!(
+                    s,
+                    "{:<14} {:<14} {:>9} {:>7} {:>6} {:>11} {:>7} {:>8} {:>7} {:>6}",
+                    format!("{}. {}", seg.index, seg.name),
+                    motor_label(m.slot),
+                    some(q.tracking_deg, 1.0, 4),
+                    q.paper.map_or("—".to_owned(), |p| p.paper_max_error_deg.to_string()),
+                    some(q.paper.map(|p| p.ratio), 1.0, 2),
+                    within,
+                    some(q.saturation_frac, 100.0, 1),
+                    some(q.rms_current_moving_a, 1.0, 3),
+                    some(q.hf_power_frac, 1.0, 3),
+                    some(q.max_i2t_frac, 1.0, 3)
+                )
+                .unwrap();
+            }
+        }
+        if a.segments.is_empty() {
+            writeln!(s, "no exercise segment").unwrap();
+        }
+        let f = &a.timing.feedback_age_ns;
+        if f.count == 0 {
+            writeln!(s, "feedback age: no sample with feedback").unwrap();
+        } else {
+            writeln!(s, "feedback age (µs): p50 {} p99 {} max {} ({} samples)", us(f.p50_ns), us(f.p99_ns), us(f.max_ns), f.count).unwrap();
+        }
+        s
+    }
+
     /// Writes `<md>` and `<json>`.
     pub fn write(&self, md_path: &Path, json_path: &Path, title: &str) -> Result<()> {
         std::fs::write(md_path, self.to_markdown(title)).with_context(|| format!("cannot write {}", md_path.display()))?;
