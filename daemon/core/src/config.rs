@@ -372,7 +372,8 @@ impl Config {
             .map_err(|e| ConfigError::Invalid(format!("plant: {e}")))?;
         self.thermal.validate().map_err(ConfigError::Invalid)?;
         self.gravity.validate().map_err(ConfigError::Invalid)?;
-        if !(self.plant.current_limit_a >= self.plant.rated_current_a) {
+        // Both finite and positive: the plant is validated above.
+        if self.plant.current_limit_a < self.plant.rated_current_a {
             return Err(ConfigError::Invalid(format!(
                 "plant.current_limit_a: the drive's peak ({} A) must be at least the rated current \
                  plant.rated_current_a ({} A): the thermal derating runs from the one to the other",

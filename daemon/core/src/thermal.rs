@@ -82,7 +82,7 @@ impl ThermalConfig {
     /// Check every field; the message names the key (`thermal.…`).
     pub fn validate(&self) -> Result<(), String> {
         let tau = self.winding_time_constant_s;
-        if !(tau >= MIN_WINDING_TIME_CONSTANT_S && tau <= MAX_WINDING_TIME_CONSTANT_S) {
+        if !(MIN_WINDING_TIME_CONSTANT_S..=MAX_WINDING_TIME_CONSTANT_S).contains(&tau) {
             return Err(format!(
                 "thermal.winding_time_constant_s: must be in [{MIN_WINDING_TIME_CONSTANT_S}, \
                  {MAX_WINDING_TIME_CONSTANT_S}] s, got {tau}"
@@ -102,19 +102,20 @@ impl ThermalConfig {
                 return Err(format!("{key}: must be in (0, 1), got {v}"));
             }
         }
-        if !(r < w) {
+        // (0, 1) is checked above: no NaN here.
+        if r >= w {
             return Err(format!(
                 "thermal.i2t_reset_frac: {r} must be below thermal.i2t_warn_frac ({w})"
             ));
         }
-        if !(w <= d) {
+        if w > d {
             return Err(format!(
                 "thermal.i2t_warn_frac: {w} must not exceed thermal.i2t_derate_frac ({d}): the \
                  operator is warned before the current is derated"
             ));
         }
         let t = self.trip_rise_frac;
-        if !(t >= 0.5 && t <= 1.0) {
+        if !(0.5..=1.0).contains(&t) {
             return Err(format!(
                 "thermal.trip_rise_frac: must be in [0.5, 1] (above 1 the winding could pass the \
                  temperature of its rated continuous load), got {t}"
