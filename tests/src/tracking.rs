@@ -62,6 +62,57 @@ pub struct Tracking {
     /// Faults explained by a disturbance that were reset and streamed again
     /// (`Stack::track_sine`).
     pub retries: usize,
+    /// The command signal of leg 0's motors over the judged samples ([`CommandFigures`]).
+    pub command: [CommandFigures; 3],
+}
+
+/// Limit-cycle figures of one motor's command over the judged samples (`hiprehab::quality`'s
+/// definitions): saturated share of the moving samples, RMS current while moving, and the
+/// spectral power above 50 Hz over the longest run of consecutive judged samples.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct CommandFigures {
+    /// Share of the moving judged samples at the voltage rail.
+    pub saturation_frac: f64,
+    /// RMS current over the moving judged samples, A.
+    pub rms_current_a: f64,
+    /// Share of the command's power above 50 Hz (longest consecutive judged run).
+    pub hf_power_frac: f64,
+    /// RMS of the command's part above 50 Hz, V (√(HF share × variance)).
+    pub hf_rms_v: f64,
+    /// Samples of that consecutive run.
+    pub hf_samples: usize,
+}
+
+/// Limit-cycle bounds of issue 10 (the same as the simulation's): saturated moving samples.
+pub const MAX_SATURATION_FRAC: f64 = 0.01;
+/// RMS current while moving, A (the motor's rated current, paper Table 3).
+pub const MAX_RMS_CURRENT_A: f64 = 2.3;
+/// Share of the command's power above 50 Hz.
+pub const MAX_HF_POWER_FRAC: f64 = 0.05;
+/// A motor whose command above 50 Hz stays below this RMS is not oscillating, whatever its share
+/// of a near-zero total (a motor that barely moves: only encoder quantisation is left), V.
+pub const HF_RMS_FLOOR_V: f64 = 0.1;
+/// Fewest consecutive judged samples for the spectrum (two periods of 1 Hz content at 1 kHz).
+pub const MIN_HF_SAMPLES: usize = 1000;
+
+impl Tracking {
+    /// Panics unless every motor's command is free of a limit cycle: saturation, RMS current and
+    /// spectral power above 50 Hz within the bounds above (issue 10: a loop that tracks by
+    /// saturating is a defect).
+    pub fn assert_no_limit_cycle(&self) {
+        for (j, c) in self.command.iter().enumerate() {
+            assert!(c.saturation_frac < MAX_SATURATION_FRAC, "motor {}: {:.2} % of the moving samples saturated: {self}", j + 1, c.saturation_frac * 100.0);
+            assert!(c.rms_current_a <= MAX_RMS_CURRENT_A, "motor {}: RMS current {:.2} A while moving: {self}", j + 1, c.rms_current_a);
+            assert!(c.hf_samples >= MIN_HF_SAMPLES, "motor {}: only {} consecutive judged samples for the spectrum: {self}", j + 1, c.hf_samples);
+            assert!(
+                c.hf_power_frac < MAX_HF_POWER_FRAC || c.hf_rms_v < HF_RMS_FLOOR_V,
+                "motor {}: {:.1} % of the command's power ({:.3} V RMS) above 50 Hz — a limit cycle: {self}",
+                j + 1,
+                c.hf_power_frac * 100.0,
+                c.hf_rms_v
+            );
+        }
+    }
 }
 
 impl core::fmt::Display for Tracking {
@@ -73,6 +124,17 @@ impl core::fmt::Display for Tracking {
         )?;
         for (i, (why, n)) in self.causes.iter().enumerate() {
             write!(f, "{} {n}× {why}", if i == 0 { ":" } else { "," })?;
+        }
+        for (j, c) in self.command.iter().enumerate() {
+            write!(
+                f,
+                "; motor {}: {:.2} % saturated, {:.2} A RMS, {:.2} % ({:.3} V RMS) above 50 Hz",
+                j + 1,
+                c.saturation_frac * 100.0,
+                c.rms_current_a,
+                c.hf_power_frac * 100.0,
+                c.hf_rms_v
+            )?;
         }
         if self.retries > 0 {
             write!(
@@ -99,6 +161,8 @@ pub struct TrackingJudge {
     last_disturbance: Option<u64>,
     errs: Vec<f64>,
     fks: Vec<f64>,
+    /// Judged samples: (cycle, moving, [u, u_unsat, current] per motor of leg 0).
+    cmds: Vec<(u64, bool, [[f64; 3]; 3])>,
     out: Tracking,
     context: std::collections::VecDeque<String>,
 }
@@ -119,6 +183,7 @@ impl TrackingJudge {
             last_disturbance: None,
             errs: Vec::with_capacity(8192),
             fks: Vec::with_capacity(8192),
+            cmds: Vec::with_capacity(8192),
             out: Tracking::default(),
             context: std::collections::VecDeque::with_capacity(CONTEXT + 1),
         }
@@ -221,6 +286,35 @@ impl TrackingJudge {
         self.out.max_e_deg = self.out.max_e_deg.max(e);
         self.errs.push(e);
         self.fks.push(fk);
+        let v = [0, 1, 2].map(|j| t.motors[j].ref_vel_rad_s);
+        let moving = hiprehab::quality::is_moving(hiprehab::quality::motion_ref_speed_rad_s(&v));
+        self.cmds.push((t.cycle, moving, [0, 1, 2].map(|j| [t.motors[j].u_v, t.motors[j].u_unsat_v, t.motors[j].current_a])));
+    }
+
+    /// [`CommandFigures`] of every motor over the judged samples, at the rail `u_max_v`.
+    fn command_figures(&self, u_max_v: f64) -> [CommandFigures; 3] {
+        // The longest run of consecutive cycles among the judged samples.
+        let (mut best, mut start) = ((0usize, 0usize), 0usize);
+        for i in 1..=self.cmds.len() {
+            if i == self.cmds.len() || self.cmds[i].0 != self.cmds[i - 1].0 + 1 {
+                if i - start > best.1 - best.0 {
+                    best = (start, i);
+                }
+                start = i;
+            }
+        }
+        let dt_s = self.period_ns as f64 * 1e-9;
+        [0, 1, 2].map(|j| {
+            let moving: Vec<_> = self.cmds.iter().filter(|c| c.1).map(|c| c.2[j]).collect();
+            let n = moving.len().max(1) as f64;
+            let sat = moving.iter().filter(|m| hiprehab::quality::is_saturated(m[0], m[1], u_max_v)).count() as f64 / n;
+            let rms = (moving.iter().map(|m| m[2] * m[2]).sum::<f64>() / n).sqrt();
+            let run: Vec<f64> = self.cmds[best.0..best.1].iter().map(|c| c.2[j][0]).collect();
+            let hf = hiprehab::quality::hf_power_fraction(&run, dt_s).unwrap_or(0.0);
+            let mean = run.iter().sum::<f64>() / run.len().max(1) as f64;
+            let var = run.iter().map(|u| (u - mean) * (u - mean)).sum::<f64>() / run.len().max(1) as f64;
+            CommandFigures { saturation_frac: sat, rms_current_a: rms, hf_power_frac: hf, hf_rms_v: (hf * var).sqrt(), hf_samples: run.len() }
+        })
     }
 
     /// Samples judged so far.
@@ -260,6 +354,7 @@ impl TrackingJudge {
             self.out.disturbances,
             self.out.causes
         );
+        self.out.command = self.command_figures(hiprehab::controller::ControllerConfig::default().u_max_v);
         self.out.p99_e_deg = crate::p99(std::mem::take(&mut self.errs));
         self.out.p99_fk_deg = crate::p99(std::mem::take(&mut self.fks));
         self.out
@@ -280,6 +375,33 @@ mod tests {
         t.state = State::Enabled as u8;
         t.motors[0].e_rad = e_deg.to_radians();
         t
+    }
+
+    /// A smooth command passes the limit-cycle check; a ±24 V square wave at 125 Hz (the literal
+    /// preset's hold) fails it on saturation and on power above 50 Hz.
+    #[test]
+    fn the_limit_cycle_check_tells_a_smooth_command_from_a_saturated_oscillation() {
+        let run = |u: &dyn Fn(u64) -> f64| {
+            let mut j = TrackingJudge::new(1_000_000, 0.0);
+            for c in 1..=3000u64 {
+                let mut t = sample(c, 0.01);
+                t.motors[0].ref_vel_rad_s = 0.5;
+                for m in 0..3 {
+                    t.motors[m].u_v = u(c);
+                    t.motors[m].u_unsat_v = u(c) * 1.5;
+                    t.motors[m].current_a = u(c) / 24.0 * 4.6;
+                }
+                j.observe(&t);
+            }
+            j.finish()
+        };
+        let smooth = run(&|c| 3.0 * (c as f64 * 1e-3 * std::f64::consts::TAU).sin());
+        smooth.assert_no_limit_cycle();
+        assert_eq!(smooth.command[0].hf_samples, 3000);
+        let limit_cycle = run(&|c| if (c / 4) % 2 == 0 { 24.0 } else { -24.0 });
+        let c = limit_cycle.command[0];
+        assert!(c.saturation_frac > 0.99 && c.rms_current_a > 4.5 && c.hf_power_frac > 0.9, "{c:?}");
+        assert!(std::panic::catch_unwind(|| limit_cycle.assert_no_limit_cycle()).is_err());
     }
 
     #[test]

@@ -39,6 +39,8 @@ fn enable_track_disable_and_clean_shutdown() {
     assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", hiprehab_shm::fault_names(p.last.fault_bits).collect::<Vec<_>>());
     assert!(tr.p99_e_deg < 0.5, "tracking error: {tr}");
     assert!(tr.p99_fk_deg < 0.5, "FK vs reference: {tr}");
+    // Not by saturating: no limit cycle in the command (issue 10).
+    tr.assert_no_limit_cycle();
     // Real motion happened.
     assert!(p.last.motors[0].meas_rad.abs() > 0.0 || p.last.motors[0].ref_rad != 0.0);
     let (ok, _) = s.cli_json(&["disable"]);
