@@ -72,7 +72,7 @@ pub fn median(values: &[f64]) -> Option<f64> {
 /// whole when the samples reach `(k+1)·P − dt_s`. `t_s` and `e_rad` have equal lengths.
 pub fn period_max_abs_error_deg(t_s: &[f64], e_rad: &[f64], period_s: f64, dt_s: f64) -> Vec<f64> {
     assert_eq!(t_s.len(), e_rad.len(), "one time per error");
-    if t_s.is_empty() || !(period_s > 0.0) || !period_s.is_finite() {
+    if t_s.is_empty() || period_s <= 0.0 || !period_s.is_finite() {
         return Vec::new();
     }
     let t0 = t_s[0];
@@ -135,7 +135,7 @@ pub fn rms_while_moving(x: &[f64], speed_rad_s: &[f64]) -> Option<f64> {
 /// non-finite sample, or no power at all (a constant command).
 pub fn hf_power_fraction(u_v: &[f64], dt_s: f64) -> Option<f64> {
     let n = u_v.len();
-    if n < HF_MIN_SAMPLES || !(dt_s > 0.0) || u_v.iter().any(|u| !u.is_finite()) {
+    if n < HF_MIN_SAMPLES || dt_s.is_nan() || dt_s <= 0.0 || u_v.iter().any(|u| !u.is_finite()) {
         return None;
     }
     let mean = u_v.iter().sum::<f64>() / n as f64;
