@@ -9,13 +9,14 @@
 //! hiprehab-emulator --can vcan0 [--can vcan1]                               # CAN, one bus per leg
 //!     [--gravity [--leg-mass-kg 11.3] [--leg-com-m 0.37] [--leg-support 0.9]]
 //!     [--drop-rate P] [--corrupt-rate P] [--delay-us N] [--stuck-encoder MOTOR[:AFTER_S]]
-//!     [--silent-after S] [--overcurrent-after S] [--seed N] [--duration-s S]
+//!     [--silent-after S] [--overcurrent-after S] [--end-stop MOTOR:ANGLE_DEG] [--seed N] [--duration-s S]
 //!     [--priority P] [--cpu N]
 //! ```
 //!
 //! * [`rig`]: the motors: the core's [`hiprehab::plant::MotorPlant`] (3 per configured leg,
 //!   gearbox, encoder quantisation), stepped by real time, the drive's output stage and guarding,
-//!   the injected motor faults.
+//!   the injected motor faults and end stop, and each winding's temperature
+//!   (`OVER_TEMPERATURE` above its insulation limit, docs/THERMAL.md).
 //! * [`gravity`]: the human leg's weight, mapped through the mechanism Jacobian onto the motors
 //!   (`τ_θ = J⁻ᵀ τ_q`, documented there with the anthropometric numbers).
 //! * [`serial_mcu`]: the MCU of the serial link (COBS + CRC-16, one command frame, one feedback
