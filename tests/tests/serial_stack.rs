@@ -76,6 +76,22 @@ fn hold_until(p: &mut Probe, timeout: Duration, what: &str, pred: impl Fn(&Telem
     }
 }
 
+/// Median and 99th percentile of `Telemetry.feedback_age_ns` over the next `n` telemetry samples
+/// (at most 10 s), nearest rank.
+fn feedback_age_ns(p: &mut Probe, n: usize) -> (u64, u64) {
+    let start = Instant::now();
+    let mut ages = Vec::with_capacity(n);
+    while ages.len() < n && start.elapsed() < Duration::from_secs(10) {
+        p.send_pose([0.0; 3], [0.0; 3]);
+        ages.extend(p.poll_all().iter().map(|t| t.feedback_age_ns).filter(|&a| a > 0));
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    assert!(ages.len() >= n / 2, "only {} telemetry samples with a feedback age", ages.len());
+    ages.sort_unstable();
+    let rank = |q: f64| ages[((q * ages.len() as f64).ceil() as usize).clamp(1, ages.len()) - 1];
+    (rank(0.5), rank(0.99))
+}
+
 /// After a fault: every command the daemon sends is zero, and the state stays Fault.
 fn assert_zero_commands(p: &mut Probe) {
     p.take_commands();
@@ -99,6 +115,8 @@ fn tracks_a_flexion_sine_over_the_serial_link() {
     assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", names(p.last.fault_bits));
     assert!(tr.p99_e_deg < 1.0, "tracking error: {tr}");
     assert!(tr.p99_fk_deg < 1.0, "FK vs reference: {tr}");
+    // Not by saturating: no limit cycle in the command (issue 10).
+    tr.assert_no_limit_cycle();
     // Real motion happened: both flexion motors followed the reference.
     let m = p.last.motors;
     assert!(m[0].meas_rad.abs() > 1e-3 || m[0].ref_rad.abs() < 1e-3, "{:?}", m[0]);
@@ -108,6 +126,14 @@ fn tracks_a_flexion_sine_over_the_serial_link() {
     // The round trip through motor-io, the pty and the emulator stays well inside the cycle.
     eprintln!("round trip: {}", v["round_trip"]);
     assert!(v["round_trip"]["p50_ns"].as_u64().unwrap() < 1_000_000, "{v}");
+    // Fresh feedback (PROTOCOL.md §7): the daemon computes on a sample the MCU took
+    // motor_io.sample_lead_us before its wake-up, not on one a period old (answering the command
+    // of the previous cycle, that was ≈ 0.93 ms).
+    let lead_ns = u64::from(test_config().motor_io.sample_lead_us) * 1000;
+    let (p50, p99) = feedback_age_ns(&mut p, 1000);
+    eprintln!("feedback age over the serial link: p50 {:.1} µs, p99 {:.1} µs (lead {} µs)", p50 as f64 / 1e3, p99 as f64 / 1e3, lead_ns / 1000);
+    assert!(p50 < lead_ns + 300_000 && p50 < PERIOD_NS * 9 / 10, "feedback age p50 {p50} ns, lead {lead_ns} ns");
+    assert!(p50 > lead_ns / 2, "sampled near the lead before the wake-up, not just before it: p50 {p50} ns, lead {lead_ns} ns");
     assert!(s.cli_json(&["disable"]).0);
     p.wait_for(T, "Disabled", |t| t.state == State::Disabled as u8);
     drop(p);
@@ -130,6 +156,7 @@ fn dropped_and_corrupted_frames_are_counted_and_tolerated() {
     assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", names(t.fault_bits));
     eprintln!("lossy link: {tr}; bus {:?}", t.bus);
     assert!(tr.p99_e_deg < 1.5, "tracking error with 2 % bad frames: {tr}");
+    tr.assert_no_limit_cycle();
     assert!(t.bus.dropped_frames > 10, "dropped {:?}", t.bus);
     assert!(t.bus.crc_errors + t.bus.rx_errors > 5, "corrupted {:?}", t.bus);
 }

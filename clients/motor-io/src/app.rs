@@ -493,3 +493,31 @@ fn run_with<B: MotorBackend + FeedbackGate>(
         backend_summary: engine.backend().summary(),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_sample_grid_leads_the_daemons_grid_by_the_configured_lead() {
+        let mut config = Config::default();
+        config.motor_io.sample_lead_us = 400;
+        let period_ns = 1_000_000;
+        for now_ns in [0, 999_999, 1_000_000, 123_456_789_012] {
+            let mut grid = sample_grid(&config, now_ns);
+            let daemon = Grid::aligned(period_ns, 0, now_ns);
+            assert!(grid.next_ns() > now_ns && grid.next_ns() - now_ns <= period_ns);
+            // Every sample slot is 400 µs before a slot of the daemon's grid.
+            for _ in 0..3 {
+                let t = grid.account(grid.next_ns()).scheduled_ns;
+                assert_eq!((t + 400_000) % period_ns, daemon.t0_ns() % period_ns);
+            }
+        }
+        // 250 Hz with a 1.5 ms lead: 2.5 ms after each multiple of 4 ms.
+        config.robot.period_s = 0.004;
+        config.motor_io.sample_lead_us = 1500;
+        let grid = sample_grid(&config, 10_000_000);
+        assert_eq!(grid.next_ns(), 10_500_000);
+        assert_eq!(grid.period_ns(), 4_000_000);
+    }
+}
