@@ -156,8 +156,9 @@ impl SerialSettings {
     /// and the sample exchange within 70 % of `motor_io.sample_lead_us`; `Err` with the
     /// explanation.
     pub fn check_budget(&self) -> Result<BusLoad, String> {
-        let load = check_serial_budget(self.baud, self.motors(), self.period_s, DEFAULT_MAX_LOAD)
-            .map_err(|e| format!("serial link {} does not fit the cycle: {e}", self.device))?;
+        let load =
+            check_serial_budget(self.baud, self.motors(), self.period_s, DEFAULT_MAX_LOAD)
+                .map_err(|e| format!("serial link {} does not fit the cycle: {e}", self.device))?;
         check_serial_sample_lead(self.baud, self.motors(), self.sample_lead_us)
             .map_err(|e| format!("serial link {}: motor_io.sample_lead_us: {e}", self.device))?;
         Ok(load)

@@ -320,7 +320,10 @@ fn drives_the_sim_echoes_cycles_times_out_and_exits_cleanly() {
     );
     // The trip itself: 50 ms after the last command was handled (not tick-rounded); the
     // feedback is stamped with the sample time (for the sim: when motor-io sampled).
-    assert!(fb.timestamp_ns >= last_sent_ns, "sampled after the last command");
+    assert!(
+        fb.timestamp_ns >= last_sent_ns,
+        "sampled after the last command"
+    );
     let trip_ns = timeout.timestamp_ns - last_sent_ns;
     assert!(
         (50_000_000..100_000_000).contains(&trip_ns),

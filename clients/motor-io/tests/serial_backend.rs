@@ -107,7 +107,10 @@ fn exchange(b: &mut SerialBackend, first: u64, cycles: u64, volts: f64) -> Vec<E
         if b.publishable() && r.is_ok() {
             // Sampled after the request went out, before the read returned.
             let t = b.sample_time_ns().unwrap();
-            assert!(t >= requested_ns && t <= monotonic_now_ns(), "sample time {t}");
+            assert!(
+                t >= requested_ns && t <= monotonic_now_ns(),
+                "sample time {t}"
+            );
         }
         out.push((fb, b.publishable(), b.answered_cycle(), r));
     }
