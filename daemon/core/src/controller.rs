@@ -128,6 +128,8 @@ pub struct ControllerConfig {
     pub velocity_estimator: VelocityEstimatorKind,
     /// Bandwidth of the `observer` velocity estimator, Hz (> 0, below Nyquist).
     pub velocity_observer_hz: f64,
+    /// Cut-off of the low-pass on the feed-forward's reference acceleration, Hz (0 = unfiltered).
+    pub feedforward_acc_cutoff_hz: f64,
     /// How far ahead of the wake-up the model feed-forward is evaluated, s (≈ the command delay
     /// plus half a period: the command acts from then on and is held for a period).
     pub feedforward_lead_s: f64,
@@ -221,6 +223,7 @@ impl ControllerConfig {
             velocity_estimator: VelocityEstimatorKind::Difference,
             velocity_observer_hz: 50.0,
             feedforward_lead_s: 0.0,
+            feedforward_acc_cutoff_hz: 0.0,
             model_feedforward: false,
         }
     }
@@ -257,6 +260,7 @@ impl ControllerConfig {
             velocity_estimator: VelocityEstimatorKind::Observer,
             velocity_observer_hz: 80.0,
             feedforward_lead_s: 0.8e-3,
+            feedforward_acc_cutoff_hz: 20.0,
             model_feedforward: true,
         }
     }
@@ -276,7 +280,7 @@ impl ControllerConfig {
     /// Checks that every field is finite, gains / factors / clamps / cut-off / feed-forward are
     /// ≥ 0, each min ≤ its max and `u_max_v > 0`. Reports the first problem found.
     pub fn validate(&self) -> Result<(), ControllerConfigError> {
-        let non_negative: [(&'static str, f64); 15] = [
+        let non_negative: [(&'static str, f64); 16] = [
             ("kp0_v_per_rad", self.kp0_v_per_rad),
             ("kd0_v_per_rad_s", self.kd0_v_per_rad_s),
             ("kkp_v_per_rad", self.kkp_v_per_rad),
@@ -292,6 +296,7 @@ impl ControllerConfig {
             ("velocity_ff_v_per_rad_s", self.velocity_ff_v_per_rad_s),
             ("velocity_observer_hz", self.velocity_observer_hz),
             ("feedforward_lead_s", self.feedforward_lead_s),
+            ("feedforward_acc_cutoff_hz", self.feedforward_acc_cutoff_hz),
         ];
         for (field, value) in non_negative {
             if !value.is_finite() {
@@ -392,14 +397,18 @@ pub struct MotorController {
 pub struct FeedForward {
     plant: PlantConfig,
     dt_s: f64,
+    /// Pole of the acceleration's low-pass.
+    acc_pole: f64,
     prev_vel_rad_s: Option<f64>,
     acc_rad_s2: f64,
 }
 
 impl FeedForward {
-    /// For the motor model `plant`, updated every `dt_s`.
-    pub fn new(plant: PlantConfig, dt_s: f64) -> Self {
-        Self { plant, dt_s, prev_vel_rad_s: None, acc_rad_s2: 0.0 }
+    /// For the motor model `plant`, updated every `dt_s`; the acceleration (a difference of
+    /// consecutive rates, which amplifies the jitter of a setpoint stream) is low-passed at
+    /// `acc_cutoff_hz` (0 = unfiltered).
+    pub fn new(plant: PlantConfig, dt_s: f64, acc_cutoff_hz: f64) -> Self {
+        Self { plant, dt_s, acc_pole: lowpass_pole(acc_cutoff_hz, dt_s), prev_vel_rad_s: None, acc_rad_s2: 0.0 }
     }
 
     /// Forgets the previous reference rate (the next update has zero acceleration).
@@ -421,7 +430,10 @@ impl FeedForward {
             return 0.0;
         }
         self.acc_rad_s2 = match self.prev_vel_rad_s {
-            Some(p) if self.dt_s > 0.0 => (vel_rad_s - p) / self.dt_s,
+            Some(p) if self.dt_s > 0.0 => {
+                let raw = (vel_rad_s - p) / self.dt_s;
+                self.acc_pole * self.acc_rad_s2 + (1.0 - self.acc_pole) * raw
+            }
             _ => 0.0,
         };
         self.prev_vel_rad_s = Some(vel_rad_s);
@@ -777,7 +789,7 @@ mod tests {
     #[test]
     fn feedforward_matches_the_plant_model() {
         let plant = PlantConfig::default();
-        let mut ff = FeedForward::new(plant, 1e-3);
+        let mut ff = FeedForward::new(plant, 1e-3, 0.0);
         assert_eq!(ff.update(1.0, 0.0, 0.8e-3), plant.feedforward_v(1.0, 0.0, 0.0));
         let u = ff.update(1.02, 0.0, 0.8e-3);
         assert!((ff.acc_rad_s2() - 20.0).abs() < 1e-9);

@@ -118,7 +118,7 @@ impl Leg3 {
         Self {
             plants: [MotorPlant::new(cfg.plant), MotorPlant::new(cfg.plant), MotorPlant::new(cfg.plant)],
             ctrls: [MotorController::new(ctrl, dt), MotorController::new(ctrl, dt), MotorController::new(ctrl, dt)],
-            ffs: [FeedForward::new(cfg.plant, dt), FeedForward::new(cfg.plant, dt), FeedForward::new(cfg.plant, dt)],
+            ffs: [0, 1, 2].map(|_| FeedForward::new(cfg.plant, dt, ctrl.feedforward_acc_cutoff_hz)),
             dt_s: dt,
             age_steps: steps(timing.feedback_age_s),
             delay_steps: steps(timing.command_delay_s),

@@ -205,7 +205,7 @@ impl Cycle {
             fk_cond: [0.0; MAX_LEGS],
             refs: [(0.0, 0.0); MAX_MOTORS],
             outs: [Default::default(); MAX_MOTORS],
-            ffs: std::array::from_fn(|_| FeedForward::new(cfg.plant, cfg.robot.period_s)),
+            ffs: std::array::from_fn(|_| FeedForward::new(cfg.plant, cfg.robot.period_s, cfg.controller.feedforward_acc_cutoff_hz)),
             gravity: cfg.gravity.model(),
             motor_io_alive: true,
             plant: cfg.plant,
