@@ -189,7 +189,8 @@ pub struct SerialStats {
     pub reopen_attempts: u64,
     /// Reopen attempts that succeeded (the link resumed).
     pub reopens: u64,
-    /// Commands not sent because the port was closed (or failed just then).
+    /// Frames (commands and sample requests) not sent because the port was closed (or failed
+    /// just then).
     pub unsent: u64,
     /// Why the last failed reopen attempt failed.
     pub last_reopen_error: Option<serialport::ErrorKind>,
@@ -695,12 +696,13 @@ impl FeedbackGate for SerialBackend {
         let s = &self.stats;
         let c = &self.counters;
         let mut text = format!(
-            "serial {} at {} baud: {} frames tx, {} rx, {} answers missing in time ({} late), {} feedback \
+            "serial {} at {} baud: {} command frames tx, {} sample requests tx, {} feedback rx, {} answers missing in time ({} late), {} feedback \
              frames lost (seq), {} short writes; bus counters rx {} crc {} tx {} dropped {}; \
-             {} hang-ups, {} reopen attempts, {} reopened, {} commands not sent (port closed)",
+             {} hang-ups, {} reopen attempts, {} reopened, {} frames not sent (port closed)",
             self.settings.device,
             self.settings.baud,
             s.frames_tx,
+            s.requests_tx,
             s.frames_rx,
             s.timeouts,
             s.late,

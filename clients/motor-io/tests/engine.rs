@@ -314,6 +314,51 @@ fn watchdog_stops_the_motors_and_reports_command_timeout() {
 }
 
 #[test]
+fn commands_are_forwarded_at_once_and_samples_echo_the_last_one() {
+    let mut io = engine(LEG_MASK_RIGHT);
+    io.startup(T0);
+    assert!(io.sample_due(), "sampled on the grid from start-up");
+    // A command is applied when it arrives and produces no feedback of its own.
+    let t_cmd = T0 + MS;
+    io.on_command(
+        &command(7, t_cmd, LEG_MASK_RIGHT, all(MotorDrive::voltage(12.0))),
+        1,
+        t_cmd,
+    );
+    assert_eq!(io.backend().drive(0), Drive::Voltage(12.0));
+    assert_eq!(
+        io.stats().feedback_produced,
+        1,
+        "only the start-up feedback"
+    );
+    // The samples of the next slots (0.5 ms before the daemon's wake-ups) echo it, stamped with
+    // their own sample time (the sim samples in the read), the motion under it growing.
+    let mut angles = Vec::new();
+    for k in 0..3u64 {
+        let t = t_cmd + 500_000 + k * MS;
+        let fb = *io.sample(t);
+        assert_eq!((fb.cycle, fb.timestamp_ns), (7, t));
+        assert_eq!(fb.sequence, 2 + k);
+        angles.push(fb.motors[0].angle_rad);
+    }
+    assert!(
+        angles[0] > 0.0 && angles[1] > angles[0] && angles[2] > angles[1],
+        "{angles:?}"
+    );
+    // While the watchdog holds the motors stopped the grid does not sample (poll does, slowly).
+    assert!(io.poll(t_cmd + DEFAULT_COMMAND_TIMEOUT_NS).is_some());
+    assert!(!io.sample_due());
+    let t = t_cmd + DEFAULT_COMMAND_TIMEOUT_NS + MS;
+    io.on_command(
+        &command(8, t, LEG_MASK_RIGHT, all(MotorDrive::voltage(1.0))),
+        1,
+        t,
+    );
+    assert!(io.sample_due(), "a valid command resumes the sampling");
+    assert_eq!(io.sample(t + 500_000).cycle, 8);
+}
+
+#[test]
 fn watchdog_is_armed_from_startup() {
     let mut io = engine(LEG_MASK_RIGHT);
     io.startup(T0);
