@@ -21,7 +21,7 @@
 //! limit (the daemon acted first); the journal and both exit summaries report it.
 
 use hiprehab_shm::{fault, fault_names, warning, MotorCommand, State, Telemetry};
-use hiprehab_tests::{test_config, Probe, Stack};
+use hiprehab_tests::{test_config, Probe, Stack, TrackingJudge, MAX_STALL_RETRIES, PERIOD_NS};
 use std::time::{Duration, Instant};
 
 const T: Duration = Duration::from_secs(10);
@@ -66,19 +66,49 @@ fn a_motor_held_against_an_end_stop_warns_derates_then_trips_before_its_winding_
     assert!(o.status.success(), "enable refused: {}\n{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
     p.wait_for(T, "Enabled", |t| t.state == State::Enabled as u8);
 
-    let start = Instant::now();
+    let mut retries = 0;
+    let mut start = Instant::now();
     let (mut warn_at, mut derate_at, mut trip_at): (Option<u64>, Option<u64>, Option<u64>) = (None, None, None);
     let mut prev: Option<Telemetry> = None;
     let mut derated_samples = 0u32;
     let mut limit_at_derate = peak_a;
     let mut peak_current = 0f64;
-    while trip_at.is_none() {
+    let mut judge = TrackingJudge::new(PERIOD_NS, 0.0).detect_only();
+    'attempt: while trip_at.is_none() {
         let t_s = start.elapsed().as_secs_f64();
         assert!(t_s < 20.0, "no ThermalOverload in 20 s; last {:?}", p.last.motors[SLOT]);
         let (b, rate) = beta_rad(t_s);
         p.send_pose([0.0, b, 0.0], [0.0, rate, 0.0]);
         for t in p.poll_all() {
+            judge.observe(&t);
             let m = t.motors[SLOT];
+            if t.fault_bits != 0 && t.fault_bits & fault::THERMAL_OVERLOAD == 0 {
+                // Another fault right after a stall of this machine (FeedbackStale when the
+                // feedback came late): as in `Stack::track_sine`, reset, enable and hold again,
+                // a bounded number of times. The estimator keeps its state: the next attempt
+                // starts warm, and the order is judged again from there.
+                assert!(
+                    judge.disturbed_at(t.cycle) && retries < MAX_STALL_RETRIES,
+                    "cycle {}: faults {:?} instead of ThermalOverload ({}); motor 2 {m:?}\nhiprehabd: {}",
+                    t.cycle,
+                    names(t.fault_bits),
+                    judge.so_far(),
+                    s.logs("hiprehabd")
+                );
+                retries += 1;
+                eprintln!("thermal: fault {:?} right after a detected disturbance ({}): reset, enable, hold again", names(t.fault_bits), judge.so_far());
+                s.reset_and_enable(&mut p);
+                start = Instant::now();
+                (warn_at, derate_at, prev, derated_samples, limit_at_derate) = (None, None, None, 0, peak_a);
+                judge = TrackingJudge::new(PERIOD_NS, 0.0).detect_only();
+                continue 'attempt;
+            }
+            // After a retry, judge from the end of the ramp: before it the command is below the
+            // stall current and the warm winding may still cool.
+            let judged = retries == 0 || start.elapsed() > Duration::from_millis(1200);
+            if t.fault_bits == 0 && !(judged && t.state == State::Enabled as u8) {
+                continue;
+            }
             if t.fault_bits != 0 {
                 assert!(
                     t.fault_bits == fault::THERMAL_OVERLOAD,
