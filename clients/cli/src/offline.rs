@@ -3,7 +3,7 @@
 use anyhow::{bail, Context, Result};
 use hiprehab::config::Config;
 use hiprehab::kinematics::{FkMethod, Leg, Mechanism, Pose};
-use hiprehab::quality::{self, MotorQuality, MotorSignals, PaperMotion};
+use hiprehab::quality::{self, MotorQuality, PaperMotion};
 use hiprehab::sim::{self, Record};
 use hiprehab::{fuzzy, trajectory::{Axis, Sine}};
 use serde_json::json;
@@ -184,14 +184,7 @@ fn write_records(path: &Path, records: &[Record]) -> Result<()> {
 /// saturation test (`u_unsat_v` = `u_v`); the motion's reference speed is that of the leg's
 /// three motor references.
 fn record_quality(records: &[Record], m: usize, period_s: f64, cfg: &Config) -> MotorQuality {
-    let col = |f: &dyn Fn(&Record) -> f64| records.iter().map(f).collect::<Vec<f64>>();
-    let t = col(&|r| r.t_s);
-    let e = col(&|r| r.err_rad[m]);
-    let u = col(&|r| r.u_v[m]);
-    let i = col(&|r| r.current_a[m]);
-    let speed = col(&|r| quality::motion_ref_speed_rad_s(&r.ref_vel_rad_s));
-    let s = MotorSignals { t_s: &t, e_rad: &e, u_v: &u, u_unsat_v: &u, current_a: &i, speed_rad_s: &speed };
-    quality::motor_quality(&s, Some(period_s), cfg.robot.period_s, cfg.controller.u_max_v)
+    sim::motor_quality(records, m, Some(period_s), cfg.robot.period_s, cfg.controller.u_max_v)
 }
 
 /// `x` with `decimals`, "—" for `None`.
@@ -219,12 +212,14 @@ pub fn sim(cfg: &Config, leg: Leg, fig9: bool, table4: bool, out: &Path, as_json
     let mut js = serde_json::Map::new();
     if fig9 {
         let r = sim::fig9(cfg, 4.0);
+        let pd_name = format!("PD (fuzzy off: Kp {}, Kd {})", cfg.controller.kp0_v_per_rad, cfg.controller.kd0_v_per_rad_s);
+        let pd_name = pd_name.as_str();
         write_records(&out.join("fig9_pd.csv"), &r.pd)?;
         write_records(&out.join("fig9_fuzzy.csv"), &r.fuzzy)?;
         writeln!(md, "## Fig. 9/10: motor reference 15°·sin(0.5πt), one period\n").unwrap();
         writeln!(md, "| controller | peak error (°) | overshoot (°) | catch-up time (s) | IAE (°·s) |").unwrap();
         writeln!(md, "|---|---|---|---|---|").unwrap();
-        for (name, m) in [("PD (Kp 2200, Kd 200)", r.pd_metrics), ("fuzzy adaptive PD", r.fuzzy_metrics)] {
+        for (name, m) in [(pd_name, r.pd_metrics), ("fuzzy adaptive PD", r.fuzzy_metrics)] {
             writeln!(md, "| {name} | {:.4} | {:.4} | {:.3} | {:.4} |", m.peak_error_deg, m.overshoot_deg, m.catch_up_s, m.iae_deg_s).unwrap();
             js.insert(
                 if name.starts_with("PD") { "fig9_pd".into() } else { "fig9_fuzzy".into() },
@@ -236,7 +231,7 @@ pub fn sim(cfg: &Config, leg: Leg, fig9: bool, table4: bool, out: &Path, as_json
         writeln!(md, "\nControl quality of motor 1 ([`hiprehab::quality`]; moving = reference speed > {} rad/s):\n", quality::MOVING_REF_SPEED_RAD_S).unwrap();
         writeln!(md, "| controller | saturated while moving (%) | RMS current while moving (A) | command power > {} Hz (fraction) |", quality::HF_CUTOFF_HZ).unwrap();
         writeln!(md, "|---|---|---|---|").unwrap();
-        for (name, key, recs) in [("PD (Kp 2200, Kd 200)", "fig9_pd", &r.pd), ("fuzzy adaptive PD", "fig9_fuzzy", &r.fuzzy)] {
+        for (name, key, recs) in [(pd_name, "fig9_pd", &r.pd), ("fuzzy adaptive PD", "fig9_fuzzy", &r.fuzzy)] {
             let q = record_quality(recs, 0, period_s, cfg);
             writeln!(md, "| {name} | {} | {} | {} |", opt(q.saturation_frac.map(|f| 100.0 * f), 1), opt(q.rms_current_moving_a, 3), opt(q.hf_power_frac, 3)).unwrap();
             js[key]["quality"] = quality_json(&q);

@@ -56,9 +56,11 @@ pub struct LoopTiming {
 /// ≈ 50 µs, motor-io and the serial link ≈ 0.25 ms (BENCHMARKS.md, round trip).
 pub const STACK_COMMAND_DELAY_S: f64 = 0.3e-3;
 
-/// The stack's measured feedback age at the wake-up, s: the drives sample when a command arrives,
-/// so the measurement is one period minus the command delay old.
-pub const STACK_FEEDBACK_AGE_S: f64 = 0.7e-3;
+/// The stack's measured feedback age at the wake-up, s: motor-io asks the drives to sample
+/// `motor_io.sample_lead_us` = 500 µs before each wake-up and the sample is taken when the request
+/// arrives, so the daemon computes on a measurement ≈ 0.43–0.46 ms old (p50 over the serial link,
+/// BENCHMARKS.md § control quality; it was ≈ 0.93 ms when the drives answered each command).
+pub const STACK_FEEDBACK_AGE_S: f64 = 0.45e-3;
 
 impl LoopTiming {
     /// The stack's measured timing at `period_s` (the simulation's and the analysis' default).
