@@ -49,8 +49,8 @@ impl BackendError {
 /// which the drives do not answer). On its own grid, `motor_io.sample_lead_us` before each
 /// daemon wake-up (docs/PROTOCOL.md §7), it calls `request_sample` (a bus backend asks the drives
 /// to sample), then `read` (collect the sample: a bus backend waits for the answer, bounded by
-/// its own timeout, never blocking longer), and stamps the feedback with [`MotorBackend::
-/// sample_time_ns`]. While the watchdog holds the motors stopped it writes
+/// its own timeout, never blocking longer), and stamps the feedback with
+/// [`MotorBackend::sample_time_ns`]. While the watchdog holds the motors stopped it writes
 /// [`ValidatedCommand::zero`] and samples at a slow rate. All of them run on the real-time
 /// thread:
 ///
