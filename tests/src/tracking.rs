@@ -75,11 +75,12 @@ pub struct CommandFigures {
     pub saturation_frac: f64,
     /// RMS current over the moving judged samples, A.
     pub rms_current_a: f64,
-    /// Share of the command's power above 50 Hz (longest consecutive judged run).
+    /// Share of the command's power above 50 Hz, over the runs of at least [`MIN_HF_RUN`]
+    /// consecutive judged samples (power-weighted: Σ HF power / Σ power).
     pub hf_power_frac: f64,
-    /// RMS of the command's part above 50 Hz, V (√(HF share × variance)).
+    /// RMS of the command's part above 50 Hz over those runs, V (√(HF share × variance)).
     pub hf_rms_v: f64,
-    /// Samples of that consecutive run.
+    /// Samples in those runs.
     pub hf_samples: usize,
 }
 
@@ -92,18 +93,36 @@ pub const MAX_HF_POWER_FRAC: f64 = 0.05;
 /// A motor whose command above 50 Hz stays below this RMS is not oscillating, whatever its share
 /// of a near-zero total (a motor that barely moves: only encoder quantisation is left), V.
 pub const HF_RMS_FLOOR_V: f64 = 0.1;
-/// Fewest consecutive judged samples for the spectrum (two periods of 1 Hz content at 1 kHz).
+/// Fewest judged samples in runs for the spectrum (one second at 1 kHz).
 pub const MIN_HF_SAMPLES: usize = 1000;
+/// Shortest run of consecutive judged samples whose spectrum counts (4 Hz resolution at 1 kHz,
+/// far below the 50 Hz cut-off).
+pub const MIN_HF_RUN: usize = 250;
 
 impl Tracking {
+    /// Panics unless every motor's command stays off the rail (saturated moving samples below
+    /// 1 %) and its RMS current while moving within the rated current. For a run whose sample
+    /// series is broken by design (a lossy link): the spectrum needs consecutive samples, this
+    /// does not.
+    pub fn assert_command_within_rating(&self) {
+        for (j, c) in self.command.iter().enumerate() {
+            assert!(c.saturation_frac < MAX_SATURATION_FRAC, "motor {}: {:.2} % of the moving samples saturated: {self}", j + 1, c.saturation_frac * 100.0);
+            assert!(c.rms_current_a <= MAX_RMS_CURRENT_A, "motor {}: RMS current {:.2} A while moving: {self}", j + 1, c.rms_current_a);
+        }
+    }
+
     /// Panics unless every motor's command is free of a limit cycle: saturation, RMS current and
     /// spectral power above 50 Hz within the bounds above (issue 10: a loop that tracks by
     /// saturating is a defect).
     pub fn assert_no_limit_cycle(&self) {
+        self.assert_command_within_rating();
         for (j, c) in self.command.iter().enumerate() {
-            assert!(c.saturation_frac < MAX_SATURATION_FRAC, "motor {}: {:.2} % of the moving samples saturated: {self}", j + 1, c.saturation_frac * 100.0);
-            assert!(c.rms_current_a <= MAX_RMS_CURRENT_A, "motor {}: RMS current {:.2} A while moving: {self}", j + 1, c.rms_current_a);
-            assert!(c.hf_samples >= MIN_HF_SAMPLES, "motor {}: only {} consecutive judged samples for the spectrum: {self}", j + 1, c.hf_samples);
+            assert!(
+                c.hf_samples >= MIN_HF_SAMPLES,
+                "motor {}: too disturbed to judge the command's spectrum: {} judged samples in runs of ≥ {MIN_HF_RUN} consecutive cycles, {MIN_HF_SAMPLES} needed: {self}",
+                j + 1,
+                c.hf_samples
+            );
             assert!(
                 c.hf_power_frac < MAX_HF_POWER_FRAC || c.hf_rms_v < HF_RMS_FLOOR_V,
                 "motor {}: {:.1} % of the command's power ({:.3} V RMS) above 50 Hz — a limit cycle: {self}",
@@ -293,12 +312,13 @@ impl TrackingJudge {
 
     /// [`CommandFigures`] of every motor over the judged samples, at the rail `u_max_v`.
     fn command_figures(&self, u_max_v: f64) -> [CommandFigures; 3] {
-        // The longest run of consecutive cycles among the judged samples.
-        let (mut best, mut start) = ((0usize, 0usize), 0usize);
+        // The runs of consecutive cycles among the judged samples, the short ones left out.
+        let mut runs = Vec::new();
+        let mut start = 0usize;
         for i in 1..=self.cmds.len() {
             if i == self.cmds.len() || self.cmds[i].0 != self.cmds[i - 1].0 + 1 {
-                if i - start > best.1 - best.0 {
-                    best = (start, i);
+                if i - start >= MIN_HF_RUN {
+                    runs.push((start, i));
                 }
                 start = i;
             }
@@ -309,11 +329,20 @@ impl TrackingJudge {
             let n = moving.len().max(1) as f64;
             let sat = moving.iter().filter(|m| hiprehab::quality::is_saturated(m[0], m[1], u_max_v)).count() as f64 / n;
             let rms = (moving.iter().map(|m| m[2] * m[2]).sum::<f64>() / n).sqrt();
-            let run: Vec<f64> = self.cmds[best.0..best.1].iter().map(|c| c.2[j][0]).collect();
-            let hf = hiprehab::quality::hf_power_fraction(&run, dt_s).unwrap_or(0.0);
-            let mean = run.iter().sum::<f64>() / run.len().max(1) as f64;
-            let var = run.iter().map(|u| (u - mean) * (u - mean)).sum::<f64>() / run.len().max(1) as f64;
-            CommandFigures { saturation_frac: sat, rms_current_a: rms, hf_power_frac: hf, hf_rms_v: (hf * var).sqrt(), hf_samples: run.len() }
+            // Power-weighted over the runs: Σ (share × variance × n) / Σ (variance × n).
+            let (mut hf_power, mut power, mut n_runs) = (0.0, 0.0, 0usize);
+            for &(a, b) in &runs {
+                let run: Vec<f64> = self.cmds[a..b].iter().map(|c| c.2[j][0]).collect();
+                let mean = run.iter().sum::<f64>() / run.len() as f64;
+                let var = run.iter().map(|u| (u - mean) * (u - mean)).sum::<f64>() / run.len() as f64;
+                let share = hiprehab::quality::hf_power_fraction(&run, dt_s).unwrap_or(0.0);
+                hf_power += share * var * run.len() as f64;
+                power += var * run.len() as f64;
+                n_runs += run.len();
+            }
+            let hf = if power > 0.0 { hf_power / power } else { 0.0 };
+            let hf_rms_v = if n_runs > 0 { (hf_power / n_runs as f64).sqrt() } else { 0.0 };
+            CommandFigures { saturation_frac: sat, rms_current_a: rms, hf_power_frac: hf, hf_rms_v, hf_samples: n_runs }
         })
     }
 

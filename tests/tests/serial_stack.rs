@@ -156,7 +156,9 @@ fn dropped_and_corrupted_frames_are_counted_and_tolerated() {
     assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", names(t.fault_bits));
     eprintln!("lossy link: {tr}; bus {:?}", t.bus);
     assert!(tr.p99_e_deg < 1.5, "tracking error with 2 % bad frames: {tr}");
-    tr.assert_no_limit_cycle();
+    // Every lost frame breaks the judged series (a late-feedback disturbance): the spectrum is
+    // judged on the clean link's test; here the command's rail share and current.
+    tr.assert_command_within_rating();
     assert!(t.bus.dropped_frames > 10, "dropped {:?}", t.bus);
     assert!(t.bus.crc_errors + t.bus.rx_errors > 5, "corrupted {:?}", t.bus);
 }
