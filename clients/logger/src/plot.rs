@@ -5,6 +5,9 @@
 //! * `angles_<leg>`: desired θ_ref vs measured θ_meas of motors 1–3, three stacked panels (the
 //!   paper's Fig. 12);
 //! * `error_<leg>`: tracking error e = θ_ref − θ_meas of motors 1–3 (Fig. 13);
+//! * `command_<leg>`: per motor the command u (V), its model feed-forward part, and the measured
+//!   current against the current the daemon allows (A): a loop that tracks by saturating shows
+//!   here, not in the error;
 //! * `pose_<leg>`: pose reference vs forward kinematics of the measured angles, α β γ;
 //! * `latency`: wake latency, compute time and round trip against the percentile on a
 //!   `1/(1 − p)` log axis (HdrHistogram style), µs;
@@ -82,6 +85,10 @@ struct Columns {
     ref_deg: [Vec<f32>; MAX_MOTORS],
     meas_deg: [Vec<f32>; MAX_MOTORS],
     e_deg: [Vec<f32>; MAX_MOTORS],
+    u_v: [Vec<f32>; MAX_MOTORS],
+    u_ff_v: [Vec<f32>; MAX_MOTORS],
+    current_a: [Vec<f32>; MAX_MOTORS],
+    current_limit_a: [Vec<f32>; MAX_MOTORS],
     pose_ref_deg: [[Vec<f32>; 3]; 2],
     pose_fk_deg: [[Vec<f32>; 3]; 2],
 }
@@ -95,6 +102,10 @@ impl Columns {
             self.ref_deg[s].push(t.motors[s].ref_rad.to_degrees() as f32);
             self.meas_deg[s].push(t.motors[s].meas_rad.to_degrees() as f32);
             self.e_deg[s].push(t.motors[s].e_rad.to_degrees() as f32);
+            self.u_v[s].push(t.motors[s].u_v as f32);
+            self.u_ff_v[s].push(t.motors[s].u_ff_v as f32);
+            self.current_a[s].push(t.motors[s].current_a as f32);
+            self.current_limit_a[s].push(t.motors[s].current_limit_a as f32);
         }
         for l in 0..2 {
             for a in 0..3 {
@@ -217,6 +228,36 @@ pub fn report(log: &Path, out_dir: &Path) -> Result<ReportPaths> {
                 .collect(),
         };
         push_both(&mut out, render(&out_dir.join(format!("error_{name}")), (1400, 1050), &error)?);
+        let command = Figure {
+            title: format!("Command and current, {name} leg: u (V) with its feed-forward, current (A) within the allowed current"),
+            x_range,
+            segments: segs,
+            panels: slots
+                .iter()
+                .flat_map(|&s| {
+                    let m = s % MOTORS_PER_LEG + 1;
+                    [
+                        Panel {
+                            caption: format!("motor {m}: command"),
+                            y_label: "u (V)".into(),
+                            lines: vec![
+                                Line::new("u", RGBColor(20, 20, 20), false, pieces(&cols, &cols.u_v[s])),
+                                Line::new("model feed-forward u_ff", BLUE, true, pieces(&cols, &cols.u_ff_v[s])),
+                            ],
+                        },
+                        Panel {
+                            caption: format!("motor {m}: current"),
+                            y_label: "I (A)".into(),
+                            lines: vec![
+                                Line::new("measured current", RED, false, pieces(&cols, &cols.current_a[s])),
+                                Line::new("allowed current (I²t)", RGBColor(120, 120, 120), true, pieces(&cols, &cols.current_limit_a[s])),
+                            ],
+                        },
+                    ]
+                })
+                .collect(),
+        };
+        push_both(&mut out, render(&out_dir.join(format!("command_{name}")), (1400, 1800), &command)?);
         let axis_caption = ["α: flexion (+) / extension, about X", "β: about Y (right leg: + = adduction)", "γ: about Z (right leg: + = internal rotation)"];
         let pose = Figure {
             title: format!("Pose, {name} leg: reference vs forward kinematics of the measured angles"),

@@ -137,7 +137,12 @@ fn report_renders_the_figures_and_the_table4_summary() {
     let paths = hiprehab_log::report(&log, &out).unwrap();
 
     let names: Vec<String> = paths.png.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
-    assert_eq!(names, ["angles_right.png", "error_right.png", "pose_right.png", "latency.png"]);
+    assert_eq!(names, ["angles_right.png", "error_right.png", "command_right.png", "pose_right.png", "latency.png"]);
+    // The command figure plots u, its feed-forward and the current against the allowed current.
+    let command = std::fs::read_to_string(out.join("command_right.svg")).unwrap();
+    for label in ["model feed-forward u_ff", "measured current", "allowed current (I²t)", "motor 3: current"] {
+        assert!(command.contains(label), "{label} missing from command_right.svg");
+    }
     for png in &paths.png {
         let (w, h) = png_size(png);
         assert!(w >= 1200 && h >= 700, "{}: {w}×{h}", png.display());
@@ -261,7 +266,7 @@ fn report_reads_the_csv_too() {
     let csv = log.with_extension("csv");
     let out = out_dir(tmp.path(), "report_csv");
     let paths = hiprehab_log::report(&csv, &out).unwrap();
-    assert_eq!(paths.png.len(), 4);
+    assert_eq!(paths.png.len(), 5);
     let summary: Summary = serde_json::from_str(&std::fs::read_to_string(&paths.summary_json).unwrap()).unwrap();
     assert_eq!(summary.analysis.segments.len(), 3);
     assert_eq!(summary.analysis.counts.gaps, 1);
