@@ -580,8 +580,9 @@ pub struct Telemetry {
     pub wake_latency_ns: u64,
     /// Compute time: wake-up to command published, ns.
     pub compute_ns: u64,
-    /// Round trip: command of the cycle echoed by feedback published → received, ns
-    /// (0 if that feedback has not arrived yet in this cycle).
+    /// Round trip: the cycle's command published → the first feedback showing it applied (its
+    /// `cycle`) received, ns (0 if that feedback has not arrived yet in this cycle). With the
+    /// drives sampled on motor-io's grid this includes the wait for the next sample slot.
     pub round_trip_ns: u64,
     /// Feedback age: this cycle's wake-up minus the time the drives sampled the feedback used
     /// ([`MotorFeedback::timestamp_ns`]), ns (0 before the first feedback).
