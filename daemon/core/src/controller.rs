@@ -250,18 +250,14 @@ impl ControllerConfig {
             kkd_v_s_per_rad: 4.0 / 3.0,
             ke_per_deg: 10.0,
             kec_per_deg_s: 1.0,
-            kp_min_v_per_rad: 0.0,
-            kp_max_v_per_rad: 10_000.0,
-            kd_min_v_per_rad_s: 0.0,
-            kd_max_v_per_rad_s: 2000.0,
-            derivative_cutoff_hz: 200.0,
-            u_max_v: 24.0,
-            velocity_ff_v_per_rad_s: 0.0,
             velocity_estimator: VelocityEstimatorKind::Observer,
             velocity_observer_hz: 80.0,
             feedforward_lead_s: 0.8e-3,
             feedforward_acc_cutoff_hz: 20.0,
             model_feedforward: true,
+            // The clamps, the rail and the difference's cut-off (unused by the observer) stay
+            // the paper's.
+            ..Self::paper_literal()
         }
     }
 

@@ -184,14 +184,9 @@ impl Leg3 {
     }
 }
 
-/// Simulate every motor of one leg tracking the same joint-space reference (Fig. 9), on the
-/// stack's timing.
-pub fn run_joint_reference(cfg: &Config, ctrl: ControllerConfig, reference: Sine, duration_s: f64) -> Vec<Record> {
-    run_joint_reference_timed(cfg, ctrl, reference, duration_s, &LoopTiming::stack(cfg.robot.period_s))
-}
-
-/// [`run_joint_reference`] with explicit timing.
-pub fn run_joint_reference_timed(
+/// Simulate every motor of one leg tracking the same joint-space reference (Fig. 9) on `timing`
+/// (the stack's: [`LoopTiming::stack`]).
+pub fn run_joint_reference(
     cfg: &Config,
     ctrl: ControllerConfig,
     reference: Sine,
@@ -213,20 +208,8 @@ pub fn run_joint_reference_timed(
 }
 
 /// Simulate a pose motion `A·sin(2πft)` about one axis through IK, the controllers, the plants and
-/// FK of the encoder angles (Table 4), on the stack's timing.
+/// FK of the encoder angles (Table 4) on `timing` (the stack's: [`LoopTiming::stack`]).
 pub fn run_pose_sine(
-    cfg: &Config,
-    leg: Leg,
-    ctrl: ControllerConfig,
-    axis: Axis,
-    motion: Sine,
-    duration_s: f64,
-) -> Result<Vec<Record>, SimError> {
-    run_pose_sine_timed(cfg, leg, ctrl, axis, motion, duration_s, &LoopTiming::stack(cfg.robot.period_s))
-}
-
-/// [`run_pose_sine`] with explicit timing.
-pub fn run_pose_sine_timed(
     cfg: &Config,
     leg: Leg,
     ctrl: ControllerConfig,
@@ -369,8 +352,9 @@ pub fn fig9(cfg: &Config, duration_s: f64) -> Fig9Result {
     // ΔKp = ΔKd = 0).
     let mut pd_cfg = cfg.controller;
     pd_cfg.mode = ControlMode::Pd;
-    let pd = run_joint_reference(cfg, pd_cfg, reference, duration_s);
-    let fuzzy = run_joint_reference(cfg, fuzzy_cfg, reference, duration_s);
+    let timing = LoopTiming::stack(cfg.robot.period_s);
+    let pd = run_joint_reference(cfg, pd_cfg, reference, duration_s, &timing);
+    let fuzzy = run_joint_reference(cfg, fuzzy_cfg, reference, duration_s, &timing);
     let dt = cfg.robot.period_s;
     Fig9Result {
         pd_metrics: response_metrics(&pd, FIG9_BAND_DEG, dt),
@@ -397,7 +381,7 @@ pub fn table4(cfg: &Config, leg: Leg) -> Result<Vec<Table4Motion>, SimError> {
     let period = motion.period_s();
     let mut out = Vec::with_capacity(3);
     for axis in [Axis::X, Axis::Y, Axis::Z] {
-        let records = run_pose_sine(cfg, leg, cfg.controller, axis, motion, 2.0 * period)?;
+        let records = run_pose_sine(cfg, leg, cfg.controller, axis, motion, 2.0 * period, &LoopTiming::stack(cfg.robot.period_s))?;
         let metrics = [0, 1, 2].map(|m| motor_metrics(&records, m, period));
         out.push(Table4Motion { axis, records, metrics });
     }

@@ -4,6 +4,7 @@
 //! - the literal preset is the limit cycle the loop analysis predicts, and these figures show it;
 //! - Fig. 9/10: the fuzzy adaptation beats plain PD with the same gains, in both presets.
 
+use hiprehab::analysis::LoopTiming;
 use hiprehab::config::Config;
 use hiprehab::controller::ControllerConfig;
 use hiprehab::kinematics::Leg;
@@ -92,8 +93,9 @@ fn tuned_preset_holds_still_after_a_motion_quietly() {
     // One period of the paper's motor reference, then hold at its end value: a sine whose
     // amplitude is zero after 4 s is the same as holding 0 rad.
     let motion = Sine::paper_motor_reference();
-    let recs = sim::run_joint_reference(&cfg, cfg.controller, motion, 4.0);
-    let hold = sim::run_joint_reference(&cfg, cfg.controller, Sine { amplitude_rad: 0.0, ..motion }, 2.0);
+    let timing = LoopTiming::stack(dt);
+    let recs = sim::run_joint_reference(&cfg, cfg.controller, motion, 4.0, &timing);
+    let hold = sim::run_joint_reference(&cfg, cfg.controller, Sine { amplitude_rad: 0.0, ..motion }, 2.0, &timing);
     for recs in [&recs[..], &hold[..]] {
         let tail = &recs[recs.len() / 2..];
         let u_rms = (tail.iter().map(|r| r.u_v[0] * r.u_v[0]).sum::<f64>() / tail.len() as f64).sqrt();
