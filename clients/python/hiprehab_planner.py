@@ -149,7 +149,7 @@ assert C.sizeof(LegTelemetry) == 88 and C.sizeof(MotorTelemetry) == 120
 assert C.sizeof(Telemetry) == 1088 and C.alignment(Telemetry) == 8
 assert (Telemetry.setpoint_sequence.offset, Telemetry.fault_bits.offset, Telemetry.state.offset,
         Telemetry.leg_mask.offset, Telemetry.counters.offset, Telemetry.bus.offset,
-        Telemetry.legs.offset, Telemetry.motors.offset) == (16, 80, 84, 85, 88, 152, 176, 352)
+        Telemetry.legs.offset, Telemetry.motors.offset) == (16, 88, 92, 93, 104, 168, 192, 368)
 
 # QoS of shm-types/src/qos.rs: every process must open a service with identical settings.
 QOS_POSE_SETPOINT = dict(max_publishers=1, max_subscribers=8, max_nodes=16, history_size=0,
