@@ -637,8 +637,16 @@ impl Cycle {
     /// time, clamped to [0, 20 periods] (a clock mismatch or a long-dead feedback never
     /// extrapolates the reference far).
     fn feedback_age_s(&self) -> f64 {
-        let age_ns = self.now_ns.saturating_sub(self.fb.timestamp_ns);
-        (age_ns as f64 * 1e-9).min(20.0 * self.p.period_s)
+        (self.feedback_age_ns() as f64 * 1e-9).min(20.0 * self.p.period_s)
+    }
+
+    /// Wake-up minus the drives' sample time of the feedback in use, ns (0 before any).
+    fn feedback_age_ns(&self) -> u64 {
+        if self.have_fb {
+            self.now_ns.saturating_sub(self.fb.timestamp_ns)
+        } else {
+            0
+        }
     }
 
     /// Record when the command of `cycle` was published (for the round trip).
@@ -719,7 +727,7 @@ impl Cycle {
         tel.setpoint_timestamp_ns = self.setpoint_ts_ns;
         tel.feedback_cycle = self.fb.cycle;
         tel.feedback_timestamp_ns = self.fb.timestamp_ns;
-        tel.feedback_age_ns = if self.have_fb { self.now_ns.saturating_sub(self.fb.timestamp_ns) } else { 0 };
+        tel.feedback_age_ns = self.feedback_age_ns();
         tel.round_trip_ns = self.last_rtt_ns;
         tel.supply_voltage_v = self.fb.supply_voltage_v;
         tel.fault_bits = self.sup.latched();
