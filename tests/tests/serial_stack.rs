@@ -117,9 +117,14 @@ fn tracks_a_flexion_sine_over_the_serial_link() {
     assert!(tr.p99_fk_deg < 1.0, "FK vs reference: {tr}");
     // Not by saturating: no limit cycle in the command (issue 10).
     tr.assert_no_limit_cycle();
-    // Real motion happened: both flexion motors followed the reference.
+    // Real motion happened: both flexion motors drew current while moving (a motor that never
+    // moved draws none) and follow the reference. (The stream ends at a zero crossing of the
+    // sine, so the last sample's angle alone says nothing.)
     let m = p.last.motors;
-    assert!(m[0].meas_rad.abs() > 1e-3 || m[0].ref_rad.abs() < 1e-3, "{:?}", m[0]);
+    for j in [0, 2] {
+        assert!(tr.command[j].rms_current_a > 0.05, "motor {} did not move: {tr}", j + 1);
+        assert!((m[j].meas_rad - m[j].ref_rad).abs() < 0.01, "{:?}", m[j]);
+    }
     let (ok, v) = s.cli_json(&["stats"]);
     assert!(ok);
     assert!(v["round_trip"]["count"].as_u64().unwrap() > 2000, "{v}");
