@@ -30,6 +30,10 @@ pub enum ShmError {
         /// [`crate::MAX_ROOT_AND_PREFIX_LEN`].
         max: usize,
     },
+    /// The process could not join the domain (not in its group, a closed domain open to
+    /// others, or no private mount namespace).
+    #[error(transparent)]
+    Domain(#[from] crate::DomainError),
     /// A node name iceoryx2 does not accept.
     #[error("invalid iceoryx2 node name {0:?}")]
     InvalidNodeName(String),
@@ -71,6 +75,24 @@ pub enum ShmError {
         service: &'static str,
         /// iceoryx2's error.
         source: RequestResponseOpenOrCreateError,
+    },
+    /// An opened service's static config differs from hiprehab's QoS (`crate::qos`): someone
+    /// created the service with other settings (e.g. `max_publishers = 2`, which would let a
+    /// second publisher in next to the daemon). Refused; nothing was connected.
+    #[error(
+        "service {service:?} exists with {setting} = {found}, hiprehab requires exactly {expected}: \
+         it was created by a process that is not hiprehab's (or of another version); stop every \
+         process of this iceoryx2 domain and remove the service, then start the stack again"
+    )]
+    StaticConfigMismatch {
+        /// Service name.
+        service: &'static str,
+        /// The setting that differs.
+        setting: &'static str,
+        /// What hiprehab requires.
+        expected: String,
+        /// What the service has.
+        found: String,
     },
     /// Creating a publisher failed (`ExceedsMaxSupportedPublishers`: another process already
     /// publishes on a single-publisher service).

@@ -20,6 +20,15 @@
 //! * **Control requests are not overwritten** (`enable_safe_overflow_for_requests = false`), so
 //!   an `EStop` cannot be pushed out by later requests; clients use `DiscardData` and a timeout
 //!   instead of blocking. Responses overflow (the daemon never blocks on a slow client).
+//! * **Exact static config, verified after every open.** iceoryx2 0.10 checks a requested QoS
+//!   only as a *lower bound* when it opens an existing service (`max_publishers = 2` satisfies a
+//!   request for 1) and the payload by type name, size and alignment. A service pre-created by
+//!   another process with `max_publishers = 2` would let a second, rogue publisher in next to the
+//!   daemon. Every `open_*` helper here therefore reads the opened service's `static_config()`
+//!   and compares every field with the numbers below ([`PubSubQos::verify`],
+//!   [`EventQos::verify`], [`RequestResponseQos::verify`]): any difference is refused with
+//!   [`ShmError::StaticConfigMismatch`], naming the service, the setting, what hiprehab requires
+//!   and what was found.
 
 use core::fmt::Debug;
 use core::time::Duration;
@@ -35,6 +44,12 @@ use iceoryx2::prelude::{
 };
 use iceoryx2::service::builder::{event, publish_subscribe, request_response};
 use iceoryx2::service::port_factory;
+use iceoryx2::service::static_config::message_type_details::{TypeDetail, TypeVariant};
+use iceoryx2::service::static_config::{
+    event::StaticConfig as EventStaticConfig,
+    publish_subscribe::StaticConfig as PubSubStaticConfig,
+    request_response::StaticConfig as RequestResponseStaticConfig,
+};
 use iceoryx2::service::{ipc, Service};
 
 use crate::{
@@ -277,6 +292,175 @@ impl RequestResponseQos {
 }
 
 // ---------------------------------------------------------------------------------------------
+// Verifying an opened service (iceoryx2 checks only lower bounds on open)
+// ---------------------------------------------------------------------------------------------
+
+/// `Err(StaticConfigMismatch)` unless `found == expected`.
+fn require<V: PartialEq + Debug>(
+    service: &'static str,
+    setting: &'static str,
+    expected: V,
+    found: V,
+) -> Result<(), ShmError> {
+    if expected == found {
+        Ok(())
+    } else {
+        Err(ShmError::StaticConfigMismatch {
+            service,
+            setting,
+            expected: format!("{expected:?}"),
+            found: format!("{found:?}"),
+        })
+    }
+}
+
+/// The payload (and the absent user header) of a service must be exactly `T` and `()`.
+fn require_types<T: ZeroCopySend>(
+    service: &'static str,
+    what: &'static str,
+    found: &TypeDetail,
+) -> Result<(), ShmError> {
+    require(
+        service,
+        what,
+        TypeDetail::new::<T>(TypeVariant::FixedSize),
+        *found,
+    )
+}
+
+impl PubSubQos {
+    /// Checks the static config of an opened service against these numbers and payload `T`,
+    /// exactly (iceoryx2 accepts any service whose limits are at least the requested ones).
+    pub fn verify<T: Debug + ZeroCopySend>(
+        &self,
+        service: &'static str,
+        found: &PubSubStaticConfig,
+    ) -> Result<(), ShmError> {
+        require(service, "max_publishers", self.max_publishers, found.max_publishers())?;
+        require(service, "max_subscribers", self.max_subscribers, found.max_subscribers())?;
+        require(service, "max_nodes", self.max_nodes, found.max_nodes())?;
+        require(service, "history_size", self.history_size, found.history_size())?;
+        require(
+            service,
+            "subscriber_max_buffer_size",
+            self.subscriber_max_buffer_size,
+            found.subscriber_max_buffer_size(),
+        )?;
+        require(
+            service,
+            "subscriber_max_borrowed_samples",
+            self.subscriber_max_borrowed_samples,
+            found.subscriber_max_borrowed_samples(),
+        )?;
+        require(
+            service,
+            "enable_safe_overflow",
+            self.enable_safe_overflow,
+            found.has_safe_overflow(),
+        )?;
+        let types = found.message_type_details();
+        require_types::<T>(service, "payload type", &types.payload)?;
+        require_types::<()>(service, "user header type", &types.user_header)
+    }
+}
+
+impl EventQos {
+    /// Checks the static config of an opened event service against these numbers, exactly.
+    pub fn verify(&self, service: &'static str, found: &EventStaticConfig) -> Result<(), ShmError> {
+        require(service, "max_notifiers", self.max_notifiers, found.max_notifiers())?;
+        require(service, "max_listeners", self.max_listeners, found.max_listeners())?;
+        require(service, "max_nodes", self.max_nodes, found.max_nodes())?;
+        require(
+            service,
+            "event_id_max_value",
+            self.event_id_max_value,
+            found.event_id_max_value(),
+        )?;
+        require(
+            service,
+            "notifier_created_event",
+            Some(EventId::new(self.notifier_created_event)),
+            found.notifier_created_event(),
+        )?;
+        require(
+            service,
+            "notifier_dropped_event",
+            Some(EventId::new(self.notifier_dropped_event)),
+            found.notifier_dropped_event(),
+        )?;
+        require(
+            service,
+            "notifier_dead_event",
+            Some(EventId::new(self.notifier_dead_event)),
+            found.notifier_dead_event(),
+        )?;
+        require(service, "deadline", self.deadline, found.deadline())
+    }
+}
+
+impl RequestResponseQos {
+    /// Checks the static config of an opened request-response service against these numbers
+    /// and the types `Req` → `Res`, exactly.
+    pub fn verify<Req: Debug + ZeroCopySend, Res: Debug + ZeroCopySend>(
+        &self,
+        service: &'static str,
+        found: &RequestResponseStaticConfig,
+    ) -> Result<(), ShmError> {
+        require(service, "max_servers", self.max_servers, found.max_servers())?;
+        require(service, "max_clients", self.max_clients, found.max_clients())?;
+        require(service, "max_nodes", self.max_nodes, found.max_nodes())?;
+        require(
+            service,
+            "max_active_requests_per_client",
+            self.max_active_requests_per_client,
+            found.max_active_requests_per_client(),
+        )?;
+        require(
+            service,
+            "max_response_buffer_size",
+            self.max_response_buffer_size,
+            found.max_response_buffer_size(),
+        )?;
+        require(
+            service,
+            "max_loaned_requests",
+            self.max_loaned_requests,
+            found.max_loaned_requests(),
+        )?;
+        require(
+            service,
+            "max_borrowed_responses_per_pending_response",
+            self.max_borrowed_responses_per_pending_response,
+            found.max_borrowed_responses_per_pending_response(),
+        )?;
+        require(
+            service,
+            "enable_safe_overflow_for_requests",
+            self.enable_safe_overflow_for_requests,
+            found.has_safe_overflow_for_requests(),
+        )?;
+        require(
+            service,
+            "enable_safe_overflow_for_responses",
+            self.enable_safe_overflow_for_responses,
+            found.has_safe_overflow_for_responses(),
+        )?;
+        require(
+            service,
+            "enable_fire_and_forget_requests",
+            self.enable_fire_and_forget_requests,
+            found.does_support_fire_and_forget_requests(),
+        )?;
+        let req = found.request_message_type_details();
+        require_types::<Req>(service, "request payload type", &req.payload)?;
+        require_types::<()>(service, "request user header type", &req.user_header)?;
+        let res = found.response_message_type_details();
+        require_types::<Res>(service, "response payload type", &res.payload)?;
+        require_types::<()>(service, "response user header type", &res.user_header)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
 // Opening the services
 // ---------------------------------------------------------------------------------------------
 
@@ -316,15 +500,18 @@ pub fn open_pubsub<T: Debug + ZeroCopySend, S: Service>(
     name: &'static str,
     qos: &PubSubQos,
 ) -> Result<PubSubService<T, S>, ShmError> {
-    qos.apply(
-        node.service_builder(&service_name(name)?)
-            .publish_subscribe::<T>(),
-    )
-    .open_or_create()
-    .map_err(|source| ShmError::PublishSubscribe {
-        service: name,
-        source,
-    })
+    let service = qos
+        .apply(
+            node.service_builder(&service_name(name)?)
+                .publish_subscribe::<T>(),
+        )
+        .open_or_create()
+        .map_err(|source| ShmError::PublishSubscribe {
+            service: name,
+            source,
+        })?;
+    qos.verify::<T>(name, service.static_config())?;
+    Ok(service)
 }
 
 /// Opens (or creates) event service `name` with `qos`.
@@ -333,12 +520,15 @@ pub fn open_event<S: Service>(
     name: &'static str,
     qos: &EventQos,
 ) -> Result<EventService<S>, ShmError> {
-    qos.apply(node.service_builder(&service_name(name)?).event())
+    let service = qos
+        .apply(node.service_builder(&service_name(name)?).event())
         .open_or_create()
         .map_err(|source| ShmError::Event {
             service: name,
             source,
-        })
+        })?;
+    qos.verify(name, service.static_config())?;
+    Ok(service)
 }
 
 /// [`crate::SERVICE_POSE_SETPOINT`] with [`POSE_SETPOINT`].
@@ -369,7 +559,7 @@ pub fn open_telemetry_service<S: Service>(node: &Node<S>) -> Result<TelemetrySer
 
 /// [`crate::SERVICE_CONTROL`] with [`CONTROL`].
 pub fn open_control_service<S: Service>(node: &Node<S>) -> Result<ControlService<S>, ShmError> {
-    CONTROL
+    let service = CONTROL
         .apply(
             node.service_builder(&service_name(SERVICE_CONTROL)?)
                 .request_response::<ControlRequest, ControlResponse>(),
@@ -378,7 +568,9 @@ pub fn open_control_service<S: Service>(node: &Node<S>) -> Result<ControlService
         .map_err(|source| ShmError::RequestResponse {
             service: SERVICE_CONTROL,
             source,
-        })
+        })?;
+    CONTROL.verify::<ControlRequest, ControlResponse>(SERVICE_CONTROL, service.static_config())?;
+    Ok(service)
 }
 
 /// [`crate::EVENT_MOTOR_COMMAND`] with [`MOTOR_COMMAND_EVENT`].

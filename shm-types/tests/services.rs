@@ -341,6 +341,117 @@ fn another_qos_or_type_cannot_open_a_service() {
     d.assert_clean();
 }
 
+/// `err` is a static-config mismatch of `service` in `setting`, with a message naming both.
+fn assert_mismatch<T: core::fmt::Debug>(r: Result<T, ShmError>, service: &str, setting: &str) {
+    let err = r.expect_err("a pre-created service with other settings must be refused");
+    assert!(
+        matches!(&err, ShmError::StaticConfigMismatch { service: s, setting: k, .. } if *s == service && *k == setting),
+        "{service}/{setting}: {err:?}"
+    );
+    let text = err.to_string();
+    assert!(text.contains(service) && text.contains(setting), "{text}");
+}
+
+/// iceoryx2 opens a service whose limits are *at least* the requested ones; a service
+/// pre-created by another process with looser settings (a second publisher slot next to the
+/// daemon, a history, larger buffers) must be refused by every helper, setting by setting.
+#[test]
+fn a_pre_created_service_with_other_settings_is_refused() {
+    let d = TestDomain::new("precreated");
+    {
+        let rogue = d.node("rogue");
+        let me = d.node("victim");
+        // The red-team case: motor_command with two publisher slots.
+        let _svc = PubSubQos { max_publishers: 2, ..qos::MOTOR_COMMAND }
+            .apply(rogue.service_builder(&SERVICE_MOTOR_COMMAND.try_into().unwrap()).publish_subscribe::<MotorCommand>())
+            .create()
+            .unwrap();
+        assert_mismatch(qos::open_command_service(&me), SERVICE_MOTOR_COMMAND, "max_publishers");
+        drop(_svc);
+
+        // Every other publish-subscribe setting, on each service (a looser value each time).
+        type Tweak = fn(&mut PubSubQos);
+        let tweaks: [(&str, Tweak); 6] = [
+            ("max_subscribers", |q| q.max_subscribers += 1),
+            ("max_nodes", |q| q.max_nodes += 1),
+            ("history_size", |q| q.history_size += 1),
+            ("subscriber_max_buffer_size", |q| q.subscriber_max_buffer_size += 1),
+            ("subscriber_max_borrowed_samples", |q| q.subscriber_max_borrowed_samples += 1),
+            ("max_publishers", |q| q.max_publishers += 1),
+        ];
+        for (setting, tweak) in tweaks {
+            let mut q = qos::POSE_SETPOINT;
+            tweak(&mut q);
+            let svc = q
+                .apply(rogue.service_builder(&SERVICE_POSE_SETPOINT.try_into().unwrap()).publish_subscribe::<PoseSetpoint>())
+                .create()
+                .unwrap();
+            assert_mismatch(qos::open_setpoint_service(&me), SERVICE_POSE_SETPOINT, setting);
+            drop(svc);
+            let mut q = qos::TELEMETRY;
+            tweak(&mut q);
+            let svc = q
+                .apply(rogue.service_builder(&SERVICE_TELEMETRY.try_into().unwrap()).publish_subscribe::<Telemetry>())
+                .create()
+                .unwrap();
+            assert_mismatch(qos::open_telemetry_service(&me), SERVICE_TELEMETRY, setting);
+            drop(svc);
+            let mut q = qos::MOTOR_FEEDBACK;
+            tweak(&mut q);
+            let svc = q
+                .apply(rogue.service_builder(&SERVICE_MOTOR_FEEDBACK.try_into().unwrap()).publish_subscribe::<MotorFeedback>())
+                .create()
+                .unwrap();
+            assert_mismatch(qos::open_feedback_service(&me), SERVICE_MOTOR_FEEDBACK, setting);
+            drop(svc);
+        }
+
+        // Event services: a second notifier slot next to the daemon's wake-up, and the rest.
+        type EventTweak = fn(&mut qos::EventQos);
+        let tweaks: [(&str, EventTweak); 4] = [
+            ("max_notifiers", |q| q.max_notifiers += 1),
+            ("max_listeners", |q| q.max_listeners += 1),
+            ("max_nodes", |q| q.max_nodes += 1),
+            ("event_id_max_value", |q| q.event_id_max_value += 1),
+        ];
+        for (setting, tweak) in tweaks {
+            let mut q = qos::MOTOR_COMMAND_EVENT;
+            tweak(&mut q);
+            let svc = q.apply(rogue.service_builder(&EVENT_MOTOR_COMMAND.try_into().unwrap()).event()).create().unwrap();
+            assert_mismatch(qos::open_command_event(&me), EVENT_MOTOR_COMMAND, setting);
+            drop(svc);
+        }
+
+        // Request-response: a second server slot (a rogue "daemon" beside the real one), and more.
+        type RrTweak = fn(&mut qos::RequestResponseQos);
+        let tweaks: [(&str, RrTweak); 4] = [
+            ("max_servers", |q| q.max_servers += 1),
+            ("max_clients", |q| q.max_clients += 1),
+            ("max_active_requests_per_client", |q| q.max_active_requests_per_client += 1),
+            ("max_response_buffer_size", |q| q.max_response_buffer_size += 1),
+        ];
+        for (setting, tweak) in tweaks {
+            let mut q = qos::CONTROL;
+            tweak(&mut q);
+            let svc = q
+                .apply(
+                    rogue
+                        .service_builder(&SERVICE_CONTROL.try_into().unwrap())
+                        .request_response::<ControlRequest, ControlResponse>(),
+                )
+                .create()
+                .unwrap();
+            assert_mismatch(qos::open_control_service(&me), SERVICE_CONTROL, setting);
+            drop(svc);
+        }
+
+        // The exact QoS still opens (whoever created it).
+        let _a = qos::open_command_service(&rogue).unwrap();
+        qos::open_command_service(&me).unwrap();
+    }
+    d.assert_clean();
+}
+
 #[test]
 fn domains_are_isolated_by_prefix() {
     let d1 = TestDomain::new("iso1");
