@@ -332,7 +332,7 @@ impl Cycle {
             self.fb_bad_since_last = true;
             return None;
         }
-        if self.have_fb && fb.sequence <= self.fb_seq {
+        if self.have_fb && fb.sequence <= self.fb_seq && !self.is_motor_io_restart(fb) {
             self.counters.stale_feedback += 1;
             return None;
         }
@@ -361,6 +361,17 @@ impl Cycle {
             return Some(self.last_rtt_ns);
         }
         None
+    }
+
+    /// A feedback sample whose sequence is not above the last one is a restarted motor-io (its
+    /// numbering starts again at 1) when the daemon is not Enabled and the sample is newer than
+    /// the last one accepted: `timestamp_ns` is CLOCK_MONOTONIC, shared by every process, so a
+    /// new motor-io's samples are later than the old one's, while a replayed or reordered old
+    /// sample is not. While Enabled a sequence that does not rise is never accepted: a motor-io
+    /// restart then faults (FeedbackStale within `feedback_timeout_cycles`) and is accepted in
+    /// Fault, so reset works as soon as the new motor-io's feedback is fresh.
+    fn is_motor_io_restart(&self, fb: &MotorFeedback) -> bool {
+        !self.sup.is_enabled() && fb.timestamp_ns > self.fb.timestamp_ns
     }
 
     /// Offer one received setpoint sample at `now_ns`.

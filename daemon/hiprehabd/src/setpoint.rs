@@ -1,7 +1,19 @@
 //! Setpoint validation and shaping: the daemon never passes an external setpoint straight to the
-//! motors. Every setpoint is checked (finite, range of motion, rate, jump), and the reference the
-//! controllers see is a rate- and acceleration-limited trajectory that follows the accepted
-//! setpoints. A stale stream holds the last pose and brings the motion smoothly to rest.
+//! motors. Every setpoint is checked (finite, sequence, range of motion, rate, jump), and the
+//! reference the controllers see is a rate- and acceleration-limited trajectory that follows the
+//! accepted setpoints. The rules are written once, in docs/SETPOINT_API.md §5–6:
+//!
+//! - **Range-of-motion envelope** (any stream, any state of the stream): per axis and edge the
+//!   reference never moves towards an edge faster than it can still stop before it at the
+//!   acceleration limit, `v²/(2a) + v·dt ≤ distance to the edge` (so `v² ≤ 2·a·d`).
+//! - **Stale stream** (no accepted setpoint for `hold_s`): the stream is over. Each axis
+//!   decelerates from its velocity v₀ at `|v₀| / stop_s` (at most the acceleration limit) to rest
+//!   where that brings it, never reversing; the envelope applies on top.
+//! - **Jump**: while the stream is live, within `max_rate × Δt + tolerance` of the last accepted
+//!   setpoint (Δt ≤ `hold_s`, since a longer pause makes the stream stale); a new stream (the
+//!   first after enable, or after a stale pause) within `tolerance` of the shaped reference.
+//! - **Sequence**: strictly increasing within a live stream; a new stream may start anywhere
+//!   (a restarted planner numbers from 1, a sequence of 2⁶⁴−1 blocks only its own stream).
 //!
 //! Pure code over plain data: no I/O, no allocation, no clock reads (time comes in as arguments).
 
@@ -19,7 +31,8 @@ pub enum SetpointReject {
     /// Rate above the configured maximum.
     #[error("axis {axis}: rate {rate_deg_s:.1}°/s above the limit")]
     Rate { axis: usize, rate_deg_s: f64 },
-    /// A jump larger than the rate limit allows since the previous accepted setpoint.
+    /// A jump larger than allowed: from the last accepted setpoint of a live stream, or from the
+    /// shaped reference for the first setpoint of a new stream.
     #[error("axis {axis}: jump of {jump_deg:.2}° (at most {allowed_deg:.2}° allowed)")]
     Jump { axis: usize, jump_deg: f64, allowed_deg: f64 },
     /// Received while the robot is not enabled (the reference re-anchors on enable).
@@ -28,7 +41,7 @@ pub enum SetpointReject {
     /// The sample's legs or structure do not match the configuration.
     #[error("setpoint structure invalid (legs, timestamp)")]
     Structure,
-    /// Sequence number not newer than the last accepted one.
+    /// Sequence number not newer than the last accepted one of the live stream (or 0).
     #[error("sequence {seq} not newer than {last}")]
     OldSequence { seq: u64, last: u64 },
 }
@@ -42,14 +55,15 @@ pub struct ShaperParams {
     pub max_rate_rad_s: f64,
     /// Maximum acceleration per axis, rad/s².
     pub max_accel_rad_s2: f64,
-    /// Extra jump tolerance on top of rate × elapsed time, rad.
+    /// Jump tolerance, rad: on top of rate × elapsed time within a live stream; the whole
+    /// allowance for the first setpoint of a new stream.
     pub jump_tolerance_rad: f64,
-    /// Stale after this long without a new setpoint, s.
+    /// A stream without an accepted setpoint for longer than this is stale (over), s.
     pub hold_s: f64,
     /// Time constant pulling the reference onto the setpoint, s.
     pub tau_s: f64,
-    /// A stale stream's motion comes to rest over this time (deceleration = |v| / stop_s, at most
-    /// the acceleration limit), s.
+    /// A stale stream's motion comes to rest in this time: each axis decelerates at
+    /// |v₀| / stop_s, at most `max_accel_rad_s2` (docs/SETPOINT_API.md §6), s.
     pub stop_s: f64,
 }
 
@@ -66,6 +80,20 @@ impl ShaperParams {
             stop_s,
         }
     }
+
+    /// The fastest the reference may move towards an edge `distance_rad` away and still stop
+    /// before it at the acceleration limit, with the velocity-then-position update of
+    /// [`Shaper::advance`] (period `dt_s`): the largest v ≥ 0 with v²/(2a) + v·dt ≤ d. Stepping
+    /// at most `a·dt` per period keeps a reference below this envelope below it (the envelope
+    /// shrinks by less than `a·dt` per period along it), so it never reaches the edge moving.
+    pub fn edge_speed_rad_s(&self, distance_rad: f64, dt_s: f64) -> f64 {
+        if !(distance_rad > 0.0) {
+            return 0.0;
+        }
+        let a = self.max_accel_rad_s2;
+        let adt = a * dt_s;
+        (adt * adt + 2.0 * a * distance_rad).sqrt() - adt
+    }
 }
 
 /// The shaped reference of one leg.
@@ -80,6 +108,7 @@ pub struct Shaper {
     target_rate_rad_s: [f64; 3],
     target_time_ns: u64,
     last_seq: u64,
+    /// A setpoint has been accepted since the last reset (the stream may be stale by now).
     has_target: bool,
     stale: bool,
     /// Deceleration of the current stale stop, per axis, rad/s².
@@ -89,9 +118,10 @@ pub struct Shaper {
 /// What happened to the stream this cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct ShaperStatus {
-    /// The stream is stale (no setpoint for `hold_s`): holding the last pose.
+    /// The stream is stale (no setpoint for `hold_s`): coming to rest, then holding.
     pub stale: bool,
-    /// The shaped reference differs from the setpoint because of rate/acceleration limits.
+    /// The shaped reference differs from the setpoint because of rate/acceleration limits or the
+    /// range-of-motion envelope.
     pub limited: bool,
 }
 
@@ -113,8 +143,7 @@ impl Shaper {
     }
 
     /// Restart at rest at `pose_rad` and forget the stream (its sequence numbers too): the next
-    /// setpoint must be near this pose. Called while not enabled and on enable, so every enabled
-    /// session starts a fresh stream (a planner may number from 1).
+    /// setpoint starts a new stream near this pose. Called while not enabled and on enable.
     pub fn reset(&mut self, pose_rad: [f64; 3]) {
         *self = Self::new(self.p, pose_rad);
     }
@@ -129,13 +158,25 @@ impl Shaper {
         self.vel_rad_s
     }
 
+    /// The stream is live at `now_ns`: a setpoint was accepted at most `hold_s` ago. Otherwise
+    /// the next setpoint starts a new stream.
+    pub fn stream_live(&self, now_ns: u64) -> bool {
+        self.has_target && self.age_s(now_ns) <= self.p.hold_s
+    }
+
+    fn age_s(&self, now_ns: u64) -> f64 {
+        now_ns.saturating_sub(self.target_time_ns) as f64 * 1e-9
+    }
+
     /// Offer a setpoint received at `now_ns`; accepted ones become the target.
     pub fn offer(&mut self, seq: u64, angle_rad: [f64; 3], rate_rad_s: [f64; 3], now_ns: u64) -> Result<(), SetpointReject> {
         if angle_rad.iter().chain(rate_rad_s.iter()).any(|x| !x.is_finite()) {
             return Err(SetpointReject::NonFinite);
         }
-        if seq <= self.last_seq {
-            return Err(SetpointReject::OldSequence { seq, last: self.last_seq });
+        let live = self.stream_live(now_ns);
+        let last = if live { self.last_seq } else { 0 };
+        if seq <= last {
+            return Err(SetpointReject::OldSequence { seq, last });
         }
         for k in 0..3 {
             let [lo, hi] = self.p.rom_rad[k];
@@ -146,15 +187,14 @@ impl Shaper {
                 return Err(SetpointReject::Rate { axis: k, rate_deg_s: rate_rad_s[k].to_degrees() });
             }
         }
-        // Jump check against the last accepted setpoint (or, for the first one after enable,
-        // against the reference, which starts at the robot's pose).
-        let (from, dt_s) = if self.has_target {
-            (self.target_rad, now_ns.saturating_sub(self.target_time_ns) as f64 * 1e-9)
+        // Live stream: against the last accepted setpoint, rate × Δt (Δt ≤ hold_s) + tolerance.
+        // New stream: against the shaped reference (where the robot is), tolerance only.
+        let (from, allowed) = if live {
+            (self.target_rad, self.p.max_rate_rad_s * self.age_s(now_ns) + self.p.jump_tolerance_rad)
         } else {
-            (self.pos_rad, 0.0)
+            (self.pos_rad, self.p.jump_tolerance_rad)
         };
         for k in 0..3 {
-            let allowed = self.p.max_rate_rad_s * dt_s + self.p.jump_tolerance_rad;
             let jump = (angle_rad[k] - from[k]).abs();
             if jump > allowed {
                 return Err(SetpointReject::Jump { axis: k, jump_deg: jump.to_degrees(), allowed_deg: allowed.to_degrees() });
@@ -165,54 +205,64 @@ impl Shaper {
         self.target_time_ns = now_ns;
         self.last_seq = seq;
         self.has_target = true;
+        self.stale = false;
         Ok(())
     }
 
     /// Advance the shaped reference by one period `dt_s` at time `now_ns`.
     pub fn advance(&mut self, dt_s: f64, now_ns: u64) -> ShaperStatus {
         let mut status = ShaperStatus::default();
-        let age_s = now_ns.saturating_sub(self.target_time_ns) as f64 * 1e-9;
+        let age_s = self.age_s(now_ns);
         let was_stale = self.stale;
         self.stale = self.has_target && age_s > self.p.hold_s;
         status.stale = self.stale;
+        let a_lim = self.p.max_accel_rad_s2;
         if self.stale && !was_stale {
             for k in 0..3 {
-                // Over stop_s, but never so gently that the stop would cross the range of motion.
-                let v = self.vel_rad_s[k];
-                let [lo, hi] = self.p.rom_rad[k];
-                let room = if v > 0.0 { hi - self.pos_rad[k] } else { self.pos_rad[k] - lo };
-                let needed = if room > 1e-9 { 1.2 * v * v / (2.0 * room) } else { self.p.max_accel_rad_s2 };
-                self.stop_decel_rad_s2[k] = (v.abs() / self.p.stop_s).max(needed).clamp(1e-3, self.p.max_accel_rad_s2);
+                self.stop_decel_rad_s2[k] = (self.vel_rad_s[k].abs() / self.p.stop_s).min(a_lim);
             }
         }
-        let a_lim = self.p.max_accel_rad_s2;
         let v_max = self.p.max_rate_rad_s;
         for k in 0..3 {
-            let a_max = if self.stale { self.stop_decel_rad_s2[k] } else { a_lim };
-            // Target: the setpoint extrapolated by its rate while fresh; held (rate 0) when stale.
-            let (tp, tv) = if !self.has_target {
-                (self.pos_rad[k], 0.0)
-            } else if self.stale {
-                (self.target_rad[k], 0.0)
+            let v = self.vel_rad_s[k];
+            let [lo, hi] = self.p.rom_rad[k];
+            let v_want = if self.stale {
+                // The stream is over: slow down towards rest, never reversing.
+                let dv = self.stop_decel_rad_s2[k] * dt_s;
+                if v > dv {
+                    v - dv
+                } else if v < -dv {
+                    v + dv
+                } else {
+                    0.0
+                }
             } else {
-                let tp = self.target_rad[k] + self.target_rate_rad_s[k] * age_s.min(self.p.hold_s);
-                (tp.clamp(self.p.rom_rad[k][0], self.p.rom_rad[k][1]), self.target_rate_rad_s[k])
+                // Target: the setpoint extrapolated by its rate (at most hold_s); no setpoint yet:
+                // rest where the reference is.
+                let (tp, tv) = if self.has_target {
+                    let tp = self.target_rad[k] + self.target_rate_rad_s[k] * age_s.min(self.p.hold_s);
+                    (tp.clamp(lo, hi), self.target_rate_rad_s[k])
+                } else {
+                    (self.pos_rad[k], 0.0)
+                };
+                let d = tp - self.pos_rad[k];
+                // Feedback velocity: first order towards the target, but never faster than what
+                // still allows stopping at the target with the acceleration limit.
+                let v_brake = (2.0 * a_lim * d.abs()).sqrt();
+                tv + (d / self.p.tau_s).clamp(-v_brake, v_brake)
             };
-            let d = tp - self.pos_rad[k];
-            // Feedback velocity: first order towards the target, but never faster than what still
-            // allows stopping at the target with the acceleration limit.
-            let v_p = d / self.p.tau_s;
-            let v_brake = (2.0 * a_max * d.abs()).sqrt();
-            let v_fb = v_p.clamp(-v_brake, v_brake);
-            let v_cmd = (tv + v_fb).clamp(-v_max, v_max);
-            let dv = (v_cmd - self.vel_rad_s[k]).clamp(-a_max * dt_s, a_max * dt_s);
-            if (v_cmd - self.vel_rad_s[k]).abs() > a_max * dt_s + 1e-12 || (tv + v_fb).abs() > v_max {
+            // Rate limit, then the range-of-motion envelope (both edges).
+            let v_cmd = v_want
+                .clamp(-v_max, v_max)
+                .clamp(-self.p.edge_speed_rad_s(self.pos_rad[k] - lo, dt_s), self.p.edge_speed_rad_s(hi - self.pos_rad[k], dt_s));
+            let dv = (v_cmd - v).clamp(-a_lim * dt_s, a_lim * dt_s);
+            if !self.stale && (v_cmd != v_want || (v_cmd - v).abs() > a_lim * dt_s + 1e-12) {
                 status.limited = true;
             }
-            self.vel_rad_s[k] += dv;
+            self.vel_rad_s[k] = v + dv;
             self.pos_rad[k] += self.vel_rad_s[k] * dt_s;
-            // Never leave the range of motion, whatever the stream did.
-            let [lo, hi] = self.p.rom_rad[k];
+            // Last guard (the envelope keeps the reference inside; a reference anchored outside
+            // the range, at a measured pose within the pose margin, is brought to its edge).
             if self.pos_rad[k] < lo || self.pos_rad[k] > hi {
                 self.pos_rad[k] = self.pos_rad[k].clamp(lo, hi);
                 self.vel_rad_s[k] = 0.0;
@@ -297,31 +347,189 @@ mod tests {
         assert!(max_pos <= 2f64.to_radians() * 0.99 * 1.02, "overshoot {}", max_pos.to_degrees());
     }
 
-    #[test]
-    fn stale_stream_holds_and_comes_to_rest_smoothly() {
-        let p = params();
+    /// Stream `[rate·t, 0, 0]` from rest for `n` ms (seq 1..=n), then return the shaper.
+    fn ramp(p: ShaperParams, rate_rad_s: f64, n: u64) -> Shaper {
         let mut s = Shaper::new(p, [0.0; 3]);
-        // Stream a ramp at 60°/s, then stop sending.
-        let rate = 60f64.to_radians();
-        for k in 1..=300u64 {
+        for k in 1..=n {
             let t = k as f64 * 0.001;
-            s.offer(k, [rate * t, 0.0, 0.0], [rate, 0.0, 0.0], k * MS).unwrap();
+            s.offer(k, [rate_rad_s * t, 0.0, 0.0], [rate_rad_s, 0.0, 0.0], k * MS).unwrap();
             s.advance(0.001, k * MS);
         }
-        let last_target = rate * 0.3;
-        let mut prev_v = s.vel_rad_s()[0];
-        let mut saw_stale = false;
-        for k in 301..2000u64 {
+        s
+    }
+
+    /// Issue 11, finding 5: after SIGKILL of the planner mid-motion at 25°/s the reference ran
+    /// 8.75° past the last setpoint, then came back. Now: it keeps its extrapolation until the
+    /// stream is stale, then decelerates at |v₀|/stop_s to rest, never reversing.
+    #[test]
+    fn a_lost_planner_decelerates_to_rest_without_reversing() {
+        let p = params();
+        let rate = 25f64.to_radians();
+        let mut s = ramp(p, rate, 300);
+        let last_setpoint = rate * 0.3;
+        let mut prev = (s.pos_rad()[0], s.vel_rad_s()[0]);
+        let mut stale_at = None;
+        let mut rest_at = None;
+        let mut v_at_stale = 0.0;
+        for k in 301..3000u64 {
             let st = s.advance(0.001, k * MS);
-            saw_stale |= st.stale;
+            let (x, v) = (s.pos_rad()[0], s.vel_rad_s()[0]);
+            if st.stale && stale_at.is_none() {
+                stale_at = Some(k);
+                v_at_stale = prev.1;
+            }
+            assert!(v >= 0.0 && x >= prev.0, "reversed at k={k}: {prev:?} -> ({x}, {v})");
+            assert!((v - prev.1).abs() <= p.max_accel_rad_s2 * 0.001 + 1e-12, "acceleration step at k={k}");
+            if v == 0.0 && rest_at.is_none() {
+                rest_at = Some(k);
+            }
+            prev = (x, v);
+        }
+        let stale_at = stale_at.expect("went stale");
+        let rest_at = rest_at.expect("came to rest");
+        assert_eq!(stale_at, 401, "stale after hold_s");
+        // The stop takes stop_s and covers v₀·stop_s/2.
+        let stop_ms = (rest_at - stale_at) as f64;
+        assert!((stop_ms - p.stop_s * 1000.0).abs() <= 2.0, "stop took {stop_ms} ms");
+        let travel = s.pos_rad()[0] - last_setpoint;
+        let expected = rate * p.hold_s + v_at_stale * p.stop_s / 2.0;
+        assert!((travel - expected).abs() < 0.05f64.to_radians(), "travel {}° past the last setpoint, expected {}°", travel.to_degrees(), expected.to_degrees());
+        assert!(s.vel_rad_s()[0] == 0.0);
+    }
+
+    /// The stale stop is bounded by the acceleration limit too (a stop_s shorter than
+    /// rate / acceleration), and a reversal is impossible on every axis.
+    #[test]
+    fn a_stale_stop_never_exceeds_the_acceleration_limit() {
+        let p = ShaperParams { stop_s: 0.001, ..params() };
+        let rate = 200f64.to_radians();
+        let mut s = ramp(p, rate, 100);
+        let mut prev_v = s.vel_rad_s()[0];
+        for k in 101..1000u64 {
+            s.advance(0.001, k * MS);
             let v = s.vel_rad_s()[0];
-            assert!((v - prev_v).abs() <= p.max_accel_rad_s2 * 0.001 + 1e-12, "acceleration step at k={k}: {prev_v} -> {v}, stale {}", st.stale);
+            assert!((v - prev_v).abs() <= p.max_accel_rad_s2 * 0.001 + 1e-12, "acceleration step at k={k}");
+            assert!(v >= 0.0);
             prev_v = v;
         }
-        assert!(saw_stale);
-        assert!(s.vel_rad_s()[0].abs() < 1e-9);
-        // It held near the last pose (extrapolated at most hold_s).
-        assert!((s.pos_rad()[0] - last_target).abs() < rate * p.hold_s + 1e-3, "{}", s.pos_rad()[0].to_degrees());
+        assert_eq!(s.vel_rad_s()[0], 0.0);
+    }
+
+    /// Issue 11, finding 2: a stream valid sample by sample, at the rate limit into the edge
+    /// (its rate still pointing outwards at the edge, and stopped there), made the reference stop
+    /// at the edge within one cycle. Now it brakes ahead: v² ≤ 2·a·(distance to the edge) at every
+    /// cycle, both edges, at most the acceleration limit, and it comes to rest inside the range.
+    #[test]
+    fn any_stream_brakes_ahead_of_the_range_edge_at_the_acceleration_limit() {
+        let p = params();
+        let dt = 0.001;
+        for (sign, rate_at_edge) in [(1.0, true), (1.0, false), (-1.0, true), (-1.0, false)] {
+            let mut s = Shaper::new(p, [0.0; 3]);
+            let edge = if sign > 0.0 { p.rom_rad[0][1] } else { p.rom_rad[0][0] };
+            let v_max = p.max_rate_rad_s;
+            let mut prev_v = 0.0;
+            let mut x_sp: f64 = 0.0;
+            let mut v_sp: f64 = 0.0;
+            for k in 1..2000u64 {
+                // A valid stream: accelerate at the limit to the rate limit, run into the edge.
+                if x_sp != edge {
+                    v_sp = (v_sp + p.max_accel_rad_s2 * dt).min(v_max);
+                    x_sp += sign * v_sp * dt;
+                    if sign * (x_sp - edge) >= 0.0 {
+                        x_sp = edge;
+                    }
+                }
+                let rate = if x_sp == edge && !rate_at_edge { 0.0 } else { sign * v_sp };
+                s.offer(k, [x_sp, 0.0, 0.0], [rate, 0.0, 0.0], k * MS).unwrap();
+                s.advance(dt, k * MS);
+                let (x, v) = (s.pos_rad()[0], s.vel_rad_s()[0]);
+                let [lo, hi] = p.rom_rad[0];
+                assert!(x >= lo && x <= hi, "left the range: {}°", x.to_degrees());
+                for (towards, d) in [(v.max(0.0), hi - x), ((-v).max(0.0), x - lo)] {
+                    assert!(towards * towards <= 2.0 * p.max_accel_rad_s2 * d + 1e-12,
+                        "k={k}: {:.1}°/s with {:.3}° to the edge (stop needs {:.3}°)", towards.to_degrees(), d.to_degrees(), (towards * towards / (2.0 * p.max_accel_rad_s2)).to_degrees());
+                }
+                assert!((v - prev_v).abs() <= p.max_accel_rad_s2 * dt + 1e-12, "acceleration step at k={k}");
+                prev_v = v;
+            }
+            assert!(s.vel_rad_s()[0].abs() < 1e-6);
+            assert!((s.pos_rad()[0] - edge).abs() < 0.01f64.to_radians(), "rests at {}°", s.pos_rad()[0].to_degrees());
+        }
+    }
+
+    /// Issue 11, finding 6: after 0.6 s of silence one 25° step was accepted. The jump allowance
+    /// of a live stream is rate × Δt + tolerance with Δt ≤ hold_s; after a longer pause the stream
+    /// is stale and a new one must start within the tolerance of the reference.
+    #[test]
+    fn the_jump_allowance_does_not_grow_with_the_pause() {
+        let p = params();
+        let tol_deg = p.jump_tolerance_rad.to_degrees();
+        let mut s = Shaper::new(p, [0.0; 3]);
+        s.offer(1, [0.0; 3], [0.0; 3], MS).unwrap();
+        for k in 1..=600u64 {
+            s.advance(0.001, k * MS);
+        }
+        let step = [25f64.to_radians(), 0.0, 0.0];
+        assert!(matches!(s.offer(2, step, [0.0; 3], 601 * MS), Err(SetpointReject::Jump { axis: 0, allowed_deg, .. }) if (allowed_deg - tol_deg).abs() < 1e-9));
+        // Within the tolerance of the reference: a new stream.
+        let near = [(tol_deg * 0.9).to_radians(), 0.0, 0.0];
+        s.offer(2, near, [0.0; 3], 601 * MS).unwrap();
+        // A live stream: 50 ms after the last setpoint, rate × 50 ms + tolerance.
+        let allowed = p.max_rate_rad_s * 0.05 + p.jump_tolerance_rad;
+        let far = [near[0] + allowed * 1.01, 0.0, 0.0];
+        assert!(matches!(s.offer(3, far, [0.0; 3], 651 * MS), Err(SetpointReject::Jump { .. })));
+        s.offer(3, [near[0] + allowed * 0.99, 0.0, 0.0], [0.0; 3], 651 * MS).unwrap();
+    }
+
+    /// Issue 11, finding 10: a setpoint with sequence 2⁶⁴−1 locked the stream out until
+    /// disable/enable. Now it blocks only its own stream: once that is stale, a new stream
+    /// starts at any sequence.
+    #[test]
+    fn a_sequence_of_u64_max_blocks_only_its_own_stream() {
+        let p = params();
+        let mut s = Shaper::new(p, [0.0; 3]);
+        s.offer(u64::MAX, [0.0; 3], [0.0; 3], MS).unwrap();
+        let hold_ms = (p.hold_s * 1000.0) as u64;
+        for k in 2..=(1 + hold_ms) {
+            assert!(matches!(s.offer(1, [0.0; 3], [0.0; 3], k * MS), Err(SetpointReject::OldSequence { .. })));
+            s.advance(0.001, k * MS);
+        }
+        let k = 2 + hold_ms;
+        s.advance(0.001, k * MS);
+        s.offer(1, [0.0; 3], [0.0; 3], k * MS).unwrap();
+        s.offer(2, [0.0; 3], [0.0; 3], (k + 1) * MS).unwrap();
+    }
+
+    /// A planner restarted mid-stream numbers from 1 again: refused while the old stream is
+    /// live (a replay of old samples is refused the same way), accepted as a new stream, from
+    /// where the reference is, once the old one is stale; the reference never reverses.
+    #[test]
+    fn a_restarted_planner_is_a_new_stream_after_the_hold() {
+        let p = params();
+        let rate = 20f64.to_radians();
+        let mut s = ramp(p, rate, 500);
+        // The old planner's samples replayed, and the new planner from 1: refused while live.
+        assert!(matches!(s.offer(400, [rate * 0.4, 0.0, 0.0], [rate, 0.0, 0.0], 501 * MS), Err(SetpointReject::OldSequence { .. })));
+        assert!(matches!(s.offer(1, [rate * 0.5, 0.0, 0.0], [0.0; 3], 501 * MS), Err(SetpointReject::OldSequence { .. })));
+        let mut k = 501;
+        while s.stream_live(k * MS) {
+            s.advance(0.001, k * MS);
+            k += 1;
+        }
+        // The old stream's stop is under way; the new planner waits for the reference to rest
+        // (docs/SETPOINT_API.md §7) and starts from it (Telemetry.pose_ref_rad).
+        assert!(s.vel_rad_s()[0] > 0.0);
+        while s.vel_rad_s()[0] != 0.0 {
+            assert!(s.vel_rad_s()[0] > 0.0, "reversed");
+            s.advance(0.001, k * MS);
+            k += 1;
+        }
+        let here = s.pos_rad();
+        for j in 0..1000 {
+            s.offer(1 + j, here, [0.0; 3], (k + j) * MS).unwrap();
+            s.advance(0.001, (k + j) * MS);
+        }
+        assert_eq!(s.pos_rad(), here);
     }
 
     #[test]

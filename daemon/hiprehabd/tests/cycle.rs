@@ -666,3 +666,111 @@ fn a_thermal_trip_latches_zeroes_the_motors_refuses_reset_until_cooled_and_survi
     assert!(b.cycle.thermal_status(0).unwrap().i2t_frac < st.i2t_frac);
     assert_eq!(b.cycle.request(ControlCommand::Enable), RequestOutcome::Accepted);
 }
+
+/// Issue 11, finding 2 (the ROM wall), measured on the simulated limb: a stream valid sample by
+/// sample — accelerating at the limit to 250°/s and running into the range-of-motion edge, its
+/// rate still pointing outwards there — overshot the 35° edge by 4.9° and latched PoseLimit. The
+/// shaper now brakes ahead of the edge at the acceleration limit: the limb (FK of the plants'
+/// encoders) stays within the range up to the tracking lag, and the robot stays Enabled.
+#[test]
+fn a_valid_stream_into_the_range_edge_stops_the_limb_inside_the_range() {
+    let cfg = Config::default();
+    let l = cfg.limits;
+    for (axis, sign) in [(0usize, 1.0), (0, -1.0), (1, 1.0), (2, -1.0)] {
+        let mut b = Bench::new(cfg.clone());
+        b.step(None);
+        assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
+        let rom = [l.alpha_deg, l.beta_deg, l.gamma_deg][axis];
+        let edge = if sign > 0.0 { rom[1] } else { rom[0] }.to_radians();
+        let (v_max, a_max) = (l.max_rate_deg_s.to_radians(), l.max_accel_deg_s2.to_radians());
+        let (mut x, mut v) = (0.0f64, 0.0f64);
+        let mut beyond_deg = f64::NEG_INFINITY;
+        for k in 1..=1500u64 {
+            if x != edge {
+                v = (v + a_max * 0.001).min(v_max);
+                x += sign * v * 0.001;
+                if sign * (x - edge) >= 0.0 {
+                    x = edge;
+                }
+            }
+            let mut angle = [0.0; 3];
+            let mut rate = [0.0; 3];
+            angle[axis] = x;
+            rate[axis] = sign * v;
+            b.step(Some(setpoint(k, b.k * MS + MS, 0, angle, rate)));
+            assert_eq!(
+                b.cycle.state(),
+                State::Enabled,
+                "axis {axis} towards {}°: faults {:?} at k={k}, limb {:.2}°",
+                edge.to_degrees(),
+                hiprehab_shm::fault_names(b.cycle.faults()).collect::<Vec<_>>(),
+                b.tel.legs[0].pose_fk_rad[axis].to_degrees()
+            );
+            let r = b.tel.legs[0].pose_ref_rad[axis];
+            assert!(sign * (r - edge) <= 0.0, "reference beyond the edge: {}°", r.to_degrees());
+            beyond_deg = beyond_deg.max(sign * (b.tel.legs[0].pose_fk_rad[axis] - edge).to_degrees());
+        }
+        eprintln!("axis {axis} towards {:.0}°: limb at most {beyond_deg:.3}° beyond the edge", edge.to_degrees());
+        assert!(beyond_deg < 0.1, "axis {axis}: the limb went {beyond_deg:.3}° beyond the edge");
+        assert_eq!(b.cycle.counters().rejected_setpoints, 0, "the stream was valid");
+    }
+}
+
+/// Issue 11, finding 7: a restarted motor-io numbers its feedback from 1 again, and the daemon
+/// refused it (reset blocked for as long as the old motor-io had run). Now a lower sequence with a
+/// newer timestamp is a restart, accepted while not Enabled; while Enabled it is refused (the
+/// restart faults), and a replayed old sample (an older timestamp) is refused in every state.
+#[test]
+fn reset_works_after_a_motor_io_restart_and_replayed_feedback_stays_rejected() {
+    let mut b = Bench::new(Config::default());
+    b.step(None);
+    assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
+    for _ in 0..5000 {
+        b.step(None);
+    }
+    let old = b.fb;
+    assert!(old.sequence > 5000);
+    // A replay of an old sample while Enabled: refused, the state is unchanged.
+    let mut replay = old;
+    replay.sequence = 10;
+    replay.timestamp_ns = 10 * MS;
+    let stale_before = b.cycle.counters().stale_feedback;
+    b.cycle.on_feedback(&replay);
+    assert_eq!(b.cycle.counters().stale_feedback, stale_before + 1);
+    // motor-io restarts while Enabled: its samples (from 1, newer timestamps) are refused and the
+    // feedback goes stale: Fault, zero command.
+    b.seq = 0;
+    let n = Config::default().daemon.feedback_timeout_cycles as u64;
+    for _ in 0..=n + 1 {
+        b.step(None);
+    }
+    assert_eq!(b.cycle.state(), State::Fault);
+    assert!(b.cycle.faults() & fault::FEEDBACK_STALE != 0);
+    // In Fault the new motor-io is recognised; reset works within a few cycles.
+    let mut reset_after = None;
+    for k in 1..=10u64 {
+        b.step(None);
+        if b.request(ControlCommand::Reset) == RequestOutcome::Accepted {
+            reset_after = Some(k);
+            break;
+        }
+    }
+    assert!(reset_after.expect("reset refused after a motor-io restart") <= 2);
+    b.step(None);
+    assert_eq!(b.cycle.state(), State::Disabled);
+    // Disabled: a replayed sample of the old motor-io (higher sequence, older timestamp) is
+    // refused; so is one of the new motor-io's own past samples.
+    let fresh = b.fb;
+    let stale_before = b.cycle.counters().stale_feedback;
+    let mut replay = fresh;
+    replay.sequence = fresh.sequence - 1;
+    replay.timestamp_ns = fresh.timestamp_ns - MS;
+    b.cycle.on_feedback(&replay);
+    assert_eq!(b.cycle.counters().stale_feedback, stale_before + 1);
+    // And the robot can be enabled on the new motor-io's feedback and track.
+    assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
+    for k in 1..=100u64 {
+        b.step(Some(setpoint(k, b.k * MS + MS, 0, [0.0; 3], [0.0; 3])));
+    }
+    assert_eq!(b.cycle.state(), State::Enabled);
+}
