@@ -259,6 +259,10 @@ pub struct MotorIoConfig {
     /// the sample request on the shared aligned grid (docs/PROTOCOL.md §7), the feedback age the
     /// daemon computes on. Must cover the link's request → answer → publish time.
     pub sample_lead_us: u32,
+    /// motor-io's own rate limit at the hardware edge: the magnitude of a motor's commanded
+    /// voltage rises by at most this much per millisecond (V/ms; falling toward zero, and so
+    /// braking, is never limited). Independent of the daemon; at most `plant.rated_voltage_v`.
+    pub max_voltage_rise_v_per_ms: f64,
 }
 
 impl Default for MotorIoConfig {
@@ -276,6 +280,7 @@ impl Default for MotorIoConfig {
             drive_command_timeout_ms: 5,
             heartbeat_timeout_ms: 250,
             sample_lead_us: 500,
+            max_voltage_rise_v_per_ms: 6.0,
         }
     }
 }
@@ -498,6 +503,12 @@ impl Config {
                 "motor_io.serial_baud / can_bitrate_bps: must be > 0".into(),
             ));
         }
+        if !(m.max_voltage_rise_v_per_ms > 0.0 && m.max_voltage_rise_v_per_ms <= self.plant.rated_voltage_v) {
+            return Err(ConfigError::Invalid(format!(
+                "motor_io.max_voltage_rise_v_per_ms: {} V/ms must be > 0 and at most plant.rated_voltage_v ({} V)",
+                m.max_voltage_rise_v_per_ms, self.plant.rated_voltage_v
+            )));
+        }
         Ok(())
     }
 }
@@ -548,6 +559,8 @@ mod tests {
             ("[plant]\ncurrent_limit_a = 2.0\n", "plant.current_limit_a"),
             ("[motor_io]\nsample_lead_us = 0\n", "motor_io.sample_lead_us"),
             ("[motor_io]\nsample_lead_us = 501\n", "motor_io.sample_lead_us"),
+            ("[motor_io]\nmax_voltage_rise_v_per_ms = 0.0\n", "motor_io.max_voltage_rise_v_per_ms"),
+            ("[motor_io]\nmax_voltage_rise_v_per_ms = 25.0\n", "motor_io.max_voltage_rise_v_per_ms"),
         ] {
             let e = Config::from_toml_str(text, "t").unwrap_err().to_string();
             assert!(e.contains(key), "{text:?} → {e}");
