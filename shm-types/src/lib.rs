@@ -49,6 +49,7 @@
 mod layout;
 
 pub mod codes;
+pub mod domain;
 mod error;
 mod messages;
 pub mod qos;
@@ -60,6 +61,7 @@ pub use codes::{
     backend, error_code, fault, fault_names, motor_fault, motor_status, warning, ControlCommand,
     MotorMode, State,
 };
+pub use domain::{Domain, DomainError};
 pub use error::ShmError;
 pub use messages::*;
 pub use runtime::{

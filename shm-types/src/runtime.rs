@@ -76,12 +76,19 @@ pub fn iceoryx2_config(
 /// `$HIPREHAB_IOX2_ROOT` (unset or empty = default). What every hiprehab binary calls, so a
 /// systemd unit (`Environment=HIPREHAB_IOX2_ROOT=%t/hiprehab`) or a test moves all of them
 /// at once.
+///
+/// It also joins the domain ([`crate::domain`]): a closed one (the root has a `shm/`
+/// subdirectory, as `/run/hiprehab` does) was entered before `main`; its outcome is returned
+/// here, e.g. [`crate::DomainError::Unreachable`] for a user outside the group, before iceoryx2
+/// is touched (no time-out, no `NodeCreationFailure`).
 pub fn config_from_env() -> Result<Config, ShmError> {
     let prefix = std::env::var(ENV_PREFIX).ok().filter(|s| !s.is_empty());
     let root = std::env::var_os(ENV_ROOT)
         .filter(|s| !s.is_empty())
         .map(std::path::PathBuf::from);
-    iceoryx2_config(prefix.as_deref(), root.as_deref())
+    let config = iceoryx2_config(prefix.as_deref(), root.as_deref())?;
+    crate::domain::enter_domain_once(&crate::domain::root_from_env())?;
+    Ok(config)
 }
 
 /// Creates a node named `name` with `config`.
