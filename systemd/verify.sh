@@ -5,7 +5,8 @@
 #      stub executables at the paths the package installs; ANY output fails
 #   2. systemctl --root enable (the [Install] sections work)
 #   3. systemd-analyze security --offline: exposure <= HIPREHAB_VERIFY_MAX_EXPOSURE
-#   4. systemd-sysusers + systemd-tmpfiles --create into the temp root
+#   2b. every service is in the closed domain (/run/hiprehab 2770, shm/ bound on /dev/shm)
+#   4. systemd-sysusers + systemd-tmpfiles --create into the temp root (2770 for /run/hiprehab{,/shm})
 #   5. every key of the .network/.netdev/.link files is one this systemd knows
 #      (the key tables of systemd-networkd and udevadm; udev's binary is taken
 #      from its .deb via apt-get download if udev is not installed)
@@ -84,6 +85,18 @@ else
     ok "systemctl enable hiprehab.target + services"
 fi
 
+# ---- 2b. closed domain: every service's /dev/shm is /run/hiprehab/shm, mode 2770 ----------
+for u in "${units[@]}"; do
+    [[ $u == *.service ]] || continue
+    f=$ROOT/etc/systemd/system/${u/@verify/@}
+    if grep -qx 'BindPaths=/run/hiprehab/shm:/dev/shm' "$f" && grep -qx 'RuntimeDirectoryMode=2770' "$f" \
+       && grep -qx 'RuntimeDirectory=hiprehab hiprehab/shm' "$f" && grep -qx 'Environment=HIPREHAB_IOX2_ROOT=/run/hiprehab' "$f"; then
+        ok "$u: closed domain (/run/hiprehab 2770, shm/ bound on /dev/shm)"
+    else
+        bad "$u: not in the closed domain (needs RuntimeDirectory=hiprehab hiprehab/shm, RuntimeDirectoryMode=2770, BindPaths=/run/hiprehab/shm:/dev/shm, Environment=HIPREHAB_IOX2_ROOT=/run/hiprehab)"
+    fi
+done
+
 # ---- 3. sandbox exposure --------------------------------------------------
 for u in "${units[@]}"; do
     [[ $u == *.service ]] || continue
@@ -113,10 +126,14 @@ if (( rc != 0 )) || [[ -n $out ]]; then
     bad "systemd-tmpfiles --create (rc=$rc): $out"
 else
     uid=$(awk -F: '$1 == "hiprehab" { print $3 }' "$ROOT/etc/passwd")
-    for d in /run/hiprehab /var/lib/hiprehab /var/lib/hiprehab/recordings /var/log/hiprehab; do
+    for d in /run/hiprehab /run/hiprehab/shm /var/lib/hiprehab /var/lib/hiprehab/recordings /var/log/hiprehab; do
         if [[ ! -d $ROOT$d ]]; then bad "tmpfiles did not create $d"
         elif [[ $(id -u) == 0 && $(stat -c %u "$ROOT$d") != "$uid" ]]; then bad "$d not owned by hiprehab"
         fi
+    done
+    # the closed domain (docs/SAFETY.md): nothing for others in /run/hiprehab
+    for d in /run/hiprehab /run/hiprehab/shm; do
+        [[ -d $ROOT$d && $(stat -c %a "$ROOT$d") == 2770 ]] || bad "$d is not mode 2770 (closed domain)"
     done
     ok "systemd-tmpfiles --create"
 fi
