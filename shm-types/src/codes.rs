@@ -200,6 +200,12 @@ pub mod motor_fault {
         STALL = 7, "Stall", "current without motion";
         /// motor-io's watchdog: no fresh command in time, the motor was stopped.
         COMMAND_TIMEOUT = 8, "CommandTimeout", "no fresh command in time, motor stopped by motor-io";
+        /// motor-io's own joint range (`limits.joint_deg`): the motor is past it and was commanded
+        /// further out, so motor-io stopped it (zero output) whatever the daemon commanded.
+        JOINT_LIMIT = 9, "JointLimit", "motor past its joint range and commanded outward, stopped by motor-io";
+        /// motor-io's E-stop input tripped (`hiprehab estop`'s signal): every motor braked and
+        /// latched until the operator resets (docs/PROTOCOL.md §8).
+        ESTOP = 10, "EStop", "motor-io's E-stop input tripped: motors braked until an operator reset";
     }
 }
 

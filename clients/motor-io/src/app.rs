@@ -24,6 +24,7 @@ use hiprehab_shm::{
 use crate::backend::MotorBackend;
 use crate::can::{budget_text, CanBackend, CanSettings};
 use crate::cli::{Args, BackendKind};
+use crate::edge::EdgeLimits;
 use crate::engine::{EngineConfig, MotorIo, Stats, DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS};
 use crate::link::FeedbackGate;
 use crate::serial::{SerialBackend, SerialSettings};
@@ -320,6 +321,7 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
         leg_mask: leg_mask_of(&config.robot.legs),
         command_timeout_ns,
         timeout_feedback_period_ns: DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS,
+        edge: EdgeLimits::from_config(&config),
     };
     match kind {
         BackendKind::Sim => {

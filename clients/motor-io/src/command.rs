@@ -51,6 +51,11 @@ pub enum CommandError {
         /// Our clock when it was checked.
         now_ns: u64,
     },
+    /// Not published by the daemon: the sample's publisher is not the one motor-io's source
+    /// check authorised (the single `motor_command` publisher of a live process running the
+    /// daemon executable, [`crate::source`]). Never applied, whatever it says.
+    #[error("command not from the daemon (publisher not authorised)")]
+    NotFromDaemon,
     /// Older than the command timeout when it was read: it describes a situation that is gone
     /// (motor-io or the system stalled), so it is not applied.
     #[error("stale command: {age_ns} ns old (limit {max_age_ns} ns)")]
@@ -80,6 +85,23 @@ impl ValidatedCommand {
             timestamp_ns: 0,
             leg_mask,
             drives: [Drive::Off; MAX_MOTORS],
+        }
+    }
+
+    /// Every present slot braked (motor-io's latched E-stop), answering `cycle`.
+    pub fn braked(cycle: u64, leg_mask: u8) -> Self {
+        let mut c = Self::zero(cycle, leg_mask);
+        for slot in active_motor_slots(leg_mask) {
+            c.drives[slot] = Drive::Brake;
+        }
+        c
+    }
+
+    /// Replaces the drive of `slot` (motor-io's edge limits, [`crate::edge`]); absent slots and
+    /// out-of-range indices are left off.
+    pub(crate) fn set_drive(&mut self, slot: usize, drive: Drive) {
+        if slot < MAX_MOTORS && self.leg_mask & (1 << (slot / hiprehab_shm::MOTORS_PER_LEG)) != 0 {
+            self.drives[slot] = drive;
         }
     }
 

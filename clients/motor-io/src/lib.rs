@@ -83,6 +83,7 @@ pub mod backend;
 pub mod can;
 pub mod cli;
 pub mod command;
+pub mod edge;
 pub mod engine;
 pub mod link;
 pub mod serial;
@@ -92,6 +93,7 @@ pub mod units;
 pub use backend::{BackendError, MotorBackend};
 pub use can::CanBackend;
 pub use command::{CommandError, Drive, ValidatedCommand};
+pub use edge::EdgeLimits;
 pub use engine::{
     EngineConfig, MotorIo, Stats, DEFAULT_COMMAND_TIMEOUT_NS, DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS,
 };

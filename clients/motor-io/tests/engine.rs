@@ -15,9 +15,18 @@ use hiprehab_shm::{
 const T0: u64 = 1_000_000_000;
 const MS: u64 = 1_000_000;
 
+/// The engine of these tests: the plant semantics (direction, brake, saturation, pacing, the
+/// watchdog) are judged on the free plant, so motor-io's edge limits are opened here — no joint
+/// range (the sim has no end stop and these runs travel past ±60°) and a voltage rise of the
+/// rated voltage per ms (a step command is applied within one period). The shipped edge limits
+/// are tested with their own values in `tests/edge.rs` and `src/edge.rs`.
 fn engine(leg_mask: u8) -> MotorIo<SimBackend> {
     let sim = SimBackend::new(leg_mask, PlantConfig::default()).unwrap();
-    MotorIo::new(sim, EngineConfig::new(leg_mask), T0)
+    let mut cfg = EngineConfig::new(leg_mask);
+    cfg.edge.joint_min_rad = f64::NEG_INFINITY;
+    cfg.edge.joint_max_rad = f64::INFINITY;
+    cfg.edge.max_voltage_rise_v_per_ms = cfg.edge.max_voltage_v;
+    MotorIo::new(sim, cfg, T0)
 }
 
 /// An enabled command for `leg_mask` with `drives[slot]` per present slot, stamped `at - 50 µs`.
