@@ -4,7 +4,7 @@
 //! every value and names the offending key. Nothing here allocates after start-up.
 
 use crate::controller::ControllerConfig;
-use crate::kinematics::{FkMethod, GeometryConfig, Leg};
+use crate::kinematics::{FkMethod, GeometryConfig, Leg, Mechanism, Pose};
 use crate::plant::PlantConfig;
 use crate::gravity::GravityConfig;
 use crate::thermal::ThermalConfig;
@@ -320,6 +320,89 @@ fn check_positive(key: &str, v: f64) -> Result<(), ConfigError> {
     Ok(())
 }
 
+/// Physical bounds of the numeric keys that the sections' own checks bound from below only:
+/// `(key, value, min, max, why)`, inclusive. A value outside is a configuration no hip
+/// rehabilitation robot of this kind has (a watchdog that no longer watches, a voltage above the
+/// 60 V DC of a safety extra-low voltage, a rate no hip exercise needs): refused at start with
+/// the key named, before any process moves a motor. Keys not listed are bounded where they are
+/// checked: `robot.period_s`, `daemon.priority`, `motor_io.priority`, `node_ids`,
+/// `feedback_timeout_s`, `sample_lead_us` and `max_voltage_rise_v_per_ms` in
+/// [`Config::validate`], `plant.gear_efficiency` and `substep_s` in plant.rs, `thermal.*` in
+/// thermal.rs, `gravity.*` in gravity.rs.
+fn physical_bounds(c: &Config) -> Vec<(&'static str, f64, f64, f64, &'static str)> {
+    let (g, k, p, l, d, m) = (&c.geometry, &c.controller, &c.plant, &c.limits, &c.daemon, &c.motor_io);
+    let period_s = c.robot.period_s;
+    const MECH: &str = "m: a hip mechanism fits within a metre";
+    const SELV: &str = "V: the 60 V DC limit of a safety extra-low voltage";
+    const DRIVE_A: &str = "A: a drive of this robot's size";
+    vec![
+        ("geometry.a_m", g.a_m, 0.0, 1.0, MECH),
+        ("geometry.b_m", g.b_m, 0.0, 1.0, MECH),
+        ("geometry.c_m", g.c_m, -1.0, 1.0, MECH),
+        ("geometry.h_m", g.h_m, -1.0, 1.0, MECH),
+        ("geometry.r_m", g.r_m, 0.0, 1.0, MECH),
+        ("geometry.l_m", g.l_m, 0.0, 1.0, MECH),
+        ("geometry.hip_centre_m[0]", g.hip_centre_m[0], -1.0, 1.0, MECH),
+        ("geometry.hip_centre_m[1]", g.hip_centre_m[1], -1.0, 1.0, MECH),
+        ("geometry.hip_centre_m[2]", g.hip_centre_m[2], -1.0, 1.0, MECH),
+        ("geometry.prismatic_min_m", g.prismatic_min_m, 0.0, 1.0, MECH),
+        ("geometry.prismatic_max_m", g.prismatic_max_m, 0.0, 1.0, MECH),
+        ("geometry.min_axis_distance_m", g.min_axis_distance_m, 0.0, 1.0, MECH),
+        ("controller.kp0_v_per_rad", k.kp0_v_per_rad, 0.0, 1e5, "V/rad: 1e5 V/rad saturates a 24 V drive at 0.014° of error"),
+        ("controller.kp_min_v_per_rad", k.kp_min_v_per_rad, 0.0, 1e5, "V/rad: as controller.kp0_v_per_rad"),
+        ("controller.kp_max_v_per_rad", k.kp_max_v_per_rad, 0.0, 1e5, "V/rad: as controller.kp0_v_per_rad"),
+        ("controller.kkp_v_per_rad", k.kkp_v_per_rad, 0.0, 1e5, "V/rad per fuzzy unit: as controller.kp0_v_per_rad"),
+        ("controller.kd0_v_per_rad_s", k.kd0_v_per_rad_s, 0.0, 1e4, "V/(rad/s): 1e4 saturates a 24 V drive at 0.14°/s of error rate"),
+        ("controller.kd_min_v_per_rad_s", k.kd_min_v_per_rad_s, 0.0, 1e4, "V/(rad/s): as controller.kd0_v_per_rad_s"),
+        ("controller.kd_max_v_per_rad_s", k.kd_max_v_per_rad_s, 0.0, 1e4, "V/(rad/s): as controller.kd0_v_per_rad_s"),
+        ("controller.kkd_v_s_per_rad", k.kkd_v_s_per_rad, 0.0, 1e4, "V·s/rad per fuzzy unit: as controller.kd0_v_per_rad_s"),
+        ("controller.ke_per_deg", k.ke_per_deg, 0.0, 1e3, "1/deg: the fuzzy universe ±3 spans at least ±0.003°"),
+        ("controller.kec_per_deg_s", k.kec_per_deg_s, 0.0, 1e3, "1/(deg/s): the fuzzy universe ±3 spans at least ±0.003°/s"),
+        ("controller.derivative_cutoff_hz", k.derivative_cutoff_hz, 0.0, 1e5, "Hz: beyond any sampling rate (≥ Nyquist is unfiltered)"),
+        ("controller.velocity_observer_hz", k.velocity_observer_hz, 0.0, 0.5 / period_s, "Hz: at most the Nyquist frequency of robot.period_s"),
+        ("controller.feedforward_acc_cutoff_hz", k.feedforward_acc_cutoff_hz, 0.0, 0.5 / period_s, "Hz: at most the Nyquist frequency of robot.period_s"),
+        ("controller.feedforward_lead_s", k.feedforward_lead_s, 0.0, 10.0 * period_s, "s: at most ten control periods"),
+        ("controller.velocity_ff_v_per_rad_s", k.velocity_ff_v_per_rad_s, 0.0, 100.0, "V/(rad/s): far above a motor's back-EMF through its gear"),
+        ("controller.u_max_v", k.u_max_v, 0.0, 60.0, SELV),
+        ("plant.rated_voltage_v", p.rated_voltage_v, 0.0, 60.0, SELV),
+        ("plant.rated_current_a", p.rated_current_a, 0.0, 50.0, DRIVE_A),
+        ("plant.current_limit_a", p.current_limit_a, 0.0, 50.0, DRIVE_A),
+        ("plant.load_current_a", p.load_current_a, 0.0, 50.0, DRIVE_A),
+        ("plant.resistance_ohm", p.resistance_ohm, 0.0, 1e3, "Ω: a motor winding"),
+        ("plant.inductance_h", p.inductance_h, 0.0, 1.0, "H: a motor winding"),
+        ("plant.ce_v_per_rpm", p.ce_v_per_rpm, 0.0, 1.0, "V/rpm: a small DC motor"),
+        ("plant.rotor_inertia_kg_m2", p.rotor_inertia_kg_m2, 0.0, 1e-2, "kg·m²: a small DC motor's rotor"),
+        ("plant.joint_inertia_kg_m2", p.joint_inertia_kg_m2, 0.0, 10.0, "kg·m²: a whole leg about the hip is below 2 kg·m²"),
+        ("plant.gear_ratio", p.gear_ratio, 0.0, 1e4, "a gearbox"),
+        ("plant.viscous_nm_s_per_rad", p.viscous_nm_s_per_rad, 0.0, 1.0, "N·m·s/rad at a small motor's shaft"),
+        ("plant.disturbance_torque_nm", p.disturbance_torque_nm, -10.0, 10.0, "N·m at a small motor's shaft"),
+        ("plant.encoder_cpr", f64::from(p.encoder_cpr), 1.0, f64::from(1u32 << 24), "lines per revolution"),
+        ("limits.max_rate_deg_s", l.max_rate_deg_s, 0.0, 500.0, "°/s: above any hip exercise"),
+        ("limits.max_accel_deg_s2", l.max_accel_deg_s2, 0.0, 10_000.0, "°/s²: four times the shipped limit"),
+        ("limits.max_tracking_error_deg", l.max_tracking_error_deg, 0.0, 20.0, "°: a larger error is no longer tracking"),
+        ("limits.pose_margin_deg", l.pose_margin_deg, 0.0, 10.0, "°: that far past the range of motion is an injury"),
+        ("limits.setpoint_jump_deg", l.setpoint_jump_deg, 0.0, 10.0, "°: a step, not a stream"),
+        ("limits.max_current_a", l.max_current_a, 0.0, 50.0, DRIVE_A),
+        ("limits.max_condition", l.max_condition, 1.0, 1e6, "a Jacobian that badly conditioned is singular"),
+        ("limits.supply_v", l.supply_v[1], 0.0, 60.0, SELV),
+        ("daemon.feedback_timeout_cycles", f64::from(d.feedback_timeout_cycles), 1.0, (0.5 / period_s).round(), "cycles: a dead motor-io faults within 0.5 s"),
+        ("daemon.max_late_cycles_in_row", f64::from(d.max_late_cycles_in_row), 1.0, (1.0 / period_s).round(), "cycles: at most 1 s of control periods"),
+        ("daemon.setpoint_hold_s", d.setpoint_hold_s, 0.0, 1.0, "s: a lost planner is noticed within 1 s"),
+        ("daemon.setpoint_stop_s", d.setpoint_stop_s, 0.0, 5.0, "s: a lost planner's motion stops within 5 s"),
+        ("daemon.motor_io_dead_s", d.motor_io_dead_s, 0.0, 1.0, "s: a dead motor-io is noticed within 1 s"),
+        ("daemon.cpu", d.cpu as f64, 0.0, 1023.0, "a CPU index (CPU_SETSIZE)"),
+        ("motor_io.cpu", m.cpu as f64, 0.0, 1023.0, "a CPU index (CPU_SETSIZE)"),
+        ("motor_io.drive_command_timeout_ms", f64::from(m.drive_command_timeout_ms), 0.0, 1000.0, "ms: a drive without commands stops within 1 s"),
+        ("motor_io.heartbeat_timeout_ms", f64::from(m.heartbeat_timeout_ms), 0.0, 5000.0, "ms: a lost CAN drive is noticed within 5 s"),
+        ("motor_io.serial_baud", f64::from(m.serial_baud), 1.0, 12e6, "baud: a USB serial link"),
+        ("motor_io.can_bitrate_bps", f64::from(m.can_bitrate_bps), 1.0, 1e6, "bit/s: classical CAN"),
+    ]
+}
+
+/// Points per axis of the grid over the range of motion on which [`Config::validate`] checks
+/// the kinematics (edges included).
+pub const ROM_GRID_POINTS: usize = 7;
+
 impl Config {
     /// Parse TOML text and validate it. `origin` names the source in error messages.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
@@ -365,6 +448,13 @@ impl Config {
                 "robot.period_s: {} s is not a control period (max 0.1 s)",
                 r.period_s
             )));
+        }
+        // First, so that the error names the key (a length of 3 m would otherwise fail as an
+        // unreachable initial pose). The comparison also refuses NaN.
+        for (key, v, lo, hi, why) in physical_bounds(self) {
+            if !(v >= lo && v <= hi) {
+                return Err(ConfigError::Invalid(format!("{key}: {v} outside [{lo}, {hi}] ({why})")));
+            }
         }
         self.geometry
             .validate()
@@ -509,9 +599,64 @@ impl Config {
                 m.max_voltage_rise_v_per_ms, self.plant.rated_voltage_v
             )));
         }
+        self.check_kinematics_over_the_range_of_motion()
+    }
+
+    /// The neutral pose (α = β = γ = 0, every joint at 0 by definition) lies in the joint range,
+    /// and every pose of a [`ROM_GRID_POINTS`]³ grid over the range of motion, edges included, is
+    /// fit for every configured leg: inverse kinematics succeeds, every joint is in
+    /// `limits.joint_deg`, and the Jacobian condition is at most `limits.max_condition` — what
+    /// the daemon would otherwise find only at run time (IkFailure, JointLimit, Singularity).
+    fn check_kinematics_over_the_range_of_motion(&self) -> Result<(), ConfigError> {
+        let l = &self.limits;
+        if !(l.joint_deg[0] <= 0.0 && l.joint_deg[1] >= 0.0) {
+            return Err(ConfigError::Invalid(format!(
+                "limits.joint_deg: {:?} excludes the neutral pose (every joint at 0°)",
+                l.joint_deg
+            )));
+        }
+        let ranges = [l.alpha_deg, l.beta_deg, l.gamma_deg];
+        let at = |r: [f64; 2], i: usize| r[0] + (r[1] - r[0]) * i as f64 / (ROM_GRID_POINTS - 1) as f64;
+        for &leg in &self.robot.legs {
+            let mech = Mechanism::new(&self.geometry, leg);
+            for i in 0..ROM_GRID_POINTS {
+                for j in 0..ROM_GRID_POINTS {
+                    for k in 0..ROM_GRID_POINTS {
+                        let deg = [at(ranges[0], i), at(ranges[1], j), at(ranges[2], k)];
+                        let pose = Pose::from_deg(deg[0], deg[1], deg[2]);
+                        let fail = |what: String| {
+                            ConfigError::Invalid(format!(
+                                "limits.alpha_deg/beta_deg/gamma_deg: the {leg:?} leg's pose (α, β, γ) = \
+                                 ({:.1}°, {:.1}°, {:.1}°) in the range of motion {what} (with [geometry])",
+                                deg[0], deg[1], deg[2]
+                            ))
+                        };
+                        let ik = mech.ik(&pose).map_err(|e| fail(format!("is not reachable: {e}")))?;
+                        for (n, th) in ik.theta_rad.iter().enumerate() {
+                            let th_deg = th.to_degrees();
+                            if !(th_deg >= l.joint_deg[0] && th_deg <= l.joint_deg[1]) {
+                                return Err(fail(format!(
+                                    "needs motor {} at {th_deg:.1}°, outside limits.joint_deg {:?}",
+                                    n + 1,
+                                    l.joint_deg
+                                )));
+                            }
+                        }
+                        let cond = mech.condition_at(&pose, &ik.theta_rad);
+                        if !(cond <= l.max_condition) {
+                            return Err(fail(format!(
+                                "has a Jacobian condition of {cond:.1}, above limits.max_condition ({})",
+                                l.max_condition
+                            )));
+                        }
+                    }
+                }
+            }
+        }
         Ok(())
     }
 }
+
 
 #[cfg(test)]
 mod tests {
@@ -528,6 +673,13 @@ mod tests {
         assert_eq!(cfg.robot.legs, vec![Leg::Right]);
     }
 
+    /// The VM harness's config (widened watchdogs for an emulated CPU) stays within the bounds.
+    #[test]
+    fn vm_stack_config_is_valid() {
+        let text = include_str!("../../../tests/vm/stack-config/hiprehab.toml");
+        Config::from_toml_str(text, "tests/vm/stack-config/hiprehab.toml").unwrap();
+    }
+
     #[test]
     fn empty_file_is_the_defaults() {
         let cfg = Config::from_toml_str("", "empty").unwrap();
@@ -540,6 +692,72 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("foo_m"), "{e}");
+    }
+
+    /// Issue 11, finding 9: a watchdog of 2³²−1 cycles, 1000 V, 10⁹ A and 10⁹ °/s were accepted.
+    /// Every key of the bounds table, set above its bound, is refused with the key named.
+    #[test]
+    fn every_numeric_key_has_a_physical_upper_bound_named_in_the_error() {
+        for (text, key) in [
+            ("[daemon]\nfeedback_timeout_cycles = 4294967295\n", "daemon.feedback_timeout_cycles"),
+            ("[limits]\nsupply_v = [12.0, 1000.0]\n", "limits.supply_v"),
+            ("[controller]\nu_max_v = 1000.0\n", "controller.u_max_v"),
+            ("[limits]\nmax_current_a = 1e9\n", "limits.max_current_a"),
+            ("[limits]\nmax_rate_deg_s = 1e9\n", "limits.max_rate_deg_s"),
+            ("[daemon]\nmotor_io_dead_s = 1e9\n", "daemon.motor_io_dead_s"),
+        ] {
+            let e = Config::from_toml_str(text, "t").unwrap_err().to_string();
+            assert!(e.contains(key) && e.contains("outside"), "{text:?} → {e}");
+        }
+        let integer = ["plant.encoder_cpr", "daemon.feedback_timeout_cycles", "daemon.max_late_cycles_in_row", "daemon.cpu", "motor_io.cpu",
+            "motor_io.drive_command_timeout_ms", "motor_io.heartbeat_timeout_ms", "motor_io.serial_baud", "motor_io.can_bitrate_bps"];
+        let table = physical_bounds(&Config::default());
+        assert!(table.len() >= 55);
+        for (key, _, _, hi, _) in table {
+            let (section, field) = key.split_once('.').unwrap();
+            let over = hi.abs() * 2.0 + 1.0;
+            let value = if integer.contains(&key) { format!("{}", over.min(f64::from(u32::MAX)) as u64) } else { format!("{over:e}") };
+            let line = match field {
+                "supply_v" => format!("supply_v = [12.0, {value}]"),
+                f if f.starts_with("hip_centre_m[") => {
+                    let i: usize = f[13..14].parse().unwrap();
+                    let mut v = ["0.0", "-0.12", "0.0"].map(String::from);
+                    v[i] = value.clone();
+                    format!("hip_centre_m = [{}]", v.join(", "))
+                }
+                f => format!("{f} = {value}"),
+            };
+            let text = format!("[{section}]\n{line}\n");
+            let e = Config::from_toml_str(&text, "t").unwrap_err().to_string();
+            assert!(e.contains(key.split('[').next().unwrap()), "{text:?} → {e}");
+        }
+    }
+
+    /// Issue 11, finding 9: a joint range that excludes the neutral pose, and a geometry whose
+    /// IK fails inside the range of motion, were accepted and failed only at run time.
+    #[test]
+    fn the_kinematics_are_checked_over_the_whole_range_of_motion() {
+        let e = Config::from_toml_str("[limits]\njoint_deg = [5.0, 60.0]\n", "t").unwrap_err().to_string();
+        assert!(e.contains("limits.joint_deg") && e.contains("neutral"), "{e}");
+        // A joint range the range of motion needs more of.
+        let e = Config::from_toml_str("[limits]\njoint_deg = [-20.0, 20.0]\n", "t").unwrap_err().to_string();
+        assert!(e.contains("limits.alpha_deg/beta_deg/gamma_deg") && e.contains("limits.joint_deg") && e.contains("motor"), "{e}");
+        // A prismatic stroke that only just holds the neutral pose: IK fails inside the range.
+        let g = GeometryConfig::default();
+        let neutral = Mechanism::new(&g, Leg::Right).ik(&Pose::ZERO).unwrap().prismatic_m;
+        let longest = neutral.iter().copied().fold(0.0, f64::max);
+        let text = format!("[geometry]\nprismatic_max_m = {}\n", longest + 1e-3);
+        let e = Config::from_toml_str(&text, "t").unwrap_err().to_string();
+        assert!(e.contains("not reachable") && e.contains("Right"), "{e}");
+        // The left leg is checked too (its own IK, the mirror image).
+        let text = format!("[robot]\nlegs = [\"left\"]\n[geometry]\nprismatic_max_m = {}\n", longest + 1e-3);
+        let e = Config::from_toml_str(&text, "t").unwrap_err().to_string();
+        assert!(e.contains("not reachable") && e.contains("Left"), "{e}");
+        // A condition bound the range of motion exceeds.
+        let e = Config::from_toml_str("[limits]\nmax_condition = 1.0\n", "t").unwrap_err().to_string();
+        assert!(e.contains("limits.max_condition") && e.contains("condition of"), "{e}");
+        // Both legs of the shipped range pass.
+        Config::from_toml_str("[robot]\nlegs = [\"right\", \"left\"]\n", "t").unwrap();
     }
 
     #[test]
