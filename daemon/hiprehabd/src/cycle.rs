@@ -130,6 +130,12 @@ pub struct Cycle {
     late_cycles_in_row_max: u32,
     setpoint_seq: u64,
     setpoint_ts_ns: u64,
+    /// Sequence of the last received setpoint sample, whatever its verdict (0: none yet).
+    setpoint_rx_seq: u64,
+    /// Setpoints never received: the gaps in the received sequence numbers (a stream numbers +1
+    /// per sample; a full subscriber buffer overwrites its oldest sample, iceoryx2 0.10 does not
+    /// count that for the subscriber).
+    setpoints_missed: u64,
     last_reject: Option<SetpointReject>,
     sent: [(u64, u64); SENT_RING],
     last_rtt_ns: u64,
@@ -193,6 +199,8 @@ impl Cycle {
             late_cycles_in_row_max: 0,
             setpoint_seq: 0,
             setpoint_ts_ns: 0,
+            setpoint_rx_seq: 0,
+            setpoints_missed: 0,
             last_reject: None,
             sent: [(u64::MAX, 0); SENT_RING],
             last_rtt_ns: 0,
@@ -292,6 +300,14 @@ impl Cycle {
         &mut self.counters
     }
 
+    /// Setpoints the daemon never received, from the gaps in the received sequence numbers (a
+    /// flood faster than the cycle drains overwrites the oldest of the subscriber's 4 samples):
+    /// with `counters.accepted_setpoints` and `rejected_setpoints`, which count received samples
+    /// only, the whole stream is accounted for. A lower bound for a stream not numbered +1.
+    pub fn setpoints_missed(&self) -> u64 {
+        self.setpoints_missed
+    }
+
     /// The last setpoint rejection, for the operator.
     pub fn last_reject(&self) -> Option<SetpointReject> {
         self.last_reject
@@ -376,6 +392,10 @@ impl Cycle {
 
     /// Offer one received setpoint sample at `now_ns`.
     pub fn on_setpoint(&mut self, sp: &PoseSetpoint, now_ns: u64) -> Result<(), SetpointReject> {
+        if self.setpoint_rx_seq != 0 && sp.sequence > self.setpoint_rx_seq {
+            self.setpoints_missed = self.setpoints_missed.saturating_add(sp.sequence - self.setpoint_rx_seq - 1);
+        }
+        self.setpoint_rx_seq = sp.sequence;
         let r = self.offer_setpoint(sp, now_ns);
         match r {
             Ok(()) => {

@@ -98,6 +98,8 @@ struct Shared {
     rt_steady_cycles: AtomicU64,
     /// Longest run of late wake-ups in a row (`daemon.max_late_cycles_in_row` is the limit).
     late_cycles_in_row_max: AtomicU64,
+    /// Setpoints accepted, rejected, and never received (sequence gaps), at the end of the run.
+    setpoint_counts: [AtomicU64; 3],
     /// Largest `i2t_frac` per motor slot over the run (`f64::to_bits`).
     i2t_frac_max: [AtomicU64; hiprehab_shm::MAX_MOTORS],
 }
@@ -138,6 +140,7 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
         rt_pool_balance_steady: AtomicU64::new(0),
         rt_steady_cycles: AtomicU64::new(0),
         late_cycles_in_row_max: AtomicU64::new(0),
+        setpoint_counts: std::array::from_fn(|_| AtomicU64::new(0)),
         i2t_frac_max: std::array::from_fn(|_| AtomicU64::new(0f64.to_bits())),
     });
     {
@@ -212,6 +215,9 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
             "feedback_age": s(&hist.feedback_age),
             "late_wakeups": hist.late_wakeups, "dropped_samples": hist.dropped,
             "late_cycles_in_row_max": shared.late_cycles_in_row_max.load(Ordering::SeqCst),
+            "setpoints_accepted": shared.setpoint_counts[0].load(Ordering::SeqCst),
+            "setpoints_rejected": shared.setpoint_counts[1].load(Ordering::SeqCst),
+            "setpoints_missed": shared.setpoint_counts[2].load(Ordering::SeqCst),
             "rt_steady_cycles": shared.rt_steady_cycles.load(Ordering::SeqCst),
             "rt_system_allocs_steady": shared.rt_system_allocs_steady.load(Ordering::SeqCst),
             "rt_pool_balance_steady": shared.rt_pool_balance_steady.load(Ordering::SeqCst),
@@ -232,6 +238,10 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
             shared.rt_system_allocs_steady.load(Ordering::SeqCst),
             shared.rt_pool_balance_steady.load(Ordering::SeqCst),
             shared.rt_steady_cycles.load(Ordering::SeqCst)
+        ));
+        let [acc, rej, missed] = shared.setpoint_counts.each_ref().map(|a| a.load(Ordering::SeqCst));
+        out.push_str(&format!(
+            "setpoints: {acc} accepted, {rej} rejected, {missed} never received (sequence gaps: overwritten in the 4-sample subscriber buffer or lost)\n"
         ));
         out.push_str(&thermal_summary(&i2t_frac_max(&cfg, &shared)));
     }
@@ -420,6 +430,10 @@ fn rt_main(
     shared
         .late_cycles_in_row_max
         .store(u64::from(cycle.late_cycles_in_row_max()), Ordering::SeqCst);
+    let c = cycle.counters();
+    for (a, n) in shared.setpoint_counts.iter().zip([c.accepted_setpoints, c.rejected_setpoints, cycle.setpoints_missed()]) {
+        a.store(n, Ordering::SeqCst);
+    }
     for (a, f) in shared.i2t_frac_max.iter().zip(cycle.i2t_frac_max()) {
         a.store(f.to_bits(), Ordering::SeqCst);
     }

@@ -774,3 +774,31 @@ fn reset_works_after_a_motor_io_restart_and_replayed_feedback_stays_rejected() {
     }
     assert_eq!(b.cycle.state(), State::Enabled);
 }
+
+/// Issue 11, finding 10: the rejection counters saw only the ≤ 4 samples of a flood that the
+/// subscriber buffer held per cycle. The samples overwritten before the daemon drained them are
+/// counted from the sequence gaps, so received (accepted + rejected) + missed = sent.
+#[test]
+fn setpoints_overwritten_before_the_cycle_drains_them_are_counted() {
+    let mut b = Bench::new(Config::default());
+    b.step(None);
+    assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
+    // A flood of 300 invalid samples per cycle (NaN) of which the buffer keeps the newest 4.
+    let mut seq = 0u64;
+    for _ in 0..100 {
+        let now = b.k * MS + MS;
+        for s in 0..300u64 {
+            seq += 1;
+            if s >= 296 {
+                b.cycle.on_setpoint(&setpoint(seq, now, 0, [f64::NAN, 0.0, 0.0], [0.0; 3]), now).unwrap_err();
+            }
+        }
+        b.step(None);
+    }
+    let c = b.cycle.counters();
+    assert_eq!(c.rejected_setpoints, 400);
+    // Counted from the first received sample (the 296 before it are indistinguishable from a
+    // stream that started at 297).
+    assert_eq!(c.rejected_setpoints + c.accepted_setpoints + b.cycle.setpoints_missed(), seq - 296);
+    assert_eq!(b.cycle.state(), State::Enabled);
+}
