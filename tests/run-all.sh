@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The test command of README.md: everything CI runs, in order, failing loudly.
 #   1. set-up (apt packages), 2. cargo tests of the whole workspace (unit, property,
-#   integration with real processes), 3. examples compile, API docs warning-free, 4. systemd units verify,
+#   integration with real processes, the short fuzz run), 3. examples compile, API docs warning-free,
+#   the short soak, 4. systemd units verify,
 #   5. the PREEMPT_RT VM test (whole stack over SocketCAN vcan in qemu).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -18,6 +19,8 @@ cargo check --workspace --locked --benches
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --locked --no-deps
 step "release binaries"
 cargo build --workspace --release --locked --bins
+step "soak, short (bench/soak.sh; the 1 h run is in BENCHMARKS.md)"
+HIPREHAB_BIN_DIR=target/release bench/soak.sh --minutes 1.5 --restart-every-s 30
 step "systemd units"
 systemd/verify.sh
 if [[ -x tests/vm/run-vm-test.sh ]]; then

@@ -1,6 +1,6 @@
 //! Fuzz-style properties: arbitrary input never panics, every outcome is
 //! counted exactly once, and whatever is accepted is canonical.
-//! (Coverage-guided fuzzing of the same entry points: `clients/bus/fuzz/`.)
+//! (Coverage-guided fuzzing of the same entry points: `fuzz/`, `bench/fuzz.sh`.)
 
 use hiprehab_bus::can::{CanDecodeError, CanDecoder, CanFrame, NodeSet};
 use hiprehab_bus::serial::{

@@ -1,0 +1,128 @@
+#!/usr/bin/env bash
+# Soak of the whole stack on the emulator (BENCHMARKS.md, "Soak"): hiprehabd, motor-io (serial)
+# and hiprehab-emulator --pty run for the whole time; therapy sessions (hiprehab-planner, a new
+# process each) run back to back while Enabled; the logger is stopped and restarted every
+# --restart-every-s. Checked: every session ends well, the daemon stays Enabled with no fault,
+# every logger run records 0 telemetry gaps, the RSS of the long-running processes stays flat
+# (sampled every --sample-s into rss.csv).
+#   bench/soak.sh --minutes 60                 # the 1 h soak
+#   bench/soak.sh --minutes 1.5 --restart-every-s 30    # the CI variant (tests/run-all.sh)
+# Binaries from $HIPREHAB_BIN_DIR (default target/release if built, else target/debug).
+# Exit 0 only if every check holds; the figures are printed and kept in --out (default a
+# temporary directory, kept on failure).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+minutes=60 restart_s=180 sample_s=10 out= session=config/sessions/demo-short.toml
+max_rss_growth_kb=2048
+while (($#)); do
+    case $1 in
+        --minutes) minutes=$2; shift 2 ;;
+        --restart-every-s) restart_s=$2; shift 2 ;;
+        --sample-s) sample_s=$2; shift 2 ;;
+        --session) session=$2; shift 2 ;;
+        --out) out=$2; shift 2 ;;
+        -h|--help) sed -n '2,13p' "$0"; exit 0 ;;
+        *) echo "soak: unknown argument $1" >&2; exit 2 ;;
+    esac
+done
+bin=${HIPREHAB_BIN_DIR:-}
+if [[ -z $bin ]]; then
+    bin=target/release; [[ -x $bin/hiprehabd ]] || bin=target/debug
+fi
+for b in hiprehabd hiprehab-motor-io hiprehab-emulator hiprehab-logger hiprehab-planner hiprehab; do
+    [[ -x $bin/$b ]] || { echo "soak: $bin/$b not built (cargo build --workspace --bins)" >&2; exit 2; }
+done
+[[ -n $out ]] || out=$(mktemp -d /tmp/hiprehab-soak.XXXXXX)
+mkdir -p "$out/logs"
+export HIPREHAB_IOX2_PREFIX="hrsoak$$_" HIPREHAB_IOX2_ROOT="/tmp/hrsoak$$"
+cfg=config/hiprehab.toml
+pids=()
+cleanup() {
+    "$bin/hiprehab" disable >/dev/null 2>&1 || true
+    for p in "${pids[@]}"; do kill -INT "$p" 2>/dev/null || true; done
+    sleep 1
+    for p in "${pids[@]}"; do kill -KILL "$p" 2>/dev/null || true; done
+    wait 2>/dev/null || true
+    rm -rf "$HIPREHAB_IOX2_ROOT"
+    rm -f /dev/shm/"$HIPREHAB_IOX2_PREFIX"*
+}
+trap cleanup EXIT
+cli() { "$bin/hiprehab" "$@"; }
+
+"$bin/hiprehab-emulator" --config "$cfg" --pty --pty-link "$out/emulator.pty" >"$out/emulator.out" 2>&1 &
+emu=$!; pids+=("$emu")
+for _ in $(seq 100); do [[ -s $out/emulator.pty ]] && break; sleep 0.1; done
+[[ -s $out/emulator.pty ]] || { echo "soak: the emulator did not start" >&2; cat "$out/emulator.out" >&2; exit 1; }
+"$bin/hiprehabd" --config "$cfg" --rt degrade >"$out/hiprehabd.out" 2>&1 &
+daemon=$!; pids+=("$daemon")
+for _ in $(seq 100); do cli status >/dev/null 2>&1 && break; sleep 0.1; done
+"$bin/hiprehab-motor-io" --config "$cfg" --rt degrade --backend serial --serial-device "$(cat "$out/emulator.pty")" >"$out/motor-io.out" 2>&1 &
+mio=$!; pids+=("$mio")
+sleep 2
+logger_n=0
+start_logger() {
+    logger_n=$((logger_n + 1))
+    "$bin/hiprehab-logger" --config "$cfg" --out-dir "$out/logs" --name "soak$logger_n" --quiet >"$out/logger$logger_n.out" 2>&1 &
+    logger=$!; logger_started=$SECONDS
+    sleep 0.5
+}
+stop_logger() {
+    kill -INT "$logger"; wait "$logger" || { echo "soak: logger $logger_n exited with $?" >&2; failures=$((failures + 1)); }
+}
+failures=0 sessions=0 faults=0
+start_logger
+cli enable >"$out/enable.out" 2>&1 || { echo "soak: enable refused" >&2; cat "$out/enable.out" "$out/hiprehabd.out" >&2; exit 1; }
+echo "t_s,hiprehabd_kb,motor_io_kb,emulator_kb" >"$out/rss.csv"
+rss() { awk '/^VmRSS/ { print $2 }' "/proc/$1/status" 2>/dev/null || echo 0; }
+t0=$SECONDS
+end_s=$(awk -v m="$minutes" 'BEGIN { printf "%d", m * 60 }')
+next_sample=0
+echo "soak: $minutes min, out $out, binaries $bin, logger restarted every $restart_s s"
+while (( SECONDS - t0 < end_s )); do
+    if (( SECONDS - t0 >= next_sample )); then
+        echo "$((SECONDS - t0)),$(rss "$daemon"),$(rss "$mio"),$(rss "$emu")" >>"$out/rss.csv"
+        next_sample=$((next_sample + sample_s))
+    fi
+    sessions=$((sessions + 1))
+    if ! "$bin/hiprehab-planner" --config "$cfg" --session "$session" >"$out/planner.out" 2>&1; then
+        failures=$((failures + 1)); echo "soak: session $sessions failed:" >&2; tail -n 5 "$out/planner.out" >&2
+    fi
+    st=$(cli status --json 2>&1) || true
+    if ! grep -q '"state": "enabled"' <<<"$st" || ! grep -q '"faults": \[\]' <<<"$st"; then
+        faults=$((faults + 1)); echo "soak: after session $sessions: $st" >&2
+        cli reset >/dev/null 2>&1 || true; cli enable >/dev/null 2>&1 || true
+    fi
+    if (( SECONDS - logger_started >= restart_s )); then stop_logger; start_logger; fi
+done
+stop_logger
+echo "$((SECONDS - t0)),$(rss "$daemon"),$(rss "$mio"),$(rss "$emu")" >>"$out/rss.csv"
+cli stats >"$out/stats.out" 2>&1 || true
+# telemetry gaps of every logger run (its final report: "gaps N" / "N gap(s)")
+gaps=0
+for f in "$out"/logger*.out; do
+    g=$(grep -oiE '([0-9]+) gaps?\b|gaps:? *([0-9]+)' "$f" | grep -oE '[0-9]+' | awk '{ s += $1 } END { print s + 0 }')
+    gaps=$((gaps + g))
+done
+# flat memory: median of the first third of the samples (after the first) vs the last third
+growth() {  # growth <column>: kB
+    awk -F, -v c="$1" 'NR > 2 { v[n++] = $c } END {
+        k = int(n / 3); if (k < 1) { print 0; exit }
+        for (i = 0; i < k; i++) a[i] = v[i]; for (i = 0; i < k; i++) b[i] = v[n - k + i]
+        asort(a); asort(b); print b[int((k + 1) / 2)] - a[int((k + 1) / 2)] }' "$out/rss.csv"
+}
+rss_bad=0
+rss_line=""
+for col in 2:hiprehabd 3:motor-io 4:emulator; do
+    g=$(growth "${col%%:*}")
+    rss_line+="${col#*:} ${g} kB  "
+    (( g > max_rss_growth_kb )) && rss_bad=$((rss_bad + 1))
+done
+echo
+echo "soak: $(( (SECONDS - t0) )) s, $sessions sessions, $logger_n logger runs, $failures failures, $faults fault/state deviations, $gaps telemetry gaps"
+echo "soak: RSS growth (median last third − first third): $rss_line(limit $max_rss_growth_kb kB)"
+echo "soak: RSS first/last: $(sed -n 2p "$out/rss.csv") / $(tail -n1 "$out/rss.csv")"
+grep -E 'deadline|cycles' "$out/stats.out" | head -n 3 | sed 's/^/soak: /' || true
+if (( failures || faults || gaps || rss_bad )); then
+    echo "soak: FAIL (kept $out)"; trap - EXIT; cleanup; exit 1
+fi
+echo "soak: PASS"
