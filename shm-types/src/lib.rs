@@ -50,6 +50,7 @@ mod layout;
 
 pub mod codes;
 pub mod domain;
+pub mod estop;
 mod error;
 mod messages;
 pub mod qos;

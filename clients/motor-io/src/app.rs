@@ -25,6 +25,8 @@ use crate::backend::MotorBackend;
 use crate::can::{budget_text, CanBackend, CanSettings};
 use crate::cli::{Args, BackendKind};
 use crate::edge::EdgeLimits;
+use crate::estop_input;
+use crate::source::{self, SourceGate};
 use crate::engine::{EngineConfig, MotorIo, Stats, DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS};
 use crate::link::FeedbackGate;
 use crate::serial::{SerialBackend, SerialSettings};
@@ -128,6 +130,19 @@ impl core::fmt::Display for Summary {
             self.notify_errors,
             self.receive_errors,
             s.backend_errors,
+        )?;
+        write!(
+            f,
+            ", {} commands not from the daemon (refused), edge limits: {} joint-range stops, {} voltage clamps, \
+             {} rises limited, E-stop: {} trips, {} commands braked, {} releases ({} refused)",
+            s.foreign_commands,
+            s.joint_limit_stops,
+            s.voltage_clamps,
+            s.rise_limited,
+            s.estop_trips,
+            s.commands_during_estop,
+            s.estop_releases,
+            s.estop_releases_refused,
         )?;
         if let Some(n) = self.loop_allocations {
             write!(
@@ -274,15 +289,21 @@ impl Ports {
         }
     }
 
-    /// Drains the command buffer: the newest sample and how many there were.
-    fn drain_commands(&self, io: &mut IoCounters) -> (Option<MotorCommand>, u64) {
-        let mut newest = None;
-        let mut n = 0;
+    /// Drains the command buffer: the newest sample of the authorised publisher (the daemon,
+    /// [`crate::source`]) and how many there were, then the same for every other publisher.
+    fn drain_commands(&self, authorised: u128, io: &mut IoCounters) -> Drained {
+        let mut d = Drained::default();
         loop {
             match self.commands.receive() {
                 Ok(Some(sample)) => {
-                    newest = Some(*sample.payload());
-                    n += 1;
+                    let from = sample.header().publisher_id().value();
+                    if authorised != 0 && from == authorised {
+                        d.newest = Some(*sample.payload());
+                        d.received += 1;
+                    } else {
+                        d.foreign = Some(*sample.payload());
+                        d.foreign_received += 1;
+                    }
                 }
                 Ok(None) => break,
                 Err(_) => {
@@ -291,8 +312,17 @@ impl Ports {
                 }
             }
         }
-        (newest, n)
+        d
     }
+}
+
+/// One drain of the command buffer, split by source.
+#[derive(Debug, Default)]
+struct Drained {
+    newest: Option<MotorCommand>,
+    received: u64,
+    foreign: Option<MotorCommand>,
+    foreign_received: u64,
 }
 
 /// Runs motor-io until SIGINT/SIGTERM (or a fatal middleware error). Prints the one-line
@@ -372,6 +402,10 @@ fn run_with<B: MotorBackend + FeedbackGate>(
     engine_cfg: EngineConfig,
     backend_impl: B,
 ) -> anyhow::Result<Summary> {
+    // The E-stop signals go to the loop thread only: blocked here (inherited by every thread
+    // started below), unblocked on this thread just before the loop.
+    estop_input::block_in_this_thread();
+    estop_input::install().context("installing the E-stop signal handlers")?;
     // The signal handler's thread first, so it does not inherit SCHED_FIFO.
     let shutdown = Arc::new(AtomicBool::new(false));
     {
@@ -381,6 +415,16 @@ fn run_with<B: MotorBackend + FeedbackGate>(
     }
 
     let (ports, cleaned) = open_ports()?;
+    let daemon_exe = match &args.daemon_exe {
+        Some(p) => p.clone(),
+        None => source::default_daemon_exe()?,
+    };
+    let daemon_exe = daemon_exe.canonicalize().with_context(|| {
+        format!(
+            "the daemon executable {} (whose commands alone are applied) does not exist: pass --daemon-exe",
+            daemon_exe.display()
+        )
+    })?;
 
     // After the shared memory is mapped, so mlockall(MCL_CURRENT) locks it too.
     let cpu = args.cpu.unwrap_or(config.motor_io.cpu);
@@ -403,6 +447,14 @@ fn run_with<B: MotorBackend + FeedbackGate>(
 
     // Pre-fault the pool after mlockall (MCL_FUTURE locks it too); the loop thread uses it below.
     RtAllocator::init();
+
+    // The source check and the E-stop pidfile last: nothing after them can fail before the
+    // loop, which stops and removes both.
+    let gate = Arc::new(SourceGate::default());
+    let source_thread = source::spawn(daemon_exe.clone(), Arc::clone(&gate), Arc::clone(&shutdown))?;
+    let pidfile_path = hiprehab_shm::estop::motor_io_pidfile(&config_from_env().map_err(explain)?);
+    let pidfile = estop_input::Pidfile::create(&pidfile_path)
+        .with_context(|| format!("writing the E-stop pidfile {}", pidfile_path.display()))?;
 
     let start_ns = monotonic_now_ns();
     let mut engine = MotorIo::new(backend_impl, engine_cfg, start_ns);
@@ -435,6 +487,7 @@ fn run_with<B: MotorBackend + FeedbackGate>(
 
     let mut fatal = None;
     let mut grid = sample_grid(config, monotonic_now_ns());
+    estop_input::unblock_in_this_thread();
     while !shutdown.load(Ordering::SeqCst) {
         let now_ns = monotonic_now_ns();
         let budget_ns = engine
@@ -447,10 +500,22 @@ fn run_with<B: MotorBackend + FeedbackGate>(
         }
         // Commands are forwarded at once; a command and a due sample in the same wake-up: the
         // command first, so the sample shows it applied.
-        let (newest, received) = ports.drain_commands(&mut io);
         let now_ns = monotonic_now_ns();
-        if let Some(cmd) = newest {
-            engine.on_command(&cmd, received, now_ns);
+        // The E-stop input first: nothing after it in this wake-up can move a motor.
+        if estop_input::take_trip() {
+            let fb = *engine.trip_estop(now_ns);
+            ports.publish_gated(engine.backend(), &fb, &mut io);
+        }
+        if estop_input::take_release() {
+            engine.request_estop_release(now_ns);
+        }
+        let drained = ports.drain_commands(gate.authorised(), &mut io);
+        let now_ns = monotonic_now_ns();
+        if let Some(cmd) = drained.foreign {
+            engine.on_foreign_command(&cmd, drained.foreign_received, now_ns);
+        }
+        if let Some(cmd) = drained.newest {
+            engine.on_command(&cmd, drained.received, now_ns);
         }
         if now_ns >= grid.next_ns() {
             let wake = grid.account(now_ns);
@@ -474,6 +539,10 @@ fn run_with<B: MotorBackend + FeedbackGate>(
     let fb = *engine.shutdown(monotonic_now_ns());
     ports.publish_gated(engine.backend(), &fb, &mut io);
     let runtime = started.elapsed();
+    estop_input::block_in_this_thread();
+    drop(pidfile);
+    shutdown.store(true, Ordering::SeqCst);
+    let _ = source_thread.join();
     drop(ports);
 
     if let Some(e) = fatal {

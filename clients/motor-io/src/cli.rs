@@ -80,6 +80,12 @@ pub struct Args {
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
     pub baud: Option<u32>,
 
+    /// The daemon's executable: only commands of the single motor-command publisher whose
+    /// process runs this file (`/proc/<pid>/exe`) are applied [default: `hiprehabd` next to
+    /// this executable].
+    #[arg(long, value_name = "PATH")]
+    pub daemon_exe: Option<PathBuf>,
+
     /// `can` backend with one leg: the CAN interface [default: motor_io.can_ifaces, one per
     /// leg].
     #[arg(long, value_name = "IFACE")]

@@ -85,9 +85,11 @@ pub mod cli;
 pub mod command;
 pub mod edge;
 pub mod engine;
+pub mod estop_input;
 pub mod link;
 pub mod serial;
 pub mod sim;
+pub mod source;
 pub mod units;
 
 pub use backend::{BackendError, MotorBackend};

@@ -113,9 +113,14 @@ struct MotorIoProcess {
 }
 
 impl MotorIoProcess {
+    /// motor-io with `args`; the [`FakeDaemon`] lives in this test process, so this test's
+    /// executable is named as the daemon's (`--daemon-exe`): its commands are applied.
     fn spawn(domain: &TestDomain, args: &[&str]) -> Self {
+        let me = std::env::current_exe().expect("test executable");
         let child = Command::new(BIN)
             .args(args)
+            .arg("--daemon-exe")
+            .arg(me)
             .envs(domain.env())
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
@@ -245,14 +250,15 @@ fn drives_the_sim_echoes_cycles_times_out_and_exits_cleanly() {
         assert_eq!(m.status & motor_status::ENABLED, 0);
     }
 
-    // 300 cycles of +12 V: every cycle echoed, the joints turn positive.
+    // 200 cycles of +2 V: every cycle echoed, the joints turn positive (slowly enough, at most
+    // 0.8 rad/s, that they stay inside motor-io's own joint range of ±60° on a slow machine).
     let mut last_seq = start.sequence;
     let mut last_angle = 0.0;
     let mut fb = start;
     let mut last_sent_ns = 0;
-    for k in 1..=300 {
+    for k in 1..=200 {
         last_sent_ns = monotonic_now_ns();
-        daemon.send(enabled(k, LEG_MASK_RIGHT, MotorDrive::voltage(12.0)));
+        daemon.send(enabled(k, LEG_MASK_RIGHT, MotorDrive::voltage(2.0)));
         fb = daemon.wait_for("echoing the command", |fb| fb.cycle == k);
         assert!(fb.sequence > last_seq, "sequence increases");
         last_seq = fb.sequence;
@@ -261,7 +267,7 @@ fn drives_the_sim_echoes_cycles_times_out_and_exits_cleanly() {
         assert_eq!(fb.any_motor_fault(), 0, "cycle {k}: {fb:?}");
         assert!(
             fb.motors[0].angle_rad >= last_angle,
-            "monotonic under +12 V"
+            "monotonic under +2 V"
         );
         last_angle = fb.motors[0].angle_rad;
         assert!(fb.timestamp_ns > 0 && fb.timestamp_ns <= monotonic_now_ns());
@@ -269,7 +275,7 @@ fn drives_the_sim_echoes_cycles_times_out_and_exits_cleanly() {
     }
     for m in &fb.motors[..3] {
         assert!(
-            m.angle_rad > 0.2 && m.velocity_rad_s > 1.0,
+            m.angle_rad > 0.1 && m.velocity_rad_s > 0.4,
             "moved positive: {m:?}"
         );
         let on = motor_status::ONLINE | motor_status::ENABLED | motor_status::VOLTAGE_MODE;
@@ -285,7 +291,7 @@ fn drives_the_sim_echoes_cycles_times_out_and_exits_cleanly() {
         waited >= Duration::from_millis(45),
         "tripped after {waited:?}"
     );
-    assert_eq!(timeout.cycle, 300, "names the last command");
+    assert_eq!(timeout.cycle, 200, "names the last command");
     for m in &timeout.motors[..3] {
         assert_eq!(m.fault, motor_fault::COMMAND_TIMEOUT);
         assert_eq!(m.status & motor_status::ENABLED, 0);
