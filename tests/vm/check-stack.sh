@@ -9,11 +9,14 @@ fail() { echo "check-stack: FAIL: $*" >&2; exit 1; }
 grep -q PREEMPT_RT "$out/uname.txt" || fail "uname does not say PREEMPT_RT"
 log=$out/candump.log
 [[ -s $log ]] || fail "no candump log"
-for id in 201 202 203; do grep -Eq "vcan0 $id#" "$log" || fail "no command frames 0x$id (RPDO, node ${id:2})"; done
+grep -Eq "vcan0 201#[0-9A-F]{16}\b" "$log" || fail "no leg command frames 0x201 (RPDO1 of the leg, DLC 8)"
+grep -Eq "vcan0 20[23]#" "$log" && fail "command frames at 0x202/0x203: the leg's command goes to its first node only"
+grep -Eq "vcan0 080#( |$)" "$log" || fail "no SYNC frames 0x080 (DLC 0)"
 for id in 181 182 183; do grep -Eq "vcan0 $id#" "$log" || fail "no feedback frames 0x$id (TPDO, node ${id:2})"; done
 grep -Eq "vcan0 70[123]#" "$log" || fail "no heartbeat frames 0x701-0x703"
-ncmd=$(grep -Ec 'vcan0 20[123]#' "$log" || true); nfb=$(grep -Ec 'vcan0 18[123]#' "$log" || true)
-(( ncmd > 3000 && nfb > 3000 )) || fail "too few frames: $ncmd commands, $nfb feedback"
+ncmd=$(grep -Ec 'vcan0 201#' "$log" || true); nfb=$(grep -Ec 'vcan0 18[123]#' "$log" || true)
+nsync=$(grep -Ec 'vcan0 080#' "$log" || true)
+(( ncmd > 1000 && nsync > 1000 && nfb > 3000 )) || fail "too few frames: $ncmd commands, $nsync SYNC, $nfb feedback"
 while read -r name rc; do [[ $rc == 0 ]] || fail "$name exited with $rc"; done < "$out/exit-codes.txt"
 python3 - "$out" <<'PY'
 import glob, json, sys
@@ -46,4 +49,4 @@ print(f"check-stack: OK: {c['samples']} cycles logged, no gaps, worst tracking e
       f"TCG timing (reported, not asserted): wake p50 {us('wake_latency','p50_ns'):.0f} µs p99 {us('wake_latency','p99_ns'):.0f} µs, "
       f"compute p50 {us('compute','p50_ns'):.0f} µs, round trip p50 {us('round_trip','p50_ns'):.0f} µs p99 {us('round_trip','p99_ns'):.0f} µs")
 PY
-echo "check-stack: $(grep -Ec 'vcan0 20[123]#' "$log") command and $(grep -Ec 'vcan0 18[123]#' "$log") feedback frames on vcan0"
+echo "check-stack: $ncmd command, $nsync SYNC and $nfb feedback frames on vcan0"

@@ -14,12 +14,13 @@
 //! (CAN) schedulability analysis: refuted, revisited and revised", 2007):
 //! 55 bits for DLC 0, 65 for DLC 1, 135 for DLC 8 (111 unstuffed).
 //!
-//! Per motor and cycle the protocol sends one command (RPDO1, DLC 4: 95 bits)
-//! and one TPDO1 (DLC 8: 135 bits), one TPDO2 (DLC 8) every
-//! [`TPDO2_EVERY_N_CYCLES`] cycles and one heartbeat (DLC 1) every
-//! [`HEARTBEAT_PERIOD_MS`]: 232 bits per motor and 1 ms cycle, so one leg
-//! (3 motors) at 1 kHz on 1 Mbit/s is 69.6 % and fits the 70 % limit; two legs
-//! need one bus each.
+//! Per cycle the protocol sends one command frame per three motors (RPDO1,
+//! DLC 8: 135 bits), one SYNC (DLC 0: 55 bits) and, per motor, one TPDO1
+//! (DLC 8: 135 bits), one TPDO2 (DLC 8) every [`TPDO2_EVERY_N_CYCLES`] cycles
+//! and one heartbeat (DLC 1) every [`HEARTBEAT_PERIOD_MS`]: 601 bits per
+//! 1 ms cycle for one leg (3 motors), 60.1 % of 1 Mbit/s, within the 70 %
+//! limit; two legs need one bus each. The SYNC's answers must moreover reach
+//! the master within the sample lead ([`check_can_sample_lead`]).
 //!
 //! **Serial** (8N1, 10 bits per byte): per cycle one command frame and one
 //! sample request out, one feedback frame back (the answer to the request;
@@ -33,7 +34,7 @@
 
 use core::fmt;
 
-use crate::can::{HEARTBEAT_PERIOD_MS, RPDO1_DLC, TPDO2_EVERY_N_CYCLES};
+use crate::can::{COMMAND_SLOTS, HEARTBEAT_PERIOD_MS, RPDO1_DLC, SYNC_DLC, TPDO2_EVERY_N_CYCLES};
 use crate::fmt_util::{BitRate, Millis, Num, Percent};
 use crate::serial::{
     command_body_len, feedback_body_len, sample_body_len, wire_len, SERIAL_MAX_MOTORS,
@@ -164,17 +165,31 @@ pub enum BudgetError {
 
 const CAN_DATA_FRAME_BITS: f64 = classic_frame_bits_worst_case(8) as f64;
 const CAN_COMMAND_BITS: f64 = classic_frame_bits_worst_case(RPDO1_DLC) as f64;
+const CAN_SYNC_BITS: f64 = classic_frame_bits_worst_case(SYNC_DLC) as f64;
 const CAN_HEARTBEAT_BITS: f64 = classic_frame_bits_worst_case(1) as f64;
 const HEARTBEAT_PERIOD_S: f64 = HEARTBEAT_PERIOD_MS as f64 / 1000.0;
 
-/// Per motor, bits that occur once per cycle (command + TPDO1 + averaged TPDO2).
-const fn can_cycle_bits_per_motor() -> f64 {
-    CAN_COMMAND_BITS + CAN_DATA_FRAME_BITS + CAN_DATA_FRAME_BITS / TPDO2_EVERY_N_CYCLES as f64
+/// Command frames per cycle of a bus with `motors` motors (one per three).
+const fn can_command_frames(motors: usize) -> usize {
+    motors.div_ceil(COMMAND_SLOTS)
+}
+
+/// Bits that occur once per cycle on a bus of `motors` motors: the command
+/// frames, the SYNC, every motor's TPDO1 and its averaged TPDO2.
+fn can_cycle_bits(motors: usize) -> f64 {
+    can_command_frames(motors) as f64 * CAN_COMMAND_BITS
+        + CAN_SYNC_BITS
+        + motors as f64 * (CAN_DATA_FRAME_BITS + CAN_DATA_FRAME_BITS / TPDO2_EVERY_N_CYCLES as f64)
 }
 
 /// Per motor, bits per second that do not depend on the cycle (heartbeat).
 const fn can_bits_per_s_per_motor() -> f64 {
     CAN_HEARTBEAT_BITS / HEARTBEAT_PERIOD_S
+}
+
+/// Worst-case traffic of one cycle `period_s` on a bus of `motors` motors, bits.
+fn can_bits_per_cycle(motors: usize, period_s: f64) -> f64 {
+    can_cycle_bits(motors) + motors as f64 * can_bits_per_s_per_motor() * period_s
 }
 
 fn validate(period_s: f64, max_load: f64) -> Result<(), BudgetError> {
@@ -189,15 +204,6 @@ fn validate(period_s: f64, max_load: f64) -> Result<(), BudgetError> {
         });
     }
     Ok(())
-}
-
-/// `x` rounded down to an integer, saturating (`x` finite, ≥ 0 expected).
-fn floor_usize(x: f64) -> usize {
-    if x.is_nan() || x <= 0.0 {
-        0
-    } else {
-        x as usize
-    }
 }
 
 /// `x` rounded up to an integer, saturating.
@@ -234,8 +240,7 @@ pub fn check_can_budget(
         });
     }
     validate(period_s, max_load)?;
-    let per_motor = can_cycle_bits_per_motor() + can_bits_per_s_per_motor() * period_s;
-    let bits_per_cycle = motors as f64 * per_motor;
+    let bits_per_cycle = can_bits_per_cycle(motors, period_s);
     let capacity = f64::from(bitrate_bps) * period_s;
     let load = bits_per_cycle / capacity;
     if load <= max_load {
@@ -245,11 +250,14 @@ pub fn check_can_budget(
             load,
         });
     }
-    // motors · (F + H · p) ≤ L · B · p  ⇔  p ≥ motors · F / (L · B − motors · H)
+    // F(n) + n · H · p ≤ L · B · p  ⇔  p ≥ F(n) / (L · B − n · H)
     let denominator =
         max_load * f64::from(bitrate_bps) - motors as f64 * can_bits_per_s_per_motor();
-    let min_period_s =
-        (denominator > 0.0).then(|| motors as f64 * can_cycle_bits_per_motor() / denominator);
+    let min_period_s = (denominator > 0.0).then(|| can_cycle_bits(motors) / denominator);
+    let max_motors_per_bus = (1..=127usize)
+        .take_while(|&n| can_bits_per_cycle(n, period_s) <= max_load * capacity)
+        .last()
+        .unwrap_or(0);
     Err(BudgetError::CanOverBudget(CanOverBudget {
         motors,
         bitrate_bps,
@@ -257,9 +265,58 @@ pub fn check_can_budget(
         bits_per_cycle,
         load,
         max_load,
-        max_motors_per_bus: floor_usize(max_load * capacity / per_motor),
+        max_motors_per_bus,
         min_period_s,
     }))
+}
+
+/// Worst-case time from the start of a SYNC on a bus of `motors` motors at
+/// `bitrate_bps` until the last TPDO1 answering it is received, ns: the
+/// worst-case response time of the lowest-priority TPDO1 (Tindell's
+/// analysis, every bit stuffed): blocked by one lower-priority frame already
+/// on the wire (135 bits: a heartbeat, a TPDO2 or a late command), then the
+/// SYNC and every motor's TPDO1 (the drives' turnaround not included).
+pub fn can_sample_window_ns(bitrate_bps: u32, motors: usize) -> u64 {
+    let bits = CAN_DATA_FRAME_BITS + CAN_SYNC_BITS + motors as f64 * CAN_DATA_FRAME_BITS;
+    ceil_u64(bits * 1e9 / f64::from(bitrate_bps.max(1)))
+}
+
+/// A sample lead too short for the SYNC's answers on a CAN bus; its
+/// `Display` says why and what would fit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "sample lead {lead_us} µs is too short: after the SYNC, the last of {motors} TPDO1 answers can take {window_us} µs at {bitrate_bps} bit/s (worst case: one 135-bit frame already on the wire, the 55-bit SYNC, {motors} × 135-bit TPDO1, every bit stuffed): use a lead of at least {window_us} µs"
+)]
+pub struct CanSampleLeadTooShort {
+    /// The lead asked for, µs.
+    pub lead_us: u32,
+    /// [`can_sample_window_ns`], µs (rounded up).
+    pub window_us: u64,
+    /// Bus bit rate.
+    pub bitrate_bps: u32,
+    /// Motors on the bus.
+    pub motors: usize,
+}
+
+/// Check that every answer to the SYNC reaches the master within `lead_us`
+/// in the worst case ([`can_sample_window_ns`]): motor-io sends the SYNC
+/// `lead_us` before the daemon's wake-up and publishes the answers before it.
+/// No further margin: the window already is the bus's worst case.
+pub fn check_can_sample_lead(
+    bitrate_bps: u32,
+    motors: usize,
+    lead_us: u32,
+) -> Result<(), CanSampleLeadTooShort> {
+    let window_ns = can_sample_window_ns(bitrate_bps, motors);
+    if u64::from(lead_us) * 1000 >= window_ns {
+        return Ok(());
+    }
+    Err(CanSampleLeadTooShort {
+        lead_us,
+        window_us: window_ns.div_ceil(1000),
+        bitrate_bps,
+        motors,
+    })
 }
 
 /// Check one serial link carrying `motors` (1..=6) at `baud` with one command,
@@ -370,13 +427,15 @@ impl fmt::Display for CanOverBudget {
         let heartbeats_per_cycle = self.period_s / HEARTBEAT_PERIOD_S;
         write!(
             f,
-            "{} motor{} need{} {} × ({} command + {} TPDO1 + {}/{} TPDO2 + {} × {} heartbeat) \
+            "{} motor{} need{} {} × {} command + {} SYNC + {} × ({} TPDO1 + {}/{} TPDO2 + {} × {} heartbeat) \
              = {} bits per {} cycle = {} of {} (worst-case bit stuffing), limit {}: ",
             self.motors,
             if self.motors == 1 { "" } else { "s" },
             if self.motors == 1 { "s" } else { "" },
-            self.motors,
+            can_command_frames(self.motors),
             CAN_COMMAND_BITS,
+            CAN_SYNC_BITS,
+            self.motors,
             CAN_DATA_FRAME_BITS,
             CAN_DATA_FRAME_BITS,
             TPDO2_EVERY_N_CYCLES,

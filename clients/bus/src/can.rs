@@ -1,27 +1,31 @@
 //! Classic CAN 2.0A codec following CANopen (CiA 301) conventions.
 //!
-//! Every message lives at `function base + node id` (the CiA 301 pre-defined
-//! connection set), all multi-byte fields are little-endian:
+//! Every per-node message lives at `function base + node id` (the CiA 301
+//! pre-defined connection set), all multi-byte fields are little-endian:
 //!
 //! | message | COB-ID | DLC | direction | when |
 //! |---------|--------|-----|-----------|------|
 //! | [`Nmt`] | `0x000` | 2 | master → drives | start-up / shutdown |
+//! | SYNC ([`CanMessage::Sync`]) | `0x080` | 0 | master → drives | once per cycle, `motor_io.sample_lead_us` before the daemon's wake-up |
 //! | [`Emergency`] | `0x080 + node` | 8 | drive → master | on fault set / clear |
-//! | [`CanFeedback`] (TPDO1) | `0x180 + node` | 8 | drive → master | every command |
-//! | [`CanCommand`] (RPDO1) | `0x200 + node` | 4 | master → drive | every cycle |
-//! | [`CanFeedbackExt`] (TPDO2) | `0x280 + node` | 8 | drive → master | every [`TPDO2_EVERY_N_CYCLES`]th command |
+//! | [`CanFeedback`] (TPDO1) | `0x180 + node` | 8 | drive → master | every SYNC, sampled on its arrival |
+//! | [`CanCommand`] (RPDO1, the leg's three motors) | `0x200 + the leg's first node` | 8 | master → drives | every cycle |
+//! | [`CanFeedbackExt`] (TPDO2) | `0x280 + node` | 8 | drive → master | after TPDO1, every [`TPDO2_EVERY_N_CYCLES`]th applied command |
 //! | [`Heartbeat`] | `0x700 + node` | 1 | drive → master | every [`HEARTBEAT_PERIOD_MS`] |
 //!
-//! The command's sequence byte is, by definition, the low byte of its cycle
-//! number (the command carries nothing else of the cycle: DLC 4 keeps one leg
-//! at 1 kHz inside the 70 % bus budget, see [`crate::budget`]). The drive
-//! echoes it in TPDO1, so [`CanFeedback::answered_cycle`] maps any feedback to
-//! the exact command cycle it answers without state on the master side. The
-//! drive extends the sequence bytes it receives to 32 bits
-//! ([`DriveCycleCounter`]) and echoes that in TPDO2 every
-//! [`TPDO2_EVERY_N_CYCLES`]th cycle as a cross-check (the master sees a
-//! constant offset to its own cycle; a change means a loss of more than 127
-//! consecutive commands).
+//! One command frame carries the three motors of a leg (slot *k* = the leg's
+//! joint *k*, each drive configured with its slot, as a CANopen RPDO mapping
+//! is), so that one leg at 1 kHz fits the 70 % bus budget with a SYNC and one
+//! TPDO1 per motor (see [`crate::budget`]). The command's sequence byte is,
+//! by definition, the low byte of its cycle number. The drive echoes the
+//! sequence byte of the last command it had applied in every TPDO1, so
+//! [`CanFeedback::answered_cycle`] maps any feedback to the exact command
+//! cycle it shows without state on the master side. The drive extends the
+//! sequence bytes it receives to 32 bits ([`DriveCycleCounter`]; a command
+//! that is not newer is a replay and is not applied) and echoes that in TPDO2
+//! every [`TPDO2_EVERY_N_CYCLES`]th applied command as a cross-check (the
+//! master sees a constant offset to its own cycle; a change means a loss of
+//! more than 127 consecutive commands).
 //!
 //! [`CanFrame`] is a plain value; the `motor-io` process converts it to and
 //! from socketcan frames and drops remote, error and extended frames before
@@ -36,11 +40,13 @@ use crate::wire::{Reader, Writer};
 pub const CAN_MAX_STANDARD_ID: u16 = 0x7FF;
 /// COB-ID of NMT module control.
 pub const COB_NMT: u16 = 0x000;
+/// COB-ID of SYNC (DLC 0): every drive samples on its arrival and answers with TPDO1.
+pub const COB_SYNC: u16 = 0x080;
 /// COB-ID base of emergency messages.
 pub const COB_EMCY: u16 = 0x080;
 /// COB-ID base of TPDO1 (feedback).
 pub const COB_TPDO1: u16 = 0x180;
-/// COB-ID base of RPDO1 (command).
+/// COB-ID base of RPDO1 (the leg's command, at `COB_RPDO1 +` the leg's first node).
 pub const COB_RPDO1: u16 = 0x200;
 /// COB-ID base of TPDO2 (echoed cycle and drive diagnostics).
 pub const COB_TPDO2: u16 = 0x280;
@@ -56,12 +62,19 @@ pub const HEARTBEAT_TIMEOUT_MS: u32 = 250;
 /// sets [`DriveStatus::COMMAND_TIMEOUT`] and sends EMCY
 /// [`EmcyCode::GUARDING`], milliseconds.
 pub const COMMAND_TIMEOUT_MS: u32 = 5;
-/// The drive sends TPDO2 after TPDO1 when its extended cycle of the answered
-/// command ([`DriveCycleCounter`]) is a multiple of this (every 100 ms at
-/// 1 kHz).
+/// The drive sends TPDO2 after TPDO1 when its extended cycle of the last
+/// applied command ([`DriveCycleCounter`]) is a multiple of this and was not
+/// reported yet (every 100 ms at 1 kHz).
 pub const TPDO2_EVERY_N_CYCLES: u32 = 100;
-/// Data length of RPDO1 (command).
-pub const RPDO1_DLC: u8 = 4;
+/// Data length of RPDO1 (the leg's command).
+pub const RPDO1_DLC: u8 = 8;
+/// Data length of SYNC (no counter).
+pub const SYNC_DLC: u8 = 0;
+/// Motor slots of one command frame: the three motors of a leg.
+pub const COMMAND_SLOTS: usize = 3;
+/// Bits of the mode byte per slot (slot *k* at bits `2k..2k+2`; bits 6–7 reserved, 0).
+const MODE_BITS_PER_SLOT: u32 = 2;
+const MODE_RESERVED_MASK: u8 = 0xC0;
 
 /// A classic CAN data frame with an 11-bit identifier.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
@@ -193,30 +206,38 @@ impl NodeSet {
     }
 }
 
-/// RPDO1: one motor's command for one cycle. COB-ID `0x200 + node`, DLC 4.
+/// RPDO1: the command of one cycle for the three motors of a leg. COB-ID
+/// `0x200 +` the leg's first node (its joint 1), DLC 8; every drive of the leg
+/// receives it and applies its own slot (the joint index of its motor).
 ///
 /// | byte | field |
 /// |------|-------|
-/// | 0–1 | `voltage_mv` i16 LE |
-/// | 2 | mode u8 ([`DriveMode`]) |
-/// | 3 | sequence u8 = `cycle & 0xFF` |
+/// | 0–1 | slot 0 `voltage_mv` i16 LE |
+/// | 2–3 | slot 1 `voltage_mv` i16 LE |
+/// | 4–5 | slot 2 `voltage_mv` i16 LE |
+/// | 6 | modes: slot *k*'s [`DriveMode`] in bits `2k..2k+2`; bits 6–7 reserved, 0 |
+/// | 7 | sequence u8 = `cycle & 0xFF` |
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct CanCommand {
-    /// Addressed drive.
+    /// The node the frame is addressed to: the leg's first node.
     pub node: NodeId,
     /// The wrapping sequence byte: the low byte of the daemon's cycle.
     pub seq: u8,
-    /// What to apply.
-    pub motor: MotorCommand,
+    /// What each slot's drive applies.
+    pub motors: [MotorCommand; COMMAND_SLOTS],
 }
 
 impl CanCommand {
     /// The command of `cycle` (only its low byte goes on the wire).
-    pub const fn for_cycle(node: NodeId, cycle: u64, motor: MotorCommand) -> Self {
+    pub const fn for_cycle(
+        node: NodeId,
+        cycle: u64,
+        motors: [MotorCommand; COMMAND_SLOTS],
+    ) -> Self {
         Self {
             node,
             seq: cycle as u8,
-            motor,
+            motors,
         }
     }
 }
@@ -224,21 +245,36 @@ impl CanCommand {
 /// The drive side's 32-bit extension of the received 8-bit sequence bytes:
 /// the low byte is the last sequence, the upper 24 bits count the wraps since
 /// [`DriveCycleCounter::new`] (start-up or NMT reset). Exact while fewer than
-/// 128 consecutive commands are lost (a larger jump backwards is taken as
-/// reordering and ignored). It is the `cycle_echo` of TPDO2.
+/// 128 consecutive commands are lost. It is the `cycle_echo` of TPDO2.
+///
+/// [`DriveCycleCounter::accept`] is the drive's replay guard: a command whose
+/// sequence is not newer than the last applied one (the same byte, or up to
+/// 128 behind: a duplicated, delayed or replayed frame) is not applied. A
+/// master that restarted its numbering is followed once
+/// [`RESYNC_AFTER_CONSECUTIVE`] refused commands in a row carry consecutive
+/// sequence bytes (3 ms at 1 kHz, within the drive's 5 ms guarding time).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct DriveCycleCounter {
     last: Option<u32>,
+    /// The last refused sequence byte and how many refused ones in a row were consecutive.
+    refused: Option<(u8, u8)>,
 }
+
+/// Refused commands in a row with consecutive sequence bytes after which a
+/// drive follows a master that restarted its numbering.
+pub const RESYNC_AFTER_CONSECUTIVE: u8 = 3;
 
 impl DriveCycleCounter {
     /// A counter that has seen no command.
     pub const fn new() -> Self {
-        Self { last: None }
+        Self {
+            last: None,
+            refused: None,
+        }
     }
 
     /// Extends `seq` (the sequence byte of a received command) and returns the
-    /// extended cycle. A sequence up to 127 behind the last one (a late or
+    /// extended cycle. A sequence up to 128 behind the last one (a late or
     /// repeated frame) maps to the past without moving the counter.
     pub fn extend(&mut self, seq: u8) -> u32 {
         let Some(last) = self.last else {
@@ -255,33 +291,66 @@ impl DriveCycleCounter {
         }
     }
 
+    /// The replay guard: `Some(extended cycle)` when a command with `seq` is to
+    /// be applied (newer than the last applied one, or the
+    /// [`RESYNC_AFTER_CONSECUTIVE`]th consecutive sequence of a restarted
+    /// master), `None` when it must not be (see the type's documentation).
+    pub fn accept(&mut self, seq: u8) -> Option<u32> {
+        let newer = match self.last {
+            None => true,
+            Some(last) => {
+                let d = seq.wrapping_sub(last as u8);
+                d != 0 && d < 128
+            }
+        };
+        if newer {
+            self.refused = None;
+            return Some(self.extend(seq));
+        }
+        let run = match self.refused {
+            Some((prev, n)) if seq == prev.wrapping_add(1) => n.saturating_add(1),
+            _ => 1,
+        };
+        if run >= RESYNC_AFTER_CONSECUTIVE {
+            // A restarted master: its numbering from here on, the wrap count kept.
+            let last = self.last.unwrap_or(0);
+            self.last = Some((last & !0xFF).wrapping_add(0x100) | u32::from(seq));
+            self.refused = None;
+            return self.last;
+        }
+        self.refused = Some((seq, run));
+        None
+    }
+
     /// The newest extended cycle, `None` before the first command.
     pub const fn last(&self) -> Option<u32> {
         self.last
     }
 }
 
-/// TPDO1: one motor's feedback, answering one command. COB-ID
-/// `0x180 + node`, DLC 8.
+/// TPDO1: one motor's feedback, answering one SYNC: sampled when the SYNC
+/// arrived. COB-ID `0x180 + node`, DLC 8. A drive answers SYNC only once it
+/// has applied a command since its start or reset (before that it has no
+/// sequence to echo).
 ///
 /// | byte | field |
 /// |------|-------|
 /// | 0–3 | `encoder_counts` i32 LE |
 /// | 4–5 | `current_ma` i16 LE |
 /// | 6 | status u8 ([`DriveStatus`]) |
-/// | 7 | `seq_echo` u8: sequence byte of the answered command |
+/// | 7 | `seq_echo` u8: sequence byte of the last command the drive had applied when it sampled |
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct CanFeedback {
     /// Sending drive.
     pub node: NodeId,
-    /// Sequence byte of the command this feedback answers.
+    /// Sequence byte of the last command applied when sampled.
     pub seq_echo: u8,
     /// Measured state.
     pub feedback: MotorFeedback,
 }
 
 impl CanFeedback {
-    /// The cycle of the command this feedback answers, given the latest
+    /// The cycle of the command this feedback shows applied, given the latest
     /// cycle the master has sent to this node: the newest cycle
     /// `<= latest_sent_cycle` whose low byte is `seq_echo` (wrapping). Exact
     /// as long as the answer is less than 256 cycles late; anything older is
@@ -294,8 +363,8 @@ impl CanFeedback {
 
 /// TPDO2: the drive's extended cycle plus slow drive diagnostics. COB-ID
 /// `0x280 + node`, DLC 8. Sent right after TPDO1 when the drive's extended
-/// cycle of the answered command ([`DriveCycleCounter`]) is a multiple of
-/// [`TPDO2_EVERY_N_CYCLES`].
+/// cycle of the last applied command ([`DriveCycleCounter`]) is a multiple of
+/// [`TPDO2_EVERY_N_CYCLES`] and was not reported in a TPDO2 yet.
 ///
 /// | byte | field |
 /// |------|-------|
@@ -306,8 +375,8 @@ impl CanFeedback {
 pub struct CanFeedbackExt {
     /// Sending drive.
     pub node: NodeId,
-    /// The drive's extended cycle of the answered command
-    /// ([`DriveCycleCounter`]): its low byte is the answered sequence byte.
+    /// The drive's extended cycle of the last applied command
+    /// ([`DriveCycleCounter`]): its low byte is TPDO1's `seq_echo`.
     pub cycle_echo: u32,
     /// Power-stage temperature, 0.1 °C.
     pub drive_temp_decidegc: i16,
@@ -510,7 +579,9 @@ pub struct Nmt {
 /// Any message of the protocol.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum CanMessage {
-    /// RPDO1 command.
+    /// SYNC: sample now and answer with TPDO1.
+    Sync,
+    /// RPDO1 command of a leg.
     Command(CanCommand),
     /// TPDO1 feedback.
     Feedback(CanFeedback),
@@ -527,7 +598,7 @@ pub enum CanMessage {
 /// Field of a CAN message that held an impossible value.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum CanField {
-    /// Command mode byte.
+    /// Command mode byte (a slot's mode undefined, or a reserved bit set).
     Mode,
     /// Feedback status byte (reserved bit set).
     Status,
@@ -564,7 +635,7 @@ pub enum CanDecodeError {
         id: u16,
     },
     /// The identifier is not used by this protocol (includes node 0 of the
-    /// per-node functions and SYNC 0x080).
+    /// per-node functions other than SYNC 0x080).
     #[error("CAN id {id:#05x} is not used by the protocol")]
     UnknownId {
         /// Received id.
@@ -689,9 +760,10 @@ impl CanDecoder {
 
 impl CanMessage {
     /// The node this message comes from or is addressed to; `None` for NMT
-    /// broadcast.
+    /// broadcast and SYNC.
     pub fn node(&self) -> Option<NodeId> {
         match self {
+            Self::Sync => None,
             Self::Command(m) => Some(m.node),
             Self::Feedback(m) => Some(m.node),
             Self::FeedbackExt(m) => Some(m.node),
@@ -707,9 +779,14 @@ impl CanMessage {
         let mut data = [0u8; 8];
         let mut w = Writer::new(&mut data);
         let id = match self {
+            Self::Sync => COB_SYNC,
             Self::Command(m) => {
-                w.i16(m.motor.voltage_mv);
-                w.u8(m.motor.mode.as_u8());
+                let mut modes = 0u8;
+                for (k, c) in m.motors.iter().enumerate() {
+                    w.i16(c.voltage_mv);
+                    modes |= c.mode.as_u8() << (MODE_BITS_PER_SLOT * k as u32);
+                }
+                w.u8(modes);
                 w.u8(m.seq);
                 COB_RPDO1 + u16::from(m.node.0)
             }
@@ -782,6 +859,7 @@ impl From<Nmt> for CanMessage {
 #[derive(Clone, Copy)]
 enum Kind {
     Nmt,
+    Sync,
     Emcy,
     Tpdo1,
     Rpdo1,
@@ -793,6 +871,7 @@ impl Kind {
     const fn dlc(self) -> u8 {
         match self {
             Self::Nmt => 2,
+            Self::Sync => SYNC_DLC,
             Self::Heartbeat => 1,
             Self::Rpdo1 => RPDO1_DLC,
             Self::Emcy | Self::Tpdo1 | Self::Tpdo2 => 8,
@@ -813,6 +892,7 @@ pub fn decode(frame: &CanFrame, nodes: NodeSet) -> Result<CanMessage, CanDecodeE
     let node_raw = (id & 0x7F) as u8;
     let kind = match (function, node_raw) {
         (0x0, 0) => Kind::Nmt,
+        (0x1, 0) => Kind::Sync,
         (_, 0) => return Err(CanDecodeError::UnknownId { id }),
         (0x1, _) => Kind::Emcy,
         (0x3, _) => Kind::Tpdo1,
@@ -822,7 +902,7 @@ pub fn decode(frame: &CanFrame, nodes: NodeSet) -> Result<CanMessage, CanDecodeE
         _ => return Err(CanDecodeError::UnknownId { id }),
     };
     let node = match kind {
-        Kind::Nmt => None,
+        Kind::Nmt | Kind::Sync => None,
         _ => match NodeId::new(node_raw) {
             Some(node) if nodes.contains(node) => Some(node),
             _ => {
@@ -863,17 +943,28 @@ pub fn decode(frame: &CanFrame, nodes: NodeSet) -> Result<CanMessage, CanDecodeE
             };
             CanMessage::Nmt(Nmt { command, target })
         }
+        (Kind::Sync, _) => CanMessage::Sync,
         (_, None) => return Err(CanDecodeError::UnknownId { id }),
         (Kind::Rpdo1, Some(node)) => {
-            let voltage_mv = r.i16().ok_or(short)?;
-            let mode = r.u8().ok_or(short)?;
+            let mut volts = [0i16; COMMAND_SLOTS];
+            for v in &mut volts {
+                *v = r.i16().ok_or(short)?;
+            }
+            let modes = r.u8().ok_or(short)?;
             let seq = r.u8().ok_or(short)?;
-            let mode = DriveMode::from_u8(mode).ok_or(bad(CanField::Mode, mode.into()))?;
-            CanMessage::Command(CanCommand {
-                node,
-                seq,
-                motor: MotorCommand { voltage_mv, mode },
-            })
+            if modes & MODE_RESERVED_MASK != 0 {
+                return Err(bad(CanField::Mode, modes.into()));
+            }
+            let mut motors = [MotorCommand::DISABLED; COMMAND_SLOTS];
+            for (k, m) in motors.iter_mut().enumerate() {
+                let raw = (modes >> (MODE_BITS_PER_SLOT * k as u32)) & 0b11;
+                let mode = DriveMode::from_u8(raw).ok_or(bad(CanField::Mode, modes.into()))?;
+                *m = MotorCommand {
+                    voltage_mv: volts[k],
+                    mode,
+                };
+            }
+            CanMessage::Command(CanCommand { node, seq, motors })
         }
         (Kind::Tpdo1, Some(node)) => {
             let encoder_counts = r.i32().ok_or(short)?;

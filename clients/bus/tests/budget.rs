@@ -2,9 +2,10 @@
 //! docs/PROTOCOL.md.
 
 use hiprehab_bus::budget::{
-    can_bus_load, check_can_budget, check_serial_budget, check_serial_sample_lead,
-    classic_frame_bits_unstuffed, serial_sample_exchange_ns,
-    classic_frame_bits_worst_case, BudgetError, CanOverBudget, SerialOverBudget, DEFAULT_MAX_LOAD,
+    can_bus_load, can_sample_window_ns, check_can_budget, check_can_sample_lead,
+    check_serial_budget, check_serial_sample_lead, classic_frame_bits_unstuffed,
+    classic_frame_bits_worst_case, serial_sample_exchange_ns, BudgetError, CanOverBudget,
+    SerialOverBudget, DEFAULT_MAX_LOAD,
 };
 use hiprehab_bus::can::{
     CanCommand, CanFeedback, CanMessage, Heartbeat, NmtState, NodeId, HEARTBEAT_PERIOD_MS,
@@ -47,7 +48,8 @@ fn frame_bits() {
 #[test]
 fn protocol_frames_are_the_budgeted_sizes() {
     let n = NodeId::new(1).unwrap();
-    let cmd = CanMessage::from(CanCommand::for_cycle(n, 0, MotorCommand::DISABLED)).encode();
+    let cmd = CanMessage::from(CanCommand::for_cycle(n, 0, [MotorCommand::DISABLED; 3])).encode();
+    let sync = CanMessage::Sync.encode();
     let fb = CanMessage::from(CanFeedback {
         node: n,
         seq_echo: 0,
@@ -63,17 +65,26 @@ fn protocol_frames_are_the_budgeted_sizes() {
         state: NmtState::Operational,
     })
     .encode();
-    assert_eq!(classic_frame_bits_worst_case(cmd.len), 95);
+    assert_eq!(classic_frame_bits_worst_case(cmd.len), 135);
+    assert_eq!(classic_frame_bits_worst_case(sync.len), 55);
     assert_eq!(classic_frame_bits_worst_case(fb.len), 135);
     assert_eq!(classic_frame_bits_worst_case(hb.len), 65);
-    // The budget of one motor is built from exactly these frames.
-    let per_motor = check_can_budget(1_000_000, 1, MS, DEFAULT_MAX_LOAD).unwrap();
-    let expected = f64::from(classic_frame_bits_worst_case(cmd.len))
-        + f64::from(classic_frame_bits_worst_case(fb.len))
+    // The budget of one leg is built from exactly these frames: one command and one SYNC per
+    // cycle, per motor one TPDO1, a TPDO2 every 100th cycle and a heartbeat every 100 ms.
+    let leg = check_can_budget(1_000_000, 3, MS, DEFAULT_MAX_LOAD).unwrap();
+    let per_motor = f64::from(classic_frame_bits_worst_case(fb.len))
         + 135.0 / f64::from(TPDO2_EVERY_N_CYCLES)
         + 65.0 * MS / (f64::from(HEARTBEAT_PERIOD_MS) / 1000.0);
-    assert!(close(per_motor.bits_per_cycle, expected));
-    assert!(close(per_motor.bits_per_cycle, 232.0));
+    let expected = f64::from(classic_frame_bits_worst_case(cmd.len))
+        + f64::from(classic_frame_bits_worst_case(sync.len))
+        + 3.0 * per_motor;
+    assert!(close(leg.bits_per_cycle, expected));
+    assert!(close(leg.bits_per_cycle, 601.0));
+    // The sample window: one frame of blocking, the SYNC and every TPDO1.
+    assert_eq!(
+        can_sample_window_ns(1_000_000, 3),
+        (135 + u64::from(classic_frame_bits_worst_case(sync.len)) + 3 * 135) * 1000
+    );
     // Serial: the budget's byte counts are what the encoder really writes.
     for motors in 1..=6 {
         let Err(BudgetError::SerialOverBudget(e)) = check_serial_budget(9_600, motors, MS, 0.7)
@@ -102,11 +113,13 @@ fn protocol_frames_are_the_budgeted_sizes() {
 
 #[test]
 fn can_bus_load_of_frame_sets() {
-    // Command (DLC 4) + TPDO1 (DLC 8) of 3 motors per 1 ms: 690 bits of 1000.
+    // The former per-motor command (DLC 4) + TPDO1 (DLC 8) of 3 motors per 1 ms: 690 bits of 1000.
     assert!(close(
         can_bus_load(1_000_000, &[4, 8, 4, 8, 4, 8], MS),
         0.69
     ));
+    // The leg command + SYNC + 3 TPDO1: 595 bits.
+    assert!(close(can_bus_load(1_000_000, &[8, 0, 8, 8, 8], MS), 0.595));
     // The old 8-byte command: 810 bits, 81 %.
     assert!(close(can_bus_load(1_000_000, &[8; 6], MS), 0.81));
     assert!(close(can_bus_load(500_000, &[1], MS), 0.13));
@@ -118,17 +131,17 @@ fn can_bus_load_of_frame_sets() {
 
 #[test]
 fn can_one_leg_per_bus_at_1khz_fits_70_percent() {
-    // Per motor and 1 ms cycle: 95 + 135 + 135/100 + 65/100 = 232 bits.
+    // One 1 ms cycle: 135 command + 55 SYNC + 3 × (135 + 135/100 + 65/100) = 601 bits.
     let ok = check_can_budget(1_000_000, 3, MS, DEFAULT_MAX_LOAD).unwrap();
-    assert!(close(ok.bits_per_cycle, 696.0));
-    assert!(close(ok.load, 0.696));
+    assert!(close(ok.bits_per_cycle, 601.0));
+    assert!(close(ok.load, 0.601));
     assert!(close(ok.capacity_bits_per_cycle, 1000.0));
-    // One and two motors fit with room to spare.
+    // One and two motors: still one command frame and one SYNC.
     assert!(close(
         check_can_budget(1_000_000, 1, MS, DEFAULT_MAX_LOAD)
             .unwrap()
             .load,
-        0.232
+        0.327
     ));
     assert!(close(
         check_can_budget(1_000_000, 2, MS, DEFAULT_MAX_LOAD)
@@ -136,37 +149,57 @@ fn can_one_leg_per_bus_at_1khz_fits_70_percent() {
             .load,
         0.464
     ));
-    // A 4th motor does not: 928 bits, 92.8 %.
+    // A 4th motor needs a second command frame: 2 × 135 + 55 + 4 × 137 = 873 bits, 87.3 %.
     let e = can_err(check_can_budget(1_000_000, 4, MS, DEFAULT_MAX_LOAD));
-    assert!(close(e.bits_per_cycle, 928.0));
+    assert!(close(e.bits_per_cycle, 873.0));
     assert_eq!(e.max_motors_per_bus, 3);
-    assert!(close(e.min_period_s.unwrap(), 4.0 * 231.35 / 697_400.0));
-    // The margin is thin: at a 69 % limit one leg is refused.
-    let e = can_err(check_can_budget(1_000_000, 3, MS, 0.69));
+    assert!(close(e.min_period_s.unwrap(), 870.4 / 697_400.0));
+    // 69 % still carries one leg; 60 % does not.
+    assert!(check_can_budget(1_000_000, 3, MS, 0.69).is_ok());
+    let e = can_err(check_can_budget(1_000_000, 3, MS, 0.60));
     assert_eq!(e.max_motors_per_bus, 2);
-    // 800 Hz: 3 × (231.35 + 0.8125) = 696.4875 bits per 1.25 ms, 55.7 %.
+    // 800 Hz: 599.05 + 3 × 0.8125 = 601.4875 bits per 1.25 ms, 48.1 %.
     let ok = check_can_budget(1_000_000, 3, 1.25 * MS, DEFAULT_MAX_LOAD).unwrap();
-    assert!(close(ok.bits_per_cycle, 696.4875));
-    assert!(close(ok.load, 0.55719));
+    assert!(close(ok.bits_per_cycle, 601.4875));
+    assert!(close(ok.load, 0.48119));
+}
+
+#[test]
+fn can_sample_lead_covers_the_sync_answers() {
+    // 1 Mbit/s, one leg: 135 blocking + 55 SYNC + 3 × 135 TPDO1 = 595 bits = 595 µs.
+    assert_eq!(can_sample_window_ns(1_000_000, 3), 595_000);
+    assert!(check_can_sample_lead(1_000_000, 3, 595).is_ok());
+    assert!(check_can_sample_lead(1_000_000, 3, 600).is_ok());
+    let e = check_can_sample_lead(1_000_000, 3, 500).unwrap_err();
+    assert_eq!(e.window_us, 595);
+    assert_eq!(
+        e.to_string(),
+        "sample lead 500 µs is too short: after the SYNC, the last of 3 TPDO1 answers can take \
+         595 µs at 1000000 bit/s (worst case: one 135-bit frame already on the wire, the 55-bit \
+         SYNC, 3 × 135-bit TPDO1, every bit stuffed): use a lead of at least 595 µs"
+    );
+    // One motor: 325 µs; 500 kbit/s doubles it.
+    assert_eq!(can_sample_window_ns(1_000_000, 1), 325_000);
+    assert_eq!(can_sample_window_ns(500_000, 3), 1_190_000);
 }
 
 #[test]
 fn can_both_legs_on_one_bus_refused() {
     let e = can_err(check_can_budget(1_000_000, 6, MS, DEFAULT_MAX_LOAD));
-    assert!(close(e.bits_per_cycle, 1392.0));
-    assert!(close(e.load, 1.392));
+    assert!(close(e.bits_per_cycle, 1147.0));
+    assert!(close(e.load, 1.147));
     assert_eq!(e.max_motors_per_bus, 3);
-    assert!(close(e.min_period_s.unwrap(), 6.0 * 231.35 / 696_100.0));
+    assert!(close(e.min_period_s.unwrap(), 1143.1 / 696_100.0));
     assert_eq!(
         BudgetError::CanOverBudget(e).to_string(),
-        "6 motors need 6 × (95 command + 135 TPDO1 + 135/100 TPDO2 + 65 × 0.01 heartbeat) \
-         = 1392 bits per 1 ms cycle = 139.2 % of 1 Mbit/s (worst-case bit stuffing), limit 70 %: \
-         at most 3 motors fit on one bus at this cycle, use 2 buses (one per leg), \
-         or a cycle of at least 1.994 ms"
+        "6 motors need 2 × 135 command + 55 SYNC + 6 × (135 TPDO1 + 135/100 TPDO2 + 65 × 0.01 \
+         heartbeat) = 1147 bits per 1 ms cycle = 114.7 % of 1 Mbit/s (worst-case bit stuffing), \
+         limit 70 %: at most 3 motors fit on one bus at this cycle, use 2 buses (one per leg), \
+         or a cycle of at least 1.642 ms"
     );
-    // At 500 Hz both legs share one bus: 6 × (231.35 + 1.3) = 1395.9 bits per 2 ms.
+    // At 500 Hz both legs share one bus: 1143.1 + 6 × 1.3 = 1150.9 bits per 2 ms.
     let ok = check_can_budget(1_000_000, 6, 2.0 * MS, DEFAULT_MAX_LOAD).unwrap();
-    assert!(close(ok.bits_per_cycle, 1395.9));
+    assert!(close(ok.bits_per_cycle, 1150.9));
     // 500 kbit/s carries one motor at 1 kHz.
     let e = can_err(check_can_budget(500_000, 3, MS, DEFAULT_MAX_LOAD));
     assert_eq!(e.max_motors_per_bus, 1);
@@ -178,7 +211,7 @@ fn can_both_legs_on_one_bus_refused() {
     assert!(e.to_string().contains("of 125 kbit/s"));
     assert!(e.to_string().contains("not even one motor fits"));
     assert!(
-        e.to_string().contains("1 motor needs 1 × (95 command"),
+        e.to_string().contains("1 motor needs 1 × 135 command"),
         "{e}"
     );
 }

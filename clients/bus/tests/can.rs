@@ -23,9 +23,20 @@ fn all_nodes() -> NodeSet {
 fn golden() -> Vec<(CanMessage, CanFrame)> {
     vec![
         (
-            CanCommand::for_cycle(node(1), 0x1234_5678, MotorCommand::voltage(-1000)).into(),
-            frame(0x201, &[0x18, 0xFC, 0x01, 0x78]),
+            CanCommand::for_cycle(
+                node(1),
+                0x1234_5678,
+                [
+                    MotorCommand::voltage(-1000),
+                    MotorCommand::voltage(2000),
+                    MotorCommand::BRAKE,
+                ],
+            )
+            .into(),
+            // Modes: slot 0 voltage (1), slot 1 voltage (1 << 2), slot 2 brake (2 << 4) = 0x25.
+            frame(0x201, &[0x18, 0xFC, 0xD0, 0x07, 0x00, 0x00, 0x25, 0x78]),
         ),
+        (CanMessage::Sync, frame(0x080, &[])),
         (
             CanFeedback {
                 node: node(4),
@@ -112,10 +123,10 @@ fn golden_frames() {
 
 #[test]
 fn command_seq_is_cycle_low_byte() {
-    let c = CanCommand::for_cycle(node(1), 0x1_DEAD_BE01, MotorCommand::DISABLED);
+    let c = CanCommand::for_cycle(node(1), 0x1_DEAD_BE01, [MotorCommand::DISABLED; 3]);
     assert_eq!(c.seq, 0x01);
     let f = CanMessage::from(c).encode();
-    assert_eq!((f.len, f.data[3]), (4, 0x01));
+    assert_eq!((f.len, f.data[6], f.data[7]), (8, 0x00, 0x01));
     assert_eq!(f.len, hiprehab_bus::can::RPDO1_DLC);
 }
 
@@ -141,6 +152,34 @@ fn drive_cycle_counter_extends_the_sequence() {
         assert_eq!(ext as u8, master as u8);
         assert_eq!(master - u64::from(ext), 0x1234_5600);
     }
+}
+
+#[test]
+fn replay_guard_applies_only_newer_commands() {
+    let mut c = DriveCycleCounter::new();
+    assert_eq!(c.accept(0x10), Some(0x10));
+    assert_eq!(c.accept(0x11), Some(0x11));
+    // The same frame again, or an older one: not applied, the counter unmoved.
+    assert_eq!(c.accept(0x11), None);
+    assert_eq!(c.accept(0x0F), None);
+    assert_eq!(c.accept(0x92), None, "128 behind is older, not newer");
+    assert_eq!(c.last(), Some(0x11));
+    // Newer after a gap of up to 127 (lost commands).
+    assert_eq!(c.accept(0x90), Some(0x90));
+    // Wrap.
+    assert_eq!(c.accept(0xFF), Some(0xFF));
+    assert_eq!(c.accept(0x00), Some(0x100));
+    // A replay of a recorded, non-consecutive set of old frames never gets in...
+    for s in [0xF0u8, 0xE0, 0xF1, 0xD0, 0xF2, 0xC0] {
+        assert_eq!(c.accept(s), None, "{s:#x}");
+    }
+    // ...while a master that restarted its numbering (consecutive sequence bytes behind the
+    // counter) is followed at its 3rd command, the wrap count moving on.
+    assert_eq!(c.accept(0x81), None);
+    assert_eq!(c.accept(0x82), None);
+    assert_eq!(c.accept(0x83), Some(0x283));
+    assert_eq!(c.accept(0x84), Some(0x284));
+    assert_eq!(c.accept(0x84), None);
 }
 
 #[test]
@@ -236,7 +275,6 @@ fn every_rejection_is_typed_and_counted() {
             },
             NotStandardId { id: 0xFFFF },
         ),
-        (frame(0x080, &[]), UnknownId { id: 0x080 }), // SYNC, not used
         (frame(0x100, &[0; 6]), UnknownId { id: 0x100 }), // TIME
         (frame(0x200, &[0; 8]), UnknownId { id: 0x200 }), // RPDO1 of node 0
         (frame(0x301, &[0; 8]), UnknownId { id: 0x301 }), // RPDO2
@@ -258,11 +296,19 @@ fn every_rejection_is_typed_and_counted() {
             NodeNotConfigured { id: 0, node: 4 },
         ),
         (
-            frame(0x201, &[0; 8]),
+            frame(0x201, &[0; 4]),
             BadDlc {
                 id: 0x201,
-                expected: 4,
-                got: 8,
+                expected: 8,
+                got: 4,
+            },
+        ),
+        (
+            frame(0x080, &[0]),
+            BadDlc {
+                id: 0x080,
+                expected: 0,
+                got: 1,
             },
         ),
         (
@@ -309,7 +355,14 @@ fn every_rejection_is_typed_and_counted() {
                 got: 9,
             },
         ),
-        (frame(0x201, &[0, 0, 3, 0]), bad(0x201, CanField::Mode, 3)),
+        (
+            frame(0x201, &[0, 0, 0, 0, 0, 0, 0x0C, 0]),
+            bad(0x201, CanField::Mode, 0x0C),
+        ),
+        (
+            frame(0x201, &[0, 0, 0, 0, 0, 0, 0x40, 0]),
+            bad(0x201, CanField::Mode, 0x40),
+        ),
         (
             frame(0x182, &[0, 0, 0, 0, 0, 0, 0x80, 0]),
             bad(0x182, CanField::Status, 0x80),
@@ -334,12 +387,12 @@ fn every_rejection_is_typed_and_counted() {
     assert_eq!(
         *dec.stats(),
         CanDecodeStats {
-            frames_ok: 6,
+            frames_ok: 7,
             not_standard_id: 2,
-            unknown_id: 6,
+            unknown_id: 5,
             node_not_configured: 3,
-            bad_dlc: 6,
-            bad_value: 6,
+            bad_dlc: 7,
+            bad_value: 7,
         }
     );
     assert_eq!(dec.stats().errors(), cases.len() as u64);
@@ -383,7 +436,7 @@ fn motor_feedback() -> impl Strategy<Value = MotorFeedback> {
 }
 
 fn can_message() -> impl Strategy<Value = CanMessage> {
-    let mode = prop_oneof![
+    let mode = || prop_oneof![
         Just(DriveMode::Disabled),
         Just(DriveMode::Voltage),
         Just(DriveMode::Brake)
@@ -402,13 +455,16 @@ fn can_message() -> impl Strategy<Value = CanMessage> {
         Just(NmtCommand::ResetCommunication)
     ];
     prop_oneof![
-        (node_id(), any::<u8>(), any::<i16>(), mode).prop_map(|(node, seq, voltage_mv, mode)| {
-            CanMessage::Command(CanCommand {
-                node,
-                seq,
-                motor: MotorCommand { voltage_mv, mode },
-            })
-        }),
+        (node_id(), any::<u8>(), prop::array::uniform3((any::<i16>(), mode()))).prop_map(
+            |(node, seq, m)| {
+                CanMessage::Command(CanCommand {
+                    node,
+                    seq,
+                    motors: m.map(|(voltage_mv, mode)| MotorCommand { voltage_mv, mode }),
+                })
+            }
+        ),
+        Just(CanMessage::Sync),
         (node_id(), any::<u8>(), motor_feedback()).prop_map(|(node, seq_echo, feedback)| {
             CanMessage::Feedback(CanFeedback {
                 node,

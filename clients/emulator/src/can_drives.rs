@@ -1,14 +1,19 @@
 //! The CANopen-style drives of one bus (docs/PROTOCOL.md §2): one node per motor of a leg, NMT
-//! state machine, heartbeat producer, RPDO1 → TPDO1 (+ TPDO2), guarding and EMCY.
+//! state machine, heartbeat producer, the leg's RPDO1 applied, SYNC → TPDO1 (+ TPDO2), guarding
+//! and EMCY.
 //!
 //! Pure: frames in, frames out; the process ([`crate::run`]) moves them to and from the socket.
 //!
 //! * Power-up: boot-up heartbeat (`0x00`), then pre-operational (`0x7F`) heartbeats every
 //!   [`HEARTBEAT_PERIOD_MS`].
-//! * NMT start → operational: RPDO1 is processed, each answered with TPDO1 (sampled at the
-//!   command's arrival, before it is applied) and, when the drive's extended cycle
-//!   ([`DriveCycleCounter`]) is a multiple of [`TPDO2_EVERY_N_CYCLES`], TPDO2.
-//!   Stop / pre-operational: RPDO1 ignored, output off.
+//! * NMT start → operational: the leg's RPDO1 (at `0x200 +` the first node) is applied by every
+//!   drive to its own slot (node *k* of the bus ↔ slot *k*), unless its sequence is not newer
+//!   than the last applied one ([`DriveCycleCounter::accept`]: a duplicated, delayed or replayed
+//!   frame is counted and not applied). Each SYNC is answered by every drive that has applied a
+//!   command with TPDO1, sampled at the SYNC's arrival and echoing the last applied sequence,
+//!   and, when the drive's extended cycle of that command is a multiple of
+//!   [`TPDO2_EVERY_N_CYCLES`] not reported yet, TPDO2. Stop / pre-operational: RPDO1 and SYNC
+//!   ignored, output off.
 //! * NMT reset node / communication: latched faults cleared (the rig's [`Rig::reset`]), boot-up
 //!   again, and EMCY `0x0000` when no error is left.
 //! * Faults of the rig ([`crate::rig::DriveEvent`]: guarding, over-current) → EMCY with the
@@ -39,6 +44,10 @@ struct Node {
     motor: usize,
     state: NmtState,
     counter: DriveCycleCounter,
+    /// Sequence byte of the last applied command (since start-up or reset).
+    applied_seq: Option<u8>,
+    /// Extended cycle last reported in a TPDO2.
+    tpdo2_reported: Option<u32>,
     next_heartbeat_ns: u64,
     /// A boot-up heartbeat is due.
     boot_pending: bool,
@@ -55,6 +64,13 @@ pub struct CanDriveStats {
     pub frames_bad: u64,
     /// RPDO1 received while not operational (ignored).
     pub ignored_commands: u64,
+    /// RPDO1 not newer than the last applied one (duplicated, delayed, replayed), per drive: not
+    /// applied.
+    pub replayed_commands: u64,
+    /// RPDO1 at the id of a node that is not the leg's first (not this leg's command address).
+    pub misaddressed_commands: u64,
+    /// SYNC received.
+    pub syncs: u64,
     /// EMCY sent.
     pub emcy_tx: u64,
 }
@@ -79,6 +95,8 @@ impl CanDrives {
                 motor: first_motor + k,
                 state: NmtState::BootUp,
                 counter: DriveCycleCounter::new(),
+                applied_seq: None,
+                tpdo2_reported: None,
                 next_heartbeat_ns: now_ns,
                 boot_pending: true,
             })
@@ -154,38 +172,64 @@ impl CanDrives {
                 }
             }
             CanMessage::Command(cmd) => {
-                let Some(k) = self.nodes.iter().position(|n| n.id == cmd.node) else {
-                    return;
-                };
-                if self.nodes[k].state != NmtState::Operational {
-                    self.stats.ignored_commands += 1;
+                if self.nodes.first().is_none_or(|n| n.id != cmd.node) {
+                    self.stats.misaddressed_commands += 1;
                     return;
                 }
                 rig.step_to(now_ns);
-                let motor = self.nodes[k].motor;
-                let fb = rig.sample(motor);
-                rig.apply(motor, cmd.motor, now_ns);
-                let ext = self.nodes[k].counter.extend(cmd.seq);
-                let id = self.nodes[k].id;
-                self.send(
-                    inj,
-                    CanFeedback {
-                        node: id,
-                        seq_echo: cmd.seq,
-                        feedback: fb,
-                    }
-                    .into(),
-                    now_ns,
-                    out,
-                );
-                if ext.is_multiple_of(TPDO2_EVERY_N_CYCLES) {
-                    let ext_msg = CanFeedbackExt {
-                        node: id,
-                        cycle_echo: ext,
-                        drive_temp_decidegc: DRIVE_TEMP_DECIDEGC,
-                        bus_voltage_mv: BUS_VOLTAGE_MV,
+                for k in 0..self.nodes.len() {
+                    let Some(&slot_cmd) = cmd.motors.get(k) else {
+                        break;
                     };
-                    self.send(inj, ext_msg.into(), now_ns, out);
+                    if self.nodes[k].state != NmtState::Operational {
+                        self.stats.ignored_commands += 1;
+                        continue;
+                    }
+                    if self.nodes[k].counter.accept(cmd.seq).is_none() {
+                        self.stats.replayed_commands += 1;
+                        continue;
+                    }
+                    self.nodes[k].applied_seq = Some(cmd.seq);
+                    rig.apply(self.nodes[k].motor, slot_cmd, now_ns);
+                }
+                self.emit_events(rig, inj, now_ns, out);
+            }
+            CanMessage::Sync => {
+                self.stats.syncs += 1;
+                rig.step_to(now_ns);
+                for k in 0..self.nodes.len() {
+                    let n = &self.nodes[k];
+                    let (Some(seq), Some(ext)) = (n.applied_seq, n.counter.last()) else {
+                        continue;
+                    };
+                    if n.state != NmtState::Operational {
+                        continue;
+                    }
+                    let id = n.id;
+                    let fb = rig.sample(n.motor);
+                    let tpdo2 = ext.is_multiple_of(TPDO2_EVERY_N_CYCLES)
+                        && n.tpdo2_reported != Some(ext);
+                    self.send(
+                        inj,
+                        CanFeedback {
+                            node: id,
+                            seq_echo: seq,
+                            feedback: fb,
+                        }
+                        .into(),
+                        now_ns,
+                        out,
+                    );
+                    if tpdo2 {
+                        self.nodes[k].tpdo2_reported = Some(ext);
+                        let ext_msg = CanFeedbackExt {
+                            node: id,
+                            cycle_echo: ext,
+                            drive_temp_decidegc: DRIVE_TEMP_DECIDEGC,
+                            bus_voltage_mv: BUS_VOLTAGE_MV,
+                        };
+                        self.send(inj, ext_msg.into(), now_ns, out);
+                    }
                 }
                 self.emit_events(rig, inj, now_ns, out);
             }
@@ -220,6 +264,8 @@ impl CanDrives {
                 let n = &mut self.nodes[k];
                 n.state = NmtState::BootUp;
                 n.counter = DriveCycleCounter::new();
+                n.applied_seq = None;
+                n.tpdo2_reported = None;
                 n.boot_pending = true;
                 n.next_heartbeat_ns = now_ns;
                 self.tick(rig, inj, now_ns, out);
@@ -351,13 +397,18 @@ mod tests {
         CanMessage::from(Nmt { command, target }).encode()
     }
 
-    fn cmd(node: NodeId, cycle: u64, mv: i16) -> CanFrame {
+    /// The leg's command of `cycle`: `mv` on every slot.
+    fn cmd(cycle: u64, mv: i16) -> CanFrame {
         CanMessage::from(CanCommand::for_cycle(
-            node,
+            ids()[0],
             cycle,
-            MotorCommand::voltage(mv),
+            [MotorCommand::voltage(mv); 3],
         ))
         .encode()
+    }
+
+    fn sync() -> CanFrame {
+        CanMessage::Sync.encode()
     }
 
     #[test]
@@ -376,16 +427,11 @@ mod tests {
         assert!(msgs(&mut out)
             .iter()
             .all(|m| matches!(m, CanMessage::Heartbeat(h) if h.state == NmtState::PreOperational)));
-        // Commands before NMT start are ignored.
-        d.on_frame(
-            &mut rig,
-            &mut inj,
-            &cmd(ids()[0], 5, 1000),
-            101 * MS,
-            &mut out,
-        );
+        // Commands and SYNC before NMT start are ignored.
+        d.on_frame(&mut rig, &mut inj, &cmd(5, 1000), 101 * MS, &mut out);
+        d.on_frame(&mut rig, &mut inj, &sync(), 101 * MS, &mut out);
         assert!(out.is_empty());
-        assert_eq!(d.stats().ignored_commands, 1);
+        assert_eq!(d.stats().ignored_commands, 3);
         d.on_frame(
             &mut rig,
             &mut inj,
@@ -396,20 +442,28 @@ mod tests {
         assert!(ids()
             .iter()
             .all(|&n| d.state(n) == Some(NmtState::Operational)));
-        // Cycles 0x1_0000_00F0.. : TPDO1 echoes the low byte; TPDO2 at extended cycles % 100 == 0.
+        // Operational but no command applied yet: nothing to echo, SYNC not answered.
+        d.on_frame(&mut rig, &mut inj, &sync(), 102 * MS, &mut out);
+        assert!(out.is_empty());
+        // Commands are not answered; each SYNC is, by every drive: TPDO1 echoes the low byte of
+        // the last applied command; TPDO2 at extended cycles % 100 == 0, once each.
         let mut tpdo2 = Vec::new();
         for k in 0..300u64 {
             let t = 103 * MS + k * MS;
-            for &n in &ids() {
-                d.on_frame(
-                    &mut rig,
-                    &mut inj,
-                    &cmd(n, 0x1_0000_00F0 + k, 2000),
-                    t,
-                    &mut out,
-                );
+            d.on_frame(&mut rig, &mut inj, &cmd(0x1_0000_00F0 + k, 2000), t, &mut out);
+            assert!(out.is_empty(), "a command is not answered");
+            for _ in 0..(1 + k % 2) {
+                // Every other cycle a second SYNC (a master's slow watchdog rate would differ).
+                d.on_frame(&mut rig, &mut inj, &sync(), t + MS / 2, &mut out);
             }
-            for m in msgs(&mut out) {
+            let m = msgs(&mut out);
+            assert_eq!(
+                m.iter()
+                    .filter(|m| matches!(m, CanMessage::Feedback(_)))
+                    .count(),
+                3 * (1 + k as usize % 2)
+            );
+            for m in m {
                 match m {
                     CanMessage::Feedback(f) => assert_eq!(f.seq_echo, (0xF0 + k) as u8),
                     CanMessage::FeedbackExt(e) => {
@@ -422,7 +476,62 @@ mod tests {
         }
         // Drive counter starts at 0xF0: 300, 400, 500 (+0xF0 = 240 → ext 240..539) → 300, 400, 500.
         assert_eq!(tpdo2, [300, 300, 300, 400, 400, 400, 500, 500, 500]);
+        assert_eq!(d.stats().syncs, 2 + 450);
         assert!(rig.sample(0).encoder_counts > 0);
+    }
+
+    #[test]
+    fn the_sample_is_taken_when_the_sync_arrives() {
+        let (mut rig, mut inj, mut d) = setup(MotorFaults::default());
+        let mut out = Vec::new();
+        d.on_frame(&mut rig, &mut inj, &nmt(NmtCommand::Start, None), 0, &mut out);
+        d.on_frame(&mut rig, &mut inj, &cmd(1, 12_000), MS, &mut out);
+        out.clear();
+        // The motors turn under 12 V: a SYNC later samples a larger angle, both equal to the rig
+        // at that instant.
+        let mut counts = Vec::new();
+        for t in [3 * MS, 4 * MS] {
+            d.on_frame(&mut rig, &mut inj, &cmd(t / MS, 12_000), t - MS / 2, &mut out);
+            d.on_frame(&mut rig, &mut inj, &sync(), t, &mut out);
+            let expected = rig.sample(0).encoder_counts;
+            let m = msgs(&mut out);
+            let CanMessage::Feedback(f) = m[0] else {
+                panic!("{m:?}")
+            };
+            assert_eq!(f.feedback.encoder_counts, expected);
+            counts.push(expected);
+        }
+        assert!(counts[1] > counts[0], "{counts:?}");
+    }
+
+    #[test]
+    fn replayed_and_misaddressed_commands_are_not_applied() {
+        let (mut rig, mut inj, mut d) = setup(MotorFaults::default());
+        let mut out = Vec::new();
+        d.on_frame(&mut rig, &mut inj, &nmt(NmtCommand::Start, None), 0, &mut out);
+        d.on_frame(&mut rig, &mut inj, &cmd(10, 0), MS, &mut out);
+        d.on_frame(&mut rig, &mut inj, &cmd(11, 0), 2 * MS, &mut out);
+        // A recorded 12 V command of cycle 9, and a duplicate of cycle 11 with 12 V: refused.
+        d.on_frame(&mut rig, &mut inj, &cmd(9, 12_000), 3 * MS, &mut out);
+        d.on_frame(&mut rig, &mut inj, &cmd(11, 12_000), 3 * MS, &mut out);
+        assert_eq!(d.stats().replayed_commands, 6);
+        // A leg command at node 2's id is not this leg's command address.
+        let wrong = CanMessage::from(CanCommand::for_cycle(
+            ids()[1],
+            12,
+            [MotorCommand::voltage(12_000); 3],
+        ))
+        .encode();
+        d.on_frame(&mut rig, &mut inj, &wrong, 3 * MS, &mut out);
+        assert_eq!(d.stats().misaddressed_commands, 1);
+        rig.step_to(20 * MS);
+        assert_eq!(rig.sample(0).encoder_counts, 0, "nothing moved");
+        d.on_frame(&mut rig, &mut inj, &sync(), 20 * MS, &mut out);
+        let m = msgs(&mut out);
+        assert!(m
+            .iter()
+            .all(|m| matches!(m, CanMessage::Feedback(f) if f.seq_echo == 11)));
+        assert!(out.is_empty());
     }
 
     #[test]
@@ -439,7 +548,7 @@ mod tests {
         );
         out.clear();
         let n1 = ids()[0];
-        d.on_frame(&mut rig, &mut inj, &cmd(n1, 1, 1000), 2 * MS, &mut out);
+        d.on_frame(&mut rig, &mut inj, &cmd(1, 1000), 2 * MS, &mut out);
         out.clear();
         // 6 ms later: guarding trips, EMCY 0x8130 with the latched status.
         rig.step_to(8 * MS);
@@ -461,7 +570,8 @@ mod tests {
             (DriveStatus::FAULT | DriveStatus::COMMAND_TIMEOUT).bits()
         );
         // Still faulted with the next command; reset node clears it, boots and reports 0x0000.
-        d.on_frame(&mut rig, &mut inj, &cmd(n1, 2, 1000), 9 * MS, &mut out);
+        d.on_frame(&mut rig, &mut inj, &cmd(2, 1000), 9 * MS, &mut out);
+        d.on_frame(&mut rig, &mut inj, &sync(), 9 * MS, &mut out);
         match msgs(&mut out)[0] {
             CanMessage::Feedback(f) => assert!(f.feedback.status.contains(DriveStatus::FAULT)),
             ref m => panic!("{m:?}"),
@@ -499,9 +609,8 @@ mod tests {
             &mut out,
         );
         for k in 1..10 {
-            for &n in &ids() {
-                d.on_frame(&mut rig, &mut inj, &cmd(n, k, 1000), k * MS, &mut out);
-            }
+            d.on_frame(&mut rig, &mut inj, &cmd(k, 1000), k * MS, &mut out);
+            d.on_frame(&mut rig, &mut inj, &sync(), k * MS + MS / 2, &mut out);
         }
         let m = msgs(&mut out);
         let e = m

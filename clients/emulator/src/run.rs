@@ -40,6 +40,10 @@ pub struct Summary {
     pub frames_tx: u64,
     /// Frames received and rejected.
     pub frames_bad: u64,
+    /// Commands not applied because they were not newer than the last applied one (duplicated,
+    /// delayed, replayed) or not addressed to the leg's command id (CAN drives, per drive;
+    /// `None`: this link's drives do not check).
+    pub replayed_commands: Option<u64>,
     /// Frames the port / socket refused (full buffer: the peer is not reading).
     pub tx_overflow: u64,
     /// Injected: dropped, corrupted, silenced frames.
@@ -60,13 +64,17 @@ impl core::fmt::Display for Summary {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         write!(
             f,
-            "hiprehab-emulator: stopped after {:.1} s: frames rx {} / tx {} / bad {}, {} tx overflow; \
+            "hiprehab-emulator: stopped after {:.1} s: frames rx {} / tx {} / bad {}{}, {} tx overflow; \
              injected: {} dropped, {} corrupted, {} silenced, {} motor faults; {} drive command timeouts, \
              {} clamped plant steps",
             self.runtime_s,
             self.frames_rx,
             self.frames_tx,
             self.frames_bad,
+            match self.replayed_commands {
+                Some(n) => format!(" ({n} replayed or misaddressed commands not applied)"),
+                None => String::new(),
+            },
             self.tx_overflow,
             self.injected.dropped,
             self.injected.corrupted,
@@ -593,6 +601,7 @@ pub fn serve_serial(
         frames_rx: s.frames_rx,
         frames_tx: s.frames_tx,
         frames_bad: s.frames_bad,
+        replayed_commands: None,
         tx_overflow,
         injected: inj.stats(),
         faults_injected: r.faults_injected,
@@ -690,6 +699,7 @@ fn run_can(
         s.frames_rx += st.frames_rx;
         s.frames_tx += st.frames_tx;
         s.frames_bad += st.frames_bad;
+        *s.replayed_commands.get_or_insert(0) += st.replayed_commands + st.misaddressed_commands;
     }
     let r = rig.stats();
     s.faults_injected = r.faults_injected;

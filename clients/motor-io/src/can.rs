@@ -1,12 +1,13 @@
 //! The `can` backend: SocketCAN, one classic CAN bus per leg, the CANopen-style protocol of
-//! docs/PROTOCOL.md §2 (RPDO1 command DLC 4, TPDO1 feedback, TPDO2 every 100th cycle,
-//! heartbeat, EMCY, NMT).
+//! docs/PROTOCOL.md §2 (one RPDO1 command frame for the leg's three motors, SYNC on motor-io's
+//! sample grid answered by every drive's TPDO1, TPDO2 every 100th command, heartbeat, EMCY, NMT).
 //!
 //! # Start-up ([`CanBackend::open`])
 //!
-//! 1. Per bus the budget is checked ([`check_can_budget`]: 3 motors × (95 + 135 + 135/100 +
-//!    65 × p/100 ms) bits per cycle ≤ 70 % of the bit rate); a bus that does not fit is refused
-//!    with the numbers.
+//! 1. Per bus the budget is checked ([`check_can_budget`]: 135 command + 55 SYNC + 3 × (135 +
+//!    135/100 + 65 × p/100 ms) bits per cycle ≤ 70 % of the bit rate) and the sample lead
+//!    ([`check_can_sample_lead`]: the SYNC's last answer arrives within `motor_io.sample_lead_us`
+//!    in the worst case); a bus that does not fit is refused with the numbers.
 //! 2. The sockets are opened (a kernel without CAN fails here: "this kernel has no CAN
 //!    (modprobe can-raw / vcan?)"; a missing interface names `ip link`), with receive filters
 //!    for the bus's node ids (EMCY, TPDO1, TPDO2, heartbeat) and the error frames, non-blocking.
@@ -17,19 +18,20 @@
 //! # Per cycle
 //!
 //! * `write`: first drains what arrived (late answers, heartbeats, EMCY, error frames), then one
-//!   RPDO1 per motor in node order with the cycle's low byte as sequence. A full transmit queue
-//!   (`ENOBUFS` / `EAGAIN`) is counted (`bus.tx_errors`) and not waited for: the rest of that
-//!   bus's frames of this cycle are dropped and the next cycle sends fresh commands. A bus with a
-//!   drive whose heartbeat is lost, or that is bus-off, gets mode 0 for every motor (§2.5).
-//! * `request_sample` has nothing to send and `read` runs on motor-io's sample grid
-//!   (docs/PROTOCOL.md §7): these drives sample when the command arrives, so the sample is as old
-//!   as the command (`sample_time_ns` = its send time), not `motor_io.sample_lead_us`.
-//! * `read`: `ppoll`s the sockets until every drive answered this cycle (TPDO1 echo = the
-//!   cycle's low byte, mapped back to the newest cycle sent with that low byte; the oldest of
-//!   the drives' is [`FeedbackGate::answered_cycle`]) or `[motor_io] feedback_timeout_s` after
-//!   the write. Missing answers count as `bus.dropped_frames`; what is published when is the
-//!   [`FeedbackGate`] rule of [`crate::link`] (every drive answered → one feedback echoing the
-//!   oldest answered cycle).
+//!   RPDO1 per bus carrying its three motors, the cycle's low byte as sequence. The drives do
+//!   not answer it. A full transmit queue (`ENOBUFS` / `EAGAIN`) is counted (`bus.tx_errors`) and
+//!   not waited for: the next cycle sends a fresh command. A bus with a drive whose heartbeat is
+//!   lost, or that is bus-off, gets mode 0 for every motor (§2.5).
+//! * `request_sample` (on motor-io's sample grid, `motor_io.sample_lead_us` before the daemon's
+//!   wake-up, docs/PROTOCOL.md §7): drains late answers, then one SYNC per bus. Every drive
+//!   samples when the SYNC arrives and answers with TPDO1, echoing the sequence of the last
+//!   command it applied.
+//! * `read`: `ppoll`s the sockets until every drive answered this SYNC (its TPDO1 echo mapped back
+//!   to the newest cycle sent with that low byte; the oldest of the drives' is
+//!   [`FeedbackGate::answered_cycle`]) or `[motor_io] feedback_timeout_s` after the SYNC. Missing
+//!   answers count as `bus.dropped_frames`; what is published when is the [`FeedbackGate`] rule
+//!   of [`crate::link`] (every drive answered → one feedback). The sample time is the SYNC's send
+//!   time plus its wire time (47 bits at the bit rate), capped at the first answer's arrival.
 //!
 //! # Faults reported in the feedback
 //!
@@ -38,7 +40,7 @@
 //! | drive status bits (TPDO1) | [`crate::link::status_faults`] |
 //! | EMCY (latched until EMCY `0x0000` of that drive) | `0x2310` → `OVERCURRENT`, `0x3210` → `OVERVOLTAGE`, `0x3220` → `UNDERVOLTAGE`, `0x4210` → `OVERTEMPERATURE`, `0x7305` → `ENCODER`, `0x8130` → `COMMAND_TIMEOUT`, `0x8110` → counted in `dropped_frames` only, any other → `DRIVER` |
 //! | heartbeat older than `motor_io.heartbeat_timeout_ms` ([`CanSettings::heartbeat_timeout_ns`]) | `COMM_TIMEOUT` on that motor, mode 0 for its leg |
-//! | `daemon.feedback_timeout_cycles` commands in a row unanswered, and no answer for as many periods | `COMM_TIMEOUT` on that motor ([`BackendError::Timeout`]) |
+//! | `daemon.feedback_timeout_cycles` SYNCs in a row unanswered, and no answer for as many periods | `COMM_TIMEOUT` on that motor ([`BackendError::Timeout`]) |
 //! | error frame bus-off | `bus.bus_off_count` +1 (the daemon latches `BusFault`), `COMM_TIMEOUT` on every motor of the bus until the controller reports it restarted |
 //! | error frame error-passive (RX or TX) | `COMM_TIMEOUT` on every motor of the bus until error-active again |
 //! | error frames controller overflow / protocol / ACK / TX timeout | `dropped_frames` / `rx_errors` / `tx_errors` |
@@ -57,12 +59,15 @@
 use std::os::fd::{AsRawFd, RawFd};
 
 use hiprehab::config::Config;
-use hiprehab_bus::budget::{check_can_budget, BusLoad, DEFAULT_MAX_LOAD};
+use hiprehab_bus::budget::{
+    check_can_budget, check_can_sample_lead, classic_frame_bits_unstuffed, BusLoad,
+    DEFAULT_MAX_LOAD,
+};
 use hiprehab_bus::can::{
     CanCommand, CanDecoder, CanFrame, CanMessage, EmcyCode, Nmt, NmtCommand, NmtState, NodeId,
-    NodeSet, COB_EMCY, COB_HEARTBEAT, COB_TPDO1, COB_TPDO2, HEARTBEAT_PERIOD_MS,
+    NodeSet, COB_EMCY, COB_HEARTBEAT, COB_TPDO1, COB_TPDO2, HEARTBEAT_PERIOD_MS, SYNC_DLC,
 };
-use hiprehab_bus::DriveStatus;
+use hiprehab_bus::{DriveStatus, MotorCommand};
 use hiprehab_shm::{backend, motor_fault, BusCounters, MotorFeedback, MAX_MOTORS, MOTORS_PER_LEG};
 
 use crate::backend::{BackendError, MotorBackend};
@@ -255,8 +260,11 @@ pub struct CanSettings {
     pub bitrate_bps: u32,
     /// Control period, s.
     pub period_s: f64,
-    /// Bound on the wait for the answers of one cycle, ns.
+    /// Bound on the wait for the answers of one SYNC, ns.
     pub feedback_timeout_ns: u64,
+    /// The SYNC goes out this long before the daemon's wake-up, µs (`motor_io.sample_lead_us`;
+    /// its answers must fit, [`check_can_sample_lead`]).
+    pub sample_lead_us: u32,
     /// No answer for this long → `COMM_TIMEOUT`, ns ...
     pub link_timeout_ns: u64,
     /// ... and this many commands in a row unanswered.
@@ -319,6 +327,7 @@ impl CanSettings {
             bitrate_bps: config.motor_io.can_bitrate_bps,
             period_s: config.robot.period_s,
             feedback_timeout_ns: (config.motor_io.feedback_timeout_s * 1e9).round() as u64,
+            sample_lead_us: config.motor_io.sample_lead_us,
             link_timeout_ns: u64::from(config.daemon.feedback_timeout_cycles) * period_ns,
             link_timeout_misses: config.daemon.feedback_timeout_cycles,
             heartbeat_timeout_ns: u64::from(config.motor_io.heartbeat_timeout_ms) * 1_000_000,
@@ -326,12 +335,14 @@ impl CanSettings {
         })
     }
 
-    /// The budget of every bus (3 motors each); `Err` with the explanation of the first bus
-    /// that does not fit.
+    /// The budget of every bus (3 motors each) and its sample lead; `Err` with the
+    /// explanation of the first bus that does not fit.
     pub fn check_budget(&self) -> Result<Vec<BusLoad>, String> {
         self.buses
             .iter()
             .map(|b| {
+                check_can_sample_lead(self.bitrate_bps, b.nodes.len(), self.sample_lead_us)
+                    .map_err(|e| format!("CAN bus {}: motor_io.sample_lead_us: {e}", b.iface))?;
                 check_can_budget(
                     self.bitrate_bps,
                     b.nodes.len(),
@@ -341,6 +352,13 @@ impl CanSettings {
                 .map_err(|e| format!("CAN bus {} does not fit the cycle: {e}", b.iface))
             })
             .collect()
+    }
+
+    /// Wire time of the SYNC at the bit rate (unstuffed), ns: the drives sample once it is
+    /// received whole.
+    pub fn sync_wire_ns(&self) -> u64 {
+        (u64::from(classic_frame_bits_unstuffed(SYNC_DLC)) * 1_000_000_000)
+            .div_ceil(u64::from(self.bitrate_bps.max(1)))
     }
 }
 
@@ -361,18 +379,20 @@ struct Node {
 /// Counters beyond [`BusCounters`] (exit summary).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct CanStats {
-    /// RPDO1 sent.
+    /// RPDO1 (leg command frames) sent.
     pub frames_tx: u64,
+    /// SYNC sent.
+    pub syncs_tx: u64,
     /// TPDO1 accepted.
     pub answers: u64,
-    /// Answers missing at the feedback timeout (per drive and cycle).
+    /// Answers missing at the feedback timeout (per drive and SYNC).
     pub timeouts: u64,
-    /// Answers that came after their cycle's timeout.
+    /// Answers that came after their SYNC's timeout.
     pub late: u64,
+    /// TPDO1 received before any SYNC was sent (not taken).
+    pub unsolicited: u64,
     /// Sends refused with a full queue (ENOBUFS).
     pub queue_full: u64,
-    /// Frames not sent because the queue was full earlier in the same cycle.
-    pub not_sent: u64,
     /// EMCY received.
     pub emcy: u64,
     /// TPDO2 whose extended cycle disagreed with the TPDO1 mapping.
@@ -399,9 +419,16 @@ pub struct CanBackend<P: CanPort> {
     settings: CanSettings,
     buses: Vec<Bus<P>>,
     latest_sent: Option<u64>,
-    /// The answers to the latest write were judged by a read (misses counted once per write).
+    /// SYNCs sent: the sample number of the answers to the latest one.
+    syncs: u64,
+    /// The answers to the latest SYNC were judged by a read (misses counted once per SYNC).
     judged: bool,
-    last_send_ns: u64,
+    /// When the latest SYNC was sent, ns.
+    sync_ns: u64,
+    /// The first answer to the latest SYNC arrived, ns.
+    first_answer_ns: Option<u64>,
+    /// The sample time of the last read's data, ns.
+    sampled_ns: Option<u64>,
     started_ns: u64,
     stats: CanStats,
     publish: bool,
@@ -488,8 +515,11 @@ impl<P: CanPort> CanBackend<P> {
             settings,
             buses,
             latest_sent: None,
+            syncs: 0,
             judged: true,
-            last_send_ns: t,
+            sync_ns: t,
+            first_answer_ns: None,
+            sampled_ns: None,
             started_ns: t,
             stats: CanStats::default(),
             publish: false,
@@ -666,19 +696,28 @@ impl<P: CanPort> CanBackend<P> {
         };
         match msg {
             CanMessage::Feedback(fb) => {
+                if self.syncs == 0 {
+                    self.stats.unsolicited += 1;
+                    add_wrapping(&mut self.buses[b].counters.rx_errors, 1);
+                    return;
+                }
                 let Some(cycle) = self.map_cycle(fb.seq_echo) else {
                     add_wrapping(&mut self.buses[b].counters.rx_errors, 1);
                     return;
                 };
                 self.stats.answers += 1;
-                if Some(cycle) != self.latest_sent {
+                if self.judged {
                     self.stats.late += 1;
                 }
+                self.first_answer_ns.get_or_insert(t);
                 let units = self.settings.units;
                 let period = self.settings.period_s;
+                // Answers are attributed to the latest SYNC: a drive answers a SYNC before the
+                // next one (PROTOCOL.md §7), and late ones were drained before it was sent.
+                let sample = self.syncs;
                 self.buses[b].nodes[k]
                     .link
-                    .on_feedback(&units, &fb.feedback, cycle, t, period);
+                    .on_sample(&units, &fb.feedback, sample, cycle, t, period);
             }
             CanMessage::FeedbackExt(ext) => {
                 let node = &mut self.buses[b].nodes[k];
@@ -706,7 +745,7 @@ impl<P: CanPort> CanBackend<P> {
                     None => add_wrapping(&mut self.buses[b].counters.dropped_frames, 1),
                 }
             }
-            CanMessage::Command(_) | CanMessage::Nmt(_) => {}
+            CanMessage::Command(_) | CanMessage::Nmt(_) | CanMessage::Sync => {}
         }
     }
 
@@ -808,8 +847,8 @@ impl<P: CanPort> MotorBackend for CanBackend<P> {
                     .nodes
                     .iter()
                     .any(|n| self.heartbeat_lost(n, t));
-            let mut queue_full = false;
-            for k in 0..MOTORS_PER_LEG {
+            let mut motors = [MotorCommand::DISABLED; MOTORS_PER_LEG];
+            for (k, wire_cmd) in motors.iter_mut().enumerate() {
                 let slot = self.buses[b].nodes[k].slot;
                 let drive = if stop_leg {
                     Drive::Off
@@ -820,57 +859,69 @@ impl<P: CanPort> MotorBackend for CanBackend<P> {
                 let node = &mut self.buses[b].nodes[k];
                 node.link.commanded = drive;
                 node.link.saturated = saturated;
-                if queue_full {
-                    self.stats.not_sent += 1;
+                *wire_cmd = wire;
+            }
+            let address = self.buses[b].nodes[0].id;
+            let f = CanMessage::from(CanCommand::for_cycle(address, cycle, motors)).encode();
+            match self.buses[b].port.send(&f) {
+                Ok(()) => self.stats.frames_tx += 1,
+                Err(TxError::QueueFull) => {
+                    self.stats.queue_full += 1;
                     add_wrapping(&mut self.buses[b].counters.tx_errors, 1);
-                    continue;
                 }
-                let f = CanMessage::from(CanCommand::for_cycle(node.id, cycle, wire)).encode();
-                match self.buses[b].port.send(&f) {
-                    Ok(()) => self.stats.frames_tx += 1,
-                    Err(TxError::QueueFull) => {
-                        self.stats.queue_full += 1;
-                        add_wrapping(&mut self.buses[b].counters.tx_errors, 1);
-                        queue_full = true;
-                    }
-                    Err(TxError::Io(kind)) => {
-                        add_wrapping(&mut self.buses[b].counters.tx_errors, 1);
-                        result = Err(BackendError::Io(kind));
-                    }
+                Err(TxError::Io(kind)) => {
+                    add_wrapping(&mut self.buses[b].counters.tx_errors, 1);
+                    result = Err(BackendError::Io(kind));
                 }
             }
             self.recover(b, t);
         }
         self.latest_sent = Some(cycle);
-        self.judged = false;
-        self.last_send_ns = now_ns;
         result
     }
 
-    /// Nothing to send: these drives sample when a command arrives and answer it (§2.8).
-    fn request_sample(&mut self, _now_ns: u64) -> Result<(), BackendError> {
-        Ok(())
+    /// One SYNC per bus, after taking what arrived (late answers to the previous SYNC).
+    fn request_sample(&mut self, now_ns: u64) -> Result<(), BackendError> {
+        self.drain_all();
+        let sync = CanMessage::Sync.encode();
+        let mut result = Ok(());
+        for b in 0..self.buses.len() {
+            match self.buses[b].port.send(&sync) {
+                Ok(()) => self.stats.syncs_tx += 1,
+                Err(TxError::QueueFull) => {
+                    self.stats.queue_full += 1;
+                    add_wrapping(&mut self.buses[b].counters.tx_errors, 1);
+                }
+                Err(TxError::Io(kind)) => {
+                    add_wrapping(&mut self.buses[b].counters.tx_errors, 1);
+                    result = Err(BackendError::Io(kind));
+                }
+            }
+        }
+        self.syncs += 1;
+        self.judged = false;
+        self.sync_ns = now_ns;
+        self.first_answer_ns = None;
+        result
     }
 
-    /// The send time of the answered commands (the drives sample on their arrival).
+    /// The SYNC's send time plus its wire time (the drives sample once it is received whole),
+    /// capped at the first answer's arrival; `None` before any answer.
     fn sample_time_ns(&self) -> Option<u64> {
-        self.latest_sent.map(|_| self.last_send_ns)
+        self.sampled_ns
     }
 
     fn read(&mut self, now_ns: u64, out: &mut MotorFeedback) -> Result<(), BackendError> {
-        let deadline = self
-            .last_send_ns
-            .saturating_add(self.settings.feedback_timeout_ns);
-        // Answered this write: a new answer since the last publish, echoing the latest cycle.
-        let answered =
-            |n: &Node, latest: Option<u64>| n.link.fresh && n.link.answered_cycle == latest;
+        let deadline = self.sync_ns.saturating_add(self.settings.feedback_timeout_ns);
+        // Answered the latest SYNC: a new answer since the last publish, with its sample number.
+        let answered = |n: &Node, sample: u64| n.link.fresh && n.link.sample == Some(sample);
         let all_answered = |s: &Self| {
             s.buses
                 .iter()
-                .all(|b| b.nodes.iter().all(|n| answered(n, s.latest_sent)))
+                .all(|b| b.nodes.iter().all(|n| answered(n, s.syncs)))
         };
         self.drain_all();
-        if self.latest_sent.is_some() && !self.judged {
+        if self.syncs > 0 && !self.judged {
             self.judged = true;
             loop {
                 self.drain_all();
@@ -885,13 +936,17 @@ impl<P: CanPort> MotorBackend for CanBackend<P> {
             }
             for b in 0..self.buses.len() {
                 for k in 0..MOTORS_PER_LEG {
-                    if !answered(&self.buses[b].nodes[k], self.latest_sent) {
+                    if !answered(&self.buses[b].nodes[k], self.syncs) {
                         let m = &mut self.buses[b].nodes[k].link.misses;
                         *m = m.saturating_add(1);
                         self.stats.timeouts += 1;
                         add_wrapping(&mut self.buses[b].counters.dropped_frames, 1);
                     }
                 }
+            }
+            if let Some(first) = self.first_answer_ns {
+                let wire_end = self.sync_ns.saturating_add(self.settings.sync_wire_ns());
+                self.sampled_ns = Some(wire_end.min(first).max(self.sync_ns));
             }
         }
         let t = clock_ns().max(now_ns);
@@ -982,16 +1037,17 @@ impl<P: CanPort> FeedbackGate for CanBackend<P> {
         let c = self.counters();
         let ifaces: Vec<&str> = self.buses.iter().map(|b| b.spec.iface.as_str()).collect();
         Some(format!(
-            "CAN {}: {} RPDO1 sent, {} TPDO1 received, {} answers missing in time ({} late), {} ENOBUFS \
-             ({} frames not sent), {} EMCY, {} TPDO2 mismatches, {} fault resets, {} heartbeat losses; \
+            "CAN {}: {} RPDO1 sent, {} SYNC sent, {} TPDO1 received, {} answers missing in time ({} late, \
+             {} unsolicited), {} ENOBUFS, {} EMCY, {} TPDO2 mismatches, {} fault resets, {} heartbeat losses; \
              bus counters rx {} tx {} dropped {} bus-off {}",
             ifaces.join(", "),
             s.frames_tx,
+            s.syncs_tx,
             s.answers,
             s.timeouts,
             s.late,
+            s.unsolicited,
             s.queue_full,
-            s.not_sent,
             s.emcy,
             s.tpdo2_mismatch,
             s.recoveries,

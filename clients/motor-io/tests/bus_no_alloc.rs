@@ -165,7 +165,10 @@ fn can_cycle_does_not_allocate() {
         rx: VecDeque::with_capacity(64),
         out: Vec::with_capacity(64),
     };
-    let settings = CanSettings::from_config(&Config::default(), Some("fake0")).unwrap();
+    let mut cfg = Config::default();
+    // The SYNC's answers need 595 µs at 1 Mbit/s in the worst case.
+    cfg.motor_io.sample_lead_us = 600;
+    let settings = CanSettings::from_config(&cfg, Some("fake0")).unwrap();
     let backend = CanBackend::with_ports(settings, vec![fake]).unwrap();
     let mut io = MotorIo::new(
         backend,

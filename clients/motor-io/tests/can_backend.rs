@@ -72,7 +72,10 @@ impl CanPort for FakeBus {
             return Err(TxError::QueueFull);
         }
         if let Ok(CanMessage::Command(c)) = decode(frame, NodeSet::BOTH_LEGS) {
-            self.commands.push((c.node.get(), c.motor.mode));
+            // One frame for the leg: slot k is node k + 1's command.
+            for (k, m) in c.motors.iter().enumerate() {
+                self.commands.push((c.node.get() + k as u8, m.mode));
+            }
         }
         let mut out = Vec::new();
         let now = monotonic_now_ns();
@@ -107,6 +110,8 @@ const GUARDING_MS: u64 = 100;
 fn config() -> Config {
     let mut cfg = Config::default();
     cfg.daemon.feedback_timeout_cycles = 50;
+    // The SYNC's answers need 595 µs at 1 Mbit/s in the worst case (check_can_sample_lead).
+    cfg.motor_io.sample_lead_us = 600;
     cfg.motor_io.drive_command_timeout_ms = GUARDING_MS as _;
     cfg
 }
@@ -134,10 +139,16 @@ struct Step {
     publish: bool,
     cycle: Option<u64>,
     result: Result<(), BackendError>,
+    /// The SYNC went out in this window, ns.
+    sync_window: (u64, u64),
 }
 
+/// One cycle as motor-io runs it: the command, then (on the sample grid) the SYNC and the read.
 fn step(b: &mut CanBackend<FakeBus>, cycle: u64, drive: MotorDrive) -> Step {
     b.write(&command(cycle, drive), monotonic_now_ns()).unwrap();
+    let before = monotonic_now_ns();
+    b.request_sample(before).unwrap();
+    let after = monotonic_now_ns();
     let mut fb = MotorFeedback::for_legs(LEG_MASK_RIGHT);
     let result = b.read(monotonic_now_ns(), &mut fb);
     Step {
@@ -145,6 +156,7 @@ fn step(b: &mut CanBackend<FakeBus>, cycle: u64, drive: MotorDrive) -> Step {
         publish: b.publishable(),
         cycle: b.answered_cycle(),
         result,
+        sync_window: (before, after),
     }
 }
 
@@ -181,16 +193,18 @@ fn start_up_and_feedback_mapping() {
             | motor_status::ENABLED
             | motor_status::VOLTAGE_MODE
     );
-    // The three motors got the same voltage: the same motion. Each drive samples its encoder
-    // when its own command frame arrives (a few µs apart), so the two may straddle one encoder
-    // count (2π / (2000 CPR · 4 · gear 100) = 7.9 µrad at the joint).
-    let count_rad = std::f64::consts::TAU / (2000.0 * 4.0 * 100.0);
+    // The three motors got the same voltage from one frame and are sampled by one SYNC: the
+    // same instant, the same angle.
+    assert_eq!(s.fb.motors[0].angle_rad, s.fb.motors[2].angle_rad);
+    // The sample time is the SYNC's (send time + its 47 µs on the wire, capped at the first
+    // answer's arrival), not the command's.
+    let sampled = b.sample_time_ns().unwrap();
     assert!(
-        (s.fb.motors[0].angle_rad - s.fb.motors[2].angle_rad).abs() <= count_rad * 1.001,
-        "{} vs {}",
-        s.fb.motors[0].angle_rad,
-        s.fb.motors[2].angle_rad
+        sampled >= s.sync_window.0 && sampled <= s.sync_window.1 + 47_000,
+        "{sampled} outside {:?}",
+        s.sync_window
     );
+    assert_eq!(b.stats().syncs_tx, 0x100);
     // TPDO2 (every 100th drive cycle) carried the supply and agreed with the TPDO1 mapping.
     assert_eq!(s.fb.supply_voltage_v, 24.0);
     assert_eq!(b.stats().tpdo2_mismatch, 0);
@@ -299,18 +313,63 @@ fn emcy_sets_fault_bits_until_cleared() {
 fn enobufs_is_counted_and_the_next_cycle_sends_again() {
     let mut b = backend(MotorFaults::default());
     run(&mut b, 1..10, MotorDrive::voltage(1.0));
+    // The command frame refused: the SYNC still samples, and the answers say honestly that the
+    // drives still apply cycle 9's command.
     b.port_mut(0).unwrap().queue_full = 1;
     let s = step(&mut b, 10, MotorDrive::voltage(1.0));
-    // Node 1 refused, nodes 2 and 3 not tried: 3 tx errors, 3 answers missing, not published.
-    assert_eq!(s.fb.bus.tx_errors, 3);
-    assert_eq!(s.fb.bus.dropped_frames, 3);
-    assert!(!s.publish);
-    assert!(s.result.is_ok());
-    assert_eq!((b.stats().queue_full, b.stats().not_sent), (1, 2));
+    assert_eq!(s.fb.bus.tx_errors, 1);
+    assert_eq!(s.fb.bus.dropped_frames, 0);
+    assert!(s.publish && s.result.is_ok());
+    assert_eq!(s.cycle, Some(9));
+    assert_eq!(b.stats().queue_full, 1);
     let s = step(&mut b, 11, MotorDrive::voltage(1.0));
     assert!(s.publish && s.result.is_ok());
     assert_eq!(s.cycle, Some(11));
-    assert_eq!(s.fb.bus.tx_errors, 3);
+    // The SYNC refused: no answers within the feedback timeout, three missing, nothing published.
+    b.write(&command(12, MotorDrive::voltage(1.0)), monotonic_now_ns())
+        .unwrap();
+    b.port_mut(0).unwrap().queue_full = 1;
+    b.request_sample(monotonic_now_ns()).unwrap();
+    let mut fb = MotorFeedback::for_legs(LEG_MASK_RIGHT);
+    assert!(b.read(monotonic_now_ns(), &mut fb).is_ok());
+    assert!(!b.publishable());
+    assert_eq!(fb.bus.tx_errors, 2);
+    assert_eq!(fb.bus.dropped_frames, 3);
+    let s = step(&mut b, 13, MotorDrive::voltage(1.0));
+    assert!(s.publish && s.result.is_ok());
+    assert_eq!(s.cycle, Some(13));
+}
+
+#[test]
+fn the_drives_answer_the_sync_not_the_command() {
+    let mut b = backend(MotorFaults::default());
+    run(&mut b, 1..10, MotorDrive::voltage(1.0));
+    // Commands alone produce no answer: nothing to publish until the SYNC.
+    for c in 10..13 {
+        b.write(&command(c, MotorDrive::voltage(1.0)), monotonic_now_ns())
+            .unwrap();
+    }
+    assert!(b.port_mut(0).unwrap().rx.iter().all(|f| !matches!(
+        f,
+        RxFrame::Data(d) if (0x181..=0x183).contains(&d.id)
+    )));
+    // The SYNC: one TPDO1 per drive, showing the last command (12) applied.
+    b.request_sample(monotonic_now_ns()).unwrap();
+    let mut fb = MotorFeedback::for_legs(LEG_MASK_RIGHT);
+    assert!(b.read(monotonic_now_ns(), &mut fb).is_ok());
+    assert!(b.publishable());
+    assert_eq!(b.answered_cycle(), Some(12));
+    // A second read without a new SYNC has nothing new.
+    assert!(b.read(monotonic_now_ns(), &mut fb).is_ok());
+    assert!(!b.publishable());
+    // Two SYNCs without a command in between (the watchdog's slow rate): both answered, still 12.
+    for _ in 0..2 {
+        b.request_sample(monotonic_now_ns()).unwrap();
+        assert!(b.read(monotonic_now_ns(), &mut fb).is_ok());
+        assert!(b.publishable());
+        assert_eq!(b.answered_cycle(), Some(12));
+    }
+    assert_eq!(b.stats().timeouts, 0);
 }
 
 #[test]
@@ -408,15 +467,24 @@ fn budget_configuration_and_kernel_errors() {
     let s = CanSettings::from_config(&cfg, Some("vcan0")).unwrap();
     let e = s.check_budget().unwrap_err();
     assert!(
-        e.contains("CAN bus vcan0 does not fit") && e.contains("139.2 % of 500 kbit/s"),
+        e.contains("CAN bus vcan0: motor_io.sample_lead_us: sample lead 600 µs is too short")
+            && e.contains("1190 µs at 500000 bit/s"),
         "{e}"
     );
     assert!(
         CanBackend::with_ports(s, vec![FakeBus::new(MotorFaults::default(), &[1, 2, 3])]).is_err()
     );
-    // One leg per bus: 69.6 % at 1 Mbit/s.
+    // The shipped default lead (500 µs, sized for the serial link) is too short for CAN.
+    let mut short = config();
+    short.motor_io.sample_lead_us = 500;
+    let e = CanSettings::from_config(&short, Some("vcan0"))
+        .unwrap()
+        .check_budget()
+        .unwrap_err();
+    assert!(e.contains("use a lead of at least 595 µs"), "{e}");
+    // One leg per bus: 60.1 % at 1 Mbit/s.
     let loads = settings().check_budget().unwrap();
-    assert!((loads[0].load - 0.696).abs() < 1e-9);
+    assert!((loads[0].load - 0.601).abs() < 1e-9);
     // Two legs: two interfaces, nodes 1–3 and 4–6, slots 0–2 and 3–5.
     let mut two = config();
     two.robot.legs = vec![Leg::Right, Leg::Left];

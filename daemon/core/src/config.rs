@@ -227,6 +227,10 @@ impl Default for DaemonConfig {
     }
 }
 
+/// Longest `motor_io.sample_lead_us`, as a fraction of the period: the rest of the period is the
+/// daemon's wake-up, compute and the command's way to the drives before the next sample.
+pub const MAX_SAMPLE_LEAD_FRAC: f64 = 0.7;
+
 /// Motor-I/O process settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -580,12 +584,15 @@ impl Config {
             }
         }
         let period_us = r.period_s * 1e6;
-        if m.sample_lead_us == 0 || f64::from(m.sample_lead_us) > period_us / 2.0 {
+        if m.sample_lead_us == 0 || f64::from(m.sample_lead_us) > period_us * MAX_SAMPLE_LEAD_FRAC
+        {
             return Err(ConfigError::Invalid(format!(
-                "motor_io.sample_lead_us: {} µs must be > 0 and at most half the period ({} µs): \
-                 the other half is the daemon's compute and the command's way to the drives",
+                "motor_io.sample_lead_us: {} µs must be > 0 and at most {:.0} % of the period \
+                 ({} µs): the rest is the daemon's wake-up, compute and the command's way to the \
+                 drives before the next sample",
                 m.sample_lead_us,
-                period_us / 2.0
+                MAX_SAMPLE_LEAD_FRAC * 100.0,
+                period_us * MAX_SAMPLE_LEAD_FRAC
             )));
         }
         if m.serial_baud == 0 || m.can_bitrate_bps == 0 {
@@ -776,7 +783,7 @@ mod tests {
             ("[thermal]\ni2t_derate_frac = 0.6\n", "thermal.i2t_warn_frac"),
             ("[plant]\ncurrent_limit_a = 2.0\n", "plant.current_limit_a"),
             ("[motor_io]\nsample_lead_us = 0\n", "motor_io.sample_lead_us"),
-            ("[motor_io]\nsample_lead_us = 501\n", "motor_io.sample_lead_us"),
+            ("[motor_io]\nsample_lead_us = 701\n", "motor_io.sample_lead_us"),
             ("[motor_io]\nmax_voltage_rise_v_per_ms = 0.0\n", "motor_io.max_voltage_rise_v_per_ms"),
             ("[motor_io]\nmax_voltage_rise_v_per_ms = 25.0\n", "motor_io.max_voltage_rise_v_per_ms"),
         ] {
