@@ -6,6 +6,68 @@ use hiprehab_shm::{qos, ControlCommand, ControlRequest, ControlResponse, Latency
 use serde_json::json;
 use std::time::{Duration, Instant};
 
+/// motor-io's E-stop input (docs/PROTOCOL.md §8): sends `sig` to the motor-io of this domain,
+/// whose pid is in its pidfile. Needs no iceoryx2 node and no daemon. A pidfile whose process is
+/// not motor-io (stale, the pid reused) is refused, so no other process is ever signalled.
+pub fn signal_motor_io(sig: i32) -> Result<u32> {
+    let prefix = std::env::var(hiprehab_shm::ENV_PREFIX).ok().filter(|s| !s.is_empty());
+    let root = std::env::var_os(hiprehab_shm::ENV_ROOT).filter(|s| !s.is_empty()).map(std::path::PathBuf::from);
+    let iox = hiprehab_shm::iceoryx2_config(prefix.as_deref(), root.as_deref())?;
+    let path = hiprehab_shm::estop::motor_io_pidfile(&iox);
+    let text = std::fs::read_to_string(&path).with_context(|| format!("reading motor-io's pidfile {} (is hiprehab-motor-io running?)", path.display()))?;
+    let pid: u32 = text.trim().parse().with_context(|| format!("{}: not a pid: {text:?}", path.display()))?;
+    // The kernel's name of the process (readable for every user): "hiprehab-motor-" (15 bytes).
+    let comm = std::fs::read_to_string(format!("/proc/{pid}/comm")).unwrap_or_default();
+    if !comm.trim().starts_with("hiprehab-motor") {
+        bail!("{}: process {pid} is not hiprehab-motor-io (stale pidfile; is motor-io running?)", path.display());
+    }
+    // SAFETY: kill(2) with a checked pid and a valid signal number.
+    if unsafe { libc::kill(pid as libc::pid_t, sig) } != 0 {
+        bail!("signalling motor-io (pid {pid}): {}", std::io::Error::last_os_error());
+    }
+    Ok(pid)
+}
+
+/// `hiprehab estop`: motor-io's E-stop input first (no daemon, no new node needed: it brakes
+/// every motor at once and latches), then the daemon's `EStop` request. Fails if either path
+/// failed, after trying both.
+pub fn estop(as_json: bool) -> Result<()> {
+    let direct = signal_motor_io(hiprehab_shm::estop::ESTOP_SIGNAL);
+    match &direct {
+        Ok(pid) => eprintln!("estop: motor-io (pid {pid}) braked every motor and latched (direct E-stop input)"),
+        Err(e) => eprintln!("estop: WARNING: motor-io's E-stop input not reached: {e:#}"),
+    }
+    let via_daemon = run(ControlCommand::EStop, as_json);
+    match (direct, via_daemon) {
+        (Ok(_), Ok(())) => Ok(()),
+        (Ok(pid), Err(e)) => Err(e.context(format!(
+            "the daemon did not take the E-stop; motor-io (pid {pid}) holds every motor braked until `hiprehab reset`"
+        ))),
+        (Err(d), Err(e)) => Err(e.context(format!("E-STOP NOT DELIVERED: motor-io: {d:#}; the daemon"))),
+        (Err(d), Ok(())) => Err(d.context("the daemon took the E-stop (motors braked), motor-io's E-stop input was not reached")),
+    }
+}
+
+/// `hiprehab reset`: asks motor-io to release its E-stop latch (it does so only at a fresh,
+/// not-enabled command of the daemon), then sends the daemon's `Reset`. Without a motor-io
+/// pidfile only the daemon is asked.
+pub fn reset(as_json: bool) -> Result<()> {
+    match signal_motor_io(hiprehab_shm::estop::ESTOP_RELEASE_SIGNAL) {
+        Ok(_) => {
+            // motor-io releases at the daemon's next command; the daemon sees it in the next
+            // feedback. A refusal within that time is retried once.
+            std::thread::sleep(Duration::from_millis(30));
+            let r = request(ControlCommand::Reset, Duration::from_secs(2))?;
+            if r.is_accepted() || r.error_code != hiprehab_shm::error_code::FAULT_ACTIVE {
+                return report(ControlCommand::Reset, r, as_json);
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        Err(e) => eprintln!("reset: motor-io's E-stop input not reached ({e:#}); asking the daemon only"),
+    }
+    run(ControlCommand::Reset, as_json)
+}
+
 /// Send one request to the daemon and wait up to `timeout` for its answer.
 pub fn request(command: ControlCommand, timeout: Duration) -> Result<ControlResponse> {
     let iox = hiprehab_shm::config_from_env()?;
@@ -43,6 +105,11 @@ fn stats_json(s: &LatencyStats) -> serde_json::Value {
 /// Run an operator command and print the answer. Refusals exit non-zero.
 pub fn run(command: ControlCommand, as_json: bool) -> Result<()> {
     let r = request(command, Duration::from_secs(2))?;
+    report(command, r, as_json)
+}
+
+/// Print the daemon's answer `r` to `command`. Refusals exit non-zero.
+fn report(command: ControlCommand, r: ControlResponse, as_json: bool) -> Result<()> {
     let state = State::from_u8(r.state).map(|s| s.as_str()).unwrap_or("unknown");
     let faults: Vec<&str> = r.fault_names().collect();
     let c = &r.counters;

@@ -276,8 +276,8 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Status(a) => return control::run(C::Status, a.json),
         Cmd::Enable(a) => return control::run(C::Enable, a.json),
         Cmd::Disable(a) => return control::run(C::Disable, a.json),
-        Cmd::Estop(a) => return control::run(C::EStop, a.json),
-        Cmd::Reset(a) => return control::run(C::Reset, a.json),
+        Cmd::Estop(a) => return control::estop(a.json),
+        Cmd::Reset(a) => return control::reset(a.json),
         Cmd::Stats(a) => {
             control::run(C::Stats, a.json)?;
             if a.reset {
