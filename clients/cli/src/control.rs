@@ -29,22 +29,24 @@ pub fn signal_motor_io(sig: i32) -> Result<u32> {
 }
 
 /// `hiprehab estop`: motor-io's E-stop input first (no daemon, no new node needed: it brakes
-/// every motor at once and latches), then the daemon's `EStop` request. Fails if either path
-/// failed, after trying both.
+/// every motor at once and latches), then the daemon's `EStop` request. Succeeds when at least one
+/// path took the stop (the other's failure is printed as a WARNING); fails when neither did.
 pub fn estop(as_json: bool) -> Result<()> {
     let direct = signal_motor_io(hiprehab_shm::estop::ESTOP_SIGNAL);
     match &direct {
         Ok(pid) => eprintln!("estop: motor-io (pid {pid}) braked every motor and latched (direct E-stop input)"),
         Err(e) => eprintln!("estop: WARNING: motor-io's E-stop input not reached: {e:#}"),
     }
-    let via_daemon = run(ControlCommand::EStop, as_json);
-    match (direct, via_daemon) {
-        (Ok(_), Ok(())) => Ok(()),
-        (Ok(pid), Err(e)) => Err(e.context(format!(
-            "the daemon did not take the E-stop; motor-io (pid {pid}) holds every motor braked until `hiprehab reset`"
-        ))),
+    match (direct, run(ControlCommand::EStop, as_json)) {
+        (_, Ok(())) => Ok(()),
+        (Ok(pid), Err(e)) => {
+            eprintln!(
+                "estop: WARNING: the daemon did not take the E-stop ({e:#}); motor-io (pid {pid}) holds every motor \
+                 braked until `hiprehab reset`"
+            );
+            Ok(())
+        }
         (Err(d), Err(e)) => Err(e.context(format!("E-STOP NOT DELIVERED: motor-io: {d:#}; the daemon"))),
-        (Err(d), Ok(())) => Err(d.context("the daemon took the E-stop (motors braked), motor-io's E-stop input was not reached")),
     }
 }
 
