@@ -353,6 +353,13 @@ impl Checker {
     /// Check the plan; the first violation in time is returned.
     #[allow(clippy::result_large_err)] // returned once per run, carries the full diagnosis
     pub fn check(&self, plan: &Plan) -> Result<CheckSummary, Violation> {
+        self.check_until(plan, plan.duration_s())
+    }
+
+    /// [`Checker::check`] of the plan's first `until_s` seconds (a re-entry's new motion: the
+    /// rest of it was checked with the original plan).
+    #[allow(clippy::result_large_err)]
+    pub fn check_until(&self, plan: &Plan, until_s: f64) -> Result<CheckSummary, Violation> {
         let l = &self.limits;
         let g = &self.guard;
         let rom = [l.alpha_deg, l.beta_deg, l.gamma_deg];
@@ -363,7 +370,7 @@ impl Checker {
         let mut joint_limits = *l;
         joint_limits.joint_deg = [l.joint_deg[0] + g.joint_deg, l.joint_deg[1] - g.joint_deg];
 
-        let dur = plan.duration_s();
+        let dur = until_s.clamp(0.0, plan.duration_s());
         let n = self.setpoint_count(dur) - 1;
         let fine_rate = self.rate_hz * f64::from(ACCEL_OVERSAMPLING);
         let n_fine = n * u64::from(ACCEL_OVERSAMPLING);

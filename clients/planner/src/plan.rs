@@ -3,7 +3,12 @@
 //!
 //! Every segment starts and ends at rest and the next one starts where the previous ended, so
 //! the whole plan is continuous in position and rate ([`Plan::sample`]). [`StopRamp`] brings a
-//! running plan to rest smoothly along its own (already checked) path.
+//! running plan to rest smoothly along its own (already checked) path; [`Plan::reentry`] brings
+//! the robot back onto a plan after a stall (docs/SETPOINT_API.md §7): a min-jerk re-approach
+//! from where the daemon's reference came to rest to the pose where the plan's clock paused,
+//! then the plan's clock ramps up from standstill ([`StartRamp`], the mirror of [`StopRamp`]).
+
+use std::sync::Arc;
 
 use hiprehab::kinematics::Leg;
 use hiprehab::trajectory::min_jerk;
@@ -47,14 +52,23 @@ pub enum SegmentKind {
     Dwell,
     /// Final min-jerk move to the neutral pose.
     Return,
+    /// After a stall: min-jerk move from where the daemon's reference came to rest back to the
+    /// pose where the plan's clock paused ([`Plan::reentry`]).
+    Reapproach,
+    /// After a re-approach: the plan's clock ramps from standstill to full speed ([`StartRamp`]).
+    Resume,
 }
 
 #[derive(Debug, Clone, PartialEq)]
 enum Content {
     /// In exercise coordinates; the left leg gets it through the session's [`LegFrame`].
     Shared(Motion),
-    /// One motion per leg index, in that leg's own pose coordinates (approach).
+    /// One motion per leg index, in that leg's own pose coordinates (approach, re-approach).
     PerLeg([Option<Motion>; MAX_LEGS]),
+    /// `base` under a clock that ramps up from standstill (the start of a re-entry).
+    Resume { base: Arc<Plan>, ramp: StartRamp },
+    /// `base` from its time `from_s` on (the rest of a plan after a re-entry).
+    Tail { base: Arc<Plan>, from_s: f64 },
 }
 
 /// One piece of the plan.
@@ -84,6 +98,9 @@ pub struct Plan {
     left_frame: LegFrame,
     segments: Vec<Segment>,
     duration_s: f64,
+    /// Peak rate, peak acceleration and shortest duration of automatic moves (rad/s, rad/s², s):
+    /// the session's `transition_rate_deg_s`, × [`TRANSITION_ACCEL_PER_S`], `transition_min_s`.
+    auto_move: (f64, f64, f64),
 }
 
 fn same_pose(a: [f64; 3], b: [f64; 3]) -> bool {
@@ -100,7 +117,7 @@ impl Plan {
         let rate = o.transition_rate_deg_s.to_radians();
         let accel = rate * TRANSITION_ACCEL_PER_S;
         let auto_move = |from: [f64; 3], to: [f64; 3]| MinJerkMove::within(from, to, rate, accel, o.transition_min_s);
-        let mut plan = Plan { legs: legs.to_vec(), left_frame: o.left_leg, segments: Vec::new(), duration_s: 0.0 };
+        let mut plan = Plan { legs: legs.to_vec(), left_frame: o.left_leg, segments: Vec::new(), duration_s: 0.0, auto_move: (rate, accel, o.transition_min_s) };
 
         let first = session.exercises.iter().find_map(|e| e.start_pose_rad()).unwrap_or([0.0; 3]);
         let mut cursor = first;
@@ -138,21 +155,9 @@ impl Plan {
         }
 
         if let Some(current) = current_rad {
-            let target = plan.map_to_legs(&PoseSample::at_rest(first));
-            let mut moves: [Option<MinJerkMove>; MAX_LEGS] = [None, None];
-            let mut duration_s: f64 = 0.0;
-            let mut needed = false;
-            for &leg in legs {
-                let li = leg_index(leg);
-                let m = auto_move(current[li], target[li].pos_rad);
-                needed |= !same_pose(current[li], target[li].pos_rad);
-                duration_s = duration_s.max(m.duration_s);
-                moves[li] = Some(m);
-            }
-            if needed {
-                // One duration for every leg, so the legs stay synchronised.
-                let per_leg = moves.map(|m| m.map(|m| Motion::Move(MinJerkMove { duration_s, ..m })));
-                let approach = Segment { label: "approach".into(), kind: SegmentKind::Approach, exercise: None, start_s: 0.0, duration_s, content: Content::PerLeg(per_leg) };
+            let target = plan.map_to_legs(&PoseSample::at_rest(first)).map(|p| p.pos_rad);
+            if let Some(approach) = plan.synchronised_move("approach".into(), SegmentKind::Approach, current, target) {
+                let duration_s = approach.duration_s;
                 for s in &mut plan.segments {
                     s.start_s += duration_s;
                 }
@@ -163,10 +168,71 @@ impl Plan {
         plan
     }
 
+    /// A min-jerk move of every configured leg from `from_rad` to `to_rad` (per leg index), one
+    /// duration for all legs so they stay synchronised (the slowest leg's within the automatic
+    /// moves' rate and acceleration), starting at plan time 0; `None` when every leg is there.
+    fn synchronised_move(&self, label: String, kind: SegmentKind, from_rad: [[f64; 3]; MAX_LEGS], to_rad: [[f64; 3]; MAX_LEGS]) -> Option<Segment> {
+        let (rate, accel, min_s) = self.auto_move;
+        let mut moves: [Option<MinJerkMove>; MAX_LEGS] = [None, None];
+        let mut duration_s: f64 = 0.0;
+        let mut needed = false;
+        for &leg in &self.legs {
+            let li = leg_index(leg);
+            let m = MinJerkMove::within(from_rad[li], to_rad[li], rate, accel, min_s);
+            needed |= !same_pose(from_rad[li], to_rad[li]);
+            duration_s = duration_s.max(m.duration_s);
+            moves[li] = Some(m);
+        }
+        let per_leg = moves.map(|m| m.map(|m| Motion::Move(MinJerkMove { duration_s, ..m })));
+        needed.then(|| Segment { label, kind, exercise: None, start_s: 0.0, duration_s, content: Content::PerLeg(per_leg) })
+    }
+
+    /// Back onto this plan after a stall (docs/SETPOINT_API.md §7). The plan's clock paused at
+    /// `at_s` (the last setpoint published before the stream went stale: the motion the stall
+    /// took is not skipped); `current_rad` (per leg index) is where the daemon's reference came to
+    /// rest. The re-entry plan is: a synchronised min-jerk **re-approach** from `current_rad` to
+    /// the plan's pose at `at_s` (the automatic moves' rate and acceleration, like the approach),
+    /// then the plan from `at_s` with its clock ramped up from standstill by the shortest
+    /// [`StartRamp`] within `max_accel_rad_s2`, then the rest of the plan unchanged. Position,
+    /// rate and acceleration are continuous throughout; its first pose is `current_rad`, at rest.
+    pub fn reentry(self: &Arc<Self>, at_s: f64, current_rad: [[f64; 3]; MAX_LEGS], max_accel_rad_s2: f64) -> Reentry {
+        let at_s = at_s.clamp(0.0, self.duration_s);
+        let target = self.sample(at_s).map(|p| p.pos_rad);
+        let ramp = StartRamp::choose(self, at_s, max_accel_rad_s2);
+        let mut plan = Plan { legs: self.legs.clone(), left_frame: self.left_frame, segments: Vec::new(), duration_s: 0.0, auto_move: self.auto_move };
+        let label_at = |t: f64| self.segments.get(self.segment_index_at(t)).map(|s| s.label.clone()).unwrap_or_default();
+        if let Some(m) = plan.synchronised_move(format!("re-approach to {}", label_at(at_s)), SegmentKind::Reapproach, current_rad, target) {
+            plan.duration_s = m.duration_s;
+            plan.segments.push(m);
+        }
+        let seg = &self.segments[self.segment_index_at(at_s)];
+        plan.push(format!("resume {}", seg.label), SegmentKind::Resume, seg.exercise, Content::Resume { base: Arc::clone(self), ramp });
+        // The rest of the plan, segment by segment (labels and kinds kept); a base that is itself
+        // a re-entry is looked through, so re-entries never nest deeper than one level.
+        let resume_at_s = ramp.warp(ramp.duration_s).0;
+        for s in &self.segments {
+            let end_s = s.start_s + s.duration_s;
+            if end_s <= resume_at_s {
+                continue;
+            }
+            let from_local = (resume_at_s - s.start_s).max(0.0);
+            let content = match &s.content {
+                Content::Tail { base, from_s } => Content::Tail { base: Arc::clone(base), from_s: from_s + from_local },
+                _ => Content::Tail { base: Arc::clone(self), from_s: s.start_s + from_local },
+            };
+            plan.segments.push(Segment { label: s.label.clone(), kind: s.kind, exercise: s.exercise, start_s: plan.duration_s, duration_s: end_s - s.start_s - from_local, content });
+            plan.duration_s += end_s - s.start_s - from_local;
+        }
+        let checked_until_s = plan.segments.iter().find(|s| s.kind == SegmentKind::Resume).map(|s| s.start_s + s.duration_s).unwrap_or(plan.duration_s);
+        Reentry { plan, paused_at_s: at_s, new_motion_s: checked_until_s }
+    }
+
     fn push(&mut self, label: String, kind: SegmentKind, exercise: Option<usize>, content: Content) {
         let duration_s = match &content {
             Content::Shared(m) => m.duration_s(),
             Content::PerLeg(ms) => ms.iter().flatten().map(Motion::duration_s).fold(0.0, f64::max),
+            Content::Resume { ramp, .. } => ramp.duration_s,
+            Content::Tail { base, from_s } => base.duration_s - from_s,
         };
         self.segments.push(Segment { label, kind, exercise, start_s: self.duration_s, duration_s, content });
         self.duration_s += duration_s;
@@ -224,7 +290,89 @@ impl Plan {
                 }
                 out
             }
+            Content::Resume { base, ramp } => warped(base, ramp.warp(local)),
+            Content::Tail { base, from_s } => base.sample(from_s + local),
         }
+    }
+}
+
+/// A re-entry after a stall ([`Plan::reentry`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reentry {
+    /// Re-approach, resume ramp, the rest of the plan: stream it from time 0 as a new stream.
+    pub plan: Plan,
+    /// Plan time of the original plan where its clock paused, s.
+    pub paused_at_s: f64,
+    /// The new motion (re-approach and resume ramp) ends here; the rest was checked with the
+    /// original plan, s.
+    pub new_motion_s: f64,
+}
+
+/// The plan at clock `s` moving at `sd` (and `sdd`): poses of the plan at `s`, rate × ṡ,
+/// acceleration × ṡ² + rate × s̈ (the chain rule of a time warp).
+fn warped(plan: &Plan, (s, sd, sdd): (f64, f64, f64)) -> LegSamples {
+    let mut out = plan.sample(s);
+    for p in &mut out {
+        for k in 0..3 {
+            p.acc_rad_s2[k] = p.acc_rad_s2[k] * sd * sd + p.vel_rad_s[k] * sdd;
+            p.vel_rad_s[k] *= sd;
+        }
+    }
+    out
+}
+
+/// The shortest of [`STOP_DURATIONS_S`] for which `sample(duration, τ)` stays within
+/// `max_accel_rad_s2` on every axis of every configured leg (sampled every 0.5 ms); the longest
+/// one if none does.
+fn shortest_within(plan: &Plan, max_accel_rad_s2: f64, sample: impl Fn(f64, f64) -> LegSamples) -> f64 {
+    for &duration_s in &STOP_DURATIONS_S {
+        let n = (duration_s / 0.0005).ceil() as usize;
+        let fits = (0..=n).all(|i| {
+            let smp = sample(duration_s, duration_s * i as f64 / n as f64);
+            plan.legs().iter().all(|&l| smp[leg_index(l)].acc_rad_s2.iter().all(|a| a.abs() <= max_accel_rad_s2))
+        });
+        if fits {
+            return duration_s;
+        }
+    }
+    *STOP_DURATIONS_S.last().expect("non-empty")
+}
+
+/// The plan's clock ramped from standstill to full speed over `duration_s` from plan time
+/// `from_s`: ṡ(τ) = s_mj(τ/T), the mirror of [`StopRamp`]. Poses are the plan's, rates grow
+/// from 0 to the plan's; at τ = T the clock is at `from_s + T/2` moving at full speed, and runs
+/// on at full speed after that.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StartRamp {
+    /// Plan time where the clock starts from standstill, s.
+    pub from_s: f64,
+    /// Duration of the ramp, s.
+    pub duration_s: f64,
+}
+
+impl StartRamp {
+    /// Plan time s(τ), ds/dτ and d²s/dτ² at `tau_s` after the ramp began.
+    pub fn warp(&self, tau_s: f64) -> (f64, f64, f64) {
+        let t = self.duration_s;
+        if tau_s >= t {
+            return (self.from_s + t / 2.0 + (tau_s - t), 1.0, 0.0);
+        }
+        let x = (tau_s / t).max(0.0);
+        // ∫ s_mj = T·(2.5x⁴ − 3x⁵ + x⁶).
+        let (s, ds, _) = min_jerk(x);
+        (self.from_s + t * x.powi(4) * (2.5 - 3.0 * x + x * x), s, ds / t)
+    }
+
+    /// Poses `tau_s` after the ramp began.
+    pub fn sample(&self, plan: &Plan, tau_s: f64) -> LegSamples {
+        warped(plan, self.warp(tau_s))
+    }
+
+    /// The shortest ramp of [`STOP_DURATIONS_S`] from plan time `from_s` whose acceleration stays
+    /// within `max_accel_rad_s2` (the policy of [`StopRamp::choose`]).
+    pub fn choose(plan: &Plan, from_s: f64, max_accel_rad_s2: f64) -> StartRamp {
+        let duration_s = shortest_within(plan, max_accel_rad_s2, |duration_s, tau| StartRamp { from_s, duration_s }.sample(plan, tau));
+        StartRamp { from_s, duration_s }
     }
 }
 
@@ -262,33 +410,15 @@ impl StopRamp {
 
     /// Poses `tau_s` after the stop began: the plan at s(τ), rate × ṡ, acceleration × ṡ² + rate × s̈.
     pub fn sample(&self, plan: &Plan, tau_s: f64) -> LegSamples {
-        let (s, sd, sdd) = self.warp(tau_s);
-        let mut out = plan.sample(s);
-        for p in &mut out {
-            for k in 0..3 {
-                p.acc_rad_s2[k] = p.acc_rad_s2[k] * sd * sd + p.vel_rad_s[k] * sdd;
-                p.vel_rad_s[k] *= sd;
-            }
-        }
-        out
+        warped(plan, self.warp(tau_s))
     }
 
     /// The shortest stop of [`STOP_DURATIONS_S`] starting at plan time `from_s` whose
     /// acceleration stays within `max_accel_rad_s2` on every axis of every leg (sampled every
     /// 0.5 ms); the longest one if none does (its rates are still within the plan's).
     pub fn choose(plan: &Plan, from_s: f64, max_accel_rad_s2: f64) -> StopRamp {
-        for &duration_s in &STOP_DURATIONS_S {
-            let r = StopRamp { from_s, duration_s };
-            let n = (duration_s / 0.0005).ceil() as usize;
-            let fits = (0..=n).all(|i| {
-                let smp = r.sample(plan, duration_s * i as f64 / n as f64);
-                plan.legs().iter().all(|&l| smp[leg_index(l)].acc_rad_s2.iter().all(|a| a.abs() <= max_accel_rad_s2))
-            });
-            if fits {
-                return r;
-            }
-        }
-        StopRamp { from_s, duration_s: *STOP_DURATIONS_S.last().expect("non-empty") }
+        let duration_s = shortest_within(plan, max_accel_rad_s2, |duration_s, tau| StopRamp { from_s, duration_s }.sample(plan, tau));
+        StopRamp { from_s, duration_s }
     }
 }
 
@@ -430,5 +560,43 @@ center_deg = [0, -5, 0]
         let r = StopRamp::choose(&plan, plan.duration_s() - 0.01, 2500f64.to_radians());
         let end = r.sample(&plan, r.duration_s)[0];
         assert!(end.vel_rad_s[0] == 0.0 && end.pos_rad[0].abs() < 1e-12);
+    }
+
+    /// A re-entry mid-sine: starts at the reference at rest, re-approaches the paused pose,
+    /// ramps the clock up and then is the original plan shifted in time; continuous throughout,
+    /// within the limits, and a second re-entry looks through the first.
+    #[test]
+    fn reentry_reapproaches_ramps_up_and_continues_the_plan() {
+        let s = session("[[exercise]]\nkind = \"sine\"\naxis = \"x\"\namplitude_deg = 30\nfrequency_hz = 1\ncycles = 5\n");
+        let base = Arc::new(Plan::build(&s, &[Leg::Right], None));
+        let (at_s, accel) = (2.37, 2500f64.to_radians());
+        let rest = [[base.sample(at_s)[0].pos_rad[0] + 8f64.to_radians(), 0.01, 0.0], [0.0; 3]];
+        let re = base.reentry(at_s, rest, accel);
+        let kinds: Vec<SegmentKind> = re.plan.segments().iter().map(|s| s.kind).collect();
+        assert_eq!(kinds[..3], [SegmentKind::Reapproach, SegmentKind::Resume, SegmentKind::Exercise]);
+        assert_eq!(re.plan.sample(0.0)[0], PoseSample::at_rest(rest[0]));
+        let approach_s = re.plan.segments()[0].duration_s;
+        assert_eq!(re.plan.sample(approach_s)[0].pos_rad, base.sample(at_s)[0].pos_rad);
+        assert!(re.plan.sample(approach_s)[0].vel_rad_s.iter().all(|v| *v == 0.0));
+        let ramp_s = re.plan.segments()[1].duration_s;
+        assert!((re.new_motion_s - (approach_s + ramp_s)).abs() < 1e-12);
+        // After the ramp: the original plan, ramp_s/2 after the pause, shifted by the re-entry.
+        let shift = approach_s + ramp_s - (at_s + ramp_s / 2.0);
+        for t in [re.new_motion_s + 0.001, re.new_motion_s + 0.5, re.plan.duration_s()] {
+            let (a, b) = (re.plan.sample(t)[0], base.sample(t - shift)[0]);
+            assert!((0..3).all(|k| (a.pos_rad[k] - b.pos_rad[k]).abs() < 1e-9 && (a.vel_rad_s[k] - b.vel_rad_s[k]).abs() < 1e-9), "{t}: {a:?} {b:?}");
+        }
+        assert!((re.plan.duration_s() - (base.duration_s() + shift)).abs() < 1e-9);
+        assert_continuous(&re.plan);
+        let cfg = hiprehab::config::Config::default();
+        crate::check::Checker::new(&cfg, 1000.0).check(&re.plan).expect("a re-entry stays within the limits");
+        // A stall during the re-entry's resume ramp: the second re-entry's tail is the original
+        // plan's (no nesting), and the second re-entry is as continuous.
+        let first = Arc::new(re.plan);
+        let re2 = first.reentry(approach_s + 0.2, [[base.sample(at_s)[0].pos_rad[0], 0.0, 0.0], [0.0; 3]], accel);
+        assert_continuous(&re2.plan);
+        let tail = re2.plan.segments().iter().find(|s| s.kind == SegmentKind::Exercise).unwrap();
+        assert!(matches!(&tail.content, Content::Tail { base: b, .. } if Arc::ptr_eq(b, &base)));
+        crate::check::Checker::new(&cfg, 1000.0).check(&re2.plan).expect("within the limits");
     }
 }
