@@ -35,13 +35,20 @@ done
 [[ -n $out ]] || out=$(mktemp -d /tmp/hiprehab-soak.XXXXXX)
 mkdir -p "$out/logs"
 export HIPREHAB_IOX2_PREFIX="hrsoak$$_" HIPREHAB_IOX2_ROOT="/tmp/hrsoak$$"
-cfg=config/hiprehab.toml
-pids=()
+# The shipped config with the watchdogs widened as the tests widen them
+# (tests/src/lib.rs test_config: this shared VM stalls single processes for 4–20 ms);
+# every other bound is production's.
+cfg=$out/hiprehab.toml
+sed -e 's/^feedback_timeout_cycles = .*/feedback_timeout_cycles = 50   # soak: widened watchdog/' \
+    -e 's/^motor_io_dead_s = .*/motor_io_dead_s = 0.1   # soak: widened watchdog/' config/hiprehab.toml >"$cfg"
+grep -q '^feedback_timeout_cycles = 50' "$cfg" && grep -q '^motor_io_dead_s = 0.1' "$cfg" \
+    || { echo "soak: could not widen the watchdogs in $cfg" >&2; exit 2; }
+pids=() logger=
 cleanup() {
     "$bin/hiprehab" disable >/dev/null 2>&1 || true
-    for p in "${pids[@]}"; do kill -INT "$p" 2>/dev/null || true; done
+    for p in "${pids[@]}" ${logger:+"$logger"}; do kill -INT "$p" 2>/dev/null || true; done
     sleep 1
-    for p in "${pids[@]}"; do kill -KILL "$p" 2>/dev/null || true; done
+    for p in "${pids[@]}" ${logger:+"$logger"}; do kill -KILL "$p" 2>/dev/null || true; done
     wait 2>/dev/null || true
     rm -rf "$HIPREHAB_IOX2_ROOT"
     rm -f /dev/shm/"$HIPREHAB_IOX2_PREFIX"*
@@ -49,7 +56,8 @@ cleanup() {
 trap cleanup EXIT
 cli() { "$bin/hiprehab" "$@"; }
 
-"$bin/hiprehab-emulator" --config "$cfg" --pty --pty-link "$out/emulator.pty" >"$out/emulator.out" 2>&1 &
+# the emulator plays hardware the host never delays: SCHED_FIFO 60 when allowed, as in the tests
+"$bin/hiprehab-emulator" --config "$cfg" --pty --pty-link "$out/emulator.pty" --priority 60 >"$out/emulator.out" 2>&1 &
 emu=$!; pids+=("$emu")
 for _ in $(seq 100); do [[ -s $out/emulator.pty ]] && break; sleep 0.1; done
 [[ -s $out/emulator.pty ]] || { echo "soak: the emulator did not start" >&2; cat "$out/emulator.out" >&2; exit 1; }
@@ -71,6 +79,7 @@ stop_logger() {
 }
 failures=0 sessions=0 faults=0
 start_logger
+cli reset >/dev/null 2>&1 || true   # a start-up fault (motor-io came after the daemon)
 cli enable >"$out/enable.out" 2>&1 || { echo "soak: enable refused" >&2; cat "$out/enable.out" "$out/hiprehabd.out" >&2; exit 1; }
 echo "t_s,hiprehabd_kb,motor_io_kb,emulator_kb" >"$out/rss.csv"
 rss() { awk '/^VmRSS/ { print $2 }' "/proc/$1/status" 2>/dev/null || echo 0; }
@@ -84,7 +93,7 @@ while (( SECONDS - t0 < end_s )); do
         next_sample=$((next_sample + sample_s))
     fi
     sessions=$((sessions + 1))
-    if ! "$bin/hiprehab-planner" --config "$cfg" --session "$session" >"$out/planner.out" 2>&1; then
+    if ! "$bin/hiprehab-planner" --config "$cfg" --session "$session" --wait-enabled-s 5 >"$out/planner.out" 2>&1; then
         failures=$((failures + 1)); echo "soak: session $sessions failed:" >&2; tail -n 5 "$out/planner.out" >&2
     fi
     st=$(cli status --json 2>&1) || true
@@ -100,15 +109,19 @@ cli stats >"$out/stats.out" 2>&1 || true
 # telemetry gaps of every logger run (its final report: "gaps N" / "N gap(s)")
 gaps=0
 for f in "$out"/logger*.out; do
-    g=$(grep -oiE '([0-9]+) gaps?\b|gaps:? *([0-9]+)' "$f" | grep -oE '[0-9]+' | awk '{ s += $1 } END { print s + 0 }')
+    g=$(grep -oE '[0-9]+ gap\(s\)' "$f" | grep -oE '^[0-9]+' | awk '{ s += $1 } END { print s + 0 }' || true)
+    grep -q ' gap(s)' "$f" || { echo "soak: no final report in $f" >&2; failures=$((failures + 1)); }
     gaps=$((gaps + g))
 done
 # flat memory: median of the first third of the samples (after the first) vs the last third
-growth() {  # growth <column>: kB
-    awk -F, -v c="$1" 'NR > 2 { v[n++] = $c } END {
-        k = int(n / 3); if (k < 1) { print 0; exit }
-        for (i = 0; i < k; i++) a[i] = v[i]; for (i = 0; i < k; i++) b[i] = v[n - k + i]
-        asort(a); asort(b); print b[int((k + 1) / 2)] - a[int((k + 1) / 2)] }' "$out/rss.csv"
+median() { sort -n | awk '{ v[NR] = $1 } END { print (NR ? v[int((NR + 1) / 2)] : 0) }'; }
+growth() {  # growth <column>: kB (mawk and gawk alike)
+    local n k first last
+    n=$(($(wc -l <"$out/rss.csv") - 2))   # samples after the header and the first
+    k=$((n / 3)); ((k >= 1)) || { echo 0; return; }
+    first=$(tail -n +3 "$out/rss.csv" | head -n "$k" | cut -d, -f"$1" | median)
+    last=$(tail -n "$k" "$out/rss.csv" | cut -d, -f"$1" | median)
+    echo $((last - first))
 }
 rss_bad=0
 rss_line=""
