@@ -14,10 +14,14 @@
 //! | feedback older than [`MAX_FEEDBACK_AGE_CYCLES`] cycles | motor-io, the link or the drives |
 //! | a drive reports `CommandTimeout` | motor-io (the drive stopped itself) |
 //! | setpoint older than two of its periods plus [`SETPOINT_AGE_MARGIN_NS`] | the setpoint source (this test, a planner) |
+//! | setpoint older than `daemon.setpoint_hold_s` | the source stalled so long that the stream went stale: the daemon stops the leg, the source re-approaches (docs/SETPOINT_API.md §7) |
 //! | telemetry cycles missing before the sample | this test (it could not read them) |
 //!
 //! From each disturbed sample on, [`RECOVERY_CYCLES`] cycles are not judged (the loop needs that
-//! long to catch up). Everything else is judged: the percentile bound of the test and
+//! long to catch up). A stale stream is a late setpoint in every sample until the source's new
+//! stream arrives, so its window runs from the stall through the stale stop and the wait for
+//! rest to [`RECOVERY_CYCLES`] into the re-approach; each such re-approach is counted
+//! ([`Tracking::reapproaches`]). Everything else is judged: the percentile bound of the test and
 //! [`crate::STALL_SPIKE_BOUND_DEG`] per sample. A run in which less than
 //! [`MIN_JUDGED_FRACTION`] of the samples could be judged fails: too disturbed to say anything,
 //! never a pass by default. The counts are in [`Tracking`] for the test's output.
@@ -30,6 +34,8 @@ pub const MAX_FEEDBACK_AGE_CYCLES: u64 = 2;
 /// A setpoint older than two setpoint periods plus this was late: its source was frozen (its
 /// sleep overslept by more than the scheduler's normal jitter on this machine, ~2 ms).
 pub const SETPOINT_AGE_MARGIN_NS: u64 = 3_000_000;
+/// The cause of a setpoint older than `daemon.setpoint_hold_s`: the stream went stale.
+pub const STREAM_STALE: &str = "setpoint stream stale (the source stalled; re-approach)";
 /// Cycles after a disturbance that are not judged.
 pub const RECOVERY_CYCLES: u64 = 100;
 /// At least this fraction of the samples after the settling time must be judged.
@@ -59,6 +65,8 @@ pub struct Tracking {
     /// The disturbances by cause (the table of the module documentation), in order of first
     /// appearance.
     pub causes: Vec<(&'static str, usize)>,
+    /// Stale streams followed by a new one (a source that stalled and re-approached).
+    pub reapproaches: usize,
     /// Faults explained by a disturbance that were reset and streamed again
     /// (`Stack::track_sine`).
     pub retries: usize,
@@ -155,6 +163,9 @@ impl core::fmt::Display for Tracking {
                 c.hf_rms_v
             )?;
         }
+        if self.reapproaches > 0 {
+            write!(f, "; {} re-approach(es) after a stale stream", self.reapproaches)?;
+        }
         if self.retries > 0 {
             write!(
                 f,
@@ -172,6 +183,8 @@ pub struct TrackingJudge {
     period_ns: u64,
     spike_check: bool,
     max_setpoint_age_ns: u64,
+    stale_setpoint_age_ns: u64,
+    stale: bool,
     judge_from_ns: Option<u64>,
     settle_s: f64,
     start_ns: Option<u64>,
@@ -194,6 +207,8 @@ impl TrackingJudge {
             period_ns,
             spike_check: true,
             max_setpoint_age_ns: 2 * period_ns + SETPOINT_AGE_MARGIN_NS,
+            stale_setpoint_age_ns: (hiprehab::config::Config::default().daemon.setpoint_hold_s * 1e9) as u64,
+            stale: false,
             judge_from_ns: None,
             settle_s,
             start_ns: None,
@@ -240,10 +255,14 @@ impl TrackingJudge {
         {
             return Some("a drive stopped (CommandTimeout)");
         }
-        if t.setpoint_sequence != 0
-            && t.timestamp_ns.saturating_sub(t.setpoint_timestamp_ns) > self.max_setpoint_age_ns
-        {
-            return Some("setpoint late");
+        if t.setpoint_sequence != 0 {
+            let age_ns = t.timestamp_ns.saturating_sub(t.setpoint_timestamp_ns);
+            if age_ns > self.stale_setpoint_age_ns {
+                return Some(STREAM_STALE);
+            }
+            if age_ns > self.max_setpoint_age_ns {
+                return Some("setpoint late");
+            }
         }
         None
     }
@@ -257,6 +276,11 @@ impl TrackingJudge {
             .get_or_insert(start + (self.settle_s * 1e9) as u64);
         let why = self.disturbance(t);
         self.last_cycle = Some(t.cycle);
+        let stale = why == Some(STREAM_STALE);
+        if self.stale && !stale && t.state == State::Enabled as u8 {
+            self.out.reapproaches += 1;
+        }
+        self.stale = stale;
         if why.is_some() {
             self.quiet_from_cycle = t.cycle + RECOVERY_CYCLES;
             self.last_disturbance = Some(t.cycle);
@@ -498,6 +522,30 @@ mod tests {
             j.disturbance(&sample(40, 0.1)),
             Some("telemetry cycles missed by the test")
         );
+    }
+
+    /// A source silent for longer than the hold: the stale stream, the stop and the wait for
+    /// rest are one disturbance's window (every sample of it a stale setpoint) that runs
+    /// RECOVERY_CYCLES into the new stream, and it counts as one re-approach.
+    #[test]
+    fn a_stale_stream_and_its_reapproach_are_left_out_and_counted() {
+        let mut j = TrackingJudge::new(1_000_000, 0.0);
+        for c in 1..=2000u64 {
+            let mut t = sample(c, if (400..999).contains(&c) { 2.9 } else { 0.1 });
+            if (300..900).contains(&c) {
+                // The last setpoint arrived at cycle 299; the new stream starts at cycle 900.
+                t.setpoint_timestamp_ns = 299 * 1_000_000 - 300_000;
+                t.setpoint_sequence = 299;
+            }
+            j.observe(&t);
+        }
+        let r = j.finish();
+        assert_eq!(r.reapproaches, 1, "{r}");
+        // Late from cycle 304 (5.3 ms old), stale from 399 (100.3 ms), judged again from 999,
+        // RECOVERY_CYCLES after the last stale sample.
+        assert_eq!((r.judged, r.unjudged), (1305, 695), "{r}");
+        assert_eq!(r.causes, [("setpoint late", 95), (STREAM_STALE, 501)], "{r}");
+        assert!((r.max_e_deg - 0.1).abs() < 1e-9, "{r}");
     }
 
     #[test]

@@ -9,11 +9,23 @@
 //! 4. Build the plan with the approach move from there, check it, refuse on any violation.
 //! 5. Publish one setpoint per slot of an absolute `clock_nanosleep(TIMER_ABSTIME)` grid;
 //!    sequence numbers continue after the daemon's last accepted one (1 on a fresh daemon).
-//! 6. Stop on: the end of the plan (exit 0); SIGINT/SIGTERM → [`StopRamp`] (min-jerk stop along
-//!    the path, ≥ 0.5 s) then exit; the daemon leaving Enabled, telemetry lost, or the daemon
-//!    not accepting the stream → stop at once and report why (the daemon holds and stops).
+//! 6. Supervise the stream. When it has gone stale — our own gap between two setpoints above
+//!    [`STALL_FRACTION_OF_HOLD`] × `daemon.setpoint_hold_s` (this process stalled), a rejection
+//!    counted by the daemon, or its accepted sequence not following ours — stop sending, wait
+//!    until the daemon's stream is surely over (hold + [`REENTRY_MARGIN_S`] of silence) and its
+//!    reference at rest, then **re-enter**: a new stream from the reference (sequence continued)
+//!    along [`Plan::reentry`]: re-approach to where the plan's clock paused, the clock ramped up,
+//!    the rest of the session. The session clock is *paused* by the stall: the plan resumes at
+//!    the last setpoint sent before it, so no part of the session is skipped; it just ends later.
+//!    Re-approaches are counted in the exit summary. [`MAX_FAILED_ENTRIES`] streams in a row of
+//!    which the daemon accepted nothing end the run (exit 5).
+//! 7. Stop on: the end of the plan (exit 0); SIGINT/SIGTERM → [`StopRamp`] (min-jerk stop along
+//!    the path, ≥ 0.5 s) then exit (at once while re-entering: the robot is coming to rest); the
+//!    daemon leaving Enabled, telemetry lost, or repeated failure to re-enter → stop at once and
+//!    report why (the daemon holds and stops).
 
 use std::io::{IsTerminal, Write};
+use std::sync::Arc;
 
 use hiprehab::config::Config;
 use hiprehab_shm::codes::join_names;
@@ -38,6 +50,24 @@ pub const TELEMETRY_PROBE_S: f64 = 0.3;
 pub const REST_RATE_DEG_S: f64 = 0.5;
 /// Subscriber buffer for telemetry (the daemon publishes at 1 kHz; we drain every slot).
 pub const TELEMETRY_BUFFER: usize = 64;
+/// A gap between two of our setpoints longer than this fraction of `daemon.setpoint_hold_s` may
+/// have ended the stream at the daemon (its cycles see the gap a little longer or shorter than
+/// we do): the planner re-enters instead of resuming on the trajectory.
+pub const STALL_FRACTION_OF_HOLD: f64 = 0.8;
+/// Silence beyond `daemon.setpoint_hold_s` before a re-entry, so the daemon's stream is surely
+/// stale when the new one starts (the daemon receives a sample up to a cycle or two late), s.
+pub const REENTRY_MARGIN_S: f64 = 0.02;
+/// How long past hold + `daemon.setpoint_stop_s` a re-entry waits for the reference to be at
+/// rest before giving up, s.
+pub const REENTRY_REST_TIMEOUT_S: f64 = 3.0;
+/// Streams in a row of which the daemon accepted nothing before the planner gives up (exit 5).
+pub const MAX_FAILED_ENTRIES: u32 = 3;
+
+/// A stall being recovered from: silent since, and where the plan's clock paused.
+struct Stall {
+    silent_since_ns: u64,
+    paused_at_s: f64,
+}
 
 /// Exit codes of `hiprehab-planner`.
 pub mod exit_code {
@@ -126,7 +156,7 @@ pub enum RunError {
         segment: String,
     },
     /// The daemon does not take our setpoints.
-    #[error("hiprehabd is not accepting the setpoints at t = {t_s:.3} s ({segment}): its last accepted sequence is {accepted}, ours {sent}, it rejected {rejected} since we started (typical causes: a first setpoint more than limits.setpoint_jump_deg from its reference, a sequence number not above its last accepted one, a pose or rate outside the limits); streaming stopped")]
+    #[error("hiprehabd is not accepting the setpoints at t = {t_s:.3} s ({segment}): its last accepted sequence is {accepted}, ours {sent}, it rejected {rejected} since we started, nothing of {entries} stream(s) in a row, each started at its reference at rest (typical causes: a sequence number not above its last accepted one, a pose or rate outside the limits, a configuration other than the daemon's); streaming stopped")]
     NotAccepted {
         /// Plan time, s.
         t_s: f64,
@@ -138,6 +168,18 @@ pub enum RunError {
         sent: u64,
         /// Rejections counted by the daemon since our start.
         rejected: u64,
+        /// Streams in a row of which nothing was accepted.
+        entries: u32,
+    },
+    /// A re-entry after a stall was impossible.
+    #[error("re-entry after a stall failed at t = {t_s:.3} s ({segment}): {reason}; streaming stopped (the daemon holds the robot)")]
+    Reentry {
+        /// Plan time where the plan's clock paused, s.
+        t_s: f64,
+        /// Segment label.
+        segment: String,
+        /// Why.
+        reason: String,
     },
     /// iceoryx2 or I/O failure.
     #[error("{0}")]
@@ -157,7 +199,7 @@ impl RunError {
             RunError::Refused(_) | RunError::Invalid(_) => exit_code::REFUSED,
             RunError::Busy { .. } => exit_code::BUSY,
             RunError::NotEnabled { .. } => exit_code::NOT_ENABLED,
-            RunError::LeftEnabled { .. } | RunError::TelemetryLost { .. } | RunError::NotAccepted { .. } => exit_code::DAEMON,
+            RunError::LeftEnabled { .. } | RunError::TelemetryLost { .. } | RunError::NotAccepted { .. } | RunError::Reentry { .. } => exit_code::DAEMON,
             RunError::Runtime(_) => exit_code::RUNTIME,
         }
     }
@@ -184,6 +226,11 @@ pub struct RunReport {
     pub rejected_by_daemon: Option<u64>,
     /// Grid slots missed (late wake-ups).
     pub missed_slots: u64,
+    /// Re-entries after a stall (the stream went stale, the robot was brought back onto the
+    /// plan; docs/SETPOINT_API.md §7).
+    pub reapproaches: u32,
+    /// Longest time without an accepted stream before a re-entry, s.
+    pub longest_stall_s: f64,
     /// Stopped by this signal (after the smooth stop, or at once on a second signal).
     pub signal: Option<i32>,
 }
@@ -313,7 +360,7 @@ impl Streamer {
             watch.drain(&self.telemetry)?;
             if let Some(sig) = signal::take_signal() {
                 w(out, format!("{}: stopped before streaming (nothing was published)", signal::signal_name(sig)));
-                return Ok(RunReport { setpoints: 0, sequences: (0, 0), plan_time_s: 0.0, plan_duration_s: 0.0, peak_tracking_error_deg: None, rejected_by_daemon: None, missed_slots: 0, signal: Some(sig) });
+                return Ok(RunReport { setpoints: 0, sequences: (0, 0), plan_time_s: 0.0, plan_duration_s: 0.0, peak_tracking_error_deg: None, rejected_by_daemon: None, missed_slots: 0, reapproaches: 0, longest_stall_s: 0.0, signal: Some(sig) });
             }
             let waited_s = (rt::now_ns() - started) as f64 * 1e-9;
             match opts.wait_enabled_s {
@@ -422,9 +469,13 @@ impl Streamer {
         );
 
         // --- stream -------------------------------------------------------------------------
+        // After a stall the stream is stale at the daemon and every setpoint on the trajectory
+        // would be rejected: stop sending, let the daemon bring its reference to rest, and
+        // re-enter with a new stream from there ([`Plan::reentry`], docs/SETPOINT_API.md §7).
         let period_ns = (1e9 / opts.rate_hz).round() as u64;
         let dur = plan.duration_s();
-        let last_slot = checker.setpoint_count(dur) - 1;
+        let mut plan = Arc::new(plan);
+        let mut last_slot = checker.setpoint_count(dur) - 1;
         let mut grid = Grid::new(rt::now_ns() + period_ns, period_ns);
         let mut stream_start = grid.t0_ns();
         let mut seq = seq0 - 1;
@@ -436,34 +487,43 @@ impl Streamer {
         // fresh telemetry only (stale telemetry is the timeout's business).
         let mut seq_at_telemetry = seq;
         let hold_s = cfg.daemon.setpoint_hold_s;
-        let report = |seq: u64, plan_t: f64, watch: &TelemetryWatch, missed: u64, signal: Option<i32>| RunReport {
+        // The current stream: its first sequence, the daemon's rejections when it began.
+        let mut stream_seq0 = seq0;
+        let mut rejected_seen = rejected0;
+        // The last setpoint published: when, and its time in the plan streamed.
+        let mut last_sent: Option<(u64, f64)> = None;
+        let mut reentering: Option<Stall> = None;
+        let mut failed_entries = 0u32;
+        let mut reapproaches = 0u32;
+        let mut longest_stall_s = 0.0f64;
+        let report = |seq: u64, plan_t: f64, plan_dur: f64, watch: &TelemetryWatch, missed: u64, reapproaches: u32, longest_stall_s: f64, signal: Option<i32>| RunReport {
             setpoints: seq + 1 - seq0,
             sequences: (seq0, seq),
             plan_time_s: plan_t,
-            plan_duration_s: dur,
+            plan_duration_s: plan_dur,
             peak_tracking_error_deg: watch.latest.map(|_| watch.peak_error_rad.to_degrees()),
             rejected_by_daemon: watch.latest.map(|t| t.counters.rejected_setpoints.saturating_sub(rejected0)),
             missed_slots: missed,
+            reapproaches,
+            longest_stall_s,
             signal,
+        };
+        let newline = |out: &mut dyn Write| {
+            if opts.live {
+                let _ = writeln!(out);
+            }
         };
         loop {
             let mut wake = grid.wait();
-            if seq + 1 == seq0 && wake.slot != 0 {
+            if reentering.is_none() && seq + 1 == stream_seq0 && wake.slot != 0 {
                 // A late first wake-up must not skip the plan's start (the robot's pose):
                 // re-anchor the grid there.
                 grid = Grid::new(wake.woke_ns, period_ns);
                 wake = grid.account(wake.woke_ns);
                 stream_start = grid.t0_ns();
             }
-            missed += wake.missed;
-            let plan_t = (wake.slot as f64 / opts.rate_hz).min(dur);
-            let seg_i = plan.segment_index_at(plan_t);
-            let segment = || plan.segments()[seg_i].label.clone();
-            let newline = |out: &mut dyn Write| {
-                if opts.live {
-                    let _ = writeln!(out);
-                }
-            };
+            let sent_t = last_sent.map(|(_, t)| t).unwrap_or(0.0);
+            let seg_label = |plan: &Plan, t: f64| plan.segments()[plan.segment_index_at(t)].label.clone();
 
             // Supervision.
             if watch.drain(&self.telemetry)? > 0 {
@@ -472,53 +532,123 @@ impl Streamer {
             if let Some(t) = &watch.departed {
                 let (state, faults) = state_text(t);
                 newline(out);
-                return Err(RunError::LeftEnabled { t_s: plan_t, segment: segment(), state, faults });
+                return Err(RunError::LeftEnabled { t_s: sent_t, segment: seg_label(&plan, sent_t), state, faults });
             }
             if watch.latest.is_some() && (rt::now_ns().saturating_sub(watch.last_rx_ns)) as f64 * 1e-9 > TELEMETRY_TIMEOUT_S {
                 newline(out);
-                return Err(RunError::TelemetryLost { t_s: plan_t, segment: segment() });
-            }
-            if let Some(t) = &watch.latest {
-                let streamed_s = (wake.woke_ns - stream_start) as f64 * 1e-9;
-                let lag = seq_at_telemetry.saturating_sub(t.setpoint_sequence);
-                if t.state == State::Enabled.as_u8() && streamed_s > hold_s + 0.2 && (t.setpoint_sequence < seq0 || lag as f64 > opts.rate_hz * hold_s) {
-                    newline(out);
-                    return Err(RunError::NotAccepted {
-                        t_s: plan_t,
-                        segment: segment(),
-                        accepted: t.setpoint_sequence,
-                        sent: seq_at_telemetry,
-                        rejected: t.counters.rejected_setpoints.saturating_sub(rejected0),
-                    });
-                }
+                return Err(RunError::TelemetryLost { t_s: sent_t, segment: seg_label(&plan, sent_t) });
             }
             if let Some(e) = watch.tracking_error_rad() {
                 watch.peak_error_rad = watch.peak_error_rad.max(e);
             }
 
-            // Signals: first → smooth stop along the path, second → stop at once.
-            if let Some(sig) = signal::take_signal() {
-                if stop.is_some() {
+            // Has the stream gone stale (our own stall), or does the daemon not follow it?
+            if let (None, Some(t), Some((sent_ns, sent_t))) = (&reentering, &watch.latest, last_sent) {
+                let gap_s = wake.woke_ns.saturating_sub(sent_ns) as f64 * 1e-9;
+                let streamed_s = wake.woke_ns.saturating_sub(stream_start) as f64 * 1e-9;
+                let lag = seq_at_telemetry.saturating_sub(t.setpoint_sequence);
+                let why = if gap_s > STALL_FRACTION_OF_HOLD * hold_s {
+                    Some(format!("no setpoint sent for {:.0} ms (this process stalled; daemon.setpoint_hold_s = {hold_s} s)", gap_s * 1e3))
+                } else if t.counters.rejected_setpoints > rejected_seen {
+                    Some(format!("the daemon rejected {} setpoint(s)", t.counters.rejected_setpoints - rejected_seen))
+                } else if streamed_s > hold_s + 0.2 && (t.setpoint_sequence < stream_seq0 || lag as f64 > opts.rate_hz * hold_s) {
+                    Some(format!("the daemon's last accepted sequence {} lags ours {seq_at_telemetry}", t.setpoint_sequence))
+                } else {
+                    None
+                };
+                if let Some(why) = why {
                     newline(out);
-                    w(out, format!("{}: second signal, streaming stopped at once (the daemon holds the last pose and stops smoothly)", signal::signal_name(sig)));
-                    return Ok(report(seq, plan_t, &watch, missed, Some(sig)));
+                    if let Some((_, _, sig)) = stop {
+                        w(out, format!("{why} during the smooth stop: streaming stopped (the daemon brings the robot to rest and holds)"));
+                        return Ok(report(seq, sent_t, plan.duration_s(), &watch, missed, reapproaches, longest_stall_s, Some(sig)));
+                    }
+                    // A stream the daemon took nothing of is a failed entry; a few in a row is not
+                    // a stall any more.
+                    failed_entries = if t.setpoint_sequence < stream_seq0 { failed_entries + 1 } else { 0 };
+                    if failed_entries >= MAX_FAILED_ENTRIES {
+                        return Err(RunError::NotAccepted {
+                            t_s: sent_t,
+                            segment: seg_label(&plan, sent_t),
+                            accepted: t.setpoint_sequence,
+                            sent: seq_at_telemetry,
+                            rejected: t.counters.rejected_setpoints.saturating_sub(rejected0),
+                            entries: failed_entries,
+                        });
+                    }
+                    w(out, format!("stream stale at t = {sent_t:.3} s ({}): {why}; holding until the daemon's reference is at rest, then re-approaching", seg_label(&plan, sent_t)));
+                    reentering = Some(Stall { silent_since_ns: sent_ns, paused_at_s: sent_t });
                 }
+            }
+
+            // Signals: first → smooth stop along the path (at once while re-entering: the robot
+            // is coming to rest at the daemon), second → stop at once.
+            if let Some(sig) = signal::take_signal() {
+                if stop.is_some() || reentering.is_some() {
+                    newline(out);
+                    w(out, format!("{}: streaming stopped at once (the daemon holds the last pose and stops smoothly)", signal::signal_name(sig)));
+                    return Ok(report(seq, sent_t, plan.duration_s(), &watch, missed, reapproaches, longest_stall_s, Some(sig)));
+                }
+                let plan_t = (wake.slot as f64 / opts.rate_hz).min(plan.duration_s());
                 let ramp = StopRamp::choose(&plan, plan_t, checker.accel_limit_rad_s2());
                 newline(out);
-                w(out, format!("{}: stopping smoothly over {} s at t = {plan_t:.3} s ({})", signal::signal_name(sig), ramp.duration_s, segment()));
+                w(out, format!("{}: stopping smoothly over {} s at t = {plan_t:.3} s ({})", signal::signal_name(sig), ramp.duration_s, seg_label(&plan, plan_t)));
                 stop = Some((ramp, wake.slot, sig));
             }
+
+            // Re-entry: silent until the daemon's stream is stale and its reference at rest,
+            // then a new stream from that reference back onto the plan.
+            if let Some(stall) = &reentering {
+                let t = watch.latest.expect("re-entry is supervised");
+                let silent_s = wake.woke_ns.saturating_sub(stall.silent_since_ns) as f64 * 1e-9;
+                let stale_after_ns = stall.silent_since_ns + ((hold_s + REENTRY_MARGIN_S) * 1e9) as u64;
+                let at_rest = legs.iter().all(|&l| t.legs[leg_index(l)].pose_ref_rate_rad_s.iter().all(|v| v.to_degrees().abs() < REST_RATE_DEG_S));
+                if !(watch.last_rx_ns > stale_after_ns && at_rest) {
+                    if silent_s > hold_s + cfg.daemon.setpoint_stop_s + REENTRY_REST_TIMEOUT_S {
+                        newline(out);
+                        return Err(RunError::Reentry { t_s: stall.paused_at_s, segment: seg_label(&plan, stall.paused_at_s), reason: format!("the daemon's reference did not come to rest within {silent_s:.1} s") });
+                    }
+                    continue;
+                }
+                let mut current = [[0.0f64; 3]; MAX_LEGS];
+                for &l in &legs {
+                    current[leg_index(l)] = t.legs[leg_index(l)].pose_ref_rad;
+                }
+                let re = plan.reentry(stall.paused_at_s, current, checker.accel_limit_rad_s2());
+                if let Err(v) = checker.check_until(&re.plan, re.new_motion_s) {
+                    newline(out);
+                    return Err(RunError::Reentry { t_s: stall.paused_at_s, segment: seg_label(&plan, stall.paused_at_s), reason: v.to_string() });
+                }
+                let paused_at_s = stall.paused_at_s;
+                reapproaches += 1;
+                longest_stall_s = longest_stall_s.max(silent_s);
+                let from = legs.iter().map(|&l| format!("{} leg at {}", leg_name(l), deg(current[leg_index(l)]))).collect::<Vec<_>>().join(", ");
+                w(out, format!("re-approach {reapproaches} after {:.0} ms without an accepted stream: {from}; back to the session at t = {paused_at_s:.3} s over {:.2} s", silent_s * 1e3, re.new_motion_s));
+                plan = Arc::new(re.plan);
+                last_slot = checker.setpoint_count(plan.duration_s()) - 1;
+                grid = Grid::new(wake.woke_ns, period_ns);
+                wake = grid.account(wake.woke_ns);
+                stream_start = grid.t0_ns();
+                stream_seq0 = seq + 1;
+                rejected_seen = t.counters.rejected_setpoints;
+                seq_at_telemetry = seq;
+                shown_segment = usize::MAX;
+                reentering = None;
+            }
+            missed += wake.missed;
+            let dur_now = plan.duration_s();
+            let plan_t = (wake.slot as f64 / opts.rate_hz).min(dur_now);
 
             // The setpoint of this slot.
             let (samples, done, shown_t) = match &stop {
                 None => (plan.sample(plan_t), wake.slot >= last_slot, plan_t),
                 Some((ramp, slot0, _)) => {
                     let tau = (wake.slot - slot0) as f64 / opts.rate_hz;
-                    (ramp.sample(&plan, tau), ramp.done(tau), ramp.warp(tau).0.min(dur))
+                    (ramp.sample(&plan, tau), ramp.done(tau), ramp.warp(tau).0.min(dur_now))
                 }
             };
             seq += 1;
             self.publish(seq, &plan, &samples)?;
+            last_sent = Some((rt::now_ns(), shown_t));
 
             // Progress.
             let seg_now = plan.segment_index_at(shown_t);
@@ -528,7 +658,7 @@ impl Streamer {
                 if wake.woke_ns - last_live >= 100_000_000 || done {
                     last_live = wake.woke_ns;
                     let label = &plan.segments()[seg_now].label;
-                    let _ = write!(out, "\r{shown_t:7.2} / {dur:.2} s  {label:<32.32}  tracking error {err_text}  seq {seq:<9}");
+                    let _ = write!(out, "\r{shown_t:7.2} / {dur_now:.2} s  {label:<32.32}  tracking error {err_text}  seq {seq:<9}");
                     let _ = out.flush();
                 }
             } else if seg_now != shown_segment && stop.is_none() {
@@ -540,11 +670,12 @@ impl Streamer {
             }
             if done {
                 newline(out);
-                let r = report(seq, shown_t, &watch, missed, stop.map(|(_, _, s)| s));
+                let r = report(seq, shown_t, dur_now, &watch, missed, reapproaches, longest_stall_s, stop.map(|(_, _, s)| s));
                 let err = r.peak_tracking_error_deg.map(|e| format!("{e:.3}° (limit {}°)", cfg.limits.max_tracking_error_deg)).unwrap_or_else(|| "n/a (no telemetry)".into());
                 let rej = r.rejected_by_daemon.map(|n| n.to_string()).unwrap_or_else(|| "n/a".into());
                 let how = if r.signal.is_some() { "stopped" } else { "completed" };
-                w(out, format!("{how}: {} setpoints (sequence {}..={}), plan time {:.3} / {dur:.3} s, peak tracking error {err}, rejected by the daemon {rej}, missed slots {missed}", r.setpoints, r.sequences.0, r.sequences.1, r.plan_time_s));
+                let stalls = if reapproaches > 0 { format!(" (longest stall {:.0} ms)", longest_stall_s * 1e3) } else { String::new() };
+                w(out, format!("{how}: {} setpoints (sequence {}..={}), plan time {:.3} / {dur_now:.3} s, peak tracking error {err}, rejected by the daemon {rej}, missed slots {missed}, re-approaches {reapproaches}{stalls}", r.setpoints, r.sequences.0, r.sequences.1, r.plan_time_s));
                 return Ok(r);
             }
         }

@@ -268,8 +268,9 @@ fn a_daemon_that_accepts_nothing_stops_the_planner() {
         true
     });
     assert_eq!(code, Some(5), "stdout:\n{out}\nstderr:\n{err}");
-    assert!(err.contains("not accepting the setpoints") && err.contains("last accepted sequence is 0"), "{err}");
-    // It gives up after about hold_s + 0.2 s = 0.3 s, not after the 20 s session.
+    assert!(err.contains("not accepting the setpoints") && err.contains("last accepted sequence is 0") && err.contains("nothing of 3 stream(s) in a row"), "{err}");
+    // Each rejected stream is re-entered from the reference at rest (a stall would look the
+    // same) until MAX_FAILED_ENTRIES in a row failed: well under a second, not the 20 s session.
     assert!(rx.len() < 2000, "{} setpoints", rx.len());
 }
 
