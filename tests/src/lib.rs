@@ -11,7 +11,11 @@ use hiprehab_shm::testing::TestDomain;
 use hiprehab_shm::{qos, MotorCommand, PoseSetpoint, State, Telemetry};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
+
+use hiprehab::kinematics::Leg;
+use hiprehab_planner::Plan;
 
 pub mod quality;
 pub mod tracking;
@@ -405,28 +409,70 @@ pub fn drive_sine(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, du
     });
 }
 
-/// The setpoint stream of [`drive_sine`] until `stop(new telemetry samples, elapsed)`.
+/// The setpoint stream of [`drive_sine`] until `stop(new telemetry samples, elapsed)`, at most
+/// [`MAX_STREAM_FACTOR`] × 60 s.
+///
+/// The motion is `hiprehab-planner`'s: the quick exercise `sine:axis=…,amp_deg=…,freq_hz=…`
+/// with 0.5 s min-jerk amplitude ramps, approached from the daemon's reference, sampled on the
+/// wall clock. Like the planner (docs/SETPOINT_API.md §7) it re-enters after a stall instead of
+/// resuming on the trajectory (which the daemon would refuse once the stream is stale): a gap
+/// between two setpoints above `STALL_FRACTION_OF_HOLD` × `daemon.setpoint_hold_s`, or a
+/// rejection, stops sending until the daemon's stream is stale and its reference at rest; then
+/// [`Plan::reentry`] from there, the sine's clock paused at the last setpoint sent.
 fn drive_sine_until(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, mut stop: impl FnMut(&[Telemetry], Duration) -> bool) {
+    use hiprehab_planner::stream::{REENTRY_MARGIN_S, REST_RATE_DEG_S, STALL_FRACTION_OF_HOLD};
+    let cfg = test_config();
+    let hold_s = cfg.daemon.setpoint_hold_s;
+    let accel_rad_s2 = hiprehab_planner::Checker::new(&cfg, 1000.0).accel_limit_rad_s2();
+    let cycles = (MAX_STREAM_FACTOR as f64 * 60.0 * freq_hz).ceil();
+    let spec = format!("sine:axis={},amp_deg={amp_deg},freq_hz={freq_hz},cycles={cycles},ramp_s=0.5", ["x", "y", "z"][axis]);
+    let session = hiprehab_planner::Session::from_quick(&[spec], &repo_root()).expect("the harness's sine is a valid exercise");
+    probe.poll();
+    // Approached from the daemon's reference unless it is already at the start (the planner's
+    // --no-approach rule: within half the jump tolerance), so the sine starts at once.
+    let from = probe.last.legs[0].pose_ref_rad;
+    let at_start = from.iter().all(|a| a.to_degrees().abs() <= cfg.limits.setpoint_jump_deg * 0.5);
+    let mut plan = Arc::new(Plan::build(&session, &[Leg::Right], (!at_start).then_some([from, [0.0; 3]])));
     let start = Instant::now();
-    let amp = amp_deg.to_radians();
-    let w = std::f64::consts::TAU * freq_hz;
-    let ramp_s = 0.5;
+    let mut t0 = start;
+    let mut rejected_seen = probe.last.counters.rejected_setpoints;
+    // When the last setpoint was sent and its plan time; silent since, paused at (re-entering).
+    let mut last_sent: Option<(Instant, f64)> = None;
+    let mut reentering: Option<(Instant, f64)> = None;
     let mut next = Instant::now();
     loop {
-        let t = start.elapsed().as_secs_f64();
-        let r = (t / ramp_s).min(1.0);
-        let dr = if t < ramp_s { 1.0 / ramp_s } else { 0.0 };
-        let mut a = [0.0; 3];
-        let mut v = [0.0; 3];
-        a[axis] = amp * r * (w * t).sin();
-        v[axis] = amp * (r * w * (w * t).cos() + dr * (w * t).sin());
-        probe.send_pose(a, v);
-        if stop(&probe.poll_all(), start.elapsed()) {
+        let samples = probe.poll_all();
+        if let (None, Some((at, t_sent))) = (reentering, last_sent) {
+            let gap_s = at.elapsed().as_secs_f64();
+            if gap_s > STALL_FRACTION_OF_HOLD * hold_s || probe.last.counters.rejected_setpoints > rejected_seen {
+                eprintln!("drive_sine: stream stale after {:.0} ms without a setpoint ({} rejected): re-entering", gap_s * 1e3, probe.last.counters.rejected_setpoints - rejected_seen);
+                reentering = Some((at, t_sent));
+            }
+        }
+        if let Some((silent_since, paused_at_s)) = reentering {
+            let l = &probe.last.legs[0];
+            let at_rest = l.pose_ref_rate_rad_s.iter().all(|v| v.to_degrees().abs() < REST_RATE_DEG_S);
+            if silent_since.elapsed().as_secs_f64() > hold_s + REENTRY_MARGIN_S && !samples.is_empty() && at_rest {
+                let re = plan.reentry(paused_at_s, [l.pose_ref_rad, [0.0; 3]], accel_rad_s2);
+                plan = Arc::new(re.plan);
+                t0 = Instant::now();
+                rejected_seen = probe.last.counters.rejected_setpoints;
+                reentering = None;
+            }
+        }
+        if reentering.is_none() {
+            let t = t0.elapsed().as_secs_f64().min(plan.duration_s());
+            let s = plan.sample(t)[0];
+            probe.send_pose(s.pos_rad, s.vel_rad_s);
+            last_sent = Some((Instant::now(), t));
+        }
+        if stop(&samples, start.elapsed()) {
             return;
         }
         next += Duration::from_millis(1);
-        if let Some(d) = next.checked_duration_since(Instant::now()) {
-            std::thread::sleep(d);
+        match next.checked_duration_since(Instant::now()) {
+            Some(d) => std::thread::sleep(d),
+            None => next = Instant::now(),
         }
     }
 }

@@ -213,3 +213,40 @@ fn steady_state_motor_io_loop_does_no_system_allocation() {
     // Not vacuous: the loop's iceoryx2 allocations were seen, and served by the pool.
     assert!(pool >= published - 2, "{pool} pool allocations for {published} feedback samples: {summary}");
 }
+
+/// The harness's own stream stalls for 0.3 s mid-motion (a test hook sleeping in the streaming
+/// loop, as a loaded host freezes a test thread): the stream goes stale at the daemon, which
+/// brings the leg to rest. The harness must re-approach, not resume on its trajectory (which the
+/// daemon would reject from then on), and the motion after the re-approach is tracked; the
+/// judge counts the re-approach and leaves its window out.
+#[test]
+fn the_harness_stream_reapproaches_after_a_stall_and_tracks_again() {
+    let (s, mut p) = start("hstall");
+    let (ok, v) = s.cli_json(&["enable"]);
+    assert!(ok, "enable refused: {v}");
+    p.wait_for(T, "Enabled", |t| t.state == State::Enabled as u8);
+    let rejected0 = p.last.counters.rejected_setpoints;
+    let mut judge = hiprehab_tests::TrackingJudge::new(hiprehab_tests::PERIOD_NS, 1.0);
+    let mut stalled_at: Option<u64> = None;
+    let mut peak_after_deg: f64 = 0.0;
+    hiprehab_tests::drive_sine(&mut p, 0, 15.0, 0.5, Duration::from_secs(8), |t| {
+        judge.observe(t);
+        let (a, v) = (t.legs[0].pose_ref_rad[0].to_degrees(), t.legs[0].pose_ref_rate_rad_s[0].to_degrees());
+        match stalled_at {
+            None if t.cycle > 2000 && a.abs() > 8.0 && v.abs() > 10.0 => {
+                std::thread::sleep(Duration::from_millis(300));
+                stalled_at = Some(t.cycle);
+            }
+            Some(c) if t.cycle > c + 2500 && t.state == State::Enabled as u8 => peak_after_deg = peak_after_deg.max(a.abs()),
+            _ => {}
+        }
+    });
+    let tr = judge.finish();
+    eprintln!("harness after a stall: {tr}");
+    assert!(stalled_at.is_some(), "the motion never got under way");
+    assert_eq!(p.state(), Some(State::Enabled), "faults {:?}", hiprehab_shm::fault_names(p.last.fault_bits).collect::<Vec<_>>());
+    assert!(tr.reapproaches >= 1, "no re-approach seen: {tr}");
+    assert!(peak_after_deg > 14.0, "no full-amplitude motion after the re-approach (peak |α ref| {peak_after_deg:.2}°): {tr}");
+    assert!(tr.p99_e_deg < 0.5, "tracking error: {tr}");
+    assert_eq!(p.last.counters.rejected_setpoints, rejected0, "the harness never fights the daemon's validation");
+}
