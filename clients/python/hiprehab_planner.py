@@ -16,7 +16,13 @@ What it does (the same steps as the Rust hiprehab-planner, for one exercise):
   3. wait until telemetry says Enabled (--wait-enabled-s), take each leg's reference pose,
      continue the daemon's setpoint sequence, stream at --rate-hz on an absolute grid;
   4. SIGINT/SIGTERM: slow the plan's clock to a standstill (minimum-jerk, >= 0.5 s), exit
-     130/143; daemon leaves Enabled / telemetry lost / setpoints not accepted: exit 5.
+     130/143; daemon leaves Enabled / telemetry lost: exit 5;
+  5. after a stall (our gap between setpoints > 0.8 x setpoint_hold_s, a rejection, or the
+     daemon's accepted sequence not following) re-enter as docs/SETPOINT_API.md section 7 says:
+     stop sending until the daemon's stream is stale and its reference at rest, then a new
+     stream from that reference: minimum-jerk re-approach to where the plan's clock paused (the
+     last setpoint sent), the clock ramped up from standstill, the rest of the plan (Reentry;
+     the Rust planner's Plan::reentry). 3 streams in a row of which nothing was accepted: exit 5.
 
     python3 hiprehab_planner.py --axis x --amp-deg 10 --freq-hz 0.5 --cycles 3
     python3 hiprehab_planner.py --check --axis y --amp-deg 30 --freq-hz 1 --cycles 5
@@ -301,6 +307,47 @@ class StopRamp:
             if all(abs(a) <= max_accel_rad_s2 for i in range(n + 1) for (_, _, acc) in r.sample(T * i / n).values() for a in acc):
                 return r
         return cls(plan, from_s, cls.DURATIONS_S[-1])
+
+
+class Reentry:
+    """Back onto `plan` after a stall: a minimum-jerk re-approach (one duration for all legs)
+    from `current` (the daemon's reference at rest) to the plan's pose at `at_s`, then the
+    plan's clock ramped up from standstill, ds/dtau = s_mj(tau/T), then the rest of the plan."""
+
+    def __init__(self, plan, at_s, current, approach_rate_rad_s, approach_min_s, max_accel_rad_s2):
+        self.plan, self.legs, self.at_s = plan, plan.legs, at_s
+        target = {l: p for l, (p, _, _) in plan.sample(at_s).items()}
+        dist = max(abs(target[l][k] - current[l][k]) for l in self.legs for k in range(3))
+        rate, accel = approach_rate_rad_s, 4.0 * approach_rate_rad_s
+        self.approach_s = max(approach_min_s, 1.875 * dist / rate, math.sqrt(5.7735026919 * dist / accel)) if dist > 1e-9 else 0.0
+        self.approach = {l: Move(current[l], target[l], self.approach_s) for l in self.legs} if dist > 1e-9 else None
+        self.T = StopRamp.DURATIONS_S[-1]
+        for T in StopRamp.DURATIONS_S:  # the shortest ramp within the acceleration limit
+            self.T = T
+            n = int(math.ceil(T / 0.001))
+            if all(abs(a) <= max_accel_rad_s2 for i in range(n + 1) for (_, _, acc) in self._ramp(T * i / n).values() for a in acc):
+                break
+        self.new_motion_s = self.approach_s + self.T
+        self.duration_s = self.new_motion_s + max(0.0, plan.duration_s - (at_s + self.T / 2))
+
+    def _ramp(self, tau):
+        x = min(max(tau / self.T, 0.0), 1.0)
+        s, ds, _ = min_jerk(x)
+        t, sd, sdd = self.at_s + self.T * x ** 4 * (2.5 - 3 * x + x * x), s, ds / self.T
+        return {l: (p, [x * sd for x in v], [a[k] * sd * sd + v[k] * sdd for k in range(3)]) for l, (p, v, a) in self.plan.sample(t).items()}
+
+    def phase(self, t):
+        if t < self.approach_s:
+            return "re-approach"
+        return "resume" if t < self.new_motion_s else self.plan.phase(self.at_s + self.T / 2 + t - self.new_motion_s)
+
+    def sample(self, t):
+        t = min(max(t, 0.0), self.duration_s)
+        if self.approach is not None and t < self.approach_s:
+            return {l: self.approach[l].sample(t) for l in self.legs}
+        if t < self.new_motion_s:
+            return self._ramp(t - self.approach_s)
+        return self.plan.sample(self.at_s + self.T / 2 + t - self.new_motion_s)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -603,10 +650,12 @@ def run(argv):
     t0 = now_ns() + period_ns
     seq, slot, stop, missed, phase_shown = seq0 - 1, 0, None, 0, None
     seq_at_telemetry = seq  # our sequence when the newest telemetry arrived (lag on fresh telemetry only)
+    stream_seq0, rejected_seen = seq0, rejected0  # the current stream
+    last_sent, reentering, failed_entries, reapproaches = None, None, 0, 0  # (ns, plan t); (silent since ns, paused at t)
     while True:
         sleep_until_ns(t0 + slot * period_ns)
         late = (now_ns() - (t0 + slot * period_ns)) // period_ns
-        if late > 0 and seq + 1 == seq0:  # a late first wake-up must not skip the start: re-anchor
+        if late > 0 and seq + 1 == stream_seq0 and reentering is None:  # a late first wake-up must not skip the start: re-anchor
             t0, late = now_ns(), 0
         if late > 0:  # skip missed slots, never burst
             missed += late
@@ -614,24 +663,60 @@ def run(argv):
         plan_t = min(slot / args.rate_hz, plan.duration_s)
         if drain():
             seq_at_telemetry = seq
+        sent_t = last_sent[1] if last_sent else 0.0
         if w.departed is not None:
-            raise PlannerError(EXIT_DAEMON, f"hiprehabd left Enabled at t = {plan_t:.3f} s: {status(w.departed)}; streaming stopped (the daemon holds the robot)")
-        if w.latest is not None:
+            raise PlannerError(EXIT_DAEMON, f"hiprehabd left Enabled at t = {sent_t:.3f} s: {status(w.departed)}; streaming stopped (the daemon holds the robot)")
+        lt = w.latest
+        if lt is not None:
             if (now_ns() - w.last_rx) / 1e9 > 0.5:
-                raise PlannerError(EXIT_DAEMON, f"no telemetry from hiprehabd for 0.5 s at t = {plan_t:.3f} s; streaming stopped")
-            lt = w.latest
-            streamed = (now_ns() - t0) / 1e9
-            if lt.state == STATE_ENABLED and streamed > hold_s + 0.2 and (lt.setpoint_sequence < seq0 or seq_at_telemetry - lt.setpoint_sequence > args.rate_hz * hold_s):
-                raise PlannerError(EXIT_DAEMON, f"hiprehabd is not accepting the setpoints at t = {plan_t:.3f} s: last accepted {lt.setpoint_sequence}, ours {seq_at_telemetry}, rejected {lt.counters.rejected_setpoints - rejected0} since we started")
+                raise PlannerError(EXIT_DAEMON, f"no telemetry from hiprehabd for 0.5 s at t = {sent_t:.3f} s; streaming stopped")
             w.peak_err = max([w.peak_err] + [abs(lt.motors[l * 3 + j].e_rad) for l in legs for j in range(3)])
+            # Stream stale (our stall) or not followed by the daemon: re-enter (docs/SETPOINT_API.md section 7).
+            if reentering is None and last_sent is not None:
+                gap = (now_ns() - last_sent[0]) / 1e9
+                streamed = (now_ns() - t0) / 1e9
+                why = (f"no setpoint sent for {gap * 1e3:.0f} ms" if gap > 0.8 * hold_s
+                       else "the daemon rejected setpoints" if lt.counters.rejected_setpoints > rejected_seen
+                       else "the daemon's accepted sequence lags ours" if lt.state == STATE_ENABLED and streamed > hold_s + 0.2 and (lt.setpoint_sequence < stream_seq0 or seq_at_telemetry - lt.setpoint_sequence > args.rate_hz * hold_s)
+                       else None)
+                if why and stop is not None:
+                    print(f"{why} during the smooth stop: streaming stopped (the daemon brings the robot to rest)", flush=True)
+                    return 128 + stop[2]
+                if why:
+                    failed_entries = failed_entries + 1 if lt.setpoint_sequence < stream_seq0 else 0
+                    if failed_entries >= 3:
+                        raise PlannerError(EXIT_DAEMON, f"hiprehabd is not accepting the setpoints at t = {sent_t:.3f} s: last accepted {lt.setpoint_sequence}, ours {seq_at_telemetry}, rejected {lt.counters.rejected_setpoints - rejected0} since we started, nothing of {failed_entries} streams in a row")
+                    print(f"stream stale at t = {sent_t:.3f} s: {why}; holding until the daemon's reference is at rest, then re-approaching", flush=True)
+                    reentering = (last_sent[0], sent_t)
         sig = take_signal()
         if sig is not None:
-            if stop is not None:
-                print(f"{signal.Signals(sig).name}: second signal, streaming stopped at once", flush=True)
+            if stop is not None or reentering is not None:
+                print(f"{signal.Signals(sig).name}: streaming stopped at once", flush=True)
                 return 128 + sig
             r = StopRamp.choose(plan, plan_t, max_accel)
             print(f"{signal.Signals(sig).name}: stopping smoothly over {r.T} s at t = {plan_t:.3f} s ({plan.phase(plan_t)})", flush=True)
             stop = (r, slot, sig)
+        if reentering is not None:
+            silent = (now_ns() - reentering[0]) / 1e9
+            at_rest = all(abs(math.degrees(v)) < 0.5 for l in legs for v in lt.legs[l].pose_ref_rate_rad_s)
+            if not (w.last_rx > reentering[0] + (hold_s + 0.02) * 1e9 and at_rest):
+                if silent > hold_s + 3.5:
+                    raise PlannerError(EXIT_DAEMON, f"re-entry at t = {reentering[1]:.3f} s: the daemon's reference did not come to rest within {silent:.1f} s")
+                slot += 1
+                continue
+            current = {l: list(lt.legs[l].pose_ref_rad) for l in legs}
+            plan = Reentry(plan, reentering[1], current, approach_rate, args.approach_min_s, max_accel)
+            try:
+                check_plan(plan, limits, args.rate_hz, leg_names)
+            except PlannerError as e:
+                raise PlannerError(EXIT_DAEMON, f"re-entry after a stall refused: {e}")
+            reapproaches += 1
+            where = ", ".join(leg_names[l] + " (" + ", ".join(f"{math.degrees(x):.2f}" for x in current[l]) + ") deg" for l in legs)
+            print(f"re-approach {reapproaches} after {silent * 1e3:.0f} ms without an accepted stream, from {where}; "
+                  f"back to the plan at t = {reentering[1]:.3f} s over {plan.new_motion_s:.2f} s", flush=True)
+            t0, slot, plan_t, reentering = now_ns(), 0, 0.0, None
+            last_slot = setpoint_count(plan.duration_s, args.rate_hz) - 1
+            stream_seq0, rejected_seen, seq_at_telemetry, phase_shown = seq + 1, lt.counters.rejected_setpoints, seq, None
         if stop is None:
             smp, done, shown = plan.sample(plan_t), slot >= last_slot, plan_t
         else:
@@ -649,6 +734,7 @@ def run(argv):
         sample = publisher.loan_uninit()
         sample = sample.write_payload(sp)
         sample.send()
+        last_sent = (now_ns(), shown)
 
         if stop is None and plan.phase(shown) != phase_shown:
             phase_shown = plan.phase(shown)
@@ -657,7 +743,7 @@ def run(argv):
             err = f"{math.degrees(w.peak_err):.3f} deg" if w.latest is not None else "n/a (no telemetry)"
             how = "stopped" if stop else "completed"
             print(f"{how}: {seq - seq0 + 1} setpoints (sequence {seq0}..={seq}), plan time {shown:.3f} / {plan.duration_s:.3f} s, "
-                  f"peak tracking error {err}, missed slots {missed}", flush=True)
+                  f"peak tracking error {err}, missed slots {missed}, re-approaches {reapproaches}", flush=True)
             return 128 + stop[2] if stop else EXIT_OK
         slot += 1
 

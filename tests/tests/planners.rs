@@ -133,3 +133,43 @@ fn a_planner_stalled_mid_motion_reapproaches_and_finishes_the_session() {
     assert_eq!(p.state(), Some(State::Enabled));
     assert_eq!(p.last.counters.rejected_setpoints, 0, "the planner never fights the daemon's validation");
 }
+
+/// The Python planner frozen for 0.3 s mid-motion re-enters the same way (docs/SETPOINT_API.md
+/// §7): re-approach from the stopped reference, the rest of the exercise, nothing rejected.
+#[test]
+fn python_planner_stalled_mid_motion_reapproaches_and_finishes() {
+    use nix::sys::signal::{kill, Signal};
+    use nix::unistd::Pid;
+    let (s, mut p) = enabled_stack("pystall");
+    let mut cmd = Command::new(repo_root().join("tests/python_planner.sh"));
+    cmd.arg(repo_root().join("clients/python/hiprehab_planner.py"))
+        .args(["--config", &s.cfg_path.display().to_string(), "--axis", "x", "--amp-deg", "15", "--freq-hz", "0.5", "--cycles", "3", "--ramp-s", "0.5", "--rate-hz", "200"]);
+    for (k, v) in s.dom.env() {
+        cmd.env(k, v);
+    }
+    let mut stalled: Option<u64> = None;
+    let mut peak_after_deg: f64 = 0.0;
+    let (out, tr, _) = drive_with(&mut p, cmd, 200.0, Duration::from_secs(90), |el, pid, t| {
+        let (a, v) = (t.legs[0].pose_ref_rad[0].to_degrees(), t.legs[0].pose_ref_rate_rad_s[0].to_degrees());
+        match stalled {
+            None if el > Duration::from_secs(1) && a.abs() > 8.0 && v.abs() > 10.0 => {
+                // python_planner.sh execs the interpreter: the child is the planner itself.
+                kill(Pid::from_raw(pid), Signal::SIGSTOP).unwrap();
+                std::thread::sleep(Duration::from_millis(300));
+                kill(Pid::from_raw(pid), Signal::SIGCONT).unwrap();
+                stalled = Some(t.cycle);
+            }
+            Some(c) if t.cycle > c + 2500 && t.state == State::Enabled as u8 => peak_after_deg = peak_after_deg.max(a.abs()),
+            _ => {}
+        }
+    });
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(stalled.is_some(), "the motion never got under way: {stdout}");
+    assert!(out.status.success(), "a stalled Python planner must re-approach: {stdout}\n{stderr}");
+    eprintln!("stalled Python planner: {tr}\n{stdout}");
+    assert!(stdout.contains("re-approach 1 after") && stdout.contains("re-approaches 1"), "{stdout}");
+    assert!(peak_after_deg > 14.0, "no full-amplitude motion after the re-approach (peak |α ref| {peak_after_deg:.2}°): {stdout}");
+    assert!(tr.p99_e_deg < 0.5, "tracking error: {tr}");
+    p.poll();
+    assert_eq!(p.last.counters.rejected_setpoints, 0, "the Python planner never fights the daemon's validation");
+}
