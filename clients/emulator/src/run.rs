@@ -233,8 +233,22 @@ fn write_nonblocking(fd: RawFd, bytes: &[u8]) -> bool {
     n == bytes.len() as isize
 }
 
-/// Opens a raw CAN socket on `iface` with the drive-side filters of `nodes` (NMT and their
-/// RPDO1), non-blocking. Fails clearly without kernel CAN support or without the interface.
+/// The CAN ids the drives of `nodes` receive (their socket's filters): NMT, SYNC and every
+/// node's RPDO1 id (the leg's command comes at its first node's; a frame at another's is counted
+/// as misaddressed).
+pub fn drive_filter_ids(nodes: &[NodeId]) -> Vec<u16> {
+    let mut ids = vec![hiprehab_bus::can::COB_NMT, hiprehab_bus::can::COB_SYNC];
+    ids.extend(
+        nodes
+            .iter()
+            .map(|n| hiprehab_bus::can::COB_RPDO1 + u16::from(n.get())),
+    );
+    ids
+}
+
+/// Opens a raw CAN socket on `iface` with the drive-side filters of `nodes` (NMT, SYNC and their
+/// RPDO1 ids: the leg's command at its first node's, the others' counted as misaddressed),
+/// non-blocking. Fails clearly without kernel CAN support or without the interface.
 pub fn open_can(iface: &str, nodes: &[NodeId]) -> anyhow::Result<socketcan::CanSocket> {
     use socketcan::{CanFilter, Socket, SocketOptions};
     probe_kernel_can()?;
@@ -243,13 +257,10 @@ pub fn open_can(iface: &str, nodes: &[NodeId]) -> anyhow::Result<socketcan::CanS
             "opening CAN interface {iface:?}: {e} (does it exist and is it up? e.g. `ip link add dev {iface} type vcan && ip link set up {iface}`)"
         )
     })?;
-    let mut filters = vec![CanFilter::new(0x000, 0x7FF)];
-    for n in nodes {
-        filters.push(CanFilter::new(
-            u32::from(hiprehab_bus::can::COB_RPDO1 + u16::from(n.get())),
-            0x7FF,
-        ));
-    }
+    let filters: Vec<CanFilter> = drive_filter_ids(nodes)
+        .into_iter()
+        .map(|id| CanFilter::new(u32::from(id), 0x7FF))
+        .collect();
     sock.set_filters(&filters).context("CAN receive filters")?;
     sock.set_nonblocking(true)
         .context("non-blocking CAN socket")?;

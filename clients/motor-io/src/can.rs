@@ -174,12 +174,10 @@ impl SocketPort {
                 "opening CAN interface {iface:?}: {e} (does it exist and is it up? e.g. `ip link add dev {iface} type vcan && ip link set up {iface}`, or `ip link set {iface} up type can bitrate 1000000`)"
             )
         })?;
-        let mut filters = Vec::new();
-        for n in nodes {
-            for base in [COB_EMCY, COB_TPDO1, COB_TPDO2, COB_HEARTBEAT] {
-                filters.push(CanFilter::new(u32::from(base + u16::from(n.get())), 0x7FF));
-            }
-        }
+        let filters: Vec<CanFilter> = master_filter_ids(nodes)
+            .into_iter()
+            .map(|id| CanFilter::new(u32::from(id), 0x7FF))
+            .collect();
         sock.set_filters(&filters)
             .map_err(|e| format!("CAN {iface}: receive filters: {e}"))?;
         sock.set_error_filter(err::SUBSCRIBED)
@@ -188,6 +186,17 @@ impl SocketPort {
             .map_err(|e| format!("CAN {iface}: non-blocking: {e}"))?;
         Ok(Self { sock })
     }
+}
+
+/// The CAN ids the master receives from the drives `nodes` (its socket's filters, besides the
+/// error frames): EMCY, TPDO1, TPDO2 and heartbeat of every node.
+pub fn master_filter_ids(nodes: &[NodeId]) -> Vec<u16> {
+    nodes
+        .iter()
+        .flat_map(|n| {
+            [COB_EMCY, COB_TPDO1, COB_TPDO2, COB_HEARTBEAT].map(|base| base + u16::from(n.get()))
+        })
+        .collect()
 }
 
 /// A raw frame as an [`RxFrame`].

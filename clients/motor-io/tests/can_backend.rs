@@ -14,10 +14,12 @@ use hiprehab_bus::can::{
 };
 use hiprehab_bus::DriveMode;
 use hiprehab_emulator::can_drives::CanDrives;
+use hiprehab_emulator::run::drive_filter_ids;
 use hiprehab_emulator::inject::{Injector, LinkFaults};
 use hiprehab_emulator::rig::{Guarding, MotorFaults, Rig};
 use hiprehab_motor_io::can::{
-    classify_raw, err, CanBackend, CanPort, CanSettings, RxFrame, SocketPort, TxError,
+    classify_raw, err, master_filter_ids, CanBackend, CanPort, CanSettings, RxFrame, SocketPort,
+    TxError,
 };
 use hiprehab_motor_io::{BackendError, FeedbackGate, MotorBackend, ValidatedCommand};
 use hiprehab_shm::{
@@ -37,6 +39,9 @@ struct FakeBus {
     mute: Vec<u8>,
     /// Every command the drives received (decoded), newest last.
     commands: Vec<(u8, DriveMode)>,
+    node_ids: Vec<NodeId>,
+    /// Frames of the master the drives' filters dropped.
+    filtered: usize,
 }
 
 impl FakeBus {
@@ -52,13 +57,17 @@ impl FakeBus {
             queue_full: 0,
             mute: Vec::new(),
             commands: Vec::new(),
+            node_ids: ids,
+            filtered: 0,
         }
     }
 
+    /// The drives' frames to the master, through the master's socket filters.
     fn deliver(&mut self, out: Vec<CanFrame>) {
+        let accepted = master_filter_ids(&self.node_ids);
         for f in out {
             let node = (f.id & 0x7F) as u8;
-            if !self.mute.contains(&node) {
+            if !self.mute.contains(&node) && accepted.contains(&f.id) {
                 self.rx.push_back(RxFrame::Data(f));
             }
         }
@@ -76,6 +85,12 @@ impl CanPort for FakeBus {
             for (k, m) in c.motors.iter().enumerate() {
                 self.commands.push((c.node.get() + k as u8, m.mode));
             }
+        }
+        // The master's frames to the drives, through the drives' socket filters (as the
+        // emulator opens its socket): a frame they would not receive never reaches them.
+        if !drive_filter_ids(&self.node_ids).contains(&frame.id) {
+            self.filtered += 1;
+            return Ok(());
         }
         let mut out = Vec::new();
         let now = monotonic_now_ns();
@@ -205,6 +220,8 @@ fn start_up_and_feedback_mapping() {
         s.sync_window
     );
     assert_eq!(b.stats().syncs_tx, 0x100);
+    // Every frame of the master passed the drives' socket filters.
+    assert_eq!(b.port_mut(0).unwrap().filtered, 0);
     // TPDO2 (every 100th drive cycle) carried the supply and agreed with the TPDO1 mapping.
     assert_eq!(s.fb.supply_voltage_v, 24.0);
     assert_eq!(b.stats().tpdo2_mismatch, 0);
