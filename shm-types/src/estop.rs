@@ -1,10 +1,19 @@
 //! The E-stop path that needs neither a healthy daemon nor a new iceoryx2 node
-//! (docs/PROTOCOL.md §8): `hiprehab estop` sends [`ESTOP_SIGNAL`] to motor-io, whose pid it reads
-//! from [`motor_io_pidfile`], as well as the `EStop` request to the daemon; motor-io brakes every
-//! motor at once and latches. `hiprehab reset` sends [`ESTOP_RELEASE_SIGNAL`] before the daemon's
-//! `Reset`; motor-io releases only at a fresh, not-enabled command of the daemon.
+//! (docs/PROTOCOL.md §8). motor-io has two E-stop inputs, both tripping the same latch:
 //!
-//! The numbers are Linux's (x86-64 and aarch64); motor-io's tests pin them against `libc`.
+//! * its **E-stop socket** [`estop_socket`] (`<root>/<prefix>estop.sock`, a Unix datagram
+//!   socket mode 0660 in the domain's 2770 root: reachable by every member of group
+//!   `hiprehab`, by nobody else). A datagram is [`EstopRequest::Trip`] or
+//!   [`EstopRequest::ReleaseRequest`] in [`EstopRequest::encode`]'s format; anything else is
+//!   counted and ignored.
+//! * the signals [`ESTOP_SIGNAL`] / [`ESTOP_RELEASE_SIGNAL`] to the pid in [`motor_io_pidfile`]
+//!   (root or the service user only: `kill` needs the same uid).
+//!
+//! `hiprehab estop` tries the socket, then the signal, then sends the `EStop` request to the
+//! daemon; `hiprehab reset` asks motor-io to release (socket, else signal) before the daemon's
+//! `Reset`. motor-io releases only at a fresh, not-enabled command of the daemon.
+//!
+//! The signal numbers are Linux's (x86-64 and aarch64); motor-io's tests pin them against `libc`.
 
 use std::os::unix::ffi::OsStrExt;
 use std::path::PathBuf;
@@ -18,13 +27,95 @@ pub const ESTOP_SIGNAL: i32 = 10;
 pub const ESTOP_RELEASE_SIGNAL: i32 = 12;
 /// File name (after the domain's prefix) of motor-io's pidfile in the domain's root directory.
 pub const MOTOR_IO_PIDFILE_NAME: &str = "motor-io.pid";
+/// File name (after the domain's prefix) of motor-io's E-stop socket in the domain's root.
+pub const ESTOP_SOCKET_NAME: &str = "estop.sock";
+/// Mode of the E-stop socket: the service user and its group may send, nobody else.
+pub const ESTOP_SOCKET_MODE: u32 = 0o660;
+/// Version byte, the first byte of every E-stop datagram.
+pub const ESTOP_DATAGRAM_VERSION: u8 = 1;
+
+const TRIP_DATAGRAM: &[u8] = b"\x01ESTOP";
+const RELEASE_DATAGRAM: &[u8] = b"\x01RELEASE-REQUEST";
+
+/// What a datagram on the E-stop socket asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EstopRequest {
+    /// Brake every motor at once and latch.
+    Trip,
+    /// Ask for the release of the latch; motor-io releases only by the rule of
+    /// docs/PROTOCOL.md §8 (a fresh, not-enabled command of the daemon within 1 s).
+    ReleaseRequest,
+}
+
+impl EstopRequest {
+    /// The datagram: the version byte [`ESTOP_DATAGRAM_VERSION`], then ASCII `ESTOP` or
+    /// `RELEASE-REQUEST`, nothing else (no terminator).
+    pub fn encode(self) -> &'static [u8] {
+        match self {
+            Self::Trip => TRIP_DATAGRAM,
+            Self::ReleaseRequest => RELEASE_DATAGRAM,
+        }
+    }
+
+    /// The request a datagram carries; `None` for anything that is not exactly one of them
+    /// (another version, a prefix, trailing bytes).
+    pub fn decode(datagram: &[u8]) -> Option<Self> {
+        match datagram {
+            TRIP_DATAGRAM => Some(Self::Trip),
+            RELEASE_DATAGRAM => Some(Self::ReleaseRequest),
+            _ => None,
+        }
+    }
+}
+
+/// `<root>/<prefix><name>` of the domain of `config`.
+fn in_root(config: &Config, name: &str) -> PathBuf {
+    let root = std::ffi::OsStr::from_bytes(config.global.root_path().as_bytes());
+    let prefix = std::ffi::OsStr::from_bytes(config.global.prefix.as_bytes());
+    let mut file = prefix.to_os_string();
+    file.push(name);
+    PathBuf::from(root).join(file)
+}
 
 /// `<root>/<prefix>motor-io.pid` of the domain of `config` (the root is the run directory,
 /// `/run/hiprehab` under systemd; each test domain has its own).
 pub fn motor_io_pidfile(config: &Config) -> PathBuf {
-    let root = std::ffi::OsStr::from_bytes(config.global.root_path().as_bytes());
-    let prefix = std::ffi::OsStr::from_bytes(config.global.prefix.as_bytes());
-    let mut name = prefix.to_os_string();
-    name.push(MOTOR_IO_PIDFILE_NAME);
-    PathBuf::from(root).join(name)
+    in_root(config, MOTOR_IO_PIDFILE_NAME)
+}
+
+/// `<root>/<prefix>estop.sock`, next to the pidfile: motor-io's E-stop socket.
+pub fn estop_socket(config: &Config) -> PathBuf {
+    in_root(config, ESTOP_SOCKET_NAME)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_the_exact_datagrams_are_requests() {
+        for r in [EstopRequest::Trip, EstopRequest::ReleaseRequest] {
+            assert_eq!(r.encode()[0], ESTOP_DATAGRAM_VERSION);
+            assert_eq!(EstopRequest::decode(r.encode()), Some(r));
+            let mut longer = r.encode().to_vec();
+            longer.push(0);
+            assert_eq!(EstopRequest::decode(&longer), None);
+            assert_eq!(EstopRequest::decode(&r.encode()[..r.encode().len() - 1]), None);
+            assert_eq!(EstopRequest::decode(&r.encode()[1..]), None);
+            let mut other_version = r.encode().to_vec();
+            other_version[0] = 2;
+            assert_eq!(EstopRequest::decode(&other_version), None);
+        }
+        assert_eq!(EstopRequest::decode(b""), None);
+        assert_eq!(EstopRequest::decode(b"\x01estop"), None);
+    }
+
+    #[test]
+    fn the_socket_lies_next_to_the_pidfile_and_fits_a_socket_path() {
+        let config = crate::iceoryx2_config(Some("hiprehab_"), Some(std::path::Path::new("/run/hiprehab"))).unwrap();
+        assert_eq!(estop_socket(&config), PathBuf::from("/run/hiprehab/hiprehab_estop.sock"));
+        assert_eq!(motor_io_pidfile(&config), PathBuf::from("/run/hiprehab/hiprehab_motor-io.pid"));
+        // root + prefix ≤ MAX_ROOT_AND_PREFIX_LEN leaves room in sun_path (108 bytes with NUL)
+        assert!(crate::MAX_ROOT_AND_PREFIX_LEN + ESTOP_SOCKET_NAME.len() < 108);
+    }
 }

@@ -199,7 +199,7 @@ fn a_frozen_daemon_cannot_block_the_estop() {
     assert!(took < ESTOP_BOUND, "E-stop took {took:?} (bound {ESTOP_BOUND:?})");
     let o = cli.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success() && stderr.contains("braked every motor"), "{}\n{stderr}", o.status);
+    assert!(o.status.success() && stderr.contains("E-stop socket") && stderr.contains("took the stop"), "{}\n{stderr}", o.status);
     assert!(stderr.contains("WARNING: the daemon did not take the E-stop"), "the frozen daemon is reported: {stderr}");
 
     // The daemon resumes and would drive: motor-io keeps braking, the daemon latches MotorFault.

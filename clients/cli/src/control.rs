@@ -6,14 +6,43 @@ use hiprehab_shm::{qos, ControlCommand, ControlRequest, ControlResponse, Latency
 use serde_json::json;
 use std::time::{Duration, Instant};
 
-/// motor-io's E-stop input (docs/PROTOCOL.md §8): sends `sig` to the motor-io of this domain,
-/// whose pid is in its pidfile. Needs no iceoryx2 node and no daemon. A pidfile whose process is
-/// not motor-io (stale, the pid reused) is refused, so no other process is ever signalled.
-pub fn signal_motor_io(sig: i32) -> Result<u32> {
+/// The iceoryx2 config of this domain from the environment, without joining it (the direct
+/// E-stop paths need only its root and prefix).
+fn domain_config() -> Result<hiprehab_shm::iceoryx2::config::Config> {
     let prefix = std::env::var(hiprehab_shm::ENV_PREFIX).ok().filter(|s| !s.is_empty());
     let root = std::env::var_os(hiprehab_shm::ENV_ROOT).filter(|s| !s.is_empty()).map(std::path::PathBuf::from);
-    let iox = hiprehab_shm::iceoryx2_config(prefix.as_deref(), root.as_deref())?;
-    let path = hiprehab_shm::estop::motor_io_pidfile(&iox);
+    Ok(hiprehab_shm::iceoryx2_config(prefix.as_deref(), root.as_deref())?)
+}
+
+/// motor-io's E-stop socket (docs/PROTOCOL.md §8): sends `request` as one datagram to
+/// `<root>/<prefix>estop.sock`. Needs no iceoryx2 node, no daemon and not motor-io's uid: a
+/// member of the service's group may send. Never blocks (a full queue is an error). Returns the
+/// socket's path.
+pub fn send_to_motor_io(request: hiprehab_shm::estop::EstopRequest) -> Result<std::path::PathBuf> {
+    let path = hiprehab_shm::estop::estop_socket(&domain_config()?);
+    let socket = std::os::unix::net::UnixDatagram::unbound().context("creating a datagram socket")?;
+    socket.set_nonblocking(true).context("making the datagram socket non-blocking")?;
+    match socket.send_to(request.encode(), &path) {
+        Ok(_) => Ok(path),
+        Err(e) => {
+            let hint = match e.kind() {
+                std::io::ErrorKind::NotFound => " (is hiprehab-motor-io running?)",
+                std::io::ErrorKind::ConnectionRefused => " (a stale socket: motor-io is not running)",
+                std::io::ErrorKind::PermissionDenied => " (only the service user and members of its group may use it)",
+                std::io::ErrorKind::WouldBlock => " (its queue is full: motor-io is not reading it)",
+                _ => "",
+            };
+            bail!("sending to motor-io's E-stop socket {}: {e}{hint}", path.display())
+        }
+    }
+}
+
+/// motor-io's E-stop signal input (docs/PROTOCOL.md §8): sends `sig` to the motor-io of this
+/// domain, whose pid is in its pidfile. Needs no iceoryx2 node and no daemon, but motor-io's uid
+/// (or root). A pidfile whose process is not motor-io (stale, the pid reused) is refused, so no
+/// other process is ever signalled.
+pub fn signal_motor_io(sig: i32) -> Result<u32> {
+    let path = hiprehab_shm::estop::motor_io_pidfile(&domain_config()?);
     let text = std::fs::read_to_string(&path).with_context(|| format!("reading motor-io's pidfile {} (is hiprehab-motor-io running?)", path.display()))?;
     let pid: u32 = text.trim().parse().with_context(|| format!("{}: not a pid: {text:?}", path.display()))?;
     // The kernel's name of the process (readable for every user): "hiprehab-motor-" (15 bytes).
@@ -28,20 +57,37 @@ pub fn signal_motor_io(sig: i32) -> Result<u32> {
     Ok(pid)
 }
 
-/// `hiprehab estop`: motor-io's E-stop input first (no daemon, no new node needed: it brakes
-/// every motor at once and latches), then the daemon's `EStop` request. Succeeds when at least one
-/// path took the stop (the other's failure is printed as a WARNING); fails when neither did.
+/// motor-io's direct inputs, the socket first, then the signal: `Ok(what took it)` when one did
+/// (the socket's failure, if the signal took it, printed as a WARNING by `what`), else both
+/// failures.
+fn tell_motor_io(request: hiprehab_shm::estop::EstopRequest, sig: i32, what: &str) -> Result<String> {
+    let socket = match send_to_motor_io(request) {
+        Ok(path) => return Ok(format!("motor-io's E-stop socket {}", path.display())),
+        Err(e) => e,
+    };
+    eprintln!("{what}: WARNING: {socket:#}; trying motor-io's signal");
+    match signal_motor_io(sig) {
+        Ok(pid) => Ok(format!("motor-io (pid {pid}) by signal")),
+        Err(e) => Err(e.context(format!("{socket:#}; motor-io's signal"))),
+    }
+}
+
+/// `hiprehab estop`: motor-io's E-stop inputs first — its socket, then its signal (no daemon, no
+/// new node needed: it brakes every motor at once and latches) — then the daemon's `EStop`
+/// request. Succeeds when at least one path took the stop (each failed one is printed as a
+/// WARNING); fails when none did.
 pub fn estop(as_json: bool) -> Result<()> {
-    let direct = signal_motor_io(hiprehab_shm::estop::ESTOP_SIGNAL);
+    use hiprehab_shm::estop::{EstopRequest, ESTOP_SIGNAL};
+    let direct = tell_motor_io(EstopRequest::Trip, ESTOP_SIGNAL, "estop");
     match &direct {
-        Ok(pid) => eprintln!("estop: motor-io (pid {pid}) braked every motor and latched (direct E-stop input)"),
+        Ok(via) => eprintln!("estop: {via} took the stop: motor-io brakes every motor and latches (direct E-stop input)"),
         Err(e) => eprintln!("estop: WARNING: motor-io's E-stop input not reached: {e:#}"),
     }
     match (direct, run(ControlCommand::EStop, as_json)) {
         (_, Ok(())) => Ok(()),
-        (Ok(pid), Err(e)) => {
+        (Ok(via), Err(e)) => {
             eprintln!(
-                "estop: WARNING: the daemon did not take the E-stop ({e:#}); motor-io (pid {pid}) holds every motor \
+                "estop: WARNING: the daemon did not take the E-stop ({e:#}); motor-io ({via}) holds every motor \
                  braked until `hiprehab reset`"
             );
             Ok(())
@@ -50,11 +96,12 @@ pub fn estop(as_json: bool) -> Result<()> {
     }
 }
 
-/// `hiprehab reset`: asks motor-io to release its E-stop latch (it does so only at a fresh,
-/// not-enabled command of the daemon), then sends the daemon's `Reset`. Without a motor-io
-/// pidfile only the daemon is asked.
+/// `hiprehab reset`: asks motor-io to release its E-stop latch (socket, else signal; it releases
+/// only at a fresh, not-enabled command of the daemon), then sends the daemon's `Reset`. If
+/// motor-io cannot be reached only the daemon is asked.
 pub fn reset(as_json: bool) -> Result<()> {
-    match signal_motor_io(hiprehab_shm::estop::ESTOP_RELEASE_SIGNAL) {
+    use hiprehab_shm::estop::{EstopRequest, ESTOP_RELEASE_SIGNAL};
+    match tell_motor_io(EstopRequest::ReleaseRequest, ESTOP_RELEASE_SIGNAL, "reset") {
         Ok(_) => {
             // motor-io releases at the daemon's next command; the daemon sees it in the next
             // feedback. A refusal within that time is retried once.

@@ -107,6 +107,8 @@ pub struct Summary {
     pub missed_sample_slots: u64,
     /// The backend's own counters (bus backends).
     pub backend_summary: Option<String>,
+    /// The E-stop socket's datagrams: trips, release requests, ignored (neither).
+    pub estop_socket: (u64, u64, u64),
 }
 
 impl core::fmt::Display for Summary {
@@ -134,7 +136,8 @@ impl core::fmt::Display for Summary {
         write!(
             f,
             ", {} commands not from the daemon (refused), edge limits: {} joint-range stops, {} voltage clamps, \
-             {} rises limited, E-stop: {} trips, {} commands braked, {} releases ({} refused)",
+             {} rises limited, E-stop: {} trips, {} commands braked, {} releases ({} refused), \
+             E-stop socket: {} trip and {} release datagrams, {} ignored",
             s.foreign_commands,
             s.joint_limit_stops,
             s.voltage_clamps,
@@ -143,6 +146,9 @@ impl core::fmt::Display for Summary {
             s.commands_during_estop,
             s.estop_releases,
             s.estop_releases_refused,
+            self.estop_socket.0,
+            self.estop_socket.1,
+            self.estop_socket.2,
         )?;
         if let Some(n) = self.loop_allocations {
             write!(
@@ -452,9 +458,23 @@ fn run_with<B: MotorBackend + FeedbackGate>(
     // loop, which stops and removes both.
     let gate = Arc::new(SourceGate::default());
     let source_thread = source::spawn(daemon_exe.clone(), Arc::clone(&gate), Arc::clone(&shutdown))?;
-    let pidfile_path = hiprehab_shm::estop::motor_io_pidfile(&config_from_env().map_err(explain)?);
+    let iox_config = config_from_env().map_err(explain)?;
+    let pidfile_path = hiprehab_shm::estop::motor_io_pidfile(&iox_config);
     let pidfile = estop_input::Pidfile::create(&pidfile_path)
         .with_context(|| format!("writing the E-stop pidfile {}", pidfile_path.display()))?;
+    // The operators' E-stop input: its own thread (at this thread's priority, set above) reads
+    // the socket and raises the E-stop signal in this thread, which runs the loop.
+    let socket_path = hiprehab_shm::estop::estop_socket(&iox_config);
+    let socket = estop_input::EstopSocket::bind(&socket_path)
+        .with_context(|| format!("creating the E-stop socket {}", socket_path.display()))?;
+    let socket_counters = Arc::new(estop_input::SocketCounters::default());
+    let socket_thread = estop_input::spawn_socket_thread(
+        socket,
+        estop_input::this_thread_tid(),
+        Arc::clone(&socket_counters),
+        Arc::clone(&shutdown),
+    )
+    .context("starting the E-stop socket's thread")?;
 
     let start_ns = monotonic_now_ns();
     let mut engine = MotorIo::new(backend_impl, engine_cfg, start_ns);
@@ -543,6 +563,7 @@ fn run_with<B: MotorBackend + FeedbackGate>(
     drop(pidfile);
     shutdown.store(true, Ordering::SeqCst);
     let _ = source_thread.join();
+    let _ = socket_thread.join();
     drop(ports);
 
     if let Some(e) = fatal {
@@ -562,6 +583,7 @@ fn run_with<B: MotorBackend + FeedbackGate>(
         grid_samples: io.samples,
         missed_sample_slots: io.missed_slots,
         backend_summary: engine.backend().summary(),
+        estop_socket: socket_counters.snapshot(),
     })
 }
 
