@@ -6,6 +6,8 @@
 //!   disables before anything stops (watched live on the demo's iceoryx2 domain: no Fault, zero
 //!   commands after the disable), the demo exits 130, no child survives, nothing of the domain is
 //!   left in /dev/shm or its root directory, and the log so far has no gap.
+//! * [`a_planner_stall_mid_motion_is_survived`]: the planner SIGSTOPped for 0.3 s mid-motion
+//!   re-approaches and completes the session; the demo exits 0, no fault, nothing rejected.
 //! * [`ctrl_c_during_start_up_never_enables`]: SIGINT while the stack is still starting: the
 //!   robot is never enabled, the demo exits 130, nothing is left behind.
 //! * [`unprivileged_user_runs_degraded_with_a_warning`]: the demo as user `nobody` (uid 65534)
@@ -374,6 +376,60 @@ fn ctrl_c_mid_motion_stops_safely_then_every_process() {
         disabled_at.map_or(f64::NAN, |t| (t - sigint_at).as_secs_f64()),
         summary["counts"]["samples"]
     );
+}
+
+/// The planner frozen for 0.3 s mid-motion (SIGSTOP/SIGCONT, as this loaded host does to a
+/// process): its stream goes stale, the daemon brings the leg to rest, and the planner
+/// re-approaches and finishes the session (docs/SETPOINT_API.md §7.7) — the demo completes
+/// normally, with no fault, nothing rejected, and nothing left behind.
+#[test]
+fn a_planner_stall_mid_motion_is_survived() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let (tmp, out, cmd) = short_demo_as_root();
+    let mut demo = Demo::start(cmd, out, tmp.path());
+    let (prefix, root) = demo.domain();
+    demo.wait_stdout("enabled; running session", Duration::from_secs(30));
+    let mut probe = Probe::attach(&prefix, &root, false);
+    let start = Instant::now();
+    let mut enabled_at: Option<Instant> = None;
+    loop {
+        probe.poll();
+        if probe.state() == Some(State::Enabled) {
+            let t = *enabled_at.get_or_insert_with(Instant::now);
+            let leg = &probe.last.legs[0];
+            if t.elapsed() > Duration::from_millis(1500) && max_abs_deg(&leg.pose_ref_rad) > 2.0 && max_abs_deg(&leg.pose_ref_rate_rad_s) > 10.0 {
+                break;
+            }
+        }
+        demo.assert_running("motion");
+        assert!(start.elapsed() < Duration::from_secs(20), "no motion within 20 s\n{}", demo.dump());
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let children = demo.children(Duration::from_secs(5));
+    let planner = children.iter().find(|p| p.name == "hiprehab-planner").expect("the planner runs");
+    let pid = nix::unistd::Pid::from_raw(planner.pid);
+    nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGSTOP).expect("SIGSTOP");
+    std::thread::sleep(Duration::from_millis(300));
+    nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGCONT).expect("SIGCONT");
+    // Watch until the planner is done, then leave the domain before the demo checks it for
+    // stale resources.
+    let mut rejected = 0;
+    while !(demo.out_log("planner").contains("completed:") || demo.out_log("planner").contains("error")) {
+        probe.poll();
+        rejected = rejected.max(probe.last.counters.rejected_setpoints);
+        demo.assert_running("the planner to finish");
+        assert!(start.elapsed() < Duration::from_secs(90), "the planner did not finish\n{}", demo.dump());
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    drop(probe);
+    let status = demo.wait(Duration::from_secs(45));
+    assert_eq!(status.code(), Some(0), "the demo did not survive a planner stall\n{}", demo.dump());
+    let log = demo.out_log("planner");
+    assert!(log.contains("re-approach 1 after") && log.contains("completed:") && log.contains("re-approaches 1"), "the planner did not re-approach and complete:\n{log}");
+    assert_eq!(rejected, 0, "setpoints rejected: the planner fought the daemon's validation\n{log}");
+    assert!(demo.stdout().contains("final state disabled, faults: none") && demo.stdout().contains("rejected 0"), "{}", demo.dump());
+    assert_log_complete_and_safe(&demo);
+    demo.assert_all_gone(&children);
 }
 
 #[test]
