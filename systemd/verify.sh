@@ -6,6 +6,7 @@
 #   2. systemctl --root enable (the [Install] sections work)
 #   3. systemd-analyze security --offline: exposure <= HIPREHAB_VERIFY_MAX_EXPOSURE
 #   2b. every service is in the closed domain (/run/hiprehab 2770, shm/ bound on /dev/shm)
+#   2c. motor-io's unit allows its E-stop socket (service user and group, AF_UNIX)
 #   4. systemd-sysusers + systemd-tmpfiles --create into the temp root (2770 for /run/hiprehab{,/shm})
 #   5. every key of the .network/.netdev/.link files is one this systemd knows
 #      (the key tables of systemd-networkd and udevadm; udev's binary is taken
@@ -96,6 +97,17 @@ for u in "${units[@]}"; do
         bad "$u: not in the closed domain (needs RuntimeDirectory=hiprehab hiprehab/shm, RuntimeDirectoryMode=2770, BindPaths=/run/hiprehab/shm:/dev/shm, Environment=HIPREHAB_IOX2_ROOT=/run/hiprehab)"
     fi
 done
+
+# ---- 2c. motor-io's E-stop socket (docs/PROTOCOL.md §8) ------------------------------------
+# /run/hiprehab/hiprehab_estop.sock, created by motor-io (group from the set-group-ID 2770 root,
+# mode 0660): the unit must be the service user and group and allow AF_UNIX sockets.
+f=$ROOT/etc/systemd/system/hiprehab-motor-io.service
+if grep -qx 'User=hiprehab' "$f" && grep -qx 'Group=hiprehab' "$f" \
+   && grep -Eq '^RestrictAddressFamilies=.*\bAF_UNIX\b' "$f"; then
+    ok "hiprehab-motor-io.service: E-stop socket possible (hiprehab:hiprehab, AF_UNIX)"
+else
+    bad "hiprehab-motor-io.service: its E-stop socket needs User=hiprehab, Group=hiprehab and AF_UNIX in RestrictAddressFamilies="
+fi
 
 # ---- 3. sandbox exposure --------------------------------------------------
 for u in "${units[@]}"; do

@@ -488,6 +488,14 @@ fn a_member_stops_every_motor_over_the_serial_link_with_the_daemon_frozen() {
     }
     let motor_io_log = std::fs::read_to_string(log("motor-io")).unwrap_or_default();
     assert!(motor_io_log.contains(&format!("E-STOP from the E-stop socket by uid {member_uid} ")), "the member is named in motor-io's log:\n{motor_io_log}");
+    // The signal input stays for root and the service user (here: root), the same latch.
+    {
+        let mut s = seen.lock().unwrap();
+        s.braked_ns = None;
+        s.armed_ns = Some(hiprehab_shm::monotonic_now_ns());
+    }
+    nix::sys::signal::kill(pid_of(&motor_io), nix::sys::signal::Signal::SIGUSR1).unwrap();
+    wait_until("every motor braked after root's SIGUSR1", Duration::from_secs(5), || seen.lock().unwrap().braked_ns.is_some(), &logs);
     for (case, v) in ["running", "frozen"].iter().zip(&times) {
         let (median, max) = median_max(v);
         println!("E-stop over the serial link, member's CLI, daemon {case}: n = {}, median {median:.2} ms, max {max:.2} ms", v.len());
