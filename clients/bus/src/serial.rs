@@ -589,7 +589,11 @@ fn parse(body: &[u8]) -> Result<SerialMessage, SerialDecodeError> {
         value,
     };
     if msg_type == MSG_SAMPLE {
-        Ok(SerialMessage::Sample(SerialSampleRequest { seq, cycle, count }))
+        Ok(SerialMessage::Sample(SerialSampleRequest {
+            seq,
+            cycle,
+            count,
+        }))
     } else if msg_type == MSG_COMMAND {
         let mut motors = [MotorCommand::DISABLED; SERIAL_MAX_MOTORS];
         for (i, slot) in motors.iter_mut().take(n).enumerate() {

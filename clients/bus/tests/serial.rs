@@ -8,7 +8,8 @@ use hiprehab_bus::crc::crc16_ccitt_false;
 use hiprehab_bus::serial::{
     command_body_len, feedback_body_len, sample_body_len, wire_len, SerialCommand,
     SerialDecodeError, SerialDecodeStats, SerialDecoder, SerialEncodeError, SerialFeedback,
-    SerialField, SerialMessage, SerialSampleRequest, SERIAL_MAX_MOTORS, SERIAL_MAX_WIRE_LEN, SERIAL_RX_BUFFER_LEN,
+    SerialField, SerialMessage, SerialSampleRequest, SERIAL_MAX_MOTORS, SERIAL_MAX_WIRE_LEN,
+    SERIAL_RX_BUFFER_LEN,
 };
 use hiprehab_bus::{DriveMode, DriveStatus, MotorCommand, MotorFeedback};
 use proptest::prelude::*;
@@ -153,7 +154,9 @@ fn frame_lengths() {
 /// three-motor link.
 #[test]
 fn golden_sample_request() {
-    const BODY: [u8; 11] = [0x01, 0x03, 0x03, 0x01, 0x0D, 0x0C, 0x0B, 0x0A, 0x03, 0x00, 0x00];
+    const BODY: [u8; 11] = [
+        0x01, 0x03, 0x03, 0x01, 0x0D, 0x0C, 0x0B, 0x0A, 0x03, 0x00, 0x00,
+    ];
     let req = SerialSampleRequest::new(0x0103, 0x0A0B_0C0D, 3).unwrap();
     let wire = encode(&SerialMessage::Sample(req));
     assert_eq!(wire.len(), 13);
