@@ -3,7 +3,8 @@
 # throw-away root (nothing on the host is changed):
 #   1. systemd-analyze verify of every unit (template via an instance), with
 #      stub executables at the paths the package installs; ANY output fails
-#   2. systemctl --root enable (the [Install] sections work)
+#   2. systemctl --root enable hiprehab.target alone (README's step) enables every service
+#      (the target's Also=, each [Install]) and the target Wants= them (start = the stack)
 #   3. systemd-analyze security --offline: exposure <= HIPREHAB_VERIFY_MAX_EXPOSURE
 #   2b. every service is in the closed domain (/run/hiprehab 2770, shm/ bound on /dev/shm)
 #   2c. motor-io's unit allows its E-stop socket (service user and group, AF_UNIX)
@@ -48,11 +49,13 @@ for b in $BINARIES; do
 done
 
 units=()
-for f in "$HERE"/system/*; do
+domain_units=()   # the iceoryx2 users: every unit of system/ (the bench emulator has none)
+for f in "$HERE"/system/* "$HERE"/bench/*.service; do
     cp "$f" "$ROOT/etc/systemd/system/"
     u=$(basename "$f")
     [[ $u == *@.service ]] && u=${u%@.service}@verify.service
     units+=("$u")
+    [[ $f == "$HERE"/system/* ]] && domain_units+=("$u")
 done
 cp "$HERE"/network/* "$ROOT/etc/systemd/network/"
 cp "$HERE"/sysusers.d/*.conf "$ROOT/usr/lib/sysusers.d/"
@@ -69,25 +72,29 @@ for u in "${units[@]}"; do
     fi
 done
 
-# ---- 2. [Install] sections ------------------------------------------------
+# ---- 2. [Install] sections: README's "systemctl enable hiprehab.target" is enough ----------
 rc=0
-out=$(systemctl --root="$ROOT" enable hiprehab.target hiprehabd.service \
-      hiprehab-motor-io.service hiprehab-logger.service 2>&1) || rc=$?
+out=$(systemctl --root="$ROOT" enable hiprehab.target 2>&1) || rc=$?
+W=$ROOT/etc/systemd/system
 if (( rc != 0 )); then
-    bad "systemctl --root enable (rc=$rc): $out"
-elif [[ ! -L $ROOT/etc/systemd/system/multi-user.target.wants/hiprehab.target ||
-        ! -L $ROOT/etc/systemd/system/hiprehab.target.wants/hiprehabd.service ||
-        ! -L $ROOT/etc/systemd/system/hiprehab.target.wants/hiprehab-motor-io.service ||
-        ! -L $ROOT/etc/systemd/system/hiprehab.target.wants/hiprehab-logger.service ||
-        ! -L $ROOT/etc/systemd/system/sys-subsystem-net-devices-can0.device.wants/hiprehab-motor-io.service ||
-        ! -L $ROOT/etc/systemd/system/sys-subsystem-net-devices-can1.device.wants/hiprehab-motor-io.service ]]; then
-    bad "systemctl enable did not create the expected .wants links: $out"
+    bad "systemctl --root enable hiprehab.target (rc=$rc): $out"
+elif [[ ! -L $W/multi-user.target.wants/hiprehab.target ||
+        ! -L $W/hiprehab.target.wants/hiprehabd.service ||
+        ! -L $W/hiprehab.target.wants/hiprehab-motor-io.service ||
+        ! -L $W/hiprehab.target.wants/hiprehab-logger.service ||
+        ! -L $W/sys-subsystem-net-devices-can0.device.wants/hiprehab-motor-io.service ||
+        ! -L $W/sys-subsystem-net-devices-can1.device.wants/hiprehab-motor-io.service ]]; then
+    bad "systemctl enable hiprehab.target did not create the expected .wants links: $out"
 else
-    ok "systemctl enable hiprehab.target + services"
+    ok "systemctl enable hiprehab.target enables the target and every service"
 fi
+for s in hiprehabd.service hiprehab-motor-io.service hiprehab-logger.service; do
+    grep -Eq "^Wants=.*\b$s\b" "$W/hiprehab.target" || bad "hiprehab.target does not Wants=$s (starting the target would not start it)"
+done
+[[ -L $W/hiprehab.target.wants/hiprehab-emulator.service ]] && bad "enabling the target enabled the bench emulator"
 
 # ---- 2b. closed domain: every service's /dev/shm is /run/hiprehab/shm, mode 2770 ----------
-for u in "${units[@]}"; do
+for u in "${domain_units[@]}"; do
     [[ $u == *.service ]] || continue
     f=$ROOT/etc/systemd/system/${u/@verify/@}
     if grep -qx 'BindPaths=/run/hiprehab/shm:/dev/shm' "$f" && grep -qx 'RuntimeDirectoryMode=2770' "$f" \
@@ -193,7 +200,7 @@ check_keys() {   # check_keys <file> <keys-file>
 }
 if networkd=$(binary_of /usr/lib/systemd/systemd-networkd systemd-networkd); then
     known_keys "$networkd" > "$T/networkd.keys"
-    for f in "$HERE"/network/*.network "$HERE"/network/*.netdev; do
+    for f in "$HERE"/network/*.network "$HERE"/network/*.netdev "$HERE"/bench/*.netdev; do
         [[ -f $f ]] && check_keys "$f" "$T/networkd.keys"
     done
     grep -aqx 'vcan' <(tr '\0' '\n' < "$networkd") || bad "systemd-networkd has no netdev kind 'vcan'"
