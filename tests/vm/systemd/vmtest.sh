@@ -1,0 +1,255 @@
+#!/bin/bash
+# Guest driver of the systemd VM test (tests/vm/run-systemd-test.sh), run by
+# hiprehab-vmtest.service once the Debian system is up (systemd PID 1). Phase 1: install the
+# .deb, configure as README says, check issue 12's list in order, reboot. Phase 2 (after the
+# reboot): the stack is back Disabled, the sandbox exposure. Every check prints
+# "VMTEST: ok NAME: detail" (or FAIL, then diagnostics and poweroff) and appends to checks.txt.
+# TCG is 10-50x slower than hardware: every wait is generous, no time is asserted except the
+# units' own TimeoutStopSec.
+set -uo pipefail
+D=/var/lib/hiprehab-vmtest
+V=/usr/local/lib/hiprehab-vmtest
+export HIPREHAB_IOX2_ROOT=/run/hiprehab
+cd "$D"
+PHASE=$(cat "$D/phase" 2>/dev/null || echo 1)
+UNITS="hiprehab.target hiprehabd.service hiprehab-motor-io.service hiprehab-logger.service hiprehab-emulator.service"
+SERVICES="hiprehabd hiprehab-motor-io hiprehab-logger hiprehab-emulator"
+
+say()  { echo "VMTEST: $*"; }
+diag() {
+    journalctl -b --no-pager -o short-monotonic > "$D/journal-$PHASE.txt" 2>&1
+    systemctl status --no-pager -l 'hiprehab*' > "$D/systemctl-status-$PHASE.txt" 2>&1
+    hiprehab status > "$D/hiprehab-status-$PHASE.txt" 2>&1
+    for s in $SERVICES; do journalctl -b -u "$s" --no-pager | tail -n 30 | sed "s/^/[$s] /"; done
+}
+finish() { diag > /dev/null 2>&1; sync; say "phase $PHASE done, $1"; systemctl "$1" --no-block; exit 0; }
+ok()   { echo "ok $1 ${*:2}" >> "$D/checks.txt"; say "ok $1: ${*:2}"; }
+fail() { echo "FAIL $1 ${*:2}" >> "$D/checks.txt"; say "FAIL $1: ${*:2}"; diag; finish poweroff; }
+# wait_until SECONDS COMMAND...: poll once a second
+wait_until() { local n=$1 i=0; shift; until "$@"; do i=$((i + 1)); (( i < n )) || return 1; sleep 1; done; }
+st()     { hiprehab status --json 2>/dev/null; }
+state()  { st | jq -r .state 2>/dev/null; }
+faults() { st | jq -c .faults 2>/dev/null; }
+fb()     { st | jq -r .counters.feedback_received 2>/dev/null; }
+mainpid() { systemctl show -p MainPID --value "$1"; }
+all_active() { local u; for u in $UNITS; do systemctl is-active --quiet "$u" || return 1; done; }
+state_is() { [[ $(state) == "$1" ]]; }
+feedback_flows() { local a b; a=$(fb); sleep 1; b=$(fb); [[ $a =~ ^[0-9]+$ && $b =~ ^[0-9]+$ ]] && (( b > a && b > 100 )); }
+as()     { local u=$1; shift; runuser -u "$u" -- env HIPREHAB_IOX2_ROOT=/run/hiprehab "$@"; }
+# thread_with PID POLICY PRIO: the first thread of PID with that policy and priority
+thread_with() {
+    local t out
+    for t in /proc/"$1"/task/*; do
+        out=$(chrt -p "${t##*/}" 2>/dev/null) || continue
+        if grep -q "policy: $2" <<<"$out" && grep -q "priority: $3\$" <<<"$out"; then echo "${t##*/}"; return 0; fi
+    done
+    return 1
+}
+exposure() { systemd-analyze security --no-pager "$1" 2>/dev/null | sed -n 's/.*Overall exposure level for [^:]*: \([0-9.]*\).*/\1/p'; }
+
+say "phase $PHASE starts; kernel $(uname -r) $(uname -v | grep -o PREEMPT_RT), realtime=$(cat /sys/kernel/realtime 2>/dev/null), PID 1 $(cat /proc/1/comm)"
+[[ $(cat /proc/1/comm) == systemd ]] || fail pid1 "PID 1 is $(cat /proc/1/comm), not systemd"
+[[ $(cat /sys/kernel/realtime 2>/dev/null) == 1 ]] || fail pid1 "not a PREEMPT_RT kernel"
+systemd-analyze time > "$D/boot-time-$PHASE.txt" 2>&1 || true
+
+if [[ $PHASE == 1 ]]; then
+    # ---- the package: installs, creates the user and directories, enables and starts nothing
+    dpkg -i /root/hiprehab.deb > "$D/dpkg-install.txt" 2>&1 || { cat "$D/dpkg-install.txt"; fail deb-installed-nothing-started "dpkg -i failed"; }
+    getent passwd hiprehab > /dev/null && getent group hiprehab > /dev/null || fail deb-installed-nothing-started "no user/group hiprehab"
+    [[ $(stat -c %a:%U:%G /run/hiprehab) == 2770:hiprehab:hiprehab ]] || fail deb-installed-nothing-started "/run/hiprehab is $(stat -c %a:%U:%G /run/hiprehab)"
+    [[ -d /var/lib/hiprehab/recordings && -d /var/log/hiprehab ]] || fail deb-installed-nothing-started "state/log directories missing"
+    dpkg-query -W -f='${Conffiles}' hiprehab | grep -q ' /etc/hiprehab/hiprehab.toml ' || fail deb-installed-nothing-started "/etc/hiprehab/hiprehab.toml is not a conffile"
+    for u in $UNITS hiprehab-planner@x.service; do
+        [[ $u == hiprehab-emulator.service ]] && continue
+        e=$(systemctl is-enabled "$u" 2>&1); a=$(systemctl is-active "$u" 2>&1)
+        [[ $e != enabled && $a != active ]] || fail deb-installed-nothing-started "$u is $e/$a after install"
+        for doc in $(systemctl show -p Documentation --value "$u"); do
+            [[ -f ${doc#file:} ]] || fail deb-installed-nothing-started "$u: Documentation=$doc not installed"
+        done
+    done
+    ok deb-installed-nothing-started "user $(id hiprehab), /run/hiprehab 2770, conffile, every unit disabled and inactive, every Documentation= installed"
+
+    # ---- README's install section: edit the config, (bench: vcan can0/can1 + emulator), enable
+    install -m 644 "$V/hiprehab.toml" /etc/hiprehab/hiprehab.toml
+    install -m 644 "$V/vmtest-short.toml" "$V/vmtest-long.toml" /etc/hiprehab/sessions/
+    cp /usr/share/hiprehab/bench/80-can0-vcan.netdev /usr/share/hiprehab/bench/80-can1-vcan.netdev /etc/systemd/network/
+    systemctl link /usr/share/hiprehab/bench/hiprehab-emulator.service > /dev/null
+    # the test's widening (TCG), as drop-ins: motor-io's watchdog 250 ms (20 ms on the robot),
+    # the planner at the VM config's 250 Hz
+    mkdir -p /etc/systemd/system/hiprehab-motor-io.service.d /etc/systemd/system/hiprehab-planner@.service.d
+    printf '[Service]\nExecStart=\nExecStart=%s --command-timeout-ms 250\n' \
+        "$(sed -n 's/^ExecStart=//p' /usr/lib/systemd/system/hiprehab-motor-io.service)" \
+        > /etc/systemd/system/hiprehab-motor-io.service.d/vmtest.conf
+    printf '[Service]\nExecStart=\nExecStart=%s --rate-hz 250\n' \
+        "$(sed -n 's/^ExecStart=//p' /usr/lib/systemd/system/hiprehab-planner@.service)" \
+        > /etc/systemd/system/hiprehab-planner@.service.d/vmtest.conf
+    systemctl daemon-reload
+    systemctl enable --now systemd-networkd > "$D/enable.txt" 2>&1 || fail configured-as-readme "enable systemd-networkd"
+    wait_until 60 test -e /sys/class/net/can0 -a -e /sys/class/net/can1 || fail configured-as-readme "networkd created no can0/can1 from the bench .netdev"
+    systemctl enable hiprehab-emulator.service >> "$D/enable.txt" 2>&1 || fail configured-as-readme "enable the emulator"
+    systemctl enable --now hiprehab.target >> "$D/enable.txt" 2>&1 || fail configured-as-readme "systemctl enable --now hiprehab.target: $(cat "$D/enable.txt")"
+    for u in $UNITS; do [[ $(systemctl is-enabled "$u") == enabled ]] || fail configured-as-readme "$u not enabled by enabling the target"; done
+    ok configured-as-readme "config edited, networkd + emulator (bench) enabled, 'systemctl enable --now hiprehab.target' enabled $UNITS"
+
+    # ---- networkd: can0/can1 created (vcan), raised by 80-can.network, queue from 80-can.link
+    for i in can0 can1; do
+        ip -d link show "$i" > "$D/ip-$i.txt"
+        grep -q 'vcan' "$D/ip-$i.txt" || fail network-can-links "$i is not a vcan: $(cat "$D/ip-$i.txt")"
+        wait_until 60 bash -c "ip link show $i | grep -q '[<,]UP[,>]'" || fail network-can-links "$i not up: $(ip link show "$i")"
+        [[ $(cat /sys/class/net/$i/tx_queue_len) == 64 ]] || fail network-can-links "$i tx_queue_len $(cat /sys/class/net/$i/tx_queue_len), not 64 (80-can.link)"
+    done
+    networkctl list --no-pager > "$D/networkctl.txt" 2>&1
+    networkctl status can0 --no-pager >> "$D/networkctl.txt" 2>&1
+    grep -q '80-can.network' "$D/networkctl.txt" || fail network-can-links "can0 not managed by 80-can.network: $(cat "$D/networkctl.txt")"
+    ok network-can-links "can0, can1: vcan, UP, qlen 64, $(grep -E '^ *[0-9]+ can0' "$D/networkctl.txt" | tr -s ' ')"
+
+    # ---- hiprehab.target and every unit active
+    wait_until 240 all_active || fail target-up "$(for u in $UNITS; do echo -n "$u=$(systemctl is-active "$u") "; done)"
+    ok target-up "$(for u in $UNITS; do echo -n "$u=$(systemctl is-active "$u") "; done)"
+
+    # ---- READY=1 (Type=notify is active only after it) and the watchdog pings
+    show=$(systemctl show hiprehabd -p Type -p NotifyAccess -p WatchdogUSec -p ActiveState -p SubState | tr '\n' ' ')
+    [[ $show == *Type=notify* && $show == *ActiveState=active* && $show == *SubState=running* && $show == *WatchdogUSec=1s* ]] \
+        || fail sd-notify-ready "$show"
+    w1=$(systemctl show -p WatchdogTimestampMonotonic --value hiprehabd); sleep 3
+    w2=$(systemctl show -p WatchdogTimestampMonotonic --value hiprehabd)
+    [[ $w1 =~ ^[0-9]+$ && $w2 =~ ^[0-9]+$ ]] && (( w2 > w1 )) || fail sd-notify-ready "no WATCHDOG=1 pings (timestamps $w1, $w2)"
+    ok sd-notify-ready "$show; watchdog pings seen ($(( (w2 - w1) / 1000 )) ms apart in 3 s)"
+
+    # ---- real-time settings as configured ([daemon] 80 on CPU 1, [motor_io] 70 on CPU 0, emulator 60)
+    d=$(mainpid hiprehabd); m=$(mainpid hiprehab-motor-io); e=$(mainpid hiprehab-emulator)
+    for p in $d $m $e; do ps -L -o pid,tid,cls,rtprio,psr,comm -p "$p"; grep -E 'VmLck|VmRSS|Cpus_allowed_list' /proc/$p/status; done > "$D/rt.txt" 2>&1
+    rt=""
+    for t in /proc/$d/task/*; do [[ $(cat "$t/comm") == hiprehabd-rt ]] && rt=${t##*/}; done
+    [[ -n $rt ]] || fail realtime-settings "no hiprehabd-rt thread"
+    chrt -p "$rt" | grep -q 'policy: SCHED_FIFO' && chrt -p "$rt" | grep -q 'priority: 80$' || fail realtime-settings "hiprehabd-rt: $(chrt -p "$rt")"
+    [[ $(taskset -cp "$rt" | sed 's/.*: //') == 1 ]] || fail realtime-settings "hiprehabd-rt affinity $(taskset -cp "$rt")"
+    mt=$(thread_with "$m" SCHED_FIFO 70) || fail realtime-settings "motor-io has no SCHED_FIFO 70 thread: $(cat "$D/rt.txt")"
+    [[ $(taskset -cp "$mt" | sed 's/.*: //') == 0 ]] || fail realtime-settings "motor-io loop affinity $(taskset -cp "$mt")"
+    et=$(thread_with "$e" SCHED_FIFO 60) || fail realtime-settings "emulator has no SCHED_FIFO 60 thread"
+    for p in $d $m; do
+        l=$(awk '$1 == "VmLck:" { print $2 }' /proc/$p/status)
+        (( l > 0 )) || fail realtime-settings "pid $p ($(cat /proc/$p/comm)) VmLck $l kB: memory not locked"
+    done
+    ok realtime-settings "hiprehabd-rt FIFO 80 CPU 1, VmLck $(awk '$1 == "VmLck:" { print $2 }' /proc/$d/status) kB; motor-io loop FIFO 70 CPU 0, VmLck $(awk '$1 == "VmLck:" { print $2 }' /proc/$m/status) kB; emulator FIFO 60"
+
+    # ---- motor-io <-> the emulator over can0 (the protocol's ids), feedback reaching the daemon
+    timeout 5 candump -L -n 3000 can0 > "$D/candump.log" 2>&1 || true
+    for id in 201 080 181 182 183; do grep -Eq " can0 $id#" "$D/candump.log" || fail can-to-emulator "no 0x$id frames on can0 ($(wc -l < "$D/candump.log") frames)"; done
+    wait_until 60 feedback_flows || fail can-to-emulator "no feedback reaches the daemon: $(st | tr -d '\n' | cut -c1-300)"
+    ok can-to-emulator "$(wc -l < "$D/candump.log") frames on can0 (commands 0x201, SYNC 0x080, TPDO1 0x181-0x183), feedback_received $(fb)"
+
+    # ---- the closed domain: group hiprehab in, others out
+    useradd -M -d /nonexistent -s /bin/bash -G hiprehab alice
+    useradd -M -d /nonexistent -s /bin/bash mallory
+    as alice hiprehab status > "$D/status-alice.txt" 2>&1 || fail group-access "alice (group hiprehab): $(cat "$D/status-alice.txt")"
+    rc=0; as mallory hiprehab status > "$D/status-mallory.txt" 2>&1 || rc=$?
+    (( rc != 0 )) && grep -q 'not in group hiprehab' "$D/status-mallory.txt" || fail group-access "mallory: rc $rc: $(cat "$D/status-mallory.txt")"
+    rc=0; as mallory hiprehab-planner --config /etc/hiprehab/hiprehab.toml --rate-hz 250 --no-wait-enabled \
+        --exercise "sine:axis=x,amp_deg=5,freq_hz=0.5,cycles=1" > "$D/planner-mallory.txt" 2>&1 || rc=$?
+    (( rc != 0 )) || fail group-access "mallory's planner was not refused: $(cat "$D/planner-mallory.txt")"
+    as mallory ls /run/hiprehab > /dev/null 2>&1 && fail group-access "mallory can list /run/hiprehab"
+    as mallory sh -c 'ls /dev/shm | grep -q hiprehab' && fail group-access "hiprehab objects in the host's /dev/shm"
+    ok group-access "alice: status ok; mallory refused: '$(head -c 160 "$D/status-mallory.txt" | tr '\n' ' ')'; mallory's planner exit $rc: '$(tail -n1 "$D/planner-mallory.txt" | head -c 120)'"
+
+    # ---- starts Disabled
+    s=$(state)
+    [[ $s == disabled ]] || fail starts-disabled "state $s, faults $(faults)"
+    ok starts-disabled "state $s, faults $(faults)"
+
+    # ---- operator enable -> a short planned session (the planner@ unit) -> disable
+    as alice hiprehab enable > "$D/enable-1.txt" 2>&1 || fail enable-motion-disable "enable refused: $(cat "$D/enable-1.txt")"
+    wait_until 30 state_is enabled || fail enable-motion-disable "not enabled: $(state)"
+    systemctl start hiprehab-planner@vmtest-short.service || fail enable-motion-disable "planner unit did not start"
+    wait_until 180 bash -c '! systemctl is-active --quiet hiprehab-planner@vmtest-short.service' || fail enable-motion-disable "session did not end in 180 s"
+    r=$(systemctl show -p Result --value hiprehab-planner@vmtest-short.service); x=$(systemctl show -p ExecMainStatus --value hiprehab-planner@vmtest-short.service)
+    journalctl -b -u hiprehab-planner@vmtest-short.service --no-pager > "$D/planner-short.txt"
+    [[ $r == success && $x == 0 ]] || fail enable-motion-disable "planner session: Result=$r status=$x: $(tail -n 5 "$D/planner-short.txt")"
+    s=$(state)
+    [[ $s == enabled ]] || fail enable-motion-disable "after the session: state $s faults $(faults)"
+    as alice hiprehab disable > "$D/disable-1.txt" 2>&1 || fail enable-motion-disable "disable failed: $(cat "$D/disable-1.txt")"
+    wait_until 30 state_is disabled || fail enable-motion-disable "not disabled: $(state)"
+    ok enable-motion-disable "enabled by alice, hiprehab-planner@vmtest-short exit 0, disabled; rejected setpoints $(st | jq .counters.rejected_setpoints)"
+
+    # ---- SIGSTOP hiprehabd: systemd's watchdog kills it, Restart= brings it back Disabled
+    p0=$(mainpid hiprehabd); n0=$(systemctl show -p NRestarts --value hiprehabd); since=$(date '+%Y-%m-%d %H:%M:%S')
+    kill -STOP "$p0"
+    wait_until 120 bash -c "p=\$(systemctl show -p MainPID --value hiprehabd); [[ \$p != 0 && \$p != $p0 ]] && systemctl is-active --quiet hiprehabd" \
+        || fail watchdog-restart "hiprehabd not restarted: $(systemctl show hiprehabd -p MainPID -p ActiveState -p SubState | tr '\n' ' ')"
+    n1=$(systemctl show -p NRestarts --value hiprehabd)
+    journalctl -u hiprehabd --since "$since" --no-pager > "$D/journal-watchdog.txt"
+    grep -q 'Watchdog timeout' "$D/journal-watchdog.txt" || fail watchdog-restart "no watchdog timeout in the journal: $(tail -n 20 "$D/journal-watchdog.txt")"
+    journalctl -b -u hiprehabd --no-pager | grep -q 'hiprehabd: cycle [0-9]*: state .* → ' || fail watchdog-restart "no state-change lines of the daemon in the journal"
+    wait_until 60 feedback_flows || fail watchdog-restart "no feedback to the new daemon"
+    s=$(state)
+    [[ $s == disabled ]] || fail watchdog-restart "restarted daemon is $s (faults $(faults)), not disabled"
+    ok watchdog-restart "pid $p0 → $(mainpid hiprehabd), NRestarts $n0 → $n1, '$(grep -m1 -o 'Watchdog timeout.*' "$D/journal-watchdog.txt")', back $s"
+
+    # ---- SIGKILL motor-io mid-motion: fault latched, motor-io restarted, Fault until reset + enable
+    as alice hiprehab enable > "$D/enable-2.txt" 2>&1 || fail motor-io-killed "enable refused: $(cat "$D/enable-2.txt")"
+    wait_until 30 state_is enabled || fail motor-io-killed "not enabled: $(state)"
+    systemctl start hiprehab-planner@vmtest-long.service || fail motor-io-killed "planner unit did not start"
+    sleep 8
+    systemctl is-active --quiet hiprehab-planner@vmtest-long.service && state_is enabled || fail motor-io-killed "no motion in progress: planner $(systemctl is-active hiprehab-planner@vmtest-long.service), state $(state)"
+    m0=$(mainpid hiprehab-motor-io); mn0=$(systemctl show -p NRestarts --value hiprehab-motor-io)
+    kill -KILL "$m0"
+    wait_until 60 state_is fault || fail motor-io-killed "no fault after motor-io died: state $(state)"
+    f=$(faults)
+    wait_until 60 bash -c "p=\$(systemctl show -p MainPID --value hiprehab-motor-io); [[ \$p != 0 && \$p != $m0 ]] && systemctl is-active --quiet hiprehab-motor-io" \
+        || fail motor-io-killed "motor-io not restarted"
+    mn1=$(systemctl show -p NRestarts --value hiprehab-motor-io)
+    wait_until 60 feedback_flows || fail motor-io-killed "no feedback from the restarted motor-io"
+    sleep 3
+    s=$(state); [[ $s == fault ]] || fail motor-io-killed "with motor-io back: state $s, not a latched fault"
+    systemctl stop hiprehab-planner@vmtest-long.service
+    as alice hiprehab enable > "$D/enable-in-fault.txt" 2>&1
+    s=$(state); [[ $s == fault ]] || fail motor-io-killed "enable while faulted gave $s"
+    i=0; until as alice hiprehab reset > "$D/reset.txt" 2>&1 && wait_until 5 state_is disabled; do
+        i=$((i + 1)); (( i < 10 )) || fail motor-io-killed "reset refused 10 times: $(cat "$D/reset.txt")"; sleep 1
+    done
+    s=$(state); [[ $s == disabled ]] || fail motor-io-killed "after reset: $s (reset must never enable)"
+    as alice hiprehab enable > "$D/enable-3.txt" 2>&1 && wait_until 30 state_is enabled || fail motor-io-killed "enable after reset: $(cat "$D/enable-3.txt")"
+    as alice hiprehab disable > /dev/null 2>&1; wait_until 30 state_is disabled || fail motor-io-killed "disable after reset"
+    ok motor-io-killed "fault $f latched, motor-io pid $m0 → $(mainpid hiprehab-motor-io) (NRestarts $mn0 → $mn1), still fault with it back, enable refused in fault, reset → disabled, enable → enabled → disabled"
+
+    # ---- stop the target: everything stops within its TimeoutStopSec, nothing of iceoryx2 left
+    systemctl reset-failed 'hiprehab-planner@*' 2>/dev/null
+    since=$(date '+%Y-%m-%d %H:%M:%S'); t0=$(date +%s%N)
+    systemctl stop hiprehab.target
+    dt_ms=$(( ($(date +%s%N) - t0) / 1000000 ))
+    max_ms=0
+    for s in $SERVICES; do
+        a=$(systemctl is-active "$s"); r=$(systemctl show -p Result --value "$s")
+        [[ $a == inactive && $r == success ]] || fail stop-target "$s: $a, Result=$r"
+        tmo=$(systemctl show -p TimeoutStopUSec --value "$s"); tmo_ms=$(systemd-analyze timespan "$tmo" | sed -n 's/.*μs: \([0-9]*\).*/\1/p'); tmo_ms=$(( ${tmo_ms:-0} / 1000 ))
+        (( tmo_ms > max_ms )) && max_ms=$tmo_ms
+    done
+    (( dt_ms <= max_ms )) || fail stop-target "stop took $dt_ms ms > the largest TimeoutStopSec $max_ms ms"
+    journalctl --since "$since" --no-pager > "$D/journal-stop.txt"
+    grep -Ei 'timed out|SIGKILL|Killing process' "$D/journal-stop.txt" && fail stop-target "a unit had to be killed"
+    left=$(find /run/hiprehab /dev/shm -mindepth 1 ! -type d 2>/dev/null)
+    [[ -z $left ]] || fail stop-target "left behind: $left"
+    ok stop-target "all inactive, Result=success, in $dt_ms ms (largest TimeoutStopSec $max_ms ms); /run/hiprehab and /dev/shm hold no file ($(find /run/hiprehab -mindepth 1 | wc -l) empty dirs)"
+
+    echo 2 > "$D/phase"
+    finish reboot
+fi
+
+# ------------------------------------------------------------------ phase 2: after the reboot
+wait_until 300 all_active || fail reboot-disabled "$(for u in $UNITS; do echo -n "$u=$(systemctl is-active "$u") "; done)"
+wait_until 120 feedback_flows || fail reboot-disabled "no feedback after the reboot"
+s=$(state)
+[[ $s == disabled ]] || fail reboot-disabled "after the reboot: state $s, faults $(faults)"
+ok reboot-disabled "$(for u in $UNITS; do echo -n "$u=$(systemctl is-active "$u") "; done)state $s, faults $(faults)"
+
+MAX=$(cat "$V/exposure-max")
+line=""
+for u in hiprehabd.service hiprehab-motor-io.service hiprehab-logger.service hiprehab-emulator.service hiprehab-planner@vmtest-short.service; do
+    x=$(exposure "$u")
+    [[ -n $x ]] || fail security-exposure "no exposure for $u: $(systemd-analyze security --no-pager "$u" 2>&1 | tail -n 3)"
+    awk -v x="$x" -v m="$MAX" 'BEGIN { exit !(x <= m) }' || fail security-exposure "$u exposure $x > $MAX"
+    line+="$u $x, "
+done
+ok security-exposure "${line%, } (bound $MAX)"
+systemctl stop hiprehab.target
+finish poweroff
