@@ -132,15 +132,18 @@ impl Histograms {
 }
 
 /// The classic HdrHistogram percentile-distribution text (`.hgrm`), values in microseconds, as
-/// written by `HistogramLogProcessor` and read by the HdrHistogram plotter.
+/// written by `HistogramLogProcessor` and read by the HdrHistogram plotter: `TotalCount` is the
+/// cumulative count of samples at or below `Value` (the last row's equals the total).
 pub fn hgrm(h: &Histogram<u64>) -> String {
     let mut s = String::new();
     writeln!(s, "{:>12} {:>14} {:>10} {:>14}\n", "Value", "Percentile", "TotalCount", "1/(1-Percentile)").unwrap();
     if !h.is_empty() {
+        let mut total: u64 = 0;
         for v in h.iter_quantiles(1) {
+            total += v.count_since_last_iteration();
             let q = v.quantile_iterated_to();
             let inv = if q < 1.0 { format!("{:>14.2}", 1.0 / (1.0 - q)) } else { String::new() };
-            writeln!(s, "{:>12.3} {:>14.12} {:>10} {}", v.value_iterated_to() as f64 / 1000.0, q, v.count_since_last_iteration(), inv).unwrap();
+            writeln!(s, "{:>12.3} {:>14.12} {:>10} {}", v.value_iterated_to() as f64 / 1000.0, q, total, inv).unwrap();
         }
     }
     writeln!(s, "#[Mean    = {:>12.3}, StdDeviation   = {:>12.3}]", h.mean() / 1000.0, h.stdev() / 1000.0).unwrap();
@@ -186,6 +189,24 @@ mod tests {
         assert_eq!(h.late_wakeups, 1);
         let text = hgrm(&h.wake);
         assert!(text.contains("Total count    =         1001"));
+        // TotalCount is cumulative: non-decreasing, the last row holds every sample, and each
+        // row's count is the number of samples at or below its value.
+        let rows: Vec<(f64, u64)> = text
+            .lines()
+            .skip(2)
+            .take_while(|l| !l.starts_with('#'))
+            .map(|l| {
+                let f: Vec<&str> = l.split_whitespace().collect();
+                (f[0].parse().unwrap(), f[2].parse().unwrap())
+            })
+            .collect();
+        assert!(rows.len() > 10, "{text}");
+        assert!(rows.windows(2).all(|w| w[0].1 <= w[1].1), "{text}");
+        assert_eq!(rows.last().unwrap().1, 1001, "{text}");
+        for (value_us, total) in &rows {
+            let below = h.wake.count_between(0, (value_us * 1000.0).round() as u64);
+            assert_eq!(*total, below, "row {value_us} µs: {text}");
+        }
         assert!(h.summary().contains("late wake-ups (> 1 period): 1"));
         h.reset();
         assert_eq!(Histograms::stats(&h.feedback_age).count, 0);
