@@ -509,3 +509,79 @@ impl fmt::Display for SerialOverBudget {
         write!(f, ", or a cycle of at least {}", Millis(self.min_period_s))
     }
 }
+
+/// The cyclic traffic of one CiA 402 bus (docs/PROTOCOL.md §9.6), per control cycle, worst-case
+/// stuffing: the SYNC (55 bits), one [`LegRpdo`](crate::cia402::LegRpdo) per three drives
+/// (DLC 8: 135), per drive one TPDO1 (DLC 8: 135) every SYNC and one TPDO2 (DLC 6: 115) every
+/// [`TPDO2_EVERY_N_SYNCS`](crate::cia402::TPDO2_EVERY_N_SYNCS)th, and the heartbeats (DLC 1: 65)
+/// of every drive and of the master, each every `heartbeat_period_s`.
+pub fn cia402_bits_per_cycle(drives: usize, period_s: f64, heartbeat_period_s: f64) -> f64 {
+    use crate::cia402::{LEG_RPDO_DLC, LEG_SLOTS, TPDO1_DLC, TPDO2_DLC, TPDO2_EVERY_N_SYNCS};
+    let rpdos = drives.div_ceil(LEG_SLOTS) as f64;
+    let hb_per_cycle = if heartbeat_period_s > 0.0 {
+        period_s / heartbeat_period_s
+    } else {
+        f64::INFINITY
+    };
+    CAN_SYNC_BITS
+        + rpdos * f64::from(classic_frame_bits_worst_case(LEG_RPDO_DLC))
+        + drives as f64
+            * (f64::from(classic_frame_bits_worst_case(TPDO1_DLC))
+                + f64::from(classic_frame_bits_worst_case(TPDO2_DLC))
+                    / f64::from(TPDO2_EVERY_N_SYNCS))
+        + (drives as f64 + 1.0) * CAN_HEARTBEAT_BITS * hb_per_cycle
+}
+
+/// A CiA 402 bus over its budget; the `Display` gives the arithmetic.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[error(
+    "CiA 402 bus of {drives} drives at {bitrate_bps} bit/s, cycle {period_us} µs: {bits_per_cycle:.1} worst-case bits per cycle (SYNC 55 + leg RPDO 135 per 3 drives + {drives} × (TPDO1 135 + TPDO2 115 / 10) + heartbeats) = {load_percent:.1} % of the bus, above the {max_percent:.0} % limit"
+)]
+pub struct Cia402OverBudget {
+    /// Drives on the bus.
+    pub drives: usize,
+    /// Bit rate.
+    pub bitrate_bps: u32,
+    /// Cycle, µs.
+    pub period_us: f64,
+    /// [`cia402_bits_per_cycle`].
+    pub bits_per_cycle: f64,
+    /// Load, %.
+    pub load_percent: f64,
+    /// Limit, %.
+    pub max_percent: f64,
+}
+
+/// Check one CiA 402 bus of `drives` at `bitrate_bps` and cycle `period_s` against `max_load`
+/// ([`DEFAULT_MAX_LOAD`]): one leg (3 drives) at 1 kHz and 1 Mbit/s with 100 ms heartbeats is
+/// 632.1 bits per cycle, 63.2 %.
+pub fn check_cia402_budget(
+    bitrate_bps: u32,
+    drives: usize,
+    period_s: f64,
+    heartbeat_period_s: f64,
+    max_load: f64,
+) -> Result<BusLoad, Cia402OverBudget> {
+    let bits_per_cycle = cia402_bits_per_cycle(drives, period_s, heartbeat_period_s);
+    let capacity = f64::from(bitrate_bps) * period_s;
+    let load = if capacity > 0.0 && capacity.is_finite() {
+        bits_per_cycle / capacity
+    } else {
+        f64::INFINITY
+    };
+    if load <= max_load && max_load <= 1.0 {
+        return Ok(BusLoad {
+            bits_per_cycle,
+            capacity_bits_per_cycle: capacity,
+            load,
+        });
+    }
+    Err(Cia402OverBudget {
+        drives,
+        bitrate_bps,
+        period_us: period_s * 1e6,
+        bits_per_cycle,
+        load_percent: load * 100.0,
+        max_percent: max_load * 100.0,
+    })
+}

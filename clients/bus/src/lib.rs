@@ -9,6 +9,11 @@
 //! * [`serial`]: the MCU serial link — COBS framed, CRC-16/CCITT-FALSE
 //!   protected, one command frame for all motors per cycle and one feedback
 //!   frame back, plus a streaming [`serial::SerialDecoder`].
+//! * [`canopen`]: the CiA 301 application layer a standard drive needs — COB-ID
+//!   classification, SDO client and server (expedited and segmented, abort codes), PDO
+//!   mapping entries, EMCY classes.
+//! * [`cia402`]: the CiA 402 drive profile — statusword/controlword, the power state
+//!   machine, the leg's cyclic PDOs, the volts → target-torque conversion.
 //! * [`seq`]: [`seq::SequenceTracker`], which classifies received sequence
 //!   numbers (in order, repeated, gap, out of order) on either side of a link.
 //! * [`budget`]: bus-load budgets for both links, with errors that say why a
@@ -42,6 +47,8 @@
 
 pub mod budget;
 pub mod can;
+pub mod canopen;
+pub mod cia402;
 pub mod crc;
 mod fmt_util;
 mod motor;
