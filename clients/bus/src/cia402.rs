@@ -691,3 +691,114 @@ impl TorqueScale {
         self.torque_nm(permille) / self.torque_constant_nm_per_a
     }
 }
+
+/// One SDO write of a drive's boot configuration: `len` (1, 2 or 4) little-endian bytes of
+/// `value` into `address`; `verify`: the value it must read back (the last write of that
+/// object in the sequence).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConfigWrite {
+    /// The object.
+    pub address: crate::canopen::ObjectAddress,
+    /// The value (its low `len` bytes are written).
+    pub value: u32,
+    /// Bytes, 1, 2 or 4.
+    pub len: u8,
+    /// Read back after the sequence and compared.
+    pub verify: bool,
+}
+
+/// What a drive is configured with at boot (docs/PROTOCOL.md §9.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BootConfig {
+    /// The drive's node.
+    pub node: NodeId,
+    /// Its slot in the leg's RPDO (0..3: the joint index).
+    pub slot: usize,
+    /// The leg's first node (the RPDO's COB-ID is `0x200 +` it).
+    pub leg_first_node: NodeId,
+    /// The master's node id (its heartbeat is consumed by the drive).
+    pub master_node: NodeId,
+    /// RPDO deadline monitoring `0x1400:05`, ms: the drive's own command watchdog.
+    pub command_timeout_ms: u16,
+    /// Heartbeat producer `0x1017`, ms.
+    pub heartbeat_ms: u16,
+    /// Heartbeat consumer time of the master's heartbeat `0x1016:01`, ms.
+    pub heartbeat_consumer_ms: u16,
+}
+
+/// Writes of [`boot_writes`].
+pub const BOOT_WRITES: usize = 31;
+
+/// The SDO writes of a drive's boot configuration, in order: cyclic synchronous torque, 1 ms
+/// interpolation period, abort connection = fault, RPDO1 (the leg's frame, its slot; type 255,
+/// deadline monitoring), TPDO1 (type 1), TPDO2 (type [`TPDO2_EVERY_N_SYNCS`]), heartbeat
+/// producer and consumer. Each PDO is made invalid, its mapping cleared, written and counted,
+/// then made valid again, as CiA 301 requires. `None` for a slot ≥ 3.
+pub fn boot_writes(c: &BootConfig) -> Option<[ConfigWrite; BOOT_WRITES]> {
+    use crate::canopen::ObjectAddress as A;
+    const INVALID: u32 = 0x8000_0000;
+    let w = |index: u16, sub: u8, value: u32, len: u8| ConfigWrite {
+        address: A::new(index, sub),
+        value,
+        len,
+        verify: true,
+    };
+    let clear = |index: u16, sub: u8, value: u32, len: u8| ConfigWrite {
+        verify: false,
+        ..w(index, sub, value, len)
+    };
+    let rpdo_id = u32::from(crate::can::COB_RPDO1) + u32::from(c.leg_first_node.get());
+    let tpdo1_id = u32::from(crate::can::COB_TPDO1) + u32::from(c.node.get());
+    let tpdo2_id = u32::from(crate::can::COB_TPDO2) + u32::from(c.node.get());
+    let rmap = LegRpdo::mapping(c.slot)?;
+    let t1 = DriveTpdo1::MAPPING;
+    let t2 = DriveTpdo2::MAPPING;
+    Some([
+        w(
+            OBJ_MODES_OF_OPERATION,
+            0,
+            OperationMode::CyclicSyncTorque.code() as u8 as u32,
+            1,
+        ),
+        w(OBJ_INTERPOLATION_PERIOD, 1, 1, 1),
+        w(OBJ_INTERPOLATION_PERIOD, 2, (-3i8) as u8 as u32, 1),
+        w(
+            OBJ_ABORT_CONNECTION,
+            0,
+            ABORT_CONNECTION_FAULT as u16 as u32,
+            2,
+        ),
+        clear(0x1400, 1, INVALID | rpdo_id, 4),
+        clear(0x1600, 0, 0, 1),
+        w(0x1600, 1, rmap[0].raw(), 4),
+        w(0x1600, 2, rmap[1].raw(), 4),
+        w(0x1600, 3, rmap[2].raw(), 4),
+        w(0x1600, 4, rmap[3].raw(), 4),
+        w(0x1600, 0, 4, 1),
+        w(0x1400, 2, 255, 1),
+        w(0x1400, 5, u32::from(c.command_timeout_ms), 2),
+        w(0x1400, 1, rpdo_id, 4),
+        clear(0x1800, 1, INVALID | tpdo1_id, 4),
+        clear(0x1A00, 0, 0, 1),
+        w(0x1A00, 1, t1[0].raw(), 4),
+        w(0x1A00, 2, t1[1].raw(), 4),
+        w(0x1A00, 3, t1[2].raw(), 4),
+        w(0x1A00, 0, 3, 1),
+        w(0x1800, 2, 1, 1),
+        w(0x1800, 1, tpdo1_id, 4),
+        clear(0x1801, 1, INVALID | tpdo2_id, 4),
+        clear(0x1A01, 0, 0, 1),
+        w(0x1A01, 1, t2[0].raw(), 4),
+        w(0x1A01, 2, t2[1].raw(), 4),
+        w(0x1A01, 0, 2, 1),
+        w(0x1801, 2, u32::from(TPDO2_EVERY_N_SYNCS), 1),
+        w(0x1801, 1, tpdo2_id, 4),
+        w(0x1017, 0, u32::from(c.heartbeat_ms), 2),
+        w(
+            0x1016,
+            1,
+            u32::from(c.master_node.get()) << 16 | u32::from(c.heartbeat_consumer_ms),
+            4,
+        ),
+    ])
+}

@@ -661,3 +661,70 @@ proptest! {
         prop_assert_eq!(classify(a.encode(node(n)).id), Some(Cob::Tpdo(1, node(n))));
     }
 }
+
+#[test]
+fn boot_configuration_sequence() {
+    use hiprehab_bus::cia402::{boot_writes, BootConfig, BOOT_WRITES};
+    let c = BootConfig {
+        node: node(5),
+        slot: 1,
+        leg_first_node: node(4),
+        master_node: node(127),
+        command_timeout_ms: 5,
+        heartbeat_ms: 100,
+        heartbeat_consumer_ms: 250,
+    };
+    let w = boot_writes(&c).unwrap();
+    assert_eq!(w.len(), BOOT_WRITES);
+    let find = |i: u16, s: u8| {
+        w.iter()
+            .rev()
+            .find(|x| x.address == ObjectAddress::new(i, s))
+            .unwrap()
+    };
+    assert_eq!((find(0x6060, 0).value, find(0x6060, 0).len), (10, 1));
+    assert_eq!(find(0x60C2, 2).value, 0xFD, "10^-3 s");
+    assert_eq!(
+        find(0x1400, 1).value,
+        0x204,
+        "the leg's RPDO at its first node"
+    );
+    assert_eq!(find(0x1400, 2).value, 255);
+    assert_eq!(find(0x1400, 5).value, 5);
+    assert_eq!(
+        find(0x1600, 3).value,
+        0x6071_0010,
+        "slot 1's torque at the second word"
+    );
+    assert_eq!(find(0x1800, 1).value, 0x185);
+    assert_eq!(find(0x1801, 1).value, 0x285);
+    assert_eq!(find(0x1801, 2).value, 10);
+    assert_eq!(find(0x1016, 1).value, 0x007F_00FA);
+    // Every PDO is invalid and its mapping count 0 before its mapping is written, valid after.
+    for (comm, map) in [(0x1400u16, 0x1600u16), (0x1800, 0x1A00), (0x1801, 0x1A01)] {
+        let pos = |i: u16, s: u8, v: Option<u32>| {
+            w.iter()
+                .position(|x| {
+                    x.address == ObjectAddress::new(i, s) && v.is_none_or(|v| x.value == v)
+                })
+                .unwrap()
+        };
+        let invalid = pos(comm, 1, None);
+        assert!(w[invalid].value & 0x8000_0000 != 0 && !w[invalid].verify);
+        let cleared = pos(map, 0, Some(0));
+        let first_entry = pos(map, 1, None);
+        let valid = w
+            .iter()
+            .rposition(|x| x.address == ObjectAddress::new(comm, 1))
+            .unwrap();
+        assert!(invalid < cleared && cleared < first_entry && first_entry < valid);
+        assert!(w[valid].value & 0x8000_0000 == 0 && w[valid].verify);
+    }
+    // Exactly one verified write per object: the read-back list.
+    let verified: Vec<_> = w.iter().filter(|x| x.verify).map(|x| x.address).collect();
+    let mut dedup = verified.clone();
+    dedup.sort();
+    dedup.dedup();
+    assert_eq!(dedup.len(), verified.len());
+    assert!(boot_writes(&BootConfig { slot: 3, ..c }).is_none());
+}
