@@ -350,12 +350,9 @@ impl Controlword {
         self.0 & bit != 0
     }
 
-    /// The device command of bits 0–3 (bit 7 set: none, a fault reset is pending — its edge is
-    /// the state machine's).
+    /// The device command of bits 0–3 (bit 7, fault reset, acts by its rising edge in Fault
+    /// only, [`PowerState::next`]; in the other states `0x0080` is disable voltage).
     pub const fn command(self) -> Option<DeviceCommand> {
-        if self.has(Self::FAULT_RESET) {
-            return None;
-        }
         let b = self.0 & 0x0F;
         if b & Self::ENABLE_VOLTAGE == 0 {
             Some(DeviceCommand::DisableVoltage)

@@ -380,7 +380,10 @@ fn statusword_golden_values() {
         Controlword(0x000D).command(),
         Some(DeviceCommand::DisableVoltage)
     );
-    assert_eq!(Controlword(0x0080).command(), None);
+    assert_eq!(
+        Controlword(0x0080).command(),
+        Some(DeviceCommand::DisableVoltage)
+    );
 }
 
 #[test]
