@@ -799,3 +799,180 @@ pub fn boot_writes(c: &BootConfig) -> Option<[ConfigWrite; BOOT_WRITES]> {
         ),
     ])
 }
+
+/// What the daemon's command asks of a leg's drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum LegRequest {
+    /// Output off (daemon Disabled or Fault, or motor-io's watchdog): disable voltage.
+    Off,
+    /// Torque (daemon Enabled, the operator enabled): toward Operation enabled.
+    Enable,
+    /// Brake (E-stop): quick stop.
+    QuickStop,
+}
+
+/// The master's power state machine of one leg's drives (one controlword for the leg,
+/// [`LegRpdo`]): the controlword of each cycle from the leg's request and the drives' reported
+/// statuswords, and the drives that left Operation enabled by themselves (latched until an
+/// operator reset).
+///
+/// * [`LegRequest::Enable`]: the drives of the leg advance together from their least advanced
+///   state (Switch on disabled → Ready to switch on → Switched on → Operation enabled), so a
+///   shared controlword converges; a drive in Fault, Fault reaction, Quick stop active or Not
+///   ready (or one not heard from) holds the leg at disable voltage — the leg never enables
+///   around a faulted drive.
+/// * [`LegRequest::Off`] → disable voltage; [`LegRequest::QuickStop`] → quick stop.
+/// * [`LegPower::request_reset`] (the operator's reset, never while enabled): one controlword
+///   with bit 7 set after one without it — the rising edge that resets a Fault — then disable
+///   voltage again; the latched "left Operation enabled" bits are cleared. A reset never enables.
+/// * A drive that reported Operation enabled and then anything else while the master still sent
+///   enable operation is latched in [`LegPower::left_enabled`] (the others of its leg, then
+///   commanded to disable voltage, are not).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct LegPower {
+    states: [Option<PowerState>; LEG_SLOTS],
+    was_enabled: [bool; LEG_SLOTS],
+    left_enabled: u8,
+    request: Option<LegRequest>,
+    reset: ResetPhase,
+    prev: Controlword,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+enum ResetPhase {
+    #[default]
+    None,
+    Pending,
+}
+
+/// A statusword whose state bits CiA 402 does not define.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("statusword {0:#06x}: undefined state bits")]
+pub struct UndefinedStatusword(pub u16);
+
+impl LegPower {
+    /// No drive heard from, nothing requested.
+    pub const fn new() -> Self {
+        Self {
+            states: [None; LEG_SLOTS],
+            was_enabled: [false; LEG_SLOTS],
+            left_enabled: 0,
+            request: None,
+            reset: ResetPhase::None,
+            prev: Controlword(0),
+        }
+    }
+
+    /// The statusword of the drive in `slot` (its TPDO1).
+    pub fn on_status(&mut self, slot: usize, sw: Statusword) -> Result<(), UndefinedStatusword> {
+        let state = sw.state().ok_or(UndefinedStatusword(sw.0));
+        let Some(s) = self.states.get_mut(slot) else {
+            return Ok(());
+        };
+        let new = state.ok();
+        let was = self.was_enabled.get(slot).copied().unwrap_or(false);
+        // It answers the last controlword sent: left by itself only if that still said enable.
+        let holding = self.request == Some(LegRequest::Enable)
+            && self.prev == Controlword::CMD_ENABLE_OPERATION;
+        if was && holding && new != Some(PowerState::OperationEnabled) {
+            self.left_enabled |= 1 << slot;
+        }
+        *s = new;
+        if let Some(w) = self.was_enabled.get_mut(slot) {
+            *w = new == Some(PowerState::OperationEnabled) && holding;
+        }
+        state.map(|_| ())
+    }
+
+    /// The drive in `slot` is not heard from (lost, rebooted): its state is unknown.
+    pub fn forget(&mut self, slot: usize) {
+        if let Some(s) = self.states.get_mut(slot) {
+            *s = None;
+        }
+    }
+
+    /// The operator's reset: the next controlword (while not [`LegRequest::Enable`]) carries the
+    /// rising edge of bit 7.
+    pub fn request_reset(&mut self) {
+        self.reset = ResetPhase::Pending;
+    }
+
+    /// Slots (bit `1 << slot`) whose drive left Operation enabled while the leg was enabled,
+    /// latched until [`LegPower::request_reset`] is sent.
+    pub const fn left_enabled(&self) -> u8 {
+        self.left_enabled
+    }
+
+    /// The last reported state of `slot`.
+    pub fn state(&self, slot: usize) -> Option<PowerState> {
+        self.states.get(slot).copied().flatten()
+    }
+
+    /// True when every drive of the leg reports Operation enabled.
+    pub fn all_enabled(&self) -> bool {
+        self.states
+            .iter()
+            .all(|s| *s == Some(PowerState::OperationEnabled))
+    }
+
+    /// The controlword of this cycle for `request`.
+    pub fn controlword(&mut self, request: LegRequest) -> Controlword {
+        if request != LegRequest::Enable {
+            // Not enabled: nothing is "left by itself" from here on.
+            self.was_enabled = [false; LEG_SLOTS];
+        }
+        self.request = Some(request);
+        let cw = match request {
+            LegRequest::Off | LegRequest::QuickStop if self.reset == ResetPhase::Pending => {
+                if self.prev.has(Controlword::FAULT_RESET) {
+                    // Bit 7 already high: low first, so that the next one is an edge.
+                    Controlword::CMD_DISABLE_VOLTAGE
+                } else {
+                    self.reset = ResetPhase::None;
+                    self.left_enabled = 0;
+                    Controlword::CMD_FAULT_RESET
+                }
+            }
+            LegRequest::Off => Controlword::CMD_DISABLE_VOLTAGE,
+            LegRequest::QuickStop => {
+                let any_enabled = self.states.iter().any(|s| {
+                    matches!(
+                        s,
+                        Some(PowerState::OperationEnabled) | Some(PowerState::QuickStopActive)
+                    )
+                });
+                if any_enabled {
+                    Controlword::CMD_QUICK_STOP
+                } else {
+                    Controlword::CMD_DISABLE_VOLTAGE
+                }
+            }
+            LegRequest::Enable => {
+                let rank = |s: Option<PowerState>| match s {
+                    Some(PowerState::SwitchOnDisabled) => Some(0),
+                    Some(PowerState::ReadyToSwitchOn) => Some(1),
+                    Some(PowerState::SwitchedOn) => Some(2),
+                    Some(PowerState::OperationEnabled) => Some(3),
+                    _ => None,
+                };
+                let mut least = Some(3);
+                for &s in &self.states {
+                    least = match (least, rank(s)) {
+                        (Some(a), Some(b)) => Some(if b < a { b } else { a }),
+                        _ => None,
+                    };
+                }
+                let state = match least {
+                    Some(0) => Some(PowerState::SwitchOnDisabled),
+                    Some(1) => Some(PowerState::ReadyToSwitchOn),
+                    Some(2) => Some(PowerState::SwitchedOn),
+                    Some(_) => Some(PowerState::OperationEnabled),
+                    None => None,
+                };
+                controlword_toward(state, PowerGoal::Enabled)
+            }
+        };
+        self.prev = cw;
+        cw
+    }
+}

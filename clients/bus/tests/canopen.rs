@@ -731,3 +731,160 @@ fn boot_configuration_sequence() {
     assert_eq!(dedup.len(), verified.len());
     assert!(boot_writes(&BootConfig { slot: 3, ..c }).is_none());
 }
+
+mod leg_power {
+    use super::*;
+    use hiprehab_bus::cia402::{LegPower, LegRequest};
+
+    /// Three device models on the leg's controlword; `fault[k]` faults drive k this cycle.
+    fn step(
+        m: &mut LegPower,
+        drives: &mut [PowerState; 3],
+        prev: &mut Controlword,
+        req: LegRequest,
+        fault: [bool; 3],
+    ) -> Controlword {
+        let cw = m.controlword(req);
+        for (k, d) in drives.iter_mut().enumerate() {
+            *d = d.next(cw, *prev);
+            if fault[k] {
+                *d = d.on_fault();
+            }
+            // The fault reaction and a quick stop end by the next cycle.
+            let sw = Statusword(d.statusword_bits(true));
+            m.on_status(k, sw).unwrap();
+            *d = d.stopped();
+        }
+        *prev = cw;
+        cw
+    }
+
+    #[test]
+    fn enable_fault_latch_reset() {
+        let mut m = LegPower::new();
+        let mut d = [
+            PowerState::SwitchOnDisabled,
+            PowerState::ReadyToSwitchOn,
+            PowerState::SwitchOnDisabled,
+        ];
+        let mut prev = Controlword(0);
+        for k in 0..3 {
+            m.on_status(k, Statusword(d[k].statusword_bits(true)))
+                .unwrap();
+        }
+        // Off: disable voltage, nothing moves.
+        assert_eq!(
+            step(&mut m, &mut d, &mut prev, LegRequest::Off, [false; 3]),
+            Controlword::CMD_DISABLE_VOLTAGE
+        );
+        let mut cws = Vec::new();
+        for _ in 0..5 {
+            cws.push(step(&mut m, &mut d, &mut prev, LegRequest::Enable, [false; 3]).0);
+            if m.all_enabled() {
+                break;
+            }
+        }
+        assert_eq!(cws, [0x06, 0x07, 0x0F]);
+        assert!(d.iter().all(|s| *s == PowerState::OperationEnabled));
+        // Drive 1 faults by itself while enabled: latched; the leg goes to disable voltage.
+        step(
+            &mut m,
+            &mut d,
+            &mut prev,
+            LegRequest::Enable,
+            [false, true, false],
+        );
+        assert_eq!(m.left_enabled(), 0b010);
+        assert_eq!(
+            step(&mut m, &mut d, &mut prev, LegRequest::Enable, [false; 3]),
+            Controlword::CMD_DISABLE_VOLTAGE
+        );
+        assert_eq!(
+            d,
+            [
+                PowerState::SwitchOnDisabled,
+                PowerState::Fault,
+                PowerState::SwitchOnDisabled
+            ]
+        );
+        // The daemon latched the fault: Off; Enable again stays off while drive 1 is in Fault.
+        step(&mut m, &mut d, &mut prev, LegRequest::Off, [false; 3]);
+        for _ in 0..3 {
+            assert_eq!(
+                step(&mut m, &mut d, &mut prev, LegRequest::Enable, [false; 3]),
+                Controlword::CMD_DISABLE_VOLTAGE
+            );
+        }
+        assert_eq!(m.left_enabled(), 0b010, "still latched");
+        // The operator's reset: one rising edge of bit 7, then disable voltage; nothing enables.
+        m.request_reset();
+        let cws: Vec<u16> = (0..3)
+            .map(|_| step(&mut m, &mut d, &mut prev, LegRequest::Off, [false; 3]).0)
+            .collect();
+        assert_eq!(cws, [0x80, 0x00, 0x00]);
+        assert_eq!(m.left_enabled(), 0);
+        assert!(d.iter().all(|s| *s == PowerState::SwitchOnDisabled));
+        // Enabled again; E-stop: quick stop, then Switch on disabled.
+        for _ in 0..3 {
+            step(&mut m, &mut d, &mut prev, LegRequest::Enable, [false; 3]);
+        }
+        assert!(m.all_enabled());
+        assert_eq!(
+            step(&mut m, &mut d, &mut prev, LegRequest::QuickStop, [false; 3]),
+            Controlword::CMD_QUICK_STOP
+        );
+        assert!(d.iter().all(|s| *s == PowerState::SwitchOnDisabled));
+        assert_eq!(
+            m.left_enabled(),
+            0,
+            "a commanded stop is not a drive leaving by itself"
+        );
+        // An undefined statusword is refused and makes the drive's state unknown.
+        assert!(m.on_status(0, Statusword(0x0022)).is_err());
+        assert_eq!(m.state(0), None);
+        assert_eq!(
+            step(&mut m, &mut d, &mut prev, LegRequest::Enable, [false; 3]).0,
+            0x00,
+            "unknown holds the leg at disable voltage until reported"
+        );
+    }
+
+    proptest! {
+        #[test]
+        fn never_drives_unless_enabled_and_never_around_a_fault(
+            reqs in proptest::collection::vec(0u8..3, 1..80),
+            faults in proptest::collection::vec(any::<[bool; 3]>(), 80),
+            resets in proptest::collection::vec(any::<bool>(), 80),
+        ) {
+            let mut m = LegPower::new();
+            let mut d = [PowerState::SwitchOnDisabled; 3];
+            let mut prev = Controlword(0);
+            for k in 0..3 {
+                m.on_status(k, Statusword(d[k].statusword_bits(true))).unwrap();
+            }
+            for (i, &r) in reqs.iter().enumerate() {
+                let req = [LegRequest::Off, LegRequest::Enable, LegRequest::QuickStop][usize::from(r)];
+                if resets[i] && req != LegRequest::Enable {
+                    m.request_reset();
+                }
+                // Rare faults.
+                let f = if i % 5 == 0 { faults[i] } else { [false; 3] };
+                let before = d;
+                step(&mut m, &mut d, &mut prev, req, f);
+                for k in 0..3 {
+                    if d[k] == PowerState::OperationEnabled && before[k] != PowerState::OperationEnabled {
+                        prop_assert_eq!(req, LegRequest::Enable);
+                        // Nobody else of the leg was in Fault when it enabled.
+                        prop_assert!(before.iter().all(|s| *s != PowerState::Fault));
+                    }
+                    if before[k] == PowerState::Fault && d[k] != PowerState::Fault {
+                        prop_assert!(req != LegRequest::Enable && prev == Controlword::CMD_FAULT_RESET);
+                    }
+                    if before[k] == PowerState::OperationEnabled && d[k] != PowerState::OperationEnabled && prev == Controlword::CMD_ENABLE_OPERATION {
+                        prop_assert!(m.left_enabled() & (1 << k) != 0);
+                    }
+                }
+            }
+        }
+    }
+}
