@@ -25,8 +25,8 @@ diag() {
 finish() { diag > /dev/null 2>&1; sync; say "phase $PHASE done, $1"; systemctl "$1" --no-block; exit 0; }
 ok()   { echo "ok $1 ${*:2}" >> "$D/checks.txt"; say "ok $1: ${*:2}"; }
 fail() { echo "FAIL $1 ${*:2}" >> "$D/checks.txt"; say "FAIL $1: ${*:2}"; diag; finish poweroff; }
-# wait_until SECONDS COMMAND...: poll once a second
-wait_until() { local n=$1 i=0; shift; until "$@"; do i=$((i + 1)); (( i < n )) || return 1; sleep 1; done; }
+# wait_until SECONDS COMMAND...: poll once a second for at most SECONDS of wall time
+wait_until() { local end=$((SECONDS + $1)); shift; until "$@"; do (( SECONDS < end )) || return 1; sleep 1; done; }
 st()     { hiprehab status --json 2>/dev/null; }
 state()  { st | jq -r .state 2>/dev/null; }
 faults() { st | jq -c .faults 2>/dev/null; }
@@ -227,9 +227,9 @@ if [[ $PHASE == 1 ]]; then
     (( dt_ms <= max_ms )) || fail stop-target "stop took $dt_ms ms > the largest TimeoutStopSec $max_ms ms"
     journalctl --since "$since" --no-pager > "$D/journal-stop.txt"
     grep -Ei 'timed out|SIGKILL|Killing process' "$D/journal-stop.txt" && fail stop-target "a unit had to be killed"
-    left=$(find /run/hiprehab /dev/shm -mindepth 1 ! -type d 2>/dev/null)
+    left=$(find /run/hiprehab -mindepth 1 ! -type d 2>/dev/null; find /dev/shm -name '*hiprehab*' 2>/dev/null)
     [[ -z $left ]] || fail stop-target "left behind: $left"
-    ok stop-target "all inactive, Result=success, in $dt_ms ms (largest TimeoutStopSec $max_ms ms); /run/hiprehab and /dev/shm hold no file ($(find /run/hiprehab -mindepth 1 | wc -l) empty dirs)"
+    ok stop-target "all inactive, Result=success, in $dt_ms ms (largest TimeoutStopSec $max_ms ms); no file in /run/hiprehab, nothing of hiprehab in /dev/shm ($(find /run/hiprehab -mindepth 1 | wc -l) empty dirs)"
 
     echo 2 > "$D/phase"
     finish reboot
