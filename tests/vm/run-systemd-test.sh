@@ -12,7 +12,8 @@
 # tarball, keyed by suite and package list), HIPREHAB_VM_OUT (./out/vm-systemd),
 # HIPREHAB_VM_SUITE (the host's codename), HIPREHAB_VM_ROOTFS_FRESH (0; 1: rebuild the root fs),
 # HIPREHAB_VM_BOOT_TIMEOUT (900 s per boot), HIPREHAB_VM_MEM (1024), HIPREHAB_VM_SMP (2),
-# HIPREHAB_VM_APPEND (extra kernel args), HIPREHAB_VM_KEEP (0; 1: keep the work dir).
+# HIPREHAB_VM_APPEND (extra kernel args), HIPREHAB_VM_KEEP (0; 1: keep the work dir),
+# HIPREHAB_VM_STACK_CONFIG (tests/vm/stack-config/hiprehab.toml, moved to can0).
 # tests/vm/README.md, "systemd VM test", has the details and the measured times.
 set -euo pipefail
 
@@ -37,6 +38,9 @@ MEM=${HIPREHAB_VM_MEM:-1024}
 SMP=${HIPREHAB_VM_SMP:-2}
 APPEND_EXTRA=${HIPREHAB_VM_APPEND:-}
 KEEP=${HIPREHAB_VM_KEEP:-0}
+# the config the guest installs (it must match the package's binaries)
+STACK_CONFIG=${HIPREHAB_VM_STACK_CONFIG:-$HERE/stack-config/hiprehab.toml}
+[[ -f $STACK_CONFIG ]] || die "no $STACK_CONFIG"
 META_PKG=linux-image-rt-amd64
 [[ -n $SUITE ]] || die "no Debian suite (set HIPREHAB_VM_SUITE)"
 [[ $(id -u) == 0 ]] || die "run as root (mmdebstrap, the image's file ownership)"
@@ -121,7 +125,7 @@ mkdir -p "$V" "$R/var/lib/hiprehab-vmtest"
 install -m 755 "$HERE/systemd/vmtest.sh" "$V/vmtest.sh"
 # the test's config: the VM stack config (TCG-widened watchdogs, each commented there) on the
 # bench's can0 (a vcan networkd creates from the package's bench .netdev)
-sed 's/^can_ifaces = \["vcan0"\]/can_ifaces = ["can0"]/' "$HERE/stack-config/hiprehab.toml" > "$V/hiprehab.toml"
+sed 's/^can_ifaces = \["vcan0"\]/can_ifaces = ["can0"]/' "$STACK_CONFIG" > "$V/hiprehab.toml"
 grep -q '^can_ifaces = \["can0"\]' "$V/hiprehab.toml" || die "stack-config/hiprehab.toml: no can_ifaces = [\"vcan0\"] line to move to can0"
 install -m 644 "$HERE/systemd/"*.toml "$V/"
 # the documented bound of every unit's systemd-analyze security exposure (systemd/verify.sh)
