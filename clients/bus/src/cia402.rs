@@ -976,3 +976,242 @@ impl LegPower {
         cw
     }
 }
+
+/// Why a drive's boot failed; the `Display` names the node.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum BootError {
+    /// No boot-up message after NMT reset node within the boot time-out.
+    #[error("node {node}: no boot-up message within {waited_ms} ms of NMT reset node (is the drive powered, on this bus, at this node id and bit rate?)")]
+    NoBootUp {
+        /// The node.
+        node: NodeId,
+        /// The boot time-out, ms.
+        waited_ms: u64,
+    },
+    /// A configuration write or read-back failed.
+    #[error("{0}")]
+    Sdo(crate::canopen::SdoError),
+    /// A value read back differs from the value written.
+    #[error("node {node}: {address} reads back {read:#x} after writing {wrote:#x}")]
+    ReadBack {
+        /// The node.
+        node: NodeId,
+        /// The object.
+        address: crate::canopen::ObjectAddress,
+        /// Written.
+        wrote: u32,
+        /// Read.
+        read: u32,
+    },
+}
+
+/// What the master does after a [`DriveBoot`] step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BootStep {
+    /// Nothing to send; wait.
+    Wait,
+    /// Send this frame.
+    Send(CanFrame),
+    /// Configured and verified: the drive may be started (NMT start).
+    Done,
+    /// Failed: the start is refused with `error`; send `abort` when there is one (the master's
+    /// SDO abort after a time-out or a protocol error).
+    Failed {
+        /// Why.
+        error: BootError,
+        /// The master's abort frame.
+        abort: Option<CanFrame>,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum BootPhase {
+    Reset,
+    WaitBootUp { since_ns: u64 },
+    Write { k: usize, since_ns: u64 },
+    Verify { k: usize, since_ns: u64 },
+    Done,
+    Failed,
+}
+
+/// The boot of one drive, pure: NMT reset node, the boot-up message within `boot_timeout_ns`,
+/// every [`boot_writes`] write through an [`SdoClient`](crate::canopen::SdoClient) (each answer
+/// within `sdo_timeout_ns`, else the client's abort and [`SdoError::Timeout`](crate::canopen::SdoError)),
+/// then every verified value read back and compared. The caller feeds it the bus's frames
+/// ([`DriveBoot::on_frame`]) and the time ([`DriveBoot::poll`]), sends what it returns, and sends
+/// NMT start once every drive of the bus is [`BootStep::Done`].
+#[derive(Debug, Clone)]
+pub struct DriveBoot {
+    node: NodeId,
+    writes: [ConfigWrite; BOOT_WRITES],
+    client: crate::canopen::SdoClient,
+    phase: BootPhase,
+    boot_timeout_ns: u64,
+    sdo_timeout_ns: u64,
+}
+
+impl DriveBoot {
+    /// The boot of `cfg.node`; `None` for an invalid slot.
+    pub fn new(cfg: &BootConfig, boot_timeout_ns: u64, sdo_timeout_ns: u64) -> Option<Self> {
+        Some(Self {
+            node: cfg.node,
+            writes: boot_writes(cfg)?,
+            client: crate::canopen::SdoClient::new(cfg.node),
+            phase: BootPhase::Reset,
+            boot_timeout_ns,
+            sdo_timeout_ns,
+        })
+    }
+
+    /// The node.
+    pub const fn node(&self) -> NodeId {
+        self.node
+    }
+
+    /// True once configured and verified.
+    pub fn done(&self) -> bool {
+        self.phase == BootPhase::Done
+    }
+
+    fn fail(&mut self, error: BootError, abort: Option<CanFrame>) -> BootStep {
+        self.phase = BootPhase::Failed;
+        BootStep::Failed { error, abort }
+    }
+
+    fn write(&mut self, k: usize, now_ns: u64) -> BootStep {
+        let Some(w) = self.writes.get(k).copied() else {
+            return self.verify(0, now_ns);
+        };
+        let bytes = w.value.to_le_bytes();
+        let data = bytes.get(..usize::from(w.len)).unwrap_or(&[]);
+        match self.client.download(w.address, data) {
+            Ok(f) => {
+                self.phase = BootPhase::Write {
+                    k,
+                    since_ns: now_ns,
+                };
+                BootStep::Send(f)
+            }
+            Err(e) => self.fail(BootError::Sdo(e), None),
+        }
+    }
+
+    fn verify(&mut self, from: usize, now_ns: u64) -> BootStep {
+        let Some(k) = (from..BOOT_WRITES).find(|&k| self.writes.get(k).is_some_and(|w| w.verify))
+        else {
+            self.phase = BootPhase::Done;
+            return BootStep::Done;
+        };
+        let Some(w) = self.writes.get(k).copied() else {
+            return BootStep::Done;
+        };
+        match self.client.upload(w.address) {
+            Ok(f) => {
+                self.phase = BootPhase::Verify {
+                    k,
+                    since_ns: now_ns,
+                };
+                BootStep::Send(f)
+            }
+            Err(e) => self.fail(BootError::Sdo(e), None),
+        }
+    }
+
+    /// Time passes: sends the NMT reset node first, reports time-outs.
+    pub fn poll(&mut self, now_ns: u64) -> BootStep {
+        match self.phase {
+            BootPhase::Reset => {
+                self.phase = BootPhase::WaitBootUp { since_ns: now_ns };
+                BootStep::Send(
+                    crate::can::CanMessage::from(crate::can::Nmt {
+                        command: crate::can::NmtCommand::ResetNode,
+                        target: Some(self.node),
+                    })
+                    .encode(),
+                )
+            }
+            BootPhase::WaitBootUp { since_ns }
+                if now_ns.saturating_sub(since_ns) > self.boot_timeout_ns =>
+            {
+                let node = self.node;
+                let waited_ms = self.boot_timeout_ns / 1_000_000;
+                self.fail(BootError::NoBootUp { node, waited_ms }, None)
+            }
+            BootPhase::Write { since_ns, .. } | BootPhase::Verify { since_ns, .. }
+                if now_ns.saturating_sub(since_ns) > self.sdo_timeout_ns =>
+            {
+                match self.client.timeout() {
+                    Some((e, abort)) => self.fail(BootError::Sdo(e), Some(abort)),
+                    None => BootStep::Wait,
+                }
+            }
+            _ => BootStep::Wait,
+        }
+    }
+
+    /// A frame of the bus: this node's boot-up message and SDO responses advance the boot.
+    pub fn on_frame(&mut self, frame: &CanFrame, now_ns: u64) -> BootStep {
+        use crate::canopen::SdoStep;
+        match self.phase {
+            BootPhase::WaitBootUp { .. } => {
+                let boot_up = frame.id == crate::can::COB_HEARTBEAT + u16::from(self.node.get())
+                    && frame.len == 1
+                    && frame.data[0] == 0;
+                if boot_up {
+                    self.write(0, now_ns)
+                } else {
+                    BootStep::Wait
+                }
+            }
+            BootPhase::Write { k, .. } => match self.client.on_frame(frame) {
+                SdoStep::Ignored => BootStep::Wait,
+                SdoStep::Send(f) => {
+                    self.phase = BootPhase::Write {
+                        k,
+                        since_ns: now_ns,
+                    };
+                    BootStep::Send(f)
+                }
+                SdoStep::Done => self.write(k + 1, now_ns),
+                SdoStep::Failed { error, abort } => self.fail(BootError::Sdo(error), abort),
+            },
+            BootPhase::Verify { k, .. } => match self.client.on_frame(frame) {
+                SdoStep::Ignored => BootStep::Wait,
+                SdoStep::Send(f) => {
+                    self.phase = BootPhase::Verify {
+                        k,
+                        since_ns: now_ns,
+                    };
+                    BootStep::Send(f)
+                }
+                SdoStep::Done => {
+                    let Some(w) = self.writes.get(k).copied() else {
+                        return BootStep::Wait;
+                    };
+                    let read = crate::canopen::le_u32(self.client.data());
+                    let wrote = w.value
+                        & if w.len >= 4 {
+                            u32::MAX
+                        } else {
+                            (1u32 << (8 * u32::from(w.len))) - 1
+                        };
+                    if read != Some(wrote) || self.client.data().len() != usize::from(w.len) {
+                        let node = self.node;
+                        return self.fail(
+                            BootError::ReadBack {
+                                node,
+                                address: w.address,
+                                wrote,
+                                read: read.unwrap_or(0),
+                            },
+                            None,
+                        );
+                    }
+                    self.verify(k + 1, now_ns)
+                }
+                SdoStep::Failed { error, abort } => self.fail(BootError::Sdo(error), abort),
+            },
+            BootPhase::Reset | BootPhase::Done | BootPhase::Failed => BootStep::Wait,
+        }
+    }
+}

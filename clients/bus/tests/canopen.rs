@@ -888,3 +888,147 @@ mod leg_power {
         }
     }
 }
+
+mod drive_boot {
+    use super::*;
+    use hiprehab_bus::cia402::{BootConfig, BootError, BootStep, DriveBoot};
+
+    const MS: u64 = 1_000_000;
+
+    fn cfg() -> BootConfig {
+        BootConfig {
+            node: node(5),
+            slot: 1,
+            leg_first_node: node(4),
+            master_node: node(127),
+            command_timeout_ms: 5,
+            heartbeat_ms: 100,
+            heartbeat_consumer_ms: 250,
+        }
+    }
+
+    /// Runs a boot against `od` behind an SDO server; `tamper` may change a response.
+    fn run(
+        od: &mut Od,
+        mut tamper: impl FnMut(CanFrame) -> Option<CanFrame>,
+    ) -> (Result<(), BootError>, usize, Vec<CanFrame>) {
+        let mut b = DriveBoot::new(&cfg(), 1000 * MS, 20 * MS).unwrap();
+        let mut s = SdoServer::new(node(5));
+        let mut t = 0;
+        let mut sent = Vec::new();
+        let mut step = b.poll(t);
+        loop {
+            match step {
+                BootStep::Send(f) => {
+                    sent.push(f);
+                    if f.id == 0x000 {
+                        assert_eq!(f.data[..2], [0x81, 5], "NMT reset node 5");
+                        t += 3 * MS;
+                        step = b.on_frame(&super::f(0x705, [0; 8]).with_len(1), t);
+                        continue;
+                    }
+                    match s.on_frame(od, &f).and_then(&mut tamper) {
+                        Some(resp) => step = b.on_frame(&resp, t),
+                        None => {
+                            t += 25 * MS;
+                            step = b.poll(t);
+                        }
+                    }
+                }
+                BootStep::Done => return (Ok(()), sent.len(), sent),
+                BootStep::Failed { error, abort } => {
+                    sent.extend(abort);
+                    return (Err(error), sent.len(), sent);
+                }
+                BootStep::Wait => {
+                    t += MS;
+                    step = b.poll(t);
+                }
+            }
+        }
+    }
+
+    trait WithLen {
+        fn with_len(self, len: u8) -> Self;
+    }
+    impl WithLen for CanFrame {
+        fn with_len(mut self, len: u8) -> Self {
+            self.len = len;
+            self
+        }
+    }
+
+    #[test]
+    fn configures_and_verifies() {
+        let mut od = Od::default();
+        let (r, n, _) = run(&mut od, Some);
+        r.unwrap();
+        // NMT + 31 writes + 25 read-backs (the 6 invalidating/clearing writes are not read).
+        assert_eq!(n, 1 + 31 + 25);
+        assert_eq!(od.0[&ObjectAddress::new(0x6060, 0)], [10]);
+        assert_eq!(od.0[&ObjectAddress::new(0x1400, 1)], 0x204u32.to_le_bytes());
+    }
+
+    #[test]
+    fn failures_name_the_node_and_the_reason() {
+        // No boot-up: the time-out names the node.
+        let mut b = DriveBoot::new(&cfg(), 1000 * MS, 20 * MS).unwrap();
+        assert!(matches!(b.poll(0), BootStep::Send(_)));
+        assert_eq!(b.poll(999 * MS), BootStep::Wait);
+        match b.poll(1001 * MS) {
+            BootStep::Failed { error, abort: None } => assert_eq!(
+                error.to_string(),
+                "node 5: no boot-up message within 1000 ms of NMT reset node (is the drive powered, on this bus, at this node id and bit rate?)"
+            ),
+            other => panic!("{other:?}"),
+        }
+        // A drive that aborts a write: CiA 301's reason.
+        let mut od = Od::default();
+        let (r, _, _) = run(&mut od, |f| {
+            if f.data[1..4] == [0x60, 0x60, 0x00] && f.data[0] == 0x60 {
+                Some(CanFrame {
+                    data: [0x80, 0x60, 0x60, 0, 0x30, 0, 0x09, 0x06],
+                    ..f
+                })
+            } else {
+                Some(f)
+            }
+        });
+        assert_eq!(
+            r.unwrap_err().to_string(),
+            "node 5: SDO write of 0x6060:00 aborted by the drive: 0x06090030 (invalid value for parameter)"
+        );
+        // A drive that stops answering: the master's abort 0x05040000 and a time-out.
+        let mut od = Od::default();
+        let mut n = 0;
+        let (r, _, sent) = run(&mut od, |f| {
+            n += 1;
+            (n < 10).then_some(f)
+        });
+        assert!(r
+            .unwrap_err()
+            .to_string()
+            .contains("timed out: the drive did not answer"));
+        let abort = sent.last().unwrap();
+        assert_eq!(
+            (abort.id, abort.data[0], &abort.data[4..]),
+            (0x605, 0x80, &[0x00, 0x00, 0x04, 0x05][..])
+        );
+        // A value that reads back differently.
+        let mut od = Od::default();
+        let (r, _, _) = run(&mut od, |f| {
+            if f.data[0] == 0x4B && f.data[1..4] == [0x00, 0x14, 0x05] {
+                Some(CanFrame {
+                    data: [0x4B, 0x00, 0x14, 0x05, 50, 0, 0, 0],
+                    ..f
+                })
+            } else {
+                Some(f)
+            }
+        });
+        assert_eq!(
+            r.unwrap_err().to_string(),
+            "node 5: 0x1400:05 reads back 0x32 after writing 0x5"
+        );
+    }
+}
