@@ -41,6 +41,22 @@ pub const RECOVERY_CYCLES: u64 = 100;
 /// At least this fraction of the samples after the settling time must be judged.
 pub const MIN_JUDGED_FRACTION: f64 = 0.5;
 
+/// A wake-up later than one period is a stall: of the daemon's CPU in its telemetry
+/// (`wake_latency_ns`), of the host in an independent witness's (bench/soak.sh runs cyclictest with
+/// `--spike` at one period). One rule for both.
+pub fn is_late_wake(latency_ns: u64, period_ns: u64) -> bool {
+    latency_ns > period_ns
+}
+
+/// `true` if `t_ns` lies within the recovery window of a stall that lasted from `stall_start_ns`
+/// to `stall_end_ns` (the late wake-up that revealed it): during the stall, or less than
+/// [`RECOVERY_CYCLES`] periods after it — [`TrackingJudge::disturbed_at`]'s window on
+/// CLOCK_MONOTONIC instead of in cycles, for a witness outside the daemon (the soak's
+/// `hiprehab-soak-judge`).
+pub fn within_stall_window(stall_start_ns: u64, stall_end_ns: u64, t_ns: u64, period_ns: u64) -> bool {
+    (stall_start_ns..stall_end_ns.saturating_add(RECOVERY_CYCLES * period_ns)).contains(&t_ns)
+}
+
 /// Telemetry samples kept for the report of a spike.
 const CONTEXT: usize = 24;
 
@@ -243,7 +259,7 @@ impl TrackingJudge {
                 return Some("telemetry cycles missed by the test");
             }
         }
-        if t.wake_latency_ns > self.period_ns {
+        if is_late_wake(t.wake_latency_ns, self.period_ns) {
             return Some("daemon woke late");
         }
         if t.cycle.saturating_sub(t.feedback_cycle) > MAX_FEEDBACK_AGE_CYCLES {
@@ -584,6 +600,27 @@ mod tests {
         }
         let r = j.finish();
         assert_eq!((r.judged, r.unjudged), (700, 0), "{r}");
+    }
+
+    /// The witness's rule in time is the judge's in cycles: a stall's window runs from its start
+    /// through RECOVERY_CYCLES periods after the late wake-up that ended it, and no further.
+    #[test]
+    fn a_stall_window_covers_the_stall_and_its_recovery_only() {
+        let p = 1_000_000;
+        assert!(!is_late_wake(p, p) && is_late_wake(p + 1, p));
+        // a 14 ms stall ending at t = 10 s
+        let (a, b) = (10_000_000_000 - 14_000_000, 10_000_000_000);
+        assert!(!within_stall_window(a, b, a - 1, p));
+        assert!(within_stall_window(a, b, a, p));
+        assert!(within_stall_window(a, b, b, p));
+        assert!(within_stall_window(a, b, b + RECOVERY_CYCLES * p - 1, p));
+        assert!(!within_stall_window(a, b, b + RECOVERY_CYCLES * p, p));
+        // the same bound as disturbed_at, in cycles
+        let mut j = TrackingJudge::new(p, 0.0);
+        let mut t = sample(10_000, 0.1);
+        t.wake_latency_ns = 14_000_000;
+        j.observe(&t);
+        assert!(j.disturbed_at(10_000 + RECOVERY_CYCLES - 1) && !j.disturbed_at(10_000 + RECOVERY_CYCLES));
     }
 
     #[test]
