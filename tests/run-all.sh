@@ -3,7 +3,8 @@
 #   1. set-up (apt packages), 2. cargo tests of the whole workspace (unit, property,
 #   integration with real processes, the short fuzz run), 3. examples compile, API docs warning-free,
 #   the short soak, 4. systemd units verify,
-#   5. the PREEMPT_RT VM test (whole stack over SocketCAN vcan in qemu).
+#   5. the PREEMPT_RT VM test (whole stack over SocketCAN vcan in qemu), 6. the Debian package
+#   (packaging/build-deb.sh; its systemd VM test, tests/vm/run-systemd-test.sh, runs apart).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 step() { echo; echo "=== $* ==="; }
@@ -31,5 +32,8 @@ if [[ -x tests/vm/run-vm-test.sh ]]; then
         tests/vm/run-vm-test.sh smoke
     fi
 fi
+step "Debian package (packaging/build-deb.sh)"
+DEB=$(HIPREHAB_BIN_DIR=target/release packaging/build-deb.sh)
+echo "run-all: built $DEB (booted under systemd by tests/vm/run-systemd-test.sh, not part of this run: tests/vm/README.md)"
 echo
 echo "=== all tests passed ==="
