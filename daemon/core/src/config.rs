@@ -2,6 +2,9 @@
 //!
 //! Every section has documented defaults; unknown keys are errors; [`Config::validate`] checks
 //! every value and names the offending key. Nothing here allocates after start-up.
+//!
+//! The file carries a schema version (`version`, [`CONFIG_VERSION`]); every binary finds the
+//! file by one search order, [`locate`] (docs/CONFIG.md).
 
 use crate::controller::ControllerConfig;
 use crate::kinematics::{FkMethod, GeometryConfig, Leg, Mechanism, Pose};
@@ -9,12 +12,125 @@ use crate::plant::PlantConfig;
 use crate::gravity::GravityConfig;
 use crate::thermal::ThermalConfig;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::ffi::OsString;
+use std::path::{Path, PathBuf};
+
+/// The schema version this build reads (`version` at the top of the file). A file without the
+/// key is read as version 1 (the first versioned schema is the unversioned one, so every
+/// configuration written before the key existed is version 1); any other value is refused with
+/// the version this build reads, before a key of the file is looked at. An incompatible change
+/// of the schema raises this number, and a file of an older version is refused with what to
+/// change (docs/CONFIG.md).
+pub const CONFIG_VERSION: u32 = 1;
+
+/// Environment variable naming the configuration file (second in [`locate`]'s order).
+pub const ENV_CONFIG: &str = "HIPREHAB_CONFIG";
+
+/// The installed configuration (a conffile of the Debian package; last in [`locate`]'s order).
+pub const SYSTEM_CONFIG: &str = "/etc/hiprehab/hiprehab.toml";
+
+/// The configuration of a source checkout, relative to the checkout's root.
+pub const CHECKOUT_CONFIG: &str = "config/hiprehab.toml";
+
+/// Where [`locate`] found the configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ConfigSource {
+    /// `--config FILE`.
+    Flag,
+    /// `$HIPREHAB_CONFIG`.
+    Env,
+    /// `<checkout>/config/hiprehab.toml` of the checkout whose `target/` holds the executable.
+    Checkout,
+    /// [`SYSTEM_CONFIG`].
+    System,
+}
+
+impl ConfigSource {
+    /// How the source is named in messages.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ConfigSource::Flag => "--config",
+            ConfigSource::Env => ENV_CONFIG,
+            ConfigSource::Checkout => "the checkout of the executable",
+            ConfigSource::System => "the installed configuration",
+        }
+    }
+}
+
+/// The configuration file [`locate`] chose, and why.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ConfigLocation {
+    /// The file.
+    pub path: PathBuf,
+    /// Which rule of the search order chose it.
+    pub source: ConfigSource,
+}
+
+/// The one search order of the configuration file, used by every binary (hiprehabd,
+/// hiprehab-motor-io, hiprehab-emulator, hiprehab-planner, hiprehab-logger, hiprehab):
+///
+/// 1. `--config FILE` (`flag`), whether or not it exists (a missing file is then an error);
+/// 2. `$HIPREHAB_CONFIG`, if set and not empty (likewise);
+/// 3. `<root>/config/hiprehab.toml` when the executable lies under `<root>/target/` of a source
+///    checkout (`<root>/Cargo.toml` and that file exist): `cargo run`, `cargo test` and
+///    `target/release/…` use the checkout's configuration from any working directory;
+/// 4. [`SYSTEM_CONFIG`] (`/etc/hiprehab/hiprehab.toml`), if it exists.
+///
+/// Nothing found is [`ConfigError::NotFound`], naming every place looked at. The working
+/// directory is never searched: an installed binary started from `/` (systemd) or from any
+/// directory reads the installed file.
+pub fn locate(flag: Option<&Path>) -> Result<ConfigLocation, ConfigError> {
+    locate_with(flag, std::env::var_os(ENV_CONFIG), std::env::current_exe().ok().as_deref(), Path::new(SYSTEM_CONFIG))
+}
+
+/// [`locate`] with its inputs given (tests).
+pub fn locate_with(
+    flag: Option<&Path>,
+    env: Option<OsString>,
+    exe: Option<&Path>,
+    system: &Path,
+) -> Result<ConfigLocation, ConfigError> {
+    if let Some(p) = flag {
+        return Ok(ConfigLocation { path: p.to_owned(), source: ConfigSource::Flag });
+    }
+    if let Some(e) = env.filter(|e| !e.is_empty()) {
+        return Ok(ConfigLocation { path: PathBuf::from(e), source: ConfigSource::Env });
+    }
+    let mut tried = vec![format!("--config (not given)"), format!("${ENV_CONFIG} (not set)")];
+    match exe.and_then(checkout_of) {
+        Some(root) => {
+            return Ok(ConfigLocation { path: root.join(CHECKOUT_CONFIG), source: ConfigSource::Checkout });
+        }
+        None => tried.push(format!(
+            "{CHECKOUT_CONFIG} of a checkout ({} is not under a checkout's target/)",
+            exe.map_or_else(|| "the executable".to_owned(), |e| e.display().to_string())
+        )),
+    }
+    if system.is_file() {
+        return Ok(ConfigLocation { path: system.to_owned(), source: ConfigSource::System });
+    }
+    tried.push(format!("{} (absent)", system.display()));
+    Err(ConfigError::NotFound { tried })
+}
+
+/// The checkout root whose `target/` holds `exe`: the parent of the nearest ancestor directory
+/// named `target` that has a `Cargo.toml` and a [`CHECKOUT_CONFIG`].
+fn checkout_of(exe: &Path) -> Option<PathBuf> {
+    exe.ancestors()
+        .skip(1)
+        .filter(|a| a.file_name().is_some_and(|n| n == "target"))
+        .filter_map(Path::parent)
+        .find(|root| root.join("Cargo.toml").is_file() && root.join(CHECKOUT_CONFIG).is_file())
+        .map(Path::to_owned)
+}
 
 /// The whole configuration.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
+    /// Schema version of the file ([`CONFIG_VERSION`]; checked before the rest is parsed).
+    #[serde(default = "config_version")]
+    pub version: u32,
     /// Which legs, the control period.
     pub robot: RobotConfig,
     /// Mechanism geometry (right-leg coordinates; the left leg is mirrored).
@@ -34,6 +150,83 @@ pub struct Config {
     pub daemon: DaemonConfig,
     /// Motor I/O process settings.
     pub motor_io: MotorIoConfig,
+    /// The recorder (`hiprehab-logger`): sessions, idle rate, rotation and pruning.
+    pub logger: LoggerConfig,
+}
+
+fn config_version() -> u32 {
+    CONFIG_VERSION
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            version: CONFIG_VERSION,
+            robot: RobotConfig::default(),
+            geometry: GeometryConfig::default(),
+            controller: ControllerConfig::default(),
+            plant: PlantConfig::default(),
+            limits: LimitsConfig::default(),
+            thermal: ThermalConfig::default(),
+            gravity: GravityConfig::default(),
+            daemon: DaemonConfig::default(),
+            motor_io: MotorIoConfig::default(),
+            logger: LoggerConfig::default(),
+        }
+    }
+}
+
+/// What `hiprehab-logger` records outside a therapy session.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RecordMode {
+    /// One recording per therapy session, named `<UTC start>_<session>`; between sessions the
+    /// idle recording at `logger.idle_rate_hz` (docs/RECORDINGS.md).
+    Sessions,
+    /// One recording for the whole run of the logger, every sample (tests, the demo, benches).
+    Continuous,
+}
+
+/// The recorder's settings (`[logger]`; docs/RECORDINGS.md). The directory is the logger's
+/// `--out-dir` (the unit's `/var/lib/hiprehab/recordings`), not a key: one file serves the
+/// checkout and the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoggerConfig {
+    /// `sessions` (production) or `continuous`; the logger's `--continuous` overrides.
+    pub record: RecordMode,
+    /// Samples per second recorded while no session runs (0 = none); a change of state or
+    /// fault bits is always recorded.
+    pub idle_rate_hz: f64,
+    /// A session ends this long after the daemon last was Enabled (a fault, reset and enable
+    /// within it stay in the same recording), s.
+    pub session_end_s: f64,
+    /// An idle recording is closed and a new one opened after this long, s.
+    pub idle_recording_s: f64,
+    /// A recording is split into parts of at most about this size, MB (10⁶ bytes).
+    pub part_max_mb: f64,
+    /// The oldest recordings are removed while all of them together exceed this, GB (10⁹ bytes).
+    pub max_total_gb: f64,
+    /// Recordings older than this are removed, days.
+    pub max_age_days: f64,
+    /// After a failed write (disk full, I/O error) the logger drops samples and tries again this
+    /// often, s.
+    pub retry_s: f64,
+}
+
+impl Default for LoggerConfig {
+    fn default() -> Self {
+        Self {
+            record: RecordMode::Sessions,
+            idle_rate_hz: 1.0,
+            session_end_s: 30.0,
+            idle_recording_s: 3600.0,
+            part_max_mb: 256.0,
+            max_total_gb: 20.0,
+            max_age_days: 365.0,
+            retry_s: 1.0,
+        }
+    }
 }
 
 /// Robot-level settings.
@@ -304,6 +497,12 @@ pub enum ConfigError {
     /// A value is out of range.
     #[error("config: {0}")]
     Invalid(String),
+    /// The file's `version` is not the one this build reads.
+    #[error("config {path}: version {found} — this build reads version {CONFIG_VERSION} (docs/CONFIG.md: what changed and how to update the file)")]
+    Version { path: String, found: String },
+    /// [`locate`] found no file.
+    #[error("no configuration file found; looked at: {}. Give --config FILE or set HIPREHAB_CONFIG", tried.join("; "))]
+    NotFound { tried: Vec<String> },
 }
 
 fn check_range(key: &str, r: [f64; 2]) -> Result<(), ConfigError> {
@@ -400,6 +599,13 @@ fn physical_bounds(c: &Config) -> Vec<(&'static str, f64, f64, f64, &'static str
         ("motor_io.heartbeat_timeout_ms", f64::from(m.heartbeat_timeout_ms), 0.0, 5000.0, "ms: a lost CAN drive is noticed within 5 s"),
         ("motor_io.serial_baud", f64::from(m.serial_baud), 1.0, 12e6, "baud: a USB serial link"),
         ("motor_io.can_bitrate_bps", f64::from(m.can_bitrate_bps), 1.0, 1e6, "bit/s: classical CAN"),
+        ("logger.idle_rate_hz", c.logger.idle_rate_hz, 0.0, 1.0 / period_s, "Hz: at most the control rate"),
+        ("logger.session_end_s", c.logger.session_end_s, 0.0, 3600.0, "s: a pause of an hour ends a session"),
+        ("logger.idle_recording_s", c.logger.idle_recording_s, 60.0, 86_400.0, "s: a minute to a day per idle recording"),
+        ("logger.part_max_mb", c.logger.part_max_mb, 1.0, 4096.0, "MB: a part a viewer opens (≤ 4 GB)"),
+        ("logger.max_total_gb", c.logger.max_total_gb, 0.01, 100_000.0, "GB: 10 MB to 100 TB of recordings"),
+        ("logger.max_age_days", c.logger.max_age_days, 1.0 / 24.0, 36_500.0, "days: an hour to a century"),
+        ("logger.retry_s", c.logger.retry_s, 0.1, 60.0, "s: a freed disk is noticed within a minute"),
     ]
 }
 
@@ -410,12 +616,24 @@ pub const ROM_GRID_POINTS: usize = 7;
 impl Config {
     /// Parse TOML text and validate it. `origin` names the source in error messages.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            path: origin.to_string(),
-            message: e.to_string(),
-        })?;
+        let parse = |e: toml::de::Error| ConfigError::Parse { path: origin.to_string(), message: e.to_string() };
+        // The version first: a file of another schema is refused as such, not by the first key
+        // this build does not know.
+        let table: toml::Table = toml::from_str(text).map_err(parse)?;
+        match table.get("version") {
+            None => {}
+            Some(toml::Value::Integer(v)) if *v == i64::from(CONFIG_VERSION) => {}
+            Some(v) => return Err(ConfigError::Version { path: origin.to_string(), found: v.to_string() }),
+        }
+        let cfg: Config = toml::from_str(text).map_err(parse)?;
         cfg.validate()?;
         Ok(cfg)
+    }
+
+    /// [`locate`] the file (`flag` = `--config`), then [`Config::load`] it.
+    pub fn find_and_load(flag: Option<&Path>) -> Result<(Self, ConfigLocation), ConfigError> {
+        let loc = locate(flag)?;
+        Ok((Self::load(&loc.path)?, loc))
     }
 
     /// Read, parse and validate a file.
@@ -685,6 +903,80 @@ mod tests {
     fn vm_stack_config_is_valid() {
         let text = include_str!("../../../tests/vm/stack-config/hiprehab.toml");
         Config::from_toml_str(text, "tests/vm/stack-config/hiprehab.toml").unwrap();
+    }
+
+    /// The version is checked before anything else: a missing key is version 1, another value
+    /// is refused with the version this build reads, even when the file has keys this build
+    /// does not know (a newer schema).
+    #[test]
+    fn the_version_is_checked_first() {
+        assert_eq!(Config::from_toml_str("", "t").unwrap().version, CONFIG_VERSION);
+        assert_eq!(Config::from_toml_str("version = 1\n", "t").unwrap(), Config::default());
+        for text in ["version = 2\n", "version = 0\n", "version = \"1\"\n", "version = 2\n[logger]\nnew_key = 1\n"] {
+            let e = Config::from_toml_str(text, "f.toml").unwrap_err();
+            assert!(matches!(e, ConfigError::Version { .. }), "{text:?} → {e}");
+            let m = e.to_string();
+            assert!(m.contains("f.toml") && m.contains(&format!("reads version {CONFIG_VERSION}")), "{m}");
+        }
+        // the shipped files carry the key
+        for text in [include_str!("../../../config/hiprehab.toml"), include_str!("../../../tests/vm/stack-config/hiprehab.toml")] {
+            assert!(text.lines().any(|l| l.trim_start().starts_with("version = 1")), "no `version = 1` line");
+        }
+    }
+
+    #[test]
+    fn logger_keys_are_bounded() {
+        for (text, key) in [
+            ("[logger]\nidle_rate_hz = -1.0\n", "logger.idle_rate_hz"),
+            ("[logger]\nidle_rate_hz = 1001.0\n", "logger.idle_rate_hz"),
+            ("[logger]\nmax_total_gb = 0.0\n", "logger.max_total_gb"),
+            ("[logger]\nmax_age_days = 0.0\n", "logger.max_age_days"),
+            ("[logger]\npart_max_mb = 0.5\n", "logger.part_max_mb"),
+            ("[logger]\nretry_s = nan\n", "logger.retry_s"),
+            ("[logger]\nidle_recording_s = 10.0\n", "logger.idle_recording_s"),
+            ("[logger]\nrecord = \"sometimes\"\n", "record"),
+        ] {
+            let e = Config::from_toml_str(text, "t").unwrap_err().to_string();
+            assert!(e.contains(key), "{text:?} → {e}");
+        }
+        let c = Config::from_toml_str("[logger]\nrecord = \"continuous\"\nidle_rate_hz = 0.0\n", "t").unwrap();
+        assert_eq!((c.logger.record, c.logger.idle_rate_hz), (RecordMode::Continuous, 0.0));
+    }
+
+    /// The search order of every binary: --config, $HIPREHAB_CONFIG, the checkout of the
+    /// executable, /etc/hiprehab/hiprehab.toml; nothing found names every place looked at.
+    #[test]
+    fn the_config_search_order() {
+        let tmp = tempfile::tempdir().unwrap();
+        let root = tmp.path().join("checkout");
+        std::fs::create_dir_all(root.join("config")).unwrap();
+        std::fs::create_dir_all(root.join("target/debug/deps")).unwrap();
+        std::fs::write(root.join("Cargo.toml"), "[workspace]\n").unwrap();
+        std::fs::write(root.join(CHECKOUT_CONFIG), "").unwrap();
+        let system = tmp.path().join("etc/hiprehab.toml");
+        std::fs::create_dir_all(system.parent().unwrap()).unwrap();
+        std::fs::write(&system, "").unwrap();
+        let in_checkout = root.join("target/debug/deps/hiprehabd-0123");
+        let installed = tmp.path().join("usr/bin/hiprehabd");
+        let flag = Path::new("/x/flag.toml");
+        let env = || Some(OsString::from("/x/env.toml"));
+        let at = |f, e, x: &Path| locate_with(f, e, Some(x), &system).unwrap();
+        assert_eq!(at(Some(flag), env(), &in_checkout), ConfigLocation { path: flag.into(), source: ConfigSource::Flag });
+        assert_eq!(at(None, env(), &in_checkout), ConfigLocation { path: "/x/env.toml".into(), source: ConfigSource::Env });
+        assert_eq!(at(None, Some(OsString::new()), &in_checkout).source, ConfigSource::Checkout);
+        assert_eq!(at(None, None, &in_checkout), ConfigLocation { path: root.join(CHECKOUT_CONFIG), source: ConfigSource::Checkout });
+        assert_eq!(at(None, None, &root.join("target/release/hiprehab")).source, ConfigSource::Checkout);
+        assert_eq!(at(None, None, &installed), ConfigLocation { path: system.clone(), source: ConfigSource::System });
+        // a `target/` that is not a checkout's (no Cargo.toml beside it) is not one
+        std::fs::remove_file(root.join("Cargo.toml")).unwrap();
+        assert_eq!(at(None, None, &in_checkout).source, ConfigSource::System);
+        std::fs::remove_file(&system).unwrap();
+        let e = locate_with(None, None, Some(&installed), &system).unwrap_err().to_string();
+        assert!(e.contains("HIPREHAB_CONFIG") && e.contains(&system.display().to_string()) && e.contains("--config"), "{e}");
+        // this test binary itself runs from the repository's target/
+        let here = locate_with(None, None, std::env::current_exe().ok().as_deref(), Path::new("/nonexistent")).unwrap();
+        assert_eq!(here.source, ConfigSource::Checkout);
+        Config::load(&here.path).unwrap();
     }
 
     #[test]
