@@ -92,8 +92,9 @@ fn parse_seconds(s: &str) -> Result<f64, String> {
 #[command(group(clap::ArgGroup::new("link").required(true).args(["serial", "pty", "can"])))]
 pub struct Args {
     /// Configuration file (robot.legs, geometry, plant, motor_io.node_ids / serial_baud).
-    #[arg(long, default_value = "config/hiprehab.toml")]
-    pub config: PathBuf,
+    /// Default: the search order of every binary (`hiprehab::config::locate`).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
 
     /// Serve the serial link on this existing port (a UART, or one end of a pty pair).
     #[arg(long, value_name = "PATH")]

@@ -356,7 +356,7 @@ fn send(sock: &socketcan::CanSocket, f: &CanFrame, tx_overflow: &mut u64) {
 
 /// Runs the emulator until SIGINT/SIGTERM (or `--duration-s`).
 pub fn run(args: &Args) -> anyhow::Result<Summary> {
-    let config = Config::load(&args.config).map_err(|e| anyhow!(e))?;
+    let (config, _) = Config::find_and_load(args.config.as_deref()).map_err(|e| anyhow!(e))?;
     if args.pty_link.is_some() && !args.pty {
         bail!("--pty-link needs --pty");
     }

@@ -334,7 +334,7 @@ struct Drained {
 /// Runs motor-io until SIGINT/SIGTERM (or a fatal middleware error). Prints the one-line
 /// start-up message; the caller prints the returned summary.
 pub fn run(args: &Args) -> anyhow::Result<Summary> {
-    let config = Config::load(&args.config).map_err(|e| anyhow!(e))?;
+    let (config, _) = Config::find_and_load(args.config.as_deref()).map_err(|e| anyhow!(e))?;
     let kind = match args.backend {
         Some(k) => k,
         None => BackendKind::from_config_name(&config.motor_io.backend).ok_or_else(|| {

@@ -45,9 +45,11 @@ impl BackendKind {
 #[derive(Debug, Clone, Parser)]
 #[command(name = "hiprehab-motor-io", version)]
 pub struct Args {
-    /// Configuration file (sections robot.legs, plant, motor_io are used).
-    #[arg(long, default_value = "config/hiprehab.toml")]
-    pub config: PathBuf,
+    /// Configuration file (sections robot.legs, plant, motor_io are used). Default: the search
+    /// order of every binary (`hiprehab::config::locate`: $HIPREHAB_CONFIG, the checkout's
+    /// config/hiprehab.toml, /etc/hiprehab/hiprehab.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
 
     /// Motor backend [default: motor_io.backend of the config].
     #[arg(long, value_enum)]

@@ -14,9 +14,11 @@ use hiprehab_planner::{signal, validate_rate, Checker, Plan, RunOptions, Session
 #[command(name = "hiprehab-planner", version, about)]
 #[command(group(ArgGroup::new("source").required(true).args(["session", "exercise"])))]
 struct Args {
-    /// The daemon's configuration (legs, geometry, limits).
-    #[arg(long, default_value = "config/hiprehab.toml")]
-    config: PathBuf,
+    /// The daemon's configuration (legs, geometry, limits). Default: the search order of every
+    /// binary (`hiprehab::config::locate`: $HIPREHAB_CONFIG, the checkout's config/hiprehab.toml,
+    /// /etc/hiprehab/hiprehab.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
     /// Session file (TOML, see the crate docs / docs/SETPOINT_API.md).
     #[arg(long)]
     session: Option<PathBuf>,
@@ -61,8 +63,8 @@ fn parse_pose_deg(s: &str) -> Result<[f64; 3], String> {
 
 fn run() -> i32 {
     let args = Args::parse();
-    let cfg = match Config::load(&args.config) {
-        Ok(c) => c,
+    let cfg = match Config::find_and_load(args.config.as_deref()) {
+        Ok((c, _)) => c,
         Err(e) => return fail(exit_code::REFUSED, e),
     };
     if let Err(e) = validate_rate(args.rate_hz, cfg.daemon.setpoint_hold_s) {
@@ -107,7 +109,7 @@ fn run() -> i32 {
     if let Err(e) = signal::install_signal_handlers() {
         return fail(exit_code::RUNTIME, format!("installing SIGINT/SIGTERM handlers: {e}"));
     }
-    let streamer = match Streamer::open() {
+    let streamer = match Streamer::open_named(&session.name) {
         Ok(s) => s,
         Err(e) => return fail(e.exit_code(), e),
     };

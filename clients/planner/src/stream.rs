@@ -40,7 +40,8 @@ use crate::signal;
 use hiprehab_rt::{self as rt, Grid};
 use crate::session::Session;
 
-/// iceoryx2 node name of the planner.
+/// iceoryx2 node name of the planner; [`Streamer::open_named`] appends `:<session name>`, which
+/// names the logger's recording of the session (hiprehab_log::sessions, docs/RECORDINGS.md).
 pub const NODE_NAME: &str = "hiprehab-planner";
 /// Telemetry older than this while streaming means the daemon is gone, s.
 pub const TELEMETRY_TIMEOUT_S: f64 = 0.5;
@@ -305,10 +306,25 @@ impl Streamer {
     /// Join the iceoryx2 domain of `$HIPREHAB_IOX2_PREFIX` / `$HIPREHAB_IOX2_ROOT`, subscribe to
     /// telemetry and create the (single) setpoint publisher.
     pub fn open() -> Result<Self, RunError> {
+        Self::open_as(NODE_NAME)
+    }
+
+    /// [`Streamer::open`] with the node named `hiprehab-planner:<session>` (the session's name
+    /// cut to what a node name holds), so the logger names the session's recording after it.
+    pub fn open_named(session: &str) -> Result<Self, RunError> {
+        let mut name = format!("{NODE_NAME}:{session}");
+        let max = hiprehab_shm::iceoryx2::prelude::NodeName::max_len();
+        while name.len() > max {
+            name.pop();
+        }
+        Self::open_as(&name)
+    }
+
+    fn open_as(node_name: &str) -> Result<Self, RunError> {
         let config = hiprehab_shm::config_from_env().map_err(rt_err("iceoryx2 configuration"))?;
         // A crashed planner would otherwise still hold the single publisher slot.
         let _ = hiprehab_shm::cleanup_dead_nodes::<ipc::Service>(&config);
-        let node = hiprehab_shm::create_node::<ipc::Service>(NODE_NAME, &config, SignalHandlingMode::Disabled).map_err(rt_err("creating the node"))?;
+        let node = hiprehab_shm::create_node::<ipc::Service>(node_name, &config, SignalHandlingMode::Disabled).map_err(rt_err("creating the node"))?;
         let tel_service = qos::open_telemetry_service(&node).map_err(rt_err("telemetry"))?;
         let telemetry = qos::subscriber(&tel_service, Some(TELEMETRY_BUFFER)).map_err(rt_err("telemetry subscriber"))?;
         let sp_service = qos::open_setpoint_service(&node).map_err(rt_err("setpoint service"))?;

@@ -13,9 +13,10 @@ static ALLOC: RtAllocator = RtAllocator;
 #[derive(Parser, Debug)]
 #[command(name = "hiprehabd", version, about)]
 struct Args {
-    /// Configuration file.
-    #[arg(long, default_value = "config/hiprehab.toml")]
-    config: PathBuf,
+    /// Configuration file. Default: the search order of every binary (`hiprehab::config::locate`:
+    /// $HIPREHAB_CONFIG, the checkout's config/hiprehab.toml, /etc/hiprehab/hiprehab.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
     /// Without real-time rights: refuse (require) or run with a loud warning (degrade).
     /// Default: `daemon.rt_policy` of the config.
     #[arg(long, value_enum)]
@@ -33,8 +34,11 @@ struct Args {
 
 fn main() {
     let args = Args::parse();
-    let cfg = match Config::load(&args.config) {
-        Ok(c) => c,
+    let cfg = match Config::find_and_load(args.config.as_deref()) {
+        Ok((c, loc)) => {
+            eprintln!("hiprehabd: config {} ({})", loc.path.display(), loc.source.as_str());
+            c
+        }
         Err(e) => {
             eprintln!("hiprehabd: {e}");
             std::process::exit(2);
