@@ -561,7 +561,7 @@ fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &P
     })
     .map_err(|e| with_log(e, "motor-io", &procs))?;
     let logs = out.join("logs");
-    procs.spawn("logger", "hiprehab-logger", &["--config".into(), c.clone(), "--out-dir".into(), logs.display().to_string(), "--name".into(), "demo".into()])?;
+    procs.spawn("logger", "hiprehab-logger", &["--config".into(), c.clone(), "--out-dir".into(), logs.display().to_string(), "--name".into(), "demo".into(), "--continuous".into()])?;
     std::thread::sleep(Duration::from_millis(300));
     if !procs.alive("logger") {
         bail!("the logger exited at start:\n{}", procs.log("logger"));

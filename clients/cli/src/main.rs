@@ -1,6 +1,7 @@
 //! `hiprehab`: the command line. Thin: parsing and formatting only, the work is in the core.
 
 mod analyze;
+mod config_cmd;
 mod control;
 mod demo;
 mod offline;
@@ -15,7 +16,9 @@ use std::path::PathBuf;
 #[derive(Parser, Debug)]
 #[command(name = "hiprehab", version, about, propagate_version = true)]
 struct Cli {
-    /// Configuration file (default config/hiprehab.toml; built-in defaults if that file is absent).
+    /// Configuration file. Default: the search order of every binary ($HIPREHAB_CONFIG, the
+    /// checkout's config/hiprehab.toml, /etc/hiprehab/hiprehab.toml; `hiprehab config path`);
+    /// ik, fk, fuzzy, sim and analyze use built-in defaults when none is found.
     #[arg(long, global = true)]
     config: Option<PathBuf>,
     #[command(subcommand)]
@@ -59,6 +62,25 @@ enum Cmd {
     Reset(JsonArg),
     /// Timing percentiles (wake-up latency, compute, round trip) and counters.
     Stats(StatsArgs),
+    /// The configuration: `check [FILE]` validates it as the processes do at start (exit 0
+    /// valid, 2 invalid); `path` prints which file the search order finds.
+    Config {
+        #[command(subcommand)]
+        sub: ConfigSub,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+enum ConfigSub {
+    /// Validate FILE (default: the file the search order finds) with every check hiprehabd and
+    /// motor-io do at start: keys, versions, physical bounds, the kinematics over the range of
+    /// motion, the link budget. Exit 0 valid, 2 invalid.
+    Check {
+        /// The configuration file.
+        file: Option<PathBuf>,
+    },
+    /// Print the configuration file the binaries would read, and why.
+    Path,
 }
 
 #[derive(clap::Args, Debug)]
@@ -231,17 +253,13 @@ enum MethodArg {
     Broyden,
 }
 
+/// The configuration of the offline commands: the search order's file, or the built-in
+/// defaults when none is found (an explicit --config or $HIPREHAB_CONFIG must exist).
 fn load_config(path: &Option<PathBuf>) -> Result<Config> {
-    match path {
-        Some(p) => Ok(Config::load(p)?),
-        None => {
-            let default = PathBuf::from("config/hiprehab.toml");
-            if default.exists() {
-                Ok(Config::load(&default)?)
-            } else {
-                Ok(Config::default())
-            }
-        }
+    match Config::find_and_load(path.as_deref()) {
+        Ok((cfg, _)) => Ok(cfg),
+        Err(hiprehab::config::ConfigError::NotFound { .. }) => Ok(Config::default()),
+        Err(e) => Err(e.into()),
     }
 }
 
@@ -278,6 +296,13 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Disable(a) => return control::run(C::Disable, a.json),
         Cmd::Estop(a) => return control::estop(a.json),
         Cmd::Reset(a) => return control::reset(a.json),
+        Cmd::Config { sub } => {
+            let global = config_cmd::opt(&cli.config);
+            std::process::exit(match sub {
+                ConfigSub::Check { file } => config_cmd::run_check(file.as_deref(), global),
+                ConfigSub::Path => config_cmd::run_path(global),
+            });
+        }
         Cmd::Stats(a) => {
             control::run(C::Stats, a.json)?;
             if a.reset {
@@ -289,7 +314,7 @@ fn run(cli: Cli) -> Result<()> {
     }
     if let Cmd::Demo(a) = &cli.cmd {
         return demo::run(demo::DemoOptions {
-            config: cli.config.clone().unwrap_or_else(|| PathBuf::from("config/hiprehab.toml")),
+            config: hiprehab::config::locate(cli.config.as_deref())?.path,
             session: a.session.clone(),
             out: a.out.clone(),
             backend: a.backend.clone(),
@@ -307,7 +332,7 @@ fn run(cli: Cli) -> Result<()> {
     let cfg = load_config(&cli.config)?;
     match cli.cmd {
         Cmd::Demo(_) | Cmd::Report(_) => unreachable!("handled above"),
-        Cmd::Status(_) | Cmd::Enable(_) | Cmd::Disable(_) | Cmd::Estop(_) | Cmd::Reset(_) | Cmd::Stats(_) => unreachable!("handled above"),
+        Cmd::Status(_) | Cmd::Enable(_) | Cmd::Disable(_) | Cmd::Estop(_) | Cmd::Reset(_) | Cmd::Stats(_) | Cmd::Config { .. } => unreachable!("handled above"),
         Cmd::Ik(a) => {
             let leg = leg_of(&cfg, a.leg);
             if let Some(path) = a.trajectory {
