@@ -33,7 +33,7 @@ sleep 3
 # --command-timeout-ms: motor-io's watchdog (20 ms on the robot) widened for TCG, which stalls the
 # daemon for tens of ms; a watchdog trip while enabled latches MotorFault in the daemon.
 start motor-io hiprehab-motor-io --config "$cfg" --backend can --iface "$IF" --rt require --command-timeout-ms 250
-start logger hiprehab-logger --config "$cfg" --out-dir "$R/logs" --name vm
+start logger hiprehab-logger --config "$cfg" --out-dir "$R/logs" --name vm --continuous
 # wait for motor feedback to flow (TCG is slow)
 i=0
 until hiprehab status --json > status-start.json 2>/dev/null && grep -q '"feedback_received": [1-9][0-9][0-9]' status-start.json; do

@@ -162,6 +162,8 @@ pub enum GapCause {
     NotReceived,
     /// Partly both.
     Mixed,
+    /// Received, but writing failed (disk full, I/O error): the logger counted and dropped them.
+    WriteFailed,
 }
 
 impl GapCause {
@@ -171,6 +173,7 @@ impl GapCause {
             GapCause::QueueOverflow => "queue_overflow",
             GapCause::NotReceived => "not_received",
             GapCause::Mixed => "mixed",
+            GapCause::WriteFailed => "write_failed",
         }
     }
 
@@ -180,6 +183,7 @@ impl GapCause {
             "queue_overflow" => Some(GapCause::QueueOverflow),
             "not_received" => Some(GapCause::NotReceived),
             "mixed" => Some(GapCause::Mixed),
+            "write_failed" => Some(GapCause::WriteFailed),
             _ => None,
         }
     }

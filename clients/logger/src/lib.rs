@@ -12,6 +12,8 @@
 //! * [`record`]: the JSON message and JSON Schema of a sample (MCAP `json`/`jsonschema`, opened by
 //!   Foxglove and PlotJuggler as is), and the CSV row.
 //! * [`mcap_io`]: session/part files, rotation by size and time, reading logs back.
+//! * [`sessions`]: one recording per therapy session (found in the telemetry state, named after
+//!   the planner's node), the idle rate, pruning by size and age, the wall clock's sanity.
 //! * [`analysis`]: gaps, state and fault events, timing percentiles, exercise segments and the
 //!   paper's Table-4 metrics (definitions of `hiprehab::sim::motor_metrics`).
 //! * [`summary`]: the Markdown/JSON summary written next to the log.
@@ -28,6 +30,7 @@ pub mod logger;
 pub mod mcap_io;
 pub mod plot;
 pub mod record;
+pub mod sessions;
 pub mod summary;
 
 pub use plot::{plot_fuzzy_surface, report, ReportPaths};

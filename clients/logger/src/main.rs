@@ -2,7 +2,7 @@
 //! and writes a summary at exit. See the crate docs of `hiprehab_log`.
 //!
 //! ```text
-//! hiprehab-logger [--config FILE] [--out-dir DIR] [--name PREFIX] [--csv]
+//! hiprehab-logger [--config FILE] [--continuous] [--out-dir DIR] [--name PREFIX] [--csv]
 //!                 [--rotate-mb MB] [--rotate-s S] [--duration-s S] [--exercise-marks FILE]
 //!                 [--queue-s S | --queue-samples N] [--no-compression] [--quiet]
 //! hiprehab-logger report LOG [--out-dir DIR]           # plots + summary of a log

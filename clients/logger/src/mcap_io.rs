@@ -164,6 +164,9 @@ struct Part {
     leg_mask: u8,
     first_ts: Option<u64>,
     last_flush_ts: u64,
+    /// Samples (and the last cycle) that had reached the file at the last successful flush.
+    durable_samples: u64,
+    durable_last_cycle: Option<u64>,
     info: PartInfo,
 }
 
@@ -212,15 +215,80 @@ impl LogWriter {
     /// `-3`, … appended if that session exists already). No file is opened before the first
     /// sample.
     pub fn create(opts: LogOptions, stamp: &str) -> Result<Self> {
+        let stem = format!("{}_{stamp}", opts.prefix);
+        Self::create_named(opts, &stem)
+    }
+
+    /// Like [`LogWriter::create`], the session `<out_dir>/<stem>` (`-2`, `-3`, … appended if
+    /// taken).
+    pub fn create_named(opts: LogOptions, stem: &str) -> Result<Self> {
         std::fs::create_dir_all(&opts.out_dir)
             .with_context(|| format!("cannot create {}", opts.out_dir.display()))?;
-        let mut session = opts.out_dir.join(format!("{}_{stamp}", opts.prefix));
-        let mut n = 1;
-        while part_path(&session, 0, "mcap").exists() || session.with_extension("summary.json").exists() {
-            n += 1;
-            session = opts.out_dir.join(format!("{}_{stamp}-{n}", opts.prefix));
-        }
+        let session = free_session(&opts.out_dir, stem);
         Ok(LogWriter { opts, session, part_index: 0, current: None, parts: Vec::new(), json: Vec::with_capacity(8192), csv: String::with_capacity(4096) })
+    }
+
+    /// Renames the session to `<out_dir>/<stem>` (`-2` … if taken): every part written so far,
+    /// the open one included (its file stays open), and the parts to come. The metadata of the
+    /// parts already open keeps the old name; a `hiprehab` metadata record with the new one is
+    /// added to the open part.
+    pub fn rename(&mut self, stem: &str) -> Result<()> {
+        let new = free_session(&self.opts.out_dir, stem);
+        let moves = |info: &mut PartInfo, index: usize, new: &Path| -> Result<()> {
+            let to = part_path(new, index, "mcap");
+            std::fs::rename(&info.mcap, &to).with_context(|| format!("renaming {}", info.mcap.display()))?;
+            info.mcap = to;
+            if let Some(c) = info.csv.as_mut() {
+                let to = part_path(new, index, "csv");
+                std::fs::rename(&*c, &to).with_context(|| format!("renaming {}", c.display()))?;
+                *c = to;
+            }
+            Ok(())
+        };
+        for (i, info) in self.parts.iter_mut().enumerate() {
+            moves(info, i, &new)?;
+        }
+        let open_index = self.parts.len();
+        if let Some(p) = self.current.as_mut() {
+            moves(&mut p.info, open_index, &new)?;
+        }
+        self.session = new;
+        if let Some(p) = self.current.as_mut() {
+            let mut md = self.opts.metadata.clone();
+            md.insert("session".into(), self.session.file_name().unwrap_or_default().to_string_lossy().into_owned());
+            md.insert("renamed".into(), "true".into());
+            p.mcap.write_metadata(&mcap::records::Metadata { name: "hiprehab".into(), metadata: md })?;
+        }
+        Ok(())
+    }
+
+    /// Gives up the open part after a failed write (disk full, I/O error): the file keeps what
+    /// reached it (readable up to its last complete chunk); the next sample opens a new part.
+    /// Returns the samples written into the part since its last successful flush — held in
+    /// memory, so lost with it — and the first cycle after the flushed ones: `(samples, cycle)`.
+    /// (What the file finally holds is at least what was flushed.)
+    pub fn abandon_part(&mut self) -> Option<(u64, u64)> {
+        let mut p = self.current.take()?;
+        p.info.mcap_bytes = p.mcap_len.load(Ordering::Relaxed);
+        p.info.csv_bytes = p.csv.as_ref().map_or(0, |c| c.len);
+        let lost = p.info.samples - p.durable_samples;
+        let first_lost = p.durable_last_cycle.map_or(p.info.first_cycle.unwrap_or(0), |c| c + 1);
+        p.info.samples = p.durable_samples;
+        p.info.last_cycle = p.durable_last_cycle;
+        if p.info.samples == 0 {
+            p.info.first_cycle = None;
+        }
+        let info = p.info.clone();
+        // dropping finishes what it can (the MCAP writer's drop writes its summary if the disk
+        // takes it); every error is ignored: the part is given up
+        drop(p);
+        self.parts.push(info);
+        (lost > 0).then_some((lost, first_lost))
+    }
+
+    /// Samples written to the parts of the session so far.
+    pub fn samples(&self) -> u64 {
+        self.parts.iter().map(|p| p.samples).sum::<u64>() + self.current.as_ref().map_or(0, |p| p.info.samples)
     }
 
     /// `<out_dir>/<prefix>_<stamp>`: the parts and the summary are named after it.
@@ -234,6 +302,21 @@ impl LogWriter {
     }
 
     fn open_part(&mut self, leg_mask: u8) -> Result<Part> {
+        // the index of the part follows the parts kept (abandoned ones included), so a part that
+        // could not be opened leaves no hole in the numbering (readers stop at a missing index)
+        self.part_index = self.parts.len();
+        let r = self.try_open_part(leg_mask);
+        if r.is_err() {
+            // nothing of a part that could not be opened stays behind
+            let _ = std::fs::remove_file(part_path(&self.session, self.part_index, "mcap"));
+            if self.opts.csv {
+                let _ = std::fs::remove_file(part_path(&self.session, self.part_index, "csv"));
+            }
+        }
+        r
+    }
+
+    fn try_open_part(&mut self, leg_mask: u8) -> Result<Part> {
         let path = part_path(&self.session, self.part_index, "mcap");
         let file = File::options()
             .write(true)
@@ -266,7 +349,7 @@ impl LogWriter {
         md.insert("part_opened_monotonic_ns".into(), mono_ns.to_string());
         md.insert("leg_mask".into(), leg_mask.to_string());
         mcap.write_metadata(&mcap::records::Metadata { name: "hiprehab".into(), metadata: md })?;
-        let csv = if self.opts.csv {
+        let mut csv = if self.opts.csv {
             let p = part_path(&self.session, self.part_index, "csv");
             let f = File::options()
                 .write(true)
@@ -279,6 +362,11 @@ impl LogWriter {
         } else {
             None
         };
+        // the header must reach the disk now: a full disk is found here, not by the first chunk
+        mcap.flush()?;
+        if let Some(c) = csv.as_mut() {
+            c.flush()?;
+        }
         let info = PartInfo {
             mcap: path,
             csv: self.opts.csv.then(|| part_path(&self.session, self.part_index, "csv")),
@@ -289,7 +377,7 @@ impl LogWriter {
             last_cycle: None,
         };
         self.part_index += 1;
-        Ok(Part { mcap, mcap_len, telemetry_channel, events_channel, events_seq: 0, csv, leg_mask, first_ts: None, last_flush_ts: 0, info })
+        Ok(Part { mcap, mcap_len, telemetry_channel, events_channel, events_seq: 0, csv, leg_mask, first_ts: None, last_flush_ts: 0, durable_samples: 0, durable_last_cycle: None, info })
     }
 
     fn close_part(&mut self, mut p: Part) -> Result<()> {
@@ -380,6 +468,8 @@ impl LogWriter {
             if let Some(c) = p.csv.as_mut() {
                 c.flush()?;
             }
+            p.durable_samples = p.info.samples;
+            p.durable_last_cycle = p.info.last_cycle;
         }
         self.json = json;
         self.csv = csv;
@@ -428,6 +518,17 @@ impl Drop for LogWriter {
             let _ = self.close_part(p);
         }
     }
+}
+
+/// `<dir>/<stem>`, or `<dir>/<stem>-2`, `-3`, … when a recording of that name exists.
+fn free_session(dir: &Path, stem: &str) -> PathBuf {
+    let mut session = dir.join(stem);
+    let mut n = 1;
+    while part_path(&session, 0, "mcap").exists() || summary_path(&session, "json").exists() {
+        n += 1;
+        session = dir.join(format!("{stem}-{n}"));
+    }
+    session
 }
 
 /// `(CLOCK_REALTIME ns, CLOCK_MONOTONIC ns)` taken together.

@@ -51,6 +51,35 @@ pub struct LoggerStats {
     pub write_us_max: f64,
     /// Samples per second the writer could sustain (1e6 / mean write µs).
     pub writer_capacity_hz: f64,
+    /// The recording (`continuous`, `session <name>`, `idle`; docs/RECORDINGS.md).
+    #[serde(default)]
+    pub recording: String,
+    /// Samples not written because writing failed (disk full, I/O error); each stretch is in
+    /// `write_failures` and an event `gap`/`write_failed` of the MCAP.
+    #[serde(default)]
+    pub dropped_write_failed: u64,
+    /// Idle samples left out by `logger.idle_rate_hz` (by design, not lost).
+    #[serde(default)]
+    pub skipped_idle: u64,
+    /// Each stretch of failed writes.
+    #[serde(default)]
+    pub write_failures: Vec<WriteFailure>,
+}
+
+/// A stretch of samples the logger could not write (the disk full, an I/O error), after which it
+/// wrote again (or the recording ended).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct WriteFailure {
+    /// First cycle not written.
+    pub first_cycle: u64,
+    /// Last cycle not written.
+    pub last_cycle: u64,
+    /// Samples not written.
+    pub samples: u64,
+    /// The error.
+    pub error: String,
+    /// Whether writing resumed within the recording.
+    pub resumed: bool,
 }
 
 /// Summary of a log.
@@ -113,6 +142,25 @@ impl Summary {
             writeln!(md, "| received from iceoryx2 | {} |", l.received).unwrap();
             writeln!(md, "| written to the log | {} |", l.written).unwrap();
             writeln!(md, "| dropped by the logger (queue full) | {} |", l.dropped_queue_full).unwrap();
+            if !l.recording.is_empty() {
+                writeln!(md, "| recording | {} |", l.recording).unwrap();
+            }
+            writeln!(md, "| **not written (write failed: disk full, I/O)** | **{}** |", l.dropped_write_failed).unwrap();
+            if l.skipped_idle > 0 {
+                writeln!(md, "| idle samples left out (logger.idle_rate_hz) | {} |", l.skipped_idle).unwrap();
+            }
+            for f in &l.write_failures {
+                writeln!(
+                    md,
+                    "| write failed | cycles {}…{} ({} samples): {}{} |",
+                    f.first_cycle,
+                    f.last_cycle,
+                    f.samples,
+                    f.error,
+                    if f.resumed { "; resumed" } else { "" }
+                )
+                .unwrap();
+            }
         }
         writeln!(md, "| samples in the log | {} |", c.samples).unwrap();
         writeln!(
@@ -416,8 +464,8 @@ impl Summary {
         if let Some(l) = &self.logger {
             writeln!(
                 s,
-                "hiprehab-logger: received {} samples, wrote {}, dropped {} (queue full); {} gap(s), {} cycle(s) missing",
-                l.received, l.written, l.dropped_queue_full, c.gaps, c.missing
+                "hiprehab-logger: received {} samples, wrote {}, dropped {} (queue full), {} not written (write failed); {} gap(s), {} cycle(s) missing",
+                l.received, l.written, l.dropped_queue_full, l.dropped_write_failed, c.gaps, c.missing
             )
             .unwrap();
         } else {

@@ -4,7 +4,11 @@
 //! * completeness: 12 000 cycles (12 s) → the MCAP holds every cycle, no gap;
 //! * a slow disk (`--test-slow-writer-ms`) loses nothing while the queue holds;
 //! * a queue overflow is detected, attributed and reported as gaps, never silent;
-//! * headroom: 3 kHz (three times the control rate) is still recorded completely.
+//! * headroom: 3 kHz (three times the control rate) is still recorded completely;
+//! * sessions (`[logger] record = "sessions"`): an Enabled stretch is its own recording, named
+//!   `<UTC start>_<planner's session>`, the idle time around it decimated to `idle_rate_hz`;
+//! * a full disk (a 1 MB tmpfs, root only): the logger counts the samples it cannot write, keeps
+//!   running, says so, and resumes when space comes back; nothing is lost silently.
 //!
 //! The tests run one at a time (a lock): each paces a 1 kHz publisher on the 2 shared cores.
 
@@ -30,8 +34,15 @@ struct Logger {
 }
 
 impl Logger {
+    /// The logger recording continuously (one recording, every sample) into `out_dir`.
     fn start(domain: &TestDomain, out_dir: &Path, extra: &[&str]) -> Logger {
-        let stderr = out_dir.join("logger.stderr");
+        let mut args = vec!["--continuous"];
+        args.extend_from_slice(extra);
+        Self::start_with(domain, out_dir, &out_dir.join("logger.stderr"), &args)
+    }
+
+    fn start_with(domain: &TestDomain, out_dir: &Path, stderr: &Path, extra: &[&str]) -> Logger {
+        let stderr = stderr.to_owned();
         std::fs::create_dir_all(out_dir).unwrap();
         let child = Command::new(BIN)
             .args(["--out-dir", out_dir.to_str().unwrap(), "--name", "test"])
@@ -334,4 +345,177 @@ fn stops_by_itself_after_duration_s() {
     let l = summary.logger.unwrap();
     assert_eq!(l.stop_reason, "duration");
     assert_eq!((l.received, l.written), (500, 500));
+}
+
+/// Every summary of a directory, in the order of their recordings' names (= UTC start).
+fn summaries(dir: &Path) -> Vec<(String, Summary)> {
+    let mut v: Vec<(String, Summary)> = std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.to_string_lossy().ends_with(".summary.json"))
+        .map(|p| {
+            let stem = p.file_name().unwrap().to_string_lossy().trim_end_matches(".summary.json").to_owned();
+            (stem, serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap())
+        })
+        .collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.analysis.counts.first_cycle.cmp(&b.1.analysis.counts.first_cycle)));
+    v.sort_by_key(|(_, s)| s.analysis.counts.first_cycle);
+    v
+}
+
+fn stop_child(logger: &mut Logger) -> String {
+    let mut child = logger.child.take().unwrap();
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGTERM) }, 0);
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "the logger did not stop");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let stderr = std::fs::read_to_string(&logger.stderr).unwrap();
+    assert!(status.success(), "hiprehab-logger failed: {status}\n{stderr}");
+    stderr
+}
+
+/// Publishes cycles `first..=last` at 1 kHz in `state`.
+fn publish_state(daemon: &Daemon, first: u64, last: u64, state: State) {
+    let period = Duration::from_millis(1);
+    let mut due = Instant::now();
+    let mut t = Telemetry::default();
+    for cycle in first..=last {
+        let now = Instant::now();
+        if due > now {
+            std::thread::sleep(due - now);
+        } else if now - due > 5 * period {
+            due = now;
+        }
+        due += period;
+        fill(&mut t, cycle, 1000.0);
+        t.state = state.as_u8();
+        daemon.publisher.loan_uninit().unwrap().write_payload(t).send().unwrap();
+        daemon.notifier.notify().unwrap();
+    }
+}
+
+fn write_config(dir: &Path, logger_section: &str) -> PathBuf {
+    let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/hiprehab.toml")).unwrap();
+    let cut = shipped.find("[logger]").expect("the shipped config has [logger]");
+    let path = dir.join("hiprehab.toml");
+    std::fs::write(&path, format!("{}[logger]\n{logger_section}", &shipped[..cut])).unwrap();
+    path
+}
+
+/// Idle 1.5 s, a session of 2 s Enabled with the planner `hiprehab-planner:test-session` in the
+/// domain, idle again: three recordings, the session's named after the planner and holding
+/// every cycle from its first Enabled one to session_end_s after the last, the idle ones at
+/// 10 samples/s plus every state change.
+#[test]
+fn a_session_is_its_own_recording_and_idle_time_is_decimated() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let domain = TestDomain::new("logses");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("rec");
+    let cfg = write_config(tmp.path(), "record = \"sessions\"\nidle_rate_hz = 10.0\nsession_end_s = 0.5\n");
+    let daemon = Daemon::new(&domain);
+    let _planner = domain.node("hiprehab-planner:test-session");
+    let mut logger = Logger::start_with(&domain, &out, &tmp.path().join("stderr"), &["--config", cfg.to_str().unwrap()]);
+    daemon.wait_for_logger(&mut logger);
+    publish_state(&daemon, 1, 1500, State::Disabled);
+    publish_state(&daemon, 1501, 3500, State::Enabled);
+    publish_state(&daemon, 3501, 5500, State::Disabled);
+    std::thread::sleep(Duration::from_millis(200));
+    let stderr = stop_child(&mut logger);
+    let recs = summaries(&out);
+    let names: Vec<&str> = recs.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(recs.len(), 3, "{names:?}\n{stderr}");
+    let stamp = |n: &str| n.len() > 21 && n.as_bytes()[10] == b'T' && n[..4].parse::<u32>().unwrap() >= 2026 && n.as_bytes()[20] == b'_';
+    assert!(names.iter().all(|n| stamp(n)), "{names:?}");
+    assert!(names[0].ends_with("_idle") && names[1].ends_with("_test-session") && names[2].ends_with("_idle"), "{names:?}");
+    // the session: every cycle from the first Enabled one through session_end_s after the last
+    let (_, session) = &recs[1];
+    let l = session.logger.as_ref().unwrap();
+    assert_eq!(l.recording, "session test-session");
+    let (cycles, _) = logged_cycles(&session_parts(&session.files[0].mcap));
+    assert_eq!(cycles.first(), Some(&1501));
+    let last = *cycles.last().unwrap();
+    assert!((3950..=4200).contains(&last), "the session ended at cycle {last}, 0.5 s after 3500 expected");
+    assert_eq!(cycles, (1501..=last).collect::<Vec<_>>());
+    assert_eq!((l.written, l.skipped_idle, l.dropped_write_failed), (cycles.len() as u64, 0, 0));
+    // idle: 10/s plus the state changes, all counted
+    for (name, s) in [&recs[0], &recs[2]] {
+        let l = s.logger.as_ref().unwrap();
+        let (cycles, _) = logged_cycles(&session_parts(&s.files[0].mcap));
+        let span_s = (s.analysis.counts.last_cycle.unwrap() - s.analysis.counts.first_cycle.unwrap()) as f64 / 1000.0;
+        assert_eq!(l.written, cycles.len() as u64, "{name}");
+        assert!((cycles.len() as f64) <= 10.0 * span_s + 3.0 && cycles.len() as f64 >= 10.0 * span_s - 3.0, "{name}: {} idle samples over {span_s} s", cycles.len());
+        assert_eq!(l.written + l.skipped_idle, l.received, "{name}");
+        // the analysis saw every received sample
+        assert_eq!(s.analysis.counts.samples, l.received, "{name}");
+    }
+    assert_eq!(recs.iter().map(|(_, s)| s.logger.as_ref().unwrap().received).sum::<u64>(), 5500, "{stderr}");
+}
+
+/// The recordings on a 1 MB tmpfs; the test fills it up: the logger counts what it cannot
+/// write, keeps running, says so on stderr, and resumes when the space comes back. Every
+/// cycle is either in the files or in a reported stretch of failed writes.
+#[test]
+fn a_full_disk_is_counted_reported_and_survived() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    assert_eq!(unsafe { libc::geteuid() }, 0, "this test mounts a tmpfs: run it as root (CI does)");
+    let domain = TestDomain::new("logfull");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("small");
+    std::fs::create_dir_all(&out).unwrap();
+    let mount = Command::new("mount").args(["-t", "tmpfs", "-o", "size=1m", "hiprehab-test", out.to_str().unwrap()]).status().unwrap();
+    assert!(mount.success(), "mount tmpfs");
+    struct Unmount(PathBuf);
+    impl Drop for Unmount {
+        fn drop(&mut self) {
+            let _ = Command::new("umount").arg(&self.0).status();
+        }
+    }
+    let _unmount = Unmount(out.clone());
+    let daemon = Daemon::new(&domain);
+    let mut logger = Logger::start_with(&domain, &out, &tmp.path().join("stderr"), &["--continuous", "--rotate-mb", "0.2"]);
+    daemon.wait_for_logger(&mut logger);
+    publish_state(&daemon, 1, 2000, State::Enabled);
+    // fill the file system
+    let filler = out.join("filler");
+    {
+        use std::io::Write as _;
+        let mut f = File::create(&filler).unwrap();
+        let block = vec![0x5au8; 4096];
+        while f.write_all(&block).and_then(|_| f.sync_all()).is_ok() {}
+    }
+    publish_state(&daemon, 2001, 5000, State::Enabled);
+    let full = std::fs::read_to_string(tmp.path().join("stderr")).unwrap();
+    assert!(full.contains("WRITE FAILED") && full.contains("No space left on device"), "{full}");
+    assert!(logger.child.as_mut().unwrap().try_wait().unwrap().is_none(), "the logger exited on a full disk");
+    std::fs::remove_file(&filler).unwrap();
+    publish_state(&daemon, 5001, 7000, State::Enabled);
+    std::thread::sleep(Duration::from_millis(200));
+    let stderr = stop_child(&mut logger);
+    assert!(stderr.contains("writing resumed"), "{stderr}");
+    let recs = summaries(&out);
+    assert_eq!(recs.len(), 1, "{stderr}");
+    let s = &recs[0].1;
+    let l = s.logger.as_ref().unwrap();
+    assert_eq!(l.received, 7000, "{stderr}");
+    assert!(l.dropped_write_failed > 1000, "{l:?}");
+    assert_eq!(l.written + l.dropped_write_failed, 7000, "{l:?}");
+    assert!(!l.write_failures.is_empty() && l.write_failures.iter().any(|f| f.resumed), "{:?}", l.write_failures);
+    // every cycle is in the files or in a reported failure; the files hold at least `written`
+    let (cycles, events) = logged_cycles(&session_parts(&s.files[0].mcap));
+    assert!(cycles.len() as u64 >= l.written, "{} in the files, {} counted written", cycles.len(), l.written);
+    let reported = |c: u64| l.write_failures.iter().any(|f| (f.first_cycle..=f.last_cycle).contains(&c));
+    let mut have = vec![false; 7001];
+    for c in &cycles {
+        have[*c as usize] = true;
+    }
+    let silent: Vec<u64> = (1..=7000).filter(|&c| !have[c as usize] && !reported(c)).take(5).collect();
+    assert!(silent.is_empty(), "cycles lost without a report: {silent:?} {:?}", l.write_failures);
+    assert!(cycles.iter().any(|&c| c > 5500), "nothing written after the space came back");
+    assert!(events.iter().any(|e| e.cause.as_deref() == Some("write_failed")), "{events:?}");
 }
