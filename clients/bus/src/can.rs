@@ -33,6 +33,7 @@
 
 use core::fmt;
 
+use crate::seq::{Admission, ReplayGuard};
 use crate::motor::{DriveMode, DriveStatus, MotorCommand, MotorFeedback};
 use crate::wire::{Reader, Writer};
 
@@ -253,23 +254,24 @@ impl CanCommand {
 /// master that restarted its numbering is followed once
 /// [`RESYNC_AFTER_CONSECUTIVE`] refused commands in a row carry consecutive
 /// sequence bytes (3 ms at 1 kHz, within the drive's 5 ms guarding time).
+/// The guard's rule is [`crate::seq::ReplayGuard`], the serial MCU's too.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct DriveCycleCounter {
     last: Option<u32>,
-    /// The last refused sequence byte and how many refused ones in a row were consecutive.
-    refused: Option<(u8, u8)>,
+    guard: ReplayGuard<u8>,
 }
 
 /// Refused commands in a row with consecutive sequence bytes after which a
-/// drive follows a master that restarted its numbering.
-pub const RESYNC_AFTER_CONSECUTIVE: u8 = 3;
+/// drive follows a master that restarted its numbering (the rule of
+/// [`ReplayGuard`]).
+pub use crate::seq::RESYNC_AFTER_CONSECUTIVE;
 
 impl DriveCycleCounter {
     /// A counter that has seen no command.
     pub const fn new() -> Self {
         Self {
             last: None,
-            refused: None,
+            guard: ReplayGuard::new(),
         }
     }
 
@@ -296,30 +298,16 @@ impl DriveCycleCounter {
     /// [`RESYNC_AFTER_CONSECUTIVE`]th consecutive sequence of a restarted
     /// master), `None` when it must not be (see the type's documentation).
     pub fn accept(&mut self, seq: u8) -> Option<u32> {
-        let newer = match self.last {
-            None => true,
-            Some(last) => {
-                let d = seq.wrapping_sub(last as u8);
-                d != 0 && d < 128
+        match self.guard.admit(self.last.map(|l| l as u8), seq) {
+            Admission::Newer => Some(self.extend(seq)),
+            Admission::Resync => {
+                // A restarted master: its numbering from here on, the wrap count kept.
+                let last = self.last.unwrap_or(0);
+                self.last = Some((last & !0xFF).wrapping_add(0x100) | u32::from(seq));
+                self.last
             }
-        };
-        if newer {
-            self.refused = None;
-            return Some(self.extend(seq));
+            Admission::Refused => None,
         }
-        let run = match self.refused {
-            Some((prev, n)) if seq == prev.wrapping_add(1) => n.saturating_add(1),
-            _ => 1,
-        };
-        if run >= RESYNC_AFTER_CONSECUTIVE {
-            // A restarted master: its numbering from here on, the wrap count kept.
-            let last = self.last.unwrap_or(0);
-            self.last = Some((last & !0xFF).wrapping_add(0x100) | u32::from(seq));
-            self.refused = None;
-            return self.last;
-        }
-        self.refused = Some((seq, run));
-        None
     }
 
     /// The newest extended cycle, `None` before the first command.

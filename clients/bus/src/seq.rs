@@ -195,3 +195,77 @@ impl<T: SeqNum> SequenceTracker<T> {
         self.stray = None;
     }
 }
+
+/// Refused numbers in a row, each the successor of the one before, after which
+/// a [`ReplayGuard`] follows a sender that restarted its numbering.
+pub const RESYNC_AFTER_CONSECUTIVE: u8 = 3;
+
+/// What a [`ReplayGuard`] decided about a received number.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Admission {
+    /// Newer than the last admitted one (or the first): apply it.
+    Newer,
+    /// Not newer, but the [`RESYNC_AFTER_CONSECUTIVE`]th consecutive such number
+    /// of a restarted sender: apply it, the sender's numbering from here on.
+    Resync,
+    /// Not newer (the same again, or up to M/2 behind: a duplicated, delayed or
+    /// replayed frame): do not apply it.
+    Refused,
+}
+
+/// The replay guard of a receiver that *applies* what it receives (a drive or
+/// the MCU, never the master's feedback tracking): a number is admitted only
+/// if it is newer than the last admitted one, `d = (received − last) mod M` in
+/// `1 .. M/2`; the same number again or one up to M/2 behind is refused. So
+/// that a sender that restarted its numbering is not locked out,
+/// [`RESYNC_AFTER_CONSECUTIVE`] refused numbers in a row, each the successor of
+/// the one before, are followed ([`Admission::Resync`]). A replay of recorded
+/// frames out of their order never gets in; a replay of a recorded run in order
+/// does after three frames, so this protects against the link's own duplicates
+/// and stale frames, not against a sender that forges frames (docs/SAFETY.md).
+///
+/// One rule for both links: the CAN drives' sequence byte
+/// ([`crate::can::DriveCycleCounter::accept`], `u8`) and the serial MCU's
+/// frame counter (`seq`, `u16`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ReplayGuard<T: SeqNum> {
+    /// The last refused number and how many refused ones in a row were consecutive.
+    refused: Option<(T, u8)>,
+}
+
+impl<T: SeqNum> Default for ReplayGuard<T> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<T: SeqNum> ReplayGuard<T> {
+    /// A guard that has refused nothing.
+    pub const fn new() -> Self {
+        Self { refused: None }
+    }
+
+    /// Decides about `seq` given `last`, the last admitted number (`None`:
+    /// none yet, so `seq` is admitted). The caller keeps `last` (it becomes
+    /// `seq` unless [`Admission::Refused`]).
+    pub fn admit(&mut self, last: Option<T>, seq: T) -> Admission {
+        let newer = last.is_none_or(|l| {
+            let d = seq.widen().wrapping_sub(l.widen()) & (T::MODULUS - 1);
+            d != 0 && d < T::MODULUS / 2
+        });
+        if newer {
+            self.refused = None;
+            return Admission::Newer;
+        }
+        let run = match self.refused {
+            Some((prev, n)) if seq.widen().wrapping_sub(prev.widen()) & (T::MODULUS - 1) == 1 => n.saturating_add(1),
+            _ => 1,
+        };
+        if run >= RESYNC_AFTER_CONSECUTIVE {
+            self.refused = None;
+            return Admission::Resync;
+        }
+        self.refused = Some((seq, run));
+        Admission::Refused
+    }
+}
