@@ -43,7 +43,7 @@ fn late(v: &[Telemetry]) -> u64 {
 
 #[test]
 fn a_full_disk_stops_nothing_and_slows_nothing() {
-    assert_eq!(nix::unistd::geteuid().as_raw(), 0, "this test mounts a tmpfs: run it as root (CI does)");
+    assert_eq!(unsafe { libc::geteuid() }, 0, "this test mounts a tmpfs: run it as root (CI does)");
     let mut cfg = test_config();
     // every sample written, also while idle: the disk fills fastest
     cfg.logger.idle_rate_hz = 1.0 / cfg.robot.period_s;

@@ -969,7 +969,7 @@ pub fn run(args: &LoggerArgs, stop: Arc<AtomicBool>) -> Result<RunResult> {
     );
     if !args.quiet {
         if let Some(p) = w.summaries.last() {
-            eprintln!("hiprehab-logger: summary {}", p.with_extension("").with_extension("md").display());
+            eprintln!("hiprehab-logger: summary {}", p.with_extension("md").display());
         }
     }
     if let Err(e) = reader {
