@@ -66,6 +66,23 @@ fn parse_end_stop(s: &str) -> Result<EndStop, String> {
     Ok(EndStop { motor, angle_deg })
 }
 
+/// The CAN protocol the emulated drives speak.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CanProfile {
+    /// The project's MCU-style protocol (docs/PROTOCOL.md §2).
+    Mcu,
+    /// CiA 402 servo drives (docs/PROTOCOL.md §9).
+    Cia402,
+}
+
+fn parse_index(s: &str) -> Result<u16, String> {
+    let v = match s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
+        Some(h) => u16::from_str_radix(h, 16),
+        None => s.parse(),
+    };
+    v.map_err(|_| format!("{s:?} is not an object index (e.g. 0x6060)"))
+}
+
 fn parse_rate(s: &str) -> Result<f64, String> {
     let p: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
     if (0.0..=1.0).contains(&p) {
@@ -168,6 +185,36 @@ pub struct Args {
     /// driven against it draws a sustained current (thermal protection tests).
     #[arg(long, value_name = "MOTOR:ANGLE_DEG", value_parser = parse_end_stop)]
     pub end_stop: Option<EndStop>,
+
+    /// The drives' CAN protocol: `mcu` (the project's protocol, docs/PROTOCOL.md §2) or `cia402`
+    /// (CiA 402 servo drives, docs/PROTOCOL.md §9).
+    #[arg(long, value_enum, default_value_t = CanProfile::Mcu, requires = "can")]
+    pub profile: CanProfile,
+
+    /// CiA 402: abort every SDO write of this object index (hex `0x6060` or decimal) with
+    /// 0x06090030.
+    #[arg(long, value_name = "INDEX", value_parser = parse_index, requires = "can")]
+    pub sdo_abort_index: Option<u16>,
+
+    /// CiA 402: the boot-up message comes this many ms after power-up / reset (a slow boot).
+    #[arg(long, value_name = "MS", default_value_t = 0, requires = "can")]
+    pub boot_delay_ms: u64,
+
+    /// CiA 402: every N-th SYNC is not received (its TPDOs are missing); 0 = none.
+    #[arg(long, value_name = "N", default_value_t = 0, requires = "can")]
+    pub miss_sync_every: u32,
+
+    /// CiA 402: EMCY 0x1000 with a drive fault on MOTOR (1-based) AFTER_S seconds after start.
+    #[arg(long, value_name = "MOTOR[:AFTER_S]", value_parser = parse_stuck, requires = "can")]
+    pub emcy: Option<StuckEncoder>,
+
+    /// CiA 402: every drive stops sending heartbeats this many seconds after start.
+    #[arg(long, value_name = "S", value_parser = parse_seconds, requires = "can")]
+    pub heartbeat_stop_after: Option<f64>,
+
+    /// CiA 402: the drives go bus-off (neither send nor receive) this many seconds after start.
+    #[arg(long, value_name = "S", value_parser = parse_seconds, requires = "can")]
+    pub bus_off_after: Option<f64>,
 
     /// Seed of the fault-injection PRNG.
     #[arg(long, default_value_t = 1)]

@@ -35,6 +35,7 @@
 #![warn(missing_docs)]
 
 pub mod can_drives;
+pub mod cia402;
 pub mod cli;
 /// The leg's gravity model lives in the core (the daemon's feed-forward uses it too).
 pub use hiprehab::gravity;

@@ -16,7 +16,9 @@ use anyhow::{anyhow, bail, Context};
 use hiprehab::config::Config;
 use hiprehab_bus::can::{CanFrame, NodeId};
 
-use crate::can_drives::CanDrives;
+use crate::can_drives::{CanDriveStats, CanDrives};
+use crate::cia402::{Cia402Drives, Cia402Faults};
+use crate::cli::CanProfile;
 use crate::cli::Args;
 use crate::gravity::LegGravity;
 use crate::inject::{Injector, LinkFaults};
@@ -250,6 +252,45 @@ pub fn drive_filter_ids(nodes: &[NodeId]) -> Vec<u16> {
 /// RPDO1 ids: the leg's command at its first node's, the others' counted as misaddressed),
 /// non-blocking. Fails clearly without kernel CAN support or without the interface.
 pub fn open_can(iface: &str, nodes: &[NodeId]) -> anyhow::Result<socketcan::CanSocket> {
+    let filters: Vec<(u16, u16)> = drive_filter_ids(nodes).into_iter().map(|id| (id, 0x7FF)).collect();
+    open_can_filtered(iface, &filters)
+}
+
+/// The drives of one bus, in either profile.
+#[derive(Debug)]
+pub enum BusDrives {
+    /// The project's protocol (docs/PROTOCOL.md §2).
+    Mcu(CanDrives),
+    /// CiA 402 (docs/PROTOCOL.md §9).
+    Cia402(Cia402Drives),
+}
+
+impl BusDrives {
+    /// One received frame.
+    pub fn on_frame(&mut self, rig: &mut Rig, inj: &mut Injector, f: &CanFrame, now_ns: u64, out: &mut Vec<CanFrame>) {
+        match self {
+            Self::Mcu(d) => d.on_frame(rig, inj, f, now_ns, out),
+            Self::Cia402(d) => d.on_frame(rig, inj, f, now_ns, out),
+        }
+    }
+    /// Periodic work.
+    pub fn tick(&mut self, rig: &mut Rig, inj: &mut Injector, now_ns: u64, out: &mut Vec<CanFrame>) {
+        match self {
+            Self::Mcu(d) => d.tick(rig, inj, now_ns, out),
+            Self::Cia402(d) => d.tick(rig, inj, now_ns, out),
+        }
+    }
+    /// Frame counters.
+    pub fn stats(&self) -> CanDriveStats {
+        match self {
+            Self::Mcu(d) => d.stats(),
+            Self::Cia402(d) => d.stats(),
+        }
+    }
+}
+
+/// [`open_can`] with explicit `(id, mask)` receive filters.
+pub fn open_can_filtered(iface: &str, filters: &[(u16, u16)]) -> anyhow::Result<socketcan::CanSocket> {
     use socketcan::{CanFilter, Socket, SocketOptions};
     probe_kernel_can()?;
     let sock = socketcan::CanSocket::open(iface).map_err(|e| {
@@ -257,9 +298,9 @@ pub fn open_can(iface: &str, nodes: &[NodeId]) -> anyhow::Result<socketcan::CanS
             "opening CAN interface {iface:?}: {e} (does it exist and is it up? e.g. `ip link add dev {iface} type vcan && ip link set up {iface}`)"
         )
     })?;
-    let filters: Vec<CanFilter> = drive_filter_ids(nodes)
-        .into_iter()
-        .map(|id| CanFilter::new(u32::from(id), 0x7FF))
+    let filters: Vec<CanFilter> = filters
+        .iter()
+        .map(|&(id, mask)| CanFilter::new(u32::from(id), u32::from(mask)))
         .collect();
     sock.set_filters(&filters).context("CAN receive filters")?;
     sock.set_nonblocking(true)
@@ -427,7 +468,7 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
     setup_realtime(args);
     let start_ns = monotonic_now_ns();
     let is_can = !args.can.is_empty();
-    let guarding = if is_can {
+    let guarding = if is_can && args.profile == CanProfile::Mcu {
         Guarding::Latched
     } else {
         Guarding::UntilNextCommand
@@ -444,22 +485,42 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
                 config.robot.legs.len()
             );
         }
+        let emcy = match args.emcy {
+            Some(e) if e.motor > motors => bail!("--emcy {}: the config has {motors} motors", e.motor),
+            Some(e) => Some((e.motor - 1, e.after_s)),
+            None => None,
+        };
+        let cia402_faults = Cia402Faults {
+            sdo_abort_index: args.sdo_abort_index,
+            boot_delay_ms: args.boot_delay_ms,
+            miss_sync_every: args.miss_sync_every,
+            emcy,
+            heartbeat_stop_after_s: args.heartbeat_stop_after,
+            bus_off_after_s: args.bus_off_after,
+        };
+        if args.profile == CanProfile::Mcu && cia402_faults != Cia402Faults::default() {
+            bail!("--sdo-abort-index, --boot-delay-ms, --miss-sync-every, --emcy, --heartbeat-stop-after and --bus-off-after need --profile cia402");
+        }
         let mut buses = Vec::new();
         for (leg_i, iface) in args.can.iter().enumerate() {
             let ids: Vec<NodeId> = config.motor_io.node_ids[leg_i]
                 .iter()
                 .map(|&i| NodeId::new(i).ok_or_else(|| anyhow!("node id {i}")))
                 .collect::<anyhow::Result<_>>()?;
-            let sock = open_can(iface, &ids)?;
-            buses.push((
-                iface.clone(),
-                sock,
-                CanDrives::new(&ids, leg_i * 3, start_ns),
-            ));
+            let drives = match args.profile {
+                CanProfile::Mcu => BusDrives::Mcu(CanDrives::new(&ids, leg_i * 3, start_ns)),
+                CanProfile::Cia402 => BusDrives::Cia402(Cia402Drives::new(&ids, leg_i * 3, &rig, cia402_faults, start_ns)),
+            };
+            let sock = match args.profile {
+                CanProfile::Mcu => open_can(iface, &ids)?,
+                CanProfile::Cia402 => open_can_filtered(iface, &crate::cia402::drive_filters(&ids))?,
+            };
+            buses.push((iface.clone(), sock, drives));
         }
         println!(
-            "hiprehab-emulator: CAN {} ({} motors, legs {}), {}, faults: {}",
+            "hiprehab-emulator: CAN {} ({:?} profile, {} motors, legs {}), {}, faults: {}",
             args.can.join(", "),
+            args.profile,
             motors,
             legs_text.join("+"),
             gravity_text,
@@ -626,7 +687,7 @@ pub fn serve_serial(
 fn run_can(
     rig: &mut Rig,
     inj: &mut Injector,
-    buses: &mut [(String, socketcan::CanSocket, CanDrives)],
+    buses: &mut [(String, socketcan::CanSocket, BusDrives)],
     shutdown: &AtomicBool,
     deadline_ns: Option<u64>,
     start_ns: u64,
