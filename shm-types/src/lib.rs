@@ -53,6 +53,7 @@ pub mod domain;
 pub mod estop;
 mod error;
 mod messages;
+pub mod peer;
 pub mod qos;
 mod runtime;
 pub mod testing;

@@ -421,16 +421,7 @@ fn run_with<B: MotorBackend + FeedbackGate>(
     }
 
     let (ports, cleaned) = open_ports()?;
-    let daemon_exe = match &args.daemon_exe {
-        Some(p) => p.clone(),
-        None => source::default_daemon_exe()?,
-    };
-    let daemon_exe = daemon_exe.canonicalize().with_context(|| {
-        format!(
-            "the daemon executable {} (whose commands alone are applied) does not exist: pass --daemon-exe",
-            daemon_exe.display()
-        )
-    })?;
+    let daemon_exe = source::daemon_exe(args.daemon_exe.as_deref())?;
 
     // After the shared memory is mapped, so mlockall(MCL_CURRENT) locks it too.
     let cpu = args.cpu.unwrap_or(config.motor_io.cpu);

@@ -4,7 +4,8 @@
 //! The rule (checked every [`CHECK_PERIOD`] by a thread of its own, never on the loop thread):
 //! the `motor_command` service has **exactly one publisher** (its static config is verified to
 //! allow exactly one, [`hiprehab_shm::qos`]), and the process of that publisher's node (the pid
-//! iceoryx2 encodes in every `UniqueNodeId`) is alive and **runs the daemon's executable**: the
+//! iceoryx2 encodes in every `UniqueNodeId`) is alive and **runs the daemon's executable**
+//! ([`hiprehab_shm::peer`], the daemon's own watch of motor-io uses the same): the
 //! kernel's `/proc/<pid>/exe` resolves to the daemon binary motor-io was given (`--daemon-exe`,
 //! by default the `hiprehabd` next to motor-io's own executable). A process that merely calls
 //! its node "hiprehabd", a planner or a test process with a publisher of its own, or any other
@@ -23,6 +24,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use hiprehab_shm::iceoryx2::prelude::{ipc, CallbackProgression, PortFactory as _, SignalHandlingMode};
+use hiprehab_shm::peer;
 use hiprehab_shm::qos::MotorCommandService;
 
 /// How often the source thread re-checks the publisher (a daemon that appears is authorised
@@ -97,11 +99,6 @@ pub enum Verdict {
     TooMany(usize),
 }
 
-/// The process' executable as the kernel sees it.
-fn exe_of(pid: i32) -> Result<PathBuf, String> {
-    std::fs::read_link(format!("/proc/{pid}/exe")).map_err(|e| format!("unreadable ({e})"))
-}
-
 /// One check of `service` against the daemon executable `daemon_exe` (canonical path).
 pub fn check(service: &MotorCommandService, daemon_exe: &Path) -> Verdict {
     let mut found = Vec::with_capacity(2);
@@ -111,40 +108,19 @@ pub fn check(service: &MotorCommandService, daemon_exe: &Path) -> Verdict {
     });
     match found.as_slice() {
         [] => Verdict::NoPublisher,
-        [(publisher_id, node_id)] => {
-            let pid = node_id.pid::<ipc::Service>().ok().map(|p| p.value());
-            let Some(pid) = pid else {
-                return Verdict::NotDaemon {
-                    publisher_id: *publisher_id,
-                    pid: None,
-                    exe: "no pid in the node id".into(),
-                };
-            };
-            match exe_of(pid) {
-                Ok(exe) if exe == daemon_exe => Verdict::Daemon {
-                    publisher_id: *publisher_id,
-                    pid,
-                },
-                Ok(exe) => Verdict::NotDaemon {
-                    publisher_id: *publisher_id,
-                    pid: Some(pid),
-                    exe: exe.display().to_string(),
-                },
-                Err(e) => Verdict::NotDaemon {
-                    publisher_id: *publisher_id,
-                    pid: Some(pid),
-                    exe: e,
-                },
-            }
-        }
+        [(publisher_id, node_id)] => match peer::node_runs(node_id, daemon_exe) {
+            Ok(pid) => Verdict::Daemon { publisher_id: *publisher_id, pid },
+            Err(not) => Verdict::NotDaemon { publisher_id: *publisher_id, pid: not.pid(), exe: not.exe_text() },
+        },
         many => Verdict::TooMany(many.len()),
     }
 }
 
-/// The default daemon executable: `hiprehabd` next to this process' own executable.
-pub fn default_daemon_exe() -> anyhow::Result<PathBuf> {
-    let me = std::env::current_exe()?;
-    Ok(me.with_file_name("hiprehabd"))
+/// The daemon executable whose commands alone are applied: `path`, by default `hiprehabd` next
+/// to this process' own executable, canonical.
+pub fn daemon_exe(path: Option<&Path>) -> anyhow::Result<PathBuf> {
+    peer::sibling_executable(path, "hiprehabd", "the daemon executable (whose commands alone are applied)")
+        .map_err(|e| anyhow::anyhow!("{e}: pass --daemon-exe"))
 }
 
 /// Starts the source thread: its own node and `motor_command` service handle, a check every

@@ -28,8 +28,14 @@ use std::time::{Duration, Instant};
 pub const NODE_RT: &str = "hiprehabd";
 /// Name of the daemon's service node.
 pub const NODE_SERVICE: &str = "hiprehabd-service";
-/// Node name prefix of motor-io processes.
+/// Node name prefix of motor-io processes: only for its *dead* nodes (a crashed process'
+/// executable can no longer be read; counting a rogue's dead node only faults, the safe side).
+/// A live node counts as motor-io only if its process runs the motor-io executable
+/// ([`motor_io_census`]).
 pub const MOTOR_IO_NODE_PREFIX: &str = "hiprehab-motor-io";
+/// The motor-io executable's file name (the default `--motor-io-exe` is this one next to the
+/// daemon's own executable).
+pub const MOTOR_IO_EXE_NAME: &str = "hiprehab-motor-io";
 
 /// Run-time options beyond the config file.
 #[derive(Debug, Clone, Default)]
@@ -42,6 +48,42 @@ pub struct Options {
     pub hgrm_dir: Option<std::path::PathBuf>,
     /// Print the summary as JSON.
     pub json_summary: bool,
+    /// The motor-io executable (canonical) whose live nodes alone count as motor-io alive;
+    /// `None`: [`MOTOR_IO_EXE_NAME`] next to this process' executable ([`motor_io_exe`]).
+    pub motor_io_exe: Option<std::path::PathBuf>,
+}
+
+/// The motor-io executable the liveness watch identifies motor-io by: `path`, by default
+/// [`MOTOR_IO_EXE_NAME`] next to this process' own executable, canonical.
+pub fn motor_io_exe(path: Option<&std::path::Path>) -> Result<std::path::PathBuf> {
+    hiprehab_shm::peer::sibling_executable(path, MOTOR_IO_EXE_NAME, "the motor-io executable (whose nodes alone count as motor-io alive)")
+        .map_err(|e| anyhow::anyhow!("{e}: pass --motor-io-exe"))
+}
+
+/// motor-io's nodes in the domain: `(alive, dead)`. A live node counts only if its process runs
+/// `motor_io_exe` (`/proc/<pid>/exe`, [`hiprehab_shm::peer`]: a process that merely takes
+/// motor-io's node name is not motor-io); a dead node counts by its name (its process is gone)
+/// and its stale resources are removed.
+pub fn motor_io_census(iox: &hiprehab_shm::iceoryx2::config::Config, motor_io_exe: &std::path::Path) -> (usize, usize) {
+    let (mut alive, mut dead) = (0usize, 0usize);
+    let _ = Node::<ipc::Service>::list(iox, |state| {
+        match state {
+            NodeState::Alive(v) => {
+                if hiprehab_shm::peer::node_runs(v.id(), motor_io_exe).is_ok() {
+                    alive += 1;
+                }
+            }
+            NodeState::Dead(v) => {
+                if v.details().as_ref().is_some_and(|d| d.name().as_str().starts_with(MOTOR_IO_NODE_PREFIX)) {
+                    dead += 1;
+                }
+                let _ = v.try_remove_stale_resources();
+            }
+            _ => {}
+        }
+        CallbackProgression::Continue
+    });
+    (alive, dead)
 }
 
 /// What the real-time thread reports every cycle.
@@ -120,6 +162,7 @@ fn report_rt_problem(policy: RtPolicy, what: &str, err: &dyn std::fmt::Display) 
 /// Run the daemon until SIGINT/SIGTERM (or `opts.duration`). Returns the shutdown summary text.
 pub fn run(cfg: Config, opts: Options) -> Result<String> {
     let policy = opts.rt_policy.unwrap_or(cfg.daemon.rt_policy);
+    let motor_io_exe = motor_io_exe(opts.motor_io_exe.as_deref())?;
     let iox = hiprehab_shm::config_from_env().context("iceoryx2 configuration")?;
     let cleaned = hiprehab_shm::cleanup_dead_nodes::<ipc::Service>(&iox).context("dead-node clean-up")?;
     if cleaned.cleaned > 0 {
@@ -175,7 +218,7 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
     let started = Instant::now();
     let svc_thread = std::thread::Builder::new()
         .name("hiprehabd-svc".into())
-        .spawn(move || service_main(svc_cfg, svc_shared, report_rx, cmd_tx, res_rx, started))
+        .spawn(move || service_main(svc_cfg, svc_shared, report_rx, cmd_tx, res_rx, started, motor_io_exe))
         .context("spawning the service thread")?;
 
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
@@ -457,6 +500,7 @@ fn service_main(
     mut commands: rtrb::Producer<CommandMsg>,
     mut results: rtrb::Consumer<CommandResult>,
     started: Instant,
+    motor_io_exe: std::path::PathBuf,
 ) -> Histograms {
     let mut hist = Histograms::new();
     let period_ns = (cfg.robot.period_s * 1e9) as u64;
@@ -499,28 +543,11 @@ fn service_main(
             }
             last = r;
         }
-        // motor-io liveness: a motor-io node that is dead (crashed), or none at all after one was seen.
+        // motor-io liveness: a motor-io node that is dead (crashed), or none at all after one was
+        // seen; "motor-io" is a process running its executable, not a node name.
         if last_scan.elapsed() >= Duration::from_millis(20) {
             last_scan = Instant::now();
-            let mut alive = 0usize;
-            let mut dead = 0usize;
-            let _ = Node::<ipc::Service>::list(&iox, |state| {
-                match state {
-                    NodeState::Alive(v) => {
-                        if v.details().as_ref().is_some_and(|d| d.name().as_str().starts_with(MOTOR_IO_NODE_PREFIX)) {
-                            alive += 1;
-                        }
-                    }
-                    NodeState::Dead(v) => {
-                        if v.details().as_ref().is_some_and(|d| d.name().as_str().starts_with(MOTOR_IO_NODE_PREFIX)) {
-                            dead += 1;
-                        }
-                        let _ = v.try_remove_stale_resources();
-                    }
-                    _ => {}
-                }
-                CallbackProgression::Continue
-            });
+            let (alive, dead) = motor_io_census(&iox, &motor_io_exe);
             if alive > 0 {
                 seen_motor_io = true;
                 missing_since = None;

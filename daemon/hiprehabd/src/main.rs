@@ -30,6 +30,10 @@ struct Args {
     /// Print the shutdown summary as JSON on stdout.
     #[arg(long)]
     json: bool,
+    /// The motor-io executable: only a process running it counts as motor-io alive (its
+    /// `/proc/<pid>/exe`, not its node name). Default: `hiprehab-motor-io` next to hiprehabd.
+    #[arg(long, value_name = "FILE")]
+    motor_io_exe: Option<PathBuf>,
 }
 
 fn main() {
@@ -50,11 +54,19 @@ fn main() {
             std::process::exit(2);
         }
     }
+    let motor_io_exe = match hiprehabd::daemon::motor_io_exe(args.motor_io_exe.as_deref()) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("hiprehabd: {e}");
+            std::process::exit(2);
+        }
+    };
     let opts = hiprehabd::daemon::Options {
         rt_policy: args.rt,
         duration: args.duration_s.map(Duration::from_secs_f64),
         hgrm_dir: args.hgrm_dir,
         json_summary: args.json,
+        motor_io_exe: Some(motor_io_exe),
     };
     match hiprehabd::daemon::run(cfg, opts) {
         Ok(summary) => {
