@@ -43,8 +43,8 @@ pub struct Summary {
     /// Frames received and rejected.
     pub frames_bad: u64,
     /// Commands not applied because they were not newer than the last applied one (duplicated,
-    /// delayed, replayed) or not addressed to the leg's command id (CAN drives, per drive;
-    /// `None`: this link's drives do not check).
+    /// delayed, replayed) or not addressed to the leg's command id (CAN drives, per drive; the
+    /// serial MCU: frames, commands and sample requests, neither applied nor answered).
     pub replayed_commands: Option<u64>,
     /// Frames the port / socket refused (full buffer: the peer is not reading).
     pub tx_overflow: u64,
@@ -673,7 +673,7 @@ pub fn serve_serial(
         frames_rx: s.frames_rx,
         frames_tx: s.frames_tx,
         frames_bad: s.frames_bad,
-        replayed_commands: None,
+        replayed_commands: Some(s.replayed_frames),
         tx_overflow,
         injected: inj.stats(),
         faults_injected: r.faults_injected,

@@ -1,11 +1,13 @@
 //! The MCU at the far end of the serial link (docs/PROTOCOL.md §3): decodes command frames and
 //! applies them (no answer), answers each valid sample request with one feedback frame sampled
 //! on its arrival (echoing the cycle of the last command applied), counts what it rejects in the
-//! trailer.
+//! trailer. Its replay guard is the CAN drives' ([`ReplayGuard`] on the master's frame counter
+//! `seq`): a frame that is not newer than the last one admitted — duplicated, delayed or
+//! replayed — is neither applied nor answered, only counted.
 //!
 //! Pure: bytes in, bytes out; the process ([`crate::run`]) moves them to and from the port.
 
-use hiprehab_bus::seq::SequenceTracker;
+use hiprehab_bus::seq::{Admission, ReplayGuard, SequenceTracker};
 use hiprehab_bus::serial::{
     SerialCommand, SerialDecodeError, SerialDecoder, SerialFeedback, SerialMessage,
     SERIAL_MAX_MOTORS, SERIAL_MAX_WIRE_LEN,
@@ -28,6 +30,9 @@ pub struct McuStats {
     pub frames_bad: u64,
     /// Command `seq` gaps seen (sum of missing frames).
     pub missing_commands: u64,
+    /// Valid frames (commands and sample requests) not newer than the last one admitted
+    /// (duplicated, delayed, replayed): neither applied nor answered.
+    pub replayed_frames: u64,
 }
 
 /// The serial MCU.
@@ -36,6 +41,9 @@ pub struct SerialMcu {
     decoder: SerialDecoder,
     tx_seq: u16,
     rx_seq: SequenceTracker<u16>,
+    /// The replay guard over the master's `seq` and the last one it admitted.
+    guard: ReplayGuard<u16>,
+    admitted_seq: Option<u16>,
     rx_crc_errors: u16,
     rx_frame_errors: u16,
     /// Cycle of the last command applied (0: none yet), echoed in every feedback.
@@ -56,6 +64,8 @@ impl SerialMcu {
             decoder: SerialDecoder::new(),
             tx_seq: 0,
             rx_seq: SequenceTracker::new(),
+            guard: ReplayGuard::new(),
+            admitted_seq: None,
             rx_crc_errors: 0,
             rx_frame_errors: 0,
             last_cycle: 0,
@@ -85,10 +95,16 @@ impl SerialMcu {
             };
             match outcome {
                 Ok(SerialMessage::Command(c)) if c.motors().len() == rig.len() => {
+                    if !self.admit(c.seq) {
+                        continue;
+                    }
                     self.observe_seq(c.seq);
                     self.on_command(rig, &c, now_ns);
                 }
                 Ok(SerialMessage::Sample(r)) if r.motor_count() == rig.len() => {
+                    if !self.admit(r.seq) {
+                        continue;
+                    }
                     self.observe_seq(r.seq);
                     self.stats.samples_rx += 1;
                     self.answer(rig, inj, now_ns, out);
@@ -106,6 +122,20 @@ impl SerialMcu {
             valid += 1;
         }
         valid
+    }
+
+    /// The replay guard: `true` if the frame with `seq` is to be applied or answered.
+    fn admit(&mut self, seq: u16) -> bool {
+        match self.guard.admit(self.admitted_seq, seq) {
+            Admission::Newer | Admission::Resync => {
+                self.admitted_seq = Some(seq);
+                true
+            }
+            Admission::Refused => {
+                self.stats.replayed_frames += 1;
+                false
+            }
+        }
     }
 
     /// Commands and sample requests share the master's frame counter.
@@ -286,6 +316,43 @@ mod tests {
         assert_eq!(fb[0].cycle_echo, 3);
         assert_eq!((fb[0].rx_crc_errors, fb[0].rx_frame_errors), (1, 2));
         assert_eq!(mcu.stats().frames_bad, 3);
+    }
+
+    /// Issue 11, finding 10: the MCU applied replayed frames. Now the CAN drives' guard on the
+    /// master's frame counter: a duplicated, delayed or replayed frame is neither applied nor
+    /// answered; a restarted master is followed after three consecutive frames.
+    #[test]
+    fn replayed_frames_are_neither_applied_nor_answered() {
+        let (mut rig, mut inj, mut mcu) = setup();
+        let mut out = Vec::new();
+        let recorded = command(10, 100, 5000);
+        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &recorded, 0, &mut out), 1);
+        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &sample(11, 100), 500_000, &mut out), 1);
+        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &command(12, 101, 0), 1_000_000, &mut out), 1);
+        // the recorded +5 V command again (twice), and the recorded request: refused, no answer
+        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &recorded, 1_100_000, &mut out), 0);
+        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &recorded, 1_150_000, &mut out), 0);
+        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &sample(11, 100), 1_200_000, &mut out), 0);
+        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &sample(13, 101), 1_500_000, &mut out), 1);
+        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &command(12, 101, 0), 1_600_000, &mut out), 0, "a duplicate");
+        let fb = answers(&out);
+        assert_eq!(fb.len(), 2, "the replayed request got no answer");
+        assert_eq!(fb[1].cycle_echo, 101, "the replayed command was not applied");
+        assert_eq!(mcu.stats().replayed_frames, 4);
+        // a replay of recorded frames out of their order never gets in
+        for (k, seq) in [5u16, 9, 7, 11, 3].into_iter().enumerate() {
+            assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &command(seq, 90, 5000), 2_000_000 + k as u64, &mut out), 0);
+        }
+        assert_eq!(mcu.stats().replayed_frames, 9);
+        // a restarted master (seq from 0): followed at its third consecutive frame
+        out.clear();
+        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &command(0, 1, 1000), 3_000_000, &mut out), 0);
+        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &sample(1, 1), 3_500_000, &mut out), 0);
+        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &command(2, 2, 1000), 4_000_000, &mut out), 1);
+        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &sample(3, 2), 4_500_000, &mut out), 1);
+        let fb = answers(&out);
+        assert_eq!((fb.len(), fb[0].cycle_echo), (1, 2));
+        assert_eq!(mcu.stats().replayed_frames, 11);
     }
 
     #[test]
