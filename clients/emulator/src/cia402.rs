@@ -19,9 +19,9 @@
 //!   injection, deadline or heartbeat loss with `0x6007` = 1) → Fault reaction active → Fault
 //!   (output off), cleared only by a rising edge of controlword bit 7 when the rig reports no
 //!   fault left (then EMCY `0x0000`).
-//! * **Cyclic synchronous torque** (`0x6060` = 10, the default; 9, CSV, is accepted and answered
-//!   by the same torque path with a target of 0 — not a velocity controller, said in the
-//!   summary): the drive's current loop is modelled as ideal: for a target torque τ (‰ of
+//! * **Cyclic synchronous torque** (`0x6060` = 10, the only mode it supports: `0x6502` says so and
+//!   any other value is aborted with `0x06090030`): the drive's current loop is modelled as
+//!   ideal: for a target torque τ (‰ of
 //!   `0x6076`) it applies `u = R · τ / k_t + k_e · ω_m` (clamped to the rated voltage) to the
 //!   plant, recomputed on every RPDO and SYNC — the inverse of the master's
 //!   [`TorqueScale::volts_to_target_torque`].
@@ -411,8 +411,7 @@ impl ObjectDictionary for Od {
                 only0(a.sub).and_then(|()| put(out, &self.target_velocity.to_le_bytes()))
             }
             OBJ_SUPPORTED_MODES => only0(a.sub).and_then(|()| {
-                let m = OperationMode::CyclicSyncTorque.supported_bit()
-                    | OperationMode::CyclicSyncVelocity.supported_bit();
+                let m = OperationMode::CyclicSyncTorque.supported_bit();
                 put(out, &m.to_le_bytes())
             }),
             _ => Err(SdoAbortCode::NO_OBJECT),
@@ -480,7 +479,7 @@ impl ObjectDictionary for Od {
             OBJ_MODES_OF_OPERATION => {
                 only0(a.sub)?;
                 let m = u8_of(data)? as i8;
-                if OperationMode::from_code(m).is_none() {
+                if OperationMode::from_code(m) != Some(OperationMode::CyclicSyncTorque) {
                     return Err(ABORT_INVALID);
                 }
                 self.mode = m;
@@ -1356,6 +1355,14 @@ mod tests {
             .sdo(ids()[1], None, Some(ObjectAddress::new(0x1600, 3)))
             .unwrap();
         assert_eq!(m, 0x6071_0010u32.to_le_bytes());
+        // Only cyclic synchronous torque: CSV (9) is refused.
+        assert!(matches!(
+            b.sdo(ids()[0], Some((ObjectAddress::new(0x6060, 0), &[9])), None),
+            Err(SdoError::Aborted {
+                code: SdoAbortCode::INVALID_VALUE,
+                ..
+            })
+        ));
         let name = b
             .sdo(ids()[0], None, Some(ObjectAddress::new(0x1008, 0)))
             .unwrap();
