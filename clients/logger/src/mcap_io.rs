@@ -179,6 +179,8 @@ pub struct LogWriter {
     parts: Vec<PartInfo>,
     json: Vec<u8>,
     csv: String,
+    /// Samples lost when closing a part failed: `(samples, first cycle)`.
+    lost_on_close: Option<(u64, u64)>,
 }
 
 /// `YYYYMMDDTHHMMSSZ` of a Unix time.
@@ -225,7 +227,16 @@ impl LogWriter {
         std::fs::create_dir_all(&opts.out_dir)
             .with_context(|| format!("cannot create {}", opts.out_dir.display()))?;
         let session = free_session(&opts.out_dir, stem);
-        Ok(LogWriter { opts, session, part_index: 0, current: None, parts: Vec::new(), json: Vec::with_capacity(8192), csv: String::with_capacity(4096) })
+        Ok(LogWriter {
+            opts,
+            session,
+            part_index: 0,
+            current: None,
+            parts: Vec::new(),
+            json: Vec::with_capacity(8192),
+            csv: String::with_capacity(4096),
+            lost_on_close: None,
+        })
     }
 
     /// Renames the session to `<out_dir>/<stem>` (`-2` … if taken): every part written so far,
@@ -268,7 +279,9 @@ impl LogWriter {
     /// memory, so lost with it — and the first cycle after the flushed ones: `(samples, cycle)`.
     /// (What the file finally holds is at least what was flushed.)
     pub fn abandon_part(&mut self) -> Option<(u64, u64)> {
-        let mut p = self.current.take()?;
+        // a part whose closing (rotation) failed is already listed; its loss is pending
+        let pending = self.lost_on_close.take();
+        let Some(mut p) = self.current.take() else { return pending };
         p.info.mcap_bytes = p.mcap_len.load(Ordering::Relaxed);
         p.info.csv_bytes = p.csv.as_ref().map_or(0, |c| c.len);
         let lost = p.info.samples - p.durable_samples;
@@ -283,7 +296,12 @@ impl LogWriter {
         // takes it); every error is ignored: the part is given up
         drop(p);
         self.parts.push(info);
-        (lost > 0).then_some((lost, first_lost))
+        match (pending, lost > 0) {
+            (Some((n, first)), true) => Some((n + lost, first.min(first_lost))),
+            (Some(x), false) => Some(x),
+            (None, true) => Some((lost, first_lost)),
+            (None, false) => None,
+        }
     }
 
     /// Samples written to the parts of the session so far.
@@ -380,18 +398,45 @@ impl LogWriter {
         Ok(Part { mcap, mcap_len, telemetry_channel, events_channel, events_seq: 0, csv, leg_mask, first_ts: None, last_flush_ts: 0, durable_samples: 0, durable_last_cycle: None, info })
     }
 
-    fn close_part(&mut self, mut p: Part) -> Result<()> {
-        p.mcap.finish().with_context(|| format!("finishing {}", p.info.mcap.display()))?;
+    /// Finishes a part. When that fails (a full disk), the part is still listed with what had
+    /// reached its file at its last flush, and the samples after it are kept for
+    /// [`LogWriter::abandon_part`] to report as lost.
+    fn close_part(&mut self, p: Part) -> Result<()> {
+        let durable = (p.durable_samples, p.durable_last_cycle);
+        let mut info = p.info.clone();
+        match Self::finish_part(p, &mut info) {
+            Ok(()) => {
+                self.parts.push(info);
+                Ok(())
+            }
+            Err(e) => {
+                let lost = info.samples - durable.0;
+                let first = durable.1.map_or(info.first_cycle.unwrap_or(0), |c| c + 1);
+                info.samples = durable.0;
+                info.last_cycle = durable.1;
+                if info.samples == 0 {
+                    info.first_cycle = None;
+                }
+                self.parts.push(info);
+                if lost > 0 {
+                    self.lost_on_close = Some((lost, first));
+                }
+                Err(e)
+            }
+        }
+    }
+
+    fn finish_part(mut p: Part, info: &mut PartInfo) -> Result<()> {
+        p.mcap.finish().with_context(|| format!("finishing {}", info.mcap.display()))?;
         let w = p.mcap.into_inner();
-        p.info.mcap_bytes = w.len;
+        info.mcap_bytes = w.len;
         let file = w.inner.into_inner().map_err(|e| e.into_error())?;
         file.sync_all()?;
         if let Some(c) = p.csv {
-            p.info.csv_bytes = c.len;
+            info.csv_bytes = c.len;
             let f = c.inner.into_inner().map_err(|e| e.into_error())?;
             f.sync_all()?;
         }
-        self.parts.push(p.info);
         Ok(())
     }
 

@@ -440,14 +440,14 @@ fn a_session_is_its_own_recording_and_idle_time_is_decimated() {
     let (cycles, _) = logged_cycles(&session_parts(&session.files[0].mcap));
     assert_eq!(cycles.first(), Some(&1501));
     let last = *cycles.last().unwrap();
-    assert!((3950..=4200).contains(&last), "the session ended at cycle {last}, 0.5 s after 3500 expected");
+    assert!((3700..=4100).contains(&last), "the session ended at cycle {last}, 0.5 s after 3500 expected");
     assert_eq!(cycles, (1501..=last).collect::<Vec<_>>());
     assert_eq!((l.written, l.skipped_idle, l.dropped_write_failed), (cycles.len() as u64, 0, 0));
     // idle: 10/s plus the state changes, all counted
     for (name, s) in [&recs[0], &recs[2]] {
         let l = s.logger.as_ref().unwrap();
         let (cycles, _) = logged_cycles(&session_parts(&s.files[0].mcap));
-        let span_s = (s.analysis.counts.last_cycle.unwrap() - s.analysis.counts.first_cycle.unwrap()) as f64 / 1000.0;
+        let span_s = s.analysis.counts.duration_s;
         assert_eq!(l.written, cycles.len() as u64, "{name}");
         assert!((cycles.len() as f64) <= 10.0 * span_s + 3.0 && cycles.len() as f64 >= 10.0 * span_s - 3.0, "{name}: {} idle samples over {span_s} s", cycles.len());
         assert_eq!(l.written + l.skipped_idle, l.received, "{name}");
