@@ -13,7 +13,12 @@ fn main() -> ExitCode {
         }
         Err(e) => {
             eprintln!("hiprehab-emulator: error: {e:#}");
-            ExitCode::FAILURE
+            // a configuration it refuses: the exit code of every hiprehab process for one
+            if e.chain().any(|c| c.is::<hiprehab::config::ConfigError>()) {
+                ExitCode::from(hiprehab::config::EXIT_CONFIG_INVALID as u8)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }

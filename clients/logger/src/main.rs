@@ -76,7 +76,12 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("hiprehab-logger: error: {e:#}");
-            ExitCode::FAILURE
+            // a configuration it refuses: the exit code of every hiprehab process for one
+            if e.chain().any(|c| c.is::<hiprehab::config::ConfigError>()) {
+                ExitCode::from(hiprehab::config::EXIT_CONFIG_INVALID as u8)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }

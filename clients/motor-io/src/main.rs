@@ -18,7 +18,12 @@ fn main() -> ExitCode {
         }
         Err(e) => {
             eprintln!("hiprehab-motor-io: error: {e:#}");
-            ExitCode::FAILURE
+            // a configuration it refuses: the exit code of every hiprehab process for one
+            if e.chain().any(|c| c.is::<hiprehab::config::ConfigError>()) {
+                ExitCode::from(hiprehab::config::EXIT_CONFIG_INVALID as u8)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }

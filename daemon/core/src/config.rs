@@ -482,6 +482,11 @@ impl Default for MotorIoConfig {
     }
 }
 
+/// The exit code of every hiprehab process that refuses its configuration (a [`ConfigError`]:
+/// not found, unreadable, not TOML, a value out of its bounds), as for bad arguments (clap's 2);
+/// nothing was started.
+pub const EXIT_CONFIG_INVALID: i32 = 2;
+
 /// A configuration error: which key, what is wrong.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
