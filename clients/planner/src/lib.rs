@@ -13,7 +13,12 @@
 //!   pose → exercises (transitions, dwells, repetitions) → return to neutral; the smooth stop;
 //! * [`check`]: the pre-flight check of the whole plan (range of motion, rate, acceleration,
 //!   setpoint-to-setpoint change, IK, joint range, condition number);
-//! * [`stream`]: waiting for Enabled, streaming on an absolute grid, supervision by telemetry.
+//! * [`stream`]: waiting for Enabled, streaming on an absolute grid, supervision by telemetry;
+//! * [`custom`]: trajectories of your own ([`custom::Trajectory`]) run with all of the above —
+//!   approach, pre-flight check, pacing, supervision, smooth stop, re-entry after a stall;
+//!   [`custom::run_main`] is a whole planner program around one;
+//! * [`cli`]: the command-line flow (`--check` or stream, exit codes) of `hiprehab-planner` and
+//!   of every custom planner.
 //!
 //! ## Command line
 //!
@@ -105,6 +110,8 @@
 //! inside each limit ([`check::Guard`]) so the motion is also within the limits between samples.
 
 pub mod check;
+pub mod cli;
+pub mod custom;
 pub mod motion;
 pub mod plan;
 pub mod session;
@@ -113,6 +120,7 @@ pub mod stream;
 pub mod waypoints;
 
 pub use check::{CheckSummary, Checker, Violation};
+pub use custom::{CustomMotion, Trajectory};
 pub use motion::{Motion, PoseSample};
 pub use plan::{Plan, StopRamp};
 pub use session::{Exercise, Session, SessionError};

@@ -170,6 +170,9 @@ pub enum Motion {
     Hold(Hold),
     /// Interpolated waypoints (min-jerk or cubic spline).
     Waypoints(Waypoints),
+    /// A trajectory of your own ([`crate::custom::Trajectory`]), validated by
+    /// [`crate::custom::CustomMotion::new`].
+    Custom(crate::custom::CustomMotion),
 }
 
 impl Motion {
@@ -180,6 +183,7 @@ impl Motion {
             Motion::Move(m) => m.duration_s,
             Motion::Hold(h) => h.duration_s,
             Motion::Waypoints(w) => w.duration_s(),
+            Motion::Custom(c) => c.duration_s(),
         }
     }
 
@@ -190,6 +194,7 @@ impl Motion {
             Motion::Move(m) => m.sample(t_s),
             Motion::Hold(h) => PoseSample::at_rest(h.pose_rad),
             Motion::Waypoints(w) => w.sample(t_s),
+            Motion::Custom(c) => c.sample(t_s),
         }
     }
 

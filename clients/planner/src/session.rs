@@ -65,6 +65,8 @@ pub enum ExerciseKind {
         /// Duration, s.
         duration_s: f64,
     },
+    /// A trajectory of your own ([`crate::custom::Trajectory`], [`Session::custom`]).
+    Custom(crate::custom::CustomMotion),
 }
 
 /// One validated exercise.
@@ -90,6 +92,7 @@ impl Exercise {
             ExerciseKind::Periodic(p) => Motion::Periodic(p.clone()),
             ExerciseKind::Waypoints { path, .. } => Motion::Waypoints(path.clone()),
             ExerciseKind::Hold { pose_rad, duration_s } => Motion::Hold(Hold { pose_rad: pose_rad.unwrap_or(cursor_rad), duration_s: *duration_s }),
+            ExerciseKind::Custom(c) => Motion::Custom(c.clone()),
         }
     }
 
