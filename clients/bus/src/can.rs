@@ -222,22 +222,23 @@ impl NodeSet {
 pub struct CanCommand {
     /// The node the frame is addressed to: the leg's first node.
     pub node: NodeId,
-    /// The wrapping sequence byte: the low byte of the daemon's cycle.
+    /// The wrapping sequence byte: the low byte of the master's command number (one per
+    /// command frame sent, brakes and zero commands included, so each is newer than the last).
     pub seq: u8,
     /// What each slot's drive applies.
     pub motors: [MotorCommand; COMMAND_SLOTS],
 }
 
 impl CanCommand {
-    /// The command of `cycle` (only its low byte goes on the wire).
-    pub const fn for_cycle(
+    /// The command numbered `number` by the master (only its low byte goes on the wire).
+    pub const fn numbered(
         node: NodeId,
-        cycle: u64,
+        number: u64,
         motors: [MotorCommand; COMMAND_SLOTS],
     ) -> Self {
         Self {
             node,
-            seq: cycle as u8,
+            seq: number as u8,
             motors,
         }
     }

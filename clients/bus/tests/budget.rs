@@ -48,7 +48,7 @@ fn frame_bits() {
 #[test]
 fn protocol_frames_are_the_budgeted_sizes() {
     let n = NodeId::new(1).unwrap();
-    let cmd = CanMessage::from(CanCommand::for_cycle(n, 0, [MotorCommand::DISABLED; 3])).encode();
+    let cmd = CanMessage::from(CanCommand::numbered(n, 0, [MotorCommand::DISABLED; 3])).encode();
     let sync = CanMessage::Sync.encode();
     let fb = CanMessage::from(CanFeedback {
         node: n,

@@ -23,7 +23,7 @@ fn all_nodes() -> NodeSet {
 fn golden() -> Vec<(CanMessage, CanFrame)> {
     vec![
         (
-            CanCommand::for_cycle(
+            CanCommand::numbered(
                 node(1),
                 0x1234_5678,
                 [
@@ -123,7 +123,7 @@ fn golden_frames() {
 
 #[test]
 fn command_seq_is_cycle_low_byte() {
-    let c = CanCommand::for_cycle(node(1), 0x1_DEAD_BE01, [MotorCommand::DISABLED; 3]);
+    let c = CanCommand::numbered(node(1), 0x1_DEAD_BE01, [MotorCommand::DISABLED; 3]);
     assert_eq!(c.seq, 0x01);
     let f = CanMessage::from(c).encode();
     assert_eq!((f.len, f.data[6], f.data[7]), (8, 0x00, 0x01));

@@ -399,7 +399,7 @@ mod tests {
 
     /// The leg's command of `cycle`: `mv` on every slot.
     fn cmd(cycle: u64, mv: i16) -> CanFrame {
-        CanMessage::from(CanCommand::for_cycle(
+        CanMessage::from(CanCommand::numbered(
             ids()[0],
             cycle,
             [MotorCommand::voltage(mv); 3],
@@ -516,7 +516,7 @@ mod tests {
         d.on_frame(&mut rig, &mut inj, &cmd(11, 12_000), 3 * MS, &mut out);
         assert_eq!(d.stats().replayed_commands, 6);
         // A leg command at node 2's id is not this leg's command address.
-        let wrong = CanMessage::from(CanCommand::for_cycle(
+        let wrong = CanMessage::from(CanCommand::numbered(
             ids()[1],
             12,
             [MotorCommand::voltage(12_000); 3],

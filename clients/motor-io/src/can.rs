@@ -18,7 +18,8 @@
 //! # Per cycle
 //!
 //! * `write`: first drains what arrived (late answers, heartbeats, EMCY, error frames), then one
-//!   RPDO1 per bus carrying its three motors, the cycle's low byte as sequence. The drives do
+//!   RPDO1 per bus carrying its three motors, numbered by motor-io (one number per write, the
+//!   low byte as sequence; the daemon's cycle it carried kept for the echo). The drives do
 //!   not answer it. A full transmit queue (`ENOBUFS` / `EAGAIN`) is counted (`bus.tx_errors`) and
 //!   not waited for: the next cycle sends a fresh command. A bus with a drive whose heartbeat is
 //!   lost, or that is bus-off, gets mode 0 for every motor (§2.5).
@@ -27,7 +28,7 @@
 //!   samples when the SYNC arrives and answers with TPDO1, echoing the sequence of the last
 //!   command it applied.
 //! * `read`: `ppoll`s the sockets until every drive answered this SYNC (its TPDO1 echo mapped back
-//!   to the newest cycle sent with that low byte; the oldest of the drives' is
+//!   to the newest number sent with that low byte, and so to its cycle; the oldest of the drives' is
 //!   [`FeedbackGate::answered_cycle`]) or `[motor_io] feedback_timeout_s` after the SYNC. Missing
 //!   answers count as `bus.dropped_frames`; what is published when is the [`FeedbackGate`] rule
 //!   of [`crate::link`] (every drive answered → one feedback). The sample time is the SYNC's send
@@ -379,7 +380,9 @@ struct Node {
     last_heartbeat_ns: Option<u64>,
     nmt: Option<NmtState>,
     emcy_faults: u32,
-    /// Constant offset master cycle − drive extended cycle (TPDO2 cross-check).
+    /// The command number (motor-io's, extended) the drive's last TPDO1 echoed.
+    answered_seq: Option<u64>,
+    /// Constant offset master command number − drive extended counter (TPDO2 cross-check).
     tpdo2_offset: Option<u64>,
     last_reset_ns: Option<u64>,
     last_start_ns: Option<u64>,
@@ -427,7 +430,12 @@ struct Bus<P> {
 pub struct CanBackend<P: CanPort> {
     settings: CanSettings,
     buses: Vec<Bus<P>>,
-    latest_sent: Option<u64>,
+    /// Leg command frames numbered so far (the number of the latest, 0 before the first): one
+    /// number per write, so motor-io's own brake and zero commands, which repeat the daemon's
+    /// last cycle, are newer to the drives' replay guard than what they replace.
+    tx_seq: u64,
+    /// The daemon's cycle each of the last 256 numbers carried (index: the number's low byte).
+    sent_cycles: [u64; 256],
     /// SYNCs sent: the sample number of the answers to the latest one.
     syncs: u64,
     /// The answers to the latest SYNC were judged by a read (misses counted once per SYNC).
@@ -503,6 +511,7 @@ impl<P: CanPort> CanBackend<P> {
                     last_heartbeat_ns: None,
                     nmt: None,
                     emcy_faults: 0,
+                    answered_seq: None,
                     tpdo2_offset: None,
                     last_reset_ns: None,
                     last_start_ns: None,
@@ -523,7 +532,8 @@ impl<P: CanPort> CanBackend<P> {
         let mut b = Self {
             settings,
             buses,
-            latest_sent: None,
+            tx_seq: 0,
+            sent_cycles: [0; 256],
             syncs: 0,
             judged: true,
             sync_ns: t,
@@ -677,10 +687,12 @@ impl<P: CanPort> CanBackend<P> {
         }
     }
 
-    fn map_cycle(&self, seq_echo: u8) -> Option<u64> {
-        let latest = self.latest_sent?;
+    /// The echoed sequence byte → (the extended command number, the daemon's cycle it carried);
+    /// `None` for a number never sent.
+    fn map_seq(&self, seq_echo: u8) -> Option<(u64, u64)> {
+        let latest = self.tx_seq;
         let behind = u64::from((latest as u8).wrapping_sub(seq_echo));
-        (behind <= latest).then(|| latest - behind)
+        (behind < latest).then(|| (latest - behind, self.sent_cycles[usize::from(seq_echo)]))
     }
 
     fn on_frame(&mut self, b: usize, frame: RxFrame) {
@@ -710,7 +722,7 @@ impl<P: CanPort> CanBackend<P> {
                     add_wrapping(&mut self.buses[b].counters.rx_errors, 1);
                     return;
                 }
-                let Some(cycle) = self.map_cycle(fb.seq_echo) else {
+                let Some((seq, cycle)) = self.map_seq(fb.seq_echo) else {
                     add_wrapping(&mut self.buses[b].counters.rx_errors, 1);
                     return;
                 };
@@ -724,13 +736,14 @@ impl<P: CanPort> CanBackend<P> {
                 // Answers are attributed to the latest SYNC: a drive answers a SYNC before the
                 // next one (PROTOCOL.md §7), and late ones were drained before it was sent.
                 let sample = self.syncs;
-                self.buses[b].nodes[k]
-                    .link
+                let node = &mut self.buses[b].nodes[k];
+                node.answered_seq = Some(seq);
+                node.link
                     .on_sample(&units, &fb.feedback, sample, cycle, t, period);
             }
             CanMessage::FeedbackExt(ext) => {
                 let node = &mut self.buses[b].nodes[k];
-                if let Some(c) = node.link.answered_cycle {
+                if let Some(c) = node.answered_seq {
                     let offset = c.wrapping_sub(u64::from(ext.cycle_echo));
                     let consistent = c as u8 == ext.cycle_echo as u8
                         && node.tpdo2_offset.is_none_or(|o| o == offset);
@@ -848,6 +861,9 @@ impl<P: CanPort> MotorBackend for CanBackend<P> {
     fn write(&mut self, cmd: &ValidatedCommand, now_ns: u64) -> Result<(), BackendError> {
         self.drain_all();
         let cycle = cmd.cycle();
+        self.tx_seq += 1;
+        let seq = self.tx_seq;
+        self.sent_cycles[usize::from(seq as u8)] = cycle;
         let mut result = Ok(());
         for b in 0..self.buses.len() {
             let t = now_ns.max(self.started_ns);
@@ -871,7 +887,7 @@ impl<P: CanPort> MotorBackend for CanBackend<P> {
                 *wire_cmd = wire;
             }
             let address = self.buses[b].nodes[0].id;
-            let f = CanMessage::from(CanCommand::for_cycle(address, cycle, motors)).encode();
+            let f = CanMessage::from(CanCommand::numbered(address, seq, motors)).encode();
             match self.buses[b].port.send(&f) {
                 Ok(()) => self.stats.frames_tx += 1,
                 Err(TxError::QueueFull) => {
@@ -885,7 +901,6 @@ impl<P: CanPort> MotorBackend for CanBackend<P> {
             }
             self.recover(b, t);
         }
-        self.latest_sent = Some(cycle);
         result
     }
 

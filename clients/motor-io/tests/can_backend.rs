@@ -555,3 +555,38 @@ fn raw_frames_are_classified() {
     raw.can_id = libc::CAN_RTR_FLAG | 0x181;
     assert_eq!(classify_raw(&raw), RxFrame::Other);
 }
+
+/// motor-io's own commands — the brake of an E-stop trip, the zero of its watchdog — repeat the
+/// daemon's last cycle; the frames are numbered by motor-io, so the drives' replay guard admits
+/// them (with the cycle as sequence they were refused and a drive fell back to its guarding
+/// stop), the echo still maps to the daemon's cycle, and TPDO2 agrees with the numbering.
+#[test]
+fn commands_repeating_a_cycle_are_applied_not_refused_as_replays() {
+    let mut b = backend(MotorFaults::default());
+    run(&mut b, 1..21, MotorDrive::voltage(1.0));
+    // The trip: a brake for the cycle just commanded, twice (the trip and the latch's re-brake).
+    for _ in 0..2 {
+        b.write(&ValidatedCommand::braked(20, LEG_MASK_RIGHT), monotonic_now_ns())
+            .unwrap();
+    }
+    let bus = b.port_mut(0).unwrap();
+    assert_eq!(bus.drives.stats().replayed_commands, 0, "a brake was refused as a replay");
+    let last: Vec<DriveMode> = bus.commands.iter().rev().take(3).map(|c| c.1).collect();
+    assert!(last.iter().all(|m| *m == DriveMode::Brake), "{last:?}");
+    b.request_sample(monotonic_now_ns()).unwrap();
+    let mut fb = MotorFeedback::for_legs(LEG_MASK_RIGHT);
+    assert!(b.read(monotonic_now_ns(), &mut fb).is_ok());
+    assert_eq!(b.answered_cycle(), Some(20), "the brake's echo maps to the daemon's cycle");
+    // Past TPDO2's multiple of 100 with repeated cycles in between: its cross-check holds.
+    for c in 21..130 {
+        step(&mut b, c, MotorDrive::voltage(0.5));
+        if c % 10 == 0 {
+            b.write(&ValidatedCommand::braked(c, LEG_MASK_RIGHT), monotonic_now_ns())
+                .unwrap();
+        }
+        std::thread::sleep(Duration::from_micros(900));
+    }
+    assert_eq!(b.port_mut(0).unwrap().drives.stats().replayed_commands, 0);
+    assert_eq!(b.stats().tpdo2_mismatch, 0);
+    assert_eq!(b.answered_cycle(), Some(129));
+}
