@@ -10,8 +10,8 @@ cd "$(dirname "$0")/.."
 step() { echo; echo "=== $* ==="; }
 step "set-up"
 tests/setup.sh
-step "build every binary (the multi-process tests start them from target/debug)"
-cargo build --workspace --locked --bins
+step "build every binary and example (the multi-process tests start them from target/debug; tests/sdk.rs runs the examples)"
+cargo build --workspace --locked --bins --examples
 step "cargo test (workspace)"
 cargo test --workspace --locked --no-fail-fast -- --test-threads=2
 step "examples build, benches type-check, API docs without warnings"

@@ -21,6 +21,14 @@
 //!   unlimited RLIMIT_MEMLOCK) every process runs with `--rt require`; without them (checked by
 //!   trying SCHED_FIFO, not by the user id, so root in a container without CAP_SYS_NICE counts as
 //!   without) the demo prints a WARNING and runs every process with `--rt degrade`.
+//!
+//! `hiprehab stack` is the same code without the planner ([`DemoOptions::session`] `None`): the
+//! emulator, motor-io, hiprehabd and the logger in a private domain (prefix `hrstack<pid>_`, root
+//! `/tmp/hrstack<pid>`), then it prints the domain's variables and the commands that point a
+//! planner at it, and waits — printing the daemon's state changes — until Ctrl-C or SIGTERM,
+//! which disables the daemon and stops every process in the same order (exit 0; 1 when a process
+//! of the stack failed). `--enable` enables the daemon once it has feedback (an operator's
+//! request, as `hiprehab enable` would be); without it the stack waits Disabled.
 
 use anyhow::{bail, Context, Result};
 use hiprehab_shm::{ControlCommand, State};
@@ -35,8 +43,11 @@ use std::time::{Duration, Instant};
 pub struct DemoOptions {
     /// Config file for every process.
     pub config: PathBuf,
-    /// Session file for the planner.
-    pub session: PathBuf,
+    /// Session file for the planner; `None`: a bare stack (`hiprehab stack`), no planner, runs
+    /// until a signal.
+    pub session: Option<PathBuf>,
+    /// Bare stack only: enable the daemon once it has motor feedback.
+    pub enable: bool,
     /// Output directory (logs, plots, process logs).
     pub out: PathBuf,
     /// Motor side: `serial` (emulator over a pty, default) or `sim` (plant inside motor-io).
@@ -177,14 +188,14 @@ struct Domain {
 
 impl Domain {
     /// Creates the root directory and sets both variables for this process and its children.
-    fn new() -> Result<Self> {
+    fn new(tag: &str) -> Result<Self> {
         let pid = std::process::id();
-        let prefix = format!("hrdemo{pid}_");
+        let prefix = format!("{tag}{pid}_");
         let mut base = std::env::temp_dir();
         if base.as_os_str().len() > 24 {
             base = PathBuf::from("/tmp"); // root + prefix must fit a Unix socket path
         }
-        let root = base.join(format!("hrdemo{pid}"));
+        let root = base.join(format!("{tag}{pid}"));
         // Same pid, same name: a leftover of a demo that was killed; nothing else uses it.
         let _ = std::fs::remove_dir_all(&root);
         std::fs::create_dir_all(&root).with_context(|| format!("creating the iceoryx2 root {}", root.display()))?;
@@ -384,7 +395,8 @@ pub fn run(opts: DemoOptions) -> Result<()> {
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
     let out = std::fs::canonicalize(&opts.out)?;
     let user_cfg = std::fs::canonicalize(&opts.config).with_context(|| format!("config {}", opts.config.display()))?;
-    let session = std::fs::canonicalize(&opts.session).with_context(|| format!("session {}", opts.session.display()))?;
+    let session = opts.session.as_ref().map(|s| std::fs::canonicalize(s).with_context(|| format!("session {}", s.display()))).transpose()?;
+    let (me, tag) = if session.is_some() { ("hiprehab demo", "hrdemo") } else { ("hiprehab stack", "hrstack") };
     let mut demo_cfg = hiprehab::config::Config::load(&user_cfg)?;
     let priority = demo_cfg.daemon.priority.max(demo_cfg.motor_io.priority);
     let degraded = rt_privileges(i32::from(priority)).err();
@@ -392,7 +404,7 @@ pub fn run(opts: DemoOptions) -> Result<()> {
         None => "require",
         Some(why) => {
             eprintln!(
-                "hiprehab demo: WARNING: no real-time privileges ({why}): running DEGRADED — every process \
+                "{me}: WARNING: no real-time privileges ({why}): running DEGRADED — every process \
                  starts with --rt degrade (no SCHED_FIFO, no memory locking), timing figures will be worse. \
                  Run as root (or with CAP_SYS_NICE and CAP_IPC_LOCK) for real-time scheduling."
             );
@@ -424,14 +436,14 @@ pub fn run(opts: DemoOptions) -> Result<()> {
             g.leg_mass_kg, g.leg_com_m, g.leg_support * 100.0
         );
     }
-    let cfg = out.join("demo-config.toml");
+    let cfg = out.join(if session.is_some() { "demo-config.toml" } else { "stack-config.toml" });
     std::fs::write(&cfg, toml::to_string(&demo_cfg)?).with_context(|| format!("writing {}", cfg.display()))?;
     let bin_dir = std::env::current_exe()?.parent().map(Path::to_path_buf).context("binary directory")?;
     build_siblings_under_cargo(&bin_dir)?;
     // A private iceoryx2 domain: a production stack on the same machine is never touched.
-    let domain = Domain::new()?;
+    let domain = Domain::new(tag)?;
     println!(
-        "hiprehab demo: private iceoryx2 domain {}={} {}={}, output in {}",
+        "{me}: private iceoryx2 domain {}={} {}={}, output in {}",
         hiprehab_shm::ENV_PREFIX,
         domain.prefix,
         hiprehab_shm::ENV_ROOT,
@@ -439,17 +451,18 @@ pub fn run(opts: DemoOptions) -> Result<()> {
         out.display()
     );
     let procs = Procs { list: Vec::new(), dir: out.clone(), env: domain.env(), bin_dir };
-    let mut outcome = run_stack(procs, &opts, rt, &cfg, &out, &session);
+    let mut outcome = run_stack(procs, &opts, rt, &cfg, &out, session.as_deref(), &domain);
 
     // No stale iceoryx2 resources of the demo domain may remain.
     for n in domain.cleanup() {
         eprintln!("warning: stale iceoryx2 resource {n} (removed)");
     }
     if let Some(why) = &degraded {
-        eprintln!("hiprehab demo: WARNING: this run was DEGRADED, without real-time privileges ({why})");
+        eprintln!("{me}: WARNING: this run was DEGRADED, without real-time privileges ({why})");
     }
-    // A signal during the summary still makes the run an interrupted one.
-    if outcome.is_ok() {
+    // A signal during the summary still makes the demo an interrupted one (a bare stack is
+    // meant to be stopped by one).
+    if outcome.is_ok() && session.is_some() {
         if let Some(i) = signal() {
             outcome = Err(i.into());
         }
@@ -508,7 +521,7 @@ fn build_siblings_under_cargo(bin_dir: &Path) -> Result<()> {
 
 /// Starts the stack, runs the session, stops everything (also on every error path, through
 /// `Procs`' `Drop`) and prints the summary.
-fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &Path, session: &Path) -> Result<()> {
+fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &Path, session: Option<&Path>, domain: &Domain) -> Result<()> {
     let c = cfg.display().to_string();
 
     // Motor side.
@@ -568,6 +581,9 @@ fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &P
     }
     // No enable after a Ctrl-C during the start-up.
     check_signal()?;
+    let Some(session) = session else {
+        return bare_stack(procs, opts, cfg, out, &logs, domain);
+    };
     let r = request(ControlCommand::Enable)?;
     if !r.is_accepted() {
         bail!("enable refused: {}", r.message());
@@ -604,6 +620,64 @@ fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &P
         }
         std::thread::sleep(Duration::from_millis(100));
     }
+    finish(procs, started, "session done", "planner", out, &logs)?;
+    outcome
+}
+
+/// `hiprehab stack`: the stack is up (no planner); print how to point a planner at it, enable
+/// when asked, then wait for a signal, printing the daemon's state changes. A process of the
+/// stack that exits is a failure.
+fn bare_stack(mut procs: Procs, opts: &DemoOptions, cfg: &Path, out: &Path, logs: &Path, domain: &Domain) -> Result<()> {
+    let c = cfg.display().to_string();
+    if opts.enable {
+        let r = request(ControlCommand::Enable)?;
+        if !r.is_accepted() {
+            bail!("enable refused: {}", r.message());
+        }
+    }
+    let env = domain.env().iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>().join(" ");
+    println!("hiprehab stack: ready ({}); Ctrl-C disables and stops it", if opts.enable { "Enabled" } else { "Disabled: enable with the command below" });
+    println!("  point a planner at it (another shell):");
+    println!("    export {env}");
+    if !opts.enable {
+        println!("    hiprehab --config {c} enable");
+    }
+    println!("    hiprehab-planner --config {c} --exercise sine:axis=x,amp_deg=10,freq_hz=0.5,cycles=3");
+    println!("    cargo run -p hiprehab-planner --example external_planner -- --config {c}");
+    println!("    python3 clients/python/examples/custom_planner.py --config {c}");
+    let started = Instant::now();
+    let watched: Vec<&'static str> = procs.list.iter().map(|p| p.name).collect();
+    let mut shown: Option<(Option<State>, u32)> = None;
+    let mut outcome = Ok(());
+    'wait: loop {
+        if let Some(i) = signal() {
+            println!("\n  {}: disabling, then stopping every process", i.signal_name());
+            break;
+        }
+        for name in &watched {
+            if let Some(st) = procs.exit_status(name) {
+                outcome = Err(anyhow::anyhow!("{name} exited ({st}):\n{}", procs.log(name)));
+                break 'wait;
+            }
+        }
+        if let Ok(s) = request(ControlCommand::Status) {
+            let now = (s.state(), s.fault_bits);
+            if shown != Some(now) {
+                let faults: Vec<&str> = s.fault_names().collect();
+                println!("  [{:7.1} s] hiprehabd {}, faults: {}", started.elapsed().as_secs_f64(), s.state().map(|s| s.as_str()).unwrap_or("?"), if faults.is_empty() { "none".into() } else { faults.join(", ") });
+                shown = Some(now);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    finish(procs, started, "stack stopped", "", out, logs)?;
+    outcome
+}
+
+/// Disables the daemon, stops every process and prints the summary: final state and counters,
+/// the timing percentiles, the logger's summary, the log, its plots. `judged`: the child whose
+/// exit status the caller has judged already (not warned about here).
+fn finish(mut procs: Procs, started: Instant, title: &str, judged: &str, out: &Path, logs: &Path) -> Result<()> {
     let disabled = request(ControlCommand::Disable);
     if let Err(e) = &disabled {
         eprintln!("warning: disable request failed: {e:#}");
@@ -615,7 +689,7 @@ fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &P
     drop(procs);
 
     // Summary.
-    println!("\n== session done in {run_s:.1} s ==");
+    println!("\n== {title} in {run_s:.1} s ==");
     if let Some(s) = &final_status {
         let faults: Vec<&str> = s.fault_names().collect();
         println!("final state {}, faults: {}", s.state().map(|s| s.as_str()).unwrap_or("?"), if faults.is_empty() { "none".into() } else { faults.join(", ") });
@@ -631,24 +705,24 @@ fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &P
             println!("{:<12} {:>9} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}", n, s.count, us(s.p50_ns), us(s.p99_ns), us(s.p999_ns), us(s.p9999_ns), us(s.max_ns));
         }
     }
-    // The planner's status was judged above (and is 130/143 after a signal).
-    for (name, st) in statuses.iter().filter(|(n, _)| *n != "planner") {
+    // The planner's status was judged by the caller (and is 130/143 after a signal).
+    for (name, st) in statuses.iter().filter(|(n, _)| *n != judged) {
         match st {
             Some(st) if st.success() => {}
             other => eprintln!("warning: {name} exited with {other:?}"),
         }
     }
-    let summary = find_with_ext(&logs, "md");
+    let summary = find_with_ext(logs, "md");
     if let Some(md) = &summary {
         println!("\n{}", std::fs::read_to_string(md).unwrap_or_default());
     }
-    match find_with_ext(&logs, "json").map(|p| std::fs::read_to_string(&p).map(|t| serde_json::from_str::<hiprehab_log::summary::Summary>(&t))) {
+    match find_with_ext(logs, "json").map(|p| std::fs::read_to_string(&p).map(|t| serde_json::from_str::<hiprehab_log::summary::Summary>(&t))) {
         Some(Ok(Ok(s))) => println!("{}", s.quality_text()),
         Some(Ok(Err(e))) => eprintln!("warning: the logger's JSON summary does not parse: {e}"),
         Some(Err(e)) => eprintln!("warning: cannot read the logger's JSON summary: {e}"),
         None => eprintln!("warning: no JSON summary in {}", logs.display()),
     }
-    if let Some(log) = find_with_ext(&logs, "mcap") {
+    if let Some(log) = find_with_ext(logs, "mcap") {
         println!("log: {}", log.display());
         let plots = out.join("plots");
         match hiprehab_log::report(&log, &plots) {
@@ -665,7 +739,7 @@ fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &P
     }
     println!("timing histograms (.hgrm): {}", out.join("timing").display());
     println!("process logs: {}/*.log", out.display());
-    outcome
+    Ok(())
 }
 
 /// `Err` if the child `name` has exited (a start-up wait need not run into its timeout).

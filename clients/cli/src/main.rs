@@ -48,6 +48,11 @@ enum Cmd {
     /// privileges (SCHED_FIFO, memory locking) it warns and runs degraded.
     /// Exit status: 0 session completed, 130 stopped by Ctrl-C (SIGINT), 143 by SIGTERM, 1 failure.
     Demo(DemoArgs),
+    /// The stack without a planner: emulator, motor-io, hiprehabd and logger in a private
+    /// iceoryx2 domain; prints the domain's variables and the commands that point a planner
+    /// (hiprehab-planner, a Rust or Python custom planner) at it, and runs until Ctrl-C, which
+    /// disables and stops every process (exit 0; 1 when a process of the stack failed).
+    Stack(StackArgs),
     /// Render a log (MCAP or CSV from hiprehab-logger) as PNG/SVG plots and a Markdown summary.
     Report(ReportArgs),
     /// Daemon state, faults and counters.
@@ -81,6 +86,23 @@ enum ConfigSub {
     },
     /// Print the configuration file the binaries would read, and why.
     Path,
+}
+
+#[derive(clap::Args, Debug)]
+struct StackArgs {
+    /// Output directory (the stack's config, log, timing histograms, process logs).
+    #[arg(long, default_value = "out/stack")]
+    out: PathBuf,
+    /// Motor side: the emulator over a pty and motor-io's serial backend, or motor-io's in-process plant.
+    #[arg(long, value_parser = ["serial", "sim"], default_value = "serial")]
+    backend: String,
+    /// The leg's weight loads the emulated motors and the daemon's feed-forward models it
+    /// (serial backend only).
+    #[arg(long)]
+    gravity: bool,
+    /// Enable the daemon once it has motor feedback (otherwise: `hiprehab enable` in the domain).
+    #[arg(long)]
+    enable: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -315,7 +337,18 @@ fn run(cli: Cli) -> Result<()> {
     if let Cmd::Demo(a) = &cli.cmd {
         return demo::run(demo::DemoOptions {
             config: hiprehab::config::locate(cli.config.as_deref())?.path,
-            session: a.session.clone(),
+            session: Some(a.session.clone()),
+            enable: true,
+            out: a.out.clone(),
+            backend: a.backend.clone(),
+            gravity: a.gravity,
+        });
+    }
+    if let Cmd::Stack(a) = &cli.cmd {
+        return demo::run(demo::DemoOptions {
+            config: hiprehab::config::locate(cli.config.as_deref())?.path,
+            session: None,
+            enable: a.enable,
             out: a.out.clone(),
             backend: a.backend.clone(),
             gravity: a.gravity,
@@ -331,7 +364,7 @@ fn run(cli: Cli) -> Result<()> {
     }
     let cfg = load_config(&cli.config)?;
     match cli.cmd {
-        Cmd::Demo(_) | Cmd::Report(_) => unreachable!("handled above"),
+        Cmd::Demo(_) | Cmd::Stack(_) | Cmd::Report(_) => unreachable!("handled above"),
         Cmd::Status(_) | Cmd::Enable(_) | Cmd::Disable(_) | Cmd::Estop(_) | Cmd::Reset(_) | Cmd::Stats(_) | Cmd::Config { .. } => unreachable!("handled above"),
         Cmd::Ik(a) => {
             let leg = leg_of(&cfg, a.leg);
