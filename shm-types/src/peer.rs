@@ -83,14 +83,24 @@ pub fn node_runs(id: &UniqueNodeId, exe: &Path) -> Result<i32, NotThat> {
 /// installed layout: every hiprehab binary in one directory), or `path` itself if given;
 /// an error naming `what` if it does not exist.
 pub fn sibling_executable(path: Option<&Path>, name: &str, what: &str) -> Result<PathBuf, String> {
-    let p = match path {
-        Some(p) => p.to_path_buf(),
-        None => std::env::current_exe()
-            .map_err(|e| format!("this process' executable: {e}"))?
-            .with_file_name(name),
+    let (p, derived) = match path {
+        Some(p) => (p.to_path_buf(), false),
+        None => (
+            std::env::current_exe()
+                .map_err(|e| format!("this process' executable: {e}"))?
+                .with_file_name(name),
+            true,
+        ),
     };
-    p.canonicalize()
-        .map_err(|e| format!("{what} {}: {e}", p.display()))
+    match p.canonicalize() {
+        Ok(c) => Ok(c),
+        // Next to this process' own executable, whose path the kernel gives canonical
+        // (/proc/self/exe): a service user that may run the binaries but not search every
+        // directory above them (a checkout under a root-only directory) cannot canonicalize it,
+        // and need not.
+        Err(e) if derived && e.kind() == std::io::ErrorKind::PermissionDenied => Ok(p),
+        Err(e) => Err(format!("{what} {}: {e}", p.display())),
+    }
 }
 
 #[cfg(test)]
