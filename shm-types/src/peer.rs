@@ -95,10 +95,11 @@ pub fn sibling_executable(path: Option<&Path>, name: &str, what: &str) -> Result
     match p.canonicalize() {
         Ok(c) => Ok(c),
         // Next to this process' own executable, whose path the kernel gives canonical
-        // (/proc/self/exe): a service user that may run the binaries but not search every
+        // (/proc/self/exe), or an absolute path resolved so before (hiprehabd's main hands its
+        // resolved path on): a service user that may run the binaries but not search every
         // directory above them (a checkout under a root-only directory) cannot canonicalize it,
-        // and need not.
-        Err(e) if derived && e.kind() == std::io::ErrorKind::PermissionDenied => Ok(p),
+        // and need not. A path that is not canonical matches no /proc/<pid>/exe: the safe side.
+        Err(e) if (derived || p.is_absolute()) && e.kind() == std::io::ErrorKind::PermissionDenied => Ok(p),
         Err(e) => Err(format!("{what} {}: {e}", p.display())),
     }
 }
