@@ -13,7 +13,10 @@ tests/setup.sh
 step "build every binary and example (the multi-process tests start them from target/debug; tests/sdk.rs runs the examples)"
 cargo build --workspace --locked --bins --examples
 step "cargo test (workspace)"
-cargo test --workspace --locked --no-fail-fast -- --test-threads=2
+# One test at a time: each multi-process test starts a whole stack pinned to the same two CPUs at
+# the same SCHED_FIFO priorities; two at once preempt each other's daemon (late wake-ups that the
+# tracking judges then count as disturbances).
+cargo test --workspace --locked --no-fail-fast -- --test-threads=1
 step "examples build, benches type-check, API docs without warnings"
 cargo build --workspace --locked --examples
 cargo check --workspace --locked --benches
