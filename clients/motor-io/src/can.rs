@@ -847,6 +847,23 @@ impl<P: CanPort> CanBackend<P> {
             }
         }
     }
+
+    /// Sends `f` on bus `b`: `Ok(true)` sent, `Ok(false)` a full queue (counted in `queue_full`
+    /// and the bus's `tx_errors`, not waited for), `Err` a socket error (counted in `tx_errors`).
+    fn send_counted(&mut self, b: usize, f: &CanFrame) -> Result<bool, BackendError> {
+        match self.buses[b].port.send(f) {
+            Ok(()) => Ok(true),
+            Err(TxError::QueueFull) => {
+                self.stats.queue_full += 1;
+                add_wrapping(&mut self.buses[b].counters.tx_errors, 1);
+                Ok(false)
+            }
+            Err(TxError::Io(kind)) => {
+                add_wrapping(&mut self.buses[b].counters.tx_errors, 1);
+                Err(BackendError::Io(kind))
+            }
+        }
+    }
 }
 
 impl<P: CanPort> MotorBackend for CanBackend<P> {
@@ -888,16 +905,10 @@ impl<P: CanPort> MotorBackend for CanBackend<P> {
             }
             let address = self.buses[b].nodes[0].id;
             let f = CanMessage::from(CanCommand::numbered(address, seq, motors)).encode();
-            match self.buses[b].port.send(&f) {
-                Ok(()) => self.stats.frames_tx += 1,
-                Err(TxError::QueueFull) => {
-                    self.stats.queue_full += 1;
-                    add_wrapping(&mut self.buses[b].counters.tx_errors, 1);
-                }
-                Err(TxError::Io(kind)) => {
-                    add_wrapping(&mut self.buses[b].counters.tx_errors, 1);
-                    result = Err(BackendError::Io(kind));
-                }
+            match self.send_counted(b, &f) {
+                Ok(true) => self.stats.frames_tx += 1,
+                Ok(false) => {}
+                Err(e) => result = Err(e),
             }
             self.recover(b, t);
         }
@@ -910,16 +921,10 @@ impl<P: CanPort> MotorBackend for CanBackend<P> {
         let sync = CanMessage::Sync.encode();
         let mut result = Ok(());
         for b in 0..self.buses.len() {
-            match self.buses[b].port.send(&sync) {
-                Ok(()) => self.stats.syncs_tx += 1,
-                Err(TxError::QueueFull) => {
-                    self.stats.queue_full += 1;
-                    add_wrapping(&mut self.buses[b].counters.tx_errors, 1);
-                }
-                Err(TxError::Io(kind)) => {
-                    add_wrapping(&mut self.buses[b].counters.tx_errors, 1);
-                    result = Err(BackendError::Io(kind));
-                }
+            match self.send_counted(b, &sync) {
+                Ok(true) => self.stats.syncs_tx += 1,
+                Ok(false) => {}
+                Err(e) => result = Err(e),
             }
         }
         self.syncs += 1;
