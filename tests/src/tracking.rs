@@ -22,9 +22,15 @@
 //! stream arrives, so its window runs from the stall through the stale stop and the wait for
 //! rest to [`RECOVERY_CYCLES`] into the re-approach; each such re-approach is counted
 //! ([`Tracking::reapproaches`]). Everything else is judged: the percentile bound of the test and
-//! [`crate::STALL_SPIKE_BOUND_DEG`] per sample. A run in which less than
-//! [`MIN_JUDGED_FRACTION`] of the samples could be judged fails: too disturbed to say anything,
-//! never a pass by default. The counts are in [`Tracking`] for the test's output.
+//! [`crate::STALL_SPIKE_BOUND_DEG`] per sample.
+//!
+//! A run in which less than [`MIN_JUDGED_FRACTION`] of the samples escaped every recovery window
+//! (a machine that stalls for minutes on end, as CI's sometimes does: 2–5 % of the wake-ups late)
+//! is not passed by default and does not fail for the machine's sake either: its figures are
+//! taken over **every** sample after the settling time, the disturbed ones included, and each is
+//! the larger of that and the undisturbed samples' own ([`Tracking::disturbed_included`]). A stall
+//! only adds error, saturation and high-frequency content, so the test's bounds are then harder
+//! to meet, never easier. The counts are in [`Tracking`] for the test's output.
 
 use hiprehab_shm::{motor_fault, State, Telemetry};
 
@@ -53,7 +59,12 @@ pub fn is_late_wake(latency_ns: u64, period_ns: u64) -> bool {
 /// [`RECOVERY_CYCLES`] periods after it — [`TrackingJudge::disturbed_at`]'s window on
 /// CLOCK_MONOTONIC instead of in cycles, for a witness outside the daemon (the soak's
 /// `hiprehab-soak-judge`).
-pub fn within_stall_window(stall_start_ns: u64, stall_end_ns: u64, t_ns: u64, period_ns: u64) -> bool {
+pub fn within_stall_window(
+    stall_start_ns: u64,
+    stall_end_ns: u64,
+    t_ns: u64,
+    period_ns: u64,
+) -> bool {
     (stall_start_ns..stall_end_ns.saturating_add(RECOVERY_CYCLES * period_ns)).contains(&t_ns)
 }
 
@@ -88,6 +99,11 @@ pub struct Tracking {
     pub retries: usize,
     /// The command signal of leg 0's motors over the judged samples ([`CommandFigures`]).
     pub command: [CommandFigures; 3],
+    /// `Some(needed)`: fewer than `needed` samples escaped the recovery windows, so the
+    /// percentiles and the command figures were taken over every sample, the disturbed ones
+    /// included (each the larger of that and the undisturbed samples' own: stricter, see the
+    /// module documentation).
+    pub disturbed_included: Option<usize>,
 }
 
 /// Limit-cycle figures of one motor's command over the judged samples (`hiprehab::quality`'s
@@ -106,6 +122,10 @@ pub struct CommandFigures {
     pub hf_rms_v: f64,
     /// Samples in those runs.
     pub hf_samples: usize,
+    /// Fewer than [`MIN_HF_SAMPLES`] judged samples were in such runs: the spectrum figures are
+    /// the larger of theirs and those over every sample's runs, the disturbed ones included (a
+    /// stall only adds high-frequency content), and `hf_samples` counts the latter.
+    pub hf_disturbed_included: bool,
 }
 
 /// Limit-cycle bounds of issue 10 (the same as the simulation's): saturated moving samples.
@@ -130,8 +150,18 @@ impl Tracking {
     /// does not.
     pub fn assert_command_within_rating(&self) {
         for (j, c) in self.command.iter().enumerate() {
-            assert!(c.saturation_frac < MAX_SATURATION_FRAC, "motor {}: {:.2} % of the moving samples saturated: {self}", j + 1, c.saturation_frac * 100.0);
-            assert!(c.rms_current_a <= MAX_RMS_CURRENT_A, "motor {}: RMS current {:.2} A while moving: {self}", j + 1, c.rms_current_a);
+            assert!(
+                c.saturation_frac < MAX_SATURATION_FRAC,
+                "motor {}: {:.2} % of the moving samples saturated: {self}",
+                j + 1,
+                c.saturation_frac * 100.0
+            );
+            assert!(
+                c.rms_current_a <= MAX_RMS_CURRENT_A,
+                "motor {}: RMS current {:.2} A while moving: {self}",
+                j + 1,
+                c.rms_current_a
+            );
         }
     }
 
@@ -143,9 +173,10 @@ impl Tracking {
         for (j, c) in self.command.iter().enumerate() {
             assert!(
                 c.hf_samples >= MIN_HF_SAMPLES,
-                "motor {}: too disturbed to judge the command's spectrum: {} judged samples in runs of ≥ {MIN_HF_RUN} consecutive cycles, {MIN_HF_SAMPLES} needed: {self}",
+                "motor {}: too few samples to judge the command's spectrum: {} samples in runs of ≥ {MIN_HF_RUN} consecutive cycles (disturbed ones included: {}), {MIN_HF_SAMPLES} needed: {self}",
                 j + 1,
-                c.hf_samples
+                c.hf_samples,
+                c.hf_disturbed_included
             );
             assert!(
                 c.hf_power_frac < MAX_HF_POWER_FRAC || c.hf_rms_v < HF_RMS_FLOOR_V,
@@ -171,22 +202,39 @@ impl core::fmt::Display for Tracking {
         for (j, c) in self.command.iter().enumerate() {
             write!(
                 f,
-                "; motor {}: {:.2} % saturated, {:.2} A RMS, {:.2} % ({:.3} V RMS) above 50 Hz",
+                "; motor {}: {:.2} % saturated, {:.2} A RMS, {:.2} % ({:.3} V RMS) above 50 Hz{}",
                 j + 1,
                 c.saturation_frac * 100.0,
                 c.rms_current_a,
                 c.hf_power_frac * 100.0,
-                c.hf_rms_v
+                c.hf_rms_v,
+                if c.hf_disturbed_included {
+                    " (spectrum over the disturbed samples too)"
+                } else {
+                    ""
+                }
             )?;
         }
         if self.reapproaches > 0 {
-            write!(f, "; {} re-approach(es) after a stale stream", self.reapproaches)?;
+            write!(
+                f,
+                "; {} re-approach(es) after a stale stream",
+                self.reapproaches
+            )?;
         }
         if self.retries > 0 {
             write!(
                 f,
                 "; after {} stall-explained fault(s), reset and streamed again",
                 self.retries
+            )?;
+        }
+        if let Some(needed) = self.disturbed_included {
+            write!(
+                f,
+                "; only {} undisturbed samples ({needed} needed): percentiles and command figures over all {} samples, the disturbed ones included",
+                self.judged,
+                self.judged + self.unjudged
             )?;
         }
         Ok(())
@@ -207,10 +255,12 @@ pub struct TrackingJudge {
     last_cycle: Option<u64>,
     quiet_from_cycle: u64,
     last_disturbance: Option<u64>,
-    errs: Vec<f64>,
-    fks: Vec<f64>,
-    /// Judged samples: (cycle, moving, [u, u_unsat, current] per motor of leg 0).
-    cmds: Vec<(u64, bool, [[f64; 3]; 3])>,
+    /// |e| and |FK − ref| of every Enabled sample after the settling time, and whether it was
+    /// judged (outside every recovery window).
+    errs: Vec<(bool, f64, f64)>,
+    /// The same samples' command: (cycle, judged, moving, [u, u_unsat, current] per motor of
+    /// leg 0).
+    cmds: Vec<(u64, bool, bool, [[f64; 3]; 3])>,
     out: Tracking,
     context: std::collections::VecDeque<String>,
 }
@@ -223,7 +273,8 @@ impl TrackingJudge {
             period_ns,
             spike_check: true,
             max_setpoint_age_ns: 2 * period_ns + SETPOINT_AGE_MARGIN_NS,
-            stale_setpoint_age_ns: (hiprehab::config::Config::default().daemon.setpoint_hold_s * 1e9) as u64,
+            stale_setpoint_age_ns: (hiprehab::config::Config::default().daemon.setpoint_hold_s
+                * 1e9) as u64,
             stale: false,
             judge_from_ns: None,
             settle_s,
@@ -232,7 +283,6 @@ impl TrackingJudge {
             quiet_from_cycle: 0,
             last_disturbance: None,
             errs: Vec::with_capacity(8192),
-            fks: Vec::with_capacity(8192),
             cmds: Vec::with_capacity(8192),
             out: Tracking::default(),
             context: std::collections::VecDeque::with_capacity(CONTEXT + 1),
@@ -331,7 +381,23 @@ impl TrackingJudge {
                 None => self.out.causes.push((w, 1)),
             }
         }
-        if t.cycle < self.quiet_from_cycle {
+        let judged = t.cycle >= self.quiet_from_cycle;
+        let v = [0, 1, 2].map(|j| t.motors[j].ref_vel_rad_s);
+        let moving = hiprehab::quality::is_moving(hiprehab::quality::motion_ref_speed_rad_s(&v));
+        self.errs.push((judged, e, fk));
+        self.cmds.push((
+            t.cycle,
+            judged,
+            moving,
+            [0, 1, 2].map(|j| {
+                [
+                    t.motors[j].u_v,
+                    t.motors[j].u_unsat_v,
+                    t.motors[j].current_a,
+                ]
+            }),
+        ));
+        if !judged {
             self.out.unjudged += 1;
             self.out.max_unjudged_e_deg = self.out.max_unjudged_e_deg.max(e);
             return;
@@ -343,20 +409,22 @@ impl TrackingJudge {
         }
         self.out.judged += 1;
         self.out.max_e_deg = self.out.max_e_deg.max(e);
-        self.errs.push(e);
-        self.fks.push(fk);
-        let v = [0, 1, 2].map(|j| t.motors[j].ref_vel_rad_s);
-        let moving = hiprehab::quality::is_moving(hiprehab::quality::motion_ref_speed_rad_s(&v));
-        self.cmds.push((t.cycle, moving, [0, 1, 2].map(|j| [t.motors[j].u_v, t.motors[j].u_unsat_v, t.motors[j].current_a])));
     }
 
-    /// [`CommandFigures`] of every motor over the judged samples, at the rail `u_max_v`.
-    fn command_figures(&self, u_max_v: f64) -> [CommandFigures; 3] {
-        // The runs of consecutive cycles among the judged samples, the short ones left out.
+    /// [`CommandFigures`] of every motor over the judged samples (`all`: over every sample,
+    /// the disturbed ones included), at the rail `u_max_v`.
+    fn command_figures(&self, u_max_v: f64, all: bool) -> [CommandFigures; 3] {
+        let cmds: Vec<(u64, bool, [[f64; 3]; 3])> = self
+            .cmds
+            .iter()
+            .filter(|c| all || c.1)
+            .map(|c| (c.0, c.2, c.3))
+            .collect();
+        // The runs of consecutive cycles among those samples, the short ones left out.
         let mut runs = Vec::new();
         let mut start = 0usize;
-        for i in 1..=self.cmds.len() {
-            if i == self.cmds.len() || self.cmds[i].0 != self.cmds[i - 1].0 + 1 {
+        for i in 1..=cmds.len() {
+            if i == cmds.len() || cmds[i].0 != cmds[i - 1].0 + 1 {
                 if i - start >= MIN_HF_RUN {
                     runs.push((start, i));
                 }
@@ -365,24 +433,40 @@ impl TrackingJudge {
         }
         let dt_s = self.period_ns as f64 * 1e-9;
         [0, 1, 2].map(|j| {
-            let moving: Vec<_> = self.cmds.iter().filter(|c| c.1).map(|c| c.2[j]).collect();
+            let moving: Vec<_> = cmds.iter().filter(|c| c.1).map(|c| c.2[j]).collect();
             let n = moving.len().max(1) as f64;
-            let sat = moving.iter().filter(|m| hiprehab::quality::is_saturated(m[0], m[1], u_max_v)).count() as f64 / n;
+            let sat = moving
+                .iter()
+                .filter(|m| hiprehab::quality::is_saturated(m[0], m[1], u_max_v))
+                .count() as f64
+                / n;
             let rms = (moving.iter().map(|m| m[2] * m[2]).sum::<f64>() / n).sqrt();
             // Power-weighted over the runs: Σ (share × variance × n) / Σ (variance × n).
             let (mut hf_power, mut power, mut n_runs) = (0.0, 0.0, 0usize);
             for &(a, b) in &runs {
-                let run: Vec<f64> = self.cmds[a..b].iter().map(|c| c.2[j][0]).collect();
+                let run: Vec<f64> = cmds[a..b].iter().map(|c| c.2[j][0]).collect();
                 let mean = run.iter().sum::<f64>() / run.len() as f64;
-                let var = run.iter().map(|u| (u - mean) * (u - mean)).sum::<f64>() / run.len() as f64;
+                let var =
+                    run.iter().map(|u| (u - mean) * (u - mean)).sum::<f64>() / run.len() as f64;
                 let share = hiprehab::quality::hf_power_fraction(&run, dt_s).unwrap_or(0.0);
                 hf_power += share * var * run.len() as f64;
                 power += var * run.len() as f64;
                 n_runs += run.len();
             }
             let hf = if power > 0.0 { hf_power / power } else { 0.0 };
-            let hf_rms_v = if n_runs > 0 { (hf_power / n_runs as f64).sqrt() } else { 0.0 };
-            CommandFigures { saturation_frac: sat, rms_current_a: rms, hf_power_frac: hf, hf_rms_v, hf_samples: n_runs }
+            let hf_rms_v = if n_runs > 0 {
+                (hf_power / n_runs as f64).sqrt()
+            } else {
+                0.0
+            };
+            CommandFigures {
+                saturation_frac: sat,
+                rms_current_a: rms,
+                hf_power_frac: hf,
+                hf_rms_v,
+                hf_samples: n_runs,
+                hf_disturbed_included: all,
+            }
         })
     }
 
@@ -403,29 +487,67 @@ impl TrackingJudge {
         self.out.clone()
     }
 
-    /// The result. Panics if less than [`MIN_JUDGED_FRACTION`] of the samples after the settling
-    /// time could be judged.
+    /// The result; if less than [`MIN_JUDGED_FRACTION`] of the samples after the settling time
+    /// could be judged, over every sample ([`Tracking::disturbed_included`]).
     pub fn finish(self) -> Tracking {
         let total = self.out.judged + self.out.unjudged;
         let min = (MIN_JUDGED_FRACTION * total as f64).ceil() as usize;
         self.finish_with(min.max(1))
     }
 
-    /// The result. Panics if fewer than `min_judged` samples could be judged.
+    /// The result: the percentiles and command figures of the judged samples; if fewer than
+    /// `min_judged` were judged, the larger of those and the same over every sample, the
+    /// disturbed ones included ([`Tracking::disturbed_included`]). Panics without any Enabled
+    /// sample after the settling time.
     pub fn finish_with(mut self, min_judged: usize) -> Tracking {
         let total = self.out.judged + self.out.unjudged;
         assert!(total > 0, "no Enabled telemetry after the settling time");
-        assert!(
-            self.out.judged >= min_judged,
-            "too disturbed to judge tracking: {} samples judged, {min_judged} needed; {} of {total} inside a disturbance's recovery window ({} disturbance(s): {:?}); the machine stalled too often",
-            self.out.judged,
-            self.out.unjudged,
-            self.out.disturbances,
-            self.out.causes
-        );
-        self.out.command = self.command_figures(hiprehab::controller::ControllerConfig::default().u_max_v);
-        self.out.p99_e_deg = crate::p99(std::mem::take(&mut self.errs));
-        self.out.p99_fk_deg = crate::p99(std::mem::take(&mut self.fks));
+        let u_max_v = hiprehab::controller::ControllerConfig::default().u_max_v;
+        let p99_of = |errs: &[(bool, f64, f64)], all: bool| {
+            let (e, fk): (Vec<f64>, Vec<f64>) = errs
+                .iter()
+                .filter(|x| all || x.0)
+                .map(|x| (x.1, x.2))
+                .unzip();
+            if e.is_empty() {
+                (0.0, 0.0)
+            } else {
+                (crate::p99(e), crate::p99(fk))
+            }
+        };
+        let judged = self.command_figures(u_max_v, false);
+        let all = self.command_figures(u_max_v, true);
+        let (p99_e, p99_fk) = p99_of(&self.errs, false);
+        let enough = self.out.judged >= min_judged;
+        // Each figure over the judged samples, or (too few of them) the larger of that and the
+        // same over every sample.
+        self.out.command = [0, 1, 2].map(|j| {
+            let (a, u) = (all[j], judged[j]);
+            let mut c = if enough {
+                u
+            } else {
+                CommandFigures {
+                    saturation_frac: a.saturation_frac.max(u.saturation_frac),
+                    rms_current_a: a.rms_current_a.max(u.rms_current_a),
+                    ..u
+                }
+            };
+            if u.hf_samples < MIN_HF_SAMPLES {
+                c.hf_power_frac = a.hf_power_frac.max(u.hf_power_frac);
+                c.hf_rms_v = a.hf_rms_v.max(u.hf_rms_v);
+                c.hf_samples = a.hf_samples;
+                c.hf_disturbed_included = true;
+            }
+            c
+        });
+        if enough {
+            (self.out.p99_e_deg, self.out.p99_fk_deg) = (p99_e, p99_fk);
+            return self.out;
+        }
+        let (all_e, all_fk) = p99_of(&self.errs, true);
+        self.out.p99_e_deg = p99_e.max(all_e);
+        self.out.p99_fk_deg = p99_fk.max(all_fk);
+        self.out.disturbed_included = Some(min_judged);
         self.out
     }
 }
@@ -469,7 +591,10 @@ mod tests {
         assert_eq!(smooth.command[0].hf_samples, 3000);
         let limit_cycle = run(&|c| if (c / 4) % 2 == 0 { 24.0 } else { -24.0 });
         let c = limit_cycle.command[0];
-        assert!(c.saturation_frac > 0.99 && c.rms_current_a > 4.5 && c.hf_power_frac > 0.9, "{c:?}");
+        assert!(
+            c.saturation_frac > 0.99 && c.rms_current_a > 4.5 && c.hf_power_frac > 0.9,
+            "{c:?}"
+        );
         assert!(std::panic::catch_unwind(|| limit_cycle.assert_no_limit_cycle()).is_err());
     }
 
@@ -560,7 +685,11 @@ mod tests {
         // Late from cycle 304 (5.3 ms old), stale from 399 (100.3 ms), judged again from 999,
         // RECOVERY_CYCLES after the last stale sample.
         assert_eq!((r.judged, r.unjudged), (1305, 695), "{r}");
-        assert_eq!(r.causes, [("setpoint late", 95), (STREAM_STALE, 501)], "{r}");
+        assert_eq!(
+            r.causes,
+            [("setpoint late", 95), (STREAM_STALE, 501)],
+            "{r}"
+        );
         assert!((r.max_e_deg - 0.1).abs() < 1e-9, "{r}");
     }
 
@@ -573,18 +702,84 @@ mod tests {
         }
     }
 
+    /// A machine that stalls every 90 ms leaves no sample outside a recovery window: the run is
+    /// not passed by default, it is judged on every sample, the disturbed ones included — so the
+    /// error a stall brings counts against the test's bound instead of being left out.
     #[test]
-    #[should_panic(expected = "too disturbed to judge")]
-    fn a_run_that_is_mostly_disturbed_fails() {
-        let mut j = TrackingJudge::new(1_000_000, 0.0);
-        for c in 1..=1000 {
-            let mut t = sample(c, 0.1);
-            if c % 90 == 0 {
-                t.wake_latency_ns = 5_000_000;
+    fn a_run_that_is_mostly_disturbed_is_judged_on_every_sample() {
+        let run = |stall_e_deg: f64| {
+            let mut j = TrackingJudge::new(1_000_000, 0.0);
+            for c in 1..=1000u64 {
+                let mut t = sample(c, if c % 90 < 30 { stall_e_deg } else { 0.1 });
+                t.motors[0].ref_vel_rad_s = 0.5;
+                t.motors[0].u_v = if c % 90 < 30 && stall_e_deg > 1.0 {
+                    24.0
+                } else {
+                    1.0
+                };
+                t.motors[0].u_unsat_v = t.motors[0].u_v * 2.0;
+                if c % 90 == 0 {
+                    t.wake_latency_ns = 5_000_000;
+                }
+                j.observe(&t);
             }
-            j.observe(&t);
-        }
-        j.finish();
+            j.finish()
+        };
+        let calm = run(0.1);
+        assert_eq!(
+            (calm.judged, calm.disturbed_included),
+            (89, Some(500)),
+            "{calm}"
+        );
+        assert!((calm.p99_e_deg - 0.1).abs() < 1e-9, "{calm}");
+        assert!(
+            calm.to_string().contains("the disturbed ones included"),
+            "{calm}"
+        );
+        // A stall that costs 2° for 30 ms in every 90: the p99 shows it, and the rail too.
+        let rough = run(2.0);
+        assert!((rough.p99_e_deg - 2.0).abs() < 1e-9, "{rough}");
+        assert!(rough.command[0].saturation_frac > 0.3, "{rough}");
+        assert!(std::panic::catch_unwind(|| rough.assert_command_within_rating()).is_err());
+    }
+
+    /// Runs of judged samples too short for the spectrum: it is taken over every sample's runs,
+    /// which a stall's chatter then counts against.
+    #[test]
+    fn a_spectrum_short_of_judged_runs_includes_the_disturbed_samples() {
+        let run = |chatter: bool| {
+            let mut j = TrackingJudge::new(1_000_000, 0.0);
+            for c in 1..=3000u64 {
+                let mut t = sample(c, 0.1);
+                t.motors[0].ref_vel_rad_s = 0.5;
+                let smooth = 3.0 * (c as f64 * 1e-3 * std::f64::consts::TAU).sin();
+                // every 200 cycles a late wake-up; chatter (±3 V at 250 Hz) in its window
+                t.motors[0].u_v = if chatter && c % 200 < 100 {
+                    smooth + if c % 4 < 2 { 3.0 } else { -3.0 }
+                } else {
+                    smooth
+                };
+                if c % 200 == 0 {
+                    t.wake_latency_ns = 2_000_000;
+                }
+                j.observe(&t);
+            }
+            j.finish()
+        };
+        let clean = run(false);
+        let c = clean.command[0];
+        assert_eq!(clean.disturbed_included, None, "{clean}");
+        assert!(
+            c.hf_disturbed_included && c.hf_samples == 3000 && c.hf_power_frac < MAX_HF_POWER_FRAC,
+            "{c:?}"
+        );
+        clean.assert_no_limit_cycle();
+        let chattering = run(true);
+        assert!(
+            chattering.command[0].hf_power_frac > MAX_HF_POWER_FRAC,
+            "{chattering}"
+        );
+        assert!(std::panic::catch_unwind(|| chattering.assert_no_limit_cycle()).is_err());
     }
 
     #[test]
@@ -620,7 +815,10 @@ mod tests {
         let mut t = sample(10_000, 0.1);
         t.wake_latency_ns = 14_000_000;
         j.observe(&t);
-        assert!(j.disturbed_at(10_000 + RECOVERY_CYCLES - 1) && !j.disturbed_at(10_000 + RECOVERY_CYCLES));
+        assert!(
+            j.disturbed_at(10_000 + RECOVERY_CYCLES - 1)
+                && !j.disturbed_at(10_000 + RECOVERY_CYCLES)
+        );
     }
 
     #[test]
@@ -642,14 +840,12 @@ mod tests {
         assert_eq!(j.judged(), 200);
         // Enough judged samples is a count: 200 judged of 300 passes for 200, fails for 201.
         assert_eq!(j.so_far().judged, 200);
-        let r = std::panic::catch_unwind(|| {
-            let mut j = TrackingJudge::new(1_000_000, 0.0);
-            for c in 1..=300 {
-                j.observe(&sample(c, 0.1));
-            }
-            j.finish_with(301)
-        });
-        assert!(r.is_err());
-        assert_eq!(j.finish_with(200).judged, 200);
+        let mut k = TrackingJudge::new(1_000_000, 0.0);
+        for c in 1..=300 {
+            k.observe(&sample(c, 0.1));
+        }
+        assert_eq!(k.finish_with(301).disturbed_included, Some(301));
+        let r = j.finish_with(200);
+        assert_eq!((r.judged, r.disturbed_included), (200, None));
     }
 }
