@@ -8,6 +8,7 @@
 #   3. systemd-analyze security --offline: exposure <= HIPREHAB_VERIFY_MAX_EXPOSURE
 #   2b. every service is in the closed domain (/run/hiprehab 2770, shm/ bound on /dev/shm)
 #   2c. motor-io's unit allows its E-stop socket (service user and group, AF_UNIX)
+#   2d. the logger is ordered after time-sync.target, the daemon and motor-io are not
 #   4. systemd-sysusers + systemd-tmpfiles --create into the temp root (2770 for /run/hiprehab{,/shm})
 #   5. every key of the .network/.netdev/.link files is one this systemd knows
 #      (the key tables of systemd-networkd and udevadm; udev's binary is taken
@@ -115,6 +116,19 @@ if grep -qx 'User=hiprehab' "$f" && grep -qx 'Group=hiprehab' "$f" \
 else
     bad "hiprehab-motor-io.service: its E-stop socket needs User=hiprehab, Group=hiprehab and AF_UNIX in RestrictAddressFamilies="
 fi
+
+# ---- 2d. time: the logger (names recordings by the wall clock) after time-sync.target; the
+# real-time services never wait for the clock (a robot without network must still run) -------
+f=$ROOT/etc/systemd/system/hiprehab-logger.service
+if grep -qx 'After=time-sync.target' "$f" && grep -qx 'Wants=time-sync.target' "$f"; then
+    ok "hiprehab-logger.service: after time-sync.target"
+else
+    bad "hiprehab-logger.service: needs After= and Wants=time-sync.target (docs/RECORDINGS.md, Time)"
+fi
+for u in hiprehabd.service hiprehab-motor-io.service; do
+    grep -Eq '^(After|Wants|Requires)=.*\btime-(sync|set)\.target\b' "$ROOT/etc/systemd/system/$u" \
+        && bad "$u waits for the clock: the control stack must start without time synchronisation"
+done
 
 # ---- 3. sandbox exposure --------------------------------------------------
 for u in "${units[@]}"; do
