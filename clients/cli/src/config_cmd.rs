@@ -55,6 +55,11 @@ pub fn check(path: &Path) -> Result<Vec<String>, String> {
             s.check_budget().map_err(|e| format!("motor_io (CAN bus budget): {e}"))?;
             out.push(format!("motor_io: CAN bus load (worst case) {}", hiprehab_motor_io::can::budget_text(&s)));
         }
+        "can_cia402" => {
+            let s = hiprehab_motor_io::can_cia402::Cia402Settings::from_config(&cfg, None).map_err(|e| format!("motor_io: {e}"))?;
+            s.check_budget().map_err(|e| format!("motor_io (CAN CiA 402 bus budget): {e}"))?;
+            out.push(format!("motor_io: CAN CiA 402 bus load (worst case) {}", s.budget_text()));
+        }
         other => out.push(format!("motor_io: backend {other}")),
     }
     let l = &cfg.logger;

@@ -23,6 +23,7 @@ use hiprehab_shm::{
 
 use crate::backend::MotorBackend;
 use crate::can::{budget_text, CanBackend, CanSettings};
+use crate::can_cia402::{Cia402Backend, Cia402Settings};
 use crate::cli::{Args, BackendKind};
 use crate::edge::EdgeLimits;
 use crate::estop_input;
@@ -388,6 +389,15 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
             let text = budget_text(&settings);
             let can = CanBackend::open(settings).map_err(|e| anyhow!(e))?;
             eprintln!("hiprehab-motor-io: CAN bus load (worst case) {text}");
+            run_with(args, &config, engine_cfg, can)
+        }
+        BackendKind::CanCia402 => {
+            let settings = Cia402Settings::from_config(&config, args.iface.as_deref())
+                .map_err(|e| anyhow!(e))?;
+            settings.check_budget().map_err(|e| anyhow!(e))?;
+            let text = settings.budget_text();
+            let can = Cia402Backend::open(settings).map_err(|e| anyhow!(e))?;
+            eprintln!("hiprehab-motor-io: CAN CiA 402 bus load (worst case) {text}");
             run_with(args, &config, engine_cfg, can)
         }
     }

@@ -168,6 +168,12 @@ pub use hiprehab_rt::kernel::probe_can_raw as probe_kernel_can;
 impl SocketPort {
     /// Opens `iface` with the master's filters for `nodes` (see the module documentation).
     pub fn open(iface: &str, nodes: &[NodeId]) -> Result<Self, String> {
+        Self::open_filtered(iface, &master_filter_ids(nodes))
+    }
+
+    /// Opens `iface` receiving the CAN ids `ids` (exact matches) and the error frames,
+    /// non-blocking.
+    pub fn open_filtered(iface: &str, ids: &[u16]) -> Result<Self, String> {
         use socketcan::{CanFilter, Socket, SocketOptions};
         probe_kernel_can()?;
         let sock = socketcan::CanSocket::open(iface).map_err(|e| {
@@ -175,9 +181,9 @@ impl SocketPort {
                 "opening CAN interface {iface:?}: {e} (does it exist and is it up? e.g. `ip link add dev {iface} type vcan && ip link set up {iface}`, or `ip link set {iface} up type can bitrate 1000000`)"
             )
         })?;
-        let filters: Vec<CanFilter> = master_filter_ids(nodes)
-            .into_iter()
-            .map(|id| CanFilter::new(u32::from(id), 0x7FF))
+        let filters: Vec<CanFilter> = ids
+            .iter()
+            .map(|&id| CanFilter::new(u32::from(id), 0x7FF))
             .collect();
         sock.set_filters(&filters)
             .map_err(|e| format!("CAN {iface}: receive filters: {e}"))?;
@@ -453,8 +459,76 @@ pub struct CanBackend<P: CanPort> {
     hb_lost_prev: u8,
 }
 
-fn clock_ns() -> u64 {
+pub(crate) fn clock_ns() -> u64 {
     hiprehab_shm::monotonic_now_ns()
+}
+
+/// Waits up to `timeout_ns` for input on the ports' descriptors (at most 4; `None`: a
+/// synchronous fake port, then a short sleep instead of a spin). Shared by both CAN backends.
+pub(crate) fn poll_ports(fds: impl Iterator<Item = Option<RawFd>>, timeout_ns: u64) {
+    let mut pfds = [libc::pollfd {
+        fd: -1,
+        events: libc::POLLIN,
+        revents: 0,
+    }; 4];
+    let mut n = 0;
+    for fd in fds.flatten() {
+        if n < pfds.len() {
+            pfds[n].fd = fd;
+            n += 1;
+        }
+    }
+    if n == 0 {
+        // A synchronous fake port: nothing to wait on, do not spin.
+        std::thread::sleep(std::time::Duration::from_nanos(timeout_ns.min(200_000)));
+        return;
+    }
+    let ts = libc::timespec {
+        tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: valid pollfd array of n entries and timespec.
+    unsafe { libc::ppoll(pfds.as_mut_ptr(), n as libc::nfds_t, &ts, core::ptr::null()) };
+}
+
+/// An error frame (`class`, `data`) on a bus: bus-off (counted once per episode in
+/// `bus_off_count`) until the controller reports it restarted, error-passive until error-active
+/// again, overflows counted as dropped frames, protocol / transceiver errors as `rx_errors`,
+/// ACK / TX time-out as `tx_errors`. Shared by the `can` and `can_cia402` backends.
+pub(crate) fn apply_error_frame(
+    bus_off: &mut bool,
+    passive: &mut bool,
+    counters: &mut BusCounters,
+    class: u32,
+    data: [u8; 8],
+) {
+    if class & err::BUSOFF != 0 {
+        if !*bus_off {
+            add_wrapping(&mut counters.bus_off_count, 1);
+        }
+        *bus_off = true;
+    }
+    if class & err::RESTARTED != 0 {
+        *bus_off = false;
+    }
+    if class & err::CRTL != 0 {
+        let d = data[1];
+        if d & (err::CRTL_RX_PASSIVE | err::CRTL_TX_PASSIVE) != 0 {
+            *passive = true;
+        }
+        if d & err::CRTL_ACTIVE != 0 {
+            *passive = false;
+        }
+        if d & (err::CRTL_RX_OVERFLOW | err::CRTL_TX_OVERFLOW) != 0 {
+            add_wrapping(&mut counters.dropped_frames, 1);
+        }
+    }
+    if class & (err::PROT | err::BUSERROR | err::TRX) != 0 {
+        add_wrapping(&mut counters.rx_errors, 1);
+    }
+    if class & (err::ACK | err::TX_TIMEOUT) != 0 {
+        add_wrapping(&mut counters.tx_errors, 1);
+    }
 }
 
 /// Bits a received EMCY sets (cleared by `0x0000`); `None` for codes that are not faults.
@@ -644,31 +718,7 @@ impl<P: CanPort> CanBackend<P> {
     }
 
     fn poll(&self, timeout_ns: u64) {
-        let mut pfds = [libc::pollfd {
-            fd: -1,
-            events: libc::POLLIN,
-            revents: 0,
-        }; 4];
-        let mut n = 0;
-        for b in &self.buses {
-            if let Some(fd) = b.port.raw_fd() {
-                if n < pfds.len() {
-                    pfds[n].fd = fd;
-                    n += 1;
-                }
-            }
-        }
-        if n == 0 {
-            // A synchronous fake port: nothing to wait on, do not spin.
-            std::thread::sleep(std::time::Duration::from_nanos(timeout_ns.min(200_000)));
-            return;
-        }
-        let ts = libc::timespec {
-            tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
-            tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
-        };
-        // SAFETY: valid pollfd array of n entries and timespec.
-        unsafe { libc::ppoll(pfds.as_mut_ptr(), n as libc::nfds_t, &ts, core::ptr::null()) };
+        poll_ports(self.buses.iter().map(|b| b.port.raw_fd()), timeout_ns);
     }
 
     fn drain_all(&mut self) {
@@ -773,33 +823,13 @@ impl<P: CanPort> CanBackend<P> {
 
     fn on_error_frame(&mut self, b: usize, class: u32, data: [u8; 8]) {
         let bus = &mut self.buses[b];
-        if class & err::BUSOFF != 0 {
-            if !bus.bus_off {
-                add_wrapping(&mut bus.counters.bus_off_count, 1);
-            }
-            bus.bus_off = true;
-        }
-        if class & err::RESTARTED != 0 {
-            bus.bus_off = false;
-        }
-        if class & err::CRTL != 0 {
-            let d = data[1];
-            if d & (err::CRTL_RX_PASSIVE | err::CRTL_TX_PASSIVE) != 0 {
-                bus.passive = true;
-            }
-            if d & err::CRTL_ACTIVE != 0 {
-                bus.passive = false;
-            }
-            if d & (err::CRTL_RX_OVERFLOW | err::CRTL_TX_OVERFLOW) != 0 {
-                add_wrapping(&mut bus.counters.dropped_frames, 1);
-            }
-        }
-        if class & (err::PROT | err::BUSERROR | err::TRX) != 0 {
-            add_wrapping(&mut bus.counters.rx_errors, 1);
-        }
-        if class & (err::ACK | err::TX_TIMEOUT) != 0 {
-            add_wrapping(&mut bus.counters.tx_errors, 1);
-        }
+        apply_error_frame(
+            &mut bus.bus_off,
+            &mut bus.passive,
+            &mut bus.counters,
+            class,
+            data,
+        );
     }
 
     fn heartbeat_lost(&self, node: &Node, t: u64) -> bool {

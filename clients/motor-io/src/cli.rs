@@ -14,6 +14,9 @@ pub enum BackendKind {
     Serial,
     /// SocketCAN, one bus per leg, CANopen-style (`CanBackend`).
     Can,
+    /// SocketCAN, one bus per leg, CiA 402 servo drives (`Cia402Backend`).
+    #[value(name = "can_cia402")]
+    CanCia402,
 }
 
 impl BackendKind {
@@ -23,6 +26,7 @@ impl BackendKind {
             BackendKind::Sim => "sim",
             BackendKind::Serial => "serial",
             BackendKind::Can => "can",
+            BackendKind::CanCia402 => "can_cia402",
         }
     }
 
@@ -32,6 +36,7 @@ impl BackendKind {
             "sim" => Some(BackendKind::Sim),
             "serial" => Some(BackendKind::Serial),
             "can" => Some(BackendKind::Can),
+            "can_cia402" => Some(BackendKind::CanCia402),
             _ => None,
         }
     }

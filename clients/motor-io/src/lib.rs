@@ -81,6 +81,7 @@
 pub mod app;
 pub mod backend;
 pub mod can;
+pub mod can_cia402;
 pub mod cli;
 pub mod command;
 pub mod edge;
@@ -94,6 +95,7 @@ pub mod units;
 
 pub use backend::{BackendError, MotorBackend};
 pub use can::CanBackend;
+pub use can_cia402::Cia402Backend;
 pub use command::{CommandError, Drive, ValidatedCommand};
 pub use edge::EdgeLimits;
 pub use engine::{

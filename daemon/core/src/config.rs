@@ -428,7 +428,8 @@ pub const MAX_SAMPLE_LEAD_FRAC: f64 = 0.7;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MotorIoConfig {
-    /// Backend: `sim`, `serial` or `can`.
+    /// Backend: `sim`, `serial`, `can` (the project's CANopen-style drives) or `can_cia402`
+    /// (CiA 402 servo drives, docs/PROTOCOL.md §9).
     pub backend: String,
     /// CPU core of the motor-io thread.
     pub cpu: usize,
@@ -752,9 +753,9 @@ impl Config {
         check_positive("daemon.setpoint_stop_s", d.setpoint_stop_s)?;
         check_positive("daemon.motor_io_dead_s", d.motor_io_dead_s)?;
         let m = &self.motor_io;
-        if !["sim", "serial", "can"].contains(&m.backend.as_str()) {
+        if !["sim", "serial", "can", "can_cia402"].contains(&m.backend.as_str()) {
             return Err(ConfigError::Invalid(format!(
-                "motor_io.backend: one of sim, serial, can; got {:?}",
+                "motor_io.backend: one of sim, serial, can, can_cia402; got {:?}",
                 m.backend
             )));
         }
