@@ -180,3 +180,81 @@ fn can_cycle_does_not_allocate() {
     assert!(published > 900, "{published}");
     assert_eq!(allocs, 0, "allocations in the CAN cycle");
 }
+
+/// The CiA 402 drives behind a synchronous fake port; their own code runs uncounted.
+struct Cia402Fake {
+    rig: Rig,
+    inj: Injector,
+    drives: hiprehab_emulator::cia402::Cia402Drives,
+    rx: VecDeque<RxFrame>,
+    out: Vec<CanFrame>,
+}
+
+impl CanPort for Cia402Fake {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), TxError> {
+        let was = set_counting(false);
+        self.drives.on_frame(
+            &mut self.rig,
+            &mut self.inj,
+            frame,
+            monotonic_now_ns(),
+            &mut self.out,
+        );
+        self.rx.extend(self.out.drain(..).map(RxFrame::Data));
+        set_counting(was);
+        Ok(())
+    }
+
+    fn recv(&mut self) -> Result<Option<RxFrame>, std::io::ErrorKind> {
+        let was = set_counting(false);
+        let now = monotonic_now_ns();
+        self.rig.step_to(now);
+        self.drives
+            .tick(&mut self.rig, &mut self.inj, now, &mut self.out);
+        self.rx.extend(self.out.drain(..).map(RxFrame::Data));
+        let f = self.rx.pop_front();
+        set_counting(was);
+        Ok(f)
+    }
+
+    fn raw_fd(&self) -> Option<std::os::fd::RawFd> {
+        None
+    }
+}
+
+#[test]
+fn can_cia402_cycle_does_not_allocate() {
+    use hiprehab_motor_io::can_cia402::{Cia402Backend, Cia402Settings};
+    let now = monotonic_now_ns();
+    let ids: Vec<NodeId> = [1, 2, 3].iter().map(|&i| NodeId::new(i).unwrap()).collect();
+    let mut cfg = Config::default();
+    cfg.motor_io.sample_lead_us = 600;
+    // The drives' RPDO deadline well above this machine's stalls.
+    cfg.motor_io.drive_command_timeout_ms = 100;
+    let rig = Rig::from_config(&cfg, None, Guarding::Latched, MotorFaults::default(), now).unwrap();
+    let drives =
+        hiprehab_emulator::cia402::Cia402Drives::new(&ids, 0, &rig, Default::default(), now);
+    let fake = Cia402Fake {
+        rig,
+        inj: Injector::new(LinkFaults::default(), now),
+        drives,
+        rx: VecDeque::with_capacity(64),
+        out: Vec::with_capacity(64),
+    };
+    let settings = Cia402Settings::from_config(&cfg, Some("fake0")).unwrap();
+    let backend = Cia402Backend::with_ports(settings, vec![fake]).unwrap();
+    let mut io = MotorIo::new(
+        backend,
+        EngineConfig::new(LEG_MASK_RIGHT),
+        monotonic_now_ns(),
+    );
+    io.startup(monotonic_now_ns());
+    let (allocs, published) = drive_loop(&mut io, 1000);
+    assert!(published > 900, "{published}");
+    assert_eq!(
+        io.backend().power_state(0),
+        Some(hiprehab_bus::cia402::PowerState::OperationEnabled),
+        "the cycle ran enabled (torque path included)"
+    );
+    assert_eq!(allocs, 0, "allocations in the CAN CiA 402 cycle");
+}
