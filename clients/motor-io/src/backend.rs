@@ -85,6 +85,14 @@ pub trait MotorBackend {
     /// When the data of the last `read` was sampled by the drives (`CLOCK_MONOTONIC`, ns; each
     /// backend documents its estimate); `None`: at the `read` itself (the in-process plant).
     fn sample_time_ns(&self) -> Option<u64>;
+
+    /// The operator's reset reached motor-io at `now_ns` (`hiprehab reset`, the E-stop release
+    /// path, docs/PROTOCOL.md §8): a backend whose drives latch faults that only a command of
+    /// the master clears (CiA 402's fault reset) may clear them at its next command that is not
+    /// enabled, never enabling. Default: nothing.
+    fn operator_reset(&mut self, now_ns: u64) {
+        let _ = now_ns;
+    }
 }
 
 impl<B: MotorBackend + ?Sized> MotorBackend for Box<B> {
@@ -105,5 +113,8 @@ impl<B: MotorBackend + ?Sized> MotorBackend for Box<B> {
     }
     fn sample_time_ns(&self) -> Option<u64> {
         (**self).sample_time_ns()
+    }
+    fn operator_reset(&mut self, now_ns: u64) {
+        (**self).operator_reset(now_ns)
     }
 }

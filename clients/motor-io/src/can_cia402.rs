@@ -51,8 +51,9 @@
 //! # Fault reset
 //!
 //! A Fault is left only by the rising edge of controlword bit 7, which lands in Switch on
-//! disabled and never enables. It is sent (i) on the operator's reset
-//! ([`Cia402Backend::request_fault_reset`], the E-stop release path `hiprehab reset` takes) and
+//! disabled and never enables. It is sent (i) on the operator's reset (`hiprehab reset` signals
+//! motor-io as for an E-stop release, docs/PROTOCOL.md §8; [`MotorBackend::operator_reset`]: at
+//! the first command within 1 s that enables no leg, else dropped and counted) and
 //! (ii) by itself only for a drive whose only fault is its own command watchdog (EMCY `0x8250` or
 //! `0x8130`: motor-io's slow watchdog rate, or a stall), while the leg is commanded off and no
 //! drive of the leg is latched as having left Operation enabled — the `can` backend's §2.8
@@ -259,6 +260,8 @@ pub struct Cia402Stats {
     pub heartbeat_losses: u64,
     /// Drives that left Operation enabled by themselves (transitions).
     pub left_enabled: u64,
+    /// Operator resets dropped: no command without enable within the window.
+    pub resets_dropped: u64,
 }
 
 struct Bus<P> {
@@ -293,6 +296,8 @@ pub struct Cia402Backend<P: CanPort> {
     publish: bool,
     answered: Option<u64>,
     hb_lost_prev: u8,
+    /// The operator's reset, pending since (ns).
+    reset_requested_ns: Option<u64>,
 }
 
 impl Cia402Backend<SocketPort> {
@@ -382,6 +387,7 @@ impl<P: CanPort> Cia402Backend<P> {
             publish: false,
             answered: None,
             hb_lost_prev: 0,
+            reset_requested_ns: None,
         };
         b.boot()?;
         Ok(b)
@@ -627,6 +633,23 @@ impl<P: CanPort> Cia402Backend<P> {
         }
     }
 
+    /// The operator's reset at `now_ns` ([`MotorBackend::operator_reset`]): a
+    /// [`Cia402Backend::request_fault_reset`] at the first command within
+    /// [`crate::engine::ESTOP_RELEASE_WINDOW_NS`] that enables no leg, dropped after it (a
+    /// reset never waits for a later disable).
+    fn pending_reset(&mut self, cmd: &ValidatedCommand, now_ns: u64) {
+        let Some(since) = self.reset_requested_ns else {
+            return;
+        };
+        if now_ns.saturating_sub(since) > crate::engine::ESTOP_RELEASE_WINDOW_NS {
+            self.reset_requested_ns = None;
+            self.stats.resets_dropped += 1;
+        } else if !cmd.drives().iter().any(|d| matches!(d, Drive::Voltage(_))) {
+            self.reset_requested_ns = None;
+            self.request_fault_reset();
+        }
+    }
+
     /// The bus counters summed over every bus.
     pub fn counters(&self) -> BusCounters {
         let mut c = BusCounters::zeroed();
@@ -830,6 +853,7 @@ impl<P: CanPort> MotorBackend for Cia402Backend<P> {
 
     fn write(&mut self, cmd: &ValidatedCommand, now_ns: u64) -> Result<(), BackendError> {
         self.drain_all();
+        self.pending_reset(cmd, now_ns);
         let t = now_ns.max(self.started_ns);
         self.send_master_heartbeats(t, false);
         let rated = self.settings.plant.rated_voltage_v;
@@ -913,6 +937,10 @@ impl<P: CanPort> MotorBackend for Cia402Backend<P> {
 
     fn sample_time_ns(&self) -> Option<u64> {
         self.sampled_ns
+    }
+
+    fn operator_reset(&mut self, now_ns: u64) {
+        self.reset_requested_ns = Some(now_ns);
     }
 
     fn read(&mut self, now_ns: u64, out: &mut MotorFeedback) -> Result<(), BackendError> {
@@ -1067,7 +1095,7 @@ impl<P: CanPort> FeedbackGate for Cia402Backend<P> {
         Some(format!(
             "CAN CiA 402 {}: {} RPDO sent, {} SYNC sent, {} master heartbeats, {} TPDO1 received, \
              {} answers missing in time ({} late, {} unsolicited), {} TPDO2, {} ENOBUFS, {} EMCY, \
-             {} fault resets, {} left Operation enabled, {} heartbeat losses; bus counters rx {} \
+             {} fault resets ({} operator resets dropped), {} left Operation enabled, {} heartbeat losses; bus counters rx {} \
              tx {} dropped {} bus-off {}",
             ifaces.join(", "),
             s.rpdos_tx,
@@ -1081,6 +1109,7 @@ impl<P: CanPort> FeedbackGate for Cia402Backend<P> {
             s.queue_full,
             s.emcy,
             s.fault_resets,
+            s.resets_dropped,
             s.left_enabled,
             s.heartbeat_losses,
             c.rx_errors,

@@ -194,7 +194,12 @@ impl<B: MotorBackend> MotorIo<B> {
     /// The operator's reset of the E-stop at `now_ns`: pending until the daemon sends a fresh
     /// command that is not enabled (then released, output zero), dropped after
     /// [`ESTOP_RELEASE_WINDOW_NS`]. Without a latched E-stop it does nothing.
+    ///
+    /// It is the operator's reset in any case: the backend is told
+    /// ([`MotorBackend::operator_reset`]), e.g. to reset latched drive faults at its next
+    /// command that is not enabled.
     pub fn request_estop_release(&mut self, now_ns: u64) {
+        self.backend.operator_reset(now_ns);
         if self.estop {
             self.release_requested_ns = Some(now_ns);
         }

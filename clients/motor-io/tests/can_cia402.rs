@@ -556,3 +556,71 @@ fn a_bus_over_budget_is_refused_with_the_numbers() {
         .unwrap();
     assert!(e.contains("127"), "{e}");
 }
+
+#[test]
+fn the_operators_reset_reaches_the_drives_through_the_engine() {
+    use hiprehab_motor_io::{EngineConfig, MotorIo};
+    let b = backend(Cia402Faults {
+        emcy: Some((0, 0.1)),
+        ..Default::default()
+    });
+    let mut io = MotorIo::new(b, EngineConfig::new(LEG_MASK_RIGHT), monotonic_now_ns());
+    io.startup(monotonic_now_ns());
+    let mut cycle = 1;
+    let mut tick = |io: &mut MotorIo<Cia402Backend<FakeBus>>, enable: bool| {
+        let now = monotonic_now_ns();
+        let mut c = MotorCommand::disabled(cycle, now - 1_000, LEG_MASK_RIGHT);
+        if enable {
+            c.enable = 1;
+            for s in 0..3 {
+                c.motors[s] = MotorDrive::voltage(0.5);
+            }
+        }
+        cycle += 1;
+        io.on_command(&c, 1, now);
+        let fb = *io.sample(monotonic_now_ns());
+        std::thread::sleep(Duration::from_micros(900));
+        fb
+    };
+    let t0 = monotonic_now_ns();
+    let mut fb = tick(&mut io, false);
+    while monotonic_now_ns() - t0 < 300_000_000 {
+        fb = tick(&mut io, false);
+    }
+    assert_ne!(
+        fb.motors[0].fault & motor_fault::DRIVER,
+        0,
+        "{:?}",
+        fb.motors[0]
+    );
+    // A reset requested while the daemon is enabled waits for a command that enables no leg.
+    io.request_estop_release(monotonic_now_ns());
+    for _ in 0..5 {
+        fb = tick(&mut io, true);
+    }
+    assert_ne!(fb.motors[0].fault & motor_fault::DRIVER, 0);
+    assert!(io
+        .backend_mut()
+        .port_mut(0)
+        .unwrap()
+        .rpdos
+        .iter()
+        .all(|r| r.controlword != Controlword::CMD_FAULT_RESET));
+    for _ in 0..5 {
+        fb = tick(&mut io, false);
+    }
+    assert_eq!(fb.motors[0].fault, 0, "{:?}", fb.motors[0]);
+    assert_eq!(
+        power(io.backend_mut(), 0),
+        Some(PowerState::SwitchOnDisabled)
+    );
+    // A request not followed by a disabled command within 1 s is dropped.
+    io.request_estop_release(monotonic_now_ns());
+    let t1 = monotonic_now_ns();
+    while monotonic_now_ns() - t1 < 1_100_000_000 {
+        tick(&mut io, true);
+    }
+    tick(&mut io, false);
+    assert_eq!(io.backend().stats().resets_dropped, 1);
+    assert_eq!(io.backend().stats().fault_resets, 1);
+}
