@@ -69,7 +69,7 @@ use hiprehab_bus::can::{
 use hiprehab_bus::canopen::{classify, Cob, ObjectAddress, SdoClient, SdoStep, COB_SDO_TX};
 use hiprehab_bus::cia402::{
     BootConfig, BootStep, DriveBoot, DriveTpdo1, DriveTpdo2, LegPower, LegRequest, LegRpdo,
-    PowerState, Statusword, TorqueScale, OBJ_MAX_TORQUE, OBJ_RATED_CURRENT, OBJ_RATED_TORQUE,
+    PowerState, TorqueScale, OBJ_MAX_TORQUE, OBJ_RATED_CURRENT, OBJ_RATED_TORQUE,
 };
 use hiprehab_bus::DriveStatus;
 use hiprehab_shm::{backend, motor_fault, BusCounters, MotorFeedback, MOTORS_PER_LEG};
@@ -498,6 +498,8 @@ impl<P: CanPort> Cia402Backend<P> {
                     step = boot.on_frame(&f, clock_ns());
                     if let BootStep::Wait = step {
                         self.on_data(b, &f, clock_ns());
+                        // A busy bus must not hold off the time-outs.
+                        step = boot.poll(clock_ns());
                     }
                 }
                 Ok(Some(_)) => {}
@@ -1118,9 +1120,4 @@ impl<P: CanPort> FeedbackGate for Cia402Backend<P> {
             c.bus_off_count,
         ))
     }
-}
-
-/// The statusword's power state, for logs.
-pub fn state_name(sw: Statusword) -> &'static str {
-    sw.state().map_or("undefined", PowerState::name)
 }
