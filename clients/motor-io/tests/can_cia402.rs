@@ -34,6 +34,8 @@ struct FakeBus {
     rpdos: Vec<LegRpdo>,
     /// Frames of the master the drives' filters dropped.
     filtered: usize,
+    /// Refuse this many sends with ENOBUFS.
+    queue_full: usize,
 }
 
 impl FakeBus {
@@ -58,6 +60,7 @@ impl FakeBus {
             mute_heartbeat: Vec::new(),
             rpdos: Vec::new(),
             filtered: 0,
+            queue_full: 0,
         }
     }
 
@@ -81,6 +84,10 @@ impl FakeBus {
 
 impl CanPort for FakeBus {
     fn send(&mut self, frame: &CanFrame) -> Result<(), TxError> {
+        if self.queue_full > 0 {
+            self.queue_full -= 1;
+            return Err(TxError::QueueFull);
+        }
         if frame.id == 0x200 + u16::from(self.node_ids[0].get()) {
             if let Some(r) = LegRpdo::decode(frame) {
                 self.rpdos.push(r);
@@ -623,4 +630,42 @@ fn the_operators_reset_reaches_the_drives_through_the_engine() {
     tick(&mut io, false);
     assert_eq!(io.backend().stats().resets_dropped, 1);
     assert_eq!(io.backend().stats().fault_resets, 1);
+}
+
+#[test]
+fn enobufs_and_bus_off_as_the_can_backend() {
+    use hiprehab_motor_io::can::err;
+    let mut b = backend(Cia402Faults::default());
+    run(&mut b, 1..10, Some(MotorDrive::voltage(0.5)));
+    // The RPDO refused: counted, the SYNC still samples, the answers show cycle 9 applied.
+    b.port_mut(0).unwrap().queue_full = 1;
+    let s = step_with(&mut b, &command(10, Some(MotorDrive::voltage(0.5))));
+    assert_eq!(s.fb.bus.tx_errors, 1);
+    assert!(s.publish && s.result.is_ok(), "{:?}", s.result);
+    assert_eq!(s.cycle, Some(9));
+    assert_eq!(b.stats().queue_full, 1);
+    let s = step_with(&mut b, &command(11, Some(MotorDrive::voltage(0.5))));
+    assert_eq!(s.cycle, Some(11));
+    // Bus-off: COMM_TIMEOUT on every motor, counted once, the leg disabled; restarted: clear.
+    let error = |class: u32| RxFrame::Error {
+        class,
+        data: [0; 8],
+    };
+    b.port_mut(0).unwrap().rx.push_back(error(err::BUSOFF));
+    let s = step_with(&mut b, &command(12, Some(MotorDrive::voltage(0.5))));
+    assert!(s.publish);
+    for m in 0..3 {
+        assert_ne!(s.fb.motors[m].fault & motor_fault::COMM_TIMEOUT, 0);
+    }
+    assert_eq!(s.fb.bus.bus_off_count, 1);
+    let s = step_with(&mut b, &command(13, Some(MotorDrive::voltage(0.5))));
+    assert_eq!(
+        last_rpdo(&mut b).controlword,
+        Controlword::CMD_DISABLE_VOLTAGE
+    );
+    assert_eq!(s.fb.bus.bus_off_count, 1);
+    b.port_mut(0).unwrap().rx.push_back(error(err::RESTARTED));
+    let s = run(&mut b, 14..20, Some(MotorDrive::voltage(0.5)));
+    assert_eq!(s.fb.motors[0].fault, 0, "{:?}", s.fb.motors[0]);
+    assert_eq!(power(&mut b, 0), Some(PowerState::OperationEnabled));
 }
