@@ -30,6 +30,18 @@ fn valid_configs_pass() {
         assert_eq!(code, 0, "{f}: {text}");
         assert!(text.contains("valid") && text.contains("version 1") && text.contains("7³ grid"), "{text}");
     }
+    // The CiA 402 backend: its own budget (docs/PROTOCOL.md §9.6).
+    let dir = tempfile::tempdir().unwrap();
+    let shipped = std::fs::read_to_string(Path::new(ROOT).join("config/hiprehab.toml")).unwrap();
+    let f = dir.path().join("hiprehab.toml");
+    let text = shipped
+        .replace("backend = \"sim\"", "backend = \"can_cia402\"")
+        .replace("sample_lead_us = 500 ", "sample_lead_us = 600 ");
+    assert_ne!(text, shipped);
+    std::fs::write(&f, text).unwrap();
+    let (code, out) = check(&f);
+    assert_eq!(code, 0, "{out}");
+    assert!(out.contains("CAN CiA 402 bus load (worst case) can0 63.2 %"), "{out}");
 }
 
 #[test]
@@ -42,6 +54,7 @@ fn invalid_configs_exit_2_naming_the_cause() {
         (shipped.replace("joint_deg = [-60.0, 60.0]", "joint_deg = [-20.0, 20.0]"), "limits.joint_deg"),
         (shipped.replace("version = 1 ", "version = 2 "), "version 2"),
         (shipped.replace("backend = \"sim\"", "backend = \"can\"").replace("can_bitrate_bps = 1000000", "can_bitrate_bps = 125000"), "CAN"),
+        (shipped.replace("backend = \"sim\"", "backend = \"can_cia402\"").replace("sample_lead_us = 500 ", "sample_lead_us = 600 ").replace("can_bitrate_bps = 1000000", "can_bitrate_bps = 800000"), "CAN CiA 402 bus budget"),
         ("this is not toml".to_owned(), "hiprehab.toml"),
     ];
     for (i, (text, cause)) in cases.iter().enumerate() {
