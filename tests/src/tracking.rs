@@ -26,7 +26,9 @@
 //!
 //! A run in which less than [`MIN_JUDGED_FRACTION`] of the samples escaped every recovery window
 //! (a machine that stalls for minutes on end, as CI's sometimes does: 2–5 % of the wake-ups late)
-//! is not passed by default and does not fail for the machine's sake either: its figures are
+//! is still judged on its undisturbed samples if they are enough for a percentile and cover the
+//! motion ([`MIN_JUDGED_SAMPLES`], [`MIN_JUDGED_MOVING_FRACTION`] of the moving samples). With
+//! fewer it is not passed by default and does not fail for the machine's sake either: its figures are
 //! taken over **every** sample after the settling time, the disturbed ones included, and each is
 //! the larger of that and the undisturbed samples' own ([`Tracking::disturbed_included`]). A stall
 //! only adds error, saturation and high-frequency content, so the test's bounds are then harder
@@ -44,8 +46,15 @@ pub const SETPOINT_AGE_MARGIN_NS: u64 = 3_000_000;
 pub const STREAM_STALE: &str = "setpoint stream stale (the source stalled; re-approach)";
 /// Cycles after a disturbance that are not judged.
 pub const RECOVERY_CYCLES: u64 = 100;
-/// At least this fraction of the samples after the settling time must be judged.
+/// At least this fraction of the samples after the settling time must be judged, or else
+/// [`MIN_JUDGED_SAMPLES`] of which [`MIN_JUDGED_MOVING_FRACTION`] of the moving ones.
 pub const MIN_JUDGED_FRACTION: f64 = 0.5;
+/// A run with fewer than [`MIN_JUDGED_FRACTION`] judged is still judged on its undisturbed
+/// samples if there are at least this many (one second at 1 kHz: its p99 rests on ten samples)…
+pub const MIN_JUDGED_SAMPLES: usize = 1000;
+/// …and they hold at least this share of the run's moving samples (a judgment on the rest
+/// phases alone would say nothing about tracking).
+pub const MIN_JUDGED_MOVING_FRACTION: f64 = 0.1;
 
 /// A wake-up later than one period is a stall: of the daemon's CPU in its telemetry
 /// (`wake_latency_ns`), of the host in an independent witness's (bench/soak.sh runs cyclictest with
@@ -104,6 +113,11 @@ pub struct Tracking {
     /// included (each the larger of that and the undisturbed samples' own: stricter, see the
     /// module documentation).
     pub disturbed_included: Option<usize>,
+    /// Moving samples (reference speed above `hiprehab::quality::is_moving`'s threshold) after
+    /// the settling time, and how many of them were judged.
+    pub moving: usize,
+    /// See [`Tracking::moving`].
+    pub moving_judged: usize,
 }
 
 /// Limit-cycle figures of one motor's command over the judged samples (`hiprehab::quality`'s
@@ -227,6 +241,13 @@ impl core::fmt::Display for Tracking {
                 f,
                 "; after {} stall-explained fault(s), reset and streamed again",
                 self.retries
+            )?;
+        }
+        if self.moving > 0 {
+            write!(
+                f,
+                "; {} of {} moving samples judged",
+                self.moving_judged, self.moving
             )?;
         }
         if let Some(needed) = self.disturbed_included {
@@ -488,7 +509,8 @@ impl TrackingJudge {
     }
 
     /// The result; if less than [`MIN_JUDGED_FRACTION`] of the samples after the settling time
-    /// could be judged, over every sample ([`Tracking::disturbed_included`]).
+    /// could be judged, and not [`MIN_JUDGED_SAMPLES`] covering the motion either, over every
+    /// sample ([`Tracking::disturbed_included`]).
     pub fn finish(self) -> Tracking {
         let total = self.out.judged + self.out.unjudged;
         let min = (MIN_JUDGED_FRACTION * total as f64).ceil() as usize;
@@ -496,7 +518,8 @@ impl TrackingJudge {
     }
 
     /// The result: the percentiles and command figures of the judged samples; if fewer than
-    /// `min_judged` were judged, the larger of those and the same over every sample, the
+    /// `min_judged` were judged (and not [`MIN_JUDGED_SAMPLES`] holding
+    /// [`MIN_JUDGED_MOVING_FRACTION`] of the moving samples), the larger of those and the same over every sample, the
     /// disturbed ones included ([`Tracking::disturbed_included`]). Panics without any Enabled
     /// sample after the settling time.
     pub fn finish_with(mut self, min_judged: usize) -> Tracking {
@@ -518,7 +541,12 @@ impl TrackingJudge {
         let judged = self.command_figures(u_max_v, false);
         let all = self.command_figures(u_max_v, true);
         let (p99_e, p99_fk) = p99_of(&self.errs, false);
-        let enough = self.out.judged >= min_judged;
+        let moving = self.cmds.iter().filter(|c| c.2).count();
+        let moving_judged = self.cmds.iter().filter(|c| c.1 && c.2).count();
+        (self.out.moving, self.out.moving_judged) = (moving, moving_judged);
+        let enough = self.out.judged >= min_judged
+            || (self.out.judged >= MIN_JUDGED_SAMPLES
+                && moving_judged as f64 >= MIN_JUDGED_MOVING_FRACTION * moving as f64);
         // Each figure over the judged samples, or (too few of them) the larger of that and the
         // same over every sample.
         self.out.command = [0, 1, 2].map(|j| {
@@ -741,6 +769,42 @@ mod tests {
         assert!((rough.p99_e_deg - 2.0).abs() < 1e-9, "{rough}");
         assert!(rough.command[0].saturation_frac > 0.3, "{rough}");
         assert!(std::panic::catch_unwind(|| rough.assert_command_within_rating()).is_err());
+    }
+
+    /// Fewer than half judged, but a thousand and more, spread over the motion: judged on them.
+    /// The same count taken from the rest phases only is not enough.
+    #[test]
+    fn a_thousand_undisturbed_samples_over_the_motion_are_enough() {
+        let run = |stall_while_moving_only: bool| {
+            let mut j = TrackingJudge::new(1_000_000, 0.0);
+            for c in 1..=4000u64 {
+                let moving = c % 1000 < 600; // 600 cycles moving, 400 at rest
+                let mut t = sample(c, if c % 300 < 100 { 0.1 } else { 0.3 });
+                t.motors[0].ref_vel_rad_s = if moving { 0.5 } else { 0.0 };
+                // a stall every 150 cycles (its window: 100 of them), or every 50 while moving
+                if (!stall_while_moving_only && c % 150 == 0)
+                    || (stall_while_moving_only && moving && c % 50 == 0)
+                {
+                    t.wake_latency_ns = 3_000_000;
+                }
+                j.observe(&t);
+            }
+            j.finish()
+        };
+        let spread = run(false);
+        assert!(
+            spread.judged >= MIN_JUDGED_SAMPLES && spread.judged < 2000,
+            "{spread}"
+        );
+        assert_eq!(spread.disturbed_included, None, "{spread}");
+        assert!(spread.moving_judged * 10 >= spread.moving, "{spread}");
+        let rest_only = run(true);
+        assert!(rest_only.judged >= MIN_JUDGED_SAMPLES, "{rest_only}");
+        assert!(
+            rest_only.moving_judged * 10 < rest_only.moving,
+            "{rest_only}"
+        );
+        assert!(rest_only.disturbed_included.is_some(), "{rest_only}");
     }
 
     /// Runs of judged samples too short for the spectrum: it is taken over every sample's runs,

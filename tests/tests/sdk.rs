@@ -36,6 +36,11 @@ impl BareStack {
             .arg("--out")
             .arg(&out)
             .current_dir(&repo)
+            // The binaries are built (the harness requires it, tests/src/lib.rs): not under
+            // cargo, so `hiprehab stack` does not rebuild them itself (a `cargo build --bins`
+            // resolves features without the examples' dev-dependencies and recompiles half the
+            // tree: 90 s in CI's fresh clone), as tests/demo.rs does.
+            .env_remove("CARGO")
             .stdin(Stdio::null())
             .stdout(std::fs::File::create(&stdout).unwrap())
             .stderr(std::fs::File::create(tmp.path().join("stack.stderr")).unwrap())

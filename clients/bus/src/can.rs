@@ -945,13 +945,10 @@ pub fn decode(frame: &CanFrame, nodes: NodeSet) -> Result<CanMessage, CanDecodeE
                 return Err(bad(CanField::Mode, modes.into()));
             }
             let mut motors = [MotorCommand::DISABLED; COMMAND_SLOTS];
-            for (k, m) in motors.iter_mut().enumerate() {
+            for (k, (m, voltage_mv)) in motors.iter_mut().zip(volts).enumerate() {
                 let raw = (modes >> (MODE_BITS_PER_SLOT * k as u32)) & 0b11;
                 let mode = DriveMode::from_u8(raw).ok_or(bad(CanField::Mode, modes.into()))?;
-                *m = MotorCommand {
-                    voltage_mv: volts[k],
-                    mode,
-                };
+                *m = MotorCommand { voltage_mv, mode };
             }
             CanMessage::Command(CanCommand { node, seq, motors })
         }
