@@ -3,7 +3,8 @@
 #   1. set-up (apt packages), 2. cargo tests of the whole workspace (unit, property,
 #   integration with real processes, the short fuzz run), 3. examples compile, API docs warning-free,
 #   the short soak, 4. systemd units verify,
-#   5. the PREEMPT_RT VM test (whole stack over SocketCAN vcan in qemu), 6. the Debian package
+#   5. the PREEMPT_RT VM tests (whole stack over SocketCAN vcan in qemu: the MCU-style drives, then
+#   CiA 402 drives), 6. the Debian package
 #   (packaging/build-deb.sh; its systemd VM test, tests/vm/run-systemd-test.sh, runs apart).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -31,6 +32,8 @@ if [[ -x tests/vm/run-vm-test.sh ]]; then
     step "PREEMPT_RT VM"
     if [[ -f tests/vm/payload-stack.sh ]]; then
         HIPREHAB_BIN_DIR=target/release HIPREHAB_VM_CONFIG_DIR=tests/vm/stack-config HIPREHAB_VM_TIMEOUT=420 HIPREHAB_VM_APPEND=noirqdebug tests/vm/run-vm-test.sh stack
+        step "PREEMPT_RT VM, CiA 402 drives (motor-io's can_cia402 backend, the emulator's --profile cia402)"
+        HIPREHAB_VM_OUT=out/vm-cia402 HIPREHAB_BIN_DIR=target/release HIPREHAB_VM_CONFIG_DIR=tests/vm/stack-config HIPREHAB_VM_TIMEOUT=420 HIPREHAB_VM_APPEND="noirqdebug hiprehab.backend=can_cia402" tests/vm/run-vm-test.sh stack
     else
         tests/vm/run-vm-test.sh smoke
     fi

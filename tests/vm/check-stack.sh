@@ -14,6 +14,33 @@ grep -Eq "vcan0 20[23]#" "$log" && fail "command frames at 0x202/0x203: the leg'
 grep -Eq "vcan0 080#( |$)" "$log" || fail "no SYNC frames 0x080 (DLC 0)"
 for id in 181 182 183; do grep -Eq "vcan0 $id#" "$log" || fail "no feedback frames 0x$id (TPDO, node ${id:2})"; done
 grep -Eq "vcan0 70[123]#" "$log" || fail "no heartbeat frames 0x701-0x703"
+backend=$(cat "$out/backend.txt" 2>/dev/null || echo can)
+if [[ $backend == can_cia402 ]]; then
+    # CiA 402 (docs/PROTOCOL.md §9): the boot's SDO exchange with every drive, the master's own
+    # heartbeat (node 127), and — decoded from the frames, not from our logs — the leg's
+    # controlword reaching enable operation (0x000F) and every drive's TPDO1 statusword reporting
+    # Operation enabled (CiA 402 mask 0x006F = 0x0027).
+    for n in 1 2 3; do
+        grep -Eq "vcan0 60$n#" "$log" || fail "no SDO requests to node $n (0x60$n)"
+        grep -Eq "vcan0 58$n#" "$log" || fail "no SDO responses from node $n (0x58$n)"
+    done
+    grep -Eq "vcan0 77F#05\b" "$log" || fail "no master heartbeat 0x77F (operational)"
+    python3 - "$log" <<'PY' || fail "the CiA 402 power state machine never reached Operation enabled on the wire"
+import re, sys
+cw_enabled, drives_enabled = False, set()
+for line in open(sys.argv[1]):
+    m = re.search(r"vcan0 ([0-9A-F]{3})#([0-9A-F]*)", line)
+    if not m:
+        continue
+    cob, data = int(m.group(1), 16), bytes.fromhex(m.group(2))
+    if cob == 0x201 and len(data) == 8 and int.from_bytes(data[:2], "little") & 0x008F == 0x000F:
+        cw_enabled = True
+    if 0x181 <= cob <= 0x183 and len(data) == 8 and int.from_bytes(data[:2], "little") & 0x006F == 0x0027:
+        drives_enabled.add(cob - 0x180)
+print(f"check-stack: cia402 on the wire: controlword enable operation {cw_enabled}, drives in Operation enabled {sorted(drives_enabled)}")
+sys.exit(0 if cw_enabled and drives_enabled == {1, 2, 3} else 1)
+PY
+fi
 ncmd=$(grep -Ec 'vcan0 201#' "$log" || true); nfb=$(grep -Ec 'vcan0 18[123]#' "$log" || true)
 nsync=$(grep -Ec 'vcan0 080#' "$log" || true)
 (( ncmd > 1000 && nsync > 1000 && nfb > 3000 )) || fail "too few frames: $ncmd commands, $nsync SYNC, $nfb feedback"
@@ -49,4 +76,4 @@ print(f"check-stack: OK: {c['samples']} cycles logged, no gaps, worst tracking e
       f"TCG timing (reported, not asserted): wake p50 {us('wake_latency','p50_ns'):.0f} µs p99 {us('wake_latency','p99_ns'):.0f} µs, "
       f"compute p50 {us('compute','p50_ns'):.0f} µs, round trip p50 {us('round_trip','p50_ns'):.0f} µs p99 {us('round_trip','p99_ns'):.0f} µs")
 PY
-echo "check-stack: $ncmd command, $nsync SYNC and $nfb feedback frames on vcan0"
+echo "check-stack: $backend: $ncmd command, $nsync SYNC and $nfb feedback frames on vcan0"

@@ -1,7 +1,10 @@
 #!/bin/sh
 # The whole stack over real SocketCAN (vcan0) in the PREEMPT_RT guest: emulator (the drives),
-# hiprehabd, motor-io (can backend), logger, planner (a flexion sine), operator CLI. Captures the
-# bus with candump. The host asserts in check-stack.sh. Timing under TCG is reported, not asserted.
+# hiprehabd, motor-io, logger, planner (a flexion sine), operator CLI. Captures the bus with
+# candump. The host asserts in check-stack.sh. Timing under TCG is reported, not asserted.
+# The drives' protocol comes from the kernel command line (run-vm-test.sh's HIPREHAB_VM_APPEND):
+# hiprehab.backend=can (default: the MCU-style drives, docs/PROTOCOL.md §2) or
+# hiprehab.backend=can_cia402 (CiA 402 servo drives, §9: SDO boot, power state machine).
 #
 # vm-require-bins: hiprehabd hiprehab-motor-io hiprehab-emulator hiprehab-logger hiprehab-planner hiprehab
 set -eu
@@ -20,6 +23,15 @@ stop() { # name timeout_s: SIGTERM and wait, record the exit code
     rc=0; wait "$p" || rc=$?; echo "$1 $rc" >> "$R/exit-codes.txt"
 }
 
+backend=can
+for a in $(cat /proc/cmdline); do case $a in hiprehab.backend=*) backend=${a#hiprehab.backend=} ;; esac; done
+case $backend in
+    can) profile=mcu ;;
+    can_cia402) profile=cia402 ;;
+    *) echo "stack: unknown hiprehab.backend=$backend (can or can_cia402)"; exit 1 ;;
+esac
+echo "$backend" > backend.txt
+echo "stack: backend $backend, emulator profile $profile"
 uname -a > uname.txt
 cat /sys/kernel/realtime > realtime.txt
 candump -L "$IF" > candump.log 2> candump.err & pid_candump=$!; pids="$pid_candump $pids"
@@ -27,12 +39,12 @@ sleep 1
 # The emulator plays the drives, hardware that no scheduler delays: SCHED_FIFO 60, below motor-io
 # (70) and the daemon (80). At SCHED_OTHER, TCG's slow CPUs left it to the real-time threads'
 # leftovers: 135-583 plant steps of >10 ms per run, 500 ms guarding trips (BENCHMARKS.md §4).
-start emulator hiprehab-emulator --config "$cfg" --can "$IF" --priority 60
+start emulator hiprehab-emulator --config "$cfg" --can "$IF" --profile "$profile" --priority 60
 start hiprehabd hiprehabd --config "$cfg" --rt require --hgrm-dir "$R/timing"
 sleep 3
 # --command-timeout-ms: motor-io's watchdog (20 ms on the robot) widened for TCG, which stalls the
 # daemon for tens of ms; a watchdog trip while enabled latches MotorFault in the daemon.
-start motor-io hiprehab-motor-io --config "$cfg" --backend can --iface "$IF" --rt require --command-timeout-ms 250
+start motor-io hiprehab-motor-io --config "$cfg" --backend "$backend" --iface "$IF" --rt require --command-timeout-ms 250
 start logger hiprehab-logger --config "$cfg" --out-dir "$R/logs" --name vm --continuous
 # wait for motor feedback to flow (TCG is slow)
 i=0
