@@ -971,7 +971,9 @@ impl<P: CanPort> MotorBackend for CanBackend<P> {
     }
 
     fn read(&mut self, now_ns: u64, out: &mut MotorFeedback) -> Result<(), BackendError> {
-        let deadline = self.sync_ns.saturating_add(self.settings.feedback_timeout_ns);
+        let deadline = self
+            .sync_ns
+            .saturating_add(self.settings.feedback_timeout_ns);
         // Answered the latest SYNC: a new answer since the last publish, with its sample number.
         let answered = |n: &Node, sample: u64| n.link.fresh && n.link.sample == Some(sample);
         let all_answered = |s: &Self| {
@@ -1054,30 +1056,12 @@ impl<P: CanPort> MotorBackend for CanBackend<P> {
         self.hb_lost_prev = hb_lost;
         out.supply_voltage_v = supply_mv.map_or(0.0, |mv| f64::from(mv) / 1000.0);
         out.bus = self.counters();
-        let result = if missing != 0 {
-            Err(BackendError::Timeout {
-                missing_slots: missing,
-            })
-        } else {
-            Ok(())
-        };
-        let fresh = self
+        let links = self
             .buses
-            .iter()
-            .all(|b| b.nodes.iter().all(|n| n.link.fresh));
-        self.publish = fresh || result.is_err() || bus_fault;
-        if self.publish {
-            for b in &mut self.buses {
-                for n in &mut b.nodes {
-                    n.link.fresh = false;
-                }
-            }
-        }
-        self.answered = self
-            .buses
-            .iter()
-            .flat_map(|b| b.nodes.iter().map(|n| n.link.answered_cycle))
-            .try_fold(u64::MAX, |m, c| c.map(|c| m.min(c)));
+            .iter_mut()
+            .flat_map(|b| b.nodes.iter_mut().map(|n| &mut n.link));
+        let (result, publish, answered) = gate_feedback(links, missing, bus_fault);
+        (self.publish, self.answered) = (publish, answered);
         result
     }
 }
@@ -1117,6 +1101,41 @@ impl<P: CanPort> FeedbackGate for CanBackend<P> {
             c.bus_off_count,
         ))
     }
+}
+
+/// The feedback gate at the end of a CAN read, the same for both CAN backends ([`FeedbackGate`]):
+/// publish when every drive answered this SYNC (each link fresh), on a time-out (`missing`: bit
+/// `1 << slot` per drive without an answer) or on a bus fault; what is published consumes the
+/// links' fresh marks; the answered cycle is the oldest of the drives'. Returns the read's result,
+/// whether to publish and the answered cycle. No allocation (at most [`MAX_MOTORS`] links).
+pub(crate) fn gate_feedback<'a>(
+    links: impl Iterator<Item = &'a mut MotorLink>,
+    missing: u8,
+    bus_fault: bool,
+) -> (Result<(), BackendError>, bool, Option<u64>) {
+    let mut set: [Option<&'a mut MotorLink>; MAX_MOTORS] = core::array::from_fn(|_| None);
+    for (slot, link) in set.iter_mut().zip(links) {
+        *slot = Some(link);
+    }
+    let result = if missing != 0 {
+        Err(BackendError::Timeout {
+            missing_slots: missing,
+        })
+    } else {
+        Ok(())
+    };
+    let publish = set.iter().flatten().all(|l| l.fresh) || result.is_err() || bus_fault;
+    if publish {
+        for l in set.iter_mut().flatten() {
+            l.fresh = false;
+        }
+    }
+    let answered = set
+        .iter()
+        .flatten()
+        .map(|l| l.answered_cycle)
+        .try_fold(u64::MAX, |m, c| c.map(|c| m.min(c)));
+    (result, publish, answered)
 }
 
 /// Budget lines for the start-up message: `"vcan0 69.6 %"`.

@@ -76,8 +76,8 @@ use hiprehab_shm::{backend, motor_fault, BusCounters, MotorFeedback, MOTORS_PER_
 
 use crate::backend::{BackendError, MotorBackend};
 use crate::can::{
-    apply_error_frame, clock_ns, emcy_faults, master_filter_ids, poll_ports, CanPort, CanSettings,
-    RxFrame, SocketPort, TxError, RECOVERY_PERIOD_NS, START_WAIT_NS,
+    apply_error_frame, clock_ns, emcy_faults, gate_feedback, master_filter_ids, poll_ports,
+    CanPort, CanSettings, RxFrame, SocketPort, TxError, RECOVERY_PERIOD_NS, START_WAIT_NS,
 };
 use crate::command::{Drive, ValidatedCommand};
 use crate::link::{add_wrapping, FeedbackGate, MotorLink};
@@ -1053,30 +1053,12 @@ impl<P: CanPort> MotorBackend for Cia402Backend<P> {
         }
         out.supply_voltage_v = 0.0;
         out.bus = self.counters();
-        let result = if missing != 0 {
-            Err(BackendError::Timeout {
-                missing_slots: missing,
-            })
-        } else {
-            Ok(())
-        };
-        let fresh = self
+        let links = self
             .buses
-            .iter()
-            .all(|b| b.nodes.iter().all(|n| n.link.fresh));
-        self.publish = fresh || result.is_err() || bus_fault;
-        if self.publish {
-            for b in &mut self.buses {
-                for n in &mut b.nodes {
-                    n.link.fresh = false;
-                }
-            }
-        }
-        self.answered = self
-            .buses
-            .iter()
-            .flat_map(|b| b.nodes.iter().map(|n| n.link.answered_cycle))
-            .try_fold(u64::MAX, |m, c| c.map(|c| m.min(c)));
+            .iter_mut()
+            .flat_map(|b| b.nodes.iter_mut().map(|n| &mut n.link));
+        let (result, publish, answered) = gate_feedback(links, missing, bus_fault);
+        (self.publish, self.answered) = (publish, answered);
         result
     }
 }
