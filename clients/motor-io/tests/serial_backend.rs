@@ -102,14 +102,17 @@ fn exchange(b: &mut SerialBackend, first: u64, cycles: u64, volts: f64) -> Vec<E
         }
         let requested_ns = monotonic_now_ns();
         b.request_sample(requested_ns).unwrap();
+        let timeouts = b.stats().timeouts;
         let mut fb = MotorFeedback::for_legs(LEG_MASK_RIGHT);
         let r = b.read(monotonic_now_ns(), &mut fb);
         if b.publishable() && r.is_ok() {
-            // Sampled after the request went out, before the read returned.
+            // Sampled before the read returned; after this request went out if it was answered
+            // (a read that timed out still holds the sample of an earlier, late answer).
             let t = b.sample_time_ns().unwrap();
+            let answered = b.stats().timeouts == timeouts;
             assert!(
-                t >= requested_ns && t <= monotonic_now_ns(),
-                "sample time {t}"
+                (!answered || t >= requested_ns) && t <= monotonic_now_ns(),
+                "sample time {t}, request sent at {requested_ns}, answered {answered}"
             );
         }
         out.push((fb, b.publishable(), b.answered_cycle(), r));
