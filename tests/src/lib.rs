@@ -25,19 +25,29 @@ pub use tracking::{Tracking, TrackingJudge};
 pub fn bin_dir() -> PathBuf {
     let exe = std::env::current_exe().expect("current exe");
     // target/<profile>/deps/<test> → target/<profile>
-    exe.parent().and_then(Path::parent).expect("target dir").to_path_buf()
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target dir")
+        .to_path_buf()
 }
 
 /// Path of a workspace binary; panics with the build command if it is missing.
 pub fn bin(name: &str) -> PathBuf {
     let p = bin_dir().join(name);
-    assert!(p.exists(), "{} not built: run `cargo build --workspace` (or `cargo test --workspace`)", p.display());
+    assert!(
+        p.exists(),
+        "{} not built: run `cargo build --workspace` (or `cargo test --workspace`)",
+        p.display()
+    );
     p
 }
 
 /// Repository root.
 pub fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repo root").to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("repo root")
+        .to_path_buf()
 }
 
 /// A test configuration: the shipped config with test-friendly real-time settings. Production
@@ -45,7 +55,11 @@ pub fn repo_root() -> PathBuf {
 /// single processes for 4–20 ms (see BENCHMARKS.md), and run degraded when not root.
 pub fn test_config() -> Config {
     let mut cfg = Config::load(&repo_root().join("config/hiprehab.toml")).expect("shipped config");
-    assert_eq!((cfg.robot.period_s * 1e9).round() as u64, PERIOD_NS, "the shipped period is the tests' PERIOD_NS");
+    assert_eq!(
+        (cfg.robot.period_s * 1e9).round() as u64,
+        PERIOD_NS,
+        "the shipped period is the tests' PERIOD_NS"
+    );
     cfg.daemon.rt_policy = RtPolicy::Degrade;
     cfg.daemon.feedback_timeout_cycles = 50;
     cfg.daemon.motor_io_dead_s = 0.1;
@@ -74,8 +88,15 @@ impl Stack {
         let dom = TestDomain::new(tag);
         let tmp = tempfile::tempdir().expect("tempdir");
         let cfg_path = tmp.path().join("hiprehab.toml");
-        std::fs::write(&cfg_path, toml::to_string(&cfg).expect("serialise config")).expect("write config");
-        Self { dom, tmp, cfg_path, cfg, children: Vec::new() }
+        std::fs::write(&cfg_path, toml::to_string(&cfg).expect("serialise config"))
+            .expect("write config");
+        Self {
+            dom,
+            tmp,
+            cfg_path,
+            cfg,
+            children: Vec::new(),
+        }
     }
 
     /// A command for a workspace binary with the domain's environment.
@@ -92,20 +113,34 @@ impl Stack {
     pub fn spawn(&mut self, name: &str, binary: &str, args: &[&str]) {
         let out = std::fs::File::create(self.tmp.path().join(format!("{name}.out"))).unwrap();
         let err = std::fs::File::create(self.tmp.path().join(format!("{name}.err"))).unwrap();
-        let child = self.command(binary).args(args).stdout(out).stderr(err).spawn().unwrap_or_else(|e| panic!("spawn {binary}: {e}"));
+        let child = self
+            .command(binary)
+            .args(args)
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn {binary}: {e}"));
         self.children.push((name.to_string(), child));
     }
 
     /// Start hiprehabd.
     pub fn start_daemon(&mut self) {
         let cfg = self.cfg_path.display().to_string();
-        self.spawn("hiprehabd", "hiprehabd", &["--config", &cfg, "--rt", "degrade"]);
+        self.spawn(
+            "hiprehabd",
+            "hiprehabd",
+            &["--config", &cfg, "--rt", "degrade"],
+        );
     }
 
     /// Start motor-io with the sim backend.
     pub fn start_motor_io(&mut self) {
         let cfg = self.cfg_path.display().to_string();
-        self.spawn("motor-io", "hiprehab-motor-io", &["--config", &cfg, "--backend", "sim", "--rt", "degrade"]);
+        self.spawn(
+            "motor-io",
+            "hiprehab-motor-io",
+            &["--config", &cfg, "--backend", "sim", "--rt", "degrade"],
+        );
     }
 
     /// Start `hiprehab-emulator --pty` (plus `extra` flags: `--gravity`, fault injection) as
@@ -115,7 +150,13 @@ impl Stack {
         let link = self.tmp.path().join("emulator.pty");
         let _ = std::fs::remove_file(&link);
         let link_s = link.display().to_string();
-        let mut args = vec!["--config", cfg.as_str(), "--pty", "--pty-link", link_s.as_str()];
+        let mut args = vec![
+            "--config",
+            cfg.as_str(),
+            "--pty",
+            "--pty-link",
+            link_s.as_str(),
+        ];
         // The emulator plays the drives and their MCU, hardware that the host's scheduler never
         // delays: SCHED_FIFO when this test may (below motor-io and the daemon, as in the demo),
         // so that the busy processes of a loaded machine do not starve it. Without the right it
@@ -130,7 +171,11 @@ impl Stack {
                     return p.trim().to_string();
                 }
             }
-            assert!(start.elapsed() < Duration::from_secs(10), "emulator wrote no pty path\n{}", self.logs("emulator"));
+            assert!(
+                start.elapsed() < Duration::from_secs(10),
+                "emulator wrote no pty path\n{}",
+                self.logs("emulator")
+            );
             std::thread::sleep(Duration::from_millis(10));
         }
     }
@@ -141,7 +186,16 @@ impl Stack {
         self.spawn(
             "motor-io",
             "hiprehab-motor-io",
-            &["--config", &cfg, "--backend", "serial", "--serial-device", device, "--rt", "degrade"],
+            &[
+                "--config",
+                &cfg,
+                "--backend",
+                "serial",
+                "--serial-device",
+                device,
+                "--rt",
+                "degrade",
+            ],
         );
     }
 
@@ -152,7 +206,10 @@ impl Stack {
 
     /// Run the CLI to completion.
     pub fn cli(&self, args: &[&str]) -> Output {
-        self.command("hiprehab").args(args).output().expect("run hiprehab")
+        self.command("hiprehab")
+            .args(args)
+            .output()
+            .expect("run hiprehab")
     }
 
     /// Run the CLI with --json and parse stdout.
@@ -161,27 +218,44 @@ impl Stack {
         a.push("--json");
         let o = self.cli(&a);
         let v = serde_json::from_slice(&o.stdout).unwrap_or_else(|e| {
-            panic!("hiprehab {args:?}: bad JSON ({e}): stdout {:?} stderr {:?}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+            panic!(
+                "hiprehab {args:?}: bad JSON ({e}): stdout {:?} stderr {:?}",
+                String::from_utf8_lossy(&o.stdout),
+                String::from_utf8_lossy(&o.stderr)
+            )
         });
         (o.status.success(), v)
     }
 
     /// Send a signal to a child.
     pub fn signal(&mut self, name: &str, sig: nix::sys::signal::Signal) {
-        let child = &self.children.iter().find(|(n, _)| n == name).unwrap_or_else(|| panic!("no child {name}")).1;
+        let child = &self
+            .children
+            .iter()
+            .find(|(n, _)| n == name)
+            .unwrap_or_else(|| panic!("no child {name}"))
+            .1;
         nix::sys::signal::kill(nix::unistd::Pid::from_raw(child.id() as i32), sig).expect("kill");
     }
 
     /// Wait for a child to exit (and forget it).
     pub fn wait(&mut self, name: &str, timeout: Duration) -> std::process::ExitStatus {
-        let i = self.children.iter().position(|(n, _)| n == name).unwrap_or_else(|| panic!("no child {name}"));
+        let i = self
+            .children
+            .iter()
+            .position(|(n, _)| n == name)
+            .unwrap_or_else(|| panic!("no child {name}"));
         let start = Instant::now();
         loop {
             if let Some(st) = self.children[i].1.try_wait().expect("try_wait") {
                 self.children.remove(i);
                 return st;
             }
-            assert!(start.elapsed() < timeout, "{name} did not exit within {timeout:?}\n{}", self.logs(name));
+            assert!(
+                start.elapsed() < timeout,
+                "{name} did not exit within {timeout:?}\n{}",
+                self.logs(name)
+            );
             std::thread::sleep(Duration::from_millis(10));
         }
     }
@@ -210,7 +284,10 @@ impl Drop for Stack {
             // Stopped with SIGTERM first, in reverse start order, so that each child writes its
             // exit summary into the logs kept below.
             for (_, c) in self.children.iter_mut().rev() {
-                let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(c.id() as i32), nix::sys::signal::Signal::SIGTERM);
+                let _ = nix::sys::signal::kill(
+                    nix::unistd::Pid::from_raw(c.id() as i32),
+                    nix::sys::signal::Signal::SIGTERM,
+                );
                 let start = Instant::now();
                 while matches!(c.try_wait(), Ok(None)) && start.elapsed() < Duration::from_secs(2) {
                     std::thread::sleep(Duration::from_millis(10));
@@ -224,8 +301,12 @@ impl Drop for Stack {
         if failed {
             // A failed test keeps its scratch directory (config, every child's stdout and
             // stderr with their exit summaries) for the post-mortem, and says where.
-            let kept = std::mem::replace(&mut self.tmp, tempfile::tempdir().expect("tempdir")).keep();
-            eprintln!("test failed: the stack's config and logs are kept in {}", kept.display());
+            let kept =
+                std::mem::replace(&mut self.tmp, tempfile::tempdir().expect("tempdir")).keep();
+            eprintln!(
+                "test failed: the stack's config and logs are kept in {}",
+                kept.display()
+            );
         }
     }
 }
@@ -247,15 +328,25 @@ pub struct Probe {
 impl Probe {
     /// Open the probe; with `publish_setpoints` it takes the (single) setpoint publisher slot.
     pub fn new(stack: &Stack, publish_setpoints: bool) -> Self {
-        Self::with_node(stack.dom.node(&format!("test-probe-{}", std::process::id())), publish_setpoints)
+        Self::with_node(
+            stack
+                .dom
+                .node(&format!("test-probe-{}", std::process::id())),
+            publish_setpoints,
+        )
     }
 
     /// Open the probe in a domain this test did not create (e.g. `hiprehab demo`'s private
     /// one), given its iceoryx2 prefix and root directory.
     pub fn attach(prefix: &str, root: &Path, publish_setpoints: bool) -> Self {
-        let cfg = hiprehab_shm::iceoryx2_config(Some(prefix), Some(root)).expect("iceoryx2 config of the domain");
-        let node = hiprehab_shm::create_node::<ipc::Service>(&format!("test-probe-{}", std::process::id()), &cfg, SignalHandlingMode::Disabled)
-            .expect("probe node");
+        let cfg = hiprehab_shm::iceoryx2_config(Some(prefix), Some(root))
+            .expect("iceoryx2 config of the domain");
+        let node = hiprehab_shm::create_node::<ipc::Service>(
+            &format!("test-probe-{}", std::process::id()),
+            &cfg,
+            SignalHandlingMode::Disabled,
+        )
+        .expect("probe node");
         Self::with_node(node, publish_setpoints)
     }
 
@@ -269,7 +360,15 @@ impl Probe {
             let s = qos::open_setpoint_service(&node).expect("setpoint service");
             qos::publisher(&s, &qos::POSE_SETPOINT).expect("setpoint publisher")
         });
-        Self { node, tel, cmd, setpoint, last: Telemetry::zeroed(), commands: Vec::new(), seq: 0 }
+        Self {
+            node,
+            tel,
+            cmd,
+            setpoint,
+            last: Telemetry::zeroed(),
+            commands: Vec::new(),
+            seq: 0,
+        }
     }
 
     /// Drain telemetry and commands.
@@ -298,7 +397,12 @@ impl Probe {
     }
 
     /// Poll until `pred(last telemetry)` holds or the timeout passes.
-    pub fn wait_for(&mut self, timeout: Duration, what: &str, mut pred: impl FnMut(&Telemetry) -> bool) -> Telemetry {
+    pub fn wait_for(
+        &mut self,
+        timeout: Duration,
+        what: &str,
+        mut pred: impl FnMut(&Telemetry) -> bool,
+    ) -> Telemetry {
         let start = Instant::now();
         loop {
             self.poll();
@@ -314,8 +418,12 @@ impl Probe {
     /// Publish a setpoint for leg 0 (right).
     pub fn send_pose(&mut self, angle_rad: [f64; 3], rate_rad_s: [f64; 3]) {
         self.seq += 1;
-        let sp = PoseSetpoint::new(self.seq, hiprehab_shm::monotonic_now_ns()).with_leg(0, angle_rad, rate_rad_s);
-        let p = self.setpoint.as_ref().expect("probe without setpoint publisher");
+        let sp = PoseSetpoint::new(self.seq, hiprehab_shm::monotonic_now_ns())
+            .with_leg(0, angle_rad, rate_rad_s);
+        let p = self
+            .setpoint
+            .as_ref()
+            .expect("probe without setpoint publisher");
         p.send_copy(sp).expect("send setpoint");
     }
 
@@ -354,6 +462,76 @@ pub const MAX_STALL_RETRIES: usize = 2;
 /// enough judged samples on a stalling machine.
 pub const MAX_STREAM_FACTOR: u32 = 3;
 
+/// Attempts of [`retry_while_too_disturbed`].
+pub const MAX_DISTURBED_ATTEMPTS: usize = 3;
+
+/// Runs a judged scenario (a whole test body: its own stack) up to [`MAX_DISTURBED_ATTEMPTS`]
+/// times. It is run again, after a pause, only when it failed on figures that had to include the
+/// disturbed samples ([`tracking::DISTURBED_INCLUDED`] in the panic message: the machine stalled
+/// through the whole run, as CI's does in a bad spell, and too few samples were left to judge the
+/// loop alone). A failure on undisturbed samples, or any other failure, fails at once; the last
+/// attempt's failure fails the test whatever it was.
+pub fn retry_while_too_disturbed(what: &str, scenario: impl Fn()) {
+    retry_while_too_disturbed_with(what, Duration::from_secs(10), scenario)
+}
+
+fn retry_while_too_disturbed_with(what: &str, pause: Duration, scenario: impl Fn()) {
+    for attempt in 1..=MAX_DISTURBED_ATTEMPTS {
+        let Err(e) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(&scenario)) else {
+            return;
+        };
+        let msg = e
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| e.downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if attempt == MAX_DISTURBED_ATTEMPTS || !msg.contains(tracking::DISTURBED_INCLUDED) {
+            std::panic::resume_unwind(e);
+        }
+        eprintln!("{what}: attempt {attempt} of {MAX_DISTURBED_ATTEMPTS} failed on figures that include the disturbed samples (the machine stalled throughout); again in {pause:?}");
+        std::thread::sleep(pause);
+    }
+}
+
+#[cfg(test)]
+mod retry_tests {
+    use super::*;
+    use std::cell::Cell;
+
+    /// Only a failure on figures that include disturbed samples is run again, at most
+    /// MAX_DISTURBED_ATTEMPTS times in all; any other failure fails at once.
+    #[test]
+    fn only_a_too_disturbed_failure_is_run_again() {
+        let p = Duration::ZERO;
+        let n = Cell::new(0);
+        retry_while_too_disturbed_with("t", p, || {
+            n.set(n.get() + 1);
+            assert!(
+                n.get() == 3,
+                "p99 0.6°; only 10 undisturbed samples: {}",
+                tracking::DISTURBED_INCLUDED
+            );
+        });
+        assert_eq!(n.get(), 3);
+        let n = Cell::new(0);
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            retry_while_too_disturbed_with("t", p, || {
+                n.set(n.get() + 1);
+                panic!("tracking error on undisturbed samples");
+            })
+        }));
+        assert!(r.is_err() && n.get() == 1);
+        let n = Cell::new(0);
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            retry_while_too_disturbed_with("t", p, || {
+                n.set(n.get() + 1);
+                panic!("{}", tracking::DISTURBED_INCLUDED);
+            })
+        }));
+        assert!(r.is_err() && n.get() == MAX_DISTURBED_ATTEMPTS);
+    }
+}
+
 /// How a judged stream ended.
 #[derive(Debug)]
 pub enum Streamed {
@@ -377,9 +555,17 @@ pub enum Streamed {
 /// with a [`TrackingJudge`] (see [`tracking`]): for `duration`, longer (up to
 /// [`MAX_STREAM_FACTOR`] × `duration`) until half of `duration`'s samples were judged; stops at
 /// the first sample that is not Enabled after having been Enabled.
-pub fn stream_sine(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, duration: Duration, settle_s: f64) -> Streamed {
+pub fn stream_sine(
+    probe: &mut Probe,
+    axis: usize,
+    amp_deg: f64,
+    freq_hz: f64,
+    duration: Duration,
+    settle_s: f64,
+) -> Streamed {
     let mut judge = TrackingJudge::new(PERIOD_NS, settle_s);
-    let wanted = ((duration.as_secs_f64() - settle_s).max(0.0) * 1e9 / PERIOD_NS as f64 * tracking::MIN_JUDGED_FRACTION) as usize;
+    let wanted = ((duration.as_secs_f64() - settle_s).max(0.0) * 1e9 / PERIOD_NS as f64
+        * tracking::MIN_JUDGED_FRACTION) as usize;
     let mut was_enabled = false;
     let mut left: Option<Telemetry> = None;
     drive_sine_until(probe, axis, amp_deg, freq_hz, |samples, elapsed| {
@@ -395,14 +581,26 @@ pub fn stream_sine(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, d
         (elapsed >= duration && judge.judged() >= wanted) || elapsed >= duration * MAX_STREAM_FACTOR
     });
     match left {
-        Some(t) => Streamed::Faulted { fault_bits: t.fault_bits, cycle: t.cycle, explained: judge.disturbed_at(t.cycle), so_far: judge.so_far() },
+        Some(t) => Streamed::Faulted {
+            fault_bits: t.fault_bits,
+            cycle: t.cycle,
+            explained: judge.disturbed_at(t.cycle),
+            so_far: judge.so_far(),
+        },
         None => Streamed::Judged(judge.finish_with(wanted.max(1))),
     }
 }
 
 /// Stream a sine about `axis` (amplitude ramped up over 0.5 s) for `duration` at 1 kHz, handing
 /// every telemetry sample to `each`, oldest first.
-pub fn drive_sine(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, duration: Duration, mut each: impl FnMut(&Telemetry)) {
+pub fn drive_sine(
+    probe: &mut Probe,
+    axis: usize,
+    amp_deg: f64,
+    freq_hz: f64,
+    duration: Duration,
+    mut each: impl FnMut(&Telemetry),
+) {
     drive_sine_until(probe, axis, amp_deg, freq_hz, |samples, elapsed| {
         samples.iter().for_each(&mut each);
         elapsed >= duration
@@ -419,20 +617,36 @@ pub fn drive_sine(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, du
 /// between two setpoints above `STALL_FRACTION_OF_HOLD` × `daemon.setpoint_hold_s`, or a
 /// rejection, stops sending until the daemon's stream is stale and its reference at rest; then
 /// [`Plan::reentry`] from there, the sine's clock paused at the last setpoint sent.
-fn drive_sine_until(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, mut stop: impl FnMut(&[Telemetry], Duration) -> bool) {
+fn drive_sine_until(
+    probe: &mut Probe,
+    axis: usize,
+    amp_deg: f64,
+    freq_hz: f64,
+    mut stop: impl FnMut(&[Telemetry], Duration) -> bool,
+) {
     use hiprehab_planner::stream::{REENTRY_MARGIN_S, REST_RATE_DEG_S, STALL_FRACTION_OF_HOLD};
     let cfg = test_config();
     let hold_s = cfg.daemon.setpoint_hold_s;
     let accel_rad_s2 = hiprehab_planner::Checker::new(&cfg, 1000.0).accel_limit_rad_s2();
     let cycles = (MAX_STREAM_FACTOR as f64 * 60.0 * freq_hz).ceil();
-    let spec = format!("sine:axis={},amp_deg={amp_deg},freq_hz={freq_hz},cycles={cycles},ramp_s=0.5", ["x", "y", "z"][axis]);
-    let session = hiprehab_planner::Session::from_quick(&[spec], &repo_root()).expect("the harness's sine is a valid exercise");
+    let spec = format!(
+        "sine:axis={},amp_deg={amp_deg},freq_hz={freq_hz},cycles={cycles},ramp_s=0.5",
+        ["x", "y", "z"][axis]
+    );
+    let session = hiprehab_planner::Session::from_quick(&[spec], &repo_root())
+        .expect("the harness's sine is a valid exercise");
     probe.poll();
     // Approached from the daemon's reference unless it is already at the start (the planner's
     // --no-approach rule: within half the jump tolerance), so the sine starts at once.
     let from = probe.last.legs[0].pose_ref_rad;
-    let at_start = from.iter().all(|a| a.to_degrees().abs() <= cfg.limits.setpoint_jump_deg * 0.5);
-    let mut plan = Arc::new(Plan::build(&session, &[Leg::Right], (!at_start).then_some([from, [0.0; 3]])));
+    let at_start = from
+        .iter()
+        .all(|a| a.to_degrees().abs() <= cfg.limits.setpoint_jump_deg * 0.5);
+    let mut plan = Arc::new(Plan::build(
+        &session,
+        &[Leg::Right],
+        (!at_start).then_some([from, [0.0; 3]]),
+    ));
     let start = Instant::now();
     let mut t0 = start;
     let mut rejected_seen = probe.last.counters.rejected_setpoints;
@@ -444,15 +658,23 @@ fn drive_sine_until(probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, 
         let samples = probe.poll_all();
         if let (None, Some((at, t_sent))) = (reentering, last_sent) {
             let gap_s = at.elapsed().as_secs_f64();
-            if gap_s > STALL_FRACTION_OF_HOLD * hold_s || probe.last.counters.rejected_setpoints > rejected_seen {
+            if gap_s > STALL_FRACTION_OF_HOLD * hold_s
+                || probe.last.counters.rejected_setpoints > rejected_seen
+            {
                 eprintln!("drive_sine: stream stale after {:.0} ms without a setpoint ({} rejected): re-entering", gap_s * 1e3, probe.last.counters.rejected_setpoints - rejected_seen);
                 reentering = Some((at, t_sent));
             }
         }
         if let Some((silent_since, paused_at_s)) = reentering {
             let l = &probe.last.legs[0];
-            let at_rest = l.pose_ref_rate_rad_s.iter().all(|v| v.to_degrees().abs() < REST_RATE_DEG_S);
-            if silent_since.elapsed().as_secs_f64() > hold_s + REENTRY_MARGIN_S && !samples.is_empty() && at_rest {
+            let at_rest = l
+                .pose_ref_rate_rad_s
+                .iter()
+                .all(|v| v.to_degrees().abs() < REST_RATE_DEG_S);
+            if silent_since.elapsed().as_secs_f64() > hold_s + REENTRY_MARGIN_S
+                && !samples.is_empty()
+                && at_rest
+            {
                 let re = plan.reentry(paused_at_s, [l.pose_ref_rad, [0.0; 3]], accel_rad_s2);
                 plan = Arc::new(re.plan);
                 t0 = Instant::now();
@@ -489,25 +711,46 @@ impl Stack {
             std::thread::sleep(Duration::from_millis(100));
             reset = self.cli_json(&["reset"]);
         }
-        assert!(reset.0, "reset refused for 2 s after a stall-explained fault: {}", reset.1);
-        probe.wait_for(Duration::from_secs(10), "Disabled after reset", |t| t.state == State::Disabled as u8);
+        assert!(
+            reset.0,
+            "reset refused for 2 s after a stall-explained fault: {}",
+            reset.1
+        );
+        probe.wait_for(Duration::from_secs(10), "Disabled after reset", |t| {
+            t.state == State::Disabled as u8
+        });
         let (ok, v) = self.cli_json(&["enable"]);
         assert!(ok, "enable refused after a stall-explained fault: {v}");
-        probe.wait_for(Duration::from_secs(10), "Enabled again", |t| t.state == State::Enabled as u8);
+        probe.wait_for(Duration::from_secs(10), "Enabled again", |t| {
+            t.state == State::Enabled as u8
+        });
     }
 
     /// [`stream_sine`] on an Enabled stack; a fault that a detected disturbance explains (the
     /// machine stalled, see [`tracking`]) is reported, reset and enabled again, and the sine
     /// streamed again, up to [`MAX_STALL_RETRIES`] times ([`Tracking::retries`]). A fault no
     /// disturbance explains fails at once, as does one more explained fault.
-    pub fn track_sine(&self, probe: &mut Probe, axis: usize, amp_deg: f64, freq_hz: f64, duration: Duration, settle_s: f64) -> Tracking {
+    pub fn track_sine(
+        &self,
+        probe: &mut Probe,
+        axis: usize,
+        amp_deg: f64,
+        freq_hz: f64,
+        duration: Duration,
+        settle_s: f64,
+    ) -> Tracking {
         for attempt in 0..=MAX_STALL_RETRIES {
             match stream_sine(probe, axis, amp_deg, freq_hz, duration, settle_s) {
                 Streamed::Judged(mut tr) => {
                     tr.retries = attempt;
                     return tr;
                 }
-                Streamed::Faulted { fault_bits, cycle, explained, so_far } => {
+                Streamed::Faulted {
+                    fault_bits,
+                    cycle,
+                    explained,
+                    so_far,
+                } => {
                     let faults: Vec<_> = hiprehab_shm::fault_names(fault_bits).collect();
                     assert!(
                         explained && attempt < MAX_STALL_RETRIES,
@@ -558,20 +801,43 @@ pub fn domain_processes(prefix: &str) -> Vec<DomainProcess> {
     let needle = format!("{}={prefix}", hiprehab_shm::ENV_PREFIX);
     let mut out = Vec::new();
     for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<i32>().ok()) else { continue };
-        let Ok(env) = std::fs::read(format!("/proc/{pid}/environ")) else { continue };
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<i32>().ok()) else {
+            continue;
+        };
+        let Ok(env) = std::fs::read(format!("/proc/{pid}/environ")) else {
+            continue;
+        };
         if !env.split(|b| *b == 0).any(|v| v == needle.as_bytes()) {
             continue;
         }
-        let Some(start_ticks) = proc_start_ticks(pid) else { continue };
+        let Some(start_ticks) = proc_start_ticks(pid) else {
+            continue;
+        };
         let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
-        let argv0 = cmdline.split(|b| *b == 0).next().map(|a| String::from_utf8_lossy(a).into_owned()).unwrap_or_default();
-        let name = Path::new(&argv0).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or(argv0);
+        let argv0 = cmdline
+            .split(|b| *b == 0)
+            .next()
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .unwrap_or_default();
+        let name = Path::new(&argv0)
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or(argv0);
         let uid = std::fs::read_to_string(format!("/proc/{pid}/status"))
             .ok()
-            .and_then(|s| s.lines().find_map(|l| l.strip_prefix("Uid:").and_then(|v| v.split_whitespace().next()?.parse().ok())))
+            .and_then(|s| {
+                s.lines().find_map(|l| {
+                    l.strip_prefix("Uid:")
+                        .and_then(|v| v.split_whitespace().next()?.parse().ok())
+                })
+            })
             .unwrap_or(u32::MAX);
-        out.push(DomainProcess { pid, start_ticks, name, uid });
+        out.push(DomainProcess {
+            pid,
+            start_ticks,
+            name,
+            uid,
+        });
     }
     out.sort_by_key(|p| p.pid);
     out
@@ -580,7 +846,10 @@ pub fn domain_processes(prefix: &str) -> Vec<DomainProcess> {
 /// SIGKILL every process of [`domain_processes`] (clean-up after a failed test).
 pub fn kill_domain_processes(prefix: &str) {
     for p in domain_processes(prefix) {
-        let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(p.pid), nix::sys::signal::Signal::SIGKILL);
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(p.pid),
+            nix::sys::signal::Signal::SIGKILL,
+        );
     }
 }
 

@@ -77,6 +77,10 @@ pub fn within_stall_window(
     (stall_start_ns..stall_end_ns.saturating_add(RECOVERY_CYCLES * period_ns)).contains(&t_ns)
 }
 
+/// In a [`Tracking`]'s text whenever a figure had to include the disturbed samples (and so in
+/// the message of a test that failed on it): [`crate::retry_while_too_disturbed`] looks for it.
+pub const DISTURBED_INCLUDED: &str = "the disturbed ones included";
+
 /// Telemetry samples kept for the report of a spike.
 const CONTEXT: usize = 24;
 
@@ -223,7 +227,7 @@ impl core::fmt::Display for Tracking {
                 c.hf_power_frac * 100.0,
                 c.hf_rms_v,
                 if c.hf_disturbed_included {
-                    " (spectrum over the disturbed samples too)"
+                    " (spectrum over every sample, the disturbed ones included)"
                 } else {
                     ""
                 }
@@ -253,7 +257,7 @@ impl core::fmt::Display for Tracking {
         if let Some(needed) = self.disturbed_included {
             write!(
                 f,
-                "; only {} undisturbed samples ({needed} needed): percentiles and command figures over all {} samples, the disturbed ones included",
+                "; only {} undisturbed samples ({needed} needed): percentiles and command figures over all {} samples, {DISTURBED_INCLUDED}",
                 self.judged,
                 self.judged + self.unjudged
             )?;
