@@ -31,7 +31,7 @@
 //! * `read`: waits until every drive's TPDO1 (statusword, position, current) answered this SYNC,
 //!   bounded by `motor_io.feedback_timeout_s`; misses are counted in `bus.dropped_frames`, the
 //!   [`FeedbackGate`] rule is the `can` backend's. Position in joint rad through
-//!   [`DriveUnits`] (`[plant]`'s encoder and gear), velocity the difference of consecutive
+//!   [`DriveUnits`](crate::units::DriveUnits) (`[plant]`'s encoder and gear), velocity the difference of consecutive
 //!   samples ([`MotorLink`]), current `0x6078` ‰ of `0x6075`. The answered cycle is the daemon
 //!   cycle of the last RPDO sent before the SYNC.
 //!
