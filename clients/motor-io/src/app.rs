@@ -26,12 +26,12 @@ use crate::can::{budget_text, CanBackend, CanSettings};
 use crate::can_cia402::{Cia402Backend, Cia402Settings};
 use crate::cli::{Args, BackendKind};
 use crate::edge::EdgeLimits;
-use crate::estop_input;
-use crate::source::{self, SourceGate};
 use crate::engine::{EngineConfig, MotorIo, Stats, DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS};
+use crate::estop_input;
 use crate::link::FeedbackGate;
 use crate::serial::{SerialBackend, SerialSettings};
 use crate::sim::SimBackend;
+use crate::source::{self, SourceGate};
 use crate::{leg_mask_of, legs_text};
 
 /// iceoryx2 node name of motor-io.
@@ -398,6 +398,14 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
             let text = settings.budget_text();
             let can = Cia402Backend::open(settings).map_err(|e| anyhow!(e))?;
             eprintln!("hiprehab-motor-io: CAN CiA 402 bus load (worst case) {text}");
+            let boots: Vec<String> = can
+                .boot_times_ns()
+                .map(|(iface, node, ns)| format!("{iface} node {node} {:.1} ms", ns as f64 / 1e6))
+                .collect();
+            eprintln!(
+                "hiprehab-motor-io: CiA 402 boot and configuration per drive: {}",
+                boots.join(", ")
+            );
             run_with(args, &config, engine_cfg, can)
         }
     }
@@ -458,7 +466,8 @@ fn run_with<B: MotorBackend + FeedbackGate>(
     // The source check and the E-stop pidfile last: nothing after them can fail before the
     // loop, which stops and removes both.
     let gate = Arc::new(SourceGate::default());
-    let source_thread = source::spawn(daemon_exe.clone(), Arc::clone(&gate), Arc::clone(&shutdown))?;
+    let source_thread =
+        source::spawn(daemon_exe.clone(), Arc::clone(&gate), Arc::clone(&shutdown))?;
     let iox_config = config_from_env().map_err(explain)?;
     let pidfile_path = hiprehab_shm::estop::motor_io_pidfile(&iox_config);
     let pidfile = estop_input::Pidfile::create(&pidfile_path)

@@ -298,6 +298,9 @@ pub struct Cia402Backend<P: CanPort> {
     hb_lost_prev: u8,
     /// The operator's reset, pending since (ns).
     reset_requested_ns: Option<u64>,
+    /// Per bus and slot: the drive's boot and configuration time (NMT reset to the last
+    /// `TorqueScale` read), ns; measured at start ([`Cia402Backend::boot_times_ns`]).
+    boot_ns: Vec<[u64; MOTORS_PER_LEG]>,
 }
 
 impl Cia402Backend<SocketPort> {
@@ -388,6 +391,7 @@ impl<P: CanPort> Cia402Backend<P> {
             answered: None,
             hb_lost_prev: 0,
             reset_requested_ns: None,
+            boot_ns: Vec::new(),
         };
         b.boot()?;
         Ok(b)
@@ -408,6 +412,7 @@ impl<P: CanPort> Cia402Backend<P> {
                     heartbeat_consumer_ms: self.settings.heartbeat_consumer_ms,
                 };
                 let iface = self.buses[b].iface.clone();
+                let t0 = clock_ns();
                 let mut boot = DriveBoot::new(
                     &cfg,
                     self.settings.boot_timeout_ns,
@@ -428,6 +433,10 @@ impl<P: CanPort> Cia402Backend<P> {
                     )
                 })?;
                 self.buses[b].nodes[k].scale = scale;
+                if self.boot_ns.len() <= b {
+                    self.boot_ns.push([0; MOTORS_PER_LEG]);
+                }
+                self.boot_ns[b][k] = clock_ns().saturating_sub(t0);
             }
         }
         for b in 0..self.buses.len() {
@@ -623,6 +632,17 @@ impl<P: CanPort> Cia402Backend<P> {
             .flat_map(|b| b.nodes.iter())
             .find(|n| n.slot == slot)
             .and_then(|n| n.state)
+    }
+
+    /// Each drive's boot and configuration time at start, ns: `(interface, node, ns)` in bus
+    /// and slot order (for the start-up message; BENCHMARKS.md §4).
+    pub fn boot_times_ns(&self) -> impl Iterator<Item = (&str, u8, u64)> + '_ {
+        self.buses.iter().zip(&self.boot_ns).flat_map(|(b, t)| {
+            b.nodes
+                .iter()
+                .zip(t)
+                .map(move |(n, ns)| (b.iface.as_str(), n.id.get(), *ns))
+        })
     }
 
     /// The operator's reset: the next controlword of every leg not enabled carries the rising

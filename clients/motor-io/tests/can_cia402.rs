@@ -203,6 +203,20 @@ fn power(b: &mut Cia402Backend<FakeBus>, k: usize) -> Option<PowerState> {
 #[test]
 fn boot_configures_reads_back_and_starts_every_drive() {
     let mut b = backend(Cia402Faults::default());
+    // Each drive's boot was timed, in bus and slot order.
+    let boots: Vec<(String, u8, u64)> = b
+        .boot_times_ns()
+        .map(|(i, n, ns)| (i.to_string(), n, ns))
+        .collect();
+    assert_eq!(
+        boots.iter().map(|x| x.1).collect::<Vec<_>>(),
+        [1, 2, 3],
+        "{boots:?}"
+    );
+    assert!(
+        boots.iter().all(|x| x.2 > 0 && x.2 < 10_000_000_000),
+        "{boots:?}"
+    );
     let port = b.port_mut(0).unwrap();
     for k in 0..3 {
         let n = port.node(k);
