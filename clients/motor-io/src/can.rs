@@ -881,18 +881,13 @@ impl<P: CanPort> CanBackend<P> {
     /// Sends `f` on bus `b`: `Ok(true)` sent, `Ok(false)` a full queue (counted in `queue_full`
     /// and the bus's `tx_errors`, not waited for), `Err` a socket error (counted in `tx_errors`).
     fn send_counted(&mut self, b: usize, f: &CanFrame) -> Result<bool, BackendError> {
-        match self.buses[b].port.send(f) {
-            Ok(()) => Ok(true),
-            Err(TxError::QueueFull) => {
-                self.stats.queue_full += 1;
-                add_wrapping(&mut self.buses[b].counters.tx_errors, 1);
-                Ok(false)
-            }
-            Err(TxError::Io(kind)) => {
-                add_wrapping(&mut self.buses[b].counters.tx_errors, 1);
-                Err(BackendError::Io(kind))
-            }
-        }
+        let bus = &mut self.buses[b];
+        send_counted(
+            &mut bus.port,
+            f,
+            &mut bus.counters,
+            &mut self.stats.queue_full,
+        )
     }
 }
 
@@ -1100,6 +1095,29 @@ impl<P: CanPort> FeedbackGate for CanBackend<P> {
             c.dropped_frames,
             c.bus_off_count,
         ))
+    }
+}
+
+/// Sends `f` on `port`, the same for both CAN backends: `Ok(true)` sent, `Ok(false)` a full
+/// queue (counted in `queue_full` and the bus's `tx_errors`, not waited for), `Err` a socket
+/// error (counted in `tx_errors`).
+pub(crate) fn send_counted<P: CanPort>(
+    port: &mut P,
+    f: &CanFrame,
+    counters: &mut BusCounters,
+    queue_full: &mut u64,
+) -> Result<bool, BackendError> {
+    match port.send(f) {
+        Ok(()) => Ok(true),
+        Err(TxError::QueueFull) => {
+            *queue_full += 1;
+            add_wrapping(&mut counters.tx_errors, 1);
+            Ok(false)
+        }
+        Err(TxError::Io(kind)) => {
+            add_wrapping(&mut counters.tx_errors, 1);
+            Err(BackendError::Io(kind))
+        }
     }
 }
 

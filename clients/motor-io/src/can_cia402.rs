@@ -77,7 +77,8 @@ use hiprehab_shm::{backend, motor_fault, BusCounters, MotorFeedback, MOTORS_PER_
 use crate::backend::{BackendError, MotorBackend};
 use crate::can::{
     apply_error_frame, clock_ns, emcy_faults, gate_feedback, master_filter_ids, poll_ports,
-    CanPort, CanSettings, RxFrame, SocketPort, TxError, RECOVERY_PERIOD_NS, START_WAIT_NS,
+    send_counted, CanPort, CanSettings, RxFrame, SocketPort, TxError, RECOVERY_PERIOD_NS,
+    START_WAIT_NS,
 };
 use crate::command::{Drive, ValidatedCommand};
 use crate::link::{add_wrapping, FeedbackGate, MotorLink};
@@ -826,18 +827,13 @@ impl<P: CanPort> Cia402Backend<P> {
     }
 
     fn send_counted(&mut self, b: usize, f: &CanFrame) -> Result<bool, BackendError> {
-        match self.buses[b].port.send(f) {
-            Ok(()) => Ok(true),
-            Err(TxError::QueueFull) => {
-                self.stats.queue_full += 1;
-                add_wrapping(&mut self.buses[b].counters.tx_errors, 1);
-                Ok(false)
-            }
-            Err(TxError::Io(kind)) => {
-                add_wrapping(&mut self.buses[b].counters.tx_errors, 1);
-                Err(BackendError::Io(kind))
-            }
-        }
+        let bus = &mut self.buses[b];
+        send_counted(
+            &mut bus.port,
+            f,
+            &mut bus.counters,
+            &mut self.stats.queue_full,
+        )
     }
 
     /// The automatic fault reset of §2.8's guarding recovery: every drive of the leg that is in
