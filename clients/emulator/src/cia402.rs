@@ -72,6 +72,9 @@ pub struct Cia402Faults {
     pub boot_delay_ms: u64,
     /// Every this many-th SYNC is not received (no TPDO answers it); 0 = none.
     pub miss_sync_every: u32,
+    /// SYNCs are missed (`miss_sync_every`) only from this many seconds after start; `None`:
+    /// from the start.
+    pub miss_sync_after_s: Option<f64>,
     /// EMCY `0x1000` (generic) with a fault on this rig motor this many seconds after start.
     pub emcy: Option<(usize, f64)>,
     /// Heartbeats stop this many seconds after start (every node of the bus).
@@ -904,7 +907,8 @@ impl Cia402Drives {
                     }
                     self.nodes[k].syncs = self.nodes[k].syncs.wrapping_add(1);
                     let every = self.faults.miss_sync_every;
-                    if every > 0 && self.nodes[k].syncs % every == 0 {
+                    let missing = self.faults.miss_sync_after_s.is_none_or(|s| self.after(Some(s), now_ns));
+                    if every > 0 && missing && self.nodes[k].syncs % every == 0 {
                         self.cia_stats.syncs_missed += 1;
                         continue;
                     }
@@ -1591,6 +1595,26 @@ mod tests {
         b.nmt(NmtCommand::Start);
         let answered: Vec<usize> = (0..8).map(|_| b.cycle(Controlword(0), 0).len()).collect();
         assert_eq!(answered, [3, 3, 3, 0, 3, 3, 3, 0]);
+        // Every SYNC missed, only from 5 ms after start (1 ms per cycle).
+        let mut b = Bench::new(
+            Cia402Faults {
+                miss_sync_every: 1,
+                miss_sync_after_s: Some(0.005),
+                ..Default::default()
+            },
+            MotorFaults::default(),
+        );
+        b.configure();
+        b.nmt(NmtCommand::Start);
+        let answered: Vec<(bool, usize)> = (0..12)
+            .map(|_| {
+                let n = b.cycle(Controlword(0), 0).len();
+                (b.t < 5 * MS, n)
+            })
+            .collect();
+        assert!(answered.iter().any(|&(before, n)| before && n == 3), "{answered:?}");
+        assert!(answered.iter().all(|&(before, n)| n == if before { 3 } else { 0 }), "{answered:?}");
+        assert!(answered.iter().any(|&(_, n)| n == 0));
         // Slow boot: no boot-up, no SDO answer before the delay.
         let mut b = Bench::new(
             Cia402Faults {

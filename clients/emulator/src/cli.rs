@@ -204,6 +204,11 @@ pub struct Args {
     #[arg(long, value_name = "N", default_value_t = 0, requires = "can")]
     pub miss_sync_every: u32,
 
+    /// CiA 402: `--miss-sync-every` only from this many seconds after start (default: from the
+    /// start); e.g. `--miss-sync-every 1 --miss-sync-after 10`: every TPDO missing from 10 s on.
+    #[arg(long, value_name = "S", value_parser = parse_seconds, requires = "miss_sync_every")]
+    pub miss_sync_after: Option<f64>,
+
     /// CiA 402: EMCY 0x1000 with a drive fault on MOTOR (1-based) AFTER_S seconds after start.
     #[arg(long, value_name = "MOTOR[:AFTER_S]", value_parser = parse_stuck, requires = "can")]
     pub emcy: Option<StuckEncoder>,

@@ -494,12 +494,13 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
             sdo_abort_index: args.sdo_abort_index,
             boot_delay_ms: args.boot_delay_ms,
             miss_sync_every: args.miss_sync_every,
+            miss_sync_after_s: args.miss_sync_after,
             emcy,
             heartbeat_stop_after_s: args.heartbeat_stop_after,
             bus_off_after_s: args.bus_off_after,
         };
         if args.profile == CanProfile::Mcu && cia402_faults != Cia402Faults::default() {
-            bail!("--sdo-abort-index, --boot-delay-ms, --miss-sync-every, --emcy, --heartbeat-stop-after and --bus-off-after need --profile cia402");
+            bail!("--sdo-abort-index, --boot-delay-ms, --miss-sync-every, --miss-sync-after, --emcy, --heartbeat-stop-after and --bus-off-after need --profile cia402");
         }
         let mut buses = Vec::new();
         for (leg_i, iface) in args.can.iter().enumerate() {
