@@ -11,7 +11,7 @@ use hiprehab_shm::{
     LEG_MASK_RIGHT, SERVICE_CONTROL, SERVICE_MOTOR_COMMAND, SERVICE_MOTOR_FEEDBACK, SERVICE_POSE_SETPOINT,
     SERVICE_TELEMETRY, PoseSetpoint, Telemetry,
 };
-use hiprehab_tests::{test_config, Probe, Stack};
+use hiprehab_tests::{repo_root, test_config, Probe, Stack};
 
 const T: Duration = Duration::from_secs(10);
 
@@ -122,6 +122,7 @@ fn every_process_refuses_a_pre_created_service() {
         .unwrap();
     let cfg = s.cfg_path.display().to_string();
     let out_dir = s.tmp.path().join("rec").display().to_string();
+    let mut commands: Vec<(&str, std::process::Command)> = Vec::new();
     for (what, binary, args) in [
         ("hiprehabd", "hiprehabd", vec!["--config", cfg.as_str(), "--rt", "degrade"]),
         ("motor-io", "hiprehab-motor-io", vec!["--config", cfg.as_str(), "--backend", "sim", "--rt", "degrade"]),
@@ -135,6 +136,21 @@ fn every_process_refuses_a_pre_created_service() {
     ] {
         let mut cmd = s.command(binary);
         cmd.args(&args);
+        commands.push((what, cmd));
+    }
+    // The Python planner package (clients/python: hiprehab.robot.verify_pubsub) checks the same.
+    // (its venv prepared first: created from PyPI on first use, which is not what is timed here)
+    let setup = std::process::Command::new(repo_root().join("tests/python_planner.sh")).arg("--setup").status().unwrap();
+    assert!(setup.success(), "tests/python_planner.sh --setup failed");
+    let mut py = std::process::Command::new(repo_root().join("tests/python_planner.sh"));
+    py.arg(repo_root().join("clients/python/hiprehab_planner.py"))
+        .args(["--config", cfg.as_str(), "--axis", "x", "--amp-deg", "5", "--freq-hz", "0.5", "--cycles", "1"])
+        .current_dir(s.tmp.path());
+    for (k, v) in s.dom.env() {
+        py.env(k, v);
+    }
+    commands.push(("python planner", py));
+    for (what, mut cmd) in commands {
         let mut child = cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
         let start = Instant::now();
         let status = loop {

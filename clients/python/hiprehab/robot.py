@@ -18,6 +18,7 @@ grid (missed slots skipped, never a burst), and the supervision built in:
 
 from __future__ import annotations
 
+import ctypes
 import math
 import os
 import signal
@@ -58,16 +59,53 @@ def iceoryx2_config(iox2):
 
 
 def open_pubsub(iox2, node, name, payload, qos):
-    return (node.service_builder(iox2.ServiceName.new(name))
-            .publish_subscribe(payload)
-            .max_publishers(qos["max_publishers"])
-            .max_subscribers(qos["max_subscribers"])
-            .max_nodes(qos["max_nodes"])
-            .history_size(qos["history_size"])
-            .subscriber_max_buffer_size(qos["subscriber_max_buffer_size"])
-            .subscriber_max_borrowed_samples(qos["subscriber_max_borrowed_samples"])
-            .enable_safe_overflow(qos["enable_safe_overflow"])
-            .open_or_create())
+    """Open (or create) the service and verify its static config (:func:`verify_pubsub`)."""
+    service = (node.service_builder(iox2.ServiceName.new(name))
+               .publish_subscribe(payload)
+               .max_publishers(qos["max_publishers"])
+               .max_subscribers(qos["max_subscribers"])
+               .max_nodes(qos["max_nodes"])
+               .history_size(qos["history_size"])
+               .subscriber_max_buffer_size(qos["subscriber_max_buffer_size"])
+               .subscriber_max_borrowed_samples(qos["subscriber_max_borrowed_samples"])
+               .enable_safe_overflow(qos["enable_safe_overflow"])
+               .open_or_create())
+    verify_pubsub(iox2, name, service.static_config, payload, qos)
+    return service
+
+
+class StaticConfigMismatch(PlannerError):
+    """An opened service's static config is not exactly hiprehab's (exit 1): shm-types'
+    ``ShmError::StaticConfigMismatch``, the same message."""
+
+    def __init__(self, service, setting, expected, found):
+        super().__init__(EXIT_RUNTIME, f"service {service!r} exists with {setting} = {found}, hiprehab requires exactly {expected}: "
+                                       "it was created by a process that is not hiprehab's (or of another version); stop every "
+                                       "process of this iceoryx2 domain and remove the service, then start the stack again")
+        self.service, self.setting, self.expected, self.found = service, setting, expected, found
+
+
+def verify_pubsub(iox2, name, found, payload, qos):
+    """Check an opened service's static config against ``qos`` and the payload type, exactly, as
+    shm-types' ``PubSubQos::verify`` does: iceoryx2 opens any service whose limits are at least
+    the requested ones, so a service pre-created with ``max_publishers = 2`` would let a second
+    publisher in beside ours. The payload must be ``payload`` (type name, size, alignment, fixed
+    size: the binding's ``TypeDetail`` equality) and the user header the unit type."""
+    for setting, value in (("max_publishers", found.max_publishers), ("max_subscribers", found.max_subscribers),
+                           ("max_nodes", found.max_nodes), ("history_size", found.history_size),
+                           ("subscriber_max_buffer_size", found.subscriber_max_buffer_size),
+                           ("subscriber_max_borrowed_samples", found.subscriber_max_borrowed_samples),
+                           ("enable_safe_overflow", found.has_safe_overflow)):
+        if value != qos[setting]:
+            raise StaticConfigMismatch(name, setting, qos[setting], value)
+    types = found.message_type_details
+    want = (iox2.TypeDetail.new().type_variant(iox2.TypeVariant.FixedSize)
+            .type_name(iox2.TypeName.new(payload.type_name())).size(ctypes.sizeof(payload)).alignment(ctypes.alignment(payload)))
+    if not types.payload == want:
+        raise StaticConfigMismatch(name, "payload type", want, types.payload)
+    unit = iox2.TypeDetail.new()
+    if not types.user_header == unit:
+        raise StaticConfigMismatch(name, "user header type", unit, types.user_header)
 
 
 _signal = [None]
@@ -125,6 +163,9 @@ class Robot:
             tel_service = open_pubsub(iox2, self._node, SERVICE_TELEMETRY, Telemetry, QOS_TELEMETRY)
             self._telemetry = tel_service.subscriber_builder().buffer_size(64).create()
             sp_service = open_pubsub(iox2, self._node, SERVICE_POSE_SETPOINT, PoseSetpoint, QOS_POSE_SETPOINT)
+        except StaticConfigMismatch:
+            self.close()
+            raise
         except Exception as e:  # the binding's errors are plain exceptions with the iceoryx2 reason
             self.close()
             raise PlannerError(EXIT_RUNTIME, f"iceoryx2 (prefix {self.prefix!r}, root {self.root!r}): {type(e).__name__}: {e}")
