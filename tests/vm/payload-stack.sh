@@ -71,9 +71,119 @@ hiprehab status --json > status-end.json
 hiprehab stats --json > stats.json
 hiprehab disable --json > disable.json
 sleep 1
-for n in logger motor-io hiprehabd emulator; do stop "$n"; done
+if [ "$backend" != can_cia402 ]; then
+    for n in logger motor-io hiprehabd emulator; do stop "$n"; done
+else
+    # The daemon stays up for the fault cases below (a motor-io restart is a fault it latches
+    # while Disabled, reset as on the robot).
+    for n in logger motor-io emulator; do stop "$n"; done
+fi
 kill "$pid_candump" 2>/dev/null || true; wait "$pid_candump" 2>/dev/null || true
 echo "stack: candump captured $(wc -l < candump.log) frames"
+
+# ---- CiA 402 fault cases (issue 13 item 7) ----------------------------------------------------
+# Each case: a fresh emulator with one injection and a fresh motor-io (the drives boot again),
+# its own candump of vcan0 plus a marker bus vcanm (cansend vcanm 7E0#NN after each step of this
+# script, so the host orders the steps against the frames by the capture alone), its own logger
+# (CSV: the daemon's telemetry, measured angles and motor fault bits). The host judges in
+# check-cia402-faults.sh; this script only records (a case never stops the others).
+# Boot cases: motor-io must refuse to start, naming node, object and abort code, and nothing is
+# enabled. Run-time cases: the injection fires INJ_S after the emulator started, by then the
+# operator enabled and a planned motion runs; the script waits for the latched fault, records
+# the state, waits HOLD_S (no motion may follow), records again, then tries the operator's reset.
+INJ_S=${HIPREHAB_VM_FAULT_INJ_S:-14}
+HOLD_S=4
+up() { cut -d' ' -f1 /proc/uptime; }
+mark() { cansend vcanm "7E0#$1" 2>/dev/null || true; }
+now_state() { hiprehab status --json 2>/dev/null | sed -n 's/^  "state": "\(.*\)",$/\1/p'; }
+fault_case() { # case kind(boot|run) emulator-injection-args...
+    fc=$1; kind=$2; shift 2
+    d=faults/$fc; mkdir -p "$d"
+    echo "$kind $*" > "$d/case.txt"
+    echo "stack: fault case $fc ($kind): emulator $*"
+    candump -L vcan0 vcanm > "$d/candump.log" 2> "$d/candump.err" & cpid=$!; pids="$cpid $pids"
+    sleep 1
+    hiprehab status --json > "$d/status-before.json" 2>&1 || true
+    echo "inj_s $INJ_S" > "$d/timeline.txt"; echo "emulator_start $(up)" >> "$d/timeline.txt"
+    mark 01
+    start "emu-$fc" hiprehab-emulator --config "$cfg" --can vcan0 --profile cia402 --priority 60 "$@"
+    start "mio-$fc" hiprehab-motor-io --config "$cfg" --backend can_cia402 --iface vcan0 --rt require --command-timeout-ms 250
+    if [ "$kind" = boot ]; then
+        eval "p=\$pid_$(var "mio-$fc")"
+        i=0; while kill -0 "$p" 2>/dev/null && [ "$i" -lt 60 ]; do i=$((i + 1)); sleep 1; done
+        rc=0; kill -0 "$p" 2>/dev/null && { echo "motor-io still running after 60 s" >> "$d/notes.txt"; kill -TERM "$p"; }
+        wait "$p" || rc=$?
+        echo "$rc" > "$d/motor-io-exit.txt"
+        mark 02
+        hiprehab status --json > "$d/status-after.json" 2>&1 || true
+        hiprehab enable --json > "$d/enable.json" 2>&1 || true
+        sleep 2
+        hiprehab status --json > "$d/status-end.json" 2>&1 || true
+        mark 03
+    else
+        start "log-$fc" hiprehab-logger --config "$cfg" --out-dir "$d/logs" --name "$fc" --continuous --csv --quiet
+        i=0; base=$(sed -n 's/.*"feedback_received": \([0-9]*\).*/\1/p' "$d/status-before.json"); base=${base:-0}
+        while :; do
+            n=$(hiprehab status --json 2>/dev/null | sed -n 's/.*"feedback_received": \([0-9]*\).*/\1/p')
+            [ "${n:-0}" -gt $((base + 100)) ] && break
+            i=$((i + 1)); [ "$i" -lt 60 ] || { echo "no feedback after 60 s" >> "$d/notes.txt"; break; }
+            sleep 1
+        done
+        i=0
+        until hiprehab enable --json > "$d/enable.json" 2>&1; do
+            i=$((i + 1)); [ "$i" -lt 10 ] || { echo "enable refused 10 times" >> "$d/notes.txt"; break; }
+            hiprehab reset --json > "$d/reset-before-enable-$i.json" 2>&1 || true
+            sleep 1
+        done
+        echo "enabled $(up)" >> "$d/timeline.txt"
+        mark 02
+        hiprehab-planner --config "$cfg" --exercise "sine:axis=x,amp_deg=20,freq_hz=0.25,cycles=10" --rate-hz 250 --wait-enabled-s 30 > "$d/planner.log" 2>&1 & ppid=$!
+        i=0; st=""
+        while [ "$i" -lt $((INJ_S + 40)) ]; do
+            st=$(now_state); [ "$st" = fault ] && break
+            i=$((i + 1)); sleep 1
+        done
+        echo "fault_seen $(up) state ${st:-?}" >> "$d/timeline.txt"
+        mark 03
+        hiprehab status --json > "$d/status-fault.json" 2>&1 || true
+        sleep "$HOLD_S"
+        hiprehab status --json > "$d/status-hold.json" 2>&1 || true
+        mark 04
+        prc=0; kill -0 "$ppid" 2>/dev/null && { echo "planner still running after the hold" >> "$d/notes.txt"; kill -TERM "$ppid"; }
+        wait "$ppid" || prc=$?
+        echo "$prc" > "$d/planner-exit.txt"
+        # The operator's reset: clears only faults whose cause is gone, never enables.
+        hiprehab reset --json > "$d/reset.json" 2>&1 || true
+        mark 05
+        sleep 3
+        hiprehab status --json > "$d/status-reset.json" 2>&1 || true
+        mark 06
+        eval "p=\$pid_$(var "log-$fc")"; kill -TERM "$p" 2>/dev/null || true; wait "$p" || echo "logger $?" >> "$d/notes.txt"
+        eval "p=\$pid_$(var "mio-$fc")"; kill -TERM "$p" 2>/dev/null || true; rc=0; wait "$p" || rc=$?
+        echo "$rc" > "$d/motor-io-exit.txt"
+    fi
+    echo "end $(up)" >> "$d/timeline.txt"
+    eval "p=\$pid_$(var "emu-$fc")"; kill -TERM "$p" 2>/dev/null || true; rc=0; wait "$p" || rc=$?
+    echo "$rc" > "$d/emulator-exit.txt"
+    sleep 1
+    kill "$cpid" 2>/dev/null || true; wait "$cpid" 2>/dev/null || true
+    mv "$R/emu-$fc.log" "$d/emulator.log"; mv "$R/mio-$fc.log" "$d/motor-io.log"
+    [ ! -f "$R/log-$fc.log" ] || mv "$R/log-$fc.log" "$d/logger.log"
+    echo "stack: fault case $fc: $(wc -l < "$d/candump.log") frames, $(cat "$d/timeline.txt" | tr '\n' ' ')"
+}
+if [ "$backend" = can_cia402 ]; then
+    cp "$cfg" config.toml
+    ip link add dev vcanm type vcan && ip link set up vcanm
+    t_faults=$(up)
+    fault_case sdo-abort boot --sdo-abort-index 0x6060
+    fault_case slow-boot boot --boot-delay-ms 5000
+    fault_case emcy run --emcy "1:$INJ_S"
+    fault_case heartbeat-loss run --heartbeat-stop-after "$INJ_S"
+    fault_case missed-sync run --miss-sync-every 1 --miss-sync-after "$INJ_S"
+    fault_case bus-off run --bus-off-after "$INJ_S"
+    echo "stack: fault cases took $(awk -v a="$t_faults" -v b="$(up)" 'BEGIN { printf "%.0f", b - a }') s (guest uptime)"
+    stop hiprehabd
+fi
 cat exit-codes.txt
 cat stats.json
 echo "stack: done"
