@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Installs what the tests need on a fresh Debian machine (idempotent, fast when done):
 # apt packages for the VM tests (qemu, busybox, can-utils; mmdebstrap and e2fsprogs for the
-# systemd VM test's Debian root fs), the Debian package (dpkg-dev, binutils), cyclictest, python venv.
+# systemd VM test's Debian root fs), the Debian package (dpkg-dev, binutils), cyclictest, python venv;
+# python3-can and python3-pip for the CANopen interop VM test (its host-side decoder, the canopen wheel).
 set -euo pipefail
 need=()
-for pkg in qemu-system-x86 busybox-static can-utils rt-tests python3-venv mmdebstrap e2fsprogs dpkg-dev binutils; do
+for pkg in qemu-system-x86 busybox-static can-utils rt-tests python3-venv mmdebstrap e2fsprogs dpkg-dev binutils python3-can python3-pip; do
     dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || need+=("$pkg")
 done
 if [[ $(id -u) -ne 0 ]]; then SUDO=sudo; else SUDO=; fi

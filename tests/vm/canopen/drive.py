@@ -157,6 +157,13 @@ class Drive:
                     raise SdoAbortedError(0x06040042)
         if index == 0x6040:
             self.on_controlword(value)
+        if subindex == 1 and (0x1400 <= index <= 0x15FF or 0x1800 <= index <= 0x19FF):
+            # A PDO's COB-ID: valid → its configuration takes effect now (CiA 301), read by the
+            # package from the data store, which gets the value first (the package stores it
+            # after this callback again, the same bytes).
+            self.node.data_store.setdefault(index, {})[subindex] = bytes(data)
+            rx = index < 0x1800
+            self.configure_pdo(rx, index - (0x1400 if rx else 0x1800) + 1)
 
     def check_mapping(self, entry, rx):
         index, sub, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
@@ -200,7 +207,6 @@ class Drive:
             self.log(f"node {self.id} NMT {'reset node' if cmd == 0x81 else 'reset communication'}: boot-up sent, {nmt.state}")
         elif cmd == 0x01:
             with self.lock:
-                self.configure_pdos()
                 self.syncs = 0
             self.log(f"node {self.id} NMT start: {nmt.state}")
         else:
@@ -215,23 +221,30 @@ class Drive:
             except (KeyError, ValueError):
                 pass
         self.pdo_subscribed = []
+        for maps in (self.node.rpdo.map, self.node.tpdo.map):
+            for m in maps.values():
+                m.enabled = False
 
-    def configure_pdos(self):
-        """The PDOs as the master configured them: read by the package from the data store."""
-        self.unsubscribe_pdos()
-        self.node.rpdo.read()
-        self.node.tpdo.read()
-        for n, m in self.node.rpdo.map.items():
-            if m.enabled:
-                self.pdo_subscribed.append((m.cob_id, m.on_message))
-                if self.on_rpdo not in m.callbacks:
-                    m.add_callback(self.on_rpdo)
-        for kind, maps in (("RPDO", self.node.rpdo.map), ("TPDO", self.node.tpdo.map)):
-            for n, m in maps.items():
-                entries = ", ".join(f"0x{v.index:04X}:{v.subindex:02X}/{v.length}" for v in m.map)
-                self.log(f"node {self.id} {kind}{n}: {'valid' if m.enabled else 'invalid'} "
-                         f"COB-ID 0x{m.cob_id:03X} type {m.trans_type} "
-                         f"event/deadline {m.event_timer} [{entries}]")
+    def configure_pdo(self, rx, n):
+        """PDO `n` as the master configured it: `PdoMap.read()` of the package, from the data
+        store (COB-ID, transmission type, deadline/event timer, mapping)."""
+        maps = self.node.rpdo.map if rx else self.node.tpdo.map
+        m = maps[n]
+        for cob, cb in [x for x in self.pdo_subscribed if x[1] == m.on_message]:
+            try:
+                self.network.unsubscribe(cob, cb)
+            except (KeyError, ValueError):
+                pass
+            self.pdo_subscribed.remove((cob, cb))
+        m.read()                                 # subscribes the map's on_message when valid
+        if m.enabled:
+            self.pdo_subscribed.append((m.cob_id, m.on_message))
+            if rx and self.on_rpdo not in m.callbacks:
+                m.add_callback(self.on_rpdo)
+        entries = ", ".join(f"0x{v.index:04X}:{v.subindex:02X}/{v.length}" for v in m.map)
+        self.log(f"node {self.id} {'RPDO' if rx else 'TPDO'}{n}: {'valid' if m.enabled else 'invalid'} "
+                 f"COB-ID 0x{m.cob_id:03X} type {m.trans_type} "
+                 f"event/deadline {m.event_timer} [{entries}]")
 
     # ------------------------------------------------------------------------- PDOs
     def on_rpdo(self, pdo_map):

@@ -32,7 +32,7 @@ sleep 1
 # real-time threads' leftovers).
 start drive chrt -f 60 python3 "$D/drive.py" --iface "$IF" --eds "$D/drive.eds" --nodes 1 2 3 --log "$R/drive-events.log"
 i=0
-until [ "$(grep -c 'powered on' drive-events.log 2>/dev/null || echo 0)" -ge 3 ]; do
+until [ "$(cat drive-events.log 2>/dev/null | grep -c "powered on")" -ge 3 ]; do
     i=$((i + 1)); [ "$i" -lt 120 ] || { echo "payload: the python drives did not start"; cat drive.log; exit 1; }
     sleep 0.5
 done
@@ -40,7 +40,9 @@ event drives-up
 start hiprehabd hiprehabd --config "$cfg" --rt require
 sleep 3
 event motor-io-start
-start motor-io hiprehab-motor-io --config "$cfg" --backend can_cia402 --iface "$IF" --rt require --command-timeout-ms 250
+# --command-timeout-ms as payload-stack.sh (TCG); --sdo-timeout-ms 1000: the python drives answer
+# an SDO request in 10-100+ ms under TCG (Rust emulator: well under motor-io's default 100 ms).
+start motor-io hiprehab-motor-io --config "$cfg" --backend can_cia402 --iface "$IF" --rt require --command-timeout-ms 250 --sdo-timeout-ms 1000
 i=0
 until hiprehab status --json > status-start.json 2>/dev/null && grep -q '"feedback_received": [1-9][0-9][0-9]' status-start.json; do
     i=$((i + 1)); [ "$i" -lt 90 ] || { echo "payload: no motor feedback after 90 s"; cat status-start.json motor-io.log || true; exit 1; }
