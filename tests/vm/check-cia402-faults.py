@@ -175,10 +175,11 @@ def check_run(out, case, want, cpd):
     for line in read(f"{d}/timeline.txt").splitlines():
         k, *v = line.split()
         tl[k] = v
-    inj = float(tl.get("inj_s", ["nan"])[0])
-    en_s = float(tl.get("enabled", ["nan"])[0]) - float(tl.get("emulator_start", ["nan"])[0])
-    print(f"check-cia402-faults: {case}: enabled {en_s:.1f} s after the emulator's start, injection at {inj:.0f} s "
-          f"(TCG, reported only); notes: {read(f'{d}/notes.txt').strip() or 'none'}")
+    t = lambda k: float(tl.get(k, ["nan"])[0])
+    print(f"check-cia402-faults: {case}: enabled {t('enabled') - t('emulator_start'):.1f} s after the emulator's start, "
+          f"armed {t('armed') - t('enabled'):.1f} s later, the injection {t('inj_s'):.0f} s after arming, the fault seen by the "
+          f"script {t('fault_seen') - t('armed'):.1f} s after arming (guest uptime, TCG: reported only); "
+          f"notes: {read(f'{d}/notes.txt').strip() or 'none'}")
     # --- the daemon
     stf, sth, str_ = js(f"{d}/status-fault.json"), js(f"{d}/status-hold.json"), js(f"{d}/status-reset.json")
     if stf.get("state") != "fault":
@@ -249,7 +250,7 @@ def check_run(out, case, want, cpd):
     # --- the wire
     fr = frames(f"{d}/candump.log")
     mk = markers(fr)
-    for n in (1, 2, 3, 4, 5):
+    for n in (1, 2, 0x0A, 3, 4, 5):
         if n not in mk:
             fail(case, f"marker {n:02X} missing from the capture")
             return
@@ -261,6 +262,8 @@ def check_run(out, case, want, cpd):
         return
     L = rpdo[en[-1]][0]          # the last enabled RPDO: the master let go after it
     after = rpdo[en[-1] + 1:]
+    if L < mk[0x0A]:
+        fail(case, "the master stopped enabling before the injection was armed: the latch is not the injected fault's")
     if L > mk[3]:
         fail(case, "RPDO with enable operation after the payload saw the fault")
     if len(after) < 10:

@@ -77,3 +77,7 @@ print(f"check-stack: OK: {c['samples']} cycles logged, no gaps, worst tracking e
       f"compute p50 {us('compute','p50_ns'):.0f} µs, round trip p50 {us('round_trip','p50_ns'):.0f} µs p99 {us('round_trip','p99_ns'):.0f} µs")
 PY
 echo "check-stack: $backend: $ncmd command, $nsync SYNC and $nfb feedback frames on vcan0"
+if [[ $backend == can_cia402 ]]; then
+    # The fault cases that followed the motion in the same boot (payload-stack.sh's fault_case).
+    python3 "$(dirname "${BASH_SOURCE[0]}")/check-cia402-faults.py" "$out" || fail "CiA 402 fault cases (check-cia402-faults.py)"
+fi

@@ -88,12 +88,15 @@ echo "stack: candump captured $(wc -l < candump.log) frames"
 # (CSV: the daemon's telemetry, measured angles and motor fault bits). The host judges in
 # check-cia402-faults.sh; this script only records (a case never stops the others).
 # Boot cases: motor-io must refuse to start, naming node, object and abort code, and nothing is
-# enabled. Run-time cases: the injection fires INJ_S after the emulator started, by then the
-# operator enabled and a planned motion runs; the script waits for the latched fault, records
-# the state, waits HOLD_S (no motion may follow), records again, then tries the operator's reset.
-INJ_S=${HIPREHAB_VM_FAULT_INJ_S:-14}
+# enabled. Run-time cases: the emulator holds its timed injection (--arm-on-sigusr1) until the
+# operator enabled and a planned motion streams (TCG makes start-up times vary by tens of
+# seconds), then SIGUSR1 arms it and it fires INJ_S later; the script waits for the latched
+# fault, records the state, waits HOLD_S (no motion may follow), records again, then tries the
+# operator's reset.
+INJ_S=1
 HOLD_S=4
 up() { cut -d' ' -f1 /proc/uptime; }
+upi() { cut -d. -f1 /proc/uptime; }
 mark() { cansend vcanm "7E0#$1" 2>/dev/null || true; }
 now_state() { hiprehab status --json 2>/dev/null | sed -n 's/^  "state": "\(.*\)",$/\1/p'; }
 fault_case() { # case kind(boot|run) emulator-injection-args...
@@ -106,11 +109,12 @@ fault_case() { # case kind(boot|run) emulator-injection-args...
     hiprehab status --json > "$d/status-before.json" 2>&1 || true
     echo "inj_s $INJ_S" > "$d/timeline.txt"; echo "emulator_start $(up)" >> "$d/timeline.txt"
     mark 01
-    start "emu-$fc" hiprehab-emulator --config "$cfg" --can vcan0 --profile cia402 --priority 60 "$@"
+    arm=""; [ "$kind" = boot ] || arm=--arm-on-sigusr1
+    start "emu-$fc" hiprehab-emulator --config "$cfg" --can vcan0 --profile cia402 --priority 60 $arm "$@"
     start "mio-$fc" hiprehab-motor-io --config "$cfg" --backend can_cia402 --iface vcan0 --rt require --command-timeout-ms 250
     if [ "$kind" = boot ]; then
         eval "p=\$pid_$(var "mio-$fc")"
-        i=0; while kill -0 "$p" 2>/dev/null && [ "$i" -lt 60 ]; do i=$((i + 1)); sleep 1; done
+        t_end=$(($(upi) + 60)); while kill -0 "$p" 2>/dev/null && [ "$(upi)" -lt "$t_end" ]; do sleep 1; done
         rc=0; kill -0 "$p" 2>/dev/null && { echo "motor-io still running after 60 s" >> "$d/notes.txt"; kill -TERM "$p"; }
         wait "$p" || rc=$?
         echo "$rc" > "$d/motor-io-exit.txt"
@@ -122,35 +126,63 @@ fault_case() { # case kind(boot|run) emulator-injection-args...
         mark 03
     else
         start "log-$fc" hiprehab-logger --config "$cfg" --out-dir "$d/logs" --name "$fc" --continuous --csv --quiet
-        i=0; base=$(sed -n 's/.*"feedback_received": \([0-9]*\).*/\1/p' "$d/status-before.json"); base=${base:-0}
+        eval "mp=\$pid_$(var "mio-$fc")"; eval "ep=\$pid_$(var "emu-$fc")"
+        skip=""; ppid=""
+        # Every wait is bounded by the guest clock (a status call alone can take seconds under TCG)
+        # and gives up at once when motor-io died; what happened goes to notes.txt and the console.
+        note() { echo "$*" >> "$d/notes.txt"; echo "stack: fault case $fc: $*"; tail -n 3 "$R/mio-$fc.log" | cut -c1-400; skip=1; }
+        counter() { hiprehab status --json 2>/dev/null | sed -n "s/.*\"$1\": \([0-9]*\).*/\1/p"; }
+        base=$(sed -n 's/.*"feedback_received": \([0-9]*\).*/\1/p' "$d/status-before.json"); base=${base:-0}
+        t_end=$(($(upi) + 60))
         while :; do
-            n=$(hiprehab status --json 2>/dev/null | sed -n 's/.*"feedback_received": \([0-9]*\).*/\1/p')
-            [ "${n:-0}" -gt $((base + 100)) ] && break
-            i=$((i + 1)); [ "$i" -lt 60 ] || { echo "no feedback after 60 s" >> "$d/notes.txt"; break; }
+            kill -0 "$mp" 2>/dev/null || { note "motor-io exited during start-up"; break; }
+            n=$(counter feedback_received); [ "${n:-0}" -gt $((base + 100)) ] && break
+            [ "$(upi)" -lt "$t_end" ] || { note "no motor feedback within 60 s"; break; }
             sleep 1
         done
-        i=0
-        until hiprehab enable --json > "$d/enable.json" 2>&1; do
-            i=$((i + 1)); [ "$i" -lt 10 ] || { echo "enable refused 10 times" >> "$d/notes.txt"; break; }
-            hiprehab reset --json > "$d/reset-before-enable-$i.json" 2>&1 || true
-            sleep 1
-        done
-        echo "enabled $(up)" >> "$d/timeline.txt"
-        mark 02
-        hiprehab-planner --config "$cfg" --exercise "sine:axis=x,amp_deg=20,freq_hz=0.25,cycles=10" --rate-hz 250 --wait-enabled-s 30 > "$d/planner.log" 2>&1 & ppid=$!
-        i=0; st=""
-        while [ "$i" -lt $((INJ_S + 40)) ]; do
-            st=$(now_state); [ "$st" = fault ] && break
-            i=$((i + 1)); sleep 1
-        done
-        echo "fault_seen $(up) state ${st:-?}" >> "$d/timeline.txt"
+        if [ -z "$skip" ]; then
+            t_end=$(($(upi) + 60))
+            until hiprehab enable --json > "$d/enable.json" 2>&1; do
+                [ "$(upi)" -lt "$t_end" ] || { note "enable refused for 60 s: $(tr -d '\n' < "$d/enable.json" | cut -c1-300)"; break; }
+                hiprehab reset --json >> "$d/resets-before-enable.json" 2>&1 || true
+                sleep 1
+            done
+        fi
+        if [ -z "$skip" ]; then
+            echo "enabled $(up)" >> "$d/timeline.txt"
+            mark 02
+            hiprehab-planner --config "$cfg" --exercise "sine:axis=x,amp_deg=20,freq_hz=0.25,cycles=10" --rate-hz 250 --wait-enabled-s 30 > "$d/planner.log" 2>&1 & ppid=$!
+            # arm the injection once the motion streams: 1.5 s of setpoints accepted (250 Hz)
+            a0=$(counter accepted_setpoints); a0=${a0:-0}; t_end=$(($(upi) + 60))
+            while :; do
+                kill -0 "$ppid" 2>/dev/null || { note "the planner ended before the injection: $(tail -n 2 "$d/planner.log" | tr '\n' ' ')"; break; }
+                a=$(counter accepted_setpoints); [ "${a:-0}" -gt $((a0 + 375)) ] && break
+                [ "$(upi)" -lt "$t_end" ] || { note "the motion did not stream within 60 s"; break; }
+                sleep 1
+            done
+        fi
+        if [ -z "$skip" ]; then
+            kill -USR1 "$ep"
+            echo "armed $(up)" >> "$d/timeline.txt"
+            mark 0A
+            t_end=$(($(upi) + INJ_S + 40)); st=""
+            while :; do
+                st=$(now_state); [ "$st" = fault ] && break
+                [ "$(upi)" -lt "$t_end" ] || { note "no fault latched within $((INJ_S + 40)) s of the injection (state ${st:-?})"; break; }
+                sleep 1
+            done
+            echo "fault_seen $(up) state ${st:-?}" >> "$d/timeline.txt"
+        fi
         mark 03
         hiprehab status --json > "$d/status-fault.json" 2>&1 || true
         sleep "$HOLD_S"
         hiprehab status --json > "$d/status-hold.json" 2>&1 || true
         mark 04
-        prc=0; kill -0 "$ppid" 2>/dev/null && { echo "planner still running after the hold" >> "$d/notes.txt"; kill -TERM "$ppid"; }
-        wait "$ppid" || prc=$?
+        prc=none
+        if [ -n "$ppid" ]; then
+            prc=0; kill -0 "$ppid" 2>/dev/null && { echo "planner still running after the hold" >> "$d/notes.txt"; kill -TERM "$ppid"; }
+            wait "$ppid" || prc=$?
+        fi
         echo "$prc" > "$d/planner-exit.txt"
         # The operator's reset: clears only faults whose cause is gone, never enables.
         hiprehab reset --json > "$d/reset.json" 2>&1 || true

@@ -571,7 +571,9 @@ pub struct Cia402Drives {
     rated_voltage_v: f64,
     counts_per_joint_rad: f64,
     faults: Cia402Faults,
-    start_ns: u64,
+    /// What the injected faults' times count from: the start, or the arming
+    /// ([`Cia402Drives::hold_faults`], [`Cia402Drives::arm_faults`]); `None`: not armed yet.
+    faults_t0_ns: Option<u64>,
     stats: CanDriveStats,
     cia_stats: Cia402Stats,
 }
@@ -627,7 +629,7 @@ impl Cia402Drives {
             rated_voltage_v: p.rated_voltage_v,
             counts_per_joint_rad,
             faults,
-            start_ns: now_ns,
+            faults_t0_ns: Some(now_ns),
             stats: CanDriveStats::default(),
             cia_stats: Cia402Stats::default(),
         }
@@ -667,7 +669,25 @@ impl Cia402Drives {
     }
 
     fn after(&self, s: Option<f64>, now_ns: u64) -> bool {
-        s.is_some_and(|s| now_ns.saturating_sub(self.start_ns) as f64 * 1e-9 >= s)
+        match (s, self.faults_t0_ns) {
+            (Some(s), Some(t0)) => now_ns.saturating_sub(t0) as f64 * 1e-9 >= s,
+            _ => false,
+        }
+    }
+
+    /// The timed injections (EMCY, heartbeat stop, bus-off, missed SYNCs from
+    /// `miss_sync_after_s`) wait for [`Cia402Drives::arm_faults`] instead of counting from the
+    /// start (`--arm-on-sigusr1`). The SDO abort, the slow boot and SYNCs missed without
+    /// `miss_sync_after_s` are not timed and stay as configured.
+    pub fn hold_faults(&mut self) {
+        self.faults_t0_ns = None;
+    }
+
+    /// The timed injections count from `now_ns` (the first call only; later calls change nothing).
+    pub fn arm_faults(&mut self, now_ns: u64) {
+        if self.faults_t0_ns.is_none() {
+            self.faults_t0_ns = Some(now_ns);
+        }
     }
 
     fn send(&mut self, inj: &mut Injector, mut f: CanFrame, now_ns: u64, out: &mut Vec<CanFrame>) {
@@ -1615,6 +1635,30 @@ mod tests {
         assert!(answered.iter().any(|&(before, n)| before && n == 3), "{answered:?}");
         assert!(answered.iter().all(|&(before, n)| n == if before { 3 } else { 0 }), "{answered:?}");
         assert!(answered.iter().any(|&(_, n)| n == 0));
+        // Held faults fire only after arming, counted from it.
+        let mut b = Bench::new(
+            Cia402Faults {
+                miss_sync_every: 1,
+                miss_sync_after_s: Some(0.002),
+                ..Default::default()
+            },
+            MotorFaults::default(),
+        );
+        b.d.hold_faults();
+        b.configure();
+        b.nmt(NmtCommand::Start);
+        let held: Vec<usize> = (0..8).map(|_| b.cycle(Controlword(0), 0).len()).collect();
+        assert_eq!(held, [3; 8]);
+        let armed_at = b.t;
+        b.d.arm_faults(armed_at);
+        let armed: Vec<(u64, usize)> = (0..6)
+            .map(|_| {
+                let n = b.cycle(Controlword(0), 0).len();
+                (b.t - armed_at, n)
+            })
+            .collect();
+        assert!(armed.iter().all(|&(dt, n)| n == if dt < 2 * MS { 3 } else { 0 }), "{armed:?}");
+        assert!(armed.iter().any(|&(_, n)| n == 3) && armed.iter().any(|&(_, n)| n == 0), "{armed:?}");
         // Slow boot: no boot-up, no SDO answer before the delay.
         let mut b = Bench::new(
             Cia402Faults {

@@ -221,6 +221,12 @@ pub struct Args {
     #[arg(long, value_name = "S", value_parser = parse_seconds, requires = "can")]
     pub bus_off_after: Option<f64>,
 
+    /// CiA 402: the times of `--emcy`, `--heartbeat-stop-after`, `--bus-off-after` and
+    /// `--miss-sync-after` count from the first SIGUSR1 instead of the start, and none of those
+    /// faults fires before it (a test arms them once the stack is enabled and moving).
+    #[arg(long, requires = "can")]
+    pub arm_on_sigusr1: bool,
+
     /// Seed of the fault-injection PRNG.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,

@@ -280,6 +280,12 @@ impl BusDrives {
             Self::Cia402(d) => d.tick(rig, inj, now_ns, out),
         }
     }
+    /// Arms the held timed faults (CiA 402, `--arm-on-sigusr1`); nothing for the MCU profile.
+    pub fn arm_faults(&mut self, now_ns: u64) {
+        if let Self::Cia402(d) = self {
+            d.arm_faults(now_ns);
+        }
+    }
     /// Frame counters.
     pub fn stats(&self) -> CanDriveStats {
         match self {
@@ -499,8 +505,8 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
             heartbeat_stop_after_s: args.heartbeat_stop_after,
             bus_off_after_s: args.bus_off_after,
         };
-        if args.profile == CanProfile::Mcu && cia402_faults != Cia402Faults::default() {
-            bail!("--sdo-abort-index, --boot-delay-ms, --miss-sync-every, --miss-sync-after, --emcy, --heartbeat-stop-after and --bus-off-after need --profile cia402");
+        if args.profile == CanProfile::Mcu && (cia402_faults != Cia402Faults::default() || args.arm_on_sigusr1) {
+            bail!("--sdo-abort-index, --boot-delay-ms, --miss-sync-every, --miss-sync-after, --emcy, --heartbeat-stop-after, --bus-off-after and --arm-on-sigusr1 need --profile cia402");
         }
         let mut buses = Vec::new();
         for (leg_i, iface) in args.can.iter().enumerate() {
@@ -510,7 +516,13 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
                 .collect::<anyhow::Result<_>>()?;
             let drives = match args.profile {
                 CanProfile::Mcu => BusDrives::Mcu(CanDrives::new(&ids, leg_i * 3, start_ns)),
-                CanProfile::Cia402 => BusDrives::Cia402(Cia402Drives::new(&ids, leg_i * 3, &rig, cia402_faults, start_ns)),
+                CanProfile::Cia402 => {
+                    let mut d = Cia402Drives::new(&ids, leg_i * 3, &rig, cia402_faults, start_ns);
+                    if args.arm_on_sigusr1 {
+                        d.hold_faults();
+                    }
+                    BusDrives::Cia402(d)
+                }
             };
             let sock = match args.profile {
                 CanProfile::Mcu => open_can(iface, &ids)?,
@@ -527,6 +539,9 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
             gravity_text,
             faults_text
         );
+        if args.arm_on_sigusr1 {
+            install_arm_signal()?;
+        }
         run_can(
             &mut rig,
             &mut inj,
@@ -685,6 +700,25 @@ pub fn serve_serial(
     })
 }
 
+/// Set by SIGUSR1 (`--arm-on-sigusr1`).
+static ARM_REQUESTED: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_sigusr1(_: libc::c_int) {
+    ARM_REQUESTED.store(true, Ordering::SeqCst);
+}
+
+/// SIGUSR1 arms the held CiA 402 faults (the handler only stores a flag; the loop acts on it).
+fn install_arm_signal() -> anyhow::Result<()> {
+    let handler: extern "C" fn(libc::c_int) = on_sigusr1;
+    // SAFETY: the handler is async-signal-safe (one atomic store); no SA_RESTART needed, the
+    // loop's ppoll treats EINTR as a timeout.
+    let old = unsafe { libc::signal(libc::SIGUSR1, handler as libc::sighandler_t) };
+    if old == libc::SIG_ERR {
+        bail!("installing the SIGUSR1 handler: {}", std::io::Error::last_os_error());
+    }
+    Ok(())
+}
+
 fn run_can(
     rig: &mut Rig,
     inj: &mut Injector,
@@ -700,10 +734,21 @@ fn run_can(
     let mut out = Vec::with_capacity(16);
     let mut next_tick = start_ns;
     let mut tx_overflow = 0u64;
+    let mut armed = false;
     while !shutdown.load(Ordering::SeqCst) {
         let now = monotonic_now_ns();
         if deadline_ns.is_some_and(|d| now >= d) {
             break;
+        }
+        if !armed && ARM_REQUESTED.load(Ordering::SeqCst) {
+            armed = true;
+            for (_, _, d) in buses.iter_mut() {
+                d.arm_faults(now);
+            }
+            println!(
+                "hiprehab-emulator: faults armed (SIGUSR1) {:.3} s after start",
+                (now - start_ns) as f64 * 1e-9
+            );
         }
         let mut wake = next_tick;
         if let Some((due, _, _)) = delayed.front() {
