@@ -392,8 +392,9 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
             run_with(args, &config, engine_cfg, can)
         }
         BackendKind::CanCia402 => {
-            let settings = Cia402Settings::from_config(&config, args.iface.as_deref())
+            let mut settings = Cia402Settings::from_config(&config, args.iface.as_deref())
                 .map_err(|e| anyhow!(e))?;
+            settings.sdo_timeout_ns = args.sdo_timeout_ms * 1_000_000;
             settings.check_budget().map_err(|e| anyhow!(e))?;
             let text = settings.budget_text();
             let can = Cia402Backend::open(settings).map_err(|e| anyhow!(e))?;

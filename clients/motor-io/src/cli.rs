@@ -79,6 +79,12 @@ pub struct Args {
     #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=10_000))]
     pub command_timeout_ms: u64,
 
+    /// `can_cia402` backend: each SDO answer of a drive during its boot within this, ms
+    /// (CiA 301 sets no value; 100 suits drives that answer from RAM, a slower drive or an
+    /// emulated CPU needs more).
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=10_000))]
+    pub sdo_timeout_ms: u64,
+
     /// `serial` backend: the device [default: motor_io.serial_device].
     #[arg(long, value_name = "PATH")]
     pub serial_device: Option<String>,

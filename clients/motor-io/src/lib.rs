@@ -11,6 +11,7 @@
 //!                   [--rt require|degrade] [--command-timeout-ms 20]
 //! hiprehab-motor-io --backend serial [--serial-device /dev/ttyUSB0] [--baud 2000000] ...
 //! hiprehab-motor-io --backend can [--iface vcan0] ...      # one leg; two legs: motor_io.can_ifaces
+//! hiprehab-motor-io --backend can_cia402 [--iface vcan0] [--sdo-timeout-ms 100] ...
 //! ```
 //!
 //! * [`backend`]: the [`MotorBackend`] trait (ros2_control style: `write` the command, `read`
