@@ -663,7 +663,7 @@ fn writer_thread(rx: Receiver<Telemetry>, setup: Setup, shared: Arc<Shared>) -> 
     let retry = Duration::from_secs_f64(setup.logger.retry_s);
     let retry_s = setup.logger.retry_s;
     let mut detector = SessionDetector::new(Duration::from_secs_f64(setup.logger.session_end_s));
-    let mut idle = IdleDecimator::new(setup.logger.idle_rate_hz);
+    let mut idle = IdleDecimator::new(setup.logger.idle_rate_hz, setup.acfg.period_s);
     let idle_span_ns = (setup.logger.idle_recording_s * 1e9) as u64;
     let mut current: Option<Recording> = None;
     let mut last_prune = Instant::now();

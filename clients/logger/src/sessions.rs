@@ -155,42 +155,46 @@ impl SessionDetector {
     }
 }
 
-/// Which idle samples are written: one every `1/rate` s of sample time, and every sample whose
-/// state, fault or warning bits differ from the previous sample's (a fault while idle is always
-/// in the recording). Rate 0 writes nothing.
+/// Which idle samples are written: one every `1/rate` s counted in the daemon's cycles (its
+/// `cycle` counter on the absolute period grid, so the wake-up jitter of the timestamps cannot
+/// drop a sample: at a rate equal to the control rate every sample is written), and every sample
+/// whose state, fault or warning bits differ from the previous sample's (a fault while idle is
+/// always in the recording). Rate 0 writes nothing.
 #[derive(Debug, Clone)]
 pub struct IdleDecimator {
-    interval_ns: Option<u64>,
-    next_ns: u64,
+    interval_cycles: Option<u64>,
+    next_cycle: u64,
     prev: Option<(u8, u32, u32)>,
 }
 
 impl IdleDecimator {
-    /// `rate_hz` samples per second (0: none).
-    pub fn new(rate_hz: f64) -> Self {
-        let interval_ns = (rate_hz > 0.0).then(|| (1e9 / rate_hz).round().max(1.0) as u64);
-        IdleDecimator { interval_ns, next_ns: 0, prev: None }
+    /// `rate_hz` samples per second (0: none) of a daemon running at `period_s`; a rate at or
+    /// above the control rate keeps every sample.
+    pub fn new(rate_hz: f64, period_s: f64) -> Self {
+        let interval_cycles = (rate_hz > 0.0).then(|| (1.0 / (rate_hz * period_s)).round().max(1.0) as u64);
+        IdleDecimator { interval_cycles, next_cycle: 0, prev: None }
     }
 
     /// Whether the rate is 0 (no idle recording at all).
     pub fn off(&self) -> bool {
-        self.interval_ns.is_none()
+        self.interval_cycles.is_none()
     }
 
     /// Starts over (a new idle stretch: its first sample is written).
     pub fn reset(&mut self) {
-        self.next_ns = 0;
+        self.next_cycle = 0;
         self.prev = None;
     }
 
     /// Whether `t` is written.
     pub fn keep(&mut self, t: &Telemetry) -> bool {
-        let Some(iv) = self.interval_ns else { return false };
+        let Some(iv) = self.interval_cycles else { return false };
         let key = (t.state, t.fault_bits, t.warning_bits);
         let changed = self.prev.is_some_and(|p| p != key);
         self.prev = Some(key);
-        if changed || t.timestamp_ns >= self.next_ns {
-            self.next_ns = t.timestamp_ns.saturating_add(iv);
+        // `cycle < next - iv`: the daemon restarted (its counter began again): start over
+        if changed || t.cycle >= self.next_cycle || t.cycle.saturating_add(iv) < self.next_cycle {
+            self.next_cycle = t.cycle.saturating_add(iv);
             true
         } else {
             false
@@ -418,7 +422,7 @@ mod tests {
 
     #[test]
     fn idle_samples_are_decimated_but_state_changes_kept() {
-        let mut dec = IdleDecimator::new(2.0);
+        let mut dec = IdleDecimator::new(2.0, 0.001);
         let kept: Vec<u64> = (0..3000)
             .filter_map(|ms| {
                 let st = if (1200..1210).contains(&ms) { State::Fault } else { State::Disabled };
@@ -427,8 +431,32 @@ mod tests {
             .collect();
         // every 500 ms, plus the sample entering Fault (1200) and the one leaving it (1210)
         assert_eq!(kept, vec![0, 500, 1000, 1200, 1210, 1710, 2210, 2710]);
-        let mut off = IdleDecimator::new(0.0);
+        let mut off = IdleDecimator::new(0.0, 0.001);
         assert!(off.off() && (0..100).all(|ms| !off.keep(&tel(ms, State::Fault))));
+    }
+
+    #[test]
+    fn idle_decimation_counts_cycles_so_jitter_drops_nothing() {
+        // At the control rate every sample is kept, however the wake-up times jitter (a late
+        // cycle followed by on-time ones: 0.25 ms apart on the sample clock, one cycle apart).
+        let mut all = IdleDecimator::new(1000.0, 0.001);
+        let lat_us = [0u64, 900, 0, 30, 700, 0, 0, 450, 10, 0];
+        let jittered = |c: u64| {
+            let mut t = tel(c, State::Disabled);
+            t.timestamp_ns = c * 1_000_000 + lat_us[(c % 10) as usize] * 1000;
+            t
+        };
+        assert!((0..5000).all(|c| all.keep(&jittered(c))), "a sample at the control rate was left out");
+        // 250 Hz idle recording of a 1 kHz daemon: every 4th cycle, jitter or not
+        let mut quarter = IdleDecimator::new(250.0, 0.001);
+        let kept: Vec<u64> = (0..20).filter(|&c| quarter.keep(&jittered(c))).collect();
+        assert_eq!(kept, vec![0, 4, 8, 12, 16]);
+        // a restarted daemon (cycle counter from 1 again) is recorded at once
+        let mut r = IdleDecimator::new(1.0, 0.001);
+        assert!(r.keep(&tel(50_000, State::Disabled)));
+        assert!(!r.keep(&tel(50_001, State::Disabled)));
+        assert!(r.keep(&tel(1, State::Disabled)), "the first sample of a restarted daemon");
+        assert!(!r.keep(&tel(2, State::Disabled)));
     }
 
     #[test]
