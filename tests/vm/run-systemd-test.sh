@@ -195,7 +195,7 @@ RES=$OUT/hiprehab-vmtest
 # the checks of issue 12, in the order the guest must pass them
 EXPECTED="deb-installed-nothing-started configured-as-readme network-can-links target-up
 sd-notify-ready realtime-settings can-to-emulator group-access starts-disabled enable-motion-disable
-watchdog-restart motor-io-killed stop-target reboot-disabled security-exposure"
+disk-full watchdog-restart motor-io-killed stop-target reboot-disabled security-exposure"
 got=$(awk '$1 == "ok" { print $2 }' "$RES/checks.txt" | tr '\n' ' ')
 if grep -q '^FAIL' "$RES/checks.txt"; then
     grep '^FAIL' "$RES/checks.txt" >&2

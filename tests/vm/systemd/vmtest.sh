@@ -134,7 +134,7 @@ if [[ $PHASE == 1 ]]; then
     ok realtime-settings "hiprehabd-rt FIFO 80 CPU 1, VmLck $(awk '$1 == "VmLck:" { print $2 }' /proc/$d/status) kB; motor-io loop FIFO 70 CPU 0, VmLck $(awk '$1 == "VmLck:" { print $2 }' /proc/$m/status) kB; emulator FIFO 60"
 
     # ---- motor-io <-> the emulator over can0 (the protocol's ids), feedback reaching the daemon
-    timeout 5 candump -L -n 3000 can0 > "$D/candump.log" 2>&1 || true
+    timeout 60 candump -L -n 3000 can0 > "$D/candump.log" 2>&1 || true   # -n ends it early; TCG can starve it for seconds
     for id in 201 080 181 182 183; do grep -Eq " can0 $id#" "$D/candump.log" || fail can-to-emulator "no 0x$id frames on can0 ($(wc -l < "$D/candump.log") frames)"; done
     wait_until 60 feedback_flows || fail can-to-emulator "no feedback reaches the daemon: $(st | tr -d '\n' | cut -c1-300)"
     ok can-to-emulator "$(wc -l < "$D/candump.log") frames on can0 (commands 0x201, SYNC 0x080, TPDO1 0x181-0x183), feedback_received $(fb)"
@@ -152,10 +152,30 @@ if [[ $PHASE == 1 ]]; then
     as mallory sh -c 'ls /dev/shm | grep -q hiprehab' && fail group-access "hiprehab objects in the host's /dev/shm"
     ok group-access "alice: status ok; mallory refused: '$(head -c 160 "$D/status-mallory.txt" | tr '\n' ' ')'; mallory's planner exit $rc: '$(tail -n1 "$D/planner-mallory.txt" | head -c 120)'"
 
-    # ---- starts Disabled
-    s=$(state)
+    # ---- starts Disabled (never Enabled by itself). Under TCG the guest's CPUs are 10-50x slow and
+    # its RT throttling stalls every real-time thread for tens of ms: the drives' or the daemon's
+    # link watchdogs can trip before anyone enabled, and the daemon latches that fault while
+    # Disabled, as on the robot (payload-stack.sh records the same). Accepted only if every latched
+    # fault is a link-timing one (FeedbackStale, MotorIoDead, DeadlineMiss, MotorFault with the
+    # drives reporting only CommTimeout/CommandTimeout), the journal never shows the daemon
+    # leaving Disabled for anything but Fault, and the operator's reset brings it to Disabled.
+    s=$(state); startup=""
+    if [[ $s == fault ]]; then
+        f=$(faults)
+        jq -e 'all(.[]; IN("FeedbackStale", "MotorIoDead", "DeadlineMiss", "MotorFault"))' <<<"$f" > /dev/null \
+            || fail starts-disabled "state fault with a non-timing fault: $f"
+        journalctl -b -u hiprehabd --no-pager > "$D/journal-startup.txt"
+        other=$(grep -o 'drives report: [A-Za-z|]*' "$D/journal-startup.txt" | grep -Ev '^drives report: ((CommTimeout|CommandTimeout)[|]?)+$' | head -n 1)
+        [[ -z $other ]] || fail starts-disabled "a drive fault other than the link time-outs: $other"
+        grep -q 'state [a-z]* → enabled' "$D/journal-startup.txt" && fail starts-disabled "the daemon was Enabled before any operator enable"
+        i=0; until as alice hiprehab reset > "$D/reset-startup.txt" 2>&1 && wait_until 5 state_is disabled; do
+            i=$((i + 1)); (( i < 10 )) || fail starts-disabled "start-up fault $f: reset refused 10 times: $(cat "$D/reset-startup.txt")"; sleep 1
+        done
+        startup="; TCG start-up fault $f latched while disabled ($(grep -m1 -o 'cycle [0-9]*: state disabled → fault; fault latched: .*' "$D/journal-startup.txt")), cleared by the operator's reset"
+        s=$(state)
+    fi
     [[ $s == disabled ]] || fail starts-disabled "state $s, faults $(faults)"
-    ok starts-disabled "state $s, faults $(faults)"
+    ok starts-disabled "state $s, faults $(faults)$startup"
 
     # ---- operator enable -> a short planned session (the planner@ unit) -> disable
     as alice hiprehab enable > "$D/enable-1.txt" 2>&1 || fail enable-motion-disable "enable refused: $(cat "$D/enable-1.txt")"
@@ -170,6 +190,39 @@ if [[ $PHASE == 1 ]]; then
     as alice hiprehab disable > "$D/disable-1.txt" 2>&1 || fail enable-motion-disable "disable failed: $(cat "$D/disable-1.txt")"
     wait_until 30 state_is disabled || fail enable-motion-disable "not disabled: $(state)"
     ok enable-motion-disable "enabled by alice, hiprehab-planner@vmtest-short exit 0, disabled; rejected setpoints $(st | jq .counters.rejected_setpoints)"
+
+    # ---- a full disk under the recordings never stops the daemon or a session (docs/RECORDINGS.md):
+    # /var/lib/hiprehab/recordings on its own 16 MB file system (a tmpfs; max_total_gb is above
+    # it), filled with fallocate, a whole session recorded into it; then space freed again.
+    rec=/var/lib/hiprehab/recordings
+    systemctl stop hiprehab-logger.service
+    mount -t tmpfs -o size=16m,mode=0750,uid=$(id -u hiprehab),gid=$(id -g hiprehab) hiprehab-recordings "$rec" || fail disk-full "cannot mount a 16 MB tmpfs on $rec"
+    systemctl start hiprehab-logger.service || fail disk-full "logger did not start on the small file system"
+    wait_until 60 bash -c "ls $rec | grep -q '\.mcap\$'" || fail disk-full "no recording on the small file system: $(ls -la $rec)"
+    since=$(date '+%Y-%m-%d %H:%M:%S')
+    fallocate -l "$(( $(df --output=avail -B1 "$rec" | tail -n 1) ))" "$rec/filler" 2> "$D/fallocate.txt" || true
+    avail=$(df --output=avail -B1 "$rec" | tail -n 1)
+    (( avail < 65536 )) || fail disk-full "could not fill $rec: $avail bytes free ($(cat "$D/fallocate.txt"))"
+    cyc0=$(st | jq .cycle); late0=$(st | jq .counters.deadline_misses)
+    as alice hiprehab enable > "$D/enable-full.txt" 2>&1 || fail disk-full "enable refused with the disk full: $(cat "$D/enable-full.txt")"
+    wait_until 30 state_is enabled || fail disk-full "not enabled with the disk full: $(state)"
+    systemctl start hiprehab-planner@vmtest-short.service || fail disk-full "planner unit did not start"
+    wait_until 180 bash -c '! systemctl is-active --quiet hiprehab-planner@vmtest-short.service' || fail disk-full "session did not end in 180 s"
+    r=$(systemctl show -p Result --value hiprehab-planner@vmtest-short.service); x=$(systemctl show -p ExecMainStatus --value hiprehab-planner@vmtest-short.service)
+    [[ $r == success && $x == 0 ]] || fail disk-full "session with the disk full: Result=$r status=$x"
+    s=$(state); [[ $s == enabled ]] || fail disk-full "after the session with the disk full: state $s faults $(faults)"
+    wait_until 30 bash -c "journalctl -u hiprehab-logger --since '$since' --no-pager | grep -q 'WRITE FAILED'" \
+        || fail disk-full "the logger reported no failed write with the disk full: $(journalctl -u hiprehab-logger --since "$since" --no-pager | tail -n 5)"
+    systemctl is-active --quiet hiprehab-logger.service || fail disk-full "the logger stopped on the full disk"
+    rm -f "$rec/filler"
+    wait_until 60 bash -c "journalctl -u hiprehab-logger --since '$since' --no-pager | grep -q 'writing resumed'" \
+        || fail disk-full "the logger did not resume writing after space was freed: $(journalctl -u hiprehab-logger --since "$since" --no-pager | tail -n 5)"
+    as alice hiprehab disable > /dev/null 2>&1; wait_until 30 state_is disabled || fail disk-full "disable after the full-disk session"
+    journalctl -u hiprehab-logger --since "$since" --no-pager > "$D/journal-disk-full.txt"
+    cyc1=$(st | jq .cycle); late1=$(st | jq .counters.deadline_misses)
+    systemctl stop hiprehab-logger.service; umount "$rec" || fail disk-full "umount $rec"
+    systemctl start hiprehab-logger.service || fail disk-full "logger did not start again on the root fs"
+    ok disk-full "16 MB tmpfs on $rec filled: a session ran Enabled (exit 0, no fault; daemon cycles $cyc0 → $cyc1, deadline misses $late0 → $late1 under TCG), logger: '$(grep -m1 -o 'WRITE FAILED.*' "$D/journal-disk-full.txt" | cut -c1-110)' … '$(grep -m1 -o 'writing resumed.*' "$D/journal-disk-full.txt" | cut -c1-110)', never stopped"
 
     # ---- SIGSTOP hiprehabd: systemd's watchdog kills it, Restart= brings it back Disabled
     p0=$(mainpid hiprehabd); n0=$(systemctl show -p NRestarts --value hiprehabd); since=$(date '+%Y-%m-%d %H:%M:%S')
