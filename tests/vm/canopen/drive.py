@@ -87,6 +87,7 @@ class Drive:
         self.rpdos = 0
         self.tpdos = 0
         self.pdo_subscribed = []
+        self.values = {}
         self.node.add_read_callback(self.on_read)
         self.node.add_write_callback(self.on_write)
         # after the package's own NMT handler (LocalNode.associate_network subscribed it first)
@@ -122,12 +123,9 @@ class Drive:
         return None
 
     def stored(self, index, sub, default):
-        try:
-            return self.node.object_dictionary[index].decode_raw(self.node.data_store[index][sub]) \
-                if not self.is_compound(index) else \
-                self.node.object_dictionary[index][sub].decode_raw(self.node.data_store[index][sub])
-        except KeyError:
-            return default
+        """A value the master wrote (SDO or RPDO), else `default`; kept decoded in `self.values`
+        (the package's data store holds the same bytes) so the cycle decodes nothing."""
+        return self.values.get((index, sub), default)
 
     def on_read(self, index, subindex, od, **_):
         return self.live(index, subindex)
@@ -155,6 +153,7 @@ class Drive:
                 bits = sum(self.value(index, s) & 0xFF for s in range(1, value + 1)) if value <= 8 else 999
                 if value > 8 or bits > 64:
                     raise SdoAbortedError(0x06040042)
+        self.values[(index, subindex)] = value
         if index == 0x6040:
             self.on_controlword(value)
         if subindex == 1 and (0x1400 <= index <= 0x15FF or 0x1800 <= index <= 0x19FF):
@@ -195,9 +194,11 @@ class Drive:
                 self.unsubscribe_pdos()
                 if cmd == 0x81:
                     self.node.data_store.clear()          # every object back to its default
+                    self.values.clear()
                 else:
                     for i in [i for i in self.node.data_store if 0x1000 <= i <= 0x1FFF]:
                         del self.node.data_store[i]
+                    self.values = {k: v for k, v in self.values.items() if not 0x1000 <= k[0] <= 0x1FFF}
                 nmt.stop_heartbeat()
                 self.state = "switch_on_disabled"
                 self.error_code = self.error_register = 0
@@ -257,7 +258,7 @@ class Drive:
                 if var.index < 0x20 or not var.length:
                     continue                     # a dummy entry: its bits belong to others
                 value = var.raw                  # the package decodes it through the mapping
-                self.node.data_store.setdefault(var.index, {})[var.subindex] = var.od.encode_raw(value)
+                self.values[(var.index, var.subindex)] = value
                 if var.index == 0x6040:
                     self.on_controlword(value)
 
