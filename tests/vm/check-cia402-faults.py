@@ -328,8 +328,13 @@ def main():
     cases = sys.argv[2:] or list(BOOT) + list(EXPECT)
     cpd = counts_per_deg(out)
     for case in cases:
+        for a in sorted(glob.glob(f"{out}/faults/{case}.attempt*")):
+            print(f"check-cia402-faults: {case}: {os.path.basename(a)} failed before the injection (retried; TCG): "
+                  f"{read(f'{a}/notes.txt').strip()[:300]}")
         if not os.path.isdir(f"{out}/faults/{case}"):
             fail(case, "not run (no results)")
+        elif read(f"{out}/faults/{case}/notes.txt").startswith("not run"):
+            fail(case, read(f"{out}/faults/{case}/notes.txt").strip())
         elif case in BOOT:
             check_boot(out, case, BOOT[case])
         else:

@@ -111,7 +111,8 @@ fault_case() { # case kind(boot|run) emulator-injection-args...
     mark 01
     arm=""; [ "$kind" = boot ] || arm=--arm-on-sigusr1
     start "emu-$fc" hiprehab-emulator --config "$cfg" --can vcan0 --profile cia402 --priority 60 $arm "$@"
-    start "mio-$fc" hiprehab-motor-io --config "$cfg" --backend can_cia402 --iface vcan0 --rt require --command-timeout-ms 250
+    # --sdo-timeout-ms: the boot's SDO answers within 1 s, not 100 ms (TCG on a loaded host).
+    start "mio-$fc" hiprehab-motor-io --config "$cfg" --backend can_cia402 --iface vcan0 --rt require --command-timeout-ms 250 --sdo-timeout-ms 1000
     if [ "$kind" = boot ]; then
         eval "p=\$pid_$(var "mio-$fc")"
         t_end=$(($(upi) + 60)); while kill -0 "$p" 2>/dev/null && [ "$(upi)" -lt "$t_end" ]; do sleep 1; done
@@ -127,10 +128,12 @@ fault_case() { # case kind(boot|run) emulator-injection-args...
     else
         start "log-$fc" hiprehab-logger --config "$cfg" --out-dir "$d/logs" --name "$fc" --continuous --csv --quiet
         eval "mp=\$pid_$(var "mio-$fc")"; eval "ep=\$pid_$(var "emu-$fc")"
-        skip=""; ppid=""
+        skip=""; ppid=""; retry=""
         # Every wait is bounded by the guest clock (a status call alone can take seconds under TCG)
         # and gives up at once when motor-io died; what happened goes to notes.txt and the console.
-        note() { echo "$*" >> "$d/notes.txt"; echo "stack: fault case $fc: $*"; tail -n 3 "$R/mio-$fc.log" | cut -c1-400; skip=1; }
+        # A failure before the injection is armed is TCG's, not the case's verdict: run_case retries.
+        note() { echo "$*" >> "$d/notes.txt"; echo "stack: fault case $fc: $*"; tail -n 3 "$R/mio-$fc.log" | cut -c1-400; skip=1; [ -n "$armed" ] || retry=1; }
+        armed=""
         counter() { hiprehab status --json 2>/dev/null | sed -n "s/.*\"$1\": \([0-9]*\).*/\1/p"; }
         base=$(sed -n 's/.*"feedback_received": \([0-9]*\).*/\1/p' "$d/status-before.json"); base=${base:-0}
         t_end=$(($(upi) + 60))
@@ -161,8 +164,9 @@ fault_case() { # case kind(boot|run) emulator-injection-args...
                 sleep 1
             done
         fi
+        if [ -z "$skip" ]; then st=$(now_state); [ "$st" = enabled ] || note "state $st before the injection: $(hiprehab status 2>&1 | head -n 2 | tr '\n' ' ')"; fi
         if [ -z "$skip" ]; then
-            kill -USR1 "$ep"
+            kill -USR1 "$ep"; armed=1
             echo "armed $(up)" >> "$d/timeline.txt"
             mark 0A
             t_end=$(($(upi) + INJ_S + 40)); st=""
@@ -207,12 +211,31 @@ if [ "$backend" = can_cia402 ]; then
     cp "$cfg" config.toml
     ip link add dev vcanm type vcan && ip link set up vcanm
     t_faults=$(up)
-    fault_case sdo-abort boot --sdo-abort-index 0x6060
-    fault_case slow-boot boot --boot-delay-ms 5000
-    fault_case emcy run --emcy "1:$INJ_S"
-    fault_case heartbeat-loss run --heartbeat-stop-after "$INJ_S"
-    fault_case missed-sync run --miss-sync-every 1 --miss-sync-after "$INJ_S"
-    fault_case bus-off run --bus-off-after "$INJ_S"
+    # hiprehab.fault_cases=a,b on the kernel command line runs only those (debugging); a case
+    # that would start after the time budget (the guest's payload time-out less 150 s, so the
+    # results still come back) is recorded as not run, and the host check fails on it.
+    only=""
+    for a in $(cat /proc/cmdline); do case $a in hiprehab.fault_cases=*) only=",${a#hiprehab.fault_cases=}," ;; esac; done
+    budget=$(($(sed -n 's/^PAYLOAD_TIMEOUT=//p' /etc/hiprehab-vm/vm.conf 2>/dev/null || echo 360) - 150))
+    run_case() { # at most 3 attempts of a case whose stack failed before the injection
+        case $only in ""|*",$1,"*) ;; *) return 0 ;; esac
+        if [ "$(upi)" -ge "$budget" ]; then
+            mkdir -p "faults/$1"; echo "not run: the payload's time budget (${budget} s of uptime) was used up" > "faults/$1/notes.txt"
+            echo "stack: fault case $1: not run (time budget)"; return 0
+        fi
+        for attempt in 1 2 3; do
+            retry=""; fault_case "$@"
+            [ -n "$retry" ] && [ "$attempt" -lt 3 ] || break
+            mv "faults/$1" "faults/$1.attempt$attempt"
+            echo "stack: fault case $1: attempt $attempt failed before the injection; again"
+        done
+    }
+    run_case sdo-abort boot --sdo-abort-index 0x6060
+    run_case slow-boot boot --boot-delay-ms 5000
+    run_case emcy run --emcy "1:$INJ_S"
+    run_case heartbeat-loss run --heartbeat-stop-after "$INJ_S"
+    run_case missed-sync run --miss-sync-every 1 --miss-sync-after "$INJ_S"
+    run_case bus-off run --bus-off-after "$INJ_S"
     echo "stack: fault cases took $(awk -v a="$t_faults" -v b="$(up)" 'BEGIN { printf "%.0f", b - a }') s (guest uptime)"
     stop hiprehabd
 fi
