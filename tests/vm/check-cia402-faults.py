@@ -256,14 +256,21 @@ def check_run(out, case, want, cpd):
             return
     bus = [(i, cob, dt) for i, ifc, cob, dt in fr if ifc == "vcan0" and i > mk[2]]
     rpdo = [(i, u16(dt), [i16(dt, 2), i16(dt, 4), i16(dt, 6)]) for i, cob, dt in bus if cob == 0x201 and len(dt) == 8]
-    en = [k for k, (_, cw, _) in enumerate(rpdo) if cw == CW_ENABLE_OP]
-    if not any(any(t) for _, cw, t in rpdo if cw == CW_ENABLE_OP):
-        fail(case, "no enabled RPDO with torque after the enable: the injection did not hit a motion")
+    if not any(any(t) for i, cw, t in rpdo if cw == CW_ENABLE_OP and i < mk[0x0A]):
+        fail(case, "no enabled RPDO with torque before the injection: the injection did not hit a motion")
         return
-    L = rpdo[en[-1]][0]          # the last enabled RPDO: the master let go after it
-    after = rpdo[en[-1] + 1:]
-    if L < mk[0x0A]:
-        fail(case, "the master stopped enabling before the injection was armed: the latch is not the injected fault's")
+    pre = [k for k, (i, _, _) in enumerate(rpdo) if i < mk[0x0A]]
+    if rpdo[pre[-1]][1] != CW_ENABLE_OP:
+        fail(case, f"the master was not enabling when the injection was armed (controlword {rpdo[pre[-1]][1]:#06x}): "
+                   "the latch is not the injected fault's")
+        return
+    k0 = next((k for k in range(pre[-1] + 1, len(rpdo)) if rpdo[k][1] != CW_ENABLE_OP), None)
+    if k0 is None:
+        fail(case, "the master never stopped enabling after the injection")
+        return
+    en = [k for k in range(k0) if rpdo[k][1] == CW_ENABLE_OP]
+    L = rpdo[k0 - 1][0]          # the last enabled RPDO: the master let go after it, for good
+    after = rpdo[k0:]
     if L > mk[3]:
         fail(case, "RPDO with enable operation after the payload saw the fault")
     if len(after) < 10:
@@ -307,7 +314,7 @@ def check_run(out, case, want, cpd):
         em = [(cob - 0x80, u16(dt)) for i, cob, dt in bus if 0x081 <= cob <= 0x083 and len(dt) == 8 and i <= L + 50]
         if (1, want["emcy"]) not in em:
             fail(case, f"no EMCY {want['emcy']:#06x} from node 1 on the wire before the latch (EMCYs {em})")
-        if not any(sw & 0x4F == 0x08 for _, sw, _ in tp.get(1, []) if _ < mk[4]):
+        if not any(sw & 0x4F == 0x08 for i, sw, _ in tp.get(1, []) if i < mk[4]):
             fail(case, "node 1 never reported Fault after the latch")
     if want["reset_clears"]:
         # the fault reset only after the operator's reset (checked above), then node 1 out of
