@@ -130,19 +130,18 @@ done
 mkdir -p "$R/opt/hiprehab-canopen" "$R/etc/hiprehab" "$R/etc/hiprehab-canopen"
 install -m 644 "$HERE/canopen/drive.eds" "$R/opt/hiprehab-canopen/"
 install -m 755 "$HERE/canopen/drive.py" "$HERE/canopen/payload.sh" "$R/opt/hiprehab-canopen/"
-# The VM stack config at 50 Hz: the python drives (an interpreter under TCG, at SCHED_FIFO 60
-# below motor-io and the daemon) cannot follow 250 Hz, and at 250 Hz the daemon and motor-io
-# alone starve them of the emulated CPUs (a first run: ~4 SYNCs/s answered). What changes with the
-# period: period_s, motor-io's feedback wait (< the period), the daemon's stale-feedback count
-# (at most 0.5 s of cycles: 25), late wake-ups in a row (50 = 1 s), the velocity observer's
-# bound (its Nyquist frequency); the planner streams at 50 Hz.
-sed -e 's/^period_s = 0\.004 .*/period_s = 0.02           # canopen VM test: 50 Hz (run-canopen-test.sh)/' \
-    -e 's/^feedback_timeout_s = 0\.003.*/feedback_timeout_s = 0.015       # canopen VM test: 50 Hz/' \
-    -e 's/^feedback_timeout_cycles = 100.*/feedback_timeout_cycles = 25  # canopen VM test: 0.5 s at 50 Hz/' \
-    -e 's/^max_late_cycles_in_row = 100.*/max_late_cycles_in_row = 50  # canopen VM test: 1 s at 50 Hz/' \
-    -e '/^velocity_estimator = "difference"/a velocity_observer_hz = 20.0  # canopen VM test: below the Nyquist frequency of 50 Hz (unused by "difference")' \
+# The VM stack config at 20 Hz: the python drives (an interpreter under TCG) cannot follow
+# 250 Hz (first run: ~4 SYNCs/s answered; at 50 Hz on a loaded host ~5/s, 11 %). What changes with
+# the period: period_s, motor-io's feedback wait (< the period), the daemon's stale-feedback
+# count (at most 0.5 s of cycles: 10), late wake-ups in a row (20 = 1 s), the observer's and the
+# feed-forward filter's bounds (the Nyquist frequency, 10 Hz); the planner streams at 20 Hz.
+sed -e 's/^period_s = 0\.004 .*/period_s = 0.05           # canopen VM test: 20 Hz (run-canopen-test.sh)/' \
+    -e 's/^feedback_timeout_s = 0\.003.*/feedback_timeout_s = 0.04       # canopen VM test: 20 Hz/' \
+    -e 's/^feedback_timeout_cycles = 100.*/feedback_timeout_cycles = 10  # canopen VM test: 0.5 s at 20 Hz/' \
+    -e 's/^max_late_cycles_in_row = 100.*/max_late_cycles_in_row = 20  # canopen VM test: 1 s at 20 Hz/' \
+    -e '/^velocity_estimator = "difference"/a velocity_observer_hz = 10.0  # canopen VM test: the Nyquist frequency at 20 Hz (unused by "difference")\nfeedforward_acc_cutoff_hz = 10.0  # canopen VM test: the Nyquist frequency at 20 Hz' \
     "$STACK_CONFIG" > "$R/etc/hiprehab/hiprehab.toml"
-for k in 'period_s = 0.02 ' 'feedback_timeout_s = 0.015 ' 'feedback_timeout_cycles = 25 ' 'max_late_cycles_in_row = 50 ' 'velocity_observer_hz = 20.0 '; do
+for k in 'period_s = 0.05 ' 'feedback_timeout_s = 0.04 ' 'feedback_timeout_cycles = 10 ' 'max_late_cycles_in_row = 20 ' 'velocity_observer_hz = 10.0 ' 'feedforward_acc_cutoff_hz = 10.0 '; do
     grep -q "^$k" "$R/etc/hiprehab/hiprehab.toml" || die "stack-config/hiprehab.toml: no line to derive '$k' from"
 done
 HIPREHAB_CONFIG= "$BIN_DIR/hiprehab" config check "$R/etc/hiprehab/hiprehab.toml" >&2 || die "the derived 50 Hz config does not pass hiprehab config check"

@@ -278,7 +278,11 @@ class Drive:
                     if var.index < 0x20 or not var.length:
                         continue
                     v = self.live(var.index, var.subindex)
-                    var.raw = v if v is not None else var.od.decode_raw(self.node.get_data(var.index, var.subindex))
+                    # the package's encoding at the offset of the master's mapping (byte-aligned
+                    # entries; PdoVariable.raw does the same plus a debug line per entry)
+                    raw = var.od.encode_raw(v) if v is not None else self.node.get_data(var.index, var.subindex)
+                    off = var.offset // 8
+                    m.data[off:off + len(raw)] = raw
                 m.transmit()
                 self.tpdos += 1
 

@@ -27,10 +27,9 @@ python3 -c 'import canopen, can; print("canopen", canopen.__version__, canopen._
 cat versions.txt
 candump -L "$IF" > candump.log 2> candump.err & pid_candump=$!; pids="$pid_candump $pids"
 sleep 1
-# The drives are hardware that no scheduler delays: SCHED_FIFO 60, below motor-io (70) and the
-# daemon (80), as payload-stack.sh runs our emulator (TCG's slow CPUs otherwise leave them the
-# real-time threads' leftovers).
-start drive chrt -f 60 python3 "$D/drive.py" --iface "$IF" --eds "$D/drive.eds" --nodes 1 2 3 --log "$R/drive-events.log"
+# The drives at SCHED_OTHER: an interpreter under TCG that falls behind would, at SCHED_FIFO,
+# starve every SCHED_OTHER process (the daemon's service thread, the CLI: "did not answer").
+start drive python3 "$D/drive.py" --iface "$IF" --eds "$D/drive.eds" --nodes 1 2 3 --log "$R/drive-events.log"
 i=0
 until [ "$(cat drive-events.log 2>/dev/null | grep -c "powered on")" -ge 3 ]; do
     i=$((i + 1)); [ "$i" -lt 120 ] || { echo "payload: the python drives did not start"; cat drive.log; exit 1; }
@@ -62,7 +61,7 @@ until hiprehab enable --json > enable.json 2>&1; do
 done
 echo "$i" > enable-retries.txt
 event enabled
-hiprehab-planner --config "$cfg" --exercise "sine:axis=x,amp_deg=15,freq_hz=0.25,cycles=1" --rate-hz 50 --wait-enabled-s 60 > planner.log 2>&1 \
+hiprehab-planner --config "$cfg" --exercise "sine:axis=x,amp_deg=15,freq_hz=0.25,cycles=1" --rate-hz 20 --wait-enabled-s 60 > planner.log 2>&1 \
     || { echo "payload: planner failed:"; cat planner.log; hiprehab status; exit 1; }
 event motion-done
 hiprehab status --json > status-end.json
