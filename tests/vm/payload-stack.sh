@@ -188,8 +188,13 @@ fault_case() { # case kind(boot|run) emulator-injection-args...
             wait "$ppid" || prc=$?
         fi
         echo "$prc" > "$d/planner-exit.txt"
-        # The operator's reset: clears only faults whose cause is gone, never enables.
-        hiprehab reset --json > "$d/reset.json" 2>&1 || true
+        # The operator's reset: clears only faults whose cause is gone, never enables. The first
+        # one also makes motor-io send the drives' fault reset, so the drive's fault bits may go
+        # only after it: as on the robot, the operator tries again (at most 3 resets, 1 s apart).
+        for i in 1 2 3; do
+            hiprehab reset --json > "$d/reset.json" 2>&1 && break
+            cp "$d/reset.json" "$d/reset-refused-$i.json"; sleep 1
+        done
         mark 05
         sleep 3
         hiprehab status --json > "$d/status-reset.json" 2>&1 || true
