@@ -218,5 +218,10 @@ PYTHONPATH=$PYDIR/lib-$CANOPEN_VERSION /usr/bin/python3 "$HERE/canopen/decode.py
     --eds "$HERE/canopen/drive.eds" --events "$RES/events.txt" --status-dir "$RES" \
     --report "$OUT/decode-report.txt" "$RES/candump.log" >&2 \
     || die "the decoder's checks failed (report in $OUT/decode-report.txt)"
+log "each decoder check against a doctored copy of the capture (test_decode.py), the dummy-mapping finding (test_dummy_mapping.py)"
+PYTHONPATH=$PYDIR/lib-$CANOPEN_VERSION /usr/bin/python3 "$HERE/canopen/test_decode.py" --eds "$HERE/canopen/drive.eds" "$RES" >&2 \
+    || die "a decoder check did not fail on its doctored log"
+PYTHONPATH=$PYDIR/lib-$CANOPEN_VERSION /usr/bin/python3 "$HERE/canopen/test_dummy_mapping.py" "$HERE/canopen/drive.eds" >&2 \
+    || die "test_dummy_mapping.py"
 echo "total_s=$(since "$T0")" >> "$OUT/vm-summary.txt"
 log "PASS: motor-io booted and ran three canopen $CANOPEN_VERSION drives on $KVER; qemu ${BOOT_S}s, total $(since "$T0") s; results in $OUT"

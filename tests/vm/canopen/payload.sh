@@ -27,9 +27,10 @@ python3 -c 'import canopen, can; print("canopen", canopen.__version__, canopen._
 cat versions.txt
 candump -L "$IF" > candump.log 2> candump.err & pid_candump=$!; pids="$pid_candump $pids"
 sleep 1
-# The drives at SCHED_OTHER: an interpreter under TCG that falls behind would, at SCHED_FIFO,
-# starve every SCHED_OTHER process (the daemon's service thread, the CLI: "did not answer").
-start drive python3 "$D/drive.py" --iface "$IF" --eds "$D/drive.eds" --nodes 1 2 3 --log "$R/drive-events.log"
+# The drives are hardware that no scheduler delays: SCHED_FIFO 60, below motor-io (70) and the
+# daemon (80), as payload-stack.sh runs our emulator. At SCHED_OTHER, on a loaded host, an SDO
+# answer took > 1 s; at FIFO and 50 Hz the lagging interpreter starved the CLI (20 Hz here).
+start drive chrt -f 60 python3 "$D/drive.py" --iface "$IF" --eds "$D/drive.eds" --nodes 1 2 3 --log "$R/drive-events.log"
 i=0
 until [ "$(cat drive-events.log 2>/dev/null | grep -c "powered on")" -ge 3 ]; do
     i=$((i + 1)); [ "$i" -lt 120 ] || { echo "payload: the python drives did not start"; cat drive.log; exit 1; }
@@ -39,9 +40,9 @@ event drives-up
 start hiprehabd hiprehabd --config "$cfg" --rt require
 sleep 3
 event motor-io-start
-# --command-timeout-ms as payload-stack.sh (TCG); --sdo-timeout-ms 1000: the python drives answer
+# --command-timeout-ms as payload-stack.sh (TCG); --sdo-timeout-ms 5000: the python drives answer
 # an SDO request in 10-100+ ms under TCG (Rust emulator: well under motor-io's default 100 ms).
-start motor-io hiprehab-motor-io --config "$cfg" --backend can_cia402 --iface "$IF" --rt require --command-timeout-ms 250 --sdo-timeout-ms 1000
+start motor-io hiprehab-motor-io --config "$cfg" --backend can_cia402 --iface "$IF" --rt require --command-timeout-ms 250 --sdo-timeout-ms 5000
 i=0
 until hiprehab status --json > status-start.json 2>/dev/null && grep -q '"feedback_received": [1-9][0-9][0-9]' status-start.json; do
     i=$((i + 1)); [ "$i" -lt 90 ] || { echo "payload: no motor feedback after 90 s"; cat status-start.json motor-io.log || true; exit 1; }
