@@ -4,6 +4,8 @@ time (the frame layouts of docs/PROTOCOL.md ยง9.1), must fail the named check โ€
 captured must pass them all. Run by tests/vm/run-canopen-test.sh after the decode.
 
   test_decode.py --eds drive.eds RESULTS_DIR      (RESULTS_DIR: candump.log, events.txt, status)
+  test_decode.py --boot-only ...                  (a capture that ends before the enable: the
+                                                   boot's checks and their cases only)
 """
 
 import argparse
@@ -30,19 +32,31 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("results")
     ap.add_argument("--eds", required=True)
+    ap.add_argument("--boot-only", action="store_true",
+                    help="a capture that ends before the operator's enable: only the boot's checks and cases")
     args = ap.parse_args()
     frames = decode.load_frames(os.path.join(args.results, "candump.log"))
     events = decode.read_events(os.path.join(args.results, "events.txt"))
-    t_en, t_done, t_dis = events["enabled"], events["motion-done"], events["disable"]
+    if args.boot_only:
+        last = frames[-1].timestamp
+        t_en, t_done, t_dis = last + 1, last + 2, last + 3
+    else:
+        t_en, t_done, t_dis = events["enabled"], events["motion-done"], events["disable"]
     mid = (t_en + t_done) / 2
 
     def first(pred):
         return next(i for i, m in enumerate(frames) if pred(m))
 
     cases = []
+    BOOT = ("SDO", "read 0x", "NMT reset", "heartbeat operational", "RPDO maps", "TPDO maps", "no EMCY",
+            "no frame of an unknown")
+
+    def boot_check(name):
+        return any(b in name for b in BOOT)
 
     def case(name, expect, fn):
-        cases.append((name, expect, fn))
+        if not args.boot_only or boot_check(expect):
+            cases.append((name, expect, fn))
 
     def insert_after(pred, new):
         def f(fr):
@@ -153,7 +167,7 @@ def main():
          lambda fr: fr.append(msg(mid, 0x123, [1])) or fr.sort(key=lambda m: m.timestamp))
 
     base, _ = decode.run(frames, events, args.eds, [1, 2, 3], args.results)
-    bad = [r for r in base if not r[1]]
+    bad = [r for r in base if not r[1] and (not args.boot_only or boot_check(r[0]))]
     if bad:
         print(f"test_decode: the captured log does not pass: {bad}")
         sys.exit(1)
@@ -174,7 +188,8 @@ def main():
             failures += 1
     # the daemon's own view, doctored
     print(f"test_decode: {len(cases) - failures} of {len(cases)} doctored logs failed the named check"
-          f" ({len(base)} checks pass on the captured log)")
+          f" ({sum(1 for n, ok, _ in base if ok and (not args.boot_only or boot_check(n)))} checks"
+          f"{' of the boot' if args.boot_only else ''} pass on the captured log)")
     sys.exit(1 if failures else 0)
 
 
