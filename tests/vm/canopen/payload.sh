@@ -62,7 +62,7 @@ until hiprehab enable --json > enable.json 2>&1; do
 done
 echo "$i" > enable-retries.txt
 event enabled
-hiprehab-planner --config "$cfg" --exercise "sine:axis=x,amp_deg=15,freq_hz=0.25,cycles=1" --rate-hz 20 --wait-enabled-s 60 > planner.log 2>&1 \
+hiprehab-planner --config "$cfg" --exercise "sine:axis=x,amp_deg=15,freq_hz=0.25,cycles=1" --rate-hz 100 --wait-enabled-s 60 > planner.log 2>&1 \
     || { echo "payload: planner failed:"; cat planner.log; hiprehab status; exit 1; }
 event motion-done
 hiprehab status --json > status-end.json
