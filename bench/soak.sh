@@ -13,6 +13,9 @@
 #   bench/soak.sh --minutes 60                 # the 1 h soak
 #   bench/soak.sh --minutes 1.5 --restart-every-s 30    # the CI variant (tests/run-all.sh)
 # Binaries from $HIPREHAB_BIN_DIR (default target/release if built, else target/debug).
+# On a shared machine with kernel.sched_autogroup_enabled = 1, `nice` orders processes only
+# within their session's autogroup: put the other sessions' groups at nice 19
+# (echo 19 > /proc/PID/autogroup) or they delay the pty's kernel work (BENCHMARKS.md §7).
 # Exit 0 only if every check holds; the figures are printed and kept in --out (default a
 # temporary directory, kept on failure).
 set -euo pipefail
@@ -26,7 +29,7 @@ while (($#)); do
         --sample-s) sample_s=$2; shift 2 ;;
         --session) session=$2; shift 2 ;;
         --out) out=$2; shift 2 ;;
-        -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,20p' "$0"; exit 0 ;;
         *) echo "soak: unknown argument $1" >&2; exit 2 ;;
     esac
 done
