@@ -76,8 +76,10 @@ def read(path, default=""):
 
 
 def js(path):
+    """The first JSON value of a file (the CLI's --json answer; a refusal is followed by its
+    stderr line when both went to the same file); {} if there is none."""
     try:
-        return json.load(open(path))
+        return json.JSONDecoder().raw_decode(open(path).read().lstrip())[0]
     except (FileNotFoundError, json.JSONDecodeError):
         return {}
 
@@ -307,7 +309,10 @@ def check_run(out, case, want, cpd):
         if hb:
             fail(case, f"{len(hb)} drive heartbeats after the latch although they stopped")
     if case == "bus-off":
-        drv = [cob for i, cob, _ in bus if i > L and (0x081 <= cob <= 0x083 or 0x181 <= cob <= 0x2FF or 0x581 <= cob <= 0x583 or 0x701 <= cob <= 0x703)]
+        # what nodes 1-3 send: EMCY, TPDO1-4 (0x180/0x280/0x380/0x480 + node), SDO answers,
+        # heartbeats; not the master's RPDOs (0x200 + node), which keep coming
+        drv = [cob for i, cob, _ in bus if i > L and (cob & 0x7F) in (1, 2, 3)
+               and (cob & ~0x7F) in (0x080, 0x180, 0x280, 0x380, 0x480, 0x580, 0x700)]
         if drv:
             fail(case, f"{len(drv)} frames from the bus-off drives after the latch")
     if "emcy" in want:

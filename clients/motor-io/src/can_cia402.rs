@@ -68,7 +68,7 @@ use hiprehab_bus::can::{
 };
 use hiprehab_bus::canopen::{classify, Cob, ObjectAddress, SdoClient, SdoStep, COB_SDO_TX};
 use hiprehab_bus::cia402::{
-    BootConfig, BootStep, DriveBoot, DriveTpdo1, DriveTpdo2, LegPower, LegRequest, LegRpdo,
+    BootConfig, BootStep, Controlword, DriveBoot, DriveTpdo1, DriveTpdo2, LegPower, LegRequest, LegRpdo,
     PowerState, TorqueScale, OBJ_MAX_TORQUE, OBJ_RATED_CURRENT, OBJ_RATED_TORQUE,
 };
 use hiprehab_bus::DriveStatus;
@@ -917,6 +917,12 @@ impl<P: CanPort> MotorBackend for Cia402Backend<P> {
             }
             let bus = &mut self.buses[b];
             let controlword = bus.power.controlword(request);
+            if controlword != Controlword::CMD_ENABLE_OPERATION {
+                // Not (yet, or any more) enable operation: the leg's drives get no torque, even for
+                // the cycle in which one of them left Operation enabled by itself (EMCY, fault)
+                // while the daemon still commands Enable.
+                torque = [0; MOTORS_PER_LEG];
+            }
             let f = LegRpdo {
                 controlword,
                 torque_permille: torque,
