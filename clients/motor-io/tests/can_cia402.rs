@@ -481,6 +481,17 @@ fn a_drive_leaving_operation_enabled_is_latched_as_a_fault() {
     );
     assert_eq!(s.fb.motors[0].fault, 0, "{:?}", s.fb.motors[0]);
     assert_ne!(s.fb.motors[2].fault & motor_fault::DRIVER, 0);
+    // Torque only with enable operation: not in the enabling steps, not in the cycle the drive
+    // faulted by itself while the daemon still commanded Enable, not after.
+    let rpdos = &b.port_mut(0).unwrap().rpdos;
+    assert!(rpdos
+        .iter()
+        .any(|r| r.controlword == Controlword::CMD_ENABLE_OPERATION && r.torque_permille.iter().any(|&t| t != 0)));
+    let bad: Vec<_> = rpdos
+        .iter()
+        .filter(|r| r.controlword != Controlword::CMD_ENABLE_OPERATION && r.torque_permille != [0; 3])
+        .collect();
+    assert!(bad.is_empty(), "RPDOs with torque without enable operation: {bad:?}");
 }
 
 #[test]
