@@ -7,6 +7,7 @@
 # after the reboot. The host then checks that every check passed, in the expected order.
 #
 #   tests/vm/run-systemd-test.sh DEB         DEB: the package (packaging/build-deb.sh)
+#   tests/vm/run-systemd-test.sh --short DEB  CI's variant: one boot, up to enable-motion-disable
 #
 # Environment (defaults): HIPREHAB_VM_CACHE (/var/cache/hiprehab-vm: kernel and the root fs
 # tarball, keyed by suite and package list), HIPREHAB_VM_OUT (./out/vm-systemd),
@@ -26,7 +27,9 @@ die()  { printf '[vm-systemd] FAIL: %s\n' "$*" >&2; exit 1; }
 since() { awk -v a="$1" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f", b - a }'; }
 trap 'printf "[vm-systemd] FAIL: unexpected error (exit %s) at line %s: %s\n" "$?" "$LINENO" "$BASH_COMMAND" >&2' ERR
 
-[[ $# -eq 1 ]] || { sed -n '2,17p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//' >&2; die "usage: $0 DEB"; }
+SHORT=0
+if [[ ${1:-} == --short ]]; then SHORT=1; shift; fi
+[[ $# -eq 1 ]] || { sed -n '2,19p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//' >&2; die "usage: $0 [--short] DEB"; }
 DEB=$(realpath "$1")
 [[ -f $DEB ]] || die "no package $DEB"
 CACHE=${HIPREHAB_VM_CACHE:-/var/cache/hiprehab-vm}
@@ -163,6 +166,7 @@ rm -rf "$R"
 
 # ------------------------------------------------------------------ boots
 APPEND="console=ttyS0 panic=-1 loglevel=4 mitigations=off random.trust_cpu=on systemd.show_status=false $APPEND_EXTRA"
+(( SHORT )) && APPEND+=" hiprehab.vmtest=short"
 boot() {   # boot N: one power-on of the disk; the console to $OUT/console-N.log
     local n=$1 rc t
     log "boot $n: qemu-system-x86_64 -accel tcg -m $MEM -smp $SMP, timeout ${BOOT_TIMEOUT}s"
@@ -183,6 +187,7 @@ boot() {   # boot N: one power-on of the disk; the console to $OUT/console-N.log
 }
 echo "image_s=$IMG_S" > "$OUT/vm-summary.txt"
 boot 1
+(( SHORT )) && FAILED_EARLY=1   # --short: one boot, no reboot
 grep -aq 'VMTEST: phase 1 done, reboot' "$OUT/console-1.log" || { FAILED_EARLY=1; }
 if [[ -z ${FAILED_EARLY:-} ]]; then
     boot 2
@@ -196,6 +201,7 @@ RES=$OUT/hiprehab-vmtest
 EXPECTED="deb-installed-nothing-started configured-as-readme network-can-links target-up
 sd-notify-ready realtime-settings can-to-emulator group-access starts-disabled enable-motion-disable
 disk-full watchdog-restart motor-io-killed stop-target reboot-disabled security-exposure"
+if (( SHORT )); then EXPECTED=$(echo $EXPECTED | sed 's/ disk-full .*//'); fi
 got=$(awk '$1 == "ok" { print $2 }' "$RES/checks.txt" | tr '\n' ' ')
 if grep -q '^FAIL' "$RES/checks.txt"; then
     grep '^FAIL' "$RES/checks.txt" >&2

@@ -190,6 +190,11 @@ if [[ $PHASE == 1 ]]; then
     as alice hiprehab disable > "$D/disable-1.txt" 2>&1 || fail enable-motion-disable "disable failed: $(cat "$D/disable-1.txt")"
     wait_until 30 state_is disabled || fail enable-motion-disable "not disabled: $(state)"
     ok enable-motion-disable "enabled by alice, hiprehab-planner@vmtest-short exit 0, disabled; rejected setpoints $(st | jq .counters.rejected_setpoints)"
+    if grep -qw 'hiprehab.vmtest=short' /proc/cmdline; then   # CI's variant (run-systemd-test.sh --short)
+        systemctl stop hiprehab.target
+        finish poweroff
+    fi
+
 
     # ---- a full disk under the recordings never stops the daemon or a session (docs/RECORDINGS.md):
     # /var/lib/hiprehab/recordings on its own 16 MB file system (a tmpfs; max_total_gb is above
