@@ -33,9 +33,9 @@ if [[ -x tests/vm/run-vm-test.sh ]]; then
     if [[ -f tests/vm/payload-stack.sh ]]; then
         HIPREHAB_BIN_DIR=target/release HIPREHAB_VM_CONFIG_DIR=tests/vm/stack-config HIPREHAB_VM_TIMEOUT=420 HIPREHAB_VM_APPEND=noirqdebug tests/vm/run-vm-test.sh stack
         step "PREEMPT_RT VM, CiA 402 drives (motor-io's can_cia402 backend, the emulator's --profile cia402), then the fault cases in the same boot"
-        # 720 s: the motion part and six fault cases (tests/vm/README.md); the payload keeps 150 s
+        # 900 s: the motion part and six fault cases (qemu 603 s of them on the idle machine, 2026-12-17) (tests/vm/README.md); the payload keeps 150 s
         # of its time-out for sending the results, so a slow guest fails with results, not a hang.
-        HIPREHAB_VM_OUT=out/vm-cia402 HIPREHAB_BIN_DIR=target/release HIPREHAB_VM_CONFIG_DIR=tests/vm/stack-config HIPREHAB_VM_TIMEOUT=720 HIPREHAB_VM_APPEND="noirqdebug hiprehab.backend=can_cia402" tests/vm/run-vm-test.sh stack
+        HIPREHAB_VM_OUT=out/vm-cia402 HIPREHAB_BIN_DIR=target/release HIPREHAB_VM_CONFIG_DIR=tests/vm/stack-config HIPREHAB_VM_TIMEOUT=900 HIPREHAB_VM_APPEND="noirqdebug hiprehab.backend=can_cia402" tests/vm/run-vm-test.sh stack
     else
         tests/vm/run-vm-test.sh smoke
     fi
