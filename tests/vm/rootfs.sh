@@ -1,8 +1,7 @@
 # Sourced: a Debian root file system from mmdebstrap (minbase + packages), built once and cached
 # as a tarball keyed by suite, package list and mmdebstrap's version (tests/vm/README.md,
-# "Caching"). The same recipe as run-systemd-test.sh's root fs (which still has its own copy:
-# this logic with an empty NAME and no HOOK, less the nice; it was being run when this was
-# factored out, so it was left untouched).
+# "Caching"). Used by run-systemd-test.sh (empty NAME, no HOOK: its cache file name is
+# unchanged) and run-canopen-test.sh.
 #
 # vm_rootfs_cached NAME "PKG PKG ..." [HOOK]: sets ROOTFS_TAR to
 #   $CACHE/rootfs/$SUITE-NAME-KEY.tar (NAME empty: $SUITE-KEY.tar, run-systemd-test.sh's name),
@@ -37,4 +36,27 @@ vm_rootfs_cached() {
         log "root fs from cache: $ROOTFS_TAR"
     fi
     flock -u 8
+}
+
+# vm_disk_initramfs DIR TAG NEXT_INIT MODULE...: a busybox initramfs in DIR (DIR.gz written,
+# INITRD set to it) whose /init (disk-initramfs-init.sh) loads MODULE... (resolved by kernel.sh's
+# vm_modules_resolve), mounts /dev/vda and switch_roots to NEXT_INIT; its console lines carry TAG.
+vm_disk_initramfs() {
+    local dir=$1 tag=$2 next=$3 rel dst a
+    shift 3
+    mkdir -p "$dir"/{bin,sbin,proc,sys,dev,newroot}
+    cp /bin/busybox "$dir/bin/busybox"
+    for a in sh mount umount insmod sleep mkdir switch_root poweroff echo cat; do ln -s busybox "$dir/bin/$a"; done
+    vm_modules_resolve "$@"
+    : > "$dir/modules"
+    mkdir -p "$dir/lib/modules"
+    for rel in "${ORDER[@]}"; do
+        dst=/lib/modules/${rel##*/}; dst=${dst%.xz}; dst=${dst%.zst}; dst=${dst%.gz}
+        ko_cat "$MODDIR/$rel" > "$dir$dst"; echo "$dst" >> "$dir/modules"
+    done
+    install -m 755 "$(dirname "${BASH_SOURCE[0]}")/disk-initramfs-init.sh" "$dir/init"
+    echo "$tag" > "$dir/tag"
+    echo "$next" > "$dir/next-init"
+    INITRD=$dir.gz
+    ( cd "$dir" && find . | LC_ALL=C sort | /bin/busybox cpio -o -H newc -R 0:0 2>/dev/null ) | gzip -1 -n > "$INITRD"
 }

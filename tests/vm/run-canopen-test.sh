@@ -154,19 +154,7 @@ echo '/dev/vda / ext4 rw 0 1' > "$R/etc/fstab"
 IMG=$WORK/disk.img
 mke2fs -q -t ext4 -L hiprehab-canopen -d "$R" "$IMG" 1536M > /dev/null || die "mke2fs failed"
 
-I=$WORK/initrd
-mkdir -p "$I"/{bin,sbin,proc,sys,dev,newroot}
-cp /bin/busybox "$I/bin/busybox"
-for a in sh mount umount insmod sleep mkdir switch_root poweroff echo; do ln -s busybox "$I/bin/$a"; done
-vm_modules_resolve $INITRD_MODULES
-: > "$I/modules"
-for rel in "${ORDER[@]}"; do
-    dst=/lib/modules/${rel##*/}; dst=${dst%.xz}; dst=${dst%.zst}; dst=${dst%.gz}
-    mkdir -p "$I/lib/modules"; ko_cat "$MODDIR/$rel" > "$I$dst"; echo "$dst" >> "$I/modules"
-done
-install -m 755 "$HERE/canopen/initramfs-init.sh" "$I/init"
-INITRD=$WORK/initrd.gz
-( cd "$I" && find . | LC_ALL=C sort | /bin/busybox cpio -o -H newc -R 0:0 2>/dev/null ) | gzip -1 -n > "$INITRD"
+vm_disk_initramfs "$WORK/initrd" CANOPEN_VM /sbin/hiprehab-canopen-init $INITRD_MODULES
 IMG_S=$(since "$T_IMG")
 log "image: $(du -sh "$R" | cut -f1) used on a 1.5 GB ext4, initramfs $(du -h "$INITRD" | cut -f1), in $IMG_S s"
 rm -rf "$R"

@@ -76,27 +76,9 @@ source "$HERE/kernel.sh"
 vm_kernel_fetch
 
 # --------------------------------------------------------- root fs (cached)
-SOURCES=/etc/apt/sources.list.d/debian.sources
-[[ -f $SOURCES ]] || SOURCES=/etc/apt/sources.list
-[[ -f $SOURCES ]] || die "no apt sources on the host to build the root fs from"
-KEY=$(printf '%s\n' "$SUITE" "$ROOTFS_PKGS" "$(mmdebstrap --version)" | sha256sum | cut -c1-16)
-ROOTFS_TAR=$CACHE/rootfs/$SUITE-$KEY.tar
-mkdir -p "$CACHE/rootfs"
-exec 8> "$CACHE/rootfs/.lock"
-flock 8
-if [[ $FRESH == 1 || ! -f $ROOTFS_TAR ]]; then
-    T_RFS=$(date +%s.%N)
-    log "mmdebstrap $SUITE (minbase + ${ROOTFS_PKGS// /,}) → $ROOTFS_TAR"
-    rm -f "$ROOTFS_TAR.tmp"
-    mmdebstrap --quiet --variant=minbase --include="${ROOTFS_PKGS// /,}" --format=tar \
-        --customize-hook='rm -f "$1"/etc/machine-id; touch "$1"/etc/machine-id' \
-        "$SUITE" "$ROOTFS_TAR.tmp" "$SOURCES" >&2 || die "mmdebstrap failed"
-    mv "$ROOTFS_TAR.tmp" "$ROOTFS_TAR"
-    log "root fs built in $(since "$T_RFS") s ($(du -h "$ROOTFS_TAR" | cut -f1))"
-else
-    log "root fs from cache: $ROOTFS_TAR"
-fi
-flock -u 8
+# shellcheck source=rootfs.sh
+source "$HERE/rootfs.sh"
+vm_rootfs_cached "" "$ROOTFS_PKGS"
 
 # ------------------------------------------------------------- work dirs
 WORK=$(mktemp -d "${TMPDIR:-/tmp}/hiprehab-vm-systemd.XXXXXX")
@@ -146,20 +128,8 @@ IMG=$WORK/disk.img
 rm -f "$IMG"
 mke2fs -q -t ext4 -L hiprehab -d "$R" "$IMG" 1536M > /dev/null || die "mke2fs failed"
 
-# initramfs: busybox, the disk's modules, initramfs-init.sh
-I=$WORK/initrd
-mkdir -p "$I"/{bin,sbin,proc,sys,dev,newroot}
-cp /bin/busybox "$I/bin/busybox"
-for a in sh mount umount insmod sleep mkdir switch_root poweroff echo; do ln -s busybox "$I/bin/$a"; done
-vm_modules_resolve $INITRD_MODULES
-: > "$I/modules"
-for rel in "${ORDER[@]}"; do
-    dst=/lib/modules/${rel##*/}; dst=${dst%.xz}; dst=${dst%.zst}; dst=${dst%.gz}
-    mkdir -p "$I/lib/modules"; ko_cat "$MODDIR/$rel" > "$I$dst"; echo "$dst" >> "$I/modules"
-done
-install -m 755 "$HERE/systemd/initramfs-init.sh" "$I/init"
-INITRD=$WORK/initrd.gz
-( cd "$I" && find . | LC_ALL=C sort | /bin/busybox cpio -o -H newc -R 0:0 2>/dev/null ) | gzip -1 -n > "$INITRD"
+# initramfs: busybox, the disk's modules, disk-initramfs-init.sh (rootfs.sh)
+vm_disk_initramfs "$WORK/initrd" HIPREHAB_VM /sbin/init $INITRD_MODULES
 IMG_S=$(since "$T_IMG")
 log "image: $(du -h --apparent-size "$IMG" | cut -f1) ext4 ($(du -sh "$R" | cut -f1) used), initramfs $(du -h "$INITRD" | cut -f1), in $IMG_S s"
 rm -rf "$R"
