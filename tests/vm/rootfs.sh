@@ -60,3 +60,30 @@ vm_disk_initramfs() {
     INITRD=$dir.gz
     ( cd "$dir" && find . | LC_ALL=C sort | /bin/busybox cpio -o -H newc -R 0:0 2>/dev/null ) | gzip -1 -n > "$INITRD"
 }
+
+# vm_out_dir: make $OUT (absolute afterwards) empty for this run; refuses a non-empty directory
+# that an earlier run of these scripts did not make (its marker file .hiprehab-vm-out).
+vm_out_dir() {
+    mkdir -p "$OUT"; OUT=$(realpath "$OUT")
+    if [[ -n $(ls -A "$OUT") ]]; then
+        [[ -f $OUT/.hiprehab-vm-out ]] || die "output dir $OUT is not empty and was not made by this script; refusing to wipe it"
+        find "$OUT" -mindepth 1 -delete
+    fi
+    touch "$OUT/.hiprehab-vm-out"
+}
+
+# vm_unpack_rootfs DIR MODULE...: $ROOTFS_TAR unpacked into DIR, the kernel's MODULE... (and what
+# they need) added under /lib/modules/$KVER, depmod run inside (modules.alias: loaded on demand).
+vm_unpack_rootfs() {
+    local r=$1 rel
+    shift
+    mkdir -p "$r"
+    tar -xpf "$ROOTFS_TAR" -C "$r" --numeric-owner
+    vm_modules_resolve "$@"
+    for rel in "${ORDER[@]}"; do
+        mkdir -p "$r/lib/modules/$KVER/$(dirname "$rel")"
+        cp "$MODDIR/$rel" "$r/lib/modules/$KVER/$rel"
+    done
+    cp "$MODDIR"/modules.builtin* "$MODDIR"/modules.order "$r/lib/modules/$KVER/"
+    chroot "$r" depmod "$KVER" || die "depmod in the image failed"
+}

@@ -99,25 +99,12 @@ fi
 WORK=$(mktemp -d "${TMPDIR:-/tmp}/hiprehab-vm-canopen.XXXXXX")
 cleanup() { if [[ $KEEP == 1 ]]; then log "kept work dir $WORK"; else rm -rf "$WORK"; fi; }
 trap cleanup EXIT
-mkdir -p "$OUT"; OUT=$(realpath "$OUT")
-if [[ -n $(ls -A "$OUT") ]]; then
-    [[ -f $OUT/.hiprehab-vm-out ]] || die "output dir $OUT is not empty and was not made by this script; refusing to wipe it"
-    find "$OUT" -mindepth 1 -delete
-fi
-touch "$OUT/.hiprehab-vm-out"
+vm_out_dir
 
 # ------------------------------------------------------------------ image
 T_IMG=$(date +%s.%N)
 R=$WORK/root
-mkdir -p "$R"
-tar -xpf "$ROOTFS_TAR" -C "$R" --numeric-owner
-vm_modules_resolve $IMAGE_MODULES
-for rel in "${ORDER[@]}"; do
-    mkdir -p "$R/lib/modules/$KVER/$(dirname "$rel")"
-    cp "$MODDIR/$rel" "$R/lib/modules/$KVER/$rel"
-done
-cp "$MODDIR"/modules.builtin* "$MODDIR"/modules.order "$R/lib/modules/$KVER/"
-chroot "$R" depmod "$KVER" || die "depmod in the image failed"
+vm_unpack_rootfs "$R" $IMAGE_MODULES
 pyver=$(cd "$R/usr/lib" && ls -1d python3.[0-9]* | sort -V | tail -n1)
 [[ -n $pyver && -x $R/usr/bin/$pyver ]] || die "no python3 in the root fs"
 SITE=$R/usr/local/lib/$pyver/dist-packages

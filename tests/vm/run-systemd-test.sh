@@ -84,25 +84,11 @@ vm_rootfs_cached "" "$ROOTFS_PKGS"
 WORK=$(mktemp -d "${TMPDIR:-/tmp}/hiprehab-vm-systemd.XXXXXX")
 cleanup() { if [[ $KEEP == 1 ]]; then log "kept work dir $WORK"; else rm -rf "$WORK"; fi; }
 trap cleanup EXIT
-mkdir -p "$OUT"; OUT=$(realpath "$OUT")
-if [[ -n $(ls -A "$OUT") ]]; then
-    [[ -f $OUT/.hiprehab-vm-out ]] || die "output dir $OUT is not empty and was not made by this script; refusing to wipe it"
-    find "$OUT" -mindepth 1 -delete
-fi
-touch "$OUT/.hiprehab-vm-out"
+vm_out_dir
 
 T_IMG=$(date +%s.%N)
 R=$WORK/root
-mkdir -p "$R"
-tar -xpf "$ROOTFS_TAR" -C "$R" --numeric-owner
-# kernel modules of the image, then depmod inside it (modules.alias: vcan on demand)
-vm_modules_resolve $IMAGE_MODULES
-for rel in "${ORDER[@]}"; do
-    mkdir -p "$R/lib/modules/$KVER/$(dirname "$rel")"
-    cp "$MODDIR/$rel" "$R/lib/modules/$KVER/$rel"
-done
-cp "$MODDIR"/modules.builtin* "$MODDIR"/modules.order "$R/lib/modules/$KVER/"
-chroot "$R" depmod "$KVER" || die "depmod in the image failed"
+vm_unpack_rootfs "$R" $IMAGE_MODULES
 # the package and the test driver
 cp "$DEB" "$R/root/hiprehab.deb"
 V=$R/usr/local/lib/hiprehab-vmtest
