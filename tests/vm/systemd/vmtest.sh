@@ -273,14 +273,21 @@ if [[ $PHASE == 1 ]]; then
     # ---- stop the target: everything stops within its TimeoutStopSec, nothing of iceoryx2 left
     systemctl reset-failed 'hiprehab-planner@*' 2>/dev/null
     since=$(date '+%Y-%m-%d %H:%M:%S'); t0=$(date +%s%N)
-    systemctl stop hiprehab.target
-    dt_ms=$(( ($(date +%s%N) - t0) / 1000000 ))
     max_ms=0
+    for s in $SERVICES; do
+        tmo=$(systemctl show -p TimeoutStopUSec --value "$s"); tmo_ms=$(systemd-analyze timespan "$tmo" | sed -n 's/.*μs: \([0-9]*\).*/\1/p'); tmo_ms=$(( ${tmo_ms:-0} / 1000 ))
+        (( tmo_ms > max_ms )) && max_ms=$tmo_ms
+    done
+    t0=$(date +%s%N)
+    systemctl stop hiprehab.target
+    # the target's stop job can end while its services' (PartOf=) stop jobs still run: wait for
+    # every service to be inactive, at most the largest TimeoutStopSec and a little
+    none_active() { local u; for u in $SERVICES; do systemctl is-active --quiet "$u" && return 1; [[ $(systemctl is-active "$u") == deactivating ]] && return 1; done; return 0; }
+    wait_until $(( max_ms / 1000 + 5 )) none_active
+    dt_ms=$(( ($(date +%s%N) - t0) / 1000000 ))
     for s in $SERVICES; do
         a=$(systemctl is-active "$s"); r=$(systemctl show -p Result --value "$s")
         [[ $a == inactive && $r == success ]] || fail stop-target "$s: $a, Result=$r"
-        tmo=$(systemctl show -p TimeoutStopUSec --value "$s"); tmo_ms=$(systemd-analyze timespan "$tmo" | sed -n 's/.*μs: \([0-9]*\).*/\1/p'); tmo_ms=$(( ${tmo_ms:-0} / 1000 ))
-        (( tmo_ms > max_ms )) && max_ms=$tmo_ms
     done
     (( dt_ms <= max_ms )) || fail stop-target "stop took $dt_ms ms > the largest TimeoutStopSec $max_ms ms"
     journalctl --since "$since" --no-pager > "$D/journal-stop.txt"
