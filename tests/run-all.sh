@@ -10,6 +10,17 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 step() { echo; echo "=== $* ==="; }
 step "set-up"
+# Disk first: a clean build of the workspace (debug, release, the VM images) needs about 12 GB,
+# and a full disk shows up later as a linker "Bus error" or "No space left on device" in the
+# middle of cargo, which names neither the cause nor the remedy.
+need_gb=${HIPREHAB_NEED_DISK_GB:-12}
+mkdir -p target
+free_gb=$(df --output=avail -B1G target | tail -n1 | tr -d ' ')
+df -h target
+if ((free_gb < need_gb)); then
+    echo "run-all: only ${free_gb} GB free for target/ ($(pwd)/target); the run needs about ${need_gb} GB (HIPREHAB_NEED_DISK_GB overrides). Free some space (old clones' target/ directories) and rerun." >&2
+    exit 1
+fi
 tests/setup.sh
 step "build every binary and example (the multi-process tests start them from target/debug; tests/sdk.rs runs the examples)"
 cargo build --workspace --locked --bins --examples
@@ -44,4 +55,5 @@ step "Debian package (packaging/build-deb.sh)"
 DEB=$(HIPREHAB_BIN_DIR=target/release packaging/build-deb.sh)
 echo "run-all: built $DEB (booted under systemd by tests/vm/run-systemd-test.sh, not part of this run: tests/vm/README.md)"
 echo
+du -sh target | sed 's/^/run-all: disk used by /'
 echo "=== all tests passed ==="
