@@ -340,6 +340,29 @@ impl Checker {
         self.rate_hz
     }
 
+    /// Where a plan may start from the robot's pose `pose_rad` (the daemon's reference, one leg):
+    /// each axis moved into the guarded range of motion. The daemon keeps its reference within
+    /// the configured range, at its edge at most (a robot enabled at a pose beyond the edge, within
+    /// the pose margin, is anchored there); a plan starting at that edge would be refused by the
+    /// guard band, so the approach starts up to [`Guard::rom_deg`] inside it, a first setpoint
+    /// that far from the reference (well within `limits.setpoint_jump_deg`). A pose beyond the
+    /// configured range is not moved more than the guard band and is refused by [`Checker::check`].
+    pub fn start_within_rom(&self, pose_rad: [f64; 3]) -> [f64; 3] {
+        let rom = [self.limits.alpha_deg, self.limits.beta_deg, self.limits.gamma_deg];
+        let g = self.guard.rom_deg;
+        let mut out = pose_rad;
+        for k in 0..3 {
+            let (lo, hi) = ((rom[k][0] + g).to_radians(), (rom[k][1] - g).to_radians());
+            let (edge_lo, edge_hi) = (rom[k][0].to_radians(), rom[k][1].to_radians());
+            if pose_rad[k] < lo && pose_rad[k] >= edge_lo {
+                out[k] = lo;
+            } else if pose_rad[k] > hi && pose_rad[k] <= edge_hi {
+                out[k] = hi;
+            }
+        }
+        out
+    }
+
     /// Acceleration limit with the guard, rad/s² (also the bound for stop ramps).
     pub fn accel_limit_rad_s2(&self) -> f64 {
         (self.limits.max_accel_deg_s2 * (1.0 - self.guard.accel_frac)).to_radians()
@@ -500,6 +523,33 @@ mod tests {
 
     fn cfg() -> Config {
         Config::default()
+    }
+
+    /// A robot whose reference sits at the edge of the range of motion (the daemon anchors it
+    /// there when enabled just beyond it; the systemd VM test met it, 2026-12-17) can start a
+    /// session: the approach starts inside the guard band. Beyond the configured edge it stays
+    /// refused.
+    #[test]
+    fn a_session_starts_from_the_edge_of_the_range_of_motion() {
+        let c = Checker::new(&cfg(), 250.0);
+        let session = Session::from_toml_str(&sine("x", 10.0, 0.5, ""), "t.toml", Path::new(".")).unwrap();
+        let lo_deg = cfg().limits.alpha_deg[0];
+        let build = |alpha_rad: f64| Plan::build(&session, &[Leg::Right], Some([[alpha_rad, 0.0, 0.0], [0.0; 3]]));
+        let at_edge = [lo_deg.to_radians(), 0.0, 0.0];
+        let e = c.check(&build(at_edge[0])).unwrap_err();
+        assert!(matches!(e.kind, ViolationKind::RangeOfMotion { axis: "α (x)", .. }), "{e}");
+        let start = c.start_within_rom(at_edge);
+        assert!((start[0].to_degrees() - (lo_deg + Guard::default().rom_deg)).abs() < 1e-9, "{start:?}");
+        assert_eq!(&start[1..], &at_edge[1..]);
+        c.check(&build(start[0])).unwrap();
+        // Inside the guard band already: unchanged; the upper edge too.
+        assert_eq!(c.start_within_rom([0.1, -0.2, 0.3]), [0.1, -0.2, 0.3]);
+        let hi = cfg().limits.gamma_deg[1];
+        assert!((c.start_within_rom([0.0, 0.0, hi.to_radians()])[2].to_degrees() - (hi - Guard::default().rom_deg)).abs() < 1e-9);
+        // Beyond the configured edge: not moved in, still refused.
+        let beyond = [(lo_deg - 1.0).to_radians(), 0.0, 0.0];
+        assert_eq!(c.start_within_rom(beyond), beyond);
+        assert!(c.check(&build(beyond[0])).is_err());
     }
 
     #[test]

@@ -434,7 +434,7 @@ impl Streamer {
                 let enabled = t.state == State::Enabled.as_u8();
                 for &l in &legs {
                     let lt = &t.legs[leg_index(l)];
-                    current[leg_index(l)] = if enabled { lt.pose_ref_rad } else { lt.pose_fk_rad };
+                    current[leg_index(l)] = checker.start_within_rom(if enabled { lt.pose_ref_rad } else { lt.pose_fk_rad });
                 }
                 // The daemon refuses sequence numbers not newer than the last it accepted.
                 seq0 = t.setpoint_sequence + 1;
@@ -627,7 +627,7 @@ impl Streamer {
                 }
                 let mut current = [[0.0f64; 3]; MAX_LEGS];
                 for &l in &legs {
-                    current[leg_index(l)] = t.legs[leg_index(l)].pose_ref_rad;
+                    current[leg_index(l)] = checker.start_within_rom(t.legs[leg_index(l)].pose_ref_rad);
                 }
                 let re = plan.reentry(stall.paused_at_s, current, checker.accel_limit_rad_s2());
                 if let Err(v) = checker.check_until(&re.plan, re.new_motion_s) {

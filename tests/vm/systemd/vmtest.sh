@@ -23,7 +23,7 @@ diag() {
     for s in $SERVICES; do journalctl -b -u "$s" --no-pager | tail -n 30 | sed "s/^/[$s] /"; done
 }
 finish() { diag > /dev/null 2>&1; sync; say "phase $PHASE done, $1"; systemctl "$1" --no-block; exit 0; }
-ok()   { echo "ok $1 ${*:2}" >> "$D/checks.txt"; say "ok $1: ${*:2}"; }
+ok()   { echo "ok $1 ${*:2} $TCG_NOTES" >> "$D/checks.txt"; say "ok $1: ${*:2} $TCG_NOTES"; TCG_NOTES=""; LAST_OK=$(date '+%Y-%m-%d %H:%M:%S'); }
 fail() { echo "FAIL $1 ${*:2}" >> "$D/checks.txt"; say "FAIL $1: ${*:2}"; diag; finish poweroff; }
 # wait_until SECONDS COMMAND...: poll once a second for at most SECONDS of wall time
 wait_until() { local end=$((SECONDS + $1)); shift; until "$@"; do (( SECONDS < end )) || return 1; sleep 1; done; }
@@ -45,8 +45,64 @@ thread_with() {
     done
     return 1
 }
+# timing_fault_only JOURNAL_SINCE: the latched faults are all link-timing ones that TCG's stalls
+# cause (FeedbackStale, MotorIoDead, DeadlineMiss, MotorFault with the drives reporting only
+# CommTimeout/CommandTimeout in the daemon's journal since JOURNAL_SINCE); prints why not
+timing_fault_only() {
+    local f other
+    f=$(faults)
+    jq -e 'length > 0 and all(.[]; IN("FeedbackStale", "MotorIoDead", "DeadlineMiss", "MotorFault"))' <<<"$f" > /dev/null \
+        || { echo "a non-timing fault: $f"; return 1; }
+    other=$(journalctl -u hiprehabd --since "$1" --no-pager | grep -o 'drives report: [A-Za-z|]*' | grep -Ev '^drives report: ((CommTimeout|CommandTimeout)[|]?)+$' | head -n 1)
+    [[ -z $other ]] || { echo "a drive fault other than the link time-outs: $other"; return 1; }
+}
+# operator_reset NAME: alice's reset until the daemon is Disabled (fails check NAME after 10 tries)
+operator_reset() {
+    local i=0
+    until as alice hiprehab reset > "$D/reset-$1.txt" 2>&1 && wait_until 5 state_is disabled; do
+        i=$((i + 1)); (( i < 10 )) || fail "$1" "reset refused 10 times: $(cat "$D/reset-$1.txt")"; sleep 1
+    done
+}
+# clear_timing_fault CHECK: a fault latched while Disabled since the last passed check (TCG: a
+# stall of the whole guest trips a link watchdog) is checked to be a link-timing one and reset by
+# the operator; noted in TCG_NOTES, which the next ok line carries
+clear_timing_fault() {
+    [[ $(state) == fault ]] || return 0
+    local f why
+    f=$(faults)
+    why=$(timing_fault_only "$LAST_OK") || fail "$1" "fault while disabled: $why"
+    operator_reset "$1"
+    TCG_NOTES+="[TCG: $f latched while disabled, a link-timing fault, reset by the operator] "
+}
+# run_session CHECK SESSION: operator enable, hiprehab-planner@SESSION to its end (exit 0), still
+# Enabled. A session that latches a link-timing fault under TCG (checked, the planner then exits
+# non-zero) is reset and run again, at most 3 times in all; any other outcome fails CHECK.
+run_session() {
+    local check=$1 unit=hiprehab-planner@$2.service tries=0 since r x s why
+    while :; do
+        tries=$((tries + 1)); since=$(date '+%Y-%m-%d %H:%M:%S')
+        clear_timing_fault "$check"
+        as alice hiprehab enable > "$D/enable-$check.txt" 2>&1 || fail "$check" "enable refused: $(cat "$D/enable-$check.txt")"
+        wait_until 30 state_is enabled || fail "$check" "not enabled: $(state)"
+        systemctl reset-failed "$unit" 2>/dev/null
+        systemctl start "$unit" || fail "$check" "planner unit $unit did not start"
+        wait_until 180 bash -c "! systemctl is-active --quiet $unit" || fail "$check" "session $2 did not end in 180 s"
+        r=$(systemctl show -p Result --value "$unit"); x=$(systemctl show -p ExecMainStatus --value "$unit")
+        journalctl -u "$unit" --since "$since" --no-pager > "$D/planner-$check-$tries.txt"
+        s=$(state)
+        [[ $r == success && $x == 0 && $s == enabled ]] && return 0
+        [[ $s == fault ]] || fail "$check" "session $2: Result=$r status=$x, state $s: $(tail -n 5 "$D/planner-$check-$tries.txt")"
+        why=$(timing_fault_only "$since") || fail "$check" "session $2 faulted: $why"
+        (( tries < 3 )) || fail "$check" "3 sessions in a row latched a link-timing fault: $(faults)"
+        TCG_NOTES+="[TCG: session try $tries latched $(faults), a link-timing fault, reset by the operator] "
+        operator_reset "$check"
+    done
+}
 exposure() { systemd-analyze security --no-pager "$1" 2>/dev/null | sed -n 's/.*Overall exposure level for [^:]*: \([0-9.]*\).*/\1/p'; }
 
+BOOT_SINCE=$(uptime -s)   # this boot's start, for journalctl --since
+LAST_OK=$BOOT_SINCE       # when the last check passed (ok)
+TCG_NOTES=""
 say "phase $PHASE starts; kernel $(uname -r) $(uname -v | grep -o PREEMPT_RT), realtime=$(cat /sys/kernel/realtime 2>/dev/null), PID 1 $(cat /proc/1/comm)"
 [[ $(cat /proc/1/comm) == systemd ]] || fail pid1 "PID 1 is $(cat /proc/1/comm), not systemd"
 [[ $(cat /sys/kernel/realtime 2>/dev/null) == 1 ]] || fail pid1 "not a PREEMPT_RT kernel"
@@ -162,15 +218,10 @@ if [[ $PHASE == 1 ]]; then
     s=$(state); startup=""
     if [[ $s == fault ]]; then
         f=$(faults)
-        jq -e 'all(.[]; IN("FeedbackStale", "MotorIoDead", "DeadlineMiss", "MotorFault"))' <<<"$f" > /dev/null \
-            || fail starts-disabled "state fault with a non-timing fault: $f"
+        why=$(timing_fault_only "$BOOT_SINCE") || fail starts-disabled "state fault: $why"
         journalctl -b -u hiprehabd --no-pager > "$D/journal-startup.txt"
-        other=$(grep -o 'drives report: [A-Za-z|]*' "$D/journal-startup.txt" | grep -Ev '^drives report: ((CommTimeout|CommandTimeout)[|]?)+$' | head -n 1)
-        [[ -z $other ]] || fail starts-disabled "a drive fault other than the link time-outs: $other"
         grep -q 'state [a-z]* → enabled' "$D/journal-startup.txt" && fail starts-disabled "the daemon was Enabled before any operator enable"
-        i=0; until as alice hiprehab reset > "$D/reset-startup.txt" 2>&1 && wait_until 5 state_is disabled; do
-            i=$((i + 1)); (( i < 10 )) || fail starts-disabled "start-up fault $f: reset refused 10 times: $(cat "$D/reset-startup.txt")"; sleep 1
-        done
+        operator_reset starts-disabled
         startup="; TCG start-up fault $f latched while disabled ($(grep -m1 -o 'cycle [0-9]*: state disabled → fault; fault latched: .*' "$D/journal-startup.txt")), cleared by the operator's reset"
         s=$(state)
     fi
@@ -178,15 +229,7 @@ if [[ $PHASE == 1 ]]; then
     ok starts-disabled "state $s, faults $(faults)$startup"
 
     # ---- operator enable -> a short planned session (the planner@ unit) -> disable
-    as alice hiprehab enable > "$D/enable-1.txt" 2>&1 || fail enable-motion-disable "enable refused: $(cat "$D/enable-1.txt")"
-    wait_until 30 state_is enabled || fail enable-motion-disable "not enabled: $(state)"
-    systemctl start hiprehab-planner@vmtest-short.service || fail enable-motion-disable "planner unit did not start"
-    wait_until 180 bash -c '! systemctl is-active --quiet hiprehab-planner@vmtest-short.service' || fail enable-motion-disable "session did not end in 180 s"
-    r=$(systemctl show -p Result --value hiprehab-planner@vmtest-short.service); x=$(systemctl show -p ExecMainStatus --value hiprehab-planner@vmtest-short.service)
-    journalctl -b -u hiprehab-planner@vmtest-short.service --no-pager > "$D/planner-short.txt"
-    [[ $r == success && $x == 0 ]] || fail enable-motion-disable "planner session: Result=$r status=$x: $(tail -n 5 "$D/planner-short.txt")"
-    s=$(state)
-    [[ $s == enabled ]] || fail enable-motion-disable "after the session: state $s faults $(faults)"
+    run_session enable-motion-disable vmtest-short
     as alice hiprehab disable > "$D/disable-1.txt" 2>&1 || fail enable-motion-disable "disable failed: $(cat "$D/disable-1.txt")"
     wait_until 30 state_is disabled || fail enable-motion-disable "not disabled: $(state)"
     ok enable-motion-disable "enabled by alice, hiprehab-planner@vmtest-short exit 0, disabled; rejected setpoints $(st | jq .counters.rejected_setpoints)"
@@ -209,13 +252,7 @@ if [[ $PHASE == 1 ]]; then
     avail=$(df --output=avail -B1 "$rec" | tail -n 1)
     (( avail < 65536 )) || fail disk-full "could not fill $rec: $avail bytes free ($(cat "$D/fallocate.txt"))"
     cyc0=$(st | jq .cycle); late0=$(st | jq .counters.deadline_misses)
-    as alice hiprehab enable > "$D/enable-full.txt" 2>&1 || fail disk-full "enable refused with the disk full: $(cat "$D/enable-full.txt")"
-    wait_until 30 state_is enabled || fail disk-full "not enabled with the disk full: $(state)"
-    systemctl start hiprehab-planner@vmtest-short.service || fail disk-full "planner unit did not start"
-    wait_until 180 bash -c '! systemctl is-active --quiet hiprehab-planner@vmtest-short.service' || fail disk-full "session did not end in 180 s"
-    r=$(systemctl show -p Result --value hiprehab-planner@vmtest-short.service); x=$(systemctl show -p ExecMainStatus --value hiprehab-planner@vmtest-short.service)
-    [[ $r == success && $x == 0 ]] || fail disk-full "session with the disk full: Result=$r status=$x"
-    s=$(state); [[ $s == enabled ]] || fail disk-full "after the session with the disk full: state $s faults $(faults)"
+    run_session disk-full vmtest-short
     wait_until 30 bash -c "journalctl -u hiprehab-logger --since '$since' --no-pager | grep -q 'WRITE FAILED'" \
         || fail disk-full "the logger reported no failed write with the disk full: $(journalctl -u hiprehab-logger --since "$since" --no-pager | tail -n 5)"
     systemctl is-active --quiet hiprehab-logger.service || fail disk-full "the logger stopped on the full disk"
@@ -244,11 +281,27 @@ if [[ $PHASE == 1 ]]; then
     ok watchdog-restart "pid $p0 → $(mainpid hiprehabd), NRestarts $n0 → $n1, '$(grep -m1 -o 'Watchdog timeout.*' "$D/journal-watchdog.txt")', back $s"
 
     # ---- SIGKILL motor-io mid-motion: fault latched, motor-io restarted, Fault until reset + enable
-    as alice hiprehab enable > "$D/enable-2.txt" 2>&1 || fail motor-io-killed "enable refused: $(cat "$D/enable-2.txt")"
-    wait_until 30 state_is enabled || fail motor-io-killed "not enabled: $(state)"
-    systemctl start hiprehab-planner@vmtest-long.service || fail motor-io-killed "planner unit did not start"
-    sleep 8
-    systemctl is-active --quiet hiprehab-planner@vmtest-long.service && state_is enabled || fail motor-io-killed "no motion in progress: planner $(systemctl is-active hiprehab-planner@vmtest-long.service), state $(state)"
+    # Under TCG the long session itself can latch a link-timing fault before the kill (a drive's
+    # CommTimeout after a stall of the guest, run 5 of 2026-12-17): that fault is checked to be a
+    # timing one, reset by the operator and the session started again, at most 3 times.
+    tries=0
+    while :; do
+        tries=$((tries + 1)); since=$(date '+%Y-%m-%d %H:%M:%S')
+        clear_timing_fault motor-io-killed
+        as alice hiprehab enable > "$D/enable-2.txt" 2>&1 || fail motor-io-killed "enable refused: $(cat "$D/enable-2.txt")"
+        wait_until 30 state_is enabled || fail motor-io-killed "not enabled: $(state)"
+        systemctl reset-failed hiprehab-planner@vmtest-long.service 2>/dev/null
+        systemctl start hiprehab-planner@vmtest-long.service || fail motor-io-killed "planner unit did not start"
+        sleep 8
+        systemctl is-active --quiet hiprehab-planner@vmtest-long.service && state_is enabled && break
+        s=$(state); f=$(faults)
+        [[ $s == fault ]] || fail motor-io-killed "no motion in progress: planner $(systemctl is-active hiprehab-planner@vmtest-long.service), state $s"
+        why=$(timing_fault_only "$since") || fail motor-io-killed "the session before the kill faulted: $why"
+        (( tries < 3 )) || fail motor-io-killed "the session before the kill latched a timing fault 3 times: $f"
+        TCG_NOTES+="[TCG: try $tries latched $f before the kill, a link-timing fault, reset by the operator] "
+        systemctl stop hiprehab-planner@vmtest-long.service
+        operator_reset motor-io-killed
+    done
     m0=$(mainpid hiprehab-motor-io); mn0=$(systemctl show -p NRestarts --value hiprehab-motor-io)
     kill -KILL "$m0"
     wait_until 60 state_is fault || fail motor-io-killed "no fault after motor-io died: state $(state)"
@@ -262,9 +315,7 @@ if [[ $PHASE == 1 ]]; then
     systemctl stop hiprehab-planner@vmtest-long.service
     as alice hiprehab enable > "$D/enable-in-fault.txt" 2>&1
     s=$(state); [[ $s == fault ]] || fail motor-io-killed "enable while faulted gave $s"
-    i=0; until as alice hiprehab reset > "$D/reset.txt" 2>&1 && wait_until 5 state_is disabled; do
-        i=$((i + 1)); (( i < 10 )) || fail motor-io-killed "reset refused 10 times: $(cat "$D/reset.txt")"; sleep 1
-    done
+    operator_reset motor-io-killed
     s=$(state); [[ $s == disabled ]] || fail motor-io-killed "after reset: $s (reset must never enable)"
     as alice hiprehab enable > "$D/enable-3.txt" 2>&1 && wait_until 30 state_is enabled || fail motor-io-killed "enable after reset: $(cat "$D/enable-3.txt")"
     as alice hiprehab disable > /dev/null 2>&1; wait_until 30 state_is disabled || fail motor-io-killed "disable after reset"
