@@ -5,7 +5,7 @@
 //! key, its physical bounds, the kinematics over the 7³ grid of the range of motion, the version
 //! first) — all that hiprehabd checks — and motor-io's link budget for the configured backend
 //! (`SerialSettings::check_budget`, `CanSettings::check_budget`: the same functions motor-io
-//! calls). Exit 0 valid, 2 invalid (the message names the key), as hiprehabd's own exit for a
+//! calls), with `can_cia402` the drives' EDS/DCF files (`Cia402Settings::check_eds`). Exit 0 valid, 2 invalid (the message names the key), as hiprehabd's own exit for a
 //! bad config.
 
 use std::path::{Path, PathBuf};
@@ -59,6 +59,11 @@ pub fn check(path: &Path) -> Result<Vec<String>, String> {
             let s = hiprehab_motor_io::can_cia402::Cia402Settings::from_config(&cfg, None).map_err(|e| format!("motor_io: {e}"))?;
             s.check_budget().map_err(|e| format!("motor_io (CAN CiA 402 bus budget): {e}"))?;
             out.push(format!("motor_io: CAN CiA 402 bus load (worst case) {}", s.budget_text()));
+            s.check_eds().map_err(|e| format!("motor_io (EDS files): {e}"))?;
+            let files = s.eds.iter().flatten().flatten().count();
+            if files > 0 {
+                out.push(format!("motor_io: {files} drives' EDS/DCF files allow every object the master writes, reads and maps"));
+            }
         }
         other => out.push(format!("motor_io: backend {other}")),
     }

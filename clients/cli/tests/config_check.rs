@@ -1,6 +1,7 @@
 //! `hiprehab config check FILE` end to end: the shipped and the VM configs are valid (exit 0);
 //! a bad key, an out-of-bounds value, a range of motion the kinematics cannot reach, a CAN
-//! budget that does not fit, another version and a missing file are refused with exit 2 and a
+//! budget that does not fit, a drive's EDS that does not allow the master's objects, another
+//! version and a missing file are refused with exit 2 and a
 //! message naming the cause; `config path` follows the search order.
 
 use std::path::Path;
@@ -38,16 +39,32 @@ fn valid_configs_pass() {
         .replace("backend = \"sim\"", "backend = \"can_cia402\"")
         .replace("sample_lead_us = 500 ", "sample_lead_us = 600 ");
     assert_ne!(text, shipped);
-    std::fs::write(&f, text).unwrap();
+    std::fs::write(&f, &text).unwrap();
     let (code, out) = check(&f);
     assert_eq!(code, 0, "{out}");
     assert!(out.contains("CAN CiA 402 bus load (worst case) can0 63.2 %"), "{out}");
+    // ... and the drives' EDS files (docs/PROTOCOL.md §9.10).
+    let eds = std::fs::canonicalize(Path::new(ROOT).join("tests/vm/canopen/drive.eds")).unwrap();
+    let eds = eds.to_str().unwrap();
+    let with_eds = text.replace("eds_files = []", &format!("eds_files = [[{eds:?}, {eds:?}, {eds:?}]]"));
+    assert_ne!(with_eds, text);
+    std::fs::write(&f, with_eds).unwrap();
+    let (code, out) = check(&f);
+    assert_eq!(code, 0, "{out}");
+    assert!(out.contains("motor_io: 3 drives' EDS/DCF files allow every object"), "{out}");
 }
 
 #[test]
 fn invalid_configs_exit_2_naming_the_cause() {
     let dir = tempfile::tempdir().unwrap();
     let shipped = std::fs::read_to_string(Path::new(ROOT).join("config/hiprehab.toml")).unwrap();
+    // An EDS whose controlword cannot be mapped.
+    let bad_eds = dir.path().join("bad.eds");
+    let drive = std::fs::read_to_string(Path::new(ROOT).join("tests/vm/canopen/drive.eds")).unwrap();
+    let controlword = "ParameterName=Controlword\nObjectType=0x7\nDataType=0x0006\nAccessType=rw\nDefaultValue=0\nPDOMapping=1";
+    assert!(drive.contains(controlword));
+    std::fs::write(&bad_eds, drive.replace(controlword, &controlword.replace("PDOMapping=1", "PDOMapping=0"))).unwrap();
+    let bad_eds = bad_eds.to_str().unwrap();
     let cases: Vec<(String, &str)> = vec![
         (shipped.replace("[limits]", "[limits]\nbogus_deg = 1.0"), "bogus_deg"),
         (shipped.replace("max_total_gb = 20.0", "max_total_gb = 1e9"), "logger.max_total_gb"),
@@ -55,6 +72,7 @@ fn invalid_configs_exit_2_naming_the_cause() {
         (shipped.replace("version = 1 ", "version = 2 "), "version 2"),
         (shipped.replace("backend = \"sim\"", "backend = \"can\"").replace("can_bitrate_bps = 1000000", "can_bitrate_bps = 125000"), "CAN"),
         (shipped.replace("backend = \"sim\"", "backend = \"can_cia402\"").replace("sample_lead_us = 500 ", "sample_lead_us = 600 ").replace("can_bitrate_bps = 1000000", "can_bitrate_bps = 800000"), "CAN CiA 402 bus budget"),
+        (shipped.replace("backend = \"sim\"", "backend = \"can_cia402\"").replace("sample_lead_us = 500 ", "sample_lead_us = 600 ").replace("eds_files = []", &format!("eds_files = [[\"\", {bad_eds:?}, \"\"]]")), "node 2: its EDS"),
         ("this is not toml".to_owned(), "hiprehab.toml"),
     ];
     for (i, (text, cause)) in cases.iter().enumerate() {

@@ -9,13 +9,18 @@
 //!    63.2 %, must be ≤ 70 %) and the sample lead ([`check_can_sample_lead`], as for `can`);
 //!    a bus that does not fit is refused with the numbers.
 //! 2. The sockets (the `can` filters plus every node's SDO response `0x580 + node`).
-//! 3. Per drive, one after the other, [`DriveBoot`]: NMT reset node, the boot-up message within
+//! 3. Every drive with an EDS/DCF file (`motor_io.eds_files`) is checked against it
+//!    ([`Cia402Settings::check_eds`], docs/PROTOCOL.md §9.10): every object of its
+//!    `cia402::boot_writes`, their read-backs, the objects those writes map and
+//!    [`SCALE_READS`]; any problem refuses the start naming the bus, the node, the file and
+//!    each object, before the first frame to any drive.
+//! 4. Per drive, one after the other, [`DriveBoot`]: NMT reset node, the boot-up message within
 //!    [`BOOT_TIMEOUT_NS`], the 31 SDO writes of `cia402::boot_writes` and the 25 read-backs,
 //!    each answer within [`SDO_TIMEOUT_NS`]; then the drive's rated current `0x6075`, rated
 //!    torque `0x6076` and max torque `0x6072` are read (the units of its ‰ values, for
 //!    [`TorqueScale`] with `[plant]`'s k_t, k_e, R and gear). A failure refuses the start,
 //!    naming the bus, the node, the object and the abort code.
-//! 4. NMT start per node, heartbeat `0x05` from every node within 3 heartbeat periods; the
+//! 5. NMT start per node, heartbeat `0x05` from every node within 3 heartbeat periods; the
 //!    master's own heartbeat (`0x700 +` [`MASTER_NODE`], every 100 ms) starts, which each drive
 //!    consumes (`0x1016:01`, `motor_io.heartbeat_timeout_ms`).
 //!
@@ -68,8 +73,9 @@ use hiprehab_bus::can::{
 };
 use hiprehab_bus::canopen::{classify, Cob, ObjectAddress, SdoClient, SdoStep, COB_SDO_TX};
 use hiprehab_bus::cia402::{
-    BootConfig, BootStep, Controlword, DriveBoot, DriveTpdo1, DriveTpdo2, LegPower, LegRequest, LegRpdo,
-    PowerState, TorqueScale, OBJ_MAX_TORQUE, OBJ_RATED_CURRENT, OBJ_RATED_TORQUE,
+    boot_writes, BootConfig, BootStep, Controlword, DriveBoot, DriveTpdo1, DriveTpdo2, LegPower,
+    LegRequest, LegRpdo, PowerState, TorqueScale, OBJ_MAX_TORQUE, OBJ_RATED_CURRENT,
+    OBJ_RATED_TORQUE,
 };
 use hiprehab_bus::DriveStatus;
 use hiprehab_shm::{backend, motor_fault, BusCounters, MotorFeedback, MOTORS_PER_LEG};
@@ -81,6 +87,7 @@ use crate::can::{
     START_WAIT_NS,
 };
 use crate::command::{Drive, ValidatedCommand};
+use crate::eds::{check_drive, Eds, ObjectRead};
 use crate::link::{add_wrapping, FeedbackGate, MotorLink};
 
 /// The master's node id: its heartbeat `0x700 + 127` is what the drives consume. No drive may
@@ -92,6 +99,39 @@ pub const HEARTBEAT_MS: u16 = HEARTBEAT_PERIOD_MS as u16;
 pub const BOOT_TIMEOUT_NS: u64 = 2_000_000_000;
 /// Boot: every SDO answer within this, ns.
 pub const SDO_TIMEOUT_NS: u64 = 100_000_000;
+/// What the master reads from every drive after its boot, in this order: rated current
+/// `0x6075` (mA, UNSIGNED32), rated torque `0x6076` (mN·m, UNSIGNED32), max torque `0x6072`
+/// (‰, UNSIGNED16), the units of its ‰ values ([`TorqueScale`]). The boot reads these and the
+/// EDS check checks these.
+pub const SCALE_READS: [ObjectRead; 3] = [
+    ObjectRead::new(OBJ_RATED_CURRENT, 0, 4),
+    ObjectRead::new(OBJ_RATED_TORQUE, 0, 4),
+    ObjectRead::new(OBJ_MAX_TORQUE, 0, 2),
+];
+
+/// A drive's EDS/DCF file (`motor_io.eds_files`), parsed.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DriveEds {
+    /// The file.
+    pub path: String,
+    /// Its object dictionary.
+    pub eds: Eds,
+}
+
+impl DriveEds {
+    /// Reads and parses `path`; the error names the key and the file.
+    pub fn load(path: &str) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("motor_io.eds_files: cannot read {path}: {e}"))?;
+        let eds =
+            crate::eds::parse(&text).map_err(|e| format!("motor_io.eds_files: {path}: {e}"))?;
+        Ok(Self {
+            path: path.to_string(),
+            eds,
+        })
+    }
+}
+
 /// EMCY `0x8250`: RPDO time-out (the drive's deadline monitoring, `0x1400:05`).
 pub const EMCY_RPDO_TIMEOUT: EmcyCode = EmcyCode(0x8250);
 
@@ -129,6 +169,8 @@ pub struct Cia402Settings {
     pub boot_timeout_ns: u64,
     /// SDO answer wait, ns.
     pub sdo_timeout_ns: u64,
+    /// Per bus and slot the drive's EDS/DCF file, if one is given (`motor_io.eds_files`).
+    pub eds: Vec<[Option<DriveEds>; MOTORS_PER_LEG]>,
 }
 
 impl Cia402Settings {
@@ -141,6 +183,18 @@ impl Cia402Settings {
                     "motor_io.node_ids: node {MASTER_NODE} is the master's (can_cia402 backend)"
                 ));
             }
+        }
+        let mut eds = Vec::new();
+        for i in 0..can.buses.len() {
+            let mut files: [Option<DriveEds>; MOTORS_PER_LEG] = Default::default();
+            if let Some(paths) = config.motor_io.eds_files.get(i) {
+                for (f, path) in files.iter_mut().zip(paths) {
+                    if !path.is_empty() {
+                        *f = Some(DriveEds::load(path)?);
+                    }
+                }
+            }
+            eds.push(files);
         }
         let ms = |v: u32, key: &str| {
             u16::try_from(v).map_err(|_| format!("motor_io.{key}: {v} ms does not fit a u16"))
@@ -158,7 +212,53 @@ impl Cia402Settings {
             )?,
             boot_timeout_ns: BOOT_TIMEOUT_NS,
             sdo_timeout_ns: SDO_TIMEOUT_NS,
+            eds,
         })
+    }
+
+    /// What the drive in `slot` (0..3) of bus `bus` is configured with at boot; `None` for a
+    /// bus or slot that does not exist.
+    pub fn boot_config(&self, bus: usize, slot: usize) -> Option<BootConfig> {
+        let nodes = &self.can.buses.get(bus)?.nodes;
+        Some(BootConfig {
+            node: *nodes.get(slot)?,
+            slot,
+            leg_first_node: nodes[0],
+            master_node: NodeId::new(MASTER_NODE)?,
+            command_timeout_ms: self.command_timeout_ms,
+            heartbeat_ms: HEARTBEAT_MS,
+            heartbeat_consumer_ms: self.heartbeat_consumer_ms,
+        })
+    }
+
+    /// Every drive with an EDS/DCF file checked against it (docs/PROTOCOL.md §9.10,
+    /// [`check_drive`]): its [`boot_writes`] (the writes, their read-backs, the objects they
+    /// map) and [`SCALE_READS`]. `Err` names the bus, the node, the file and every problem of
+    /// the first drive that has any.
+    pub fn check_eds(&self) -> Result<(), String> {
+        for (b, files) in self.eds.iter().enumerate() {
+            for (k, file) in files.iter().enumerate() {
+                let Some(file) = file else { continue };
+                let iface = &self.can.buses[b].iface;
+                let cfg = self
+                    .boot_config(b, k)
+                    .ok_or_else(|| format!("CAN {iface}: slot {k} invalid"))?;
+                let writes = boot_writes(&cfg)
+                    .ok_or_else(|| format!("CAN {iface}: node {}: slot {k} invalid", cfg.node))?;
+                let problems = check_drive(&file.eds, cfg.node, &writes, &SCALE_READS);
+                if !problems.is_empty() {
+                    let list: Vec<String> = problems.iter().map(|p| p.to_string()).collect();
+                    return Err(format!(
+                        "CAN {iface}: node {}: its EDS {} does not allow what the master does, no drive \
+                         booted: {}",
+                        cfg.node,
+                        file.path,
+                        list.join("; ")
+                    ));
+                }
+            }
+        }
+        Ok(())
     }
 
     /// The budget of every bus (docs/PROTOCOL.md §9.6) and its sample lead; `Err` with the
@@ -399,20 +499,16 @@ impl<P: CanPort> Cia402Backend<P> {
     }
 
     fn boot(&mut self) -> Result<(), String> {
+        // Before the first frame to any drive.
+        self.settings.check_eds()?;
         for b in 0..self.buses.len() {
-            let first = self.buses[b].nodes[0].id;
             for k in 0..MOTORS_PER_LEG {
                 let node = self.buses[b].nodes[k].id;
-                let cfg = BootConfig {
-                    node,
-                    slot: k,
-                    leg_first_node: first,
-                    master_node: self.master,
-                    command_timeout_ms: self.settings.command_timeout_ms,
-                    heartbeat_ms: HEARTBEAT_MS,
-                    heartbeat_consumer_ms: self.settings.heartbeat_consumer_ms,
-                };
                 let iface = self.buses[b].iface.clone();
+                let cfg = self
+                    .settings
+                    .boot_config(b, k)
+                    .ok_or_else(|| format!("CAN {iface}: node {node}: slot {k} invalid"))?;
                 let t0 = clock_ns();
                 let mut boot = DriveBoot::new(
                     &cfg,
@@ -422,9 +518,11 @@ impl<P: CanPort> Cia402Backend<P> {
                 .ok_or_else(|| format!("CAN {iface}: node {node}: slot {k} invalid"))?;
                 self.run_boot(b, &mut boot)
                     .map_err(|e| format!("CAN {iface}: boot of node {node} failed: {e}"))?;
-                let current = self.sdo_read(b, node, ObjectAddress::new(OBJ_RATED_CURRENT, 0))?;
-                let torque = self.sdo_read(b, node, ObjectAddress::new(OBJ_RATED_TORQUE, 0))?;
-                let max = self.sdo_read(b, node, ObjectAddress::new(OBJ_MAX_TORQUE, 0))?;
+                let mut rated = [0u32; SCALE_READS.len()];
+                for (v, r) in rated.iter_mut().zip(SCALE_READS) {
+                    *v = self.sdo_read(b, node, r.address)?;
+                }
+                let [current, torque, max] = rated;
                 let scale =
                     self.settings
                         .scale(current, torque, max.min(u32::from(u16::MAX)) as u16);

@@ -85,6 +85,7 @@ pub mod can;
 pub mod can_cia402;
 pub mod cli;
 pub mod command;
+pub mod eds;
 pub mod edge;
 pub mod engine;
 pub mod estop_input;

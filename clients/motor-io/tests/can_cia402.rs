@@ -2,9 +2,12 @@
 //! emulator's CiA 402 drives (`hiprehab_emulator::cia402`) and plant behind it. Boot (SDO writes,
 //! read-backs, rated values), an SDO abort at boot, the power state machine driven by the
 //! daemon's command (enable, torque, disable, quick stop), a drive faulting by itself, the
-//! operator's fault reset, the automatic reset of a deadline fault, heartbeat loss, the budget.
+//! operator's fault reset, the automatic reset of a deadline fault, heartbeat loss, the budget;
+//! the drives' EDS files checked before the first frame (`motor_io.eds_files`).
 
+use std::cell::RefCell;
 use std::collections::VecDeque;
+use std::rc::Rc;
 use std::time::Duration;
 
 use hiprehab::config::Config;
@@ -36,6 +39,8 @@ struct FakeBus {
     filtered: usize,
     /// Refuse this many sends with ENOBUFS.
     queue_full: usize,
+    /// Every frame the master sent, in order (shared: it outlives a refused backend).
+    sent: Rc<RefCell<Vec<CanFrame>>>,
 }
 
 impl FakeBus {
@@ -61,6 +66,7 @@ impl FakeBus {
             rpdos: Vec::new(),
             filtered: 0,
             queue_full: 0,
+            sent: Rc::default(),
         }
     }
 
@@ -88,6 +94,7 @@ impl CanPort for FakeBus {
             self.queue_full -= 1;
             return Err(TxError::QueueFull);
         }
+        self.sent.borrow_mut().push(*frame);
         if frame.id == 0x200 + u16::from(self.node_ids[0].get()) {
             if let Some(r) = LegRpdo::decode(frame) {
                 self.rpdos.push(r);
@@ -486,12 +493,18 @@ fn a_drive_leaving_operation_enabled_is_latched_as_a_fault() {
     let rpdos = &b.port_mut(0).unwrap().rpdos;
     assert!(rpdos
         .iter()
-        .any(|r| r.controlword == Controlword::CMD_ENABLE_OPERATION && r.torque_permille.iter().any(|&t| t != 0)));
+        .any(|r| r.controlword == Controlword::CMD_ENABLE_OPERATION
+            && r.torque_permille.iter().any(|&t| t != 0)));
     let bad: Vec<_> = rpdos
         .iter()
-        .filter(|r| r.controlword != Controlword::CMD_ENABLE_OPERATION && r.torque_permille != [0; 3])
+        .filter(|r| {
+            r.controlword != Controlword::CMD_ENABLE_OPERATION && r.torque_permille != [0; 3]
+        })
         .collect();
-    assert!(bad.is_empty(), "RPDOs with torque without enable operation: {bad:?}");
+    assert!(
+        bad.is_empty(),
+        "RPDOs with torque without enable operation: {bad:?}"
+    );
 }
 
 #[test]
@@ -693,4 +706,98 @@ fn enobufs_and_bus_off_as_the_can_backend() {
     let s = run(&mut b, 14..20, Some(MotorDrive::voltage(0.5)));
     assert_eq!(s.fb.motors[0].fault, 0, "{:?}", s.fb.motors[0]);
     assert_eq!(power(&mut b, 0), Some(PowerState::OperationEnabled));
+}
+
+/// The EDS of the drive model on the independent `canopen` package (tests/vm/canopen/drive.eds).
+fn drive_eds() -> String {
+    format!(
+        "{}/../../tests/vm/canopen/drive.eds",
+        env!("CARGO_MANIFEST_DIR")
+    )
+}
+
+#[test]
+fn with_the_repositorys_drive_eds_every_drive_boots() {
+    let mut cfg = config();
+    cfg.motor_io.eds_files = vec![[drive_eds(), drive_eds(), drive_eds()]];
+    cfg.validate().unwrap();
+    let settings = Cia402Settings::from_config(&cfg, Some("fake0")).unwrap();
+    assert!(settings.eds[0].iter().all(Option::is_some));
+    settings.check_eds().unwrap();
+    let mut b = Cia402Backend::with_ports(
+        settings,
+        vec![FakeBus::new(Cia402Faults::default(), &[1, 2, 3])],
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    let s = run(&mut b, 1..5, None);
+    assert!(s.result.is_ok(), "{:?}", s.result);
+    assert_eq!(s.cycle, Some(4));
+}
+
+#[test]
+fn a_bad_eds_refuses_the_start_before_any_frame_reaches_a_drive() {
+    // Node 2's file does not declare the 16-bit dummy its RPDO mapping needs (the canopen
+    // package's silent misbehaviour, docs/PROTOCOL.md §9.9); nodes 1 and 3 are fine.
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("no-dummy.eds");
+    let text = std::fs::read_to_string(drive_eds()).unwrap();
+    assert!(text.contains("Dummy0003=1\n"));
+    std::fs::write(&bad, text.replace("Dummy0003=1\n", "Dummy0003=0\n")).unwrap();
+    let bad = bad.to_str().unwrap().to_string();
+    let mut cfg = config();
+    cfg.motor_io.eds_files = vec![[drive_eds(), bad.clone(), String::new()]];
+    cfg.validate().unwrap();
+    let settings = Cia402Settings::from_config(&cfg, Some("fake0")).unwrap();
+    assert!(settings.eds[0][2].is_none(), "\"\": no file for node 3");
+    let port = FakeBus::new(Cia402Faults::default(), &[1, 2, 3]);
+    let sent = port.sent.clone();
+    let e = Cia402Backend::with_ports(settings, vec![port])
+        .err()
+        .expect("node 2's EDS is refused");
+    assert!(e.contains("CAN fake0: node 2"), "{e}");
+    assert!(e.contains(&bad), "{e}");
+    assert!(e.contains("0x0003:00"), "{e}");
+    assert!(e.contains("mapped into an RPDO by 0x1600:02"), "{e}");
+    assert!(e.contains("[DummyUsage] has no Dummy0003=1"), "{e}");
+    // Nothing was sent to any drive: no NMT, no SDO request.
+    assert_eq!(*sent.borrow(), Vec::<CanFrame>::new());
+    // The same backend with node 2's file fixed boots, and sends: the empty list above is the
+    // check's doing.
+    let mut cfg = config();
+    cfg.motor_io.eds_files = vec![[drive_eds(), drive_eds(), String::new()]];
+    let port = FakeBus::new(Cia402Faults::default(), &[1, 2, 3]);
+    let sent = port.sent.clone();
+    Cia402Backend::with_ports(
+        Cia402Settings::from_config(&cfg, Some("fake0")).unwrap(),
+        vec![port],
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert!(
+        sent.borrow().iter().any(|f| f.id == 0x602),
+        "SDO requests to node 2"
+    );
+}
+
+#[test]
+fn an_eds_that_cannot_be_read_or_parsed_is_refused_naming_the_key() {
+    let mut cfg = config();
+    cfg.motor_io.eds_files = vec![[
+        "/nonexistent/drive.eds".into(),
+        String::new(),
+        String::new(),
+    ]];
+    let e = Cia402Settings::from_config(&cfg, Some("fake0")).unwrap_err();
+    assert!(
+        e.contains("motor_io.eds_files: cannot read /nonexistent/drive.eds"),
+        "{e}"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.eds");
+    std::fs::write(&bad, "[6040]\nDataType=0x0006\nAccessType=read\n").unwrap();
+    cfg.motor_io.eds_files = vec![[String::new(), bad.to_str().unwrap().into(), String::new()]];
+    let e = Cia402Settings::from_config(&cfg, Some("fake0")).unwrap_err();
+    assert!(
+        e.contains("motor_io.eds_files") && e.contains("[6040] AccessType=read"),
+        "{e}"
+    );
 }

@@ -445,6 +445,11 @@ pub struct MotorIoConfig {
     pub can_bitrate_bps: u32,
     /// CANopen node ids of the three motors of each leg (right: 1–3, left: 4–6).
     pub node_ids: Vec<[u8; 3]>,
+    /// `can_cia402` backend: the EDS/DCF file (CiA 306) of each drive, shaped as `node_ids`
+    /// (one `[path, path, path]` per leg, absolute paths; `""`: no file for that drive). Every
+    /// object the master writes, reads or maps is checked against a drive's file before the
+    /// first frame to any drive (docs/PROTOCOL.md §9.10). Empty (the default): no check.
+    pub eds_files: Vec<[String; 3]>,
     /// How long to wait for the feedback of one command inside the cycle (s).
     pub feedback_timeout_s: f64,
     /// A drive (or the emulator playing it) with no command for this long stops its motor and
@@ -474,6 +479,7 @@ impl Default for MotorIoConfig {
             can_ifaces: vec!["can0".into(), "can1".into()],
             can_bitrate_bps: 1_000_000,
             node_ids: vec![[1, 2, 3], [4, 5, 6]],
+            eds_files: Vec::new(),
             feedback_timeout_s: 0.0005,
             drive_command_timeout_ms: 5,
             heartbeat_timeout_ms: 250,
@@ -807,6 +813,20 @@ impl Config {
                 seen[id as usize] = true;
             }
         }
+        if !m.eds_files.is_empty() && m.eds_files.len() < r.legs.len() {
+            return Err(ConfigError::Invalid(format!(
+                "motor_io.eds_files: one [path, path, path] per leg, as motor_io.node_ids ({} legs, {} given)",
+                r.legs.len(),
+                m.eds_files.len()
+            )));
+        }
+        for path in m.eds_files.iter().flatten().filter(|p| !p.is_empty()) {
+            if !Path::new(path).is_absolute() {
+                return Err(ConfigError::Invalid(format!(
+                    "motor_io.eds_files: {path:?} must be an absolute path (\"\" for no file)"
+                )));
+            }
+        }
         let period_us = r.period_s * 1e6;
         if m.sample_lead_us == 0 || f64::from(m.sample_lead_us) > period_us * MAX_SAMPLE_LEAD_FRAC
         {
@@ -1065,6 +1085,18 @@ mod tests {
         Config::from_toml_str("[robot]\nlegs = [\"right\", \"left\"]\n", "t").unwrap();
     }
 
+    /// `motor_io.eds_files`: none by default; per drive an absolute path or `""`.
+    #[test]
+    fn eds_files_are_shaped_as_node_ids() {
+        assert!(Config::default().motor_io.eds_files.is_empty());
+        let c = Config::from_toml_str(
+            "[motor_io]\neds_files = [[\"/etc/hiprehab/a.eds\", \"\", \"/etc/hiprehab/b.dcf\"]]\n",
+            "t",
+        )
+        .unwrap();
+        assert_eq!(c.motor_io.eds_files[0][2], "/etc/hiprehab/b.dcf");
+    }
+
     #[test]
     fn bad_values_name_the_key() {
         for (text, key) in [
@@ -1075,6 +1107,9 @@ mod tests {
             ("[geometry]\nr_m = -0.09\n", "geometry.r_m"),
             ("[motor_io]\nbackend = \"usb\"\n", "motor_io.backend"),
             ("[motor_io]\nnode_ids = [[1, 2, 2]]\n", "motor_io.node_ids"),
+            ("[motor_io]\neds_files = [[\"drive.eds\", \"\", \"\"]]\n", "motor_io.eds_files"),
+            ("[robot]\nlegs = [\"right\", \"left\"]\n[motor_io]\neds_files = [[\"/a.eds\", \"/a.eds\", \"/a.eds\"]]\n", "motor_io.eds_files"),
+            ("[motor_io]\neds_files = [[\"/a.eds\", \"/a.eds\"]]\n", "eds_files"),
             ("[thermal]\nwinding_time_constant_s = 0.0\n", "thermal.winding_time_constant_s"),
             ("[gravity]\nleg_support = 1.5\n", "gravity.leg_support"),
             ("[gravity]\nleg_mass_kg = nan\n", "gravity.leg_mass_kg"),
