@@ -22,6 +22,10 @@
 //!   frame per cycle each way), bounded `ppoll` for the answer, byte budget checked at start.
 //! * [`can`]: the `can` backend: SocketCAN, one bus per leg, CANopen-style (§2), NMT start-up,
 //!   heartbeat and EMCY supervision, bus-off / error-passive, ENOBUFS; budget checked at start.
+//! * [`can_cia402`]: the `can_cia402` backend: CiA 402 servo drives over the same port
+//!   (docs/PROTOCOL.md §9.8).
+//! * [`eds`]: a drive's EDS/DCF file (CiA 306) and the check, before the first frame, of every
+//!   object `can_cia402` writes, reads and maps against it (`motor_io.eds_files`, §9.10).
 //! * [`link`]: what the bus backends share: feedback → shm state, status → fault bits, and the
 //!   [`FeedbackGate`] (publish only new answers, with the cycle they answer).
 //! * [`units`]: the one place where the bus backends convert counts ↔ rad, mA ↔ A, mV ↔ V.
