@@ -4,8 +4,8 @@
 #   integration with real processes, the short fuzz run), 3. examples compile, API docs warning-free,
 #   the short soak, 4. systemd units verify,
 #   5. the PREEMPT_RT VM tests (whole stack over SocketCAN vcan in qemu: the MCU-style drives, then
-#   CiA 402 drives), 6. the Debian package
-#   (packaging/build-deb.sh; its systemd VM test, tests/vm/run-systemd-test.sh, runs apart).
+#   CiA 402 drives), 6. the Debian package (packaging/build-deb.sh) booted under systemd in the
+#   VM, the short variant (tests/vm/run-systemd-test.sh --short; the full list runs apart).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 step() { echo; echo "=== $* ==="; }
@@ -53,7 +53,12 @@ if [[ -x tests/vm/run-vm-test.sh ]]; then
 fi
 step "Debian package (packaging/build-deb.sh)"
 DEB=$(HIPREHAB_BIN_DIR=target/release packaging/build-deb.sh)
-echo "run-all: built $DEB (booted under systemd by tests/vm/run-systemd-test.sh, not part of this run: tests/vm/README.md)"
+step "the package under systemd (PID 1) on PREEMPT_RT in qemu, CI's short variant (tests/vm/run-systemd-test.sh --short)"
+# install, README's configuration, target up, READY/watchdog, real-time settings, CAN to the
+# emulator, group access, starts Disabled, enable → session → disable; the full list (disk full,
+# watchdog restart, motor-io killed, stop, reboot, exposure) is the documented command without
+# --short (tests/vm/README.md), ≈ 8 min of qemu alone.
+tests/vm/run-systemd-test.sh --short "$DEB"
 echo
 du -sh target | sed 's/^/run-all: disk used by /'
 echo "=== all tests passed ==="

@@ -12,7 +12,7 @@
 # Environment (defaults): HIPREHAB_VM_CACHE (/var/cache/hiprehab-vm: kernel and the root fs
 # tarball, keyed by suite and package list), HIPREHAB_VM_OUT (./out/vm-systemd),
 # HIPREHAB_VM_SUITE (the host's codename), HIPREHAB_VM_ROOTFS_FRESH (0; 1: rebuild the root fs),
-# HIPREHAB_VM_BOOT_TIMEOUT (900 s per boot), HIPREHAB_VM_MEM (1024), HIPREHAB_VM_SMP (2),
+# HIPREHAB_VM_BOOT_TIMEOUT (1800 s per boot: boot 1 of the full list took 15 min of a loaded 2-core host), HIPREHAB_VM_MEM (1024), HIPREHAB_VM_SMP (2),
 # HIPREHAB_VM_APPEND (extra kernel args), HIPREHAB_VM_KEEP (0; 1: keep the work dir),
 # HIPREHAB_VM_STACK_CONFIG (tests/vm/stack-config/hiprehab.toml, moved to can0).
 # tests/vm/README.md, "systemd VM test", has the details and the measured times.
@@ -36,7 +36,7 @@ CACHE=${HIPREHAB_VM_CACHE:-/var/cache/hiprehab-vm}
 OUT=${HIPREHAB_VM_OUT:-./out/vm-systemd}
 SUITE=${HIPREHAB_VM_SUITE:-$(. /etc/os-release && echo "${VERSION_CODENAME:-}")}
 FRESH=${HIPREHAB_VM_ROOTFS_FRESH:-0}
-BOOT_TIMEOUT=${HIPREHAB_VM_BOOT_TIMEOUT:-900}
+BOOT_TIMEOUT=${HIPREHAB_VM_BOOT_TIMEOUT:-1800}
 MEM=${HIPREHAB_VM_MEM:-1024}
 SMP=${HIPREHAB_VM_SMP:-2}
 APPEND_EXTRA=${HIPREHAB_VM_APPEND:-}
@@ -95,9 +95,19 @@ V=$R/usr/local/lib/hiprehab-vmtest
 mkdir -p "$V" "$R/var/lib/hiprehab-vmtest"
 install -m 755 "$HERE/systemd/vmtest.sh" "$V/vmtest.sh"
 # the test's config: the VM stack config (TCG-widened watchdogs, each commented there) on the
-# bench's can0 (a vcan networkd creates from the package's bench .netdev)
-sed 's/^can_ifaces = \["vcan0"\]/can_ifaces = ["can0"]/' "$STACK_CONFIG" > "$V/hiprehab.toml"
+# bench's can0 (a vcan networkd creates from the package's bench .netdev), with the link
+# watchdogs widened once more: under systemd the guest also runs journald, networkd and the
+# logger's compression, and on this 2-core host its stalls reach 0.4-1.1 s (runs 6-8 of
+# 2026-12-17: a drive CommandTimeout at 500 ms, or 100 SYNCs unanswered, in every session).
+# The drives' guarding 1 s and the daemon's feedback time-out 125 cycles (0.5 s at 250 Hz), the
+# largest the config's validation allows (config.rs); motor-io's own watchdog 1 s by the test's
+# drop-in (vmtest.sh). Production keeps config/hiprehab.toml's values.
+sed -e 's/^can_ifaces = \["vcan0"\]/can_ifaces = ["can0"]/' \
+    -e 's/^drive_command_timeout_ms = [0-9]*/drive_command_timeout_ms = 1000/' \
+    -e 's/^feedback_timeout_cycles = [0-9]*/feedback_timeout_cycles = 125/' "$STACK_CONFIG" > "$V/hiprehab.toml"
 grep -q '^can_ifaces = \["can0"\]' "$V/hiprehab.toml" || die "stack-config/hiprehab.toml: no can_ifaces = [\"vcan0\"] line to move to can0"
+grep -q '^drive_command_timeout_ms = 1000' "$V/hiprehab.toml" && grep -q '^feedback_timeout_cycles = 125' "$V/hiprehab.toml" \
+    || die "stack-config/hiprehab.toml: no drive_command_timeout_ms / feedback_timeout_cycles line to widen"
 install -m 644 "$HERE/systemd/"*.toml "$V/"
 # the documented bound of every unit's systemd-analyze security exposure (systemd/verify.sh)
 sed -n 's/^MAX_EXPOSURE=${HIPREHAB_VERIFY_MAX_EXPOSURE:-\([0-9.]*\)}.*/\1/p' "$TOP/systemd/verify.sh" > "$V/exposure-max"

@@ -130,10 +130,10 @@ if [[ $PHASE == 1 ]]; then
     install -m 644 "$V/vmtest-short.toml" "$V/vmtest-long.toml" /etc/hiprehab/sessions/
     cp /usr/share/hiprehab/bench/80-can0-vcan.netdev /usr/share/hiprehab/bench/80-can1-vcan.netdev /etc/systemd/network/
     systemctl link /usr/share/hiprehab/bench/hiprehab-emulator.service > /dev/null
-    # the test's widening (TCG), as drop-ins: motor-io's watchdog 250 ms (20 ms on the robot),
+    # the test's widening (TCG), as drop-ins: motor-io's watchdog 1 s (20 ms on the robot),
     # the planner at the VM config's 250 Hz
     mkdir -p /etc/systemd/system/hiprehab-motor-io.service.d /etc/systemd/system/hiprehab-planner@.service.d
-    printf '[Service]\nExecStart=\nExecStart=%s --command-timeout-ms 250\n' \
+    printf '[Service]\nExecStart=\nExecStart=%s --command-timeout-ms 1000\n' \
         "$(sed -n 's/^ExecStart=//p' /usr/lib/systemd/system/hiprehab-motor-io.service)" \
         > /etc/systemd/system/hiprehab-motor-io.service.d/vmtest.conf
     printf '[Service]\nExecStart=\nExecStart=%s --rate-hz 250\n' \
