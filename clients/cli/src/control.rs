@@ -117,6 +117,14 @@ pub fn reset(as_json: bool) -> Result<()> {
     run(ControlCommand::Reset, as_json)
 }
 
+/// Where a setting of the domain came from, for messages: `$NAME` if set, else "the default".
+fn env_or_default(name: &str) -> String {
+    match std::env::var_os(name) {
+        Some(v) if !v.is_empty() => format!("${name}"),
+        _ => format!("the default (${name} unset)"),
+    }
+}
+
 /// Send one request to the daemon and wait up to `timeout` for its answer.
 pub fn request(command: ControlCommand, timeout: Duration) -> Result<ControlResponse> {
     let iox = hiprehab_shm::config_from_env()?;
@@ -124,8 +132,15 @@ pub fn request(command: ControlCommand, timeout: Duration) -> Result<ControlResp
     let node = hiprehab_shm::create_node::<ipc::Service>(&name, &iox, SignalHandlingMode::Disabled)?;
     let service = qos::open_control_service(&node).context("opening the control service")?;
     if service.dynamic_config().number_of_servers() == 0 {
-        bail!("hiprehabd is not running (no control server on {}; iceoryx2 prefix {:?})",
-            hiprehab_shm::SERVICE_CONTROL, std::env::var(hiprehab_shm::ENV_PREFIX).unwrap_or_default());
+        bail!(
+            "hiprehabd is not running in this iceoryx2 domain (no control server on {}; root {} from {}, prefix {:?} from {}). \
+             A daemon started by systemd runs in /run/hiprehab: HIPREHAB_IOX2_ROOT=/run/hiprehab hiprehab …",
+            hiprehab_shm::SERVICE_CONTROL,
+            String::from_utf8_lossy(iox.global.root_path().as_bytes()),
+            env_or_default(hiprehab_shm::ENV_ROOT),
+            String::from_utf8_lossy(iox.global.prefix.as_bytes()),
+            env_or_default(hiprehab_shm::ENV_PREFIX),
+        );
     }
     let client = qos::control_client(&service)?;
     let id = std::process::id() as u64 ^ (hiprehab_shm::monotonic_now_ns() << 20);

@@ -389,12 +389,14 @@ fn run(cli: Cli) -> Result<()> {
         }
         Cmd::Fuzzy(a) => match a.sub {
             Some(FuzzySub::Surface { n, output, plot }) => {
+            // Arguments first: without --output the surface goes to stdout and there is no CSV
+            // to plot.
+            if plot.is_some() && output.is_none() {
+                bail!("--plot needs --output (the CSV to plot)");
+            }
             offline::fuzzy_surface(n, output.as_deref())?;
             if let Some(p) = plot {
-                let csv = match &output {
-                    Some(o) => o.clone(),
-                    None => bail!("--plot needs --output (the CSV to plot)"),
-                };
+                let csv = output.clone().expect("checked above");
                 for f in hiprehab_log::plot_fuzzy_surface(&csv, &p)? {
                     eprintln!("{}", f.display());
                 }
