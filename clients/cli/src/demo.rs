@@ -592,10 +592,14 @@ fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &P
     println!("  enabled; running session {}", session.display());
     procs.spawn("planner", "hiprehab-planner", &["--config".into(), c.clone(), "--session".into(), session.display().to_string()])?;
 
-    // Run until the planner finishes, the daemon leaves Enabled, or a signal.
+    // Run until the planner finishes, the daemon leaves Enabled, or a signal. On a terminal, one
+    // line of progress rewritten in place: the session's time and the planner's latest segment
+    // line (exercise, its duration, the tracking error then); nothing extra when not a terminal.
     let started = Instant::now();
     let mut outcome = Ok(());
+    let mut progress = Progress::new();
     loop {
+        progress.show(started, &procs.log("planner"));
         if let Some(i) = signal() {
             println!("\n  {}: ramping the motion down, disabling, then stopping every process", i.signal_name());
             procs.signal("planner", libc::SIGINT);
@@ -620,8 +624,65 @@ fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &P
         }
         std::thread::sleep(Duration::from_millis(100));
     }
+    progress.end();
     finish(procs, started, "session done", "planner", out, &logs)?;
     outcome
+}
+
+/// The demo's live line on a terminal while the session runs: rewritten at most twice a second.
+struct Progress {
+    tty: bool,
+    last: Option<Instant>,
+    shown: bool,
+}
+
+impl Progress {
+    fn new() -> Self {
+        use std::io::IsTerminal;
+        Self { tty: std::io::stdout().is_terminal(), last: None, shown: false }
+    }
+
+    fn show(&mut self, started: Instant, planner_log: &str) {
+        if !self.tty || self.last.is_some_and(|t| t.elapsed() < Duration::from_millis(500)) {
+            return;
+        }
+        self.last = Some(Instant::now());
+        let line = progress_line(started.elapsed().as_secs_f64(), planner_log);
+        use std::io::Write;
+        print!("\r\x1b[2K{line}");
+        let _ = std::io::stdout().flush();
+        self.shown = true;
+    }
+
+    fn end(&mut self) {
+        if self.shown {
+            println!();
+        }
+    }
+}
+
+/// `  12.3 s  [   4.000 s] flexion (5.00 s), tracking error 0.12°`: the planner's latest
+/// segment line (they start with `[`), at most 100 characters.
+fn progress_line(elapsed_s: f64, planner_log: &str) -> String {
+    let seg = planner_log.lines().rev().find(|l| l.trim_start().starts_with('[')).map(str::trim).unwrap_or("starting");
+    let mut line = format!("  {elapsed_s:5.1} s  {seg}");
+    if let Some((i, _)) = line.char_indices().nth(100) {
+        line.truncate(i);
+    }
+    line
+}
+
+#[cfg(test)]
+mod progress_tests {
+    use super::progress_line;
+
+    #[test]
+    fn the_latest_segment_line_of_the_planner() {
+        let log = "right leg at (0.00°, 0.00°, 0.00°)\n[   0.000 s] approach (0.50 s), tracking error 0.00°\n[   0.500 s] flexion (5.00 s), tracking error 0.02°\nsomething else\n";
+        assert_eq!(progress_line(3.04, log), "    3.0 s  [   0.500 s] flexion (5.00 s), tracking error 0.02°");
+        assert_eq!(progress_line(0.0, ""), "    0.0 s  starting");
+        assert_eq!(progress_line(1.0, &format!("[{}]\n", "é".repeat(300))).chars().count(), 100);
+    }
 }
 
 /// `hiprehab stack`: the stack is up (no planner); print how to point a planner at it, enable
