@@ -417,7 +417,8 @@ pub struct Counters {
     pub overruns: u64,
     /// Setpoints rejected by validation (NaN/inf, leg mask, range of motion, stale).
     pub rejected_setpoints: u64,
-    /// Cycles without fresh feedback (no feedback echoing a recent cycle).
+    /// Feedback samples rejected: failing validation (legs, non-finite values) or not newer than
+    /// the last accepted one (a repeat or a replay; a restarted motor-io starts a new sequence).
     pub stale_feedback: u64,
     /// Setpoints accepted.
     pub accepted_setpoints: u64,

@@ -172,6 +172,10 @@ pub fn run(command: ControlCommand, as_json: bool) -> Result<()> {
     report(command, r, as_json)
 }
 
+/// Version of the `--json` answer of `status`, `enable`, `disable`, `estop`, `reset`, `stats`
+/// (its shape: docs/CLI.md): raised when a key changes meaning or goes away.
+pub const JSON_VERSION: u32 = 1;
+
 /// Print the daemon's answer `r` to `command`. Refusals exit non-zero.
 fn report(command: ControlCommand, r: ControlResponse, as_json: bool) -> Result<()> {
     let state = State::from_u8(r.state).map(|s| s.as_str()).unwrap_or("unknown");
@@ -179,10 +183,11 @@ fn report(command: ControlCommand, r: ControlResponse, as_json: bool) -> Result<
     let c = &r.counters;
     if as_json {
         let mut v = json!({
+            "json_version": JSON_VERSION,
             "command": command.as_str(),
             "accepted": r.is_accepted(),
             "error_code": r.error_code,
-            "error": hiprehab_shm::error_code::name(r.error_code),
+            "error": (r.error_code != hiprehab_shm::error_code::NONE).then(|| hiprehab_shm::error_code::name(r.error_code)),
             "message": r.message(),
             "state": state,
             "faults": faults,

@@ -537,10 +537,10 @@ pub fn telemetry_json_schema() -> Value {
         "daemon event counters since start or the last ResetStats",
         vec![
             ("cycles", int("control cycles run")),
-            ("deadline_misses", int("commands published after the deadline")),
-            ("overruns", int("periods skipped entirely")),
+            ("deadline_misses", int("periods skipped: the wake-up came one period or more late (never caught up)")),
+            ("overruns", int("cycles whose work ran past the next period's scheduled wake-up")),
             ("rejected_setpoints", int("setpoints rejected")),
-            ("stale_feedback", int("cycles without fresh feedback")),
+            ("stale_feedback", int("feedback samples rejected: invalid, or not newer than the last accepted")),
             ("accepted_setpoints", int("setpoints accepted")),
             ("feedback_received", int("feedback samples received")),
             ("fault_events", int("transitions into Fault or EStop")),
