@@ -228,7 +228,20 @@ fn report(command: ControlCommand, r: ControlResponse, as_json: bool) -> Result<
         }
     }
     if !r.is_accepted() {
-        bail!("{} refused: {}", command.as_str(), r.message());
+        return Err(Refused.into());
     }
     Ok(())
 }
+
+/// The daemon refused the request: its answer is already on stdout (text or JSON), so the
+/// command exits 1 without saying it again on stderr.
+#[derive(Debug)]
+pub struct Refused;
+
+impl std::fmt::Display for Refused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("refused by the daemon (its answer is on stdout)")
+    }
+}
+
+impl std::error::Error for Refused {}

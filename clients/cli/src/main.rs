@@ -439,7 +439,9 @@ fn main() {
             eprintln!("hiprehab demo: {i}");
             std::process::exit(i.exit_code());
         }
-        eprintln!("hiprehab: error: {e:#}");
+        if e.downcast_ref::<control::Refused>().is_none() {
+            eprintln!("hiprehab: error: {e:#}");
+        }
         std::process::exit(1);
     }
 }
