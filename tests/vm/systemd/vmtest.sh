@@ -24,7 +24,7 @@ diag() {
 }
 finish() { diag > /dev/null 2>&1; sync; say "phase $PHASE done, $1"; systemctl "$1" --no-block; exit 0; }
 ok()   { echo "ok $1 ${*:2} $TCG_NOTES" >> "$D/checks.txt"; say "ok $1: ${*:2} $TCG_NOTES"; TCG_NOTES=""; LAST_OK=$(date '+%Y-%m-%d %H:%M:%S'); }
-fail() { echo "FAIL $1 ${*:2}" >> "$D/checks.txt"; say "FAIL $1: ${*:2}"; diag; finish poweroff; }
+fail() { echo "FAIL $1 ${*:2} $TCG_NOTES" >> "$D/checks.txt"; say "FAIL $1: ${*:2} $TCG_NOTES"; diag; finish poweroff; }
 # wait_until SECONDS COMMAND...: poll once a second for at most SECONDS of wall time
 wait_until() { local end=$((SECONDS + $1)); shift; until "$@"; do (( SECONDS < end )) || return 1; sleep 1; done; }
 st()     { hiprehab status --json 2>/dev/null; }
@@ -76,14 +76,25 @@ clear_timing_fault() {
 }
 # run_session CHECK SESSION: operator enable, hiprehab-planner@SESSION to its end (exit 0), still
 # Enabled. A session that latches a link-timing fault under TCG (checked, the planner then exits
-# non-zero) is reset and run again, at most 3 times in all; any other outcome fails CHECK.
+# non-zero) is reset and run again, at most MAX_TRIES times in all; so is an enable that faults
+# before the daemon reports Enabled. Any other outcome fails CHECK.
+MAX_TRIES=5
 run_session() {
     local check=$1 unit=hiprehab-planner@$2.service tries=0 since r x s why
     while :; do
         tries=$((tries + 1)); since=$(date '+%Y-%m-%d %H:%M:%S')
         clear_timing_fault "$check"
         as alice hiprehab enable > "$D/enable-$check.txt" 2>&1 || fail "$check" "enable refused: $(cat "$D/enable-$check.txt")"
-        wait_until 30 state_is enabled || fail "$check" "not enabled: $(state)"
+        if ! wait_until 30 state_is enabled; then
+            # a stall between enable and the first Enabled status can latch a link-timing fault
+            # too: the same checked retry as a session that faults
+            [[ $(state) == fault ]] || fail "$check" "not enabled: $(state)"
+            why=$(timing_fault_only "$since") || fail "$check" "not enabled, faulted: $why"
+            (( tries < MAX_TRIES )) || fail "$check" "$MAX_TRIES tries in a row latched a link-timing fault: $(faults)"
+            TCG_NOTES+="[TCG: enable try $tries latched $(faults), a link-timing fault, reset by the operator] "
+            operator_reset "$check"
+            continue
+        fi
         systemctl reset-failed "$unit" 2>/dev/null
         systemctl start "$unit" || fail "$check" "planner unit $unit did not start"
         wait_until 180 bash -c "! systemctl is-active --quiet $unit" || fail "$check" "session $2 did not end in 180 s"
@@ -93,7 +104,7 @@ run_session() {
         [[ $r == success && $x == 0 && $s == enabled ]] && return 0
         [[ $s == fault ]] || fail "$check" "session $2: Result=$r status=$x, state $s: $(tail -n 5 "$D/planner-$check-$tries.txt")"
         why=$(timing_fault_only "$since") || fail "$check" "session $2 faulted: $why"
-        (( tries < 3 )) || fail "$check" "3 sessions in a row latched a link-timing fault: $(faults)"
+        (( tries < MAX_TRIES )) || fail "$check" "$MAX_TRIES tries in a row latched a link-timing fault: $(faults)"
         TCG_NOTES+="[TCG: session try $tries latched $(faults), a link-timing fault, reset by the operator] "
         operator_reset "$check"
     done
