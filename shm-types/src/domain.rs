@@ -141,7 +141,12 @@ pub fn domain_of(root: &Path) -> Result<Domain, DomainError> {
     match std::fs::metadata(&shm_dir) {
         Ok(m) if m.is_dir() => {
             for (path, mode) in [
-                (root.to_owned(), std::fs::metadata(root).map_err(|e| unreachable(root, &e))?.mode()),
+                (
+                    root.to_owned(),
+                    std::fs::metadata(root)
+                        .map_err(|e| unreachable(root, &e))?
+                        .mode(),
+                ),
                 (shm_dir.clone(), m.mode()),
             ] {
                 if mode & 0o007 != 0 {
@@ -166,7 +171,11 @@ pub fn domain_of(root: &Path) -> Result<Domain, DomainError> {
     }
 }
 
-fn entry_err<'a>(root: &'a Path, step: &'static str, hint: &str) -> impl Fn(nix::Error) -> DomainError + 'a {
+fn entry_err<'a>(
+    root: &'a Path,
+    step: &'static str,
+    hint: &str,
+) -> impl Fn(nix::Error) -> DomainError + 'a {
     let hint = hint.to_owned();
     move |e| DomainError::Entry {
         root: root.to_owned(),
@@ -196,8 +205,14 @@ pub fn enter_domain(root: &Path) -> Result<Domain, DomainError> {
                          spawning any)";
     if unshare(CloneFlags::CLONE_NEWNS).is_ok() {
         // Our bind mount must not propagate back to the host's mount namespace.
-        mount(None::<&str>, "/", None::<&str>, MsFlags::MS_REC | MsFlags::MS_SLAVE, None::<&str>)
-            .map_err(entry_err(root, "making the mounts private", ""))?;
+        mount(
+            None::<&str>,
+            "/",
+            None::<&str>,
+            MsFlags::MS_REC | MsFlags::MS_SLAVE,
+            None::<&str>,
+        )
+        .map_err(entry_err(root, "making the mounts private", ""))?;
     } else {
         let uid = nix::unistd::getuid();
         let gid = nix::unistd::getgid();
@@ -217,17 +232,38 @@ pub fn enter_domain(root: &Path) -> Result<Domain, DomainError> {
                 reason: e.to_string(),
             })
         };
-        write("/proc/self/uid_map", format!("{uid} {uid} 1\n"), "writing /proc/self/uid_map")?;
-        write("/proc/self/setgroups", "deny\n".into(), "writing /proc/self/setgroups")?;
-        write("/proc/self/gid_map", format!("{gid} {gid} 1\n"), "writing /proc/self/gid_map")?;
+        write(
+            "/proc/self/uid_map",
+            format!("{uid} {uid} 1\n"),
+            "writing /proc/self/uid_map",
+        )?;
+        write(
+            "/proc/self/setgroups",
+            "deny\n".into(),
+            "writing /proc/self/setgroups",
+        )?;
+        write(
+            "/proc/self/gid_map",
+            format!("{gid} {gid} 1\n"),
+            "writing /proc/self/gid_map",
+        )?;
     }
-    mount(Some(shm_dir.as_path()), host, None::<&str>, MsFlags::MS_BIND, None::<&str>)
-        .map_err(entry_err(root, "bind-mounting shm/ on /dev/shm", ""))?;
+    mount(
+        Some(shm_dir.as_path()),
+        host,
+        None::<&str>,
+        MsFlags::MS_BIND,
+        None::<&str>,
+    )
+    .map_err(entry_err(root, "bind-mounting shm/ on /dev/shm", ""))?;
     if !same_dir(shm_dir, host) {
         return Err(DomainError::Entry {
             root: root.to_owned(),
             step: "checking /dev/shm",
-            reason: format!("{HOST_SHM_DIR} is not {} after the bind mount", shm_dir.display()),
+            reason: format!(
+                "{HOST_SHM_DIR} is not {} after the bind mount",
+                shm_dir.display()
+            ),
         });
     }
     Ok(domain)
@@ -239,7 +275,9 @@ pub(crate) fn root_from_env() -> PathBuf {
         Some(root) => PathBuf::from(root),
         None => {
             let config = iceoryx2::config::Config::default();
-            PathBuf::from(String::from_utf8_lossy(config.global.root_path().as_bytes()).into_owned())
+            PathBuf::from(
+                String::from_utf8_lossy(config.global.root_path().as_bytes()).into_owned(),
+            )
         }
     }
 }

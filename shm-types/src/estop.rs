@@ -100,7 +100,10 @@ mod tests {
             let mut longer = r.encode().to_vec();
             longer.push(0);
             assert_eq!(EstopRequest::decode(&longer), None);
-            assert_eq!(EstopRequest::decode(&r.encode()[..r.encode().len() - 1]), None);
+            assert_eq!(
+                EstopRequest::decode(&r.encode()[..r.encode().len() - 1]),
+                None
+            );
             assert_eq!(EstopRequest::decode(&r.encode()[1..]), None);
             let mut other_version = r.encode().to_vec();
             other_version[0] = 2;
@@ -112,9 +115,19 @@ mod tests {
 
     #[test]
     fn the_socket_lies_next_to_the_pidfile_and_fits_a_socket_path() {
-        let config = crate::iceoryx2_config(Some("hiprehab_"), Some(std::path::Path::new("/run/hiprehab"))).unwrap();
-        assert_eq!(estop_socket(&config), PathBuf::from("/run/hiprehab/hiprehab_estop.sock"));
-        assert_eq!(motor_io_pidfile(&config), PathBuf::from("/run/hiprehab/hiprehab_motor-io.pid"));
+        let config = crate::iceoryx2_config(
+            Some("hiprehab_"),
+            Some(std::path::Path::new("/run/hiprehab")),
+        )
+        .unwrap();
+        assert_eq!(
+            estop_socket(&config),
+            PathBuf::from("/run/hiprehab/hiprehab_estop.sock")
+        );
+        assert_eq!(
+            motor_io_pidfile(&config),
+            PathBuf::from("/run/hiprehab/hiprehab_motor-io.pid")
+        );
         // root + prefix ≤ MAX_ROOT_AND_PREFIX_LEN leaves room in sun_path (108 bytes with NUL)
         assert!(crate::MAX_ROOT_AND_PREFIX_LEN + ESTOP_SOCKET_NAME.len() < 108);
     }

@@ -50,8 +50,8 @@ mod layout;
 
 pub mod codes;
 pub mod domain;
-pub mod estop;
 mod error;
+pub mod estop;
 mod messages;
 pub mod peer;
 pub mod qos;

@@ -99,7 +99,11 @@ pub fn sibling_executable(path: Option<&Path>, name: &str, what: &str) -> Result
         // resolved path on): a service user that may run the binaries but not search every
         // directory above them (a checkout under a root-only directory) cannot canonicalize it,
         // and need not. A path that is not canonical matches no /proc/<pid>/exe: the safe side.
-        Err(e) if (derived || p.is_absolute()) && e.kind() == std::io::ErrorKind::PermissionDenied => Ok(p),
+        Err(e)
+            if (derived || p.is_absolute()) && e.kind() == std::io::ErrorKind::PermissionDenied =>
+        {
+            Ok(p)
+        }
         Err(e) => Err(format!("{what} {}: {e}", p.display())),
     }
 }

@@ -336,10 +336,25 @@ impl PubSubQos {
         service: &'static str,
         found: &PubSubStaticConfig,
     ) -> Result<(), ShmError> {
-        require(service, "max_publishers", self.max_publishers, found.max_publishers())?;
-        require(service, "max_subscribers", self.max_subscribers, found.max_subscribers())?;
+        require(
+            service,
+            "max_publishers",
+            self.max_publishers,
+            found.max_publishers(),
+        )?;
+        require(
+            service,
+            "max_subscribers",
+            self.max_subscribers,
+            found.max_subscribers(),
+        )?;
         require(service, "max_nodes", self.max_nodes, found.max_nodes())?;
-        require(service, "history_size", self.history_size, found.history_size())?;
+        require(
+            service,
+            "history_size",
+            self.history_size,
+            found.history_size(),
+        )?;
         require(
             service,
             "subscriber_max_buffer_size",
@@ -367,8 +382,18 @@ impl PubSubQos {
 impl EventQos {
     /// Checks the static config of an opened event service against these numbers, exactly.
     pub fn verify(&self, service: &'static str, found: &EventStaticConfig) -> Result<(), ShmError> {
-        require(service, "max_notifiers", self.max_notifiers, found.max_notifiers())?;
-        require(service, "max_listeners", self.max_listeners, found.max_listeners())?;
+        require(
+            service,
+            "max_notifiers",
+            self.max_notifiers,
+            found.max_notifiers(),
+        )?;
+        require(
+            service,
+            "max_listeners",
+            self.max_listeners,
+            found.max_listeners(),
+        )?;
         require(service, "max_nodes", self.max_nodes, found.max_nodes())?;
         require(
             service,
@@ -406,8 +431,18 @@ impl RequestResponseQos {
         service: &'static str,
         found: &RequestResponseStaticConfig,
     ) -> Result<(), ShmError> {
-        require(service, "max_servers", self.max_servers, found.max_servers())?;
-        require(service, "max_clients", self.max_clients, found.max_clients())?;
+        require(
+            service,
+            "max_servers",
+            self.max_servers,
+            found.max_servers(),
+        )?;
+        require(
+            service,
+            "max_clients",
+            self.max_clients,
+            found.max_clients(),
+        )?;
         require(service, "max_nodes", self.max_nodes, found.max_nodes())?;
         require(
             service,

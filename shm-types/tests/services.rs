@@ -362,11 +362,22 @@ fn a_pre_created_service_with_other_settings_is_refused() {
         let rogue = d.node("rogue");
         let me = d.node("victim");
         // The red-team case: motor_command with two publisher slots.
-        let _svc = PubSubQos { max_publishers: 2, ..qos::MOTOR_COMMAND }
-            .apply(rogue.service_builder(&SERVICE_MOTOR_COMMAND.try_into().unwrap()).publish_subscribe::<MotorCommand>())
-            .create()
-            .unwrap();
-        assert_mismatch(qos::open_command_service(&me), SERVICE_MOTOR_COMMAND, "max_publishers");
+        let _svc = PubSubQos {
+            max_publishers: 2,
+            ..qos::MOTOR_COMMAND
+        }
+        .apply(
+            rogue
+                .service_builder(&SERVICE_MOTOR_COMMAND.try_into().unwrap())
+                .publish_subscribe::<MotorCommand>(),
+        )
+        .create()
+        .unwrap();
+        assert_mismatch(
+            qos::open_command_service(&me),
+            SERVICE_MOTOR_COMMAND,
+            "max_publishers",
+        );
         drop(_svc);
 
         // Every other publish-subscribe setting, on each service (a looser value each time).
@@ -375,23 +386,39 @@ fn a_pre_created_service_with_other_settings_is_refused() {
             ("max_subscribers", |q| q.max_subscribers += 1),
             ("max_nodes", |q| q.max_nodes += 1),
             ("history_size", |q| q.history_size += 1),
-            ("subscriber_max_buffer_size", |q| q.subscriber_max_buffer_size += 1),
-            ("subscriber_max_borrowed_samples", |q| q.subscriber_max_borrowed_samples += 1),
+            ("subscriber_max_buffer_size", |q| {
+                q.subscriber_max_buffer_size += 1
+            }),
+            ("subscriber_max_borrowed_samples", |q| {
+                q.subscriber_max_borrowed_samples += 1
+            }),
             ("max_publishers", |q| q.max_publishers += 1),
         ];
         for (setting, tweak) in tweaks {
             let mut q = qos::POSE_SETPOINT;
             tweak(&mut q);
             let svc = q
-                .apply(rogue.service_builder(&SERVICE_POSE_SETPOINT.try_into().unwrap()).publish_subscribe::<PoseSetpoint>())
+                .apply(
+                    rogue
+                        .service_builder(&SERVICE_POSE_SETPOINT.try_into().unwrap())
+                        .publish_subscribe::<PoseSetpoint>(),
+                )
                 .create()
                 .unwrap();
-            assert_mismatch(qos::open_setpoint_service(&me), SERVICE_POSE_SETPOINT, setting);
+            assert_mismatch(
+                qos::open_setpoint_service(&me),
+                SERVICE_POSE_SETPOINT,
+                setting,
+            );
             drop(svc);
             let mut q = qos::TELEMETRY;
             tweak(&mut q);
             let svc = q
-                .apply(rogue.service_builder(&SERVICE_TELEMETRY.try_into().unwrap()).publish_subscribe::<Telemetry>())
+                .apply(
+                    rogue
+                        .service_builder(&SERVICE_TELEMETRY.try_into().unwrap())
+                        .publish_subscribe::<Telemetry>(),
+                )
                 .create()
                 .unwrap();
             assert_mismatch(qos::open_telemetry_service(&me), SERVICE_TELEMETRY, setting);
@@ -399,10 +426,18 @@ fn a_pre_created_service_with_other_settings_is_refused() {
             let mut q = qos::MOTOR_FEEDBACK;
             tweak(&mut q);
             let svc = q
-                .apply(rogue.service_builder(&SERVICE_MOTOR_FEEDBACK.try_into().unwrap()).publish_subscribe::<MotorFeedback>())
+                .apply(
+                    rogue
+                        .service_builder(&SERVICE_MOTOR_FEEDBACK.try_into().unwrap())
+                        .publish_subscribe::<MotorFeedback>(),
+                )
                 .create()
                 .unwrap();
-            assert_mismatch(qos::open_feedback_service(&me), SERVICE_MOTOR_FEEDBACK, setting);
+            assert_mismatch(
+                qos::open_feedback_service(&me),
+                SERVICE_MOTOR_FEEDBACK,
+                setting,
+            );
             drop(svc);
         }
 
@@ -417,7 +452,14 @@ fn a_pre_created_service_with_other_settings_is_refused() {
         for (setting, tweak) in tweaks {
             let mut q = qos::MOTOR_COMMAND_EVENT;
             tweak(&mut q);
-            let svc = q.apply(rogue.service_builder(&EVENT_MOTOR_COMMAND.try_into().unwrap()).event()).create().unwrap();
+            let svc = q
+                .apply(
+                    rogue
+                        .service_builder(&EVENT_MOTOR_COMMAND.try_into().unwrap())
+                        .event(),
+                )
+                .create()
+                .unwrap();
             assert_mismatch(qos::open_command_event(&me), EVENT_MOTOR_COMMAND, setting);
             drop(svc);
         }
@@ -427,8 +469,12 @@ fn a_pre_created_service_with_other_settings_is_refused() {
         let tweaks: [(&str, RrTweak); 4] = [
             ("max_servers", |q| q.max_servers += 1),
             ("max_clients", |q| q.max_clients += 1),
-            ("max_active_requests_per_client", |q| q.max_active_requests_per_client += 1),
-            ("max_response_buffer_size", |q| q.max_response_buffer_size += 1),
+            ("max_active_requests_per_client", |q| {
+                q.max_active_requests_per_client += 1
+            }),
+            ("max_response_buffer_size", |q| {
+                q.max_response_buffer_size += 1
+            }),
         ];
         for (setting, tweak) in tweaks {
             let mut q = qos::CONTROL;

@@ -20,9 +20,18 @@ pub struct StackQuality {
 /// samples of one motion): t is the scheduled time `(cycle − first cycle) × period_s`, as in the
 /// logger; `reference_period_s` is the period of the motion's reference (`None`: no tracking
 /// figure), `u_max_v` the rail (`controller.u_max_v`).
-pub fn stack_quality(samples: &[Telemetry], leg: usize, reference_period_s: Option<f64>, period_s: f64, u_max_v: f64) -> StackQuality {
+pub fn stack_quality(
+    samples: &[Telemetry],
+    leg: usize,
+    reference_period_s: Option<f64>,
+    period_s: f64,
+    u_max_v: f64,
+) -> StackQuality {
     let c0 = samples.first().map_or(0, |t| t.cycle);
-    let t: Vec<f64> = samples.iter().map(|s| s.cycle.saturating_sub(c0) as f64 * period_s).collect();
+    let t: Vec<f64> = samples
+        .iter()
+        .map(|s| s.cycle.saturating_sub(c0) as f64 * period_s)
+        .collect();
     let slot0 = leg * MOTORS_PER_LEG;
     let speed: Vec<f64> = samples
         .iter()
@@ -31,24 +40,48 @@ pub fn stack_quality(samples: &[Telemetry], leg: usize, reference_period_s: Opti
             quality::motion_ref_speed_rad_s(&v)
         })
         .collect();
-    let mut out = StackQuality { feedback_age: FeedbackAge::from_ns(samples.iter().map(|s| s.feedback_age_ns)), ..Default::default() };
+    let mut out = StackQuality {
+        feedback_age: FeedbackAge::from_ns(samples.iter().map(|s| s.feedback_age_ns)),
+        ..Default::default()
+    };
     for j in 0..MOTORS_PER_LEG {
-        let col = |f: fn(&hiprehab_shm::MotorTelemetry) -> f64| samples.iter().map(|s| f(&s.motors[slot0 + j])).collect::<Vec<f64>>();
-        let (e, u, uu, i) = (col(|m| m.e_rad), col(|m| m.u_v), col(|m| m.u_unsat_v), col(|m| m.current_a));
+        let col = |f: fn(&hiprehab_shm::MotorTelemetry) -> f64| {
+            samples
+                .iter()
+                .map(|s| f(&s.motors[slot0 + j]))
+                .collect::<Vec<f64>>()
+        };
+        let (e, u, uu, i) = (
+            col(|m| m.e_rad),
+            col(|m| m.u_v),
+            col(|m| m.u_unsat_v),
+            col(|m| m.current_a),
+        );
         out.motors[j] = quality::motor_quality(
-            &MotorSignals { t_s: &t, e_rad: &e, u_v: &u, u_unsat_v: &uu, current_a: &i, speed_rad_s: &speed },
+            &MotorSignals {
+                t_s: &t,
+                e_rad: &e,
+                u_v: &u,
+                u_unsat_v: &uu,
+                current_a: &i,
+                speed_rad_s: &speed,
+            },
             reference_period_s,
             period_s,
             u_max_v,
         );
-        out.max_i2t_frac[j] = col(|m| m.i2t_frac).into_iter().filter(|x| x.is_finite()).reduce(f64::max);
+        out.max_i2t_frac[j] = col(|m| m.i2t_frac)
+            .into_iter()
+            .filter(|x| x.is_finite())
+            .reduce(f64::max);
     }
     out
 }
 
 impl std::fmt::Display for StackQuality {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let o = |x: Option<f64>, k: f64| x.map_or_else(|| "—".to_owned(), |v| format!("{:.4}", v * k));
+        let o =
+            |x: Option<f64>, k: f64| x.map_or_else(|| "—".to_owned(), |v| format!("{:.4}", v * k));
         for (j, q) in self.motors.iter().enumerate() {
             writeln!(
                 f,
@@ -62,7 +95,13 @@ impl std::fmt::Display for StackQuality {
             )?;
         }
         match &self.feedback_age {
-            Some(a) => writeln!(f, "feedback age: p50 {} µs, p99 {} µs, max {} µs", a.p50_ns / 1000, a.p99_ns / 1000, a.max_ns / 1000),
+            Some(a) => writeln!(
+                f,
+                "feedback age: p50 {} µs, p99 {} µs, max {} µs",
+                a.p50_ns / 1000,
+                a.p99_ns / 1000,
+                a.max_ns / 1000
+            ),
             None => writeln!(f, "feedback age: no feedback"),
         }
     }
@@ -110,6 +149,8 @@ mod tests {
         assert_eq!(q.motors[1].hf_power_frac, None);
         let a = q.feedback_age.unwrap();
         assert_eq!((a.count, a.max_ns), (2999, 102_999));
-        assert!(q.to_string().contains("motor 1: tracking 0.2000 °, saturated 100.0000 %"));
+        assert!(q
+            .to_string()
+            .contains("motor 1: tracking 0.2000 °, saturated 100.0000 %"));
     }
 }

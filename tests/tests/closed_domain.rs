@@ -28,20 +28,32 @@ struct Users {
 
 fn run_ok(cmd: &mut Command) {
     let out = cmd.output().unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
-    assert!(out.status.success(), "{cmd:?}: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{cmd:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 impl Users {
     fn new(tag: &str) -> Self {
         let group = format!("hrg{tag}");
         run_ok(Command::new("groupadd").args(["--system", &group]));
-        Users { group, users: Vec::new() }
+        Users {
+            group,
+            users: Vec::new(),
+        }
     }
 
     /// A system user with primary group `primary` and supplementary groups `extra`.
     fn add(&mut self, name: &str, primary: Option<&str>, extra: &[&str]) -> (u32, u32) {
         let mut c = Command::new("useradd");
-        c.args(["--system", "--no-create-home", "--shell", "/usr/sbin/nologin"]);
+        c.args([
+            "--system",
+            "--no-create-home",
+            "--shell",
+            "/usr/sbin/nologin",
+        ]);
         match primary {
             Some(g) => c.args(["-g", g]),
             None => c.arg("--user-group"),
@@ -51,7 +63,9 @@ impl Users {
         }
         run_ok(c.arg(name));
         self.users.push(name.to_owned());
-        let user = nix::unistd::User::from_name(name).unwrap().expect("user just created");
+        let user = nix::unistd::User::from_name(name)
+            .unwrap()
+            .expect("user just created");
         (user.uid.as_raw(), user.gid.as_raw())
     }
 }
@@ -61,7 +75,10 @@ impl Drop for Users {
         for u in self.users.iter().rev() {
             let _ = Command::new("userdel").arg(u).status();
             // --user-group's group, if userdel left it
-            let _ = Command::new("groupdel").arg(u).stderr(Stdio::null()).status();
+            let _ = Command::new("groupdel")
+                .arg(u)
+                .stderr(Stdio::null())
+                .status();
         }
         let _ = Command::new("groupdel").arg(&self.group).status();
     }
@@ -70,9 +87,17 @@ impl Drop for Users {
 /// `program args` as `user` with the groups a login would give (`setpriv --init-groups`), the
 /// domain's environment kept.
 fn as_user(user: &str, env: &[(&str, String)], program: &Path, args: &[&str]) -> Command {
-    let gid = nix::unistd::User::from_name(user).unwrap().expect("test user").gid;
+    let gid = nix::unistd::User::from_name(user)
+        .unwrap()
+        .expect("test user")
+        .gid;
     let mut c = Command::new("setpriv");
-    c.args([&format!("--reuid={user}"), &format!("--regid={gid}"), "--init-groups", "--"]);
+    c.args([
+        &format!("--reuid={user}"),
+        &format!("--regid={gid}"),
+        "--init-groups",
+        "--",
+    ]);
     c.arg(program).args(args);
     c.envs(env.iter().map(|(k, v)| (*k, v.as_str())));
     c
@@ -83,13 +108,40 @@ fn as_user(user: &str, env: &[(&str, String)], program: &Path, args: &[&str]) ->
 /// set up by root, so the process stays in the host's user namespace), with the rights the units
 /// grant (`AmbientCapabilities=CAP_SYS_NICE CAP_IPC_LOCK`: the daemon, motor-io and the emulator
 /// at their SCHED_FIFO priorities).
-fn as_service(user: &str, shm: &Path, env: &[(&str, String)], program: &Path, args: &[&str]) -> Command {
-    let gid = nix::unistd::User::from_name(user).unwrap().expect("test user").gid;
+fn as_service(
+    user: &str,
+    shm: &Path,
+    env: &[(&str, String)],
+    program: &Path,
+    args: &[&str],
+) -> Command {
+    let gid = nix::unistd::User::from_name(user)
+        .unwrap()
+        .expect("test user")
+        .gid;
     let mut c = Command::new("unshare");
-    c.args(["--mount", "--propagation", "slave", "--", "/bin/sh", "-c", r#"mount --bind "$1" /dev/shm && shift && exec "$@""#, "sh"]);
+    c.args([
+        "--mount",
+        "--propagation",
+        "slave",
+        "--",
+        "/bin/sh",
+        "-c",
+        r#"mount --bind "$1" /dev/shm && shift && exec "$@""#,
+        "sh",
+    ]);
     c.arg(shm);
-    c.args(["setpriv", &format!("--reuid={user}"), &format!("--regid={gid}"), "--init-groups"]);
-    c.args(["--inh-caps=+sys_nice,+ipc_lock", "--ambient-caps=+sys_nice,+ipc_lock", "--"]);
+    c.args([
+        "setpriv",
+        &format!("--reuid={user}"),
+        &format!("--regid={gid}"),
+        "--init-groups",
+    ]);
+    c.args([
+        "--inh-caps=+sys_nice,+ipc_lock",
+        "--ambient-caps=+sys_nice,+ipc_lock",
+        "--",
+    ]);
     c.arg(program).args(args);
     c.envs(env.iter().map(|(k, v)| (*k, v.as_str())));
     c
@@ -104,12 +156,20 @@ fn as_root(env: &[(&str, String)], program: &Path, args: &[&str]) -> Command {
 /// Runs `cmd` with a deadline; returns its output and how long it took.
 fn output_within(cmd: &mut Command, limit: Duration) -> (Output, Duration) {
     let start = Instant::now();
-    let mut child = cmd.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
+    let mut child = cmd
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
     while child.try_wait().unwrap().is_none() {
         if start.elapsed() > limit {
             let _ = child.kill();
             let out = child.wait_with_output().unwrap();
-            panic!("{cmd:?} still running after {limit:?}: {}", String::from_utf8_lossy(&out.stderr));
+            panic!(
+                "{cmd:?} still running after {limit:?}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
         }
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -117,14 +177,22 @@ fn output_within(cmd: &mut Command, limit: Duration) -> (Output, Duration) {
 }
 
 fn text(out: &Output) -> String {
-    format!("status {:?}\nstdout: {}\nstderr: {}", out.status.code(), String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
+    format!(
+        "status {:?}\nstdout: {}\nstderr: {}",
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
 }
 
 struct Daemon(Child, PathBuf);
 
 impl Drop for Daemon {
     fn drop(&mut self) {
-        let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(self.0.id() as i32), nix::sys::signal::Signal::SIGTERM);
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(self.0.id() as i32),
+            nix::sys::signal::Signal::SIGTERM,
+        );
         let deadline = Instant::now() + Duration::from_secs(5);
         while self.0.try_wait().ok().flatten().is_none() && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(20));
@@ -132,7 +200,10 @@ impl Drop for Daemon {
         let _ = self.0.kill();
         let _ = self.0.wait();
         if std::thread::panicking() {
-            eprintln!("daemon's stderr: {}", std::fs::read_to_string(&self.1).unwrap_or_default());
+            eprintln!(
+                "daemon's stderr: {}",
+                std::fs::read_to_string(&self.1).unwrap_or_default()
+            );
         }
     }
 }
@@ -167,7 +238,10 @@ fn members_reach_the_closed_domain_and_outsiders_are_refused() {
     }
     let _remove_root = RemoveDir(root.clone());
     let prefix = format!("hrc{tag}_");
-    let env = [(hiprehab_shm::ENV_ROOT, root.display().to_string()), (hiprehab_shm::ENV_PREFIX, prefix.clone())];
+    let env = [
+        (hiprehab_shm::ENV_ROOT, root.display().to_string()),
+        (hiprehab_shm::ENV_PREFIX, prefix.clone()),
+    ];
     let cfg_path = scratch.path().join("hiprehab.toml");
     std::fs::write(&cfg_path, toml::to_string(&test_config()).unwrap()).unwrap();
     std::fs::set_permissions(&cfg_path, std::fs::Permissions::from_mode(0o644)).unwrap();
@@ -175,8 +249,21 @@ fn members_reach_the_closed_domain_and_outsiders_are_refused() {
 
     let err_path = scratch.path().join("hiprehabd.err");
     let err = std::fs::File::create(&err_path).unwrap();
-    let mut daemon_cmd = as_user(&svc, &env, &bin("hiprehabd"), &["--config", &cfg, "--rt", "degrade"]);
-    let mut daemon = Daemon(daemon_cmd.current_dir(scratch.path()).stdout(Stdio::null()).stderr(err).spawn().unwrap(), err_path);
+    let mut daemon_cmd = as_user(
+        &svc,
+        &env,
+        &bin("hiprehabd"),
+        &["--config", &cfg, "--rt", "degrade"],
+    );
+    let mut daemon = Daemon(
+        daemon_cmd
+            .current_dir(scratch.path())
+            .stdout(Stdio::null())
+            .stderr(err)
+            .spawn()
+            .unwrap(),
+        err_path,
+    );
 
     // the member: status until the daemon answers
     let cli = bin("hiprehab");
@@ -184,36 +271,99 @@ fn members_reach_the_closed_domain_and_outsiders_are_refused() {
     let status = loop {
         let mut d = daemon;
         if let Some(exit) = d.0.try_wait().unwrap() {
-            panic!("hiprehabd as {svc} exited ({exit}): {}", std::fs::read_to_string(&d.1).unwrap_or_default());
+            panic!(
+                "hiprehabd as {svc} exited ({exit}): {}",
+                std::fs::read_to_string(&d.1).unwrap_or_default()
+            );
         }
         daemon = d;
-        let (out, _) = output_within(&mut as_user(&member, &env, &cli, &["status"]), Duration::from_secs(10));
+        let (out, _) = output_within(
+            &mut as_user(&member, &env, &cli, &["status"]),
+            Duration::from_secs(10),
+        );
         if out.status.success() {
             break out;
         }
-        assert!(start.elapsed() < Duration::from_secs(30), "the member's `hiprehab status` never succeeded:\n{}\ndaemon: {}", text(&out), std::fs::read_to_string(&daemon.1).unwrap_or_default());
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the member's `hiprehab status` never succeeded:\n{}\ndaemon: {}",
+            text(&out),
+            std::fs::read_to_string(&daemon.1).unwrap_or_default()
+        );
         std::thread::sleep(Duration::from_millis(200));
     };
-    assert!(String::from_utf8_lossy(&status.stdout).contains("status ok"), "{}", text(&status));
-    println!("member {member}: {}", String::from_utf8_lossy(&status.stdout).lines().next().unwrap_or(""));
+    assert!(
+        String::from_utf8_lossy(&status.stdout).contains("status ok"),
+        "{}",
+        text(&status)
+    );
+    println!(
+        "member {member}: {}",
+        String::from_utf8_lossy(&status.stdout)
+            .lines()
+            .next()
+            .unwrap_or("")
+    );
 
     // root's CLI too (before: it timed out against a daemon of another user)
-    let (out, _) = output_within(&mut as_root(&env, &cli, &["status"]), Duration::from_secs(10));
-    assert!(out.status.success(), "root's `hiprehab status`: {}", text(&out));
+    let (out, _) = output_within(
+        &mut as_root(&env, &cli, &["status"]),
+        Duration::from_secs(10),
+    );
+    assert!(
+        out.status.success(),
+        "root's `hiprehab status`: {}",
+        text(&out)
+    );
 
     // the files: owned by the service user, in shm/ (not the host's /dev/shm)
     let shm = root.join(SHM_SUBDIR);
-    let objects: Vec<(String, std::fs::Metadata)> = std::fs::read_dir(&shm).unwrap().map(|e| {
-        let e = e.unwrap();
-        (e.file_name().to_string_lossy().into_owned(), e.metadata().unwrap())
-    }).collect();
-    let global_mgmt = objects.iter().find(|(n, _)| n.starts_with(&prefix) && n.ends_with(GLOBAL_MGMT_SUFFIX)).map(|(n, _)| shm.join(n)).unwrap_or_else(|| panic!("no {GLOBAL_MGMT_SUFFIX} in {}: {:?}", shm.display(), objects.iter().map(|o| &o.0).collect::<Vec<_>>()));
-    assert!(objects.iter().any(|(n, m)| n.starts_with(&prefix) && m.uid() == svc_uid), "no object of the daemon's user in {}", shm.display());
-    let host: Vec<String> = std::fs::read_dir("/dev/shm").unwrap().filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.starts_with(&prefix)).collect();
-    assert!(host.is_empty(), "objects of the closed domain in the host's /dev/shm: {host:?}");
+    let objects: Vec<(String, std::fs::Metadata)> = std::fs::read_dir(&shm)
+        .unwrap()
+        .map(|e| {
+            let e = e.unwrap();
+            (
+                e.file_name().to_string_lossy().into_owned(),
+                e.metadata().unwrap(),
+            )
+        })
+        .collect();
+    let global_mgmt = objects
+        .iter()
+        .find(|(n, _)| n.starts_with(&prefix) && n.ends_with(GLOBAL_MGMT_SUFFIX))
+        .map(|(n, _)| shm.join(n))
+        .unwrap_or_else(|| {
+            panic!(
+                "no {GLOBAL_MGMT_SUFFIX} in {}: {:?}",
+                shm.display(),
+                objects.iter().map(|o| &o.0).collect::<Vec<_>>()
+            )
+        });
+    assert!(
+        objects
+            .iter()
+            .any(|(n, m)| n.starts_with(&prefix) && m.uid() == svc_uid),
+        "no object of the daemon's user in {}",
+        shm.display()
+    );
+    let host: Vec<String> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(&prefix))
+        .collect();
+    assert!(
+        host.is_empty(),
+        "objects of the closed domain in the host's /dev/shm: {host:?}"
+    );
     for dir in [&root, &shm] {
         let m = std::fs::metadata(dir).unwrap();
-        assert_eq!((m.mode() & 0o7777, m.uid(), m.gid()), (0o2770, svc_uid, gid), "{}", dir.display());
+        assert_eq!(
+            (m.mode() & 0o7777, m.uid(), m.gid()),
+            (0o2770, svc_uid, gid),
+            "{}",
+            dir.display()
+        );
     }
 
     // the outsider: refused at once, clearly, by every process kind
@@ -221,28 +371,98 @@ fn members_reach_the_closed_domain_and_outsiders_are_refused() {
     for (what, program, args) in [
         ("hiprehab status", cli.clone(), vec!["status"]),
         ("hiprehab estop", cli.clone(), vec!["estop"]),
-        ("hiprehab-planner (setpoint publisher)", bin("hiprehab-planner"), vec!["--config", &cfg, "--exercise", "sine:axis=x,amp_deg=5,freq_hz=0.5,cycles=1", "--no-wait-enabled"]),
-        ("hiprehab-motor-io (command subscriber)", bin("hiprehab-motor-io"), vec!["--config", &cfg, "--backend", "sim", "--rt", "degrade"]),
+        (
+            "hiprehab-planner (setpoint publisher)",
+            bin("hiprehab-planner"),
+            vec![
+                "--config",
+                &cfg,
+                "--exercise",
+                "sine:axis=x,amp_deg=5,freq_hz=0.5,cycles=1",
+                "--no-wait-enabled",
+            ],
+        ),
+        (
+            "hiprehab-motor-io (command subscriber)",
+            bin("hiprehab-motor-io"),
+            vec!["--config", &cfg, "--backend", "sim", "--rt", "degrade"],
+        ),
     ] {
-        let (out, took) = output_within(as_user(&outsider, &env, &program, &args).current_dir(scratch.path()), Duration::from_secs(10));
+        let (out, took) = output_within(
+            as_user(&outsider, &env, &program, &args).current_dir(scratch.path()),
+            Duration::from_secs(10),
+        );
         let stderr = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success() && stderr.contains(&not_in_group) && stderr.contains(&root.display().to_string()), "outsider's {what}: {}", text(&out));
-        assert!(took < Duration::from_secs(3), "outsider's {what} took {took:?} (a time-out, not a refusal)");
-        println!("outsider {what}: refused in {} ms: {}", took.as_millis(), stderr.lines().find(|l| l.contains(&not_in_group)).unwrap_or("").trim());
+        assert!(
+            !out.status.success()
+                && stderr.contains(&not_in_group)
+                && stderr.contains(&root.display().to_string()),
+            "outsider's {what}: {}",
+            text(&out)
+        );
+        assert!(
+            took < Duration::from_secs(3),
+            "outsider's {what} took {took:?} (a time-out, not a refusal)"
+        );
+        println!(
+            "outsider {what}: refused in {} ms: {}",
+            took.as_millis(),
+            stderr
+                .lines()
+                .find(|l| l.contains(&not_in_group))
+                .unwrap_or("")
+                .trim()
+        );
     }
     // … and the old attack: 16 bytes into global_mgmt, with plain tools
     let gm = global_mgmt.display().to_string();
-    let mut attack = as_user(&outsider, &[], Path::new("/bin/sh"), &["-c", &format!("printf 0123456789abcdef > '{gm}'")]);
+    let mut attack = as_user(
+        &outsider,
+        &[],
+        Path::new("/bin/sh"),
+        &["-c", &format!("printf 0123456789abcdef > '{gm}'")],
+    );
     let (out, _) = output_within(&mut attack, Duration::from_secs(5));
-    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("Permission denied"), "outsider writing {gm}: {}", text(&out));
-    let (out, _) = output_within(&mut as_user(&outsider, &[], Path::new("/bin/ls"), &[&shm.display().to_string()]), Duration::from_secs(5));
-    assert!(!out.status.success(), "outsider listing {}: {}", shm.display(), text(&out));
+    assert!(
+        !out.status.success() && String::from_utf8_lossy(&out.stderr).contains("Permission denied"),
+        "outsider writing {gm}: {}",
+        text(&out)
+    );
+    let (out, _) = output_within(
+        &mut as_user(
+            &outsider,
+            &[],
+            Path::new("/bin/ls"),
+            &[&shm.display().to_string()],
+        ),
+        Duration::from_secs(5),
+    );
+    assert!(
+        !out.status.success(),
+        "outsider listing {}: {}",
+        shm.display(),
+        text(&out)
+    );
 
     // the member still gets through, and can stop
-    let (out, _) = output_within(&mut as_user(&member, &env, &cli, &["estop"]), Duration::from_secs(10));
-    assert!(out.status.success() && String::from_utf8_lossy(&out.stdout).contains("estop ok"), "member's estop after the outsider's attempts: {}", text(&out));
-    let (out, _) = output_within(&mut as_user(&member, &env, &cli, &["status"]), Duration::from_secs(10));
-    assert!(String::from_utf8_lossy(&out.stdout).contains("estop"), "state after the member's estop: {}", text(&out));
+    let (out, _) = output_within(
+        &mut as_user(&member, &env, &cli, &["estop"]),
+        Duration::from_secs(10),
+    );
+    assert!(
+        out.status.success() && String::from_utf8_lossy(&out.stdout).contains("estop ok"),
+        "member's estop after the outsider's attempts: {}",
+        text(&out)
+    );
+    let (out, _) = output_within(
+        &mut as_user(&member, &env, &cli, &["status"]),
+        Duration::from_secs(10),
+    );
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("estop"),
+        "state after the member's estop: {}",
+        text(&out)
+    );
     drop(daemon);
 }
 
@@ -263,23 +483,39 @@ struct Observed {
 fn all_braked(f: &hiprehab_shm::MotorFeedback) -> bool {
     use hiprehab_shm::{motor_fault, motor_status};
     f.motors[..3].iter().all(|m| {
-        m.fault & motor_fault::ESTOP != 0 && m.status & motor_status::BRAKE != 0 && m.status & motor_status::ONLINE != 0
+        m.fault & motor_fault::ESTOP != 0
+            && m.status & motor_status::BRAKE != 0
+            && m.status & motor_status::ONLINE != 0
     })
 }
 
 /// A thread in the closed domain (its own mount namespace: the test process itself never
 /// entered it) that follows every feedback and telemetry sample into `seen`.
-fn observe(root: PathBuf, prefix: String, seen: std::sync::Arc<std::sync::Mutex<Observed>>, stop: std::sync::Arc<std::sync::atomic::AtomicBool>) -> std::thread::JoinHandle<()> {
+fn observe(
+    root: PathBuf,
+    prefix: String,
+    seen: std::sync::Arc<std::sync::Mutex<Observed>>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> std::thread::JoinHandle<()> {
     use hiprehab_shm::iceoryx2::prelude::*;
     use hiprehab_shm::qos;
     std::thread::spawn(move || {
         // unshare(CLONE_NEWNS) moves only this thread (CLONE_FS is implied): the bind of shm/ on
         // /dev/shm is seen by this thread alone, and the children the test starts from its own
         // thread enter the domain by themselves as in production.
-        let d = hiprehab_shm::domain::enter_domain(&root).expect("the observer thread enters the closed domain");
-        assert!(matches!(d, hiprehab_shm::domain::Domain::Closed { .. }), "{d:?}");
+        let d = hiprehab_shm::domain::enter_domain(&root)
+            .expect("the observer thread enters the closed domain");
+        assert!(
+            matches!(d, hiprehab_shm::domain::Domain::Closed { .. }),
+            "{d:?}"
+        );
         let cfg = hiprehab_shm::iceoryx2_config(Some(&prefix), Some(&root)).unwrap();
-        let node = hiprehab_shm::create_node::<ipc::Service>("test-observer", &cfg, SignalHandlingMode::Disabled).expect("observer node");
+        let node = hiprehab_shm::create_node::<ipc::Service>(
+            "test-observer",
+            &cfg,
+            SignalHandlingMode::Disabled,
+        )
+        .expect("observer node");
         let fsvc = qos::open_feedback_service(&node).expect("feedback service");
         let fb = qos::subscriber(&fsvc, None).expect("feedback subscriber");
         let tsvc = qos::open_telemetry_service(&node).expect("telemetry service");
@@ -290,7 +526,10 @@ fn observe(root: PathBuf, prefix: String, seen: std::sync::Arc<std::sync::Mutex<
                 while let Ok(Some(sample)) = fb.receive() {
                     let f = *sample.payload();
                     s.feedback += 1;
-                    if f.motors[..3].iter().any(|m| m.fault & hiprehab_shm::motor_fault::ESTOP != 0) {
+                    if f.motors[..3]
+                        .iter()
+                        .any(|m| m.fault & hiprehab_shm::motor_fault::ESTOP != 0)
+                    {
                         s.estop_seen = true;
                     }
                     if let Some(t0) = s.armed_ns {
@@ -311,7 +550,11 @@ fn observe(root: PathBuf, prefix: String, seen: std::sync::Arc<std::sync::Mutex<
 fn wait_until(what: &str, limit: Duration, mut f: impl FnMut() -> bool, logs: &dyn Fn() -> String) {
     let start = Instant::now();
     while !f() {
-        assert!(start.elapsed() < limit, "timeout ({limit:?}) waiting for {what}\n{}", logs());
+        assert!(
+            start.elapsed() < limit,
+            "timeout ({limit:?}) waiting for {what}\n{}",
+            logs()
+        );
         std::thread::sleep(Duration::from_millis(5));
     }
 }
@@ -337,10 +580,16 @@ fn a_member_stops_every_motor_over_the_serial_link_with_the_daemon_frozen() {
     /// (docs/PROTOCOL.md §8), the bound leaves room for this shared 2-core VM without real time.
     const ESTOP_BOUND: Duration = Duration::from_millis(250);
     if !nix::unistd::geteuid().is_root() {
-        println!("SKIPPED closed_domain estop: needs root to create the test users (useradd/userdel)");
+        println!(
+            "SKIPPED closed_domain estop: needs root to create the test users (useradd/userdel)"
+        );
         return;
     }
-    let runs: usize = std::env::var("HIPREHAB_ESTOP_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(3).max(1);
+    let runs: usize = std::env::var("HIPREHAB_ESTOP_RUNS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(3)
+        .max(1);
     let tag = format!("{}e", std::process::id() % 1_000_000);
     let mut users = Users::new(&tag);
     let group = users.group.clone();
@@ -368,39 +617,113 @@ fn a_member_stops_every_motor_over_the_serial_link_with_the_daemon_frozen() {
     }
     let _remove_root = RemoveDir(root.clone());
     let prefix = format!("hrc{tag}_");
-    let env = [(hiprehab_shm::ENV_ROOT, root.display().to_string()), (hiprehab_shm::ENV_PREFIX, prefix.clone())];
+    let env = [
+        (hiprehab_shm::ENV_ROOT, root.display().to_string()),
+        (hiprehab_shm::ENV_PREFIX, prefix.clone()),
+    ];
     let cfg_path = scratch.path().join("hiprehab.toml");
     std::fs::write(&cfg_path, toml::to_string(&test_config()).unwrap()).unwrap();
     std::fs::set_permissions(&cfg_path, std::fs::Permissions::from_mode(0o644)).unwrap();
     let cfg = cfg_path.display().to_string();
     let log = |name: &str| scratch.path().join(format!("{name}.err"));
-    let logs = || ["hiprehabd", "motor-io", "emulator"].iter().map(|n| format!("--- {n}:\n{}", std::fs::read_to_string(log(n)).unwrap_or_default())).collect::<String>();
+    let logs = || {
+        ["hiprehabd", "motor-io", "emulator"]
+            .iter()
+            .map(|n| {
+                format!(
+                    "--- {n}:\n{}",
+                    std::fs::read_to_string(log(n)).unwrap_or_default()
+                )
+            })
+            .collect::<String>()
+    };
     let spawn_svc = |name: &str, program: &str, args: &[&str]| {
         let err = std::fs::File::create(log(name)).unwrap();
         let out = std::fs::File::create(scratch.path().join(format!("{name}.out"))).unwrap();
-        Daemon(as_service(&svc, &root.join(SHM_SUBDIR), &env, &bin(program), args).current_dir(&svc_dir).stdout(out).stderr(err).spawn().unwrap(), log(name))
+        Daemon(
+            as_service(&svc, &root.join(SHM_SUBDIR), &env, &bin(program), args)
+                .current_dir(&svc_dir)
+                .stdout(out)
+                .stderr(err)
+                .spawn()
+                .unwrap(),
+            log(name),
+        )
     };
 
-    let daemon = spawn_svc("hiprehabd", "hiprehabd", &["--config", &cfg, "--rt", "degrade"]);
+    let daemon = spawn_svc(
+        "hiprehabd",
+        "hiprehabd",
+        &["--config", &cfg, "--rt", "degrade"],
+    );
     let link = svc_dir.join("emulator.pty");
     let link_s = link.display().to_string();
-    let emulator = spawn_svc("emulator", "hiprehab-emulator", &["--config", &cfg, "--pty", "--pty-link", &link_s, "--priority", hiprehab_tests::EMULATOR_PRIORITY]);
+    let emulator = spawn_svc(
+        "emulator",
+        "hiprehab-emulator",
+        &[
+            "--config",
+            &cfg,
+            "--pty",
+            "--pty-link",
+            &link_s,
+            "--priority",
+            hiprehab_tests::EMULATOR_PRIORITY,
+        ],
+    );
     let mut pty = String::new();
-    wait_until("the emulator's pty", Duration::from_secs(10), || {
-        pty = std::fs::read_to_string(&link).unwrap_or_default().trim().to_owned();
-        !pty.is_empty()
-    }, &logs);
-    let motor_io = spawn_svc("motor-io", "hiprehab-motor-io", &["--config", &cfg, "--backend", "serial", "--serial-device", &pty, "--rt", "degrade"]);
+    wait_until(
+        "the emulator's pty",
+        Duration::from_secs(10),
+        || {
+            pty = std::fs::read_to_string(&link)
+                .unwrap_or_default()
+                .trim()
+                .to_owned();
+            !pty.is_empty()
+        },
+        &logs,
+    );
+    let motor_io = spawn_svc(
+        "motor-io",
+        "hiprehab-motor-io",
+        &[
+            "--config",
+            &cfg,
+            "--backend",
+            "serial",
+            "--serial-device",
+            &pty,
+            "--rt",
+            "degrade",
+        ],
+    );
 
     // motor-io's socket: the service user's, the group's, nobody else's
-    let sock = root.join(format!("{prefix}{}", hiprehab_shm::estop::ESTOP_SOCKET_NAME));
-    wait_until("motor-io's E-stop socket", Duration::from_secs(10), || sock.exists(), &logs);
+    let sock = root.join(format!(
+        "{prefix}{}",
+        hiprehab_shm::estop::ESTOP_SOCKET_NAME
+    ));
+    wait_until(
+        "motor-io's E-stop socket",
+        Duration::from_secs(10),
+        || sock.exists(),
+        &logs,
+    );
     let m = std::fs::metadata(&sock).unwrap();
-    assert_eq!((m.mode() & 0o7777, m.uid(), m.gid()), (hiprehab_shm::estop::ESTOP_SOCKET_MODE, svc_uid, gid), "{}", sock.display());
+    assert_eq!(
+        (m.mode() & 0o7777, m.uid(), m.gid()),
+        (hiprehab_shm::estop::ESTOP_SOCKET_MODE, svc_uid, gid),
+        "{}",
+        sock.display()
+    );
 
     let seen = std::sync::Arc::new(std::sync::Mutex::new(Observed::default()));
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    struct Stop(std::sync::Arc<std::sync::atomic::AtomicBool>, Option<std::thread::JoinHandle<()>>);
+    struct Stop(
+        std::sync::Arc<std::sync::atomic::AtomicBool>,
+        Option<std::thread::JoinHandle<()>>,
+    );
     impl Drop for Stop {
         fn drop(&mut self) {
             self.0.store(true, std::sync::atomic::Ordering::SeqCst);
@@ -409,13 +732,28 @@ fn a_member_stops_every_motor_over_the_serial_link_with_the_daemon_frozen() {
             }
         }
     }
-    let observer = Stop(stop.clone(), Some(observe(root.clone(), prefix.clone(), seen.clone(), stop)));
+    let observer = Stop(
+        stop.clone(),
+        Some(observe(root.clone(), prefix.clone(), seen.clone(), stop)),
+    );
     let state = || seen.lock().unwrap().state;
     let cli = bin("hiprehab");
-    let member_cli = |args: &[&str]| output_within(&mut as_user(&member, &env, &cli, args), Duration::from_secs(10)).0;
-    wait_until("feedback over the serial link in the daemon's telemetry", Duration::from_secs(20), || {
-        seen.lock().unwrap().feedback > 50 && state() == Some(hiprehab_shm::State::Disabled as u8)
-    }, &logs);
+    let member_cli = |args: &[&str]| {
+        output_within(
+            &mut as_user(&member, &env, &cli, args),
+            Duration::from_secs(10),
+        )
+        .0
+    };
+    wait_until(
+        "feedback over the serial link in the daemon's telemetry",
+        Duration::from_secs(20),
+        || {
+            seen.lock().unwrap().feedback > 50
+                && state() == Some(hiprehab_shm::State::Disabled as u8)
+        },
+        &logs,
+    );
 
     let enable = || {
         let mut out = member_cli(&["enable"]);
@@ -427,20 +765,50 @@ fn a_member_stops_every_motor_over_the_serial_link_with_the_daemon_frozen() {
             out = member_cli(&["enable"]);
         }
         assert!(out.status.success(), "member's enable: {}", text(&out));
-        wait_until("Enabled", Duration::from_secs(10), || state() == Some(hiprehab_shm::State::Enabled as u8), &logs);
+        wait_until(
+            "Enabled",
+            Duration::from_secs(10),
+            || state() == Some(hiprehab_shm::State::Enabled as u8),
+            &logs,
+        );
     };
     enable();
 
     // The outsider cannot reach the socket: refused clearly, and nothing is braked.
     seen.lock().unwrap().estop_seen = false;
-    let (out, took) = output_within(&mut as_user(&outsider, &env, &cli, &["estop"]), Duration::from_secs(10));
+    let (out, took) = output_within(
+        &mut as_user(&outsider, &env, &cli, &["estop"]),
+        Duration::from_secs(10),
+    );
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && stderr.contains(&sock.display().to_string()) && stderr.contains("Permission denied")
-        && stderr.contains(&format!("you are not in group {group}")) && stderr.contains("E-STOP NOT DELIVERED"), "outsider's estop: {}", text(&out));
-    assert!(took < Duration::from_secs(3), "outsider's estop took {took:?}");
+    assert!(
+        !out.status.success()
+            && stderr.contains(&sock.display().to_string())
+            && stderr.contains("Permission denied")
+            && stderr.contains(&format!("you are not in group {group}"))
+            && stderr.contains("E-STOP NOT DELIVERED"),
+        "outsider's estop: {}",
+        text(&out)
+    );
+    assert!(
+        took < Duration::from_secs(3),
+        "outsider's estop took {took:?}"
+    );
     std::thread::sleep(Duration::from_millis(200));
-    assert!(!seen.lock().unwrap().estop_seen && state() == Some(hiprehab_shm::State::Enabled as u8), "the outsider's estop reached motor-io\n{}", logs());
-    println!("outsider's estop: refused in {} ms: {}", took.as_millis(), stderr.lines().find(|l| l.contains("estop.sock")).unwrap_or("").trim());
+    assert!(
+        !seen.lock().unwrap().estop_seen && state() == Some(hiprehab_shm::State::Enabled as u8),
+        "the outsider's estop reached motor-io\n{}",
+        logs()
+    );
+    println!(
+        "outsider's estop: refused in {} ms: {}",
+        took.as_millis(),
+        stderr
+            .lines()
+            .find(|l| l.contains("estop.sock"))
+            .unwrap_or("")
+            .trim()
+    );
 
     let pid_of = |d: &Daemon| nix::unistd::Pid::from_raw(d.0.id() as i32);
     let mut times = [Vec::new(), Vec::new()];
@@ -457,20 +825,50 @@ fn a_member_stops_every_motor_over_the_serial_link_with_the_daemon_frozen() {
         }
         let t0 = hiprehab_shm::monotonic_now_ns();
         let mut estop = as_user(&member, &env, &cli, &["estop"]);
-        let child = estop.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
-        wait_until("every motor braked after the member's estop", Duration::from_secs(5), || seen.lock().unwrap().braked_ns.is_some(), &logs);
+        let child = estop
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        wait_until(
+            "every motor braked after the member's estop",
+            Duration::from_secs(5),
+            || seen.lock().unwrap().braked_ns.is_some(),
+            &logs,
+        );
         let took_ms = (seen.lock().unwrap().braked_ns.unwrap() - t0) as f64 / 1e6;
         times[usize::from(frozen)].push(took_ms);
         let out = child.wait_with_output().unwrap();
         let stderr = String::from_utf8_lossy(&out.stderr);
         println!("run {run} (daemon {}): member's hiprehab estop → every motor braked (drives' sample) {took_ms:.2} ms", if frozen { "frozen" } else { "running" });
-        assert!(took_ms < ESTOP_BOUND.as_secs_f64() * 1e3, "E-stop took {took_ms:.2} ms (bound {ESTOP_BOUND:?})\n{}", logs());
-        assert!(out.status.success() && stderr.contains("E-stop socket") && stderr.contains("took the stop"), "member's estop: {}", text(&out));
-        assert_eq!(stderr.contains("WARNING: the daemon did not take the E-stop"), frozen, "member's estop: {}", text(&out));
+        assert!(
+            took_ms < ESTOP_BOUND.as_secs_f64() * 1e3,
+            "E-stop took {took_ms:.2} ms (bound {ESTOP_BOUND:?})\n{}",
+            logs()
+        );
+        assert!(
+            out.status.success()
+                && stderr.contains("E-stop socket")
+                && stderr.contains("took the stop"),
+            "member's estop: {}",
+            text(&out)
+        );
+        assert_eq!(
+            stderr.contains("WARNING: the daemon did not take the E-stop"),
+            frozen,
+            "member's estop: {}",
+            text(&out)
+        );
         if frozen {
             nix::sys::signal::kill(pid_of(&daemon), nix::sys::signal::Signal::SIGCONT).unwrap();
         }
-        wait_until("the daemon out of Enabled", Duration::from_secs(10), || state() != Some(hiprehab_shm::State::Enabled as u8), &logs);
+        wait_until(
+            "the daemon out of Enabled",
+            Duration::from_secs(10),
+            || state() != Some(hiprehab_shm::State::Enabled as u8),
+            &logs,
+        );
         // only the operator's reset releases, into Disabled
         let mut out = member_cli(&["reset"]);
         for _ in 0..20 {
@@ -480,14 +878,29 @@ fn a_member_stops_every_motor_over_the_serial_link_with_the_daemon_frozen() {
             std::thread::sleep(Duration::from_millis(100));
             out = member_cli(&["reset"]);
         }
-        assert!(out.status.success(), "member's reset: {}\n{}", text(&out), logs());
-        wait_until("Disabled after the reset", Duration::from_secs(10), || state() == Some(hiprehab_shm::State::Disabled as u8), &logs);
+        assert!(
+            out.status.success(),
+            "member's reset: {}\n{}",
+            text(&out),
+            logs()
+        );
+        wait_until(
+            "Disabled after the reset",
+            Duration::from_secs(10),
+            || state() == Some(hiprehab_shm::State::Disabled as u8),
+            &logs,
+        );
         if run + 1 < 2 * runs {
             enable();
         }
     }
     let motor_io_log = std::fs::read_to_string(log("motor-io")).unwrap_or_default();
-    assert!(motor_io_log.contains(&format!("E-STOP from the E-stop socket by uid {member_uid} ")), "the member is named in motor-io's log:\n{motor_io_log}");
+    assert!(
+        motor_io_log.contains(&format!(
+            "E-STOP from the E-stop socket by uid {member_uid} "
+        )),
+        "the member is named in motor-io's log:\n{motor_io_log}"
+    );
     // The signal input stays for root and the service user (here: root), the same latch.
     {
         let mut s = seen.lock().unwrap();
@@ -495,7 +908,12 @@ fn a_member_stops_every_motor_over_the_serial_link_with_the_daemon_frozen() {
         s.armed_ns = Some(hiprehab_shm::monotonic_now_ns());
     }
     nix::sys::signal::kill(pid_of(&motor_io), nix::sys::signal::Signal::SIGUSR1).unwrap();
-    wait_until("every motor braked after root's SIGUSR1", Duration::from_secs(5), || seen.lock().unwrap().braked_ns.is_some(), &logs);
+    wait_until(
+        "every motor braked after root's SIGUSR1",
+        Duration::from_secs(5),
+        || seen.lock().unwrap().braked_ns.is_some(),
+        &logs,
+    );
     for (case, v) in ["running", "frozen"].iter().zip(&times) {
         let (median, max) = median_max(v);
         println!("E-stop over the serial link, member's CLI, daemon {case}: n = {}, median {median:.2} ms, max {max:.2} ms", v.len());

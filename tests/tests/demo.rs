@@ -24,7 +24,10 @@
 //! Assertions are about correctness; times are only generous sanity bounds.
 
 use hiprehab_shm::{State, Telemetry};
-use hiprehab_tests::{bin, bin_dir, domain_processes, iceoryx2_leftovers, kill_domain_processes, proc_start_ticks, repo_root, DomainProcess, Probe};
+use hiprehab_tests::{
+    bin, bin_dir, domain_processes, iceoryx2_leftovers, kill_domain_processes, proc_start_ticks,
+    repo_root, DomainProcess, Probe,
+};
 use std::os::unix::fs::PermissionsExt;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -34,7 +37,13 @@ use std::time::{Duration, Instant};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
-const CHILDREN: [&str; 5] = ["hiprehab-emulator", "hiprehabd", "hiprehab-motor-io", "hiprehab-logger", "hiprehab-planner"];
+const CHILDREN: [&str; 5] = [
+    "hiprehab-emulator",
+    "hiprehabd",
+    "hiprehab-motor-io",
+    "hiprehab-logger",
+    "hiprehab-planner",
+];
 /// Documented exit status of an interrupted demo (`hiprehab demo --help`): 128 + SIGINT.
 const EXIT_INTERRUPTED: i32 = 130;
 const NOBODY: u32 = 65534;
@@ -75,7 +84,13 @@ impl Demo {
             .env_remove("CARGO")
             .process_group(0);
         let child = cmd.spawn().expect("start hiprehab demo");
-        Demo { child: Some(child), out, stdout_path, stderr_path, domain: None }
+        Demo {
+            child: Some(child),
+            out,
+            stdout_path,
+            stderr_path,
+            domain: None,
+        }
     }
 
     fn pid(&self) -> i32 {
@@ -96,7 +111,11 @@ impl Demo {
 
     /// Everything the demo and its children wrote, for failure messages.
     fn dump(&self) -> String {
-        let mut s = format!("--- demo stdout\n{}\n--- demo stderr\n{}", self.stdout(), self.stderr());
+        let mut s = format!(
+            "--- demo stdout\n{}\n--- demo stderr\n{}",
+            self.stdout(),
+            self.stderr()
+        );
         for n in ["hiprehabd", "motor-io", "emulator", "logger", "planner"] {
             s.push_str(&format!("\n--- {n}.log\n{}", self.out_log(n)));
         }
@@ -106,7 +125,10 @@ impl Demo {
     /// Panics (with every log) if the demo has exited.
     fn assert_running(&mut self, what: &str) {
         if let Some(st) = self.child.as_mut().unwrap().try_wait().expect("try_wait") {
-            panic!("the demo exited ({st}) while waiting for {what}\n{}", self.dump());
+            panic!(
+                "the demo exited ({st}) while waiting for {what}\n{}",
+                self.dump()
+            );
         }
     }
 
@@ -115,7 +137,11 @@ impl Demo {
         let start = Instant::now();
         while !self.stdout().contains(needle) {
             self.assert_running(&format!("{needle:?} on stdout"));
-            assert!(start.elapsed() < timeout, "no {needle:?} on the demo's stdout within {timeout:?}\n{}", self.dump());
+            assert!(
+                start.elapsed() < timeout,
+                "no {needle:?} on the demo's stdout within {timeout:?}\n{}",
+                self.dump()
+            );
             std::thread::sleep(Duration::from_millis(20));
         }
     }
@@ -126,12 +152,24 @@ impl Demo {
             self.wait_stdout(hiprehab_shm::ENV_ROOT, Duration::from_secs(20));
             let out = self.stdout();
             let field = |key: &str| -> String {
-                let at = out.find(&format!("{key}=")).unwrap_or_else(|| panic!("no {key}= on stdout:\n{out}")) + key.len() + 1;
-                out[at..].split(|c: char| c.is_whitespace() || c == ',').next().unwrap().to_string()
+                let at = out
+                    .find(&format!("{key}="))
+                    .unwrap_or_else(|| panic!("no {key}= on stdout:\n{out}"))
+                    + key.len()
+                    + 1;
+                out[at..]
+                    .split(|c: char| c.is_whitespace() || c == ',')
+                    .next()
+                    .unwrap()
+                    .to_string()
             };
             let prefix = field(hiprehab_shm::ENV_PREFIX);
             let root = PathBuf::from(field(hiprehab_shm::ENV_ROOT));
-            assert_eq!(prefix, format!("hrdemo{}_", self.pid()), "the demo's prefix is its pid's");
+            assert_eq!(
+                prefix,
+                format!("hrdemo{}_", self.pid()),
+                "the demo's prefix is its pid's"
+            );
             self.domain = Some((prefix, root));
         }
         self.domain.clone().unwrap()
@@ -144,11 +182,19 @@ impl Demo {
         loop {
             let procs = domain_processes(&prefix);
             if CHILDREN.iter().all(|c| procs.iter().any(|p| p.name == *c)) {
-                assert_eq!(procs.len(), CHILDREN.len(), "exactly the five children in the domain: {procs:?}");
+                assert_eq!(
+                    procs.len(),
+                    CHILDREN.len(),
+                    "exactly the five children in the domain: {procs:?}"
+                );
                 return procs;
             }
             self.assert_running("the five children");
-            assert!(start.elapsed() < timeout, "not all of {CHILDREN:?} running in {prefix} after {timeout:?}: {procs:?}\n{}", self.dump());
+            assert!(
+                start.elapsed() < timeout,
+                "not all of {CHILDREN:?} running in {prefix} after {timeout:?}: {procs:?}\n{}",
+                self.dump()
+            );
             std::thread::sleep(Duration::from_millis(20));
         }
     }
@@ -161,7 +207,11 @@ impl Demo {
                 self.child = None;
                 return st;
             }
-            assert!(start.elapsed() < timeout, "the demo did not exit within {timeout:?}\n{}", self.dump());
+            assert!(
+                start.elapsed() < timeout,
+                "the demo did not exit within {timeout:?}\n{}",
+                self.dump()
+            );
             std::thread::sleep(Duration::from_millis(20));
         }
     }
@@ -172,13 +222,32 @@ impl Demo {
         assert!(self.child.is_none(), "call after wait()");
         let (prefix, root) = self.domain();
         for p in seen {
-            assert_ne!(proc_start_ticks(p.pid), Some(p.start_ticks), "{} (pid {}) outlived the demo\n{}", p.name, p.pid, self.dump());
+            assert_ne!(
+                proc_start_ticks(p.pid),
+                Some(p.start_ticks),
+                "{} (pid {}) outlived the demo\n{}",
+                p.name,
+                p.pid,
+                self.dump()
+            );
         }
         let left = domain_processes(&prefix);
-        assert!(left.is_empty(), "processes left in the demo's domain {prefix}: {left:?}\n{}", self.dump());
+        assert!(
+            left.is_empty(),
+            "processes left in the demo's domain {prefix}: {left:?}\n{}",
+            self.dump()
+        );
         let stale = iceoryx2_leftovers(&prefix, &root);
-        assert!(stale.is_empty(), "iceoryx2 resources of the demo's domain left behind: {stale:?}\n{}", self.dump());
-        assert!(!self.stderr().contains("stale iceoryx2"), "the demo found stale iceoryx2 resources of its children\n{}", self.dump());
+        assert!(
+            stale.is_empty(),
+            "iceoryx2 resources of the demo's domain left behind: {stale:?}\n{}",
+            self.dump()
+        );
+        assert!(
+            !self.stderr().contains("stale iceoryx2"),
+            "the demo found stale iceoryx2 resources of its children\n{}",
+            self.dump()
+        );
     }
 
     /// The logger's summary (`logs/*.summary.json`).
@@ -190,14 +259,18 @@ impl Demo {
             .map(|e| e.path())
             .find(|p| p.to_string_lossy().ends_with(".summary.json"))
             .unwrap_or_else(|| panic!("no logger summary in {}\n{}", logs.display(), self.dump()));
-        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap())
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
     }
 }
 
 impl Drop for Demo {
     fn drop(&mut self) {
         if let Some(mut c) = self.child.take() {
-            let _ = nix::sys::signal::killpg(nix::unistd::Pid::from_raw(c.id() as i32), nix::sys::signal::Signal::SIGKILL);
+            let _ = nix::sys::signal::killpg(
+                nix::unistd::Pid::from_raw(c.id() as i32),
+                nix::sys::signal::Signal::SIGKILL,
+            );
             let _ = c.wait();
         }
         if let Some((prefix, root)) = &self.domain {
@@ -224,24 +297,71 @@ fn assert_log_complete_and_safe(demo: &Demo) -> serde_json::Value {
     let s = demo.log_summary();
     let ctx = || format!("logger summary: {s:#}\n{}", demo.dump());
     let counts = &s["counts"];
-    assert!(counts["samples"].as_u64().unwrap() > 500, "too few samples logged; {}", ctx());
-    assert_eq!(counts["gaps"].as_u64(), Some(0), "gaps in the log; {}", ctx());
-    assert_eq!(counts["missing"].as_u64(), Some(0), "cycles missing in the log; {}", ctx());
-    assert_eq!(s["logger"]["dropped_queue_full"].as_u64(), Some(0), "{}", ctx());
+    assert!(
+        counts["samples"].as_u64().unwrap() > 500,
+        "too few samples logged; {}",
+        ctx()
+    );
+    assert_eq!(
+        counts["gaps"].as_u64(),
+        Some(0),
+        "gaps in the log; {}",
+        ctx()
+    );
+    assert_eq!(
+        counts["missing"].as_u64(),
+        Some(0),
+        "cycles missing in the log; {}",
+        ctx()
+    );
+    assert_eq!(
+        s["logger"]["dropped_queue_full"].as_u64(),
+        Some(0),
+        "{}",
+        ctx()
+    );
     assert_eq!(s["logger"]["received"], s["logger"]["written"], "{}", ctx());
-    let runs: Vec<&str> = s["state_runs"].as_array().unwrap().iter().map(|r| r["state"].as_str().unwrap()).collect();
-    assert!(runs.contains(&"enabled"), "never enabled: {runs:?}; {}", ctx());
-    assert_eq!(runs.last(), Some(&"disabled"), "the log does not end Disabled: {runs:?}; {}", ctx());
-    assert!(runs.iter().all(|r| *r == "enabled" || *r == "disabled"), "a fault or e-stop: {runs:?}; {}", ctx());
+    let runs: Vec<&str> = s["state_runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["state"].as_str().unwrap())
+        .collect();
+    assert!(
+        runs.contains(&"enabled"),
+        "never enabled: {runs:?}; {}",
+        ctx()
+    );
+    assert_eq!(
+        runs.last(),
+        Some(&"disabled"),
+        "the log does not end Disabled: {runs:?}; {}",
+        ctx()
+    );
+    assert!(
+        runs.iter().all(|r| *r == "enabled" || *r == "disabled"),
+        "a fault or e-stop: {runs:?}; {}",
+        ctx()
+    );
     for ev in s["fault_events"].as_array().unwrap() {
-        assert!(ev["faults"].as_array().unwrap().is_empty(), "fault event {ev}; {}", ctx());
+        assert!(
+            ev["faults"].as_array().unwrap().is_empty(),
+            "fault event {ev}; {}",
+            ctx()
+        );
     }
     s
 }
 
 fn demo_command(program: &Path, session: &Path, config: &Path, out: &Path) -> Command {
     let mut c = Command::new(program);
-    c.arg("demo").arg("--session").arg(session).arg("--out").arg(out).arg("--config").arg(config);
+    c.arg("demo")
+        .arg("--session")
+        .arg(session)
+        .arg("--out")
+        .arg(out)
+        .arg("--config")
+        .arg(config);
     c
 }
 
@@ -251,7 +371,12 @@ fn short_demo_as_root() -> (tempfile::TempDir, PathBuf, Command) {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("out");
     let repo = repo_root();
-    let mut cmd = demo_command(&bin("hiprehab"), &repo.join("config/sessions/demo-short.toml"), &repo.join("config/hiprehab.toml"), &out);
+    let mut cmd = demo_command(
+        &bin("hiprehab"),
+        &repo.join("config/sessions/demo-short.toml"),
+        &repo.join("config/hiprehab.toml"),
+        &out,
+    );
     cmd.current_dir(&repo);
     (tmp, out, cmd)
 }
@@ -284,21 +409,39 @@ fn ctrl_c_mid_motion_stops_safely_then_every_process() {
         if probe.state() == Some(State::Enabled) {
             let t = *enabled_at.get_or_insert_with(Instant::now);
             let leg = &probe.last.legs[0];
-            if t.elapsed() > Duration::from_millis(1500) && max_abs_deg(&leg.pose_ref_rad) > 2.0 && max_abs_deg(&leg.pose_ref_rate_rad_s) > 10.0 {
+            if t.elapsed() > Duration::from_millis(1500)
+                && max_abs_deg(&leg.pose_ref_rad) > 2.0
+                && max_abs_deg(&leg.pose_ref_rate_rad_s) > 10.0
+            {
                 break;
             }
         }
         demo.assert_running("motion");
-        assert!(start.elapsed() < Duration::from_secs(20), "no motion within 20 s; last state {:?}\n{}", probe.state(), demo.dump());
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "no motion within 20 s; last state {:?}\n{}",
+            probe.state(),
+            demo.dump()
+        );
         std::thread::sleep(Duration::from_millis(2));
     }
     let children = demo.children(Duration::from_secs(5));
-    let peak_rate_before = before.iter().map(|t| max_abs_deg(&t.legs[0].pose_ref_rate_rad_s)).fold(0.0, f64::max);
-    assert!(peak_rate_before > 10.0, "the leg was not moving before the Ctrl-C (peak reference rate {peak_rate_before:.1}°/s)");
+    let peak_rate_before = before
+        .iter()
+        .map(|t| max_abs_deg(&t.legs[0].pose_ref_rate_rad_s))
+        .fold(0.0, f64::max);
+    assert!(
+        peak_rate_before > 10.0,
+        "the leg was not moving before the Ctrl-C (peak reference rate {peak_rate_before:.1}°/s)"
+    );
 
     // Ctrl-C as a terminal sends it: to the whole foreground process group.
     let sigint_at = Instant::now();
-    nix::sys::signal::killpg(nix::unistd::Pid::from_raw(demo.pid()), nix::sys::signal::Signal::SIGINT).expect("SIGINT");
+    nix::sys::signal::killpg(
+        nix::unistd::Pid::from_raw(demo.pid()),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .expect("SIGINT");
 
     // Watch the daemon until it has been Disabled for a while (or its telemetry ends).
     let mut after: Vec<Telemetry> = Vec::new();
@@ -314,10 +457,16 @@ fn ctrl_c_mid_motion_stops_safely_then_every_process() {
         if disabled_at.is_none() && after.iter().any(|t| t.state() == Some(State::Disabled)) {
             disabled_at = Some(Instant::now());
         }
-        if disabled_at.is_some_and(|t| t.elapsed() > Duration::from_millis(150)) || last_sample.elapsed() > Duration::from_secs(2) {
+        if disabled_at.is_some_and(|t| t.elapsed() > Duration::from_millis(150))
+            || last_sample.elapsed() > Duration::from_secs(2)
+        {
             break;
         }
-        assert!(sigint_at.elapsed() < Duration::from_secs(15), "the daemon was not disabled within 15 s of the Ctrl-C\n{}", demo.dump());
+        assert!(
+            sigint_at.elapsed() < Duration::from_secs(15),
+            "the daemon was not disabled within 15 s of the Ctrl-C\n{}",
+            demo.dump()
+        );
         std::thread::sleep(Duration::from_millis(2));
     }
     let commands = std::mem::take(&mut probe.commands);
@@ -326,47 +475,107 @@ fn ctrl_c_mid_motion_stops_safely_then_every_process() {
     // Safe stop: Enabled (ramping down) → Disabled, never Fault or E-stop; at rest when disabled.
     let states: Vec<Option<State>> = after.iter().map(Telemetry::state).collect();
     assert!(
-        states.iter().all(|s| matches!(s, Some(State::Enabled) | Some(State::Disabled))),
+        states
+            .iter()
+            .all(|s| matches!(s, Some(State::Enabled) | Some(State::Disabled))),
         "a state other than Enabled/Disabled after the Ctrl-C: {:?}\n{}",
-        states.iter().filter(|s| !matches!(s, Some(State::Enabled) | Some(State::Disabled))).take(5).collect::<Vec<_>>(),
+        states
+            .iter()
+            .filter(|s| !matches!(s, Some(State::Enabled) | Some(State::Disabled)))
+            .take(5)
+            .collect::<Vec<_>>(),
         demo.dump()
     );
-    let first_disabled = after.iter().position(|t| t.state() == Some(State::Disabled)).unwrap_or_else(|| {
-        panic!("no Disabled telemetry after the Ctrl-C ({} samples; last state {:?})\n{}", after.len(), states.last(), demo.dump())
-    });
+    let first_disabled = after
+        .iter()
+        .position(|t| t.state() == Some(State::Disabled))
+        .unwrap_or_else(|| {
+            panic!(
+                "no Disabled telemetry after the Ctrl-C ({} samples; last state {:?})\n{}",
+                after.len(),
+                states.last(),
+                demo.dump()
+            )
+        });
     assert!(
-        after[first_disabled..].iter().all(|t| t.state() == Some(State::Disabled)),
+        after[first_disabled..]
+            .iter()
+            .all(|t| t.state() == Some(State::Disabled)),
         "re-enabled after the Ctrl-C\n{}",
         demo.dump()
     );
-    assert!(first_disabled > 0, "no Enabled telemetry after the Ctrl-C: disabled without ramping down?\n{}", demo.dump());
+    assert!(
+        first_disabled > 0,
+        "no Enabled telemetry after the Ctrl-C: disabled without ramping down?\n{}",
+        demo.dump()
+    );
     let last_enabled = &after[first_disabled - 1];
     let rate_at_disable = max_abs_deg(&last_enabled.legs[0].pose_ref_rate_rad_s);
     assert!(rate_at_disable < 1.0, "the reference still moved at {rate_at_disable:.2}°/s when the daemon disabled (no ramp down)");
     let disable_cycle = after[first_disabled].cycle;
     for t in &after[first_disabled..] {
         let u: Vec<f64> = t.motors[..3].iter().map(|m| m.u_v).collect();
-        assert!(u.iter().all(|u| *u == 0.0), "Disabled telemetry at cycle {} with drive {u:?} V", t.cycle);
+        assert!(
+            u.iter().all(|u| *u == 0.0),
+            "Disabled telemetry at cycle {} with drive {u:?} V",
+            t.cycle
+        );
     }
-    let after_disable: Vec<_> = commands.iter().filter(|c| c.cycle >= disable_cycle).collect();
-    assert!(!after_disable.is_empty(), "no motor command seen after the disable at cycle {disable_cycle}");
+    let after_disable: Vec<_> = commands
+        .iter()
+        .filter(|c| c.cycle >= disable_cycle)
+        .collect();
+    assert!(
+        !after_disable.is_empty(),
+        "no motor command seen after the disable at cycle {disable_cycle}"
+    );
     for c in &after_disable {
-        assert!(c.enable == 0 && c.motors.iter().all(|m| m.voltage_v == 0.0), "non-zero motor command after the disable: {c:?}");
+        assert!(
+            c.enable == 0 && c.motors.iter().all(|m| m.voltage_v == 0.0),
+            "non-zero motor command after the disable: {c:?}"
+        );
     }
 
     // The demo then stops every process and exits with the documented status.
     let status = demo.wait(Duration::from_secs(45));
     let exit_s = sigint_at.elapsed().as_secs_f64();
-    assert_eq!(status.code(), Some(EXIT_INTERRUPTED), "exit status after Ctrl-C\n{}", demo.dump());
+    assert_eq!(
+        status.code(),
+        Some(EXIT_INTERRUPTED),
+        "exit status after Ctrl-C\n{}",
+        demo.dump()
+    );
     let stdout = demo.stdout();
     let stderr = demo.stderr();
-    assert!(stdout.contains("SIGINT (Ctrl-C): ramping the motion down"), "{}", demo.dump());
-    assert!(stdout.contains("final state disabled, faults: none"), "{}", demo.dump());
-    assert!(stderr.contains("stopped by SIGINT (Ctrl-C)"), "{}", demo.dump());
-    assert!(!stderr.contains("warning"), "the demo warned about its shutdown\n{}", demo.dump());
+    assert!(
+        stdout.contains("SIGINT (Ctrl-C): ramping the motion down"),
+        "{}",
+        demo.dump()
+    );
+    assert!(
+        stdout.contains("final state disabled, faults: none"),
+        "{}",
+        demo.dump()
+    );
+    assert!(
+        stderr.contains("stopped by SIGINT (Ctrl-C)"),
+        "{}",
+        demo.dump()
+    );
+    assert!(
+        !stderr.contains("warning"),
+        "the demo warned about its shutdown\n{}",
+        demo.dump()
+    );
     let planner = demo.out_log("planner");
-    assert!(planner.contains("SIGINT: stopping smoothly") && planner.contains("stopped:"), "the planner did not stop smoothly:\n{planner}");
-    assert!(!planner.contains("hiprehab-planner: error"), "planner:\n{planner}");
+    assert!(
+        planner.contains("SIGINT: stopping smoothly") && planner.contains("stopped:"),
+        "the planner did not stop smoothly:\n{planner}"
+    );
+    assert!(
+        !planner.contains("hiprehab-planner: error"),
+        "planner:\n{planner}"
+    );
     let summary = assert_log_complete_and_safe(&demo);
     assert_eq!(summary["logger"]["stop_reason"].as_str(), Some("signal"));
     demo.assert_all_gone(&children);
@@ -397,16 +606,26 @@ fn a_planner_stall_mid_motion_is_survived() {
         if probe.state() == Some(State::Enabled) {
             let t = *enabled_at.get_or_insert_with(Instant::now);
             let leg = &probe.last.legs[0];
-            if t.elapsed() > Duration::from_millis(1500) && max_abs_deg(&leg.pose_ref_rad) > 2.0 && max_abs_deg(&leg.pose_ref_rate_rad_s) > 10.0 {
+            if t.elapsed() > Duration::from_millis(1500)
+                && max_abs_deg(&leg.pose_ref_rad) > 2.0
+                && max_abs_deg(&leg.pose_ref_rate_rad_s) > 10.0
+            {
                 break;
             }
         }
         demo.assert_running("motion");
-        assert!(start.elapsed() < Duration::from_secs(20), "no motion within 20 s\n{}", demo.dump());
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "no motion within 20 s\n{}",
+            demo.dump()
+        );
         std::thread::sleep(Duration::from_millis(2));
     }
     let children = demo.children(Duration::from_secs(5));
-    let planner = children.iter().find(|p| p.name == "hiprehab-planner").expect("the planner runs");
+    let planner = children
+        .iter()
+        .find(|p| p.name == "hiprehab-planner")
+        .expect("the planner runs");
     let pid = nix::unistd::Pid::from_raw(planner.pid);
     nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGSTOP).expect("SIGSTOP");
     std::thread::sleep(Duration::from_millis(300));
@@ -414,20 +633,44 @@ fn a_planner_stall_mid_motion_is_survived() {
     // Watch until the planner is done, then leave the domain before the demo checks it for
     // stale resources.
     let mut rejected = 0;
-    while !(demo.out_log("planner").contains("completed:") || demo.out_log("planner").contains("error")) {
+    while !(demo.out_log("planner").contains("completed:")
+        || demo.out_log("planner").contains("error"))
+    {
         probe.poll();
         rejected = rejected.max(probe.last.counters.rejected_setpoints);
         demo.assert_running("the planner to finish");
-        assert!(start.elapsed() < Duration::from_secs(90), "the planner did not finish\n{}", demo.dump());
+        assert!(
+            start.elapsed() < Duration::from_secs(90),
+            "the planner did not finish\n{}",
+            demo.dump()
+        );
         std::thread::sleep(Duration::from_millis(2));
     }
     drop(probe);
     let status = demo.wait(Duration::from_secs(45));
-    assert_eq!(status.code(), Some(0), "the demo did not survive a planner stall\n{}", demo.dump());
+    assert_eq!(
+        status.code(),
+        Some(0),
+        "the demo did not survive a planner stall\n{}",
+        demo.dump()
+    );
     let log = demo.out_log("planner");
-    assert!(log.contains("re-approach 1 after") && log.contains("completed:") && log.contains("re-approaches 1"), "the planner did not re-approach and complete:\n{log}");
-    assert_eq!(rejected, 0, "setpoints rejected: the planner fought the daemon's validation\n{log}");
-    assert!(demo.stdout().contains("final state disabled, faults: none") && demo.stdout().contains("rejected 0"), "{}", demo.dump());
+    assert!(
+        log.contains("re-approach 1 after")
+            && log.contains("completed:")
+            && log.contains("re-approaches 1"),
+        "the planner did not re-approach and complete:\n{log}"
+    );
+    assert_eq!(
+        rejected, 0,
+        "setpoints rejected: the planner fought the daemon's validation\n{log}"
+    );
+    assert!(
+        demo.stdout().contains("final state disabled, faults: none")
+            && demo.stdout().contains("rejected 0"),
+        "{}",
+        demo.dump()
+    );
     assert_log_complete_and_safe(&demo);
     demo.assert_all_gone(&children);
 }
@@ -441,12 +684,33 @@ fn ctrl_c_during_start_up_never_enables() {
     // The emulator is up; hiprehabd and motor-io are starting.
     demo.wait_stdout("emulator on", Duration::from_secs(20));
     let seen = domain_processes(&prefix);
-    nix::sys::signal::killpg(nix::unistd::Pid::from_raw(demo.pid()), nix::sys::signal::Signal::SIGINT).expect("SIGINT");
+    nix::sys::signal::killpg(
+        nix::unistd::Pid::from_raw(demo.pid()),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .expect("SIGINT");
     let status = demo.wait(Duration::from_secs(30));
-    assert_eq!(status.code(), Some(EXIT_INTERRUPTED), "exit status after Ctrl-C during the start\n{}", demo.dump());
-    assert!(!demo.stdout().contains("enabled;"), "enabled after a Ctrl-C during the start\n{}", demo.dump());
-    assert!(demo.stderr().contains("stopped by SIGINT (Ctrl-C)"), "{}", demo.dump());
-    assert!(!demo.out_log("planner").contains("setpoints"), "the planner ran\n{}", demo.dump());
+    assert_eq!(
+        status.code(),
+        Some(EXIT_INTERRUPTED),
+        "exit status after Ctrl-C during the start\n{}",
+        demo.dump()
+    );
+    assert!(
+        !demo.stdout().contains("enabled;"),
+        "enabled after a Ctrl-C during the start\n{}",
+        demo.dump()
+    );
+    assert!(
+        demo.stderr().contains("stopped by SIGINT (Ctrl-C)"),
+        "{}",
+        demo.dump()
+    );
+    assert!(
+        !demo.out_log("planner").contains("setpoints"),
+        "the planner ran\n{}",
+        demo.dump()
+    );
     assert!(!seen.is_empty(), "no child was running at the Ctrl-C");
     demo.assert_all_gone(&seen);
 }
@@ -457,7 +721,11 @@ fn accessible_to_other(path: &Path, uid: u32) -> bool {
     use std::os::unix::fs::MetadataExt;
     let ok = |p: &Path, need: u32| {
         std::fs::metadata(p).is_ok_and(|m| {
-            let bits = if m.uid() == uid { (m.mode() >> 6) & 7 } else { m.mode() & 7 };
+            let bits = if m.uid() == uid {
+                (m.mode() >> 6) & 7
+            } else {
+                m.mode() & 7
+            };
             bits & need == need
         })
     };
@@ -473,7 +741,10 @@ fn binaries_for(uid: u32, dir: &Path) -> PathBuf {
         bin(n); // built?
     }
     if names.iter().all(|n| accessible_to_other(&src.join(n), uid)) {
-        eprintln!("demo test: uid {uid} runs the binaries in {} directly", src.display());
+        eprintln!(
+            "demo test: uid {uid} runs the binaries in {} directly",
+            src.display()
+        );
         return src;
     }
     std::fs::create_dir_all(dir).unwrap();
@@ -481,13 +752,19 @@ fn binaries_for(uid: u32, dir: &Path) -> PathBuf {
         let (from, to) = (src.join(n), dir.join(n));
         // A hard link shares the file's mode: only where that already lets others execute it
         // (the build's files are never chmod-ed); otherwise, or across file systems, a copy.
-        let others_rx = std::fs::metadata(&from).is_ok_and(|m| m.permissions().mode() & 0o005 == 0o005);
+        let others_rx =
+            std::fs::metadata(&from).is_ok_and(|m| m.permissions().mode() & 0o005 == 0o005);
         if !(others_rx && std::fs::hard_link(&from, &to).is_ok()) {
-            std::fs::copy(&from, &to).unwrap_or_else(|e| panic!("copy {n} to {}: {e}", dir.display()));
+            std::fs::copy(&from, &to)
+                .unwrap_or_else(|e| panic!("copy {n} to {}: {e}", dir.display()));
             std::fs::set_permissions(&to, std::fs::Permissions::from_mode(0o755)).unwrap();
         }
     }
-    eprintln!("demo test: {} is not reachable by uid {uid}: the binaries were linked/copied to {}", src.display(), dir.display());
+    eprintln!(
+        "demo test: {} is not reachable by uid {uid}: the binaries were linked/copied to {}",
+        src.display(),
+        dir.display()
+    );
     dir.to_path_buf()
 }
 
@@ -511,7 +788,8 @@ fn run_degraded(mode: Unprivileged) {
     let as_nobody = matches!(mode, Unprivileged::User) && is_root();
     let uid = if as_nobody { NOBODY } else { uid() };
     if as_nobody {
-        std::os::unix::fs::chown(&out, Some(NOBODY), Some(NOBODY)).expect("chown the out dir to nobody");
+        std::os::unix::fs::chown(&out, Some(NOBODY), Some(NOBODY))
+            .expect("chown the out dir to nobody");
     }
     // Config and session where that user can read them.
     let repo = repo_root();
@@ -539,7 +817,11 @@ fn run_degraded(mode: Unprivileged) {
             // Already unprivileged: the demo runs as this user. It must not hold the rights by
             // capability (rlimits are lowered below).
             let status = std::fs::read_to_string("/proc/self/status").unwrap();
-            let eff = status.lines().find_map(|l| l.strip_prefix("CapEff:")).map(|v| u64::from_str_radix(v.trim(), 16).unwrap()).unwrap();
+            let eff = status
+                .lines()
+                .find_map(|l| l.strip_prefix("CapEff:"))
+                .map(|v| u64::from_str_radix(v.trim(), 16).unwrap())
+                .unwrap();
             assert!(eff & (1 << 23 | 1 << 14) == 0, "non-root with CAP_SYS_NICE/CAP_IPC_LOCK (CapEff {eff:x}): cannot test the unprivileged demo here");
             Command::new(&hiprehab)
         }
@@ -547,12 +829,22 @@ fn run_degraded(mode: Unprivileged) {
             let setpriv = ["/usr/bin/setpriv", "/bin/setpriv"].into_iter().map(PathBuf::from).find(|p| p.exists())
                 .unwrap_or_else(|| panic!("setpriv (util-linux) not found: this test needs it to drop root's capabilities"));
             let mut c = Command::new(setpriv);
-            c.args(["--bounding-set=-sys_nice,-ipc_lock", "--inh-caps=-sys_nice,-ipc_lock", "--"]);
+            c.args([
+                "--bounding-set=-sys_nice,-ipc_lock",
+                "--inh-caps=-sys_nice,-ipc_lock",
+                "--",
+            ]);
             c.arg(&hiprehab);
             c
         }
     };
-    cmd.arg("demo").arg("--session").arg(&session).arg("--out").arg(&out).arg("--config").arg(&config);
+    cmd.arg("demo")
+        .arg("--session")
+        .arg(&session)
+        .arg("--out")
+        .arg(&out)
+        .arg("--config")
+        .arg(&config);
     cmd.current_dir(&input);
     // No real-time rights by resource limit either (setpriv keeps the limits; a host may grant
     // RLIMIT_RTPRIO to everyone): lowering a limit needs no privilege.
@@ -560,7 +852,10 @@ fn run_degraded(mode: Unprivileged) {
     unsafe {
         cmd.pre_exec(|| {
             for (res, v) in [(libc::RLIMIT_RTPRIO, 0), (libc::RLIMIT_MEMLOCK, 64 * 1024)] {
-                let lim = libc::rlimit { rlim_cur: v, rlim_max: v };
+                let lim = libc::rlimit {
+                    rlim_cur: v,
+                    rlim_max: v,
+                };
                 if libc::setrlimit(res, &lim) != 0 {
                     return Err(std::io::Error::last_os_error());
                 }
@@ -573,11 +868,20 @@ fn run_degraded(mode: Unprivileged) {
     demo.wait_stdout("enabled; running session", Duration::from_secs(30));
     let children = demo.children(Duration::from_secs(10));
     for p in &children {
-        assert_eq!(p.uid, uid, "{} runs as uid {} instead of {uid}", p.name, p.uid);
+        assert_eq!(
+            p.uid, uid,
+            "{} runs as uid {} instead of {uid}",
+            p.name, p.uid
+        );
     }
     let status = demo.wait(Duration::from_secs(50));
     let took = start.elapsed().as_secs_f64();
-    assert_eq!(status.code(), Some(0), "the degraded demo failed\n{}", demo.dump());
+    assert_eq!(
+        status.code(),
+        Some(0),
+        "the degraded demo failed\n{}",
+        demo.dump()
+    );
 
     let stdout = demo.stdout();
     let stderr = demo.stderr();
@@ -586,15 +890,36 @@ fn run_degraded(mode: Unprivileged) {
         "no clear warning about running degraded without real-time privileges\n{}",
         demo.dump()
     );
-    assert!(stderr.contains("this run was DEGRADED"), "no reminder after the run\n{}", demo.dump());
-    assert!(!stderr.contains("warning"), "the demo warned about its shutdown\n{}", demo.dump());
-    assert!(stdout.contains("final state disabled, faults: none"), "{}", demo.dump());
+    assert!(
+        stderr.contains("this run was DEGRADED"),
+        "no reminder after the run\n{}",
+        demo.dump()
+    );
+    assert!(
+        !stderr.contains("warning"),
+        "the demo warned about its shutdown\n{}",
+        demo.dump()
+    );
+    assert!(
+        stdout.contains("final state disabled, faults: none"),
+        "{}",
+        demo.dump()
+    );
     let daemon = demo.out_log("hiprehabd");
-    assert!(daemon.contains("running DEGRADED") && daemon.contains("degrade allowed"), "hiprehabd did not run degraded:\n{daemon}");
+    assert!(
+        daemon.contains("running DEGRADED") && daemon.contains("degrade allowed"),
+        "hiprehabd did not run degraded:\n{daemon}"
+    );
     let mio = demo.out_log("motor-io");
-    assert!(mio.contains("DEGRADED"), "motor-io did not run degraded:\n{mio}");
+    assert!(
+        mio.contains("DEGRADED"),
+        "motor-io did not run degraded:\n{mio}"
+    );
     let planner = demo.out_log("planner");
-    let done = planner.lines().find(|l| l.starts_with("completed:")).unwrap_or_else(|| panic!("the session did not complete:\n{planner}"));
+    let done = planner
+        .lines()
+        .find(|l| l.starts_with("completed:"))
+        .unwrap_or_else(|| panic!("the session did not complete:\n{planner}"));
     let peak: f64 = done
         .split("peak tracking error ")
         .nth(1)
@@ -604,7 +929,11 @@ fn run_degraded(mode: Unprivileged) {
     assert!(peak < 5.0, "tracking: {done}");
     let summary = assert_log_complete_and_safe(&demo);
     let segments = summary["segments"].as_array().map_or(0, Vec::len);
-    assert_eq!(segments, 2, "both exercises tracked in the log: {:#}", summary["segments"]);
+    assert_eq!(
+        segments, 2,
+        "both exercises tracked in the log: {:#}",
+        summary["segments"]
+    );
     demo.assert_all_gone(&children);
     eprintln!("degraded demo as uid {uid}: completed in {took:.1} s, peak tracking error {peak}°, {} samples, no gap", summary["counts"]["samples"]);
 }

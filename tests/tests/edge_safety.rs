@@ -7,9 +7,9 @@ use std::time::{Duration, Instant};
 use hiprehab_shm::iceoryx2::prelude::*;
 use hiprehab_shm::qos::{self, PubSubQos, RequestResponseQos};
 use hiprehab_shm::{
-    motor_fault, motor_status, MotorCommand, MotorDrive, MotorFeedback, State, ControlRequest, ControlResponse,
-    LEG_MASK_RIGHT, SERVICE_CONTROL, SERVICE_MOTOR_COMMAND, SERVICE_MOTOR_FEEDBACK, SERVICE_POSE_SETPOINT,
-    SERVICE_TELEMETRY, PoseSetpoint, Telemetry,
+    motor_fault, motor_status, ControlRequest, ControlResponse, MotorCommand, MotorDrive,
+    MotorFeedback, PoseSetpoint, State, Telemetry, LEG_MASK_RIGHT, SERVICE_CONTROL,
+    SERVICE_MOTOR_COMMAND, SERVICE_MOTOR_FEEDBACK, SERVICE_POSE_SETPOINT, SERVICE_TELEMETRY,
 };
 use hiprehab_tests::{repo_root, test_config, Probe, Stack};
 
@@ -20,7 +20,9 @@ const T: Duration = Duration::from_secs(10);
 /// (docs/PROTOCOL.md §8) are far below; the bound leaves room for this shared 2-core VM.
 const ESTOP_BOUND: Duration = Duration::from_millis(250);
 
-fn feedback_subscriber(node: &Node<ipc::Service>) -> (qos::MotorFeedbackService, qos::HiSubscriber<MotorFeedback>) {
+fn feedback_subscriber(
+    node: &Node<ipc::Service>,
+) -> (qos::MotorFeedbackService, qos::HiSubscriber<MotorFeedback>) {
     let svc = qos::open_feedback_service(node).expect("feedback service");
     let sub = qos::subscriber(&svc, None).expect("feedback subscriber");
     (svc, sub)
@@ -48,11 +50,16 @@ fn a_hostile_command_publisher_without_the_daemon_moves_nothing() {
         if let Some(f) = newest(&fb) {
             break f;
         }
-        assert!(start.elapsed() < T, "no feedback from motor-io\n{}", s.logs("motor-io"));
+        assert!(
+            start.elapsed() < T,
+            "no feedback from motor-io\n{}",
+            s.logs("motor-io")
+        );
         std::thread::sleep(Duration::from_millis(5));
     };
     let csvc = qos::open_command_service(&node).expect("command service");
-    let publisher = qos::publisher(&csvc, &qos::MOTOR_COMMAND).expect("the rogue gets the free publisher slot");
+    let publisher =
+        qos::publisher(&csvc, &qos::MOTOR_COMMAND).expect("the rogue gets the free publisher slot");
     let mut max_abs_rad: f64 = 0.0;
     let mut applied_voltage = false;
     let t0 = Instant::now();
@@ -79,15 +86,24 @@ fn a_hostile_command_publisher_without_the_daemon_moves_nothing() {
         "the rogue's commands moved a motor by {:.2}° (voltage mode seen: {applied_voltage})\n{logs}",
         max_abs_rad.to_degrees()
     );
-    assert!(logs.contains("REFUSING motor commands"), "motor-io says why it refuses\n{logs}");
+    assert!(
+        logs.contains("REFUSING motor commands"),
+        "motor-io says why it refuses\n{logs}"
+    );
     drop(publisher);
     let out = s.shutdown();
     let summary = s.stdout("motor-io");
     assert!(out.iter().all(|(_, st)| st.success()), "{out:?}\n{summary}");
-    assert!(summary.contains("commands not from the daemon (refused)"), "{summary}");
+    assert!(
+        summary.contains("commands not from the daemon (refused)"),
+        "{summary}"
+    );
     let refused: u64 = summary
         .split(", ")
-        .find_map(|p| p.strip_suffix(" commands not from the daemon (refused)").and_then(|n| n.trim().parse().ok()))
+        .find_map(|p| {
+            p.strip_suffix(" commands not from the daemon (refused)")
+                .and_then(|n| n.trim().parse().ok())
+        })
         .unwrap_or(0);
     assert!(refused > 100, "every rogue sample counted: {summary}");
 }
@@ -99,38 +115,89 @@ fn a_hostile_command_publisher_without_the_daemon_moves_nothing() {
 fn every_process_refuses_a_pre_created_service() {
     let s = Stack::new("precreate", test_config());
     let rogue = s.dom.node("rogue");
-    let two = |q: PubSubQos| PubSubQos { max_publishers: 2, ..q };
+    let two = |q: PubSubQos| PubSubQos {
+        max_publishers: 2,
+        ..q
+    };
     let _c = two(qos::MOTOR_COMMAND)
-        .apply(rogue.service_builder(&SERVICE_MOTOR_COMMAND.try_into().unwrap()).publish_subscribe::<MotorCommand>())
+        .apply(
+            rogue
+                .service_builder(&SERVICE_MOTOR_COMMAND.try_into().unwrap())
+                .publish_subscribe::<MotorCommand>(),
+        )
         .create()
         .unwrap();
     let _f = two(qos::MOTOR_FEEDBACK)
-        .apply(rogue.service_builder(&SERVICE_MOTOR_FEEDBACK.try_into().unwrap()).publish_subscribe::<MotorFeedback>())
+        .apply(
+            rogue
+                .service_builder(&SERVICE_MOTOR_FEEDBACK.try_into().unwrap())
+                .publish_subscribe::<MotorFeedback>(),
+        )
         .create()
         .unwrap();
     let _t = two(qos::TELEMETRY)
-        .apply(rogue.service_builder(&SERVICE_TELEMETRY.try_into().unwrap()).publish_subscribe::<Telemetry>())
+        .apply(
+            rogue
+                .service_builder(&SERVICE_TELEMETRY.try_into().unwrap())
+                .publish_subscribe::<Telemetry>(),
+        )
         .create()
         .unwrap();
     let _p = two(qos::POSE_SETPOINT)
-        .apply(rogue.service_builder(&SERVICE_POSE_SETPOINT.try_into().unwrap()).publish_subscribe::<PoseSetpoint>())
+        .apply(
+            rogue
+                .service_builder(&SERVICE_POSE_SETPOINT.try_into().unwrap())
+                .publish_subscribe::<PoseSetpoint>(),
+        )
         .create()
         .unwrap();
-    let _r = RequestResponseQos { max_servers: 2, ..qos::CONTROL }
-        .apply(rogue.service_builder(&SERVICE_CONTROL.try_into().unwrap()).request_response::<ControlRequest, ControlResponse>())
-        .create()
-        .unwrap();
+    let _r = RequestResponseQos {
+        max_servers: 2,
+        ..qos::CONTROL
+    }
+    .apply(
+        rogue
+            .service_builder(&SERVICE_CONTROL.try_into().unwrap())
+            .request_response::<ControlRequest, ControlResponse>(),
+    )
+    .create()
+    .unwrap();
     let cfg = s.cfg_path.display().to_string();
     let out_dir = s.tmp.path().join("rec").display().to_string();
     let mut commands: Vec<(&str, std::process::Command)> = Vec::new();
     for (what, binary, args) in [
-        ("hiprehabd", "hiprehabd", vec!["--config", cfg.as_str(), "--rt", "degrade"]),
-        ("motor-io", "hiprehab-motor-io", vec!["--config", cfg.as_str(), "--backend", "sim", "--rt", "degrade"]),
-        ("logger", "hiprehab-logger", vec!["--config", cfg.as_str(), "--out-dir", out_dir.as_str()]),
+        (
+            "hiprehabd",
+            "hiprehabd",
+            vec!["--config", cfg.as_str(), "--rt", "degrade"],
+        ),
+        (
+            "motor-io",
+            "hiprehab-motor-io",
+            vec![
+                "--config",
+                cfg.as_str(),
+                "--backend",
+                "sim",
+                "--rt",
+                "degrade",
+            ],
+        ),
+        (
+            "logger",
+            "hiprehab-logger",
+            vec!["--config", cfg.as_str(), "--out-dir", out_dir.as_str()],
+        ),
         (
             "planner",
             "hiprehab-planner",
-            vec!["--config", cfg.as_str(), "--exercise", "sine:axis=x,amp_deg=5,freq_hz=0.5,cycles=1", "--no-wait-enabled"],
+            vec![
+                "--config",
+                cfg.as_str(),
+                "--exercise",
+                "sine:axis=x,amp_deg=5,freq_hz=0.5,cycles=1",
+                "--no-wait-enabled",
+            ],
         ),
         ("cli", "hiprehab", vec!["status"]),
     ] {
@@ -140,18 +207,36 @@ fn every_process_refuses_a_pre_created_service() {
     }
     // The Python planner package (clients/python: hiprehab.robot.verify_pubsub) checks the same.
     // (its venv prepared first: created from PyPI on first use, which is not what is timed here)
-    let setup = std::process::Command::new(repo_root().join("tests/python_planner.sh")).arg("--setup").status().unwrap();
+    let setup = std::process::Command::new(repo_root().join("tests/python_planner.sh"))
+        .arg("--setup")
+        .status()
+        .unwrap();
     assert!(setup.success(), "tests/python_planner.sh --setup failed");
     let mut py = std::process::Command::new(repo_root().join("tests/python_planner.sh"));
     py.arg(repo_root().join("clients/python/hiprehab_planner.py"))
-        .args(["--config", cfg.as_str(), "--axis", "x", "--amp-deg", "5", "--freq-hz", "0.5", "--cycles", "1"])
+        .args([
+            "--config",
+            cfg.as_str(),
+            "--axis",
+            "x",
+            "--amp-deg",
+            "5",
+            "--freq-hz",
+            "0.5",
+            "--cycles",
+            "1",
+        ])
         .current_dir(s.tmp.path());
     for (k, v) in s.dom.env() {
         py.env(k, v);
     }
     commands.push(("python planner", py));
     for (what, mut cmd) in commands {
-        let mut child = cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+        let mut child = cmd
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
         let start = Instant::now();
         let status = loop {
             if let Some(st) = child.try_wait().unwrap() {
@@ -170,7 +255,14 @@ fn every_process_refuses_a_pre_created_service() {
             "{what} must refuse with a clear error: {status}\nstderr: {stderr}\nstdout: {}",
             String::from_utf8_lossy(&o.stdout)
         );
-        println!("{what}: {}", stderr.lines().find(|l| l.contains("hiprehab requires exactly")).unwrap_or("").trim());
+        println!(
+            "{what}: {}",
+            stderr
+                .lines()
+                .find(|l| l.contains("hiprehab requires exactly"))
+                .unwrap_or("")
+                .trim()
+        );
     }
 }
 
@@ -185,7 +277,9 @@ fn a_frozen_daemon_cannot_block_the_estop() {
     s.start_daemon();
     s.start_motor_io();
     let mut p = Probe::new(&s, false);
-    p.wait_for(T, "motor feedback in telemetry", |t| t.counters.feedback_received > 10);
+    p.wait_for(T, "motor feedback in telemetry", |t| {
+        t.counters.feedback_received > 10
+    });
     let (ok, v) = s.cli_json(&["enable"]);
     assert!(ok, "enable: {v}");
     p.wait_for(T, "Enabled", |t| t.state == State::Enabled as u8);
@@ -196,10 +290,19 @@ fn a_frozen_daemon_cannot_block_the_estop() {
     std::thread::sleep(Duration::from_millis(100));
     let _ = newest(&fb);
     let sent_ns = hiprehab_shm::monotonic_now_ns();
-    let cli = s.command("hiprehab").arg("estop").stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let cli = s
+        .command("hiprehab")
+        .arg("estop")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
     let braked = loop {
         if let Some(f) = newest(&fb) {
-            if f.motors[..3].iter().all(|m| m.fault & motor_fault::ESTOP != 0 && m.status & motor_status::BRAKE != 0) {
+            if f.motors[..3]
+                .iter()
+                .all(|m| m.fault & motor_fault::ESTOP != 0 && m.status & motor_status::BRAKE != 0)
+            {
                 break f;
             }
         }
@@ -211,21 +314,41 @@ fn a_frozen_daemon_cannot_block_the_estop() {
         std::thread::sleep(Duration::from_micros(200));
     };
     let took = Duration::from_nanos(braked.timestamp_ns.saturating_sub(sent_ns));
-    println!("hiprehab estop → drives braked (sample time) with the daemon frozen: {:.2} ms", took.as_secs_f64() * 1e3);
-    assert!(took < ESTOP_BOUND, "E-stop took {took:?} (bound {ESTOP_BOUND:?})");
+    println!(
+        "hiprehab estop → drives braked (sample time) with the daemon frozen: {:.2} ms",
+        took.as_secs_f64() * 1e3
+    );
+    assert!(
+        took < ESTOP_BOUND,
+        "E-stop took {took:?} (bound {ESTOP_BOUND:?})"
+    );
     let o = cli.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success() && stderr.contains("E-stop socket") && stderr.contains("took the stop"), "{}\n{stderr}", o.status);
-    assert!(stderr.contains("WARNING: the daemon did not take the E-stop"), "the frozen daemon is reported: {stderr}");
+    assert!(
+        o.status.success() && stderr.contains("E-stop socket") && stderr.contains("took the stop"),
+        "{}\n{stderr}",
+        o.status
+    );
+    assert!(
+        stderr.contains("WARNING: the daemon did not take the E-stop"),
+        "the frozen daemon is reported: {stderr}"
+    );
 
     // The daemon resumes and would drive: motor-io keeps braking, the daemon latches MotorFault.
     s.signal("hiprehabd", nix::sys::signal::Signal::SIGCONT);
-    p.wait_for(T, "the daemon latches a fault from motor-io's EStop bit", |t| t.state != State::Enabled as u8);
+    p.wait_for(
+        T,
+        "the daemon latches a fault from motor-io's EStop bit",
+        |t| t.state != State::Enabled as u8,
+    );
     let until = Instant::now() + Duration::from_millis(300);
     while Instant::now() < until {
         if let Some(f) = newest(&fb) {
             for m in &f.motors[..3] {
-                assert!(m.status & motor_status::BRAKE != 0 && m.fault & motor_fault::ESTOP != 0, "released by itself: {m:?}");
+                assert!(
+                    m.status & motor_status::BRAKE != 0 && m.fault & motor_fault::ESTOP != 0,
+                    "released by itself: {m:?}"
+                );
             }
         }
         std::thread::sleep(Duration::from_millis(5));
@@ -240,12 +363,19 @@ fn a_frozen_daemon_cannot_block_the_estop() {
         reset = s.cli_json(&["reset"]);
     }
     assert!(reset.0, "reset after the E-stop: {}", reset.1);
-    p.wait_for(T, "Disabled after reset", |t| t.state == State::Disabled as u8);
+    p.wait_for(T, "Disabled after reset", |t| {
+        t.state == State::Disabled as u8
+    });
     let f = {
         std::thread::sleep(Duration::from_millis(50));
         newest(&fb).expect("feedback")
     };
-    assert!(f.motors[..3].iter().all(|m| m.fault & motor_fault::ESTOP == 0), "released: {f:?}");
+    assert!(
+        f.motors[..3]
+            .iter()
+            .all(|m| m.fault & motor_fault::ESTOP == 0),
+        "released: {f:?}"
+    );
     drop(p);
     let out = s.shutdown();
     assert!(out.iter().all(|(_, st)| st.success()), "{out:?}");

@@ -48,7 +48,14 @@ fn mutate(rng: &mut Rng, base: &[u8]) -> Vec<u8> {
             }
             4 if !v.is_empty() => {
                 // an interesting 8-byte value (a float or integer edge) somewhere
-                let edges: [u64; 6] = [f64::NAN.to_bits(), f64::INFINITY.to_bits(), (-0.0f64).to_bits(), u64::MAX, 1, 0];
+                let edges: [u64; 6] = [
+                    f64::NAN.to_bits(),
+                    f64::INFINITY.to_bits(),
+                    (-0.0f64).to_bits(),
+                    u64::MAX,
+                    1,
+                    0,
+                ];
                 let i = rng.below(v.len());
                 let e = edges[rng.below(edges.len())].to_le_bytes();
                 for (k, b) in e.iter().enumerate() {
@@ -73,12 +80,23 @@ fn run_one(name: &str, body: fn(&[u8]), input: &[u8], seed: u64) {
 
 #[test]
 fn every_fuzz_target_on_its_corpus_and_random_inputs() {
-    let budget = Duration::from_secs_f64(std::env::var("HIPREHAB_FUZZ_SHORT_S").ok().and_then(|s| s.parse().ok()).unwrap_or(6.0));
-    let seed = std::env::var("HIPREHAB_FUZZ_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or_else(|| hiprehab_shm::monotonic_now_ns() | 1);
+    let budget = Duration::from_secs_f64(
+        std::env::var("HIPREHAB_FUZZ_SHORT_S")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(6.0),
+    );
+    let seed = std::env::var("HIPREHAB_FUZZ_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| hiprehab_shm::monotonic_now_ns() | 1);
     let corpus_root = hiprehab_tests::repo_root().join("fuzz/corpus");
     for (name, body) in checks::TARGETS {
         let dir = corpus_root.join(name);
-        let corpus: Vec<Vec<u8>> = std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("corpus {}: {e}", dir.display())).map(|e| std::fs::read(e.unwrap().path()).unwrap()).collect();
+        let corpus: Vec<Vec<u8>> = std::fs::read_dir(&dir)
+            .unwrap_or_else(|e| panic!("corpus {}: {e}", dir.display()))
+            .map(|e| std::fs::read(e.unwrap().path()).unwrap())
+            .collect();
         assert!(!corpus.is_empty(), "empty corpus {}", dir.display());
         for input in &corpus {
             run_one(name, body, input, seed);

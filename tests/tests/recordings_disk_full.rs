@@ -12,8 +12,8 @@ use std::path::PathBuf;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use hiprehab_tests::{test_config, Probe, Stack};
 use hiprehab_shm::{State, Telemetry};
+use hiprehab_tests::{test_config, Probe, Stack};
 
 struct Unmount(PathBuf);
 impl Drop for Unmount {
@@ -43,26 +43,60 @@ fn late(v: &[Telemetry]) -> u64 {
 
 #[test]
 fn a_full_disk_stops_nothing_and_slows_nothing() {
-    assert_eq!(unsafe { libc::geteuid() }, 0, "this test mounts a tmpfs: run it as root (CI does)");
+    assert_eq!(
+        unsafe { libc::geteuid() },
+        0,
+        "this test mounts a tmpfs: run it as root (CI does)"
+    );
     let mut cfg = test_config();
     // every sample written, also while idle: the disk fills fastest
     cfg.logger.idle_rate_hz = 1.0 / cfg.robot.period_s;
     let mut stack = Stack::new("diskfull", cfg);
     let rec = stack.tmp.path().join("recordings");
     std::fs::create_dir_all(&rec).unwrap();
-    let ok = Command::new("mount").args(["-t", "tmpfs", "-o", "size=2m", "hiprehab-test", rec.to_str().unwrap()]).status().unwrap();
+    let ok = Command::new("mount")
+        .args([
+            "-t",
+            "tmpfs",
+            "-o",
+            "size=2m",
+            "hiprehab-test",
+            rec.to_str().unwrap(),
+        ])
+        .status()
+        .unwrap();
     assert!(ok.success(), "mount tmpfs on {}", rec.display());
     let _unmount = Unmount(rec.clone());
     stack.start_daemon();
     stack.start_motor_io();
     let mut probe = Probe::new(&stack, false);
-    probe.wait_for(Duration::from_secs(20), "telemetry", |t| t.feedback_cycle > 0);
+    probe.wait_for(Duration::from_secs(20), "telemetry", |t| {
+        t.feedback_cycle > 0
+    });
     let cfg_path = stack.cfg_path.display().to_string();
-    stack.spawn("logger", "hiprehab-logger", &["--config", &cfg_path, "--out-dir", rec.to_str().unwrap(), "--rotate-mb", "0.25"]);
+    stack.spawn(
+        "logger",
+        "hiprehab-logger",
+        &[
+            "--config",
+            &cfg_path,
+            "--out-dir",
+            rec.to_str().unwrap(),
+            "--rotate-mb",
+            "0.25",
+        ],
+    );
     let logger_err = stack.tmp.path().join("logger.err");
     let t0 = Instant::now();
-    while !std::fs::read_to_string(&logger_err).unwrap_or_default().contains("(idle)") {
-        assert!(t0.elapsed() < Duration::from_secs(20), "the logger did not start recording:\n{}", stack.logs("logger"));
+    while !std::fs::read_to_string(&logger_err)
+        .unwrap_or_default()
+        .contains("(idle)")
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the logger did not start recording:\n{}",
+            stack.logs("logger")
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
     let mut all = collect(&mut probe, Duration::from_secs(3));
@@ -78,7 +112,10 @@ fn a_full_disk_stops_nothing_and_slows_nothing() {
     let full = collect(&mut probe, Duration::from_secs(3));
     all.extend_from_slice(&full);
     let during = std::fs::read_to_string(&logger_err).unwrap();
-    assert!(during.contains("WRITE FAILED") && during.contains("No space left on device"), "{during}");
+    assert!(
+        during.contains("WRITE FAILED") && during.contains("No space left on device"),
+        "{during}"
+    );
     std::fs::remove_file(&filler).unwrap();
     all.extend(collect(&mut probe, Duration::from_secs(3)));
     stack.signal("logger", nix::sys::signal::Signal::SIGTERM);
@@ -88,9 +125,18 @@ fn a_full_disk_stops_nothing_and_slows_nothing() {
     assert!(logs.contains("writing resumed"), "{logs}");
 
     // the daemon: every cycle, Disabled, no fault
-    let gaps: Vec<(u64, u64)> = all.windows(2).filter(|w| w[1].cycle != w[0].cycle + 1).map(|w| (w[0].cycle, w[1].cycle)).take(5).collect();
+    let gaps: Vec<(u64, u64)> = all
+        .windows(2)
+        .filter(|w| w[1].cycle != w[0].cycle + 1)
+        .map(|w| (w[0].cycle, w[1].cycle))
+        .take(5)
+        .collect();
     assert!(gaps.is_empty(), "the test's telemetry has gaps: {gaps:?}");
-    assert!(all.iter().all(|t| t.state == State::Disabled as u8 && t.fault_bits == 0), "the daemon left Disabled or faulted");
+    assert!(
+        all.iter()
+            .all(|t| t.state == State::Disabled as u8 && t.fault_bits == 0),
+        "the daemon left Disabled or faulted"
+    );
     let (late_before, late_full) = (late(&baseline), late(&full));
     eprintln!("daemon late cycles: {late_before} in 3 s before, {late_full} in 3 s with the disk full; {} samples", all.len());
     // Reported, not asserted: late wake-ups are this shared machine's stalls (hundreds in 3 s of
@@ -112,5 +158,8 @@ fn a_full_disk_stops_nothing_and_slows_nothing() {
     let idle_left_out: u64 = l.iter().map(|l| l.skipped_idle).sum();
     assert!(dropped > 500, "{dropped} samples not written\n{logs}");
     assert_eq!(written + dropped + idle_left_out, received, "{logs}");
-    assert!(l.iter().flat_map(|l| &l.write_failures).any(|f| f.resumed), "{logs}");
+    assert!(
+        l.iter().flat_map(|l| &l.write_failures).any(|f| f.resumed),
+        "{logs}"
+    );
 }

@@ -464,9 +464,18 @@ fn link_hang_up_faults_then_reconnects_without_moving_until_reset_and_enable() {
     // The operator's enable in Fault: refused, the answer printed once (stdout), not repeated
     // on stderr.
     let o = s.cli(&["enable"]);
-    let (out, err) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
-    assert!(!o.status.success() && out.contains("enable REFUSED: state fault"), "stdout: {out}\nstderr: {err}");
-    assert!(!err.to_lowercase().contains("refused"), "the refusal repeated on stderr: {err}");
+    let (out, err) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert!(
+        !o.status.success() && out.contains("enable REFUSED: state fault"),
+        "stdout: {out}\nstderr: {err}"
+    );
+    assert!(
+        !err.to_lowercase().contains("refused"),
+        "the refusal repeated on stderr: {err}"
+    );
     assert!(
         p.last.counters.feedback_received > fb_before + 300,
         "feedback stopped: {:?}",

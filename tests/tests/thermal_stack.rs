@@ -61,14 +61,22 @@ fn a_motor_held_against_an_end_stop_warns_derates_then_trips_before_its_winding_
     s.start_daemon();
     s.start_motor_io_serial(&pty);
     let mut p = Probe::new(&s, true);
-    p.wait_for(T, "serial motor feedback in telemetry", |t| t.counters.feedback_received > 10);
+    p.wait_for(T, "serial motor feedback in telemetry", |t| {
+        t.counters.feedback_received > 10
+    });
     let o = s.cli(&["enable"]);
-    assert!(o.status.success(), "enable refused: {}\n{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "enable refused: {}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
     p.wait_for(T, "Enabled", |t| t.state == State::Enabled as u8);
 
     let mut retries = 0;
     let mut start = Instant::now();
-    let (mut warn_at, mut derate_at, mut trip_at): (Option<u64>, Option<u64>, Option<u64>) = (None, None, None);
+    let (mut warn_at, mut derate_at, mut trip_at): (Option<u64>, Option<u64>, Option<u64>) =
+        (None, None, None);
     let mut prev: Option<Telemetry> = None;
     let mut derated_samples = 0u32;
     let mut limit_at_derate = peak_a;
@@ -76,7 +84,11 @@ fn a_motor_held_against_an_end_stop_warns_derates_then_trips_before_its_winding_
     let mut judge = TrackingJudge::new(PERIOD_NS, 0.0).detect_only();
     'attempt: while trip_at.is_none() {
         let t_s = start.elapsed().as_secs_f64();
-        assert!(t_s < 20.0, "no ThermalOverload in 20 s; last {:?}", p.last.motors[SLOT]);
+        assert!(
+            t_s < 20.0,
+            "no ThermalOverload in 20 s; last {:?}",
+            p.last.motors[SLOT]
+        );
         let (b, rate) = beta_rad(t_s);
         p.send_pose([0.0, b, 0.0], [0.0, rate, 0.0]);
         for t in p.poll_all() {
@@ -99,7 +111,8 @@ fn a_motor_held_against_an_end_stop_warns_derates_then_trips_before_its_winding_
                 eprintln!("thermal: fault {:?} right after a detected disturbance ({}): reset, enable, hold again", names(t.fault_bits), judge.so_far());
                 s.reset_and_enable(&mut p);
                 start = Instant::now();
-                (warn_at, derate_at, prev, derated_samples, limit_at_derate) = (None, None, None, 0, peak_a);
+                (warn_at, derate_at, prev, derated_samples, limit_at_derate) =
+                    (None, None, None, 0, peak_a);
                 judge = TrackingJudge::new(PERIOD_NS, 0.0).detect_only();
                 continue 'attempt;
             }
@@ -132,12 +145,18 @@ fn a_motor_held_against_an_end_stop_warns_derates_then_trips_before_its_winding_
                     limit_at_derate = m.current_limit_a;
                 }
                 derated_samples += 1;
-                assert!(m.current_limit_a < peak_a && m.current_limit_a >= rated_a, "{m:?}");
+                assert!(
+                    m.current_limit_a < peak_a && m.current_limit_a >= rated_a,
+                    "{m:?}"
+                );
                 // The measured current (sampled just before this cycle, answering the previous
                 // command) stays within the limit the previous command was made with; 0.1 A
                 // covers the winding's lag behind a limit falling by ≤ 0.02 A per cycle here.
                 if let Some(q) = prev {
-                    assert!(m.current_limit_a <= q.motors[SLOT].current_limit_a + 1e-9, "the limit rose while derating: {m:?}");
+                    assert!(
+                        m.current_limit_a <= q.motors[SLOT].current_limit_a + 1e-9,
+                        "the limit rose while derating: {m:?}"
+                    );
                     assert!(
                         m.current_a.abs() <= q.motors[SLOT].current_limit_a + 0.1,
                         "cycle {}: current {} A over the previous limit {} A",
@@ -147,25 +166,48 @@ fn a_motor_held_against_an_end_stop_warns_derates_then_trips_before_its_winding_
                     );
                 }
             } else {
-                assert!(derate_at.is_none(), "cycle {}: derating ended before the trip", t.cycle);
+                assert!(
+                    derate_at.is_none(),
+                    "cycle {}: derating ended before the trip",
+                    t.cycle
+                );
             }
             prev = Some(t);
         }
         std::thread::sleep(Duration::from_millis(1));
     }
-    let (warn_at, derate_at, trip_at) = (warn_at.expect("no Thermal warning"), derate_at.expect("no ThermalDerate"), trip_at.unwrap());
+    let (warn_at, derate_at, trip_at) = (
+        warn_at.expect("no Thermal warning"),
+        derate_at.expect("no ThermalDerate"),
+        trip_at.unwrap(),
+    );
     eprintln!("thermal: warning at cycle {warn_at}, derating at {derate_at}, trip at {trip_at}; motor 2 peak current {peak_current:.2} A");
-    assert!(warn_at <= derate_at && derate_at < trip_at, "order: warn {warn_at}, derate {derate_at}, trip {trip_at}");
-    assert!(peak_current > rated_a, "the end stop drew only {peak_current} A");
-    assert!(derated_samples > 50, "derated for {derated_samples} samples only");
+    assert!(
+        warn_at <= derate_at && derate_at < trip_at,
+        "order: warn {warn_at}, derate {derate_at}, trip {trip_at}"
+    );
+    assert!(
+        peak_current > rated_a,
+        "the end stop drew only {peak_current} A"
+    );
+    assert!(
+        derated_samples > 50,
+        "derated for {derated_samples} samples only"
+    );
     let last_limit = prev.unwrap().motors[SLOT].current_limit_a;
-    assert!(last_limit < limit_at_derate - 0.5, "current_limit_a fell from {limit_at_derate} to {last_limit} A only");
+    assert!(
+        last_limit < limit_at_derate - 0.5,
+        "current_limit_a fell from {limit_at_derate} to {last_limit} A only"
+    );
 
     // Latched: every command zero while the winding cools; reset refused while hot.
     p.take_commands();
     std::thread::sleep(Duration::from_millis(100));
     let cmds = p.take_commands();
-    assert!(!cmds.is_empty() && cmds.iter().all(all_zero), "commands after the trip must be zero");
+    assert!(
+        !cmds.is_empty() && cmds.iter().all(all_zero),
+        "commands after the trip must be zero"
+    );
     let (ok, v) = s.cli_json(&["reset"]);
     assert!(!ok, "reset accepted while hot: {v}");
     assert_eq!(p.state(), Some(State::Fault));
@@ -177,13 +219,21 @@ fn a_motor_held_against_an_end_stop_warns_derates_then_trips_before_its_winding_
         if p.last.motors[SLOT].i2t_frac <= s.cfg.thermal.i2t_reset_frac {
             break;
         }
-        assert!(cooled.elapsed() < T, "not cooled: {:?}", p.last.motors[SLOT]);
+        assert!(
+            cooled.elapsed() < T,
+            "not cooled: {:?}",
+            p.last.motors[SLOT]
+        );
         std::thread::sleep(Duration::from_millis(5));
     }
     let (ok, v) = s.cli_json(&["reset"]);
     assert!(ok, "reset refused after cooling: {v}");
     p.wait_for(T, "Disabled", |t| t.state == State::Disabled as u8);
-    assert!(p.last.motors[SLOT].i2t_frac > 0.3, "reset must not reset the estimator: {:?}", p.last.motors[SLOT]);
+    assert!(
+        p.last.motors[SLOT].i2t_frac > 0.3,
+        "reset must not reset the estimator: {:?}",
+        p.last.motors[SLOT]
+    );
 
     drop(p);
     for (name, st) in s.shutdown() {
@@ -191,18 +241,36 @@ fn a_motor_held_against_an_end_stop_warns_derates_then_trips_before_its_winding_
     }
     // The daemon's journal names the warning, the derating and the trip.
     let journal = s.logs("hiprehabd");
-    for what in ["warning on: Thermal", "warning on: ThermalDerate", "fault latched: ThermalOverload"] {
-        assert!(journal.contains(what), "journal without {what:?}:\n{journal}");
+    for what in [
+        "warning on: Thermal",
+        "warning on: ThermalDerate",
+        "fault latched: ThermalOverload",
+    ] {
+        assert!(
+            journal.contains(what),
+            "journal without {what:?}:\n{journal}"
+        );
     }
     // Its exit summary: motor 2's largest load reached the trip.
     let summary = format!("{}{}", s.stdout("hiprehabd"), journal);
-    let line = summary.lines().find(|l| l.starts_with("thermal: largest I²t load")).unwrap_or_else(|| panic!("no thermal line:\n{summary}"));
-    let m2: f64 = line.split("motor 2 ").nth(1).and_then(|r| r.split(',').next()).and_then(|v| v.trim().parse().ok()).unwrap_or_else(|| panic!("{line}"));
+    let line = summary
+        .lines()
+        .find(|l| l.starts_with("thermal: largest I²t load"))
+        .unwrap_or_else(|| panic!("no thermal line:\n{summary}"));
+    let m2: f64 = line
+        .split("motor 2 ")
+        .nth(1)
+        .and_then(|r| r.split(',').next())
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or_else(|| panic!("{line}"));
     assert!(m2 >= 1.0, "{line}");
     // The emulator: its winding model never reached the insulation limit (the daemon acted
     // first) and reported no over-temperature.
     let emu = s.stdout("emulator");
-    let line = emu.lines().find(|l| l.contains("hottest winding:")).unwrap_or_else(|| panic!("no hottest winding:\n{emu}"));
+    let line = emu
+        .lines()
+        .find(|l| l.contains("hottest winding:"))
+        .unwrap_or_else(|| panic!("no hottest winding:\n{emu}"));
     let hottest: f64 = line
         .split("motor 2 ")
         .nth(1)

@@ -33,8 +33,8 @@
 
 use core::fmt;
 
-use crate::seq::{Admission, ReplayGuard};
 use crate::motor::{DriveMode, DriveStatus, MotorCommand, MotorFeedback};
+use crate::seq::{Admission, ReplayGuard};
 use crate::wire::{Reader, Writer};
 
 /// Largest 11-bit identifier.

@@ -258,7 +258,9 @@ impl<T: SeqNum> ReplayGuard<T> {
             return Admission::Newer;
         }
         let run = match self.refused {
-            Some((prev, n)) if seq.widen().wrapping_sub(prev.widen()) & (T::MODULUS - 1) == 1 => n.saturating_add(1),
+            Some((prev, n)) if seq.widen().wrapping_sub(prev.widen()) & (T::MODULUS - 1) == 1 => {
+                n.saturating_add(1)
+            }
             _ => 1,
         };
         if run >= RESYNC_AFTER_CONSECUTIVE {

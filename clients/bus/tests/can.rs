@@ -436,11 +436,13 @@ fn motor_feedback() -> impl Strategy<Value = MotorFeedback> {
 }
 
 fn can_message() -> impl Strategy<Value = CanMessage> {
-    let mode = || prop_oneof![
-        Just(DriveMode::Disabled),
-        Just(DriveMode::Voltage),
-        Just(DriveMode::Brake)
-    ];
+    let mode = || {
+        prop_oneof![
+            Just(DriveMode::Disabled),
+            Just(DriveMode::Voltage),
+            Just(DriveMode::Brake)
+        ]
+    };
     let state = prop_oneof![
         Just(NmtState::BootUp),
         Just(NmtState::Stopped),
@@ -455,15 +457,18 @@ fn can_message() -> impl Strategy<Value = CanMessage> {
         Just(NmtCommand::ResetCommunication)
     ];
     prop_oneof![
-        (node_id(), any::<u8>(), prop::array::uniform3((any::<i16>(), mode()))).prop_map(
-            |(node, seq, m)| {
+        (
+            node_id(),
+            any::<u8>(),
+            prop::array::uniform3((any::<i16>(), mode()))
+        )
+            .prop_map(|(node, seq, m)| {
                 CanMessage::Command(CanCommand {
                     node,
                     seq,
                     motors: m.map(|(voltage_mv, mode)| MotorCommand { voltage_mv, mode }),
                 })
-            }
-        ),
+            }),
         Just(CanMessage::Sync),
         (node_id(), any::<u8>(), motor_feedback()).prop_map(|(node, seq_echo, feedback)| {
             CanMessage::Feedback(CanFeedback {

@@ -202,12 +202,28 @@ fn replay_guard_admits_only_newer_numbers_at_both_widths() {
         run::<u16>(&[65534, 65535, 0, 0, 65535, 32768, 3]),
         vec![Newer, Newer, Newer, Refused, Refused, Refused, Newer]
     );
-    assert_eq!(run::<u16>(&[100, 100 + 32767, 100]), vec![Newer, Newer, Refused], "32767 ahead is newer, 32769 ahead is not");
+    assert_eq!(
+        run::<u16>(&[100, 100 + 32767, 100]),
+        vec![Newer, Newer, Refused],
+        "32767 ahead is newer, 32769 ahead is not"
+    );
     // a restarted sender: two refused, the third consecutive one admitted, then in step
-    assert_eq!(run::<u16>(&[5000, 0, 1, 2, 3]), vec![Newer, Refused, Refused, Resync, Newer]);
+    assert_eq!(
+        run::<u16>(&[5000, 0, 1, 2, 3]),
+        vec![Newer, Refused, Refused, Resync, Newer]
+    );
     // out of order, never consecutive: never admitted
-    assert_eq!(run::<u16>(&[5000, 10, 20, 11, 30, 12]), vec![Newer, Refused, Refused, Refused, Refused, Refused]);
+    assert_eq!(
+        run::<u16>(&[5000, 10, 20, 11, 30, 12]),
+        vec![Newer, Refused, Refused, Refused, Refused, Refused]
+    );
     // u8: the CAN drives' sequence byte, the same rule
-    assert_eq!(run::<u8>(&[0x10, 0x11, 0x11, 0x0F, 0x92, 0x90]), vec![Newer, Newer, Refused, Refused, Refused, Newer]);
-    assert_eq!(run::<u8>(&[0x80, 0x00, 0x01, 0x02]), vec![Newer, Refused, Refused, Resync]);
+    assert_eq!(
+        run::<u8>(&[0x10, 0x11, 0x11, 0x0F, 0x92, 0x90]),
+        vec![Newer, Newer, Refused, Refused, Refused, Newer]
+    );
+    assert_eq!(
+        run::<u8>(&[0x80, 0x00, 0x01, 0x02]),
+        vec![Newer, Refused, Refused, Resync]
+    );
 }

@@ -62,7 +62,13 @@ fn row(name: &str, m: &analysis::LoopMargins) -> String {
 
 /// Runs the analysis, prints it, writes `bode.png` and `analysis.json` into `out`. Returns
 /// whether the requirement holds.
-pub fn analyze(cfg: &Config, preset: Preset, timing: LoopTiming, out: &Path, as_json: bool) -> Result<bool> {
+pub fn analyze(
+    cfg: &Config,
+    preset: Preset,
+    timing: LoopTiming,
+    out: &Path,
+    as_json: bool,
+) -> Result<bool> {
     let ctrl = preset.controller(cfg);
     ctrl.validate().context("controller")?;
     let report: RangeReport = analysis::analyze_range(&ctrl, &cfg.plant, &timing)?;
@@ -75,17 +81,27 @@ pub fn analyze(cfg: &Config, preset: Preset, timing: LoopTiming, out: &Path, as_
     let f = analysis::frequency_grid(timing.period_s, 0.1, 1500);
     let (kp_lo, kp_hi, kd_lo, kd_hi) = report.range;
     let sets = [
-        ("nominal", report.nominal.kp_v_per_rad, report.nominal.kd_v_per_rad_s),
+        (
+            "nominal",
+            report.nominal.kp_v_per_rad,
+            report.nominal.kd_v_per_rad_s,
+        ),
         ("Kp min, Kd min", kp_lo, kd_lo),
         ("Kp min, Kd max", kp_lo, kd_hi),
         ("Kp max, Kd min", kp_hi, kd_lo),
         ("Kp max, Kd max", kp_hi, kd_hi),
     ];
-    let pts: Vec<Vec<analysis::BodePoint>> = sets.iter().map(|(_, kp, kd)| analysis::bode(&p, &v, *kp, *kd, timing.period_s, &f)).collect();
+    let pts: Vec<Vec<analysis::BodePoint>> = sets
+        .iter()
+        .map(|(_, kp, kd)| analysis::bode(&p, &v, *kp, *kd, timing.period_s, &f))
+        .collect();
     let curves: Vec<BodeCurve> = sets
         .iter()
         .zip(&pts)
-        .map(|((name, kp, kd), pts)| BodeCurve { label: format!("{name}: Kp {kp:.1} V/rad, Kd {kd:.2} V/(rad/s)"), points: pts })
+        .map(|((name, kp, kd), pts)| BodeCurve {
+            label: format!("{name}: Kp {kp:.1} V/rad, Kd {kd:.2} V/(rad/s)"),
+            points: pts,
+        })
         .collect();
     let png = out.join("bode.png");
     let title = format!(
@@ -105,7 +121,8 @@ pub fn analyze(cfg: &Config, preset: Preset, timing: LoopTiming, out: &Path, as_
         "report": report,
     });
     let json_path = out.join("analysis.json");
-    std::fs::write(&json_path, serde_json::to_string_pretty(&js)?).with_context(|| format!("writing {}", json_path.display()))?;
+    std::fs::write(&json_path, serde_json::to_string_pretty(&js)?)
+        .with_context(|| format!("writing {}", json_path.display()))?;
     if as_json {
         println!("{}", serde_json::to_string_pretty(&js)?);
         return Ok(ok);

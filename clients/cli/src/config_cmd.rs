@@ -18,7 +18,10 @@ pub const EXIT_INVALID: i32 = 2;
 /// The configuration `check` looks at: FILE, else the search order's.
 fn target(file: Option<&Path>, global: Option<&Path>) -> Result<ConfigLocation, String> {
     match file {
-        Some(f) => Ok(ConfigLocation { path: f.to_owned(), source: ConfigSource::Flag }),
+        Some(f) => Ok(ConfigLocation {
+            path: f.to_owned(),
+            source: ConfigSource::Flag,
+        }),
         None => locate(global).map_err(|e| e.to_string()),
     }
 }
@@ -26,18 +29,26 @@ fn target(file: Option<&Path>, global: Option<&Path>) -> Result<ConfigLocation, 
 /// What `check` found valid: one line per fact, for the operator.
 pub fn check(path: &Path) -> Result<Vec<String>, String> {
     let cfg = Config::load(path).map_err(|e| e.to_string())?;
-    let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
     let mut out = Vec::new();
-    let versioned = toml::from_str::<toml::Table>(&text).map(|t| t.contains_key("version")).unwrap_or(false);
+    let versioned = toml::from_str::<toml::Table>(&text)
+        .map(|t| t.contains_key("version"))
+        .unwrap_or(false);
     out.push(if versioned {
         format!("version {}", cfg.version)
     } else {
         format!("no `version` key: read as version 1 (add `version = {CONFIG_VERSION}`)")
     });
-    let legs: Vec<&str> = cfg.robot.legs.iter().map(|l| match l {
-        hiprehab::kinematics::Leg::Right => "right",
-        hiprehab::kinematics::Leg::Left => "left",
-    }).collect();
+    let legs: Vec<&str> = cfg
+        .robot
+        .legs
+        .iter()
+        .map(|l| match l {
+            hiprehab::kinematics::Leg::Right => "right",
+            hiprehab::kinematics::Leg::Left => "left",
+        })
+        .collect();
     out.push(format!(
         "robot: legs {}, period {} s; every key within its bounds; kinematics fit over the {}³ grid of the range of motion",
         legs.join("+"),
@@ -47,19 +58,37 @@ pub fn check(path: &Path) -> Result<Vec<String>, String> {
     match cfg.motor_io.backend.as_str() {
         "serial" => {
             let s = hiprehab_motor_io::serial::SerialSettings::from_config(&cfg, None, None);
-            let load = s.check_budget().map_err(|e| format!("motor_io (serial link budget): {e}"))?;
-            out.push(format!("motor_io: serial {} at {} baud, link load {:.1} % of the cycle", s.device, s.baud, load.load * 100.0));
+            let load = s
+                .check_budget()
+                .map_err(|e| format!("motor_io (serial link budget): {e}"))?;
+            out.push(format!(
+                "motor_io: serial {} at {} baud, link load {:.1} % of the cycle",
+                s.device,
+                s.baud,
+                load.load * 100.0
+            ));
         }
         "can" => {
-            let s = hiprehab_motor_io::can::CanSettings::from_config(&cfg, None).map_err(|e| format!("motor_io: {e}"))?;
-            s.check_budget().map_err(|e| format!("motor_io (CAN bus budget): {e}"))?;
-            out.push(format!("motor_io: CAN bus load (worst case) {}", hiprehab_motor_io::can::budget_text(&s)));
+            let s = hiprehab_motor_io::can::CanSettings::from_config(&cfg, None)
+                .map_err(|e| format!("motor_io: {e}"))?;
+            s.check_budget()
+                .map_err(|e| format!("motor_io (CAN bus budget): {e}"))?;
+            out.push(format!(
+                "motor_io: CAN bus load (worst case) {}",
+                hiprehab_motor_io::can::budget_text(&s)
+            ));
         }
         "can_cia402" => {
-            let s = hiprehab_motor_io::can_cia402::Cia402Settings::from_config(&cfg, None).map_err(|e| format!("motor_io: {e}"))?;
-            s.check_budget().map_err(|e| format!("motor_io (CAN CiA 402 bus budget): {e}"))?;
-            out.push(format!("motor_io: CAN CiA 402 bus load (worst case) {}", s.budget_text()));
-            s.check_eds().map_err(|e| format!("motor_io (EDS files): {e}"))?;
+            let s = hiprehab_motor_io::can_cia402::Cia402Settings::from_config(&cfg, None)
+                .map_err(|e| format!("motor_io: {e}"))?;
+            s.check_budget()
+                .map_err(|e| format!("motor_io (CAN CiA 402 bus budget): {e}"))?;
+            out.push(format!(
+                "motor_io: CAN CiA 402 bus load (worst case) {}",
+                s.budget_text()
+            ));
+            s.check_eds()
+                .map_err(|e| format!("motor_io (EDS files): {e}"))?;
             let files = s.eds.iter().flatten().flatten().count();
             if files > 0 {
                 out.push(format!("motor_io: {files} drives' EDS/DCF files allow every object the master writes, reads and maps"));

@@ -9,9 +9,16 @@ use std::time::{Duration, Instant};
 /// The iceoryx2 config of this domain from the environment, without joining it (the direct
 /// E-stop paths need only its root and prefix).
 fn domain_config() -> Result<hiprehab_shm::iceoryx2::config::Config> {
-    let prefix = std::env::var(hiprehab_shm::ENV_PREFIX).ok().filter(|s| !s.is_empty());
-    let root = std::env::var_os(hiprehab_shm::ENV_ROOT).filter(|s| !s.is_empty()).map(std::path::PathBuf::from);
-    Ok(hiprehab_shm::iceoryx2_config(prefix.as_deref(), root.as_deref())?)
+    let prefix = std::env::var(hiprehab_shm::ENV_PREFIX)
+        .ok()
+        .filter(|s| !s.is_empty());
+    let root = std::env::var_os(hiprehab_shm::ENV_ROOT)
+        .filter(|s| !s.is_empty())
+        .map(std::path::PathBuf::from);
+    Ok(hiprehab_shm::iceoryx2_config(
+        prefix.as_deref(),
+        root.as_deref(),
+    )?)
 }
 
 /// motor-io's E-stop socket (docs/PROTOCOL.md §8): sends `request` as one datagram to
@@ -20,19 +27,31 @@ fn domain_config() -> Result<hiprehab_shm::iceoryx2::config::Config> {
 /// socket's path.
 pub fn send_to_motor_io(request: hiprehab_shm::estop::EstopRequest) -> Result<std::path::PathBuf> {
     let path = hiprehab_shm::estop::estop_socket(&domain_config()?);
-    let socket = std::os::unix::net::UnixDatagram::unbound().context("creating a datagram socket")?;
-    socket.set_nonblocking(true).context("making the datagram socket non-blocking")?;
+    let socket =
+        std::os::unix::net::UnixDatagram::unbound().context("creating a datagram socket")?;
+    socket
+        .set_nonblocking(true)
+        .context("making the datagram socket non-blocking")?;
     match socket.send_to(request.encode(), &path) {
         Ok(_) => Ok(path),
         Err(e) => {
             let hint = match e.kind() {
                 std::io::ErrorKind::NotFound => " (is hiprehab-motor-io running?)",
-                std::io::ErrorKind::ConnectionRefused => " (a stale socket: motor-io is not running)",
-                std::io::ErrorKind::PermissionDenied => " (only the service user and members of its group may use it)",
-                std::io::ErrorKind::WouldBlock => " (its queue is full: motor-io is not reading it)",
+                std::io::ErrorKind::ConnectionRefused => {
+                    " (a stale socket: motor-io is not running)"
+                }
+                std::io::ErrorKind::PermissionDenied => {
+                    " (only the service user and members of its group may use it)"
+                }
+                std::io::ErrorKind::WouldBlock => {
+                    " (its queue is full: motor-io is not reading it)"
+                }
                 _ => "",
             };
-            bail!("sending to motor-io's E-stop socket {}: {e}{hint}", path.display())
+            bail!(
+                "sending to motor-io's E-stop socket {}: {e}{hint}",
+                path.display()
+            )
         }
     }
 }
@@ -43,16 +62,30 @@ pub fn send_to_motor_io(request: hiprehab_shm::estop::EstopRequest) -> Result<st
 /// other process is ever signalled.
 pub fn signal_motor_io(sig: i32) -> Result<u32> {
     let path = hiprehab_shm::estop::motor_io_pidfile(&domain_config()?);
-    let text = std::fs::read_to_string(&path).with_context(|| format!("reading motor-io's pidfile {} (is hiprehab-motor-io running?)", path.display()))?;
-    let pid: u32 = text.trim().parse().with_context(|| format!("{}: not a pid: {text:?}", path.display()))?;
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!(
+            "reading motor-io's pidfile {} (is hiprehab-motor-io running?)",
+            path.display()
+        )
+    })?;
+    let pid: u32 = text
+        .trim()
+        .parse()
+        .with_context(|| format!("{}: not a pid: {text:?}", path.display()))?;
     // The kernel's name of the process (readable for every user): "hiprehab-motor-" (15 bytes).
     let comm = std::fs::read_to_string(format!("/proc/{pid}/comm")).unwrap_or_default();
     if !comm.trim().starts_with("hiprehab-motor") {
-        bail!("{}: process {pid} is not hiprehab-motor-io (stale pidfile; is motor-io running?)", path.display());
+        bail!(
+            "{}: process {pid} is not hiprehab-motor-io (stale pidfile; is motor-io running?)",
+            path.display()
+        );
     }
     // SAFETY: kill(2) with a checked pid and a valid signal number.
     if unsafe { libc::kill(pid as libc::pid_t, sig) } != 0 {
-        bail!("signalling motor-io (pid {pid}): {}", std::io::Error::last_os_error());
+        bail!(
+            "signalling motor-io (pid {pid}): {}",
+            std::io::Error::last_os_error()
+        );
     }
     Ok(pid)
 }
@@ -60,7 +93,11 @@ pub fn signal_motor_io(sig: i32) -> Result<u32> {
 /// motor-io's direct inputs, the socket first, then the signal: `Ok(what took it)` when one did
 /// (the socket's failure, if the signal took it, printed as a WARNING by `what`), else both
 /// failures.
-fn tell_motor_io(request: hiprehab_shm::estop::EstopRequest, sig: i32, what: &str) -> Result<String> {
+fn tell_motor_io(
+    request: hiprehab_shm::estop::EstopRequest,
+    sig: i32,
+    what: &str,
+) -> Result<String> {
     let socket = match send_to_motor_io(request) {
         Ok(path) => return Ok(format!("motor-io's E-stop socket {}", path.display())),
         Err(e) => e,
@@ -92,7 +129,9 @@ pub fn estop(as_json: bool) -> Result<()> {
             );
             Ok(())
         }
-        (Err(d), Err(e)) => Err(e.context(format!("E-STOP NOT DELIVERED: motor-io: {d:#}; the daemon"))),
+        (Err(d), Err(e)) => {
+            Err(e.context(format!("E-STOP NOT DELIVERED: motor-io: {d:#}; the daemon")))
+        }
     }
 }
 
@@ -112,7 +151,9 @@ pub fn reset(as_json: bool) -> Result<()> {
             }
             std::thread::sleep(Duration::from_millis(100));
         }
-        Err(e) => eprintln!("reset: motor-io's E-stop input not reached ({e:#}); asking the daemon only"),
+        Err(e) => {
+            eprintln!("reset: motor-io's E-stop input not reached ({e:#}); asking the daemon only")
+        }
     }
     run(ControlCommand::Reset, as_json)
 }
@@ -129,7 +170,8 @@ fn env_or_default(name: &str) -> String {
 pub fn request(command: ControlCommand, timeout: Duration) -> Result<ControlResponse> {
     let iox = hiprehab_shm::config_from_env()?;
     let name = format!("hiprehab-cli-{}", std::process::id());
-    let node = hiprehab_shm::create_node::<ipc::Service>(&name, &iox, SignalHandlingMode::Disabled)?;
+    let node =
+        hiprehab_shm::create_node::<ipc::Service>(&name, &iox, SignalHandlingMode::Disabled)?;
     let service = qos::open_control_service(&node).context("opening the control service")?;
     if service.dynamic_config().number_of_servers() == 0 {
         bail!(
@@ -149,7 +191,10 @@ pub fn request(command: ControlCommand, timeout: Duration) -> Result<ControlResp
         .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))?;
     let start = Instant::now();
     loop {
-        if let Some(r) = pending.receive().map_err(|e| anyhow::anyhow!("receiving the answer: {e:?}"))? {
+        if let Some(r) = pending
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receiving the answer: {e:?}"))?
+        {
             let resp = *r.payload();
             if resp.request_id == id {
                 return Ok(resp);
@@ -178,7 +223,9 @@ pub const JSON_VERSION: u32 = 1;
 
 /// Print the daemon's answer `r` to `command`. Refusals exit non-zero.
 fn report(command: ControlCommand, r: ControlResponse, as_json: bool) -> Result<()> {
-    let state = State::from_u8(r.state).map(|s| s.as_str()).unwrap_or("unknown");
+    let state = State::from_u8(r.state)
+        .map(|s| s.as_str())
+        .unwrap_or("unknown");
     let faults: Vec<&str> = r.fault_names().collect();
     let c = &r.counters;
     if as_json {
@@ -210,7 +257,15 @@ fn report(command: ControlCommand, r: ControlResponse, as_json: bool) -> Result<
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         let verdict = if r.is_accepted() { "ok" } else { "REFUSED" };
-        println!("{} {verdict}: state {state}, faults: {}", command.as_str(), if faults.is_empty() { "none".into() } else { faults.join(", ") });
+        println!(
+            "{} {verdict}: state {state}, faults: {}",
+            command.as_str(),
+            if faults.is_empty() {
+                "none".into()
+            } else {
+                faults.join(", ")
+            }
+        );
         if !r.message().is_empty() {
             println!("  {}", r.message());
         }
@@ -220,10 +275,26 @@ fn report(command: ControlCommand, r: ControlResponse, as_json: bool) -> Result<
             c.feedback_received, c.stale_feedback, c.fault_events
         );
         if command == ControlCommand::Stats {
-            println!("  {:<11} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}", "µs", "count", "p50", "p99", "p99.9", "p99.99", "max");
-            for (n, s) in [("wake", r.wake_latency), ("compute", r.compute), ("round trip", r.round_trip)] {
+            println!(
+                "  {:<11} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+                "µs", "count", "p50", "p99", "p99.9", "p99.99", "max"
+            );
+            for (n, s) in [
+                ("wake", r.wake_latency),
+                ("compute", r.compute),
+                ("round trip", r.round_trip),
+            ] {
                 let us = |x: u64| x as f64 / 1000.0;
-                println!("  {:<11} {:>9} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}", n, s.count, us(s.p50_ns), us(s.p99_ns), us(s.p999_ns), us(s.p9999_ns), us(s.max_ns));
+                println!(
+                    "  {:<11} {:>9} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
+                    n,
+                    s.count,
+                    us(s.p50_ns),
+                    us(s.p99_ns),
+                    us(s.p999_ns),
+                    us(s.p9999_ns),
+                    us(s.max_ns)
+                );
             }
         }
     }

@@ -110,7 +110,10 @@ fn install_signal_handlers() -> Result<()> {
             libc::sigaction(sig, &sa, std::ptr::null_mut())
         };
         if rc != 0 {
-            bail!("installing the handler of signal {sig}: {}", std::io::Error::last_os_error());
+            bail!(
+                "installing the handler of signal {sig}: {}",
+                std::io::Error::last_os_error()
+            );
         }
     }
     Ok(())
@@ -135,7 +138,10 @@ fn check_signal() -> Result<()> {
 fn cap_effective(bit: u32) -> bool {
     std::fs::read_to_string("/proc/self/status")
         .ok()
-        .and_then(|s| s.lines().find_map(|l| l.strip_prefix("CapEff:").map(|v| v.trim().to_string())))
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("CapEff:").map(|v| v.trim().to_string()))
+        })
         .and_then(|hex| u64::from_str_radix(&hex, 16).ok())
         .is_some_and(|caps| caps & (1u64 << bit) != 0)
 }
@@ -167,11 +173,18 @@ fn rt_privileges(priority: i32) -> std::result::Result<(), String> {
     }
     // Memory locking of a whole process: CAP_IPC_LOCK or no RLIMIT_MEMLOCK.
     const CAP_IPC_LOCK: u32 = 14;
-    let mut lim = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    let mut lim = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
     // SAFETY: `lim` is a valid, writable rlimit.
-    let unlimited = unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut lim) } == 0 && lim.rlim_cur == libc::RLIM_INFINITY;
+    let unlimited = unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut lim) } == 0
+        && lim.rlim_cur == libc::RLIM_INFINITY;
     if !cap_effective(CAP_IPC_LOCK) && !unlimited {
-        missing.push(format!("no memory locking (no CAP_IPC_LOCK, RLIMIT_MEMLOCK {} KiB)", lim.rlim_cur / 1024));
+        missing.push(format!(
+            "no memory locking (no CAP_IPC_LOCK, RLIMIT_MEMLOCK {} KiB)",
+            lim.rlim_cur / 1024
+        ));
     }
     if missing.is_empty() {
         Ok(())
@@ -198,7 +211,8 @@ impl Domain {
         let root = base.join(format!("{tag}{pid}"));
         // Same pid, same name: a leftover of a demo that was killed; nothing else uses it.
         let _ = std::fs::remove_dir_all(&root);
-        std::fs::create_dir_all(&root).with_context(|| format!("creating the iceoryx2 root {}", root.display()))?;
+        std::fs::create_dir_all(&root)
+            .with_context(|| format!("creating the iceoryx2 root {}", root.display()))?;
         std::env::set_var(hiprehab_shm::ENV_PREFIX, &prefix);
         std::env::set_var(hiprehab_shm::ENV_ROOT, &root);
         Ok(Self { prefix, root })
@@ -207,7 +221,10 @@ impl Domain {
     fn env(&self) -> Vec<(String, String)> {
         vec![
             (hiprehab_shm::ENV_PREFIX.to_string(), self.prefix.clone()),
-            (hiprehab_shm::ENV_ROOT.to_string(), self.root.display().to_string()),
+            (
+                hiprehab_shm::ENV_ROOT.to_string(),
+                self.root.display().to_string(),
+            ),
         ]
     }
 
@@ -215,11 +232,18 @@ impl Domain {
     /// The per-domain `.global_mgmt` segment, which iceoryx2 keeps on purpose, is not stale.
     fn cleanup(&self) -> Vec<String> {
         if let Ok(iox) = hiprehab_shm::config_from_env() {
-            let _ = hiprehab_shm::cleanup_dead_nodes::<hiprehab_shm::iceoryx2::prelude::ipc::Service>(&iox);
+            let _ = hiprehab_shm::cleanup_dead_nodes::<hiprehab_shm::iceoryx2::prelude::ipc::Service>(
+                &iox,
+            );
         }
         let mut stale = Vec::new();
         let shm: Vec<String> = std::fs::read_dir("/dev/shm")
-            .map(|d| d.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.starts_with(&self.prefix)).collect())
+            .map(|d| {
+                d.filter_map(|e| e.ok())
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .filter(|n| n.starts_with(&self.prefix))
+                    .collect()
+            })
             .unwrap_or_default();
         for n in shm {
             if !n.ends_with(hiprehab_shm::testing::GLOBAL_MGMT_SUFFIX) {
@@ -266,7 +290,10 @@ impl Procs {
     fn spawn(&mut self, name: &'static str, bin: &str, args: &[String]) -> Result<()> {
         let path = self.bin_dir.join(bin);
         if !path.exists() {
-            bail!("{} not found: build the workspace first (cargo build --release)", path.display());
+            bail!(
+                "{} not found: build the workspace first (cargo build --release)",
+                path.display()
+            );
         }
         let log = std::fs::File::create(self.dir.join(format!("{name}.log")))?;
         let log2 = log.try_clone()?;
@@ -285,7 +312,14 @@ impl Procs {
         unsafe {
             cmd.pre_exec(move || {
                 // If the demo dies without stopping its children, they get SIGTERM.
-                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong, 0, 0, 0) != 0 {
+                if libc::prctl(
+                    libc::PR_SET_PDEATHSIG,
+                    libc::SIGTERM as libc::c_ulong,
+                    0,
+                    0,
+                    0,
+                ) != 0
+                {
                     return Err(std::io::Error::last_os_error());
                 }
                 if libc::getppid() != parent {
@@ -300,11 +334,17 @@ impl Procs {
     }
 
     fn alive(&mut self, name: &str) -> bool {
-        self.list.iter_mut().find(|p| p.name == name).is_some_and(|p| matches!(p.child.try_wait(), Ok(None)))
+        self.list
+            .iter_mut()
+            .find(|p| p.name == name)
+            .is_some_and(|p| matches!(p.child.try_wait(), Ok(None)))
     }
 
     fn exit_status(&mut self, name: &str) -> Option<ExitStatus> {
-        self.list.iter_mut().find(|p| p.name == name).and_then(|p| p.child.try_wait().ok().flatten())
+        self.list
+            .iter_mut()
+            .find(|p| p.name == name)
+            .and_then(|p| p.child.try_wait().ok().flatten())
     }
 
     /// kill(2) on a child that has not been reaped yet (its pid cannot have been reused).
@@ -392,11 +432,21 @@ fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> Result<bool>
 /// Run the demo. `Err(Interrupted)` (see [`Interrupted::exit_code`]) after SIGINT/SIGTERM.
 pub fn run(opts: DemoOptions) -> Result<()> {
     install_signal_handlers()?;
-    std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("creating {}", opts.out.display()))?;
     let out = std::fs::canonicalize(&opts.out)?;
-    let user_cfg = std::fs::canonicalize(&opts.config).with_context(|| format!("config {}", opts.config.display()))?;
-    let session = opts.session.as_ref().map(|s| std::fs::canonicalize(s).with_context(|| format!("session {}", s.display()))).transpose()?;
-    let (me, tag) = if session.is_some() { ("hiprehab demo", "hrdemo") } else { ("hiprehab stack", "hrstack") };
+    let user_cfg = std::fs::canonicalize(&opts.config)
+        .with_context(|| format!("config {}", opts.config.display()))?;
+    let session = opts
+        .session
+        .as_ref()
+        .map(|s| std::fs::canonicalize(s).with_context(|| format!("session {}", s.display())))
+        .transpose()?;
+    let (me, tag) = if session.is_some() {
+        ("hiprehab demo", "hrdemo")
+    } else {
+        ("hiprehab stack", "hrstack")
+    };
     let mut demo_cfg = hiprehab::config::Config::load(&user_cfg)?;
     let priority = demo_cfg.daemon.priority.max(demo_cfg.motor_io.priority);
     let degraded = rt_privileges(i32::from(priority)).err();
@@ -416,9 +466,19 @@ pub fn run(opts: DemoOptions) -> Result<()> {
     // cores: the production bounds (for a PREEMPT_RT controller with real drives) would fault on
     // such a stall. The demo widens them, says so, and leaves config/hiprehab.toml strict.
     let d = &mut demo_cfg.daemon;
-    widen("feedback watchdog", "cycles", &mut d.feedback_timeout_cycles, DEMO_FEEDBACK_TIMEOUT_CYCLES);
+    widen(
+        "feedback watchdog",
+        "cycles",
+        &mut d.feedback_timeout_cycles,
+        DEMO_FEEDBACK_TIMEOUT_CYCLES,
+    );
     // Without SCHED_FIFO (a degraded run) the loop can come late several cycles in a row.
-    widen("late-cycle limit", "cycles in a row", &mut d.max_late_cycles_in_row, DEMO_MAX_LATE_CYCLES_IN_ROW);
+    widen(
+        "late-cycle limit",
+        "cycles in a row",
+        &mut d.max_late_cycles_in_row,
+        DEMO_MAX_LATE_CYCLES_IN_ROW,
+    );
     // The drives' guarding keeps its production value (5 ms): a drive that holds the last,
     // often saturated, voltage through a stall of the daemon is what makes the leg jerk. With
     // 50 ms, a 16 ms stall of this VM drove the emulated leg past its range of motion
@@ -436,9 +496,17 @@ pub fn run(opts: DemoOptions) -> Result<()> {
             g.leg_mass_kg, g.leg_com_m, g.leg_support * 100.0
         );
     }
-    let cfg = out.join(if session.is_some() { "demo-config.toml" } else { "stack-config.toml" });
-    std::fs::write(&cfg, toml::to_string(&demo_cfg)?).with_context(|| format!("writing {}", cfg.display()))?;
-    let bin_dir = std::env::current_exe()?.parent().map(Path::to_path_buf).context("binary directory")?;
+    let cfg = out.join(if session.is_some() {
+        "demo-config.toml"
+    } else {
+        "stack-config.toml"
+    });
+    std::fs::write(&cfg, toml::to_string(&demo_cfg)?)
+        .with_context(|| format!("writing {}", cfg.display()))?;
+    let bin_dir = std::env::current_exe()?
+        .parent()
+        .map(Path::to_path_buf)
+        .context("binary directory")?;
     build_siblings_under_cargo(&bin_dir)?;
     // A private iceoryx2 domain: a production stack on the same machine is never touched.
     let domain = Domain::new(tag)?;
@@ -450,7 +518,12 @@ pub fn run(opts: DemoOptions) -> Result<()> {
         domain.root.display(),
         out.display()
     );
-    let procs = Procs { list: Vec::new(), dir: out.clone(), env: domain.env(), bin_dir };
+    let procs = Procs {
+        list: Vec::new(),
+        dir: out.clone(),
+        env: domain.env(),
+        bin_dir,
+    };
     let mut outcome = run_stack(procs, &opts, rt, &cfg, &out, session.as_deref(), &domain);
 
     // No stale iceoryx2 resources of the demo domain may remain.
@@ -488,16 +561,26 @@ const DEMO_FEEDBACK_TIMEOUT_CYCLES: u32 = 50;
 const DEMO_MAX_LATE_CYCLES_IN_ROW: u32 = 100;
 
 /// The binaries the demo starts, next to its own.
-const STACK_BINS: [&str; 5] =
-    ["hiprehabd", "hiprehab-motor-io", "hiprehab-emulator", "hiprehab-logger", "hiprehab-planner"];
+const STACK_BINS: [&str; 5] = [
+    "hiprehabd",
+    "hiprehab-motor-io",
+    "hiprehab-emulator",
+    "hiprehab-logger",
+    "hiprehab-planner",
+];
 
 /// Under `cargo run` (README's main command), `cargo` built only this binary: build the other
 /// binaries of the workspace with the same profile first, so a fresh clone works and a changed
 /// tree never runs stale processes. Outside cargo (an installed stack) nothing is built; missing
 /// binaries are reported when they are started.
 fn build_siblings_under_cargo(bin_dir: &Path) -> Result<()> {
-    let Some(cargo) = std::env::var_os("CARGO") else { return Ok(()) };
-    let profile = bin_dir.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+    let Some(cargo) = std::env::var_os("CARGO") else {
+        return Ok(());
+    };
+    let profile = bin_dir
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or_default();
     let mut cmd = Command::new(cargo);
     cmd.args(["build", "--workspace", "--bins"]);
     match profile {
@@ -511,17 +594,33 @@ fn build_siblings_under_cargo(bin_dir: &Path) -> Result<()> {
     if let Some(manifest_dir) = option_env!("CARGO_MANIFEST_DIR") {
         cmd.current_dir(manifest_dir);
     }
-    println!("hiprehab demo: building the stack's binaries ({}) …", STACK_BINS.join(", "));
-    let status = cmd.status().context("running cargo build for the stack's binaries")?;
+    println!(
+        "hiprehab demo: building the stack's binaries ({}) …",
+        STACK_BINS.join(", ")
+    );
+    let status = cmd
+        .status()
+        .context("running cargo build for the stack's binaries")?;
     if !status.success() {
-        bail!("cargo build --workspace --bins failed ({status}): the demo needs {}", STACK_BINS.join(", "));
+        bail!(
+            "cargo build --workspace --bins failed ({status}): the demo needs {}",
+            STACK_BINS.join(", ")
+        );
     }
     Ok(())
 }
 
 /// Starts the stack, runs the session, stops everything (also on every error path, through
 /// `Procs`' `Drop`) and prints the summary.
-fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &Path, session: Option<&Path>, domain: &Domain) -> Result<()> {
+fn run_stack(
+    mut procs: Procs,
+    opts: &DemoOptions,
+    rt: &str,
+    cfg: &Path,
+    out: &Path,
+    session: Option<&Path>,
+    domain: &Domain,
+) -> Result<()> {
     let c = cfg.display().to_string();
 
     // Motor side.
@@ -529,7 +628,13 @@ fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &P
     if opts.backend == "serial" {
         let link = out.join("emulator.pty");
         let _ = std::fs::remove_file(&link);
-        let mut emu_args = vec!["--config".into(), c.clone(), "--pty".into(), "--pty-link".into(), link.display().to_string()];
+        let mut emu_args = vec![
+            "--config".into(),
+            c.clone(),
+            "--pty".into(),
+            "--pty-link".into(),
+            link.display().to_string(),
+        ];
         if opts.gravity {
             // The emulated patient: the same leg as the daemon's model (demo-config.toml's
             // [gravity]); a real patient differs, and the PD corrects what the model misses.
@@ -557,11 +662,27 @@ fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &P
         .map_err(|e| with_log(e, "emulator", &procs))?;
         let pty = std::fs::read_to_string(&link)?.trim().to_string();
         println!("  emulator on {pty}");
-        mio_args.extend(["--backend".into(), "serial".into(), "--serial-device".into(), pty]);
+        mio_args.extend([
+            "--backend".into(),
+            "serial".into(),
+            "--serial-device".into(),
+            pty,
+        ]);
     } else {
         mio_args.extend(["--backend".into(), "sim".into()]);
     }
-    procs.spawn("hiprehabd", "hiprehabd", &["--config".into(), c.clone(), "--rt".into(), rt.into(), "--hgrm-dir".into(), out.join("timing").display().to_string()])?;
+    procs.spawn(
+        "hiprehabd",
+        "hiprehabd",
+        &[
+            "--config".into(),
+            c.clone(),
+            "--rt".into(),
+            rt.into(),
+            "--hgrm-dir".into(),
+            out.join("timing").display().to_string(),
+        ],
+    )?;
     wait_until("hiprehabd", Duration::from_secs(10), || {
         running(&mut procs, "hiprehabd")?;
         Ok(request(ControlCommand::Status).is_ok())
@@ -574,7 +695,19 @@ fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &P
     })
     .map_err(|e| with_log(e, "motor-io", &procs))?;
     let logs = out.join("logs");
-    procs.spawn("logger", "hiprehab-logger", &["--config".into(), c.clone(), "--out-dir".into(), logs.display().to_string(), "--name".into(), "demo".into(), "--continuous".into()])?;
+    procs.spawn(
+        "logger",
+        "hiprehab-logger",
+        &[
+            "--config".into(),
+            c.clone(),
+            "--out-dir".into(),
+            logs.display().to_string(),
+            "--name".into(),
+            "demo".into(),
+            "--continuous".into(),
+        ],
+    )?;
     std::thread::sleep(Duration::from_millis(300));
     if !procs.alive("logger") {
         bail!("the logger exited at start:\n{}", procs.log("logger"));
@@ -590,7 +723,16 @@ fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &P
     }
     check_signal()?; // `Drop` disables
     println!("  enabled; running session {}", session.display());
-    procs.spawn("planner", "hiprehab-planner", &["--config".into(), c.clone(), "--session".into(), session.display().to_string()])?;
+    procs.spawn(
+        "planner",
+        "hiprehab-planner",
+        &[
+            "--config".into(),
+            c.clone(),
+            "--session".into(),
+            session.display().to_string(),
+        ],
+    )?;
 
     // Run until the planner finishes, the daemon leaves Enabled, or a signal. On a terminal, one
     // line of progress rewritten in place: the session's time and the planner's latest segment
@@ -601,7 +743,10 @@ fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &P
     loop {
         progress.show(started, &procs.log("planner"));
         if let Some(i) = signal() {
-            println!("\n  {}: ramping the motion down, disabling, then stopping every process", i.signal_name());
+            println!(
+                "\n  {}: ramping the motion down, disabling, then stopping every process",
+                i.signal_name()
+            );
             procs.signal("planner", libc::SIGINT);
             let t = Instant::now();
             while procs.alive("planner") && t.elapsed() < Duration::from_secs(3) {
@@ -612,7 +757,10 @@ fn run_stack(mut procs: Procs, opts: &DemoOptions, rt: &str, cfg: &Path, out: &P
         }
         if let Some(st) = procs.exit_status("planner") {
             if !st.success() {
-                outcome = Err(anyhow::anyhow!("the planner failed ({st}):\n{}", procs.log("planner")));
+                outcome = Err(anyhow::anyhow!(
+                    "the planner failed ({st}):\n{}",
+                    procs.log("planner")
+                ));
             }
             break;
         }
@@ -639,11 +787,19 @@ struct Progress {
 impl Progress {
     fn new() -> Self {
         use std::io::IsTerminal;
-        Self { tty: std::io::stdout().is_terminal(), last: None, shown: false }
+        Self {
+            tty: std::io::stdout().is_terminal(),
+            last: None,
+            shown: false,
+        }
     }
 
     fn show(&mut self, started: Instant, planner_log: &str) {
-        if !self.tty || self.last.is_some_and(|t| t.elapsed() < Duration::from_millis(500)) {
+        if !self.tty
+            || self
+                .last
+                .is_some_and(|t| t.elapsed() < Duration::from_millis(500))
+        {
             return;
         }
         self.last = Some(Instant::now());
@@ -664,7 +820,12 @@ impl Progress {
 /// `  12.3 s  [   4.000 s] flexion (5.00 s), tracking error 0.12°`: the planner's latest
 /// segment line (they start with `[`), at most 100 characters.
 fn progress_line(elapsed_s: f64, planner_log: &str) -> String {
-    let seg = planner_log.lines().rev().find(|l| l.trim_start().starts_with('[')).map(str::trim).unwrap_or("starting");
+    let seg = planner_log
+        .lines()
+        .rev()
+        .find(|l| l.trim_start().starts_with('['))
+        .map(str::trim)
+        .unwrap_or("starting");
     let mut line = format!("  {elapsed_s:5.1} s  {seg}");
     if let Some((i, _)) = line.char_indices().nth(100) {
         line.truncate(i);
@@ -679,16 +840,31 @@ mod progress_tests {
     #[test]
     fn the_latest_segment_line_of_the_planner() {
         let log = "right leg at (0.00°, 0.00°, 0.00°)\n[   0.000 s] approach (0.50 s), tracking error 0.00°\n[   0.500 s] flexion (5.00 s), tracking error 0.02°\nsomething else\n";
-        assert_eq!(progress_line(3.04, log), "    3.0 s  [   0.500 s] flexion (5.00 s), tracking error 0.02°");
+        assert_eq!(
+            progress_line(3.04, log),
+            "    3.0 s  [   0.500 s] flexion (5.00 s), tracking error 0.02°"
+        );
         assert_eq!(progress_line(0.0, ""), "    0.0 s  starting");
-        assert_eq!(progress_line(1.0, &format!("[{}]\n", "é".repeat(300))).chars().count(), 100);
+        assert_eq!(
+            progress_line(1.0, &format!("[{}]\n", "é".repeat(300)))
+                .chars()
+                .count(),
+            100
+        );
     }
 }
 
 /// `hiprehab stack`: the stack is up (no planner); print how to point a planner at it, enable
 /// when asked, then wait for a signal, printing the daemon's state changes. A process of the
 /// stack that exits is a failure.
-fn bare_stack(mut procs: Procs, opts: &DemoOptions, cfg: &Path, out: &Path, logs: &Path, domain: &Domain) -> Result<()> {
+fn bare_stack(
+    mut procs: Procs,
+    opts: &DemoOptions,
+    cfg: &Path,
+    out: &Path,
+    logs: &Path,
+    domain: &Domain,
+) -> Result<()> {
     let c = cfg.display().to_string();
     if opts.enable {
         let r = request(ControlCommand::Enable)?;
@@ -696,14 +872,28 @@ fn bare_stack(mut procs: Procs, opts: &DemoOptions, cfg: &Path, out: &Path, logs
             bail!("enable refused: {}", r.message());
         }
     }
-    let env = domain.env().iter().map(|(k, v)| format!("{k}={v}")).collect::<Vec<_>>().join(" ");
-    println!("hiprehab stack: ready ({}); Ctrl-C disables and stops it", if opts.enable { "Enabled" } else { "Disabled: enable with the command below" });
+    let env = domain
+        .env()
+        .iter()
+        .map(|(k, v)| format!("{k}={v}"))
+        .collect::<Vec<_>>()
+        .join(" ");
+    println!(
+        "hiprehab stack: ready ({}); Ctrl-C disables and stops it",
+        if opts.enable {
+            "Enabled"
+        } else {
+            "Disabled: enable with the command below"
+        }
+    );
     println!("  point a planner at it (another shell):");
     println!("    export {env}");
     if !opts.enable {
         println!("    hiprehab --config {c} enable");
     }
-    println!("    hiprehab-planner --config {c} --exercise sine:axis=x,amp_deg=10,freq_hz=0.5,cycles=3");
+    println!(
+        "    hiprehab-planner --config {c} --exercise sine:axis=x,amp_deg=10,freq_hz=0.5,cycles=3"
+    );
     println!("    cargo run -p hiprehab-planner --example external_planner -- --config {c}");
     println!("    python3 clients/python/examples/custom_planner.py --config {c}");
     let started = Instant::now();
@@ -712,12 +902,18 @@ fn bare_stack(mut procs: Procs, opts: &DemoOptions, cfg: &Path, out: &Path, logs
     let mut outcome = Ok(());
     'wait: loop {
         if let Some(i) = signal() {
-            println!("\n  {}: disabling, then stopping every process", i.signal_name());
+            println!(
+                "\n  {}: disabling, then stopping every process",
+                i.signal_name()
+            );
             break;
         }
         for name in &watched {
             if let Some(st) = procs.exit_status(name) {
-                outcome = Err(anyhow::anyhow!("{name} exited ({st}):\n{}", procs.log(name)));
+                outcome = Err(anyhow::anyhow!(
+                    "{name} exited ({st}):\n{}",
+                    procs.log(name)
+                ));
                 break 'wait;
             }
         }
@@ -725,7 +921,16 @@ fn bare_stack(mut procs: Procs, opts: &DemoOptions, cfg: &Path, out: &Path, logs
             let now = (s.state(), s.fault_bits);
             if shown != Some(now) {
                 let faults: Vec<&str> = s.fault_names().collect();
-                println!("  [{:7.1} s] hiprehabd {}, faults: {}", started.elapsed().as_secs_f64(), s.state().map(|s| s.as_str()).unwrap_or("?"), if faults.is_empty() { "none".into() } else { faults.join(", ") });
+                println!(
+                    "  [{:7.1} s] hiprehabd {}, faults: {}",
+                    started.elapsed().as_secs_f64(),
+                    s.state().map(|s| s.as_str()).unwrap_or("?"),
+                    if faults.is_empty() {
+                        "none".into()
+                    } else {
+                        faults.join(", ")
+                    }
+                );
                 shown = Some(now);
             }
         }
@@ -738,7 +943,14 @@ fn bare_stack(mut procs: Procs, opts: &DemoOptions, cfg: &Path, out: &Path, logs
 /// Disables the daemon, stops every process and prints the summary: final state and counters,
 /// the timing percentiles, the logger's summary, the log, its plots. `judged`: the child whose
 /// exit status the caller has judged already (not warned about here).
-fn finish(mut procs: Procs, started: Instant, title: &str, judged: &str, out: &Path, logs: &Path) -> Result<()> {
+fn finish(
+    mut procs: Procs,
+    started: Instant,
+    title: &str,
+    judged: &str,
+    out: &Path,
+    logs: &Path,
+) -> Result<()> {
     let disabled = request(ControlCommand::Disable);
     if let Err(e) = &disabled {
         eprintln!("warning: disable request failed: {e:#}");
@@ -753,17 +965,41 @@ fn finish(mut procs: Procs, started: Instant, title: &str, judged: &str, out: &P
     println!("\n== {title} in {run_s:.1} s ==");
     if let Some(s) = &final_status {
         let faults: Vec<&str> = s.fault_names().collect();
-        println!("final state {}, faults: {}", s.state().map(|s| s.as_str()).unwrap_or("?"), if faults.is_empty() { "none".into() } else { faults.join(", ") });
+        println!(
+            "final state {}, faults: {}",
+            s.state().map(|s| s.as_str()).unwrap_or("?"),
+            if faults.is_empty() {
+                "none".into()
+            } else {
+                faults.join(", ")
+            }
+        );
         let c = &s.counters;
-        println!("cycles {}  deadline misses {}  overruns {}  setpoints accepted {} rejected {}", c.cycles, c.deadline_misses, c.overruns, c.accepted_setpoints, c.rejected_setpoints);
+        println!(
+            "cycles {}  deadline misses {}  overruns {}  setpoints accepted {} rejected {}",
+            c.cycles, c.deadline_misses, c.overruns, c.accepted_setpoints, c.rejected_setpoints
+        );
     } else {
         eprintln!("warning: no final status from hiprehabd");
     }
     if let Some(st) = &stats {
         println!("\ntiming (µs)      count       p50       p99     p99.9    p99.99       max");
-        for (n, s) in [("wake-up", st.wake_latency), ("compute", st.compute), ("round trip", st.round_trip)] {
+        for (n, s) in [
+            ("wake-up", st.wake_latency),
+            ("compute", st.compute),
+            ("round trip", st.round_trip),
+        ] {
             let us = |x: u64| x as f64 / 1000.0;
-            println!("{:<12} {:>9} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}", n, s.count, us(s.p50_ns), us(s.p99_ns), us(s.p999_ns), us(s.p9999_ns), us(s.max_ns));
+            println!(
+                "{:<12} {:>9} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
+                n,
+                s.count,
+                us(s.p50_ns),
+                us(s.p99_ns),
+                us(s.p999_ns),
+                us(s.p9999_ns),
+                us(s.max_ns)
+            );
         }
     }
     // The planner's status was judged by the caller (and is 130/143 after a signal).
@@ -777,7 +1013,10 @@ fn finish(mut procs: Procs, started: Instant, title: &str, judged: &str, out: &P
     if let Some(md) = &summary {
         println!("\n{}", std::fs::read_to_string(md).unwrap_or_default());
     }
-    match find_with_ext(logs, "json").map(|p| std::fs::read_to_string(&p).map(|t| serde_json::from_str::<hiprehab_log::summary::Summary>(&t))) {
+    match find_with_ext(logs, "json").map(|p| {
+        std::fs::read_to_string(&p)
+            .map(|t| serde_json::from_str::<hiprehab_log::summary::Summary>(&t))
+    }) {
         Some(Ok(Ok(s))) => println!("{}", s.quality_text()),
         Some(Ok(Err(e))) => eprintln!("warning: the logger's JSON summary does not parse: {e}"),
         Some(Err(e)) => eprintln!("warning: cannot read the logger's JSON summary: {e}"),
@@ -798,7 +1037,10 @@ fn finish(mut procs: Procs, started: Instant, title: &str, judged: &str, out: &P
     } else {
         eprintln!("warning: no MCAP log found in {}", logs.display());
     }
-    println!("timing histograms (.hgrm): {}", out.join("timing").display());
+    println!(
+        "timing histograms (.hgrm): {}",
+        out.join("timing").display()
+    );
     println!("process logs: {}/*.log", out.display());
     Ok(())
 }
@@ -820,7 +1062,12 @@ fn with_log(e: anyhow::Error, name: &str, procs: &Procs) -> anyhow::Error {
 }
 
 fn find_with_ext(dir: &Path, ext: &str) -> Option<PathBuf> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir).ok()?.filter_map(|e| e.ok()).map(|e| e.path()).filter(|p| p.extension().is_some_and(|e| e == ext)).collect();
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|e| e == ext))
+        .collect();
     v.sort();
     v.pop()
 }

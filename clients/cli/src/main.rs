@@ -151,7 +151,12 @@ struct StatsArgs {
 #[derive(clap::Args, Debug)]
 struct IkArgs {
     /// Pose in degrees: α,β,γ (flexion, abduction, rotation).
-    #[arg(long, value_name = "A,B,G", allow_hyphen_values = true, conflicts_with = "trajectory")]
+    #[arg(
+        long,
+        value_name = "A,B,G",
+        allow_hyphen_values = true,
+        conflicts_with = "trajectory"
+    )]
     pose_deg: Option<String>,
     /// Offline IK of a CSV trajectory with header t_s,alpha_deg,beta_deg,gamma_deg.
     #[arg(long, value_name = "CSV")]
@@ -301,7 +306,9 @@ pub fn parse_triple(what: &str, s: &str) -> Result<[f64; 3]> {
     }
     let mut out = [0.0; 3];
     for (i, p) in parts.iter().enumerate() {
-        let v: f64 = p.parse().with_context(|| format!("{what}: {p:?} is not a number"))?;
+        let v: f64 = p
+            .parse()
+            .with_context(|| format!("{what}: {p:?} is not a number"))?;
         if !v.is_finite() {
             bail!("{what}: {p:?} is not a finite number");
         }
@@ -355,7 +362,10 @@ fn run(cli: Cli) -> Result<()> {
         });
     }
     if let Cmd::Report(a) = &cli.cmd {
-        let out = a.out_dir.clone().unwrap_or_else(|| hiprehab_log::plot::default_report_dir(&a.log));
+        let out = a
+            .out_dir
+            .clone()
+            .unwrap_or_else(|| hiprehab_log::plot::default_report_dir(&a.log));
         let paths = hiprehab_log::report(&a.log, &out)?;
         for p in paths.all() {
             println!("{}", p.display());
@@ -365,13 +375,21 @@ fn run(cli: Cli) -> Result<()> {
     let cfg = load_config(&cli.config)?;
     match cli.cmd {
         Cmd::Demo(_) | Cmd::Stack(_) | Cmd::Report(_) => unreachable!("handled above"),
-        Cmd::Status(_) | Cmd::Enable(_) | Cmd::Disable(_) | Cmd::Estop(_) | Cmd::Reset(_) | Cmd::Stats(_) | Cmd::Config { .. } => unreachable!("handled above"),
+        Cmd::Status(_)
+        | Cmd::Enable(_)
+        | Cmd::Disable(_)
+        | Cmd::Estop(_)
+        | Cmd::Reset(_)
+        | Cmd::Stats(_)
+        | Cmd::Config { .. } => unreachable!("handled above"),
         Cmd::Ik(a) => {
             let leg = leg_of(&cfg, a.leg);
             if let Some(path) = a.trajectory {
                 return offline::ik_trajectory(&cfg, leg, &path, a.output.as_deref());
             }
-            let Some(p) = a.pose_deg else { bail!("ik: give --pose-deg A,B,G or --trajectory CSV") };
+            let Some(p) = a.pose_deg else {
+                bail!("ik: give --pose-deg A,B,G or --trajectory CSV")
+            };
             offline::ik_pose(&cfg, leg, parse_triple("--pose-deg", &p)?, a.json)
         }
         Cmd::Fk(a) => {
@@ -389,22 +407,24 @@ fn run(cli: Cli) -> Result<()> {
         }
         Cmd::Fuzzy(a) => match a.sub {
             Some(FuzzySub::Surface { n, output, plot }) => {
-            // Arguments first: without --output the surface goes to stdout and there is no CSV
-            // to plot.
-            if plot.is_some() && output.is_none() {
-                bail!("--plot needs --output (the CSV to plot)");
-            }
-            offline::fuzzy_surface(n, output.as_deref())?;
-            if let Some(p) = plot {
-                let csv = output.clone().expect("checked above");
-                for f in hiprehab_log::plot_fuzzy_surface(&csv, &p)? {
-                    eprintln!("{}", f.display());
+                // Arguments first: without --output the surface goes to stdout and there is no CSV
+                // to plot.
+                if plot.is_some() && output.is_none() {
+                    bail!("--plot needs --output (the CSV to plot)");
                 }
+                offline::fuzzy_surface(n, output.as_deref())?;
+                if let Some(p) = plot {
+                    let csv = output.clone().expect("checked above");
+                    for f in hiprehab_log::plot_fuzzy_surface(&csv, &p)? {
+                        eprintln!("{}", f.display());
+                    }
+                }
+                Ok(())
             }
-            Ok(())
-        }
             None => {
-                let (Some(e), Some(ec)) = (a.e, a.ec) else { bail!("fuzzy: give --e and --ec, or `fuzzy surface`") };
+                let (Some(e), Some(ec)) = (a.e, a.ec) else {
+                    bail!("fuzzy: give --e and --ec, or `fuzzy surface`")
+                };
                 if !e.is_finite() || !ec.is_finite() {
                     bail!("fuzzy: --e and --ec must be finite numbers");
                 }
@@ -426,8 +446,14 @@ fn run(cli: Cli) -> Result<()> {
         }
         Cmd::Sim(a) => {
             let leg = leg_of(&cfg, a.leg);
-            offline::sim(&cfg, leg, a.scenario == Scenario::Fig9 || a.scenario == Scenario::All,
-                a.scenario == Scenario::Table4 || a.scenario == Scenario::All, &a.out, a.json)
+            offline::sim(
+                &cfg,
+                leg,
+                a.scenario == Scenario::Fig9 || a.scenario == Scenario::All,
+                a.scenario == Scenario::Table4 || a.scenario == Scenario::All,
+                &a.out,
+                a.json,
+            )
         }
     }
 }

@@ -7,10 +7,22 @@ use std::process::Command;
 fn fuzzy_surface_plot_without_output_fails_before_printing_the_surface() {
     let dir = tempfile::tempdir().unwrap();
     let png = dir.path().join("x.png");
-    let o = Command::new(env!("CARGO_BIN_EXE_hiprehab")).args(["fuzzy", "surface", "--plot"]).arg(&png).output().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_hiprehab"))
+        .args(["fuzzy", "surface", "--plot"])
+        .arg(&png)
+        .output()
+        .unwrap();
     assert!(!o.status.success());
-    assert!(o.stdout.is_empty(), "printed {} bytes before failing", o.stdout.len());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("--plot needs --output"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.stdout.is_empty(),
+        "printed {} bytes before failing",
+        o.stdout.len()
+    );
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("--plot needs --output"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     assert!(!png.exists());
 }
 
@@ -26,7 +38,14 @@ fn no_daemon_names_the_domain_and_how_to_reach_systemds() {
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("hiprehabd is not running"), "{e}");
-    assert!(e.contains(&format!("root {}", dir.path().display())) && e.contains("from $HIPREHAB_IOX2_ROOT"), "{e}");
-    assert!(e.contains("prefix \"hiprehab_argtest_\" from $HIPREHAB_IOX2_PREFIX"), "{e}");
+    assert!(
+        e.contains(&format!("root {}", dir.path().display()))
+            && e.contains("from $HIPREHAB_IOX2_ROOT"),
+        "{e}"
+    );
+    assert!(
+        e.contains("prefix \"hiprehab_argtest_\" from $HIPREHAB_IOX2_PREFIX"),
+        "{e}"
+    );
     assert!(e.contains("HIPREHAB_IOX2_ROOT=/run/hiprehab"), "{e}");
 }

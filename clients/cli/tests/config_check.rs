@@ -16,7 +16,11 @@ fn hiprehab(args: &[&str], env: &[(&str, &str)]) -> (i32, String) {
         c.env(k, v);
     }
     let o = c.output().expect("hiprehab runs");
-    let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
     (o.status.code().unwrap_or(-1), text)
 }
 
@@ -26,10 +30,16 @@ fn check(file: &Path) -> (i32, String) {
 
 #[test]
 fn valid_configs_pass() {
-    for f in ["config/hiprehab.toml", "tests/vm/stack-config/hiprehab.toml"] {
+    for f in [
+        "config/hiprehab.toml",
+        "tests/vm/stack-config/hiprehab.toml",
+    ] {
         let (code, text) = check(&Path::new(ROOT).join(f));
         assert_eq!(code, 0, "{f}: {text}");
-        assert!(text.contains("valid") && text.contains("version 1") && text.contains("7³ grid"), "{text}");
+        assert!(
+            text.contains("valid") && text.contains("version 1") && text.contains("7³ grid"),
+            "{text}"
+        );
     }
     // The CiA 402 backend: its own budget (docs/PROTOCOL.md §9.6).
     let dir = tempfile::tempdir().unwrap();
@@ -42,16 +52,25 @@ fn valid_configs_pass() {
     std::fs::write(&f, &text).unwrap();
     let (code, out) = check(&f);
     assert_eq!(code, 0, "{out}");
-    assert!(out.contains("CAN CiA 402 bus load (worst case) can0 63.2 %"), "{out}");
+    assert!(
+        out.contains("CAN CiA 402 bus load (worst case) can0 63.2 %"),
+        "{out}"
+    );
     // ... and the drives' EDS files (docs/PROTOCOL.md §9.10).
     let eds = std::fs::canonicalize(Path::new(ROOT).join("tests/vm/canopen/drive.eds")).unwrap();
     let eds = eds.to_str().unwrap();
-    let with_eds = text.replace("eds_files = []", &format!("eds_files = [[{eds:?}, {eds:?}, {eds:?}]]"));
+    let with_eds = text.replace(
+        "eds_files = []",
+        &format!("eds_files = [[{eds:?}, {eds:?}, {eds:?}]]"),
+    );
     assert_ne!(with_eds, text);
     std::fs::write(&f, with_eds).unwrap();
     let (code, out) = check(&f);
     assert_eq!(code, 0, "{out}");
-    assert!(out.contains("motor_io: 3 drives' EDS/DCF files allow every object"), "{out}");
+    assert!(
+        out.contains("motor_io: 3 drives' EDS/DCF files allow every object"),
+        "{out}"
+    );
 }
 
 #[test]
@@ -60,19 +79,56 @@ fn invalid_configs_exit_2_naming_the_cause() {
     let shipped = std::fs::read_to_string(Path::new(ROOT).join("config/hiprehab.toml")).unwrap();
     // An EDS whose controlword cannot be mapped.
     let bad_eds = dir.path().join("bad.eds");
-    let drive = std::fs::read_to_string(Path::new(ROOT).join("tests/vm/canopen/drive.eds")).unwrap();
+    let drive =
+        std::fs::read_to_string(Path::new(ROOT).join("tests/vm/canopen/drive.eds")).unwrap();
     let controlword = "ParameterName=Controlword\nObjectType=0x7\nDataType=0x0006\nAccessType=rw\nDefaultValue=0\nPDOMapping=1";
     assert!(drive.contains(controlword));
-    std::fs::write(&bad_eds, drive.replace(controlword, &controlword.replace("PDOMapping=1", "PDOMapping=0"))).unwrap();
+    std::fs::write(
+        &bad_eds,
+        drive.replace(
+            controlword,
+            &controlword.replace("PDOMapping=1", "PDOMapping=0"),
+        ),
+    )
+    .unwrap();
     let bad_eds = bad_eds.to_str().unwrap();
     let cases: Vec<(String, &str)> = vec![
-        (shipped.replace("[limits]", "[limits]\nbogus_deg = 1.0"), "bogus_deg"),
-        (shipped.replace("max_total_gb = 20.0", "max_total_gb = 1e9"), "logger.max_total_gb"),
-        (shipped.replace("joint_deg = [-60.0, 60.0]", "joint_deg = [-20.0, 20.0]"), "limits.joint_deg"),
+        (
+            shipped.replace("[limits]", "[limits]\nbogus_deg = 1.0"),
+            "bogus_deg",
+        ),
+        (
+            shipped.replace("max_total_gb = 20.0", "max_total_gb = 1e9"),
+            "logger.max_total_gb",
+        ),
+        (
+            shipped.replace("joint_deg = [-60.0, 60.0]", "joint_deg = [-20.0, 20.0]"),
+            "limits.joint_deg",
+        ),
         (shipped.replace("version = 1 ", "version = 2 "), "version 2"),
-        (shipped.replace("backend = \"sim\"", "backend = \"can\"").replace("can_bitrate_bps = 1000000", "can_bitrate_bps = 125000"), "CAN"),
-        (shipped.replace("backend = \"sim\"", "backend = \"can_cia402\"").replace("sample_lead_us = 500 ", "sample_lead_us = 600 ").replace("can_bitrate_bps = 1000000", "can_bitrate_bps = 800000"), "CAN CiA 402 bus budget"),
-        (shipped.replace("backend = \"sim\"", "backend = \"can_cia402\"").replace("sample_lead_us = 500 ", "sample_lead_us = 600 ").replace("eds_files = []", &format!("eds_files = [[\"\", {bad_eds:?}, \"\"]]")), "node 2: its EDS"),
+        (
+            shipped
+                .replace("backend = \"sim\"", "backend = \"can\"")
+                .replace("can_bitrate_bps = 1000000", "can_bitrate_bps = 125000"),
+            "CAN",
+        ),
+        (
+            shipped
+                .replace("backend = \"sim\"", "backend = \"can_cia402\"")
+                .replace("sample_lead_us = 500 ", "sample_lead_us = 600 ")
+                .replace("can_bitrate_bps = 1000000", "can_bitrate_bps = 800000"),
+            "CAN CiA 402 bus budget",
+        ),
+        (
+            shipped
+                .replace("backend = \"sim\"", "backend = \"can_cia402\"")
+                .replace("sample_lead_us = 500 ", "sample_lead_us = 600 ")
+                .replace(
+                    "eds_files = []",
+                    &format!("eds_files = [[\"\", {bad_eds:?}, \"\"]]"),
+                ),
+            "node 2: its EDS",
+        ),
         ("this is not toml".to_owned(), "hiprehab.toml"),
     ];
     for (i, (text, cause)) in cases.iter().enumerate() {
@@ -82,11 +138,17 @@ fn invalid_configs_exit_2_naming_the_cause() {
         std::fs::write(&f, text).unwrap();
         let (code, out) = check(&f);
         assert_eq!(code, 2, "case {i} ({cause}): {out}");
-        assert!(out.contains("INVALID") && out.contains(cause), "case {i}: {out}");
+        assert!(
+            out.contains("INVALID") && out.contains(cause),
+            "case {i}: {out}"
+        );
     }
     let (code, out) = check(&dir.path().join("absent.toml"));
     assert_eq!(code, 2);
-    assert!(out.contains("cannot read") && out.contains("absent.toml"), "{out}");
+    assert!(
+        out.contains("cannot read") && out.contains("absent.toml"),
+        "{out}"
+    );
     // without `version`: valid, read as version 1, and said so
     let f = dir.path().join("unversioned.toml");
     std::fs::write(&f, shipped.replace("version = 1 ", "# version = 1 ")).unwrap();
@@ -106,7 +168,10 @@ fn config_path_follows_the_search_order() {
     assert!(out.contains("checkout"), "{out}");
     let (code, out) = hiprehab(&["config", "path"], &[("HIPREHAB_CONFIG", "/x/y.toml")]);
     assert_eq!((code, out.trim()), (0, "/x/y.toml (HIPREHAB_CONFIG)"));
-    let (code, out) = hiprehab(&["--config", "/a/b.toml", "config", "path"], &[("HIPREHAB_CONFIG", "/x/y.toml")]);
+    let (code, out) = hiprehab(
+        &["--config", "/a/b.toml", "config", "path"],
+        &[("HIPREHAB_CONFIG", "/x/y.toml")],
+    );
     assert_eq!((code, out.trim()), (0, "/a/b.toml (--config)"));
     // `config check` without FILE checks what the order finds
     let (code, out) = hiprehab(&["config", "check"], &[]);

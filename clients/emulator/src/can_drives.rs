@@ -207,8 +207,8 @@ impl CanDrives {
                     }
                     let id = n.id;
                     let fb = rig.sample(n.motor);
-                    let tpdo2 = ext.is_multiple_of(TPDO2_EVERY_N_CYCLES)
-                        && n.tpdo2_reported != Some(ext);
+                    let tpdo2 =
+                        ext.is_multiple_of(TPDO2_EVERY_N_CYCLES) && n.tpdo2_reported != Some(ext);
                     self.send(
                         inj,
                         CanFeedback {
@@ -450,7 +450,13 @@ mod tests {
         let mut tpdo2 = Vec::new();
         for k in 0..300u64 {
             let t = 103 * MS + k * MS;
-            d.on_frame(&mut rig, &mut inj, &cmd(0x1_0000_00F0 + k, 2000), t, &mut out);
+            d.on_frame(
+                &mut rig,
+                &mut inj,
+                &cmd(0x1_0000_00F0 + k, 2000),
+                t,
+                &mut out,
+            );
             assert!(out.is_empty(), "a command is not answered");
             for _ in 0..(1 + k % 2) {
                 // Every other cycle a second SYNC (a master's slow watchdog rate would differ).
@@ -484,14 +490,26 @@ mod tests {
     fn the_sample_is_taken_when_the_sync_arrives() {
         let (mut rig, mut inj, mut d) = setup(MotorFaults::default());
         let mut out = Vec::new();
-        d.on_frame(&mut rig, &mut inj, &nmt(NmtCommand::Start, None), 0, &mut out);
+        d.on_frame(
+            &mut rig,
+            &mut inj,
+            &nmt(NmtCommand::Start, None),
+            0,
+            &mut out,
+        );
         d.on_frame(&mut rig, &mut inj, &cmd(1, 12_000), MS, &mut out);
         out.clear();
         // The motors turn under 12 V: a SYNC later samples a larger angle, both equal to the rig
         // at that instant.
         let mut counts = Vec::new();
         for t in [3 * MS, 4 * MS] {
-            d.on_frame(&mut rig, &mut inj, &cmd(t / MS, 12_000), t - MS / 2, &mut out);
+            d.on_frame(
+                &mut rig,
+                &mut inj,
+                &cmd(t / MS, 12_000),
+                t - MS / 2,
+                &mut out,
+            );
             d.on_frame(&mut rig, &mut inj, &sync(), t, &mut out);
             let expected = rig.sample(0).encoder_counts;
             let m = msgs(&mut out);
@@ -508,7 +526,13 @@ mod tests {
     fn replayed_and_misaddressed_commands_are_not_applied() {
         let (mut rig, mut inj, mut d) = setup(MotorFaults::default());
         let mut out = Vec::new();
-        d.on_frame(&mut rig, &mut inj, &nmt(NmtCommand::Start, None), 0, &mut out);
+        d.on_frame(
+            &mut rig,
+            &mut inj,
+            &nmt(NmtCommand::Start, None),
+            0,
+            &mut out,
+        );
         d.on_frame(&mut rig, &mut inj, &cmd(10, 0), MS, &mut out);
         d.on_frame(&mut rig, &mut inj, &cmd(11, 0), 2 * MS, &mut out);
         // A recorded 12 V command of cycle 9, and a duplicate of cycle 11 with 12 V: refused.

@@ -927,7 +927,10 @@ impl Cia402Drives {
                     }
                     self.nodes[k].syncs = self.nodes[k].syncs.wrapping_add(1);
                     let every = self.faults.miss_sync_every;
-                    let missing = self.faults.miss_sync_after_s.is_none_or(|s| self.after(Some(s), now_ns));
+                    let missing = self
+                        .faults
+                        .miss_sync_after_s
+                        .is_none_or(|s| self.after(Some(s), now_ns));
                     if every > 0 && missing && self.nodes[k].syncs % every == 0 {
                         self.cia_stats.syncs_missed += 1;
                         continue;
@@ -1632,8 +1635,16 @@ mod tests {
                 (b.t < 5 * MS, n)
             })
             .collect();
-        assert!(answered.iter().any(|&(before, n)| before && n == 3), "{answered:?}");
-        assert!(answered.iter().all(|&(before, n)| n == if before { 3 } else { 0 }), "{answered:?}");
+        assert!(
+            answered.iter().any(|&(before, n)| before && n == 3),
+            "{answered:?}"
+        );
+        assert!(
+            answered
+                .iter()
+                .all(|&(before, n)| n == if before { 3 } else { 0 }),
+            "{answered:?}"
+        );
         assert!(answered.iter().any(|&(_, n)| n == 0));
         // Held faults fire only after arming, counted from it.
         let mut b = Bench::new(
@@ -1657,8 +1668,16 @@ mod tests {
                 (b.t - armed_at, n)
             })
             .collect();
-        assert!(armed.iter().all(|&(dt, n)| n == if dt < 2 * MS { 3 } else { 0 }), "{armed:?}");
-        assert!(armed.iter().any(|&(_, n)| n == 3) && armed.iter().any(|&(_, n)| n == 0), "{armed:?}");
+        assert!(
+            armed
+                .iter()
+                .all(|&(dt, n)| n == if dt < 2 * MS { 3 } else { 0 }),
+            "{armed:?}"
+        );
+        assert!(
+            armed.iter().any(|&(_, n)| n == 3) && armed.iter().any(|&(_, n)| n == 0),
+            "{armed:?}"
+        );
         // Slow boot: no boot-up, no SDO answer before the delay.
         let mut b = Bench::new(
             Cia402Faults {

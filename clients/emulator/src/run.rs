@@ -18,8 +18,8 @@ use hiprehab_bus::can::{CanFrame, NodeId};
 
 use crate::can_drives::{CanDriveStats, CanDrives};
 use crate::cia402::{Cia402Drives, Cia402Faults};
-use crate::cli::CanProfile;
 use crate::cli::Args;
+use crate::cli::CanProfile;
 use crate::gravity::LegGravity;
 use crate::inject::{Injector, LinkFaults};
 use crate::rig::{Guarding, MotorFaults, Rig};
@@ -252,7 +252,10 @@ pub fn drive_filter_ids(nodes: &[NodeId]) -> Vec<u16> {
 /// RPDO1 ids: the leg's command at its first node's, the others' counted as misaddressed),
 /// non-blocking. Fails clearly without kernel CAN support or without the interface.
 pub fn open_can(iface: &str, nodes: &[NodeId]) -> anyhow::Result<socketcan::CanSocket> {
-    let filters: Vec<(u16, u16)> = drive_filter_ids(nodes).into_iter().map(|id| (id, 0x7FF)).collect();
+    let filters: Vec<(u16, u16)> = drive_filter_ids(nodes)
+        .into_iter()
+        .map(|id| (id, 0x7FF))
+        .collect();
     open_can_filtered(iface, &filters)
 }
 
@@ -267,14 +270,27 @@ pub enum BusDrives {
 
 impl BusDrives {
     /// One received frame.
-    pub fn on_frame(&mut self, rig: &mut Rig, inj: &mut Injector, f: &CanFrame, now_ns: u64, out: &mut Vec<CanFrame>) {
+    pub fn on_frame(
+        &mut self,
+        rig: &mut Rig,
+        inj: &mut Injector,
+        f: &CanFrame,
+        now_ns: u64,
+        out: &mut Vec<CanFrame>,
+    ) {
         match self {
             Self::Mcu(d) => d.on_frame(rig, inj, f, now_ns, out),
             Self::Cia402(d) => d.on_frame(rig, inj, f, now_ns, out),
         }
     }
     /// Periodic work.
-    pub fn tick(&mut self, rig: &mut Rig, inj: &mut Injector, now_ns: u64, out: &mut Vec<CanFrame>) {
+    pub fn tick(
+        &mut self,
+        rig: &mut Rig,
+        inj: &mut Injector,
+        now_ns: u64,
+        out: &mut Vec<CanFrame>,
+    ) {
         match self {
             Self::Mcu(d) => d.tick(rig, inj, now_ns, out),
             Self::Cia402(d) => d.tick(rig, inj, now_ns, out),
@@ -296,7 +312,10 @@ impl BusDrives {
 }
 
 /// [`open_can`] with explicit `(id, mask)` receive filters.
-pub fn open_can_filtered(iface: &str, filters: &[(u16, u16)]) -> anyhow::Result<socketcan::CanSocket> {
+pub fn open_can_filtered(
+    iface: &str,
+    filters: &[(u16, u16)],
+) -> anyhow::Result<socketcan::CanSocket> {
     use socketcan::{CanFilter, Socket, SocketOptions};
     probe_kernel_can()?;
     let sock = socketcan::CanSocket::open(iface).map_err(|e| {
@@ -434,10 +453,9 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
         );
     }
     let end_stop = match args.end_stop {
-        Some(s) if s.motor > motors => bail!(
-            "--end-stop {}: the config has {motors} motors",
-            s.motor
-        ),
+        Some(s) if s.motor > motors => {
+            bail!("--end-stop {}: the config has {motors} motors", s.motor)
+        }
         Some(s) => Some((s.motor - 1, s.angle_deg.to_radians())),
         None => None,
     };
@@ -492,7 +510,9 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
             );
         }
         let emcy = match args.emcy {
-            Some(e) if e.motor > motors => bail!("--emcy {}: the config has {motors} motors", e.motor),
+            Some(e) if e.motor > motors => {
+                bail!("--emcy {}: the config has {motors} motors", e.motor)
+            }
             Some(e) => Some((e.motor - 1, e.after_s)),
             None => None,
         };
@@ -505,7 +525,9 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
             heartbeat_stop_after_s: args.heartbeat_stop_after,
             bus_off_after_s: args.bus_off_after,
         };
-        if args.profile == CanProfile::Mcu && (cia402_faults != Cia402Faults::default() || args.arm_on_sigusr1) {
+        if args.profile == CanProfile::Mcu
+            && (cia402_faults != Cia402Faults::default() || args.arm_on_sigusr1)
+        {
             bail!("--sdo-abort-index, --boot-delay-ms, --miss-sync-every, --miss-sync-after, --emcy, --heartbeat-stop-after, --bus-off-after and --arm-on-sigusr1 need --profile cia402");
         }
         let mut buses = Vec::new();
@@ -526,7 +548,9 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
             };
             let sock = match args.profile {
                 CanProfile::Mcu => open_can(iface, &ids)?,
-                CanProfile::Cia402 => open_can_filtered(iface, &crate::cia402::drive_filters(&ids))?,
+                CanProfile::Cia402 => {
+                    open_can_filtered(iface, &crate::cia402::drive_filters(&ids))?
+                }
             };
             buses.push((iface.clone(), sock, drives));
         }
@@ -714,7 +738,10 @@ fn install_arm_signal() -> anyhow::Result<()> {
     // loop's ppoll treats EINTR as a timeout.
     let old = unsafe { libc::signal(libc::SIGUSR1, handler as libc::sighandler_t) };
     if old == libc::SIG_ERR {
-        bail!("installing the SIGUSR1 handler: {}", std::io::Error::last_os_error());
+        bail!(
+            "installing the SIGUSR1 handler: {}",
+            std::io::Error::last_os_error()
+        );
     }
     Ok(())
 }

@@ -261,13 +261,28 @@ mod tests {
         let (mut rig, mut inj, mut mcu) = setup();
         let mut out = Vec::new();
         // Before any command: the answer echoes cycle 0, at rest.
-        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &sample(0, 0), 0, &mut out), 1);
+        assert_eq!(
+            mcu.on_bytes(&mut rig, &mut inj, &sample(0, 0), 0, &mut out),
+            1
+        );
         for k in 0..20u32 {
             let t = u64::from(k) * 1_000_000;
             // The command at the start of the period, the request 0.5 ms later.
-            let n = mcu.on_bytes(&mut rig, &mut inj, &command(1 + 2 * k as u16, 1000 + k, 5000), t, &mut out);
+            let n = mcu.on_bytes(
+                &mut rig,
+                &mut inj,
+                &command(1 + 2 * k as u16, 1000 + k, 5000),
+                t,
+                &mut out,
+            );
             assert_eq!(n, 1);
-            let n = mcu.on_bytes(&mut rig, &mut inj, &sample(2 + 2 * k as u16, 1000 + k), t + 500_000, &mut out);
+            let n = mcu.on_bytes(
+                &mut rig,
+                &mut inj,
+                &sample(2 + 2 * k as u16, 1000 + k),
+                t + 500_000,
+                &mut out,
+            );
             assert_eq!(n, 1);
         }
         let fb = answers(&out);
@@ -282,13 +297,19 @@ mod tests {
         // Sampled at the request, 0.5 ms after the first +5 V: already moving.
         assert!(fb[20].motors()[0].encoder_counts > fb[1].motors()[0].encoder_counts);
         let s = mcu.stats();
-        assert_eq!((s.frames_rx, s.samples_rx, s.frames_tx, s.missing_commands), (20, 21, 21, 0));
+        assert_eq!(
+            (s.frames_rx, s.samples_rx, s.frames_tx, s.missing_commands),
+            (20, 21, 21, 0)
+        );
         // A request for another motor count is rejected like such a command.
         let r = SerialSampleRequest::new(99, 0, 2).unwrap();
         let mut buf = [0u8; 64];
         let n = r.encode(&mut buf).unwrap();
         out.clear();
-        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &buf[..n], 30_000_000, &mut out), 0);
+        assert_eq!(
+            mcu.on_bytes(&mut rig, &mut inj, &buf[..n], 30_000_000, &mut out),
+            0
+        );
         assert!(out.is_empty());
         assert_eq!(mcu.stats().frames_bad, 1);
     }
@@ -327,29 +348,99 @@ mod tests {
         let mut out = Vec::new();
         let recorded = command(10, 100, 5000);
         assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &recorded, 0, &mut out), 1);
-        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &sample(11, 100), 500_000, &mut out), 1);
-        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &command(12, 101, 0), 1_000_000, &mut out), 1);
+        assert_eq!(
+            mcu.on_bytes(&mut rig, &mut inj, &sample(11, 100), 500_000, &mut out),
+            1
+        );
+        assert_eq!(
+            mcu.on_bytes(
+                &mut rig,
+                &mut inj,
+                &command(12, 101, 0),
+                1_000_000,
+                &mut out
+            ),
+            1
+        );
         // the recorded +5 V command again (twice), and the recorded request: refused, no answer
-        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &recorded, 1_100_000, &mut out), 0);
-        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &recorded, 1_150_000, &mut out), 0);
-        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &sample(11, 100), 1_200_000, &mut out), 0);
-        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &sample(13, 101), 1_500_000, &mut out), 1);
-        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &command(12, 101, 0), 1_600_000, &mut out), 0, "a duplicate");
+        assert_eq!(
+            mcu.on_bytes(&mut rig, &mut inj, &recorded, 1_100_000, &mut out),
+            0
+        );
+        assert_eq!(
+            mcu.on_bytes(&mut rig, &mut inj, &recorded, 1_150_000, &mut out),
+            0
+        );
+        assert_eq!(
+            mcu.on_bytes(&mut rig, &mut inj, &sample(11, 100), 1_200_000, &mut out),
+            0
+        );
+        assert_eq!(
+            mcu.on_bytes(&mut rig, &mut inj, &sample(13, 101), 1_500_000, &mut out),
+            1
+        );
+        assert_eq!(
+            mcu.on_bytes(
+                &mut rig,
+                &mut inj,
+                &command(12, 101, 0),
+                1_600_000,
+                &mut out
+            ),
+            0,
+            "a duplicate"
+        );
         let fb = answers(&out);
         assert_eq!(fb.len(), 2, "the replayed request got no answer");
-        assert_eq!(fb[1].cycle_echo, 101, "the replayed command was not applied");
+        assert_eq!(
+            fb[1].cycle_echo, 101,
+            "the replayed command was not applied"
+        );
         assert_eq!(mcu.stats().replayed_frames, 4);
         // a replay of recorded frames out of their order never gets in
         for (k, seq) in [5u16, 9, 7, 11, 3].into_iter().enumerate() {
-            assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &command(seq, 90, 5000), 2_000_000 + k as u64, &mut out), 0);
+            assert_eq!(
+                mcu.on_bytes(
+                    &mut rig,
+                    &mut inj,
+                    &command(seq, 90, 5000),
+                    2_000_000 + k as u64,
+                    &mut out
+                ),
+                0
+            );
         }
         assert_eq!(mcu.stats().replayed_frames, 9);
         // a restarted master (seq from 0): followed at its third consecutive frame
         out.clear();
-        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &command(0, 1, 1000), 3_000_000, &mut out), 0);
-        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &sample(1, 1), 3_500_000, &mut out), 0);
-        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &command(2, 2, 1000), 4_000_000, &mut out), 1);
-        assert_eq!(mcu.on_bytes(&mut rig, &mut inj, &sample(3, 2), 4_500_000, &mut out), 1);
+        assert_eq!(
+            mcu.on_bytes(
+                &mut rig,
+                &mut inj,
+                &command(0, 1, 1000),
+                3_000_000,
+                &mut out
+            ),
+            0
+        );
+        assert_eq!(
+            mcu.on_bytes(&mut rig, &mut inj, &sample(1, 1), 3_500_000, &mut out),
+            0
+        );
+        assert_eq!(
+            mcu.on_bytes(
+                &mut rig,
+                &mut inj,
+                &command(2, 2, 1000),
+                4_000_000,
+                &mut out
+            ),
+            1
+        );
+        assert_eq!(
+            mcu.on_bytes(&mut rig, &mut inj, &sample(3, 2), 4_500_000, &mut out),
+            1
+        );
         let fb = answers(&out);
         assert_eq!((fb.len(), fb[0].cycle_echo), (1, 2));
         assert_eq!(mcu.stats().replayed_frames, 11);

@@ -64,8 +64,8 @@ use std::collections::HashMap;
 
 use hdrhistogram::Histogram;
 use hiprehab_shm::{
-    active_legs, active_motor_slots, codes::bit_names, fault_names, motor_fault, Counters, State, Telemetry,
-    MAX_MOTORS,
+    active_legs, active_motor_slots, codes::bit_names, fault_names, motor_fault, Counters, State,
+    Telemetry, MAX_MOTORS,
 };
 
 fn motor_fault_names(bits: u32) -> impl Iterator<Item = &'static str> + Clone {
@@ -143,11 +143,23 @@ pub fn parse_marks(text: &str) -> anyhow::Result<Vec<ExerciseMark>> {
             continue;
         }
         let f: Vec<&str> = line.split(',').map(str::trim).collect();
-        anyhow::ensure!(f.len() == 3, "marks line {}: expected name,start_s,end_s", n + 1);
-        let start_s: f64 = f[1].parse().map_err(|e| anyhow::anyhow!("marks line {}: {e}", n + 1))?;
-        let end_s: f64 = f[2].parse().map_err(|e| anyhow::anyhow!("marks line {}: {e}", n + 1))?;
+        anyhow::ensure!(
+            f.len() == 3,
+            "marks line {}: expected name,start_s,end_s",
+            n + 1
+        );
+        let start_s: f64 = f[1]
+            .parse()
+            .map_err(|e| anyhow::anyhow!("marks line {}: {e}", n + 1))?;
+        let end_s: f64 = f[2]
+            .parse()
+            .map_err(|e| anyhow::anyhow!("marks line {}: {e}", n + 1))?;
         anyhow::ensure!(end_s > start_s, "marks line {}: end before start", n + 1);
-        out.push(ExerciseMark { name: f[0].to_owned(), start_s, end_s });
+        out.push(ExerciseMark {
+            name: f[0].to_owned(),
+            start_s,
+            end_s,
+        });
     }
     Ok(out)
 }
@@ -350,7 +362,10 @@ mod nan_none {
 /// The Table-4 metrics over samples `(t_s from the motion start, |e| in deg)` of a reference
 /// with period `period_s`: the same definitions, loop and tie-breaking as
 /// `hiprehab::sim::motor_metrics` (daemon/core/src/sim.rs).
-pub fn motor_metrics(samples: impl Iterator<Item = (f64, f64)> + Clone, period_s: f64) -> MotorMetrics {
+pub fn motor_metrics(
+    samples: impl Iterator<Item = (f64, f64)> + Clone,
+    period_s: f64,
+) -> MotorMetrics {
     let mut out = MotorMetrics::default();
     let (mut sum, mut count) = (0.0, 0usize);
     let mut peak_t = 0.0;
@@ -372,7 +387,13 @@ pub fn motor_metrics(samples: impl Iterator<Item = (f64, f64)> + Clone, period_s
     out.stable_deg = if count > 0 { sum / count as f64 } else { 0.0 };
     out.convergence_s = samples
         .filter(|(t, e)| *t >= peak_t && *e <= out.stable_deg)
-        .map(|(t, _)| if out.max_error_deg <= out.stable_deg { 0.0 } else { t })
+        .map(|(t, _)| {
+            if out.max_error_deg <= out.stable_deg {
+                0.0
+            } else {
+                t
+            }
+        })
         .next()
         .unwrap_or(f64::NAN);
     out
@@ -616,7 +637,10 @@ impl Analyzer {
     pub fn new(cfg: AnalyzerConfig, marks: Vec<ExerciseMark>) -> Self {
         let h = || Histogram::<u64>::new(3).expect("histogram");
         Analyzer {
-            out: Analysis { config: cfg.clone(), ..Default::default() },
+            out: Analysis {
+                config: cfg.clone(),
+                ..Default::default()
+            },
             cfg,
             marks,
             last: None,
@@ -673,7 +697,11 @@ impl Analyzer {
             .map(|&(a, b)| {
                 let lo = a.max(first);
                 let hi = b.min(last);
-                if hi >= lo { hi - lo + 1 } else { 0 }
+                if hi >= lo {
+                    hi - lo + 1
+                } else {
+                    0
+                }
             })
             .sum()
     }
@@ -732,7 +760,12 @@ impl Analyzer {
                 self.out.counts.expected += t.cycle - prev.cycle;
                 if t.cycle > prev.cycle + 1 {
                     let after_s = t_rel(prev.timestamp_ns, self.out.t0_ns);
-                    gap = Some(self.record_gap(prev.cycle + 1, t.cycle - 1, after_s, Some(t.timestamp_ns)));
+                    gap = Some(self.record_gap(
+                        prev.cycle + 1,
+                        t.cycle - 1,
+                        after_s,
+                        Some(t.timestamp_ns),
+                    ));
                 }
             }
         }
@@ -754,7 +787,10 @@ impl Analyzer {
         // counters
         if let Some(prev) = &self.last {
             let (a, b) = (&prev.counters, &t.counters);
-            if b.cycles < a.cycles || b.deadline_misses < a.deadline_misses || b.fault_events < a.fault_events {
+            if b.cycles < a.cycles
+                || b.deadline_misses < a.deadline_misses
+                || b.fault_events < a.fault_events
+            {
                 self.out.counters.reset_seen = true;
             }
         }
@@ -771,7 +807,9 @@ impl Analyzer {
                 to_state: state_name(t.state).to_owned(),
                 fault_bits: t.fault_bits,
                 faults: fault_names(t.fault_bits).map(str::to_owned).collect(),
-                new_faults: fault_names(t.fault_bits & !prev_bits).map(str::to_owned).collect(),
+                new_faults: fault_names(t.fault_bits & !prev_bits)
+                    .map(str::to_owned)
+                    .collect(),
             };
             // record the first sample only if it is not a plain Disabled/Enabled without faults
             let interesting = !first || t.fault_bits != 0 || t.state >= State::Fault as u8;
@@ -781,7 +819,11 @@ impl Analyzer {
         }
         // drive-reported motor faults: every onset, per motor
         for slot in active_motor_slots(t.leg_mask) {
-            let prev = if restart { 0 } else { self.last.map_or(0, |p| p.motors[slot].fault) };
+            let prev = if restart {
+                0
+            } else {
+                self.last.map_or(0, |p| p.motors[slot].fault)
+            };
             let bits = t.motors[slot].fault;
             let new = bits & !prev;
             if new != 0 {
@@ -819,7 +861,10 @@ impl Analyzer {
         let run_broken = restart
             || !enabled
             || t.leg_mask != self.run_leg_mask
-            || self.run.last().is_some_and(|r| t_s - r.t_s > self.cfg.min_pause_s)
+            || self
+                .run
+                .last()
+                .is_some_and(|r| t_s - r.t_s > self.cfg.min_pause_s)
             || (self.run.len() as f64) * self.cfg.period_s >= self.cfg.max_run_s;
         if run_broken && !self.run.is_empty() {
             self.flush_run();
@@ -829,7 +874,9 @@ impl Analyzer {
                 self.run_start_cycle = t.cycle;
                 self.run_leg_mask = t.leg_mask;
             }
-            let per_motor = |f: fn(&hiprehab_shm::MotorTelemetry) -> f64| t.motors.each_ref().map(|m| f(m) as f32);
+            let per_motor = |f: fn(&hiprehab_shm::MotorTelemetry) -> f64| {
+                t.motors.each_ref().map(|m| f(m) as f32)
+            };
             let e = per_motor(|m| m.e_rad);
             let mut pr = [[0f64; 3]; 2];
             let mut pf = [[0f32; 3]; 2];
@@ -861,7 +908,13 @@ impl Analyzer {
         let segs = if self.marks.is_empty() {
             segment_run(&run, self.run_leg_mask, &self.cfg)
         } else {
-            mark_segments(&run, self.run_leg_mask, &self.marks, self.cfg.period_s, self.cfg.u_max_v)
+            mark_segments(
+                &run,
+                self.run_leg_mask,
+                &self.marks,
+                self.cfg.period_s,
+                self.cfg.u_max_v,
+            )
         };
         for mut s in segs {
             s.index = self.out.segments.len() + 1;
@@ -897,7 +950,11 @@ impl Analyzer {
 
 /// Mid-line crossing period estimate of `x` sampled at `t`: `(period, "crossings")` or `None`.
 fn estimate_period(t: &[f64], x: &[f64]) -> Option<f64> {
-    let (lo, hi) = x.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| (l.min(*v), h.max(*v)));
+    let (lo, hi) = x
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| {
+            (l.min(*v), h.max(*v))
+        });
     if hi.partial_cmp(&lo) != Some(std::cmp::Ordering::Greater) {
         return None;
     }
@@ -907,7 +964,13 @@ fn estimate_period(t: &[f64], x: &[f64]) -> Option<f64> {
     let mut crossings = Vec::new();
     for (ti, xi) in t.iter().zip(x) {
         let d = xi - mid;
-        let s = if d > hyst { 1 } else if d < -hyst { -1 } else { 0 };
+        let s = if d > hyst {
+            1
+        } else if d < -hyst {
+            -1
+        } else {
+            0
+        };
         if s != 0 && s != sign {
             if sign != 0 {
                 crossings.push(*ti);
@@ -926,7 +989,15 @@ fn estimate_period(t: &[f64], x: &[f64]) -> Option<f64> {
 
 /// The control-quality figures of motor `slot` over a segment's samples at scheduled times `t`
 /// (module docs); `period` only when estimated from crossings; `name` the segment's name.
-fn segment_quality(recs: &[RunRec], t: &[f64], slot: usize, period: Option<f64>, name: &str, cfg_period_s: f64, u_max_v: f64) -> SegmentQuality {
+fn segment_quality(
+    recs: &[RunRec],
+    t: &[f64],
+    slot: usize,
+    period: Option<f64>,
+    name: &str,
+    cfg_period_s: f64,
+    u_max_v: f64,
+) -> SegmentQuality {
     let col = |f: &dyn Fn(&RunRec) -> f32| recs.iter().map(|r| f(r) as f64).collect::<Vec<f64>>();
     let leg = slot / hiprehab_shm::MOTORS_PER_LEG * hiprehab_shm::MOTORS_PER_LEG;
     let speed: Vec<f64> = recs
@@ -936,18 +1007,45 @@ fn segment_quality(recs: &[RunRec], t: &[f64], slot: usize, period: Option<f64>,
             quality::motion_ref_speed_rad_s(&v)
         })
         .collect();
-    let (e, u, uu, i) = (col(&|r| r.e_rad[slot]), col(&|r| r.u_v[slot]), col(&|r| r.u_unsat_v[slot]), col(&|r| r.current_a[slot]));
+    let (e, u, uu, i) = (
+        col(&|r| r.e_rad[slot]),
+        col(&|r| r.u_v[slot]),
+        col(&|r| r.u_unsat_v[slot]),
+        col(&|r| r.current_a[slot]),
+    );
     let q = quality::motor_quality(
-        &MotorSignals { t_s: t, e_rad: &e, u_v: &u, u_unsat_v: &uu, current_a: &i, speed_rad_s: &speed },
+        &MotorSignals {
+            t_s: t,
+            e_rad: &e,
+            u_v: &u,
+            u_unsat_v: &uu,
+            current_a: &i,
+            speed_rad_s: &speed,
+        },
         period,
         cfg_period_s,
         u_max_v,
     );
-    let paper = PaperMotion::from_name(name).zip(q.tracking_deg).map(|(m, fig)| {
-        let c = quality::compare_deg(fig, m.paper()[slot % hiprehab_shm::MOTORS_PER_LEG].max_error_deg);
-        PaperComparison { paper_max_error_deg: c.paper_deg, bound_deg: c.bound_deg, ratio: c.ratio, within: c.within, within_half: c.within_half }
-    });
-    let max_i2t = recs.iter().map(|r| r.i2t_frac[slot] as f64).filter(|x| x.is_finite()).reduce(f64::max);
+    let paper = PaperMotion::from_name(name)
+        .zip(q.tracking_deg)
+        .map(|(m, fig)| {
+            let c = quality::compare_deg(
+                fig,
+                m.paper()[slot % hiprehab_shm::MOTORS_PER_LEG].max_error_deg,
+            );
+            PaperComparison {
+                paper_max_error_deg: c.paper_deg,
+                bound_deg: c.bound_deg,
+                ratio: c.ratio,
+                within: c.within,
+                within_half: c.within_half,
+            }
+        });
+    let max_i2t = recs
+        .iter()
+        .map(|r| r.i2t_frac[slot] as f64)
+        .filter(|x| x.is_finite())
+        .reduce(f64::max);
     SegmentQuality {
         tracking_deg: q.tracking_deg,
         paper,
@@ -959,7 +1057,14 @@ fn segment_quality(recs: &[RunRec], t: &[f64], slot: usize, period: Option<f64>,
     }
 }
 
-fn build_segment(recs: &[RunRec], leg_mask: u8, name: Option<&str>, source: &str, period_s: f64, u_max_v: f64) -> Option<Segment> {
+fn build_segment(
+    recs: &[RunRec],
+    leg_mask: u8,
+    name: Option<&str>,
+    source: &str,
+    period_s: f64,
+    u_max_v: f64,
+) -> Option<Segment> {
     if recs.len() < 2 {
         return None;
     }
@@ -968,7 +1073,10 @@ fn build_segment(recs: &[RunRec], leg_mask: u8, name: Option<&str>, source: &str
     // simulation (t = k·dt): the wake-up jitter in the timestamps does not move samples across
     // the period boundaries.
     let c0 = recs[0].cycle;
-    let t: Vec<f64> = recs.iter().map(|r| r.cycle.saturating_sub(c0) as f64 * period_s).collect();
+    let t: Vec<f64> = recs
+        .iter()
+        .map(|r| r.cycle.saturating_sub(c0) as f64 * period_s)
+        .collect();
     let duration = *t.last().unwrap();
     // dominant axis by total |Δref|
     let mut tot = [0f64; 3];
@@ -984,19 +1092,31 @@ fn build_segment(recs: &[RunRec], leg_mask: u8, name: Option<&str>, source: &str
     let share = if sum > 0.0 { tot[axis] / sum } else { 0.0 };
     // leg with the largest range on that axis
     let range = |leg: usize| {
-        let (lo, hi) = recs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), r| {
-            (l.min(r.pose_ref[leg][axis]), h.max(r.pose_ref[leg][axis]))
-        });
+        let (lo, hi) = recs
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), r| {
+                (l.min(r.pose_ref[leg][axis]), h.max(r.pose_ref[leg][axis]))
+            });
         hi - lo
     };
-    let leg = active_legs(leg_mask).max_by(|&a, &b| range(a as usize).total_cmp(&range(b as usize))).unwrap_or(0) as usize;
+    let leg = active_legs(leg_mask)
+        .max_by(|&a, &b| range(a as usize).total_cmp(&range(b as usize)))
+        .unwrap_or(0) as usize;
     let x: Vec<f64> = recs.iter().map(|r| r.pose_ref[leg][axis]).collect();
     let (period, period_source) = match estimate_period(&t, &x) {
         Some(p) => (p, "crossings"),
         None => (0.5 * duration, "half_segment"),
     };
-    let dt = if recs.len() > 1 { duration / (recs.len() - 1) as f64 } else { 0.0 };
-    let default_name = if share >= 0.0 && sum > 0.0 { axis_motion_name(axis) } else { "hold" };
+    let dt = if recs.len() > 1 {
+        duration / (recs.len() - 1) as f64
+    } else {
+        0.0
+    };
+    let default_name = if share >= 0.0 && sum > 0.0 {
+        axis_motion_name(axis)
+    } else {
+        "hold"
+    };
     let seg_name = name.unwrap_or(default_name);
     let quality_period = (period_source == "crossings").then_some(period);
     let motors = active_motor_slots(leg_mask)
@@ -1004,7 +1124,9 @@ fn build_segment(recs: &[RunRec], leg_mask: u8, name: Option<&str>, source: &str
             slot,
             name: MOTOR_NAMES[slot].to_owned(),
             metrics: motor_metrics(
-                t.iter().zip(recs).map(move |(ti, r)| (*ti, (r.e_rad[slot] as f64).abs().to_degrees())),
+                t.iter()
+                    .zip(recs)
+                    .map(move |(ti, r)| (*ti, (r.e_rad[slot] as f64).abs().to_degrees())),
                 period,
             ),
             quality: segment_quality(recs, &t, slot, quality_period, seg_name, period_s, u_max_v),
@@ -1016,16 +1138,26 @@ fn build_segment(recs: &[RunRec], leg_mask: u8, name: Option<&str>, source: &str
             let mut err = [0f64; 3];
             let mut amp = [0f64; 3];
             for a in 0..3 {
-                let (lo, hi) = recs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), r| {
-                    (lo.min(r.pose_ref[l][a]), hi.max(r.pose_ref[l][a]))
-                });
+                let (lo, hi) = recs
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), r| {
+                        (lo.min(r.pose_ref[l][a]), hi.max(r.pose_ref[l][a]))
+                    });
                 amp[a] = (0.5 * (hi - lo)).to_degrees();
                 err[a] = recs
                     .iter()
-                    .map(|r| (r.pose_ref[l][a] - r.pose_fk[l][a] as f64).abs().to_degrees())
+                    .map(|r| {
+                        (r.pose_ref[l][a] - r.pose_fk[l][a] as f64)
+                            .abs()
+                            .to_degrees()
+                    })
                     .fold(0.0, f64::max);
             }
-            SegmentPose { leg: LEG_NAMES[l].to_owned(), max_pose_error_deg: err, amplitude_deg: amp }
+            SegmentPose {
+                leg: LEG_NAMES[l].to_owned(),
+                max_pose_error_deg: err,
+                amplitude_deg: amp,
+            }
         })
         .collect();
     Some(Segment {
@@ -1061,7 +1193,9 @@ fn segment_run(run: &[RunRec], leg_mask: u8, cfg: &AnalyzerConfig) -> Vec<Segmen
             if i > 0 {
                 for leg in active_legs(leg_mask) {
                     for a in 0..3 {
-                        s[a] += (run[i].pose_ref[leg as usize][a] - run[i - 1].pose_ref[leg as usize][a]).abs();
+                        s[a] += (run[i].pose_ref[leg as usize][a]
+                            - run[i - 1].pose_ref[leg as usize][a])
+                            .abs();
                     }
                 }
             }
@@ -1099,7 +1233,8 @@ fn segment_run(run: &[RunRec], leg_mask: u8, cfg: &AnalyzerConfig) -> Vec<Segmen
                 }
             }
             let sum: f64 = tot.iter().sum();
-            let axis = (sum > 0.0).then(|| (0..3).max_by(|&x, &y| tot[x].total_cmp(&tot[y])).unwrap());
+            let axis =
+                (sum > 0.0).then(|| (0..3).max_by(|&x, &y| tot[x].total_cmp(&tot[y])).unwrap());
             blocks.push((b0, b1, axis));
             b0 = b1 + 1;
         }
@@ -1148,7 +1283,14 @@ fn segment_run(run: &[RunRec], leg_mask: u8, cfg: &AnalyzerConfig) -> Vec<Segmen
             }
         }
         for (r0, r1, _) in runs {
-            if let Some(mut seg) = build_segment(&run[r0..=r1], leg_mask, None, "motion", cfg.period_s, cfg.u_max_v) {
+            if let Some(mut seg) = build_segment(
+                &run[r0..=r1],
+                leg_mask,
+                None,
+                "motion",
+                cfg.period_s,
+                cfg.u_max_v,
+            ) {
                 if seg.dominant_share < cfg.dominant_share {
                     seg.name = "mixed".to_owned();
                     // Not one of the paper's motions: no Table-4 cell to compare with.
@@ -1163,13 +1305,26 @@ fn segment_run(run: &[RunRec], leg_mask: u8, cfg: &AnalyzerConfig) -> Vec<Segmen
     out
 }
 
-fn mark_segments(run: &[RunRec], leg_mask: u8, marks: &[ExerciseMark], period_s: f64, u_max_v: f64) -> Vec<Segment> {
+fn mark_segments(
+    run: &[RunRec],
+    leg_mask: u8,
+    marks: &[ExerciseMark],
+    period_s: f64,
+    u_max_v: f64,
+) -> Vec<Segment> {
     let mut out = Vec::new();
     for m in marks {
         let s = run.partition_point(|r| r.t_s < m.start_s);
         let e = run.partition_point(|r| r.t_s <= m.end_s);
         if e > s + 1 {
-            if let Some(seg) = build_segment(&run[s..e], leg_mask, Some(&m.name), "mark", period_s, u_max_v) {
+            if let Some(seg) = build_segment(
+                &run[s..e],
+                leg_mask,
+                Some(&m.name),
+                "mark",
+                period_s,
+                u_max_v,
+            ) {
                 out.push(seg);
             }
         }
@@ -1213,7 +1368,10 @@ mod tests {
         }
         let (an, _) = a.finish(Some((1001, 1004)));
         assert_eq!(gaps.len(), 3);
-        assert_eq!((gaps[0].first_missing, gaps[0].last_missing, gaps[0].count), (100, 109, 10));
+        assert_eq!(
+            (gaps[0].first_missing, gaps[0].last_missing, gaps[0].count),
+            (100, 109, 10)
+        );
         assert_eq!(gaps[0].cause, GapCause::NotReceived);
         assert_eq!((gaps[1].first_missing, gaps[1].last_missing), (500, 500));
         assert_eq!(gaps[2].cause, GapCause::QueueOverflow);
@@ -1291,7 +1449,11 @@ mod tests {
         assert!((m.max_error_deg - 1.0).abs() < 1e-12);
         assert!((m.stable_deg - 0.1).abs() < 1e-9);
         // |e| falls to 0.1 + 0.9 exp(-t/0.05) ≤ stable only when the exponential is ~0
-        assert!(m.convergence_s > 0.5 && m.convergence_s < 1.5, "{}", m.convergence_s);
+        assert!(
+            m.convergence_s > 0.5 && m.convergence_s < 1.5,
+            "{}",
+            m.convergence_s
+        );
         // never above the stable value → 0
         let flat: Vec<(f64, f64)> = (0..2000).map(|k| (k as f64 * dt, 0.5)).collect();
         assert_eq!(motor_metrics(flat.iter().copied(), 1.0).convergence_s, 0.0);
@@ -1339,24 +1501,44 @@ mod tests {
             t += dt;
         }
         let (an, _) = a.finish(None);
-        assert_eq!(an.segments.len(), 2, "{:#?}", an.segments.iter().map(|s| (&s.name, s.start_s, s.duration_s)).collect::<Vec<_>>());
+        assert_eq!(
+            an.segments.len(),
+            2,
+            "{:#?}",
+            an.segments
+                .iter()
+                .map(|s| (&s.name, s.start_s, s.duration_s))
+                .collect::<Vec<_>>()
+        );
         let s = &an.segments[0];
         assert_eq!(s.name, "flexion");
         assert_eq!(an.segments[1].name, "abduction");
         assert!((s.period_s - 1.0).abs() < 0.01, "period {}", s.period_s);
-        assert!((s.duration_s - 2.0).abs() < 0.01, "duration {}", s.duration_s);
+        assert!(
+            (s.duration_s - 2.0).abs() < 0.01,
+            "duration {}",
+            s.duration_s
+        );
         assert!(s.second_period_complete);
         let m = &s.motors[0].metrics;
         // max at t = 0: 0.2°; second period mean of 0.2 e^{-t/0.1} (≈ 0 there) + 0.05·2/π
         assert!((m.max_error_deg - 0.2).abs() < 1e-4, "{m:?}");
         let expected_stable = 0.05 * 2.0 / PI + 0.2 * 0.1 * ((-10f64).exp() - (-20f64).exp());
-        assert!((m.stable_deg - expected_stable).abs() < 2e-4, "{} vs {expected_stable}", m.stable_deg);
+        assert!(
+            (m.stable_deg - expected_stable).abs() < 2e-4,
+            "{} vs {expected_stable}",
+            m.stable_deg
+        );
         // convergence: first t with 0.2 e^{-t/0.1} + 0.05|sin 2πt| ≤ 0.0318
         let conv = (0..2000)
             .map(|k| k as f64 * dt)
             .find(|&t| 0.2 * (-t / 0.1).exp() + 0.05 * (2.0 * PI * t).sin().abs() <= m.stable_deg)
             .unwrap();
-        assert!((m.convergence_s - conv).abs() < 2e-3, "{} vs {conv}", m.convergence_s);
+        assert!(
+            (m.convergence_s - conv).abs() < 2e-3,
+            "{} vs {conv}",
+            m.convergence_s
+        );
         // constant error motor
         let m2 = &s.motors[1].metrics;
         assert!((m2.max_error_deg - 0.01).abs() < 1e-6 && m2.convergence_s == 0.0);

@@ -33,18 +33,53 @@ pub fn plot_bode(out: &Path, title: &str, curves: &[BodeCurve], nyquist_hz: f64)
     if curves.is_empty() || curves.iter().any(|c| c.points.is_empty()) {
         return Err(anyhow!("a Bode plot needs at least one non-empty curve"));
     }
-    let f_lo = curves.iter().map(|c| c.points[0].f_hz).fold(f64::INFINITY, f64::min);
-    let f_hi = curves.iter().map(|c| c.points[c.points.len() - 1].f_hz).fold(0.0, f64::max).max(nyquist_hz);
+    let f_lo = curves
+        .iter()
+        .map(|c| c.points[0].f_hz)
+        .fold(f64::INFINITY, f64::min);
+    let f_hi = curves
+        .iter()
+        .map(|c| c.points[c.points.len() - 1].f_hz)
+        .fold(0.0, f64::max)
+        .max(nyquist_hz);
     let finite = |v: f64| v.is_finite();
-    let mag: Vec<f64> = curves.iter().flat_map(|c| c.points.iter().map(|p| p.mag_db)).filter(|v| finite(*v)).collect();
-    let ph: Vec<f64> = curves.iter().flat_map(|c| c.points.iter().map(|p| p.phase_deg)).filter(|v| finite(*v)).collect();
-    let (m_lo, m_hi) = (mag.iter().copied().fold(f64::INFINITY, f64::min).max(-120.0), mag.iter().copied().fold(f64::NEG_INFINITY, f64::max).min(160.0));
-    let (p_lo, p_hi) = (ph.iter().copied().fold(f64::INFINITY, f64::min).max(-720.0), ph.iter().copied().fold(f64::NEG_INFINITY, f64::max));
+    let mag: Vec<f64> = curves
+        .iter()
+        .flat_map(|c| c.points.iter().map(|p| p.mag_db))
+        .filter(|v| finite(*v))
+        .collect();
+    let ph: Vec<f64> = curves
+        .iter()
+        .flat_map(|c| c.points.iter().map(|p| p.phase_deg))
+        .filter(|v| finite(*v))
+        .collect();
+    let (m_lo, m_hi) = (
+        mag.iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min)
+            .max(-120.0),
+        mag.iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max)
+            .min(160.0),
+    );
+    let (p_lo, p_hi) = (
+        ph.iter().copied().fold(f64::INFINITY, f64::min).max(-720.0),
+        ph.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+    );
     let root = BitMapBackend::new(out, (1400, 1000)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-    let root = root.titled(title, (FONT_NAME, 26)).map_err(|e| anyhow!("{e}"))?;
+    let root = root
+        .titled(title, (FONT_NAME, 26))
+        .map_err(|e| anyhow!("{e}"))?;
     let (top, bottom) = root.split_vertically(470);
-    let draw = |area: &DrawingArea<BitMapBackend, plotters::coord::Shift>, y: (f64, f64), y_desc: &str, pick: &dyn Fn(&BodePoint) -> f64, line: f64, legend: bool| -> Result<()> {
+    let draw = |area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
+                y: (f64, f64),
+                y_desc: &str,
+                pick: &dyn Fn(&BodePoint) -> f64,
+                line: f64,
+                legend: bool|
+     -> Result<()> {
         let mut chart = ChartBuilder::on(area)
             .margin(15)
             .margin_right(40)
@@ -62,10 +97,16 @@ pub fn plot_bode(out: &Path, title: &str, curves: &[BodeCurve], nyquist_hz: f64)
             .draw()
             .map_err(|e| anyhow!("{e}"))?;
         chart
-            .draw_series(LineSeries::new([(f_lo, line), (f_hi, line)], BLACK.stroke_width(1)))
+            .draw_series(LineSeries::new(
+                [(f_lo, line), (f_hi, line)],
+                BLACK.stroke_width(1),
+            ))
             .map_err(|e| anyhow!("{e}"))?;
         chart
-            .draw_series(LineSeries::new([(nyquist_hz, y.0 - 5.0), (nyquist_hz, y.1 + 5.0)], RGBColor(120, 120, 120).stroke_width(1)))
+            .draw_series(LineSeries::new(
+                [(nyquist_hz, y.0 - 5.0), (nyquist_hz, y.1 + 5.0)],
+                RGBColor(120, 120, 120).stroke_width(1),
+            ))
             .map_err(|e| anyhow!("{e}"))?
             .label(format!("Nyquist {nyquist_hz:.0} Hz"))
             .legend(|(x, yy)| PathElement::new([(x, yy), (x + 20, yy)], RGBColor(120, 120, 120)));
@@ -73,12 +114,17 @@ pub fn plot_bode(out: &Path, title: &str, curves: &[BodeCurve], nyquist_hz: f64)
             let col = COLOURS[i % COLOURS.len()];
             let s = chart
                 .draw_series(LineSeries::new(
-                    c.points.iter().filter(|p| pick(p).is_finite()).map(|p| (p.f_hz, pick(p).clamp(y.0 - 5.0, y.1 + 5.0))),
+                    c.points
+                        .iter()
+                        .filter(|p| pick(p).is_finite())
+                        .map(|p| (p.f_hz, pick(p).clamp(y.0 - 5.0, y.1 + 5.0))),
                     col.stroke_width(2),
                 ))
                 .map_err(|e| anyhow!("{e}"))?;
             if legend {
-                s.label(c.label.clone()).legend(move |(x, yy)| PathElement::new([(x, yy), (x + 20, yy)], col.stroke_width(2)));
+                s.label(c.label.clone()).legend(move |(x, yy)| {
+                    PathElement::new([(x, yy), (x + 20, yy)], col.stroke_width(2))
+                });
             }
         }
         if legend {
@@ -94,7 +140,15 @@ pub fn plot_bode(out: &Path, title: &str, curves: &[BodeCurve], nyquist_hz: f64)
         Ok(())
     };
     draw(&top, (m_lo, m_hi), "|L| (dB)", &|p| p.mag_db, 0.0, true)?;
-    draw(&bottom, (p_lo, p_hi), "arg L (deg)", &|p| p.phase_deg, -180.0, false)?;
-    root.present().with_context(|| format!("writing {}", out.display()))?;
+    draw(
+        &bottom,
+        (p_lo, p_hi),
+        "arg L (deg)",
+        &|p| p.phase_deg,
+        -180.0,
+        false,
+    )?;
+    root.present()
+        .with_context(|| format!("writing {}", out.display()))?;
     Ok(())
 }

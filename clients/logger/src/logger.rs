@@ -43,8 +43,9 @@ use hiprehab::config::{Config, LoggerConfig, RecordMode};
 use crate::analysis::{parse_marks, Analyzer, AnalyzerConfig, ExerciseMark, GapCause};
 use crate::mcap_io::{clock_pair, utc_rfc3339, utc_stamp, LogEvent, LogOptions, LogWriter};
 use crate::sessions::{
-    boot_tag, clock_is_sane, planner_of_node, prune, recording_stem, unix_now_s, IdleDecimator, PlannerSeen, PruneLimits,
-    SessionDetector, Transition, CLOCK_SANE_AFTER_UNIX_S, IDLE, PLANNER_POLL,
+    boot_tag, clock_is_sane, planner_of_node, prune, recording_stem, unix_now_s, IdleDecimator,
+    PlannerSeen, PruneLimits, SessionDetector, Transition, CLOCK_SANE_AFTER_UNIX_S, IDLE,
+    PLANNER_POLL,
 };
 use crate::summary::{LoggerStats, Summary, WriteFailure};
 
@@ -152,7 +153,12 @@ impl RobotConfig {
                 hiprehab::kinematics::Leg::Left => LEG_MASK_LEFT,
             };
         }
-        RobotConfig { period_s: c.robot.period_s, leg_mask: Some(mask), u_max_v: c.controller.u_max_v, logger: c.logger }
+        RobotConfig {
+            period_s: c.robot.period_s,
+            leg_mask: Some(mask),
+            u_max_v: c.controller.u_max_v,
+            logger: c.logger,
+        }
     }
 }
 
@@ -196,7 +202,8 @@ fn reader_thread(
 ) -> Result<ReaderStats> {
     let setup = || -> Result<_> {
         let config = config_from_env()?;
-        let node = create_node::<ipc::Service>("hiprehab_logger", &config, SignalHandlingMode::Disabled)?;
+        let node =
+            create_node::<ipc::Service>("hiprehab_logger", &config, SignalHandlingMode::Disabled)?;
         let service = qos::open_telemetry_service(&node)?;
         let subscriber = qos::subscriber(&service, None)?;
         let event = qos::open_telemetry_event(&node)?;
@@ -216,7 +223,10 @@ fn reader_thread(
     let mut st = ReaderStats::default();
     let drain = |st: &mut ReaderStats| -> Result<()> {
         let mut batch = 0usize;
-        while let Some(sample) = subscriber.receive().map_err(|e| anyhow!("receiving telemetry: {e:?}"))? {
+        while let Some(sample) = subscriber
+            .receive()
+            .map_err(|e| anyhow!("receiving telemetry: {e:?}"))?
+        {
             let t: Telemetry = *sample.payload();
             drop(sample);
             batch += 1;
@@ -267,13 +277,16 @@ fn reader_thread(
 fn planner_watcher(shared: Arc<Shared>, stop: Arc<AtomicBool>) {
     use hiprehab_shm::iceoryx2::node::{NodeState, NodeView};
     use hiprehab_shm::iceoryx2::prelude::Node;
-    let Ok(config) = config_from_env() else { return };
+    let Ok(config) = config_from_env() else {
+        return;
+    };
     while !stop.load(Ordering::Relaxed) {
         let mut found = None;
         let _ = Node::<ipc::Service>::list(&config, |state| {
             if let NodeState::Alive(view) = &state {
                 if let Some(d) = view.details() {
-                    if let Some(p) = planner_of_node(d.name().as_str(), &format!("{:?}", view.id())) {
+                    if let Some(p) = planner_of_node(d.name().as_str(), &format!("{:?}", view.id()))
+                    {
                         found = Some(p);
                         return hiprehab_shm::iceoryx2::prelude::CallbackProgression::Stop;
                     }
@@ -359,14 +372,21 @@ impl Recording {
         let mut opts = setup.opts.clone();
         let sane = clock_is_sane(unix_s);
         opts.metadata.insert("recording".into(), kind.describe());
-        opts.metadata.insert("session_started_utc".into(), utc_rfc3339(unix_ns));
-        opts.metadata.insert("session_started_unix_ns".into(), unix_ns.to_string());
-        opts.metadata.insert("session_started_monotonic_ns".into(), mono_ns.to_string());
+        opts.metadata
+            .insert("session_started_utc".into(), utc_rfc3339(unix_ns));
+        opts.metadata
+            .insert("session_started_unix_ns".into(), unix_ns.to_string());
+        opts.metadata
+            .insert("session_started_monotonic_ns".into(), mono_ns.to_string());
         opts.metadata.insert("clock_sane".into(), sane.to_string());
         let writer = match &kind {
             Kind::Continuous => LogWriter::create(opts, &utc_stamp(unix_s))?,
             Kind::Session(_) | Kind::Idle => {
-                let name = if let Kind::Session(n) = &kind { n.as_str() } else { IDLE };
+                let name = if let Kind::Session(n) = &kind {
+                    n.as_str()
+                } else {
+                    IDLE
+                };
                 let stem = recording_stem(unix_s, &boot_tag(), mono_ns / 1_000_000_000, name);
                 if !sane {
                     eprintln!(
@@ -402,7 +422,12 @@ impl Recording {
     }
 
     fn stem(&self) -> String {
-        self.writer.session().file_name().unwrap_or_default().to_string_lossy().into_owned()
+        self.writer
+            .session()
+            .file_name()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .into_owned()
     }
 
     /// A write failed: give up the part, start (or extend) the failing stretch.
@@ -429,8 +454,13 @@ impl Recording {
                      pruning and retrying every {retry_s} s (the daemon is not affected)",
                     self.stem()
                 );
-                self.failing =
-                    Some(Failing { first_cycle: cycle, last_cycle: cycle, samples: lost_n, error: format!("{e:#}"), last_try: Instant::now() });
+                self.failing = Some(Failing {
+                    first_cycle: cycle,
+                    last_cycle: cycle,
+                    samples: lost_n,
+                    error: format!("{e:#}"),
+                    last_try: Instant::now(),
+                });
             }
         }
     }
@@ -447,7 +477,13 @@ impl Recording {
 
     /// Writes a sample, or counts it dropped while writing fails (retrying every `retry`).
     /// Returns true when it was written after a failing stretch (the caller prunes first).
-    fn put(&mut self, t: &Telemetry, retry: Duration, retry_s: f64, before_retry: &mut dyn FnMut(&Recording)) {
+    fn put(
+        &mut self,
+        t: &Telemetry,
+        retry: Duration,
+        retry_s: f64,
+        before_retry: &mut dyn FnMut(&Recording),
+    ) {
         let started = Instant::now();
         if let Some(f) = self.failing.as_mut() {
             if f.last_try.elapsed() < retry {
@@ -477,7 +513,8 @@ impl Recording {
                         error: f.error,
                         resumed: true,
                     });
-                    self.analyzer.note_gap_cause(f.first_cycle, GapCause::WriteFailed);
+                    self.analyzer
+                        .note_gap_cause(f.first_cycle, GapCause::WriteFailed);
                     let ev = LogEvent {
                         kind: "gap".into(),
                         first_cycle: f.first_cycle,
@@ -552,7 +589,10 @@ fn prune_now(setup: &Setup, keep: Option<&str>) {
                 eprintln!("hiprehab-logger: pruning: {e}");
             }
         }
-        Err(e) => eprintln!("hiprehab-logger: pruning {}: {e}", setup.opts.out_dir.display()),
+        Err(e) => eprintln!(
+            "hiprehab-logger: pruning {}: {e}",
+            setup.opts.out_dir.display()
+        ),
     }
 }
 
@@ -570,7 +610,10 @@ fn close(setup: &Setup, shared: &Shared, mut rec: Recording, reason: &str, out: 
         }
     };
     if let Some((a, b)) = trailing {
-        eprintln!("hiprehab-logger: GAP cycles {a}..={b} ({} missing) at the end of the log", b - a + 1);
+        eprintln!(
+            "hiprehab-logger: GAP cycles {a}..={b} ({} missing) at the end of the log",
+            b - a + 1
+        );
         let ev = LogEvent {
             kind: "gap".into(),
             first_cycle: a,
@@ -582,7 +625,13 @@ fn close(setup: &Setup, shared: &Shared, mut rec: Recording, reason: &str, out: 
         rec.event(&ev, lw, setup.logger.retry_s);
     }
     if let Some(f) = rec.failing.take() {
-        rec.failures.push(WriteFailure { first_cycle: f.first_cycle, last_cycle: f.last_cycle, samples: f.samples, error: f.error, resumed: false });
+        rec.failures.push(WriteFailure {
+            first_cycle: f.first_cycle,
+            last_cycle: f.last_cycle,
+            samples: f.samples,
+            error: f.error,
+            resumed: false,
+        });
     }
     let summary_md = rec.writer.summary_path("md");
     let summary_json = rec.writer.summary_path("json");
@@ -628,7 +677,11 @@ fn close(setup: &Setup, shared: &Shared, mut rec: Recording, reason: &str, out: 
     out.dropped_write += rec.dropped_write;
     out.skipped_idle += rec.skipped_idle;
     out.recordings += 1;
-    let summary = Summary { logger: Some(stats), files: parts, analysis };
+    let summary = Summary {
+        logger: Some(stats),
+        files: parts,
+        analysis,
+    };
     let title = format!("hiprehab log {stem}");
     match summary.write(&summary_md, &summary_json, &title) {
         Ok(()) => out.summaries.push(summary_json),
@@ -645,7 +698,10 @@ fn close(setup: &Setup, shared: &Shared, mut rec: Recording, reason: &str, out: 
 }
 
 fn reason_is_final(reason: &str) -> bool {
-    !matches!(reason, "session ended" | "session started" | "another planner" | "idle recording rotated")
+    !matches!(
+        reason,
+        "session ended" | "session started" | "another planner" | "idle recording rotated"
+    )
 }
 
 fn sync_drops(shared: &Shared, rec: &mut Recording) {
@@ -659,7 +715,15 @@ fn sync_drops(shared: &Shared, rec: &mut Recording) {
 }
 
 fn writer_thread(rx: Receiver<Telemetry>, setup: Setup, shared: Arc<Shared>) -> WriterOut {
-    let mut out = WriterOut { summaries: Vec::new(), last: None, written: 0, dropped_write: 0, skipped_idle: 0, recordings: 0, error: None };
+    let mut out = WriterOut {
+        summaries: Vec::new(),
+        last: None,
+        written: 0,
+        dropped_write: 0,
+        skipped_idle: 0,
+        recordings: 0,
+        error: None,
+    };
     let retry = Duration::from_secs_f64(setup.logger.retry_s);
     let retry_s = setup.logger.retry_s;
     let mut detector = SessionDetector::new(Duration::from_secs_f64(setup.logger.session_end_s));
@@ -671,9 +735,17 @@ fn writer_thread(rx: Receiver<Telemetry>, setup: Setup, shared: Arc<Shared>) -> 
         match Recording::open(&setup, kind) {
             Ok(mut r) => {
                 r.received_at_open = shared.received.load(Ordering::Relaxed);
-                r.dropped_at_open = if setup.mode == RecordMode::Continuous { 0 } else { shared.dropped.load(Ordering::Relaxed) };
+                r.dropped_at_open = if setup.mode == RecordMode::Continuous {
+                    0
+                } else {
+                    shared.dropped.load(Ordering::Relaxed)
+                };
                 if !setup.quiet && setup.mode != RecordMode::Continuous {
-                    eprintln!("hiprehab-logger: recording {} ({})", r.writer.session().display(), r.kind.describe());
+                    eprintln!(
+                        "hiprehab-logger: recording {} ({})",
+                        r.writer.session().display(),
+                        r.kind.describe()
+                    );
                 }
                 Some(r)
             }
@@ -732,7 +804,10 @@ fn writer_thread(rx: Receiver<Telemetry>, setup: Setup, shared: Arc<Shared>) -> 
                 if idle.off() {
                     continue;
                 }
-                let rotate = current.as_ref().is_some_and(|r| r.first_ts.is_some_and(|f| t.timestamp_ns.saturating_sub(f) >= idle_span_ns));
+                let rotate = current.as_ref().is_some_and(|r| {
+                    r.first_ts
+                        .is_some_and(|f| t.timestamp_ns.saturating_sub(f) >= idle_span_ns)
+                });
                 if rotate {
                     if let Some(r) = current.take() {
                         close(&setup, &shared, r, "idle recording rotated", &mut out);
@@ -745,7 +820,9 @@ fn writer_thread(rx: Receiver<Telemetry>, setup: Setup, shared: Arc<Shared>) -> 
                 }
             }
         }
-        let Some(rec) = current.as_mut() else { continue };
+        let Some(rec) = current.as_mut() else {
+            continue;
+        };
         rec.routed += 1;
         rec.first_ts.get_or_insert(t.timestamp_ns);
         if rec.last_cycle.is_some_and(|c| t.cycle != c + 1) {
@@ -774,13 +851,22 @@ fn writer_thread(rx: Receiver<Telemetry>, setup: Setup, shared: Arc<Shared>) -> 
             };
             rec.event(&ev, t.cycle, retry_s);
         } else if rec.last_cycle.is_some_and(|c| t.cycle < c) {
-            let ev = LogEvent { kind: "restart".into(), first_cycle: t.cycle, last_cycle: None, count: None, cause: None, timestamp_ns: t.timestamp_ns };
+            let ev = LogEvent {
+                kind: "restart".into(),
+                first_cycle: t.cycle,
+                last_cycle: None,
+                count: None,
+                cause: None,
+                timestamp_ns: t.timestamp_ns,
+            };
             rec.event(&ev, t.cycle, retry_s);
         }
         rec.last_cycle = Some(t.cycle);
         if keep {
             let keep_stem = rec.stem();
-            rec.put(&t, retry, retry_s, &mut |_| prune_now(&setup, Some(&keep_stem)));
+            rec.put(&t, retry, retry_s, &mut |_| {
+                prune_now(&setup, Some(&keep_stem))
+            });
             if let Some(d) = setup.slow {
                 std::thread::sleep(d);
             }
@@ -800,7 +886,9 @@ fn writer_thread(rx: Receiver<Telemetry>, setup: Setup, shared: Arc<Shared>) -> 
 }
 
 fn hostname() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/hostname").map(|s| s.trim().to_owned()).unwrap_or_default()
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|s| s.trim().to_owned())
+        .unwrap_or_default()
 }
 
 /// Result of [`run`].
@@ -820,13 +908,25 @@ pub fn run(args: &LoggerArgs, stop: Arc<AtomicBool>) -> Result<RunResult> {
     let robot = RobotConfig::of(&cfg);
     let config_path = loc.path.display().to_string();
     let marks: Vec<ExerciseMark> = match &args.exercise_marks {
-        Some(p) => parse_marks(&std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?)?,
+        Some(p) => parse_marks(
+            &std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?,
+        )?,
         None => Vec::new(),
     };
-    let mode = if args.continuous { RecordMode::Continuous } else { robot.logger.record };
+    let mode = if args.continuous {
+        RecordMode::Continuous
+    } else {
+        robot.logger.record
+    };
     let rate_hz = 1.0 / robot.period_s;
-    let capacity = args.queue_samples.unwrap_or((args.queue_s * rate_hz).ceil() as usize).max(16);
-    for (flag, v) in [("--rotate-mb", args.rotate_mb), ("--rotate-s", args.rotate_s)] {
+    let capacity = args
+        .queue_samples
+        .unwrap_or((args.queue_s * rate_hz).ceil() as usize)
+        .max(16);
+    for (flag, v) in [
+        ("--rotate-mb", args.rotate_mb),
+        ("--rotate-s", args.rotate_s),
+    ] {
         if let Some(v) = v {
             if !(v.is_finite() && v > 0.0) {
                 bail!("{flag} {v}: must be a number > 0");
@@ -840,16 +940,24 @@ pub fn run(args: &LoggerArgs, stop: Arc<AtomicBool>) -> Result<RunResult> {
     opts.compress = !args.no_compression;
     opts.rotate_bytes = Some((args.rotate_mb.unwrap_or(robot.logger.part_max_mb) * 1e6) as u64);
     opts.rotate_ns = args.rotate_s.map(|s| (s * 1e9) as u64);
-    opts.metadata.insert("period_s".into(), robot.period_s.to_string());
-    opts.metadata.insert("u_max_v".into(), robot.u_max_v.to_string());
+    opts.metadata
+        .insert("period_s".into(), robot.period_s.to_string());
+    opts.metadata
+        .insert("u_max_v".into(), robot.u_max_v.to_string());
     opts.metadata.insert("host".into(), hostname());
     opts.metadata.insert("config".into(), config_path.clone());
     if let Some(m) = robot.leg_mask {
-        opts.metadata.insert("config_leg_mask".into(), m.to_string());
+        opts.metadata
+            .insert("config_leg_mask".into(), m.to_string());
     }
-    std::fs::create_dir_all(&args.out_dir).with_context(|| format!("cannot create {}", args.out_dir.display()))?;
+    std::fs::create_dir_all(&args.out_dir)
+        .with_context(|| format!("cannot create {}", args.out_dir.display()))?;
 
-    let acfg = AnalyzerConfig { period_s: robot.period_s, u_max_v: robot.u_max_v, ..Default::default() };
+    let acfg = AnalyzerConfig {
+        period_s: robot.period_s,
+        u_max_v: robot.u_max_v,
+        ..Default::default()
+    };
     let shared = Arc::new(Shared {
         drops: Mutex::new(Vec::new()),
         depth: AtomicUsize::new(0),
@@ -886,7 +994,9 @@ pub fn run(args: &LoggerArgs, stop: Arc<AtomicBool>) -> Result<RunResult> {
         prefix: args.name.clone(),
         queue_capacity: capacity,
         subscriber_buffer,
-        slow: args.test_slow_writer_ms.map(|ms| Duration::from_secs_f64(ms / 1000.0)),
+        slow: args
+            .test_slow_writer_ms
+            .map(|ms| Duration::from_secs_f64(ms / 1000.0)),
         quiet: args.quiet,
     };
     let _ = &setup.prefix;
@@ -919,13 +1029,19 @@ pub fn run(args: &LoggerArgs, stop: Arc<AtomicBool>) -> Result<RunResult> {
     let watch_stop = Arc::new(AtomicBool::new(false));
     let watcher = if mode == RecordMode::Sessions {
         let (s, st) = (shared.clone(), watch_stop.clone());
-        Some(std::thread::Builder::new().name("hiprehab-log-planner".into()).spawn(move || planner_watcher(s, st))?)
+        Some(
+            std::thread::Builder::new()
+                .name("hiprehab-log-planner".into())
+                .spawn(move || planner_watcher(s, st))?,
+        )
     } else {
         None
     };
 
     let t_start = Instant::now();
-    let deadline = args.duration_s.map(|s| t_start + Duration::from_secs_f64(s.max(0.0)));
+    let deadline = args
+        .duration_s
+        .map(|s| t_start + Duration::from_secs_f64(s.max(0.0)));
     let stop_reason = loop {
         if stop.load(Ordering::Relaxed) {
             break "signal".to_owned();
@@ -944,14 +1060,21 @@ pub fn run(args: &LoggerArgs, stop: Arc<AtomicBool>) -> Result<RunResult> {
     *shared.stop_reason.lock().expect("lock") = stop_reason;
     shared.stop_reader.store(true, Ordering::Relaxed);
     watch_stop.store(true, Ordering::Relaxed);
-    let reader = reader_handle.join().map_err(|_| anyhow!("the reader thread panicked"))?;
+    let reader = reader_handle
+        .join()
+        .map_err(|_| anyhow!("the reader thread panicked"))?;
     if let Err(e) = &reader {
         *shared.stop_reason.lock().expect("lock") = format!("error: {e:#}");
     }
     if !args.quiet && shared.depth.load(Ordering::Relaxed) > 1000 {
-        eprintln!("hiprehab-logger: writing the {} queued samples …", shared.depth.load(Ordering::Relaxed));
+        eprintln!(
+            "hiprehab-logger: writing the {} queued samples …",
+            shared.depth.load(Ordering::Relaxed)
+        );
     }
-    let w = writer_handle.join().map_err(|_| anyhow!("the writer thread panicked"))?;
+    let w = writer_handle
+        .join()
+        .map_err(|_| anyhow!("the writer thread panicked"))?;
     if let Some(h) = watcher {
         let _ = h.join();
     }
@@ -969,7 +1092,10 @@ pub fn run(args: &LoggerArgs, stop: Arc<AtomicBool>) -> Result<RunResult> {
     );
     if !args.quiet {
         if let Some(p) = w.summaries.last() {
-            eprintln!("hiprehab-logger: summary {}", p.with_extension("md").display());
+            eprintln!(
+                "hiprehab-logger: summary {}",
+                p.with_extension("md").display()
+            );
         }
     }
     if let Err(e) = reader {
@@ -978,7 +1104,10 @@ pub fn run(args: &LoggerArgs, stop: Arc<AtomicBool>) -> Result<RunResult> {
     if let Some(e) = w.error {
         return Err(e.context("log writer"));
     }
-    Ok(RunResult { summary: w.last, summaries: w.summaries })
+    Ok(RunResult {
+        summary: w.last,
+        summaries: w.summaries,
+    })
 }
 
 #[cfg(test)]
@@ -990,17 +1119,37 @@ mod tests {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/hiprehab.toml");
         let c = read_robot_config(&path).unwrap();
         let full = hiprehab::config::Config::load(&path).unwrap();
-        assert_eq!(c, RobotConfig { period_s: 0.001, leg_mask: Some(LEG_MASK_RIGHT), u_max_v: full.controller.u_max_v, logger: full.logger });
+        assert_eq!(
+            c,
+            RobotConfig {
+                period_s: 0.001,
+                leg_mask: Some(LEG_MASK_RIGHT),
+                u_max_v: full.controller.u_max_v,
+                logger: full.logger
+            }
+        );
         assert_eq!(c.logger.record, RecordMode::Sessions);
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("c.toml");
-        std::fs::write(&p, "[robot]\nlegs = [\"right\", \"left\"]\nperiod_s = 0.002\n").unwrap();
+        std::fs::write(
+            &p,
+            "[robot]\nlegs = [\"right\", \"left\"]\nperiod_s = 0.002\n",
+        )
+        .unwrap();
         let c = read_robot_config(&p).unwrap();
         assert_eq!((c.period_s, c.leg_mask), (0.002, Some(3)));
-        std::fs::write(&p, "[robot]\nperiod_s = 0.002\n[controller]\nu_max_v = 12.0\n").unwrap();
+        std::fs::write(
+            &p,
+            "[robot]\nperiod_s = 0.002\n[controller]\nu_max_v = 12.0\n",
+        )
+        .unwrap();
         assert_eq!(read_robot_config(&p).unwrap().u_max_v, 12.0);
         // the logger refuses what the daemon refuses
-        for bad in ["[robot]\nlegs = [\"middle\"]\n", "[logger]\nmax_total_gb = -1.0\n", "version = 7\n"] {
+        for bad in [
+            "[robot]\nlegs = [\"middle\"]\n",
+            "[logger]\nmax_total_gb = -1.0\n",
+            "version = 7\n",
+        ] {
             std::fs::write(&p, bad).unwrap();
             assert!(read_robot_config(&p).is_err(), "{bad}");
         }

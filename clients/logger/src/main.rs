@@ -18,7 +18,11 @@ use clap::{Parser, Subcommand};
 use hiprehab_log::logger::{run, LoggerArgs};
 
 #[derive(Parser)]
-#[command(name = "hiprehab-logger", version, about = "hiprehab recorder: Telemetry → MCAP/CSV, gap detection, Table-4 summary")]
+#[command(
+    name = "hiprehab-logger",
+    version,
+    about = "hiprehab recorder: Telemetry → MCAP/CSV, gap detection, Table-4 summary"
+)]
 #[command(args_conflicts_with_subcommands = true)]
 struct Cli {
     #[command(flatten)]
@@ -57,11 +61,12 @@ fn main() -> ExitCode {
                 }
             })
         }
-        Some(Command::FuzzySurface { csv, out }) => hiprehab_log::plot_fuzzy_surface(&csv, &out).map(|files| {
-            for f in files {
-                println!("{}", f.display());
-            }
-        }),
+        Some(Command::FuzzySurface { csv, out }) => hiprehab_log::plot_fuzzy_surface(&csv, &out)
+            .map(|files| {
+                for f in files {
+                    println!("{}", f.display());
+                }
+            }),
         None => {
             let stop = Arc::new(AtomicBool::new(false));
             let s = stop.clone();

@@ -44,7 +44,12 @@ struct Counting<W> {
 
 impl<W> Counting<W> {
     fn new(inner: W) -> Self {
-        Counting { inner, pos: 0, len: 0, shared_len: Arc::new(AtomicU64::new(0)) }
+        Counting {
+            inner,
+            pos: 0,
+            len: 0,
+            shared_len: Arc::new(AtomicU64::new(0)),
+        }
     }
 }
 
@@ -192,7 +197,10 @@ pub fn utc_stamp(unix_s: u64) -> String {
 /// RFC 3339 UTC of a Unix time in ns.
 pub fn utc_rfc3339(unix_ns: u128) -> String {
     let (y, mo, d, h, mi, s) = civil((unix_ns / 1_000_000_000) as u64);
-    format!("{y:04}-{mo:02}-{d:02}T{h:02}:{mi:02}:{s:02}.{:06}Z", (unix_ns % 1_000_000_000) / 1000)
+    format!(
+        "{y:04}-{mo:02}-{d:02}T{h:02}:{mi:02}:{s:02}.{:06}Z",
+        (unix_ns % 1_000_000_000) / 1000
+    )
 }
 
 fn civil(unix_s: u64) -> (i64, u32, u32, u32, u32, u32) {
@@ -209,7 +217,14 @@ fn civil(unix_s: u64) -> (i64, u32, u32, u32, u32, u32) {
     let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
     let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
     let y = if m <= 2 { y + 1 } else { y };
-    (y, m, d, (secs / 3600) as u32, (secs / 60 % 60) as u32, (secs % 60) as u32)
+    (
+        y,
+        m,
+        d,
+        (secs / 3600) as u32,
+        (secs / 60 % 60) as u32,
+        (secs % 60) as u32,
+    )
 }
 
 impl LogWriter {
@@ -247,7 +262,8 @@ impl LogWriter {
         let new = free_session(&self.opts.out_dir, stem);
         let moves = |info: &mut PartInfo, index: usize, new: &Path| -> Result<()> {
             let to = part_path(new, index, "mcap");
-            std::fs::rename(&info.mcap, &to).with_context(|| format!("renaming {}", info.mcap.display()))?;
+            std::fs::rename(&info.mcap, &to)
+                .with_context(|| format!("renaming {}", info.mcap.display()))?;
             info.mcap = to;
             if let Some(c) = info.csv.as_mut() {
                 let to = part_path(new, index, "csv");
@@ -266,9 +282,19 @@ impl LogWriter {
         self.session = new;
         if let Some(p) = self.current.as_mut() {
             let mut md = self.opts.metadata.clone();
-            md.insert("session".into(), self.session.file_name().unwrap_or_default().to_string_lossy().into_owned());
+            md.insert(
+                "session".into(),
+                self.session
+                    .file_name()
+                    .unwrap_or_default()
+                    .to_string_lossy()
+                    .into_owned(),
+            );
             md.insert("renamed".into(), "true".into());
-            p.mcap.write_metadata(&mcap::records::Metadata { name: "hiprehab".into(), metadata: md })?;
+            p.mcap.write_metadata(&mcap::records::Metadata {
+                name: "hiprehab".into(),
+                metadata: md,
+            })?;
         }
         Ok(())
     }
@@ -281,11 +307,15 @@ impl LogWriter {
     pub fn abandon_part(&mut self) -> Option<(u64, u64)> {
         // a part whose closing (rotation) failed is already listed; its loss is pending
         let pending = self.lost_on_close.take();
-        let Some(mut p) = self.current.take() else { return pending };
+        let Some(mut p) = self.current.take() else {
+            return pending;
+        };
         p.info.mcap_bytes = p.mcap_len.load(Ordering::Relaxed);
         p.info.csv_bytes = p.csv.as_ref().map_or(0, |c| c.len);
         let lost = p.info.samples - p.durable_samples;
-        let first_lost = p.durable_last_cycle.map_or(p.info.first_cycle.unwrap_or(0), |c| c + 1);
+        let first_lost = p
+            .durable_last_cycle
+            .map_or(p.info.first_cycle.unwrap_or(0), |c| c + 1);
         p.info.samples = p.durable_samples;
         p.info.last_cycle = p.durable_last_cycle;
         if p.info.samples == 0 {
@@ -306,7 +336,8 @@ impl LogWriter {
 
     /// Samples written to the parts of the session so far.
     pub fn samples(&self) -> u64 {
-        self.parts.iter().map(|p| p.samples).sum::<u64>() + self.current.as_ref().map_or(0, |p| p.info.samples)
+        self.parts.iter().map(|p| p.samples).sum::<u64>()
+            + self.current.as_ref().map_or(0, |p| p.info.samples)
     }
 
     /// `<out_dir>/<prefix>_<stamp>`: the parts and the summary are named after it.
@@ -343,7 +374,11 @@ impl LogWriter {
             .with_context(|| format!("cannot create {}", path.display()))?;
         let w = Counting::new(BufWriter::with_capacity(1 << 20, file));
         let mcap_len = w.shared_len.clone();
-        let compression = if self.opts.compress { Some(mcap::Compression::Zstd) } else { None };
+        let compression = if self.opts.compress {
+            Some(mcap::Compression::Zstd)
+        } else {
+            None
+        };
         let mut mcap = mcap::WriteOptions::new()
             .compression(compression)
             .chunk_size(Some(self.opts.chunk_size))
@@ -354,19 +389,36 @@ impl LogWriter {
         let schema = serde_json::to_vec(&telemetry_json_schema())?;
         let sid = mcap.add_schema(TELEMETRY_SCHEMA_NAME, "jsonschema", &schema)?;
         let telemetry_channel = mcap.add_channel(sid, TELEMETRY_TOPIC, "json", &BTreeMap::new())?;
-        let esid = mcap.add_schema(EVENTS_SCHEMA_NAME, "jsonschema", &serde_json::to_vec(&events_json_schema())?)?;
+        let esid = mcap.add_schema(
+            EVENTS_SCHEMA_NAME,
+            "jsonschema",
+            &serde_json::to_vec(&events_json_schema())?,
+        )?;
         let events_channel = mcap.add_channel(esid, EVENTS_TOPIC, "json", &BTreeMap::new())?;
         let mut md = self.opts.metadata.clone();
         md.insert("logger_version".into(), env!("CARGO_PKG_VERSION").into());
-        md.insert("protocol_version".into(), hiprehab_shm::PROTOCOL_VERSION.to_string());
-        md.insert("session".into(), self.session.file_name().unwrap_or_default().to_string_lossy().into_owned());
+        md.insert(
+            "protocol_version".into(),
+            hiprehab_shm::PROTOCOL_VERSION.to_string(),
+        );
+        md.insert(
+            "session".into(),
+            self.session
+                .file_name()
+                .unwrap_or_default()
+                .to_string_lossy()
+                .into_owned(),
+        );
         md.insert("part".into(), self.part_index.to_string());
         let (unix_ns, mono_ns) = clock_pair();
         md.insert("part_opened_utc".into(), utc_rfc3339(unix_ns));
         md.insert("part_opened_unix_ns".into(), unix_ns.to_string());
         md.insert("part_opened_monotonic_ns".into(), mono_ns.to_string());
         md.insert("leg_mask".into(), leg_mask.to_string());
-        mcap.write_metadata(&mcap::records::Metadata { name: "hiprehab".into(), metadata: md })?;
+        mcap.write_metadata(&mcap::records::Metadata {
+            name: "hiprehab".into(),
+            metadata: md,
+        })?;
         let mut csv = if self.opts.csv {
             let p = part_path(&self.session, self.part_index, "csv");
             let f = File::options()
@@ -387,7 +439,10 @@ impl LogWriter {
         }
         let info = PartInfo {
             mcap: path,
-            csv: self.opts.csv.then(|| part_path(&self.session, self.part_index, "csv")),
+            csv: self
+                .opts
+                .csv
+                .then(|| part_path(&self.session, self.part_index, "csv")),
             mcap_bytes: 0,
             csv_bytes: 0,
             samples: 0,
@@ -395,7 +450,20 @@ impl LogWriter {
             last_cycle: None,
         };
         self.part_index += 1;
-        Ok(Part { mcap, mcap_len, telemetry_channel, events_channel, events_seq: 0, csv, leg_mask, first_ts: None, last_flush_ts: 0, durable_samples: 0, durable_last_cycle: None, info })
+        Ok(Part {
+            mcap,
+            mcap_len,
+            telemetry_channel,
+            events_channel,
+            events_seq: 0,
+            csv,
+            leg_mask,
+            first_ts: None,
+            last_flush_ts: 0,
+            durable_samples: 0,
+            durable_last_cycle: None,
+            info,
+        })
     }
 
     /// Finishes a part. When that fails (a full disk), the part is still listed with what had
@@ -427,7 +495,9 @@ impl LogWriter {
     }
 
     fn finish_part(mut p: Part, info: &mut PartInfo) -> Result<()> {
-        p.mcap.finish().with_context(|| format!("finishing {}", info.mcap.display()))?;
+        p.mcap
+            .finish()
+            .with_context(|| format!("finishing {}", info.mcap.display()))?;
         let w = p.mcap.into_inner();
         info.mcap_bytes = w.len;
         let file = w.inner.into_inner().map_err(|e| e.into_error())?;
@@ -545,7 +615,9 @@ impl LogWriter {
 
     /// Bytes of the current MCAP part on disk so far.
     pub fn current_bytes(&self) -> u64 {
-        self.current.as_ref().map_or(0, |p| p.mcap_len.load(Ordering::Relaxed))
+        self.current
+            .as_ref()
+            .map_or(0, |p| p.mcap_len.load(Ordering::Relaxed))
     }
 
     /// Finishes the current part; returns every part of the session.
@@ -604,20 +676,29 @@ pub fn session_of(part: &Path) -> Option<PathBuf> {
     let name = part.file_name()?.to_str()?;
     let stem = name.rsplit_once('.')?.0;
     let (session, idx) = stem.rsplit_once('_')?;
-    (idx.len() == 3 && idx.bytes().all(|b| b.is_ascii_digit())).then(|| part.with_file_name(session))
+    (idx.len() == 3 && idx.bytes().all(|b| b.is_ascii_digit()))
+        .then(|| part.with_file_name(session))
 }
 
 /// Every part of the session `log` belongs to, in order, with the same extension; just `log`
 /// if it is not named like a part.
 pub fn session_parts(log: &Path) -> Vec<PathBuf> {
-    let ext = log.extension().and_then(|e| e.to_str()).unwrap_or("mcap").to_owned();
+    let ext = log
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("mcap")
+        .to_owned();
     match session_of(log) {
         Some(session) => {
             let parts: Vec<PathBuf> = (0..)
                 .map(|i| part_path(&session, i, &ext))
                 .take_while(|p| p.exists())
                 .collect();
-            if parts.is_empty() { vec![log.to_owned()] } else { parts }
+            if parts.is_empty() {
+                vec![log.to_owned()]
+            } else {
+                parts
+            }
         }
         None => vec![log.to_owned()],
     }
@@ -651,7 +732,9 @@ pub fn read_mcap(
 /// telemetry messages.
 pub fn read_mcap_events(path: &Path) -> Result<(Vec<LogEvent>, ReadStats)> {
     let mut events = Vec::new();
-    let stats = read_mcap_impl(path, None::<fn(Telemetry) -> Result<()>>, |e| events.push(e))?;
+    let stats = read_mcap_impl(path, None::<fn(Telemetry) -> Result<()>>, |e| {
+        events.push(e)
+    })?;
     Ok((events, stats))
 }
 
@@ -669,7 +752,10 @@ fn read_mcap_impl(
     let reader = if complete {
         mcap::read::ChunkFlattener::new(&data)?
     } else {
-        mcap::read::ChunkFlattener::new_with_options(&data, mcap::read::Options::IgnoreEndMagic.into())?
+        mcap::read::ChunkFlattener::new_with_options(
+            &data,
+            mcap::read::Options::IgnoreEndMagic.into(),
+        )?
     };
     let mut channels: BTreeMap<u16, String> = BTreeMap::new();
     for rec in reader {
@@ -688,24 +774,29 @@ fn read_mcap_impl(
             mcap::records::Record::Channel(c) => {
                 channels.insert(c.id, c.topic.clone());
             }
-            mcap::records::Record::Metadata(m) if m.name == "hiprehab" => stats.metadata = m.metadata,
-            mcap::records::Record::Message { header, data } => match channels.get(&header.channel_id).map(String::as_str) {
-                Some(TELEMETRY_TOPIC) => {
-                    stats.samples += 1;
-                    if let Some(f) = on_sample.as_mut() {
-                        let t = decode_json(&data)
-                            .with_context(|| format!("{}: telemetry message {}", path.display(), stats.samples))?;
-                        f(t)?;
+            mcap::records::Record::Metadata(m) if m.name == "hiprehab" => {
+                stats.metadata = m.metadata
+            }
+            mcap::records::Record::Message { header, data } => {
+                match channels.get(&header.channel_id).map(String::as_str) {
+                    Some(TELEMETRY_TOPIC) => {
+                        stats.samples += 1;
+                        if let Some(f) = on_sample.as_mut() {
+                            let t = decode_json(&data).with_context(|| {
+                                format!("{}: telemetry message {}", path.display(), stats.samples)
+                            })?;
+                            f(t)?;
+                        }
                     }
-                }
-                Some(EVENTS_TOPIC) => {
-                    stats.other += 1;
-                    if let Ok(ev) = serde_json::from_slice::<LogEvent>(&data) {
-                        on_event(ev);
+                    Some(EVENTS_TOPIC) => {
+                        stats.other += 1;
+                        if let Ok(ev) = serde_json::from_slice::<LogEvent>(&data) {
+                            on_event(ev);
+                        }
                     }
+                    _ => stats.other += 1,
                 }
-                _ => stats.other += 1,
-            },
+            }
             _ => {}
         }
     }
@@ -719,10 +810,14 @@ fn read_mcap_impl(
 pub fn read_mcap_samples(path: &Path) -> Result<(Vec<Telemetry>, Vec<LogEvent>)> {
     let mut samples = Vec::new();
     let mut events = Vec::new();
-    read_mcap(path, |t| {
-        samples.push(t);
-        Ok(())
-    }, |e| events.push(e))?;
+    read_mcap(
+        path,
+        |t| {
+            samples.push(t);
+            Ok(())
+        },
+        |e| events.push(e),
+    )?;
     Ok((samples, events))
 }
 
@@ -735,9 +830,14 @@ pub fn read_log_file(
     match path.extension().and_then(|e| e.to_str()) {
         Some("csv") => {
             let mut on_sample = on_sample;
-            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-            let rows = crate::record::parse_csv(&text).with_context(|| format!("parsing {}", path.display()))?;
-            let mut stats = ReadStats { samples: rows.len() as u64, ..Default::default() };
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read {}", path.display()))?;
+            let rows = crate::record::parse_csv(&text)
+                .with_context(|| format!("parsing {}", path.display()))?;
+            let mut stats = ReadStats {
+                samples: rows.len() as u64,
+                ..Default::default()
+            };
             for r in rows {
                 on_sample(r)?;
             }
@@ -804,7 +904,9 @@ mod tests {
         let parts = w.finish().unwrap();
         assert_eq!(parts.len(), 1);
         assert_eq!(parts[0].samples, 5000);
-        assert!(parts[0].mcap.ends_with("hiprehab_20250101T000000Z_000.mcap"));
+        assert!(parts[0]
+            .mcap
+            .ends_with("hiprehab_20250101T000000Z_000.mcap"));
         let (back, events) = read_mcap_samples(&parts[0].mcap).unwrap();
         assert_eq!(back.len(), samples.len());
         assert_same(&back, &samples);
@@ -812,20 +914,30 @@ mod tests {
         assert_eq!(events[0].cause.as_deref(), Some("not_received"));
         // the CSV holds the same cycles
         let mut n = 0;
-        read_log_file(parts[0].csv.as_ref().unwrap(), |t| {
-            n += 1;
-            assert_eq!(t.cycle, n);
-            Ok(())
-        }, |_| {})
+        read_log_file(
+            parts[0].csv.as_ref().unwrap(),
+            |t| {
+                n += 1;
+                assert_eq!(t.cycle, n);
+                Ok(())
+            },
+            |_| {},
+        )
         .unwrap();
         assert_eq!(n, 5000);
         // the file is a valid MCAP with a summary (the crate's own summary reader)
         let data = std::fs::read(&parts[0].mcap).unwrap();
-        let summary = mcap::Summary::read(&data).unwrap().expect("summary section");
+        let summary = mcap::Summary::read(&data)
+            .unwrap()
+            .expect("summary section");
         let stats = summary.stats.expect("statistics");
         assert_eq!(stats.message_count, 5001);
         assert_eq!(summary.channels.len(), 2);
-        let schema = summary.schemas.values().find(|s| s.name == TELEMETRY_SCHEMA_NAME).unwrap();
+        let schema = summary
+            .schemas
+            .values()
+            .find(|s| s.name == TELEMETRY_SCHEMA_NAME)
+            .unwrap();
         assert_eq!(schema.encoding, "jsonschema");
     }
 
@@ -843,9 +955,16 @@ mod tests {
         let parts = w.finish().unwrap();
         assert!(parts.len() >= 3, "{} parts", parts.len());
         for (i, p) in parts.iter().enumerate() {
-            assert!(p.mcap.to_string_lossy().ends_with(&format!("hiprehab_S_{i:03}.mcap")));
+            assert!(p
+                .mcap
+                .to_string_lossy()
+                .ends_with(&format!("hiprehab_S_{i:03}.mcap")));
             // one chunk over the limit at most
-            assert!(p.mcap_bytes < 200_000 + 64 * 1024, "part {i}: {} bytes", p.mcap_bytes);
+            assert!(
+                p.mcap_bytes < 200_000 + 64 * 1024,
+                "part {i}: {} bytes",
+                p.mcap_bytes
+            );
             assert_eq!(std::fs::metadata(&p.mcap).unwrap().len(), p.mcap_bytes);
         }
         // all parts together hold every cycle once, in order
@@ -890,7 +1009,10 @@ mod tests {
     fn utc_stamps() {
         assert_eq!(utc_stamp(0), "19700101T000000Z");
         assert_eq!(utc_stamp(1_700_000_000), "20231114T221320Z");
-        assert_eq!(utc_rfc3339(951_782_400_000_000_000), "2000-02-29T00:00:00.000000Z");
+        assert_eq!(
+            utc_rfc3339(951_782_400_000_000_000),
+            "2000-02-29T00:00:00.000000Z"
+        );
         assert_eq!(
             session_of(Path::new("/x/hiprehab_20250101T000000Z_012.mcap")).unwrap(),
             Path::new("/x/hiprehab_20250101T000000Z")

@@ -26,7 +26,9 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use crate::analysis::{Analyzer, AnalyzerConfig, GapCause, Segment};
-use crate::mcap_io::{read_log_file, read_mcap_events, session_of, session_parts, LogEvent, PartInfo};
+use crate::mcap_io::{
+    read_log_file, read_mcap_events, session_of, session_parts, LogEvent, PartInfo,
+};
 use crate::record::LEG_NAMES;
 use crate::summary::Summary;
 
@@ -126,16 +128,32 @@ pub fn report(log: &Path, out_dir: &Path) -> Result<ReportPaths> {
     let mut period_s = 0.001;
     let mut u_max_v = crate::analysis::default_u_max_v();
     for part in parts.iter().filter(|p| !is_csv(p)) {
-        let (ev, stats) = read_mcap_events(part).with_context(|| format!("reading {}", part.display()))?;
+        let (ev, stats) =
+            read_mcap_events(part).with_context(|| format!("reading {}", part.display()))?;
         events.extend(ev);
-        if let Some(p) = stats.metadata.get("period_s").and_then(|v| v.parse::<f64>().ok()) {
+        if let Some(p) = stats
+            .metadata
+            .get("period_s")
+            .and_then(|v| v.parse::<f64>().ok())
+        {
             period_s = p;
         }
-        if let Some(u) = stats.metadata.get("u_max_v").and_then(|v| v.parse::<f64>().ok()) {
+        if let Some(u) = stats
+            .metadata
+            .get("u_max_v")
+            .and_then(|v| v.parse::<f64>().ok())
+        {
             u_max_v = u;
         }
     }
-    let mut analyzer = Analyzer::new(AnalyzerConfig { period_s, u_max_v, ..Default::default() }, Vec::new());
+    let mut analyzer = Analyzer::new(
+        AnalyzerConfig {
+            period_s,
+            u_max_v,
+            ..Default::default()
+        },
+        Vec::new(),
+    );
     for e in events.iter().filter(|e| e.kind == "gap") {
         if let Some(c) = e.cause.as_deref().and_then(GapCause::parse) {
             analyzer.note_gap_cause(e.first_cycle, c);
@@ -183,14 +201,27 @@ pub fn report(log: &Path, out_dir: &Path) -> Result<ReportPaths> {
         .map(|e| (e.first_cycle, e.last_cycle.unwrap_or(e.first_cycle)))
         .next_back();
     let (analysis, hist) = analyzer.finish(trailing);
-    std::fs::create_dir_all(out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
-    let summary = Summary { logger: None, files, analysis };
+    std::fs::create_dir_all(out_dir)
+        .with_context(|| format!("cannot create {}", out_dir.display()))?;
+    let summary = Summary {
+        logger: None,
+        files,
+        analysis,
+    };
     let summary_md = out_dir.join("summary.md");
     let summary_json = out_dir.join("summary.json");
-    summary.write(&summary_md, &summary_json, &format!("hiprehab report: {}", log.display()))?;
+    summary.write(
+        &summary_md,
+        &summary_json,
+        &format!("hiprehab report: {}", log.display()),
+    )?;
 
     register_font();
-    let mut out = ReportPaths { summary_md, summary_json, ..Default::default() };
+    let mut out = ReportPaths {
+        summary_md,
+        summary_json,
+        ..Default::default()
+    };
     let segs = &summary.analysis.segments;
     let x_range = (0.0, cols.t.last().copied().unwrap_or(1.0).max(1e-3));
     for leg in active_legs(cols.leg_mask) {
@@ -204,16 +235,32 @@ pub fn report(log: &Path, out_dir: &Path) -> Result<ReportPaths> {
             panels: slots
                 .iter()
                 .map(|&s| Panel {
-                    caption: format!("motor {} (θ{}1)", s % MOTORS_PER_LEG + 1, s % MOTORS_PER_LEG + 1),
+                    caption: format!(
+                        "motor {} (θ{}1)",
+                        s % MOTORS_PER_LEG + 1,
+                        s % MOTORS_PER_LEG + 1
+                    ),
                     y_label: "angle (°)".into(),
                     lines: vec![
-                        Line::new("measured θ_meas", RED, false, pieces(&cols, &cols.meas_deg[s])),
+                        Line::new(
+                            "measured θ_meas",
+                            RED,
+                            false,
+                            pieces(&cols, &cols.meas_deg[s]),
+                        ),
                         Line::new("desired θ_ref", BLUE, true, pieces(&cols, &cols.ref_deg[s])),
                     ],
                 })
                 .collect(),
         };
-        push_both(&mut out, render(&out_dir.join(format!("angles_{name}")), (1400, 1050), &angle)?);
+        push_both(
+            &mut out,
+            render(
+                &out_dir.join(format!("angles_{name}")),
+                (1400, 1050),
+                &angle,
+            )?,
+        );
         let error = Figure {
             title: format!("Tracking error e = θ_ref − θ_meas, {name} leg"),
             x_range,
@@ -223,11 +270,19 @@ pub fn report(log: &Path, out_dir: &Path) -> Result<ReportPaths> {
                 .map(|&s| Panel {
                     caption: format!("motor {}", s % MOTORS_PER_LEG + 1),
                     y_label: "error (°)".into(),
-                    lines: vec![Line::new("tracking error e", RGBColor(0, 110, 60), false, pieces(&cols, &cols.e_deg[s]))],
+                    lines: vec![Line::new(
+                        "tracking error e",
+                        RGBColor(0, 110, 60),
+                        false,
+                        pieces(&cols, &cols.e_deg[s]),
+                    )],
                 })
                 .collect(),
         };
-        push_both(&mut out, render(&out_dir.join(format!("error_{name}")), (1400, 1050), &error)?);
+        push_both(
+            &mut out,
+            render(&out_dir.join(format!("error_{name}")), (1400, 1050), &error)?,
+        );
         let command = Figure {
             title: format!("Command and current, {name} leg: u (V) with its feed-forward, current (A) within the allowed current"),
             x_range,
@@ -257,24 +312,54 @@ pub fn report(log: &Path, out_dir: &Path) -> Result<ReportPaths> {
                 })
                 .collect(),
         };
-        push_both(&mut out, render(&out_dir.join(format!("command_{name}")), (1400, 1800), &command)?);
-        let axis_caption = ["α: flexion (+) / extension, about X", "β: about Y (right leg: + = adduction)", "γ: about Z (right leg: + = internal rotation)"];
+        push_both(
+            &mut out,
+            render(
+                &out_dir.join(format!("command_{name}")),
+                (1400, 1800),
+                &command,
+            )?,
+        );
+        let axis_caption = [
+            "α: flexion (+) / extension, about X",
+            "β: about Y (right leg: + = adduction)",
+            "γ: about Z (right leg: + = internal rotation)",
+        ];
         let pose = Figure {
-            title: format!("Pose, {name} leg: reference vs forward kinematics of the measured angles"),
+            title: format!(
+                "Pose, {name} leg: reference vs forward kinematics of the measured angles"
+            ),
             x_range,
             segments: segs,
             panels: (0..3)
                 .map(|a| Panel {
-                    caption: if l == 0 { axis_caption[a].to_owned() } else { ["α, about X", "β, about Y", "γ, about Z"][a].to_owned() },
+                    caption: if l == 0 {
+                        axis_caption[a].to_owned()
+                    } else {
+                        ["α, about X", "β, about Y", "γ, about Z"][a].to_owned()
+                    },
                     y_label: "angle (°)".into(),
                     lines: vec![
-                        Line::new("FK of measured", RED, false, pieces(&cols, &cols.pose_fk_deg[l][a])),
-                        Line::new("reference", BLUE, true, pieces(&cols, &cols.pose_ref_deg[l][a])),
+                        Line::new(
+                            "FK of measured",
+                            RED,
+                            false,
+                            pieces(&cols, &cols.pose_fk_deg[l][a]),
+                        ),
+                        Line::new(
+                            "reference",
+                            BLUE,
+                            true,
+                            pieces(&cols, &cols.pose_ref_deg[l][a]),
+                        ),
                     ],
                 })
                 .collect(),
         };
-        push_both(&mut out, render(&out_dir.join(format!("pose_{name}")), (1400, 1050), &pose)?);
+        push_both(
+            &mut out,
+            render(&out_dir.join(format!("pose_{name}")), (1400, 1050), &pose)?,
+        );
     }
     push_both(&mut out, render_latency(&out_dir.join("latency"), &hist)?);
     Ok(out)
@@ -338,7 +423,12 @@ struct Line {
 
 impl Line {
     fn new(label: &str, color: RGBColor, dashed: bool, pieces: Vec<Vec<(f64, f64)>>) -> Self {
-        Line { label: label.to_owned(), color, dashed, pieces }
+        Line {
+            label: label.to_owned(),
+            color,
+            dashed,
+            pieces,
+        }
     }
 }
 
@@ -379,7 +469,12 @@ fn de<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> anyhow:
     anyhow!("plotting: {e}")
 }
 
-const SEGMENT_COLORS: [RGBColor; 4] = [RGBColor(255, 170, 0), RGBColor(0, 160, 255), RGBColor(170, 0, 255), RGBColor(120, 120, 120)];
+const SEGMENT_COLORS: [RGBColor; 4] = [
+    RGBColor(255, 170, 0),
+    RGBColor(0, 160, 255),
+    RGBColor(170, 0, 255),
+    RGBColor(120, 120, 120),
+];
 
 fn segment_color(name: &str) -> RGBColor {
     match name {
@@ -427,28 +522,44 @@ where
             let (xa, xb) = (s.start_s, s.start_s + s.duration_s);
             let c = segment_color(&s.name);
             chart
-                .draw_series(std::iter::once(Rectangle::new([(xa, y0), (xb, y1)], c.mix(0.10).filled())))
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(xa, y0), (xb, y1)],
+                    c.mix(0.10).filled(),
+                )))
                 .map_err(de)?;
             if k == 0 {
                 chart
                     .draw_series(std::iter::once(
                         EmptyElement::at((xa, y1))
-                            + Text::new(format!("{}. {}", s.index, s.name), (4, 4), (FONT_NAME, 15).into_font().color(&c.mix(0.9))),
+                            + Text::new(
+                                format!("{}. {}", s.index, s.name),
+                                (4, 4),
+                                (FONT_NAME, 15).into_font().color(&c.mix(0.9)),
+                            ),
                     ))
                     .map_err(de)?;
             }
         }
         for l in &p.lines {
-            let style = ShapeStyle { color: l.color.to_rgba(), filled: false, stroke_width: 2 };
+            let style = ShapeStyle {
+                color: l.color.to_rgba(),
+                filled: false,
+                stroke_width: 2,
+            };
             let mut labelled = false;
             for pc in &l.pieces {
                 let anno = if l.dashed {
-                    chart.draw_series(DashedLineSeries::new(pc.iter().copied(), 10, 6, style)).map_err(de)?
+                    chart
+                        .draw_series(DashedLineSeries::new(pc.iter().copied(), 10, 6, style))
+                        .map_err(de)?
                 } else {
-                    chart.draw_series(LineSeries::new(pc.iter().copied(), style)).map_err(de)?
+                    chart
+                        .draw_series(LineSeries::new(pc.iter().copied(), style))
+                        .map_err(de)?
                 };
                 if !labelled {
-                    anno.label(l.label.as_str()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 28, y)], style));
+                    anno.label(l.label.as_str())
+                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 28, y)], style));
                     labelled = true;
                 }
             }
@@ -488,12 +599,16 @@ fn render(base: &Path, size: (u32, u32), fig: &Figure) -> Result<(PathBuf, PathB
     {
         let root = BitMapBackend::new(&png, size).into_drawing_area();
         draw_figure(&root, fig)?;
-        root.present().map_err(de).with_context(|| format!("writing {}", png.display()))?;
+        root.present()
+            .map_err(de)
+            .with_context(|| format!("writing {}", png.display()))?;
     }
     {
         let root = SVGBackend::new(&svg, size).into_drawing_area();
         draw_figure(&root, fig)?;
-        root.present().map_err(de).with_context(|| format!("writing {}", svg.display()))?;
+        root.present()
+            .map_err(de)
+            .with_context(|| format!("writing {}", svg.display()))?;
     }
     Ok((png, svg))
 }
@@ -517,7 +632,10 @@ fn percentile_points(h: &Histogram<u64>, x_max: f64) -> Vec<(f64, f64)> {
     pts
 }
 
-fn draw_latency<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, hist: &[Histogram<u64>; 3]) -> Result<()>
+fn draw_latency<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    hist: &[Histogram<u64>; 3],
+) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
@@ -528,10 +646,20 @@ where
     let names = ["wake latency", "compute", "round trip"];
     let colors = [BLUE, RGBColor(0, 140, 70), RED];
     let series: Vec<Vec<(f64, f64)>> = hist.iter().map(|h| percentile_points(h, x_max)).collect();
-    let y_max = series.iter().flatten().map(|p| p.1).fold(0.0, f64::max).max(1.0);
+    let y_max = series
+        .iter()
+        .flatten()
+        .map(|p| p.1)
+        .fold(0.0, f64::max)
+        .max(1.0);
     // a log time axis when the quantities differ by more than ~30× (e.g. µs compute next to a
     // ms wake-latency tail), else linear as HdrHistogram plots usually are
-    let y_min_pos = series.iter().flatten().map(|p| p.1).filter(|v| *v > 0.0).fold(f64::INFINITY, f64::min);
+    let y_min_pos = series
+        .iter()
+        .flatten()
+        .map(|p| p.1)
+        .filter(|v| *v > 0.0)
+        .fold(f64::INFINITY, f64::min);
     let log_y = y_min_pos.is_finite() && y_max / y_min_pos > 30.0;
     let decades = x_max.log10().round() as usize;
     let x_fmt = |x: &f64| {
@@ -552,7 +680,10 @@ where
     macro_rules! chart_with_y {
         ($y:expr, $floor:expr) => {{
             let mut chart = ChartBuilder::on(root)
-                .caption("Cycle timing by percentile (HdrHistogram style)", (FONT_NAME, 28))
+                .caption(
+                    "Cycle timing by percentile (HdrHistogram style)",
+                    (FONT_NAME, 28),
+                )
                 .margin(20)
                 .margin_right(60)
                 .x_label_area_size(60)
@@ -562,7 +693,11 @@ where
             chart
                 .configure_mesh()
                 .x_desc("percentile")
-                .y_desc(if log_y { "time (µs, log scale)" } else { "time (µs)" })
+                .y_desc(if log_y {
+                    "time (µs, log scale)"
+                } else {
+                    "time (µs)"
+                })
                 .label_style((FONT_NAME, 16))
                 .axis_desc_style((FONT_NAME, 18))
                 .x_labels(decades + 1)
@@ -576,10 +711,17 @@ where
                 if pts.is_empty() {
                     continue;
                 }
-                let style = ShapeStyle { color: colors[i].to_rgba(), filled: false, stroke_width: 3 };
+                let style = ShapeStyle {
+                    color: colors[i].to_rgba(),
+                    filled: false,
+                    stroke_width: 3,
+                };
                 let floor: f64 = $floor;
                 chart
-                    .draw_series(LineSeries::new(pts.iter().map(|&(x, y)| (x, y.max(floor))), style))
+                    .draw_series(LineSeries::new(
+                        pts.iter().map(|&(x, y)| (x, y.max(floor))),
+                        style,
+                    ))
                     .map_err(de)?
                     .label(legend(names[i], &hist[i]))
                     .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 28, y)], style));
@@ -636,7 +778,11 @@ fn parse_surface(text: &str) -> Result<Grid> {
     let mut lines = text.lines();
     let header = lines.next().context("empty surface CSV")?;
     let cols: Vec<&str> = header.split(',').map(str::trim).collect();
-    let idx = |n: &str| cols.iter().position(|c| *c == n).ok_or_else(|| anyhow!("surface CSV: no column {n}"));
+    let idx = |n: &str| {
+        cols.iter()
+            .position(|c| *c == n)
+            .ok_or_else(|| anyhow!("surface CSV: no column {n}"))
+    };
     let (ie, iec, ikp, ikd) = (idx("e")?, idx("ec")?, idx("u_kp")?, idx("u_kd")?);
     let mut rows = Vec::new();
     for (n, l) in lines.enumerate() {
@@ -663,7 +809,11 @@ fn parse_surface(text: &str) -> Result<Grid> {
     }
     let mut kp = vec![vec![f64::NAN; es.len()]; ecs.len()];
     let mut kd = kp.clone();
-    let find = |v: &[f64], x: f64| v.iter().position(|a| (a - x).abs() < 1e-12).expect("grid value");
+    let find = |v: &[f64], x: f64| {
+        v.iter()
+            .position(|a| (a - x).abs() < 1e-12)
+            .expect("grid value")
+    };
     for r in &rows {
         let (i, j) = (find(&ecs, r.1), find(&es, r.0));
         kp[i][j] = r.2;
@@ -681,7 +831,11 @@ fn colormap(v: f64) -> RGBColor {
         (0.75, (94.0, 201.0, 98.0)),
         (1.0, (253.0, 231.0, 37.0)),
     ];
-    let v = if v.is_finite() { v.clamp(0.0, 1.0) } else { 0.0 };
+    let v = if v.is_finite() {
+        v.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     for w in STOPS.windows(2) {
         let ((a, ca), (b, cb)) = (w[0], w[1]);
         if v <= b {
@@ -693,16 +847,36 @@ fn colormap(v: f64) -> RGBColor {
     RGBColor(253, 231, 37)
 }
 
-fn draw_heatmap<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, g: &Grid, z: &[Vec<f64>], title: &str, z_label: &str) -> Result<()>
+fn draw_heatmap<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    g: &Grid,
+    z: &[Vec<f64>],
+    title: &str,
+    z_label: &str,
+) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
-    let (zmin, zmax) = z.iter().flatten().filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
+    let (zmin, zmax) = z
+        .iter()
+        .flatten()
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(*v), b.max(*v))
+        });
     let span = if zmax > zmin { zmax - zmin } else { 1.0 };
     let (plot, bar) = area.split_horizontally(area.dim_in_pixel().0 as i32 - 130);
     let cell = |v: &[f64], i: usize| {
-        let lo = if i == 0 { v[0] - 0.5 * (v[1] - v[0]) } else { 0.5 * (v[i - 1] + v[i]) };
-        let hi = if i + 1 == v.len() { v[i] + 0.5 * (v[i] - v[i - 1]) } else { 0.5 * (v[i] + v[i + 1]) };
+        let lo = if i == 0 {
+            v[0] - 0.5 * (v[1] - v[0])
+        } else {
+            0.5 * (v[i - 1] + v[i])
+        };
+        let hi = if i + 1 == v.len() {
+            v[i] + 0.5 * (v[i] - v[i - 1])
+        } else {
+            0.5 * (v[i] + v[i + 1])
+        };
         (lo, hi)
     };
     let x0 = cell(&g.es, 0).0;
@@ -756,7 +930,10 @@ where
     cb.draw_series((0..steps).map(|k| {
         let a = zmin + span * k as f64 / steps as f64;
         let b = zmin + span * (k + 1) as f64 / steps as f64;
-        Rectangle::new([(0.0, a), (1.0, b)], colormap((k as f64 + 0.5) / steps as f64).filled())
+        Rectangle::new(
+            [(0.0, a), (1.0, b)],
+            colormap((k as f64 + 0.5) / steps as f64).filled(),
+        )
     }))
     .map_err(de)?;
     Ok(())
@@ -767,7 +944,9 @@ where
     DB::ErrorType: 'static,
 {
     root.fill(&WHITE).map_err(de)?;
-    let root = root.titled("Fuzzy inference surfaces (Fig. 4)", (FONT_NAME, 28)).map_err(de)?;
+    let root = root
+        .titled("Fuzzy inference surfaces (Fig. 4)", (FONT_NAME, 28))
+        .map_err(de)?;
     let halves = root.split_evenly((1, 2));
     draw_heatmap(&halves[0], g, &g.kp, "U_kp(E, Ec): ΔKp = Kkp·U_kp", "U_kp")?;
     draw_heatmap(&halves[1], g, &g.kd, "U_kd(E, Ec): ΔKd = Kkd·U_kd", "U_kd")?;
@@ -778,12 +957,14 @@ where
 /// (`hiprehab fuzzy surface`). `out`: a `.png` or `.svg` file (the other format is written next
 /// to it) or a directory (`fuzzy_surface.png` / `.svg` in it). Returns the files written.
 pub fn plot_fuzzy_surface(csv: &Path, out: &Path) -> Result<Vec<PathBuf>> {
-    let text = std::fs::read_to_string(csv).with_context(|| format!("cannot read {}", csv.display()))?;
+    let text =
+        std::fs::read_to_string(csv).with_context(|| format!("cannot read {}", csv.display()))?;
     let g = parse_surface(&text)?;
     let base = match out.extension().and_then(|e| e.to_str()) {
         Some("png") | Some("svg") => out.with_extension(""),
         _ => {
-            std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+            std::fs::create_dir_all(out)
+                .with_context(|| format!("cannot create {}", out.display()))?;
             out.join("fuzzy_surface")
         }
     };

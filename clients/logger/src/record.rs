@@ -50,7 +50,8 @@ pub const EVENTS_TOPIC: &str = "/hiprehab/logger/events";
 pub const EVENTS_SCHEMA_NAME: &str = "hiprehab.logger.Event";
 
 /// JSON names of the motor slots (`slot = leg × 3 + joint`).
-pub const MOTOR_NAMES: [&str; MAX_MOTORS] = ["right1", "right2", "right3", "left1", "left2", "left3"];
+pub const MOTOR_NAMES: [&str; MAX_MOTORS] =
+    ["right1", "right2", "right3", "left1", "left2", "left3"];
 /// JSON names of the legs.
 pub const LEG_NAMES: [&str; 2] = ["right", "left"];
 /// Names of the pose angles `[α, β, γ]`.
@@ -102,7 +103,11 @@ pub struct Axes {
 
 impl From<[f64; 3]> for Axes {
     fn from(v: [f64; 3]) -> Self {
-        Axes { alpha: F(v[0]), beta: F(v[1]), gamma: F(v[2]) }
+        Axes {
+            alpha: F(v[0]),
+            beta: F(v[1]),
+            gamma: F(v[2]),
+        }
     }
 }
 
@@ -331,7 +336,9 @@ pub struct TelemetryJson {
 
 /// Name of a state code ("enabled"), `"undefined"` for an unknown code.
 pub fn state_name(code: u8) -> &'static str {
-    State::from_u8(code).map(State::as_str).unwrap_or("undefined")
+    State::from_u8(code)
+        .map(State::as_str)
+        .unwrap_or("undefined")
 }
 
 impl From<&Telemetry> for TelemetryJson {
@@ -505,8 +512,14 @@ pub fn telemetry_json_schema() -> Value {
         vec![
             ("pose_ref_rad", axes("pose reference in use", "rad")),
             ("pose_ref_rate_rad_s", axes("pose reference rate", "rad/s")),
-            ("pose_fk_rad", axes("forward kinematics of the measured motor angles", "rad")),
-            ("jacobian_condition", num("Jacobian condition number at the FK pose (1 isotropic)")),
+            (
+                "pose_fk_rad",
+                axes("forward kinematics of the measured motor angles", "rad"),
+            ),
+            (
+                "jacobian_condition",
+                num("Jacobian condition number at the FK pose (1 isotropic)"),
+            ),
             ("fk_iterations", int("FK solver iterations this cycle")),
         ],
         true,
@@ -521,12 +534,24 @@ pub fn telemetry_json_schema() -> Value {
             ("e_rad", num("tracking error e = θ_ref − θ_meas, rad")),
             ("edot_rad_s", num("filtered error derivative, rad/s")),
             ("kp_v_per_rad", num("effective proportional gain, V/rad")),
-            ("kd_v_per_rad_s", num("effective derivative gain, V/(rad/s)")),
+            (
+                "kd_v_per_rad_s",
+                num("effective derivative gain, V/(rad/s)"),
+            ),
             ("u_v", num("commanded voltage after saturation, V")),
             ("u_unsat_v", num("controller output before saturation, V")),
-            ("u_ff_v", num("model feed-forward part of u_unsat_v, V (0 = feed-forward off)")),
-            ("i2t_frac", num("thermal I²t load of the winding over its trip level (0 cold, 1 trip)")),
-            ("current_limit_a", num("current the daemon allows this motor now, A")),
+            (
+                "u_ff_v",
+                num("model feed-forward part of u_unsat_v, V (0 = feed-forward off)"),
+            ),
+            (
+                "i2t_frac",
+                num("thermal I²t load of the winding over its trip level (0 cold, 1 trip)"),
+            ),
+            (
+                "current_limit_a",
+                num("current the daemon allows this motor now, A"),
+            ),
             ("current_a", num("measured current, A")),
             ("status", int("motor_status bits")),
             ("fault", int("motor_fault bits")),
@@ -537,10 +562,19 @@ pub fn telemetry_json_schema() -> Value {
         "daemon event counters since start or the last ResetStats",
         vec![
             ("cycles", int("control cycles run")),
-            ("deadline_misses", int("periods skipped: the wake-up came one period or more late (never caught up)")),
-            ("overruns", int("cycles whose work ran past the next period's scheduled wake-up")),
+            (
+                "deadline_misses",
+                int("periods skipped: the wake-up came one period or more late (never caught up)"),
+            ),
+            (
+                "overruns",
+                int("cycles whose work ran past the next period's scheduled wake-up"),
+            ),
             ("rejected_setpoints", int("setpoints rejected")),
-            ("stale_feedback", int("feedback samples rejected: invalid, or not newer than the last accepted")),
+            (
+                "stale_feedback",
+                int("feedback samples rejected: invalid, or not newer than the last accepted"),
+            ),
             ("accepted_setpoints", int("setpoints accepted")),
             ("feedback_received", int("feedback samples received")),
             ("fault_events", int("transitions into Fault or EStop")),
@@ -572,23 +606,50 @@ pub fn telemetry_json_schema() -> Value {
         "hiprehab Telemetry (docs/SHM.md), one message per 1 kHz control cycle; SI units",
         vec![
             ("cycle", int("control cycle number (+1 per executed cycle)")),
-            ("timestamp_ns", int("actual wake-up time, CLOCK_MONOTONIC ns")),
-            ("state", int("daemon state: 0 disabled, 1 enabled, 2 fault, 3 estop")),
-            ("state_name", json!({"type": "string", "description": "state as text"})),
+            (
+                "timestamp_ns",
+                int("actual wake-up time, CLOCK_MONOTONIC ns"),
+            ),
+            (
+                "state",
+                int("daemon state: 0 disabled, 1 enabled, 2 fault, 3 estop"),
+            ),
+            (
+                "state_name",
+                json!({"type": "string", "description": "state as text"}),
+            ),
             ("fault_bits", int("latched system fault bits")),
-            ("faults", json!({"type": "string", "description": "fault names joined with |, or none"})),
+            (
+                "faults",
+                json!({"type": "string", "description": "fault names joined with |, or none"}),
+            ),
             ("leg_mask", int("legs present: 1 right, 2 left")),
             ("motor_count", int("3 × legs present")),
             ("setpoint_sequence", int("PoseSetpoint.sequence in use")),
-            ("setpoint_timestamp_ns", int("PoseSetpoint.timestamp_ns in use")),
+            (
+                "setpoint_timestamp_ns",
+                int("PoseSetpoint.timestamp_ns in use"),
+            ),
             ("feedback_cycle", int("MotorFeedback.cycle used this cycle")),
-            ("feedback_timestamp_ns", int("MotorFeedback.timestamp_ns used this cycle")),
+            (
+                "feedback_timestamp_ns",
+                int("MotorFeedback.timestamp_ns used this cycle"),
+            ),
             ("wake_latency_ns", int("actual − scheduled wake-up, ns")),
             ("compute_ns", int("wake-up → command published, ns")),
-            ("round_trip_ns", int("command published → feedback received, ns (0 = not yet)")),
-            ("feedback_age_ns", int("wake-up − sampling time of the feedback used, ns (0 = no feedback yet)")),
+            (
+                "round_trip_ns",
+                int("command published → feedback received, ns (0 = not yet)"),
+            ),
+            (
+                "feedback_age_ns",
+                int("wake-up − sampling time of the feedback used, ns (0 = no feedback yet)"),
+            ),
             ("supply_voltage_v", num("supply voltage, V")),
-            ("warning_bits", int("active (not latched) warning bits of this cycle")),
+            (
+                "warning_bits",
+                int("active (not latched) warning bits of this cycle"),
+            ),
             ("counters", counters),
             ("bus", bus),
             ("legs", legs),
@@ -597,7 +658,10 @@ pub fn telemetry_json_schema() -> Value {
         true,
     );
     let obj = schema.as_object_mut().expect("object");
-    obj.insert("$schema".into(), json!("https://json-schema.org/draft/2020-12/schema"));
+    obj.insert(
+        "$schema".into(),
+        json!("https://json-schema.org/draft/2020-12/schema"),
+    );
     obj.insert("title".into(), json!(TELEMETRY_SCHEMA_NAME));
     schema
 }
@@ -726,7 +790,12 @@ pub fn csv_row(t: &Telemetry, leg_mask: u8, out: &mut String) {
     .unwrap();
     for leg in active_legs(leg_mask) {
         let l = &t.legs[leg as usize];
-        for v in l.pose_ref_rad.iter().chain(&l.pose_ref_rate_rad_s).chain(&l.pose_fk_rad) {
+        for v in l
+            .pose_ref_rad
+            .iter()
+            .chain(&l.pose_ref_rate_rad_s)
+            .chain(&l.pose_fk_rad)
+        {
             fnum(out, v.to_degrees());
         }
         fnum(out, l.jacobian_condition);
@@ -778,11 +847,17 @@ pub fn parse_csv(text: &str) -> anyhow::Result<Vec<Telemetry>> {
             if n > 0 {
                 break;
             }
-            bail!("CSV row {} has {} columns, header {}", n + 2, vals.len(), cols.len());
+            bail!(
+                "CSV row {} has {} columns, header {}",
+                n + 2,
+                vals.len(),
+                cols.len()
+            );
         }
         let mut t = Telemetry::zeroed();
         for (name, v) in cols.iter().zip(&vals) {
-            set_csv_field(&mut t, name, v).with_context(|| format!("CSV row {} column {name}", n + 2))?;
+            set_csv_field(&mut t, name, v)
+                .with_context(|| format!("CSV row {} column {name}", n + 2))?;
         }
         out.push(t);
     }
@@ -791,7 +866,11 @@ pub fn parse_csv(text: &str) -> anyhow::Result<Vec<Telemetry>> {
 
 fn set_csv_field(t: &mut Telemetry, name: &str, v: &str) -> anyhow::Result<()> {
     let f = || -> anyhow::Result<f64> {
-        Ok(if v == "nan" { f64::NAN } else { v.parse::<f64>()? })
+        Ok(if v == "nan" {
+            f64::NAN
+        } else {
+            v.parse::<f64>()?
+        })
     };
     let u = || -> anyhow::Result<u64> { Ok(v.parse::<u64>()?) };
     match name {
@@ -826,7 +905,10 @@ fn set_csv_field(t: &mut Telemetry, name: &str, v: &str) -> anyhow::Result<()> {
         "bus_bus_off_count" => t.bus.bus_off_count = u()? as u32,
         "state_name" | "faults" => {}
         _ => {
-            if let Some(slot) = MOTOR_NAMES.iter().position(|m| name.starts_with(&format!("{m}_"))) {
+            if let Some(slot) = MOTOR_NAMES
+                .iter()
+                .position(|m| name.starts_with(&format!("{m}_")))
+            {
                 let field = &name[MOTOR_NAMES[slot].len() + 1..];
                 let m = &mut t.motors[slot];
                 match field {
@@ -848,7 +930,10 @@ fn set_csv_field(t: &mut Telemetry, name: &str, v: &str) -> anyhow::Result<()> {
                     "fault" => m.fault = u()? as u32,
                     _ => {}
                 }
-            } else if let Some(leg) = LEG_NAMES.iter().position(|l| name.starts_with(&format!("{l}_"))) {
+            } else if let Some(leg) = LEG_NAMES
+                .iter()
+                .position(|l| name.starts_with(&format!("{l}_")))
+            {
                 let field = &name[LEG_NAMES[leg].len() + 1..];
                 let l = &mut t.legs[leg];
                 match field {
@@ -940,22 +1025,33 @@ mod tests {
     fn messages_conform_to_the_schema() {
         fn check(v: &Value, s: &Value, path: &str) {
             let ty = &s["type"];
-            let admits = |name: &str| ty == name || ty.as_array().is_some_and(|a| a.iter().any(|x| x == name));
+            let admits = |name: &str| {
+                ty == name || ty.as_array().is_some_and(|a| a.iter().any(|x| x == name))
+            };
             match v {
                 Value::Object(map) => {
                     assert!(admits("object"), "{path}: object not allowed");
-                    let props = s["properties"].as_object().unwrap_or_else(|| panic!("{path}: no properties"));
+                    let props = s["properties"]
+                        .as_object()
+                        .unwrap_or_else(|| panic!("{path}: no properties"));
                     for (k, x) in map {
-                        let sub = props.get(k).unwrap_or_else(|| panic!("{path}.{k} missing in schema"));
+                        let sub = props
+                            .get(k)
+                            .unwrap_or_else(|| panic!("{path}.{k} missing in schema"));
                         check(x, sub, &format!("{path}.{k}"));
                     }
                     if let Some(req) = s["required"].as_array() {
                         for r in req {
-                            assert!(map.contains_key(r.as_str().unwrap()), "{path}: required {r} missing");
+                            assert!(
+                                map.contains_key(r.as_str().unwrap()),
+                                "{path}: required {r} missing"
+                            );
                         }
                     }
                 }
-                Value::Number(n) if n.is_u64() => assert!(admits("integer") || admits("number"), "{path}"),
+                Value::Number(n) if n.is_u64() => {
+                    assert!(admits("integer") || admits("number"), "{path}")
+                }
                 Value::Number(_) => assert!(admits("number"), "{path}"),
                 Value::Null => assert!(admits("null"), "{path}"),
                 Value::String(_) => assert!(admits("string"), "{path}"),
@@ -991,9 +1087,15 @@ mod tests {
             assert_eq!(a.warning_bits, b.warning_bits);
             for m in 0..3 {
                 let (x, y) = (&a.motors[m], &b.motors[m]);
-                assert_eq!((x.u_unsat_v, x.u_ff_v, x.i2t_frac, x.current_limit_a), (y.u_unsat_v, y.u_ff_v, y.i2t_frac, y.current_limit_a));
+                assert_eq!(
+                    (x.u_unsat_v, x.u_ff_v, x.i2t_frac, x.current_limit_a),
+                    (y.u_unsat_v, y.u_ff_v, y.i2t_frac, y.current_limit_a)
+                );
             }
         }
-        assert_eq!(s.lines().next().unwrap().split(',').count(), s.lines().nth(1).unwrap().split(',').count());
+        assert_eq!(
+            s.lines().next().unwrap().split(',').count(),
+            s.lines().nth(1).unwrap().split(',').count()
+        );
     }
 }

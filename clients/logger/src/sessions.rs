@@ -60,7 +60,10 @@ pub struct PlannerSeen {
 /// The planner of a node name, if it is one: `hiprehab-planner:<name>`.
 pub fn planner_of_node(node_name: &str, node_id: &str) -> Option<PlannerSeen> {
     let name = node_name.strip_prefix(PLANNER_NODE_PREFIX)?;
-    Some(PlannerSeen { id: node_id.to_owned(), name: sanitize_name(name) })
+    Some(PlannerSeen {
+        id: node_id.to_owned(),
+        name: sanitize_name(name),
+    })
 }
 
 /// A session name as it may stand in a file name: ASCII letters, digits, `-`, `.`; anything else
@@ -69,11 +72,21 @@ pub fn planner_of_node(node_name: &str, node_id: &str) -> Option<PlannerSeen> {
 pub fn sanitize_name(name: &str) -> String {
     let s: String = name
         .chars()
-        .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '.' { c } else { '-' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '.' {
+                c
+            } else {
+                '-'
+            }
+        })
         .take(MAX_NAME_LEN)
         .collect();
     let s = s.trim_matches(|c| c == '.' || c == '-').to_owned();
-    if s.is_empty() { UNNAMED.to_owned() } else { s }
+    if s.is_empty() {
+        UNNAMED.to_owned()
+    } else {
+        s
+    }
 }
 
 /// What the detector asks of the writer for one sample.
@@ -94,7 +107,10 @@ pub enum Transition {
 #[derive(Debug, Clone)]
 enum Phase {
     Idle,
-    Active { last_enabled_ns: u64, planner: Option<String> },
+    Active {
+        last_enabled_ns: u64,
+        planner: Option<String>,
+    },
 }
 
 /// Finds therapy sessions in the telemetry (see the module docs).
@@ -107,7 +123,10 @@ pub struct SessionDetector {
 impl SessionDetector {
     /// A session ends `end_after` after the last Enabled sample.
     pub fn new(end_after: Duration) -> Self {
-        SessionDetector { end_after_ns: end_after.as_nanos() as u64, phase: Phase::Idle }
+        SessionDetector {
+            end_after_ns: end_after.as_nanos() as u64,
+            phase: Phase::Idle,
+        }
     }
 
     /// In a session.
@@ -122,13 +141,19 @@ impl SessionDetector {
         match &mut self.phase {
             Phase::Idle => {
                 if enabled {
-                    self.phase = Phase::Active { last_enabled_ns: t.timestamp_ns, planner: planner.map(|p| p.id.clone()) };
+                    self.phase = Phase::Active {
+                        last_enabled_ns: t.timestamp_ns,
+                        planner: planner.map(|p| p.id.clone()),
+                    };
                     Transition::Start(name())
                 } else {
                     Transition::None
                 }
             }
-            Phase::Active { last_enabled_ns, planner: ours } => {
+            Phase::Active {
+                last_enabled_ns,
+                planner: ours,
+            } => {
                 // a daemon restart (lower timestamps cannot happen on CLOCK_MONOTONIC, but a
                 // replayed log may): saturating
                 if !enabled && t.timestamp_ns.saturating_sub(*last_enabled_ns) > self.end_after_ns {
@@ -171,8 +196,13 @@ impl IdleDecimator {
     /// `rate_hz` samples per second (0: none) of a daemon running at `period_s`; a rate at or
     /// above the control rate keeps every sample.
     pub fn new(rate_hz: f64, period_s: f64) -> Self {
-        let interval_cycles = (rate_hz > 0.0).then(|| (1.0 / (rate_hz * period_s)).round().max(1.0) as u64);
-        IdleDecimator { interval_cycles, next_cycle: 0, prev: None }
+        let interval_cycles =
+            (rate_hz > 0.0).then(|| (1.0 / (rate_hz * period_s)).round().max(1.0) as u64);
+        IdleDecimator {
+            interval_cycles,
+            next_cycle: 0,
+            prev: None,
+        }
     }
 
     /// Whether the rate is 0 (no idle recording at all).
@@ -188,7 +218,9 @@ impl IdleDecimator {
 
     /// Whether `t` is written.
     pub fn keep(&mut self, t: &Telemetry) -> bool {
-        let Some(iv) = self.interval_cycles else { return false };
+        let Some(iv) = self.interval_cycles else {
+            return false;
+        };
         let key = (t.state, t.fault_bits, t.warning_bits);
         let changed = self.prev.is_some_and(|p| p != key);
         self.prev = Some(key);
@@ -204,7 +236,9 @@ impl IdleDecimator {
 
 /// The wall clock now, s since the Unix epoch (0 if before it).
 pub fn unix_now_s() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs())
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs())
 }
 
 /// Whether a wall-clock time is after [`CLOCK_SANE_AFTER_UNIX_S`].
@@ -236,7 +270,13 @@ pub fn recording_stem(unix_s: u64, boot_tag: &str, monotonic_s: u64, name: &str)
 pub fn boot_tag() -> String {
     std::fs::read_to_string("/proc/sys/kernel/random/boot_id")
         .ok()
-        .map(|s| s.trim().chars().filter(|c| c.is_ascii_hexdigit()).take(8).collect::<String>())
+        .map(|s| {
+            s.trim()
+                .chars()
+                .filter(|c| c.is_ascii_hexdigit())
+                .take(8)
+                .collect::<String>()
+        })
         .filter(|s| s.len() == 8)
         .unwrap_or_else(|| "noboot".to_owned())
 }
@@ -250,8 +290,16 @@ pub fn stem_start_unix_s(stem: &str) -> Option<u64> {
         return None;
     }
     let n = |r: std::ops::Range<usize>| stem.get(r)?.parse::<u64>().ok();
-    let (y, mo, d, h, mi, s) = (n(0..4)?, n(5..7)?, n(8..10)?, n(11..13)?, n(14..16)?, n(17..19)?);
-    if !(1..=12).contains(&mo) || !(1..=31).contains(&d) || h > 23 || mi > 59 || s > 60 || y < 1970 {
+    let (y, mo, d, h, mi, s) = (
+        n(0..4)?,
+        n(5..7)?,
+        n(8..10)?,
+        n(11..13)?,
+        n(14..16)?,
+        n(17..19)?,
+    );
+    if !(1..=12).contains(&mo) || !(1..=31).contains(&d) || h > 23 || mi > 59 || s > 60 || y < 1970
+    {
         return None;
     }
     // Howard Hinnant's days from civil
@@ -270,17 +318,23 @@ pub fn stem_start_unix_s(stem: &str) -> Option<u64> {
 /// `<stem>.summary.md|json`, where the stem is a session recording's (a UTC stamp or
 /// `CLOCK-UNSET_`). Other files are never touched by pruning.
 pub fn recording_of_file(file_name: &str) -> Option<&str> {
-    let stem = if let Some(s) = file_name.strip_suffix(".summary.md").or_else(|| file_name.strip_suffix(".summary.json")) {
+    let stem = if let Some(s) = file_name
+        .strip_suffix(".summary.md")
+        .or_else(|| file_name.strip_suffix(".summary.json"))
+    {
         s
     } else {
-        let base = file_name.strip_suffix(".mcap").or_else(|| file_name.strip_suffix(".csv"))?;
+        let base = file_name
+            .strip_suffix(".mcap")
+            .or_else(|| file_name.strip_suffix(".csv"))?;
         let (stem, idx) = base.rsplit_once('_')?;
         if idx.len() != 3 || !idx.bytes().all(|b| b.is_ascii_digit()) {
             return None;
         }
         stem
     };
-    (stem_start_unix_s(stem).is_some() || stem.starts_with(&format!("{CLOCK_UNSET}_"))).then_some(stem)
+    (stem_start_unix_s(stem).is_some() || stem.starts_with(&format!("{CLOCK_UNSET}_")))
+        .then_some(stem)
 }
 
 /// Limits of [`prune`].
@@ -313,7 +367,12 @@ pub struct PruneReport {
 ///    unknown);
 /// 2. then the oldest (by the newest modification time of its files) while all of them together
 ///    exceed `max_total_bytes`.
-pub fn prune(dir: &Path, limits: PruneLimits, now_unix_s: u64, keep: Option<&str>) -> std::io::Result<PruneReport> {
+pub fn prune(
+    dir: &Path,
+    limits: PruneLimits,
+    now_unix_s: u64,
+    keep: Option<&str>,
+) -> std::io::Result<PruneReport> {
     use std::collections::BTreeMap;
     struct Rec {
         files: Vec<PathBuf>,
@@ -325,17 +384,26 @@ pub fn prune(dir: &Path, limits: PruneLimits, now_unix_s: u64, keep: Option<&str
         let e = e?;
         let name = e.file_name();
         let Some(name) = name.to_str() else { continue };
-        let Some(stem) = recording_of_file(name) else { continue };
+        let Some(stem) = recording_of_file(name) else {
+            continue;
+        };
         let Ok(md) = e.metadata() else { continue };
         if !md.is_file() {
             continue;
         }
-        let r = recs.entry(stem.to_owned()).or_insert(Rec { files: Vec::new(), bytes: 0, newest: UNIX_EPOCH });
+        let r = recs.entry(stem.to_owned()).or_insert(Rec {
+            files: Vec::new(),
+            bytes: 0,
+            newest: UNIX_EPOCH,
+        });
         r.files.push(e.path());
         r.bytes += md.len();
         r.newest = r.newest.max(md.modified().unwrap_or(UNIX_EPOCH));
     }
-    let mut report = PruneReport { total_bytes: recs.values().map(|r| r.bytes).sum(), ..Default::default() };
+    let mut report = PruneReport {
+        total_bytes: recs.values().map(|r| r.bytes).sum(),
+        ..Default::default()
+    };
     let remove = |stem: &str, r: &Rec, report: &mut PruneReport| {
         for f in &r.files {
             if let Err(e) = std::fs::remove_file(f) {
@@ -348,11 +416,16 @@ pub fn prune(dir: &Path, limits: PruneLimits, now_unix_s: u64, keep: Option<&str
         report.freed_bytes += r.bytes;
         report.total_bytes -= r.bytes;
     };
-    let candidates: Vec<String> = recs.keys().filter(|s| Some(s.as_str()) != keep).cloned().collect();
+    let candidates: Vec<String> = recs
+        .keys()
+        .filter(|s| Some(s.as_str()) != keep)
+        .cloned()
+        .collect();
     let mut left = Vec::new();
     for stem in candidates {
         let old = clock_is_sane(now_unix_s)
-            && stem_start_unix_s(&stem).is_some_and(|t| now_unix_s.saturating_sub(t) > limits.max_age_s);
+            && stem_start_unix_s(&stem)
+                .is_some_and(|t| now_unix_s.saturating_sub(t) > limits.max_age_s);
         if old {
             remove(&stem, &recs[&stem], &mut report);
         } else {
@@ -382,7 +455,10 @@ mod tests {
     }
 
     fn planner(id: &str, name: &str) -> PlannerSeen {
-        PlannerSeen { id: id.into(), name: name.into() }
+        PlannerSeen {
+            id: id.into(),
+            name: name.into(),
+        }
     }
 
     #[test]
@@ -391,8 +467,14 @@ mod tests {
         let p = planner("n1", "paper");
         // a planner waiting for Enable does not start a session
         assert_eq!(d.step(&tel(0, State::Disabled), Some(&p)), Transition::None);
-        assert_eq!(d.step(&tel(1, State::Enabled), Some(&p)), Transition::Start("paper".into()));
-        assert_eq!(d.step(&tel(500, State::Enabled), Some(&p)), Transition::None);
+        assert_eq!(
+            d.step(&tel(1, State::Enabled), Some(&p)),
+            Transition::Start("paper".into())
+        );
+        assert_eq!(
+            d.step(&tel(500, State::Enabled), Some(&p)),
+            Transition::None
+        );
         // a fault, reset and re-enable within session_end_s stay in the session
         assert_eq!(d.step(&tel(600, State::Fault), Some(&p)), Transition::None);
         assert_eq!(d.step(&tel(2500, State::Disabled), None), Transition::None);
@@ -408,15 +490,24 @@ mod tests {
     #[test]
     fn enable_before_the_planner_renames_and_a_new_planner_splits() {
         let mut d = SessionDetector::new(Duration::from_secs(30));
-        assert_eq!(d.step(&tel(0, State::Enabled), None), Transition::Start(UNNAMED.into()));
+        assert_eq!(
+            d.step(&tel(0, State::Enabled), None),
+            Transition::Start(UNNAMED.into())
+        );
         assert_eq!(d.step(&tel(1, State::Enabled), None), Transition::None);
         let a = planner("n1", "paper");
-        assert_eq!(d.step(&tel(2, State::Enabled), Some(&a)), Transition::Rename("paper".into()));
+        assert_eq!(
+            d.step(&tel(2, State::Enabled), Some(&a)),
+            Transition::Rename("paper".into())
+        );
         assert_eq!(d.step(&tel(3, State::Enabled), Some(&a)), Transition::None);
         assert_eq!(d.step(&tel(4, State::Enabled), None), Transition::None);
         // the same session name from another planner run is another session
         let b = planner("n2", "paper");
-        assert_eq!(d.step(&tel(5, State::Enabled), Some(&b)), Transition::Split("paper".into()));
+        assert_eq!(
+            d.step(&tel(5, State::Enabled), Some(&b)),
+            Transition::Split("paper".into())
+        );
         assert_eq!(d.step(&tel(6, State::Enabled), Some(&b)), Transition::None);
     }
 
@@ -425,7 +516,11 @@ mod tests {
         let mut dec = IdleDecimator::new(2.0, 0.001);
         let kept: Vec<u64> = (0..3000)
             .filter_map(|ms| {
-                let st = if (1200..1210).contains(&ms) { State::Fault } else { State::Disabled };
+                let st = if (1200..1210).contains(&ms) {
+                    State::Fault
+                } else {
+                    State::Disabled
+                };
                 dec.keep(&tel(ms, st)).then_some(ms)
             })
             .collect();
@@ -446,7 +541,10 @@ mod tests {
             t.timestamp_ns = c * 1_000_000 + lat_us[(c % 10) as usize] * 1000;
             t
         };
-        assert!((0..5000).all(|c| all.keep(&jittered(c))), "a sample at the control rate was left out");
+        assert!(
+            (0..5000).all(|c| all.keep(&jittered(c))),
+            "a sample at the control rate was left out"
+        );
         // 250 Hz idle recording of a 1 kHz daemon: every 4th cycle, jitter or not
         let mut quarter = IdleDecimator::new(250.0, 0.001);
         let kept: Vec<u64> = (0..20).filter(|&c| quarter.keep(&jittered(c))).collect();
@@ -455,28 +553,66 @@ mod tests {
         let mut r = IdleDecimator::new(1.0, 0.001);
         assert!(r.keep(&tel(50_000, State::Disabled)));
         assert!(!r.keep(&tel(50_001, State::Disabled)));
-        assert!(r.keep(&tel(1, State::Disabled)), "the first sample of a restarted daemon");
+        assert!(
+            r.keep(&tel(1, State::Disabled)),
+            "the first sample of a restarted daemon"
+        );
         assert!(!r.keep(&tel(2, State::Disabled)));
     }
 
     #[test]
     fn names_never_say_1970() {
         assert_eq!(utc_file_stamp(1_797_500_000), "2026-12-17T09-33-20Z");
-        assert_eq!(recording_stem(1_797_500_000, "abcd0123", 7, "paper"), "2026-12-17T09-33-20Z_paper");
-        assert_eq!(recording_stem(0, "abcd0123", 7, "paper"), "CLOCK-UNSET_abcd0123-7s_paper");
-        assert_eq!(recording_stem(CLOCK_SANE_AFTER_UNIX_S - 1, "b", 1, "x"), "CLOCK-UNSET_b-1s_x");
-        assert!(clock_is_sane(unix_now_s()), "this machine's clock is before {CLOCK_SANE_AFTER_UNIX_S}");
-        assert_eq!(stem_start_unix_s("2026-12-17T09-33-20Z_paper"), Some(1_797_500_000));
-        assert_eq!(stem_start_unix_s("2000-02-29T00-00-00Z_x"), Some(951_782_400));
+        assert_eq!(
+            recording_stem(1_797_500_000, "abcd0123", 7, "paper"),
+            "2026-12-17T09-33-20Z_paper"
+        );
+        assert_eq!(
+            recording_stem(0, "abcd0123", 7, "paper"),
+            "CLOCK-UNSET_abcd0123-7s_paper"
+        );
+        assert_eq!(
+            recording_stem(CLOCK_SANE_AFTER_UNIX_S - 1, "b", 1, "x"),
+            "CLOCK-UNSET_b-1s_x"
+        );
+        assert!(
+            clock_is_sane(unix_now_s()),
+            "this machine's clock is before {CLOCK_SANE_AFTER_UNIX_S}"
+        );
+        assert_eq!(
+            stem_start_unix_s("2026-12-17T09-33-20Z_paper"),
+            Some(1_797_500_000)
+        );
+        assert_eq!(
+            stem_start_unix_s("2000-02-29T00-00-00Z_x"),
+            Some(951_782_400)
+        );
         assert_eq!(stem_start_unix_s("CLOCK-UNSET_b-1s_x"), None);
         assert_eq!(sanitize_name("Paper session_2/α"), "Paper-session-2");
         assert_eq!(sanitize_name("../.."), UNNAMED);
-        assert_eq!(planner_of_node("hiprehab-planner:demo-short", "7"), Some(planner("7", "demo-short")));
+        assert_eq!(
+            planner_of_node("hiprehab-planner:demo-short", "7"),
+            Some(planner("7", "demo-short"))
+        );
         assert_eq!(planner_of_node("hiprehab-planner", "7"), None);
-        assert_eq!(recording_of_file("2026-12-17T09-33-20Z_paper_003.mcap"), Some("2026-12-17T09-33-20Z_paper"));
-        assert_eq!(recording_of_file("2026-12-17T09-33-20Z_paper.summary.json"), Some("2026-12-17T09-33-20Z_paper"));
-        assert_eq!(recording_of_file("CLOCK-UNSET_b-1s_idle_000.csv"), Some("CLOCK-UNSET_b-1s_idle"));
-        for other in ["hiprehab_20261217T093320Z_000.mcap", "notes.txt", "2026-12-17T09-33-20Z_paper_3.mcap", "x.summary.md"] {
+        assert_eq!(
+            recording_of_file("2026-12-17T09-33-20Z_paper_003.mcap"),
+            Some("2026-12-17T09-33-20Z_paper")
+        );
+        assert_eq!(
+            recording_of_file("2026-12-17T09-33-20Z_paper.summary.json"),
+            Some("2026-12-17T09-33-20Z_paper")
+        );
+        assert_eq!(
+            recording_of_file("CLOCK-UNSET_b-1s_idle_000.csv"),
+            Some("CLOCK-UNSET_b-1s_idle")
+        );
+        for other in [
+            "hiprehab_20261217T093320Z_000.mcap",
+            "notes.txt",
+            "2026-12-17T09-33-20Z_paper_3.mcap",
+            "x.summary.md",
+        ] {
             assert_eq!(recording_of_file(other), None, "{other}");
         }
     }
@@ -487,7 +623,11 @@ mod tests {
         let day = 86_400;
         let now = 1_800_000_000;
         let write = |stem: &str, bytes: usize| {
-            std::fs::write(dir.path().join(format!("{stem}_000.mcap")), vec![0u8; bytes]).unwrap();
+            std::fs::write(
+                dir.path().join(format!("{stem}_000.mcap")),
+                vec![0u8; bytes],
+            )
+            .unwrap();
             std::fs::write(dir.path().join(format!("{stem}.summary.json")), b"{}").unwrap();
             std::thread::sleep(Duration::from_millis(20)); // distinct modification times
         };
@@ -497,26 +637,62 @@ mod tests {
         let b = stem(now - 2 * day, "b");
         let unset = "CLOCK-UNSET_abcd0123-5s_c".to_owned();
         let open = stem(now - 10, "open");
-        for (s, n) in [(&ancient, 100), (&a, 1000), (&b, 1000), (&unset, 1000), (&open, 1000)] {
+        for (s, n) in [
+            (&ancient, 100),
+            (&a, 1000),
+            (&b, 1000),
+            (&unset, 1000),
+            (&open, 1000),
+        ] {
             write(s, n);
         }
         std::fs::write(dir.path().join("notes.txt"), vec![0u8; 5000]).unwrap();
-        let limits = PruneLimits { max_total_bytes: 3000 + 8, max_age_s: 365 * day };
+        let limits = PruneLimits {
+            max_total_bytes: 3000 + 8,
+            max_age_s: 365 * day,
+        };
         let r = prune(dir.path(), limits, now, Some(&open)).unwrap();
         // the ancient one by age, then the oldest (a) by size; b, the unset one and the open one stay
         assert_eq!(r.removed, vec![ancient.clone(), a.clone()]);
         assert!(r.errors.is_empty());
         assert_eq!(r.total_bytes, 3000 + 3 * 2);
-        let left: Vec<String> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
-        assert!(left.contains(&"notes.txt".to_owned()) && left.iter().any(|f| f.starts_with(&open)) && left.iter().any(|f| f.starts_with(&unset)));
-        assert!(!left.iter().any(|f| f.starts_with(&a) || f.starts_with(&ancient)));
+        let left: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        assert!(
+            left.contains(&"notes.txt".to_owned())
+                && left.iter().any(|f| f.starts_with(&open))
+                && left.iter().any(|f| f.starts_with(&unset))
+        );
+        assert!(!left
+            .iter()
+            .any(|f| f.starts_with(&a) || f.starts_with(&ancient)));
         // the open recording is never removed, even over the limit
-        let r = prune(dir.path(), PruneLimits { max_total_bytes: 0, max_age_s: 0 }, now, Some(&open)).unwrap();
+        let r = prune(
+            dir.path(),
+            PruneLimits {
+                max_total_bytes: 0,
+                max_age_s: 0,
+            },
+            now,
+            Some(&open),
+        )
+        .unwrap();
         assert_eq!(r.removed.len(), 2);
         assert!(dir.path().join(format!("{open}_000.mcap")).exists());
         // an unset clock removes nothing by age
         write(&ancient, 10);
-        let r = prune(dir.path(), PruneLimits { max_total_bytes: u64::MAX, max_age_s: 1 }, 5, Some(&open)).unwrap();
+        let r = prune(
+            dir.path(),
+            PruneLimits {
+                max_total_bytes: u64::MAX,
+                max_age_s: 1,
+            },
+            5,
+            Some(&open),
+        )
+        .unwrap();
         assert!(r.removed.is_empty());
     }
 }

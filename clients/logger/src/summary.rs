@@ -138,16 +138,36 @@ impl Summary {
         writeln!(md, "## Samples\n").unwrap();
         writeln!(md, "| | |\n|---|---|").unwrap();
         if let Some(l) = &self.logger {
-            writeln!(md, "| started / stopped (UTC) | {} / {} ({}) |", l.started_utc, l.stopped_utc, l.stop_reason).unwrap();
+            writeln!(
+                md,
+                "| started / stopped (UTC) | {} / {} ({}) |",
+                l.started_utc, l.stopped_utc, l.stop_reason
+            )
+            .unwrap();
             writeln!(md, "| received from iceoryx2 | {} |", l.received).unwrap();
             writeln!(md, "| written to the log | {} |", l.written).unwrap();
-            writeln!(md, "| dropped by the logger (queue full) | {} |", l.dropped_queue_full).unwrap();
+            writeln!(
+                md,
+                "| dropped by the logger (queue full) | {} |",
+                l.dropped_queue_full
+            )
+            .unwrap();
             if !l.recording.is_empty() {
                 writeln!(md, "| recording | {} |", l.recording).unwrap();
             }
-            writeln!(md, "| **not written (write failed: disk full, I/O)** | **{}** |", l.dropped_write_failed).unwrap();
+            writeln!(
+                md,
+                "| **not written (write failed: disk full, I/O)** | **{}** |",
+                l.dropped_write_failed
+            )
+            .unwrap();
             if l.skipped_idle > 0 {
-                writeln!(md, "| idle samples left out (logger.idle_rate_hz) | {} |", l.skipped_idle).unwrap();
+                writeln!(
+                    md,
+                    "| idle samples left out (logger.idle_rate_hz) | {} |",
+                    l.skipped_idle
+                )
+                .unwrap();
             }
             for f in &l.write_failures {
                 writeln!(
@@ -171,8 +191,18 @@ impl Summary {
             c.expected
         )
         .unwrap();
-        writeln!(md, "| **gaps** | **{} ({} cycles missing)** |", c.gaps, c.missing).unwrap();
-        writeln!(md, "| repeats / daemon restarts | {} / {} |", c.repeats, c.restarts).unwrap();
+        writeln!(
+            md,
+            "| **gaps** | **{} ({} cycles missing)** |",
+            c.gaps, c.missing
+        )
+        .unwrap();
+        writeln!(
+            md,
+            "| repeats / daemon restarts | {} / {} |",
+            c.repeats, c.restarts
+        )
+        .unwrap();
         writeln!(md, "| duration | {:.3} s |", c.duration_s).unwrap();
         if let Some(l) = &self.logger {
             writeln!(
@@ -181,7 +211,12 @@ impl Summary {
                 l.reader_wakeups, l.max_drain_batch, l.subscriber_buffer
             )
             .unwrap();
-            writeln!(md, "| queue | at most {} of {} samples waiting |", l.max_queue_depth, l.queue_capacity).unwrap();
+            writeln!(
+                md,
+                "| queue | at most {} of {} samples waiting |",
+                l.max_queue_depth, l.queue_capacity
+            )
+            .unwrap();
             writeln!(
                 md,
                 "| writer | {:.1} µs per sample mean, {:.1} p99, {:.0} max → capacity ≈ {:.0} samples/s |",
@@ -215,7 +250,11 @@ impl Summary {
 
         writeln!(md, "## Exercise segments (Table-4 metrics)\n").unwrap();
         if a.segments.is_empty() {
-            writeln!(md, "No segment: no Enabled stretch with a moving pose reference.\n").unwrap();
+            writeln!(
+                md,
+                "No segment: no Enabled stretch with a moving pose reference.\n"
+            )
+            .unwrap();
         }
         for s in &a.segments {
             writeln!(
@@ -232,7 +271,11 @@ impl Summary {
                 s.period_s,
                 s.period_source.replace('_', " "),
                 s.periods,
-                if s.second_period_complete { "" } else { ", second period incomplete" }
+                if s.second_period_complete {
+                    ""
+                } else {
+                    ", second period incomplete"
+                }
             )
             .unwrap();
             writeln!(
@@ -265,7 +308,8 @@ impl Summary {
                     "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                     motor_label(m.slot),
                     some(q.tracking_deg, 1.0, 4),
-                    q.paper.map_or("—".to_owned(), |p| p.paper_max_error_deg.to_string()),
+                    q.paper
+                        .map_or("—".to_owned(), |p| p.paper_max_error_deg.to_string()),
                     some(q.paper.map(|p| p.ratio), 1.0, 2),
                     q.paper.map_or("—", |p| yes(p.within)),
                     q.paper.map_or("—", |p| yes(p.within_half)),
@@ -334,13 +378,30 @@ impl Summary {
                 a.motor_fault_onsets
             )
             .unwrap();
-            writeln!(md, "| t (s) | cycle | motor | state | new |\n|---|---|---|---|---|").unwrap();
+            writeln!(
+                md,
+                "| t (s) | cycle | motor | state | new |\n|---|---|---|---|---|"
+            )
+            .unwrap();
             for e in a.motor_fault_events.iter().take(MARKDOWN_ROWS) {
-                writeln!(md, "| {:.3} | {} | {} | {} | {} |", e.t_s, e.cycle, e.motor, e.state, e.new_faults.join(", "))
-                    .unwrap();
+                writeln!(
+                    md,
+                    "| {:.3} | {} | {} | {} | {} |",
+                    e.t_s,
+                    e.cycle,
+                    e.motor,
+                    e.state,
+                    e.new_faults.join(", ")
+                )
+                .unwrap();
             }
             if a.motor_fault_events.len() > MARKDOWN_ROWS {
-                writeln!(md, "\n… {} more in the JSON summary.", a.motor_fault_events.len() - MARKDOWN_ROWS).unwrap();
+                writeln!(
+                    md,
+                    "\n… {} more in the JSON summary.",
+                    a.motor_fault_events.len() - MARKDOWN_ROWS
+                )
+                .unwrap();
             }
             writeln!(md).unwrap();
         }
@@ -349,7 +410,11 @@ impl Summary {
         if a.fault_events.is_empty() {
             writeln!(md, "None.\n").unwrap();
         } else {
-            writeln!(md, "| t (s) | cycle | from | to | faults | new |\n|---|---|---|---|---|---|").unwrap();
+            writeln!(
+                md,
+                "| t (s) | cycle | from | to | faults | new |\n|---|---|---|---|---|---|"
+            )
+            .unwrap();
             for e in &a.fault_events {
                 writeln!(
                     md,
@@ -358,7 +423,11 @@ impl Summary {
                     e.cycle,
                     e.from_state.as_deref().unwrap_or("—"),
                     e.to_state,
-                    if e.faults.is_empty() { "none".to_owned() } else { e.faults.join(", ") },
+                    if e.faults.is_empty() {
+                        "none".to_owned()
+                    } else {
+                        e.faults.join(", ")
+                    },
                     e.new_faults.join(", ")
                 )
                 .unwrap();
@@ -366,7 +435,16 @@ impl Summary {
             writeln!(md).unwrap();
         }
         let k = &a.counters;
-        writeln!(md, "## Daemon counters (last sample{})\n", if k.reset_seen { "; a reset was seen" } else { "" }).unwrap();
+        writeln!(
+            md,
+            "## Daemon counters (last sample{})\n",
+            if k.reset_seen {
+                "; a reset was seen"
+            } else {
+                ""
+            }
+        )
+        .unwrap();
         writeln!(
             md,
             "cycles {}, deadline misses {} (+{} in the log), overruns {}, stale feedback {}, setpoints accepted {} / rejected {}, fault events {}\n",
@@ -395,7 +473,14 @@ impl Summary {
                 )
                 .unwrap();
                 if let Some(c) = &p.csv {
-                    writeln!(md, "| {} | {} | | {} |", c.file_name().unwrap_or_default().to_string_lossy(), p.samples, p.csv_bytes).unwrap();
+                    writeln!(
+                        md,
+                        "| {} | {} | | {} |",
+                        c.file_name().unwrap_or_default().to_string_lossy(),
+                        p.samples,
+                        p.csv_bytes
+                    )
+                    .unwrap();
                 }
             }
         }
@@ -413,20 +498,38 @@ impl Summary {
         writeln!(
             s,
             "{:<14} {:<14} {:>9} {:>7} {:>6} {:>11} {:>7} {:>8} {:>7} {:>6}",
-            "segment", "motor", "track (°)", "paper", "ratio", "within", "sat %", "I rms A", "HF>50", "I²t"
+            "segment",
+            "motor",
+            "track (°)",
+            "paper",
+            "ratio",
+            "within",
+            "sat %",
+            "I rms A",
+            "HF>50",
+            "I²t"
         )
         .unwrap();
         for seg in &a.segments {
             for m in &seg.motors {
                 let q = &m.quality;
-                let within = q.paper.map_or("—", |p| if p.within_half { "yes (½)" } else if p.within { "yes" } else { "no" });
+                let within = q.paper.map_or("—", |p| {
+                    if p.within_half {
+                        "yes (½)"
+                    } else if p.within {
+                        "yes"
+                    } else {
+                        "no"
+                    }
+                });
                 writeln!(
                     s,
                     "{:<14} {:<14} {:>9} {:>7} {:>6} {:>11} {:>7} {:>8} {:>7} {:>6}",
                     format!("{}. {}", seg.index, seg.name),
                     motor_label(m.slot),
                     some(q.tracking_deg, 1.0, 4),
-                    q.paper.map_or("—".to_owned(), |p| p.paper_max_error_deg.to_string()),
+                    q.paper
+                        .map_or("—".to_owned(), |p| p.paper_max_error_deg.to_string()),
                     some(q.paper.map(|p| p.ratio), 1.0, 2),
                     within,
                     some(q.saturation_frac, 100.0, 1),
@@ -444,16 +547,26 @@ impl Summary {
         if f.count == 0 {
             writeln!(s, "feedback age: no sample with feedback").unwrap();
         } else {
-            writeln!(s, "feedback age (µs): p50 {} p99 {} max {} ({} samples)", us(f.p50_ns), us(f.p99_ns), us(f.max_ns), f.count).unwrap();
+            writeln!(
+                s,
+                "feedback age (µs): p50 {} p99 {} max {} ({} samples)",
+                us(f.p50_ns),
+                us(f.p99_ns),
+                us(f.max_ns),
+                f.count
+            )
+            .unwrap();
         }
         s
     }
 
     /// Writes `<md>` and `<json>`.
     pub fn write(&self, md_path: &Path, json_path: &Path, title: &str) -> Result<()> {
-        std::fs::write(md_path, self.to_markdown(title)).with_context(|| format!("cannot write {}", md_path.display()))?;
+        std::fs::write(md_path, self.to_markdown(title))
+            .with_context(|| format!("cannot write {}", md_path.display()))?;
         let json = serde_json::to_string_pretty(self)?;
-        std::fs::write(json_path, json).with_context(|| format!("cannot write {}", json_path.display()))?;
+        std::fs::write(json_path, json)
+            .with_context(|| format!("cannot write {}", json_path.display()))?;
         Ok(())
     }
 
@@ -469,7 +582,12 @@ impl Summary {
             )
             .unwrap();
         } else {
-            writeln!(s, "{} samples, {} gap(s), {} cycle(s) missing", c.samples, c.gaps, c.missing).unwrap();
+            writeln!(
+                s,
+                "{} samples, {} gap(s), {} cycle(s) missing",
+                c.samples, c.gaps, c.missing
+            )
+            .unwrap();
         }
         for g in self.analysis.gaps.iter().take(50) {
             writeln!(

@@ -53,7 +53,11 @@ impl Logger {
             .stderr(Stdio::from(File::create(&stderr).unwrap()))
             .spawn()
             .expect("starting hiprehab-logger");
-        Logger { child: Some(child), out_dir: out_dir.to_owned(), stderr }
+        Logger {
+            child: Some(child),
+            out_dir: out_dir.to_owned(),
+            stderr,
+        }
     }
 
     /// SIGTERM, wait (at most `timeout`), return the summary, the parts and stderr.
@@ -72,14 +76,20 @@ impl Logger {
             std::thread::sleep(Duration::from_millis(20));
         };
         let stderr = std::fs::read_to_string(&self.stderr).unwrap();
-        assert!(status.success(), "hiprehab-logger failed: {status}\n{stderr}");
+        assert!(
+            status.success(),
+            "hiprehab-logger failed: {status}\n{stderr}"
+        );
         let json = std::fs::read_dir(&self.out_dir)
             .unwrap()
             .filter_map(|e| e.ok().map(|e| e.path()))
             .find(|p| p.to_string_lossy().ends_with(".summary.json"))
             .expect("summary json");
-        let summary: Summary = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-        let md = json.to_string_lossy().replace(".summary.json", ".summary.md");
+        let summary: Summary =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let md = json
+            .to_string_lossy()
+            .replace(".summary.json", ".summary.md");
         assert!(Path::new(&md).exists());
         let parts = session_parts(&summary.files[0].mcap);
         (summary, parts, stderr)
@@ -111,16 +121,30 @@ impl Daemon {
         let publisher = qos::publisher(&service, &qos::TELEMETRY).unwrap();
         let event = qos::open_telemetry_event(&node).unwrap();
         let notifier = qos::notifier(&event).unwrap();
-        Daemon { _node: node, service, event, publisher, notifier }
+        Daemon {
+            _node: node,
+            service,
+            event,
+            publisher,
+            notifier,
+        }
     }
 
     fn wait_for_logger(&self, logger: &mut Logger) {
         let t0 = Instant::now();
-        while self.service.dynamic_config().number_of_subscribers() < 1 || self.event.dynamic_config().number_of_listeners() < 1 {
+        while self.service.dynamic_config().number_of_subscribers() < 1
+            || self.event.dynamic_config().number_of_listeners() < 1
+        {
             if let Some(s) = logger.child.as_mut().unwrap().try_wait().unwrap() {
-                panic!("logger exited early: {s}\n{}", std::fs::read_to_string(&logger.stderr).unwrap_or_default());
+                panic!(
+                    "logger exited early: {s}\n{}",
+                    std::fs::read_to_string(&logger.stderr).unwrap_or_default()
+                );
             }
-            assert!(t0.elapsed() < Duration::from_secs(20), "the logger did not subscribe");
+            assert!(
+                t0.elapsed() < Duration::from_secs(20),
+                "the logger did not subscribe"
+            );
             std::thread::sleep(Duration::from_millis(10));
         }
     }
@@ -143,7 +167,12 @@ impl Daemon {
             }
             due += period;
             fill(&mut t, cycle, rate_hz);
-            self.publisher.loan_uninit().unwrap().write_payload(t).send().unwrap();
+            self.publisher
+                .loan_uninit()
+                .unwrap()
+                .write_payload(t)
+                .send()
+                .unwrap();
             self.notifier.notify().unwrap();
         }
         n as f64 / start.elapsed().as_secs_f64()
@@ -156,12 +185,20 @@ fn fill(t: &mut Telemetry, c: u64, rate_hz: f64) {
     t.cycle = c;
     t.timestamp_ns = hiprehab_shm::monotonic_now_ns();
     t.counters.cycles = c;
-    t.state = if c > 1000 { State::Enabled.as_u8() } else { State::Disabled.as_u8() };
+    t.state = if c > 1000 {
+        State::Enabled.as_u8()
+    } else {
+        State::Disabled.as_u8()
+    };
     t.wake_latency_ns = 5_000 + c % 7_000;
     t.compute_ns = 3_000 + c % 2_000;
     t.round_trip_ns = 50_000 + c % 30_000;
     let tm = (c as f64 - 2001.0) / rate_hz;
-    let alpha = if (0.0..=2.0).contains(&tm) { 20f64.to_radians() * (2.0 * std::f64::consts::PI * tm).sin() } else { 0.0 };
+    let alpha = if (0.0..=2.0).contains(&tm) {
+        20f64.to_radians() * (2.0 * std::f64::consts::PI * tm).sin()
+    } else {
+        0.0
+    };
     t.legs[0].pose_ref_rad = [alpha, 0.0, 0.0];
     t.legs[0].pose_fk_rad = [alpha - 0.001, 0.0, 0.0];
     for m in 0..3 {
@@ -205,10 +242,17 @@ fn every_cycle_of_12000_at_1khz_is_logged() {
     let a = &summary.analysis;
     assert_eq!(a.counts.gaps, 0, "{:?}", &a.gaps[..a.gaps.len().min(3)]);
     assert_eq!(a.counts.samples, n);
-    assert_eq!((a.counts.first_cycle, a.counts.last_cycle), (Some(1), Some(n)));
+    assert_eq!(
+        (a.counts.first_cycle, a.counts.last_cycle),
+        (Some(1), Some(n))
+    );
     // the reader keeps up: far from the 512-sample subscriber buffer
     assert_eq!(l.subscriber_buffer, 512);
-    assert!(l.max_drain_batch < 256, "max drain batch {}", l.max_drain_batch);
+    assert!(
+        l.max_drain_batch < 256,
+        "max drain batch {}",
+        l.max_drain_batch
+    );
     // the files: every cycle exactly once, in order, over the rotated parts (5 s each)
     assert!(parts.len() >= 3, "{} parts", parts.len());
     let (cycles, events) = logged_cycles(&parts);
@@ -221,7 +265,10 @@ fn every_cycle_of_12000_at_1khz_is_logged() {
     assert_eq!(a.segments.len(), 1, "{:?}", a.segments);
     let s = &a.segments[0];
     assert_eq!(s.name, "flexion");
-    assert!((s.period_s - 1.0).abs() < 0.01 && (s.duration_s - 2.0).abs() < 0.01, "{s:?}");
+    assert!(
+        (s.period_s - 1.0).abs() < 0.01 && (s.duration_s - 2.0).abs() < 0.01,
+        "{s:?}"
+    );
     assert!((s.motors[0].metrics.max_error_deg - 0.1).abs() < 1e-6);
     assert!((s.motors[0].metrics.stable_deg - 0.1).abs() < 1e-6);
     assert_eq!(a.state_runs.len(), 2);
@@ -236,16 +283,31 @@ fn a_slow_disk_loses_nothing_while_the_queue_holds() {
     let tmp = tempfile::tempdir().unwrap();
     let daemon = Daemon::new(&domain);
     // at most ~450 samples/s written, 1000/s arriving: the backlog grows to ~1700 of 4000
-    let mut logger = Logger::start(&domain, tmp.path(), &["--test-slow-writer-ms", "2", "--queue-samples", "4000"]);
+    let mut logger = Logger::start(
+        &domain,
+        tmp.path(),
+        &["--test-slow-writer-ms", "2", "--queue-samples", "4000"],
+    );
     daemon.wait_for_logger(&mut logger);
     let n = 3_000;
     daemon.publish(n, 1000.0);
     std::thread::sleep(Duration::from_millis(100));
     let (summary, parts, stderr) = logger.stop(Duration::from_secs(30));
     let l = summary.logger.as_ref().unwrap();
-    eprintln!("slow writer: max queue depth {} of {}", l.max_queue_depth, l.queue_capacity);
-    assert!(l.max_queue_depth > 1000, "the writer was not slow: depth {}", l.max_queue_depth);
-    assert_eq!((l.received, l.written, l.dropped_queue_full), (n, n, 0), "{stderr}");
+    eprintln!(
+        "slow writer: max queue depth {} of {}",
+        l.max_queue_depth, l.queue_capacity
+    );
+    assert!(
+        l.max_queue_depth > 1000,
+        "the writer was not slow: depth {}",
+        l.max_queue_depth
+    );
+    assert_eq!(
+        (l.received, l.written, l.dropped_queue_full),
+        (n, n, 0),
+        "{stderr}"
+    );
     assert_eq!(summary.analysis.counts.gaps, 0);
     let (cycles, _) = logged_cycles(&parts);
     assert_eq!(cycles, (1..=n).collect::<Vec<_>>());
@@ -258,7 +320,11 @@ fn a_queue_overflow_is_reported_as_gaps() {
     let tmp = tempfile::tempdir().unwrap();
     let daemon = Daemon::new(&domain);
     // ~190 samples/s written, a 300-sample queue: it overflows after ~0.4 s
-    let mut logger = Logger::start(&domain, tmp.path(), &["--test-slow-writer-ms", "5", "--queue-samples", "300"]);
+    let mut logger = Logger::start(
+        &domain,
+        tmp.path(),
+        &["--test-slow-writer-ms", "5", "--queue-samples", "300"],
+    );
     daemon.wait_for_logger(&mut logger);
     let n = 2_000;
     daemon.publish(n, 1000.0);
@@ -267,15 +333,36 @@ fn a_queue_overflow_is_reported_as_gaps() {
     let l = summary.logger.as_ref().unwrap();
     let a = &summary.analysis;
     assert_eq!(l.received, n, "every sample reached the logger");
-    assert!(l.dropped_queue_full > 500, "dropped {}", l.dropped_queue_full);
+    assert!(
+        l.dropped_queue_full > 500,
+        "dropped {}",
+        l.dropped_queue_full
+    );
     assert_eq!(l.written + l.dropped_queue_full, n);
     assert!(a.counts.gaps > 0);
-    assert_eq!(a.counts.missing, l.dropped_queue_full, "every dropped sample is in a gap");
-    let odd: Vec<_> = a.gaps.iter().filter(|g| g.cause != hiprehab_log::analysis::GapCause::QueueOverflow || g.dropped_by_logger != g.count).take(3).collect();
+    assert_eq!(
+        a.counts.missing, l.dropped_queue_full,
+        "every dropped sample is in a gap"
+    );
+    let odd: Vec<_> = a
+        .gaps
+        .iter()
+        .filter(|g| {
+            g.cause != hiprehab_log::analysis::GapCause::QueueOverflow
+                || g.dropped_by_logger != g.count
+        })
+        .take(3)
+        .collect();
     assert!(odd.is_empty(), "{odd:?}");
     // on stderr, and in the MCAP as events
-    assert!(stderr.contains("GAP cycles") && stderr.contains("queue_overflow"), "{stderr}");
-    assert!(stderr.contains(&format!("dropped {} (queue full)", l.dropped_queue_full)), "{stderr}");
+    assert!(
+        stderr.contains("GAP cycles") && stderr.contains("queue_overflow"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains(&format!("dropped {} (queue full)", l.dropped_queue_full)),
+        "{stderr}"
+    );
     let (cycles, events) = logged_cycles(&parts);
     assert_eq!(cycles.len() as u64, l.written);
     let gap_events: Vec<&LogEvent> = events.iter().filter(|e| e.kind == "gap").collect();
@@ -290,8 +377,17 @@ fn a_queue_overflow_is_reported_as_gaps() {
             covered[c as usize] += 1;
         }
     }
-    assert!(covered[1..].iter().all(|&k| k == 1), "written cycles and gaps must tile 1..={n}");
-    let md = std::fs::read_to_string(summary.files[0].mcap.to_string_lossy().replace("_000.mcap", ".summary.md")).unwrap();
+    assert!(
+        covered[1..].iter().all(|&k| k == 1),
+        "written cycles and gaps must tile 1..={n}"
+    );
+    let md = std::fs::read_to_string(
+        summary.files[0]
+            .mcap
+            .to_string_lossy()
+            .replace("_000.mcap", ".summary.md"),
+    )
+    .unwrap();
     assert!(md.contains("## Gaps") && md.contains("queue_overflow"));
 }
 
@@ -331,7 +427,10 @@ fn stops_by_itself_after_duration_s() {
         if let Some(s) = child.try_wait().unwrap() {
             break s;
         }
-        assert!(t0.elapsed() < Duration::from_secs(10), "did not stop after --duration-s");
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "did not stop after --duration-s"
+        );
         std::thread::sleep(Duration::from_millis(20));
     };
     assert!(status.success());
@@ -340,7 +439,13 @@ fn stops_by_itself_after_duration_s() {
         .filter_map(|e| e.ok().map(|e| e.path()))
         .find(|p| p.to_string_lossy().ends_with(".summary.json"))
         .unwrap();
-    assert!(json.file_name().unwrap().to_string_lossy().starts_with("test_"), "--name test");
+    assert!(
+        json.file_name()
+            .unwrap()
+            .to_string_lossy()
+            .starts_with("test_"),
+        "--name test"
+    );
     let summary: Summary = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let l = summary.logger.unwrap();
     assert_eq!(l.stop_reason, "duration");
@@ -354,11 +459,26 @@ fn summaries(dir: &Path) -> Vec<(String, Summary)> {
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.to_string_lossy().ends_with(".summary.json"))
         .map(|p| {
-            let stem = p.file_name().unwrap().to_string_lossy().trim_end_matches(".summary.json").to_owned();
-            (stem, serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap())
+            let stem = p
+                .file_name()
+                .unwrap()
+                .to_string_lossy()
+                .trim_end_matches(".summary.json")
+                .to_owned();
+            (
+                stem,
+                serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap(),
+            )
         })
         .collect();
-    v.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.analysis.counts.first_cycle.cmp(&b.1.analysis.counts.first_cycle)));
+    v.sort_by(|a, b| {
+        a.0.cmp(&b.0).then(
+            a.1.analysis
+                .counts
+                .first_cycle
+                .cmp(&b.1.analysis.counts.first_cycle),
+        )
+    });
     v.sort_by_key(|(_, s)| s.analysis.counts.first_cycle);
     v
 }
@@ -371,11 +491,17 @@ fn stop_child(logger: &mut Logger) -> String {
         if let Some(s) = child.try_wait().unwrap() {
             break s;
         }
-        assert!(t0.elapsed() < Duration::from_secs(30), "the logger did not stop");
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the logger did not stop"
+        );
         std::thread::sleep(Duration::from_millis(20));
     };
     let stderr = std::fs::read_to_string(&logger.stderr).unwrap();
-    assert!(status.success(), "hiprehab-logger failed: {status}\n{stderr}");
+    assert!(
+        status.success(),
+        "hiprehab-logger failed: {status}\n{stderr}"
+    );
     stderr
 }
 
@@ -394,16 +520,32 @@ fn publish_state(daemon: &Daemon, first: u64, last: u64, state: State) {
         due += period;
         fill(&mut t, cycle, 1000.0);
         t.state = state.as_u8();
-        daemon.publisher.loan_uninit().unwrap().write_payload(t).send().unwrap();
+        daemon
+            .publisher
+            .loan_uninit()
+            .unwrap()
+            .write_payload(t)
+            .send()
+            .unwrap();
         daemon.notifier.notify().unwrap();
     }
 }
 
 fn write_config(dir: &Path, logger_section: &str) -> PathBuf {
-    let shipped = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../config/hiprehab.toml")).unwrap();
-    let cut = shipped.find("[logger]").expect("the shipped config has [logger]");
+    let shipped = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../config/hiprehab.toml"
+    ))
+    .unwrap();
+    let cut = shipped
+        .find("[logger]")
+        .expect("the shipped config has [logger]");
     let path = dir.join("hiprehab.toml");
-    std::fs::write(&path, format!("{}[logger]\n{logger_section}", &shipped[..cut])).unwrap();
+    std::fs::write(
+        &path,
+        format!("{}[logger]\n{logger_section}", &shipped[..cut]),
+    )
+    .unwrap();
     path
 }
 
@@ -417,10 +559,18 @@ fn a_session_is_its_own_recording_and_idle_time_is_decimated() {
     let domain = TestDomain::new("logses");
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("rec");
-    let cfg = write_config(tmp.path(), "record = \"sessions\"\nidle_rate_hz = 10.0\nsession_end_s = 0.5\n");
+    let cfg = write_config(
+        tmp.path(),
+        "record = \"sessions\"\nidle_rate_hz = 10.0\nsession_end_s = 0.5\n",
+    );
     let daemon = Daemon::new(&domain);
     let _planner = domain.node("hiprehab-planner:test-session");
-    let mut logger = Logger::start_with(&domain, &out, &tmp.path().join("stderr"), &["--config", cfg.to_str().unwrap()]);
+    let mut logger = Logger::start_with(
+        &domain,
+        &out,
+        &tmp.path().join("stderr"),
+        &["--config", cfg.to_str().unwrap()],
+    );
     daemon.wait_for_logger(&mut logger);
     publish_state(&daemon, 1, 1500, State::Disabled);
     publish_state(&daemon, 1501, 3500, State::Enabled);
@@ -430,9 +580,19 @@ fn a_session_is_its_own_recording_and_idle_time_is_decimated() {
     let recs = summaries(&out);
     let names: Vec<&str> = recs.iter().map(|(n, _)| n.as_str()).collect();
     assert_eq!(recs.len(), 3, "{names:?}\n{stderr}");
-    let stamp = |n: &str| n.len() > 21 && n.as_bytes()[10] == b'T' && n[..4].parse::<u32>().unwrap() >= 2026 && n.as_bytes()[20] == b'_';
+    let stamp = |n: &str| {
+        n.len() > 21
+            && n.as_bytes()[10] == b'T'
+            && n[..4].parse::<u32>().unwrap() >= 2026
+            && n.as_bytes()[20] == b'_'
+    };
     assert!(names.iter().all(|n| stamp(n)), "{names:?}");
-    assert!(names[0].ends_with("_idle") && names[1].ends_with("_test-session") && names[2].ends_with("_idle"), "{names:?}");
+    assert!(
+        names[0].ends_with("_idle")
+            && names[1].ends_with("_test-session")
+            && names[2].ends_with("_idle"),
+        "{names:?}"
+    );
     // the session: every cycle from the first Enabled one through session_end_s after the last
     let (_, session) = &recs[1];
     let l = session.logger.as_ref().unwrap();
@@ -440,21 +600,38 @@ fn a_session_is_its_own_recording_and_idle_time_is_decimated() {
     let (cycles, _) = logged_cycles(&session_parts(&session.files[0].mcap));
     assert_eq!(cycles.first(), Some(&1501));
     let last = *cycles.last().unwrap();
-    assert!((3700..=4100).contains(&last), "the session ended at cycle {last}, 0.5 s after 3500 expected");
+    assert!(
+        (3700..=4100).contains(&last),
+        "the session ended at cycle {last}, 0.5 s after 3500 expected"
+    );
     assert_eq!(cycles, (1501..=last).collect::<Vec<_>>());
-    assert_eq!((l.written, l.skipped_idle, l.dropped_write_failed), (cycles.len() as u64, 0, 0));
+    assert_eq!(
+        (l.written, l.skipped_idle, l.dropped_write_failed),
+        (cycles.len() as u64, 0, 0)
+    );
     // idle: 10/s plus the state changes, all counted
     for (name, s) in [&recs[0], &recs[2]] {
         let l = s.logger.as_ref().unwrap();
         let (cycles, _) = logged_cycles(&session_parts(&s.files[0].mcap));
         let span_s = s.analysis.counts.duration_s;
         assert_eq!(l.written, cycles.len() as u64, "{name}");
-        assert!((cycles.len() as f64) <= 10.0 * span_s + 3.0 && cycles.len() as f64 >= 10.0 * span_s - 3.0, "{name}: {} idle samples over {span_s} s", cycles.len());
+        assert!(
+            (cycles.len() as f64) <= 10.0 * span_s + 3.0
+                && cycles.len() as f64 >= 10.0 * span_s - 3.0,
+            "{name}: {} idle samples over {span_s} s",
+            cycles.len()
+        );
         assert_eq!(l.written + l.skipped_idle, l.received, "{name}");
         // the analysis saw every received sample
         assert_eq!(s.analysis.counts.samples, l.received, "{name}");
     }
-    assert_eq!(recs.iter().map(|(_, s)| s.logger.as_ref().unwrap().received).sum::<u64>(), 5500, "{stderr}");
+    assert_eq!(
+        recs.iter()
+            .map(|(_, s)| s.logger.as_ref().unwrap().received)
+            .sum::<u64>(),
+        5500,
+        "{stderr}"
+    );
 }
 
 /// The recordings on a 1 MB tmpfs; the test fills it up: the logger counts what it cannot
@@ -463,12 +640,26 @@ fn a_session_is_its_own_recording_and_idle_time_is_decimated() {
 #[test]
 fn a_full_disk_is_counted_reported_and_survived() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    assert_eq!(unsafe { libc::geteuid() }, 0, "this test mounts a tmpfs: run it as root (CI does)");
+    assert_eq!(
+        unsafe { libc::geteuid() },
+        0,
+        "this test mounts a tmpfs: run it as root (CI does)"
+    );
     let domain = TestDomain::new("logfull");
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("small");
     std::fs::create_dir_all(&out).unwrap();
-    let mount = Command::new("mount").args(["-t", "tmpfs", "-o", "size=1m", "hiprehab-test", out.to_str().unwrap()]).status().unwrap();
+    let mount = Command::new("mount")
+        .args([
+            "-t",
+            "tmpfs",
+            "-o",
+            "size=1m",
+            "hiprehab-test",
+            out.to_str().unwrap(),
+        ])
+        .status()
+        .unwrap();
     assert!(mount.success(), "mount tmpfs");
     struct Unmount(PathBuf);
     impl Drop for Unmount {
@@ -478,7 +669,12 @@ fn a_full_disk_is_counted_reported_and_survived() {
     }
     let _unmount = Unmount(out.clone());
     let daemon = Daemon::new(&domain);
-    let mut logger = Logger::start_with(&domain, &out, &tmp.path().join("stderr"), &["--continuous", "--rotate-mb", "0.2"]);
+    let mut logger = Logger::start_with(
+        &domain,
+        &out,
+        &tmp.path().join("stderr"),
+        &["--continuous", "--rotate-mb", "0.2"],
+    );
     daemon.wait_for_logger(&mut logger);
     publish_state(&daemon, 1, 2000, State::Enabled);
     // fill the file system
@@ -491,8 +687,14 @@ fn a_full_disk_is_counted_reported_and_survived() {
     }
     publish_state(&daemon, 2001, 5000, State::Enabled);
     let full = std::fs::read_to_string(tmp.path().join("stderr")).unwrap();
-    assert!(full.contains("WRITE FAILED") && full.contains("No space left on device"), "{full}");
-    assert!(logger.child.as_mut().unwrap().try_wait().unwrap().is_none(), "the logger exited on a full disk");
+    assert!(
+        full.contains("WRITE FAILED") && full.contains("No space left on device"),
+        "{full}"
+    );
+    assert!(
+        logger.child.as_mut().unwrap().try_wait().unwrap().is_none(),
+        "the logger exited on a full disk"
+    );
     std::fs::remove_file(&filler).unwrap();
     publish_state(&daemon, 5001, 7000, State::Enabled);
     std::thread::sleep(Duration::from_millis(200));
@@ -505,17 +707,45 @@ fn a_full_disk_is_counted_reported_and_survived() {
     assert_eq!(l.received, 7000, "{stderr}");
     assert!(l.dropped_write_failed > 1000, "{l:?}");
     assert_eq!(l.written + l.dropped_write_failed, 7000, "{l:?}");
-    assert!(!l.write_failures.is_empty() && l.write_failures.iter().any(|f| f.resumed), "{:?}", l.write_failures);
+    assert!(
+        !l.write_failures.is_empty() && l.write_failures.iter().any(|f| f.resumed),
+        "{:?}",
+        l.write_failures
+    );
     // every cycle is in the files or in a reported failure; the files hold at least `written`
     let (cycles, events) = logged_cycles(&session_parts(&s.files[0].mcap));
-    assert!(cycles.len() as u64 >= l.written, "{} in the files, {} counted written", cycles.len(), l.written);
-    let reported = |c: u64| l.write_failures.iter().any(|f| (f.first_cycle..=f.last_cycle).contains(&c));
+    assert!(
+        cycles.len() as u64 >= l.written,
+        "{} in the files, {} counted written",
+        cycles.len(),
+        l.written
+    );
+    let reported = |c: u64| {
+        l.write_failures
+            .iter()
+            .any(|f| (f.first_cycle..=f.last_cycle).contains(&c))
+    };
     let mut have = vec![false; 7001];
     for c in &cycles {
         have[*c as usize] = true;
     }
-    let silent: Vec<u64> = (1..=7000).filter(|&c| !have[c as usize] && !reported(c)).take(5).collect();
-    assert!(silent.is_empty(), "cycles lost without a report: {silent:?} {:?}", l.write_failures);
-    assert!(cycles.iter().any(|&c| c > 5500), "nothing written after the space came back");
-    assert!(events.iter().any(|e| e.cause.as_deref() == Some("write_failed")), "{events:?}");
+    let silent: Vec<u64> = (1..=7000)
+        .filter(|&c| !have[c as usize] && !reported(c))
+        .take(5)
+        .collect();
+    assert!(
+        silent.is_empty(),
+        "cycles lost without a report: {silent:?} {:?}",
+        l.write_failures
+    );
+    assert!(
+        cycles.iter().any(|&c| c > 5500),
+        "nothing written after the space came back"
+    );
+    assert!(
+        events
+            .iter()
+            .any(|e| e.cause.as_deref() == Some("write_failed")),
+        "{events:?}"
+    );
 }

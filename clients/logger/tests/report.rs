@@ -44,11 +44,20 @@ impl Synth {
         t.fault_bits = fault_bits;
         t.counters.cycles = c;
         // a plausible timing distribution with a rare tail
-        t.wake_latency_ns = 8_000 + c * 7919 % 14_000 + if c.is_multiple_of(997) { 90_000 } else { 0 };
+        t.wake_latency_ns =
+            8_000 + c * 7919 % 14_000 + if c.is_multiple_of(997) { 90_000 } else { 0 };
         t.compute_ns = 6_000 + c * 104_729 % 5_000;
-        t.round_trip_ns = if c.is_multiple_of(50) { 0 } else { 60_000 + c * 15_485_863 % 40_000 + if c.is_multiple_of(4999) { 300_000 } else { 0 } };
+        t.round_trip_ns = if c.is_multiple_of(50) {
+            0
+        } else {
+            60_000 + c * 15_485_863 % 40_000 + if c.is_multiple_of(4999) { 300_000 } else { 0 }
+        };
         t.supply_voltage_v = 24.0;
-        t.feedback_age_ns = if c.is_multiple_of(40) { 0 } else { feedback_age_ns(c) };
+        t.feedback_age_ns = if c.is_multiple_of(40) {
+            0
+        } else {
+            feedback_age_ns(c)
+        };
         if let Some(r) = rec {
             for m in 0..3 {
                 let x = &mut t.motors[m];
@@ -83,7 +92,11 @@ fn synthetic_log(dir: &Path) -> (PathBuf, Vec<Table4Motion>) {
     opts.csv = true;
     let w = LogWriter::create(opts, "20250102T030405Z").unwrap();
     let session = w.session().to_owned();
-    let mut s = Synth { w, cycle: 0, t_ns: 100_000_000_000 };
+    let mut s = Synth {
+        w,
+        cycle: 0,
+        t_ns: 100_000_000_000,
+    };
     for _ in 0..300 {
         s.push(State::Disabled, 0, None);
     }
@@ -115,7 +128,12 @@ fn synthetic_log(dir: &Path) -> (PathBuf, Vec<Table4Motion>) {
 
 fn png_size(path: &Path) -> (u32, u32) {
     let b = std::fs::read(path).unwrap();
-    assert_eq!(&b[..8], b"\x89PNG\r\n\x1a\n", "{} is not a PNG", path.display());
+    assert_eq!(
+        &b[..8],
+        b"\x89PNG\r\n\x1a\n",
+        "{} is not a PNG",
+        path.display()
+    );
     assert_eq!(&b[12..16], b"IHDR");
     let w = u32::from_be_bytes(b[16..20].try_into().unwrap());
     let h = u32::from_be_bytes(b[20..24].try_into().unwrap());
@@ -136,12 +154,33 @@ fn report_renders_the_figures_and_the_table4_summary() {
     let out = out_dir(tmp.path(), "report");
     let paths = hiprehab_log::report(&log, &out).unwrap();
 
-    let names: Vec<String> = paths.png.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect();
-    assert_eq!(names, ["angles_right.png", "error_right.png", "command_right.png", "pose_right.png", "latency.png"]);
+    let names: Vec<String> = paths
+        .png
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "angles_right.png",
+            "error_right.png",
+            "command_right.png",
+            "pose_right.png",
+            "latency.png"
+        ]
+    );
     // The command figure plots u, its feed-forward and the current against the allowed current.
     let command = std::fs::read_to_string(out.join("command_right.svg")).unwrap();
-    for label in ["model feed-forward u_ff", "measured current", "allowed current (I²t)", "motor 3: current"] {
-        assert!(command.contains(label), "{label} missing from command_right.svg");
+    for label in [
+        "model feed-forward u_ff",
+        "measured current",
+        "allowed current (I²t)",
+        "motor 3: current",
+    ] {
+        assert!(
+            command.contains(label),
+            "{label} missing from command_right.svg"
+        );
     }
     for png in &paths.png {
         let (w, h) = png_size(png);
@@ -151,15 +190,27 @@ fn report_renders_the_figures_and_the_table4_summary() {
     }
     for svg in &paths.svg {
         let text = std::fs::read_to_string(svg).unwrap();
-        assert!(text.starts_with("<svg") && text.len() > 5_000, "{}: {} bytes", svg.display(), text.len());
+        assert!(
+            text.starts_with("<svg") && text.len() > 5_000,
+            "{}: {} bytes",
+            svg.display(),
+            text.len()
+        );
     }
     let angles = std::fs::read_to_string(out.join("angles_right.svg")).unwrap();
-    assert!(angles.contains("desired θ_ref") && angles.contains("time (s)") && angles.contains("flexion"));
+    assert!(
+        angles.contains("desired θ_ref")
+            && angles.contains("time (s)")
+            && angles.contains("flexion")
+    );
     let latency = std::fs::read_to_string(out.join("latency.svg")).unwrap();
-    assert!(latency.contains("99.9%") && latency.contains("round trip") && latency.contains("time (µs"));
+    assert!(
+        latency.contains("99.9%") && latency.contains("round trip") && latency.contains("time (µs")
+    );
 
     // the summary
-    let summary: Summary = serde_json::from_str(&std::fs::read_to_string(&paths.summary_json).unwrap()).unwrap();
+    let summary: Summary =
+        serde_json::from_str(&std::fs::read_to_string(&paths.summary_json).unwrap()).unwrap();
     let a = &summary.analysis;
     assert_eq!(a.counts.gaps, 1);
     assert_eq!(a.gaps[0].count, 5);
@@ -167,20 +218,49 @@ fn report_renders_the_figures_and_the_table4_summary() {
     assert_eq!(names, ["flexion", "abduction", "rotation"]);
     for (seg, motion) in a.segments.iter().zip(&motions) {
         assert_eq!(seg.samples, motion.records.len(), "{}", seg.name);
-        assert!((seg.period_s - 1.0).abs() < 2e-3, "{}: period {}", seg.name, seg.period_s);
+        assert!(
+            (seg.period_s - 1.0).abs() < 2e-3,
+            "{}: period {}",
+            seg.name,
+            seg.period_s
+        );
         assert!(seg.second_period_complete);
         for (m, core) in seg.motors.iter().zip(&motion.metrics) {
             let mine = &m.metrics;
             let close = |a: f64, b: f64| (a - b).abs() <= 1e-5 * b.abs().max(1e-3);
-            assert!(close(mine.max_error_deg, core.max_error_deg), "{} {}: {mine:?} vs {core:?}", seg.name, m.name);
-            assert!(close(mine.stable_deg, core.stable_deg), "{} {}: {mine:?} vs {core:?}", seg.name, m.name);
-            assert!(close(mine.max_error_after_first_period_deg, core.max_error_after_first_period_deg));
+            assert!(
+                close(mine.max_error_deg, core.max_error_deg),
+                "{} {}: {mine:?} vs {core:?}",
+                seg.name,
+                m.name
+            );
+            assert!(
+                close(mine.stable_deg, core.stable_deg),
+                "{} {}: {mine:?} vs {core:?}",
+                seg.name,
+                m.name
+            );
+            assert!(close(
+                mine.max_error_after_first_period_deg,
+                core.max_error_after_first_period_deg
+            ));
             let both_nan = mine.convergence_s.is_nan() && core.convergence_s.is_nan();
-            assert!(both_nan || (mine.convergence_s - core.convergence_s).abs() <= 2e-3, "{} {}: {mine:?} vs {core:?}", seg.name, m.name);
+            assert!(
+                both_nan || (mine.convergence_s - core.convergence_s).abs() <= 2e-3,
+                "{} {}: {mine:?} vs {core:?}",
+                seg.name,
+                m.name
+            );
         }
     }
-    assert!(a.fault_events.iter().any(|e| e.to_state == "fault" && e.faults == ["TrackingError"]));
-    assert!(a.fault_events.iter().any(|e| e.to_state == "estop" && e.new_faults == ["EStop"]));
+    assert!(a
+        .fault_events
+        .iter()
+        .any(|e| e.to_state == "fault" && e.faults == ["TrackingError"]));
+    assert!(a
+        .fault_events
+        .iter()
+        .any(|e| e.to_state == "estop" && e.new_faults == ["EStop"]));
     assert!(a.timing.wake_latency_ns.max_ns >= 98_000);
     let md = std::fs::read_to_string(&paths.summary_md).unwrap();
     assert!(md.contains("stable convergence value") && md.contains("| right motor 1 |"));
@@ -197,7 +277,8 @@ fn summary_has_the_quality_figures_of_hiprehab_quality() {
     let tmp = tempfile::tempdir().unwrap();
     let (log, motions) = synthetic_log(tmp.path());
     let paths = hiprehab_log::report(&log, &out_dir(tmp.path(), "quality")).unwrap();
-    let summary: Summary = serde_json::from_str(&std::fs::read_to_string(&paths.summary_json).unwrap()).unwrap();
+    let summary: Summary =
+        serde_json::from_str(&std::fs::read_to_string(&paths.summary_json).unwrap()).unwrap();
     let a = &summary.analysis;
     let u_max_v = Config::default().controller.u_max_v;
     assert_eq!(a.config.u_max_v, u_max_v);
@@ -211,10 +292,21 @@ fn summary_has_the_quality_figures_of_hiprehab_quality() {
         for (k, m) in seg.motors.iter().enumerate() {
             let col = |f: &dyn Fn(&Record) -> f64| recs.iter().map(f).collect::<Vec<f64>>();
             let t: Vec<f64> = (0..recs.len()).map(|i| i as f64 * 1e-3).collect();
-            let (e, u, i) = (col(&|r| r.err_rad[k]), col(&|r| r.u_v[k]), col(&|r| r.current_a[k]));
+            let (e, u, i) = (
+                col(&|r| r.err_rad[k]),
+                col(&|r| r.u_v[k]),
+                col(&|r| r.current_a[k]),
+            );
             let speed = col(&|r| quality::motion_ref_speed_rad_s(&r.ref_vel_rad_s));
             let want = quality::motor_quality(
-                &MotorSignals { t_s: &t, e_rad: &e, u_v: &u, u_unsat_v: &u, current_a: &i, speed_rad_s: &speed },
+                &MotorSignals {
+                    t_s: &t,
+                    e_rad: &e,
+                    u_v: &u,
+                    u_unsat_v: &u,
+                    current_a: &i,
+                    speed_rad_s: &speed,
+                },
                 Some(seg.period_s),
                 1e-3,
                 u_max_v,
@@ -226,37 +318,87 @@ fn summary_has_the_quality_figures_of_hiprehab_quality() {
                 (None, None) => true,
                 _ => false,
             };
-            assert!(same(q.tracking_deg, want.tracking_deg), "{name}: {q:?} vs {want:?}");
-            assert!(same(q.saturation_frac, want.saturation_frac), "{name}: {q:?} vs {want:?}");
-            assert!(same(q.rms_current_moving_a, want.rms_current_moving_a), "{name}: {q:?} vs {want:?}");
-            assert!(same(q.hf_power_frac, want.hf_power_frac), "{name}: {q:?} vs {want:?}");
+            assert!(
+                same(q.tracking_deg, want.tracking_deg),
+                "{name}: {q:?} vs {want:?}"
+            );
+            assert!(
+                same(q.saturation_frac, want.saturation_frac),
+                "{name}: {q:?} vs {want:?}"
+            );
+            assert!(
+                same(q.rms_current_moving_a, want.rms_current_moving_a),
+                "{name}: {q:?} vs {want:?}"
+            );
+            assert!(
+                same(q.hf_power_frac, want.hf_power_frac),
+                "{name}: {q:?} vs {want:?}"
+            );
             assert_eq!(q.moving_samples, want.moving_samples, "{name}");
-            assert!(q.moving_samples > recs.len() * 9 / 10, "{name}: the motion moves");
+            assert!(
+                q.moving_samples > recs.len() * 9 / 10,
+                "{name}: the motion moves"
+            );
             let fig = want.tracking_deg.expect("two periods");
             let cmp = quality::compare_deg(fig, paper.paper()[k].max_error_deg);
             let p = q.paper.expect("a Table-4 motion has a paper cell");
-            assert_eq!((p.paper_max_error_deg, p.bound_deg, p.within, p.within_half), (cmp.paper_deg, cmp.bound_deg, cmp.within, cmp.within_half), "{name}");
-            let want_i2t = (c0..c0 + recs.len() as u64).map(|c| i2t_frac(c, k)).fold(f64::NAN, f64::max);
-            assert!(close(q.max_i2t_frac.unwrap(), want_i2t), "{name}: {:?} vs {want_i2t}", q.max_i2t_frac);
+            assert_eq!(
+                (p.paper_max_error_deg, p.bound_deg, p.within, p.within_half),
+                (cmp.paper_deg, cmp.bound_deg, cmp.within, cmp.within_half),
+                "{name}"
+            );
+            let want_i2t = (c0..c0 + recs.len() as u64)
+                .map(|c| i2t_frac(c, k))
+                .fold(f64::NAN, f64::max);
+            assert!(
+                close(q.max_i2t_frac.unwrap(), want_i2t),
+                "{name}: {:?} vs {want_i2t}",
+                q.max_i2t_frac
+            );
         }
     }
     // feedback age over every sample of the log (zero = no feedback yet is left out)
     let last = a.counts.last_cycle.unwrap();
     let logged = 1..=last;
     let gap = &a.gaps[0];
-    let ages = logged.filter(|c| !(gap.first_missing..=gap.last_missing).contains(c)).map(|c| if c.is_multiple_of(40) { 0 } else { feedback_age_ns(c) });
+    let ages = logged
+        .filter(|c| !(gap.first_missing..=gap.last_missing).contains(c))
+        .map(|c| {
+            if c.is_multiple_of(40) {
+                0
+            } else {
+                feedback_age_ns(c)
+            }
+        });
     let want = quality::FeedbackAge::from_ns(ages).unwrap();
     let got = &a.timing.feedback_age_ns;
     assert_eq!(got.count as usize, want.count);
     let within_hdr = |x: u64, y: u64| (x as f64 - y as f64).abs() <= 1e-3 * y as f64;
-    assert!(within_hdr(got.p50_ns, want.p50_ns) && within_hdr(got.p99_ns, want.p99_ns) && within_hdr(got.max_ns, want.max_ns), "{got:?} vs {want:?}");
+    assert!(
+        within_hdr(got.p50_ns, want.p50_ns)
+            && within_hdr(got.p99_ns, want.p99_ns)
+            && within_hdr(got.max_ns, want.max_ns),
+        "{got:?} vs {want:?}"
+    );
     assert!(want.max_ns >= 2_000_000, "the tail is in the log");
     // the demo's console table: one row per segment and motor, then the feedback age
     let text = summary.quality_text();
-    let rows: Vec<&str> = text.lines().filter(|l| l.contains(" right motor ")).collect();
+    let rows: Vec<&str> = text
+        .lines()
+        .filter(|l| l.contains(" right motor "))
+        .collect();
     assert_eq!(rows.len(), 9, "{text}");
-    assert!(rows[0].starts_with("1. flexion") && rows[0].contains("0.386"), "{text}");
-    assert!(text.contains(&format!("feedback age (µs): p50 {:.1} ", got.p50_ns as f64 / 1000.0)), "{text}");
+    assert!(
+        rows[0].starts_with("1. flexion") && rows[0].contains("0.386"),
+        "{text}"
+    );
+    assert!(
+        text.contains(&format!(
+            "feedback age (µs): p50 {:.1} ",
+            got.p50_ns as f64 / 1000.0
+        )),
+        "{text}"
+    );
 }
 
 #[test]
@@ -267,7 +409,8 @@ fn report_reads_the_csv_too() {
     let out = out_dir(tmp.path(), "report_csv");
     let paths = hiprehab_log::report(&csv, &out).unwrap();
     assert_eq!(paths.png.len(), 5);
-    let summary: Summary = serde_json::from_str(&std::fs::read_to_string(&paths.summary_json).unwrap()).unwrap();
+    let summary: Summary =
+        serde_json::from_str(&std::fs::read_to_string(&paths.summary_json).unwrap()).unwrap();
     assert_eq!(summary.analysis.segments.len(), 3);
     assert_eq!(summary.analysis.counts.gaps, 1);
 }
@@ -278,7 +421,9 @@ fn fuzzy_surface_heatmaps() {
     // the CSV `hiprehab fuzzy surface` prints, from the core's inference
     let n = 41;
     let mut csv = String::from("e,ec,u_kp,u_kd\n");
-    hiprehab::fuzzy::surface(n, |e, ec, kp, kd| csv.push_str(&format!("{e:.6},{ec:.6},{kp:.9},{kd:.9}\n")));
+    hiprehab::fuzzy::surface(n, |e, ec, kp, kd| {
+        csv.push_str(&format!("{e:.6},{ec:.6},{kp:.9},{kd:.9}\n"))
+    });
     let csv_path = tmp.path().join("surface.csv");
     std::fs::write(&csv_path, csv).unwrap();
     let out = out_dir(tmp.path(), "fuzzy");

@@ -161,7 +161,10 @@ mod tests {
         assert_eq!(l.joint_max_rad, c.limits.joint_deg[1].to_radians());
         assert_eq!(l.joint_min_rad, c.limits.joint_deg[0].to_radians());
         assert_eq!(l.max_voltage_v, c.plant.rated_voltage_v);
-        assert_eq!(l.max_voltage_rise_v_per_ms, c.motor_io.max_voltage_rise_v_per_ms);
+        assert_eq!(
+            l.max_voltage_rise_v_per_ms,
+            c.motor_io.max_voltage_rise_v_per_ms
+        );
     }
 
     #[test]
@@ -179,7 +182,11 @@ mod tests {
         assert_eq!(fault_bits(&out, 2), 0);
         // inside the range nothing is stopped
         let mut cmd = volts([5.0, -5.0, 5.0]);
-        assert_eq!(l.apply(&mut cmd, &prev, 1_000_000, &at([59.9, -59.9, 0.0])).joint_stopped, 0);
+        assert_eq!(
+            l.apply(&mut cmd, &prev, 1_000_000, &at([59.9, -59.9, 0.0]))
+                .joint_stopped,
+            0
+        );
     }
 
     #[test]

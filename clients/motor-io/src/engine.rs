@@ -187,7 +187,10 @@ impl<B: MotorBackend> MotorIo<B> {
         }
         self.estop = true;
         self.release_requested_ns = None;
-        self.write_limited(ValidatedCommand::braked(self.last_cycle, self.cfg.leg_mask), now_ns);
+        self.write_limited(
+            ValidatedCommand::braked(self.last_cycle, self.cfg.leg_mask),
+            now_ns,
+        );
         self.produce(self.last_cycle, now_ns)
     }
 
@@ -285,7 +288,10 @@ impl<B: MotorBackend> MotorIo<B> {
                     }
                 }
                 if self.estop {
-                    self.write_limited(ValidatedCommand::braked(cmd.cycle, self.cfg.leg_mask), now_ns);
+                    self.write_limited(
+                        ValidatedCommand::braked(cmd.cycle, self.cfg.leg_mask),
+                        now_ns,
+                    );
                 } else {
                     self.stats.commands_applied += 1;
                     self.write_limited(valid, now_ns);
@@ -365,7 +371,10 @@ impl<B: MotorBackend> MotorIo<B> {
             self.edge = EdgeOutcome::default();
         } else {
             let dt_ns = now_ns.saturating_sub(self.applied_ns);
-            self.edge = self.cfg.edge.apply(&mut cmd, &self.applied, dt_ns, &self.feedback);
+            self.edge = self
+                .cfg
+                .edge
+                .apply(&mut cmd, &self.applied, dt_ns, &self.feedback);
             self.count_edge();
         }
         if let Err(e) = self.backend.write(&cmd, now_ns) {
@@ -388,13 +397,20 @@ impl<B: MotorBackend> MotorIo<B> {
         if self.estop {
             return;
         }
-        let outward = active_motor_slots(self.cfg.leg_mask).any(|slot| match self.applied.drive(slot) {
-            Drive::Voltage(u) => self.cfg.edge.pushes_outward(self.feedback.motors[slot].angle_rad, u),
-            _ => false,
-        });
+        let outward =
+            active_motor_slots(self.cfg.leg_mask).any(|slot| match self.applied.drive(slot) {
+                Drive::Voltage(u) => self
+                    .cfg
+                    .edge
+                    .pushes_outward(self.feedback.motors[slot].angle_rad, u),
+                _ => false,
+            });
         if outward {
             let mut cmd = self.applied;
-            let out = self.cfg.edge.apply(&mut cmd, &self.applied, 0, &self.feedback);
+            let out = self
+                .cfg
+                .edge
+                .apply(&mut cmd, &self.applied, 0, &self.feedback);
             self.edge.joint_stopped |= out.joint_stopped;
             self.stats.joint_limit_stops += u64::from(out.joint_stopped.count_ones());
             if let Err(e) = self.backend.write(&cmd, now_ns) {

@@ -182,7 +182,10 @@ impl EstopSocket {
             let mut addr: libc::sockaddr_un = core::mem::zeroed();
             addr.sun_family = libc::AF_UNIX as libc::sa_family_t;
             if bytes.len() >= addr.sun_path.len() {
-                return Err(std::io::Error::new(std::io::ErrorKind::InvalidInput, "path too long for a socket"));
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::InvalidInput,
+                    "path too long for a socket",
+                ));
             }
             for (d, s) in addr.sun_path.iter_mut().zip(bytes) {
                 *d = *s as libc::c_char;
@@ -206,7 +209,10 @@ impl EstopSocket {
             {
                 return Err(std::io::Error::last_os_error());
             }
-            let socket = Self { fd, path: path.to_owned() };
+            let socket = Self {
+                fd,
+                path: path.to_owned(),
+            };
             // bind created the file with the umask's mode; this is the one that counts
             std::fs::set_permissions(path, std::fs::Permissions::from_mode(ESTOP_SOCKET_MODE))?;
             Ok(socket)
@@ -221,7 +227,11 @@ impl EstopSocket {
     /// One datagram within `timeout_ns` (`None` on time-out): its bytes (at most `buf.len()`;
     /// the datagram's own length is returned, so a longer one is seen as such) and the sender's
     /// `(pid, uid, gid)` as the kernel attests it.
-    fn receive(&self, buf: &mut [u8], timeout_ns: u64) -> std::io::Result<Option<(usize, Option<(i32, u32, u32)>)>> {
+    fn receive(
+        &self,
+        buf: &mut [u8],
+        timeout_ns: u64,
+    ) -> std::io::Result<Option<(usize, Option<(i32, u32, u32)>)>> {
         let mut pfd = [hiprehab_rt::poll_in(self.fd.as_raw_fd())];
         if hiprehab_rt::ppoll_ns(&mut pfd, timeout_ns)? == 0 {
             return Ok(None);
@@ -229,14 +239,21 @@ impl EstopSocket {
         // SAFETY: recvmsg into `buf` and a control buffer sized for one SCM_CREDENTIALS, both
         // alive for the call; the control messages are walked with the libc macros.
         unsafe {
-            let mut iov = libc::iovec { iov_base: buf.as_mut_ptr().cast(), iov_len: buf.len() };
+            let mut iov = libc::iovec {
+                iov_base: buf.as_mut_ptr().cast(),
+                iov_len: buf.len(),
+            };
             let mut control = [0u64; 8];
             let mut msg: libc::msghdr = core::mem::zeroed();
             msg.msg_iov = &mut iov;
             msg.msg_iovlen = 1;
             msg.msg_control = control.as_mut_ptr().cast();
             msg.msg_controllen = core::mem::size_of_val(&control) as _;
-            let n = libc::recvmsg(self.fd.as_raw_fd(), &mut msg, libc::MSG_DONTWAIT | libc::MSG_TRUNC);
+            let n = libc::recvmsg(
+                self.fd.as_raw_fd(),
+                &mut msg,
+                libc::MSG_DONTWAIT | libc::MSG_TRUNC,
+            );
             if n < 0 {
                 let e = std::io::Error::last_os_error();
                 return match e.kind() {
@@ -247,7 +264,9 @@ impl EstopSocket {
             let mut peer = None;
             let mut cmsg = libc::CMSG_FIRSTHDR(&msg);
             while !cmsg.is_null() {
-                if (*cmsg).cmsg_level == libc::SOL_SOCKET && (*cmsg).cmsg_type == libc::SCM_CREDENTIALS {
+                if (*cmsg).cmsg_level == libc::SOL_SOCKET
+                    && (*cmsg).cmsg_type == libc::SCM_CREDENTIALS
+                {
                     let cred: libc::ucred = core::ptr::read_unaligned(libc::CMSG_DATA(cmsg).cast());
                     peer = Some((cred.pid, cred.uid, cred.gid));
                 }
@@ -344,10 +363,16 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("x_estop.sock");
         std::fs::write(&path, b"not a socket").unwrap();
-        assert!(EstopSocket::bind(&path).is_err(), "a regular file is not replaced");
+        assert!(
+            EstopSocket::bind(&path).is_err(),
+            "a regular file is not replaced"
+        );
         std::fs::remove_file(&path).unwrap();
         let socket = EstopSocket::bind(&path).unwrap();
-        assert_eq!(std::fs::metadata(&path).unwrap().permissions().mode() & 0o7777, ESTOP_SOCKET_MODE);
+        assert_eq!(
+            std::fs::metadata(&path).unwrap().permissions().mode() & 0o7777,
+            ESTOP_SOCKET_MODE
+        );
         install().unwrap();
         // This test thread plays the loop: the flags must be set and the signal delivered here.
         let tid = this_thread_tid();
@@ -355,7 +380,8 @@ mod tests {
         let shutdown = Arc::new(AtomicBool::new(false));
         let _ = take_trip();
         let _ = take_release();
-        let thread = spawn_socket_thread(socket, tid, Arc::clone(&counters), Arc::clone(&shutdown)).unwrap();
+        let thread =
+            spawn_socket_thread(socket, tid, Arc::clone(&counters), Arc::clone(&shutdown)).unwrap();
         let tx = std::os::unix::net::UnixDatagram::unbound().unwrap();
         let wait = |what: &str, f: &dyn Fn() -> bool| {
             let t = std::time::Instant::now();
@@ -364,8 +390,14 @@ mod tests {
                 std::thread::sleep(std::time::Duration::from_millis(1));
             }
         };
-        for garbage in [&b"ESTOP"[..], b"ESTOP", b"ESTOP
-", &[0u8; 200][..], b""] {
+        for garbage in [
+            &b"ESTOP"[..],
+            b"ESTOP",
+            b"ESTOP
+",
+            &[0u8; 200][..],
+            b"",
+        ] {
             tx.send_to(garbage, &path).unwrap();
         }
         wait("5 datagrams ignored", &|| counters.snapshot().2 == 5);
@@ -373,7 +405,8 @@ mod tests {
         tx.send_to(EstopRequest::Trip.encode(), &path).unwrap();
         wait("trip counted", &|| counters.snapshot().0 == 1);
         assert!(take_trip() && !take_release());
-        tx.send_to(EstopRequest::ReleaseRequest.encode(), &path).unwrap();
+        tx.send_to(EstopRequest::ReleaseRequest.encode(), &path)
+            .unwrap();
         wait("release counted", &|| counters.snapshot().1 == 1);
         assert!(take_release() && !take_trip());
         shutdown.store(true, Ordering::SeqCst);

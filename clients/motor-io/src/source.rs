@@ -23,7 +23,9 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use hiprehab_shm::iceoryx2::prelude::{ipc, CallbackProgression, PortFactory as _, SignalHandlingMode};
+use hiprehab_shm::iceoryx2::prelude::{
+    ipc, CallbackProgression, PortFactory as _, SignalHandlingMode,
+};
 use hiprehab_shm::peer;
 use hiprehab_shm::qos::MotorCommandService;
 
@@ -109,8 +111,15 @@ pub fn check(service: &MotorCommandService, daemon_exe: &Path) -> Verdict {
     match found.as_slice() {
         [] => Verdict::NoPublisher,
         [(publisher_id, node_id)] => match peer::node_runs(node_id, daemon_exe) {
-            Ok(pid) => Verdict::Daemon { publisher_id: *publisher_id, pid },
-            Err(not) => Verdict::NotDaemon { publisher_id: *publisher_id, pid: not.pid(), exe: not.exe_text() },
+            Ok(pid) => Verdict::Daemon {
+                publisher_id: *publisher_id,
+                pid,
+            },
+            Err(not) => Verdict::NotDaemon {
+                publisher_id: *publisher_id,
+                pid: not.pid(),
+                exe: not.exe_text(),
+            },
         },
         many => Verdict::TooMany(many.len()),
     }
@@ -119,8 +128,12 @@ pub fn check(service: &MotorCommandService, daemon_exe: &Path) -> Verdict {
 /// The daemon executable whose commands alone are applied: `path`, by default `hiprehabd` next
 /// to this process' own executable, canonical.
 pub fn daemon_exe(path: Option<&Path>) -> anyhow::Result<PathBuf> {
-    peer::sibling_executable(path, "hiprehabd", "the daemon executable (whose commands alone are applied)")
-        .map_err(|e| anyhow::anyhow!("{e}: pass --daemon-exe"))
+    peer::sibling_executable(
+        path,
+        "hiprehabd",
+        "the daemon executable (whose commands alone are applied)",
+    )
+    .map_err(|e| anyhow::anyhow!("{e}: pass --daemon-exe"))
 }
 
 /// Starts the source thread: its own node and `motor_command` service handle, a check every

@@ -14,9 +14,9 @@ use hiprehab_bus::can::{
 };
 use hiprehab_bus::DriveMode;
 use hiprehab_emulator::can_drives::CanDrives;
-use hiprehab_emulator::run::drive_filter_ids;
 use hiprehab_emulator::inject::{Injector, LinkFaults};
 use hiprehab_emulator::rig::{Guarding, MotorFaults, Rig};
+use hiprehab_emulator::run::drive_filter_ids;
 use hiprehab_motor_io::can::{
     classify_raw, err, master_filter_ids, CanBackend, CanPort, CanSettings, RxFrame, SocketPort,
     TxError,
@@ -566,23 +566,37 @@ fn commands_repeating_a_cycle_are_applied_not_refused_as_replays() {
     run(&mut b, 1..21, MotorDrive::voltage(1.0));
     // The trip: a brake for the cycle just commanded, twice (the trip and the latch's re-brake).
     for _ in 0..2 {
-        b.write(&ValidatedCommand::braked(20, LEG_MASK_RIGHT), monotonic_now_ns())
-            .unwrap();
+        b.write(
+            &ValidatedCommand::braked(20, LEG_MASK_RIGHT),
+            monotonic_now_ns(),
+        )
+        .unwrap();
     }
     let bus = b.port_mut(0).unwrap();
-    assert_eq!(bus.drives.stats().replayed_commands, 0, "a brake was refused as a replay");
+    assert_eq!(
+        bus.drives.stats().replayed_commands,
+        0,
+        "a brake was refused as a replay"
+    );
     let last: Vec<DriveMode> = bus.commands.iter().rev().take(3).map(|c| c.1).collect();
     assert!(last.iter().all(|m| *m == DriveMode::Brake), "{last:?}");
     b.request_sample(monotonic_now_ns()).unwrap();
     let mut fb = MotorFeedback::for_legs(LEG_MASK_RIGHT);
     assert!(b.read(monotonic_now_ns(), &mut fb).is_ok());
-    assert_eq!(b.answered_cycle(), Some(20), "the brake's echo maps to the daemon's cycle");
+    assert_eq!(
+        b.answered_cycle(),
+        Some(20),
+        "the brake's echo maps to the daemon's cycle"
+    );
     // Past TPDO2's multiple of 100 with repeated cycles in between: its cross-check holds.
     for c in 21..130 {
         step(&mut b, c, MotorDrive::voltage(0.5));
         if c % 10 == 0 {
-            b.write(&ValidatedCommand::braked(c, LEG_MASK_RIGHT), monotonic_now_ns())
-                .unwrap();
+            b.write(
+                &ValidatedCommand::braked(c, LEG_MASK_RIGHT),
+                monotonic_now_ns(),
+            )
+            .unwrap();
         }
         std::thread::sleep(Duration::from_micros(900));
     }

@@ -265,10 +265,7 @@ fn drives_the_sim_echoes_cycles_times_out_and_exits_cleanly() {
         fb.validate(LEG_MASK_RIGHT).unwrap();
         assert_eq!(fb.bus.rx_errors, 0);
         assert_eq!(fb.any_motor_fault(), 0, "cycle {k}: {fb:?}");
-        assert!(
-            fb.motors[0].angle_rad >= last_angle,
-            "monotonic under +2 V"
-        );
+        assert!(fb.motors[0].angle_rad >= last_angle, "monotonic under +2 V");
         last_angle = fb.motors[0].angle_rad;
         assert!(fb.timestamp_ns > 0 && fb.timestamp_ns <= monotonic_now_ns());
         std::thread::sleep(Duration::from_millis(1));

@@ -25,19 +25,31 @@ struct Args {
 }
 
 fn parse_args() -> Result<Args, String> {
-    let mut a = Args { seconds: 60.0, idle_s: 1.0, every: 100, json: false };
+    let mut a = Args {
+        seconds: 60.0,
+        idle_s: 1.0,
+        every: 100,
+        json: false,
+    };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
         let mut num = |name: &str| -> Result<f64, String> {
             let v = it.next().ok_or(format!("{name} needs a value"))?;
-            v.parse::<f64>().ok().filter(|x| x.is_finite() && *x >= 0.0).ok_or(format!("{name} {v:?}: not a number ≥ 0"))
+            v.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && *x >= 0.0)
+                .ok_or(format!("{name} {v:?}: not a number ≥ 0"))
         };
         match flag.as_str() {
             "--seconds" => a.seconds = num("--seconds")?,
             "--idle-s" => a.idle_s = num("--idle-s")?,
             "--every" => a.every = num("--every")? as u64,
             "--json" => a.json = true,
-            other => return Err(format!("unknown argument {other:?} (--seconds S, --idle-s S, --every N, --json)")),
+            other => {
+                return Err(format!(
+                    "unknown argument {other:?} (--seconds S, --idle-s S, --every N, --json)"
+                ))
+            }
         }
     }
     Ok(a)
@@ -63,15 +75,23 @@ fn main() {
 
 fn monitor(args: &Args) -> Result<bool, Box<dyn std::error::Error>> {
     let config = config_from_env()?;
-    let node = create_node::<ipc::Service>("setpoint_monitor", &config, SignalHandlingMode::HandleTerminationRequests)?;
+    let node = create_node::<ipc::Service>(
+        "setpoint_monitor",
+        &config,
+        SignalHandlingMode::HandleTerminationRequests,
+    )?;
     let service = qos::open_setpoint_service(&node)?;
     let subscriber = qos::subscriber(&service, None)?;
     // The caller may start the publisher once this line is printed.
-    eprintln!("setpoint_monitor: subscribed to {SERVICE_POSE_SETPOINT} (prefix {:?})", config.global.prefix.to_string());
+    eprintln!(
+        "setpoint_monitor: subscribed to {SERVICE_POSE_SETPOINT} (prefix {:?})",
+        config.global.prefix.to_string()
+    );
 
     let start = Instant::now();
     let mut last_rx: Option<Instant> = None;
-    let (mut received, mut gaps, mut invalid, mut non_increasing_seq, mut non_increasing_ts) = (0u64, 0u64, 0u64, 0u64, 0u64);
+    let (mut received, mut gaps, mut invalid, mut non_increasing_seq, mut non_increasing_ts) =
+        (0u64, 0u64, 0u64, 0u64, 0u64);
     let (mut first_seq, mut last_seq, mut last_ts) = (0u64, 0u64, 0u64);
     let mut leg_masks = 0u8;
     let mut max_abs_deg = [0.0f64; 3];
@@ -110,11 +130,15 @@ fn monitor(args: &Args) -> Result<bool, Box<dyn std::error::Error>> {
                 let l = &sp.legs[leg as usize];
                 for k in 0..3 {
                     max_abs_deg[k] = max_abs_deg[k].max(l.angle_rad[k].to_degrees().abs());
-                    max_abs_rate_deg_s[k] = max_abs_rate_deg_s[k].max(l.rate_rad_s[k].to_degrees().abs());
+                    max_abs_rate_deg_s[k] =
+                        max_abs_rate_deg_s[k].max(l.rate_rad_s[k].to_degrees().abs());
                 }
             }
             if args.every > 0 && (received - 1) % args.every == 0 {
-                let mut line = format!("seq {:>7}  t {:>16} ns  mask 0x{:02x}", sp.sequence, sp.timestamp_ns, sp.leg_mask);
+                let mut line = format!(
+                    "seq {:>7}  t {:>16} ns  mask 0x{:02x}",
+                    sp.sequence, sp.timestamp_ns, sp.leg_mask
+                );
                 for leg in active_legs(sp.leg_mask & LEG_MASK_BOTH) {
                     let l = &sp.legs[leg as usize];
                     let d = l.angle_rad.map(f64::to_degrees);
@@ -134,11 +158,15 @@ fn monitor(args: &Args) -> Result<bool, Box<dyn std::error::Error>> {
     }
     let ok = received > 0 && invalid == 0 && non_increasing_seq == 0 && non_increasing_ts == 0;
     let last_pose_deg = last.map(|s| {
-        let leg = active_legs(s.leg_mask & LEG_MASK_BOTH).next().unwrap_or(LEG_RIGHT);
+        let leg = active_legs(s.leg_mask & LEG_MASK_BOTH)
+            .next()
+            .unwrap_or(LEG_RIGHT);
         s.legs[leg as usize].angle_rad.map(f64::to_degrees)
     });
     let last_rate_deg_s = last.map(|s| {
-        let leg = active_legs(s.leg_mask & LEG_MASK_BOTH).next().unwrap_or(LEG_RIGHT);
+        let leg = active_legs(s.leg_mask & LEG_MASK_BOTH)
+            .next()
+            .unwrap_or(LEG_RIGHT);
         s.legs[leg as usize].rate_rad_s.map(f64::to_degrees)
     });
     if args.json {

@@ -44,7 +44,14 @@ pub struct Guard {
 
 impl Default for Guard {
     fn default() -> Self {
-        Self { rom_deg: 0.05, rate_frac: 0.005, accel_frac: 0.005, joint_deg: 0.1, condition_frac: 0.01, step_frac: 0.005 }
+        Self {
+            rom_deg: 0.05,
+            rate_frac: 0.005,
+            accel_frac: 0.005,
+            joint_deg: 0.1,
+            condition_frac: 0.01,
+            step_frac: 0.005,
+        }
     }
 }
 
@@ -285,9 +292,23 @@ pub struct CheckSummary {
 impl std::fmt::Display for CheckSummary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let l = &self.limits;
-        writeln!(f, "plan: {:.3} s, {} setpoints at {} Hz, legs: {}", self.duration_s, self.setpoints, self.rate_hz, self.legs.join(", "))?;
+        writeln!(
+            f,
+            "plan: {:.3} s, {} setpoints at {} Hz, legs: {}",
+            self.duration_s,
+            self.setpoints,
+            self.rate_hz,
+            self.legs.join(", ")
+        )?;
         for s in &self.segments {
-            writeln!(f, "  {:>8.3} s  {:>8.3} s  {:<10}  {}", s.start_s, s.duration_s, format!("{:?}", s.kind).to_lowercase(), s.label)?;
+            writeln!(
+                f,
+                "  {:>8.3} s  {:>8.3} s  {:<10}  {}",
+                s.start_s,
+                s.duration_s,
+                format!("{:?}", s.kind).to_lowercase(),
+                s.label
+            )?;
         }
         writeln!(f, "  axis      pose range [deg]         ROM [deg]        peak rate [deg/s] (limit)   peak accel [deg/s^2] (limit)")?;
         for (k, axis) in AXIS_NAMES.iter().enumerate() {
@@ -308,7 +329,13 @@ impl std::fmt::Display for CheckSummary {
             )?;
         }
         writeln!(f, "  joints [{:.3}, {:.3}]° (limit [{}, {}]°), max condition {:.2} (limit {}), max setpoint step {:.4}° (limit {}°)", self.joint_min_deg, self.joint_max_deg, l.joint_deg[0], l.joint_deg[1], self.max_condition, l.max_condition, self.max_step_deg, l.setpoint_jump_deg)?;
-        write!(f, "  OK: within every limit (guard band: ROM {}°, rate/accel {}%, joints {}°)", l.guard.rom_deg, l.guard.rate_frac * 100.0, l.guard.joint_deg)
+        write!(
+            f,
+            "  OK: within every limit (guard band: ROM {}°, rate/accel {}%, joints {}°)",
+            l.guard.rom_deg,
+            l.guard.rate_frac * 100.0,
+            l.guard.joint_deg
+        )
     }
 }
 
@@ -331,8 +358,18 @@ impl Checker {
 
     /// As [`Checker::new`] with another guard band.
     pub fn with_guard(cfg: &Config, rate_hz: f64, guard: Guard) -> Self {
-        let mechs = cfg.robot.legs.iter().map(|&l| (l, Mechanism::new(&cfg.geometry, l))).collect();
-        Self { limits: cfg.limits, mechs, rate_hz, guard }
+        let mechs = cfg
+            .robot
+            .legs
+            .iter()
+            .map(|&l| (l, Mechanism::new(&cfg.geometry, l)))
+            .collect();
+        Self {
+            limits: cfg.limits,
+            mechs,
+            rate_hz,
+            guard,
+        }
     }
 
     /// The setpoint rate, Hz.
@@ -348,7 +385,11 @@ impl Checker {
     /// that far from the reference (well within `limits.setpoint_jump_deg`). A pose beyond the
     /// configured range is not moved more than the guard band and is refused by [`Checker::check`].
     pub fn start_within_rom(&self, pose_rad: [f64; 3]) -> [f64; 3] {
-        let rom = [self.limits.alpha_deg, self.limits.beta_deg, self.limits.gamma_deg];
+        let rom = [
+            self.limits.alpha_deg,
+            self.limits.beta_deg,
+            self.limits.gamma_deg,
+        ];
         let g = self.guard.rom_deg;
         let mut out = pose_rad;
         for k in 0..3 {
@@ -403,7 +444,16 @@ impl Checker {
             rate_hz: self.rate_hz,
             setpoints: n + 1,
             legs: self.mechs.iter().map(|(l, _)| leg_name(*l)).collect(),
-            segments: plan.segments().iter().map(|s| SegmentSummary { label: s.label.clone(), kind: s.kind, start_s: s.start_s, duration_s: s.duration_s }).collect(),
+            segments: plan
+                .segments()
+                .iter()
+                .map(|s| SegmentSummary {
+                    label: s.label.clone(),
+                    kind: s.kind,
+                    start_s: s.start_s,
+                    duration_s: s.duration_s,
+                })
+                .collect(),
             pose_min_deg: [f64::INFINITY; 3],
             pose_max_deg: [f64::NEG_INFINITY; 3],
             peak_rate_deg_s: [Peak::default(); 3],
@@ -412,9 +462,22 @@ impl Checker {
             joint_min_deg: f64::INFINITY,
             joint_max_deg: f64::NEG_INFINITY,
             max_condition: 0.0,
-            limits: CheckedLimits { rom_deg: rom, max_rate_deg_s: l.max_rate_deg_s, max_accel_deg_s2: l.max_accel_deg_s2, joint_deg: l.joint_deg, max_condition: l.max_condition, setpoint_jump_deg: l.setpoint_jump_deg, guard: *g },
+            limits: CheckedLimits {
+                rom_deg: rom,
+                max_rate_deg_s: l.max_rate_deg_s,
+                max_accel_deg_s2: l.max_accel_deg_s2,
+                joint_deg: l.joint_deg,
+                max_condition: l.max_condition,
+                setpoint_jump_deg: l.setpoint_jump_deg,
+                guard: *g,
+            },
         };
-        let violation = |t_s: f64, leg: Leg, kind: ViolationKind| Violation { t_s, segment: plan.segments()[plan.segment_index_at(t_s)].label.clone(), leg: leg_name(leg), kind };
+        let violation = |t_s: f64, leg: Leg, kind: ViolationKind| Violation {
+            t_s,
+            segment: plan.segments()[plan.segment_index_at(t_s)].label.clone(),
+            leg: leg_name(leg),
+            kind,
+        };
 
         let mut prev_coarse: Option<crate::plan::LegSamples> = None;
         let mut prev_fine: Option<(f64, crate::plan::LegSamples)> = None;
@@ -425,13 +488,26 @@ impl Checker {
             for (leg, _) in &self.mechs {
                 let p = &sf[leg_index(*leg)];
                 for (k, &axis) in AXIS_NAMES.iter().enumerate() {
-                    if !(p.pos_rad[k].is_finite() && p.vel_rad_s[k].is_finite() && p.acc_rad_s2[k].is_finite()) {
+                    if !(p.pos_rad[k].is_finite()
+                        && p.vel_rad_s[k].is_finite()
+                        && p.acc_rad_s2[k].is_finite())
+                    {
                         return Err(violation(tf, *leg, ViolationKind::NonFinite { axis }));
                     }
                     let a = p.acc_rad_s2[k].to_degrees().abs();
                     sum.peak_accel_deg_s2[k].update(a, tf);
                     if a > acc_lim {
-                        return Err(violation(tf, *leg, ViolationKind::Accel { axis, value_deg_s2: a, limit_deg_s2: acc_lim, configured_deg_s2: l.max_accel_deg_s2, guard_pct: g.accel_frac * 100.0 }));
+                        return Err(violation(
+                            tf,
+                            *leg,
+                            ViolationKind::Accel {
+                                axis,
+                                value_deg_s2: a,
+                                limit_deg_s2: acc_lim,
+                                configured_deg_s2: l.max_accel_deg_s2,
+                                guard_pct: g.accel_frac * 100.0,
+                            },
+                        ));
                     }
                     if let Some((tp, prev)) = &prev_fine {
                         let h = tf - tp;
@@ -439,11 +515,29 @@ impl Checker {
                             let q = &prev[leg_index(*leg)];
                             let dv = (p.vel_rad_s[k] - q.vel_rad_s[k]).to_degrees().abs();
                             if dv > l.max_accel_deg_s2 * h {
-                                return Err(violation(tf, *leg, ViolationKind::RateStep { axis, delta_deg_s: dv, dt_ms: h * 1e3, configured_deg_s2: l.max_accel_deg_s2 }));
+                                return Err(violation(
+                                    tf,
+                                    *leg,
+                                    ViolationKind::RateStep {
+                                        axis,
+                                        delta_deg_s: dv,
+                                        dt_ms: h * 1e3,
+                                        configured_deg_s2: l.max_accel_deg_s2,
+                                    },
+                                ));
                             }
                             let dp = (p.pos_rad[k] - q.pos_rad[k]).to_degrees().abs();
                             if dp > l.max_rate_deg_s * h {
-                                return Err(violation(tf, *leg, ViolationKind::PositionStep { axis, delta_deg: dp, dt_ms: h * 1e3, configured_deg_s: l.max_rate_deg_s }));
+                                return Err(violation(
+                                    tf,
+                                    *leg,
+                                    ViolationKind::PositionStep {
+                                        axis,
+                                        delta_deg: dp,
+                                        dt_ms: h * 1e3,
+                                        configured_deg_s: l.max_rate_deg_s,
+                                    },
+                                ));
                             }
                         }
                     }
@@ -467,38 +561,104 @@ impl Checker {
                         return Err(violation(
                             t,
                             *leg,
-                            ViolationKind::RangeOfMotion { axis, key: ROM_KEYS[k], value_deg: v, min_deg: lo, max_deg: hi, configured_min_deg: rom[k][0], configured_max_deg: rom[k][1], guard_deg: g.rom_deg },
+                            ViolationKind::RangeOfMotion {
+                                axis,
+                                key: ROM_KEYS[k],
+                                value_deg: v,
+                                min_deg: lo,
+                                max_deg: hi,
+                                configured_min_deg: rom[k][0],
+                                configured_max_deg: rom[k][1],
+                                guard_deg: g.rom_deg,
+                            },
                         ));
                     }
                     let r = p.vel_rad_s[k].to_degrees().abs();
                     sum.peak_rate_deg_s[k].update(r, t);
                     if r > rate_lim {
-                        return Err(violation(t, *leg, ViolationKind::Rate { axis, value_deg_s: r, limit_deg_s: rate_lim, configured_deg_s: l.max_rate_deg_s, guard_pct: g.rate_frac * 100.0 }));
+                        return Err(violation(
+                            t,
+                            *leg,
+                            ViolationKind::Rate {
+                                axis,
+                                value_deg_s: r,
+                                limit_deg_s: rate_lim,
+                                configured_deg_s: l.max_rate_deg_s,
+                                guard_pct: g.rate_frac * 100.0,
+                            },
+                        ));
                     }
                     if let Some(prev) = &prev_coarse {
-                        let step = (p.pos_rad[k] - prev[leg_index(*leg)].pos_rad[k]).to_degrees().abs();
+                        let step = (p.pos_rad[k] - prev[leg_index(*leg)].pos_rad[k])
+                            .to_degrees()
+                            .abs();
                         sum.max_step_deg = sum.max_step_deg.max(step);
                         if step > step_lim {
-                            return Err(violation(t, *leg, ViolationKind::Step { axis, step_deg: step, limit_deg: step_lim, configured_deg: l.setpoint_jump_deg, rate_hz: self.rate_hz }));
+                            return Err(violation(
+                                t,
+                                *leg,
+                                ViolationKind::Step {
+                                    axis,
+                                    step_deg: step,
+                                    limit_deg: step_lim,
+                                    configured_deg: l.setpoint_jump_deg,
+                                    rate_hz: self.rate_hz,
+                                },
+                            ));
                         }
                     }
                 }
                 let pose = Pose::new(p.pos_rad[0], p.pos_rad[1], p.pos_rad[2]);
                 let ik = mech.ik(&pose).map_err(|error| {
                     let d = pose.to_deg();
-                    violation(t, *leg, ViolationKind::Ik { error, alpha_deg: d[0], beta_deg: d[1], gamma_deg: d[2] })
+                    violation(
+                        t,
+                        *leg,
+                        ViolationKind::Ik {
+                            error,
+                            alpha_deg: d[0],
+                            beta_deg: d[1],
+                            gamma_deg: d[2],
+                        },
+                    )
                 })?;
                 for th in ik.theta_rad {
                     sum.joint_min_deg = sum.joint_min_deg.min(th.to_degrees());
                     sum.joint_max_deg = sum.joint_max_deg.max(th.to_degrees());
                 }
-                if let Err(LimitError::Joint { motor, value_deg, min_deg, max_deg }) = joint_limits.check_joints(&ik.theta_rad, 1) {
-                    return Err(violation(t, *leg, ViolationKind::Joint { motor, value_deg, min_deg, max_deg, configured_min_deg: l.joint_deg[0], configured_max_deg: l.joint_deg[1], guard_deg: g.joint_deg }));
+                if let Err(LimitError::Joint {
+                    motor,
+                    value_deg,
+                    min_deg,
+                    max_deg,
+                }) = joint_limits.check_joints(&ik.theta_rad, 1)
+                {
+                    return Err(violation(
+                        t,
+                        *leg,
+                        ViolationKind::Joint {
+                            motor,
+                            value_deg,
+                            min_deg,
+                            max_deg,
+                            configured_min_deg: l.joint_deg[0],
+                            configured_max_deg: l.joint_deg[1],
+                            guard_deg: g.joint_deg,
+                        },
+                    ));
                 }
                 let c = mech.condition_at(&pose, &ik.theta_rad);
                 sum.max_condition = sum.max_condition.max(c);
                 if c.is_nan() || c > cond_lim {
-                    return Err(violation(t, *leg, ViolationKind::Condition { value: c, limit: cond_lim, configured: l.max_condition }));
+                    return Err(violation(
+                        t,
+                        *leg,
+                        ViolationKind::Condition {
+                            value: c,
+                            limit: cond_lim,
+                            configured: l.max_condition,
+                        },
+                    ));
                 }
             }
             prev_coarse = Some(s);
@@ -514,7 +674,11 @@ mod tests {
     use std::path::Path;
 
     fn plan(text: &str, legs: &[Leg]) -> Plan {
-        Plan::build(&Session::from_toml_str(text, "t.toml", Path::new(".")).unwrap(), legs, None)
+        Plan::build(
+            &Session::from_toml_str(text, "t.toml", Path::new(".")).unwrap(),
+            legs,
+            None,
+        )
     }
 
     fn sine(axis: &str, amp: f64, f: f64, extra: &str) -> String {
@@ -532,20 +696,38 @@ mod tests {
     #[test]
     fn a_session_starts_from_the_edge_of_the_range_of_motion() {
         let c = Checker::new(&cfg(), 250.0);
-        let session = Session::from_toml_str(&sine("x", 10.0, 0.5, ""), "t.toml", Path::new(".")).unwrap();
+        let session =
+            Session::from_toml_str(&sine("x", 10.0, 0.5, ""), "t.toml", Path::new(".")).unwrap();
         let lo_deg = cfg().limits.alpha_deg[0];
-        let build = |alpha_rad: f64| Plan::build(&session, &[Leg::Right], Some([[alpha_rad, 0.0, 0.0], [0.0; 3]]));
+        let build = |alpha_rad: f64| {
+            Plan::build(
+                &session,
+                &[Leg::Right],
+                Some([[alpha_rad, 0.0, 0.0], [0.0; 3]]),
+            )
+        };
         let at_edge = [lo_deg.to_radians(), 0.0, 0.0];
         let e = c.check(&build(at_edge[0])).unwrap_err();
-        assert!(matches!(e.kind, ViolationKind::RangeOfMotion { axis: "α (x)", .. }), "{e}");
+        assert!(
+            matches!(e.kind, ViolationKind::RangeOfMotion { axis: "α (x)", .. }),
+            "{e}"
+        );
         let start = c.start_within_rom(at_edge);
-        assert!((start[0].to_degrees() - (lo_deg + Guard::default().rom_deg)).abs() < 1e-9, "{start:?}");
+        assert!(
+            (start[0].to_degrees() - (lo_deg + Guard::default().rom_deg)).abs() < 1e-9,
+            "{start:?}"
+        );
         assert_eq!(&start[1..], &at_edge[1..]);
         c.check(&build(start[0])).unwrap();
         // Inside the guard band already: unchanged; the upper edge too.
         assert_eq!(c.start_within_rom([0.1, -0.2, 0.3]), [0.1, -0.2, 0.3]);
         let hi = cfg().limits.gamma_deg[1];
-        assert!((c.start_within_rom([0.0, 0.0, hi.to_radians()])[2].to_degrees() - (hi - Guard::default().rom_deg)).abs() < 1e-9);
+        assert!(
+            (c.start_within_rom([0.0, 0.0, hi.to_radians()])[2].to_degrees()
+                - (hi - Guard::default().rom_deg))
+                .abs()
+                < 1e-9
+        );
         // Beyond the configured edge: not moved in, still refused.
         let beyond = [(lo_deg - 1.0).to_radians(), 0.0, 0.0];
         assert_eq!(c.start_within_rom(beyond), beyond);
@@ -556,7 +738,9 @@ mod tests {
     fn the_papers_motions_pass_with_their_peaks() {
         let c = Checker::new(&cfg(), 1000.0);
         for axis in ["x", "y", "z"] {
-            let s = c.check(&plan(&sine(axis, 30.0, 1.0, ""), &[Leg::Right])).unwrap_or_else(|e| panic!("{axis}: {e}"));
+            let s = c
+                .check(&plan(&sine(axis, 30.0, 1.0, ""), &[Leg::Right]))
+                .unwrap_or_else(|e| panic!("{axis}: {e}"));
             let k = ["x", "y", "z"].iter().position(|a| *a == axis).unwrap();
             // Full amplitude: peak rate 30·2π = 188.5°/s, peak position 30°.
             assert!((s.peak_rate_deg_s[k].value - 188.5).abs() < 0.5, "{s}");
@@ -572,9 +756,16 @@ mod tests {
         // β beyond the ±35° range of motion. With a 1 s ramp, 40°·e(t)·sin(πt) stays below 23°
         // in the first (ramped) half period and first passes −34.95° at 1.339 s, at full
         // amplitude: 40·sin(1.339π) = −34.99°.
-        let e = c.check(&plan(&sine("y", 40.0, 0.5, ""), &[Leg::Right])).unwrap_err();
+        let e = c
+            .check(&plan(&sine("y", 40.0, 0.5, ""), &[Leg::Right]))
+            .unwrap_err();
         match e.kind {
-            ViolationKind::RangeOfMotion { axis, value_deg, min_deg, .. } => {
+            ViolationKind::RangeOfMotion {
+                axis,
+                value_deg,
+                min_deg,
+                ..
+            } => {
                 assert_eq!(axis, "β (y)");
                 assert!(value_deg < min_deg && value_deg > min_deg - 0.1, "{e}");
                 assert_eq!(min_deg, -34.95);
@@ -583,28 +774,50 @@ mod tests {
         }
         assert!((e.t_s - 1.339).abs() < 0.0015, "{e}");
         let msg = e.to_string();
-        assert!(msg.contains("t = ") && msg.contains("sine-y") && msg.contains("right leg") && msg.contains("limits.beta_deg"), "{msg}");
+        assert!(
+            msg.contains("t = ")
+                && msg.contains("sine-y")
+                && msg.contains("right leg")
+                && msg.contains("limits.beta_deg"),
+            "{msg}"
+        );
 
         // 33° at 1.25 Hz: peak rate 259°/s > 250°/s on γ, peak acceleration 2035°/s² (plus
         // < 350°/s² from the slow 3 s ramps) is fine.
-        let e = c.check(&plan(&sine("z", 33.0, 1.25, "ramp_s = 3"), &[Leg::Right])).unwrap_err();
-        assert!(matches!(e.kind, ViolationKind::Rate { axis: "γ (z)", .. }), "{e}");
+        let e = c
+            .check(&plan(&sine("z", 33.0, 1.25, "ramp_s = 3"), &[Leg::Right]))
+            .unwrap_err();
+        assert!(
+            matches!(e.kind, ViolationKind::Rate { axis: "γ (z)", .. }),
+            "{e}"
+        );
         assert!(e.to_string().contains("limits.max_rate_deg_s = 250"), "{e}");
 
         // 10° at 3 Hz: peak acceleration 10·(6π)² = 3553°/s² > 2500 (rate 188°/s is fine).
-        let e = c.check(&plan(&sine("x", 10.0, 3.0, ""), &[Leg::Right])).unwrap_err();
-        assert!(matches!(e.kind, ViolationKind::Accel { axis: "α (x)", .. }), "{e}");
+        let e = c
+            .check(&plan(&sine("x", 10.0, 3.0, ""), &[Leg::Right]))
+            .unwrap_err();
+        assert!(
+            matches!(e.kind, ViolationKind::Accel { axis: "α (x)", .. }),
+            "{e}"
+        );
 
         // Tighter joint range than the motion needs.
         let mut c2 = cfg();
         c2.limits.joint_deg = [-10.0, 10.0];
-        let e = Checker::new(&c2, 1000.0).check(&plan(&sine("x", 30.0, 1.0, ""), &[Leg::Right])).unwrap_err();
+        let e = Checker::new(&c2, 1000.0)
+            .check(&plan(&sine("x", 30.0, 1.0, ""), &[Leg::Right]))
+            .unwrap_err();
         assert!(matches!(e.kind, ViolationKind::Joint { .. }), "{e}");
         assert!(e.to_string().contains("limits.joint_deg"), "{e}");
 
         // At 100 Hz the paper's 188°/s move 1.9° per setpoint: fine; 240°/s moves 2.4° > 2°.
-        assert!(Checker::new(&cfg(), 100.0).check(&plan(&sine("x", 30.0, 1.0, ""), &[Leg::Right])).is_ok());
-        let e = Checker::new(&cfg(), 100.0).check(&plan(&sine("x", 30.0, 1.27, ""), &[Leg::Right])).unwrap_err();
+        assert!(Checker::new(&cfg(), 100.0)
+            .check(&plan(&sine("x", 30.0, 1.0, ""), &[Leg::Right]))
+            .is_ok());
+        let e = Checker::new(&cfg(), 100.0)
+            .check(&plan(&sine("x", 30.0, 1.27, ""), &[Leg::Right]))
+            .unwrap_err();
         assert!(matches!(e.kind, ViolationKind::Step { .. }), "{e}");
         assert!(e.to_string().contains("--rate-hz"), "{e}");
     }
@@ -619,7 +832,10 @@ mod tests {
         let p = plan(text, &[Leg::Right, Leg::Left]);
         let e = Checker::new(&c, 500.0).check(&p).unwrap_err();
         assert_eq!(e.leg, "left", "{e}");
-        assert!(matches!(e.kind, ViolationKind::RangeOfMotion { axis: "β (y)", .. }), "{e}");
+        assert!(
+            matches!(e.kind, ViolationKind::RangeOfMotion { axis: "β (y)", .. }),
+            "{e}"
+        );
     }
 
     #[test]
@@ -629,10 +845,28 @@ mod tests {
         // A "sine" built without ramps starts with a 188°/s velocity step: the session parser
         // refuses that, the check refuses it too if it is built directly.
         let mut s = Session::from_toml_str(&sine("x", 30.0, 1.0, ""), "t", Path::new(".")).unwrap();
-        let p = Periodic::new([0.0; 3], vec![Component { axis: Axis::X, sine: Sine::paper_pose_motion() }], 1.0, 2.0, 1e-9, 1e-9);
+        let p = Periodic::new(
+            [0.0; 3],
+            vec![Component {
+                axis: Axis::X,
+                sine: Sine::paper_pose_motion(),
+            }],
+            1.0,
+            2.0,
+            1e-9,
+            1e-9,
+        );
         s.exercises[0].kind = crate::session::ExerciseKind::Periodic(p);
-        let e = Checker::new(&cfg(), 1000.0).check(&Plan::build(&s, &[Leg::Right], None)).unwrap_err();
-        assert!(matches!(e.kind, ViolationKind::RateStep { .. } | ViolationKind::Accel { .. }), "{e}");
+        let e = Checker::new(&cfg(), 1000.0)
+            .check(&Plan::build(&s, &[Leg::Right], None))
+            .unwrap_err();
+        assert!(
+            matches!(
+                e.kind,
+                ViolationKind::RateStep { .. } | ViolationKind::Accel { .. }
+            ),
+            "{e}"
+        );
         assert!(e.t_s < 0.001, "{e}");
     }
 }

@@ -295,8 +295,14 @@ mod tests {
         let got = plan.sample(t);
         let close = |a: [f64; 3], b: [f64; 3]| (0..3).all(|k| (a[k] - b[k]).abs() < 1e-12);
         assert!(close(got[0].pos_rad, want.pos_rad), "{got:?} vs {want:?}");
-        assert!(close(got[1].pos_rad, [want.pos_rad[0], -0.1, 0.0]), "{got:?}");
-        assert!(close(got[0].vel_rad_s, want.vel_rad_s), "{got:?} vs {want:?}");
+        assert!(
+            close(got[1].pos_rad, [want.pos_rad[0], -0.1, 0.0]),
+            "{got:?}"
+        );
+        assert!(
+            close(got[0].vel_rad_s, want.vel_rad_s),
+            "{got:?} vs {want:?}"
+        );
         // The planner's pre-flight check runs on it: fine at 10°, refused far outside the range.
         let cfg = Config::default();
         Checker::new(&cfg, 200.0).check(&plan).unwrap();

@@ -135,7 +135,9 @@ pub const MAX_RATE_HZ: f64 = 1000.0;
 /// timeout (`daemon.setpoint_hold_s`): at least four setpoints per hold time.
 pub fn validate_rate(rate_hz: f64, setpoint_hold_s: f64) -> Result<(), String> {
     if !(rate_hz.is_finite() && (MIN_RATE_HZ..=MAX_RATE_HZ).contains(&rate_hz)) {
-        return Err(format!("--rate-hz {rate_hz}: must be between {MIN_RATE_HZ} and {MAX_RATE_HZ} Hz"));
+        return Err(format!(
+            "--rate-hz {rate_hz}: must be between {MIN_RATE_HZ} and {MAX_RATE_HZ} Hz"
+        ));
     }
     if 4.0 / rate_hz > setpoint_hold_s {
         return Err(format!("--rate-hz {rate_hz}: four periods ({:.1} ms) exceed daemon.setpoint_hold_s = {setpoint_hold_s} s: the daemon would see a stale stream", 4e3 / rate_hz));

@@ -31,7 +31,11 @@ pub struct PoseSample {
 impl PoseSample {
     /// At rest at `pos_rad`.
     pub const fn at_rest(pos_rad: [f64; 3]) -> Self {
-        Self { pos_rad, vel_rad_s: [0.0; 3], acc_rad_s2: [0.0; 3] }
+        Self {
+            pos_rad,
+            vel_rad_s: [0.0; 3],
+            acc_rad_s2: [0.0; 3],
+        }
     }
 
     /// The mirror image in the YZ plane: `(α, −β, −γ)` for position, rate and acceleration.
@@ -39,12 +43,20 @@ impl PoseSample {
     /// (`docs/CONVENTIONS.md`: θ^L(α, β, γ) = mirrored θ^R(α, −β, −γ)).
     pub fn mirrored(self) -> Self {
         let m = |v: [f64; 3]| [v[0], -v[1], -v[2]];
-        Self { pos_rad: m(self.pos_rad), vel_rad_s: m(self.vel_rad_s), acc_rad_s2: m(self.acc_rad_s2) }
+        Self {
+            pos_rad: m(self.pos_rad),
+            vel_rad_s: m(self.vel_rad_s),
+            acc_rad_s2: m(self.acc_rad_s2),
+        }
     }
 
     /// True when every component is finite.
     pub fn is_finite(&self) -> bool {
-        self.pos_rad.iter().chain(&self.vel_rad_s).chain(&self.acc_rad_s2).all(|x| x.is_finite())
+        self.pos_rad
+            .iter()
+            .chain(&self.vel_rad_s)
+            .chain(&self.acc_rad_s2)
+            .all(|x| x.is_finite())
     }
 }
 
@@ -79,13 +91,36 @@ pub struct Periodic {
 impl Periodic {
     /// A periodic motion. `components` all get `frequency_hz`; callers validate the numbers
     /// (the session parser does).
-    pub fn new(center_rad: [f64; 3], components: Vec<Component>, frequency_hz: f64, cycles: f64, ramp_in_s: f64, ramp_out_s: f64) -> Self {
+    pub fn new(
+        center_rad: [f64; 3],
+        components: Vec<Component>,
+        frequency_hz: f64,
+        cycles: f64,
+        ramp_in_s: f64,
+        ramp_out_s: f64,
+    ) -> Self {
         let components = components
             .into_iter()
-            .map(|c| Component { axis: c.axis, sine: Sine { frequency_hz, ..c.sine } })
+            .map(|c| Component {
+                axis: c.axis,
+                sine: Sine {
+                    frequency_hz,
+                    ..c.sine
+                },
+            })
             .collect();
-        let envelope = Envelope { ramp_in_s, hold_s: cycles / frequency_hz, ramp_out_s };
-        Self { center_rad, components, frequency_hz, cycles, envelope }
+        let envelope = Envelope {
+            ramp_in_s,
+            hold_s: cycles / frequency_hz,
+            ramp_out_s,
+        };
+        Self {
+            center_rad,
+            components,
+            frequency_hz,
+            cycles,
+            envelope,
+        }
     }
 
     /// The amplitude envelope.
@@ -128,11 +163,23 @@ impl MinJerkMove {
     /// The shortest move of at least `min_s` whose peak rate is at most `peak_rate_rad_s` and
     /// whose peak acceleration is at most `peak_accel_rad_s2` on every axis
     /// (peak rate = 1.875·Δ/T, peak acceleration = 5.77·Δ/T²).
-    pub fn within(from_rad: [f64; 3], to_rad: [f64; 3], peak_rate_rad_s: f64, peak_accel_rad_s2: f64, min_s: f64) -> Self {
-        let d = (0..3).map(|k| (to_rad[k] - from_rad[k]).abs()).fold(0.0, f64::max);
+    pub fn within(
+        from_rad: [f64; 3],
+        to_rad: [f64; 3],
+        peak_rate_rad_s: f64,
+        peak_accel_rad_s2: f64,
+        min_s: f64,
+    ) -> Self {
+        let d = (0..3)
+            .map(|k| (to_rad[k] - from_rad[k]).abs())
+            .fold(0.0, f64::max);
         let t_rate = MIN_JERK_PEAK_VEL * d / peak_rate_rad_s;
         let t_acc = (MIN_JERK_PEAK_ACC * d / peak_accel_rad_s2).sqrt();
-        Self { from_rad, to_rad, duration_s: min_s.max(t_rate).max(t_acc) }
+        Self {
+            from_rad,
+            to_rad,
+            duration_s: min_s.max(t_rate).max(t_acc),
+        }
     }
 
     /// Sample at `t_s` (clamped to [0, T]).
@@ -217,7 +264,10 @@ mod tests {
     fn paper_flexion() -> Periodic {
         Periodic::new(
             [0.0; 3],
-            vec![Component { axis: Axis::X, sine: Sine::paper_pose_motion() }],
+            vec![Component {
+                axis: Axis::X,
+                sine: Sine::paper_pose_motion(),
+            }],
             1.0,
             5.0,
             1.0,
@@ -236,20 +286,38 @@ mod tests {
             for k in 0..3 {
                 let v = (c.pos_rad[k] - a.pos_rad[k]) / (2.0 * h);
                 let acc = (c.vel_rad_s[k] - a.vel_rad_s[k]) / (2.0 * h);
-                assert!((v - b.vel_rad_s[k]).abs() < tol_vel, "t {t} axis {k}: fd vel {v} vs {}", b.vel_rad_s[k]);
-                assert!((acc - b.acc_rad_s2[k]).abs() < tol_acc, "t {t} axis {k}: fd acc {acc} vs {}", b.acc_rad_s2[k]);
+                assert!(
+                    (v - b.vel_rad_s[k]).abs() < tol_vel,
+                    "t {t} axis {k}: fd vel {v} vs {}",
+                    b.vel_rad_s[k]
+                );
+                assert!(
+                    (acc - b.acc_rad_s2[k]).abs() < tol_acc,
+                    "t {t} axis {k}: fd acc {acc} vs {}",
+                    b.acc_rad_s2[k]
+                );
             }
         }
     }
 
     #[test]
     fn periodic_ramp_starts_and_ends_at_rest_at_the_centre() {
-        let p = Periodic::new([0.1, -0.05, 0.02], paper_flexion().components, 1.0, 5.0, 1.0, 1.0);
+        let p = Periodic::new(
+            [0.1, -0.05, 0.02],
+            paper_flexion().components,
+            1.0,
+            5.0,
+            1.0,
+            1.0,
+        );
         assert_eq!(p.duration_s(), 7.0);
         for t in [0.0, 1e-9, p.duration_s() - 1e-9, p.duration_s()] {
             let s = p.sample(t);
             for k in 0..3 {
-                assert!((s.pos_rad[k] - p.center_rad[k]).abs() < 1e-9, "t {t}: {s:?}");
+                assert!(
+                    (s.pos_rad[k] - p.center_rad[k]).abs() < 1e-9,
+                    "t {t}: {s:?}"
+                );
                 assert!(s.vel_rad_s[k].abs() < 1e-6, "t {t}: velocity {s:?}");
                 assert!(s.acc_rad_s2[k].abs() < 1e-3, "t {t}: acceleration {s:?}");
             }
@@ -267,8 +335,22 @@ mod tests {
         let circ = Periodic::new(
             [0.0; 3],
             vec![
-                Component { axis: Axis::X, sine: Sine { amplitude_rad: 0.3, frequency_hz: 0.0, phase_rad: 0.0 } },
-                Component { axis: Axis::Y, sine: Sine { amplitude_rad: 0.2, frequency_hz: 0.0, phase_rad: TAU / 4.0 } },
+                Component {
+                    axis: Axis::X,
+                    sine: Sine {
+                        amplitude_rad: 0.3,
+                        frequency_hz: 0.0,
+                        phase_rad: 0.0,
+                    },
+                },
+                Component {
+                    axis: Axis::Y,
+                    sine: Sine {
+                        amplitude_rad: 0.2,
+                        frequency_hz: 0.0,
+                        phase_rad: TAU / 4.0,
+                    },
+                },
             ],
             0.5,
             2.0,
@@ -300,15 +382,27 @@ mod tests {
         let m = MinJerkMove::within([0.0; 3], [1e-6, 0.0, 0.0], 1.0, 1.0, 0.75);
         assert_eq!(m.duration_s, 0.75);
         assert_derivatives_consistent(&Motion::Move(m), 1e-6, 1e-4);
-        let e = Motion::Move(MinJerkMove::within([0.1, 0.2, 0.3], [-0.1, 0.0, 0.4], 1.0, 10.0, 0.5));
+        let e = Motion::Move(MinJerkMove::within(
+            [0.1, 0.2, 0.3],
+            [-0.1, 0.0, 0.4],
+            1.0,
+            10.0,
+            0.5,
+        ));
         assert_eq!(e.start_pose_rad(), [0.1, 0.2, 0.3]);
         let end = e.end_pose_rad();
-        assert!((end[0] + 0.1).abs() < 1e-15 && end[1].abs() < 1e-15 && (end[2] - 0.4).abs() < 1e-15);
+        assert!(
+            (end[0] + 0.1).abs() < 1e-15 && end[1].abs() < 1e-15 && (end[2] - 0.4).abs() < 1e-15
+        );
     }
 
     #[test]
     fn mirror_flips_beta_and_gamma_only() {
-        let s = PoseSample { pos_rad: [1.0, 2.0, 3.0], vel_rad_s: [4.0, 5.0, 6.0], acc_rad_s2: [7.0, 8.0, 9.0] };
+        let s = PoseSample {
+            pos_rad: [1.0, 2.0, 3.0],
+            vel_rad_s: [4.0, 5.0, 6.0],
+            acc_rad_s2: [7.0, 8.0, 9.0],
+        };
         let m = s.mirrored();
         assert_eq!(m.pos_rad, [1.0, -2.0, -3.0]);
         assert_eq!(m.vel_rad_s, [4.0, -5.0, -6.0]);

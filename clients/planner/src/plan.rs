@@ -111,15 +111,31 @@ impl Plan {
     /// Lay out `session` for `legs`. `current_rad` (per leg index, that leg's own coordinates):
     /// the robot's pose now; `Some` prepends an approach move to the first exercise's start pose,
     /// `None` starts directly at it (`--no-approach`; the caller verifies the robot is there).
-    pub fn build(session: &Session, legs: &[Leg], current_rad: Option<[[f64; 3]; MAX_LEGS]>) -> Plan {
+    pub fn build(
+        session: &Session,
+        legs: &[Leg],
+        current_rad: Option<[[f64; 3]; MAX_LEGS]>,
+    ) -> Plan {
         assert!(!legs.is_empty(), "a plan needs at least one leg");
         let o = &session.options;
         let rate = o.transition_rate_deg_s.to_radians();
         let accel = rate * TRANSITION_ACCEL_PER_S;
-        let auto_move = |from: [f64; 3], to: [f64; 3]| MinJerkMove::within(from, to, rate, accel, o.transition_min_s);
-        let mut plan = Plan { legs: legs.to_vec(), left_frame: o.left_leg, segments: Vec::new(), duration_s: 0.0, auto_move: (rate, accel, o.transition_min_s) };
+        let auto_move = |from: [f64; 3], to: [f64; 3]| {
+            MinJerkMove::within(from, to, rate, accel, o.transition_min_s)
+        };
+        let mut plan = Plan {
+            legs: legs.to_vec(),
+            left_frame: o.left_leg,
+            segments: Vec::new(),
+            duration_s: 0.0,
+            auto_move: (rate, accel, o.transition_min_s),
+        };
 
-        let first = session.exercises.iter().find_map(|e| e.start_pose_rad()).unwrap_or([0.0; 3]);
+        let first = session
+            .exercises
+            .iter()
+            .find_map(|e| e.start_pose_rad())
+            .unwrap_or([0.0; 3]);
         let mut cursor = first;
         let n_ex = session.exercises.len();
         for round in 0..o.repeat {
@@ -129,7 +145,12 @@ impl Plan {
                     let start = motion.start_pose_rad();
                     if !same_pose(cursor, start) {
                         let m = auto_move(cursor, start);
-                        plan.push(format!("transition to {}", ex.name), SegmentKind::Transition, Some(i), Content::Shared(Motion::Move(m)));
+                        plan.push(
+                            format!("transition to {}", ex.name),
+                            SegmentKind::Transition,
+                            Some(i),
+                            Content::Shared(Motion::Move(m)),
+                        );
                     }
                     let mut label = ex.name.clone();
                     if ex.repeat > 1 {
@@ -142,21 +163,43 @@ impl Plan {
                         label = format!("{}/{n_ex} {label}", i + 1);
                     }
                     cursor = motion.end_pose_rad();
-                    plan.push(label, SegmentKind::Exercise, Some(i), Content::Shared(motion));
+                    plan.push(
+                        label,
+                        SegmentKind::Exercise,
+                        Some(i),
+                        Content::Shared(motion),
+                    );
                     if ex.dwell_s > 0.0 {
-                        let hold = Motion::Hold(Hold { pose_rad: cursor, duration_s: ex.dwell_s });
-                        plan.push(format!("dwell after {}", ex.name), SegmentKind::Dwell, Some(i), Content::Shared(hold));
+                        let hold = Motion::Hold(Hold {
+                            pose_rad: cursor,
+                            duration_s: ex.dwell_s,
+                        });
+                        plan.push(
+                            format!("dwell after {}", ex.name),
+                            SegmentKind::Dwell,
+                            Some(i),
+                            Content::Shared(hold),
+                        );
                     }
                 }
             }
         }
         if o.return_to_neutral && !same_pose(cursor, [0.0; 3]) {
-            plan.push("return to neutral".into(), SegmentKind::Return, None, Content::Shared(Motion::Move(auto_move(cursor, [0.0; 3]))));
+            plan.push(
+                "return to neutral".into(),
+                SegmentKind::Return,
+                None,
+                Content::Shared(Motion::Move(auto_move(cursor, [0.0; 3]))),
+            );
         }
 
         if let Some(current) = current_rad {
-            let target = plan.map_to_legs(&PoseSample::at_rest(first)).map(|p| p.pos_rad);
-            if let Some(approach) = plan.synchronised_move("approach".into(), SegmentKind::Approach, current, target) {
+            let target = plan
+                .map_to_legs(&PoseSample::at_rest(first))
+                .map(|p| p.pos_rad);
+            if let Some(approach) =
+                plan.synchronised_move("approach".into(), SegmentKind::Approach, current, target)
+            {
                 let duration_s = approach.duration_s;
                 for s in &mut plan.segments {
                     s.start_s += duration_s;
@@ -171,7 +214,13 @@ impl Plan {
     /// A min-jerk move of every configured leg from `from_rad` to `to_rad` (per leg index), one
     /// duration for all legs so they stay synchronised (the slowest leg's within the automatic
     /// moves' rate and acceleration), starting at plan time 0; `None` when every leg is there.
-    fn synchronised_move(&self, label: String, kind: SegmentKind, from_rad: [[f64; 3]; MAX_LEGS], to_rad: [[f64; 3]; MAX_LEGS]) -> Option<Segment> {
+    fn synchronised_move(
+        &self,
+        label: String,
+        kind: SegmentKind,
+        from_rad: [[f64; 3]; MAX_LEGS],
+        to_rad: [[f64; 3]; MAX_LEGS],
+    ) -> Option<Segment> {
         let (rate, accel, min_s) = self.auto_move;
         let mut moves: [Option<MinJerkMove>; MAX_LEGS] = [None, None];
         let mut duration_s: f64 = 0.0;
@@ -184,7 +233,14 @@ impl Plan {
             moves[li] = Some(m);
         }
         let per_leg = moves.map(|m| m.map(|m| Motion::Move(MinJerkMove { duration_s, ..m })));
-        needed.then(|| Segment { label, kind, exercise: None, start_s: 0.0, duration_s, content: Content::PerLeg(per_leg) })
+        needed.then(|| Segment {
+            label,
+            kind,
+            exercise: None,
+            start_s: 0.0,
+            duration_s,
+            content: Content::PerLeg(per_leg),
+        })
     }
 
     /// Back onto this plan after a stall (docs/SETPOINT_API.md §7). The plan's clock paused at
@@ -195,18 +251,47 @@ impl Plan {
     /// then the plan from `at_s` with its clock ramped up from standstill by the shortest
     /// [`StartRamp`] within `max_accel_rad_s2`, then the rest of the plan unchanged. Position,
     /// rate and acceleration are continuous throughout; its first pose is `current_rad`, at rest.
-    pub fn reentry(self: &Arc<Self>, at_s: f64, current_rad: [[f64; 3]; MAX_LEGS], max_accel_rad_s2: f64) -> Reentry {
+    pub fn reentry(
+        self: &Arc<Self>,
+        at_s: f64,
+        current_rad: [[f64; 3]; MAX_LEGS],
+        max_accel_rad_s2: f64,
+    ) -> Reentry {
         let at_s = at_s.clamp(0.0, self.duration_s);
         let target = self.sample(at_s).map(|p| p.pos_rad);
         let ramp = StartRamp::choose(self, at_s, max_accel_rad_s2);
-        let mut plan = Plan { legs: self.legs.clone(), left_frame: self.left_frame, segments: Vec::new(), duration_s: 0.0, auto_move: self.auto_move };
-        let label_at = |t: f64| self.segments.get(self.segment_index_at(t)).map(|s| s.label.clone()).unwrap_or_default();
-        if let Some(m) = plan.synchronised_move(format!("re-approach to {}", label_at(at_s)), SegmentKind::Reapproach, current_rad, target) {
+        let mut plan = Plan {
+            legs: self.legs.clone(),
+            left_frame: self.left_frame,
+            segments: Vec::new(),
+            duration_s: 0.0,
+            auto_move: self.auto_move,
+        };
+        let label_at = |t: f64| {
+            self.segments
+                .get(self.segment_index_at(t))
+                .map(|s| s.label.clone())
+                .unwrap_or_default()
+        };
+        if let Some(m) = plan.synchronised_move(
+            format!("re-approach to {}", label_at(at_s)),
+            SegmentKind::Reapproach,
+            current_rad,
+            target,
+        ) {
             plan.duration_s = m.duration_s;
             plan.segments.push(m);
         }
         let seg = &self.segments[self.segment_index_at(at_s)];
-        plan.push(format!("resume {}", seg.label), SegmentKind::Resume, seg.exercise, Content::Resume { base: Arc::clone(self), ramp });
+        plan.push(
+            format!("resume {}", seg.label),
+            SegmentKind::Resume,
+            seg.exercise,
+            Content::Resume {
+                base: Arc::clone(self),
+                ramp,
+            },
+        );
         // The rest of the plan, segment by segment (labels and kinds kept); a base that is itself
         // a re-entry is looked through, so re-entries never nest deeper than one level.
         let resume_at_s = ramp.warp(ramp.duration_s).0;
@@ -217,24 +302,63 @@ impl Plan {
             }
             let from_local = (resume_at_s - s.start_s).max(0.0);
             let content = match &s.content {
-                Content::Tail { base, from_s } => Content::Tail { base: Arc::clone(base), from_s: from_s + from_local },
-                _ => Content::Tail { base: Arc::clone(self), from_s: s.start_s + from_local },
+                Content::Tail { base, from_s } => Content::Tail {
+                    base: Arc::clone(base),
+                    from_s: from_s + from_local,
+                },
+                _ => Content::Tail {
+                    base: Arc::clone(self),
+                    from_s: s.start_s + from_local,
+                },
             };
-            plan.segments.push(Segment { label: s.label.clone(), kind: s.kind, exercise: s.exercise, start_s: plan.duration_s, duration_s: end_s - s.start_s - from_local, content });
+            plan.segments.push(Segment {
+                label: s.label.clone(),
+                kind: s.kind,
+                exercise: s.exercise,
+                start_s: plan.duration_s,
+                duration_s: end_s - s.start_s - from_local,
+                content,
+            });
             plan.duration_s += end_s - s.start_s - from_local;
         }
-        let checked_until_s = plan.segments.iter().find(|s| s.kind == SegmentKind::Resume).map(|s| s.start_s + s.duration_s).unwrap_or(plan.duration_s);
-        Reentry { plan, paused_at_s: at_s, new_motion_s: checked_until_s }
+        let checked_until_s = plan
+            .segments
+            .iter()
+            .find(|s| s.kind == SegmentKind::Resume)
+            .map(|s| s.start_s + s.duration_s)
+            .unwrap_or(plan.duration_s);
+        Reentry {
+            plan,
+            paused_at_s: at_s,
+            new_motion_s: checked_until_s,
+        }
     }
 
-    fn push(&mut self, label: String, kind: SegmentKind, exercise: Option<usize>, content: Content) {
+    fn push(
+        &mut self,
+        label: String,
+        kind: SegmentKind,
+        exercise: Option<usize>,
+        content: Content,
+    ) {
         let duration_s = match &content {
             Content::Shared(m) => m.duration_s(),
-            Content::PerLeg(ms) => ms.iter().flatten().map(Motion::duration_s).fold(0.0, f64::max),
+            Content::PerLeg(ms) => ms
+                .iter()
+                .flatten()
+                .map(Motion::duration_s)
+                .fold(0.0, f64::max),
             Content::Resume { ramp, .. } => ramp.duration_s,
             Content::Tail { base, from_s } => base.duration_s - from_s,
         };
-        self.segments.push(Segment { label, kind, exercise, start_s: self.duration_s, duration_s, content });
+        self.segments.push(Segment {
+            label,
+            kind,
+            exercise,
+            start_s: self.duration_s,
+            duration_s,
+            content,
+        });
         self.duration_s += duration_s;
     }
 
@@ -242,7 +366,11 @@ impl Plan {
         let mut out = [PoseSample::default(); MAX_LEGS];
         for &leg in &self.legs {
             let li = leg_index(leg);
-            out[li] = if leg == Leg::Left && self.left_frame == LegFrame::Mirror { s.mirrored() } else { *s };
+            out[li] = if leg == Leg::Left && self.left_frame == LegFrame::Mirror {
+                s.mirrored()
+            } else {
+                *s
+            };
         }
         out
     }
@@ -269,7 +397,10 @@ impl Plan {
 
     /// Index of the segment running at `t_s` (the last one after the end).
     pub fn segment_index_at(&self, t_s: f64) -> usize {
-        self.segments.partition_point(|s| s.start_s <= t_s).saturating_sub(1).min(self.segments.len().saturating_sub(1))
+        self.segments
+            .partition_point(|s| s.start_s <= t_s)
+            .saturating_sub(1)
+            .min(self.segments.len().saturating_sub(1))
     }
 
     /// Poses of every configured leg at `t_s` (clamped to the plan: at rest at the ends).
@@ -324,12 +455,21 @@ fn warped(plan: &Plan, (s, sd, sdd): (f64, f64, f64)) -> LegSamples {
 /// The shortest of [`STOP_DURATIONS_S`] for which `sample(duration, τ)` stays within
 /// `max_accel_rad_s2` on every axis of every configured leg (sampled every 0.5 ms); the longest
 /// one if none does.
-fn shortest_within(plan: &Plan, max_accel_rad_s2: f64, sample: impl Fn(f64, f64) -> LegSamples) -> f64 {
+fn shortest_within(
+    plan: &Plan,
+    max_accel_rad_s2: f64,
+    sample: impl Fn(f64, f64) -> LegSamples,
+) -> f64 {
     for &duration_s in &STOP_DURATIONS_S {
         let n = (duration_s / 0.0005).ceil() as usize;
         let fits = (0..=n).all(|i| {
             let smp = sample(duration_s, duration_s * i as f64 / n as f64);
-            plan.legs().iter().all(|&l| smp[leg_index(l)].acc_rad_s2.iter().all(|a| a.abs() <= max_accel_rad_s2))
+            plan.legs().iter().all(|&l| {
+                smp[leg_index(l)]
+                    .acc_rad_s2
+                    .iter()
+                    .all(|a| a.abs() <= max_accel_rad_s2)
+            })
         });
         if fits {
             return duration_s;
@@ -360,7 +500,11 @@ impl StartRamp {
         let x = (tau_s / t).max(0.0);
         // ∫ s_mj = T·(2.5x⁴ − 3x⁵ + x⁶).
         let (s, ds, _) = min_jerk(x);
-        (self.from_s + t * x.powi(4) * (2.5 - 3.0 * x + x * x), s, ds / t)
+        (
+            self.from_s + t * x.powi(4) * (2.5 - 3.0 * x + x * x),
+            s,
+            ds / t,
+        )
     }
 
     /// Poses `tau_s` after the ramp began.
@@ -371,7 +515,9 @@ impl StartRamp {
     /// The shortest ramp of [`STOP_DURATIONS_S`] from plan time `from_s` whose acceleration stays
     /// within `max_accel_rad_s2` (the policy of [`StopRamp::choose`]).
     pub fn choose(plan: &Plan, from_s: f64, max_accel_rad_s2: f64) -> StartRamp {
-        let duration_s = shortest_within(plan, max_accel_rad_s2, |duration_s, tau| StartRamp { from_s, duration_s }.sample(plan, tau));
+        let duration_s = shortest_within(plan, max_accel_rad_s2, |duration_s, tau| {
+            StartRamp { from_s, duration_s }.sample(plan, tau)
+        });
         StartRamp { from_s, duration_s }
     }
 }
@@ -417,7 +563,9 @@ impl StopRamp {
     /// acceleration stays within `max_accel_rad_s2` on every axis of every leg (sampled every
     /// 0.5 ms); the longest one if none does (its rates are still within the plan's).
     pub fn choose(plan: &Plan, from_s: f64, max_accel_rad_s2: f64) -> StopRamp {
-        let duration_s = shortest_within(plan, max_accel_rad_s2, |duration_s, tau| StopRamp { from_s, duration_s }.sample(plan, tau));
+        let duration_s = shortest_within(plan, max_accel_rad_s2, |duration_s, tau| {
+            StopRamp { from_s, duration_s }.sample(plan, tau)
+        });
         StopRamp { from_s, duration_s }
     }
 }
@@ -461,8 +609,16 @@ center_deg = [0, -5, 0]
             for &leg in plan.legs() {
                 let li = leg_index(leg);
                 for k in 0..3 {
-                    assert!((a[li].pos_rad[k] - b[li].pos_rad[k]).abs() < 1e-7, "{}: position seam {a:?} {b:?}", s.label);
-                    assert!((a[li].vel_rad_s[k] - b[li].vel_rad_s[k]).abs() < 1e-5, "{}: rate seam", s.label);
+                    assert!(
+                        (a[li].pos_rad[k] - b[li].pos_rad[k]).abs() < 1e-7,
+                        "{}: position seam {a:?} {b:?}",
+                        s.label
+                    );
+                    assert!(
+                        (a[li].vel_rad_s[k] - b[li].vel_rad_s[k]).abs() < 1e-5,
+                        "{}: rate seam",
+                        s.label
+                    );
                 }
             }
         }
@@ -475,7 +631,10 @@ center_deg = [0, -5, 0]
         let plan = Plan::build(&s, &[Leg::Right], Some(current));
         let kinds: Vec<SegmentKind> = plan.segments().iter().map(|s| s.kind).collect();
         use SegmentKind::*;
-        assert_eq!(kinds, vec![Approach, Exercise, Dwell, Exercise, Dwell, Transition, Exercise, Return]);
+        assert_eq!(
+            kinds,
+            vec![Approach, Exercise, Dwell, Exercise, Dwell, Transition, Exercise, Return]
+        );
         let labels: Vec<&str> = plan.segments().iter().map(|s| s.label.as_str()).collect();
         assert_eq!(labels[1], "1/2 flex (1/2)");
         assert_eq!(labels[5], "transition to abd");
@@ -483,7 +642,10 @@ center_deg = [0, -5, 0]
         let start = plan.sample(0.0)[0];
         assert_eq!(start, PoseSample::at_rest(current[0]));
         let end = plan.sample(plan.duration_s())[0];
-        assert!(end.pos_rad.iter().all(|p| p.abs() < 1e-12) && end.vel_rad_s.iter().all(|v| v.abs() < 1e-12));
+        assert!(
+            end.pos_rad.iter().all(|p| p.abs() < 1e-12)
+                && end.vel_rad_s.iter().all(|v| v.abs() < 1e-12)
+        );
         // The approach ends at the first exercise's centre.
         let a = &plan.segments()[0];
         let at = plan.sample(a.duration_s)[0].pos_rad;
@@ -500,7 +662,11 @@ center_deg = [0, -5, 0]
         assert_eq!(plan.segments()[0].kind, SegmentKind::Exercise);
         assert!((plan.sample(0.0)[0].pos_rad[0] - 5f64.to_radians()).abs() < 1e-12);
         // Already at the start pose: no approach either.
-        let p2 = Plan::build(&session(TWO), &[Leg::Right], Some([[5f64.to_radians(), 0.0, 0.0], [0.0; 3]]));
+        let p2 = Plan::build(
+            &session(TWO),
+            &[Leg::Right],
+            Some([[5f64.to_radians(), 0.0, 0.0], [0.0; 3]]),
+        );
         assert_eq!(p2.segments()[0].kind, SegmentKind::Exercise);
     }
 
@@ -515,9 +681,15 @@ center_deg = [0, -5, 0]
         let mid = plan.sample(a.duration_s * 0.5);
         assert!(mid[0].vel_rad_s[0].abs() > 0.0 && mid[1].vel_rad_s[0].abs() > 0.0);
         let end = plan.sample(a.duration_s);
-        assert!(end.iter().all(|p| p.vel_rad_s.iter().all(|v| v.abs() < 1e-12)));
+        assert!(end
+            .iter()
+            .all(|p| p.vel_rad_s.iter().all(|v| v.abs() < 1e-12)));
         // In the abduction exercise the left leg mirrors β.
-        let abd = plan.segments().iter().find(|s| s.label.ends_with("abd")).unwrap();
+        let abd = plan
+            .segments()
+            .iter()
+            .find(|s| s.label.ends_with("abd"))
+            .unwrap();
         let t = abd.start_s + 1.3;
         let smp = plan.sample(t);
         assert!(smp[0].pos_rad[1].abs() > 1e-3);
@@ -539,7 +711,10 @@ center_deg = [0, -5, 0]
         let r = StopRamp::choose(&plan, t_sig, 2500f64.to_radians());
         let s0 = r.sample(&plan, 0.0)[0];
         let p0 = plan.sample(t_sig)[0];
-        assert!((s0.pos_rad[0] - p0.pos_rad[0]).abs() < 1e-12 && (s0.vel_rad_s[0] - p0.vel_rad_s[0]).abs() < 1e-12);
+        assert!(
+            (s0.pos_rad[0] - p0.pos_rad[0]).abs() < 1e-12
+                && (s0.vel_rad_s[0] - p0.vel_rad_s[0]).abs() < 1e-12
+        );
         let end = r.sample(&plan, r.duration_s)[0];
         assert!(end.vel_rad_s[0].abs() < 1e-12 && end.acc_rad_s2[0].abs() < 1e-9);
         assert!((r.warp(r.duration_s).0 - (t_sig + r.duration_s / 2.0)).abs() < 1e-12);
@@ -570,33 +745,74 @@ center_deg = [0, -5, 0]
         let s = session("[[exercise]]\nkind = \"sine\"\naxis = \"x\"\namplitude_deg = 30\nfrequency_hz = 1\ncycles = 5\n");
         let base = Arc::new(Plan::build(&s, &[Leg::Right], None));
         let (at_s, accel) = (2.37, 2500f64.to_radians());
-        let rest = [[base.sample(at_s)[0].pos_rad[0] + 8f64.to_radians(), 0.01, 0.0], [0.0; 3]];
+        let rest = [
+            [
+                base.sample(at_s)[0].pos_rad[0] + 8f64.to_radians(),
+                0.01,
+                0.0,
+            ],
+            [0.0; 3],
+        ];
         let re = base.reentry(at_s, rest, accel);
         let kinds: Vec<SegmentKind> = re.plan.segments().iter().map(|s| s.kind).collect();
-        assert_eq!(kinds[..3], [SegmentKind::Reapproach, SegmentKind::Resume, SegmentKind::Exercise]);
+        assert_eq!(
+            kinds[..3],
+            [
+                SegmentKind::Reapproach,
+                SegmentKind::Resume,
+                SegmentKind::Exercise
+            ]
+        );
         assert_eq!(re.plan.sample(0.0)[0], PoseSample::at_rest(rest[0]));
         let approach_s = re.plan.segments()[0].duration_s;
-        assert_eq!(re.plan.sample(approach_s)[0].pos_rad, base.sample(at_s)[0].pos_rad);
-        assert!(re.plan.sample(approach_s)[0].vel_rad_s.iter().all(|v| *v == 0.0));
+        assert_eq!(
+            re.plan.sample(approach_s)[0].pos_rad,
+            base.sample(at_s)[0].pos_rad
+        );
+        assert!(re.plan.sample(approach_s)[0]
+            .vel_rad_s
+            .iter()
+            .all(|v| *v == 0.0));
         let ramp_s = re.plan.segments()[1].duration_s;
         assert!((re.new_motion_s - (approach_s + ramp_s)).abs() < 1e-12);
         // After the ramp: the original plan, ramp_s/2 after the pause, shifted by the re-entry.
         let shift = approach_s + ramp_s - (at_s + ramp_s / 2.0);
-        for t in [re.new_motion_s + 0.001, re.new_motion_s + 0.5, re.plan.duration_s()] {
+        for t in [
+            re.new_motion_s + 0.001,
+            re.new_motion_s + 0.5,
+            re.plan.duration_s(),
+        ] {
             let (a, b) = (re.plan.sample(t)[0], base.sample(t - shift)[0]);
-            assert!((0..3).all(|k| (a.pos_rad[k] - b.pos_rad[k]).abs() < 1e-9 && (a.vel_rad_s[k] - b.vel_rad_s[k]).abs() < 1e-9), "{t}: {a:?} {b:?}");
+            assert!(
+                (0..3).all(|k| (a.pos_rad[k] - b.pos_rad[k]).abs() < 1e-9
+                    && (a.vel_rad_s[k] - b.vel_rad_s[k]).abs() < 1e-9),
+                "{t}: {a:?} {b:?}"
+            );
         }
         assert!((re.plan.duration_s() - (base.duration_s() + shift)).abs() < 1e-9);
         assert_continuous(&re.plan);
         let cfg = hiprehab::config::Config::default();
-        crate::check::Checker::new(&cfg, 1000.0).check(&re.plan).expect("a re-entry stays within the limits");
+        crate::check::Checker::new(&cfg, 1000.0)
+            .check(&re.plan)
+            .expect("a re-entry stays within the limits");
         // A stall during the re-entry's resume ramp: the second re-entry's tail is the original
         // plan's (no nesting), and the second re-entry is as continuous.
         let first = Arc::new(re.plan);
-        let re2 = first.reentry(approach_s + 0.2, [[base.sample(at_s)[0].pos_rad[0], 0.0, 0.0], [0.0; 3]], accel);
+        let re2 = first.reentry(
+            approach_s + 0.2,
+            [[base.sample(at_s)[0].pos_rad[0], 0.0, 0.0], [0.0; 3]],
+            accel,
+        );
         assert_continuous(&re2.plan);
-        let tail = re2.plan.segments().iter().find(|s| s.kind == SegmentKind::Exercise).unwrap();
+        let tail = re2
+            .plan
+            .segments()
+            .iter()
+            .find(|s| s.kind == SegmentKind::Exercise)
+            .unwrap();
         assert!(matches!(&tail.content, Content::Tail { base: b, .. } if Arc::ptr_eq(b, &base)));
-        crate::check::Checker::new(&cfg, 1000.0).check(&re2.plan).expect("within the limits");
+        crate::check::Checker::new(&cfg, 1000.0)
+            .check(&re2.plan)
+            .expect("within the limits");
     }
 }

@@ -32,13 +32,15 @@ use hiprehab_shm::codes::join_names;
 use hiprehab_shm::iceoryx2::port::publisher::PublisherCreateError;
 use hiprehab_shm::iceoryx2::prelude::*;
 use hiprehab_shm::qos::{HiPublisher, HiSubscriber};
-use hiprehab_shm::{active_motor_slots, fault_names, qos, PoseSetpoint, ShmError, State, Telemetry, MAX_LEGS};
+use hiprehab_shm::{
+    active_motor_slots, fault_names, qos, PoseSetpoint, ShmError, State, Telemetry, MAX_LEGS,
+};
 
 use crate::check::{Checker, Violation};
 use crate::plan::{leg_index, leg_name, Plan, SegmentKind, StopRamp};
+use crate::session::Session;
 use crate::signal;
 use hiprehab_rt::{self as rt, Grid};
-use crate::session::Session;
 
 /// iceoryx2 node name of the planner; [`Streamer::open_named`] appends `:<session name>`, which
 /// names the logger's recording of the session (hiprehab_log::sessions, docs/RECORDINGS.md).
@@ -105,7 +107,12 @@ pub struct RunOptions {
 
 impl Default for RunOptions {
     fn default() -> Self {
-        Self { rate_hz: 1000.0, wait_enabled_s: Some(30.0), approach: true, live: std::io::stdout().is_terminal() }
+        Self {
+            rate_hz: 1000.0,
+            wait_enabled_s: Some(30.0),
+            approach: true,
+            live: std::io::stdout().is_terminal(),
+        }
     }
 }
 
@@ -200,7 +207,10 @@ impl RunError {
             RunError::Refused(_) | RunError::Invalid(_) => exit_code::REFUSED,
             RunError::Busy { .. } => exit_code::BUSY,
             RunError::NotEnabled { .. } => exit_code::NOT_ENABLED,
-            RunError::LeftEnabled { .. } | RunError::TelemetryLost { .. } | RunError::NotAccepted { .. } | RunError::Reentry { .. } => exit_code::DAEMON,
+            RunError::LeftEnabled { .. }
+            | RunError::TelemetryLost { .. }
+            | RunError::NotAccepted { .. }
+            | RunError::Reentry { .. } => exit_code::DAEMON,
             RunError::Runtime(_) => exit_code::RUNTIME,
         }
     }
@@ -258,7 +268,13 @@ struct TelemetryWatch {
 
 impl TelemetryWatch {
     fn new() -> Self {
-        Self { latest: None, last_rx_ns: 0, seen_enabled: false, departed: None, peak_error_rad: 0.0 }
+        Self {
+            latest: None,
+            last_rx_ns: 0,
+            seen_enabled: false,
+            departed: None,
+            peak_error_rad: 0.0,
+        }
     }
 
     /// Takes every buffered sample; returns how many arrived.
@@ -286,12 +302,19 @@ impl TelemetryWatch {
 
     fn tracking_error_rad(&self) -> Option<f64> {
         let t = self.latest.as_ref()?;
-        Some(active_motor_slots(t.leg_mask).map(|s| t.motors[s].e_rad.abs()).fold(0.0, f64::max))
+        Some(
+            active_motor_slots(t.leg_mask)
+                .map(|s| t.motors[s].e_rad.abs())
+                .fold(0.0, f64::max),
+        )
     }
 }
 
 fn state_text(t: &Telemetry) -> (String, String) {
-    let state = t.state().map(|s| s.as_str().to_owned()).unwrap_or_else(|| format!("unknown({})", t.state));
+    let state = t
+        .state()
+        .map(|s| s.as_str().to_owned())
+        .unwrap_or_else(|| format!("unknown({})", t.state));
     (state, join_names(fault_names(t.fault_bits)))
 }
 
@@ -324,9 +347,15 @@ impl Streamer {
         let config = hiprehab_shm::config_from_env().map_err(rt_err("iceoryx2 configuration"))?;
         // A crashed planner would otherwise still hold the single publisher slot.
         let _ = hiprehab_shm::cleanup_dead_nodes::<ipc::Service>(&config);
-        let node = hiprehab_shm::create_node::<ipc::Service>(node_name, &config, SignalHandlingMode::Disabled).map_err(rt_err("creating the node"))?;
+        let node = hiprehab_shm::create_node::<ipc::Service>(
+            node_name,
+            &config,
+            SignalHandlingMode::Disabled,
+        )
+        .map_err(rt_err("creating the node"))?;
         let tel_service = qos::open_telemetry_service(&node).map_err(rt_err("telemetry"))?;
-        let telemetry = qos::subscriber(&tel_service, Some(TELEMETRY_BUFFER)).map_err(rt_err("telemetry subscriber"))?;
+        let telemetry = qos::subscriber(&tel_service, Some(TELEMETRY_BUFFER))
+            .map_err(rt_err("telemetry subscriber"))?;
         let sp_service = qos::open_setpoint_service(&node).map_err(rt_err("setpoint service"))?;
         let publisher = match qos::publisher(&sp_service, &qos::POSE_SETPOINT) {
             Ok(p) => p,
@@ -339,7 +368,11 @@ impl Streamer {
             }
             Err(e) => return Err(RunError::Runtime(format!("setpoint publisher: {e}"))),
         };
-        Ok(Self { node, publisher, telemetry })
+        Ok(Self {
+            node,
+            publisher,
+            telemetry,
+        })
     }
 
     /// The iceoryx2 node.
@@ -353,14 +386,26 @@ impl Streamer {
             let li = leg_index(leg);
             sp.set_leg(li as u8, s[li].pos_rad, s[li].vel_rad_s);
         }
-        let sample = self.publisher.loan_uninit().map_err(|e| RunError::Runtime(format!("loaning a setpoint sample: {e}")))?;
-        sample.write_payload(sp).send().map_err(|e| RunError::Runtime(format!("sending a setpoint: {e}")))?;
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| RunError::Runtime(format!("loaning a setpoint sample: {e}")))?;
+        sample
+            .write_payload(sp)
+            .send()
+            .map_err(|e| RunError::Runtime(format!("sending a setpoint: {e}")))?;
         Ok(())
     }
 
     /// Wait for Enabled (or probe briefly for telemetry), plan from the current pose, check,
     /// stream. `out` receives the progress lines.
-    pub fn run(&self, cfg: &Config, session: &Session, opts: &RunOptions, out: &mut dyn Write) -> Result<RunReport, RunError> {
+    pub fn run(
+        &self,
+        cfg: &Config,
+        session: &Session,
+        opts: &RunOptions,
+        out: &mut dyn Write,
+    ) -> Result<RunReport, RunError> {
         let checker = Checker::new(cfg, opts.rate_hz);
         let legs = cfg.robot.legs.clone();
         let mut watch = TelemetryWatch::new();
@@ -375,8 +420,25 @@ impl Streamer {
         loop {
             watch.drain(&self.telemetry)?;
             if let Some(sig) = signal::take_signal() {
-                w(out, format!("{}: stopped before streaming (nothing was published)", signal::signal_name(sig)));
-                return Ok(RunReport { setpoints: 0, sequences: (0, 0), plan_time_s: 0.0, plan_duration_s: 0.0, peak_tracking_error_deg: None, rejected_by_daemon: None, missed_slots: 0, reapproaches: 0, longest_stall_s: 0.0, signal: Some(sig) });
+                w(
+                    out,
+                    format!(
+                        "{}: stopped before streaming (nothing was published)",
+                        signal::signal_name(sig)
+                    ),
+                );
+                return Ok(RunReport {
+                    setpoints: 0,
+                    sequences: (0, 0),
+                    plan_time_s: 0.0,
+                    plan_duration_s: 0.0,
+                    peak_tracking_error_deg: None,
+                    rejected_by_daemon: None,
+                    missed_slots: 0,
+                    reapproaches: 0,
+                    longest_stall_s: 0.0,
+                    signal: Some(sig),
+                });
             }
             let waited_s = (rt::now_ns() - started) as f64 * 1e-9;
             match opts.wait_enabled_s {
@@ -387,7 +449,12 @@ impl Streamer {
                 }
                 Some(limit_s) => {
                     if let Some(t) = &watch.latest {
-                        let at_rest = legs.iter().all(|&l| t.legs[leg_index(l)].pose_ref_rate_rad_s.iter().all(|v| v.to_degrees().abs() < REST_RATE_DEG_S));
+                        let at_rest = legs.iter().all(|&l| {
+                            t.legs[leg_index(l)]
+                                .pose_ref_rate_rad_s
+                                .iter()
+                                .all(|v| v.to_degrees().abs() < REST_RATE_DEG_S)
+                        });
                         if t.state == State::Enabled.as_u8() && at_rest {
                             break;
                         }
@@ -398,9 +465,14 @@ impl Streamer {
                                 let (s, f) = state_text(t);
                                 format!("state {s}, faults {f}")
                             }
-                            None => "no telemetry: is hiprehabd running in this iceoryx2 domain?".into(),
+                            None => {
+                                "no telemetry: is hiprehabd running in this iceoryx2 domain?".into()
+                            }
                         };
-                        return Err(RunError::NotEnabled { waited_s: limit_s, status });
+                        return Err(RunError::NotEnabled {
+                            waited_s: limit_s,
+                            status,
+                        });
                     }
                     if rt::now_ns() - last_note > 2_000_000_000 {
                         last_note = rt::now_ns();
@@ -411,7 +483,13 @@ impl Streamer {
                             }
                             None => "no telemetry yet".into(),
                         };
-                        w(out, format!("waiting for hiprehabd to be Enabled ({status}; {:.0} s left)", limit_s - waited_s));
+                        w(
+                            out,
+                            format!(
+                                "waiting for hiprehabd to be Enabled ({status}; {:.0} s left)",
+                                limit_s - waited_s
+                            ),
+                        );
                     }
                 }
             }
@@ -442,7 +520,14 @@ impl Streamer {
             }
             None => w(out, "WARNING: no telemetry from hiprehabd: assuming the robot is at the neutral pose, streaming unsupervised".into()),
         }
-        let deg = |p: [f64; 3]| format!("({:.2}°, {:.2}°, {:.2}°)", p[0].to_degrees(), p[1].to_degrees(), p[2].to_degrees());
+        let deg = |p: [f64; 3]| {
+            format!(
+                "({:.2}°, {:.2}°, {:.2}°)",
+                p[0].to_degrees(),
+                p[1].to_degrees(),
+                p[2].to_degrees()
+            )
+        };
 
         // --- plan and check -----------------------------------------------------------------
         let plan = Plan::build(session, &legs, opts.approach.then_some(current));
@@ -467,7 +552,10 @@ impl Streamer {
         }
         let summary = checker.check(&plan)?;
         for &l in &legs {
-            w(out, format!("{} leg at {}", leg_name(l), deg(current[leg_index(l)])));
+            w(
+                out,
+                format!("{} leg at {}", leg_name(l), deg(current[leg_index(l)])),
+            );
         }
         w(
             out,
@@ -512,13 +600,22 @@ impl Streamer {
         let mut failed_entries = 0u32;
         let mut reapproaches = 0u32;
         let mut longest_stall_s = 0.0f64;
-        let report = |seq: u64, plan_t: f64, plan_dur: f64, watch: &TelemetryWatch, missed: u64, reapproaches: u32, longest_stall_s: f64, signal: Option<i32>| RunReport {
+        let report = |seq: u64,
+                      plan_t: f64,
+                      plan_dur: f64,
+                      watch: &TelemetryWatch,
+                      missed: u64,
+                      reapproaches: u32,
+                      longest_stall_s: f64,
+                      signal: Option<i32>| RunReport {
             setpoints: seq + 1 - seq0,
             sequences: (seq0, seq),
             plan_time_s: plan_t,
             plan_duration_s: plan_dur,
             peak_tracking_error_deg: watch.latest.map(|_| watch.peak_error_rad.to_degrees()),
-            rejected_by_daemon: watch.latest.map(|t| t.counters.rejected_setpoints.saturating_sub(rejected0)),
+            rejected_by_daemon: watch
+                .latest
+                .map(|t| t.counters.rejected_setpoints.saturating_sub(rejected0)),
             missed_slots: missed,
             reapproaches,
             longest_stall_s,
@@ -539,7 +636,8 @@ impl Streamer {
                 stream_start = grid.t0_ns();
             }
             let sent_t = last_sent.map(|(_, t)| t).unwrap_or(0.0);
-            let seg_label = |plan: &Plan, t: f64| plan.segments()[plan.segment_index_at(t)].label.clone();
+            let seg_label =
+                |plan: &Plan, t: f64| plan.segments()[plan.segment_index_at(t)].label.clone();
 
             // Supervision.
             if watch.drain(&self.telemetry)? > 0 {
@@ -548,27 +646,48 @@ impl Streamer {
             if let Some(t) = &watch.departed {
                 let (state, faults) = state_text(t);
                 newline(out);
-                return Err(RunError::LeftEnabled { t_s: sent_t, segment: seg_label(&plan, sent_t), state, faults });
+                return Err(RunError::LeftEnabled {
+                    t_s: sent_t,
+                    segment: seg_label(&plan, sent_t),
+                    state,
+                    faults,
+                });
             }
-            if watch.latest.is_some() && (rt::now_ns().saturating_sub(watch.last_rx_ns)) as f64 * 1e-9 > TELEMETRY_TIMEOUT_S {
+            if watch.latest.is_some()
+                && (rt::now_ns().saturating_sub(watch.last_rx_ns)) as f64 * 1e-9
+                    > TELEMETRY_TIMEOUT_S
+            {
                 newline(out);
-                return Err(RunError::TelemetryLost { t_s: sent_t, segment: seg_label(&plan, sent_t) });
+                return Err(RunError::TelemetryLost {
+                    t_s: sent_t,
+                    segment: seg_label(&plan, sent_t),
+                });
             }
             if let Some(e) = watch.tracking_error_rad() {
                 watch.peak_error_rad = watch.peak_error_rad.max(e);
             }
 
             // Has the stream gone stale (our own stall), or does the daemon not follow it?
-            if let (None, Some(t), Some((sent_ns, sent_t))) = (&reentering, &watch.latest, last_sent) {
+            if let (None, Some(t), Some((sent_ns, sent_t))) =
+                (&reentering, &watch.latest, last_sent)
+            {
                 let gap_s = wake.woke_ns.saturating_sub(sent_ns) as f64 * 1e-9;
                 let streamed_s = wake.woke_ns.saturating_sub(stream_start) as f64 * 1e-9;
                 let lag = seq_at_telemetry.saturating_sub(t.setpoint_sequence);
                 let why = if gap_s > STALL_FRACTION_OF_HOLD * hold_s {
                     Some(format!("no setpoint sent for {:.0} ms (this process stalled; daemon.setpoint_hold_s = {hold_s} s)", gap_s * 1e3))
                 } else if t.counters.rejected_setpoints > rejected_seen {
-                    Some(format!("the daemon rejected {} setpoint(s)", t.counters.rejected_setpoints - rejected_seen))
-                } else if streamed_s > hold_s + 0.2 && (t.setpoint_sequence < stream_seq0 || lag as f64 > opts.rate_hz * hold_s) {
-                    Some(format!("the daemon's last accepted sequence {} lags ours {seq_at_telemetry}", t.setpoint_sequence))
+                    Some(format!(
+                        "the daemon rejected {} setpoint(s)",
+                        t.counters.rejected_setpoints - rejected_seen
+                    ))
+                } else if streamed_s > hold_s + 0.2
+                    && (t.setpoint_sequence < stream_seq0 || lag as f64 > opts.rate_hz * hold_s)
+                {
+                    Some(format!(
+                        "the daemon's last accepted sequence {} lags ours {seq_at_telemetry}",
+                        t.setpoint_sequence
+                    ))
                 } else {
                     None
                 };
@@ -576,11 +695,24 @@ impl Streamer {
                     newline(out);
                     if let Some((_, _, sig)) = stop {
                         w(out, format!("{why} during the smooth stop: streaming stopped (the daemon brings the robot to rest and holds)"));
-                        return Ok(report(seq, sent_t, plan.duration_s(), &watch, missed, reapproaches, longest_stall_s, Some(sig)));
+                        return Ok(report(
+                            seq,
+                            sent_t,
+                            plan.duration_s(),
+                            &watch,
+                            missed,
+                            reapproaches,
+                            longest_stall_s,
+                            Some(sig),
+                        ));
                     }
                     // A stream the daemon took nothing of is a failed entry; a few in a row is not
                     // a stall any more.
-                    failed_entries = if t.setpoint_sequence < stream_seq0 { failed_entries + 1 } else { 0 };
+                    failed_entries = if t.setpoint_sequence < stream_seq0 {
+                        failed_entries + 1
+                    } else {
+                        0
+                    };
                     if failed_entries >= MAX_FAILED_ENTRIES {
                         return Err(RunError::NotAccepted {
                             t_s: sent_t,
@@ -592,7 +724,10 @@ impl Streamer {
                         });
                     }
                     w(out, format!("stream stale at t = {sent_t:.3} s ({}): {why}; holding until the daemon's reference is at rest, then re-approaching", seg_label(&plan, sent_t)));
-                    reentering = Some(Stall { silent_since_ns: sent_ns, paused_at_s: sent_t });
+                    reentering = Some(Stall {
+                        silent_since_ns: sent_ns,
+                        paused_at_s: sent_t,
+                    });
                 }
             }
 
@@ -602,12 +737,29 @@ impl Streamer {
                 if stop.is_some() || reentering.is_some() {
                     newline(out);
                     w(out, format!("{}: streaming stopped at once (the daemon holds the last pose and stops smoothly)", signal::signal_name(sig)));
-                    return Ok(report(seq, sent_t, plan.duration_s(), &watch, missed, reapproaches, longest_stall_s, Some(sig)));
+                    return Ok(report(
+                        seq,
+                        sent_t,
+                        plan.duration_s(),
+                        &watch,
+                        missed,
+                        reapproaches,
+                        longest_stall_s,
+                        Some(sig),
+                    ));
                 }
                 let plan_t = (wake.slot as f64 / opts.rate_hz).min(plan.duration_s());
                 let ramp = StopRamp::choose(&plan, plan_t, checker.accel_limit_rad_s2());
                 newline(out);
-                w(out, format!("{}: stopping smoothly over {} s at t = {plan_t:.3} s ({})", signal::signal_name(sig), ramp.duration_s, seg_label(&plan, plan_t)));
+                w(
+                    out,
+                    format!(
+                        "{}: stopping smoothly over {} s at t = {plan_t:.3} s ({})",
+                        signal::signal_name(sig),
+                        ramp.duration_s,
+                        seg_label(&plan, plan_t)
+                    ),
+                );
                 stop = Some((ramp, wake.slot, sig));
             }
 
@@ -616,8 +768,14 @@ impl Streamer {
             if let Some(stall) = &reentering {
                 let t = watch.latest.expect("re-entry is supervised");
                 let silent_s = wake.woke_ns.saturating_sub(stall.silent_since_ns) as f64 * 1e-9;
-                let stale_after_ns = stall.silent_since_ns + ((hold_s + REENTRY_MARGIN_S) * 1e9) as u64;
-                let at_rest = legs.iter().all(|&l| t.legs[leg_index(l)].pose_ref_rate_rad_s.iter().all(|v| v.to_degrees().abs() < REST_RATE_DEG_S));
+                let stale_after_ns =
+                    stall.silent_since_ns + ((hold_s + REENTRY_MARGIN_S) * 1e9) as u64;
+                let at_rest = legs.iter().all(|&l| {
+                    t.legs[leg_index(l)]
+                        .pose_ref_rate_rad_s
+                        .iter()
+                        .all(|v| v.to_degrees().abs() < REST_RATE_DEG_S)
+                });
                 if !(watch.last_rx_ns > stale_after_ns && at_rest) {
                     if silent_s > hold_s + cfg.daemon.setpoint_stop_s + REENTRY_REST_TIMEOUT_S {
                         newline(out);
@@ -627,17 +785,26 @@ impl Streamer {
                 }
                 let mut current = [[0.0f64; 3]; MAX_LEGS];
                 for &l in &legs {
-                    current[leg_index(l)] = checker.start_within_rom(t.legs[leg_index(l)].pose_ref_rad);
+                    current[leg_index(l)] =
+                        checker.start_within_rom(t.legs[leg_index(l)].pose_ref_rad);
                 }
                 let re = plan.reentry(stall.paused_at_s, current, checker.accel_limit_rad_s2());
                 if let Err(v) = checker.check_until(&re.plan, re.new_motion_s) {
                     newline(out);
-                    return Err(RunError::Reentry { t_s: stall.paused_at_s, segment: seg_label(&plan, stall.paused_at_s), reason: v.to_string() });
+                    return Err(RunError::Reentry {
+                        t_s: stall.paused_at_s,
+                        segment: seg_label(&plan, stall.paused_at_s),
+                        reason: v.to_string(),
+                    });
                 }
                 let paused_at_s = stall.paused_at_s;
                 reapproaches += 1;
                 longest_stall_s = longest_stall_s.max(silent_s);
-                let from = legs.iter().map(|&l| format!("{} leg at {}", leg_name(l), deg(current[leg_index(l)]))).collect::<Vec<_>>().join(", ");
+                let from = legs
+                    .iter()
+                    .map(|&l| format!("{} leg at {}", leg_name(l), deg(current[leg_index(l)])))
+                    .collect::<Vec<_>>()
+                    .join(", ");
                 w(out, format!("re-approach {reapproaches} after {:.0} ms without an accepted stream: {from}; back to the session at t = {paused_at_s:.3} s over {:.2} s", silent_s * 1e3, re.new_motion_s));
                 plan = Arc::new(re.plan);
                 last_slot = checker.setpoint_count(plan.duration_s()) - 1;
@@ -659,7 +826,11 @@ impl Streamer {
                 None => (plan.sample(plan_t), wake.slot >= last_slot, plan_t),
                 Some((ramp, slot0, _)) => {
                     let tau = (wake.slot - slot0) as f64 / opts.rate_hz;
-                    (ramp.sample(&plan, tau), ramp.done(tau), ramp.warp(tau).0.min(dur_now))
+                    (
+                        ramp.sample(&plan, tau),
+                        ramp.done(tau),
+                        ramp.warp(tau).0.min(dur_now),
+                    )
                 }
             };
             seq += 1;
@@ -669,7 +840,9 @@ impl Streamer {
             // Progress.
             let seg_now = plan.segment_index_at(shown_t);
             let err_deg = watch.tracking_error_rad().map(f64::to_degrees);
-            let err_text = err_deg.map(|e| format!("{e:5.2}°")).unwrap_or_else(|| "  n/a".into());
+            let err_text = err_deg
+                .map(|e| format!("{e:5.2}°"))
+                .unwrap_or_else(|| "  n/a".into());
             if opts.live {
                 if wake.woke_ns - last_live >= 100_000_000 || done {
                     last_live = wake.woke_ns;
@@ -681,16 +854,48 @@ impl Streamer {
                 shown_segment = seg_now;
                 let s = &plan.segments()[seg_now];
                 if !matches!(s.kind, SegmentKind::Dwell | SegmentKind::Transition) {
-                    w(out, format!("[{:8.3} s] {} ({:.2} s), tracking error {}", s.start_s, s.label, s.duration_s, err_text.trim()));
+                    w(
+                        out,
+                        format!(
+                            "[{:8.3} s] {} ({:.2} s), tracking error {}",
+                            s.start_s,
+                            s.label,
+                            s.duration_s,
+                            err_text.trim()
+                        ),
+                    );
                 }
             }
             if done {
                 newline(out);
-                let r = report(seq, shown_t, dur_now, &watch, missed, reapproaches, longest_stall_s, stop.map(|(_, _, s)| s));
-                let err = r.peak_tracking_error_deg.map(|e| format!("{e:.3}° (limit {}°)", cfg.limits.max_tracking_error_deg)).unwrap_or_else(|| "n/a (no telemetry)".into());
-                let rej = r.rejected_by_daemon.map(|n| n.to_string()).unwrap_or_else(|| "n/a".into());
-                let how = if r.signal.is_some() { "stopped" } else { "completed" };
-                let stalls = if reapproaches > 0 { format!(" (longest stall {:.0} ms)", longest_stall_s * 1e3) } else { String::new() };
+                let r = report(
+                    seq,
+                    shown_t,
+                    dur_now,
+                    &watch,
+                    missed,
+                    reapproaches,
+                    longest_stall_s,
+                    stop.map(|(_, _, s)| s),
+                );
+                let err = r
+                    .peak_tracking_error_deg
+                    .map(|e| format!("{e:.3}° (limit {}°)", cfg.limits.max_tracking_error_deg))
+                    .unwrap_or_else(|| "n/a (no telemetry)".into());
+                let rej = r
+                    .rejected_by_daemon
+                    .map(|n| n.to_string())
+                    .unwrap_or_else(|| "n/a".into());
+                let how = if r.signal.is_some() {
+                    "stopped"
+                } else {
+                    "completed"
+                };
+                let stalls = if reapproaches > 0 {
+                    format!(" (longest stall {:.0} ms)", longest_stall_s * 1e3)
+                } else {
+                    String::new()
+                };
                 w(out, format!("{how}: {} setpoints (sequence {}..={}), plan time {:.3} / {dur_now:.3} s, peak tracking error {err}, rejected by the daemon {rej}, missed slots {missed}, re-approaches {reapproaches}{stalls}", r.setpoints, r.sequences.0, r.sequences.1, r.plan_time_s));
                 return Ok(r);
             }

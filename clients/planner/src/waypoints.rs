@@ -98,7 +98,11 @@ pub struct Waypoint {
 
 /// Parse the CSV text of a waypoint file; `origin` names it in errors.
 pub fn parse_csv(text: &str, origin: &str) -> Result<Vec<Waypoint>, WaypointError> {
-    let err = |line: usize, message: String| WaypointError::Line { origin: origin.to_owned(), line, message };
+    let err = |line: usize, message: String| WaypointError::Line {
+        origin: origin.to_owned(),
+        line,
+        message,
+    };
     let mut rows: Vec<Waypoint> = Vec::new();
     let mut header_seen = false;
     for (i, raw) in text.lines().enumerate() {
@@ -112,7 +116,10 @@ pub fn parse_csv(text: &str, origin: &str) -> Result<Vec<Waypoint>, WaypointErro
             if fields != CSV_HEADER {
                 return Err(err(
                     line,
-                    format!("expected the header `{}`, found `{content}`", CSV_HEADER.join(",")),
+                    format!(
+                        "expected the header `{}`, found `{content}`",
+                        CSV_HEADER.join(",")
+                    ),
                 ));
             }
             header_seen = true;
@@ -127,7 +134,12 @@ pub fn parse_csv(text: &str, origin: &str) -> Result<Vec<Waypoint>, WaypointErro
                 .parse::<f64>()
                 .ok()
                 .filter(|x| x.is_finite())
-                .ok_or_else(|| err(line, format!("{}: `{f}` is not a finite number", CSV_HEADER[j])))?;
+                .ok_or_else(|| {
+                    err(
+                        line,
+                        format!("{}: `{f}` is not a finite number", CSV_HEADER[j]),
+                    )
+                })?;
         }
         let t_s = v[0];
         match rows.last() {
@@ -144,16 +156,32 @@ pub fn parse_csv(text: &str, origin: &str) -> Result<Vec<Waypoint>, WaypointErro
         }
         for (k, name) in CSV_HEADER[1..].iter().enumerate() {
             if v[k + 1].abs() > 90.0 {
-                return Err(err(line, format!("{name}: {}° is beyond ±90°, not a hip pose", v[k + 1])));
+                return Err(err(
+                    line,
+                    format!("{name}: {}° is beyond ±90°, not a hip pose", v[k + 1]),
+                ));
             }
         }
-        rows.push(Waypoint { t_s, pose_deg: [v[1], v[2], v[3]], line });
+        rows.push(Waypoint {
+            t_s,
+            pose_deg: [v[1], v[2], v[3]],
+            line,
+        });
     }
     if !header_seen {
-        return Err(WaypointError::File { origin: origin.to_owned(), message: format!("empty: expected the header `{}` and at least two waypoints", CSV_HEADER.join(",")) });
+        return Err(WaypointError::File {
+            origin: origin.to_owned(),
+            message: format!(
+                "empty: expected the header `{}` and at least two waypoints",
+                CSV_HEADER.join(",")
+            ),
+        });
     }
     if rows.len() < 2 {
-        return Err(WaypointError::File { origin: origin.to_owned(), message: format!("need at least two waypoints, found {}", rows.len()) });
+        return Err(WaypointError::File {
+            origin: origin.to_owned(),
+            message: format!("need at least two waypoints, found {}", rows.len()),
+        });
     }
     Ok(rows)
 }
@@ -171,14 +199,25 @@ pub struct Waypoints {
 impl Waypoints {
     /// From parsed rows (as [`parse_csv`] returns them: t₀ = 0, strictly increasing, ≥ 2).
     pub fn new(rows: &[Waypoint], interp: Interp) -> Self {
-        assert!(rows.len() >= 2 && rows[0].t_s == 0.0, "Waypoints::new needs parse_csv's guarantees");
+        assert!(
+            rows.len() >= 2 && rows[0].t_s == 0.0,
+            "Waypoints::new needs parse_csv's guarantees"
+        );
         let times_s: Vec<f64> = rows.iter().map(|r| r.t_s).collect();
-        let poses_rad: Vec<[f64; 3]> = rows.iter().map(|r| r.pose_deg.map(f64::to_radians)).collect();
+        let poses_rad: Vec<[f64; 3]> = rows
+            .iter()
+            .map(|r| r.pose_deg.map(f64::to_radians))
+            .collect();
         let second_rad_s2 = match interp {
             Interp::MinJerk => Vec::new(),
             Interp::Cubic => clamped_spline_second_derivatives(&times_s, &poses_rad),
         };
-        Self { times_s, poses_rad, interp, second_rad_s2 }
+        Self {
+            times_s,
+            poses_rad,
+            interp,
+            second_rad_s2,
+        }
     }
 
     /// Parse CSV text and interpolate.
@@ -189,7 +228,10 @@ impl Waypoints {
     /// Read a CSV file and interpolate.
     pub fn load(path: &Path, interp: Interp) -> Result<Self, WaypointError> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| WaypointError::Io { origin: origin.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| WaypointError::Io {
+            origin: origin.clone(),
+            source,
+        })?;
         Self::from_csv_str(&text, &origin, interp)
     }
 
@@ -217,7 +259,11 @@ impl Waypoints {
     pub fn sample(&self, t_s: f64) -> PoseSample {
         let n = self.times_s.len() - 1; // segments
         let t = t_s.clamp(0.0, self.duration_s());
-        let i = self.times_s.partition_point(|&ti| ti <= t).saturating_sub(1).min(n - 1);
+        let i = self
+            .times_s
+            .partition_point(|&ti| ti <= t)
+            .saturating_sub(1)
+            .min(n - 1);
         let (t0, t1) = (self.times_s[i], self.times_s[i + 1]);
         let h = t1 - t0;
         let (y0, y1) = (self.poses_rad[i], self.poses_rad[i + 1]);
@@ -238,8 +284,12 @@ impl Waypoints {
                 for k in 0..3 {
                     let c0 = y0[k] / h - m0[k] * h / 6.0;
                     let c1 = y1[k] / h - m1[k] * h / 6.0;
-                    out.pos_rad[k] = m0[k] * b * b * b / (6.0 * h) + m1[k] * a * a * a / (6.0 * h) + c0 * b + c1 * a;
-                    out.vel_rad_s[k] = -m0[k] * b * b / (2.0 * h) + m1[k] * a * a / (2.0 * h) - c0 + c1;
+                    out.pos_rad[k] = m0[k] * b * b * b / (6.0 * h)
+                        + m1[k] * a * a * a / (6.0 * h)
+                        + c0 * b
+                        + c1 * a;
+                    out.vel_rad_s[k] =
+                        -m0[k] * b * b / (2.0 * h) + m1[k] * a * a / (2.0 * h) - c0 + c1;
                     out.acc_rad_s2[k] = m0[k] * b / h + m1[k] * a / h;
                 }
             }
@@ -274,7 +324,7 @@ fn clamped_spline_second_derivatives(t: &[f64], y: &[[f64; 3]]) -> Vec<[f64; 3]>
         a[n - 1] = h[n - 2];
         b[n - 1] = 2.0 * h[n - 2];
         d[n - 1] = -6.0 * slope[n - 2]; // y'(tn) = 0
-        // Forward sweep (diagonally dominant: no pivoting needed).
+                                        // Forward sweep (diagonally dominant: no pivoting needed).
         for i in 1..n {
             let w = a[i] / b[i - 1];
             b[i] -= w * c[i - 1];
@@ -306,13 +356,19 @@ mod tests {
             for (t, p) in w.times_s().iter().zip(w.poses_rad()) {
                 let s = w.sample(*t);
                 for k in 0..3 {
-                    assert!((s.pos_rad[k] - p[k]).abs() < 1e-12, "{interp:?} t {t}: {s:?} vs {p:?}");
+                    assert!(
+                        (s.pos_rad[k] - p[k]).abs() < 1e-12,
+                        "{interp:?} t {t}: {s:?} vs {p:?}"
+                    );
                 }
             }
             // At rest at both ends.
             for t in [0.0, 4.0] {
                 let s = w.sample(t);
-                assert!(s.vel_rad_s.iter().all(|v| v.abs() < 1e-12), "{interp:?} {s:?}");
+                assert!(
+                    s.vel_rad_s.iter().all(|v| v.abs() < 1e-12),
+                    "{interp:?} {s:?}"
+                );
             }
         }
     }
@@ -347,11 +403,18 @@ mod tests {
             let (a, s, b) = (w.sample(t - h), w.sample(t), w.sample(t + h));
             for k in 0..3 {
                 assert!(((b.pos_rad[k] - a.pos_rad[k]) / (2.0 * h) - s.vel_rad_s[k]).abs() < 1e-6);
-                assert!(((b.vel_rad_s[k] - a.vel_rad_s[k]) / (2.0 * h) - s.acc_rad_s2[k]).abs() < 1e-4);
+                assert!(
+                    ((b.vel_rad_s[k] - a.vel_rad_s[k]) / (2.0 * h) - s.acc_rad_s2[k]).abs() < 1e-4
+                );
             }
         }
         // Two waypoints: the clamped spline is the cubic 3τ² − 2τ³.
-        let two = Waypoints::from_csv_str("t_s,alpha_deg,beta_deg,gamma_deg\n0,0,0,0\n2,10,0,0\n", "two", Interp::Cubic).unwrap();
+        let two = Waypoints::from_csv_str(
+            "t_s,alpha_deg,beta_deg,gamma_deg\n0,0,0,0\n2,10,0,0\n",
+            "two",
+            Interp::Cubic,
+        )
+        .unwrap();
         let tau: f64 = 0.3;
         let want = 10f64.to_radians() * (3.0 * tau * tau - 2.0 * tau.powi(3));
         assert!((two.sample(0.6).pos_rad[0] - want).abs() < 1e-12);
@@ -359,7 +422,11 @@ mod tests {
 
     fn line_error(text: &str) -> (usize, String) {
         match parse_csv(text, "w.csv").unwrap_err() {
-            WaypointError::Line { line, message, origin } => {
+            WaypointError::Line {
+                line,
+                message,
+                origin,
+            } => {
                 assert_eq!(origin, "w.csv");
                 (line, message)
             }
@@ -381,7 +448,10 @@ mod tests {
         assert!(m.contains("alpha_deg") && m.contains("abc"), "{m}");
         let (l, m) = line_error(&format!("{h}0,0,0,0\n\n# x\n1,0,0,0\n1,5,0,0\n"));
         assert_eq!(l, 6);
-        assert!(m.contains("strictly increase") && m.contains("line 5"), "{m}");
+        assert!(
+            m.contains("strictly increase") && m.contains("line 5"),
+            "{m}"
+        );
         let (l, m) = line_error(&format!("{h}0.5,0,0,0\n1,0,0,0\n"));
         assert_eq!(l, 2);
         assert!(m.contains("t_s = 0"), "{m}");
@@ -391,11 +461,15 @@ mod tests {
         let (l, m) = line_error(&format!("{h}0,0,0,0\n1,0,0,120\n"));
         assert_eq!(l, 3);
         assert!(m.contains("gamma_deg") && m.contains("90"), "{m}");
-        let e = parse_csv(&format!("{h}0,0,0,0\n"), "w.csv").unwrap_err().to_string();
+        let e = parse_csv(&format!("{h}0,0,0,0\n"), "w.csv")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("w.csv") && e.contains("at least two"), "{e}");
         let e = parse_csv("", "w.csv").unwrap_err().to_string();
         assert!(e.contains("header"), "{e}");
-        let e = Waypoints::load(Path::new("/nonexistent/w.csv"), Interp::Cubic).unwrap_err().to_string();
+        let e = Waypoints::load(Path::new("/nonexistent/w.csv"), Interp::Cubic)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("/nonexistent/w.csv"), "{e}");
     }
 }

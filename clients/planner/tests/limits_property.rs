@@ -21,44 +21,111 @@ fn pose_deg(max: f64) -> impl Strategy<Value = [f64; 3]> {
 }
 
 fn periodic() -> impl Strategy<Value = ExerciseKind> {
-    (prop::collection::vec((axis(), 1.0..40.0f64, 0.0..360.0f64), 1..3), 0.2..2.5f64, 0.5..3.0f64, pose_deg(15.0), 0.2..2.0f64, 0.2..2.0f64).prop_map(|(comps, f, cycles, centre, rin, rout)| {
-        let components = comps.into_iter().map(|(axis, a, ph)| Component { axis, sine: Sine { amplitude_rad: a.to_radians(), frequency_hz: f, phase_rad: ph.to_radians() } }).collect();
-        ExerciseKind::Periodic(Periodic::new(centre.map(f64::to_radians), components, f, cycles, rin, rout))
-    })
+    (
+        prop::collection::vec((axis(), 1.0..40.0f64, 0.0..360.0f64), 1..3),
+        0.2..2.5f64,
+        0.5..3.0f64,
+        pose_deg(15.0),
+        0.2..2.0f64,
+        0.2..2.0f64,
+    )
+        .prop_map(|(comps, f, cycles, centre, rin, rout)| {
+            let components = comps
+                .into_iter()
+                .map(|(axis, a, ph)| Component {
+                    axis,
+                    sine: Sine {
+                        amplitude_rad: a.to_radians(),
+                        frequency_hz: f,
+                        phase_rad: ph.to_radians(),
+                    },
+                })
+                .collect();
+            ExerciseKind::Periodic(Periodic::new(
+                centre.map(f64::to_radians),
+                components,
+                f,
+                cycles,
+                rin,
+                rout,
+            ))
+        })
 }
 
 fn waypoints() -> impl Strategy<Value = ExerciseKind> {
-    (prop::collection::vec((0.1..2.0f64, pose_deg(38.0)), 2..5), prop_oneof![Just(Interp::MinJerk), Just(Interp::Cubic)]).prop_map(|(rows, interp)| {
-        let mut t = 0.0;
-        let rows: Vec<Waypoint> = rows
-            .into_iter()
-            .enumerate()
-            .map(|(i, (dt, p))| {
-                if i > 0 {
-                    t += dt;
-                }
-                Waypoint { t_s: t, pose_deg: p, line: i + 2 }
-            })
-            .collect();
-        ExerciseKind::Waypoints { path: Waypoints::new(&rows, interp), file: "generated.csv".into() }
-    })
+    (
+        prop::collection::vec((0.1..2.0f64, pose_deg(38.0)), 2..5),
+        prop_oneof![Just(Interp::MinJerk), Just(Interp::Cubic)],
+    )
+        .prop_map(|(rows, interp)| {
+            let mut t = 0.0;
+            let rows: Vec<Waypoint> = rows
+                .into_iter()
+                .enumerate()
+                .map(|(i, (dt, p))| {
+                    if i > 0 {
+                        t += dt;
+                    }
+                    Waypoint {
+                        t_s: t,
+                        pose_deg: p,
+                        line: i + 2,
+                    }
+                })
+                .collect();
+            ExerciseKind::Waypoints {
+                path: Waypoints::new(&rows, interp),
+                file: "generated.csv".into(),
+            }
+        })
 }
 
 fn hold() -> impl Strategy<Value = ExerciseKind> {
-    (prop::option::of(pose_deg(38.0)), 0.05..1.0f64).prop_map(|(p, d)| ExerciseKind::Hold { pose_rad: p.map(|p| p.map(f64::to_radians)), duration_s: d })
+    (prop::option::of(pose_deg(38.0)), 0.05..1.0f64).prop_map(|(p, d)| ExerciseKind::Hold {
+        pose_rad: p.map(|p| p.map(f64::to_radians)),
+        duration_s: d,
+    })
 }
 
 fn exercise() -> impl Strategy<Value = Exercise> {
-    (prop_oneof![3 => periodic(), 2 => waypoints(), 1 => hold()], 0.0..0.5f64, 1u32..3).prop_map(|(kind, dwell_s, repeat)| Exercise { name: "generated".into(), summary: String::new(), kind, dwell_s, repeat })
+    (
+        prop_oneof![3 => periodic(), 2 => waypoints(), 1 => hold()],
+        0.0..0.5f64,
+        1u32..3,
+    )
+        .prop_map(|(kind, dwell_s, repeat)| Exercise {
+            name: "generated".into(),
+            summary: String::new(),
+            kind,
+            dwell_s,
+            repeat,
+        })
 }
 
 fn session() -> impl Strategy<Value = Session> {
-    (prop::collection::vec(exercise(), 1..4), 10.0..150.0f64, 0.2..1.5f64, any::<bool>(), any::<bool>()).prop_map(|(exercises, rate, min_s, mirror, ret)| Session {
-        name: "generated".into(),
-        description: String::new(),
-        options: SessionOptions { left_leg: if mirror { LegFrame::Mirror } else { LegFrame::Same }, return_to_neutral: ret, transition_rate_deg_s: rate, transition_min_s: min_s, repeat: 1 },
-        exercises,
-    })
+    (
+        prop::collection::vec(exercise(), 1..4),
+        10.0..150.0f64,
+        0.2..1.5f64,
+        any::<bool>(),
+        any::<bool>(),
+    )
+        .prop_map(|(exercises, rate, min_s, mirror, ret)| Session {
+            name: "generated".into(),
+            description: String::new(),
+            options: SessionOptions {
+                left_leg: if mirror {
+                    LegFrame::Mirror
+                } else {
+                    LegFrame::Same
+                },
+                return_to_neutral: ret,
+                transition_rate_deg_s: rate,
+                transition_min_s: min_s,
+                repeat: 1,
+            },
+            exercises,
+        })
 }
 
 proptest! {

@@ -31,13 +31,21 @@ fn benches(c: &mut Criterion) {
         })
     });
     let cfg = ControllerConfig::default();
-    let mut ctrls = [MotorController::new(cfg, 0.001), MotorController::new(cfg, 0.001), MotorController::new(cfg, 0.001)];
+    let mut ctrls = [
+        MotorController::new(cfg, 0.001),
+        MotorController::new(cfg, 0.001),
+        MotorController::new(cfg, 0.001),
+    ];
     let mut guess = pose;
     let mut t = 0.0f64;
     c.bench_function("controller_step_3_motors_ik_fuzzy_pd_warm_fk", |b| {
         b.iter(|| {
             t += 0.001;
-            let p = Pose::new(0.3 * (std::f64::consts::TAU * t).sin(), 0.1 * (3.0 * t).sin(), 0.05);
+            let p = Pose::new(
+                0.3 * (std::f64::consts::TAU * t).sin(),
+                0.1 * (3.0 * t).sin(),
+                0.05,
+            );
             let ik = mech.ik(black_box(&p)).unwrap();
             let mut meas = [0.0; 3];
             for i in 0..3 {
@@ -50,7 +58,9 @@ fn benches(c: &mut Criterion) {
         })
     });
     let mut plant = MotorPlant::new(PlantConfig::default());
-    c.bench_function("plant_step_1ms_100_substeps", |b| b.iter(|| plant.step(black_box(6.0), 0.001, 0.0)));
+    c.bench_function("plant_step_1ms_100_substeps", |b| {
+        b.iter(|| plant.step(black_box(6.0), 0.001, 0.0))
+    });
 }
 
 criterion_group!(core, benches);

@@ -65,12 +65,20 @@ pub const STACK_FEEDBACK_AGE_S: f64 = 0.45e-3;
 impl LoopTiming {
     /// The stack's measured timing at `period_s` (the simulation's and the analysis' default).
     pub fn stack(period_s: f64) -> Self {
-        Self { period_s, feedback_age_s: STACK_FEEDBACK_AGE_S, command_delay_s: STACK_COMMAND_DELAY_S }
+        Self {
+            period_s,
+            feedback_age_s: STACK_FEEDBACK_AGE_S,
+            command_delay_s: STACK_COMMAND_DELAY_S,
+        }
     }
 
     /// No delay at all: sampled at the wake-up, acting at once (the paper's MCU at 1 µs).
     pub fn ideal(period_s: f64) -> Self {
-        Self { period_s, feedback_age_s: 0.0, command_delay_s: 0.0 }
+        Self {
+            period_s,
+            feedback_age_s: 0.0,
+            command_delay_s: 0.0,
+        }
     }
 
     /// Sample-to-actuation delay `τ`, s.
@@ -187,15 +195,28 @@ pub fn plant_discrete(plant: &PlantConfig, timing: &LoopTiming) -> Result<Ss, An
 
 fn check_timing(t: &LoopTiming) -> Result<(), AnalysisError> {
     if !(t.period_s.is_finite() && t.period_s > 0.0) {
-        return Err(AnalysisError::Timing { what: "period_s", rule: "> 0", value: t.period_s });
+        return Err(AnalysisError::Timing {
+            what: "period_s",
+            rule: "> 0",
+            value: t.period_s,
+        });
     }
-    for (what, v) in [("feedback_age_s", t.feedback_age_s), ("command_delay_s", t.command_delay_s)] {
+    for (what, v) in [
+        ("feedback_age_s", t.feedback_age_s),
+        ("command_delay_s", t.command_delay_s),
+    ] {
         if !(v.is_finite() && v >= 0.0) {
-            return Err(AnalysisError::Timing { what, rule: ">= 0", value: v });
+            return Err(AnalysisError::Timing {
+                what,
+                rule: ">= 0",
+                value: v,
+            });
         }
     }
     if t.loop_delay_s() > 20.0 * t.period_s {
-        return Err(AnalysisError::DelayTooLong { delay_s: t.loop_delay_s() });
+        return Err(AnalysisError::DelayTooLong {
+            delay_s: t.loop_delay_s(),
+        });
     }
     Ok(())
 }
@@ -253,7 +274,11 @@ pub fn velocity_filter(est: VelocityEstimator, period_s: f64) -> Ss {
             let (alpha, beta) = crate::controller::alpha_beta_gains(bandwidth_hz, t);
             let k = [alpha, beta / t];
             // (I − K H) P = [[1−α, (1−α)T], [−β/T, 1 − β]]
-            let mm = DMatrix::from_row_slice(2, 2, &[1.0 - k[0], (1.0 - k[0]) * t, -k[1], 1.0 - k[1] * t]);
+            let mm = DMatrix::from_row_slice(
+                2,
+                2,
+                &[1.0 - k[0], (1.0 - k[0]) * t, -k[1], 1.0 - k[1] * t],
+            );
             Ss {
                 c: DVector::from_column_slice(&[mm[(1, 0)], mm[(1, 1)]]),
                 a: mm,
@@ -304,7 +329,9 @@ pub struct BodePoint {
 pub fn frequency_grid(period_s: f64, f_lo_hz: f64, n: usize) -> Vec<f64> {
     let f_hi = 0.4999 / period_s;
     let (l0, l1) = (f_lo_hz.ln(), f_hi.ln());
-    (0..n).map(|i| (l0 + (l1 - l0) * i as f64 / (n - 1) as f64).exp()).collect()
+    (0..n)
+        .map(|i| (l0 + (l1 - l0) * i as f64 / (n - 1) as f64).exp())
+        .collect()
 }
 
 /// Loop transfer `L(e^{jωT}) = (Kp + Kd·V)·P` over `f_hz`, unwrapped phase.
@@ -319,7 +346,11 @@ pub fn bode(plant: &Ss, vel: &Ss, kp: f64, kd: f64, period_s: f64, f_hz: &[f64])
             Some(p) => raw + 360.0 * ((p - raw) / 360.0).round(),
         };
         prev_phase = Some(phase);
-        out.push(BodePoint { f_hz: f, mag_db: 20.0 * l.norm().log10(), phase_deg: phase });
+        out.push(BodePoint {
+            f_hz: f,
+            mag_db: 20.0 * l.norm().log10(),
+            phase_deg: phase,
+        });
     }
     out
 }
@@ -366,7 +397,11 @@ pub fn margins(plant: &Ss, vel: &Ss, kp: f64, kd: f64, period_s: f64) -> LoopMar
             let ph = p0.phase_deg + s * (p1.phase_deg - p0.phase_deg);
             // Phase margin = 180° + arg L, brought into (−180°, 180°].
             let margin = (180.0 + ph).rem_euclid(360.0);
-            let margin = if margin > 180.0 { margin - 360.0 } else { margin };
+            let margin = if margin > 180.0 {
+                margin - 360.0
+            } else {
+                margin
+            };
             if margin.abs() < pm.abs() || pm.is_infinite() {
                 pm = margin;
                 gc_hz = p0.f_hz + s * (p1.f_hz - p0.f_hz);
@@ -411,7 +446,11 @@ pub fn margins(plant: &Ss, vel: &Ss, kp: f64, kd: f64, period_s: f64) -> LoopMar
         }
     }
     let acl = closed_loop_matrix(plant, vel, kp, kd);
-    let radius = acl.complex_eigenvalues().iter().map(|e| e.norm()).fold(0.0, f64::max);
+    let radius = acl
+        .complex_eigenvalues()
+        .iter()
+        .map(|e| e.norm())
+        .fold(0.0, f64::max);
     LoopMargins {
         kp_v_per_rad: kp,
         kd_v_per_rad_s: kd,
@@ -432,13 +471,34 @@ pub fn gain_range(c: &ControllerConfig) -> (f64, f64, f64, f64) {
     match c.mode {
         ControlMode::Pd => {
             let kp = clamp(c.kp0_v_per_rad, c.kp_min_v_per_rad, c.kp_max_v_per_rad);
-            let kd = clamp(c.kd0_v_per_rad_s, c.kd_min_v_per_rad_s, c.kd_max_v_per_rad_s);
+            let kd = clamp(
+                c.kd0_v_per_rad_s,
+                c.kd_min_v_per_rad_s,
+                c.kd_max_v_per_rad_s,
+            );
             (kp, kp, kd, kd)
         }
         ControlMode::FuzzyPd => {
-            let kp = |u: f64| clamp(c.kp0_v_per_rad + c.kkp_v_per_rad * u, c.kp_min_v_per_rad, c.kp_max_v_per_rad);
-            let kd = |u: f64| clamp(c.kd0_v_per_rad_s + c.kkd_v_s_per_rad * u, c.kd_min_v_per_rad_s, c.kd_max_v_per_rad_s);
-            (kp(UNIVERSE_MIN), kp(UNIVERSE_MAX), kd(UNIVERSE_MIN), kd(UNIVERSE_MAX))
+            let kp = |u: f64| {
+                clamp(
+                    c.kp0_v_per_rad + c.kkp_v_per_rad * u,
+                    c.kp_min_v_per_rad,
+                    c.kp_max_v_per_rad,
+                )
+            };
+            let kd = |u: f64| {
+                clamp(
+                    c.kd0_v_per_rad_s + c.kkd_v_s_per_rad * u,
+                    c.kd_min_v_per_rad_s,
+                    c.kd_max_v_per_rad_s,
+                )
+            };
+            (
+                kp(UNIVERSE_MIN),
+                kp(UNIVERSE_MAX),
+                kd(UNIVERSE_MIN),
+                kd(UNIVERSE_MAX),
+            )
         }
     }
 }
@@ -464,7 +524,10 @@ impl RangeReport {
     /// Whether every point meets `gm_db` and `pm_deg` and is stable.
     pub fn meets(&self, gm_db: f64, pm_deg: f64) -> bool {
         self.all_stable
-            && self.grid.iter().all(|m| m.gain_margin_db >= gm_db && m.phase_margin_deg >= pm_deg)
+            && self
+                .grid
+                .iter()
+                .all(|m| m.gain_margin_db >= gm_db && m.phase_margin_deg >= pm_deg)
     }
 }
 
@@ -472,10 +535,15 @@ impl RangeReport {
 /// the derivative term in the first sample after it, at the nominal Kd0: `Kd0·g·count` with
 /// `g = (1−a)/T` for the low-passed difference and `g = β/T` for the α–β observer.
 pub fn kd_volts_per_count(ctrl: &ControllerConfig, plant: &PlantConfig, period_s: f64) -> f64 {
-    let count_rad = core::f64::consts::TAU / (plant.counts_per_motor_rev() as f64 * plant.gear_ratio);
+    let count_rad =
+        core::f64::consts::TAU / (plant.counts_per_motor_rev() as f64 * plant.gear_ratio);
     let g = match ctrl.velocity_estimator() {
-        VelocityEstimator::Difference { cutoff_hz } => (1.0 - crate::controller::lowpass_pole(cutoff_hz, period_s)) / period_s,
-        VelocityEstimator::Observer { bandwidth_hz } => crate::controller::alpha_beta_gains(bandwidth_hz, period_s).1 / period_s,
+        VelocityEstimator::Difference { cutoff_hz } => {
+            (1.0 - crate::controller::lowpass_pole(cutoff_hz, period_s)) / period_s
+        }
+        VelocityEstimator::Observer { bandwidth_hz } => {
+            crate::controller::alpha_beta_gains(bandwidth_hz, period_s).1 / period_s
+        }
     };
     ctrl.kd0_v_per_rad_s * g * count_rad
 }
@@ -484,13 +552,25 @@ pub fn kd_volts_per_count(ctrl: &ControllerConfig, plant: &PlantConfig, period_s
 pub const RANGE_GRID: usize = 5;
 
 /// Margins for the nominal gains and over the fuzzy gain range of `ctrl`.
-pub fn analyze_range(ctrl: &ControllerConfig, plant: &PlantConfig, timing: &LoopTiming) -> Result<RangeReport, AnalysisError> {
+pub fn analyze_range(
+    ctrl: &ControllerConfig,
+    plant: &PlantConfig,
+    timing: &LoopTiming,
+) -> Result<RangeReport, AnalysisError> {
     let p = plant_discrete(plant, timing)?;
     let v = velocity_filter(ctrl.velocity_estimator(), timing.period_s);
     let range = gain_range(ctrl);
     let clamp = |x: f64, lo: f64, hi: f64| x.min(hi).max(lo).max(0.0);
-    let kp0 = clamp(ctrl.kp0_v_per_rad, ctrl.kp_min_v_per_rad, ctrl.kp_max_v_per_rad);
-    let kd0 = clamp(ctrl.kd0_v_per_rad_s, ctrl.kd_min_v_per_rad_s, ctrl.kd_max_v_per_rad_s);
+    let kp0 = clamp(
+        ctrl.kp0_v_per_rad,
+        ctrl.kp_min_v_per_rad,
+        ctrl.kp_max_v_per_rad,
+    );
+    let kd0 = clamp(
+        ctrl.kd0_v_per_rad_s,
+        ctrl.kd_min_v_per_rad_s,
+        ctrl.kd_max_v_per_rad_s,
+    );
     let nominal = margins(&p, &v, kp0, kd0, timing.period_s);
     let mut grid = Vec::with_capacity(RANGE_GRID * RANGE_GRID);
     let lerp = |a: f64, b: f64, i: usize| a + (b - a) * i as f64 / (RANGE_GRID - 1) as f64;
@@ -510,7 +590,14 @@ pub fn analyze_range(ctrl: &ControllerConfig, plant: &PlantConfig, timing: &Loop
         .min_by(|a, b| a.phase_margin_deg.total_cmp(&b.phase_margin_deg))
         .expect("grid is not empty");
     let all_stable = grid.iter().all(|m| m.stable) && nominal.stable;
-    Ok(RangeReport { nominal, worst_gain_margin, worst_phase_margin, grid, all_stable, range })
+    Ok(RangeReport {
+        nominal,
+        worst_gain_margin,
+        worst_phase_margin,
+        grid,
+        all_stable,
+        range,
+    })
 }
 
 #[cfg(test)]
@@ -518,7 +605,11 @@ mod tests {
     use super::*;
 
     fn timing(age: f64, cmd: f64) -> LoopTiming {
-        LoopTiming { period_s: 1e-3, feedback_age_s: age, command_delay_s: cmd }
+        LoopTiming {
+            period_s: 1e-3,
+            feedback_age_s: age,
+            command_delay_s: cmd,
+        }
     }
 
     /// Hand-checked case: a pure integrator `θ̇ = g·u` under P control with no delay is the
@@ -533,18 +624,33 @@ mod tests {
             c: DVector::from_column_slice(&[1.0]),
             d: 0.0,
         };
-        let none = Ss { a: DMatrix::zeros(0, 0), b: DVector::zeros(0), c: DVector::zeros(0), d: 0.0 };
+        let none = Ss {
+            a: DMatrix::zeros(0, 0),
+            b: DVector::zeros(0),
+            c: DVector::zeros(0),
+            d: 0.0,
+        };
         // Kp·g·T = 0.5: pole at 0.5. |L| = 1 where |z − 1| = 0.5, i.e. 2 sin(ωT/2) = 0.5.
         let kp = 250.0;
         let m = margins(&plant, &none, kp, 0.0, t);
         assert!(m.stable && (m.max_pole_radius - 0.5).abs() < 1e-9, "{m:?}");
         let wc = 2.0 * (0.25f64).asin() / t;
-        assert!((m.gain_crossover_hz - wc / core::f64::consts::TAU).abs() < 0.05, "{m:?}");
+        assert!(
+            (m.gain_crossover_hz - wc / core::f64::consts::TAU).abs() < 0.05,
+            "{m:?}"
+        );
         // arg L = −arg(z − 1) = −(π/2 + ωT/2): PM = 90° − ωT/2.
         let pm = 90.0 - (wc * t / 2.0).to_degrees();
-        assert!((m.phase_margin_deg - pm).abs() < 0.05, "{} vs {pm}", m.phase_margin_deg);
+        assert!(
+            (m.phase_margin_deg - pm).abs() < 0.05,
+            "{} vs {pm}",
+            m.phase_margin_deg
+        );
         // Phase reaches −180° at Nyquist, where |L| = 0.5/2: GM = 20·log10(4).
-        assert!((m.gain_margin_db - 20.0 * 4f64.log10()).abs() < 1e-6, "{m:?}");
+        assert!(
+            (m.gain_margin_db - 20.0 * 4f64.log10()).abs() < 1e-6,
+            "{m:?}"
+        );
         // Kp·g·T = 2.5: pole at −1.5, unstable and no gain margin left.
         let m = margins(&plant, &none, 1250.0, 0.0, t);
         assert!(!m.stable && (m.max_pole_radius - 1.5).abs() < 1e-9);
@@ -585,9 +691,15 @@ mod tests {
             }
         }
         for (k, (d, c)) in y_d.iter().zip(&y_c).enumerate() {
-            assert!((d - c).abs() <= 1e-4 * c.abs().max(1e-9) + 1e-12, "k={k}: {d} vs {c}");
+            assert!(
+                (d - c).abs() <= 1e-4 * c.abs().max(1e-9) + 1e-12,
+                "k={k}: {d} vs {c}"
+            );
         }
-        assert!(y_d[1].abs() > 0.0, "a 0.75-period delay acts within the first period");
+        assert!(
+            y_d[1].abs() > 0.0,
+            "a 0.75-period delay acts within the first period"
+        );
     }
 
     #[test]
@@ -617,7 +729,10 @@ mod tests {
             let z = Complex::new((w * t).cos(), (w * t).sin());
             let r = v.response(z);
             // Ideal differentiator: jω.
-            assert!((r.re).abs() < 0.01 * w && (r.im - w).abs() < 0.01 * w, "{est:?}: {r}");
+            assert!(
+                (r.re).abs() < 0.01 * w && (r.im - w).abs() < 0.01 * w,
+                "{est:?}: {r}"
+            );
         }
     }
 
@@ -631,15 +746,29 @@ mod tests {
         let literal = ControllerConfig::paper_literal();
         for t in [LoopTiming::stack(1e-3), timing(1.0e-3, 0.5e-3)] {
             let r = analyze_range(&tuned, &plant, &t).unwrap();
-            assert!(r.meets(6.0, 45.0), "{t:?}: worst GM {:?}, worst PM {:?}", r.worst_gain_margin, r.worst_phase_margin);
+            assert!(
+                r.meets(6.0, 45.0),
+                "{t:?}: worst GM {:?}, worst PM {:?}",
+                r.worst_gain_margin,
+                r.worst_phase_margin
+            );
             assert_eq!(r.grid.len(), RANGE_GRID * RANGE_GRID);
             assert_eq!(r.range, (75.0, 225.0, 4.0, 12.0));
             let l = analyze_range(&literal, &plant, &t).unwrap();
-            assert!(!l.nominal.stable && !l.all_stable && !l.meets(6.0, 45.0), "{t:?}: {:?}", l.nominal);
+            assert!(
+                !l.nominal.stable && !l.all_stable && !l.meets(6.0, 45.0),
+                "{t:?}: {:?}",
+                l.nominal
+            );
         }
         // With no delay at all (the paper's 1 µs MCU) the literal PD is closer but still not at
         // 1 kHz sampling: the sampling itself costs the phase.
-        let ideal = analyze_range(&ControllerConfig::paper_pd(), &plant, &LoopTiming::ideal(1e-3)).unwrap();
+        let ideal = analyze_range(
+            &ControllerConfig::paper_pd(),
+            &plant,
+            &LoopTiming::ideal(1e-3),
+        )
+        .unwrap();
         assert!(!ideal.meets(6.0, 45.0));
     }
 
@@ -648,7 +777,15 @@ mod tests {
         let p = PlantConfig::default();
         assert!(plant_discrete(&p, &timing(-1e-3, 0.0)).is_err());
         assert!(plant_discrete(&p, &timing(f64::NAN, 0.0)).is_err());
-        assert!(plant_discrete(&p, &LoopTiming { period_s: 0.0, feedback_age_s: 0.0, command_delay_s: 0.0 }).is_err());
+        assert!(plant_discrete(
+            &p,
+            &LoopTiming {
+                period_s: 0.0,
+                feedback_age_s: 0.0,
+                command_delay_s: 0.0
+            }
+        )
+        .is_err());
         assert!(plant_discrete(&p, &timing(0.1, 0.0)).is_err());
     }
 }

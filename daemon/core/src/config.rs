@@ -7,9 +7,9 @@
 //! file by one search order, [`locate`] (docs/CONFIG.md).
 
 use crate::controller::ControllerConfig;
+use crate::gravity::GravityConfig;
 use crate::kinematics::{FkMethod, GeometryConfig, Leg, Mechanism, Pose};
 use crate::plant::PlantConfig;
-use crate::gravity::GravityConfig;
 use crate::thermal::ThermalConfig;
 use serde::{Deserialize, Serialize};
 use std::ffi::OsString;
@@ -80,7 +80,12 @@ pub struct ConfigLocation {
 /// directory is never searched: an installed binary started from `/` (systemd) or from any
 /// directory reads the installed file.
 pub fn locate(flag: Option<&Path>) -> Result<ConfigLocation, ConfigError> {
-    locate_with(flag, std::env::var_os(ENV_CONFIG), std::env::current_exe().ok().as_deref(), Path::new(SYSTEM_CONFIG))
+    locate_with(
+        flag,
+        std::env::var_os(ENV_CONFIG),
+        std::env::current_exe().ok().as_deref(),
+        Path::new(SYSTEM_CONFIG),
+    )
 }
 
 /// [`locate`] with its inputs given (tests).
@@ -91,15 +96,27 @@ pub fn locate_with(
     system: &Path,
 ) -> Result<ConfigLocation, ConfigError> {
     if let Some(p) = flag {
-        return Ok(ConfigLocation { path: p.to_owned(), source: ConfigSource::Flag });
+        return Ok(ConfigLocation {
+            path: p.to_owned(),
+            source: ConfigSource::Flag,
+        });
     }
     if let Some(e) = env.filter(|e| !e.is_empty()) {
-        return Ok(ConfigLocation { path: PathBuf::from(e), source: ConfigSource::Env });
+        return Ok(ConfigLocation {
+            path: PathBuf::from(e),
+            source: ConfigSource::Env,
+        });
     }
-    let mut tried = vec![format!("--config (not given)"), format!("${ENV_CONFIG} (not set)")];
+    let mut tried = vec![
+        format!("--config (not given)"),
+        format!("${ENV_CONFIG} (not set)"),
+    ];
     match exe.and_then(checkout_of) {
         Some(root) => {
-            return Ok(ConfigLocation { path: root.join(CHECKOUT_CONFIG), source: ConfigSource::Checkout });
+            return Ok(ConfigLocation {
+                path: root.join(CHECKOUT_CONFIG),
+                source: ConfigSource::Checkout,
+            });
         }
         None => tried.push(format!(
             "{CHECKOUT_CONFIG} of a checkout ({} is not under a checkout's target/)",
@@ -107,7 +124,10 @@ pub fn locate_with(
         )),
     }
     if system.is_file() {
-        return Ok(ConfigLocation { path: system.to_owned(), source: ConfigSource::System });
+        return Ok(ConfigLocation {
+            path: system.to_owned(),
+            source: ConfigSource::System,
+        });
     }
     tried.push(format!("{} (absent)", system.display()));
     Err(ConfigError::NotFound { tried })
@@ -545,7 +565,14 @@ fn check_positive(key: &str, v: f64) -> Result<(), ConfigError> {
 /// [`Config::validate`], `plant.gear_efficiency` and `substep_s` in plant.rs, `thermal.*` in
 /// thermal.rs, `gravity.*` in gravity.rs.
 fn physical_bounds(c: &Config) -> Vec<(&'static str, f64, f64, f64, &'static str)> {
-    let (g, k, p, l, d, m) = (&c.geometry, &c.controller, &c.plant, &c.limits, &c.daemon, &c.motor_io);
+    let (g, k, p, l, d, m) = (
+        &c.geometry,
+        &c.controller,
+        &c.plant,
+        &c.limits,
+        &c.daemon,
+        &c.motor_io,
+    );
     let period_s = c.robot.period_s;
     const MECH: &str = "m: a hip mechanism fits within a metre";
     const SELV: &str = "V: the 60 V DC limit of a safety extra-low voltage";
@@ -557,67 +584,397 @@ fn physical_bounds(c: &Config) -> Vec<(&'static str, f64, f64, f64, &'static str
         ("geometry.h_m", g.h_m, -1.0, 1.0, MECH),
         ("geometry.r_m", g.r_m, 0.0, 1.0, MECH),
         ("geometry.l_m", g.l_m, 0.0, 1.0, MECH),
-        ("geometry.hip_centre_m[0]", g.hip_centre_m[0], -1.0, 1.0, MECH),
-        ("geometry.hip_centre_m[1]", g.hip_centre_m[1], -1.0, 1.0, MECH),
-        ("geometry.hip_centre_m[2]", g.hip_centre_m[2], -1.0, 1.0, MECH),
-        ("geometry.prismatic_min_m", g.prismatic_min_m, 0.0, 1.0, MECH),
-        ("geometry.prismatic_max_m", g.prismatic_max_m, 0.0, 1.0, MECH),
-        ("geometry.min_axis_distance_m", g.min_axis_distance_m, 0.0, 1.0, MECH),
-        ("controller.kp0_v_per_rad", k.kp0_v_per_rad, 0.0, 1e5, "V/rad: 1e5 V/rad saturates a 24 V drive at 0.014° of error"),
-        ("controller.kp_min_v_per_rad", k.kp_min_v_per_rad, 0.0, 1e5, "V/rad: as controller.kp0_v_per_rad"),
-        ("controller.kp_max_v_per_rad", k.kp_max_v_per_rad, 0.0, 1e5, "V/rad: as controller.kp0_v_per_rad"),
-        ("controller.kkp_v_per_rad", k.kkp_v_per_rad, 0.0, 1e5, "V/rad per fuzzy unit: as controller.kp0_v_per_rad"),
-        ("controller.kd0_v_per_rad_s", k.kd0_v_per_rad_s, 0.0, 1e4, "V/(rad/s): 1e4 saturates a 24 V drive at 0.14°/s of error rate"),
-        ("controller.kd_min_v_per_rad_s", k.kd_min_v_per_rad_s, 0.0, 1e4, "V/(rad/s): as controller.kd0_v_per_rad_s"),
-        ("controller.kd_max_v_per_rad_s", k.kd_max_v_per_rad_s, 0.0, 1e4, "V/(rad/s): as controller.kd0_v_per_rad_s"),
-        ("controller.kkd_v_s_per_rad", k.kkd_v_s_per_rad, 0.0, 1e4, "V·s/rad per fuzzy unit: as controller.kd0_v_per_rad_s"),
-        ("controller.ke_per_deg", k.ke_per_deg, 0.0, 1e3, "1/deg: the fuzzy universe ±3 spans at least ±0.003°"),
-        ("controller.kec_per_deg_s", k.kec_per_deg_s, 0.0, 1e3, "1/(deg/s): the fuzzy universe ±3 spans at least ±0.003°/s"),
-        ("controller.derivative_cutoff_hz", k.derivative_cutoff_hz, 0.0, 1e5, "Hz: beyond any sampling rate (≥ Nyquist is unfiltered)"),
-        ("controller.velocity_observer_hz", k.velocity_observer_hz, 0.0, 0.5 / period_s, "Hz: at most the Nyquist frequency of robot.period_s"),
-        ("controller.feedforward_acc_cutoff_hz", k.feedforward_acc_cutoff_hz, 0.0, 0.5 / period_s, "Hz: at most the Nyquist frequency of robot.period_s"),
-        ("controller.feedforward_lead_s", k.feedforward_lead_s, 0.0, 10.0 * period_s, "s: at most ten control periods"),
-        ("controller.velocity_ff_v_per_rad_s", k.velocity_ff_v_per_rad_s, 0.0, 100.0, "V/(rad/s): far above a motor's back-EMF through its gear"),
+        (
+            "geometry.hip_centre_m[0]",
+            g.hip_centre_m[0],
+            -1.0,
+            1.0,
+            MECH,
+        ),
+        (
+            "geometry.hip_centre_m[1]",
+            g.hip_centre_m[1],
+            -1.0,
+            1.0,
+            MECH,
+        ),
+        (
+            "geometry.hip_centre_m[2]",
+            g.hip_centre_m[2],
+            -1.0,
+            1.0,
+            MECH,
+        ),
+        (
+            "geometry.prismatic_min_m",
+            g.prismatic_min_m,
+            0.0,
+            1.0,
+            MECH,
+        ),
+        (
+            "geometry.prismatic_max_m",
+            g.prismatic_max_m,
+            0.0,
+            1.0,
+            MECH,
+        ),
+        (
+            "geometry.min_axis_distance_m",
+            g.min_axis_distance_m,
+            0.0,
+            1.0,
+            MECH,
+        ),
+        (
+            "controller.kp0_v_per_rad",
+            k.kp0_v_per_rad,
+            0.0,
+            1e5,
+            "V/rad: 1e5 V/rad saturates a 24 V drive at 0.014° of error",
+        ),
+        (
+            "controller.kp_min_v_per_rad",
+            k.kp_min_v_per_rad,
+            0.0,
+            1e5,
+            "V/rad: as controller.kp0_v_per_rad",
+        ),
+        (
+            "controller.kp_max_v_per_rad",
+            k.kp_max_v_per_rad,
+            0.0,
+            1e5,
+            "V/rad: as controller.kp0_v_per_rad",
+        ),
+        (
+            "controller.kkp_v_per_rad",
+            k.kkp_v_per_rad,
+            0.0,
+            1e5,
+            "V/rad per fuzzy unit: as controller.kp0_v_per_rad",
+        ),
+        (
+            "controller.kd0_v_per_rad_s",
+            k.kd0_v_per_rad_s,
+            0.0,
+            1e4,
+            "V/(rad/s): 1e4 saturates a 24 V drive at 0.14°/s of error rate",
+        ),
+        (
+            "controller.kd_min_v_per_rad_s",
+            k.kd_min_v_per_rad_s,
+            0.0,
+            1e4,
+            "V/(rad/s): as controller.kd0_v_per_rad_s",
+        ),
+        (
+            "controller.kd_max_v_per_rad_s",
+            k.kd_max_v_per_rad_s,
+            0.0,
+            1e4,
+            "V/(rad/s): as controller.kd0_v_per_rad_s",
+        ),
+        (
+            "controller.kkd_v_s_per_rad",
+            k.kkd_v_s_per_rad,
+            0.0,
+            1e4,
+            "V·s/rad per fuzzy unit: as controller.kd0_v_per_rad_s",
+        ),
+        (
+            "controller.ke_per_deg",
+            k.ke_per_deg,
+            0.0,
+            1e3,
+            "1/deg: the fuzzy universe ±3 spans at least ±0.003°",
+        ),
+        (
+            "controller.kec_per_deg_s",
+            k.kec_per_deg_s,
+            0.0,
+            1e3,
+            "1/(deg/s): the fuzzy universe ±3 spans at least ±0.003°/s",
+        ),
+        (
+            "controller.derivative_cutoff_hz",
+            k.derivative_cutoff_hz,
+            0.0,
+            1e5,
+            "Hz: beyond any sampling rate (≥ Nyquist is unfiltered)",
+        ),
+        (
+            "controller.velocity_observer_hz",
+            k.velocity_observer_hz,
+            0.0,
+            0.5 / period_s,
+            "Hz: at most the Nyquist frequency of robot.period_s",
+        ),
+        (
+            "controller.feedforward_acc_cutoff_hz",
+            k.feedforward_acc_cutoff_hz,
+            0.0,
+            0.5 / period_s,
+            "Hz: at most the Nyquist frequency of robot.period_s",
+        ),
+        (
+            "controller.feedforward_lead_s",
+            k.feedforward_lead_s,
+            0.0,
+            10.0 * period_s,
+            "s: at most ten control periods",
+        ),
+        (
+            "controller.velocity_ff_v_per_rad_s",
+            k.velocity_ff_v_per_rad_s,
+            0.0,
+            100.0,
+            "V/(rad/s): far above a motor's back-EMF through its gear",
+        ),
         ("controller.u_max_v", k.u_max_v, 0.0, 60.0, SELV),
         ("plant.rated_voltage_v", p.rated_voltage_v, 0.0, 60.0, SELV),
-        ("plant.rated_current_a", p.rated_current_a, 0.0, 50.0, DRIVE_A),
-        ("plant.current_limit_a", p.current_limit_a, 0.0, 50.0, DRIVE_A),
+        (
+            "plant.rated_current_a",
+            p.rated_current_a,
+            0.0,
+            50.0,
+            DRIVE_A,
+        ),
+        (
+            "plant.current_limit_a",
+            p.current_limit_a,
+            0.0,
+            50.0,
+            DRIVE_A,
+        ),
         ("plant.load_current_a", p.load_current_a, 0.0, 50.0, DRIVE_A),
-        ("plant.resistance_ohm", p.resistance_ohm, 0.0, 1e3, "Ω: a motor winding"),
-        ("plant.inductance_h", p.inductance_h, 0.0, 1.0, "H: a motor winding"),
-        ("plant.ce_v_per_rpm", p.ce_v_per_rpm, 0.0, 1.0, "V/rpm: a small DC motor"),
-        ("plant.rotor_inertia_kg_m2", p.rotor_inertia_kg_m2, 0.0, 1e-2, "kg·m²: a small DC motor's rotor"),
-        ("plant.joint_inertia_kg_m2", p.joint_inertia_kg_m2, 0.0, 10.0, "kg·m²: a whole leg about the hip is below 2 kg·m²"),
+        (
+            "plant.resistance_ohm",
+            p.resistance_ohm,
+            0.0,
+            1e3,
+            "Ω: a motor winding",
+        ),
+        (
+            "plant.inductance_h",
+            p.inductance_h,
+            0.0,
+            1.0,
+            "H: a motor winding",
+        ),
+        (
+            "plant.ce_v_per_rpm",
+            p.ce_v_per_rpm,
+            0.0,
+            1.0,
+            "V/rpm: a small DC motor",
+        ),
+        (
+            "plant.rotor_inertia_kg_m2",
+            p.rotor_inertia_kg_m2,
+            0.0,
+            1e-2,
+            "kg·m²: a small DC motor's rotor",
+        ),
+        (
+            "plant.joint_inertia_kg_m2",
+            p.joint_inertia_kg_m2,
+            0.0,
+            10.0,
+            "kg·m²: a whole leg about the hip is below 2 kg·m²",
+        ),
         ("plant.gear_ratio", p.gear_ratio, 0.0, 1e4, "a gearbox"),
-        ("plant.viscous_nm_s_per_rad", p.viscous_nm_s_per_rad, 0.0, 1.0, "N·m·s/rad at a small motor's shaft"),
-        ("plant.disturbance_torque_nm", p.disturbance_torque_nm, -10.0, 10.0, "N·m at a small motor's shaft"),
-        ("plant.encoder_cpr", f64::from(p.encoder_cpr), 1.0, f64::from(1u32 << 24), "lines per revolution"),
-        ("limits.max_rate_deg_s", l.max_rate_deg_s, 0.0, 500.0, "°/s: above any hip exercise"),
-        ("limits.max_accel_deg_s2", l.max_accel_deg_s2, 0.0, 10_000.0, "°/s²: four times the shipped limit"),
-        ("limits.max_tracking_error_deg", l.max_tracking_error_deg, 0.0, 20.0, "°: a larger error is no longer tracking"),
-        ("limits.pose_margin_deg", l.pose_margin_deg, 0.0, 10.0, "°: that far past the range of motion is an injury"),
-        ("limits.setpoint_jump_deg", l.setpoint_jump_deg, 0.0, 10.0, "°: a step, not a stream"),
+        (
+            "plant.viscous_nm_s_per_rad",
+            p.viscous_nm_s_per_rad,
+            0.0,
+            1.0,
+            "N·m·s/rad at a small motor's shaft",
+        ),
+        (
+            "plant.disturbance_torque_nm",
+            p.disturbance_torque_nm,
+            -10.0,
+            10.0,
+            "N·m at a small motor's shaft",
+        ),
+        (
+            "plant.encoder_cpr",
+            f64::from(p.encoder_cpr),
+            1.0,
+            f64::from(1u32 << 24),
+            "lines per revolution",
+        ),
+        (
+            "limits.max_rate_deg_s",
+            l.max_rate_deg_s,
+            0.0,
+            500.0,
+            "°/s: above any hip exercise",
+        ),
+        (
+            "limits.max_accel_deg_s2",
+            l.max_accel_deg_s2,
+            0.0,
+            10_000.0,
+            "°/s²: four times the shipped limit",
+        ),
+        (
+            "limits.max_tracking_error_deg",
+            l.max_tracking_error_deg,
+            0.0,
+            20.0,
+            "°: a larger error is no longer tracking",
+        ),
+        (
+            "limits.pose_margin_deg",
+            l.pose_margin_deg,
+            0.0,
+            10.0,
+            "°: that far past the range of motion is an injury",
+        ),
+        (
+            "limits.setpoint_jump_deg",
+            l.setpoint_jump_deg,
+            0.0,
+            10.0,
+            "°: a step, not a stream",
+        ),
         ("limits.max_current_a", l.max_current_a, 0.0, 50.0, DRIVE_A),
-        ("limits.max_condition", l.max_condition, 1.0, 1e6, "a Jacobian that badly conditioned is singular"),
+        (
+            "limits.max_condition",
+            l.max_condition,
+            1.0,
+            1e6,
+            "a Jacobian that badly conditioned is singular",
+        ),
         ("limits.supply_v", l.supply_v[1], 0.0, 60.0, SELV),
-        ("daemon.feedback_timeout_cycles", f64::from(d.feedback_timeout_cycles), 1.0, (0.5 / period_s).round(), "cycles: a dead motor-io faults within 0.5 s"),
-        ("daemon.max_late_cycles_in_row", f64::from(d.max_late_cycles_in_row), 1.0, (1.0 / period_s).round(), "cycles: at most 1 s of control periods"),
-        ("daemon.setpoint_hold_s", d.setpoint_hold_s, 0.0, 1.0, "s: a lost planner is noticed within 1 s"),
-        ("daemon.setpoint_stop_s", d.setpoint_stop_s, 0.0, 5.0, "s: a lost planner's motion stops within 5 s"),
-        ("daemon.motor_io_dead_s", d.motor_io_dead_s, 0.0, 1.0, "s: a dead motor-io is noticed within 1 s"),
-        ("daemon.cpu", d.cpu as f64, 0.0, 1023.0, "a CPU index (CPU_SETSIZE)"),
-        ("motor_io.cpu", m.cpu as f64, 0.0, 1023.0, "a CPU index (CPU_SETSIZE)"),
-        ("motor_io.drive_command_timeout_ms", f64::from(m.drive_command_timeout_ms), 0.0, 1000.0, "ms: a drive without commands stops within 1 s"),
-        ("motor_io.heartbeat_timeout_ms", f64::from(m.heartbeat_timeout_ms), 0.0, 5000.0, "ms: a lost CAN drive is noticed within 5 s"),
-        ("motor_io.serial_baud", f64::from(m.serial_baud), 1.0, 12e6, "baud: a USB serial link"),
-        ("motor_io.can_bitrate_bps", f64::from(m.can_bitrate_bps), 1.0, 1e6, "bit/s: classical CAN"),
-        ("logger.idle_rate_hz", c.logger.idle_rate_hz, 0.0, 1.0 / period_s, "Hz: at most the control rate"),
-        ("logger.session_end_s", c.logger.session_end_s, 0.0, 3600.0, "s: a pause of an hour ends a session"),
-        ("logger.idle_recording_s", c.logger.idle_recording_s, 60.0, 86_400.0, "s: a minute to a day per idle recording"),
-        ("logger.part_max_mb", c.logger.part_max_mb, 1.0, 4096.0, "MB: a part a viewer opens (≤ 4 GB)"),
-        ("logger.max_total_gb", c.logger.max_total_gb, 0.01, 100_000.0, "GB: 10 MB to 100 TB of recordings"),
-        ("logger.max_age_days", c.logger.max_age_days, 1.0 / 24.0, 36_500.0, "days: an hour to a century"),
-        ("logger.retry_s", c.logger.retry_s, 0.1, 60.0, "s: a freed disk is noticed within a minute"),
+        (
+            "daemon.feedback_timeout_cycles",
+            f64::from(d.feedback_timeout_cycles),
+            1.0,
+            (0.5 / period_s).round(),
+            "cycles: a dead motor-io faults within 0.5 s",
+        ),
+        (
+            "daemon.max_late_cycles_in_row",
+            f64::from(d.max_late_cycles_in_row),
+            1.0,
+            (1.0 / period_s).round(),
+            "cycles: at most 1 s of control periods",
+        ),
+        (
+            "daemon.setpoint_hold_s",
+            d.setpoint_hold_s,
+            0.0,
+            1.0,
+            "s: a lost planner is noticed within 1 s",
+        ),
+        (
+            "daemon.setpoint_stop_s",
+            d.setpoint_stop_s,
+            0.0,
+            5.0,
+            "s: a lost planner's motion stops within 5 s",
+        ),
+        (
+            "daemon.motor_io_dead_s",
+            d.motor_io_dead_s,
+            0.0,
+            1.0,
+            "s: a dead motor-io is noticed within 1 s",
+        ),
+        (
+            "daemon.cpu",
+            d.cpu as f64,
+            0.0,
+            1023.0,
+            "a CPU index (CPU_SETSIZE)",
+        ),
+        (
+            "motor_io.cpu",
+            m.cpu as f64,
+            0.0,
+            1023.0,
+            "a CPU index (CPU_SETSIZE)",
+        ),
+        (
+            "motor_io.drive_command_timeout_ms",
+            f64::from(m.drive_command_timeout_ms),
+            0.0,
+            1000.0,
+            "ms: a drive without commands stops within 1 s",
+        ),
+        (
+            "motor_io.heartbeat_timeout_ms",
+            f64::from(m.heartbeat_timeout_ms),
+            0.0,
+            5000.0,
+            "ms: a lost CAN drive is noticed within 5 s",
+        ),
+        (
+            "motor_io.serial_baud",
+            f64::from(m.serial_baud),
+            1.0,
+            12e6,
+            "baud: a USB serial link",
+        ),
+        (
+            "motor_io.can_bitrate_bps",
+            f64::from(m.can_bitrate_bps),
+            1.0,
+            1e6,
+            "bit/s: classical CAN",
+        ),
+        (
+            "logger.idle_rate_hz",
+            c.logger.idle_rate_hz,
+            0.0,
+            1.0 / period_s,
+            "Hz: at most the control rate",
+        ),
+        (
+            "logger.session_end_s",
+            c.logger.session_end_s,
+            0.0,
+            3600.0,
+            "s: a pause of an hour ends a session",
+        ),
+        (
+            "logger.idle_recording_s",
+            c.logger.idle_recording_s,
+            60.0,
+            86_400.0,
+            "s: a minute to a day per idle recording",
+        ),
+        (
+            "logger.part_max_mb",
+            c.logger.part_max_mb,
+            1.0,
+            4096.0,
+            "MB: a part a viewer opens (≤ 4 GB)",
+        ),
+        (
+            "logger.max_total_gb",
+            c.logger.max_total_gb,
+            0.01,
+            100_000.0,
+            "GB: 10 MB to 100 TB of recordings",
+        ),
+        (
+            "logger.max_age_days",
+            c.logger.max_age_days,
+            1.0 / 24.0,
+            36_500.0,
+            "days: an hour to a century",
+        ),
+        (
+            "logger.retry_s",
+            c.logger.retry_s,
+            0.1,
+            60.0,
+            "s: a freed disk is noticed within a minute",
+        ),
     ]
 }
 
@@ -628,14 +985,22 @@ pub const ROM_GRID_POINTS: usize = 7;
 impl Config {
     /// Parse TOML text and validate it. `origin` names the source in error messages.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
-        let parse = |e: toml::de::Error| ConfigError::Parse { path: origin.to_string(), message: e.to_string() };
+        let parse = |e: toml::de::Error| ConfigError::Parse {
+            path: origin.to_string(),
+            message: e.to_string(),
+        };
         // The version first: a file of another schema is refused as such, not by the first key
         // this build does not know.
         let table: toml::Table = toml::from_str(text).map_err(parse)?;
         match table.get("version") {
             None => {}
             Some(toml::Value::Integer(v)) if *v == i64::from(CONFIG_VERSION) => {}
-            Some(v) => return Err(ConfigError::Version { path: origin.to_string(), found: v.to_string() }),
+            Some(v) => {
+                return Err(ConfigError::Version {
+                    path: origin.to_string(),
+                    found: v.to_string(),
+                })
+            }
         }
         let cfg: Config = toml::from_str(text).map_err(parse)?;
         cfg.validate()?;
@@ -687,7 +1052,9 @@ impl Config {
         // unreachable initial pose). The comparison also refuses NaN.
         for (key, v, lo, hi, why) in physical_bounds(self) {
             if !(v >= lo && v <= hi) {
-                return Err(ConfigError::Invalid(format!("{key}: {v} outside [{lo}, {hi}] ({why})")));
+                return Err(ConfigError::Invalid(format!(
+                    "{key}: {v} outside [{lo}, {hi}] ({why})"
+                )));
             }
         }
         self.geometry
@@ -828,8 +1195,7 @@ impl Config {
             }
         }
         let period_us = r.period_s * 1e6;
-        if m.sample_lead_us == 0 || f64::from(m.sample_lead_us) > period_us * MAX_SAMPLE_LEAD_FRAC
-        {
+        if m.sample_lead_us == 0 || f64::from(m.sample_lead_us) > period_us * MAX_SAMPLE_LEAD_FRAC {
             return Err(ConfigError::Invalid(format!(
                 "motor_io.sample_lead_us: {} µs must be > 0 and at most {:.0} % of the period \
                  ({} µs): the rest is the daemon's wake-up, compute and the command's way to the \
@@ -844,7 +1210,9 @@ impl Config {
                 "motor_io.serial_baud / can_bitrate_bps: must be > 0".into(),
             ));
         }
-        if !(m.max_voltage_rise_v_per_ms > 0.0 && m.max_voltage_rise_v_per_ms <= self.plant.rated_voltage_v) {
+        if !(m.max_voltage_rise_v_per_ms > 0.0
+            && m.max_voltage_rise_v_per_ms <= self.plant.rated_voltage_v)
+        {
             return Err(ConfigError::Invalid(format!(
                 "motor_io.max_voltage_rise_v_per_ms: {} V/ms must be > 0 and at most plant.rated_voltage_v ({} V)",
                 m.max_voltage_rise_v_per_ms, self.plant.rated_voltage_v
@@ -867,7 +1235,8 @@ impl Config {
             )));
         }
         let ranges = [l.alpha_deg, l.beta_deg, l.gamma_deg];
-        let at = |r: [f64; 2], i: usize| r[0] + (r[1] - r[0]) * i as f64 / (ROM_GRID_POINTS - 1) as f64;
+        let at =
+            |r: [f64; 2], i: usize| r[0] + (r[1] - r[0]) * i as f64 / (ROM_GRID_POINTS - 1) as f64;
         for &leg in &self.robot.legs {
             let mech = Mechanism::new(&self.geometry, leg);
             for i in 0..ROM_GRID_POINTS {
@@ -882,7 +1251,9 @@ impl Config {
                                 deg[0], deg[1], deg[2]
                             ))
                         };
-                        let ik = mech.ik(&pose).map_err(|e| fail(format!("is not reachable: {e}")))?;
+                        let ik = mech
+                            .ik(&pose)
+                            .map_err(|e| fail(format!("is not reachable: {e}")))?;
                         for (n, th) in ik.theta_rad.iter().enumerate() {
                             let th_deg = th.to_degrees();
                             if !(th_deg >= l.joint_deg[0] && th_deg <= l.joint_deg[1]) {
@@ -907,7 +1278,6 @@ impl Config {
         Ok(())
     }
 }
-
 
 #[cfg(test)]
 mod tests {
@@ -936,17 +1306,38 @@ mod tests {
     /// does not know (a newer schema).
     #[test]
     fn the_version_is_checked_first() {
-        assert_eq!(Config::from_toml_str("", "t").unwrap().version, CONFIG_VERSION);
-        assert_eq!(Config::from_toml_str("version = 1\n", "t").unwrap(), Config::default());
-        for text in ["version = 2\n", "version = 0\n", "version = \"1\"\n", "version = 2\n[logger]\nnew_key = 1\n"] {
+        assert_eq!(
+            Config::from_toml_str("", "t").unwrap().version,
+            CONFIG_VERSION
+        );
+        assert_eq!(
+            Config::from_toml_str("version = 1\n", "t").unwrap(),
+            Config::default()
+        );
+        for text in [
+            "version = 2\n",
+            "version = 0\n",
+            "version = \"1\"\n",
+            "version = 2\n[logger]\nnew_key = 1\n",
+        ] {
             let e = Config::from_toml_str(text, "f.toml").unwrap_err();
             assert!(matches!(e, ConfigError::Version { .. }), "{text:?} → {e}");
             let m = e.to_string();
-            assert!(m.contains("f.toml") && m.contains(&format!("reads version {CONFIG_VERSION}")), "{m}");
+            assert!(
+                m.contains("f.toml") && m.contains(&format!("reads version {CONFIG_VERSION}")),
+                "{m}"
+            );
         }
         // the shipped files carry the key
-        for text in [include_str!("../../../config/hiprehab.toml"), include_str!("../../../tests/vm/stack-config/hiprehab.toml")] {
-            assert!(text.lines().any(|l| l.trim_start().starts_with("version = 1")), "no `version = 1` line");
+        for text in [
+            include_str!("../../../config/hiprehab.toml"),
+            include_str!("../../../tests/vm/stack-config/hiprehab.toml"),
+        ] {
+            assert!(
+                text.lines()
+                    .any(|l| l.trim_start().starts_with("version = 1")),
+                "no `version = 1` line"
+            );
         }
     }
 
@@ -959,14 +1350,24 @@ mod tests {
             ("[logger]\nmax_age_days = 0.0\n", "logger.max_age_days"),
             ("[logger]\npart_max_mb = 0.5\n", "logger.part_max_mb"),
             ("[logger]\nretry_s = nan\n", "logger.retry_s"),
-            ("[logger]\nidle_recording_s = 10.0\n", "logger.idle_recording_s"),
+            (
+                "[logger]\nidle_recording_s = 10.0\n",
+                "logger.idle_recording_s",
+            ),
             ("[logger]\nrecord = \"sometimes\"\n", "record"),
         ] {
             let e = Config::from_toml_str(text, "t").unwrap_err().to_string();
             assert!(e.contains(key), "{text:?} → {e}");
         }
-        let c = Config::from_toml_str("[logger]\nrecord = \"continuous\"\nidle_rate_hz = 0.0\n", "t").unwrap();
-        assert_eq!((c.logger.record, c.logger.idle_rate_hz), (RecordMode::Continuous, 0.0));
+        let c = Config::from_toml_str(
+            "[logger]\nrecord = \"continuous\"\nidle_rate_hz = 0.0\n",
+            "t",
+        )
+        .unwrap();
+        assert_eq!(
+            (c.logger.record, c.logger.idle_rate_hz),
+            (RecordMode::Continuous, 0.0)
+        );
     }
 
     /// The search order of every binary: --config, $HIPREHAB_CONFIG, the checkout of the
@@ -987,20 +1388,63 @@ mod tests {
         let flag = Path::new("/x/flag.toml");
         let env = || Some(OsString::from("/x/env.toml"));
         let at = |f, e, x: &Path| locate_with(f, e, Some(x), &system).unwrap();
-        assert_eq!(at(Some(flag), env(), &in_checkout), ConfigLocation { path: flag.into(), source: ConfigSource::Flag });
-        assert_eq!(at(None, env(), &in_checkout), ConfigLocation { path: "/x/env.toml".into(), source: ConfigSource::Env });
-        assert_eq!(at(None, Some(OsString::new()), &in_checkout).source, ConfigSource::Checkout);
-        assert_eq!(at(None, None, &in_checkout), ConfigLocation { path: root.join(CHECKOUT_CONFIG), source: ConfigSource::Checkout });
-        assert_eq!(at(None, None, &root.join("target/release/hiprehab")).source, ConfigSource::Checkout);
-        assert_eq!(at(None, None, &installed), ConfigLocation { path: system.clone(), source: ConfigSource::System });
+        assert_eq!(
+            at(Some(flag), env(), &in_checkout),
+            ConfigLocation {
+                path: flag.into(),
+                source: ConfigSource::Flag
+            }
+        );
+        assert_eq!(
+            at(None, env(), &in_checkout),
+            ConfigLocation {
+                path: "/x/env.toml".into(),
+                source: ConfigSource::Env
+            }
+        );
+        assert_eq!(
+            at(None, Some(OsString::new()), &in_checkout).source,
+            ConfigSource::Checkout
+        );
+        assert_eq!(
+            at(None, None, &in_checkout),
+            ConfigLocation {
+                path: root.join(CHECKOUT_CONFIG),
+                source: ConfigSource::Checkout
+            }
+        );
+        assert_eq!(
+            at(None, None, &root.join("target/release/hiprehab")).source,
+            ConfigSource::Checkout
+        );
+        assert_eq!(
+            at(None, None, &installed),
+            ConfigLocation {
+                path: system.clone(),
+                source: ConfigSource::System
+            }
+        );
         // a `target/` that is not a checkout's (no Cargo.toml beside it) is not one
         std::fs::remove_file(root.join("Cargo.toml")).unwrap();
         assert_eq!(at(None, None, &in_checkout).source, ConfigSource::System);
         std::fs::remove_file(&system).unwrap();
-        let e = locate_with(None, None, Some(&installed), &system).unwrap_err().to_string();
-        assert!(e.contains("HIPREHAB_CONFIG") && e.contains(&system.display().to_string()) && e.contains("--config"), "{e}");
+        let e = locate_with(None, None, Some(&installed), &system)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("HIPREHAB_CONFIG")
+                && e.contains(&system.display().to_string())
+                && e.contains("--config"),
+            "{e}"
+        );
         // this test binary itself runs from the repository's target/
-        let here = locate_with(None, None, std::env::current_exe().ok().as_deref(), Path::new("/nonexistent")).unwrap();
+        let here = locate_with(
+            None,
+            None,
+            std::env::current_exe().ok().as_deref(),
+            Path::new("/nonexistent"),
+        )
+        .unwrap();
         assert_eq!(here.source, ConfigSource::Checkout);
         Config::load(&here.path).unwrap();
     }
@@ -1024,24 +1468,43 @@ mod tests {
     #[test]
     fn every_numeric_key_has_a_physical_upper_bound_named_in_the_error() {
         for (text, key) in [
-            ("[daemon]\nfeedback_timeout_cycles = 4294967295\n", "daemon.feedback_timeout_cycles"),
+            (
+                "[daemon]\nfeedback_timeout_cycles = 4294967295\n",
+                "daemon.feedback_timeout_cycles",
+            ),
             ("[limits]\nsupply_v = [12.0, 1000.0]\n", "limits.supply_v"),
             ("[controller]\nu_max_v = 1000.0\n", "controller.u_max_v"),
             ("[limits]\nmax_current_a = 1e9\n", "limits.max_current_a"),
             ("[limits]\nmax_rate_deg_s = 1e9\n", "limits.max_rate_deg_s"),
-            ("[daemon]\nmotor_io_dead_s = 1e9\n", "daemon.motor_io_dead_s"),
+            (
+                "[daemon]\nmotor_io_dead_s = 1e9\n",
+                "daemon.motor_io_dead_s",
+            ),
         ] {
             let e = Config::from_toml_str(text, "t").unwrap_err().to_string();
             assert!(e.contains(key) && e.contains("outside"), "{text:?} → {e}");
         }
-        let integer = ["plant.encoder_cpr", "daemon.feedback_timeout_cycles", "daemon.max_late_cycles_in_row", "daemon.cpu", "motor_io.cpu",
-            "motor_io.drive_command_timeout_ms", "motor_io.heartbeat_timeout_ms", "motor_io.serial_baud", "motor_io.can_bitrate_bps"];
+        let integer = [
+            "plant.encoder_cpr",
+            "daemon.feedback_timeout_cycles",
+            "daemon.max_late_cycles_in_row",
+            "daemon.cpu",
+            "motor_io.cpu",
+            "motor_io.drive_command_timeout_ms",
+            "motor_io.heartbeat_timeout_ms",
+            "motor_io.serial_baud",
+            "motor_io.can_bitrate_bps",
+        ];
         let table = physical_bounds(&Config::default());
         assert!(table.len() >= 55);
         for (key, _, _, hi, _) in table {
             let (section, field) = key.split_once('.').unwrap();
             let over = hi.abs() * 2.0 + 1.0;
-            let value = if integer.contains(&key) { format!("{}", over.min(f64::from(u32::MAX)) as u64) } else { format!("{over:e}") };
+            let value = if integer.contains(&key) {
+                format!("{}", over.min(f64::from(u32::MAX)) as u64)
+            } else {
+                format!("{over:e}")
+            };
             let line = match field {
                 "supply_v" => format!("supply_v = [12.0, {value}]"),
                 f if f.starts_with("hip_centre_m[") => {
@@ -1062,25 +1525,48 @@ mod tests {
     /// IK fails inside the range of motion, were accepted and failed only at run time.
     #[test]
     fn the_kinematics_are_checked_over_the_whole_range_of_motion() {
-        let e = Config::from_toml_str("[limits]\njoint_deg = [5.0, 60.0]\n", "t").unwrap_err().to_string();
-        assert!(e.contains("limits.joint_deg") && e.contains("neutral"), "{e}");
+        let e = Config::from_toml_str("[limits]\njoint_deg = [5.0, 60.0]\n", "t")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("limits.joint_deg") && e.contains("neutral"),
+            "{e}"
+        );
         // A joint range the range of motion needs more of.
-        let e = Config::from_toml_str("[limits]\njoint_deg = [-20.0, 20.0]\n", "t").unwrap_err().to_string();
-        assert!(e.contains("limits.alpha_deg/beta_deg/gamma_deg") && e.contains("limits.joint_deg") && e.contains("motor"), "{e}");
+        let e = Config::from_toml_str("[limits]\njoint_deg = [-20.0, 20.0]\n", "t")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("limits.alpha_deg/beta_deg/gamma_deg")
+                && e.contains("limits.joint_deg")
+                && e.contains("motor"),
+            "{e}"
+        );
         // A prismatic stroke that only just holds the neutral pose: IK fails inside the range.
         let g = GeometryConfig::default();
-        let neutral = Mechanism::new(&g, Leg::Right).ik(&Pose::ZERO).unwrap().prismatic_m;
+        let neutral = Mechanism::new(&g, Leg::Right)
+            .ik(&Pose::ZERO)
+            .unwrap()
+            .prismatic_m;
         let longest = neutral.iter().copied().fold(0.0, f64::max);
         let text = format!("[geometry]\nprismatic_max_m = {}\n", longest + 1e-3);
         let e = Config::from_toml_str(&text, "t").unwrap_err().to_string();
         assert!(e.contains("not reachable") && e.contains("Right"), "{e}");
         // The left leg is checked too (its own IK, the mirror image).
-        let text = format!("[robot]\nlegs = [\"left\"]\n[geometry]\nprismatic_max_m = {}\n", longest + 1e-3);
+        let text = format!(
+            "[robot]\nlegs = [\"left\"]\n[geometry]\nprismatic_max_m = {}\n",
+            longest + 1e-3
+        );
         let e = Config::from_toml_str(&text, "t").unwrap_err().to_string();
         assert!(e.contains("not reachable") && e.contains("Left"), "{e}");
         // A condition bound the range of motion exceeds.
-        let e = Config::from_toml_str("[limits]\nmax_condition = 1.0\n", "t").unwrap_err().to_string();
-        assert!(e.contains("limits.max_condition") && e.contains("condition of"), "{e}");
+        let e = Config::from_toml_str("[limits]\nmax_condition = 1.0\n", "t")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("limits.max_condition") && e.contains("condition of"),
+            "{e}"
+        );
         // Both legs of the shipped range pass.
         Config::from_toml_str("[robot]\nlegs = [\"right\", \"left\"]\n", "t").unwrap();
     }

@@ -231,7 +231,10 @@ impl ControllerConfig {
     /// The paper's plain PD taken literally (section 4.2): Kp = 2200 V/rad, Kd = 200 V/(rad/s),
     /// other fields as [`ControllerConfig::paper_literal`].
     pub fn paper_pd() -> Self {
-        Self { mode: ControlMode::Pd, ..Self::paper_literal() }
+        Self {
+            mode: ControlMode::Pd,
+            ..Self::paper_literal()
+        }
     }
 
     /// The preset for the stack at 1 kHz (the default; docs/CONTROL.md): the paper's structure
@@ -310,7 +313,9 @@ impl ControllerConfig {
                 value: self.u_max_v,
             });
         }
-        if self.velocity_estimator == VelocityEstimatorKind::Observer && self.velocity_observer_hz <= 0.0 {
+        if self.velocity_estimator == VelocityEstimatorKind::Observer
+            && self.velocity_observer_hz <= 0.0
+        {
             return Err(ControllerConfigError::NotPositive {
                 field: "velocity_observer_hz",
                 value: self.velocity_observer_hz,
@@ -404,7 +409,13 @@ impl FeedForward {
     /// consecutive rates, which amplifies the jitter of a setpoint stream) is low-passed at
     /// `acc_cutoff_hz` (0 = unfiltered).
     pub fn new(plant: PlantConfig, dt_s: f64, acc_cutoff_hz: f64) -> Self {
-        Self { plant, dt_s, acc_pole: lowpass_pole(acc_cutoff_hz, dt_s), prev_vel_rad_s: None, acc_rad_s2: 0.0 }
+        Self {
+            plant,
+            dt_s,
+            acc_pole: lowpass_pole(acc_cutoff_hz, dt_s),
+            prev_vel_rad_s: None,
+            acc_rad_s2: 0.0,
+        }
     }
 
     /// Forgets the previous reference rate (the next update has zero acceleration).
@@ -433,14 +444,23 @@ impl FeedForward {
             _ => 0.0,
         };
         self.prev_vel_rad_s = Some(vel_rad_s);
-        self.plant.feedforward_v(vel_rad_s + self.acc_rad_s2 * lead_s, self.acc_rad_s2, load_joint_nm)
+        self.plant.feedforward_v(
+            vel_rad_s + self.acc_rad_s2 * lead_s,
+            self.acc_rad_s2,
+            load_joint_nm,
+        )
     }
 }
 
 /// The reference at the measurement's sample time: the daemon's reference is for its wake-up,
 /// the measurement is `age_s` older, so the error compares like with like (a first-order
 /// extrapolation back: `θ − θ̇·age`, `θ̇ − θ̈·age`). Returns `(angle, rate)`.
-pub fn reference_at_sample(pos_rad: f64, vel_rad_s: f64, acc_rad_s2: f64, age_s: f64) -> (f64, f64) {
+pub fn reference_at_sample(
+    pos_rad: f64,
+    vel_rad_s: f64,
+    acc_rad_s2: f64,
+    age_s: f64,
+) -> (f64, f64) {
     (pos_rad - vel_rad_s * age_s, vel_rad_s - acc_rad_s2 * age_s)
 }
 
@@ -591,10 +611,25 @@ impl MotorController {
         if !self.operational {
             return ControlOutput::default();
         }
-        let StepInput { ref_rad, ref_vel_rad_s, meas_rad, meas_sample_ns, ref_acc_rad_s2, u_ff_v } = *input;
-        let ref_acc_rad_s2 = if ref_acc_rad_s2.is_finite() { ref_acc_rad_s2 } else { 0.0 };
+        let StepInput {
+            ref_rad,
+            ref_vel_rad_s,
+            meas_rad,
+            meas_sample_ns,
+            ref_acc_rad_s2,
+            u_ff_v,
+        } = *input;
+        let ref_acc_rad_s2 = if ref_acc_rad_s2.is_finite() {
+            ref_acc_rad_s2
+        } else {
+            0.0
+        };
         let e_rad = ref_rad - meas_rad;
-        let u_ff_v = if self.cfg.model_feedforward { u_ff_v } else { 0.0 };
+        let u_ff_v = if self.cfg.model_feedforward {
+            u_ff_v
+        } else {
+            0.0
+        };
         if !(e_rad.is_finite() && ref_vel_rad_s.is_finite() && u_ff_v.is_finite()) {
             // (also catches non-finite ref_rad / meas_rad)
             self.steps_since_valid = self.steps_since_valid.saturating_add(1);
@@ -603,7 +638,8 @@ impl MotorController {
         let edot_rad_s = match self.cfg.velocity_estimator {
             VelocityEstimatorKind::Difference => {
                 if self.initialised {
-                    let raw = (e_rad - self.e_prev_rad) / (self.dt_s * f64::from(self.steps_since_valid));
+                    let raw =
+                        (e_rad - self.e_prev_rad) / (self.dt_s * f64::from(self.steps_since_valid));
                     let a = self.filter_pole;
                     a * self.edot_filt_rad_s + (1.0 - a) * raw
                 } else {
@@ -735,13 +771,31 @@ mod tests {
             // 0.6 .. 1.4 ms intervals
             t_ns += 600_000 + (k * 7919 % 9) * 100_000;
             let theta = rate * t_ns as f64 * 1e-9;
-            c.step_at(&StepInput { ref_rad: 0.0, ref_vel_rad_s: 0.0, meas_rad: theta, meas_sample_ns: t_ns, ..Default::default() });
+            c.step_at(&StepInput {
+                ref_rad: 0.0,
+                ref_vel_rad_s: 0.0,
+                meas_rad: theta,
+                meas_sample_ns: t_ns,
+                ..Default::default()
+            });
         }
-        assert!((c.velocity_estimate_rad_s() - rate).abs() < 1e-6, "{}", c.velocity_estimate_rad_s());
+        assert!(
+            (c.velocity_estimate_rad_s() - rate).abs() < 1e-6,
+            "{}",
+            c.velocity_estimate_rad_s()
+        );
         // Nominal-period differences would be wrong by the interval ratio.
         let before = c.velocity_estimate_rad_s();
-        c.step_at(&StepInput { meas_rad: 5.0, meas_sample_ns: t_ns, ..Default::default() });
-        assert_eq!(c.velocity_estimate_rad_s(), before, "same sample time: no update");
+        c.step_at(&StepInput {
+            meas_rad: 5.0,
+            meas_sample_ns: t_ns,
+            ..Default::default()
+        });
+        assert_eq!(
+            c.velocity_estimate_rad_s(),
+            before,
+            "same sample time: no update"
+        );
     }
 
     /// One encoder count (the default encoder: 2π/(8000·100) rad at the joint) steps the Kd term
@@ -756,27 +810,57 @@ mod tests {
         let o = c.step(0.0, 0.0, count);
         let a = lowpass_pole(200.0, dt);
         let expect = 200.0 * (1.0 - a) * count / dt; // ≈ 1.12 V
-        assert!((o.u_v.abs() - (expect + 2200.0 * count)).abs() < 1e-9, "{}", o.u_v);
-        let tuned = ControllerConfig { mode: ControlMode::Pd, kp0_v_per_rad: 0.0, ..ControllerConfig::tuned_1khz() };
+        assert!(
+            (o.u_v.abs() - (expect + 2200.0 * count)).abs() < 1e-9,
+            "{}",
+            o.u_v
+        );
+        let tuned = ControllerConfig {
+            mode: ControlMode::Pd,
+            kp0_v_per_rad: 0.0,
+            ..ControllerConfig::tuned_1khz()
+        };
         let mut c = MotorController::new(tuned, dt);
         c.step(0.0, 0.0, 0.0);
         c.step(0.0, 0.0, 0.0);
         let o = c.step(0.0, 0.0, count);
         let (_, beta) = alpha_beta_gains(tuned.velocity_observer_hz, dt);
         let expect_obs = tuned.kd0_v_per_rad_s * beta * count / dt;
-        assert!((o.u_v.abs() - expect_obs).abs() < 1e-9, "{} vs {expect_obs}", o.u_v);
-        assert!(expect_obs < expect / 100.0, "{expect_obs} V vs {expect} V per count");
+        assert!(
+            (o.u_v.abs() - expect_obs).abs() < 1e-9,
+            "{} vs {expect_obs}",
+            o.u_v
+        );
+        assert!(
+            expect_obs < expect / 100.0,
+            "{expect_obs} V vs {expect} V per count"
+        );
     }
 
     /// The model feed-forward adds the plant's voltage for the reference, and only when on.
     #[test]
     fn model_feedforward_is_added_only_when_enabled() {
-        let on = ControllerConfig { model_feedforward: true, ..pd(10.0, 0.0) };
+        let on = ControllerConfig {
+            model_feedforward: true,
+            ..pd(10.0, 0.0)
+        };
         let mut c = MotorController::new(on, 1e-3);
-        let o = c.step_at(&StepInput { ref_rad: 0.1, meas_rad: 0.0, meas_sample_ns: 1, u_ff_v: 3.5, ..Default::default() });
+        let o = c.step_at(&StepInput {
+            ref_rad: 0.1,
+            meas_rad: 0.0,
+            meas_sample_ns: 1,
+            u_ff_v: 3.5,
+            ..Default::default()
+        });
         assert!((o.u_v - (1.0 + 3.5)).abs() < 1e-12 && (o.u_ff_v - 3.5).abs() < 1e-12);
         let mut c = MotorController::new(pd(10.0, 0.0), 1e-3);
-        let o = c.step_at(&StepInput { ref_rad: 0.1, meas_rad: 0.0, meas_sample_ns: 1, u_ff_v: 3.5, ..Default::default() });
+        let o = c.step_at(&StepInput {
+            ref_rad: 0.1,
+            meas_rad: 0.0,
+            meas_sample_ns: 1,
+            u_ff_v: 3.5,
+            ..Default::default()
+        });
         assert!((o.u_v - 1.0).abs() < 1e-12 && o.u_ff_v == 0.0);
     }
 
@@ -786,7 +870,10 @@ mod tests {
     fn feedforward_matches_the_plant_model() {
         let plant = PlantConfig::default();
         let mut ff = FeedForward::new(plant, 1e-3, 0.0);
-        assert_eq!(ff.update(1.0, 0.0, 0.8e-3), plant.feedforward_v(1.0, 0.0, 0.0));
+        assert_eq!(
+            ff.update(1.0, 0.0, 0.8e-3),
+            plant.feedforward_v(1.0, 0.0, 0.0)
+        );
         let u = ff.update(1.02, 0.0, 0.8e-3);
         assert!((ff.acc_rad_s2() - 20.0).abs() < 1e-9);
         assert!((u - plant.feedforward_v(1.02 + 20.0 * 0.8e-3, 20.0, 0.0)).abs() < 1e-12);
@@ -944,9 +1031,11 @@ mod tests {
                 "dt_s"
             );
         }
-        assert!(MotorController::try_new(ControllerConfig::paper_literal(), 1e-3)
-            .unwrap()
-            .is_operational());
+        assert!(
+            MotorController::try_new(ControllerConfig::paper_literal(), 1e-3)
+                .unwrap()
+                .is_operational()
+        );
     }
 
     #[test]

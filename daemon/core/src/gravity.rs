@@ -102,7 +102,11 @@ impl LegGravity {
 
     /// [`LegGravity::joint_loads_nm`] with the Jacobian `J = ∂θ/∂q` at `pose` already known (the
     /// daemon's cycle has it from the reference velocity). No allocation.
-    pub fn joint_loads_with_jacobian_nm(&self, jac: &Matrix3<f64>, pose: &Pose) -> Option<[f64; 3]> {
+    pub fn joint_loads_with_jacobian_nm(
+        &self,
+        jac: &Matrix3<f64>,
+        pose: &Pose,
+    ) -> Option<[f64; 3]> {
         let inv_t = jac.transpose().try_inverse()?;
         let tq = self.pose_load_nm(pose);
         let t = inv_t * nalgebra::Vector3::new(tq[0], tq[1], tq[2]);
@@ -141,7 +145,11 @@ impl Default for GravityConfig {
 impl GravityConfig {
     /// The model, `None` when the feed-forward is off.
     pub fn model(&self) -> Option<LegGravity> {
-        self.feedforward.then_some(LegGravity { mass_kg: self.leg_mass_kg, com_m: self.leg_com_m, support: self.leg_support })
+        self.feedforward.then_some(LegGravity {
+            mass_kg: self.leg_mass_kg,
+            com_m: self.leg_com_m,
+            support: self.leg_support,
+        })
     }
 
     /// Every value finite and in range; the error names the key.

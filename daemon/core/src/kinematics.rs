@@ -171,21 +171,37 @@ pub struct Pose {
 
 impl Pose {
     /// The initial (upright) pose.
-    pub const ZERO: Pose = Pose { alpha_rad: 0.0, beta_rad: 0.0, gamma_rad: 0.0 };
+    pub const ZERO: Pose = Pose {
+        alpha_rad: 0.0,
+        beta_rad: 0.0,
+        gamma_rad: 0.0,
+    };
 
     /// A pose from radians.
     pub const fn new(alpha_rad: f64, beta_rad: f64, gamma_rad: f64) -> Self {
-        Self { alpha_rad, beta_rad, gamma_rad }
+        Self {
+            alpha_rad,
+            beta_rad,
+            gamma_rad,
+        }
     }
 
     /// A pose from degrees.
     pub fn from_deg(alpha_deg: f64, beta_deg: f64, gamma_deg: f64) -> Self {
-        Self::new(alpha_deg.to_radians(), beta_deg.to_radians(), gamma_deg.to_radians())
+        Self::new(
+            alpha_deg.to_radians(),
+            beta_deg.to_radians(),
+            gamma_deg.to_radians(),
+        )
     }
 
     /// (α, β, γ) in degrees.
     pub fn to_deg(self) -> [f64; 3] {
-        [self.alpha_rad.to_degrees(), self.beta_rad.to_degrees(), self.gamma_rad.to_degrees()]
+        [
+            self.alpha_rad.to_degrees(),
+            self.beta_rad.to_degrees(),
+            self.gamma_rad.to_degrees(),
+        ]
     }
 
     /// (α, β, γ) as an array in radians.
@@ -247,10 +263,19 @@ pub enum IkError {
     NonFinite,
     /// D_i is too close to the actuated axis: the chain plane is undefined.
     #[error("chain {chain}: spherical joint {distance_m:.4} m from the actuated axis (singular, minimum {min_m} m)")]
-    Singular { chain: usize, distance_m: f64, min_m: f64 },
+    Singular {
+        chain: usize,
+        distance_m: f64,
+        min_m: f64,
+    },
     /// The passive prismatic would have to be shorter/longer than its stroke, or point backwards.
     #[error("chain {chain}: prismatic length {length_m:.4} m outside [{min_m}, {max_m}] m (unreachable)")]
-    PrismaticOutOfRange { chain: usize, length_m: f64, min_m: f64, max_m: f64 },
+    PrismaticOutOfRange {
+        chain: usize,
+        length_m: f64,
+        min_m: f64,
+        max_m: f64,
+    },
     /// D_i lies between the axis and C_i: the prismatic would point back through the link.
     #[error("chain {chain}: spherical joint inside the link circle (unreachable)")]
     InsideLink { chain: usize },
@@ -457,10 +482,18 @@ impl Mechanism {
             let w = self.o + r * self.v[i] - self.a[i];
             // The actuated axes are +X (chains 1, 3) and +Y (chain 2): the projections onto the
             // axis and onto the in-plane frame (−Z, s × −Z) are plain components.
-            let (along, side, down) = if i == 1 { (w.y, -w.x, -w.z) } else { (w.x, w.y, -w.z) };
+            let (along, side, down) = if i == 1 {
+                (w.y, -w.x, -w.z)
+            } else {
+                (w.x, w.y, -w.z)
+            };
             let dist = (side * side + down * down).sqrt();
             if dist < self.min_axis_distance_m {
-                return Err(IkError::Singular { chain: i + 1, distance_m: dist, min_m: self.min_axis_distance_m });
+                return Err(IkError::Singular {
+                    chain: i + 1,
+                    distance_m: dist,
+                    min_m: self.min_axis_distance_m,
+                });
             }
             let radial = dist - self.l_m;
             if radial <= 0.0 {
@@ -523,7 +556,12 @@ impl Mechanism {
     }
 
     /// Numerical forward kinematics: the pose whose IK gives `theta_rad`, warm-started at `guess`.
-    pub fn fk(&self, theta_rad: &[f64; 3], guess: &Pose, method: FkMethod) -> Result<FkSolution, FkError> {
+    pub fn fk(
+        &self,
+        theta_rad: &[f64; 3],
+        guess: &Pose,
+        method: FkMethod,
+    ) -> Result<FkSolution, FkError> {
         if !guess.is_finite() || theta_rad.iter().any(|t| !t.is_finite()) {
             return Err(FkError::NonFinite);
         }
@@ -572,13 +610,18 @@ impl Mechanism {
                     f = f2;
                 }
             }
-            if last_step <= FK_STEP_TOL_RAD || (last_step <= FK_STAGNATION_RAD && last_step >= prev_step) {
+            if last_step <= FK_STEP_TOL_RAD
+                || (last_step <= FK_STAGNATION_RAD && last_step >= prev_step)
+            {
                 converged = true;
                 break;
             }
         }
         if !converged {
-            return Err(FkError::NoConvergence { iterations, last_step_rad: last_step });
+            return Err(FkError::NoConvergence {
+                iterations,
+                last_step_rad: last_step,
+            });
         }
         let pose = Pose::from_vector(q.map(wrap_pi));
         // Branch check and the exact Jacobian at the solution for the condition number.
@@ -590,7 +633,12 @@ impl Mechanism {
                 return Err(FkError::WrongBranch { chain: i + 1 });
             }
         }
-        Ok(FkSolution { pose, iterations, residual_m: f.amax(), condition: condition_number(&jac) })
+        Ok(FkSolution {
+            pose,
+            iterations,
+            residual_m: f.amax(),
+            condition: condition_number(&jac),
+        })
     }
 
     fn residual(&self, q: &Vector3<f64>, normals: &[Vector3<f64>; 3]) -> Vector3<f64> {
@@ -663,9 +711,12 @@ pub fn ik_paper_eq6(g: &GeometryConfig, pose: &Pose) -> [f64; 3] {
     let k12 = sa * cg - ca * sb * sg;
     let k21 = ca * sg - sa * sb * cg;
     let k22 = sa * sg + ca * sb * cg;
-    let k1 = -(yo + a1 * cb * sg + b1 * k11 - c1 * k12) / (zo - a1 * sb + b1 * sa * cb + c1 * ca * cb);
-    let k2 = (xo - a2 * cb * cg + b2 * k21 + c1 * k22) / (zo + a2 * sb - b2 * sa * cb + c1 * ca * cb);
-    let k3 = -(yo - a3 * cb * sg + b1 * k11 - c1 * k12) / (zo + a3 * sb + b1 * sa * cb + c1 * ca * cb);
+    let k1 =
+        -(yo + a1 * cb * sg + b1 * k11 - c1 * k12) / (zo - a1 * sb + b1 * sa * cb + c1 * ca * cb);
+    let k2 =
+        (xo - a2 * cb * cg + b2 * k21 + c1 * k22) / (zo + a2 * sb - b2 * sa * cb + c1 * ca * cb);
+    let k3 =
+        -(yo - a3 * cb * sg + b1 * k11 - c1 * k12) / (zo + a3 * sb + b1 * sa * cb + c1 * ca * cb);
     let phi = ((2.0 * c - 3f64.sqrt() * r) / (2.0 * h)).atan();
     [k1.atan() - phi, k2.atan(), k3.atan() - phi]
 }
@@ -716,7 +767,9 @@ mod tests {
     fn positive_flexion_rotates_chain_1_positively_about_x() {
         // Flexion lifts the strap forwards (+Y): D moves to +Y, which is a positive rotation
         // of the chain plane about +X.
-        let s = mech(Leg::Right).ik(&Pose::from_deg(10.0, 0.0, 0.0)).unwrap();
+        let s = mech(Leg::Right)
+            .ik(&Pose::from_deg(10.0, 0.0, 0.0))
+            .unwrap();
         assert!(s.theta_rad[0] > 0.0 && s.theta_rad[2] > 0.0);
         assert_eq!(s.theta_rad[1], 0.0);
     }
@@ -741,9 +794,18 @@ mod tests {
     #[test]
     fn non_finite_pose_is_an_error() {
         let m = mech(Leg::Right);
-        assert_eq!(m.ik(&Pose::new(f64::NAN, 0.0, 0.0)), Err(IkError::NonFinite));
-        assert_eq!(m.ik(&Pose::new(0.0, f64::INFINITY, 0.0)), Err(IkError::NonFinite));
-        assert_eq!(m.fk(&[f64::NAN, 0.0, 0.0], &Pose::ZERO, FkMethod::Newton), Err(FkError::NonFinite));
+        assert_eq!(
+            m.ik(&Pose::new(f64::NAN, 0.0, 0.0)),
+            Err(IkError::NonFinite)
+        );
+        assert_eq!(
+            m.ik(&Pose::new(0.0, f64::INFINITY, 0.0)),
+            Err(IkError::NonFinite)
+        );
+        assert_eq!(
+            m.fk(&[f64::NAN, 0.0, 0.0], &Pose::ZERO, FkMethod::Newton),
+            Err(FkError::NonFinite)
+        );
     }
 
     #[test]
@@ -751,21 +813,28 @@ mod tests {
         let mut g = GeometryConfig::default();
         g.prismatic_max_m = 0.19;
         let e = Mechanism::new(&g, Leg::Right).ik(&Pose::ZERO).unwrap_err();
-        assert!(matches!(e, IkError::PrismaticOutOfRange { chain: 1, .. }), "{e:?}");
+        assert!(
+            matches!(e, IkError::PrismaticOutOfRange { chain: 1, .. }),
+            "{e:?}"
+        );
         let mut g = GeometryConfig::default();
         g.l_m = 0.3;
         let e = Mechanism::new(&g, Leg::Right).ik(&Pose::ZERO).unwrap_err();
         assert!(matches!(e, IkError::InsideLink { chain: 1 }), "{e:?}");
         // A pose that rotates D2 onto the chain-2 axis is singular.
         let m = mech(Leg::Right);
-        let bad = (0..3600).map(|k| Pose::from_deg(k as f64 * 0.05, 0.0, 0.0)).find(|p| m.ik(p).is_err());
+        let bad = (0..3600)
+            .map(|k| Pose::from_deg(k as f64 * 0.05, 0.0, 0.0))
+            .find(|p| m.ik(p).is_err());
         assert!(bad.is_some());
     }
 
     #[test]
     fn fk_of_initial_pose() {
         let m = mech(Leg::Right);
-        let s = m.fk(&[0.0; 3], &Pose::from_deg(3.0, -2.0, 1.0), FkMethod::Newton).unwrap();
+        let s = m
+            .fk(&[0.0; 3], &Pose::from_deg(3.0, -2.0, 1.0), FkMethod::Newton)
+            .unwrap();
         assert!(s.pose.to_array().iter().all(|x| x.abs() < 1e-12), "{s:?}");
         assert!(s.condition.is_finite() && s.condition >= 1.0);
     }
@@ -774,13 +843,25 @@ mod tests {
     fn geometry_validation_names_the_field() {
         let mut g = GeometryConfig::default();
         g.r_m = f64::NAN;
-        assert!(g.validate().unwrap_err().to_string().contains("geometry.r_m"));
+        assert!(g
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("geometry.r_m"));
         let mut g = GeometryConfig::default();
         g.l_m = -1.0;
-        assert!(g.validate().unwrap_err().to_string().contains("geometry.l_m"));
+        assert!(g
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("geometry.l_m"));
         let mut g = GeometryConfig::default();
         g.prismatic_max_m = 0.01;
-        assert!(g.validate().unwrap_err().to_string().contains("prismatic_max_m"));
+        assert!(g
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("prismatic_max_m"));
         assert!(GeometryConfig::default().validate().is_ok());
     }
 }

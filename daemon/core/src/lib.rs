@@ -22,7 +22,7 @@ pub mod gravity;
 pub mod kinematics;
 pub mod plant;
 pub mod quality;
-pub mod thermal;
 pub mod sim;
+pub mod thermal;
 pub mod trajectory;
 pub mod units;

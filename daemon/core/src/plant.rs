@@ -385,12 +385,18 @@ impl PlantConfig {
     /// zero speed, so a reversal does not step the command) and the inductive term `L·dI/dt` left
     /// out (the electrical time constant, 0.74 ms, is below the control period). Non-finite
     /// inputs give 0.
-    pub fn feedforward_v(&self, vel_joint_rad_s: f64, acc_joint_rad_s2: f64, load_joint_nm: f64) -> f64 {
+    pub fn feedforward_v(
+        &self,
+        vel_joint_rad_s: f64,
+        acc_joint_rad_s2: f64,
+        load_joint_nm: f64,
+    ) -> f64 {
         let n = self.gear_ratio;
         let w = n * vel_joint_rad_s;
         let torque = self.motor_side_inertia_kg_m2() * n * acc_joint_rad_s2
             + self.viscous_nm_s_per_rad * w
-            + self.breakaway_torque_nm() * (vel_joint_rad_s / FEEDFORWARD_COULOMB_SMOOTHING_RAD_S).tanh()
+            + self.breakaway_torque_nm()
+                * (vel_joint_rad_s / FEEDFORWARD_COULOMB_SMOOTHING_RAD_S).tanh()
             + load_joint_nm / (n * self.gear_efficiency);
         let u = self.resistance_ohm * torque / self.ct_nm_per_a() + self.ke_v_s_per_rad() * w;
         if u.is_finite() {

@@ -48,7 +48,10 @@ pub const HF_MIN_SAMPLES: usize = 16;
 /// The motion's reference speed of one leg's sample: the largest |reference velocity| of its
 /// motors (rad/s). Non-finite velocities count as not moving.
 pub fn motion_ref_speed_rad_s(ref_vel_rad_s: &[f64]) -> f64 {
-    ref_vel_rad_s.iter().filter(|v| v.is_finite()).fold(0.0, |a, v| a.max(v.abs()))
+    ref_vel_rad_s
+        .iter()
+        .filter(|v| v.is_finite())
+        .fold(0.0, |a, v| a.max(v.abs()))
 }
 
 /// Whether a sample whose motion's reference speed is `speed_rad_s` is moving.
@@ -65,7 +68,11 @@ pub fn median(values: &[f64]) -> Option<f64> {
     }
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    Some(if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) })
+    Some(if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    })
 }
 
 /// Each whole period's largest |e| (deg): period k covers `[k·P, (k+1)·P)` of `t_s − t_s[0]`,
@@ -104,8 +111,16 @@ pub fn is_saturated(u_v: f64, u_unsat_v: f64, u_max_v: f64) -> bool {
 
 /// Share of the moving samples whose command is at the rail; `None` without moving samples.
 /// All slices have equal lengths; `speed_rad_s` is the motion's reference speed per sample.
-pub fn saturation_fraction(u_v: &[f64], u_unsat_v: &[f64], speed_rad_s: &[f64], u_max_v: f64) -> Option<f64> {
-    assert!(u_v.len() == u_unsat_v.len() && u_v.len() == speed_rad_s.len(), "one speed per command");
+pub fn saturation_fraction(
+    u_v: &[f64],
+    u_unsat_v: &[f64],
+    speed_rad_s: &[f64],
+    u_max_v: f64,
+) -> Option<f64> {
+    assert!(
+        u_v.len() == u_unsat_v.len() && u_v.len() == speed_rad_s.len(),
+        "one speed per command"
+    );
     let (mut moving, mut sat) = (0usize, 0usize);
     for ((u, uu), s) in u_v.iter().zip(u_unsat_v).zip(speed_rad_s) {
         if is_moving(*s) {
@@ -196,7 +211,12 @@ pub struct MotorSignals<'a> {
 
 /// Every figure of [`MotorQuality`] for one motor; `period_s` is the reference's period (`None`
 /// for a motion without one), `u_max_v` the rail.
-pub fn motor_quality(s: &MotorSignals, period_s: Option<f64>, dt_s: f64, u_max_v: f64) -> MotorQuality {
+pub fn motor_quality(
+    s: &MotorSignals,
+    period_s: Option<f64>,
+    dt_s: f64,
+    u_max_v: f64,
+) -> MotorQuality {
     MotorQuality {
         tracking_deg: period_s.and_then(|p| tracking_figure_deg(s.t_s, s.e_rad, p, dt_s)),
         saturation_frac: saturation_fraction(s.u_v, s.u_unsat_v, s.speed_rad_s, u_max_v),
@@ -231,7 +251,11 @@ pub enum PaperMotion {
 
 impl PaperMotion {
     /// All motions in the paper's order.
-    pub const ALL: [PaperMotion; 3] = [PaperMotion::Flexion, PaperMotion::Abduction, PaperMotion::Rotation];
+    pub const ALL: [PaperMotion; 3] = [
+        PaperMotion::Flexion,
+        PaperMotion::Abduction,
+        PaperMotion::Rotation,
+    ];
 
     /// The motion about pose axis `index` (0 α, 1 β, 2 γ).
     pub fn from_axis_index(index: usize) -> Option<Self> {
@@ -259,15 +283,31 @@ impl PaperMotion {
 }
 
 const fn cell(max_error_deg: f64, stable_deg: f64, convergence_s: f64) -> PaperCell {
-    PaperCell { max_error_deg, stable_deg, convergence_s }
+    PaperCell {
+        max_error_deg,
+        stable_deg,
+        convergence_s,
+    }
 }
 
 /// The paper's Table 4 ("motor motion error information in the experiment", section 4.3, the
 /// left leg, 30°·sin(2πt) about X, Y, Z): `[motion][motor 1–3]` in [`PaperMotion`] order.
 pub const PAPER_TABLE4: [[PaperCell; 3]; 3] = [
-    [cell(0.386, 0.1360, 0.022), cell(0.0, 0.0, 0.0), cell(0.390, 0.1430, 0.154)],
-    [cell(0.048, 0.016, 0.035), cell(0.421, 0.1407, 0.021), cell(0.033, 0.0142, 0.45)],
-    [cell(0.086, 0.0423, 0.033), cell(0.294, 0.0836, 0.155), cell(0.090, 0.0380, 0.185)],
+    [
+        cell(0.386, 0.1360, 0.022),
+        cell(0.0, 0.0, 0.0),
+        cell(0.390, 0.1430, 0.154),
+    ],
+    [
+        cell(0.048, 0.016, 0.035),
+        cell(0.421, 0.1407, 0.021),
+        cell(0.033, 0.0142, 0.45),
+    ],
+    [
+        cell(0.086, 0.0423, 0.033),
+        cell(0.294, 0.0836, 0.155),
+        cell(0.090, 0.0380, 0.185),
+    ],
 ];
 
 /// Our figure against one of the paper's cells in degrees.
@@ -289,7 +329,11 @@ pub struct CellComparison {
 
 /// Compares our figure with a cell of the paper in degrees (see [`CellComparison`]).
 pub fn compare_deg(ours_deg: f64, paper_deg: f64) -> CellComparison {
-    let bound_deg = if paper_deg == 0.0 { PAPER_ZERO_BOUND_DEG } else { paper_deg };
+    let bound_deg = if paper_deg == 0.0 {
+        PAPER_ZERO_BOUND_DEG
+    } else {
+        paper_deg
+    };
     CellComparison {
         ours_deg,
         paper_deg,
@@ -318,7 +362,9 @@ pub fn nearest_rank(sorted: &[u64], p: f64) -> Option<u64> {
     if sorted.is_empty() {
         return None;
     }
-    let rank = (p * sorted.len() as f64).ceil().clamp(1.0, sorted.len() as f64) as usize;
+    let rank = (p * sorted.len() as f64)
+        .ceil()
+        .clamp(1.0, sorted.len() as f64) as usize;
     Some(sorted[rank - 1])
 }
 
@@ -367,7 +413,11 @@ mod tests {
                 let k = (t + 1e-9).floor();
                 let frac = t - k;
                 // Sign alternates, so |e| is what counts.
-                let s = if (t * 10.0) as i64 % 2 == 0 { 1.0 } else { -1.0 };
+                let s = if (t * 10.0) as i64 % 2 == 0 {
+                    1.0
+                } else {
+                    -1.0
+                };
                 s * ((k + 1.0) * 0.1 * frac).to_radians()
             })
             .collect();
@@ -390,7 +440,15 @@ mod tests {
     fn tracking_figure_counts_from_the_first_sample() {
         // The same signal shifted by 100 s gives the same figure.
         let t: Vec<f64> = times(3000).iter().map(|t| t + 100.0).collect();
-        let e: Vec<f64> = (0..3000).map(|k| if k / 1000 == 2 { 0.3f64.to_radians() } else { 0.1f64.to_radians() }).collect();
+        let e: Vec<f64> = (0..3000)
+            .map(|k| {
+                if k / 1000 == 2 {
+                    0.3f64.to_radians()
+                } else {
+                    0.1f64.to_radians()
+                }
+            })
+            .collect();
         let fig = tracking_figure_deg(&t, &e, 1.0, DT).unwrap();
         assert!((fig - 0.2).abs() < 1e-9, "median of 0.1 and 0.3: {fig}");
     }
@@ -426,17 +484,32 @@ mod tests {
 
     #[test]
     fn hf_fraction_of_a_slow_sine_is_about_zero() {
-        let u: Vec<f64> = times(2000).iter().map(|t| 5.0 + 12.0 * (2.0 * PI * 10.0 * t).sin()).collect();
+        let u: Vec<f64> = times(2000)
+            .iter()
+            .map(|t| 5.0 + 12.0 * (2.0 * PI * 10.0 * t).sin())
+            .collect();
         let f = hf_power_fraction(&u, DT).unwrap();
         assert!(f < 1e-6, "{f}");
         // A 1 Hz tracking command over two periods.
-        let u: Vec<f64> = times(2000).iter().map(|t| 8.0 * (2.0 * PI * t).sin()).collect();
+        let u: Vec<f64> = times(2000)
+            .iter()
+            .map(|t| 8.0 * (2.0 * PI * t).sin())
+            .collect();
         assert!(hf_power_fraction(&u, DT).unwrap() < 1e-6);
     }
 
     #[test]
     fn hf_fraction_of_a_120_hz_square_wave_is_large() {
-        let u: Vec<f64> = times(2000).iter().map(|t| if (2.0 * PI * 120.0 * t).sin() >= 0.0 { 24.0 } else { -24.0 }).collect();
+        let u: Vec<f64> = times(2000)
+            .iter()
+            .map(|t| {
+                if (2.0 * PI * 120.0 * t).sin() >= 0.0 {
+                    24.0
+                } else {
+                    -24.0
+                }
+            })
+            .collect();
         let f = hf_power_fraction(&u, DT).unwrap();
         assert!(f > 0.99, "{f}");
     }
@@ -451,19 +524,44 @@ mod tests {
             .collect();
         let f = hf_power_fraction(&u, DT).unwrap();
         assert!((f - 0.2).abs() < 1e-6, "{f}");
-        assert_eq!(hf_power_fraction(&[3.0; 100], DT), None, "a constant has no spectrum");
+        assert_eq!(
+            hf_power_fraction(&[3.0; 100], DT),
+            None,
+            "a constant has no spectrum"
+        );
         assert_eq!(hf_power_fraction(&u[..HF_MIN_SAMPLES - 1], DT), None);
     }
 
     #[test]
     fn motor_quality_combines_the_figures() {
         let t = times(3000);
-        let e: Vec<f64> = t.iter().map(|t| 0.2f64.to_radians() * (2.0 * PI * t).sin()).collect();
-        let u: Vec<f64> = t.iter().map(|t| if (t * 1000.0).round() as i64 % 2 == 0 { 24.0 } else { -24.0 }).collect();
+        let e: Vec<f64> = t
+            .iter()
+            .map(|t| 0.2f64.to_radians() * (2.0 * PI * t).sin())
+            .collect();
+        let u: Vec<f64> = t
+            .iter()
+            .map(|t| {
+                if (t * 1000.0).round() as i64 % 2 == 0 {
+                    24.0
+                } else {
+                    -24.0
+                }
+            })
+            .collect();
         let i: Vec<f64> = vec![2.0; 3000];
-        let speed: Vec<f64> = (0..3000).map(|k| if k < 1500 { 1.0 } else { 0.0 }).collect();
+        let speed: Vec<f64> = (0..3000)
+            .map(|k| if k < 1500 { 1.0 } else { 0.0 })
+            .collect();
         let q = motor_quality(
-            &MotorSignals { t_s: &t, e_rad: &e, u_v: &u, u_unsat_v: &u, current_a: &i, speed_rad_s: &speed },
+            &MotorSignals {
+                t_s: &t,
+                e_rad: &e,
+                u_v: &u,
+                u_unsat_v: &u,
+                current_a: &i,
+                speed_rad_s: &speed,
+            },
             Some(1.0),
             DT,
             24.0,
@@ -474,7 +572,14 @@ mod tests {
         assert!(q.hf_power_frac.unwrap() > 0.99, "a 500 Hz square wave");
         assert_eq!((q.samples, q.moving_samples), (3000, 1500));
         let q = motor_quality(
-            &MotorSignals { t_s: &t, e_rad: &e, u_v: &u, u_unsat_v: &u, current_a: &i, speed_rad_s: &speed },
+            &MotorSignals {
+                t_s: &t,
+                e_rad: &e,
+                u_v: &u,
+                u_unsat_v: &u,
+                current_a: &i,
+                speed_rad_s: &speed,
+            },
             None,
             DT,
             24.0,
@@ -494,8 +599,14 @@ mod tests {
         let cells = || PAPER_TABLE4.iter().flatten();
         assert_eq!(cells().map(|c| c.max_error_deg).fold(0.0, f64::max), 0.421);
         assert_eq!(cells().map(|c| c.stable_deg).fold(0.0, f64::max), 0.1430);
-        assert_eq!(PaperMotion::from_axis_index(1), Some(PaperMotion::Abduction));
-        assert_eq!(PaperMotion::from_name("rotation"), Some(PaperMotion::Rotation));
+        assert_eq!(
+            PaperMotion::from_axis_index(1),
+            Some(PaperMotion::Abduction)
+        );
+        assert_eq!(
+            PaperMotion::from_name("rotation"),
+            Some(PaperMotion::Rotation)
+        );
         assert_eq!(PaperMotion::from_name("mixed"), None);
 
         let c = compare_deg(0.2, 0.386);
@@ -513,8 +624,21 @@ mod tests {
     #[test]
     fn feedback_age_percentiles_by_nearest_rank() {
         // 0 (no feedback yet) is left out; 1..=100 µs remain.
-        let a = FeedbackAge::from_ns([0u64, 0].into_iter().chain((1..=100).rev().map(|k| k * 1000))).unwrap();
-        assert_eq!(a, FeedbackAge { p50_ns: 50_000, p99_ns: 99_000, max_ns: 100_000, count: 100 });
+        let a = FeedbackAge::from_ns(
+            [0u64, 0]
+                .into_iter()
+                .chain((1..=100).rev().map(|k| k * 1000)),
+        )
+        .unwrap();
+        assert_eq!(
+            a,
+            FeedbackAge {
+                p50_ns: 50_000,
+                p99_ns: 99_000,
+                max_ns: 100_000,
+                count: 100
+            }
+        );
         let a = FeedbackAge::from_ns([7u64]).unwrap();
         assert_eq!((a.p50_ns, a.p99_ns, a.max_ns), (7, 7, 7));
         assert_eq!(FeedbackAge::from_ns([0u64, 0]), None);

@@ -4,9 +4,11 @@
 //! The same [`crate::plant::MotorPlant`] is what the emulator runs, and the same
 //! [`crate::controller::MotorController`] is what the daemon runs.
 
-use crate::config::Config;
 use crate::analysis::LoopTiming;
-use crate::controller::{reference_at_sample, ControlMode, ControllerConfig, FeedForward, MotorController, StepInput};
+use crate::config::Config;
+use crate::controller::{
+    reference_at_sample, ControlMode, ControllerConfig, FeedForward, MotorController, StepInput,
+};
 use crate::kinematics::{Leg, Mechanism, Pose};
 use crate::plant::MotorPlant;
 use crate::trajectory::{Axis, Sine};
@@ -79,10 +81,16 @@ pub struct ResponseMetrics {
 pub enum SimError {
     /// IK refused a reference pose.
     #[error("t = {t_s:.3} s: IK failed: {source}")]
-    Ik { t_s: f64, source: crate::kinematics::IkError },
+    Ik {
+        t_s: f64,
+        source: crate::kinematics::IkError,
+    },
     /// FK of the measured joints failed.
     #[error("t = {t_s:.3} s: FK failed: {source}")]
-    Fk { t_s: f64, source: crate::kinematics::FkError },
+    Fk {
+        t_s: f64,
+        source: crate::kinematics::FkError,
+    },
 }
 
 /// Sub-steps per control period of the simulation's timing grid (50 µs at 1 kHz): feedback age
@@ -116,8 +124,16 @@ impl Leg3 {
         let h = dt / SIM_SUBSTEPS_PER_PERIOD as f64;
         let steps = |s: f64| ((s / h).round().max(0.0) as usize).min(HISTORY - 1);
         Self {
-            plants: [MotorPlant::new(cfg.plant), MotorPlant::new(cfg.plant), MotorPlant::new(cfg.plant)],
-            ctrls: [MotorController::new(ctrl, dt), MotorController::new(ctrl, dt), MotorController::new(ctrl, dt)],
+            plants: [
+                MotorPlant::new(cfg.plant),
+                MotorPlant::new(cfg.plant),
+                MotorPlant::new(cfg.plant),
+            ],
+            ctrls: [
+                MotorController::new(ctrl, dt),
+                MotorController::new(ctrl, dt),
+                MotorController::new(ctrl, dt),
+            ],
             ffs: [0, 1, 2].map(|_| FeedForward::new(cfg.plant, dt, ctrl.feedforward_acc_cutoff_hz)),
             dt_s: dt,
             age_steps: steps(timing.feedback_age_s),
@@ -140,10 +156,15 @@ impl Leg3 {
         let sample_ns = (sample_step as f64 * h * 1e9).round() as u64;
         let mut u = [0.0; 3];
         for i in 0..3 {
-            let meas = if self.substep == 0 { self.plants[i].encoder_joint_angle_rad() } else { meas_all[i] };
+            let meas = if self.substep == 0 {
+                self.plants[i].encoder_joint_angle_rad()
+            } else {
+                meas_all[i]
+            };
             let cfg = *self.ctrls[i].config();
             let u_ff = self.ffs[i].update(refs[i].1, 0.0, cfg.feedforward_lead_s);
-            let (r_s, v_s) = reference_at_sample(refs[i].0, refs[i].1, self.ffs[i].acc_rad_s2(), age_s);
+            let (r_s, v_s) =
+                reference_at_sample(refs[i].0, refs[i].1, self.ffs[i].acc_rad_s2(), age_s);
             let out = self.ctrls[i].step_at(&StepInput {
                 ref_rad: r_s,
                 ref_vel_rad_s: v_s,
@@ -232,13 +253,21 @@ pub fn run_pose_sine(
             Pose::new(q[0], q[1], q[2])
         };
         let pose = pose_at(t);
-        let ik = mech.ik(&pose).map_err(|source| SimError::Ik { t_s: t, source })?;
+        let ik = mech
+            .ik(&pose)
+            .map_err(|source| SimError::Ik { t_s: t, source })?;
         // Joint reference velocity by the pose-to-joint Jacobian (exact): θ̇ = J·q̇.
-        let jac = mech.joint_jacobian(&pose).map_err(|source| SimError::Ik { t_s: t, source })?;
+        let jac = mech
+            .joint_jacobian(&pose)
+            .map_err(|source| SimError::Ik { t_s: t, source })?;
         let mut qd = nalgebra::Vector3::zeros();
         qd[axis.index()] = motion.sample(t).vel_rad_s;
         let thd = jac * qd;
-        let refs = [(ik.theta_rad[0], thd[0]), (ik.theta_rad[1], thd[1]), (ik.theta_rad[2], thd[2])];
+        let refs = [
+            (ik.theta_rad[0], thd[0]),
+            (ik.theta_rad[1], thd[1]),
+            (ik.theta_rad[2], thd[2]),
+        ];
         let mut rec = Record::default();
         legs.cycle(t, refs, &mut rec);
         rec.pose_ref = pose.to_array();
@@ -254,16 +283,32 @@ pub fn run_pose_sine(
 
 /// The control-quality figures ([`crate::quality`]) of motor `m` over `records`, for a reference
 /// of period `period_s` (`None`: no period, no tracking figure).
-pub fn motor_quality(records: &[Record], m: usize, period_s: Option<f64>, dt_s: f64, u_max_v: f64) -> crate::quality::MotorQuality {
+pub fn motor_quality(
+    records: &[Record],
+    m: usize,
+    period_s: Option<f64>,
+    dt_s: f64,
+    u_max_v: f64,
+) -> crate::quality::MotorQuality {
     let col = |f: &dyn Fn(&Record) -> f64| records.iter().map(f).collect::<Vec<f64>>();
     let t = col(&|r| r.t_s);
     let e = col(&|r| r.err_rad[m]);
     let u = col(&|r| r.u_v[m]);
     let uu = col(&|r| r.u_unsat_v[m]);
     let i = col(&|r| r.current_a[m]);
-    let speed: Vec<f64> = records.iter().map(|r| crate::quality::motion_ref_speed_rad_s(&r.ref_vel_rad_s)).collect();
+    let speed: Vec<f64> = records
+        .iter()
+        .map(|r| crate::quality::motion_ref_speed_rad_s(&r.ref_vel_rad_s))
+        .collect();
     crate::quality::motor_quality(
-        &crate::quality::MotorSignals { t_s: &t, e_rad: &e, u_v: &u, u_unsat_v: &uu, current_a: &i, speed_rad_s: &speed },
+        &crate::quality::MotorSignals {
+            t_s: &t,
+            e_rad: &e,
+            u_v: &u,
+            u_unsat_v: &uu,
+            current_a: &i,
+            speed_rad_s: &speed,
+        },
         period_s,
         dt_s,
         u_max_v,
@@ -295,14 +340,24 @@ pub fn motor_metrics(records: &[Record], m: usize, period_s: f64) -> MotorMetric
     out.convergence_s = records
         .iter()
         .find(|r| r.t_s >= peak_t && r.err_rad[m].abs().to_degrees() <= out.stable_deg)
-        .map(|r| if out.max_error_deg <= out.stable_deg { 0.0 } else { r.t_s })
+        .map(|r| {
+            if out.max_error_deg <= out.stable_deg {
+                0.0
+            } else {
+                r.t_s
+            }
+        })
         .unwrap_or(f64::NAN);
     out
 }
 
 /// Fig. 9/10 metrics of motor 0 of a joint-reference run.
 pub fn response_metrics(records: &[Record], band_deg: f64, dt_s: f64) -> ResponseMetrics {
-    let mut out = ResponseMetrics { band_deg, catch_up_s: f64::INFINITY, ..Default::default() };
+    let mut out = ResponseMetrics {
+        band_deg,
+        catch_up_s: f64::INFINITY,
+        ..Default::default()
+    };
     let mut first_sign = 0.0;
     let mut crossed = false;
     for r in records {
@@ -381,9 +436,21 @@ pub fn table4(cfg: &Config, leg: Leg) -> Result<Vec<Table4Motion>, SimError> {
     let period = motion.period_s();
     let mut out = Vec::with_capacity(3);
     for axis in [Axis::X, Axis::Y, Axis::Z] {
-        let records = run_pose_sine(cfg, leg, cfg.controller, axis, motion, 2.0 * period, &LoopTiming::stack(cfg.robot.period_s))?;
+        let records = run_pose_sine(
+            cfg,
+            leg,
+            cfg.controller,
+            axis,
+            motion,
+            2.0 * period,
+            &LoopTiming::stack(cfg.robot.period_s),
+        )?;
         let metrics = [0, 1, 2].map(|m| motor_metrics(&records, m, period));
-        out.push(Table4Motion { axis, records, metrics });
+        out.push(Table4Motion {
+            axis,
+            records,
+            metrics,
+        });
     }
     Ok(out)
 }

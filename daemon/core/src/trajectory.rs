@@ -19,7 +19,11 @@ pub struct Sample {
 impl Sample {
     /// Scale position, velocity and acceleration.
     pub fn scaled(self, k: f64) -> Self {
-        Self { pos_rad: self.pos_rad * k, vel_rad_s: self.vel_rad_s * k, acc_rad_s2: self.acc_rad_s2 * k }
+        Self {
+            pos_rad: self.pos_rad * k,
+            vel_rad_s: self.vel_rad_s * k,
+            acc_rad_s2: self.acc_rad_s2 * k,
+        }
     }
 }
 
@@ -60,12 +64,20 @@ pub struct Sine {
 impl Sine {
     /// The paper's motor reference of Fig. 9: 15°·sin(0.5πt).
     pub fn paper_motor_reference() -> Self {
-        Self { amplitude_rad: 15f64.to_radians(), frequency_hz: 0.25, phase_rad: 0.0 }
+        Self {
+            amplitude_rad: 15f64.to_radians(),
+            frequency_hz: 0.25,
+            phase_rad: 0.0,
+        }
     }
 
     /// The paper's pose motion of Table 4: 30°·sin(2πt).
     pub fn paper_pose_motion() -> Self {
-        Self { amplitude_rad: 30f64.to_radians(), frequency_hz: 1.0, phase_rad: 0.0 }
+        Self {
+            amplitude_rad: 30f64.to_radians(),
+            frequency_hz: 1.0,
+            phase_rad: 0.0,
+        }
     }
 
     /// Period (s).
@@ -122,12 +134,20 @@ impl Envelope {
         }
         if t_s < self.ramp_in_s {
             let (s, ds, dds) = min_jerk(t_s / self.ramp_in_s);
-            return (s, ds / self.ramp_in_s, dds / (self.ramp_in_s * self.ramp_in_s));
+            return (
+                s,
+                ds / self.ramp_in_s,
+                dds / (self.ramp_in_s * self.ramp_in_s),
+            );
         }
         let t_out = t_s - self.ramp_in_s - self.hold_s;
         if t_out > 0.0 {
             let (s, ds, dds) = min_jerk(t_out / self.ramp_out_s);
-            return (1.0 - s, -ds / self.ramp_out_s, -dds / (self.ramp_out_s * self.ramp_out_s));
+            return (
+                1.0 - s,
+                -ds / self.ramp_out_s,
+                -dds / (self.ramp_out_s * self.ramp_out_s),
+            );
         }
         (1.0, 0.0, 0.0)
     }
@@ -162,7 +182,11 @@ mod tests {
 
     #[test]
     fn envelope_is_smooth_at_both_ends() {
-        let e = Envelope { ramp_in_s: 1.0, hold_s: 2.0, ramp_out_s: 0.5 };
+        let e = Envelope {
+            ramp_in_s: 1.0,
+            hold_s: 2.0,
+            ramp_out_s: 0.5,
+        };
         assert_eq!(e.eval(0.0), (0.0, 0.0, 0.0));
         let (v, dv, ddv) = e.eval(1e-9);
         assert!(v.abs() < 1e-20 && dv.abs() < 1e-12 && ddv.abs() < 1e-6);

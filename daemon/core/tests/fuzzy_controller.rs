@@ -564,7 +564,12 @@ fn fuzzy_pd_step_response_settles() {
     // large step: while E is large and Ec = NB (error shrinking fast) table 2 gives ΔKd = NB, and
     // with Kkd = 200 V·s/rad this drives Kd to its floor (0), so braking only starts near E = ZO.
     let target = 5f64.to_radians();
-    let fz = run_closed_loop(ControllerConfig::paper_literal(), |_| (target, 0.0), 4.0, 2.0);
+    let fz = run_closed_loop(
+        ControllerConfig::paper_literal(),
+        |_| (target, 0.0),
+        4.0,
+        2.0,
+    );
     let pd = run_closed_loop(ControllerConfig::paper_pd(), |_| (target, 0.0), 4.0, 2.0);
     for (name, st) in [("fuzzy", &fz), ("pd", &pd)] {
         assert!(

@@ -10,7 +10,9 @@ fn mech(leg: Leg) -> Mechanism {
 const DEG30: f64 = 30.0 * std::f64::consts::PI / 180.0;
 
 fn round_trip(m: &Mechanism, pose: Pose, method: FkMethod, guess: Pose) -> f64 {
-    let ik = m.ik(&pose).unwrap_or_else(|e| panic!("IK failed at {:?}: {e}", pose.to_deg()));
+    let ik = m
+        .ik(&pose)
+        .unwrap_or_else(|e| panic!("IK failed at {:?}: {e}", pose.to_deg()));
     let fk = m
         .fk(&ik.theta_rad, &guess, method)
         .unwrap_or_else(|e| panic!("FK failed at {:?}: {e}", pose.to_deg()));
@@ -43,7 +45,10 @@ fn dense_grid_round_trip_newton_and_broyden_both_legs() {
                     }
                 }
             }
-            assert!(worst <= 1e-10, "{leg:?} {method:?}: worst round-trip error {worst:e} rad");
+            assert!(
+                worst <= 1e-10,
+                "{leg:?} {method:?}: worst round-trip error {worst:e} rad"
+            );
         }
     }
 }
@@ -70,8 +75,17 @@ fn fk_reports_iterations_and_condition() {
     let ik = m.ik(&pose).unwrap();
     let warm = m.fk(&ik.theta_rad, &pose, FkMethod::Newton).unwrap();
     let cold = m.fk(&ik.theta_rad, &Pose::ZERO, FkMethod::Newton).unwrap();
-    assert!(warm.iterations < cold.iterations, "warm {} cold {}", warm.iterations, cold.iterations);
-    assert!(warm.condition >= 1.0 && warm.condition < 100.0, "condition {}", warm.condition);
+    assert!(
+        warm.iterations < cold.iterations,
+        "warm {} cold {}",
+        warm.iterations,
+        cold.iterations
+    );
+    assert!(
+        warm.condition >= 1.0 && warm.condition < 100.0,
+        "condition {}",
+        warm.condition
+    );
     assert!(warm.residual_m < 1e-14);
     let broyden = m.fk(&ik.theta_rad, &Pose::ZERO, FkMethod::Broyden).unwrap();
     assert!(broyden.iterations >= cold.iterations);

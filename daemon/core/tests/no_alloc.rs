@@ -16,18 +16,31 @@ static GLOBAL: CountingAllocator = CountingAllocator;
 fn control_cycle_functions_do_not_allocate() {
     let mech = Mechanism::new(&GeometryConfig::default(), Leg::Left);
     let mut ctrls = [ControlMode::FuzzyPd, ControlMode::Pd, ControlMode::FuzzyPd].map(|mode| {
-        MotorController::new(ControllerConfig { mode, ..ControllerConfig::default() }, 0.001)
+        MotorController::new(
+            ControllerConfig {
+                mode,
+                ..ControllerConfig::default()
+            },
+            0.001,
+        )
     });
     let mut plants = [(); 3].map(|_| MotorPlant::new(PlantConfig::default()));
     let mut guess = Pose::ZERO;
     // Warm up once (nothing lazily initialised may hide in the first call).
     let _ = mech.ik(&Pose::ZERO);
-    assert!(alloc_count::is_active(), "the counting allocator must count this thread");
+    assert!(
+        alloc_count::is_active(),
+        "the counting allocator must count this thread"
+    );
     let before = alloc_count::thread_allocs();
     let mut checksum = 0.0;
     for k in 0..5000 {
         let t = k as f64 * 0.001;
-        let pose = Pose::new(0.5 * (std::f64::consts::TAU * t).sin(), 0.2 * (3.1 * t).sin(), 0.1 * (1.3 * t).cos());
+        let pose = Pose::new(
+            0.5 * (std::f64::consts::TAU * t).sin(),
+            0.2 * (3.1 * t).sin(),
+            0.1 * (1.3 * t).cos(),
+        );
         let ik = mech.ik(&pose).unwrap();
         let mut meas = [0.0; 3];
         for i in 0..3 {
@@ -36,7 +49,11 @@ fn control_cycle_functions_do_not_allocate() {
             plants[i].step(out.u_v, 0.001, 0.0);
             checksum += out.u_v;
         }
-        let method = if k % 2 == 0 { FkMethod::Newton } else { FkMethod::Broyden };
+        let method = if k % 2 == 0 {
+            FkMethod::Newton
+        } else {
+            FkMethod::Broyden
+        };
         if let Ok(fk) = mech.fk(&meas, &guess, method) {
             guess = fk.pose;
         }

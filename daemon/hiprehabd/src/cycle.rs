@@ -20,8 +20,9 @@ use hiprehab::kinematics::{FkMethod, Leg, Mechanism, Pose};
 use hiprehab::plant::PlantConfig;
 use hiprehab::thermal::{self, ThermalParams, ThermalState, ThermalStatus};
 use hiprehab_shm::{
-    fault, motor_count_for_mask, motor_fault, warning, ControlCommand, Counters, MotorCommand, MotorDrive,
-    MotorFeedback, PoseSetpoint, State, Telemetry, LEG_LEFT, LEG_RIGHT, MAX_LEGS, MAX_MOTORS,
+    fault, motor_count_for_mask, motor_fault, warning, ControlCommand, Counters, MotorCommand,
+    MotorDrive, MotorFeedback, PoseSetpoint, State, Telemetry, LEG_LEFT, LEG_RIGHT, MAX_LEGS,
+    MAX_MOTORS,
 };
 
 /// Size of the ring of command send times used for the round-trip measurement.
@@ -213,13 +214,22 @@ impl Cycle {
             fk_cond: [0.0; MAX_LEGS],
             refs: [(0.0, 0.0); MAX_MOTORS],
             outs: [Default::default(); MAX_MOTORS],
-            ffs: std::array::from_fn(|_| FeedForward::new(cfg.plant, cfg.robot.period_s, cfg.controller.feedforward_acc_cutoff_hz)),
+            ffs: std::array::from_fn(|_| {
+                FeedForward::new(
+                    cfg.plant,
+                    cfg.robot.period_s,
+                    cfg.controller.feedforward_acc_cutoff_hz,
+                )
+            }),
             gravity: cfg.gravity.model(),
             motor_io_alive: true,
             plant: cfg.plant,
             thermal_p: ThermalParams::new(&cfg.thermal, &cfg.plant),
             thermal: [ThermalState::default(); MAX_MOTORS],
-            thermal_st: [thermal::status(&ThermalState::default(), &ThermalParams::new(&cfg.thermal, &cfg.plant)); MAX_MOTORS],
+            thermal_st: [thermal::status(
+                &ThermalState::default(),
+                &ThermalParams::new(&cfg.thermal, &cfg.plant),
+            ); MAX_MOTORS],
             i2t_frac_max: [0.0; MAX_MOTORS],
             thermal_last_ns: 0,
             warnings: 0,
@@ -260,7 +270,11 @@ impl Cycle {
             }
             for j in 0..3 {
                 let slot = leg * 3 + j;
-                let i_a = if self.have_fb { self.fb.motors[slot].current_a } else { 0.0 };
+                let i_a = if self.have_fb {
+                    self.fb.motors[slot].current_a
+                } else {
+                    0.0
+                };
                 let st = thermal::step(&mut self.thermal[slot], &self.thermal_p, i_a, dt_s);
                 self.thermal_st[slot] = st;
                 self.i2t_frac_max[slot] = self.i2t_frac_max[slot].max(st.i2t_frac);
@@ -393,7 +407,9 @@ impl Cycle {
     /// Offer one received setpoint sample at `now_ns`.
     pub fn on_setpoint(&mut self, sp: &PoseSetpoint, now_ns: u64) -> Result<(), SetpointReject> {
         if self.setpoint_rx_seq != 0 && sp.sequence > self.setpoint_rx_seq {
-            self.setpoints_missed = self.setpoints_missed.saturating_add(sp.sequence - self.setpoint_rx_seq - 1);
+            self.setpoints_missed = self
+                .setpoints_missed
+                .saturating_add(sp.sequence - self.setpoint_rx_seq - 1);
         }
         self.setpoint_rx_seq = sp.sequence;
         let r = self.offer_setpoint(sp, now_ns);
@@ -605,7 +621,9 @@ impl Cycle {
                     // The leg's gravity at the reference pose, when modelled (a singular pose
                     // keeps no load: the feed-forward only helps, the PD still corrects).
                     if let Some(g) = &self.gravity {
-                        loads[leg] = g.joint_loads_with_jacobian_nm(&jac, &pose).unwrap_or([0.0; 3]);
+                        loads[leg] = g
+                            .joint_loads_with_jacobian_nm(&jac, &pose)
+                            .unwrap_or([0.0; 3]);
                     }
                     for j in 0..3 {
                         let th = ik.theta_rad[j];
@@ -635,9 +653,14 @@ impl Cycle {
                 let meas = self.fb.motors[slot].angle_rad;
                 // The reference at the measurement's sample time (docs/CONTROL.md): the
                 // feedback is `age` old at the wake-up.
-                let u_ff_v = self.ffs[slot].update(rates[leg][j], loads[leg][j], self.ctrls[slot].config().feedforward_lead_s);
+                let u_ff_v = self.ffs[slot].update(
+                    rates[leg][j],
+                    loads[leg][j],
+                    self.ctrls[slot].config().feedforward_lead_s,
+                );
                 let acc = self.ffs[slot].acc_rad_s2();
-                let (r_s, v_s) = reference_at_sample(thetas[leg][j], rates[leg][j], acc, self.feedback_age_s());
+                let (r_s, v_s) =
+                    reference_at_sample(thetas[leg][j], rates[leg][j], acc, self.feedback_age_s());
                 let out = self.ctrls[slot].step_at(&StepInput {
                     ref_rad: r_s,
                     ref_vel_rad_s: v_s,

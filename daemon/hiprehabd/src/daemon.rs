@@ -13,12 +13,13 @@
 use crate::cycle::{Cycle, RequestOutcome};
 use crate::timing::{Histograms, TimingSample};
 use anyhow::{bail, Context, Result};
-use hiprehab_rt::{self as rt, Grid, RtAllocator};
 use hiprehab::config::{Config, RtPolicy};
+use hiprehab_rt::{self as rt, Grid, RtAllocator};
 use hiprehab_shm::iceoryx2::node::NodeView;
 use hiprehab_shm::iceoryx2::prelude::*;
 use hiprehab_shm::{
-    error_code, qos, ControlCommand, ControlResponse, Counters, MotorCommand, State, Telemetry, PROTOCOL_VERSION,
+    error_code, qos, ControlCommand, ControlResponse, Counters, MotorCommand, State, Telemetry,
+    PROTOCOL_VERSION,
 };
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -56,15 +57,22 @@ pub struct Options {
 /// The motor-io executable the liveness watch identifies motor-io by: `path`, by default
 /// [`MOTOR_IO_EXE_NAME`] next to this process' own executable, canonical.
 pub fn motor_io_exe(path: Option<&std::path::Path>) -> Result<std::path::PathBuf> {
-    hiprehab_shm::peer::sibling_executable(path, MOTOR_IO_EXE_NAME, "the motor-io executable (whose nodes alone count as motor-io alive)")
-        .map_err(|e| anyhow::anyhow!("{e}: pass --motor-io-exe"))
+    hiprehab_shm::peer::sibling_executable(
+        path,
+        MOTOR_IO_EXE_NAME,
+        "the motor-io executable (whose nodes alone count as motor-io alive)",
+    )
+    .map_err(|e| anyhow::anyhow!("{e}: pass --motor-io-exe"))
 }
 
 /// motor-io's nodes in the domain: `(alive, dead)`. A live node counts only if its process runs
 /// `motor_io_exe` (`/proc/<pid>/exe`, [`hiprehab_shm::peer`]: a process that merely takes
 /// motor-io's node name is not motor-io); a dead node counts by its name (its process is gone)
 /// and its stale resources are removed.
-pub fn motor_io_census(iox: &hiprehab_shm::iceoryx2::config::Config, motor_io_exe: &std::path::Path) -> (usize, usize) {
+pub fn motor_io_census(
+    iox: &hiprehab_shm::iceoryx2::config::Config,
+    motor_io_exe: &std::path::Path,
+) -> (usize, usize) {
     let (mut alive, mut dead) = (0usize, 0usize);
     let _ = Node::<ipc::Service>::list(iox, |state| {
         match state {
@@ -74,7 +82,10 @@ pub fn motor_io_census(iox: &hiprehab_shm::iceoryx2::config::Config, motor_io_ex
                 }
             }
             NodeState::Dead(v) => {
-                if v.details().as_ref().is_some_and(|d| d.name().as_str().starts_with(MOTOR_IO_NODE_PREFIX)) {
+                if v.details()
+                    .as_ref()
+                    .is_some_and(|d| d.name().as_str().starts_with(MOTOR_IO_NODE_PREFIX))
+                {
                     dead += 1;
                 }
                 let _ = v.try_remove_stale_resources();
@@ -164,9 +175,13 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
     let policy = opts.rt_policy.unwrap_or(cfg.daemon.rt_policy);
     let motor_io_exe = motor_io_exe(opts.motor_io_exe.as_deref())?;
     let iox = hiprehab_shm::config_from_env().context("iceoryx2 configuration")?;
-    let cleaned = hiprehab_shm::cleanup_dead_nodes::<ipc::Service>(&iox).context("dead-node clean-up")?;
+    let cleaned =
+        hiprehab_shm::cleanup_dead_nodes::<ipc::Service>(&iox).context("dead-node clean-up")?;
     if cleaned.cleaned > 0 {
-        eprintln!("hiprehabd: removed the stale resources of {} dead iceoryx2 node(s)", cleaned.cleaned);
+        eprintln!(
+            "hiprehabd: removed the stale resources of {} dead iceoryx2 node(s)",
+            cleaned.cleaned
+        );
     }
     if let Err(e) = rt::lock_memory() {
         report_rt_problem(policy, "memory locking", &e)?;
@@ -188,7 +203,8 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
     });
     {
         let s = shared.clone();
-        ctrlc::set_handler(move || s.stop.store(true, Ordering::SeqCst)).context("installing the SIGINT/SIGTERM handler")?;
+        ctrlc::set_handler(move || s.stop.store(true, Ordering::SeqCst))
+            .context("installing the SIGINT/SIGTERM handler")?;
     }
 
     let (report_tx, report_rx) = rtrb::RingBuffer::<CycleReport>::new(16_384);
@@ -202,7 +218,11 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
     let rt_thread = std::thread::Builder::new()
         .name("hiprehabd-rt".into())
         .stack_size(2 << 20)
-        .spawn(move || rt_main(rt_cfg, policy, rt_shared, report_tx, cmd_rx, res_tx, setup_tx))
+        .spawn(move || {
+            rt_main(
+                rt_cfg, policy, rt_shared, report_tx, cmd_rx, res_tx, setup_tx,
+            )
+        })
         .context("spawning the real-time thread")?;
     match setup_rx.recv_timeout(Duration::from_secs(20)) {
         Ok(Ok(())) => {}
@@ -218,7 +238,17 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
     let started = Instant::now();
     let svc_thread = std::thread::Builder::new()
         .name("hiprehabd-svc".into())
-        .spawn(move || service_main(svc_cfg, svc_shared, report_rx, cmd_tx, res_rx, started, motor_io_exe))
+        .spawn(move || {
+            service_main(
+                svc_cfg,
+                svc_shared,
+                report_rx,
+                cmd_tx,
+                res_rx,
+                started,
+                motor_io_exe,
+            )
+        })
         .context("spawning the service thread")?;
 
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
@@ -242,8 +272,12 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
     }
     shared.stop.store(true, Ordering::SeqCst);
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
-    let rt_result = rt_thread.join().map_err(|_| anyhow::anyhow!("real-time thread panicked"))?;
-    let hist = svc_thread.join().map_err(|_| anyhow::anyhow!("service thread panicked"))?;
+    let rt_result = rt_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("real-time thread panicked"))?;
+    let hist = svc_thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("service thread panicked"))?;
     rt_result?;
 
     let mut out = String::new();
@@ -269,7 +303,10 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
             "i2t_frac_max": i2t_frac_max(&cfg, &shared).iter().map(|(m, f)| serde_json::json!({"motor": m, "i2t_frac_max": f})).collect::<Vec<_>>(),
         }))?;
     } else {
-        out.push_str(&format!("hiprehabd: {} cycles\n", shared.cycles.load(Ordering::SeqCst)));
+        out.push_str(&format!(
+            "hiprehabd: {} cycles\n",
+            shared.cycles.load(Ordering::SeqCst)
+        ));
         out.push_str(&hist.summary());
         out.push_str(&format!(
             "longest run of late wake-ups in a row: {} (limit daemon.max_late_cycles_in_row = {})\n",
@@ -282,13 +319,18 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
             shared.rt_pool_balance_steady.load(Ordering::SeqCst),
             shared.rt_steady_cycles.load(Ordering::SeqCst)
         ));
-        let [acc, rej, missed] = shared.setpoint_counts.each_ref().map(|a| a.load(Ordering::SeqCst));
+        let [acc, rej, missed] = shared
+            .setpoint_counts
+            .each_ref()
+            .map(|a| a.load(Ordering::SeqCst));
         out.push_str(&format!(
             "setpoints: {acc} accepted, {rej} rejected, {missed} never received (sequence gaps: overwritten in the 4-sample subscriber buffer or lost)\n"
         ));
         out.push_str(&thermal_summary(&i2t_frac_max(&cfg, &shared)));
     }
-    let dir = opts.hgrm_dir.or_else(|| (!cfg.daemon.hgrm_dir.is_empty()).then(|| cfg.daemon.hgrm_dir.clone().into()));
+    let dir = opts
+        .hgrm_dir
+        .or_else(|| (!cfg.daemon.hgrm_dir.is_empty()).then(|| cfg.daemon.hgrm_dir.clone().into()));
     if let Some(dir) = dir {
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         for (name, h) in [
@@ -298,7 +340,8 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
             ("feedback_age", &hist.feedback_age),
         ] {
             let p = dir.join(format!("{name}.hgrm"));
-            std::fs::write(&p, crate::timing::hgrm(h)).with_context(|| format!("writing {}", p.display()))?;
+            std::fs::write(&p, crate::timing::hgrm(h))
+                .with_context(|| format!("writing {}", p.display()))?;
         }
     }
     Ok(out)
@@ -338,21 +381,27 @@ fn rt_main(
     }
     rt::prefault_stack(512 * 1024);
     let iox = hiprehab_shm::config_from_env().map_err(|e| fail(e.to_string()))?;
-    let node = hiprehab_shm::create_node::<ipc::Service>(NODE_RT, &iox, SignalHandlingMode::Disabled)
-        .map_err(|e| fail(format!("{e}")))?;
+    let node =
+        hiprehab_shm::create_node::<ipc::Service>(NODE_RT, &iox, SignalHandlingMode::Disabled)
+            .map_err(|e| fail(format!("{e}")))?;
     let sp_service = qos::open_setpoint_service(&node).map_err(|e| fail(format!("{e}")))?;
     let cmd_service = qos::open_command_service(&node).map_err(|e| fail(format!("{e}")))?;
     let fb_service = qos::open_feedback_service(&node).map_err(|e| fail(format!("{e}")))?;
     let tel_service = qos::open_telemetry_service(&node).map_err(|e| fail(format!("{e}")))?;
     let cmd_event = qos::open_command_event(&node).map_err(|e| fail(format!("{e}")))?;
     let tel_event = qos::open_telemetry_event(&node).map_err(|e| fail(format!("{e}")))?;
-    let sp_sub = qos::subscriber(&sp_service, None).map_err(|e| fail(format!("setpoint subscriber: {e}")))?;
-    let fb_sub = qos::subscriber(&fb_service, None).map_err(|e| fail(format!("feedback subscriber: {e}")))?;
+    let sp_sub = qos::subscriber(&sp_service, None)
+        .map_err(|e| fail(format!("setpoint subscriber: {e}")))?;
+    let fb_sub = qos::subscriber(&fb_service, None)
+        .map_err(|e| fail(format!("feedback subscriber: {e}")))?;
     let cmd_pub = qos::publisher(&cmd_service, &qos::MOTOR_COMMAND)
         .map_err(|e| fail(format!("motor command publisher: {e} (is another hiprehabd running with the same iceoryx2 prefix?)")))?;
-    let tel_pub = qos::publisher(&tel_service, &qos::TELEMETRY).map_err(|e| fail(format!("telemetry publisher: {e}")))?;
-    let cmd_notifier = qos::notifier(&cmd_event).map_err(|e| fail(format!("command notifier: {e}")))?;
-    let tel_notifier = qos::notifier(&tel_event).map_err(|e| fail(format!("telemetry notifier: {e}")))?;
+    let tel_pub = qos::publisher(&tel_service, &qos::TELEMETRY)
+        .map_err(|e| fail(format!("telemetry publisher: {e}")))?;
+    let cmd_notifier =
+        qos::notifier(&cmd_event).map_err(|e| fail(format!("command notifier: {e}")))?;
+    let tel_notifier =
+        qos::notifier(&tel_event).map_err(|e| fail(format!("telemetry notifier: {e}")))?;
 
     let mut cycle = Cycle::new(&cfg);
     let mut cmd = MotorCommand::default();
@@ -374,7 +423,11 @@ fn rt_main(
         executed += 1;
         if executed == WARMUP_CYCLES {
             let st = RtAllocator::stats();
-            steady_start = (RtAllocator::thread_system_allocs(), st.pool_allocs, st.pool_frees);
+            steady_start = (
+                RtAllocator::thread_system_allocs(),
+                st.pool_allocs,
+                st.pool_frees,
+            );
         }
         cycle.note_wake(wake.missed);
         let counters = cycle.counters_mut();
@@ -398,7 +451,9 @@ fn rt_main(
                     crate::supervisor::Refusal::CauseActive => "a fault cause is still active",
                     crate::supervisor::Refusal::InvalidState(_) => "not allowed in this state",
                 }),
-                RequestOutcome::NoFeedback => fixed_text("no motor feedback yet: is hiprehab-motor-io running?"),
+                RequestOutcome::NoFeedback => {
+                    fixed_text("no motor feedback yet: is hiprehab-motor-io running?")
+                }
                 RequestOutcome::DrivesNotReady(_) => {
                     fixed_text("drive stopped (CommandTimeout): motor-io recovers it, retry")
                 }
@@ -467,14 +522,22 @@ fn rt_main(
         let allocs = st.pool_allocs - steady_start.1;
         let frees = st.pool_frees - steady_start.2;
         shared.rt_system_allocs_steady.store(sys, Ordering::SeqCst);
-        shared.rt_pool_balance_steady.store(allocs.saturating_sub(frees), Ordering::SeqCst);
-        shared.rt_steady_cycles.store(executed - WARMUP_CYCLES, Ordering::SeqCst);
+        shared
+            .rt_pool_balance_steady
+            .store(allocs.saturating_sub(frees), Ordering::SeqCst);
+        shared
+            .rt_steady_cycles
+            .store(executed - WARMUP_CYCLES, Ordering::SeqCst);
     }
     shared
         .late_cycles_in_row_max
         .store(u64::from(cycle.late_cycles_in_row_max()), Ordering::SeqCst);
     let c = cycle.counters();
-    for (a, n) in shared.setpoint_counts.iter().zip([c.accepted_setpoints, c.rejected_setpoints, cycle.setpoints_missed()]) {
+    for (a, n) in shared.setpoint_counts.iter().zip([
+        c.accepted_setpoints,
+        c.rejected_setpoints,
+        cycle.setpoints_missed(),
+    ]) {
         a.store(n, Ordering::SeqCst);
     }
     for (a, f) in shared.i2t_frac_max.iter().zip(cycle.i2t_frac_max()) {
@@ -511,7 +574,11 @@ fn service_main(
             return hist;
         }
     };
-    let node = match hiprehab_shm::create_node::<ipc::Service>(NODE_SERVICE, &iox, SignalHandlingMode::Disabled) {
+    let node = match hiprehab_shm::create_node::<ipc::Service>(
+        NODE_SERVICE,
+        &iox,
+        SignalHandlingMode::Disabled,
+    ) {
         Ok(n) => n,
         Err(e) => {
             eprintln!("hiprehabd: service thread: {e}");
@@ -533,7 +600,16 @@ fn service_main(
     let mut seen_motor_io = false;
     let dead_after = Duration::from_secs_f64(cfg.daemon.motor_io_dead_s.max(0.01));
     let mut missing_since: Option<Instant> = None;
-    let mut pending: Vec<(u64, hiprehab_shm::iceoryx2::active_request::ActiveRequest<ipc::Service, hiprehab_shm::ControlRequest, (), ControlResponse, ()>)> = Vec::new();
+    let mut pending: Vec<(
+        u64,
+        hiprehab_shm::iceoryx2::active_request::ActiveRequest<
+            ipc::Service,
+            hiprehab_shm::ControlRequest,
+            (),
+            ControlResponse,
+            (),
+        >,
+    )> = Vec::new();
     let mut next_id = 1u64;
     while !shared.stop.load(Ordering::SeqCst) {
         while let Ok(r) = reports.pop() {
@@ -585,7 +661,10 @@ fn service_main(
                 if r.protocol_version != PROTOCOL_VERSION {
                     fill(&mut resp, &last);
                     resp.error_code = error_code::PROTOCOL_MISMATCH;
-                    resp.set_message(&format!("protocol {} not supported (daemon speaks {PROTOCOL_VERSION})", r.protocol_version));
+                    resp.set_message(&format!(
+                        "protocol {} not supported (daemon speaks {PROTOCOL_VERSION})",
+                        r.protocol_version
+                    ));
                     let _ = req.send_copy(resp);
                     continue;
                 }
@@ -619,10 +698,21 @@ fn service_main(
                         resp.accepted = 1;
                         let _ = req.send_copy(resp);
                     }
-                    Some(c @ (ControlCommand::Enable | ControlCommand::Disable | ControlCommand::EStop | ControlCommand::Reset)) => {
+                    Some(
+                        c @ (ControlCommand::Enable
+                        | ControlCommand::Disable
+                        | ControlCommand::EStop
+                        | ControlCommand::Reset),
+                    ) => {
                         let id = next_id;
                         next_id += 1;
-                        if commands.push(CommandMsg { request_id: id, command: c }).is_ok() {
+                        if commands
+                            .push(CommandMsg {
+                                request_id: id,
+                                command: c,
+                            })
+                            .is_ok()
+                        {
                             pending.push((id, req));
                         } else {
                             fill(&mut resp, &last);
@@ -669,7 +759,9 @@ fn service_main(
                             };
                             let n = res.last_reject.iter().position(|b| *b == 0).unwrap_or(64);
                             let why = String::from_utf8_lossy(&res.last_reject[..n]).to_string();
-                            let faults = hiprehab_shm::codes::join_names(hiprehab_shm::fault_names(res.faults));
+                            let faults = hiprehab_shm::codes::join_names(
+                                hiprehab_shm::fault_names(res.faults),
+                            );
                             resp.set_message(&format!("refused: {why}; faults: {faults}"));
                         }
                     }
@@ -686,7 +778,10 @@ fn service_main(
 }
 
 fn cfg_leg_mask(cfg: &Config) -> u8 {
-    cfg.robot.legs.iter().fold(0, |m, l| m | 1 << crate::cycle::leg_index(*l))
+    cfg.robot
+        .legs
+        .iter()
+        .fold(0, |m, l| m | 1 << crate::cycle::leg_index(*l))
 }
 
 /// The configured motors (1-based, config leg order as in the emulator) with their largest
@@ -696,7 +791,10 @@ fn i2t_frac_max(cfg: &Config, shared: &Shared) -> Vec<(usize, f64)> {
     for leg in &cfg.robot.legs {
         let base = usize::from(crate::cycle::leg_index(*leg)) * 3;
         for j in 0..3 {
-            out.push((out.len() + 1, f64::from_bits(shared.i2t_frac_max[base + j].load(Ordering::SeqCst))));
+            out.push((
+                out.len() + 1,
+                f64::from_bits(shared.i2t_frac_max[base + j].load(Ordering::SeqCst)),
+            ));
         }
     }
     out
@@ -704,8 +802,14 @@ fn i2t_frac_max(cfg: &Config, shared: &Shared) -> Vec<(usize, f64)> {
 
 /// The exit summary's thermal line.
 fn thermal_summary(max: &[(usize, f64)]) -> String {
-    let per: Vec<String> = max.iter().map(|(m, f)| format!("motor {m} {f:.3}")).collect();
-    format!("thermal: largest I²t load i2t_frac (1 = trip): {}\n", per.join(", "))
+    let per: Vec<String> = max
+        .iter()
+        .map(|(m, f)| format!("motor {m} {f:.3}"))
+        .collect();
+    format!(
+        "thermal: largest I²t load i2t_frac (1 = trip): {}\n",
+        per.join(", ")
+    )
 }
 
 /// The journal line for a change of state, of the latched faults or of the warnings between two
@@ -754,15 +858,26 @@ fn state_text(prev: &CycleReport, now: &CycleReport) -> String {
     let name = |s: u8| State::from_u8(s).map(|s| s.as_str()).unwrap_or("?");
     let mut line = format!("cycle {}: state {}", now.cycle, name(now.state));
     if prev.state != now.state {
-        line = format!("cycle {}: state {} → {}", now.cycle, name(prev.state), name(now.state));
+        line = format!(
+            "cycle {}: state {} → {}",
+            now.cycle,
+            name(prev.state),
+            name(now.state)
+        );
     }
     let new = now.faults & !prev.faults;
     if new != 0 {
-        line.push_str(&format!("; fault latched: {}", hiprehab_shm::codes::join_names(hiprehab_shm::fault_names(new))));
+        line.push_str(&format!(
+            "; fault latched: {}",
+            hiprehab_shm::codes::join_names(hiprehab_shm::fault_names(new))
+        ));
         if now.motor_faults != 0 {
             line.push_str(&format!(
                 " (drives report: {})",
-                hiprehab_shm::codes::join_names(hiprehab_shm::codes::bit_names(now.motor_faults, hiprehab_shm::motor_fault::ALL))
+                hiprehab_shm::codes::join_names(hiprehab_shm::codes::bit_names(
+                    now.motor_faults,
+                    hiprehab_shm::motor_fault::ALL
+                ))
             ));
         }
     } else if now.faults == 0 && prev.faults != 0 {
@@ -772,13 +887,22 @@ fn state_text(prev: &CycleReport, now: &CycleReport) -> String {
 }
 
 fn status_text(last: &CycleReport) -> String {
-    let state = State::from_u8(last.state).map(|s| s.as_str()).unwrap_or("?");
+    let state = State::from_u8(last.state)
+        .map(|s| s.as_str())
+        .unwrap_or("?");
     let faults = hiprehab_shm::codes::join_names(hiprehab_shm::fault_names(last.faults));
     let reject = match last.last_reject {
         Some(r) => format!("; last rejected setpoint: {r}"),
         None => String::new(),
     };
-    format!("state {state}; faults: {}{reject}", if last.faults == 0 { "none".to_string() } else { faults })
+    format!(
+        "state {state}; faults: {}{reject}",
+        if last.faults == 0 {
+            "none".to_string()
+        } else {
+            faults
+        }
+    )
 }
 
 #[cfg(test)]
@@ -787,25 +911,53 @@ mod tests {
     use hiprehab_shm::{fault, motor_fault};
 
     fn report(cycle: u64, state: State, faults: u32, motor_faults: u32) -> CycleReport {
-        CycleReport { cycle, state: state.as_u8(), faults, motor_faults, ..CycleReport::default() }
+        CycleReport {
+            cycle,
+            state: state.as_u8(),
+            faults,
+            motor_faults,
+            ..CycleReport::default()
+        }
     }
 
     #[test]
     fn the_journal_names_each_transition_and_the_faults_it_latched() {
         let disabled = report(10, State::Disabled, 0, 0);
-        assert_eq!(transition_text(&disabled, &report(11, State::Disabled, 0, 0)), None);
+        assert_eq!(
+            transition_text(&disabled, &report(11, State::Disabled, 0, 0)),
+            None
+        );
         let enabled = report(20, State::Enabled, 0, 0);
-        assert_eq!(transition_text(&disabled, &enabled).as_deref(), Some("cycle 20: state disabled → enabled"));
-        let fault = report(30, State::Fault, fault::MOTOR_FAULT | fault::OVERCURRENT, motor_fault::OVERCURRENT);
+        assert_eq!(
+            transition_text(&disabled, &enabled).as_deref(),
+            Some("cycle 20: state disabled → enabled")
+        );
+        let fault = report(
+            30,
+            State::Fault,
+            fault::MOTOR_FAULT | fault::OVERCURRENT,
+            motor_fault::OVERCURRENT,
+        );
         assert_eq!(
             transition_text(&enabled, &fault).as_deref(),
             Some("cycle 30: state enabled → fault; fault latched: Overcurrent|MotorFault (drives report: Overcurrent)")
         );
         // A further cause while already in Fault: only the new bit.
-        let more = report(31, State::Fault, fault::MOTOR_FAULT | fault::OVERCURRENT | fault::FEEDBACK_STALE, 0);
-        assert_eq!(transition_text(&fault, &more).as_deref(), Some("cycle 31: state fault; fault latched: FeedbackStale"));
+        let more = report(
+            31,
+            State::Fault,
+            fault::MOTOR_FAULT | fault::OVERCURRENT | fault::FEEDBACK_STALE,
+            0,
+        );
+        assert_eq!(
+            transition_text(&fault, &more).as_deref(),
+            Some("cycle 31: state fault; fault latched: FeedbackStale")
+        );
         let reset = report(40, State::Disabled, 0, 0);
-        assert_eq!(transition_text(&more, &reset).as_deref(), Some("cycle 40: state fault → disabled; faults cleared"));
+        assert_eq!(
+            transition_text(&more, &reset).as_deref(),
+            Some("cycle 40: state fault → disabled; faults cleared")
+        );
     }
 
     #[test]
@@ -822,13 +974,31 @@ mod tests {
             transition_text(&cool, &warm).as_deref(),
             Some("cycle 2: warning on: Thermal; i2t_frac slot 0 0.700, slot 1 0.010")
         );
-        let derate = thermal(3, State::Enabled, 0, warning::THERMAL | warning::THERMAL_DERATE, 0.8001);
+        let derate = thermal(
+            3,
+            State::Enabled,
+            0,
+            warning::THERMAL | warning::THERMAL_DERATE,
+            0.8001,
+        );
         assert_eq!(
             transition_text(&warm, &derate).as_deref(),
             Some("cycle 3: warning on: ThermalDerate; i2t_frac slot 0 0.800, slot 1 0.010")
         );
-        assert_eq!(transition_text(&derate, &thermal(4, State::Enabled, 0, derate.warnings, 0.9)), None);
-        let trip = thermal(5, State::Fault, fault::THERMAL_OVERLOAD, derate.warnings, 1.0);
+        assert_eq!(
+            transition_text(
+                &derate,
+                &thermal(4, State::Enabled, 0, derate.warnings, 0.9)
+            ),
+            None
+        );
+        let trip = thermal(
+            5,
+            State::Fault,
+            fault::THERMAL_OVERLOAD,
+            derate.warnings,
+            1.0,
+        );
         assert_eq!(
             transition_text(&derate, &trip).as_deref(),
             Some("cycle 5: state enabled → fault; fault latched: ThermalOverload")
@@ -836,7 +1006,9 @@ mod tests {
         let cooled = thermal(6, State::Fault, fault::THERMAL_OVERLOAD, 0, 0.69);
         assert_eq!(
             transition_text(&trip, &cooled).as_deref(),
-            Some("cycle 6: warning off: Thermal|ThermalDerate; i2t_frac slot 0 0.690, slot 1 0.010")
+            Some(
+                "cycle 6: warning off: Thermal|ThermalDerate; i2t_frac slot 0 0.690, slot 1 0.010"
+            )
         );
         assert_eq!(
             thermal_summary(&[(1, 1.0), (2, 0.0123), (3, 0.0)]),

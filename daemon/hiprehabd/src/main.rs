@@ -40,7 +40,11 @@ fn main() {
     let args = Args::parse();
     let cfg = match Config::find_and_load(args.config.as_deref()) {
         Ok((c, loc)) => {
-            eprintln!("hiprehabd: config {} ({})", loc.path.display(), loc.source.as_str());
+            eprintln!(
+                "hiprehabd: config {} ({})",
+                loc.path.display(),
+                loc.source.as_str()
+            );
             c
         }
         Err(e) => {

@@ -34,7 +34,11 @@ pub enum SetpointReject {
     /// A jump larger than allowed: from the last accepted setpoint of a live stream, or from the
     /// shaped reference for the first setpoint of a new stream.
     #[error("axis {axis}: jump of {jump_deg:.2}° (at most {allowed_deg:.2}° allowed)")]
-    Jump { axis: usize, jump_deg: f64, allowed_deg: f64 },
+    Jump {
+        axis: usize,
+        jump_deg: f64,
+        allowed_deg: f64,
+    },
     /// Received while the robot is not enabled (the reference re-anchors on enable).
     #[error("robot not enabled")]
     NotEnabled,
@@ -69,7 +73,12 @@ pub struct ShaperParams {
 
 impl ShaperParams {
     /// From the configuration.
-    pub fn from_limits(l: &LimitsConfig, jump_tolerance_deg: f64, hold_s: f64, stop_s: f64) -> Self {
+    pub fn from_limits(
+        l: &LimitsConfig,
+        jump_tolerance_deg: f64,
+        hold_s: f64,
+        stop_s: f64,
+    ) -> Self {
         Self {
             rom_rad: l.rom_rad(),
             max_rate_rad_s: l.max_rate_deg_s.to_radians(),
@@ -169,8 +178,18 @@ impl Shaper {
     }
 
     /// Offer a setpoint received at `now_ns`; accepted ones become the target.
-    pub fn offer(&mut self, seq: u64, angle_rad: [f64; 3], rate_rad_s: [f64; 3], now_ns: u64) -> Result<(), SetpointReject> {
-        if angle_rad.iter().chain(rate_rad_s.iter()).any(|x| !x.is_finite()) {
+    pub fn offer(
+        &mut self,
+        seq: u64,
+        angle_rad: [f64; 3],
+        rate_rad_s: [f64; 3],
+        now_ns: u64,
+    ) -> Result<(), SetpointReject> {
+        if angle_rad
+            .iter()
+            .chain(rate_rad_s.iter())
+            .any(|x| !x.is_finite())
+        {
             return Err(SetpointReject::NonFinite);
         }
         let live = self.stream_live(now_ns);
@@ -181,23 +200,36 @@ impl Shaper {
         for k in 0..3 {
             let [lo, hi] = self.p.rom_rad[k];
             if !(angle_rad[k] >= lo && angle_rad[k] <= hi) {
-                return Err(SetpointReject::RangeOfMotion { axis: k, value_deg: angle_rad[k].to_degrees() });
+                return Err(SetpointReject::RangeOfMotion {
+                    axis: k,
+                    value_deg: angle_rad[k].to_degrees(),
+                });
             }
             if rate_rad_s[k].abs() > self.p.max_rate_rad_s {
-                return Err(SetpointReject::Rate { axis: k, rate_deg_s: rate_rad_s[k].to_degrees() });
+                return Err(SetpointReject::Rate {
+                    axis: k,
+                    rate_deg_s: rate_rad_s[k].to_degrees(),
+                });
             }
         }
         // Live stream: against the last accepted setpoint, rate × Δt (Δt ≤ hold_s) + tolerance.
         // New stream: against the shaped reference (where the robot is), tolerance only.
         let (from, allowed) = if live {
-            (self.target_rad, self.p.max_rate_rad_s * self.age_s(now_ns) + self.p.jump_tolerance_rad)
+            (
+                self.target_rad,
+                self.p.max_rate_rad_s * self.age_s(now_ns) + self.p.jump_tolerance_rad,
+            )
         } else {
             (self.pos_rad, self.p.jump_tolerance_rad)
         };
         for k in 0..3 {
             let jump = (angle_rad[k] - from[k]).abs();
             if jump > allowed {
-                return Err(SetpointReject::Jump { axis: k, jump_deg: jump.to_degrees(), allowed_deg: allowed.to_degrees() });
+                return Err(SetpointReject::Jump {
+                    axis: k,
+                    jump_deg: jump.to_degrees(),
+                    allowed_deg: allowed.to_degrees(),
+                });
             }
         }
         self.target_rad = angle_rad;
@@ -240,7 +272,8 @@ impl Shaper {
                 // Target: the setpoint extrapolated by its rate (at most hold_s); no setpoint yet:
                 // rest where the reference is.
                 let (tp, tv) = if self.has_target {
-                    let tp = self.target_rad[k] + self.target_rate_rad_s[k] * age_s.min(self.p.hold_s);
+                    let tp =
+                        self.target_rad[k] + self.target_rate_rad_s[k] * age_s.min(self.p.hold_s);
                     (tp.clamp(lo, hi), self.target_rate_rad_s[k])
                 } else {
                     (self.pos_rad[k], 0.0)
@@ -252,9 +285,10 @@ impl Shaper {
                 tv + (d / self.p.tau_s).clamp(-v_brake, v_brake)
             };
             // Rate limit, then the range-of-motion envelope (both edges).
-            let v_cmd = v_want
-                .clamp(-v_max, v_max)
-                .clamp(-self.p.edge_speed_rad_s(self.pos_rad[k] - lo, dt_s), self.p.edge_speed_rad_s(hi - self.pos_rad[k], dt_s));
+            let v_cmd = v_want.clamp(-v_max, v_max).clamp(
+                -self.p.edge_speed_rad_s(self.pos_rad[k] - lo, dt_s),
+                self.p.edge_speed_rad_s(hi - self.pos_rad[k], dt_s),
+            );
             let dv = (v_cmd - v).clamp(-a_lim * dt_s, a_lim * dt_s);
             if !self.stale && (v_cmd != v_want || (v_cmd - v).abs() > a_lim * dt_s + 1e-12) {
                 status.limited = true;
@@ -285,11 +319,23 @@ mod tests {
     #[test]
     fn bad_setpoints_are_rejected_and_do_not_move_the_reference() {
         let mut s = Shaper::new(params(), [0.0; 3]);
-        assert_eq!(s.offer(1, [f64::NAN, 0.0, 0.0], [0.0; 3], MS), Err(SetpointReject::NonFinite));
-        assert!(matches!(s.offer(2, [1.0, 0.0, 0.0], [0.0; 3], MS), Err(SetpointReject::RangeOfMotion { axis: 0, .. })));
-        assert!(matches!(s.offer(3, [0.0, 0.0, 0.0], [0.0, 10.0, 0.0], MS), Err(SetpointReject::Rate { axis: 1, .. })));
+        assert_eq!(
+            s.offer(1, [f64::NAN, 0.0, 0.0], [0.0; 3], MS),
+            Err(SetpointReject::NonFinite)
+        );
+        assert!(matches!(
+            s.offer(2, [1.0, 0.0, 0.0], [0.0; 3], MS),
+            Err(SetpointReject::RangeOfMotion { axis: 0, .. })
+        ));
+        assert!(matches!(
+            s.offer(3, [0.0, 0.0, 0.0], [0.0, 10.0, 0.0], MS),
+            Err(SetpointReject::Rate { axis: 1, .. })
+        ));
         // A 30° jump from rest.
-        assert!(matches!(s.offer(4, [30f64.to_radians(), 0.0, 0.0], [0.0; 3], MS), Err(SetpointReject::Jump { axis: 0, .. })));
+        assert!(matches!(
+            s.offer(4, [30f64.to_radians(), 0.0, 0.0], [0.0; 3], MS),
+            Err(SetpointReject::Jump { axis: 0, .. })
+        ));
         for k in 0..1000 {
             s.advance(0.001, MS * (k + 1));
         }
@@ -301,7 +347,10 @@ mod tests {
     fn old_sequence_rejected() {
         let mut s = Shaper::new(params(), [0.0; 3]);
         s.offer(5, [0.0; 3], [0.0; 3], MS).unwrap();
-        assert!(matches!(s.offer(5, [0.0; 3], [0.0; 3], 2 * MS), Err(SetpointReject::OldSequence { .. })));
+        assert!(matches!(
+            s.offer(5, [0.0; 3], [0.0; 3], 2 * MS),
+            Err(SetpointReject::OldSequence { .. })
+        ));
     }
 
     #[test]
@@ -315,7 +364,8 @@ mod tests {
             // The paper's motion starts with a velocity step (188°/s): accept it only via ramp-in;
             // here it starts at rest by using the ramped amplitude.
             let ramp = (t / 0.5).min(1.0);
-            s.offer(k, [a * ramp, 0.0, 0.0], [v * ramp, 0.0, 0.0], k * MS).unwrap();
+            s.offer(k, [a * ramp, 0.0, 0.0], [v * ramp, 0.0, 0.0], k * MS)
+                .unwrap();
             s.advance(0.001, k * MS);
             if t > 1.0 {
                 worst = worst.max((s.pos_rad()[0] - a).abs());
@@ -328,13 +378,20 @@ mod tests {
     fn respects_rate_and_acceleration_limits_on_a_step_within_tolerance() {
         let p = params();
         let mut s = Shaper::new(p, [0.0; 3]);
-        s.offer(1, [2f64.to_radians() * 0.99, 0.0, 0.0], [0.0; 3], MS).unwrap();
+        s.offer(1, [2f64.to_radians() * 0.99, 0.0, 0.0], [0.0; 3], MS)
+            .unwrap();
         let mut prev_v = 0.0;
         let mut max_pos: f64 = 0.0;
         for k in 1..2000u64 {
             // keep the stream fresh
             if k % 50 == 0 {
-                s.offer(1 + k, [2f64.to_radians() * 0.99, 0.0, 0.0], [0.0; 3], k * MS).unwrap();
+                s.offer(
+                    1 + k,
+                    [2f64.to_radians() * 0.99, 0.0, 0.0],
+                    [0.0; 3],
+                    k * MS,
+                )
+                .unwrap();
             }
             s.advance(0.001, k * MS);
             let v = s.vel_rad_s()[0];
@@ -344,7 +401,11 @@ mod tests {
             max_pos = max_pos.max(s.pos_rad()[0]);
         }
         assert!((s.pos_rad()[0] - 2f64.to_radians() * 0.99).abs() < 1e-6);
-        assert!(max_pos <= 2f64.to_radians() * 0.99 * 1.02, "overshoot {}", max_pos.to_degrees());
+        assert!(
+            max_pos <= 2f64.to_radians() * 0.99 * 1.02,
+            "overshoot {}",
+            max_pos.to_degrees()
+        );
     }
 
     /// Stream `[rate·t, 0, 0]` from rest for `n` ms (seq 1..=n), then return the shaper.
@@ -352,7 +413,13 @@ mod tests {
         let mut s = Shaper::new(p, [0.0; 3]);
         for k in 1..=n {
             let t = k as f64 * 0.001;
-            s.offer(k, [rate_rad_s * t, 0.0, 0.0], [rate_rad_s, 0.0, 0.0], k * MS).unwrap();
+            s.offer(
+                k,
+                [rate_rad_s * t, 0.0, 0.0],
+                [rate_rad_s, 0.0, 0.0],
+                k * MS,
+            )
+            .unwrap();
             s.advance(0.001, k * MS);
         }
         s
@@ -378,8 +445,14 @@ mod tests {
                 stale_at = Some(k);
                 v_at_stale = prev.1;
             }
-            assert!(v >= 0.0 && x >= prev.0, "reversed at k={k}: {prev:?} -> ({x}, {v})");
-            assert!((v - prev.1).abs() <= p.max_accel_rad_s2 * 0.001 + 1e-12, "acceleration step at k={k}");
+            assert!(
+                v >= 0.0 && x >= prev.0,
+                "reversed at k={k}: {prev:?} -> ({x}, {v})"
+            );
+            assert!(
+                (v - prev.1).abs() <= p.max_accel_rad_s2 * 0.001 + 1e-12,
+                "acceleration step at k={k}"
+            );
             if v == 0.0 && rest_at.is_none() {
                 rest_at = Some(k);
             }
@@ -390,10 +463,18 @@ mod tests {
         assert_eq!(stale_at, 401, "stale after hold_s");
         // The stop takes stop_s and covers v₀·stop_s/2.
         let stop_ms = (rest_at - stale_at) as f64;
-        assert!((stop_ms - p.stop_s * 1000.0).abs() <= 2.0, "stop took {stop_ms} ms");
+        assert!(
+            (stop_ms - p.stop_s * 1000.0).abs() <= 2.0,
+            "stop took {stop_ms} ms"
+        );
         let travel = s.pos_rad()[0] - last_setpoint;
         let expected = rate * p.hold_s + v_at_stale * p.stop_s / 2.0;
-        assert!((travel - expected).abs() < 0.05f64.to_radians(), "travel {}° past the last setpoint, expected {}°", travel.to_degrees(), expected.to_degrees());
+        assert!(
+            (travel - expected).abs() < 0.05f64.to_radians(),
+            "travel {}° past the last setpoint, expected {}°",
+            travel.to_degrees(),
+            expected.to_degrees()
+        );
         assert!(s.vel_rad_s()[0] == 0.0);
     }
 
@@ -401,14 +482,20 @@ mod tests {
     /// rate / acceleration), and a reversal is impossible on every axis.
     #[test]
     fn a_stale_stop_never_exceeds_the_acceleration_limit() {
-        let p = ShaperParams { stop_s: 0.001, ..params() };
+        let p = ShaperParams {
+            stop_s: 0.001,
+            ..params()
+        };
         let rate = 200f64.to_radians();
         let mut s = ramp(p, rate, 100);
         let mut prev_v = s.vel_rad_s()[0];
         for k in 101..1000u64 {
             s.advance(0.001, k * MS);
             let v = s.vel_rad_s()[0];
-            assert!((v - prev_v).abs() <= p.max_accel_rad_s2 * 0.001 + 1e-12, "acceleration step at k={k}");
+            assert!(
+                (v - prev_v).abs() <= p.max_accel_rad_s2 * 0.001 + 1e-12,
+                "acceleration step at k={k}"
+            );
             assert!(v >= 0.0);
             prev_v = v;
         }
@@ -425,7 +512,11 @@ mod tests {
         let dt = 0.001;
         for (sign, rate_at_edge) in [(1.0, true), (1.0, false), (-1.0, true), (-1.0, false)] {
             let mut s = Shaper::new(p, [0.0; 3]);
-            let edge = if sign > 0.0 { p.rom_rad[0][1] } else { p.rom_rad[0][0] };
+            let edge = if sign > 0.0 {
+                p.rom_rad[0][1]
+            } else {
+                p.rom_rad[0][0]
+            };
             let v_max = p.max_rate_rad_s;
             let mut prev_v = 0.0;
             let mut x_sp: f64 = 0.0;
@@ -439,21 +530,38 @@ mod tests {
                         x_sp = edge;
                     }
                 }
-                let rate = if x_sp == edge && !rate_at_edge { 0.0 } else { sign * v_sp };
-                s.offer(k, [x_sp, 0.0, 0.0], [rate, 0.0, 0.0], k * MS).unwrap();
+                let rate = if x_sp == edge && !rate_at_edge {
+                    0.0
+                } else {
+                    sign * v_sp
+                };
+                s.offer(k, [x_sp, 0.0, 0.0], [rate, 0.0, 0.0], k * MS)
+                    .unwrap();
                 s.advance(dt, k * MS);
                 let (x, v) = (s.pos_rad()[0], s.vel_rad_s()[0]);
                 let [lo, hi] = p.rom_rad[0];
                 assert!(x >= lo && x <= hi, "left the range: {}°", x.to_degrees());
                 for (towards, d) in [(v.max(0.0), hi - x), ((-v).max(0.0), x - lo)] {
-                    assert!(towards * towards <= 2.0 * p.max_accel_rad_s2 * d + 1e-12,
-                        "k={k}: {:.1}°/s with {:.3}° to the edge (stop needs {:.3}°)", towards.to_degrees(), d.to_degrees(), (towards * towards / (2.0 * p.max_accel_rad_s2)).to_degrees());
+                    assert!(
+                        towards * towards <= 2.0 * p.max_accel_rad_s2 * d + 1e-12,
+                        "k={k}: {:.1}°/s with {:.3}° to the edge (stop needs {:.3}°)",
+                        towards.to_degrees(),
+                        d.to_degrees(),
+                        (towards * towards / (2.0 * p.max_accel_rad_s2)).to_degrees()
+                    );
                 }
-                assert!((v - prev_v).abs() <= p.max_accel_rad_s2 * dt + 1e-12, "acceleration step at k={k}");
+                assert!(
+                    (v - prev_v).abs() <= p.max_accel_rad_s2 * dt + 1e-12,
+                    "acceleration step at k={k}"
+                );
                 prev_v = v;
             }
             assert!(s.vel_rad_s()[0].abs() < 1e-6);
-            assert!((s.pos_rad()[0] - edge).abs() < 0.01f64.to_radians(), "rests at {}°", s.pos_rad()[0].to_degrees());
+            assert!(
+                (s.pos_rad()[0] - edge).abs() < 0.01f64.to_radians(),
+                "rests at {}°",
+                s.pos_rad()[0].to_degrees()
+            );
         }
     }
 
@@ -470,15 +578,21 @@ mod tests {
             s.advance(0.001, k * MS);
         }
         let step = [25f64.to_radians(), 0.0, 0.0];
-        assert!(matches!(s.offer(2, step, [0.0; 3], 601 * MS), Err(SetpointReject::Jump { axis: 0, allowed_deg, .. }) if (allowed_deg - tol_deg).abs() < 1e-9));
+        assert!(
+            matches!(s.offer(2, step, [0.0; 3], 601 * MS), Err(SetpointReject::Jump { axis: 0, allowed_deg, .. }) if (allowed_deg - tol_deg).abs() < 1e-9)
+        );
         // Within the tolerance of the reference: a new stream.
         let near = [(tol_deg * 0.9).to_radians(), 0.0, 0.0];
         s.offer(2, near, [0.0; 3], 601 * MS).unwrap();
         // A live stream: 50 ms after the last setpoint, rate × 50 ms + tolerance.
         let allowed = p.max_rate_rad_s * 0.05 + p.jump_tolerance_rad;
         let far = [near[0] + allowed * 1.01, 0.0, 0.0];
-        assert!(matches!(s.offer(3, far, [0.0; 3], 651 * MS), Err(SetpointReject::Jump { .. })));
-        s.offer(3, [near[0] + allowed * 0.99, 0.0, 0.0], [0.0; 3], 651 * MS).unwrap();
+        assert!(matches!(
+            s.offer(3, far, [0.0; 3], 651 * MS),
+            Err(SetpointReject::Jump { .. })
+        ));
+        s.offer(3, [near[0] + allowed * 0.99, 0.0, 0.0], [0.0; 3], 651 * MS)
+            .unwrap();
     }
 
     /// Issue 11, finding 10: a setpoint with sequence 2⁶⁴−1 locked the stream out until
@@ -491,7 +605,10 @@ mod tests {
         s.offer(u64::MAX, [0.0; 3], [0.0; 3], MS).unwrap();
         let hold_ms = (p.hold_s * 1000.0) as u64;
         for k in 2..=(1 + hold_ms) {
-            assert!(matches!(s.offer(1, [0.0; 3], [0.0; 3], k * MS), Err(SetpointReject::OldSequence { .. })));
+            assert!(matches!(
+                s.offer(1, [0.0; 3], [0.0; 3], k * MS),
+                Err(SetpointReject::OldSequence { .. })
+            ));
             s.advance(0.001, k * MS);
         }
         let k = 2 + hold_ms;
@@ -509,8 +626,14 @@ mod tests {
         let rate = 20f64.to_radians();
         let mut s = ramp(p, rate, 500);
         // The old planner's samples replayed, and the new planner from 1: refused while live.
-        assert!(matches!(s.offer(400, [rate * 0.4, 0.0, 0.0], [rate, 0.0, 0.0], 501 * MS), Err(SetpointReject::OldSequence { .. })));
-        assert!(matches!(s.offer(1, [rate * 0.5, 0.0, 0.0], [0.0; 3], 501 * MS), Err(SetpointReject::OldSequence { .. })));
+        assert!(matches!(
+            s.offer(400, [rate * 0.4, 0.0, 0.0], [rate, 0.0, 0.0], 501 * MS),
+            Err(SetpointReject::OldSequence { .. })
+        ));
+        assert!(matches!(
+            s.offer(1, [rate * 0.5, 0.0, 0.0], [0.0; 3], 501 * MS),
+            Err(SetpointReject::OldSequence { .. })
+        ));
         let mut k = 501;
         while s.stream_live(k * MS) {
             s.advance(0.001, k * MS);
@@ -542,7 +665,8 @@ mod tests {
         let mut a = 0.0;
         while a < hi {
             a = (a + 0.002).min(hi);
-            s.offer(k, [a, 0.0, 0.0], [p.max_rate_rad_s, 0.0, 0.0], k * MS).unwrap();
+            s.offer(k, [a, 0.0, 0.0], [p.max_rate_rad_s, 0.0, 0.0], k * MS)
+                .unwrap();
             s.advance(0.001, k * MS);
             k += 1;
         }

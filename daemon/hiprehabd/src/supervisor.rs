@@ -47,7 +47,12 @@ impl Default for Supervisor {
 impl Supervisor {
     /// Start-up: Disabled, nothing latched.
     pub const fn new() -> Self {
-        Self { state: State::Disabled, latched: 0, active: 0, fault_events: 0 }
+        Self {
+            state: State::Disabled,
+            latched: 0,
+            active: 0,
+            fault_events: 0,
+        }
     }
 
     /// Current state.

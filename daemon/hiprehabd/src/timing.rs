@@ -110,7 +110,12 @@ impl Histograms {
     /// The human summary printed at shutdown and by `hiprehab stats`.
     pub fn summary(&self) -> String {
         let mut s = String::new();
-        writeln!(s, "{:<12} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}", "µs", "count", "p50", "p99", "p99.9", "p99.99", "max").unwrap();
+        writeln!(
+            s,
+            "{:<12} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+            "µs", "count", "p50", "p99", "p99.9", "p99.99", "max"
+        )
+        .unwrap();
         for (name, h) in [
             ("wake", &self.wake),
             ("compute", &self.compute),
@@ -122,11 +127,22 @@ impl Histograms {
             writeln!(
                 s,
                 "{:<12} {:>9} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
-                name, st.count, us(st.p50_ns), us(st.p99_ns), us(st.p999_ns), us(st.p9999_ns), us(st.max_ns)
+                name,
+                st.count,
+                us(st.p50_ns),
+                us(st.p99_ns),
+                us(st.p999_ns),
+                us(st.p9999_ns),
+                us(st.max_ns)
             )
             .unwrap();
         }
-        writeln!(s, "late wake-ups (> 1 period): {}   timing samples dropped: {}", self.late_wakeups, self.dropped).unwrap();
+        writeln!(
+            s,
+            "late wake-ups (> 1 period): {}   timing samples dropped: {}",
+            self.late_wakeups, self.dropped
+        )
+        .unwrap();
         s
     }
 }
@@ -136,18 +152,47 @@ impl Histograms {
 /// cumulative count of samples at or below `Value` (the last row's equals the total).
 pub fn hgrm(h: &Histogram<u64>) -> String {
     let mut s = String::new();
-    writeln!(s, "{:>12} {:>14} {:>10} {:>14}\n", "Value", "Percentile", "TotalCount", "1/(1-Percentile)").unwrap();
+    writeln!(
+        s,
+        "{:>12} {:>14} {:>10} {:>14}\n",
+        "Value", "Percentile", "TotalCount", "1/(1-Percentile)"
+    )
+    .unwrap();
     if !h.is_empty() {
         let mut total: u64 = 0;
         for v in h.iter_quantiles(1) {
             total += v.count_since_last_iteration();
             let q = v.quantile_iterated_to();
-            let inv = if q < 1.0 { format!("{:>14.2}", 1.0 / (1.0 - q)) } else { String::new() };
-            writeln!(s, "{:>12.3} {:>14.12} {:>10} {}", v.value_iterated_to() as f64 / 1000.0, q, total, inv).unwrap();
+            let inv = if q < 1.0 {
+                format!("{:>14.2}", 1.0 / (1.0 - q))
+            } else {
+                String::new()
+            };
+            writeln!(
+                s,
+                "{:>12.3} {:>14.12} {:>10} {}",
+                v.value_iterated_to() as f64 / 1000.0,
+                q,
+                total,
+                inv
+            )
+            .unwrap();
         }
     }
-    writeln!(s, "#[Mean    = {:>12.3}, StdDeviation   = {:>12.3}]", h.mean() / 1000.0, h.stdev() / 1000.0).unwrap();
-    writeln!(s, "#[Max     = {:>12.3}, Total count    = {:>12}]", h.max() as f64 / 1000.0, h.len()).unwrap();
+    writeln!(
+        s,
+        "#[Mean    = {:>12.3}, StdDeviation   = {:>12.3}]",
+        h.mean() / 1000.0,
+        h.stdev() / 1000.0
+    )
+    .unwrap();
+    writeln!(
+        s,
+        "#[Max     = {:>12.3}, Total count    = {:>12}]",
+        h.max() as f64 / 1000.0,
+        h.len()
+    )
+    .unwrap();
     s
 }
 
@@ -172,7 +217,14 @@ mod tests {
             );
         }
         h.record(
-            &TimingSample { wake_latency_ns: 4_000_000, compute_ns: 5_000, round_trip_ns: 0, feedback_age_ns: 0, missed: 3, overrun: false },
+            &TimingSample {
+                wake_latency_ns: 4_000_000,
+                compute_ns: 5_000,
+                round_trip_ns: 0,
+                feedback_age_ns: 0,
+                missed: 3,
+                overrun: false,
+            },
             1_000_000,
         );
         let w = Histograms::stats(&h.wake);

@@ -529,7 +529,10 @@ impl BlockedLeg {
     fn step(&mut self, alpha_rad: f64) -> (MotorCommand, Telemetry) {
         self.k += 1;
         let now = self.k * MS;
-        let _ = self.cycle.on_setpoint(&setpoint(self.k, now, 0, [alpha_rad, 0.0, 0.0], [0.0; 3]), now);
+        let _ = self.cycle.on_setpoint(
+            &setpoint(self.k, now, 0, [alpha_rad, 0.0, 0.0], [0.0; 3]),
+            now,
+        );
         let mut cmd = MotorCommand::default();
         self.cycle.update(self.k, now, true, &mut cmd);
         let mut tel = Telemetry::zeroed();
@@ -537,7 +540,11 @@ impl BlockedLeg {
         let p = &self.cfg.plant;
         let a = (-0.001 * p.resistance_ohm / p.inductance_h).exp();
         for j in 0..3 {
-            let u = if cmd.motors[j].mode == MotorMode::Voltage as u8 { cmd.motors[j].voltage_v } else { 0.0 };
+            let u = if cmd.motors[j].mode == MotorMode::Voltage as u8 {
+                cmd.motors[j].voltage_v
+            } else {
+                0.0
+            };
             let i = a * self.current_a[j] + (1.0 - a) * u / p.resistance_ohm;
             self.current_a[j] = i.clamp(-p.current_limit_a, p.current_limit_a);
         }
@@ -563,7 +570,10 @@ fn a_blocked_motor_warns_then_derates_to_the_rated_current_and_never_passes_its_
     // τ = 1 s, trip at the rated steady rise (the shipped trip level).
     let mut b = BlockedLeg::new(thermal_config(1.0, 1.0));
     b.step(0.0);
-    assert_eq!(b.cycle.request(ControlCommand::Enable), RequestOutcome::Accepted);
+    assert_eq!(
+        b.cycle.request(ControlCommand::Enable),
+        RequestOutcome::Accepted
+    );
     let alpha = 1f64.to_radians();
     let r = b.cfg.plant.resistance_ohm;
     let (mut warn_at, mut derate_at) = (None, None);
@@ -571,7 +581,12 @@ fn a_blocked_motor_warns_then_derates_to_the_rated_current_and_never_passes_its_
     let mut prev_limit = b.cfg.plant.current_limit_a;
     for k in 1..=10_000u64 {
         let (cmd, tel) = b.step(alpha);
-        assert_eq!(b.cycle.state(), State::Enabled, "cycle {k}: {:?}", hiprehab_shm::fault_names(b.cycle.faults()).collect::<Vec<_>>());
+        assert_eq!(
+            b.cycle.state(),
+            State::Enabled,
+            "cycle {k}: {:?}",
+            hiprehab_shm::fault_names(b.cycle.faults()).collect::<Vec<_>>()
+        );
         let m = tel.motors[0];
         if tel.warning_bits & warning::THERMAL != 0 {
             warn_at.get_or_insert(k);
@@ -579,7 +594,10 @@ fn a_blocked_motor_warns_then_derates_to_the_rated_current_and_never_passes_its_
         if tel.warning_bits & warning::THERMAL_DERATE != 0 {
             derate_at.get_or_insert(k);
             // The command keeps the steady current within the allowed one (blocked: no back-EMF) …
-            assert!(cmd.motors[0].voltage_v.abs() <= r * m.current_limit_a + 1e-9, "cycle {k}: {m:?}");
+            assert!(
+                cmd.motors[0].voltage_v.abs() <= r * m.current_limit_a + 1e-9,
+                "cycle {k}: {m:?}"
+            );
             // … and the allowed current only falls while the load rises.
             assert!(m.current_limit_a <= last_limit + 1e-12);
             last_limit = m.current_limit_a;
@@ -587,7 +605,10 @@ fn a_blocked_motor_warns_then_derates_to_the_rated_current_and_never_passes_its_
         // The measured current answers the previous cycle's command, made with the previous
         // cycle's limit; the winding's current lags it by a = exp(−T·R/L) = 0.26 of one cycle's
         // fall of the limit (≤ 37 A/s at τ = 1 s: 0.01 A).
-        assert!(m.current_a.abs() <= prev_limit + 0.015, "cycle {k}: {m:?}, previous limit {prev_limit}");
+        assert!(
+            m.current_a.abs() <= prev_limit + 0.015,
+            "cycle {k}: {m:?}, previous limit {prev_limit}"
+        );
         prev_limit = m.current_limit_a;
         assert!(m.i2t_frac < 1.0, "cycle {k}: {m:?}");
     }
@@ -597,7 +618,10 @@ fn a_blocked_motor_warns_then_derates_to_the_rated_current_and_never_passes_its_
     // sooner.
     let (warn_at, derate_at) = (warn_at.unwrap(), derate_at.unwrap());
     assert!((192..=250).contains(&warn_at), "warning at cycle {warn_at}");
-    assert!((30..=32).contains(&(derate_at - warn_at)), "warning at {warn_at}, derating at {derate_at}");
+    assert!(
+        (30..=32).contains(&(derate_at - warn_at)),
+        "warning at {warn_at}, derating at {derate_at}"
+    );
     // Settled at the rated current, just below the permitted load.
     let st = b.cycle.thermal_status(0).unwrap();
     assert!(st.i2t_frac > 0.99 && st.current_limit_a < 2.35, "{st:?}");
@@ -611,7 +635,10 @@ fn a_thermal_trip_latches_zeroes_the_motors_refuses_reset_until_cooled_and_survi
     // Trip at 0.9 of the rated rise: the derated rated current (x → 1) passes it.
     let mut b = BlockedLeg::new(thermal_config(1.0, 0.9));
     b.step(0.0);
-    assert_eq!(b.cycle.request(ControlCommand::Enable), RequestOutcome::Accepted);
+    assert_eq!(
+        b.cycle.request(ControlCommand::Enable),
+        RequestOutcome::Accepted
+    );
     let alpha = 1f64.to_radians();
     for _ in 0..100 {
         b.step(alpha);
@@ -624,7 +651,9 @@ fn a_thermal_trip_latches_zeroes_the_motors_refuses_reset_until_cooled_and_survi
         if tel.fault_bits & fault::THERMAL_OVERLOAD != 0 {
             tripped_at = Some(k);
             assert_eq!(tel.state, State::Fault as u8);
-            assert!(tel.motors[0].i2t_frac >= 1.0 && tel.warning_bits & warning::THERMAL_DERATE != 0);
+            assert!(
+                tel.motors[0].i2t_frac >= 1.0 && tel.warning_bits & warning::THERMAL_DERATE != 0
+            );
             break;
         }
         assert!(cmd.enable == 1, "cycle {k}");
@@ -652,19 +681,29 @@ fn a_thermal_trip_latches_zeroes_the_motors_refuses_reset_until_cooled_and_survi
     }
     // Cooling at 0 A from x ≥ 0.9 to 0.45 (= 0.5 × 0.9): τ·ln 2 = 693 ms.
     let cooled_at = cooled_at.expect("reset never accepted");
-    assert!(refused > 600 && (690..=700).contains(&cooled_at), "{refused} refusals, accepted at {cooled_at}");
+    assert!(
+        refused > 600 && (690..=700).contains(&cooled_at),
+        "{refused} refusals, accepted at {cooled_at}"
+    );
     assert_eq!(b.cycle.state(), State::Disabled);
     // Reset did not reset the estimator.
     let st = b.cycle.thermal_status(0).unwrap();
     assert!(st.i2t_frac > 0.49 && st.i2t_frac <= 0.5 + 1e-3, "{st:?}");
     assert!(b.cycle.i2t_frac_max()[0] >= 1.0);
-    assert_eq!(alloc_count::thread_allocs() - before, 0, "heap allocations through warn, derate, trip and reset");
+    assert_eq!(
+        alloc_count::thread_allocs() - before,
+        0,
+        "heap allocations through warn, derate, trip and reset"
+    );
     // It keeps cooling while disabled, and enable works again.
     for _ in 0..100 {
         b.step(0.0);
     }
     assert!(b.cycle.thermal_status(0).unwrap().i2t_frac < st.i2t_frac);
-    assert_eq!(b.cycle.request(ControlCommand::Enable), RequestOutcome::Accepted);
+    assert_eq!(
+        b.cycle.request(ControlCommand::Enable),
+        RequestOutcome::Accepted
+    );
 }
 
 /// Issue 11, finding 2 (the ROM wall), measured on the simulated limb: a stream valid sample by
@@ -682,7 +721,10 @@ fn a_valid_stream_into_the_range_edge_stops_the_limb_inside_the_range() {
         assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
         let rom = [l.alpha_deg, l.beta_deg, l.gamma_deg][axis];
         let edge = if sign > 0.0 { rom[1] } else { rom[0] }.to_radians();
-        let (v_max, a_max) = (l.max_rate_deg_s.to_radians(), l.max_accel_deg_s2.to_radians());
+        let (v_max, a_max) = (
+            l.max_rate_deg_s.to_radians(),
+            l.max_accel_deg_s2.to_radians(),
+        );
         let (mut x, mut v) = (0.0f64, 0.0f64);
         let mut beyond_deg = f64::NEG_INFINITY;
         for k in 1..=1500u64 {
@@ -707,12 +749,27 @@ fn a_valid_stream_into_the_range_edge_stops_the_limb_inside_the_range() {
                 b.tel.legs[0].pose_fk_rad[axis].to_degrees()
             );
             let r = b.tel.legs[0].pose_ref_rad[axis];
-            assert!(sign * (r - edge) <= 0.0, "reference beyond the edge: {}°", r.to_degrees());
-            beyond_deg = beyond_deg.max(sign * (b.tel.legs[0].pose_fk_rad[axis] - edge).to_degrees());
+            assert!(
+                sign * (r - edge) <= 0.0,
+                "reference beyond the edge: {}°",
+                r.to_degrees()
+            );
+            beyond_deg =
+                beyond_deg.max(sign * (b.tel.legs[0].pose_fk_rad[axis] - edge).to_degrees());
         }
-        eprintln!("axis {axis} towards {:.0}°: limb at most {beyond_deg:.3}° beyond the edge", edge.to_degrees());
-        assert!(beyond_deg < 0.1, "axis {axis}: the limb went {beyond_deg:.3}° beyond the edge");
-        assert_eq!(b.cycle.counters().rejected_setpoints, 0, "the stream was valid");
+        eprintln!(
+            "axis {axis} towards {:.0}°: limb at most {beyond_deg:.3}° beyond the edge",
+            edge.to_degrees()
+        );
+        assert!(
+            beyond_deg < 0.1,
+            "axis {axis}: the limb went {beyond_deg:.3}° beyond the edge"
+        );
+        assert_eq!(
+            b.cycle.counters().rejected_setpoints,
+            0,
+            "the stream was valid"
+        );
     }
 }
 
@@ -790,7 +847,9 @@ fn setpoints_overwritten_before_the_cycle_drains_them_are_counted() {
         for s in 0..300u64 {
             seq += 1;
             if s >= 296 {
-                b.cycle.on_setpoint(&setpoint(seq, now, 0, [f64::NAN, 0.0, 0.0], [0.0; 3]), now).unwrap_err();
+                b.cycle
+                    .on_setpoint(&setpoint(seq, now, 0, [f64::NAN, 0.0, 0.0], [0.0; 3]), now)
+                    .unwrap_err();
             }
         }
         b.step(None);
@@ -799,6 +858,9 @@ fn setpoints_overwritten_before_the_cycle_drains_them_are_counted() {
     assert_eq!(c.rejected_setpoints, 400);
     // Counted from the first received sample (the 296 before it are indistinguishable from a
     // stream that started at 297).
-    assert_eq!(c.rejected_setpoints + c.accepted_setpoints + b.cycle.setpoints_missed(), seq - 296);
+    assert_eq!(
+        c.rejected_setpoints + c.accepted_setpoints + b.cycle.setpoints_missed(),
+        seq - 296
+    );
     assert_eq!(b.cycle.state(), State::Enabled);
 }

@@ -12,7 +12,10 @@
 /// `CLOCK_MONOTONIC` now, ns (the clock of every hiprehab timestamp).
 #[inline]
 pub fn now_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
     // SAFETY: valid pointer; CLOCK_MONOTONIC always exists.
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
@@ -22,10 +25,20 @@ pub fn now_ns() -> u64 {
 /// `t_ns` has passed).
 #[inline]
 pub fn sleep_until_ns(t_ns: u64) {
-    let ts = libc::timespec { tv_sec: (t_ns / 1_000_000_000) as libc::time_t, tv_nsec: (t_ns % 1_000_000_000) as libc::c_long };
+    let ts = libc::timespec {
+        tv_sec: (t_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (t_ns % 1_000_000_000) as libc::c_long,
+    };
     loop {
         // SAFETY: valid timespec, null remainder (absolute sleep).
-        let r = unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
+        let r = unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &ts,
+                std::ptr::null_mut(),
+            )
+        };
         if r != libc::EINTR {
             break;
         }
@@ -38,7 +51,11 @@ pub fn next_aligned_ns(period_ns: u64, offset_ns: u64, after_ns: u64) -> u64 {
     assert!(period_ns > 0, "grid period must be positive");
     let offset_ns = offset_ns % period_ns;
     // k·period + offset > after  ⇔  k > (after − offset) / period
-    let k = if after_ns < offset_ns { 0 } else { (after_ns - offset_ns) / period_ns + 1 };
+    let k = if after_ns < offset_ns {
+        0
+    } else {
+        (after_ns - offset_ns) / period_ns + 1
+    };
     k * period_ns + offset_ns
 }
 
@@ -71,7 +88,11 @@ impl Grid {
     /// `Grid::new(now_ns() + period_ns, period_ns)`).
     pub fn new(t0_ns: u64, period_ns: u64) -> Self {
         assert!(period_ns > 0, "grid period must be positive");
-        Self { t0_ns, period_ns, slot: 0 }
+        Self {
+            t0_ns,
+            period_ns,
+            slot: 0,
+        }
     }
 
     /// A grid on the phase `offset_ns` of `CLOCK_MONOTONIC`: slot times are `k·period_ns +
@@ -104,7 +125,12 @@ impl Grid {
         let missed = woke_ns.saturating_sub(scheduled_ns) / self.period_ns;
         let slot = self.slot + missed;
         self.slot = slot + 1;
-        Wake { slot, scheduled_ns, woke_ns, missed }
+        Wake {
+            slot,
+            scheduled_ns,
+            woke_ns,
+            missed,
+        }
     }
 
     /// Sleep until the next slot and account it.
@@ -121,7 +147,10 @@ mod tests {
     #[test]
     fn grid_skips_missed_slots_without_burst() {
         let mut g = Grid::new(1_000_000, 1_000_000);
-        assert_eq!((g.t0_ns(), g.period_ns(), g.next_ns()), (1_000_000, 1_000_000, 1_000_000));
+        assert_eq!(
+            (g.t0_ns(), g.period_ns(), g.next_ns()),
+            (1_000_000, 1_000_000, 1_000_000)
+        );
         let w = g.account(1_020_000);
         assert_eq!((w.slot, w.scheduled_ns, w.missed), (0, 1_000_000, 0));
         assert_eq!(g.next_ns(), 2_000_000);

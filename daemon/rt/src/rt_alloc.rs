@@ -120,7 +120,10 @@ impl RtAllocator {
 }
 
 fn lock() {
-    while GUARD.compare_exchange_weak(false, true, Ordering::Acquire, Ordering::Relaxed).is_err() {
+    while GUARD
+        .compare_exchange_weak(false, true, Ordering::Acquire, Ordering::Relaxed)
+        .is_err()
+    {
         CONTENTION.fetch_add(1, Ordering::Relaxed);
         std::hint::spin_loop();
     }

@@ -74,7 +74,10 @@ type RlimitResource = libc::__rlimit_resource_t;
 type RlimitResource = libc::c_int;
 
 fn soft_limit(resource: RlimitResource) -> Option<u64> {
-    let mut lim = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    let mut lim = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
     // SAFETY: `lim` is a valid, writable rlimit.
     let rc = unsafe { libc::getrlimit(resource, &mut lim) };
     if rc != 0 || lim.rlim_cur == libc::RLIM_INFINITY {
@@ -92,13 +95,20 @@ pub fn lock_memory() -> Result<(), RtProblem> {
         Ok(())
     } else {
         let errno = std::io::Error::last_os_error().raw_os_error().unwrap_or(0);
-        Err(RtProblem::MemoryLock { errno, memlock_limit: soft_limit(libc::RLIMIT_MEMLOCK) })
+        Err(RtProblem::MemoryLock {
+            errno,
+            memlock_limit: soft_limit(libc::RLIMIT_MEMLOCK),
+        })
     }
 }
 
 /// Pin the calling thread to `cpu`.
 pub fn pin_to_cpu(cpu: usize) -> Result<(), RtProblem> {
-    let allowed: Vec<usize> = core_affinity::get_core_ids().unwrap_or_default().into_iter().map(|c| c.id).collect();
+    let allowed: Vec<usize> = core_affinity::get_core_ids()
+        .unwrap_or_default()
+        .into_iter()
+        .map(|c| c.id)
+        .collect();
     if allowed.contains(&cpu) && core_affinity::set_for_current(core_affinity::CoreId { id: cpu }) {
         Ok(())
     } else {
@@ -109,8 +119,8 @@ pub fn pin_to_cpu(cpu: usize) -> Result<(), RtProblem> {
 /// Make the calling thread `SCHED_FIFO` at `priority` (1..=99).
 pub fn set_fifo(priority: u8) -> Result<(), RtProblem> {
     use thread_priority::{
-        set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy, ThreadPriority,
-        ThreadPriorityValue, ThreadSchedulePolicy,
+        set_thread_priority_and_policy, thread_native_id, RealtimeThreadSchedulePolicy,
+        ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
     };
     ThreadPriorityValue::try_from(priority)
         .map_err(|e| e.to_string())
@@ -123,11 +133,17 @@ pub fn set_fifo(priority: u8) -> Result<(), RtProblem> {
                 ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
             )
             .map_err(|e| match e {
-                thread_priority::Error::OS(errno) => std::io::Error::from_raw_os_error(errno).to_string(),
+                thread_priority::Error::OS(errno) => {
+                    std::io::Error::from_raw_os_error(errno).to_string()
+                }
                 other => other.to_string(),
             })
         })
-        .map_err(|error| RtProblem::Scheduler { priority, error, rtprio_limit: soft_limit(libc::RLIMIT_RTPRIO) })
+        .map_err(|error| RtProblem::Scheduler {
+            priority,
+            error,
+            rtprio_limit: soft_limit(libc::RLIMIT_RTPRIO),
+        })
 }
 
 /// Touch `bytes` of the calling thread's stack, so the pages the loop will use are resident (and,
@@ -176,10 +192,22 @@ impl RtSetup {
     /// One-line description for the start-up message, e.g.
     /// `SCHED_FIFO 70, CPU 0, memory locked` or `SCHED_OTHER, unpinned, memory NOT locked (DEGRADED)`.
     pub fn summary(&self) -> String {
-        let sched = self.fifo_priority.map_or_else(|| "SCHED_OTHER".to_owned(), |p| format!("SCHED_FIFO {p}"));
-        let cpu = self.cpu.map_or_else(|| "unpinned".to_owned(), |c| format!("CPU {c}"));
-        let mem = if self.memory_locked { "memory locked" } else { "memory NOT locked" };
-        let degraded = if self.is_complete() { "" } else { " (DEGRADED)" };
+        let sched = self
+            .fifo_priority
+            .map_or_else(|| "SCHED_OTHER".to_owned(), |p| format!("SCHED_FIFO {p}"));
+        let cpu = self
+            .cpu
+            .map_or_else(|| "unpinned".to_owned(), |c| format!("CPU {c}"));
+        let mem = if self.memory_locked {
+            "memory locked"
+        } else {
+            "memory NOT locked"
+        };
+        let degraded = if self.is_complete() {
+            ""
+        } else {
+            " (DEGRADED)"
+        };
         format!("{sched}, {cpu}, {mem}{degraded}")
     }
 }
@@ -212,25 +240,54 @@ mod tests {
 
     #[test]
     fn problems_name_the_missing_right() {
-        let m = RtProblem::MemoryLock { errno: libc::ENOMEM, memlock_limit: Some(65536) }.to_string();
-        assert!(m.contains("CAP_IPC_LOCK") && m.contains("RLIMIT_MEMLOCK") && m.contains("65536"), "{m}");
-        let s = RtProblem::Scheduler { priority: 70, error: "Operation not permitted".into(), rtprio_limit: Some(0) }
-            .to_string();
-        assert!(s.contains("CAP_SYS_NICE") && s.contains("RLIMIT_RTPRIO") && s.contains("70"), "{s}");
-        let a = RtProblem::Affinity { cpu: 7, allowed: vec![0, 1] }.to_string();
+        let m = RtProblem::MemoryLock {
+            errno: libc::ENOMEM,
+            memlock_limit: Some(65536),
+        }
+        .to_string();
+        assert!(
+            m.contains("CAP_IPC_LOCK") && m.contains("RLIMIT_MEMLOCK") && m.contains("65536"),
+            "{m}"
+        );
+        let s = RtProblem::Scheduler {
+            priority: 70,
+            error: "Operation not permitted".into(),
+            rtprio_limit: Some(0),
+        }
+        .to_string();
+        assert!(
+            s.contains("CAP_SYS_NICE") && s.contains("RLIMIT_RTPRIO") && s.contains("70"),
+            "{s}"
+        );
+        let a = RtProblem::Affinity {
+            cpu: 7,
+            allowed: vec![0, 1],
+        }
+        .to_string();
         assert!(a.contains("CPU 7") && a.contains("[0, 1]"), "{a}");
     }
 
     #[test]
     fn impossible_requests_are_reported_not_panicked() {
-        let Err(RtProblem::Affinity { cpu, allowed }) = pin_to_cpu(100_000) else { panic!("CPU 100000 accepted") };
+        let Err(RtProblem::Affinity { cpu, allowed }) = pin_to_cpu(100_000) else {
+            panic!("CPU 100000 accepted")
+        };
         assert_eq!(cpu, 100_000);
         assert!(!allowed.is_empty());
         // 0 is no SCHED_FIFO priority, whatever the rights.
-        assert!(matches!(set_fifo(0), Err(RtProblem::Scheduler { priority: 0, .. })));
-        let s = RtSetup { problems: vec![RtProblem::Affinity { cpu, allowed }], ..RtSetup::default() };
+        assert!(matches!(
+            set_fifo(0),
+            Err(RtProblem::Scheduler { priority: 0, .. })
+        ));
+        let s = RtSetup {
+            problems: vec![RtProblem::Affinity { cpu, allowed }],
+            ..RtSetup::default()
+        };
         assert!(!s.is_complete());
-        assert_eq!(s.summary(), "SCHED_OTHER, unpinned, memory NOT locked (DEGRADED)");
+        assert_eq!(
+            s.summary(),
+            "SCHED_OTHER, unpinned, memory NOT locked (DEGRADED)"
+        );
     }
 
     #[test]

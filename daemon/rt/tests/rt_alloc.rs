@@ -30,7 +30,12 @@ fn the_real_time_thread_is_served_by_the_pool() {
         let after = (RtAllocator::thread_system_allocs(), RtAllocator::stats());
         RtAllocator::leave_rt();
         assert!(!RtAllocator::serves_this_thread());
-        (after.0 - before.0, after.1.pool_allocs - before.1.pool_allocs, after.1.pool_fallbacks, kept)
+        (
+            after.0 - before.0,
+            after.1.pool_allocs - before.1.pool_allocs,
+            after.1.pool_fallbacks,
+            kept,
+        )
     });
     let (system, pool, fallbacks, kept) = rt.join().unwrap();
     assert_eq!(system, 0, "system allocations on the real-time thread");
@@ -38,8 +43,15 @@ fn the_real_time_thread_is_served_by_the_pool() {
     assert_eq!(fallbacks, 0);
     // Pool memory freed by another thread goes back to the pool.
     let frees = RtAllocator::stats().pool_frees;
-    assert_eq!(kept.iter().map(|b| b[0]).sum::<usize>(), (0..10).map(|i| i * 100).sum());
+    assert_eq!(
+        kept.iter().map(|b| b[0]).sum::<usize>(),
+        (0..10).map(|i| i * 100).sum()
+    );
     drop(kept);
-    assert!(RtAllocator::stats().pool_frees >= frees + 11, "{:?}", RtAllocator::stats());
+    assert!(
+        RtAllocator::stats().pool_frees >= frees + 11,
+        "{:?}",
+        RtAllocator::stats()
+    );
     assert_eq!(RtAllocator::stats().contention, 0);
 }

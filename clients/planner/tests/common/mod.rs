@@ -14,7 +14,10 @@ use hiprehab_shm::{qos, PoseSetpoint};
 
 /// The workspace root.
 pub fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .canonicalize()
+        .unwrap()
 }
 
 /// The shipped daemon configuration.
@@ -25,7 +28,12 @@ pub fn config_path() -> PathBuf {
 /// `hiprehab-planner` in `domain` with `--config config/hiprehab.toml` and `args`.
 pub fn planner(domain: &TestDomain, args: &[&str]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_hiprehab-planner"));
-    c.envs(domain.env()).arg("--config").arg(config_path()).args(args).stdout(Stdio::piped()).stderr(Stdio::piped());
+    c.envs(domain.env())
+        .arg("--config")
+        .arg(config_path())
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
     c
 }
 
@@ -40,14 +48,22 @@ pub struct Received {
 pub fn drain(sub: &HiSubscriber<PoseSetpoint>, out: &mut Vec<Received>) -> usize {
     let mut n = 0;
     while let Some(s) = sub.receive().expect("receive") {
-        out.push(Received { sp: *s.payload(), at: Instant::now() });
+        out.push(Received {
+            sp: *s.payload(),
+            at: Instant::now(),
+        });
         n += 1;
     }
     n
 }
 
 /// Polls `sub` every 200 µs until `child` has exited (and 100 ms more), or `timeout`.
-pub fn collect_until_exit(sub: &HiSubscriber<PoseSetpoint>, child: &mut Child, out: &mut Vec<Received>, timeout: Duration) -> std::process::ExitStatus {
+pub fn collect_until_exit(
+    sub: &HiSubscriber<PoseSetpoint>,
+    child: &mut Child,
+    out: &mut Vec<Received>,
+    timeout: Duration,
+) -> std::process::ExitStatus {
     let start = Instant::now();
     loop {
         drain(sub, out);
@@ -70,7 +86,10 @@ pub fn collect_until_exit(sub: &HiSubscriber<PoseSetpoint>, child: &mut Child, o
 /// Stdout and stderr of an exited child.
 pub fn output(child: Child) -> (String, String) {
     let o = child.wait_with_output().unwrap();
-    (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
 }
 
 /// Node, setpoint service subscriber in `domain`.
@@ -83,8 +102,16 @@ pub fn setpoint_subscriber(node: &Node<ipc::Service>) -> HiSubscriber<PoseSetpoi
 pub fn assert_well_formed(rx: &[Received], leg_mask: u8) {
     assert!(!rx.is_empty(), "no setpoint received");
     for w in rx.windows(2) {
-        assert!(w[1].sp.sequence > w[0].sp.sequence, "sequence not increasing: {} then {}", w[0].sp.sequence, w[1].sp.sequence);
-        assert!(w[1].sp.timestamp_ns > w[0].sp.timestamp_ns, "timestamps not increasing");
+        assert!(
+            w[1].sp.sequence > w[0].sp.sequence,
+            "sequence not increasing: {} then {}",
+            w[0].sp.sequence,
+            w[1].sp.sequence
+        );
+        assert!(
+            w[1].sp.timestamp_ns > w[0].sp.timestamp_ns,
+            "timestamps not increasing"
+        );
     }
     for r in rx {
         r.sp.validate().unwrap();
