@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
 # The test command of README.md: everything CI runs, in order, failing loudly.
-#   1. set-up (apt packages), 2. cargo tests of the whole workspace (unit, property,
-#   integration with real processes, the short fuzz run), 3. examples compile, API docs warning-free,
+#   1. set-up (apt packages), formatting (cargo fmt --check), 2. cargo tests of the whole workspace (unit, property,
+#   integration with real processes, the short fuzz run), 3. examples compile, clippy -D warnings,
+#   API docs warning-free,
 #   the short soak, 4. systemd units verify,
 #   5. the PREEMPT_RT VM tests (whole stack over SocketCAN vcan in qemu: the MCU-style drives, then
 #   CiA 402 drives), 6. the Debian package (packaging/build-deb.sh) booted under systemd in the
 #   VM, the short variant (tests/vm/run-systemd-test.sh --short; the full list runs apart).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-step() { echo; echo "=== $* ==="; }
+step() { echo; echo "=== $* === [$(date -u +%H:%M:%S) UTC, +$((SECONDS / 60)) min $((SECONDS % 60)) s]"; }
 step "set-up"
 # Disk first: a clean build of the workspace (debug, release, the VM images) needs about 12 GB,
 # and a full disk shows up later as a linker "Bus error" or "No space left on device" in the
@@ -22,6 +23,8 @@ if ((free_gb < need_gb)); then
     exit 1
 fi
 tests/setup.sh
+step "formatting (cargo fmt --check: the tree is rustfmt-clean, default style)"
+cargo fmt --all -- --check
 step "build every binary and example (the multi-process tests start them from target/debug; tests/sdk.rs runs the examples)"
 cargo build --workspace --locked --bins --examples
 step "cargo test (workspace)"
@@ -29,9 +32,10 @@ step "cargo test (workspace)"
 # the same SCHED_FIFO priorities; two at once preempt each other's daemon (late wake-ups that the
 # tracking judges then count as disturbances).
 cargo test --workspace --locked --no-fail-fast -- --test-threads=1
-step "examples build, benches type-check, API docs without warnings"
+step "examples build, clippy on every target (benches too) with warnings as errors, API docs without warnings"
 cargo build --workspace --locked --examples
-cargo check --workspace --locked --benches
+# [workspace.lints] in Cargo.toml says which lints are allowed and why
+cargo clippy --workspace --locked --all-targets -- -D warnings
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --locked --no-deps
 step "release binaries"
 cargo build --workspace --release --locked --bins
@@ -61,4 +65,4 @@ step "the package under systemd (PID 1) on PREEMPT_RT in qemu, CI's short varian
 tests/vm/run-systemd-test.sh --short "$DEB"
 echo
 du -sh target | sed 's/^/run-all: disk used by /'
-echo "=== all tests passed ==="
+echo "=== all tests passed === [$((SECONDS / 60)) min $((SECONDS % 60)) s in all]"

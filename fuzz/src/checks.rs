@@ -17,8 +17,11 @@ use hiprehab_shm::{
     PROTOCOL_VERSION,
 };
 
+/// A fuzz target: its name and its body.
+pub type Target = (&'static str, fn(&[u8]));
+
 /// Every target: name and body.
-pub const TARGETS: [(&str, fn(&[u8])); 4] = [
+pub const TARGETS: [Target; 4] = [
     ("can_decoder", can_decoder),
     ("serial_decoder", serial_decoder),
     ("shm_validate", shm_validate),

@@ -255,7 +255,7 @@ fn sdo_aborts_and_timeouts_are_readable_errors() {
         c.on_frame(&f(0x582, [0x00, 1, 2, 3, 4, 5, 6, 7])),
         SdoStep::Send(_)
     ));
-    match c.on_frame(&f(0x582, [0x00 | 4 << 1 | 1, 8, 9, 0, 0, 0, 0, 0])) {
+    match c.on_frame(&f(0x582, [(4 << 1) | 1, 8, 9, 0, 0, 0, 0, 0])) {
         SdoStep::Failed {
             error: SdoError::Protocol { code, .. },
             ..

@@ -833,27 +833,6 @@ fn progress_line(elapsed_s: f64, planner_log: &str) -> String {
     line
 }
 
-#[cfg(test)]
-mod progress_tests {
-    use super::progress_line;
-
-    #[test]
-    fn the_latest_segment_line_of_the_planner() {
-        let log = "right leg at (0.00°, 0.00°, 0.00°)\n[   0.000 s] approach (0.50 s), tracking error 0.00°\n[   0.500 s] flexion (5.00 s), tracking error 0.02°\nsomething else\n";
-        assert_eq!(
-            progress_line(3.04, log),
-            "    3.0 s  [   0.500 s] flexion (5.00 s), tracking error 0.02°"
-        );
-        assert_eq!(progress_line(0.0, ""), "    0.0 s  starting");
-        assert_eq!(
-            progress_line(1.0, &format!("[{}]\n", "é".repeat(300)))
-                .chars()
-                .count(),
-            100
-        );
-    }
-}
-
 /// `hiprehab stack`: the stack is up (no planner); print how to point a planner at it, enable
 /// when asked, then wait for a signal, printing the daemon's state changes. A process of the
 /// stack that exits is a failure.
@@ -1070,4 +1049,25 @@ fn find_with_ext(dir: &Path, ext: &str) -> Option<PathBuf> {
         .collect();
     v.sort();
     v.pop()
+}
+
+#[cfg(test)]
+mod progress_tests {
+    use super::progress_line;
+
+    #[test]
+    fn the_latest_segment_line_of_the_planner() {
+        let log = "right leg at (0.00°, 0.00°, 0.00°)\n[   0.000 s] approach (0.50 s), tracking error 0.00°\n[   0.500 s] flexion (5.00 s), tracking error 0.02°\nsomething else\n";
+        assert_eq!(
+            progress_line(3.04, log),
+            "    3.0 s  [   0.500 s] flexion (5.00 s), tracking error 0.02°"
+        );
+        assert_eq!(progress_line(0.0, ""), "    0.0 s  starting");
+        assert_eq!(
+            progress_line(1.0, &format!("[{}]\n", "é".repeat(300)))
+                .chars()
+                .count(),
+            100
+        );
+    }
 }

@@ -931,7 +931,7 @@ impl Cia402Drives {
                         .faults
                         .miss_sync_after_s
                         .is_none_or(|s| self.after(Some(s), now_ns));
-                    if every > 0 && missing && self.nodes[k].syncs % every == 0 {
+                    if every > 0 && missing && self.nodes[k].syncs.is_multiple_of(every) {
                         self.cia_stats.syncs_missed += 1;
                         continue;
                     }
@@ -942,7 +942,7 @@ impl Cia402Drives {
                     self.drive(rig, k, now_ns);
                     for t in 0..2 {
                         let tt = self.nodes[k].od.tpdo[t].transmission;
-                        if (1..=240).contains(&tt) && self.nodes[k].syncs % u32::from(tt) == 0 {
+                        if (1..=240).contains(&tt) && self.nodes[k].syncs.is_multiple_of(u32::from(tt)) {
                             if let Some(f) = self.tpdo_frame(rig, k, t, now_ns) {
                                 self.send(inj, f, now_ns, out);
                             }

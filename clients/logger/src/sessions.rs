@@ -515,13 +515,13 @@ mod tests {
     fn idle_samples_are_decimated_but_state_changes_kept() {
         let mut dec = IdleDecimator::new(2.0, 0.001);
         let kept: Vec<u64> = (0..3000)
-            .filter_map(|ms| {
+            .filter(|&ms| {
                 let st = if (1200..1210).contains(&ms) {
                     State::Fault
                 } else {
                     State::Disabled
                 };
-                dec.keep(&tel(ms, st)).then_some(ms)
+                dec.keep(&tel(ms, st))
             })
             .collect();
         // every 500 ms, plus the sample entering Fault (1200) and the one leaving it (1210)

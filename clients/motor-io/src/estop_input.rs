@@ -153,6 +153,9 @@ pub struct EstopSocket {
     path: PathBuf,
 }
 
+/// A datagram sender's `(pid, uid, gid)` as the kernel attests it (SO_PASSCRED).
+type Credentials = (i32, u32, u32);
+
 impl EstopSocket {
     /// Binds the socket at `path`. A socket file left there by a dead motor-io is replaced (a
     /// live one cannot be: motor-io opens its single-publisher feedback port before this); any
@@ -231,7 +234,7 @@ impl EstopSocket {
         &self,
         buf: &mut [u8],
         timeout_ns: u64,
-    ) -> std::io::Result<Option<(usize, Option<(i32, u32, u32)>)>> {
+    ) -> std::io::Result<Option<(usize, Option<Credentials>)>> {
         let mut pfd = [hiprehab_rt::poll_in(self.fd.as_raw_fd())];
         if hiprehab_rt::ppoll_ns(&mut pfd, timeout_ns)? == 0 {
             return Ok(None);

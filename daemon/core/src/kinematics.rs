@@ -810,15 +810,19 @@ mod tests {
 
     #[test]
     fn unreachable_pose_is_an_error() {
-        let mut g = GeometryConfig::default();
-        g.prismatic_max_m = 0.19;
+        let g = GeometryConfig {
+            prismatic_max_m: 0.19,
+            ..Default::default()
+        };
         let e = Mechanism::new(&g, Leg::Right).ik(&Pose::ZERO).unwrap_err();
         assert!(
             matches!(e, IkError::PrismaticOutOfRange { chain: 1, .. }),
             "{e:?}"
         );
-        let mut g = GeometryConfig::default();
-        g.l_m = 0.3;
+        let g = GeometryConfig {
+            l_m: 0.3,
+            ..Default::default()
+        };
         let e = Mechanism::new(&g, Leg::Right).ik(&Pose::ZERO).unwrap_err();
         assert!(matches!(e, IkError::InsideLink { chain: 1 }), "{e:?}");
         // A pose that rotates D2 onto the chain-2 axis is singular.
@@ -841,22 +845,28 @@ mod tests {
 
     #[test]
     fn geometry_validation_names_the_field() {
-        let mut g = GeometryConfig::default();
-        g.r_m = f64::NAN;
+        let g = GeometryConfig {
+            r_m: f64::NAN,
+            ..Default::default()
+        };
         assert!(g
             .validate()
             .unwrap_err()
             .to_string()
             .contains("geometry.r_m"));
-        let mut g = GeometryConfig::default();
-        g.l_m = -1.0;
+        let g = GeometryConfig {
+            l_m: -1.0,
+            ..Default::default()
+        };
         assert!(g
             .validate()
             .unwrap_err()
             .to_string()
             .contains("geometry.l_m"));
-        let mut g = GeometryConfig::default();
-        g.prismatic_max_m = 0.01;
+        let g = GeometryConfig {
+            prismatic_max_m: 0.01,
+            ..Default::default()
+        };
         assert!(g
             .validate()
             .unwrap_err()

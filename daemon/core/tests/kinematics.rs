@@ -120,8 +120,10 @@ proptest! {
         let s = mech(Leg::Right).ik(&Pose::new(0.0, b, 0.0)).unwrap();
         prop_assert!((s.theta_rad[1] - b).abs() < 1e-14, "θ21 {} β {}", s.theta_rad[1], b);
         // And with O moved off the axis, it is no longer exact.
-        let mut g = GeometryConfig::default();
-        g.hip_centre_m = [0.0, -0.12, -0.03];
+        let g = GeometryConfig {
+            hip_centre_m: [0.0, -0.12, -0.03],
+            ..Default::default()
+        };
         if b.abs() > 0.05 {
             let s = Mechanism::new(&g, Leg::Right).ik(&Pose::new(0.0, b, 0.0)).unwrap();
             prop_assert!((s.theta_rad[1] - b).abs() > 1e-6);
@@ -148,8 +150,10 @@ proptest! {
     #[test]
     fn paper_closed_form_agrees_with_vector_form(a in -DEG30..DEG30, b in -DEG30..DEG30, c in -DEG30..DEG30,
                                                  xo in -0.02f64..0.02, zo in -0.03f64..0.03) {
-        let mut g = GeometryConfig::default();
-        g.hip_centre_m = [xo, -0.12, zo];
+        let g = GeometryConfig {
+            hip_centre_m: [xo, -0.12, zo],
+            ..Default::default()
+        };
         let pose = Pose::new(a, b, c);
         let vector = Mechanism::new(&g, Leg::Right).ik(&pose).unwrap();
         let paper = ik_paper_eq6(&g, &pose);

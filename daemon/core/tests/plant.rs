@@ -421,7 +421,7 @@ fn encoder_counts_and_conversions() {
     assert_eq!(joint_rad_to_counts(&cfg, 0.999 * one_count_rad), 0);
     assert_eq!(joint_rad_to_counts(&cfg, 1.001 * one_count_rad), 1);
     assert_eq!(joint_rad_to_counts(&cfg, -0.001 * one_count_rad), -1);
-    assert_eq!(joint_rad_to_counts(&cfg, -1.0 * one_count_rad), -1);
+    assert_eq!(joint_rad_to_counts(&cfg, -one_count_rad), -1);
     assert_eq!(joint_rad_to_counts(&cfg, -1.001 * one_count_rad), -2);
     // Round trip on edges, including negative and large counts.
     for c in [

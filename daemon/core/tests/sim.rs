@@ -22,9 +22,10 @@ const MAX_RMS_CURRENT_A: f64 = 2.3;
 const MAX_HF_POWER_FRAC: f64 = 0.05;
 
 fn cfg_with(ctrl: ControllerConfig) -> Config {
-    let mut cfg = Config::default();
-    cfg.controller = ctrl;
-    cfg
+    Config {
+        controller: ctrl,
+        ..Default::default()
+    }
 }
 
 #[test]
@@ -175,7 +176,7 @@ fn tuned_preset_holds_still_after_a_motion_quietly() {
     }
     let q = sim::motor_quality(&hold, 0, None, dt, 24.0);
     assert!(
-        q.hf_power_frac.map_or(true, |f| f < MAX_HF_POWER_FRAC),
+        q.hf_power_frac.is_none_or(|f| f < MAX_HF_POWER_FRAC),
         "{q:?}"
     );
 }

@@ -65,6 +65,15 @@ pub fn motor_io_exe(path: Option<&std::path::Path>) -> Result<std::path::PathBuf
     .map_err(|e| anyhow::anyhow!("{e}: pass --motor-io-exe"))
 }
 
+/// An operator request received on the control service, answered once a cycle has acted on it.
+type PendingRequest = hiprehab_shm::iceoryx2::active_request::ActiveRequest<
+    ipc::Service,
+    hiprehab_shm::ControlRequest,
+    (),
+    ControlResponse,
+    (),
+>;
+
 /// motor-io's nodes in the domain: `(alive, dead)`. A live node counts only if its process runs
 /// `motor_io_exe` (`/proc/<pid>/exe`, [`hiprehab_shm::peer`]: a process that merely takes
 /// motor-io's node name is not motor-io); a dead node counts by its name (its process is gone)
@@ -76,11 +85,10 @@ pub fn motor_io_census(
     let (mut alive, mut dead) = (0usize, 0usize);
     let _ = Node::<ipc::Service>::list(iox, |state| {
         match state {
-            NodeState::Alive(v) => {
-                if hiprehab_shm::peer::node_runs(v.id(), motor_io_exe).is_ok() {
+            NodeState::Alive(v)
+                if hiprehab_shm::peer::node_runs(v.id(), motor_io_exe).is_ok() => {
                     alive += 1;
                 }
-            }
             NodeState::Dead(v) => {
                 if v.details()
                     .as_ref()
@@ -600,16 +608,8 @@ fn service_main(
     let mut seen_motor_io = false;
     let dead_after = Duration::from_secs_f64(cfg.daemon.motor_io_dead_s.max(0.01));
     let mut missing_since: Option<Instant> = None;
-    let mut pending: Vec<(
-        u64,
-        hiprehab_shm::iceoryx2::active_request::ActiveRequest<
-            ipc::Service,
-            hiprehab_shm::ControlRequest,
-            (),
-            ControlResponse,
-            (),
-        >,
-    )> = Vec::new();
+    // operator requests in flight: (id, the request awaiting the cycle's answer)
+    let mut pending: Vec<(u64, PendingRequest)> = Vec::new();
     let mut next_id = 1u64;
     while !shared.stop.load(Ordering::SeqCst) {
         while let Ok(r) = reports.pop() {

@@ -445,22 +445,24 @@ spikes = 4
     fn summary(t0_ns: u64, n: u64, at: u64, faults: u32, motor: &[(u64, u32)]) -> Value {
         let mut a = Analyzer::new(AnalyzerConfig::default(), vec![]);
         for c in 0..n {
-            let mut t = Telemetry::default();
-            t.cycle = 1000 + c;
-            t.timestamp_ns = t0_ns + c * P;
-            t.leg_mask = 1;
-            t.motor_count = 3;
-            t.state = if c >= at {
-                State::Fault as u8
-            } else {
-                State::Enabled as u8
+            let mut t = Telemetry {
+                cycle: 1000 + c,
+                timestamp_ns: t0_ns + c * P,
+                leg_mask: 1,
+                motor_count: 3,
+                state: if c >= at {
+                    State::Fault as u8
+                } else {
+                    State::Enabled as u8
+                },
+                fault_bits: if c >= at { faults } else { 0 },
+                ..Default::default()
             };
-            t.fault_bits = if c >= at { faults } else { 0 };
             t.motors[0].fault = motor
                 .iter()
                 .filter(|(mc, _)| *mc <= c)
                 .map(|(_, b)| *b)
-                .last()
+                .next_back()
                 .unwrap_or(0);
             a.push(&t);
         }

@@ -354,9 +354,15 @@ if [[ $PHASE == 1 ]]; then
     (( dt_ms <= max_ms )) || fail stop-target "stop took $dt_ms ms > the largest TimeoutStopSec $max_ms ms"
     journalctl --since "$since" --no-pager > "$D/journal-stop.txt"
     grep -Ei 'timed out|SIGKILL|Killing process' "$D/journal-stop.txt" && fail stop-target "a unit had to be killed"
-    left=$(find /run/hiprehab -mindepth 1 ! -type d 2>/dev/null; find /dev/shm -name '*hiprehab*' 2>/dev/null)
+    # Every node, service and port resource is gone. One file stays by iceoryx2's design: the
+    # domain's global management segment (`<prefix>_node.<version>.global_mgmt`, a 4-byte node
+    # counter that iceoryx2 opens or creates without ownership for every new node, the CLI's
+    # too, and never removes); /run is a tmpfs, so a reboot clears it (tests/vm/README.md).
+    mgmt=$(find /run/hiprehab -mindepth 1 ! -type d -name 'hiprehab_*_node.*.global_mgmt' 2>/dev/null)
+    left=$(find /run/hiprehab -mindepth 1 ! -type d ! -name 'hiprehab_*_node.*.global_mgmt' 2>/dev/null; find /dev/shm -name '*hiprehab*' 2>/dev/null)
     [[ -z $left ]] || fail stop-target "left behind: $left"
-    ok stop-target "all inactive, Result=success, in $dt_ms ms (largest TimeoutStopSec $max_ms ms); no file in /run/hiprehab, nothing of hiprehab in /dev/shm ($(find /run/hiprehab -mindepth 1 | wc -l) empty dirs)"
+    (( $(wc -l <<<"$mgmt") <= 1 )) || fail stop-target "more than one global management segment: $mgmt"
+    ok stop-target "all inactive, Result=success, in $dt_ms ms (largest TimeoutStopSec $max_ms ms); no node, service or port file in /run/hiprehab (only iceoryx2's global node counter ${mgmt:+$(stat -c '%n %s B' "$mgmt")}), nothing of hiprehab in /dev/shm ($(find /run/hiprehab -mindepth 1 -type d | wc -l) empty dirs)"
 
     echo 2 > "$D/phase"
     finish reboot
