@@ -96,7 +96,12 @@ pub fn motor_io_census(
                 {
                     dead += 1;
                 }
-                let _ = v.try_remove_stale_resources();
+                // Only with its details: without them iceoryx2 cleans up with its global default
+                // config (another domain's paths) and logs "Config::global_config() No config
+                // file was loaded"; a node whose details are gone is being removed already.
+                if v.details().is_some() {
+                    let _ = v.try_remove_stale_resources();
+                }
             }
             _ => {}
         }
