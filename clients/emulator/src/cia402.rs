@@ -942,7 +942,9 @@ impl Cia402Drives {
                     self.drive(rig, k, now_ns);
                     for t in 0..2 {
                         let tt = self.nodes[k].od.tpdo[t].transmission;
-                        if (1..=240).contains(&tt) && self.nodes[k].syncs.is_multiple_of(u32::from(tt)) {
+                        if (1..=240).contains(&tt)
+                            && self.nodes[k].syncs.is_multiple_of(u32::from(tt))
+                        {
                             if let Some(f) = self.tpdo_frame(rig, k, t, now_ns) {
                                 self.send(inj, f, now_ns, out);
                             }

@@ -85,10 +85,9 @@ pub fn motor_io_census(
     let (mut alive, mut dead) = (0usize, 0usize);
     let _ = Node::<ipc::Service>::list(iox, |state| {
         match state {
-            NodeState::Alive(v)
-                if hiprehab_shm::peer::node_runs(v.id(), motor_io_exe).is_ok() => {
-                    alive += 1;
-                }
+            NodeState::Alive(v) if hiprehab_shm::peer::node_runs(v.id(), motor_io_exe).is_ok() => {
+                alive += 1;
+            }
             NodeState::Dead(v) => {
                 if v.details()
                     .as_ref()
