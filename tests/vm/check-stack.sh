@@ -9,41 +9,83 @@ fail() { echo "check-stack: FAIL: $*" >&2; exit 1; }
 grep -q PREEMPT_RT "$out/uname.txt" || fail "uname does not say PREEMPT_RT"
 log=$out/candump.log
 [[ -s $log ]] || fail "no candump log"
-grep -Eq "vcan0 201#[0-9A-F]{16}\b" "$log" || fail "no leg command frames 0x201 (RPDO1 of the leg, DLC 8)"
-grep -Eq "vcan0 20[23]#" "$log" && fail "command frames at 0x202/0x203: the leg's command goes to its first node only"
-grep -Eq "vcan0 080#( |$)" "$log" || fail "no SYNC frames 0x080 (DLC 0)"
-for id in 181 182 183; do grep -Eq "vcan0 $id#" "$log" || fail "no feedback frames 0x$id (TPDO, node ${id:2})"; done
-grep -Eq "vcan0 70[123]#" "$log" || fail "no heartbeat frames 0x701-0x703"
 backend=$(cat "$out/backend.txt" 2>/dev/null || echo can)
-if [[ $backend == can_cia402 ]]; then
-    # CiA 402 (docs/PROTOCOL.md §9): the boot's SDO exchange with every drive, the master's own
-    # heartbeat (node 127), and — decoded from the frames, not from our logs — the leg's
-    # controlword reaching enable operation (0x000F) and every drive's TPDO1 statusword reporting
-    # Operation enabled (CiA 402 mask 0x006F = 0x0027).
-    for n in 1 2 3; do
-        grep -Eq "vcan0 60$n#" "$log" || fail "no SDO requests to node $n (0x60$n)"
-        grep -Eq "vcan0 58$n#" "$log" || fail "no SDO responses from node $n (0x58$n)"
+legs=$(cat "$out/legs.txt" 2>/dev/null || echo 1)
+# One bus per leg (the config's can_ifaces and node_ids): vcan0 with nodes 1-3 (right leg),
+# vcan1 with nodes 4-6 (left leg, hiprehab.legs=2). Every check below is made on each bus.
+check_bus() { # IFACE FIRST_NODE
+    local b=$1 n0=$2 n ids cmd
+    cmd=$(printf '%03X' $((0x200 + n0)))
+    grep -Eq "$b $cmd#[0-9A-F]{16}\b" "$log" || fail "$b: no leg command frames 0x$cmd (RPDO1 of the leg, DLC 8)"
+    for n in $((n0 + 1)) $((n0 + 2)); do
+        grep -Eq "$b $(printf '%03X' $((0x200 + n)))#" "$log" && fail "$b: command frames at 0x$(printf '%03X' $((0x200 + n))): the leg's command goes to its first node only"
     done
-    grep -Eq "vcan0 77F#05\b" "$log" || fail "no master heartbeat 0x77F (operational)"
-    python3 - "$log" <<'PY' || fail "the CiA 402 power state machine never reached Operation enabled on the wire"
+    grep -Eq "$b 080#( |$)" "$log" || fail "$b: no SYNC frames 0x080 (DLC 0)"
+    for n in $n0 $((n0 + 1)) $((n0 + 2)); do
+        grep -Eq "$b $(printf '%03X' $((0x180 + n)))#" "$log" || fail "$b: no feedback frames 0x$(printf '%03X' $((0x180 + n))) (TPDO, node $n)"
+    done
+    grep -Eq "$b (70$n0|$(printf '%03X' $((0x701 + n0)))|$(printf '%03X' $((0x702 + n0))))#" "$log" || fail "$b: no heartbeat frames from nodes $n0-$((n0 + 2))"
+    if [[ $backend == can_cia402 ]]; then
+        # CiA 402 (docs/PROTOCOL.md §9): the boot's SDO exchange with every drive, the master's
+        # own heartbeat (node 127), and — decoded from the frames, not from our logs — the leg's
+        # controlword reaching enable operation (0x000F) and every drive's TPDO1 statusword
+        # reporting Operation enabled (CiA 402 mask 0x006F = 0x0027).
+        for n in $n0 $((n0 + 1)) $((n0 + 2)); do
+            grep -Eq "$b $(printf '%03X' $((0x600 + n)))#" "$log" || fail "$b: no SDO requests to node $n"
+            grep -Eq "$b $(printf '%03X' $((0x580 + n)))#" "$log" || fail "$b: no SDO responses from node $n"
+        done
+        grep -Eq "$b 77F#05\b" "$log" || fail "$b: no master heartbeat 0x77F (operational)"
+        python3 - "$log" "$b" "$n0" <<'PY' || fail "$b: the CiA 402 power state machine never reached Operation enabled on the wire"
 import re, sys
+log, bus, n0 = sys.argv[1], sys.argv[2], int(sys.argv[3])
 cw_enabled, drives_enabled = False, set()
-for line in open(sys.argv[1]):
-    m = re.search(r"vcan0 ([0-9A-F]{3})#([0-9A-F]*)", line)
+for line in open(log):
+    m = re.search(bus + r" ([0-9A-F]{3})#([0-9A-F]*)", line)
     if not m:
         continue
     cob, data = int(m.group(1), 16), bytes.fromhex(m.group(2))
-    if cob == 0x201 and len(data) == 8 and int.from_bytes(data[:2], "little") & 0x008F == 0x000F:
+    if cob == 0x200 + n0 and len(data) == 8 and int.from_bytes(data[:2], "little") & 0x008F == 0x000F:
         cw_enabled = True
-    if 0x181 <= cob <= 0x183 and len(data) == 8 and int.from_bytes(data[:2], "little") & 0x006F == 0x0027:
+    if 0x180 + n0 <= cob <= 0x182 + n0 and len(data) == 8 and int.from_bytes(data[:2], "little") & 0x006F == 0x0027:
         drives_enabled.add(cob - 0x180)
-print(f"check-stack: cia402 on the wire: controlword enable operation {cw_enabled}, drives in Operation enabled {sorted(drives_enabled)}")
-sys.exit(0 if cw_enabled and drives_enabled == {1, 2, 3} else 1)
+print(f"check-stack: {bus} cia402 on the wire: controlword enable operation {cw_enabled}, drives in Operation enabled {sorted(drives_enabled)}")
+sys.exit(0 if cw_enabled and drives_enabled == {n0, n0 + 1, n0 + 2} else 1)
 PY
-fi
-ncmd=$(grep -Ec 'vcan0 201#' "$log" || true); nfb=$(grep -Ec 'vcan0 18[123]#' "$log" || true)
-nsync=$(grep -Ec 'vcan0 080#' "$log" || true)
-(( ncmd > 1000 && nsync > 1000 && nfb > 3000 )) || fail "too few frames: $ncmd commands, $nsync SYNC, $nfb feedback"
+    fi
+    local ncmd nfb nsync
+    ncmd=$(grep -Ec "$b $cmd#" "$log" || true)
+    nfb=$(grep -Ec "$b $(printf '%03X' $((0x180 + n0)))#|$b $(printf '%03X' $((0x181 + n0)))#|$b $(printf '%03X' $((0x182 + n0)))#" "$log" || true)
+    nsync=$(grep -Ec "$b 080#" "$log" || true)
+    (( ncmd > 1000 && nsync > 1000 && nfb > 3000 )) || fail "$b: too few frames: $ncmd commands, $nsync SYNC, $nfb feedback"
+    echo "check-stack: $backend: $ncmd command, $nsync SYNC and $nfb feedback frames on $b"
+}
+check_bus vcan0 1
+[[ $legs == 2 ]] && check_bus vcan1 4
+# Each bus's measured load (bits on the wire per second of the capture, frames with their
+# worst-case stuffing: 8·DLC + 47 bits, ×1.2 for the stuff bits of the header and data) against
+# its 1 Mbit/s: the figure PROTOCOL §2.6/§9.6's arithmetic predicts, taken from the frames.
+python3 - "$log" "$legs" <<'PY'
+import re, sys
+from collections import defaultdict
+log, legs = sys.argv[1], int(sys.argv[2])
+t = defaultdict(list); bits = defaultdict(float); ids = defaultdict(lambda: defaultdict(int))
+for line in open(log):
+    m = re.match(r"\((\d+\.\d+)\) (\S+) ([0-9A-F]{3})#([0-9A-F]*)", line)
+    if not m:
+        continue
+    ts, bus, cob, data = float(m.group(1)), m.group(2), m.group(3), m.group(4)
+    t[bus].append(ts); bits[bus] += (47 + 4 * len(data)) * 1.2; ids[bus][cob] += 1
+for bus in sorted(t):
+    if bus.startswith("vcanm") or len(t[bus]) < 2:
+        continue
+    span = t[bus][-1] - t[bus][0]
+    top = ", ".join(f"0x{c} {n / span:.0f}/s" for c, n in sorted(ids[bus].items(), key=lambda x: -x[1])[:5])
+    syncs = ids[bus].get("080", 0)
+    per_cycle = bits[bus] / syncs if syncs else float("nan")
+    print(f"check-stack: {bus}: {len(t[bus])} frames, {syncs} cycles (SYNC) in {span:.1f} s of the guest's clock; "
+          f"{per_cycle:.1f} bits per cycle on the wire, i.e. {per_cycle / 1000 * 100:.1f} % of 1 Mbit/s at 1 kHz "
+          f"(TCG ran {syncs / span:.0f} cycles/s: {bits[bus] / span / 1e6 * 100:.1f} % measured); busiest ids {top}")
+PY
 while read -r name rc; do [[ $rc == 0 ]] || fail "$name exited with $rc"; done < "$out/exit-codes.txt"
 python3 - "$out" <<'PY'
 import glob, json, sys
@@ -76,8 +118,7 @@ print(f"check-stack: OK: {c['samples']} cycles logged, no gaps, worst tracking e
       f"TCG timing (reported, not asserted): wake p50 {us('wake_latency','p50_ns'):.0f} µs p99 {us('wake_latency','p99_ns'):.0f} µs, "
       f"compute p50 {us('compute','p50_ns'):.0f} µs, round trip p50 {us('round_trip','p50_ns'):.0f} µs p99 {us('round_trip','p99_ns'):.0f} µs")
 PY
-echo "check-stack: $backend: $ncmd command, $nsync SYNC and $nfb feedback frames on vcan0"
-if [[ $backend == can_cia402 ]]; then
+if [[ $backend == can_cia402 && $legs == 1 ]]; then
     # The fault cases that followed the motion in the same boot (payload-stack.sh's fault_case).
     python3 "$(dirname "${BASH_SOURCE[0]}")/check-cia402-faults.py" "$out" || fail "CiA 402 fault cases (check-cia402-faults.py)"
 fi

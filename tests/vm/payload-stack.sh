@@ -1,10 +1,11 @@
 #!/bin/sh
-# The whole stack over real SocketCAN (vcan0) in the PREEMPT_RT guest: emulator (the drives),
+# The whole stack over real SocketCAN (vcan0; vcan1 too with both legs) in the PREEMPT_RT guest: emulator (the drives),
 # hiprehabd, motor-io, logger, planner (a flexion sine), operator CLI. Captures the bus with
 # candump. The host asserts in check-stack.sh. Timing under TCG is reported, not asserted.
 # The drives' protocol comes from the kernel command line (run-vm-test.sh's HIPREHAB_VM_APPEND):
 # hiprehab.backend=can (default: the MCU-style drives, docs/PROTOCOL.md §2) or
 # hiprehab.backend=can_cia402 (CiA 402 servo drives, §9: SDO boot, power state machine).
+# hiprehab.legs=2 runs both legs, one bus each (vcan0, vcan1), the motion part only.
 #
 # vm-require-bins: hiprehabd hiprehab-motor-io hiprehab-emulator hiprehab-logger hiprehab-planner hiprehab
 set -eu
@@ -24,7 +25,21 @@ stop() { # name timeout_s: SIGTERM and wait, record the exit code
 }
 
 backend=can
-for a in $(cat /proc/cmdline); do case $a in hiprehab.backend=*) backend=${a#hiprehab.backend=} ;; esac; done
+legs=1
+for a in $(cat /proc/cmdline); do
+    case $a in hiprehab.backend=*) backend=${a#hiprehab.backend=} ;; hiprehab.legs=*) legs=${a#hiprehab.legs=} ;; esac
+done
+# hiprehab.legs=2: both legs, one bus each (issue 13: right leg on vcan0 with nodes 1-3, left leg
+# on vcan1 with nodes 4-6, the config's node_ids); the motion part only, no fault cases.
+case $legs in
+    1) mio_iface="--iface $IF"; emu_can="--can $IF"; buses=$IF ;;
+    2) sed -e 's/^legs = \["right"\]/legs = ["right", "left"]/' -e 's/^can_ifaces = \["vcan0"\]/can_ifaces = ["vcan0", "vcan1"]/' "$cfg" > /tmp/hiprehab-2legs.toml
+       cfg=/tmp/hiprehab-2legs.toml
+       grep -q '^legs = \["right", "left"\]' "$cfg" && grep -q '^can_ifaces = \["vcan0", "vcan1"\]' "$cfg" || { echo "stack: could not make the two-leg config"; exit 1; }
+       mio_iface=""; emu_can="--can vcan0 --can vcan1"; buses="vcan0 vcan1" ;;
+    *) echo "stack: hiprehab.legs=$legs (1 or 2)"; exit 1 ;;
+esac
+echo "$legs" > legs.txt
 case $backend in
     can) profile=mcu ;;
     can_cia402) profile=cia402 ;;
@@ -34,17 +49,17 @@ echo "$backend" > backend.txt
 echo "stack: backend $backend, emulator profile $profile"
 uname -a > uname.txt
 cat /sys/kernel/realtime > realtime.txt
-candump -L "$IF" > candump.log 2> candump.err & pid_candump=$!; pids="$pid_candump $pids"
+candump -L $buses > candump.log 2> candump.err & pid_candump=$!; pids="$pid_candump $pids"
 sleep 1
 # The emulator plays the drives, hardware that no scheduler delays: SCHED_FIFO 60, below motor-io
 # (70) and the daemon (80). At SCHED_OTHER, TCG's slow CPUs left it to the real-time threads'
 # leftovers: 135-583 plant steps of >10 ms per run, 500 ms guarding trips (BENCHMARKS.md §4).
-start emulator hiprehab-emulator --config "$cfg" --can "$IF" --profile "$profile" --priority 60
+start emulator hiprehab-emulator --config "$cfg" $emu_can --profile "$profile" --priority 60
 start hiprehabd hiprehabd --config "$cfg" --rt require --hgrm-dir "$R/timing"
 sleep 3
 # --command-timeout-ms: motor-io's watchdog (20 ms on the robot) widened for TCG, which stalls the
 # daemon for tens of ms; a watchdog trip while enabled latches MotorFault in the daemon.
-start motor-io hiprehab-motor-io --config "$cfg" --backend "$backend" --iface "$IF" --rt require --command-timeout-ms 250
+start motor-io hiprehab-motor-io --config "$cfg" --backend "$backend" $mio_iface --rt require --command-timeout-ms 250
 start logger hiprehab-logger --config "$cfg" --out-dir "$R/logs" --name vm --continuous
 # wait for motor feedback to flow (TCG is slow)
 i=0
@@ -71,7 +86,7 @@ hiprehab status --json > status-end.json
 hiprehab stats --json > stats.json
 hiprehab disable --json > disable.json
 sleep 1
-if [ "$backend" != can_cia402 ]; then
+if [ "$backend" != can_cia402 ] || [ "$legs" = 2 ]; then
     for n in logger motor-io hiprehabd emulator; do stop "$n"; done
 else
     # The daemon stays up for the fault cases below (a motor-io restart is a fault it latches
@@ -212,7 +227,7 @@ fault_case() { # case kind(boot|run) emulator-injection-args...
     [ ! -f "$R/log-$fc.log" ] || mv "$R/log-$fc.log" "$d/logger.log"
     echo "stack: fault case $fc: $(wc -l < "$d/candump.log") frames, $(cat "$d/timeline.txt" | tr '\n' ' ')"
 }
-if [ "$backend" = can_cia402 ]; then
+if [ "$backend" = can_cia402 ] && [ "$legs" = 1 ]; then
     cp "$cfg" config.toml
     ip link add dev vcanm type vcan && ip link set up vcanm
     t_faults=$(up)
