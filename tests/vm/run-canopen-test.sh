@@ -127,11 +127,28 @@ sed -e 's/^period_s = 0\.004 .*/period_s = 0.05           # canopen VM test: 20 
     -e 's/^feedback_timeout_cycles = 100.*/feedback_timeout_cycles = 10  # canopen VM test: 0.5 s at 20 Hz/' \
     -e 's/^max_late_cycles_in_row = 100.*/max_late_cycles_in_row = 20  # canopen VM test: 1 s at 20 Hz/' \
     -e '/^velocity_estimator = "difference"/a velocity_observer_hz = 10.0  # canopen VM test: the Nyquist frequency at 20 Hz (unused by "difference")\nfeedforward_acc_cutoff_hz = 10.0  # canopen VM test: the Nyquist frequency at 20 Hz' \
+    -e 's/^kp0_v_per_rad = 60.0 .*/kp0_v_per_rad = 20.0  # canopen VM test: 20 Hz needs a lower bandwidth (hiprehab analyze below)/' \
+    -e 's/^kd0_v_per_rad_s = 1.0 .*/kd0_v_per_rad_s = 0.5  # canopen VM test: 20 Hz/' \
+    -e 's|^eds_files = \[\] .*|eds_files = [["/opt/hiprehab-canopen/drive.eds", "/opt/hiprehab-canopen/drive.eds", "/opt/hiprehab-canopen/drive.eds"], ["", "", ""]]  # canopen VM test: the drives'"'"' own EDS, checked by motor-io before its first frame|' \
     "$STACK_CONFIG" > "$R/etc/hiprehab/hiprehab.toml"
-for k in 'period_s = 0.05 ' 'feedback_timeout_s = 0.04 ' 'feedback_timeout_cycles = 10 ' 'max_late_cycles_in_row = 20 ' 'velocity_observer_hz = 10.0 ' 'feedforward_acc_cutoff_hz = 10.0 '; do
+# The drives' EDS checked against every object motor-io writes, reads back or maps (PROTOCOL
+# §9.10), here on the host with the host's path, and again by motor-io in the guest at start.
+# (backend can_cia402 as motor-io's --backend in the guest: config check checks EDS files only then)
+sed -e "s|/opt/hiprehab-canopen/drive.eds|$HERE/canopen/drive.eds|g" -e 's/^backend = "can"$/backend = "can_cia402"/' \
+    "$R/etc/hiprehab/hiprehab.toml" > "$WORK/hiprehab-host-eds.toml"
+grep -qx 'backend = "can_cia402"' "$WORK/hiprehab-host-eds.toml" || die "stack-config/hiprehab.toml: no 'backend = \"can\"' line"
+HIPREHAB_CONFIG= "$BIN_DIR/hiprehab" config check "$WORK/hiprehab-host-eds.toml" >&2 || die "canopen/drive.eds does not pass motor-io's EDS check (hiprehab config check)"
+grep -qF 'eds_files = [["/opt/hiprehab-canopen/drive.eds"' "$R/etc/hiprehab/hiprehab.toml" || die "stack-config/hiprehab.toml: no 'eds_files = []' line to derive the drives' EDS from"
+for k in 'kp0_v_per_rad = 20.0 ' 'kd0_v_per_rad_s = 0.5 ' 'period_s = 0.05 ' 'feedback_timeout_s = 0.04 ' 'feedback_timeout_cycles = 10 ' 'max_late_cycles_in_row = 20 ' 'velocity_observer_hz = 10.0 ' 'feedforward_acc_cutoff_hz = 10.0 '; do
     grep -q "^$k" "$R/etc/hiprehab/hiprehab.toml" || die "stack-config/hiprehab.toml: no line to derive '$k' from"
 done
-HIPREHAB_CONFIG= "$BIN_DIR/hiprehab" config check "$R/etc/hiprehab/hiprehab.toml" >&2 || die "the derived 50 Hz config does not pass hiprehab config check"
+HIPREHAB_CONFIG= "$BIN_DIR/hiprehab" config check "$R/etc/hiprehab/hiprehab.toml" >&2 || die "the derived 20 Hz config does not pass hiprehab config check"
+# The 1 kHz-tuned PD of the VM config at 20 Hz has GM 6.0 dB / PM 34° (run 7 latched
+# TrackingError): the derived gains must meet ≥ 6 dB / ≥ 45° at this period with the Python drives'
+# late answers (feedback age half a period, 25 ms).
+"$BIN_DIR/hiprehab" --config "$WORK/hiprehab-host-eds.toml" analyze --feedback-age-us 25000 --out "$WORK/analyze" >&2 \
+    || die "the derived 20 Hz controller does not meet the stability margins (hiprehab analyze)"
+mkdir -p "$OUT" && cp "$WORK/analyze/analysis.json" "$WORK/analyze/bode.png" "$OUT/"
 install -m 755 "$HERE/canopen/guest-init.sh" "$R/sbin/hiprehab-canopen-init"
 cp /bin/busybox "$R/bin/busybox"
 echo "PAYLOAD_TIMEOUT=$PAYLOAD_TIMEOUT" > "$R/etc/hiprehab-canopen/vm.conf"
