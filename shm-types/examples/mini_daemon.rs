@@ -88,7 +88,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         }
                         ControlCommand::Reset => {
                             state = State::Disabled;
-                            t.fault_bits = 0;
+                            t.fault_bits = hiprehab_shm::FaultBits::empty();
                         }
                         ControlCommand::ResetStats => t.counters = Counters::zeroed(),
                         ControlCommand::Status | ControlCommand::Stats => {}

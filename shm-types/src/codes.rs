@@ -3,6 +3,50 @@
 //! Messages store these as plain integers (`u8`/`u32`), never as Rust enums, because a byte
 //! written by another process is not guaranteed to be a valid discriminant. Decode with
 //! `from_u8`/`TryFrom<u8>`, print bit sets with [`fault_names`], [`motor_status::names`], …
+//!
+//! The two safety bit sets are distinct types, so one cannot be used for the other:
+//! [`FaultBits`] (the daemon's latched faults, [`fault`]) and [`MotorFaultBits`] (a drive's
+//! reported faults, [`motor_fault`]), both `#[repr(transparent)]` over `u32` (the layout of every
+//! message is unchanged). They keep every bit, defined or not ([`FaultBits::unknown`] says which
+//! are not), so a value read from another process is never silently truncated.
+//!
+//! ```compile_fail
+//! use hiprehab_shm::{fault, FaultBits, MotorFaultBits};
+//! // A drive's bit where a daemon fault is expected does not compile:
+//! let latched: FaultBits = MotorFaultBits::OVERCURRENT;
+//! ```
+//!
+//! ```compile_fail
+//! use hiprehab_shm::{motor_fault, FaultBits, MotorFaultBits};
+//! // …nor a daemon fault bit in a drive's bits, nor mixing them:
+//! let mut drive = MotorFaultBits::empty();
+//! drive |= FaultBits::OVERCURRENT;
+//! ```
+//!
+//! ```compile_fail
+//! use hiprehab_shm::{fault, motor_fault};
+//! let _ = fault::OVERCURRENT.contains(motor_fault::OVERCURRENT);
+//! ```
+//!
+//! ```compile_fail
+//! // The message fields are typed too: a drive's bit in the daemon's telemetry…
+//! let mut t = hiprehab_shm::Telemetry::default();
+//! t.fault_bits |= hiprehab_shm::motor_fault::OVERCURRENT;
+//! ```
+//!
+//! ```compile_fail
+//! // …or a daemon fault in a drive's feedback.
+//! let mut m = hiprehab_shm::MotorState::default();
+//! m.fault = hiprehab_shm::fault::OVERCURRENT;
+//! ```
+//!
+//! ```
+//! use hiprehab_shm::{fault, motor_fault, FaultBits, MotorFaultBits};
+//! let latched: FaultBits = fault::OVERCURRENT | FaultBits::MOTOR_FAULT;
+//! let drive: MotorFaultBits = motor_fault::OVERCURRENT;
+//! assert!(latched.contains(fault::OVERCURRENT) && drive.contains(MotorFaultBits::OVERCURRENT));
+//! assert_eq!((latched.bits(), drive.bits()), (1 << 7 | 1 << 15, 1));
+//! ```
 
 use core::fmt;
 
@@ -48,8 +92,8 @@ pub const fn known_bits(table: &[BitInfo]) -> u32 {
 
 /// Names of the system fault bits set in `bits` ([`fault`]), then `"Unknown"` once for any
 /// undefined bit.
-pub fn fault_names(bits: u32) -> impl Iterator<Item = &'static str> + Clone {
-    bit_names(bits, fault::ALL)
+pub fn fault_names(bits: FaultBits) -> impl Iterator<Item = &'static str> + Clone {
+    fault::names(bits)
 }
 
 /// Joins the names yielded by `names` with `|`, or `"none"` when empty (for logs and the CLI).
@@ -87,11 +131,87 @@ macro_rules! bit_set {
     };
 }
 
-/// System fault bits (`u32`): [`crate::Telemetry::fault_bits`],
+/// A bit set of its own type: a `bitflags` type `$ty` (`#[repr(transparent)]` over `u32`), its bits
+/// as associated consts and as consts of the module (`fault::OVERCURRENT` is
+/// `FaultBits::OVERCURRENT`), the name table `ALL`, `KNOWN`, `names`, `name`.
+macro_rules! typed_bit_set {
+    ($(#[$tdoc:meta])* $ty:ident; $( $(#[$da:ident $($dt:tt)*])* $konst:ident = $shift:expr, $name:literal, $desc:literal; )+) => {
+        bitflags::bitflags! {
+            $(#[$tdoc])*
+            ///
+            /// `#[repr(transparent)]` over `u32`: a message field of this type has the layout of a
+            /// `u32`. Every bit is kept, defined or not (`!`, `from_bits_truncate` and
+            /// `from_bits` never drop one): [`Self::unknown`] and [`Self::from_known_bits`] say
+            /// which bits are not defined.
+            #[repr(transparent)]
+            #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+            pub struct $ty: u32 {
+                $( $(#[$da $($dt)*])* const $konst = 1 << $shift; )+
+                // Bits written by another process may be anything: every bit is a flag to
+                // `bitflags`, so no operation truncates; `KNOWN` is the set of defined bits.
+                const _ = !0;
+            }
+        }
+
+        // SAFETY: `repr(transparent)` over `u32` (through bitflags' own `repr(transparent)`
+        // internal type): plain data, no pointers, every bit pattern valid, so it may be shared
+        // between processes like the `u32` it wraps.
+        unsafe impl iceoryx2::prelude::ZeroCopySend for $ty {}
+
+        $( $(#[$da $($dt)*])* pub const $konst: $ty = $ty::$konst; )+
+
+        /// Every defined bit, with name and meaning, in bit order.
+        pub const ALL: &[super::BitInfo] = &[
+            $( super::BitInfo { bit: $ty::$konst.bits(), name: $name, description: $desc }, )+
+        ];
+        /// Union of every defined bit.
+        pub const KNOWN: $ty = $ty::from_bits_retain(super::known_bits(ALL));
+        /// Names of the bits set in `bits`, then `"Unknown"` once for any undefined bit.
+        pub fn names(bits: $ty) -> impl Iterator<Item = &'static str> + Clone {
+            super::bit_names(bits.bits(), ALL)
+        }
+        /// Name of a single bit, `None` if it is not defined.
+        pub fn name(bit: $ty) -> Option<&'static str> {
+            ALL.iter().find(|b| b.bit == bit.bits()).map(|b| b.name)
+        }
+
+        impl $ty {
+            /// Every defined bit (`KNOWN` of the module).
+            pub const KNOWN: $ty = KNOWN;
+
+            /// The set bits that no constant defines (empty for a valid value).
+            pub const fn unknown(self) -> $ty {
+                $ty::from_bits_retain(self.bits() & !KNOWN.bits())
+            }
+
+            /// Checked constructor: the bits if every set bit is defined, else the undefined
+            /// ones as the error.
+            pub const fn from_known_bits(bits: u32) -> Result<$ty, $ty> {
+                let unknown = bits & !KNOWN.bits();
+                if unknown == 0 {
+                    Ok($ty::from_bits_retain(bits))
+                } else {
+                    Err($ty::from_bits_retain(unknown))
+                }
+            }
+
+            /// Names of the set bits in table order, then `"Unknown"` once for any undefined bit
+            /// (as the module's `names`).
+            pub fn names(self) -> impl Iterator<Item = &'static str> + Clone {
+                names(self)
+            }
+        }
+
+    };
+}
+
+/// System fault bits ([`FaultBits`]): [`crate::Telemetry::fault_bits`],
 /// [`crate::ControlResponse::fault_bits`]. Latched by the daemon until a `Reset` succeeds.
 /// Any set bit puts the daemon into [`State::Fault`] (or keeps it in [`State::EStop`]).
 pub mod fault {
-    bit_set! {
+    typed_bit_set! {
+        /// The daemon's latched system fault bits ([`crate::fault`]).
+        FaultBits;
         /// No fresh [`crate::MotorFeedback`] (echoing a recent command cycle) within the
         /// configured number of cycles.
         FEEDBACK_STALE = 0, "FeedbackStale", "no fresh motor feedback within the configured number of cycles";
@@ -178,10 +298,12 @@ pub mod motor_status {
     }
 }
 
-/// Per-motor fault bits (`u32`): [`crate::MotorState::fault`], [`crate::MotorTelemetry::fault`].
-/// Any set bit makes the daemon latch [`fault::MOTOR_FAULT`].
+/// Per-motor fault bits ([`MotorFaultBits`]): [`crate::MotorState::fault`],
+/// [`crate::MotorTelemetry::fault`]. Any set bit makes the daemon latch [`fault::MOTOR_FAULT`].
 pub mod motor_fault {
-    bit_set! {
+    typed_bit_set! {
+        /// The fault bits one drive reports in its feedback ([`crate::motor_fault`]).
+        MotorFaultBits;
         /// The driver reports overcurrent.
         OVERCURRENT = 0, "Overcurrent", "driver reports overcurrent";
         /// The driver or motor is over temperature.
@@ -208,6 +330,9 @@ pub mod motor_fault {
         ESTOP = 10, "EStop", "motor-io's E-stop input tripped: motors braked until an operator reset";
     }
 }
+
+pub use fault::FaultBits;
+pub use motor_fault::MotorFaultBits;
 
 /// Backend ids (`u32`) in [`crate::MotorFeedback::backend_id`]: which motor-io backend produced
 /// the feedback.

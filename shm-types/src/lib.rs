@@ -61,7 +61,7 @@ mod validate;
 
 pub use codes::{
     backend, error_code, fault, fault_names, motor_fault, motor_status, warning, ControlCommand,
-    MotorMode, State,
+    FaultBits, MotorFaultBits, MotorMode, State,
 };
 pub use domain::{Domain, DomainError};
 pub use error::ShmError;

@@ -2,7 +2,7 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-use crate::codes::{ControlCommand, MotorMode, State};
+use crate::codes::{ControlCommand, FaultBits, MotorFaultBits, MotorMode, State};
 use crate::{
     active_motor_slots, motor_count_for_mask, DEFAULT_LEG_MASK, MAX_LEGS, MAX_MOTORS,
     PROTOCOL_VERSION,
@@ -316,8 +316,8 @@ pub struct MotorState {
     pub current_a: f64,
     /// [`crate::motor_status`] bits.
     pub status: u32,
-    /// [`crate::motor_fault`] bits (0 = healthy).
-    pub fault: u32,
+    /// [`crate::motor_fault`] bits (empty = healthy).
+    pub fault: MotorFaultBits,
 }
 zeroed_ctor!(MotorState);
 assert_no_padding!(
@@ -395,8 +395,9 @@ impl MotorFeedback {
     }
 
     /// OR of the fault bits of the present motors.
-    pub fn any_motor_fault(&self) -> u32 {
-        active_motor_slots(self.leg_mask).fold(0, |acc, s| acc | self.motors[s].fault)
+    pub fn any_motor_fault(&self) -> MotorFaultBits {
+        active_motor_slots(self.leg_mask)
+            .fold(MotorFaultBits::empty(), |acc, s| acc | self.motors[s].fault)
     }
 }
 
@@ -529,7 +530,7 @@ pub struct MotorTelemetry {
     /// [`crate::motor_status`] bits from the feedback.
     pub status: u32,
     /// [`crate::motor_fault`] bits from the feedback.
-    pub fault: u32,
+    pub fault: MotorFaultBits,
 }
 zeroed_ctor!(MotorTelemetry);
 assert_no_padding!(
@@ -591,7 +592,7 @@ pub struct Telemetry {
     /// Supply voltage from the feedback, V.
     pub supply_voltage_v: f64,
     /// Latched system [`crate::fault`] bits.
-    pub fault_bits: u32,
+    pub fault_bits: FaultBits,
     /// [`State`] as `u8`.
     pub state: u8,
     /// Legs present.
@@ -772,7 +773,7 @@ pub struct ControlResponse {
     /// [`crate::error_code`] (0 = none).
     pub error_code: u32,
     /// Latched system [`crate::fault`] bits (after the command was handled).
-    pub fault_bits: u32,
+    pub fault_bits: FaultBits,
     /// 1 if the command was executed, 0 if refused (see `error_code` and `message`).
     pub accepted: u8,
     /// [`State`] as `u8`, after the command was handled.

@@ -47,7 +47,14 @@ fn bit_sets_are_single_distinct_documented_bits() {
     check_table(fault::ALL);
     check_table(motor_status::ALL);
     check_table(motor_fault::ALL);
-    assert_eq!(fault::KNOWN, fault::ALL.iter().fold(0, |a, b| a | b.bit));
+    assert_eq!(
+        fault::KNOWN.bits(),
+        fault::ALL.iter().fold(0, |a, b| a | b.bit)
+    );
+    assert_eq!(
+        motor_fault::KNOWN.bits(),
+        motor_fault::ALL.iter().fold(0, |a, b| a | b.bit)
+    );
     for required in [
         fault::FEEDBACK_STALE,
         fault::MOTOR_IO_DEAD,
@@ -68,16 +75,16 @@ fn bit_sets_are_single_distinct_documented_bits() {
 
 #[test]
 fn fault_names_lists_set_bits_then_unknown() {
-    assert_eq!(fault_names(0).count(), 0);
+    assert_eq!(fault_names(FaultBits::empty()).count(), 0);
     assert_eq!(
         fault_names(fault::FEEDBACK_STALE | fault::SINGULARITY).collect::<Vec<_>>(),
         ["FeedbackStale", "Singularity"]
     );
     assert_eq!(
-        fault_names(fault::IK_FAILURE | (1 << 31)).collect::<Vec<_>>(),
+        fault_names(fault::IK_FAILURE | FaultBits::from_bits_retain(1 << 31)).collect::<Vec<_>>(),
         ["IkFailure", "Unknown"]
     );
-    assert_eq!(join_names(fault_names(0)), "none");
+    assert_eq!(join_names(fault_names(FaultBits::empty())), "none");
     assert_eq!(
         join_names(fault_names(fault::OVERVOLTAGE | fault::BUS_FAULT)),
         "Overvoltage|BusFault"
@@ -365,4 +372,66 @@ fn qos_numbers() {
     const { assert!(!qos::CONTROL.enable_safe_overflow_for_requests) };
     assert_eq!(qos::MOTOR_FEEDBACK_EVENT.max_notifiers, 1);
     const { assert!(qos::EVENT_ID_NOTIFIER_DEAD <= qos::MOTOR_FEEDBACK_EVENT.event_id_max_value) };
+}
+
+#[test]
+fn typed_fault_bits_keep_the_u32_layout_and_every_bit() {
+    use core::mem::{align_of, size_of};
+    assert_eq!(size_of::<FaultBits>(), size_of::<u32>());
+    assert_eq!(align_of::<FaultBits>(), align_of::<u32>());
+    assert_eq!(size_of::<MotorFaultBits>(), size_of::<u32>());
+    assert_eq!(align_of::<MotorFaultBits>(), align_of::<u32>());
+    // The module consts are the associated consts, with the documented bit values.
+    assert_eq!(fault::OVERCURRENT, FaultBits::OVERCURRENT);
+    assert_eq!(fault::OVERCURRENT.bits(), 1 << 7);
+    assert_eq!(motor_fault::OVERCURRENT.bits(), 1);
+    assert_eq!(FaultBits::default(), FaultBits::empty());
+    assert_eq!(MotorFaultBits::default(), MotorFaultBits::empty());
+
+    // | |= & contains intersects remove difference is_empty
+    let mut f = fault::FEEDBACK_STALE | fault::MOTOR_FAULT;
+    assert!(f.contains(fault::MOTOR_FAULT) && !f.contains(fault::MOTOR_FAULT | fault::ESTOP));
+    assert!(f.intersects(fault::MOTOR_FAULT | fault::ESTOP));
+    assert!(!f.intersects(fault::ESTOP));
+    f |= fault::ESTOP;
+    assert_eq!(f & fault::ESTOP, fault::ESTOP);
+    f.remove(fault::ESTOP | fault::FEEDBACK_STALE);
+    assert_eq!(f, fault::MOTOR_FAULT);
+    assert!((f & fault::ESTOP).is_empty() && !f.is_empty());
+    assert_eq!(f.difference(fault::MOTOR_FAULT), FaultBits::empty());
+
+    // Unknown bits are kept by every operation (`!` included) and reported.
+    let raw = motor_fault::ENCODER.bits() | 1 << 31;
+    let m = MotorFaultBits::from_bits_retain(raw);
+    assert_eq!(m.bits(), raw);
+    assert_eq!(m.unknown().bits(), 1 << 31);
+    assert_eq!(
+        MotorFaultBits::from_known_bits(raw),
+        Err(MotorFaultBits::from_bits_retain(1 << 31))
+    );
+    assert_eq!(
+        MotorFaultBits::from_known_bits(motor_fault::ENCODER.bits()),
+        Ok(motor_fault::ENCODER)
+    );
+    assert_eq!((m & !motor_fault::ENCODER).bits(), 1 << 31);
+    assert_eq!((!MotorFaultBits::empty()).bits(), u32::MAX);
+    assert_eq!(MotorFaultBits::from_bits_truncate(raw).bits(), raw);
+    assert!(MotorFaultBits::KNOWN.unknown().is_empty());
+    assert_eq!(MotorFaultBits::KNOWN, motor_fault::KNOWN);
+
+    // The names, as the tables print them (CamelCase, then "Unknown" once).
+    assert_eq!(m.names().collect::<Vec<_>>(), ["Encoder", "Unknown"]);
+    assert_eq!(
+        join_names((fault::OVERCURRENT | fault::MOTOR_FAULT).names()),
+        "Overcurrent|MotorFault"
+    );
+    assert_eq!(
+        fault::name(fault::THERMAL_OVERLOAD),
+        Some("ThermalOverload")
+    );
+    assert_eq!(fault::name(fault::ESTOP | fault::INTERNAL), None);
+    assert_eq!(
+        motor_fault::name(motor_fault::COMMAND_TIMEOUT),
+        Some("CommandTimeout")
+    );
 }

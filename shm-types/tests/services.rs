@@ -81,7 +81,7 @@ fn sample_feedback() -> MotorFeedback {
             velocity_rad_s: -0.5,
             current_a: 1.25,
             status: motor_status::ONLINE | motor_status::ENABLED,
-            fault: 0,
+            fault: hiprehab_shm::MotorFaultBits::empty(),
         };
     }
     f

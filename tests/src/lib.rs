@@ -541,7 +541,7 @@ pub enum Streamed {
     /// a detected disturbance (the machine stalled), not by the loop alone.
     Faulted {
         /// Latched fault bits.
-        fault_bits: u32,
+        fault_bits: hiprehab_shm::FaultBits,
         /// Cycle of the first non-Enabled sample.
         cycle: u64,
         /// A disturbance was detected within [`tracking::RECOVERY_CYCLES`] before it.

@@ -342,7 +342,7 @@ impl TrackingJudge {
         }
         if t.motors[..3]
             .iter()
-            .any(|m| m.fault & motor_fault::COMMAND_TIMEOUT != 0)
+            .any(|m| m.fault.intersects(motor_fault::COMMAND_TIMEOUT))
         {
             return Some("a drive stopped (CommandTimeout)");
         }

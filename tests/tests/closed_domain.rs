@@ -483,7 +483,7 @@ struct Observed {
 fn all_braked(f: &hiprehab_shm::MotorFeedback) -> bool {
     use hiprehab_shm::{motor_fault, motor_status};
     f.motors[..3].iter().all(|m| {
-        m.fault & motor_fault::ESTOP != 0
+        m.fault.intersects(motor_fault::ESTOP)
             && m.status & motor_status::BRAKE != 0
             && m.status & motor_status::ONLINE != 0
     })
@@ -528,7 +528,7 @@ fn observe(
                     s.feedback += 1;
                     if f.motors[..3]
                         .iter()
-                        .any(|m| m.fault & hiprehab_shm::motor_fault::ESTOP != 0)
+                        .any(|m| m.fault.intersects(hiprehab_shm::motor_fault::ESTOP))
                     {
                         s.estop_seen = true;
                     }

@@ -90,7 +90,8 @@ fn killed_motor_io_faults_with_zero_command_and_restart_does_not_move() {
     let t = p.wait_for(T, "Fault after SIGKILL", |t| t.state == State::Fault as u8);
     let bound = s.cfg.daemon.feedback_timeout_cycles as u64;
     assert!(
-        t.fault_bits & (fault::FEEDBACK_STALE | fault::MOTOR_IO_DEAD) != 0,
+        t.fault_bits
+            .intersects(fault::FEEDBACK_STALE | fault::MOTOR_IO_DEAD),
         "{:?}",
         hiprehab_shm::fault_names(t.fault_bits).collect::<Vec<_>>()
     );

@@ -299,10 +299,9 @@ fn a_frozen_daemon_cannot_block_the_estop() {
         .unwrap();
     let braked = loop {
         if let Some(f) = newest(&fb) {
-            if f.motors[..3]
-                .iter()
-                .all(|m| m.fault & motor_fault::ESTOP != 0 && m.status & motor_status::BRAKE != 0)
-            {
+            if f.motors[..3].iter().all(|m| {
+                m.fault.intersects(motor_fault::ESTOP) && m.status & motor_status::BRAKE != 0
+            }) {
                 break f;
             }
         }
@@ -346,7 +345,7 @@ fn a_frozen_daemon_cannot_block_the_estop() {
         if let Some(f) = newest(&fb) {
             for m in &f.motors[..3] {
                 assert!(
-                    m.status & motor_status::BRAKE != 0 && m.fault & motor_fault::ESTOP != 0,
+                    m.status & motor_status::BRAKE != 0 && m.fault.intersects(motor_fault::ESTOP),
                     "released by itself: {m:?}"
                 );
             }
@@ -373,7 +372,7 @@ fn a_frozen_daemon_cannot_block_the_estop() {
     assert!(
         f.motors[..3]
             .iter()
-            .all(|m| m.fault & motor_fault::ESTOP == 0),
+            .all(|m| !m.fault.intersects(motor_fault::ESTOP)),
         "released: {f:?}"
     );
     drop(p);

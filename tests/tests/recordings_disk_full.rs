@@ -134,7 +134,7 @@ fn a_full_disk_stops_nothing_and_slows_nothing() {
     assert!(gaps.is_empty(), "the test's telemetry has gaps: {gaps:?}");
     assert!(
         all.iter()
-            .all(|t| t.state == State::Disabled as u8 && t.fault_bits == 0),
+            .all(|t| t.state == State::Disabled as u8 && t.fault_bits.is_empty()),
         "the daemon left Disabled or faulted"
     );
     let (late_before, late_full) = (late(&baseline), late(&full));

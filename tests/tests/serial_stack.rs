@@ -54,7 +54,7 @@ fn all_zero(c: &MotorCommand) -> bool {
     c.enable == 0 && c.motors.iter().all(|m| m.voltage_v == 0.0)
 }
 
-fn names(bits: u32) -> Vec<&'static str> {
+fn names(bits: hiprehab_shm::FaultBits) -> Vec<&'static str> {
     fault_names(bits).collect()
 }
 
@@ -258,7 +258,8 @@ fn silent_drive_faults_within_the_watchdog_bound_with_zero_command() {
         t.state == State::Fault as u8
     });
     assert!(
-        t.fault_bits & (fault::FEEDBACK_STALE | fault::MOTOR_FAULT) != 0,
+        t.fault_bits
+            .intersects(fault::FEEDBACK_STALE | fault::MOTOR_FAULT),
         "{:?}",
         names(t.fault_bits)
     );
@@ -297,7 +298,7 @@ fn stuck_encoder_trips_the_tracking_error_fault_with_zero_command() {
             });
         }
         let t = p.last;
-        if t.fault_bits & fault::TRACKING_ERROR != 0 {
+        if t.fault_bits.intersects(fault::TRACKING_ERROR) {
             break;
         }
         // Another fault right after a stall of this machine (e.g. FeedbackStale before the encoder
@@ -326,23 +327,22 @@ fn overcurrent_faults_with_zero_command() {
     enable(&s, &mut p);
     // Waits for the bit, not for Fault: a stall of this machine may latch FeedbackStale first.
     let (t, _) = hold_until(&mut p, T, "OverCurrent latched", |t| {
-        t.fault_bits & fault::OVERCURRENT != 0
+        t.fault_bits.intersects(fault::OVERCURRENT)
     });
     assert_eq!(t.state(), Some(State::Fault));
     assert!(
-        t.fault_bits & fault::MOTOR_FAULT != 0,
+        t.fault_bits.intersects(fault::MOTOR_FAULT),
         "{:?}",
         names(t.fault_bits)
     );
     assert!(
-        t.fault_bits & fault::OVERCURRENT != 0,
+        t.fault_bits.intersects(fault::OVERCURRENT),
         "{:?}",
         names(t.fault_bits)
     );
-    assert_ne!(
-        t.motors[0].fault & hiprehab_shm::motor_fault::OVERCURRENT,
-        0
-    );
+    assert!(t.motors[0]
+        .fault
+        .intersects(hiprehab_shm::motor_fault::OVERCURRENT));
     assert_zero_commands(&mut p);
     // The daemon's journal says when and why the robot stopped.
     let journal = s.logs("hiprehabd");
@@ -416,13 +416,14 @@ fn link_hang_up_faults_then_reconnects_without_moving_until_reset_and_enable() {
         t.state == State::Fault as u8
     });
     assert!(
-        t.fault_bits & (fault::MOTOR_FAULT | fault::FEEDBACK_STALE) != 0,
+        t.fault_bits
+            .intersects(fault::MOTOR_FAULT | fault::FEEDBACK_STALE),
         "{:?}",
         names(t.fault_bits)
     );
     let t = p.wait_for(T, "COMM_TIMEOUT on every motor, offline", |t| {
         t.motors[..3].iter().all(|m| {
-            m.fault & motor_fault::COMM_TIMEOUT != 0 && m.status & motor_status::ONLINE == 0
+            m.fault.intersects(motor_fault::COMM_TIMEOUT) && m.status & motor_status::ONLINE == 0
         })
     });
     eprintln!(
@@ -444,7 +445,7 @@ fn link_hang_up_faults_then_reconnects_without_moving_until_reset_and_enable() {
         t.feedback_cycle + 5 >= t.cycle
             && t.motors[..3]
                 .iter()
-                .all(|m| m.fault == 0 && m.status & motor_status::ONLINE != 0)
+                .all(|m| m.fault.is_empty() && m.status & motor_status::ONLINE != 0)
     });
     eprintln!(
         "reconnected: pty {pty} → {pty2}, state {:?}, latched {:?}",

@@ -28,7 +28,7 @@ const T: Duration = Duration::from_secs(10);
 /// Motor 2 of the right leg: shm slot 1.
 const SLOT: usize = 1;
 
-fn names(bits: u32) -> Vec<&'static str> {
+fn names(bits: hiprehab_shm::FaultBits) -> Vec<&'static str> {
     fault_names(bits).collect()
 }
 
@@ -94,7 +94,7 @@ fn a_motor_held_against_an_end_stop_warns_derates_then_trips_before_its_winding_
         for t in p.poll_all() {
             judge.observe(&t);
             let m = t.motors[SLOT];
-            if t.fault_bits != 0 && t.fault_bits & fault::THERMAL_OVERLOAD == 0 {
+            if !t.fault_bits.is_empty() && !t.fault_bits.intersects(fault::THERMAL_OVERLOAD) {
                 // Another fault right after a stall of this machine (FeedbackStale when the
                 // feedback came late): as in `Stack::track_sine`, reset, enable and hold again,
                 // a bounded number of times. The estimator keeps its state: the next attempt
@@ -119,10 +119,10 @@ fn a_motor_held_against_an_end_stop_warns_derates_then_trips_before_its_winding_
             // After a retry, judge from the end of the ramp: before it the command is below the
             // stall current and the warm winding may still cool.
             let judged = retries == 0 || start.elapsed() > Duration::from_millis(1200);
-            if t.fault_bits == 0 && !(judged && t.state == State::Enabled as u8) {
+            if t.fault_bits.is_empty() && !(judged && t.state == State::Enabled as u8) {
                 continue;
             }
-            if t.fault_bits != 0 {
+            if !t.fault_bits.is_empty() {
                 assert!(
                     t.fault_bits == fault::THERMAL_OVERLOAD,
                     "cycle {}: faults {:?} (only ThermalOverload expected); motor 2 {m:?}\nhiprehabd: {}",

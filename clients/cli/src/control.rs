@@ -238,7 +238,7 @@ fn report(command: ControlCommand, r: ControlResponse, as_json: bool) -> Result<
             "message": r.message(),
             "state": state,
             "faults": faults,
-            "fault_bits": r.fault_bits,
+            "fault_bits": r.fault_bits.bits(),
             "cycle": r.cycle,
             "uptime_s": r.uptime_ns as f64 * 1e-9,
             "protocol_version": r.protocol_version,

@@ -877,7 +877,7 @@ fn bare_stack(
     println!("    python3 clients/python/examples/custom_planner.py --config {c}");
     let started = Instant::now();
     let watched: Vec<&'static str> = procs.list.iter().map(|p| p.name).collect();
-    let mut shown: Option<(Option<State>, u32)> = None;
+    let mut shown: Option<(Option<State>, hiprehab_shm::FaultBits)> = None;
     let mut outcome = Ok(());
     'wait: loop {
         if let Some(i) = signal() {

@@ -64,13 +64,10 @@ use std::collections::HashMap;
 
 use hdrhistogram::Histogram;
 use hiprehab_shm::{
-    active_legs, active_motor_slots, codes::bit_names, fault_names, motor_fault, Counters, State,
-    Telemetry, MAX_MOTORS,
+    active_legs, active_motor_slots, fault_names, motor_fault, Counters, FaultBits, MotorFaultBits,
+    State, Telemetry, MAX_MOTORS,
 };
 
-fn motor_fault_names(bits: u32) -> impl Iterator<Item = &'static str> + Clone {
-    bit_names(bits, motor_fault::ALL)
-}
 use serde::{Deserialize, Serialize};
 
 use crate::record::{motor_label, state_name, AXIS_NAMES, LEG_NAMES, MOTOR_NAMES};
@@ -799,20 +796,20 @@ impl Analyzer {
         let state_changed = self.last.is_none_or(|p| p.state != t.state || restart);
         let faults_changed = self.last.is_some_and(|p| p.fault_bits != t.fault_bits);
         if state_changed || faults_changed {
-            let prev_bits = self.last.map_or(0, |p| p.fault_bits);
+            let prev_bits = self.last.map_or(FaultBits::empty(), |p| p.fault_bits);
             let ev = FaultEvent {
                 cycle: t.cycle,
                 t_s,
                 from_state: self.last.map(|p| state_name(p.state).to_owned()),
                 to_state: state_name(t.state).to_owned(),
-                fault_bits: t.fault_bits,
+                fault_bits: t.fault_bits.bits(),
                 faults: fault_names(t.fault_bits).map(str::to_owned).collect(),
-                new_faults: fault_names(t.fault_bits & !prev_bits)
+                new_faults: fault_names(t.fault_bits.difference(prev_bits))
                     .map(str::to_owned)
                     .collect(),
             };
             // record the first sample only if it is not a plain Disabled/Enabled without faults
-            let interesting = !first || t.fault_bits != 0 || t.state >= State::Fault as u8;
+            let interesting = !first || !t.fault_bits.is_empty() || t.state >= State::Fault as u8;
             if interesting && self.out.fault_events.len() < MAX_LISTED {
                 self.out.fault_events.push(ev);
             }
@@ -820,13 +817,14 @@ impl Analyzer {
         // drive-reported motor faults: every onset, per motor
         for slot in active_motor_slots(t.leg_mask) {
             let prev = if restart {
-                0
+                MotorFaultBits::empty()
             } else {
-                self.last.map_or(0, |p| p.motors[slot].fault)
+                self.last
+                    .map_or(MotorFaultBits::empty(), |p| p.motors[slot].fault)
             };
             let bits = t.motors[slot].fault;
-            let new = bits & !prev;
-            if new != 0 {
+            let new = bits.difference(prev);
+            if !new.is_empty() {
                 self.out.motor_fault_onsets += 1;
                 if self.out.motor_fault_events.len() < MAX_LISTED {
                     self.out.motor_fault_events.push(MotorFaultEvent {
@@ -834,8 +832,8 @@ impl Analyzer {
                         t_s,
                         motor: MOTOR_NAMES[slot].to_owned(),
                         state: state_name(t.state).to_owned(),
-                        bits,
-                        new_faults: motor_fault_names(new).map(str::to_owned).collect(),
+                        bits: bits.bits(),
+                        new_faults: motor_fault::names(new).map(str::to_owned).collect(),
                     });
                 }
             }

@@ -34,8 +34,8 @@ use std::fmt::Write as _;
 
 use hiprehab_shm::codes::join_names;
 use hiprehab_shm::{
-    active_legs, active_motor_slots, BusCounters, Counters, LegTelemetry, MotorTelemetry, State,
-    Telemetry, MAX_MOTORS, MOTORS_PER_LEG,
+    active_legs, active_motor_slots, BusCounters, Counters, FaultBits, LegTelemetry,
+    MotorFaultBits, MotorTelemetry, State, Telemetry, MAX_MOTORS, MOTORS_PER_LEG,
 };
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
@@ -197,7 +197,7 @@ impl From<&MotorTelemetry> for MotorJson {
             current_limit_a: F(m.current_limit_a),
             current_a: F(m.current_a),
             status: m.status,
-            fault: m.fault,
+            fault: m.fault.bits(),
         }
     }
 }
@@ -220,7 +220,7 @@ impl From<&MotorJson> for MotorTelemetry {
             current_limit_a: m.current_limit_a.0,
             current_a: m.current_a.0,
             status: m.status,
-            fault: m.fault,
+            fault: MotorFaultBits::from_bits_retain(m.fault),
         }
     }
 }
@@ -363,7 +363,7 @@ impl From<&Telemetry> for TelemetryJson {
             timestamp_ns: t.timestamp_ns,
             state: t.state,
             state_name: state_name(t.state),
-            fault_bits: t.fault_bits,
+            fault_bits: t.fault_bits.bits(),
             faults: join_names(t.fault_names()),
             leg_mask: t.leg_mask,
             motor_count: t.motor_count,
@@ -406,7 +406,7 @@ impl From<&TelemetryJson> for Telemetry {
         t.cycle = j.cycle;
         t.timestamp_ns = j.timestamp_ns;
         t.state = j.state;
-        t.fault_bits = j.fault_bits;
+        t.fault_bits = FaultBits::from_bits_retain(j.fault_bits);
         t.leg_mask = j.leg_mask;
         t.motor_count = j.motor_count;
         t.setpoint_sequence = j.setpoint_sequence;
@@ -754,7 +754,7 @@ pub fn csv_row(t: &Telemetry, leg_mask: u8, out: &mut String) {
         t.timestamp_ns,
         t.state,
         state_name(t.state),
-        t.fault_bits,
+        t.fault_bits.bits(),
         join_names(t.fault_names()),
         t.leg_mask,
         t.motor_count,
@@ -821,7 +821,7 @@ pub fn csv_row(t: &Telemetry, leg_mask: u8, out: &mut String) {
         ] {
             fnum(out, v);
         }
-        write!(out, ",{},{}", m.status, m.fault).unwrap();
+        write!(out, ",{},{}", m.status, m.fault.bits()).unwrap();
     }
     out.push('\n');
 }
@@ -877,7 +877,7 @@ fn set_csv_field(t: &mut Telemetry, name: &str, v: &str) -> anyhow::Result<()> {
         "cycle" => t.cycle = u()?,
         "timestamp_ns" => t.timestamp_ns = u()?,
         "state" => t.state = u()? as u8,
-        "fault_bits" => t.fault_bits = u()? as u32,
+        "fault_bits" => t.fault_bits = FaultBits::from_bits_retain(u()? as u32),
         "leg_mask" => t.leg_mask = u()? as u8,
         "motor_count" => t.motor_count = u()? as u8,
         "setpoint_sequence" => t.setpoint_sequence = u()?,
@@ -927,7 +927,7 @@ fn set_csv_field(t: &mut Telemetry, name: &str, v: &str) -> anyhow::Result<()> {
                     "current_limit_a" => m.current_limit_a = f()?,
                     "current_a" => m.current_a = f()?,
                     "status" => m.status = u()? as u32,
-                    "fault" => m.fault = u()? as u32,
+                    "fault" => m.fault = MotorFaultBits::from_bits_retain(u()? as u32),
                     _ => {}
                 }
             } else if let Some(leg) = LEG_NAMES
@@ -969,7 +969,7 @@ mod tests {
         t.cycle = cycle;
         t.timestamp_ns = 1_000_000_000 + cycle * 1_000_000;
         t.state = 1;
-        t.fault_bits = hiprehab_shm::fault::ESTOP | 1 << 31;
+        t.fault_bits = hiprehab_shm::fault::ESTOP | FaultBits::from_bits_retain(1 << 31);
         t.wake_latency_ns = 12_345 + cycle;
         t.compute_ns = 4_321;
         t.round_trip_ns = 99_000;

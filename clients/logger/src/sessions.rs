@@ -189,7 +189,7 @@ impl SessionDetector {
 pub struct IdleDecimator {
     interval_cycles: Option<u64>,
     next_cycle: u64,
-    prev: Option<(u8, u32, u32)>,
+    prev: Option<(u8, hiprehab_shm::FaultBits, u32)>,
 }
 
 impl IdleDecimator {

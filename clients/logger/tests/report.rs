@@ -14,7 +14,7 @@ use hiprehab::kinematics::Leg;
 use hiprehab::sim::{table4, Record, Table4Motion};
 use hiprehab_log::mcap_io::{LogOptions, LogWriter};
 use hiprehab_log::summary::Summary;
-use hiprehab_shm::{fault, State, Telemetry};
+use hiprehab_shm::{fault, FaultBits, State, Telemetry};
 
 /// A plausible feedback age of cycle `c` (ns): 150–450 µs with a rare 2 ms tail.
 fn feedback_age_ns(c: u64) -> u64 {
@@ -33,7 +33,7 @@ struct Synth {
 }
 
 impl Synth {
-    fn push(&mut self, state: State, fault_bits: u32, rec: Option<&Record>) {
+    fn push(&mut self, state: State, fault_bits: hiprehab_shm::FaultBits, rec: Option<&Record>) {
         self.cycle += 1;
         self.t_ns += 1_000_000;
         let c = self.cycle;
@@ -98,17 +98,17 @@ fn synthetic_log(dir: &Path) -> (PathBuf, Vec<Table4Motion>) {
         t_ns: 100_000_000_000,
     };
     for _ in 0..300 {
-        s.push(State::Disabled, 0, None);
+        s.push(State::Disabled, FaultBits::empty(), None);
     }
     for (i, m) in motions.iter().enumerate() {
         for _ in 0..700 {
-            s.push(State::Enabled, 0, None); // hold at the initial pose
+            s.push(State::Enabled, FaultBits::empty(), None); // hold at the initial pose
         }
         for r in &m.records {
-            s.push(State::Enabled, 0, Some(r));
+            s.push(State::Enabled, FaultBits::empty(), Some(r));
         }
         for _ in 0..600 {
-            s.push(State::Enabled, 0, m.records.last()); // hold where the motion ended
+            s.push(State::Enabled, FaultBits::empty(), m.records.last()); // hold where the motion ended
         }
         if i == 0 {
             s.skip(5); // a gap of 5 cycles between the first and second exercise

@@ -1,7 +1,7 @@
 //! The one interface between motor-io's loop and the motors (ros2_control style: the hardware
 //! behind one trait, the emulated implementation runs the same code paths).
 
-use hiprehab_shm::{motor_fault, MotorFeedback};
+use hiprehab_shm::{motor_fault, MotorFaultBits, MotorFeedback};
 
 use crate::command::ValidatedCommand;
 
@@ -27,13 +27,13 @@ pub enum BackendError {
 impl BackendError {
     /// The [`motor_fault`] bits the loop ORs into the feedback of `slot` when a `read` failed
     /// with this error.
-    pub const fn motor_fault_bits(&self, slot: usize) -> u32 {
+    pub const fn motor_fault_bits(&self, slot: usize) -> MotorFaultBits {
         match self {
             BackendError::Timeout { missing_slots } => {
                 if slot < 8 && *missing_slots & (1 << slot) != 0 {
                     motor_fault::COMM_TIMEOUT
                 } else {
-                    0
+                    MotorFaultBits::empty()
                 }
             }
             BackendError::Io(_) => motor_fault::COMM_TIMEOUT,

@@ -69,7 +69,9 @@ use hiprehab_bus::can::{
     NodeSet, COB_EMCY, COB_HEARTBEAT, COB_TPDO1, COB_TPDO2, HEARTBEAT_PERIOD_MS, SYNC_DLC,
 };
 use hiprehab_bus::{DriveStatus, MotorCommand};
-use hiprehab_shm::{backend, motor_fault, BusCounters, MotorFeedback, MAX_MOTORS, MOTORS_PER_LEG};
+use hiprehab_shm::{
+    backend, motor_fault, BusCounters, MotorFaultBits, MotorFeedback, MAX_MOTORS, MOTORS_PER_LEG,
+};
 
 use crate::backend::{BackendError, MotorBackend};
 use crate::command::{Drive, ValidatedCommand};
@@ -385,7 +387,7 @@ struct Node {
     link: MotorLink,
     last_heartbeat_ns: Option<u64>,
     nmt: Option<NmtState>,
-    emcy_faults: u32,
+    emcy_faults: MotorFaultBits,
     /// The command number (motor-io's, extended) the drive's last TPDO1 echoed.
     answered_seq: Option<u64>,
     /// Constant offset master command number − drive extended counter (TPDO2 cross-check).
@@ -532,9 +534,9 @@ pub(crate) fn apply_error_frame(
 }
 
 /// Bits a received EMCY sets (cleared by `0x0000`); `None` for codes that are not faults.
-pub fn emcy_faults(code: EmcyCode) -> Option<u32> {
+pub fn emcy_faults(code: EmcyCode) -> Option<MotorFaultBits> {
     Some(match code {
-        EmcyCode::NO_ERROR => 0,
+        EmcyCode::NO_ERROR => MotorFaultBits::empty(),
         EmcyCode::OVER_CURRENT => motor_fault::OVERCURRENT,
         EmcyCode::OVER_VOLTAGE => motor_fault::OVERVOLTAGE,
         EmcyCode::UNDER_VOLTAGE => motor_fault::UNDERVOLTAGE,
@@ -584,7 +586,7 @@ impl<P: CanPort> CanBackend<P> {
                     link: MotorLink::default(),
                     last_heartbeat_ns: None,
                     nmt: None,
-                    emcy_faults: 0,
+                    emcy_faults: MotorFaultBits::empty(),
                     answered_seq: None,
                     tpdo2_offset: None,
                     last_reset_ns: None,
@@ -812,7 +814,9 @@ impl<P: CanPort> CanBackend<P> {
             CanMessage::Emergency(e) => {
                 self.stats.emcy += 1;
                 match emcy_faults(e.code) {
-                    Some(0) => self.buses[b].nodes[k].emcy_faults = 0,
+                    Some(bits) if bits.is_empty() => {
+                        self.buses[b].nodes[k].emcy_faults = MotorFaultBits::empty()
+                    }
                     Some(bits) => self.buses[b].nodes[k].emcy_faults |= bits,
                     None => add_wrapping(&mut self.buses[b].counters.dropped_frames, 1),
                 }
@@ -865,7 +869,7 @@ impl<P: CanPort> CanBackend<P> {
                     node.last_reset_ns = Some(t);
                     // Until it answers again, its status is unknown: no longer the old fault.
                     node.link.status = DriveStatus::EMPTY;
-                    node.emcy_faults &= !motor_fault::COMMAND_TIMEOUT;
+                    node.emcy_faults.remove(motor_fault::COMMAND_TIMEOUT);
                 }
             } else if matches!(
                 n.nmt,
@@ -1014,9 +1018,9 @@ impl<P: CanPort> MotorBackend for CanBackend<P> {
             let bus_bits = if bus.bus_off || bus.passive {
                 motor_fault::COMM_TIMEOUT
             } else {
-                0
+                MotorFaultBits::empty()
             };
-            bus_fault |= bus_bits != 0;
+            bus_fault |= !bus_bits.is_empty();
             if let Some(mv) = bus.supply_mv {
                 supply_mv = Some(supply_mv.map_or(mv, |s| s.min(mv)));
             }
@@ -1034,13 +1038,13 @@ impl<P: CanPort> MotorBackend for CanBackend<P> {
                 if lost || lost_hb {
                     missing |= 1 << n.slot;
                 }
-                let mut s = n.link.state(!(lost || lost_hb) && bus_bits == 0);
+                let mut s = n.link.state(!(lost || lost_hb) && bus_bits.is_empty());
                 s.fault |= n.emcy_faults
                     | bus_bits
                     | if lost_hb {
                         motor_fault::COMM_TIMEOUT
                     } else {
-                        0
+                        MotorFaultBits::empty()
                     };
                 out.motors[n.slot] = s;
             }

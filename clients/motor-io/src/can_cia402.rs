@@ -78,7 +78,9 @@ use hiprehab_bus::cia402::{
     OBJ_RATED_TORQUE,
 };
 use hiprehab_bus::DriveStatus;
-use hiprehab_shm::{backend, motor_fault, BusCounters, MotorFeedback, MOTORS_PER_LEG};
+use hiprehab_shm::{
+    backend, motor_fault, BusCounters, MotorFaultBits, MotorFeedback, MOTORS_PER_LEG,
+};
 
 use crate::backend::{BackendError, MotorBackend};
 use crate::can::{
@@ -137,7 +139,7 @@ pub const EMCY_RPDO_TIMEOUT: EmcyCode = EmcyCode(0x8250);
 
 /// The EMCY codes of a CiA 402 drive as fault bits: [`emcy_faults`], and the RPDO time-out
 /// `0x8250` as `COMMAND_TIMEOUT` (the drive stopped for lack of commands).
-pub fn cia402_emcy_faults(code: EmcyCode) -> Option<u32> {
+pub fn cia402_emcy_faults(code: EmcyCode) -> Option<MotorFaultBits> {
     if code == EMCY_RPDO_TIMEOUT {
         return Some(motor_fault::COMMAND_TIMEOUT);
     }
@@ -326,7 +328,7 @@ struct Node {
     scale: TorqueScale,
     last_heartbeat_ns: Option<u64>,
     nmt: Option<NmtState>,
-    emcy_faults: u32,
+    emcy_faults: MotorFaultBits,
     state: Option<PowerState>,
     undefined_status: bool,
     rebooted: bool,
@@ -460,7 +462,7 @@ impl<P: CanPort> Cia402Backend<P> {
                     scale: placeholder,
                     last_heartbeat_ns: None,
                     nmt: None,
-                    emcy_faults: 0,
+                    emcy_faults: MotorFaultBits::empty(),
                     state: None,
                     undefined_status: false,
                     rebooted: false,
@@ -910,7 +912,9 @@ impl<P: CanPort> Cia402Backend<P> {
                 self.stats.emcy += 1;
                 let code = EmcyCode(u16::from_le_bytes([f.data[0], f.data[1]]));
                 match cia402_emcy_faults(code) {
-                    Some(0) => self.buses[b].nodes[k].emcy_faults = 0,
+                    Some(bits) if bits.is_empty() => {
+                        self.buses[b].nodes[k].emcy_faults = MotorFaultBits::empty()
+                    }
                     Some(bits) => self.buses[b].nodes[k].emcy_faults |= bits,
                     None => add_wrapping(&mut self.buses[b].counters.dropped_frames, 1),
                 }
@@ -946,7 +950,12 @@ impl<P: CanPort> Cia402Backend<P> {
         let mut any = false;
         for n in faulted {
             any = true;
-            if n.emcy_faults & !motor_fault::COMMAND_TIMEOUT != 0 || n.emcy_faults == 0 {
+            if !n
+                .emcy_faults
+                .difference(motor_fault::COMMAND_TIMEOUT)
+                .is_empty()
+                || n.emcy_faults.is_empty()
+            {
                 return false;
             }
         }
@@ -1119,9 +1128,9 @@ impl<P: CanPort> MotorBackend for Cia402Backend<P> {
             let bus_bits = if bus.bus_off || bus.passive {
                 motor_fault::COMM_TIMEOUT
             } else {
-                0
+                MotorFaultBits::empty()
             };
-            bus_fault |= bus_bits != 0;
+            bus_fault |= !bus_bits.is_empty();
             for (k, n) in bus.nodes.iter().enumerate() {
                 let lost_hb = self.heartbeat_lost(n, t);
                 let lost = n.link.is_lost(
@@ -1136,14 +1145,14 @@ impl<P: CanPort> MotorBackend for Cia402Backend<P> {
                 if lost || lost_hb || n.rebooted {
                     missing |= 1 << n.slot;
                 }
-                let online = !(lost || lost_hb || n.rebooted) && bus_bits == 0;
+                let online = !(lost || lost_hb || n.rebooted) && bus_bits.is_empty();
                 let mut s = n.link.state(online);
                 let faulted = matches!(
                     n.state,
                     Some(PowerState::Fault) | Some(PowerState::FaultReactionActive)
                 );
                 let mut bits = n.emcy_faults | bus_bits;
-                if faulted && n.emcy_faults == 0 {
+                if faulted && n.emcy_faults.is_empty() {
                     bits |= motor_fault::DRIVER;
                 }
                 if left & (1 << k) != 0 || n.undefined_status {

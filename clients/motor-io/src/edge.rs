@@ -15,7 +15,7 @@
 //! for every command and every sample.
 
 use hiprehab::config::Config;
-use hiprehab_shm::{active_motor_slots, motor_fault, MotorFeedback, MAX_MOTORS};
+use hiprehab_shm::{active_motor_slots, motor_fault, MotorFaultBits, MotorFeedback, MAX_MOTORS};
 
 use crate::command::{Drive, ValidatedCommand};
 
@@ -118,11 +118,11 @@ impl EdgeLimits {
 }
 
 /// The [`motor_fault`] bits of `slot` for an outcome (JointLimit while it stopped the motor).
-pub const fn fault_bits(outcome: &EdgeOutcome, slot: usize) -> u32 {
+pub const fn fault_bits(outcome: &EdgeOutcome, slot: usize) -> MotorFaultBits {
     if slot < MAX_MOTORS && outcome.joint_stopped & (1 << slot) != 0 {
         motor_fault::JOINT_LIMIT
     } else {
-        0
+        MotorFaultBits::empty()
     }
 }
 
@@ -179,7 +179,7 @@ mod tests {
         assert_eq!(cmd.drive(1), Drive::Off);
         assert_eq!(cmd.drive(2), Drive::Voltage(-5.0));
         assert_eq!(fault_bits(&out, 0), motor_fault::JOINT_LIMIT);
-        assert_eq!(fault_bits(&out, 2), 0);
+        assert_eq!(fault_bits(&out, 2), MotorFaultBits::empty());
         // inside the range nothing is stopped
         let mut cmd = volts([5.0, -5.0, 5.0]);
         assert_eq!(

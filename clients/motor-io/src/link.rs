@@ -19,7 +19,7 @@
 
 use hiprehab_bus::units::CountUnwrap;
 use hiprehab_bus::DriveStatus;
-use hiprehab_shm::{motor_fault, motor_status, MotorState};
+use hiprehab_shm::{motor_fault, motor_status, MotorFaultBits, MotorState};
 
 use crate::command::Drive;
 use crate::sim::SimBackend;
@@ -68,8 +68,8 @@ impl<B: FeedbackGate + ?Sized> FeedbackGate for Box<B> {
 /// | `OVER_TEMPERATURE` | `OVERTEMPERATURE` |
 /// | `COMMAND_TIMEOUT` | `COMMAND_TIMEOUT` (the drive stopped itself for lack of commands: like motor-io's own watchdog, not a motor fault for the daemon) |
 /// | `FAULT` with no cause bit above | `DRIVER` |
-pub fn status_faults(status: DriveStatus) -> u32 {
-    let mut f = 0;
+pub fn status_faults(status: DriveStatus) -> MotorFaultBits {
+    let mut f = MotorFaultBits::empty();
     for (bit, fault) in [
         (DriveStatus::OVER_CURRENT, motor_fault::OVERCURRENT),
         (DriveStatus::ENCODER_ERROR, motor_fault::ENCODER),
@@ -81,7 +81,7 @@ pub fn status_faults(status: DriveStatus) -> u32 {
             f |= fault;
         }
     }
-    if status.contains(DriveStatus::FAULT) && f == 0 {
+    if status.contains(DriveStatus::FAULT) && f.is_empty() {
         f |= motor_fault::DRIVER;
     }
     f
@@ -118,7 +118,7 @@ pub struct MotorLink {
     /// The rated clamp cut the last command.
     pub saturated: bool,
     /// Extra fault bits (EMCY, bus state, heartbeat), ORed into [`MotorLink::state`].
-    pub extra_faults: u32,
+    pub extra_faults: MotorFaultBits,
 }
 
 impl Default for MotorLink {
@@ -137,7 +137,7 @@ impl Default for MotorLink {
             misses: 0,
             commanded: Drive::Off,
             saturated: false,
-            extra_faults: 0,
+            extra_faults: MotorFaultBits::empty(),
         }
     }
 }
@@ -244,7 +244,7 @@ mod tests {
 
     #[test]
     fn status_mapping() {
-        assert_eq!(status_faults(DriveStatus::ENABLED), 0);
+        assert!(status_faults(DriveStatus::ENABLED).is_empty());
         assert_eq!(status_faults(DriveStatus::FAULT), motor_fault::DRIVER);
         assert_eq!(
             status_faults(DriveStatus::FAULT | DriveStatus::OVER_CURRENT),
@@ -293,7 +293,7 @@ mod tests {
                 | motor_status::ENABLED
                 | motor_status::VOLTAGE_MODE
         );
-        assert_eq!(s.fault, 0);
+        assert_eq!(s.fault, MotorFaultBits::empty());
         m.extra_faults = motor_fault::COMM_TIMEOUT;
         assert_eq!(m.state(false).fault, motor_fault::COMM_TIMEOUT);
         assert!(

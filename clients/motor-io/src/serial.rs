@@ -737,7 +737,9 @@ mod tests {
 
     use hiprehab_bus::serial::SerialFeedback;
     use hiprehab_bus::DriveStatus;
-    use hiprehab_shm::{motor_status, MotorCommand as ShmCommand, MotorDrive, LEG_MASK_RIGHT};
+    use hiprehab_shm::{
+        motor_status, MotorCommand as ShmCommand, MotorDrive, MotorFaultBits, LEG_MASK_RIGHT,
+    };
 
     use super::*;
 
@@ -947,7 +949,7 @@ mod tests {
         // no spike; the cycle is the new command's.
         assert_eq!(b.answered_cycle(), Some(20));
         let m = fb.motors[0];
-        assert_eq!(m.fault, 0);
+        assert_eq!(m.fault, MotorFaultBits::empty());
         assert_ne!(m.status & motor_status::ONLINE, 0);
         assert_eq!(m.velocity_rad_s, 0.0);
         assert_eq!(m.angle_rad, settings("x").units.joint_rad(-50_000));

@@ -47,7 +47,8 @@
 use hiprehab::config::Config;
 use hiprehab::plant::{MotorPlant, PlantConfig, PlantConfigError};
 use hiprehab_shm::{
-    active_motor_slots, backend, motor_status, BusCounters, MotorFeedback, MotorState, MAX_MOTORS,
+    active_motor_slots, backend, motor_status, BusCounters, MotorFaultBits, MotorFeedback,
+    MotorState, MAX_MOTORS,
 };
 
 use crate::backend::{BackendError, MotorBackend};
@@ -239,7 +240,7 @@ impl MotorBackend for SimBackend {
                 velocity_rad_s: self.velocity_rad_s[slot],
                 current_a: plant.current_a(),
                 status,
-                fault: 0,
+                fault: MotorFaultBits::empty(),
             };
         }
         out.supply_voltage_v = self.rated_voltage_v;

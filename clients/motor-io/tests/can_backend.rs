@@ -200,7 +200,7 @@ fn start_up_and_feedback_mapping() {
     let m = &s.fb.motors[0];
     assert!(m.angle_rad > 0.02, "{m:?}");
     assert!(m.velocity_rad_s > 0.0);
-    assert_eq!(m.fault, 0);
+    assert!(m.fault.is_empty());
     assert_eq!(
         m.status,
         motor_status::ONLINE
@@ -265,9 +265,12 @@ fn heartbeat_loss_faults_the_motor_and_stops_the_leg() {
         s.result
     );
     assert!(s.publish);
-    assert_ne!(s.fb.motors[1].fault & motor_fault::COMM_TIMEOUT, 0);
+    assert!(s.fb.motors[1].fault.intersects(motor_fault::COMM_TIMEOUT));
     // (The others' drives latched their guarding during the 300 ms without commands.)
-    assert_eq!(s.fb.motors[0].fault & !motor_fault::COMMAND_TIMEOUT, 0);
+    assert!(s.fb.motors[0]
+        .fault
+        .difference(motor_fault::COMMAND_TIMEOUT)
+        .is_empty());
     assert_eq!(s.fb.motors[1].status & motor_status::ONLINE, 0);
     assert!(b.stats().heartbeat_losses >= 1);
     // The whole leg gets mode 0.
@@ -286,9 +289,8 @@ fn emcy_sets_fault_bits_until_cleared() {
         ..Default::default()
     });
     let s = run(&mut b, 1..100, MotorDrive::voltage(3.0));
-    assert_ne!(
-        s.fb.motors[0].fault & motor_fault::OVERCURRENT,
-        0,
+    assert!(
+        s.fb.motors[0].fault.intersects(motor_fault::OVERCURRENT),
         "{:?}",
         s.fb.motors[0]
     );
@@ -314,7 +316,7 @@ fn emcy_sets_fault_bits_until_cleared() {
         .rx
         .push_back(emcy(EmcyCode::NO_ERROR));
     let s = step(&mut b, 101, MotorDrive::voltage(0.0));
-    assert_eq!(s.fb.motors[2].fault, 0);
+    assert!(s.fb.motors[2].fault.is_empty());
     // Unknown codes are DRIVER faults; CAN overrun is only counted.
     b.port_mut(0).unwrap().rx.push_back(emcy(EmcyCode(0xFF00)));
     b.port_mut(0)
@@ -403,7 +405,7 @@ fn bus_off_and_error_passive_from_error_frames() {
     assert!(s.publish);
     assert!(s.fb.motors[..3]
         .iter()
-        .all(|m| m.fault & motor_fault::COMM_TIMEOUT != 0));
+        .all(|m| m.fault.intersects(motor_fault::COMM_TIMEOUT)));
     // Bus-off stops the leg: the next commands are mode 0.
     step(&mut b, 11, MotorDrive::voltage(1.0));
     let cmds = &b.port_mut(0).unwrap().commands;
@@ -418,7 +420,7 @@ fn bus_off_and_error_passive_from_error_frames() {
     let s = step(&mut b, 12, MotorDrive::voltage(1.0));
     assert_eq!(s.fb.bus.bus_off_count, 1);
     assert!(
-        s.fb.motors[..3].iter().all(|m| m.fault == 0),
+        s.fb.motors[..3].iter().all(|m| m.fault.is_empty()),
         "{:?}",
         s.fb.motors[0]
     );
@@ -430,13 +432,13 @@ fn bus_off_and_error_passive_from_error_frames() {
     let s = step(&mut b, 13, MotorDrive::voltage(1.0));
     assert!(s.fb.motors[..3]
         .iter()
-        .all(|m| m.fault & motor_fault::COMM_TIMEOUT != 0));
+        .all(|m| m.fault.intersects(motor_fault::COMM_TIMEOUT)));
     b.port_mut(0)
         .unwrap()
         .rx
         .push_back(error(err::CRTL, err::CRTL_ACTIVE | err::CRTL_RX_OVERFLOW));
     let s = step(&mut b, 14, MotorDrive::voltage(1.0));
-    assert!(s.fb.motors[..3].iter().all(|m| m.fault == 0));
+    assert!(s.fb.motors[..3].iter().all(|m| m.fault.is_empty()));
     assert_eq!(s.fb.bus.dropped_frames, 1);
     b.port_mut(0)
         .unwrap()
@@ -456,19 +458,19 @@ fn guarding_fault_is_reset_while_commanded_off() {
     assert!(
         s.fb.motors[..3]
             .iter()
-            .all(|m| m.fault & motor_fault::COMMAND_TIMEOUT != 0),
+            .all(|m| m.fault.intersects(motor_fault::COMMAND_TIMEOUT)),
         "{:?}",
         s.fb.motors[0]
     );
     // Not a motor fault: only COMMAND_TIMEOUT.
     assert!(s.fb.motors[..3]
         .iter()
-        .all(|m| m.fault & !motor_fault::COMMAND_TIMEOUT == 0));
+        .all(|m| m.fault.difference(motor_fault::COMMAND_TIMEOUT).is_empty()));
     // Commanded off at 1 kHz: reset node, boot-up, NMT start, healthy answers again.
     let s = run(&mut b, 11..400, MotorDrive::zeroed());
     assert!(s.result.is_ok(), "{:?}", s.result);
     assert!(
-        s.fb.motors[..3].iter().all(|m| m.fault == 0),
+        s.fb.motors[..3].iter().all(|m| m.fault.is_empty()),
         "{:?}",
         s.fb.motors[0]
     );

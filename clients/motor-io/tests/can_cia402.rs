@@ -258,7 +258,7 @@ fn boot_configures_reads_back_and_starts_every_drive() {
             torque_permille: [0; 3]
         }
     );
-    assert_eq!(s.fb.motors[0].fault, 0, "{:?}", s.fb.motors[0]);
+    assert!(s.fb.motors[0].fault.is_empty(), "{:?}", s.fb.motors[0]);
     assert_eq!(s.fb.motors[0].status & motor_status::ENABLED, 0);
     assert_ne!(s.fb.motors[0].status & motor_status::ONLINE, 0);
     assert_eq!(s.fb.bus.total(), 0, "{:?}", s.fb.bus);
@@ -349,7 +349,7 @@ fn enable_torque_then_disable_and_quick_stop() {
     assert!(m.angle_rad > 0.005, "{m:?}");
     assert!(m.velocity_rad_s > 0.0, "{m:?}");
     assert!(m.current_a > 0.0, "{m:?}");
-    assert_eq!(m.fault, 0, "{m:?}");
+    assert!(m.fault.is_empty(), "{m:?}");
     assert_eq!(
         m.status,
         motor_status::ONLINE
@@ -373,7 +373,7 @@ fn enable_torque_then_disable_and_quick_stop() {
         assert_eq!(power(&mut b, k), Some(PowerState::SwitchOnDisabled));
     }
     assert_eq!(s.fb.motors[0].status & motor_status::ENABLED, 0);
-    assert_eq!(s.fb.motors[0].fault, 0, "disabling is not a fault");
+    assert!(s.fb.motors[0].fault.is_empty(), "disabling is not a fault");
     // Enable again, then the E-stop's brake: quick stop, then Switch on disabled once still.
     run(&mut b, 205..260, Some(MotorDrive::voltage(v)));
     assert_eq!(power(&mut b, 0), Some(PowerState::OperationEnabled));
@@ -381,7 +381,10 @@ fn enable_torque_then_disable_and_quick_stop() {
     let st = step_with(&mut b, &braked);
     assert_eq!(last_rpdo(&mut b).controlword, Controlword::CMD_QUICK_STOP);
     assert_eq!(last_rpdo(&mut b).torque_permille, [0; 3]);
-    assert_eq!(st.fb.motors[0].fault, 0, "a commanded stop is not a fault");
+    assert!(
+        st.fb.motors[0].fault.is_empty(),
+        "a commanded stop is not a fault"
+    );
     let mut stopped = false;
     for _ in 0..2000 {
         step_with(&mut b, &braked);
@@ -414,9 +417,8 @@ fn a_drive_faulting_by_itself_is_reported_and_only_the_operator_resets_it() {
     }
     let s = run(&mut b, c..c + 20, Some(MotorDrive::voltage(1.0)));
     assert_eq!(power(&mut b, 1), Some(PowerState::Fault));
-    assert_ne!(
-        s.fb.motors[1].fault & motor_fault::DRIVER,
-        0,
+    assert!(
+        s.fb.motors[1].fault.intersects(motor_fault::DRIVER),
         "{:?}",
         s.fb.motors[1]
     );
@@ -438,13 +440,13 @@ fn a_drive_faulting_by_itself_is_reported_and_only_the_operator_resets_it() {
     let c = k;
     let s = run(&mut b, c + 10..c + 20, None);
     assert_eq!(power(&mut b, 1), Some(PowerState::Fault));
-    assert_ne!(s.fb.motors[1].fault & motor_fault::DRIVER, 0);
+    assert!(s.fb.motors[1].fault.intersects(motor_fault::DRIVER));
     assert_eq!(b.port_mut(0).unwrap().drives.cia402_stats().fault_resets, 0);
     // The operator's reset: one rising edge of bit 7, Switch on disabled, bits cleared.
     b.request_fault_reset();
     let s = run(&mut b, c + 20..c + 30, None);
     assert_eq!(power(&mut b, 1), Some(PowerState::SwitchOnDisabled));
-    assert_eq!(s.fb.motors[1].fault, 0, "{:?}", s.fb.motors[1]);
+    assert!(s.fb.motors[1].fault.is_empty(), "{:?}", s.fb.motors[1]);
     assert_eq!(b.port_mut(0).unwrap().drives.cia402_stats().fault_resets, 1);
     assert!(b
         .port_mut(0)
@@ -468,14 +470,13 @@ fn a_drive_leaving_operation_enabled_is_latched_as_a_fault() {
     assert!((0..3).all(|k| power(&mut b, k) == Some(PowerState::OperationEnabled)));
     for c in 10..2000 {
         s = step_with(&mut b, &command(c, Some(MotorDrive::voltage(0.5))));
-        if power(&mut b, 2) == Some(PowerState::Fault) && s.fb.motors[2].fault != 0 {
+        if power(&mut b, 2) == Some(PowerState::Fault) && !s.fb.motors[2].fault.is_empty() {
             break;
         }
         std::thread::sleep(Duration::from_micros(900));
     }
-    assert_ne!(
-        s.fb.motors[2].fault & motor_fault::DRIVER,
-        0,
+    assert!(
+        s.fb.motors[2].fault.intersects(motor_fault::DRIVER),
         "{:?}",
         s.fb.motors[2]
     );
@@ -486,8 +487,8 @@ fn a_drive_leaving_operation_enabled_is_latched_as_a_fault() {
         last_rpdo(&mut b).controlword,
         Controlword::CMD_DISABLE_VOLTAGE
     );
-    assert_eq!(s.fb.motors[0].fault, 0, "{:?}", s.fb.motors[0]);
-    assert_ne!(s.fb.motors[2].fault & motor_fault::DRIVER, 0);
+    assert!(s.fb.motors[0].fault.is_empty(), "{:?}", s.fb.motors[0]);
+    assert!(s.fb.motors[2].fault.intersects(motor_fault::DRIVER));
     // Torque only with enable operation: not in the enabling steps, not in the cycle the drive
     // faulted by itself while the daemon still commanded Enable, not after.
     let rpdos = &b.port_mut(0).unwrap().rpdos;
@@ -526,7 +527,7 @@ fn a_deadline_fault_while_off_is_reset_by_itself_and_never_enables() {
     // Commanded off: one fault reset, Switch on disabled, the bit cleared by EMCY 0x0000.
     let s = run(&mut b, 5..15, None);
     assert!((0..3).all(|k| power(&mut b, k) == Some(PowerState::SwitchOnDisabled)));
-    assert_eq!(s.fb.motors[0].fault, 0, "{:?}", s.fb.motors[0]);
+    assert!(s.fb.motors[0].fault.is_empty(), "{:?}", s.fb.motors[0]);
     assert_eq!(b.stats().fault_resets, 1);
     assert!(b
         .port_mut(0)
@@ -562,9 +563,9 @@ fn heartbeat_loss_is_reported_and_stops_the_leg() {
         s.result
     );
     assert!(s.publish);
-    assert_ne!(s.fb.motors[1].fault & motor_fault::COMM_TIMEOUT, 0);
+    assert!(s.fb.motors[1].fault.intersects(motor_fault::COMM_TIMEOUT));
     assert_eq!(s.fb.motors[1].status & motor_status::ONLINE, 0);
-    assert_eq!(s.fb.motors[0].fault, 0, "{:?}", s.fb.motors[0]);
+    assert!(s.fb.motors[0].fault.is_empty(), "{:?}", s.fb.motors[0]);
     assert_eq!(b.stats().heartbeat_losses, 1);
     assert_eq!(
         last_rpdo(&mut b),
@@ -632,9 +633,8 @@ fn the_operators_reset_reaches_the_drives_through_the_engine() {
     while monotonic_now_ns() - t0 < 300_000_000 {
         fb = tick(&mut io, false);
     }
-    assert_ne!(
-        fb.motors[0].fault & motor_fault::DRIVER,
-        0,
+    assert!(
+        fb.motors[0].fault.intersects(motor_fault::DRIVER),
         "{:?}",
         fb.motors[0]
     );
@@ -643,7 +643,7 @@ fn the_operators_reset_reaches_the_drives_through_the_engine() {
     for _ in 0..5 {
         fb = tick(&mut io, true);
     }
-    assert_ne!(fb.motors[0].fault & motor_fault::DRIVER, 0);
+    assert!(fb.motors[0].fault.intersects(motor_fault::DRIVER));
     assert!(io
         .backend_mut()
         .port_mut(0)
@@ -654,7 +654,7 @@ fn the_operators_reset_reaches_the_drives_through_the_engine() {
     for _ in 0..5 {
         fb = tick(&mut io, false);
     }
-    assert_eq!(fb.motors[0].fault, 0, "{:?}", fb.motors[0]);
+    assert!(fb.motors[0].fault.is_empty(), "{:?}", fb.motors[0]);
     assert_eq!(
         power(io.backend_mut(), 0),
         Some(PowerState::SwitchOnDisabled)
@@ -693,7 +693,7 @@ fn enobufs_and_bus_off_as_the_can_backend() {
     let s = step_with(&mut b, &command(12, Some(MotorDrive::voltage(0.5))));
     assert!(s.publish);
     for m in 0..3 {
-        assert_ne!(s.fb.motors[m].fault & motor_fault::COMM_TIMEOUT, 0);
+        assert!(s.fb.motors[m].fault.intersects(motor_fault::COMM_TIMEOUT));
     }
     assert_eq!(s.fb.bus.bus_off_count, 1);
     let s = step_with(&mut b, &command(13, Some(MotorDrive::voltage(0.5))));
@@ -704,7 +704,7 @@ fn enobufs_and_bus_off_as_the_can_backend() {
     assert_eq!(s.fb.bus.bus_off_count, 1);
     b.port_mut(0).unwrap().rx.push_back(error(err::RESTARTED));
     let s = run(&mut b, 14..20, Some(MotorDrive::voltage(0.5)));
-    assert_eq!(s.fb.motors[0].fault, 0, "{:?}", s.fb.motors[0]);
+    assert!(s.fb.motors[0].fault.is_empty(), "{:?}", s.fb.motors[0]);
     assert_eq!(power(&mut b, 0), Some(PowerState::OperationEnabled));
 }
 

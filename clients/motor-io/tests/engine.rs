@@ -9,7 +9,7 @@ use hiprehab_motor_io::{
 };
 use hiprehab_shm::{
     active_motor_slots, backend, motor_fault, motor_status, MotorCommand, MotorDrive,
-    MotorFeedback, LEG_MASK_BOTH, LEG_MASK_LEFT, LEG_MASK_RIGHT, MAX_MOTORS,
+    MotorFaultBits, MotorFeedback, LEG_MASK_BOTH, LEG_MASK_LEFT, LEG_MASK_RIGHT, MAX_MOTORS,
 };
 
 const T0: u64 = 1_000_000_000;
@@ -95,7 +95,7 @@ fn startup_feedback_reports_the_initial_position() {
         let m = fb.motors[s];
         assert_eq!(
             (m.angle_rad, m.velocity_rad_s, m.current_a, m.fault),
-            (0.0, 0.0, 0.0, 0)
+            (0.0, 0.0, 0.0, MotorFaultBits::empty())
         );
         assert_eq!(
             m.status,
@@ -139,7 +139,7 @@ fn positive_voltage_drives_the_joint_positive() {
         | motor_status::VOLTAGE_MODE;
     for m in [m0, m1, m2] {
         assert_eq!(m.status, on, "{m:?}");
-        assert_eq!(m.fault, 0);
+        assert!(m.fault.is_empty());
     }
     // The angle is the encoder's: a whole number of counts.
     let p = io.backend().plant(0).unwrap();
@@ -318,7 +318,10 @@ fn watchdog_stops_the_motors_and_reports_command_timeout() {
         now,
     );
     assert!(!io.is_timed_out());
-    assert_eq!((fb.cycle, fb.any_motor_fault()), (201, 0));
+    assert_eq!(
+        (fb.cycle, fb.any_motor_fault()),
+        (201, MotorFaultBits::empty())
+    );
     assert_eq!(io.backend().drive(0), Drive::Voltage(3.0));
 }
 

@@ -264,7 +264,7 @@ fn drives_the_sim_echoes_cycles_times_out_and_exits_cleanly() {
         last_seq = fb.sequence;
         fb.validate(LEG_MASK_RIGHT).unwrap();
         assert_eq!(fb.bus.rx_errors, 0);
-        assert_eq!(fb.any_motor_fault(), 0, "cycle {k}: {fb:?}");
+        assert!(fb.any_motor_fault().is_empty(), "cycle {k}: {fb:?}");
         assert!(fb.motors[0].angle_rad >= last_angle, "monotonic under +2 V");
         last_angle = fb.motors[0].angle_rad;
         assert!(fb.timestamp_ns > 0 && fb.timestamp_ns <= monotonic_now_ns());
@@ -282,7 +282,7 @@ fn drives_the_sim_echoes_cycles_times_out_and_exits_cleanly() {
     // Commands stop: after the 50 ms timeout every motor reports CommandTimeout, then a
     // feedback every 10 ms while the motors stop at 0 V.
     let stopped_at = Instant::now();
-    let timeout = daemon.wait_for("with CommandTimeout", |fb| fb.any_motor_fault() != 0);
+    let timeout = daemon.wait_for("with CommandTimeout", |fb| !fb.any_motor_fault().is_empty());
     let waited = stopped_at.elapsed();
     assert!(
         waited >= Duration::from_millis(45),
@@ -359,7 +359,7 @@ fn drives_the_sim_echoes_cycles_times_out_and_exits_cleanly() {
     // A valid (disabled) command clears the timeout.
     daemon.send(MotorCommand::disabled(5001, 0, LEG_MASK_RIGHT));
     let fb = daemon.wait_for("answering the valid command", |fb| fb.cycle == 5001);
-    assert_eq!((fb.any_motor_fault(), fb.bus.rx_errors), (0, 1));
+    assert_eq!((fb.any_motor_fault().bits(), fb.bus.rx_errors), (0, 1));
 
     // SIGTERM: exit 0, a last feedback, a summary, nothing left behind.
     let (status, out, err) = proc.terminate();

@@ -147,7 +147,7 @@ fn tracks_the_emulated_motors_over_a_pty() {
     assert!(m.angle_rad > 0.05, "{m:?}");
     assert!(m.velocity_rad_s > 0.1, "{m:?}");
     assert!(m.current_a.abs() < 4.6);
-    assert_eq!(m.fault, 0);
+    assert!(m.fault.is_empty());
     assert!(m.status & motor_status::ONLINE != 0 && m.status & motor_status::ENABLED != 0);
     assert!(m.status & motor_status::VOLTAGE_MODE != 0);
     // The angle is the plant's encoder angle (a whole number of counts).
@@ -186,7 +186,7 @@ fn corruption_and_drops_are_counted_and_tolerated() {
     assert!(last.bus.dropped_frames > 20, "{:?}", last.bus);
     // Never an error (the link is alive) and no fault bits.
     assert!(res.iter().all(|r| r.3.is_ok()));
-    assert!(res.iter().all(|r| r.0.motors[0].fault == 0));
+    assert!(res.iter().all(|r| r.0.motors[0].fault.is_empty()));
     // A miss is not published.
     let unpublished = res.iter().filter(|r| !r.1).count() as u32;
     assert!(

@@ -20,9 +20,9 @@ use hiprehab::kinematics::{FkMethod, Leg, Mechanism, Pose};
 use hiprehab::plant::PlantConfig;
 use hiprehab::thermal::{self, ThermalParams, ThermalState, ThermalStatus};
 use hiprehab_shm::{
-    fault, motor_count_for_mask, motor_fault, warning, ControlCommand, Counters, MotorCommand,
-    MotorDrive, MotorFeedback, PoseSetpoint, State, Telemetry, LEG_LEFT, LEG_RIGHT, MAX_LEGS,
-    MAX_MOTORS,
+    fault, motor_count_for_mask, motor_fault, warning, ControlCommand, Counters, FaultBits,
+    MotorCommand, MotorDrive, MotorFaultBits, MotorFeedback, PoseSetpoint, State, Telemetry,
+    LEG_LEFT, LEG_RIGHT, MAX_LEGS, MAX_MOTORS,
 };
 
 /// Size of the ring of command send times used for the round-trip measurement.
@@ -101,7 +101,7 @@ pub enum RequestOutcome {
     /// Refused: a drive reports `CommandTimeout` (it stopped itself: guarding or motor-io's
     /// watchdog). motor-io recovers it while the daemon commands the motors off; enable again
     /// once the feedback is clean. Carries the OR of the motors' fault bits.
-    DrivesNotReady(u32),
+    DrivesNotReady(MotorFaultBits),
     /// Not a state command (handled elsewhere).
     NotApplicable,
 }
@@ -143,8 +143,8 @@ pub struct Cycle {
     // update/post side
     cycle: u64,
     now_ns: u64,
-    pre: u32,
-    post: u32,
+    pre: FaultBits,
+    post: FaultBits,
     fk_pose: [Pose; MAX_LEGS],
     fk_iter: [u32; MAX_LEGS],
     fk_cond: [f64; MAX_LEGS],
@@ -207,8 +207,8 @@ impl Cycle {
             last_rtt_ns: 0,
             cycle: 0,
             now_ns: 0,
-            pre: 0,
-            post: 0,
+            pre: FaultBits::empty(),
+            post: FaultBits::empty(),
             fk_pose: [Pose::ZERO; MAX_LEGS],
             fk_iter: [0; MAX_LEGS],
             fk_cond: [0.0; MAX_LEGS],
@@ -255,14 +255,14 @@ impl Cycle {
     /// Advance every configured motor's I²t estimator to `now_ns` with its latest measured
     /// current (held since the previous cycle; the last known one while the feedback is stale,
     /// which overestimates a motor that motor-io stopped). Returns the fault causes.
-    fn update_thermal(&mut self, now_ns: u64) -> u32 {
+    fn update_thermal(&mut self, now_ns: u64) -> FaultBits {
         let dt_s = if self.thermal_last_ns == 0 {
             self.p.period_s
         } else {
             now_ns.saturating_sub(self.thermal_last_ns) as f64 * 1e-9
         };
         self.thermal_last_ns = now_ns;
-        let mut causes = 0;
+        let mut causes = FaultBits::empty();
         self.warnings = 0;
         for leg in 0..MAX_LEGS {
             if self.mechs[leg].is_none() {
@@ -298,7 +298,7 @@ impl Cycle {
     }
 
     /// Latched faults.
-    pub fn faults(&self) -> u32 {
+    pub fn faults(&self) -> FaultBits {
         self.sup.latched()
     }
 
@@ -371,7 +371,11 @@ impl Cycle {
         // sample is a transient stop that the next command ended (a serial MCU resumes, and the
         // loop tolerates a stall, e.g. a stalled machine); several in a row mean the drive no
         // longer follows (a CANopen drive latches its guarding fault). See `update`.
-        if self.sup.is_enabled() && fb.any_motor_fault() & motor_fault::COMMAND_TIMEOUT != 0 {
+        if self.sup.is_enabled()
+            && fb
+                .any_motor_fault()
+                .intersects(motor_fault::COMMAND_TIMEOUT)
+        {
             self.drive_stopped_samples = self.drive_stopped_samples.saturating_add(1);
         } else {
             self.drive_stopped_samples = 0;
@@ -458,7 +462,7 @@ impl Cycle {
                     return RequestOutcome::NoFeedback;
                 }
                 let drive_faults = self.fb.any_motor_fault();
-                if drive_faults & motor_fault::COMMAND_TIMEOUT != 0 {
+                if drive_faults.intersects(motor_fault::COMMAND_TIMEOUT) {
                     return RequestOutcome::DrivesNotReady(drive_faults);
                 }
                 match self.sup.enable() {
@@ -480,7 +484,7 @@ impl Cycle {
             }
             ControlCommand::Reset => match self.sup.reset() {
                 Ok(()) => {
-                    self.post = 0;
+                    self.post = FaultBits::empty();
                     RequestOutcome::Accepted
                 }
                 Err(e) => RequestOutcome::Refused(e),
@@ -516,7 +520,7 @@ impl Cycle {
         self.motor_io_alive = motor_io_alive;
         self.counters.cycles += 1;
         self.cycles_since_fb = self.cycles_since_fb.saturating_add(1);
-        let mut pre = 0u32;
+        let mut pre = FaultBits::empty();
         if self.have_fb && self.cycles_since_fb > self.p.feedback_timeout_cycles {
             pre |= fault::FEEDBACK_STALE;
         }
@@ -535,10 +539,20 @@ impl Cycle {
             // no longer follows its command: a latched motor fault.
             let stopped_for_good = self.sup.is_enabled()
                 && self.drive_stopped_samples > self.p.feedback_timeout_cycles;
-            if self.fb.any_motor_fault() & !motor_fault::COMMAND_TIMEOUT != 0 || stopped_for_good {
+            if !self
+                .fb
+                .any_motor_fault()
+                .difference(motor_fault::COMMAND_TIMEOUT)
+                .is_empty()
+                || stopped_for_good
+            {
                 pre |= fault::MOTOR_FAULT;
             }
-            if self.fb.any_motor_fault() & motor_fault::OVERCURRENT != 0 {
+            if self
+                .fb
+                .any_motor_fault()
+                .intersects(motor_fault::OVERCURRENT)
+            {
                 pre |= fault::OVERCURRENT;
             }
             if self.fb.supply_voltage_v > 0.0 && (self.fb.supply_voltage_v > self.p.supply_v[1]) {
@@ -603,7 +617,7 @@ impl Cycle {
 
     fn drive(&mut self, cmd: &mut MotorCommand) {
         let dt = self.p.period_s;
-        let mut causes = 0u32;
+        let mut causes = FaultBits::empty();
         let mut thetas = [[0.0f64; 3]; MAX_LEGS];
         let mut rates = [[0.0f64; 3]; MAX_LEGS];
         let mut loads = [[0.0f64; 3]; MAX_LEGS];
@@ -637,7 +651,7 @@ impl Cycle {
                 _ => causes |= fault::IK_FAILURE,
             }
         }
-        if causes != 0 {
+        if !causes.is_empty() {
             self.pre |= causes;
             self.sup.update(self.pre | self.post);
             self.hold_outputs();
@@ -712,7 +726,7 @@ impl Cycle {
 
     /// FK of the measured joints, safety checks, telemetry.
     pub fn post(&mut self, tel: &mut Telemetry) {
-        let mut post = 0u32;
+        let mut post = FaultBits::empty();
         for leg in 0..MAX_LEGS {
             let Some(mech) = self.mechs[leg] else {
                 continue;

@@ -18,8 +18,8 @@ use hiprehab_rt::{self as rt, Grid, RtAllocator};
 use hiprehab_shm::iceoryx2::node::NodeView;
 use hiprehab_shm::iceoryx2::prelude::*;
 use hiprehab_shm::{
-    error_code, qos, ControlCommand, ControlResponse, Counters, MotorCommand, State, Telemetry,
-    PROTOCOL_VERSION,
+    error_code, qos, ControlCommand, ControlResponse, Counters, FaultBits, MotorCommand,
+    MotorFaultBits, State, Telemetry, PROTOCOL_VERSION,
 };
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -119,13 +119,13 @@ pub struct CycleReport {
     /// State after the cycle.
     pub state: u8,
     /// Latched faults.
-    pub faults: u32,
+    pub faults: FaultBits,
     /// Counters.
     pub counters: Counters,
     /// The last setpoint rejection (shown by `status`).
     pub last_reject: Option<crate::setpoint::SetpointReject>,
     /// The drives' [`hiprehab_shm::motor_fault`] bits of the cycle, ORed over the motors.
-    pub motor_faults: u32,
+    pub motor_faults: MotorFaultBits,
     /// Active [`hiprehab_shm::warning`] bits of the cycle.
     pub warnings: u32,
     /// Each motor slot's I²t load (`MotorTelemetry::i2t_frac`), for the journal.
@@ -145,7 +145,7 @@ struct CommandResult {
     request_id: u64,
     outcome: RequestOutcome,
     state: State,
-    faults: u32,
+    faults: FaultBits,
     last_reject: [u8; 64],
 }
 
@@ -519,7 +519,10 @@ fn rt_main(
             faults: cycle.faults(),
             counters: cycle.counters(),
             last_reject: cycle.last_reject(),
-            motor_faults: tel.motors.iter().fold(0, |acc, m| acc | m.fault),
+            motor_faults: tel
+                .motors
+                .iter()
+                .fold(MotorFaultBits::empty(), |acc, m| acc | m.fault),
             warnings: tel.warning_bits,
             i2t_frac: std::array::from_fn(|k| tel.motors[k].i2t_frac),
         };
@@ -869,22 +872,19 @@ fn state_text(prev: &CycleReport, now: &CycleReport) -> String {
             name(now.state)
         );
     }
-    let new = now.faults & !prev.faults;
-    if new != 0 {
+    let new = now.faults.difference(prev.faults);
+    if !new.is_empty() {
         line.push_str(&format!(
             "; fault latched: {}",
             hiprehab_shm::codes::join_names(hiprehab_shm::fault_names(new))
         ));
-        if now.motor_faults != 0 {
+        if !now.motor_faults.is_empty() {
             line.push_str(&format!(
                 " (drives report: {})",
-                hiprehab_shm::codes::join_names(hiprehab_shm::codes::bit_names(
-                    now.motor_faults,
-                    hiprehab_shm::motor_fault::ALL
-                ))
+                hiprehab_shm::codes::join_names(now.motor_faults.names())
             ));
         }
-    } else if now.faults == 0 && prev.faults != 0 {
+    } else if now.faults.is_empty() && !prev.faults.is_empty() {
         line.push_str("; faults cleared");
     }
     line
@@ -901,7 +901,7 @@ fn status_text(last: &CycleReport) -> String {
     };
     format!(
         "state {state}; faults: {}{reject}",
-        if last.faults == 0 {
+        if last.faults.is_empty() {
             "none".to_string()
         } else {
             faults
@@ -914,7 +914,15 @@ mod tests {
     use super::*;
     use hiprehab_shm::{fault, motor_fault};
 
-    fn report(cycle: u64, state: State, faults: u32, motor_faults: u32) -> CycleReport {
+    const NO_FAULT: FaultBits = FaultBits::empty();
+    const DRIVES_OK: MotorFaultBits = MotorFaultBits::empty();
+
+    fn report(
+        cycle: u64,
+        state: State,
+        faults: FaultBits,
+        motor_faults: MotorFaultBits,
+    ) -> CycleReport {
         CycleReport {
             cycle,
             state: state.as_u8(),
@@ -926,12 +934,12 @@ mod tests {
 
     #[test]
     fn the_journal_names_each_transition_and_the_faults_it_latched() {
-        let disabled = report(10, State::Disabled, 0, 0);
+        let disabled = report(10, State::Disabled, NO_FAULT, DRIVES_OK);
         assert_eq!(
-            transition_text(&disabled, &report(11, State::Disabled, 0, 0)),
+            transition_text(&disabled, &report(11, State::Disabled, NO_FAULT, DRIVES_OK)),
             None
         );
-        let enabled = report(20, State::Enabled, 0, 0);
+        let enabled = report(20, State::Enabled, NO_FAULT, DRIVES_OK);
         assert_eq!(
             transition_text(&disabled, &enabled).as_deref(),
             Some("cycle 20: state disabled → enabled")
@@ -951,13 +959,13 @@ mod tests {
             31,
             State::Fault,
             fault::MOTOR_FAULT | fault::OVERCURRENT | fault::FEEDBACK_STALE,
-            0,
+            DRIVES_OK,
         );
         assert_eq!(
             transition_text(&fault, &more).as_deref(),
             Some("cycle 31: state fault; fault latched: FeedbackStale")
         );
-        let reset = report(40, State::Disabled, 0, 0);
+        let reset = report(40, State::Disabled, NO_FAULT, DRIVES_OK);
         assert_eq!(
             transition_text(&more, &reset).as_deref(),
             Some("cycle 40: state fault → disabled; faults cleared")
@@ -970,10 +978,10 @@ mod tests {
         let thermal = |cycle, state, faults, warnings, i2t: f64| CycleReport {
             warnings,
             i2t_frac: [i2t, 0.01, 0.0, 0.0, 0.0, 0.0],
-            ..report(cycle, state, faults, 0)
+            ..report(cycle, state, faults, DRIVES_OK)
         };
-        let cool = thermal(1, State::Enabled, 0, 0, 0.5);
-        let warm = thermal(2, State::Enabled, 0, warning::THERMAL, 0.7);
+        let cool = thermal(1, State::Enabled, NO_FAULT, 0, 0.5);
+        let warm = thermal(2, State::Enabled, NO_FAULT, warning::THERMAL, 0.7);
         assert_eq!(
             transition_text(&cool, &warm).as_deref(),
             Some("cycle 2: warning on: Thermal; i2t_frac slot 0 0.700, slot 1 0.010")
@@ -981,7 +989,7 @@ mod tests {
         let derate = thermal(
             3,
             State::Enabled,
-            0,
+            NO_FAULT,
             warning::THERMAL | warning::THERMAL_DERATE,
             0.8001,
         );
@@ -992,7 +1000,7 @@ mod tests {
         assert_eq!(
             transition_text(
                 &derate,
-                &thermal(4, State::Enabled, 0, derate.warnings, 0.9)
+                &thermal(4, State::Enabled, NO_FAULT, derate.warnings, 0.9)
             ),
             None
         );

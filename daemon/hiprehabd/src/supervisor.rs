@@ -13,7 +13,7 @@
 //! Reset never enables. Faults are bits of [`hiprehab_shm::fault`]; latched bits stay until a
 //! successful reset, and the cycle reports the bits active *now* so reset can check the cause.
 
-use hiprehab_shm::{fault, State};
+use hiprehab_shm::{fault, FaultBits, State};
 
 /// Why an operator request was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -33,8 +33,8 @@ pub enum Refusal {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Supervisor {
     state: State,
-    latched: u32,
-    active: u32,
+    latched: FaultBits,
+    active: FaultBits,
     fault_events: u64,
 }
 
@@ -49,8 +49,8 @@ impl Supervisor {
     pub const fn new() -> Self {
         Self {
             state: State::Disabled,
-            latched: 0,
-            active: 0,
+            latched: FaultBits::empty(),
+            active: FaultBits::empty(),
             fault_events: 0,
         }
     }
@@ -61,12 +61,12 @@ impl Supervisor {
     }
 
     /// Latched fault bits.
-    pub fn latched(&self) -> u32 {
+    pub fn latched(&self) -> FaultBits {
         self.latched
     }
 
     /// Fault causes active in the last cycle.
-    pub fn active(&self) -> u32 {
+    pub fn active(&self) -> FaultBits {
         self.active
     }
 
@@ -82,11 +82,11 @@ impl Supervisor {
 
     /// Feed the causes detected this cycle. Any cause latches; while Enabled or Disabled a
     /// cause moves to Fault (a fault in Disabled is latched too, so enable is refused until reset).
-    pub fn update(&mut self, active: u32) {
+    pub fn update(&mut self, active: FaultBits) {
         self.active = active;
-        let new = active & !self.latched;
+        let new = active.difference(self.latched);
         self.latched |= active;
-        if new != 0 {
+        if !new.is_empty() {
             match self.state {
                 State::EStop => {}
                 State::Fault => {}
@@ -103,9 +103,9 @@ impl Supervisor {
         match self.state {
             State::Enabled => Ok(()),
             State::Disabled => {
-                if self.active != 0 {
+                if !self.active.is_empty() {
                     Err(Refusal::CauseActive)
-                } else if self.latched != 0 {
+                } else if !self.latched.is_empty() {
                     Err(Refusal::FaultLatched)
                 } else {
                     self.state = State::Enabled;
@@ -136,18 +136,18 @@ impl Supervisor {
     pub fn reset(&mut self) -> Result<(), Refusal> {
         match self.state {
             State::Fault | State::EStop => {
-                if self.active & !fault::ESTOP != 0 {
+                if !self.active.difference(fault::ESTOP).is_empty() {
                     return Err(Refusal::CauseActive);
                 }
-                self.latched = 0;
+                self.latched = FaultBits::empty();
                 self.state = State::Disabled;
                 Ok(())
             }
             State::Disabled => {
-                if self.active != 0 {
+                if !self.active.is_empty() {
                     return Err(Refusal::CauseActive);
                 }
-                self.latched = 0;
+                self.latched = FaultBits::empty();
                 Ok(())
             }
             State::Enabled => Err(Refusal::InvalidState(State::Enabled)),
@@ -164,7 +164,7 @@ mod tests {
         let mut s = Supervisor::new();
         assert_eq!(s.state(), State::Disabled);
         for _ in 0..100 {
-            s.update(0);
+            s.update(FaultBits::empty());
         }
         assert_eq!(s.state(), State::Disabled);
         s.enable().unwrap();
@@ -184,13 +184,13 @@ mod tests {
         assert_eq!(s.reset(), Err(Refusal::CauseActive));
         assert!(s.enable().is_err());
         // Cause gone: still latched until reset.
-        s.update(0);
+        s.update(FaultBits::empty());
         assert_eq!(s.state(), State::Fault);
         assert_eq!(s.latched(), fault::FEEDBACK_STALE);
         s.reset().unwrap();
         // Reset never enables.
         assert_eq!(s.state(), State::Disabled);
-        assert_eq!(s.latched(), 0);
+        assert!(s.latched().is_empty());
         s.enable().unwrap();
     }
 
@@ -199,7 +199,7 @@ mod tests {
         let mut s = Supervisor::new();
         s.update(fault::MOTOR_IO_DEAD);
         assert_eq!(s.state(), State::Fault);
-        s.update(0);
+        s.update(FaultBits::empty());
         assert!(s.enable().is_err());
         s.reset().unwrap();
         s.enable().unwrap();
@@ -218,7 +218,7 @@ mod tests {
             s.estop();
             assert_eq!(s.state(), State::EStop);
             assert!(s.enable().is_err());
-            s.update(0);
+            s.update(FaultBits::empty());
             s.reset().unwrap();
             assert_eq!(s.state(), State::Disabled);
         }

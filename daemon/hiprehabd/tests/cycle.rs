@@ -6,7 +6,8 @@ use hiprehab::kinematics::{GeometryConfig, Leg, Mechanism, Pose};
 use hiprehab::plant::MotorPlant;
 use hiprehab_rt::alloc_count::{self, CountingAllocator};
 use hiprehab_shm::{
-    fault, ControlCommand, MotorCommand, MotorFeedback, MotorMode, PoseSetpoint, State, Telemetry,
+    fault, ControlCommand, MotorCommand, MotorFaultBits, MotorFeedback, MotorMode, PoseSetpoint,
+    State, Telemetry,
 };
 use hiprehabd::cycle::{Cycle, RequestOutcome};
 
@@ -260,7 +261,7 @@ fn stale_feedback_faults_within_the_bound_with_zero_command() {
     }
     let f = faulted_at.expect("no fault");
     assert!(f <= n + 1, "faulted after {f} cycles, bound {n}");
-    assert!(b.cycle.faults() & fault::FEEDBACK_STALE != 0);
+    assert!(b.cycle.faults().intersects(fault::FEEDBACK_STALE));
     // Reset refused while the cause is active, accepted once feedback returns; never re-enables.
     assert!(matches!(
         b.request(ControlCommand::Reset),
@@ -283,7 +284,7 @@ fn motor_io_dead_faults_immediately() {
     b.motor_io_alive = false;
     b.step(None);
     assert_eq!(b.cycle.state(), State::Fault);
-    assert!(b.cycle.faults() & fault::MOTOR_IO_DEAD != 0);
+    assert!(b.cycle.faults().intersects(fault::MOTOR_IO_DEAD));
 }
 
 #[test]
@@ -317,7 +318,7 @@ fn non_finite_feedback_is_never_used() {
     b.cycle.on_feedback(&bad);
     let cmd = b.step(None);
     assert_eq!(b.cycle.state(), State::Fault);
-    assert!(b.cycle.faults() & fault::CONFIG_MISMATCH != 0);
+    assert!(b.cycle.faults().intersects(fault::CONFIG_MISMATCH));
     assert!(all_zero(&cmd));
 }
 
@@ -358,7 +359,7 @@ fn motor_io_command_timeout_before_we_command_is_not_a_fault_but_a_driver_fault_
         b.step(None);
     }
     assert_eq!(b.cycle.state(), State::Disabled);
-    b.fb.motors[0].fault = 0;
+    b.fb.motors[0].fault = MotorFaultBits::empty();
     b.step(None);
     assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
     b.fb.motors[1].fault = hiprehab_shm::motor_fault::OVERCURRENT;
@@ -366,7 +367,8 @@ fn motor_io_command_timeout_before_we_command_is_not_a_fault_but_a_driver_fault_
     b.step(None);
     assert_eq!(b.cycle.state(), State::Fault);
     assert!(
-        b.cycle.faults() & fault::MOTOR_FAULT != 0 && b.cycle.faults() & fault::OVERCURRENT != 0
+        b.cycle.faults().intersects(fault::MOTOR_FAULT)
+            && b.cycle.faults().intersects(fault::OVERCURRENT)
     );
 }
 
@@ -383,7 +385,7 @@ fn enable_is_refused_while_a_drive_reports_command_timeout() {
     assert_eq!(b.cycle.state(), State::Disabled);
     assert!(all_zero(&cmd));
     // Recovered by motor-io: enable goes through.
-    b.fb.motors[2].fault = 0;
+    b.fb.motors[2].fault = MotorFaultBits::empty();
     b.step(None);
     assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
 }
@@ -403,7 +405,7 @@ fn a_drive_that_stops_itself_while_enabled_latches_a_motor_fault() {
     // machine stalled): tolerated.
     b.fb.motors[1].fault = hiprehab_shm::motor_fault::COMMAND_TIMEOUT;
     b.step(None);
-    b.fb.motors[1].fault = 0;
+    b.fb.motors[1].fault = MotorFaultBits::empty();
     for _ in 0..10 {
         b.step(None);
     }
@@ -418,10 +420,10 @@ fn a_drive_that_stops_itself_while_enabled_latches_a_motor_fault() {
     b.step(None);
     let cmd = b.step(None);
     assert_eq!(b.cycle.state(), State::Fault);
-    assert!(b.cycle.faults() & fault::MOTOR_FAULT != 0);
+    assert!(b.cycle.faults().intersects(fault::MOTOR_FAULT));
     assert!(all_zero(&cmd));
     // Latched: the bit going away does not re-enable anything; reset then needs the cause gone.
-    b.fb.motors[1].fault = 0;
+    b.fb.motors[1].fault = MotorFaultBits::empty();
     b.step(None);
     assert_eq!(b.cycle.state(), State::Fault);
     assert_eq!(b.request(ControlCommand::Reset), RequestOutcome::Accepted);
@@ -452,7 +454,7 @@ fn late_wake_ups_in_a_row_latch_deadline_miss_but_one_long_stall_does_not() {
     b.cycle.note_wake(1);
     let cmd = b.step(None);
     assert_eq!(b.cycle.state(), State::Fault);
-    assert!(b.cycle.faults() & fault::DEADLINE_MISS != 0);
+    assert!(b.cycle.faults().intersects(fault::DEADLINE_MISS));
     assert!(all_zero(&cmd));
     assert_eq!(b.cycle.late_cycles_in_row_max(), max + 1);
     // Reset needs the cause gone: refused while still late, accepted once on time.
@@ -473,7 +475,7 @@ fn a_bus_off_latches_bus_fault_and_reset_works_once_the_bus_is_back() {
     b.step(None);
     let cmd = b.step(None);
     assert_eq!(b.cycle.state(), State::Fault);
-    assert!(b.cycle.faults() & fault::BUS_FAULT != 0);
+    assert!(b.cycle.faults().intersects(fault::BUS_FAULT));
     assert!(all_zero(&cmd));
     // The count stays at 1 (it never goes down): the cause is the event, so reset is possible.
     b.step(None);
@@ -648,7 +650,7 @@ fn a_thermal_trip_latches_zeroes_the_motors_refuses_reset_until_cooled_and_survi
     let mut tripped_at = None;
     for k in 1..=10_000u64 {
         let (cmd, tel) = b.step(alpha);
-        if tel.fault_bits & fault::THERMAL_OVERLOAD != 0 {
+        if tel.fault_bits.intersects(fault::THERMAL_OVERLOAD) {
             tripped_at = Some(k);
             assert_eq!(tel.state, State::Fault as u8);
             assert!(
@@ -802,7 +804,7 @@ fn reset_works_after_a_motor_io_restart_and_replayed_feedback_stays_rejected() {
         b.step(None);
     }
     assert_eq!(b.cycle.state(), State::Fault);
-    assert!(b.cycle.faults() & fault::FEEDBACK_STALE != 0);
+    assert!(b.cycle.faults().intersects(fault::FEEDBACK_STALE));
     // In Fault the new motor-io is recognised; reset works within a few cycles.
     let mut reset_after = None;
     for k in 1..=10u64 {

@@ -34,14 +34,15 @@
 use std::io::Write as _;
 use std::path::PathBuf;
 
-use hiprehab_shm::motor_fault;
+use hiprehab_shm::{motor_fault, MotorFaultBits};
 use hiprehab_tests::tracking::{is_late_wake, within_stall_window, RECOVERY_CYCLES};
 use serde_json::Value;
 
 /// The faults a stall of the host can cause on its own (the watchdogs of the daemon's loop).
 const TIMING_FAULTS: &[&str] = &["DeadlineMiss", "FeedbackStale", "MotorIoDead"];
 /// Drive reports of a stall: stopped for want of a command, or no answer in time.
-const TIMING_MOTOR_BITS: u32 = motor_fault::COMMAND_TIMEOUT | motor_fault::COMM_TIMEOUT;
+const TIMING_MOTOR_BITS: MotorFaultBits =
+    motor_fault::COMMAND_TIMEOUT.union(motor_fault::COMM_TIMEOUT);
 /// How far before a `MotorFault` the drives' reports are looked at, ns (the daemon latches it
 /// at the first report; the lookback also covers reports a few cycles earlier).
 const MOTOR_REPORT_LOOKBACK_NS: u64 = 1_000_000_000;
@@ -186,7 +187,10 @@ fn judge(
     for m in motor_events {
         let bits = u32::try_from(field_u64(m, "bits", "a motor_fault_event")?)
             .map_err(|_| "motor fault bits beyond u32")?;
-        motor.push((field_t_ns(m, t0_ns, "a motor_fault_event")?, bits));
+        motor.push((
+            field_t_ns(m, t0_ns, "a motor_fault_event")?,
+            MotorFaultBits::from_bits_retain(bits),
+        ));
     }
     let mut out = Vec::new();
     for ev in events {
@@ -208,7 +212,7 @@ fn judge(
                 continue;
             }
             if *f == "MotorFault" {
-                let reports: Vec<u32> = motor
+                let reports: Vec<MotorFaultBits> = motor
                     .iter()
                     .filter(|(t, _)| {
                         (t_ns.saturating_sub(MOTOR_REPORT_LOOKBACK_NS)..=t_ns).contains(t)
@@ -223,7 +227,7 @@ fn judge(
                 } else if reports.is_empty()
                     || reports
                         .iter()
-                        .any(|b| *b == 0 || b & !TIMING_MOTOR_BITS != 0)
+                        .any(|b| b.is_empty() || !b.difference(TIMING_MOTOR_BITS).is_empty())
                 {
                     not_timing.push(format!(
                         "MotorFault with drive reports {:?} in the second before it (only CommandTimeout/CommTimeout is a stall's)",
@@ -422,7 +426,7 @@ mod tests {
     use super::*;
     use hiprehab_log::analysis::{Analyzer, AnalyzerConfig};
     use hiprehab_log::summary::Summary;
-    use hiprehab_shm::{fault, State, Telemetry};
+    use hiprehab_shm::{fault, FaultBits, State, Telemetry};
 
     const P: u64 = 1_000_000;
     /// cyclictest 2.5's output as the soak runs it (`-m -S -d 0 -p 99 -i 1000 -q --spike=1000`),
@@ -442,7 +446,13 @@ spikes = 4
     /// A logger summary as the logger writes it: the logger's own analyser and summary type over
     /// telemetry samples on CLOCK_MONOTONIC, one per period from `t0_ns`, with `faults` latched
     /// from cycle `at` on and the given drive reports (cycle, bits) on motor 0.
-    fn summary(t0_ns: u64, n: u64, at: u64, faults: u32, motor: &[(u64, u32)]) -> Value {
+    fn summary(
+        t0_ns: u64,
+        n: u64,
+        at: u64,
+        faults: FaultBits,
+        motor: &[(u64, MotorFaultBits)],
+    ) -> Value {
         let mut a = Analyzer::new(AnalyzerConfig::default(), vec![]);
         for c in 0..n {
             let mut t = Telemetry {
@@ -455,7 +465,7 @@ spikes = 4
                 } else {
                     State::Enabled as u8
                 },
-                fault_bits: if c >= at { faults } else { 0 },
+                fault_bits: if c >= at { faults } else { FaultBits::empty() },
                 ..Default::default()
             };
             t.motors[0].fault = motor
@@ -463,7 +473,7 @@ spikes = 4
                 .filter(|(mc, _)| *mc <= c)
                 .map(|(_, b)| *b)
                 .next_back()
-                .unwrap_or(0);
+                .unwrap_or(MotorFaultBits::empty());
             a.push(&t);
         }
         let (analysis, _) = a.finish(None);
@@ -621,9 +631,13 @@ spikes = 4
             "{v:?}"
         );
         // no fault at all: nothing to judge
-        assert!(judge(&summary(t0, 100, 200, 0, &[]), &witness(), P)
-            .unwrap()
-            .is_empty());
+        assert!(judge(
+            &summary(t0, 100, 200, FaultBits::empty(), &[]),
+            &witness(),
+            P
+        )
+        .unwrap()
+        .is_empty());
     }
 
     #[test]
@@ -643,14 +657,18 @@ spikes = 4
             "{v:?}"
         );
         // and a run without a fault needs none
-        assert!(judge(&summary(1, 10, 20, 0, &[]), &Err(String::new()), P)
-            .unwrap()
-            .is_empty());
+        assert!(judge(
+            &summary(1, 10, 20, FaultBits::empty(), &[]),
+            &Err(String::new()),
+            P
+        )
+        .unwrap()
+        .is_empty());
     }
 
     #[test]
     fn a_summary_without_the_fields_is_bad_input() {
-        let mut s = summary(1, 10, 20, 0, &[]);
+        let mut s = summary(1, 10, 20, FaultBits::empty(), &[]);
         s.as_object_mut().unwrap().remove("t0_ns");
         assert!(judge(&s, &witness(), P).unwrap_err().contains("t0_ns"));
     }
