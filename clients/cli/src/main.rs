@@ -129,6 +129,10 @@ struct ReportArgs {
     /// Output directory (default: next to the log, `<session>_report`).
     #[arg(long)]
     out_dir: Option<PathBuf>,
+    /// `cyclictest -h N` output taken during the same run: overlaid on the latency histogram
+    /// and percentiles (e.g. `cyclictest -m -p 80 -a 1 -i 1000 -h 2000 -q > ct.txt`).
+    #[arg(long, value_name = "FILE")]
+    cyclictest: Option<PathBuf>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -247,7 +251,7 @@ struct SimArgs {
     /// Scenario.
     #[arg(long, value_enum, default_value_t = Scenario::All)]
     scenario: Scenario,
-    /// Output directory for the CSV files and summary.md.
+    /// Output directory for the CSV files, the Fig. 9/10 plot (fig9.png/.svg) and summary.md.
     #[arg(long, default_value = "out/sim")]
     out: PathBuf,
     /// Leg (default: the first leg of the config).
@@ -366,7 +370,10 @@ fn run(cli: Cli) -> Result<()> {
             .out_dir
             .clone()
             .unwrap_or_else(|| hiprehab_log::plot::default_report_dir(&a.log));
-        let paths = hiprehab_log::report(&a.log, &out)?;
+        let opts = hiprehab_log::ReportOptions {
+            cyclictest: a.cyclictest.clone(),
+        };
+        let paths = hiprehab_log::report_with(&a.log, &out, &opts)?;
         for p in paths.all() {
             println!("{}", p.display());
         }

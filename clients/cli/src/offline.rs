@@ -291,6 +291,15 @@ pub fn sim(
         let pd_name = pd_name.as_str();
         write_records(&out.join("fig9_pd.csv"), &r.pd)?;
         write_records(&out.join("fig9_fuzzy.csv"), &r.fuzzy)?;
+        hiprehab_log::plot_sim_fig9(
+            &out.join("fig9"),
+            "PD (fuzzy off)",
+            &r.pd,
+            &r.fuzzy,
+            0,
+            cfg.controller.u_max_v,
+            cfg.plant.current_limit_a,
+        )?;
         writeln!(
             md,
             "## Fig. 9/10: motor reference 15°·sin(0.5πt), one period\n"
@@ -430,7 +439,15 @@ pub fn sim(
         );
     } else {
         print!("{md}");
-        println!("CSV files and summary.md written to {}", out.display());
+        println!(
+            "CSV files, {}summary.md written to {}",
+            if fig9 {
+                "fig9.png/.svg (Figs. 9/10), "
+            } else {
+                ""
+            },
+            out.display()
+        );
     }
     Ok(())
 }

@@ -18,7 +18,9 @@
 //!   paper's Table-4 metrics (definitions of `hiprehab::sim::motor_metrics`).
 //! * [`summary`]: the Markdown/JSON summary written next to the log.
 //! * [`report()`] and [`plot_fuzzy_surface`]: plots (PNG + SVG) of a log and of the fuzzy
-//!   surfaces (the paper's Figs. 4, 12, 13, pose tracking and the latency percentiles).
+//!   surfaces (the paper's Figs. 4, 12, 13 with the limits, command and current, pose tracking,
+//!   the latency histogram with an optional cyclictest overlay); [`plot_sim_fig9`]: the
+//!   simulation's Figs. 9/10.
 
 #![warn(missing_docs)]
 // Loops over the fixed axes, legs and motor slots index several arrays at once.
@@ -33,4 +35,6 @@ pub mod record;
 pub mod sessions;
 pub mod summary;
 
-pub use plot::{plot_fuzzy_surface, report, ReportPaths};
+pub use plot::{
+    plot_fuzzy_surface, plot_sim_fig9, report, report_with, ReportOptions, ReportPaths,
+};

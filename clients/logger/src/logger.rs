@@ -139,6 +139,8 @@ pub struct RobotConfig {
     pub leg_mask: Option<u8>,
     /// `controller.u_max_v`, V: the rail of the saturation figure.
     pub u_max_v: f64,
+    /// `limits.max_tracking_error_deg`: the report draws it.
+    pub max_tracking_error_deg: f64,
     /// `[logger]`.
     pub logger: LoggerConfig,
 }
@@ -157,6 +159,7 @@ impl RobotConfig {
             period_s: c.robot.period_s,
             leg_mask: Some(mask),
             u_max_v: c.controller.u_max_v,
+            max_tracking_error_deg: c.limits.max_tracking_error_deg,
             logger: c.logger,
         }
     }
@@ -944,6 +947,10 @@ pub fn run(args: &LoggerArgs, stop: Arc<AtomicBool>) -> Result<RunResult> {
         .insert("period_s".into(), robot.period_s.to_string());
     opts.metadata
         .insert("u_max_v".into(), robot.u_max_v.to_string());
+    opts.metadata.insert(
+        "max_tracking_error_deg".into(),
+        robot.max_tracking_error_deg.to_string(),
+    );
     opts.metadata.insert("host".into(), hostname());
     opts.metadata.insert("config".into(), config_path.clone());
     if let Some(m) = robot.leg_mask {
@@ -1125,6 +1132,7 @@ mod tests {
                 period_s: 0.001,
                 leg_mask: Some(LEG_MASK_RIGHT),
                 u_max_v: full.controller.u_max_v,
+                max_tracking_error_deg: full.limits.max_tracking_error_deg,
                 logger: full.logger
             }
         );

@@ -5,7 +5,7 @@
 //! hiprehab-logger [--config FILE] [--continuous] [--out-dir DIR] [--name PREFIX] [--csv]
 //!                 [--rotate-mb MB] [--rotate-s S] [--duration-s S] [--exercise-marks FILE]
 //!                 [--queue-s S | --queue-samples N] [--no-compression] [--quiet]
-//! hiprehab-logger report LOG [--out-dir DIR]           # plots + summary of a log
+//! hiprehab-logger report LOG [--out-dir DIR] [--cyclictest FILE]   # plots + summary of a log
 //! hiprehab-logger fuzzy-surface CSV OUT                 # the paper's Fig. 4 from `hiprehab fuzzy surface`
 //! ```
 
@@ -40,6 +40,9 @@ enum Command {
         /// Output directory (default: `<log session>_report` next to the log).
         #[arg(long, value_name = "DIR")]
         out_dir: Option<PathBuf>,
+        /// `cyclictest -h N` output of the same run, overlaid on the latency figure.
+        #[arg(long, value_name = "FILE")]
+        cyclictest: Option<PathBuf>,
     },
     /// Heatmaps of the fuzzy inference surfaces (CSV e,ec,u_kp,u_kd from `hiprehab fuzzy surface`).
     FuzzySurface {
@@ -53,9 +56,14 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Some(Command::Report { log, out_dir }) => {
+        Some(Command::Report {
+            log,
+            out_dir,
+            cyclictest,
+        }) => {
             let out = out_dir.unwrap_or_else(|| hiprehab_log::plot::default_report_dir(&log));
-            hiprehab_log::report(&log, &out).map(|p| {
+            let opts = hiprehab_log::ReportOptions { cyclictest };
+            hiprehab_log::report_with(&log, &out, &opts).map(|p| {
                 for f in p.all() {
                     println!("{}", f.display());
                 }
