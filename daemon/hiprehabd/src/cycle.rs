@@ -658,6 +658,7 @@ impl Cycle {
             return;
         }
         cmd.enable = 1;
+        let mut tracking = FaultBits::empty();
         for leg in 0..MAX_LEGS {
             if self.mechs[leg].is_none() {
                 continue;
@@ -683,6 +684,11 @@ impl Cycle {
                     ref_acc_rad_s2: acc,
                     u_ff_v,
                 });
+                // The tracking error is judged on this cycle's feedback before anything goes
+                // out (NaN fails it too): the command computed on it never does.
+                if !(out.e_rad.abs() <= self.p.max_tracking_error_rad) {
+                    tracking |= fault::TRACKING_ERROR;
+                }
                 self.refs[slot] = (thetas[leg][j], rates[leg][j]);
                 self.outs[slot] = out;
                 // Thermal derating: the steady current stays within the allowed current. While
@@ -697,6 +703,17 @@ impl Cycle {
                 };
                 self.outs[slot].u_v = u_v;
                 cmd.motors[slot] = MotorDrive::voltage(u_v);
+            }
+        }
+        if !tracking.is_empty() {
+            // Latched now: the command goes out as Fault's, zero drive. The telemetry keeps the
+            // errors and the controller's unsaturated output that tripped it, u as sent (0 V).
+            self.pre |= tracking;
+            self.sup.update(self.pre | self.post);
+            *cmd = MotorCommand::disabled(self.cycle, self.now_ns, self.p.leg_mask);
+            cmd.motor_count = motor_count_for_mask(self.p.leg_mask);
+            for o in &mut self.outs {
+                o.u_v = 0.0;
             }
         }
     }
@@ -774,13 +791,6 @@ impl Cycle {
                     }
                 }
             }
-            if self.sup.is_enabled() {
-                for j in 0..3 {
-                    if self.outs[leg * 3 + j].e_rad.abs() > self.p.max_tracking_error_rad {
-                        post |= fault::TRACKING_ERROR;
-                    }
-                }
-            }
         }
         self.post = post;
         self.sup.update(self.pre | post);
@@ -824,7 +834,9 @@ impl Cycle {
                 mt.ref_vel_rad_s = self.refs[slot].1;
                 mt.meas_rad = fm.angle_rad;
                 mt.meas_vel_rad_s = fm.velocity_rad_s;
-                mt.e_rad = if self.sup.is_enabled() { o.e_rad } else { 0.0 };
+                // Not Enabled: the outputs are held at zero, except in the cycle whose
+                // feedback latched a fault, which shows what it computed.
+                mt.e_rad = o.e_rad;
                 mt.edot_rad_s = o.edot_rad_s;
                 mt.kp_v_per_rad = o.kp_v_per_rad;
                 mt.kd_v_per_rad_s = o.kd_v_per_rad_s;

@@ -866,3 +866,48 @@ fn setpoints_overwritten_before_the_cycle_drains_them_are_counted() {
     );
     assert_eq!(b.cycle.state(), State::Enabled);
 }
+
+#[test]
+fn a_tracking_error_latches_before_the_command_computed_on_it_goes_out() {
+    // Feedback that arrives after a stall with the limb far from the reference (a guest stall
+    // under TCG let it drift 16°; the PD then asked for the full rail): the fault latches in that
+    // cycle and its command is already Fault's zero drive, not the saturated one.
+    let cfg = Config::default();
+    let max_rad = cfg.limits.max_tracking_error_deg.to_radians();
+    let mut b = Bench::new(cfg);
+    b.step(None);
+    assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
+    for _ in 0..20 {
+        b.step(None);
+    }
+    assert_eq!(b.cycle.state(), State::Enabled);
+    let jump_rad = 3.0 * max_rad;
+    let mut fb = b.fb;
+    b.seq += 1;
+    fb.sequence = b.seq;
+    fb.timestamp_ns += 1;
+    fb.motors[0].angle_rad += jump_rad;
+    b.cycle.on_feedback(&fb);
+    let cmd = b.step(None);
+    assert_eq!(b.cycle.state(), State::Fault);
+    assert!(b.cycle.faults().contains(fault::TRACKING_ERROR));
+    assert!(
+        all_zero(&cmd),
+        "the tripping cycle sent {:?}",
+        cmd.motors.map(|m| m.voltage_v)
+    );
+    // The telemetry of that cycle shows the error that tripped it, the command as sent (0 V),
+    // and what the controller would have commanded.
+    let m = &b.tel.motors[0];
+    assert!(m.e_rad.abs() > 2.0 * max_rad, "e {} rad", m.e_rad);
+    assert_eq!(m.u_v, 0.0);
+    assert!(m.u_unsat_v.abs() > 1.0, "u_unsat {} V", m.u_unsat_v);
+    assert!(b.tel.fault_bits.contains(fault::TRACKING_ERROR));
+    // Held at zero afterwards, until the operator's reset; reset never enables.
+    for _ in 0..5 {
+        assert!(all_zero(&b.step(None)));
+    }
+    assert_eq!(b.request(ControlCommand::Reset), RequestOutcome::Accepted);
+    assert!(all_zero(&b.step(None)));
+    assert_eq!(b.cycle.state(), State::Disabled);
+}
