@@ -569,8 +569,8 @@ const STACK_BINS: [&str; 5] = [
     "hiprehab-planner",
 ];
 
-/// Under `cargo run` (README's main command), `cargo` built only this binary: build the other
-/// binaries of the workspace with the same profile first, so a fresh clone works and a changed
+/// Under `cargo run` (README's main command), `cargo` built only this binary: build the stack's
+/// other binaries with the same profile first, so a fresh clone works and a changed
 /// tree never runs stale processes. Outside cargo (an installed stack) nothing is built; missing
 /// binaries are reported when they are started.
 fn build_siblings_under_cargo(bin_dir: &Path) -> Result<()> {
@@ -581,8 +581,16 @@ fn build_siblings_under_cargo(bin_dir: &Path) -> Result<()> {
         .file_name()
         .and_then(|n| n.to_str())
         .unwrap_or_default();
+    // Only the stack's packages (each binary's package has the binary's name) and this one,
+    // not `--workspace`: the workspace's test crate turns on other features of shared
+    // dependencies (bitflags' std, rustix through tempfile), which rebuilt the whole dependency
+    // graph a second time on a fresh clone. With this selection the features are the ones
+    // `cargo run -p hiprehab-cli` resolved, so only the five binaries are compiled.
     let mut cmd = Command::new(cargo);
-    cmd.args(["build", "--workspace", "--bins"]);
+    cmd.args(["build", "--bins", "-p", "hiprehab-cli"]);
+    for b in STACK_BINS {
+        cmd.args(["-p", b]);
+    }
     match profile {
         "release" => {
             cmd.arg("--release");
@@ -603,7 +611,7 @@ fn build_siblings_under_cargo(bin_dir: &Path) -> Result<()> {
         .context("running cargo build for the stack's binaries")?;
     if !status.success() {
         bail!(
-            "cargo build --workspace --bins failed ({status}): the demo needs {}",
+            "cargo build of the stack's binaries failed ({status}): the demo needs {}",
             STACK_BINS.join(", ")
         );
     }
