@@ -8,7 +8,7 @@ use anyhow::{anyhow, Context, Result};
 use hiprehab::analysis::BodePoint;
 use plotters::prelude::*;
 
-use crate::plot::{register_font, FONT_NAME};
+use crate::plot::{format_value, register_font, TickFormat, FONT_NAME};
 
 /// One curve: its legend and its points (ascending frequency).
 pub struct BodeCurve<'a> {
@@ -87,10 +87,16 @@ pub fn plot_bode(out: &Path, title: &str, curves: &[BodeCurve], nyquist_hz: f64)
             .y_label_area_size(80)
             .build_cartesian_2d((f_lo..f_hi).log_scale(), (y.0 - 5.0)..(y.1 + 5.0))
             .map_err(|e| anyhow!("{e}"))?;
+        // tick labels at the step's decimals (`40`, not `40.0`); frequencies as `0.1`, `10`
+        let y_fmt = TickFormat::new(y.0 - 5.0, y.1 + 5.0, 10);
+        let y_label = |v: &f64| y_fmt.format(*v);
+        let x_label = |v: &f64| format_value(*v);
         chart
             .configure_mesh()
             .x_desc("frequency (Hz)")
             .y_desc(y_desc)
+            .x_label_formatter(&x_label)
+            .y_label_formatter(&y_label)
             .label_style((FONT_NAME, 16))
             .axis_desc_style((FONT_NAME, 18))
             .light_line_style(RGBColor(235, 235, 235))

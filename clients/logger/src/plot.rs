@@ -877,7 +877,7 @@ impl TickFormat {
 }
 
 /// A value in a label: at most 3 significant decimals, no trailing zeros (`5`, `12`, `0.05`).
-fn format_value(v: f64) -> String {
+pub(crate) fn format_value(v: f64) -> String {
     let s = format!("{v:.3}");
     let s = s.trim_end_matches('0').trim_end_matches('.');
     if s == "-0" {

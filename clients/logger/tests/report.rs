@@ -415,6 +415,54 @@ fn report_reads_the_csv_too() {
     assert_eq!(summary.analysis.counts.gaps, 1);
 }
 
+/// The limits are drawn (Table-4 bound, fault limit named, rail, allowed current), the latency
+/// figure has the count histogram with the deadline and the time strip, and a `cyclictest -h`
+/// file given is overlaid; a file that is not cyclictest output is refused.
+#[test]
+fn report_draws_the_limits_and_overlays_cyclictest() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (log, _) = synthetic_log(tmp.path());
+    let out = out_dir(tmp.path(), "report_limits");
+    let ct = tmp.path().join("ct.txt");
+    std::fs::write(&ct, include_str!("../testdata/cyclictest-h2000.txt")).unwrap();
+    let opts = hiprehab_log::ReportOptions {
+        cyclictest: Some(ct.clone()),
+    };
+    hiprehab_log::report_with(&log, &out, &opts).unwrap();
+    let svg = |name: &str| std::fs::read_to_string(out.join(name)).unwrap();
+    let error = svg("error_right.svg");
+    assert!(error.contains("Table-4 bound") && error.contains("fault limit"));
+    let command = svg("command_right.svg");
+    assert!(command.contains("rail u_max") && command.contains("allowed current"));
+    let latency = svg("latency.svg");
+    for label in [
+        "Latency histogram",
+        "log count axis",
+        "deadline: one period, 1000 µs",
+        "cyclictest (ct.txt): n = 2000",
+        "Wake-up latency over time",
+        "99.9%",
+    ] {
+        assert!(latency.contains(label), "{label} missing from latency.svg");
+    }
+    // no tick label in scientific notation anywhere (the old −5.6e-17)
+    for name in [
+        "error_right.svg",
+        "angles_right.svg",
+        "command_right.svg",
+        "pose_right.svg",
+    ] {
+        let text = svg(name);
+        assert!(
+            !text.contains("e-1") && !text.contains("-0<") && !text.contains(">-0.0<"),
+            "{name}"
+        );
+    }
+    std::fs::write(&ct, "not a histogram\n").unwrap();
+    let e = hiprehab_log::report_with(&log, &out, &opts).unwrap_err();
+    assert!(format!("{e:#}").contains("cyclictest"), "{e:#}");
+}
+
 #[test]
 fn fuzzy_surface_heatmaps() {
     let tmp = tempfile::tempdir().unwrap();
