@@ -10,7 +10,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use hiprehab::config::Config;
 use hiprehab::kinematics::{FkMethod, Leg};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// hiprehab — control stack of the 3-RRPS/S parallel hip rehabilitation robot.
 #[derive(Parser, Debug)]
@@ -55,6 +55,12 @@ enum Cmd {
     Stack(StackArgs),
     /// Render a log (MCAP or CSV from hiprehab-logger) as PNG/SVG plots and a Markdown summary.
     Report(ReportArgs),
+    /// Export a recording: `export csv LOG --out FILE` writes every MCAP part of the log's
+    /// session as one CSV with the logger's `--csv` columns (`-` for stdout).
+    Export {
+        #[command(subcommand)]
+        format: ExportFormat,
+    },
     /// Daemon state, faults and counters.
     Status(JsonArg),
     /// Enable the motors (only from Disabled, with no fault latched and motor feedback present).
@@ -133,6 +139,19 @@ struct ReportArgs {
     /// and percentiles (e.g. `cyclictest -m -p 80 -a 1 -i 1000 -h 2000 -q > ct.txt`).
     #[arg(long, value_name = "FILE")]
     cyclictest: Option<PathBuf>,
+}
+
+#[derive(clap::Subcommand, Debug)]
+enum ExportFormat {
+    /// CSV: the header and one row per telemetry sample, degrees and names as the logger's
+    /// `--csv` writes them (docs/RECORDINGS.md).
+    Csv {
+        /// The recording (any .mcap part of a session).
+        log: PathBuf,
+        /// The CSV file to write (`-`: standard output). An existing file is not overwritten.
+        #[arg(long, short)]
+        out: PathBuf,
+    },
 }
 
 #[derive(clap::Args, Debug)]
@@ -379,9 +398,17 @@ fn run(cli: Cli) -> Result<()> {
         }
         return Ok(());
     }
+    if let Cmd::Export {
+        format: ExportFormat::Csv { log, out },
+    } = &cli.cmd
+    {
+        return export_csv(log, out);
+    }
     let cfg = load_config(&cli.config)?;
     match cli.cmd {
-        Cmd::Demo(_) | Cmd::Stack(_) | Cmd::Report(_) => unreachable!("handled above"),
+        Cmd::Demo(_) | Cmd::Stack(_) | Cmd::Report(_) | Cmd::Export { .. } => {
+            unreachable!("handled above")
+        }
         Cmd::Status(_)
         | Cmd::Enable(_)
         | Cmd::Disable(_)
@@ -477,4 +504,46 @@ fn main() {
         }
         std::process::exit(1);
     }
+}
+
+/// `hiprehab export csv`: to a new file (never over an existing one, e.g. the logger's own CSV
+/// part) or to standard output; the row count on stderr.
+fn export_csv(log: &Path, out: &Path) -> Result<()> {
+    let stats = if out == Path::new("-") {
+        let stdout = std::io::stdout();
+        hiprehab_log::export::export_csv(log, &mut std::io::BufWriter::new(stdout.lock()))?
+    } else {
+        let file = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(out)
+            .with_context(|| {
+                format!(
+                    "cannot create {} (an existing file is not overwritten)",
+                    out.display()
+                )
+            })?;
+        let mut w = std::io::BufWriter::new(file);
+        match hiprehab_log::export::export_csv(log, &mut w) {
+            Ok(s) => s,
+            Err(e) => {
+                // nothing half-written stays behind
+                drop(w);
+                let _ = std::fs::remove_file(out);
+                return Err(e);
+            }
+        }
+    };
+    eprintln!(
+        "hiprehab export csv: {} rows from {} MCAP part(s) of {}{}",
+        stats.rows,
+        stats.parts,
+        log.display(),
+        if out == Path::new("-") {
+            String::new()
+        } else {
+            format!(" → {}", out.display())
+        }
+    );
+    Ok(())
 }

@@ -49,3 +49,35 @@ fn no_daemon_names_the_domain_and_how_to_reach_systemds() {
     );
     assert!(e.contains("HIPREHAB_IOX2_ROOT=/run/hiprehab"), "{e}");
 }
+
+#[test]
+fn export_csv_never_overwrites_and_leaves_nothing_behind_on_a_bad_log() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("x.mcap");
+    std::fs::write(&bad, b"not mcap").unwrap();
+    let out = dir.path().join("out.csv");
+    let o = Command::new(env!("CARGO_BIN_EXE_hiprehab"))
+        .args(["export", "csv"])
+        .arg(&bad)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("is not an MCAP file"), "{e}");
+    assert!(!out.exists(), "a half-written CSV stayed behind");
+    // An existing file (e.g. the logger's own CSV part) is refused before anything is read.
+    std::fs::write(&out, b"keep me").unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_hiprehab"))
+        .args(["export", "csv"])
+        .arg(&bad)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("not overwritten"), "{e}");
+    assert_eq!(std::fs::read(&out).unwrap(), b"keep me");
+}

@@ -12,6 +12,7 @@
 //! * [`record`]: the JSON message and JSON Schema of a sample (MCAP `json`/`jsonschema`, opened by
 //!   Foxglove and PlotJuggler as is), and the CSV row.
 //! * [`mcap_io`]: session/part files, rotation by size and time, reading logs back.
+//! * [`export`]: a session's MCAP parts as one CSV (`hiprehab export csv`), the `--csv` columns.
 //! * [`sessions`]: one recording per therapy session (found in the telemetry state, named after
 //!   the planner's node), the idle rate, pruning by size and age, the wall clock's sanity.
 //! * [`analysis`]: gaps, state and fault events, timing percentiles, exercise segments and the
@@ -28,6 +29,7 @@
 
 pub mod analysis;
 pub mod bode;
+pub mod export;
 pub mod logger;
 pub mod mcap_io;
 pub mod plot;

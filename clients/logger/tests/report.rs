@@ -484,3 +484,34 @@ fn fuzzy_surface_heatmaps() {
     let files = hiprehab_log::plot_fuzzy_surface(&csv_path, &out.join("fig4.png")).unwrap();
     assert!(files[1].ends_with("fig4.svg") && files[1].exists());
 }
+
+/// `hiprehab export csv` of an MCAP recording is byte for byte the CSV the logger wrote beside
+/// it with `--csv` (same header, rows and number formats), and reads back to the same samples;
+/// a CSV given instead of the MCAP and a file that is not MCAP are refused with the reason.
+#[test]
+fn export_csv_of_the_mcap_is_the_loggers_own_csv() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (log, _) = synthetic_log(tmp.path());
+    let own_csv = std::fs::read_to_string(log.with_extension("csv")).unwrap();
+    let mut out = Vec::new();
+    let stats = hiprehab_log::export::export_csv(&log, &mut out).unwrap();
+    let exported = String::from_utf8(out).unwrap();
+    assert_eq!(stats.parts, 1);
+    assert_eq!(stats.rows as usize, own_csv.lines().count() - 1);
+    assert!(stats.rows > 1000, "{stats:?}");
+    assert_eq!(exported, own_csv);
+    let back = hiprehab_log::record::parse_csv(&exported).unwrap();
+    assert_eq!(back.len() as u64, stats.rows);
+
+    let e = hiprehab_log::export::export_csv(&log.with_extension("csv"), &mut Vec::new())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("not an .mcap recording"), "{e}");
+    let fake = tmp.path().join("x.mcap");
+    std::fs::write(&fake, b"not mcap at all").unwrap();
+    let e = format!(
+        "{:#}",
+        hiprehab_log::export::export_csv(&fake, &mut Vec::new()).unwrap_err()
+    );
+    assert!(e.contains("is not an MCAP file"), "{e}");
+}
