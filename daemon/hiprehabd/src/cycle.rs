@@ -578,8 +578,7 @@ impl Cycle {
         self.pre = pre;
         self.sup.update(pre | self.post);
 
-        *cmd = MotorCommand::disabled(cycle, now_ns, self.p.leg_mask);
-        cmd.motor_count = motor_count_for_mask(self.p.leg_mask);
+        *cmd = self.zero_command();
         match self.sup.state() {
             State::Enabled => self.drive(cmd),
             State::EStop => {
@@ -594,6 +593,14 @@ impl Cycle {
             }
             State::Disabled | State::Fault => self.hold_outputs(),
         }
+    }
+
+    /// This cycle's command with every configured motor at zero drive (not enabled): what
+    /// Disabled and Fault send, and what a cycle that latches a fault before its output sends.
+    fn zero_command(&self) -> MotorCommand {
+        let mut cmd = MotorCommand::disabled(self.cycle, self.now_ns, self.p.leg_mask);
+        cmd.motor_count = motor_count_for_mask(self.p.leg_mask);
+        cmd
     }
 
     fn hold_outputs(&mut self) {
@@ -710,8 +717,7 @@ impl Cycle {
             // errors and the controller's unsaturated output that tripped it, u as sent (0 V).
             self.pre |= tracking;
             self.sup.update(self.pre | self.post);
-            *cmd = MotorCommand::disabled(self.cycle, self.now_ns, self.p.leg_mask);
-            cmd.motor_count = motor_count_for_mask(self.p.leg_mask);
+            *cmd = self.zero_command();
             for o in &mut self.outs {
                 o.u_v = 0.0;
             }
