@@ -8,7 +8,7 @@
 //! | `can_decoder` | `hiprehab_bus::can::CanDecoder` over arbitrary frames | no panic; accepted frames re-encode to themselves; only configured nodes; one counted outcome per frame |
 //! | `serial_decoder` | `hiprehab_bus::serial::SerialDecoder`, arbitrary bytes in arbitrary chunks | no panic; one outcome per delimited frame or oversize run (independent model); accepted frames re-encode to the bytes received |
 //! | `shm_validate` | `PoseSetpoint::validate{,_for}`, `MotorFeedback::validate`, `MotorCommand::validate`, `ControlRequest::validate` on arbitrary bytes as the struct | no panic; accepted ⇔ an independent model of the rules (legs, count, timestamp, finite values, mode, voltage limit, version) |
-//! | `config_toml` | `hiprehab::config::Config::from_toml_str` on the shipped config with arbitrary values spliced into its keys, and on arbitrary text | no panic; an accepted config has only finite numbers and survives a serialise/parse round trip unchanged |
+//! | `config_toml` | `hiprehab_core::config::Config::from_toml_str` on the shipped config with arbitrary values spliced into its keys, and on arbitrary text | no panic; an accepted config has only finite numbers and survives a serialise/parse round trip unchanged |
 
 use hiprehab_bus::can::{CanDecoder, CanFrame, NodeSet};
 use hiprehab_bus::serial::{SerialDecoder, SERIAL_MAX_WIRE_LEN, SERIAL_RX_BUFFER_LEN};
@@ -322,7 +322,7 @@ fn value_from(kind: u8, bytes: &[u8]) -> String {
     }
 }
 
-fn check_accepted(cfg: &hiprehab::config::Config) {
+fn check_accepted(cfg: &hiprehab_core::config::Config) {
     let text = toml::to_string(cfg).expect("an accepted config serialises");
     let value: toml::Value = toml::from_str(&text).expect("and parses back");
     fn finite(v: &toml::Value, path: &str) {
@@ -336,7 +336,7 @@ fn check_accepted(cfg: &hiprehab::config::Config) {
         }
     }
     finite(&value, "");
-    let again = hiprehab::config::Config::from_toml_str(&text, "round trip")
+    let again = hiprehab_core::config::Config::from_toml_str(&text, "round trip")
         .expect("an accepted config, serialised, is accepted again");
     assert_eq!(
         toml::to_string(&again).unwrap(),
@@ -350,7 +350,7 @@ fn check_accepted(cfg: &hiprehab::config::Config) {
 pub fn config_toml(data: &[u8]) {
     if data.first() == Some(&0xff) {
         if let Ok(cfg) =
-            hiprehab::config::Config::from_toml_str(&String::from_utf8_lossy(&data[1..]), "fuzz")
+            hiprehab_core::config::Config::from_toml_str(&String::from_utf8_lossy(&data[1..]), "fuzz")
         {
             check_accepted(&cfg);
         }
@@ -375,7 +375,7 @@ pub fn config_toml(data: &[u8]) {
         lines[line] = format!("{key} = {}", value_from(head[2], value));
         rest = tail;
     }
-    if let Ok(cfg) = hiprehab::config::Config::from_toml_str(&lines.join("\n"), "fuzz") {
+    if let Ok(cfg) = hiprehab_core::config::Config::from_toml_str(&lines.join("\n"), "fuzz") {
         check_accepted(&cfg);
     }
 }

@@ -5,7 +5,7 @@
 //! The binaries come from the same target directory as the test (`cargo test --workspace`
 //! builds them); a missing binary is a loud failure naming the build command.
 
-use hiprehab::config::{Config, RtPolicy};
+use hiprehab_core::config::{Config, RtPolicy};
 use hiprehab_shm::iceoryx2::prelude::*;
 use hiprehab_shm::testing::TestDomain;
 use hiprehab_shm::{qos, MotorCommand, PoseSetpoint, State, Telemetry};
@@ -14,7 +14,7 @@ use std::process::{Child, Command, Output};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use hiprehab::kinematics::Leg;
+use hiprehab_core::kinematics::Leg;
 use hiprehab_planner::Plan;
 
 pub mod quality;

@@ -1,8 +1,8 @@
-//! The control-quality figures of `hiprehab::quality` over telemetry samples a stack test
+//! The control-quality figures of `hiprehab_core::quality` over telemetry samples a stack test
 //! collected: the same definitions as `hiprehab sim` and the logger's summary. This module
 //! computes and reports; the bounds belong to the tests that call it.
 
-use hiprehab::quality::{self, FeedbackAge, MotorQuality, MotorSignals};
+use hiprehab_core::quality::{self, FeedbackAge, MotorQuality, MotorSignals};
 use hiprehab_shm::{Telemetry, MOTORS_PER_LEG};
 
 /// The quality figures of one leg over a stretch of samples.

@@ -117,14 +117,14 @@ pub struct Tracking {
     /// included (each the larger of that and the undisturbed samples' own: stricter, see the
     /// module documentation).
     pub disturbed_included: Option<usize>,
-    /// Moving samples (reference speed above `hiprehab::quality::is_moving`'s threshold) after
+    /// Moving samples (reference speed above `hiprehab_core::quality::is_moving`'s threshold) after
     /// the settling time, and how many of them were judged.
     pub moving: usize,
     /// See [`Tracking::moving`].
     pub moving_judged: usize,
 }
 
-/// Limit-cycle figures of one motor's command over the judged samples (`hiprehab::quality`'s
+/// Limit-cycle figures of one motor's command over the judged samples (`hiprehab_core::quality`'s
 /// definitions): saturated share of the moving samples, RMS current while moving, and the
 /// spectral power above 50 Hz over the longest run of consecutive judged samples.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -298,7 +298,7 @@ impl TrackingJudge {
             period_ns,
             spike_check: true,
             max_setpoint_age_ns: 2 * period_ns + SETPOINT_AGE_MARGIN_NS,
-            stale_setpoint_age_ns: (hiprehab::config::Config::default().daemon.setpoint_hold_s
+            stale_setpoint_age_ns: (hiprehab_core::config::Config::default().daemon.setpoint_hold_s
                 * 1e9) as u64,
             stale: false,
             judge_from_ns: None,
@@ -408,7 +408,7 @@ impl TrackingJudge {
         }
         let judged = t.cycle >= self.quiet_from_cycle;
         let v = [0, 1, 2].map(|j| t.motors[j].ref_vel_rad_s);
-        let moving = hiprehab::quality::is_moving(hiprehab::quality::motion_ref_speed_rad_s(&v));
+        let moving = hiprehab_core::quality::is_moving(hiprehab_core::quality::motion_ref_speed_rad_s(&v));
         self.errs.push((judged, e, fk));
         self.cmds.push((
             t.cycle,
@@ -462,7 +462,7 @@ impl TrackingJudge {
             let n = moving.len().max(1) as f64;
             let sat = moving
                 .iter()
-                .filter(|m| hiprehab::quality::is_saturated(m[0], m[1], u_max_v))
+                .filter(|m| hiprehab_core::quality::is_saturated(m[0], m[1], u_max_v))
                 .count() as f64
                 / n;
             let rms = (moving.iter().map(|m| m[2] * m[2]).sum::<f64>() / n).sqrt();
@@ -473,7 +473,7 @@ impl TrackingJudge {
                 let mean = run.iter().sum::<f64>() / run.len() as f64;
                 let var =
                     run.iter().map(|u| (u - mean) * (u - mean)).sum::<f64>() / run.len() as f64;
-                let share = hiprehab::quality::hf_power_fraction(&run, dt_s).unwrap_or(0.0);
+                let share = hiprehab_core::quality::hf_power_fraction(&run, dt_s).unwrap_or(0.0);
                 hf_power += share * var * run.len() as f64;
                 power += var * run.len() as f64;
                 n_runs += run.len();
@@ -529,7 +529,7 @@ impl TrackingJudge {
     pub fn finish_with(mut self, min_judged: usize) -> Tracking {
         let total = self.out.judged + self.out.unjudged;
         assert!(total > 0, "no Enabled telemetry after the settling time");
-        let u_max_v = hiprehab::controller::ControllerConfig::default().u_max_v;
+        let u_max_v = hiprehab_core::controller::ControllerConfig::default().u_max_v;
         let p99_of = |errs: &[(bool, f64, f64)], all: bool| {
             let (e, fk): (Vec<f64>, Vec<f64>) = errs
                 .iter()

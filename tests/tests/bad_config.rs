@@ -1,10 +1,10 @@
 //! Every process refuses a configuration it cannot use with the same exit code,
-//! [`hiprehab::config::EXIT_CONFIG_INVALID`] (2, as for bad arguments), the problem named, nothing
+//! [`hiprehab_core::config::EXIT_CONFIG_INVALID`] (2, as for bad arguments), the problem named, nothing
 //! started: hiprehabd, motor-io, the emulator, the logger and the planner.
 
 use std::process::Command;
 
-use hiprehab::config::EXIT_CONFIG_INVALID;
+use hiprehab_core::config::EXIT_CONFIG_INVALID;
 use hiprehab_shm::testing::TestDomain;
 use hiprehab_tests::{bin, repo_root};
 

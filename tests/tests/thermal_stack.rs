@@ -51,7 +51,7 @@ fn a_motor_held_against_an_end_stop_warns_derates_then_trips_before_its_winding_
     let mut cfg = test_config();
     cfg.thermal.winding_time_constant_s = 2.0;
     cfg.thermal.trip_rise_frac = 0.9;
-    cfg.controller.mode = hiprehab::controller::ControlMode::Pd;
+    cfg.controller.mode = hiprehab_core::controller::ControlMode::Pd;
     cfg.controller.kp0_v_per_rad = 150.0;
     cfg.controller.kd0_v_per_rad_s = 8.0;
     let peak_a = cfg.plant.current_limit_a;

@@ -566,7 +566,7 @@ impl DriveTpdo2 {
 
 /// The one conversion between the daemon's output voltage and a CiA 402 drive's torque values.
 ///
-/// The daemon computes the terminal voltage `u` of a DC motor (its plant model, `hiprehab::plant`).
+/// The daemon computes the terminal voltage `u` of a DC motor (its plant model, `hiprehab_core::plant`).
 /// A drive in cyclic synchronous torque mode regulates the motor current instead, so the master
 /// commands the current that voltage would drive at the present speed, as torque:
 ///

@@ -9,7 +9,7 @@
 //! | `encoder_counts` | i32 | counts (i64) | the wire carries the low 32 bits ([`counts_to_wire`]); [`CountUnwrap`] restores the multi-turn count |
 //!
 //! Counts ↔ radians is not here: it needs the gear ratio and the encoder
-//! resolution, and lives with the plant model (`hiprehab::plant::
+//! resolution, and lives with the plant model (`hiprehab_core::plant::
 //! counts_to_joint_rad` / `joint_rad_to_counts`); `motor-io` composes both
 //! in its own `units` module.
 //!

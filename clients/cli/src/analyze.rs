@@ -1,13 +1,13 @@
-//! `hiprehab analyze`: the discrete-time loop analysis of one motor ([`hiprehab::analysis`]) for
+//! `hiprehab analyze`: the discrete-time loop analysis of one motor ([`hiprehab_core::analysis`]) for
 //! a controller preset at the stack's timing — margins, crossovers, bandwidth, closed-loop poles,
 //! over the whole fuzzy gain range — with a Bode plot PNG and a JSON report.
 
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use hiprehab::analysis::{self, LoopTiming, RangeReport};
-use hiprehab::config::Config;
-use hiprehab::controller::ControllerConfig;
+use hiprehab_core::analysis::{self, LoopTiming, RangeReport};
+use hiprehab_core::config::Config;
+use hiprehab_core::controller::ControllerConfig;
 use hiprehab_log::bode::{plot_bode, BodeCurve};
 
 /// Margin requirement of the 1 kHz loop (issue 10): gain margin, dB.

@@ -10,7 +10,7 @@
 
 use std::path::{Path, PathBuf};
 
-use hiprehab::config::{locate, Config, ConfigLocation, ConfigSource, CONFIG_VERSION};
+use hiprehab_core::config::{locate, Config, ConfigLocation, ConfigSource, CONFIG_VERSION};
 
 /// Exit status of an invalid configuration (hiprehabd's for a bad config too).
 pub const EXIT_INVALID: i32 = 2;
@@ -45,15 +45,15 @@ pub fn check(path: &Path) -> Result<Vec<String>, String> {
         .legs
         .iter()
         .map(|l| match l {
-            hiprehab::kinematics::Leg::Right => "right",
-            hiprehab::kinematics::Leg::Left => "left",
+            hiprehab_core::kinematics::Leg::Right => "right",
+            hiprehab_core::kinematics::Leg::Left => "left",
         })
         .collect();
     out.push(format!(
         "robot: legs {}, period {} s; every key within its bounds; kinematics fit over the {}³ grid of the range of motion",
         legs.join("+"),
         cfg.robot.period_s,
-        hiprehab::config::ROM_GRID_POINTS
+        hiprehab_core::config::ROM_GRID_POINTS
     ));
     match cfg.motor_io.backend.as_str() {
         "serial" => {

@@ -447,7 +447,7 @@ pub fn run(opts: DemoOptions) -> Result<()> {
     } else {
         ("hiprehab stack", "hrstack")
     };
-    let mut demo_cfg = hiprehab::config::Config::load(&user_cfg)?;
+    let mut demo_cfg = hiprehab_core::config::Config::load(&user_cfg)?;
     let priority = demo_cfg.daemon.priority.max(demo_cfg.motor_io.priority);
     let degraded = rt_privileges(i32::from(priority)).err();
     let rt = match &degraded {
@@ -646,7 +646,7 @@ fn run_stack(
         if opts.gravity {
             // The emulated patient: the same leg as the daemon's model (demo-config.toml's
             // [gravity]); a real patient differs, and the PD corrects what the model misses.
-            let g = hiprehab::config::Config::load(cfg)?.gravity;
+            let g = hiprehab_core::config::Config::load(cfg)?.gravity;
             emu_args.extend([
                 "--gravity".into(),
                 "--leg-mass-kg".into(),

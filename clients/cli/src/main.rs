@@ -8,8 +8,8 @@ mod offline;
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
-use hiprehab::config::Config;
-use hiprehab::kinematics::{FkMethod, Leg};
+use hiprehab_core::config::Config;
+use hiprehab_core::kinematics::{FkMethod, Leg};
 use std::path::{Path, PathBuf};
 
 /// hiprehab — control stack of the 3-RRPS/S parallel hip rehabilitation robot.
@@ -308,7 +308,7 @@ enum MethodArg {
 fn load_config(path: &Option<PathBuf>) -> Result<Config> {
     match Config::find_and_load(path.as_deref()) {
         Ok((cfg, _)) => Ok(cfg),
-        Err(hiprehab::config::ConfigError::NotFound { .. }) => Ok(Config::default()),
+        Err(hiprehab_core::config::ConfigError::NotFound { .. }) => Ok(Config::default()),
         Err(e) => Err(e.into()),
     }
 }
@@ -366,7 +366,7 @@ fn run(cli: Cli) -> Result<()> {
     }
     if let Cmd::Demo(a) = &cli.cmd {
         return demo::run(demo::DemoOptions {
-            config: hiprehab::config::locate(cli.config.as_deref())?.path,
+            config: hiprehab_core::config::locate(cli.config.as_deref())?.path,
             session: Some(a.session.clone()),
             enable: true,
             out: a.out.clone(),
@@ -376,7 +376,7 @@ fn run(cli: Cli) -> Result<()> {
     }
     if let Cmd::Stack(a) = &cli.cmd {
         return demo::run(demo::DemoOptions {
-            config: hiprehab::config::locate(cli.config.as_deref())?.path,
+            config: hiprehab_core::config::locate(cli.config.as_deref())?.path,
             session: None,
             enable: a.enable,
             out: a.out.clone(),
@@ -466,7 +466,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         },
         Cmd::Analyze(a) => {
-            let mut timing = hiprehab::analysis::LoopTiming::stack(cfg.robot.period_s);
+            let mut timing = hiprehab_core::analysis::LoopTiming::stack(cfg.robot.period_s);
             if let Some(us) = a.feedback_age_us {
                 timing.feedback_age_s = us * 1e-6;
             }

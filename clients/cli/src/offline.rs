@@ -1,11 +1,11 @@
 //! Offline commands: kinematics, fuzzy inference, simulation. Formatting only.
 
 use anyhow::{bail, Context, Result};
-use hiprehab::config::Config;
-use hiprehab::kinematics::{FkMethod, Leg, Mechanism, Pose};
-use hiprehab::quality::{self, MotorQuality, PaperMotion};
-use hiprehab::sim::{self, Record};
-use hiprehab::{
+use hiprehab_core::config::Config;
+use hiprehab_core::kinematics::{FkMethod, Leg, Mechanism, Pose};
+use hiprehab_core::quality::{self, MotorQuality, PaperMotion};
+use hiprehab_core::sim::{self, Record};
+use hiprehab_core::{
     fuzzy,
     trajectory::{Axis, Sine},
 };
@@ -238,7 +238,7 @@ fn write_records(path: &Path, records: &[Record]) -> Result<()> {
     std::fs::write(path, s).with_context(|| format!("cannot write {}", path.display()))
 }
 
-/// The quality figures ([`hiprehab::quality`]) of motor `m` of a simulated run. The simulation's
+/// The quality figures ([`hiprehab_core::quality`]) of motor `m` of a simulated run. The simulation's
 /// command is the controller's output clamped at `u_max_v`, so the rail test on `u_v` is its
 /// saturation test (`u_unsat_v` = `u_v`); the motion's reference speed is that of the leg's
 /// three motor references.
@@ -332,7 +332,7 @@ pub fn sim(
             );
         }
         let period_s = Sine::paper_motor_reference().period_s();
-        writeln!(md, "\nControl quality of motor 1 ([`hiprehab::quality`]; moving = reference speed > {} rad/s):\n", quality::MOVING_REF_SPEED_RAD_S).unwrap();
+        writeln!(md, "\nControl quality of motor 1 ([`hiprehab_core::quality`]; moving = reference speed > {} rad/s):\n", quality::MOVING_REF_SPEED_RAD_S).unwrap();
         writeln!(md, "| controller | saturated while moving (%) | RMS current while moving (A) | command power > {} Hz (fraction) |", quality::HF_CUTOFF_HZ).unwrap();
         writeln!(md, "|---|---|---|---|").unwrap();
         for (name, key, recs) in [
@@ -390,7 +390,7 @@ pub fn sim(
         }
         js.insert("table4".into(), serde_json::Value::Array(rows));
         let period_s = Sine::paper_pose_motion().period_s();
-        writeln!(md, "\nControl quality ([`hiprehab::quality`]): tracking figure = median over the periods after the first of each period's max |e|, against the paper's max error (a 0 cell is bounded by {}°); moving = reference speed > {} rad/s:\n", quality::PAPER_ZERO_BOUND_DEG, quality::MOVING_REF_SPEED_RAD_S).unwrap();
+        writeln!(md, "\nControl quality ([`hiprehab_core::quality`]): tracking figure = median over the periods after the first of each period's max |e|, against the paper's max error (a 0 cell is bounded by {}°); moving = reference speed > {} rad/s:\n", quality::PAPER_ZERO_BOUND_DEG, quality::MOVING_REF_SPEED_RAD_S).unwrap();
         writeln!(md, "| motion | motor | tracking figure (°) | paper max error (°) | ours / paper | within | within half | saturated while moving (%) | RMS current while moving (A) | command power > {} Hz (fraction) |", quality::HF_CUTOFF_HZ).unwrap();
         writeln!(md, "|---|---|---|---|---|---|---|---|---|---|").unwrap();
         let mut qrows = Vec::new();

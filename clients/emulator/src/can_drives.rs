@@ -369,7 +369,7 @@ mod tests {
     use super::*;
     use crate::inject::LinkFaults;
     use crate::rig::{Guarding, MotorFaults};
-    use hiprehab::config::Config;
+    use hiprehab_core::config::Config;
     use hiprehab_bus::can::{decode, CanCommand, Nmt};
 
     const MS: u64 = 1_000_000;

@@ -601,7 +601,7 @@ impl Cia402Drives {
             resistance_ohm: p.resistance_ohm,
             gear_ratio: p.gear_ratio,
         };
-        let counts_per_joint_rad = hiprehab::plant::joint_rad_to_counts(p, 1.0) as f64;
+        let counts_per_joint_rad = hiprehab_core::plant::joint_rad_to_counts(p, 1.0) as f64;
         let nodes = ids
             .iter()
             .enumerate()
@@ -1235,7 +1235,7 @@ mod tests {
     use super::*;
     use crate::inject::LinkFaults;
     use crate::rig::{Guarding, MotorFaults};
-    use hiprehab::config::Config;
+    use hiprehab_core::config::Config;
     use hiprehab_bus::can::Nmt;
     use hiprehab_bus::canopen::{SdoClient, SdoError, SdoStep};
     use hiprehab_bus::cia402::{boot_writes, BootConfig, DriveTpdo1, LegRpdo};

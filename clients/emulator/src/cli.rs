@@ -109,7 +109,7 @@ fn parse_seconds(s: &str) -> Result<f64, String> {
 #[command(group(clap::ArgGroup::new("link").required(true).args(["serial", "pty", "can"])))]
 pub struct Args {
     /// Configuration file (robot.legs, geometry, plant, motor_io.node_ids / serial_baud).
-    /// Default: the search order of every binary (`hiprehab::config::locate`).
+    /// Default: the search order of every binary (`hiprehab_core::config::locate`).
     #[arg(long)]
     pub config: Option<PathBuf>,
 

@@ -13,7 +13,7 @@
 //!     [--priority P] [--cpu N]
 //! ```
 //!
-//! * [`rig`]: the motors: the core's [`hiprehab::plant::MotorPlant`] (3 per configured leg,
+//! * [`rig`]: the motors: the core's [`hiprehab_core::plant::MotorPlant`] (3 per configured leg,
 //!   gearbox, encoder quantisation), stepped by real time, the drive's output stage and guarding,
 //!   the injected motor faults and end stop, and each winding's temperature
 //!   (`OVER_TEMPERATURE` above its insulation limit, docs/THERMAL.md).
@@ -38,7 +38,7 @@ pub mod can_drives;
 pub mod cia402;
 pub mod cli;
 /// The leg's gravity model lives in the core (the daemon's feed-forward uses it too).
-pub use hiprehab::gravity;
+pub use hiprehab_core::gravity;
 pub mod inject;
 pub mod rig;
 pub mod rng;

@@ -45,9 +45,9 @@
 //! only once the winding is back below the limit. The daemon's I²t trip (at the rated rise,
 //! [`WINDING_RATED_C`]) must act first: the exit summary gives each motor's hottest winding.
 
-use hiprehab::config::Config;
-use hiprehab::kinematics::{FkMethod, Leg, Mechanism};
-use hiprehab::plant::{MotorPlant, PlantConfig, PlantConfigError};
+use hiprehab_core::config::Config;
+use hiprehab_core::kinematics::{FkMethod, Leg, Mechanism};
+use hiprehab_core::plant::{MotorPlant, PlantConfig, PlantConfigError};
 use hiprehab_bus::can::{EmcyCode, COMMAND_TIMEOUT_MS};
 use hiprehab_bus::units::{amps_to_ma, counts_to_wire, mv_to_volts};
 use hiprehab_bus::{DriveMode, DriveStatus, MotorCommand, MotorFeedback};
@@ -206,7 +206,7 @@ impl Rig {
             events: Vec::with_capacity(8),
             stats: RigStats::default(),
             command_timeout_ns: COMMAND_TIMEOUT_NS,
-            winding_time_constant_s: hiprehab::thermal::ThermalConfig::default()
+            winding_time_constant_s: hiprehab_core::thermal::ThermalConfig::default()
                 .winding_time_constant_s,
         })
     }

@@ -13,7 +13,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use anyhow::{anyhow, bail, Context};
-use hiprehab::config::Config;
+use hiprehab_core::config::Config;
 use hiprehab_bus::can::{CanFrame, NodeId};
 
 use crate::can_drives::{CanDriveStats, CanDrives};

@@ -212,7 +212,7 @@ mod tests {
     use super::*;
     use crate::inject::LinkFaults;
     use crate::rig::{Guarding, MotorFaults};
-    use hiprehab::config::Config;
+    use hiprehab_core::config::Config;
     use hiprehab_bus::serial::{SerialCommand, SerialSampleRequest};
     use hiprehab_bus::MotorCommand;
 

@@ -32,7 +32,7 @@
 //! ((cycle − first cycle) × period, like the simulation's t = k·dt) and the period P of the
 //! reference estimated from the crossings of its mid-line on the dominant axis (2 × the median
 //! interval between crossings, hysteresis 10 % of the half range; without two crossings P is
-//! taken as half the segment), the metrics are exactly those of `hiprehab::sim::motor_metrics`
+//! taken as half the segment), the metrics are exactly those of `hiprehab_core::sim::motor_metrics`
 //! (`daemon/core/src/sim.rs`, the paper's Table 4):
 //!
 //! * **max error**: the largest |e| over the segment (deg);
@@ -47,14 +47,14 @@
 //!
 //! # Control quality
 //!
-//! Per segment and motor also the figures of `hiprehab::quality` (daemon/core/src/quality.rs, one
+//! Per segment and motor also the figures of `hiprehab_core::quality` (daemon/core/src/quality.rs, one
 //! definition for the simulation, the logs and the stack tests), over the segment's samples with
 //! the same t: the **tracking figure** (median over the whole periods after the first of each
 //! period's max |e|; only with a period estimated from crossings) and, for a `flexion`,
 //! `abduction` or `rotation` segment, its comparison with the paper's Table-4 max-error cell of
 //! that motor (0.05° bounds a 0 cell); the **saturation fraction** and the **RMS current** of the
 //! moving samples (moving: the largest |ref_vel_rad_s| of the leg's motors above
-//! `hiprehab::quality::MOVING_REF_SPEED_RAD_S`; the rail is [`AnalyzerConfig::u_max_v`]); the
+//! `hiprehab_core::quality::MOVING_REF_SPEED_RAD_S`; the rail is [`AnalyzerConfig::u_max_v`]); the
 //! **HF power fraction** of `u_v` (spectral power above 50 Hz over the total, mean removed, Hann
 //! window over the segment); the largest `i2t_frac`. Per run, the **feedback age**
 //! (`Telemetry.feedback_age_ns`, non-zero samples) is a fourth timing distribution, kept like the
@@ -71,7 +71,7 @@ use hiprehab_shm::{
 use serde::{Deserialize, Serialize};
 
 use crate::record::{motor_label, state_name, AXIS_NAMES, LEG_NAMES, MOTOR_NAMES};
-use hiprehab::quality::{self, MotorSignals, PaperMotion};
+use hiprehab_core::quality::{self, MotorSignals, PaperMotion};
 
 /// Thresholds of the segmentation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -98,9 +98,9 @@ pub struct AnalyzerConfig {
     pub u_max_v: f64,
 }
 
-/// The controller's default rail (`hiprehab::controller::ControllerConfig::default().u_max_v`), V.
+/// The controller's default rail (`hiprehab_core::controller::ControllerConfig::default().u_max_v`), V.
 pub fn default_u_max_v() -> f64 {
-    hiprehab::controller::ControllerConfig::default().u_max_v
+    hiprehab_core::controller::ControllerConfig::default().u_max_v
 }
 
 impl Default for AnalyzerConfig {
@@ -358,7 +358,7 @@ mod nan_none {
 
 /// The Table-4 metrics over samples `(t_s from the motion start, |e| in deg)` of a reference
 /// with period `period_s`: the same definitions, loop and tie-breaking as
-/// `hiprehab::sim::motor_metrics` (daemon/core/src/sim.rs).
+/// `hiprehab_core::sim::motor_metrics` (daemon/core/src/sim.rs).
 pub fn motor_metrics(
     samples: impl Iterator<Item = (f64, f64)> + Clone,
     period_s: f64,
@@ -396,7 +396,7 @@ pub fn motor_metrics(
     out
 }
 
-/// Our tracking figure against the paper's Table-4 max-error cell (`hiprehab::quality::compare_deg`).
+/// Our tracking figure against the paper's Table-4 max-error cell (`hiprehab_core::quality::compare_deg`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PaperComparison {
     /// The paper's max error of this motor in this motion (deg).
@@ -411,7 +411,7 @@ pub struct PaperComparison {
     pub within_half: bool,
 }
 
-/// Control-quality figures of one motor in a segment (module docs, `hiprehab::quality`).
+/// Control-quality figures of one motor in a segment (module docs, `hiprehab_core::quality`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct SegmentQuality {
     /// Median over the whole periods after the first of each period's max |e| (deg).
@@ -1431,7 +1431,7 @@ mod tests {
         assert_eq!(an.counts.restarts, 1);
     }
 
-    /// The metric loop is the one of `hiprehab::sim::motor_metrics` (copied test case: the same
+    /// The metric loop is the one of `hiprehab_core::sim::motor_metrics` (copied test case: the same
     /// numbers come out as for the core's Record-based version).
     #[test]
     fn motor_metrics_match_the_table4_definitions() {

@@ -1,11 +1,11 @@
-//! Bode diagram of the loop transfer `L(e^{jωT})` ([`hiprehab::analysis`]) as a PNG: magnitude
+//! Bode diagram of the loop transfer `L(e^{jωT})` ([`hiprehab_core::analysis`]) as a PNG: magnitude
 //! (dB) and unwrapped phase (deg) over a log frequency axis, one curve per set of frozen gains,
 //! with the 0 dB and −180° lines and the Nyquist frequency.
 
 use std::path::Path;
 
 use anyhow::{anyhow, Context, Result};
-use hiprehab::analysis::BodePoint;
+use hiprehab_core::analysis::BodePoint;
 use plotters::prelude::*;
 
 use crate::plot::{format_value, register_font, TickFormat, FONT_NAME};

@@ -16,7 +16,7 @@
 //! * [`sessions`]: one recording per therapy session (found in the telemetry state, named after
 //!   the planner's node), the idle rate, pruning by size and age, the wall clock's sanity.
 //! * [`analysis`]: gaps, state and fault events, timing percentiles, exercise segments and the
-//!   paper's Table-4 metrics (definitions of `hiprehab::sim::motor_metrics`).
+//!   paper's Table-4 metrics (definitions of `hiprehab_core::sim::motor_metrics`).
 //! * [`summary`]: the Markdown/JSON summary written next to the log.
 //! * [`report()`] and [`plot_fuzzy_surface`]: plots (PNG + SVG) of a log and of the fuzzy
 //!   surfaces (the paper's Figs. 4, 12, 13 with the limits, command and current, pose tracking,

@@ -38,7 +38,7 @@ use hiprehab_shm::iceoryx2::port::listener::ListenerWaitError;
 use hiprehab_shm::iceoryx2::prelude::{ipc, SignalHandlingMode};
 use hiprehab_shm::{config_from_env, create_node, qos, Telemetry, LEG_MASK_LEFT, LEG_MASK_RIGHT};
 
-use hiprehab::config::{Config, LoggerConfig, RecordMode};
+use hiprehab_core::config::{Config, LoggerConfig, RecordMode};
 
 use crate::analysis::{parse_marks, Analyzer, AnalyzerConfig, ExerciseMark, GapCause};
 use crate::mcap_io::{clock_pair, utc_rfc3339, utc_stamp, LogEvent, LogOptions, LogWriter};
@@ -59,7 +59,7 @@ pub const READER_WAIT: Duration = Duration::from_millis(20);
 #[derive(Debug, Clone, clap::Args)]
 pub struct LoggerArgs {
     /// hiprehab configuration (`[robot]`, `controller.u_max_v` and `[logger]` are used).
-    /// Default: the search order of every binary (`hiprehab::config::locate`: $HIPREHAB_CONFIG,
+    /// Default: the search order of every binary (`hiprehab_core::config::locate`: $HIPREHAB_CONFIG,
     /// the checkout's config/hiprehab.toml, /etc/hiprehab/hiprehab.toml).
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
@@ -151,8 +151,8 @@ impl RobotConfig {
         let mut mask = 0u8;
         for leg in &c.robot.legs {
             mask |= match leg {
-                hiprehab::kinematics::Leg::Right => LEG_MASK_RIGHT,
-                hiprehab::kinematics::Leg::Left => LEG_MASK_LEFT,
+                hiprehab_core::kinematics::Leg::Right => LEG_MASK_RIGHT,
+                hiprehab_core::kinematics::Leg::Left => LEG_MASK_LEFT,
             };
         }
         RobotConfig {
@@ -1125,7 +1125,7 @@ mod tests {
     fn reads_the_repository_config() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/hiprehab.toml");
         let c = read_robot_config(&path).unwrap();
-        let full = hiprehab::config::Config::load(&path).unwrap();
+        let full = hiprehab_core::config::Config::load(&path).unwrap();
         assert_eq!(
             c,
             RobotConfig {

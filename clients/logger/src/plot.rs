@@ -177,7 +177,7 @@ pub fn report_with(log: &Path, out_dir: &Path, opts: &ReportOptions) -> Result<R
     let mut events: Vec<LogEvent> = Vec::new();
     let mut period_s = 0.001;
     let mut u_max_v = crate::analysis::default_u_max_v();
-    let mut max_tracking_error_deg = hiprehab::config::Config::default()
+    let mut max_tracking_error_deg = hiprehab_core::config::Config::default()
         .limits
         .max_tracking_error_deg;
     for part in parts.iter().filter(|p| !is_csv(p)) {
@@ -1484,8 +1484,8 @@ fn render_latency(base: &Path, lat: &Latency) -> Result<(PathBuf, PathBuf)> {
 pub fn plot_sim_fig9(
     base: &Path,
     pd_label: &str,
-    pd: &[hiprehab::sim::Record],
-    fuzzy: &[hiprehab::sim::Record],
+    pd: &[hiprehab_core::sim::Record],
+    fuzzy: &[hiprehab_core::sim::Record],
     motor: usize,
     u_max_v: f64,
     current_limit_a: f64,
@@ -1499,7 +1499,7 @@ pub fn plot_sim_fig9(
         .fold(1e-3, f64::max);
     let x_range = (0.0, t_end);
     let m = motor;
-    let line = |recs: &[hiprehab::sim::Record], y: &dyn Fn(&hiprehab::sim::Record) -> f64| {
+    let line = |recs: &[hiprehab_core::sim::Record], y: &dyn Fn(&hiprehab_core::sim::Record) -> f64| {
         let t: Vec<f64> = recs.iter().map(|r| r.t_s).collect();
         envelope(&t, &[0, recs.len()], |i| y(&recs[i]))
     };

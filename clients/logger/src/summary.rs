@@ -338,7 +338,7 @@ impl Summary {
         }
         writeln!(
             md,
-            "Definitions (as `hiprehab::sim::motor_metrics`, the paper's Table 4): max error = largest |e|; \
+            "Definitions (as `hiprehab_core::sim::motor_metrics`, the paper's Table 4): max error = largest |e|; \
              stable convergence value = mean |e| over the second period [P, 2P); convergence time = first t \
              after the first-period error peak with |e| ≤ the stable value (0 if never above it). t from the \
              segment start, P from the reference's mid-line crossings.\n"
@@ -346,17 +346,17 @@ impl Summary {
         .unwrap();
         writeln!(
             md,
-            "Control quality (as `hiprehab::quality`, the same in `hiprehab sim`): tracking figure = median over the \
+            "Control quality (as `hiprehab_core::quality`, the same in `hiprehab sim`): tracking figure = median over the \
              whole periods after the first of each period's max |e| (P from crossings only), against the paper's Table-4 \
              max error of that motor and motion ({}° bounds a 0 cell); moving = the leg's largest |reference velocity| > \
              {} rad/s; saturated = |u| within {} V of u_max = {} V or |u_unsat| beyond it; command power > {} Hz = \
              spectral power of u above {} Hz over its total (mean removed, Hann window over the segment).\n",
-            hiprehab::quality::PAPER_ZERO_BOUND_DEG,
-            hiprehab::quality::MOVING_REF_SPEED_RAD_S,
-            hiprehab::quality::SATURATION_EPS_V,
+            hiprehab_core::quality::PAPER_ZERO_BOUND_DEG,
+            hiprehab_core::quality::MOVING_REF_SPEED_RAD_S,
+            hiprehab_core::quality::SATURATION_EPS_V,
             a.config.u_max_v,
-            hiprehab::quality::HF_CUTOFF_HZ,
-            hiprehab::quality::HF_CUTOFF_HZ
+            hiprehab_core::quality::HF_CUTOFF_HZ,
+            hiprehab_core::quality::HF_CUTOFF_HZ
         )
         .unwrap();
 
@@ -494,7 +494,7 @@ impl Summary {
     pub fn quality_text(&self) -> String {
         let a = &self.analysis;
         let mut s = String::new();
-        writeln!(s, "control quality (hiprehab::quality)").unwrap();
+        writeln!(s, "control quality (hiprehab_core::quality)").unwrap();
         writeln!(
             s,
             "{:<14} {:<14} {:>9} {:>7} {:>6} {:>11} {:>7} {:>8} {:>7} {:>6}",

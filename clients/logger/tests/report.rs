@@ -1,7 +1,7 @@
 //! `report()` on a synthetic log made from the core's closed-loop Table-4 simulation (30°·sin(2πt)
 //! about X, Y, Z, two periods each, separated by holds), with a gap and a fault at the end:
 //! every figure is a real, non-trivial PNG (and SVG), the summary finds the three exercises and
-//! its Table-4 metrics equal those of `hiprehab::sim::motor_metrics` on the same records.
+//! its Table-4 metrics equal those of `hiprehab_core::sim::motor_metrics` on the same records.
 //!
 //! `HIPREHAB_LOGGER_TEST_OUT=DIR` keeps the rendered files in DIR for a look.
 
@@ -9,9 +9,9 @@
 
 use std::path::{Path, PathBuf};
 
-use hiprehab::config::Config;
-use hiprehab::kinematics::Leg;
-use hiprehab::sim::{table4, Record, Table4Motion};
+use hiprehab_core::config::Config;
+use hiprehab_core::kinematics::Leg;
+use hiprehab_core::sim::{table4, Record, Table4Motion};
 use hiprehab_log::mcap_io::{LogOptions, LogWriter};
 use hiprehab_log::summary::Summary;
 use hiprehab_shm::{fault, FaultBits, State, Telemetry};
@@ -267,13 +267,13 @@ fn report_renders_the_figures_and_the_table4_summary() {
     assert!(md.contains("tracking figure") && md.contains("| feedback age |"));
 }
 
-/// The summary's control-quality figures are `hiprehab::quality`'s on the same samples: per
+/// The summary's control-quality figures are `hiprehab_core::quality`'s on the same samples: per
 /// segment and motor the tracking figure (with the segment's period), its comparison with the
 /// paper's cell, saturation, RMS current while moving, HF power fraction and the largest I²t;
 /// per run the feedback-age percentiles (HdrHistogram, within its 0.1 %).
 #[test]
 fn summary_has_the_quality_figures_of_hiprehab_quality() {
-    use hiprehab::quality::{self, MotorSignals, PaperMotion};
+    use hiprehab_core::quality::{self, MotorSignals, PaperMotion};
     let tmp = tempfile::tempdir().unwrap();
     let (log, motions) = synthetic_log(tmp.path());
     let paths = hiprehab_log::report(&log, &out_dir(tmp.path(), "quality")).unwrap();
@@ -469,7 +469,7 @@ fn fuzzy_surface_heatmaps() {
     // the CSV `hiprehab fuzzy surface` prints, from the core's inference
     let n = 41;
     let mut csv = String::from("e,ec,u_kp,u_kd\n");
-    hiprehab::fuzzy::surface(n, |e, ec, kp, kd| {
+    hiprehab_core::fuzzy::surface(n, |e, ec, kp, kd| {
         csv.push_str(&format!("{e:.6},{ec:.6},{kp:.9},{kd:.9}\n"))
     });
     let csv_path = tmp.path().join("surface.csv");

@@ -6,7 +6,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context};
-use hiprehab::config::{Config, RtPolicy};
+use hiprehab_core::config::{Config, RtPolicy};
 use hiprehab_rt::{setup_realtime, Grid, RtAllocator};
 use hiprehab_shm::iceoryx2::port::listener::{Listener, ListenerWaitError};
 use hiprehab_shm::iceoryx2::port::notifier::Notifier;

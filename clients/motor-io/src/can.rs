@@ -59,7 +59,7 @@
 
 use std::os::fd::{AsRawFd, RawFd};
 
-use hiprehab::config::Config;
+use hiprehab_core::config::Config;
 use hiprehab_bus::budget::{
     check_can_budget, check_can_sample_lead, classic_frame_bits_unstuffed, BusLoad,
     DEFAULT_MAX_LOAD,
@@ -330,8 +330,8 @@ impl CanSettings {
                     .ok_or_else(|| format!("motor_io.node_ids: {id} is not 1..=127"))?;
             }
             let leg_index = usize::from(match leg {
-                hiprehab::kinematics::Leg::Right => hiprehab_shm::LEG_RIGHT,
-                hiprehab::kinematics::Leg::Left => hiprehab_shm::LEG_LEFT,
+                hiprehab_core::kinematics::Leg::Right => hiprehab_shm::LEG_RIGHT,
+                hiprehab_core::kinematics::Leg::Left => hiprehab_shm::LEG_LEFT,
             });
             buses.push(BusSpec {
                 iface,

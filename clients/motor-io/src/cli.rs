@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use clap::Parser;
-use hiprehab::config::RtPolicy;
+use hiprehab_core::config::RtPolicy;
 
 /// Which [`crate::MotorBackend`] to run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -51,7 +51,7 @@ impl BackendKind {
 #[command(name = "hiprehab-motor-io", version)]
 pub struct Args {
     /// Configuration file (sections robot.legs, plant, motor_io are used). Default: the search
-    /// order of every binary (`hiprehab::config::locate`: $HIPREHAB_CONFIG, the checkout's
+    /// order of every binary (`hiprehab_core::config::locate`: $HIPREHAB_CONFIG, the checkout's
     /// config/hiprehab.toml, /etc/hiprehab/hiprehab.toml).
     #[arg(long)]
     pub config: Option<PathBuf>,

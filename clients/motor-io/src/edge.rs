@@ -14,7 +14,7 @@
 //! Pure and allocation-free: [`EdgeLimits::apply`] works on plain data and the loop calls it
 //! for every command and every sample.
 
-use hiprehab::config::Config;
+use hiprehab_core::config::Config;
 use hiprehab_shm::{active_motor_slots, motor_fault, MotorFaultBits, MotorFeedback, MAX_MOTORS};
 
 use crate::command::{Drive, ValidatedCommand};

@@ -33,7 +33,7 @@
 //!
 //! Nothing here allocates; every method is O(motors).
 
-use hiprehab::config::Config;
+use hiprehab_core::config::Config;
 use hiprehab_shm::{
     active_motor_slots, motor_fault, motor_status, MotorCommand, MotorFeedback, MotorState,
     MAX_MOTORS,

@@ -16,7 +16,7 @@
 //!
 //! * [`backend`]: the [`MotorBackend`] trait (ros2_control style: `write` the command, `read`
 //!   the feedback), implemented by the three backends below.
-//! * [`sim`]: the `sim` backend: the core's [`hiprehab::plant::MotorPlant`], three per configured
+//! * [`sim`]: the `sim` backend: the core's [`hiprehab_core::plant::MotorPlant`], three per configured
 //!   leg, in-process, paced by real time (timing and drive model documented there).
 //! * [`serial`]: the `serial` backend: the MCU link of docs/PROTOCOL.md §3 (COBS, CRC-16, one
 //!   frame per cycle each way), bounded `ppoll` for the answer, byte budget checked at start.
@@ -33,7 +33,7 @@
 //! * [`engine`]: [`MotorIo`], the loop logic without I/O: validation, watchdog, feedback.
 //! * [`app`]: the process: config, iceoryx2 ports, the event loop, clean shutdown.
 //! * [`cli`]: the command line; `--rt require|degrade` takes the core's
-//!   [`RtPolicy`](hiprehab::config::RtPolicy), as `daemon.rt_policy` and hiprehabd's `--rt` do.
+//!   [`RtPolicy`](hiprehab_core::config::RtPolicy), as `daemon.rt_policy` and hiprehabd's `--rt` do.
 //!
 //! The real-time plumbing is the shared `hiprehab-rt` crate: `mlockall`, pinning and
 //! `SCHED_FIFO` with messages that name a missing right (`hiprehab_rt::setup_realtime`), and the
@@ -111,7 +111,7 @@ pub use link::FeedbackGate;
 pub use serial::SerialBackend;
 pub use sim::SimBackend;
 
-use hiprehab::kinematics::Leg;
+use hiprehab_core::kinematics::Leg;
 use hiprehab_shm::{LEG_LEFT, LEG_MASK_LEFT, LEG_MASK_RIGHT};
 
 /// `leg_mask` of the configured legs (`[robot] legs`).

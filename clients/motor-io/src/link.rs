@@ -240,7 +240,7 @@ pub fn add_wrapping(counter: &mut u32, n: u64) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use hiprehab::plant::PlantConfig;
+    use hiprehab_core::plant::PlantConfig;
 
     #[test]
     fn status_mapping() {

@@ -72,7 +72,7 @@
 
 use std::os::fd::{AsRawFd, RawFd};
 
-use hiprehab::config::Config;
+use hiprehab_core::config::Config;
 use hiprehab_bus::budget::{check_serial_budget, BusLoad, DEFAULT_MAX_LOAD};
 use hiprehab_bus::budget::{check_serial_sample_lead, UART_BITS_PER_BYTE};
 use hiprehab_bus::seq::{SeqClass, SequenceTracker};

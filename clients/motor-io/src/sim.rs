@@ -11,7 +11,7 @@
 //! the sample time is the read's), so the daemon computes on feedback of the same age as over a
 //! bus. Each sample steps the plants over the interval since the previous one *with the latest
 //! command's voltage*, i.e. from the previous sample on rather than from the command's arrival
-//! `lead + compute` later: the discrete timing of [`hiprehab::sim`] (measure → control → plant
+//! `lead + compute` later: the discrete timing of [`hiprehab_core::sim`] (measure → control → plant
 //! over one period → measure), so the daemon in the loop with this backend sees the same plant
 //! as the offline simulation; a bus adds the command's transport delay on top.
 //!
@@ -44,8 +44,8 @@
 //!   joint angle 0, as after homing) plus the drive bits above; fault bits none.
 //! * `supply_voltage_v` = the rated voltage; bus counters zero.
 
-use hiprehab::config::Config;
-use hiprehab::plant::{MotorPlant, PlantConfig, PlantConfigError};
+use hiprehab_core::config::Config;
+use hiprehab_core::plant::{MotorPlant, PlantConfig, PlantConfigError};
 use hiprehab_shm::{
     active_motor_slots, backend, motor_status, BusCounters, MotorFaultBits, MotorFeedback,
     MotorState, MAX_MOTORS,

@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use hiprehab::config::Config;
+use hiprehab_core::config::Config;
 use hiprehab_bus::can::{CanFrame, NodeId};
 use hiprehab_emulator::can_drives::CanDrives;
 use hiprehab_emulator::inject::{Injector, LinkFaults};

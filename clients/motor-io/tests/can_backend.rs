@@ -7,8 +7,8 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use hiprehab::config::Config;
-use hiprehab::kinematics::Leg;
+use hiprehab_core::config::Config;
+use hiprehab_core::kinematics::Leg;
 use hiprehab_bus::can::{
     decode, CanFrame, CanMessage, EmcyCode, Emergency, ErrorRegister, NodeId, NodeSet,
 };

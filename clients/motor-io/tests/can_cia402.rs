@@ -10,7 +10,7 @@ use std::collections::VecDeque;
 use std::rc::Rc;
 use std::time::Duration;
 
-use hiprehab::config::Config;
+use hiprehab_core::config::Config;
 use hiprehab_bus::can::{CanFrame, NodeId};
 use hiprehab_bus::cia402::{Controlword, LegRpdo, PowerState};
 use hiprehab_emulator::cia402::{drive_filters, Cia402Drives, Cia402Faults};

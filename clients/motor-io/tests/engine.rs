@@ -1,8 +1,8 @@
 //! The loop logic with the `sim` backend, on explicit time: motion direction per
 //! docs/CONVENTIONS.md, brake/disabled, saturation, the watchdog, invalid commands, two legs.
 
-use hiprehab::config::Config;
-use hiprehab::plant::PlantConfig;
+use hiprehab_core::config::Config;
+use hiprehab_core::plant::PlantConfig;
 use hiprehab_motor_io::{
     CommandError, Drive, EngineConfig, MotorBackend, MotorIo, SimBackend,
     DEFAULT_COMMAND_TIMEOUT_NS, DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS,

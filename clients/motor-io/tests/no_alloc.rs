@@ -1,7 +1,7 @@
 //! motor-io's per-cycle path never touches the heap: a counting global allocator proves it for
 //! the engine with the `sim` backend (valid, invalid and stale commands, the watchdog, shutdown).
 
-use hiprehab::plant::PlantConfig;
+use hiprehab_core::plant::PlantConfig;
 use hiprehab_motor_io::{EngineConfig, MotorIo, SimBackend};
 use hiprehab_rt::alloc_count::{self, CountingAllocator};
 use hiprehab_shm::{MotorCommand, MotorDrive, LEG_MASK_BOTH};

@@ -3,7 +3,7 @@
 //! pre-flight check against `[limits]` and the kinematics, pacing on an absolute grid,
 //! supervision by telemetry, the smooth stop on Ctrl-C and the re-entry after a stall
 //! (docs/SETPOINT_API.md §7). Only the motion is written here; its maths is core's
-//! (`hiprehab::trajectory`: `Sine`, the min-jerk `Envelope`).
+//! (`hiprehab_core::trajectory`: `Sine`, the min-jerk `Envelope`).
 //!
 //! A figure of eight — flexion α = 10°·sin(ωt), abduction β = 5°·sin(2ωt), ω = 2π·0.25 Hz,
 //! 3 cycles under 2 s min-jerk amplitude ramps — a motion a session file cannot express (its
@@ -14,7 +14,7 @@
 //! cargo run -p hiprehab-planner --example external_planner -- --check          # check only
 //! ```
 
-use hiprehab::trajectory::{Envelope, Sine};
+use hiprehab_core::trajectory::{Envelope, Sine};
 use hiprehab_planner::{custom, PoseSample};
 
 #[derive(Debug)]

@@ -15,8 +15,8 @@
 //! the configured limits). The first violation in time is reported with its time, segment,
 //! leg, axis, value and limit.
 
-use hiprehab::config::{Config, LimitError, LimitsConfig};
-use hiprehab::kinematics::{IkError, Leg, Mechanism, Pose};
+use hiprehab_core::config::{Config, LimitError, LimitsConfig};
+use hiprehab_core::kinematics::{IkError, Leg, Mechanism, Pose};
 use serde::Serialize;
 
 use crate::motion::AXIS_NAMES;
@@ -841,7 +841,7 @@ mod tests {
     #[test]
     fn velocity_and_position_steps_at_seams_are_caught() {
         use crate::motion::{Component, Periodic};
-        use hiprehab::trajectory::{Axis, Sine};
+        use hiprehab_core::trajectory::{Axis, Sine};
         // A "sine" built without ramps starts with a 188°/s velocity step: the session parser
         // refuses that, the check refuses it too if it is built directly.
         let mut s = Session::from_toml_str(&sine("x", 30.0, 1.0, ""), "t", Path::new(".")).unwrap();

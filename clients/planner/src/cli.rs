@@ -4,7 +4,7 @@
 
 use std::io::IsTerminal;
 
-use hiprehab::config::Config;
+use hiprehab_core::config::Config;
 
 use crate::stream::exit_code;
 use crate::{signal, validate_rate, Checker, Plan, RunOptions, Session, Streamer};

@@ -17,7 +17,7 @@
 //!   and **re-entry** after a stall ([`crate::Plan::reentry`]: re-approach, clock ramp, the rest).
 //!
 //! ```no_run
-//! use hiprehab::trajectory::{Envelope, Sine};
+//! use hiprehab_core::trajectory::{Envelope, Sine};
 //! use hiprehab_planner::{custom, PoseSample};
 //!
 //! /// 10° flexion at 0.25 Hz, 3 cycles, 2 s min-jerk ramps (core's `Envelope`).
@@ -52,7 +52,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use clap::Parser;
-use hiprehab::config::Config;
+use hiprehab_core::config::Config;
 
 use crate::motion::PoseSample;
 use crate::session::{Exercise, ExerciseKind, Session, SessionOptions};
@@ -241,8 +241,8 @@ pub fn run_main<T: Trajectory + 'static>(name: &str, trajectory: T) -> i32 {
 mod tests {
     use super::*;
     use crate::{Checker, Plan};
-    use hiprehab::kinematics::Leg;
-    use hiprehab::trajectory::{Envelope, Sine};
+    use hiprehab_core::kinematics::Leg;
+    use hiprehab_core::trajectory::{Envelope, Sine};
 
     #[derive(Debug)]
     struct Flexion {

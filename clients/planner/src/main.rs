@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use clap::{ArgGroup, Parser};
-use hiprehab::config::Config;
+use hiprehab_core::config::Config;
 use hiprehab_planner::cli::{fail, run_session, RunArgs};
 use hiprehab_planner::stream::exit_code;
 use hiprehab_planner::Session;
@@ -17,7 +17,7 @@ const PROGRAM: &str = "hiprehab-planner";
 #[command(group(ArgGroup::new("source").required(true).args(["session", "exercise"])))]
 struct Args {
     /// The daemon's configuration (legs, geometry, limits). Default: the search order of every
-    /// binary (`hiprehab::config::locate`: $HIPREHAB_CONFIG, the checkout's config/hiprehab.toml,
+    /// binary (`hiprehab_core::config::locate`: $HIPREHAB_CONFIG, the checkout's config/hiprehab.toml,
     /// /etc/hiprehab/hiprehab.toml).
     #[arg(long)]
     config: Option<PathBuf>,

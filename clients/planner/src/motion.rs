@@ -5,7 +5,7 @@
 //! ends of a cubic spline), so primitives can be chained without a velocity step. Angles in rad,
 //! time in s; conventions of `docs/CONVENTIONS.md` (pose = Z-Y-X Euler angles of the strap).
 
-use hiprehab::trajectory::{min_jerk, Axis, Envelope, Sine};
+use hiprehab_core::trajectory::{min_jerk, Axis, Envelope, Sine};
 
 use crate::waypoints::Waypoints;
 

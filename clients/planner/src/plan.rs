@@ -10,8 +10,8 @@
 
 use std::sync::Arc;
 
-use hiprehab::kinematics::Leg;
-use hiprehab::trajectory::min_jerk;
+use hiprehab_core::kinematics::Leg;
+use hiprehab_core::trajectory::min_jerk;
 use hiprehab_shm::{LEG_LEFT, LEG_RIGHT, MAX_LEGS};
 
 use crate::motion::{Hold, MinJerkMove, Motion, PoseSample};
@@ -791,7 +791,7 @@ center_deg = [0, -5, 0]
         }
         assert!((re.plan.duration_s() - (base.duration_s() + shift)).abs() < 1e-9);
         assert_continuous(&re.plan);
-        let cfg = hiprehab::config::Config::default();
+        let cfg = hiprehab_core::config::Config::default();
         crate::check::Checker::new(&cfg, 1000.0)
             .check(&re.plan)
             .expect("a re-entry stays within the limits");

@@ -7,7 +7,7 @@
 use std::f64::consts::FRAC_PI_2;
 use std::path::{Path, PathBuf};
 
-use hiprehab::trajectory::{Axis, Sine};
+use hiprehab_core::trajectory::{Axis, Sine};
 use serde::{Deserialize, Serialize};
 
 use crate::motion::{Component, Hold, Motion, Periodic};

@@ -27,7 +27,7 @@
 use std::io::{IsTerminal, Write};
 use std::sync::Arc;
 
-use hiprehab::config::Config;
+use hiprehab_core::config::Config;
 use hiprehab_shm::codes::join_names;
 use hiprehab_shm::iceoryx2::port::publisher::PublisherCreateError;
 use hiprehab_shm::iceoryx2::prelude::*;

@@ -25,7 +25,7 @@
 
 use std::path::Path;
 
-use hiprehab::trajectory::min_jerk;
+use hiprehab_core::trajectory::min_jerk;
 use serde::{Deserialize, Serialize};
 
 use crate::motion::PoseSample;

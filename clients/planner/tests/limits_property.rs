@@ -2,9 +2,9 @@
 //! sampled finer than the check and at other times (random offset, 7× the setpoint rate), and
 //! a smooth stop at any time stays within them too.
 
-use hiprehab::config::Config;
-use hiprehab::kinematics::{Leg, Mechanism, Pose};
-use hiprehab::trajectory::{Axis, Sine};
+use hiprehab_core::config::Config;
+use hiprehab_core::kinematics::{Leg, Mechanism, Pose};
+use hiprehab_core::trajectory::{Axis, Sine};
 use hiprehab_planner::motion::{Component, Periodic};
 use hiprehab_planner::plan::{leg_index, StopRamp, STOP_DURATIONS_S};
 use hiprehab_planner::session::{Exercise, ExerciseKind, LegFrame, SessionOptions};

@@ -10,7 +10,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::*;
-use hiprehab::kinematics::Leg;
+use hiprehab_core::kinematics::Leg;
 use hiprehab_planner::{Plan, Session};
 use hiprehab_shm::testing::TestDomain;
 use hiprehab_shm::LEG_MASK_RIGHT;

@@ -7,7 +7,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use common::*;
-use hiprehab::kinematics::Leg;
+use hiprehab_core::kinematics::Leg;
 use hiprehab_planner::{Checker, Plan, Session};
 use hiprehab_shm::testing::TestDomain;
 use hiprehab_shm::{fault, qos, State, Telemetry, LEG_MASK_RIGHT};
@@ -39,7 +39,7 @@ fn publishes_exactly_the_checked_plan() {
     let session = Session::from_quick(&[spec.into()], Path::new(".")).unwrap();
     let plan = Plan::build(&session, &[Leg::Right], Some([[0.0; 3]; 2]));
     let n =
-        Checker::new(&hiprehab::config::Config::default(), 500.0).setpoint_count(plan.duration_s());
+        Checker::new(&hiprehab_core::config::Config::default(), 500.0).setpoint_count(plan.duration_s());
     assert_eq!(n, 751); // 1.5 s at 500 Hz, both ends
     assert_well_formed(&rx, LEG_MASK_RIGHT);
     assert_eq!(

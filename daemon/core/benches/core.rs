@@ -3,10 +3,10 @@
 //! (IK + 3 fuzzy PD + warm FK) ≤ 3 µs. Run: `cargo bench -p hiprehab-core --bench core`.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use hiprehab::controller::{ControllerConfig, MotorController};
-use hiprehab::fuzzy;
-use hiprehab::kinematics::{FkMethod, GeometryConfig, Leg, Mechanism, Pose};
-use hiprehab::plant::{MotorPlant, PlantConfig};
+use hiprehab_core::controller::{ControllerConfig, MotorController};
+use hiprehab_core::fuzzy;
+use hiprehab_core::kinematics::{FkMethod, GeometryConfig, Leg, Mechanism, Pose};
+use hiprehab_core::plant::{MotorPlant, PlantConfig};
 use std::hint::black_box;
 
 fn benches(c: &mut Criterion) {

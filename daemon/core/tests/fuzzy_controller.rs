@@ -1,9 +1,9 @@
 //! Public-API tests of the fuzzy engine and the per-motor controller.
 
-use hiprehab::controller::{
+use hiprehab_core::controller::{
     ControlMode, ControlOutput, ControllerConfig, ControllerConfigError, MotorController,
 };
-use hiprehab::fuzzy::{self, RuleTable, Term, KD_RULES, KP_RULES};
+use hiprehab_core::fuzzy::{self, RuleTable, Term, KD_RULES, KP_RULES};
 
 // ---------------------------------------------------------------------------------------------
 // Fuzzy engine

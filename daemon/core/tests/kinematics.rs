@@ -1,6 +1,6 @@
 //! Kinematics properties: IK→FK round trips, weak coupling, symmetry, the paper's closed form.
 
-use hiprehab::kinematics::{ik_paper_eq6, FkMethod, GeometryConfig, Leg, Mechanism, Pose};
+use hiprehab_core::kinematics::{ik_paper_eq6, FkMethod, GeometryConfig, Leg, Mechanism, Pose};
 use proptest::prelude::*;
 
 fn mech(leg: Leg) -> Mechanism {

@@ -1,10 +1,10 @@
 //! The control core never touches the heap in its cycle functions: a counting global allocator
 //! proves it for IK, FK (Newton and Broyden), fuzzy inference, the controller and the plant.
 
-use hiprehab::controller::{ControlMode, ControllerConfig, MotorController};
-use hiprehab::fuzzy;
-use hiprehab::kinematics::{FkMethod, GeometryConfig, Leg, Mechanism, Pose};
-use hiprehab::plant::{MotorPlant, PlantConfig};
+use hiprehab_core::controller::{ControlMode, ControllerConfig, MotorController};
+use hiprehab_core::fuzzy;
+use hiprehab_core::kinematics::{FkMethod, GeometryConfig, Leg, Mechanism, Pose};
+use hiprehab_core::plant::{MotorPlant, PlantConfig};
 use hiprehab_rt::alloc_count::{self, CountingAllocator};
 
 /// Counts the allocations of the calling thread only (the test harness's own threads allocate

@@ -1,8 +1,8 @@
-//! Tests of the geared DC motor plant (`hiprehab::plant`).
+//! Tests of the geared DC motor plant (`hiprehab_core::plant`).
 
 use core::f64::consts::TAU;
 
-use hiprehab::plant::{
+use hiprehab_core::plant::{
     counts_to_joint_rad, joint_rad_to_counts, MotorPlant, PlantConfig, PlantConfigError, MAX_STEP_S,
 };
 use proptest::prelude::*;

@@ -4,13 +4,13 @@
 //! - the literal preset is the limit cycle the loop analysis predicts, and these figures show it;
 //! - Fig. 9/10: the fuzzy adaptation beats plain PD with the same gains, in both presets.
 
-use hiprehab::analysis::LoopTiming;
-use hiprehab::config::Config;
-use hiprehab::controller::ControllerConfig;
-use hiprehab::kinematics::Leg;
-use hiprehab::quality::{compare_deg, PaperMotion};
-use hiprehab::sim;
-use hiprehab::trajectory::{Axis, Sine};
+use hiprehab_core::analysis::LoopTiming;
+use hiprehab_core::config::Config;
+use hiprehab_core::controller::ControllerConfig;
+use hiprehab_core::kinematics::Leg;
+use hiprehab_core::quality::{compare_deg, PaperMotion};
+use hiprehab_core::sim;
+use hiprehab_core::trajectory::{Axis, Sine};
 
 /// Table 4's motion period, s.
 const PERIOD_S: f64 = 1.0;

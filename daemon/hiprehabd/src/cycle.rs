@@ -14,11 +14,11 @@
 
 use crate::setpoint::{SetpointReject, Shaper, ShaperParams};
 use crate::supervisor::{Refusal, Supervisor};
-use hiprehab::config::Config;
-use hiprehab::controller::{reference_at_sample, FeedForward, MotorController, StepInput};
-use hiprehab::kinematics::{FkMethod, Leg, Mechanism, Pose};
-use hiprehab::plant::PlantConfig;
-use hiprehab::thermal::{self, ThermalParams, ThermalState, ThermalStatus};
+use hiprehab_core::config::Config;
+use hiprehab_core::controller::{reference_at_sample, FeedForward, MotorController, StepInput};
+use hiprehab_core::kinematics::{FkMethod, Leg, Mechanism, Pose};
+use hiprehab_core::plant::PlantConfig;
+use hiprehab_core::thermal::{self, ThermalParams, ThermalState, ThermalStatus};
 use hiprehab_shm::{
     fault, motor_count_for_mask, motor_fault, warning, ControlCommand, Counters, FaultBits,
     MotorCommand, MotorDrive, MotorFaultBits, MotorFeedback, PoseSetpoint, State, Telemetry,
@@ -149,11 +149,11 @@ pub struct Cycle {
     fk_iter: [u32; MAX_LEGS],
     fk_cond: [f64; MAX_LEGS],
     refs: [(f64, f64); MAX_MOTORS],
-    outs: [hiprehab::controller::ControlOutput; MAX_MOTORS],
+    outs: [hiprehab_core::controller::ControlOutput; MAX_MOTORS],
     /// Model feed-forward per motor slot (reference acceleration by difference, plant model).
     ffs: [FeedForward; MAX_MOTORS],
     /// The leg's gravity model of the feed-forward (`[gravity]`, None = off).
-    gravity: Option<hiprehab::gravity::LegGravity>,
+    gravity: Option<hiprehab_core::gravity::LegGravity>,
     motor_io_alive: bool,
     // thermal protection (docs/THERMAL.md): one I²t estimator per motor slot, run every cycle in
     // every state, never reset by reset/enable.

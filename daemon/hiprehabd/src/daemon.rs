@@ -13,7 +13,7 @@
 use crate::cycle::{Cycle, RequestOutcome};
 use crate::timing::{Histograms, TimingSample};
 use anyhow::{bail, Context, Result};
-use hiprehab::config::{Config, RtPolicy};
+use hiprehab_core::config::{Config, RtPolicy};
 use hiprehab_rt::{self as rt, Grid, RtAllocator};
 use hiprehab_shm::iceoryx2::node::NodeView;
 use hiprehab_shm::iceoryx2::prelude::*;

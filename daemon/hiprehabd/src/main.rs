@@ -1,7 +1,7 @@
 //! `hiprehabd` — thin binary over the `hiprehabd` library.
 
 use clap::Parser;
-use hiprehab::config::{Config, RtPolicy};
+use hiprehab_core::config::{Config, RtPolicy};
 use hiprehab_rt::RtAllocator;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -13,7 +13,7 @@ static ALLOC: RtAllocator = RtAllocator;
 #[derive(Parser, Debug)]
 #[command(name = "hiprehabd", version, about)]
 struct Args {
-    /// Configuration file. Default: the search order of every binary (`hiprehab::config::locate`:
+    /// Configuration file. Default: the search order of every binary (`hiprehab_core::config::locate`:
     /// $HIPREHAB_CONFIG, the checkout's config/hiprehab.toml, /etc/hiprehab/hiprehab.toml).
     #[arg(long)]
     config: Option<PathBuf>,

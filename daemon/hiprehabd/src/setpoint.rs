@@ -17,7 +17,7 @@
 //!
 //! Pure code over plain data: no I/O, no allocation, no clock reads (time comes in as arguments).
 
-use hiprehab::config::LimitsConfig;
+use hiprehab_core::config::LimitsConfig;
 
 /// Why a setpoint was rejected (counted; never moves a motor).
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]

@@ -1,9 +1,9 @@
 //! The control cycle over plain data, with the core's plant standing in for motor-io: tracking,
 //! state transitions, watchdogs, rejected setpoints, and zero heap allocations per cycle.
 
-use hiprehab::config::Config;
-use hiprehab::kinematics::{GeometryConfig, Leg, Mechanism, Pose};
-use hiprehab::plant::MotorPlant;
+use hiprehab_core::config::Config;
+use hiprehab_core::kinematics::{GeometryConfig, Leg, Mechanism, Pose};
+use hiprehab_core::plant::MotorPlant;
 use hiprehab_rt::alloc_count::{self, CountingAllocator};
 use hiprehab_shm::{
     fault, ControlCommand, MotorCommand, MotorFaultBits, MotorFeedback, MotorMode, PoseSetpoint,
@@ -559,7 +559,7 @@ impl BlockedLeg {
 /// 1° of error saturates the command whatever the controller's tuning.
 fn thermal_config(tau_s: f64, trip_rise_frac: f64) -> Config {
     let mut cfg = Config::default();
-    cfg.controller.mode = hiprehab::controller::ControlMode::Pd;
+    cfg.controller.mode = hiprehab_core::controller::ControlMode::Pd;
     cfg.controller.kp0_v_per_rad = 2200.0;
     cfg.thermal.winding_time_constant_s = tau_s;
     cfg.thermal.trip_rise_frac = trip_rise_frac;

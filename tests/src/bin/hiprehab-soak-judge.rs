@@ -326,7 +326,7 @@ fn main() {
         eprintln!("hiprehab-soak-judge: {what}");
         std::process::exit(2)
     };
-    let cfg = hiprehab::config::Config::load(&args.config)
+    let cfg = hiprehab_core::config::Config::load(&args.config)
         .unwrap_or_else(|e| bad(format!("{}: {e}", args.config.display())));
     let period_ns = (cfg.robot.period_s * 1e9).round() as u64;
     // a witness that could not run (cyclictest needs SCHED_FIFO) matters only if there is a fault
