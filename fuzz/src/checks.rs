@@ -349,9 +349,10 @@ fn check_accepted(cfg: &hiprehab_core::config::Config) {
 /// spliced into the shipped config; the first byte `0xff` instead feeds the rest as raw text.
 pub fn config_toml(data: &[u8]) {
     if data.first() == Some(&0xff) {
-        if let Ok(cfg) =
-            hiprehab_core::config::Config::from_toml_str(&String::from_utf8_lossy(&data[1..]), "fuzz")
-        {
+        if let Ok(cfg) = hiprehab_core::config::Config::from_toml_str(
+            &String::from_utf8_lossy(&data[1..]),
+            "fuzz",
+        ) {
             check_accepted(&cfg);
         }
         return;

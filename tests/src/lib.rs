@@ -56,7 +56,7 @@ pub fn repo_root() -> PathBuf {
 pub fn test_config() -> Config {
     let mut cfg = Config::load(&repo_root().join("config/hiprehab.toml")).expect("shipped config");
     assert_eq!(
-        (cfg.robot.period_s * 1e9).round() as u64,
+        cfg.robot.period_ns(),
         PERIOD_NS,
         "the shipped period is the tests' PERIOD_NS"
     );

@@ -298,7 +298,9 @@ impl TrackingJudge {
             period_ns,
             spike_check: true,
             max_setpoint_age_ns: 2 * period_ns + SETPOINT_AGE_MARGIN_NS,
-            stale_setpoint_age_ns: (hiprehab_core::config::Config::default().daemon.setpoint_hold_s
+            stale_setpoint_age_ns: (hiprehab_core::config::Config::default()
+                .daemon
+                .setpoint_hold_s
                 * 1e9) as u64,
             stale: false,
             judge_from_ns: None,
@@ -408,7 +410,8 @@ impl TrackingJudge {
         }
         let judged = t.cycle >= self.quiet_from_cycle;
         let v = [0, 1, 2].map(|j| t.motors[j].ref_vel_rad_s);
-        let moving = hiprehab_core::quality::is_moving(hiprehab_core::quality::motion_ref_speed_rad_s(&v));
+        let moving =
+            hiprehab_core::quality::is_moving(hiprehab_core::quality::motion_ref_speed_rad_s(&v));
         self.errs.push((judged, e, fk));
         self.cmds.push((
             t.cycle,

@@ -40,15 +40,7 @@ pub fn check(path: &Path) -> Result<Vec<String>, String> {
     } else {
         format!("no `version` key: read as version 1 (add `version = {CONFIG_VERSION}`)")
     });
-    let legs: Vec<&str> = cfg
-        .robot
-        .legs
-        .iter()
-        .map(|l| match l {
-            hiprehab_core::kinematics::Leg::Right => "right",
-            hiprehab_core::kinematics::Leg::Left => "left",
-        })
-        .collect();
+    let legs: Vec<&str> = cfg.robot.legs.iter().map(|l| l.name()).collect();
     out.push(format!(
         "robot: legs {}, period {} s; every key within its bounds; kinematics fit over the {}³ grid of the range of motion",
         legs.join("+"),

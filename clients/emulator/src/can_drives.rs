@@ -369,8 +369,8 @@ mod tests {
     use super::*;
     use crate::inject::LinkFaults;
     use crate::rig::{Guarding, MotorFaults};
-    use hiprehab_core::config::Config;
     use hiprehab_bus::can::{decode, CanCommand, Nmt};
+    use hiprehab_core::config::Config;
 
     const MS: u64 = 1_000_000;
 

@@ -1235,10 +1235,10 @@ mod tests {
     use super::*;
     use crate::inject::LinkFaults;
     use crate::rig::{Guarding, MotorFaults};
-    use hiprehab_core::config::Config;
     use hiprehab_bus::can::Nmt;
     use hiprehab_bus::canopen::{SdoClient, SdoError, SdoStep};
     use hiprehab_bus::cia402::{boot_writes, BootConfig, DriveTpdo1, LegRpdo};
+    use hiprehab_core::config::Config;
 
     const MS: u64 = 1_000_000;
 

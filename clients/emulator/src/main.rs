@@ -14,7 +14,9 @@ fn main() -> ExitCode {
         Err(e) => {
             eprintln!("hiprehab-emulator: error: {e:#}");
             // a configuration it refuses: the exit code of every hiprehab process for one
-            if e.chain().any(|c| c.is::<hiprehab_core::config::ConfigError>()) {
+            if e.chain()
+                .any(|c| c.is::<hiprehab_core::config::ConfigError>())
+            {
                 ExitCode::from(hiprehab_core::config::EXIT_CONFIG_INVALID as u8)
             } else {
                 ExitCode::FAILURE

@@ -45,12 +45,12 @@
 //! only once the winding is back below the limit. The daemon's I²t trip (at the rated rise,
 //! [`WINDING_RATED_C`]) must act first: the exit summary gives each motor's hottest winding.
 
-use hiprehab_core::config::Config;
-use hiprehab_core::kinematics::{FkMethod, Leg, Mechanism};
-use hiprehab_core::plant::{MotorPlant, PlantConfig, PlantConfigError};
 use hiprehab_bus::can::{EmcyCode, COMMAND_TIMEOUT_MS};
 use hiprehab_bus::units::{amps_to_ma, counts_to_wire, mv_to_volts};
 use hiprehab_bus::{DriveMode, DriveStatus, MotorCommand, MotorFeedback};
+use hiprehab_core::config::Config;
+use hiprehab_core::kinematics::{FkMethod, Leg, Mechanism};
+use hiprehab_core::plant::{MotorPlant, PlantConfig, PlantConfigError};
 
 use crate::gravity::{LegGravity, LegLoad};
 

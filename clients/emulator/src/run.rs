@@ -13,8 +13,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use anyhow::{anyhow, bail, Context};
-use hiprehab_core::config::Config;
 use hiprehab_bus::can::{CanFrame, NodeId};
+use hiprehab_core::config::Config;
 
 use crate::can_drives::{CanDriveStats, CanDrives};
 use crate::cia402::{Cia402Drives, Cia402Faults};

@@ -212,9 +212,9 @@ mod tests {
     use super::*;
     use crate::inject::LinkFaults;
     use crate::rig::{Guarding, MotorFaults};
-    use hiprehab_core::config::Config;
     use hiprehab_bus::serial::{SerialCommand, SerialSampleRequest};
     use hiprehab_bus::MotorCommand;
+    use hiprehab_core::config::Config;
 
     fn setup() -> (Rig, Injector, SerialMcu) {
         let rig = Rig::from_config(

@@ -1499,7 +1499,8 @@ pub fn plot_sim_fig9(
         .fold(1e-3, f64::max);
     let x_range = (0.0, t_end);
     let m = motor;
-    let line = |recs: &[hiprehab_core::sim::Record], y: &dyn Fn(&hiprehab_core::sim::Record) -> f64| {
+    let line = |recs: &[hiprehab_core::sim::Record],
+                y: &dyn Fn(&hiprehab_core::sim::Record) -> f64| {
         let t: Vec<f64> = recs.iter().map(|r| r.t_s).collect();
         envelope(&t, &[0, recs.len()], |i| y(&recs[i]))
     };

@@ -28,11 +28,11 @@ use crate::cli::{Args, BackendKind};
 use crate::edge::EdgeLimits;
 use crate::engine::{EngineConfig, MotorIo, Stats, DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS};
 use crate::estop_input;
+use crate::legs_text;
 use crate::link::FeedbackGate;
 use crate::serial::{SerialBackend, SerialSettings};
 use crate::sim::SimBackend;
 use crate::source::{self, SourceGate};
-use crate::{leg_mask_of, legs_text};
 
 /// iceoryx2 node name of motor-io.
 pub const NODE_NAME: &str = "hiprehab-motor-io";
@@ -345,7 +345,7 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
             )
         })?,
     };
-    let period_ns = (config.robot.period_s * 1e9).round() as u64;
+    let period_ns = config.robot.period_ns();
     let command_timeout_ns = args.command_timeout_ms * 1_000_000;
     if command_timeout_ns < 2 * period_ns {
         bail!(
@@ -355,7 +355,7 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
         );
     }
     let engine_cfg = EngineConfig {
-        leg_mask: leg_mask_of(&config.robot.legs),
+        leg_mask: config.robot.leg_mask(),
         command_timeout_ns,
         timeout_feedback_period_ns: DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS,
         edge: EdgeLimits::from_config(&config),
@@ -416,7 +416,7 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
 /// grid (both [`Grid::aligned`] on `CLOCK_MONOTONIC`, docs/PROTOCOL.md §7), the first after
 /// `now_ns`.
 pub fn sample_grid(config: &Config, now_ns: u64) -> Grid {
-    let period_ns = (config.robot.period_s * 1e9).round() as u64;
+    let period_ns = config.robot.period_ns();
     let lead_ns = u64::from(config.motor_io.sample_lead_us) * 1000;
     Grid::aligned(period_ns, period_ns - lead_ns % period_ns, now_ns)
 }

@@ -59,7 +59,6 @@
 
 use std::os::fd::{AsRawFd, RawFd};
 
-use hiprehab_core::config::Config;
 use hiprehab_bus::budget::{
     check_can_budget, check_can_sample_lead, classic_frame_bits_unstuffed, BusLoad,
     DEFAULT_MAX_LOAD,
@@ -69,6 +68,7 @@ use hiprehab_bus::can::{
     NodeSet, COB_EMCY, COB_HEARTBEAT, COB_TPDO1, COB_TPDO2, HEARTBEAT_PERIOD_MS, SYNC_DLC,
 };
 use hiprehab_bus::{DriveStatus, MotorCommand};
+use hiprehab_core::config::Config;
 use hiprehab_shm::{
     backend, motor_fault, BusCounters, MotorFaultBits, MotorFeedback, MAX_MOTORS, MOTORS_PER_LEG,
 };
@@ -329,17 +329,13 @@ impl CanSettings {
                 nodes[k] = NodeId::new(id)
                     .ok_or_else(|| format!("motor_io.node_ids: {id} is not 1..=127"))?;
             }
-            let leg_index = usize::from(match leg {
-                hiprehab_core::kinematics::Leg::Right => hiprehab_shm::LEG_RIGHT,
-                hiprehab_core::kinematics::Leg::Left => hiprehab_shm::LEG_LEFT,
-            });
             buses.push(BusSpec {
                 iface,
                 nodes,
-                first_slot: leg_index * MOTORS_PER_LEG,
+                first_slot: leg.index() * MOTORS_PER_LEG,
             });
         }
-        let period_ns = (config.robot.period_s * 1e9).round() as u64;
+        let period_ns = config.robot.period_ns();
         Ok(Self {
             buses,
             bitrate_bps: config.motor_io.can_bitrate_bps,

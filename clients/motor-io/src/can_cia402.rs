@@ -64,8 +64,6 @@
 //! drive of the leg is latched as having left Operation enabled — the `can` backend's §2.8
 //! guarding recovery, at most once per [`RECOVERY_PERIOD_NS`].
 
-use hiprehab_core::config::Config;
-use hiprehab_core::plant::PlantConfig;
 use hiprehab_bus::budget::{check_can_sample_lead, check_cia402_budget, BusLoad, DEFAULT_MAX_LOAD};
 use hiprehab_bus::can::{
     CanFrame, CanMessage, EmcyCode, Heartbeat, Nmt, NmtCommand, NmtState, NodeId,
@@ -78,6 +76,8 @@ use hiprehab_bus::cia402::{
     OBJ_RATED_TORQUE,
 };
 use hiprehab_bus::DriveStatus;
+use hiprehab_core::config::Config;
+use hiprehab_core::plant::PlantConfig;
 use hiprehab_shm::{
     backend, motor_fault, BusCounters, MotorFaultBits, MotorFeedback, MOTORS_PER_LEG,
 };

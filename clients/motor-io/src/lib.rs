@@ -111,18 +111,7 @@ pub use link::FeedbackGate;
 pub use serial::SerialBackend;
 pub use sim::SimBackend;
 
-use hiprehab_core::kinematics::Leg;
 use hiprehab_shm::{LEG_LEFT, LEG_MASK_LEFT, LEG_MASK_RIGHT};
-
-/// `leg_mask` of the configured legs (`[robot] legs`).
-pub fn leg_mask_of(legs: &[Leg]) -> u8 {
-    legs.iter().fold(0, |m, leg| {
-        m | match leg {
-            Leg::Right => LEG_MASK_RIGHT,
-            Leg::Left => LEG_MASK_LEFT,
-        }
-    })
-}
 
 /// `"right"`, `"left"` or `"right+left"`.
 pub fn legs_text(leg_mask: u8) -> &'static str {

@@ -72,7 +72,6 @@
 
 use std::os::fd::{AsRawFd, RawFd};
 
-use hiprehab_core::config::Config;
 use hiprehab_bus::budget::{check_serial_budget, BusLoad, DEFAULT_MAX_LOAD};
 use hiprehab_bus::budget::{check_serial_sample_lead, UART_BITS_PER_BYTE};
 use hiprehab_bus::seq::{SeqClass, SequenceTracker};
@@ -81,13 +80,13 @@ use hiprehab_bus::serial::{
     SerialSampleRequest, SERIAL_MAX_WIRE_LEN,
 };
 use hiprehab_bus::MotorCommand;
+use hiprehab_core::config::Config;
 use hiprehab_shm::{
     active_motor_slots, backend, motor_count_for_mask, BusCounters, MotorFeedback, MAX_MOTORS,
 };
 
 use crate::backend::{BackendError, MotorBackend};
 use crate::command::ValidatedCommand;
-use crate::leg_mask_of;
 use crate::link::{add_wrapping, FeedbackGate, MotorLink};
 use crate::units::DriveUnits;
 
@@ -132,11 +131,11 @@ impl SerialSettings {
     /// the link timeout = `daemon.feedback_timeout_cycles` × `robot.period_s`), with the
     /// command-line overrides; the reopen period is [`DEFAULT_REOPEN_PERIOD_NS`].
     pub fn from_config(config: &Config, device: Option<&str>, baud: Option<u32>) -> Self {
-        let period_ns = (config.robot.period_s * 1e9).round() as u64;
+        let period_ns = config.robot.period_ns();
         Self {
             device: device.map_or_else(|| config.motor_io.serial_device.clone(), str::to_string),
             baud: baud.unwrap_or(config.motor_io.serial_baud),
-            leg_mask: leg_mask_of(&config.robot.legs),
+            leg_mask: config.robot.leg_mask(),
             period_s: config.robot.period_s,
             feedback_timeout_ns: (config.motor_io.feedback_timeout_s * 1e9).round() as u64,
             sample_lead_us: config.motor_io.sample_lead_us,

@@ -53,7 +53,6 @@ use hiprehab_shm::{
 
 use crate::backend::{BackendError, MotorBackend};
 use crate::command::{Drive, ValidatedCommand};
-use crate::leg_mask_of;
 
 /// Default largest plant step per read, ns (10 ms; see the module documentation).
 pub const DEFAULT_MAX_STEP_NS: u64 = 10_000_000;
@@ -83,7 +82,7 @@ pub struct SimBackend {
 impl SimBackend {
     /// Plants for the legs of `config.robot.legs` with `config.plant`.
     pub fn from_config(config: &Config) -> Result<Self, PlantConfigError> {
-        Self::new(leg_mask_of(&config.robot.legs), config.plant)
+        Self::new(config.robot.leg_mask(), config.plant)
     }
 
     /// Plants with `plant` for the legs of `leg_mask` (slots `leg * 3 + joint`), all at joint

@@ -4,9 +4,9 @@
 //! [`hiprehab_bus::units`], shared with the emulator), and a [`Drive`] → wire [`MotorCommand`]
 //! with the rated-voltage clamp.
 
-use hiprehab_core::plant::{counts_to_joint_rad, joint_rad_to_counts, PlantConfig};
 use hiprehab_bus::units::{ma_to_amps, mv_to_volts, volts_to_mv};
 use hiprehab_bus::MotorCommand;
+use hiprehab_core::plant::{counts_to_joint_rad, joint_rad_to_counts, PlantConfig};
 
 use crate::command::Drive;
 

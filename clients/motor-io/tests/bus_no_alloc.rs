@@ -9,8 +9,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use hiprehab_core::config::Config;
 use hiprehab_bus::can::{CanFrame, NodeId};
+use hiprehab_core::config::Config;
 use hiprehab_emulator::can_drives::CanDrives;
 use hiprehab_emulator::inject::{Injector, LinkFaults};
 use hiprehab_emulator::rig::{Guarding, MotorFaults, Rig};

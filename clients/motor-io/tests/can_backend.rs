@@ -7,12 +7,12 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use hiprehab_core::config::Config;
-use hiprehab_core::kinematics::Leg;
 use hiprehab_bus::can::{
     decode, CanFrame, CanMessage, EmcyCode, Emergency, ErrorRegister, NodeId, NodeSet,
 };
 use hiprehab_bus::DriveMode;
+use hiprehab_core::config::Config;
+use hiprehab_core::kinematics::Leg;
 use hiprehab_emulator::can_drives::CanDrives;
 use hiprehab_emulator::inject::{Injector, LinkFaults};
 use hiprehab_emulator::rig::{Guarding, MotorFaults, Rig};

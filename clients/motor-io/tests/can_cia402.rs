@@ -10,9 +10,9 @@ use std::collections::VecDeque;
 use std::rc::Rc;
 use std::time::Duration;
 
-use hiprehab_core::config::Config;
 use hiprehab_bus::can::{CanFrame, NodeId};
 use hiprehab_bus::cia402::{Controlword, LegRpdo, PowerState};
+use hiprehab_core::config::Config;
 use hiprehab_emulator::cia402::{drive_filters, Cia402Drives, Cia402Faults};
 use hiprehab_emulator::inject::{Injector, LinkFaults};
 use hiprehab_emulator::rig::{Guarding, MotorFaults, Rig};

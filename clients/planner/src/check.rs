@@ -20,7 +20,7 @@ use hiprehab_core::kinematics::{IkError, Leg, Mechanism, Pose};
 use serde::Serialize;
 
 use crate::motion::AXIS_NAMES;
-use crate::plan::{leg_index, leg_name, Plan, SegmentKind};
+use crate::plan::{Plan, SegmentKind};
 
 /// Fine samples per setpoint period for the acceleration checks.
 pub const ACCEL_OVERSAMPLING: u32 = 10;
@@ -443,7 +443,7 @@ impl Checker {
             duration_s: dur,
             rate_hz: self.rate_hz,
             setpoints: n + 1,
-            legs: self.mechs.iter().map(|(l, _)| leg_name(*l)).collect(),
+            legs: self.mechs.iter().map(|(l, _)| l.name()).collect(),
             segments: plan
                 .segments()
                 .iter()
@@ -475,7 +475,7 @@ impl Checker {
         let violation = |t_s: f64, leg: Leg, kind: ViolationKind| Violation {
             t_s,
             segment: plan.segments()[plan.segment_index_at(t_s)].label.clone(),
-            leg: leg_name(leg),
+            leg: leg.name(),
             kind,
         };
 
@@ -486,7 +486,7 @@ impl Checker {
             let tf = (j as f64 / fine_rate).min(dur);
             let sf = plan.sample(tf);
             for (leg, _) in &self.mechs {
-                let p = &sf[leg_index(*leg)];
+                let p = &sf[leg.index()];
                 for (k, &axis) in AXIS_NAMES.iter().enumerate() {
                     if !(p.pos_rad[k].is_finite()
                         && p.vel_rad_s[k].is_finite()
@@ -512,7 +512,7 @@ impl Checker {
                     if let Some((tp, prev)) = &prev_fine {
                         let h = tf - tp;
                         if h > 0.0 {
-                            let q = &prev[leg_index(*leg)];
+                            let q = &prev[leg.index()];
                             let dv = (p.vel_rad_s[k] - q.vel_rad_s[k]).to_degrees().abs();
                             if dv > l.max_accel_deg_s2 * h {
                                 return Err(violation(
@@ -551,7 +551,7 @@ impl Checker {
             let t = ((j / u64::from(ACCEL_OVERSAMPLING)) as f64 / self.rate_hz).min(dur);
             let s = plan.sample(t);
             for (leg, mech) in &self.mechs {
-                let p = &s[leg_index(*leg)];
+                let p = &s[leg.index()];
                 for (k, &axis) in AXIS_NAMES.iter().enumerate() {
                     let v = p.pos_rad[k].to_degrees();
                     sum.pose_min_deg[k] = sum.pose_min_deg[k].min(v);
@@ -589,7 +589,7 @@ impl Checker {
                         ));
                     }
                     if let Some(prev) = &prev_coarse {
-                        let step = (p.pos_rad[k] - prev[leg_index(*leg)].pos_rad[k])
+                        let step = (p.pos_rad[k] - prev[leg.index()].pos_rad[k])
                             .to_degrees()
                             .abs();
                         sum.max_step_deg = sum.max_step_deg.max(step);

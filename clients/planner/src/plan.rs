@@ -12,7 +12,7 @@ use std::sync::Arc;
 
 use hiprehab_core::kinematics::Leg;
 use hiprehab_core::trajectory::min_jerk;
-use hiprehab_shm::{LEG_LEFT, LEG_RIGHT, MAX_LEGS};
+use hiprehab_shm::MAX_LEGS;
 
 use crate::motion::{Hold, MinJerkMove, Motion, PoseSample};
 use crate::session::{LegFrame, Session};
@@ -21,22 +21,6 @@ use crate::session::{LegFrame, Session};
 pub const SAME_POSE_RAD: f64 = 1e-9;
 /// Peak acceleration of automatic moves = this × their peak rate (1/s): 30°/s → 120°/s².
 pub const TRANSITION_ACCEL_PER_S: f64 = 4.0;
-
-/// Shared-memory leg index of a leg ([`LEG_RIGHT`] / [`LEG_LEFT`]).
-pub fn leg_index(leg: Leg) -> usize {
-    match leg {
-        Leg::Right => LEG_RIGHT as usize,
-        Leg::Left => LEG_LEFT as usize,
-    }
-}
-
-/// `right` / `left`.
-pub fn leg_name(leg: Leg) -> &'static str {
-    match leg {
-        Leg::Right => "right",
-        Leg::Left => "left",
-    }
-}
 
 /// What a segment is for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -226,7 +210,7 @@ impl Plan {
         let mut duration_s: f64 = 0.0;
         let mut needed = false;
         for &leg in &self.legs {
-            let li = leg_index(leg);
+            let li = leg.index();
             let m = MinJerkMove::within(from_rad[li], to_rad[li], rate, accel, min_s);
             needed |= !same_pose(from_rad[li], to_rad[li]);
             duration_s = duration_s.max(m.duration_s);
@@ -365,7 +349,7 @@ impl Plan {
     fn map_to_legs(&self, s: &PoseSample) -> LegSamples {
         let mut out = [PoseSample::default(); MAX_LEGS];
         for &leg in &self.legs {
-            let li = leg_index(leg);
+            let li = leg.index();
             out[li] = if leg == Leg::Left && self.left_frame == LegFrame::Mirror {
                 s.mirrored()
             } else {
@@ -382,7 +366,7 @@ impl Plan {
 
     /// `leg_mask` of the setpoints (bit `1 << leg index` per configured leg).
     pub fn leg_mask(&self) -> u8 {
-        self.legs.iter().fold(0u8, |m, &l| m | 1 << leg_index(l))
+        Leg::mask_of(&self.legs)
     }
 
     /// The segments in time order.
@@ -465,7 +449,7 @@ fn shortest_within(
         let fits = (0..=n).all(|i| {
             let smp = sample(duration_s, duration_s * i as f64 / n as f64);
             plan.legs().iter().all(|&l| {
-                smp[leg_index(l)]
+                smp[l.index()]
                     .acc_rad_s2
                     .iter()
                     .all(|a| a.abs() <= max_accel_rad_s2)
@@ -607,7 +591,7 @@ center_deg = [0, -5, 0]
         for s in plan.segments().iter().skip(1) {
             let (a, b) = (plan.sample(s.start_s - 1e-9), plan.sample(s.start_s + 1e-9));
             for &leg in plan.legs() {
-                let li = leg_index(leg);
+                let li = leg.index();
                 for k in 0..3 {
                     assert!(
                         (a[li].pos_rad[k] - b[li].pos_rad[k]).abs() < 1e-7,

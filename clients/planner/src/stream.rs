@@ -28,6 +28,7 @@ use std::io::{IsTerminal, Write};
 use std::sync::Arc;
 
 use hiprehab_core::config::Config;
+use hiprehab_core::kinematics::Leg;
 use hiprehab_shm::codes::join_names;
 use hiprehab_shm::iceoryx2::port::publisher::PublisherCreateError;
 use hiprehab_shm::iceoryx2::prelude::*;
@@ -37,7 +38,7 @@ use hiprehab_shm::{
 };
 
 use crate::check::{Checker, Violation};
-use crate::plan::{leg_index, leg_name, Plan, SegmentKind, StopRamp};
+use crate::plan::{Plan, SegmentKind, StopRamp};
 use crate::session::Session;
 use crate::signal;
 use hiprehab_rt::{self as rt, Grid};
@@ -383,7 +384,7 @@ impl Streamer {
     fn publish(&self, seq: u64, plan: &Plan, s: &crate::plan::LegSamples) -> Result<(), RunError> {
         let mut sp = PoseSetpoint::new(seq, rt::now_ns());
         for &leg in plan.legs() {
-            let li = leg_index(leg);
+            let li = leg.index();
             sp.set_leg(li as u8, s[li].pos_rad, s[li].vel_rad_s);
         }
         let sample = self
@@ -450,7 +451,7 @@ impl Streamer {
                 Some(limit_s) => {
                     if let Some(t) = &watch.latest {
                         let at_rest = legs.iter().all(|&l| {
-                            t.legs[leg_index(l)]
+                            t.legs[l.index()]
                                 .pose_ref_rate_rad_s
                                 .iter()
                                 .all(|v| v.to_degrees().abs() < REST_RATE_DEG_S)
@@ -497,7 +498,7 @@ impl Streamer {
         }
 
         // --- where the robot is -------------------------------------------------------------
-        let plan_mask = legs.iter().fold(0u8, |m, &l| m | 1 << leg_index(l));
+        let plan_mask = Leg::mask_of(&legs);
         let mut current = [[0.0f64; 3]; MAX_LEGS];
         let mut seq0 = 1u64;
         let mut rejected0 = 0u64;
@@ -511,8 +512,8 @@ impl Streamer {
                 }
                 let enabled = t.state == State::Enabled.as_u8();
                 for &l in &legs {
-                    let lt = &t.legs[leg_index(l)];
-                    current[leg_index(l)] = checker.start_within_rom(if enabled { lt.pose_ref_rad } else { lt.pose_fk_rad });
+                    let lt = &t.legs[l.index()];
+                    current[l.index()] = checker.start_within_rom(if enabled { lt.pose_ref_rad } else { lt.pose_fk_rad });
                 }
                 // The daemon refuses sequence numbers not newer than the last it accepted.
                 seq0 = t.setpoint_sequence + 1;
@@ -535,13 +536,13 @@ impl Streamer {
             let start = plan.sample(0.0);
             let tol = cfg.limits.setpoint_jump_deg * 0.5;
             for &l in &legs {
-                let li = leg_index(l);
+                let li = l.index();
                 for k in 0..3 {
                     let d = (start[li].pos_rad[k] - current[li][k]).to_degrees();
                     if d.abs() > tol {
                         return Err(RunError::Invalid(format!(
                             "--no-approach: the {} leg is at {} but the session starts at {} ({} differs by {d:.2}°, more than {tol:.2}° = half of limits.setpoint_jump_deg): drop --no-approach",
-                            leg_name(l),
+                            l.name(),
                             deg(current[li]),
                             deg(start[li].pos_rad),
                             crate::motion::AXIS_NAMES[k]
@@ -554,7 +555,7 @@ impl Streamer {
         for &l in &legs {
             w(
                 out,
-                format!("{} leg at {}", leg_name(l), deg(current[leg_index(l)])),
+                format!("{} leg at {}", l.name(), deg(current[l.index()])),
             );
         }
         w(
@@ -771,7 +772,7 @@ impl Streamer {
                 let stale_after_ns =
                     stall.silent_since_ns + ((hold_s + REENTRY_MARGIN_S) * 1e9) as u64;
                 let at_rest = legs.iter().all(|&l| {
-                    t.legs[leg_index(l)]
+                    t.legs[l.index()]
                         .pose_ref_rate_rad_s
                         .iter()
                         .all(|v| v.to_degrees().abs() < REST_RATE_DEG_S)
@@ -785,8 +786,7 @@ impl Streamer {
                 }
                 let mut current = [[0.0f64; 3]; MAX_LEGS];
                 for &l in &legs {
-                    current[leg_index(l)] =
-                        checker.start_within_rom(t.legs[leg_index(l)].pose_ref_rad);
+                    current[l.index()] = checker.start_within_rom(t.legs[l.index()].pose_ref_rad);
                 }
                 let re = plan.reentry(stall.paused_at_s, current, checker.accel_limit_rad_s2());
                 if let Err(v) = checker.check_until(&re.plan, re.new_motion_s) {
@@ -802,7 +802,7 @@ impl Streamer {
                 longest_stall_s = longest_stall_s.max(silent_s);
                 let from = legs
                     .iter()
-                    .map(|&l| format!("{} leg at {}", leg_name(l), deg(current[leg_index(l)])))
+                    .map(|&l| format!("{} leg at {}", l.name(), deg(current[l.index()])))
                     .collect::<Vec<_>>()
                     .join(", ");
                 w(out, format!("re-approach {reapproaches} after {:.0} ms without an accepted stream: {from}; back to the session at t = {paused_at_s:.3} s over {:.2} s", silent_s * 1e3, re.new_motion_s));

@@ -6,7 +6,7 @@ use hiprehab_core::config::Config;
 use hiprehab_core::kinematics::{Leg, Mechanism, Pose};
 use hiprehab_core::trajectory::{Axis, Sine};
 use hiprehab_planner::motion::{Component, Periodic};
-use hiprehab_planner::plan::{leg_index, StopRamp, STOP_DURATIONS_S};
+use hiprehab_planner::plan::{StopRamp, STOP_DURATIONS_S};
 use hiprehab_planner::session::{Exercise, ExerciseKind, LegFrame, SessionOptions};
 use hiprehab_planner::waypoints::{Interp, Waypoint, Waypoints};
 use hiprehab_planner::{Checker, Plan, Session};
@@ -152,7 +152,7 @@ proptest! {
         let mechs: Vec<(Leg, Mechanism)> = cfg.robot.legs.iter().map(|&g| (g, Mechanism::new(&cfg.geometry, g))).collect();
         let within = |t: f64, smp: &hiprehab_planner::plan::LegSamples, check_acc: bool| -> Result<(), TestCaseError> {
             for (leg, mech) in &mechs {
-                let p = &smp[leg_index(*leg)];
+                let p = &smp[leg.index()];
                 for (k, range) in rom.iter().enumerate() {
                     let v = p.pos_rad[k].to_degrees();
                     prop_assert!(v >= range[0] && v <= range[1], "t {t}: axis {k} = {v}° outside {range:?}");
@@ -181,7 +181,7 @@ proptest! {
             within(t, &smp, true)?;
             if let Some((tp, q)) = prev {
                 for &leg in plan.legs() {
-                    let (a, b) = (&q[leg_index(leg)], &smp[leg_index(leg)]);
+                    let (a, b) = (&q[leg.index()], &smp[leg.index()]);
                     for k in 0..3 {
                         // No jump: the pose moves at most max_rate × Δt.
                         prop_assert!((b.pos_rad[k] - a.pos_rad[k]).to_degrees().abs() <= l.max_rate_deg_s * (t - tp) + 1e-9, "jump at {t}");
@@ -193,7 +193,7 @@ proptest! {
         // Ends at rest.
         let end = plan.sample(plan.duration_s());
         for &leg in plan.legs() {
-            prop_assert!(end[leg_index(leg)].vel_rad_s.iter().all(|v| v.abs() < 1e-9));
+            prop_assert!(end[leg.index()].vel_rad_s.iter().all(|v| v.abs() < 1e-9));
         }
 
         // A smooth stop at a random time: on the path, rates within the limit, at rest at the end,
@@ -208,7 +208,7 @@ proptest! {
         }
         let rest = ramp.sample(&plan, ramp.duration_s);
         for &leg in plan.legs() {
-            prop_assert!(rest[leg_index(leg)].vel_rad_s.iter().all(|v| v.abs() < 1e-12));
+            prop_assert!(rest[leg.index()].vel_rad_s.iter().all(|v| v.abs() < 1e-12));
         }
     }
 }

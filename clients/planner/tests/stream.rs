@@ -38,8 +38,8 @@ fn publishes_exactly_the_checked_plan() {
     // The same plan, built by the library: no telemetry → from the neutral pose, no approach.
     let session = Session::from_quick(&[spec.into()], Path::new(".")).unwrap();
     let plan = Plan::build(&session, &[Leg::Right], Some([[0.0; 3]; 2]));
-    let n =
-        Checker::new(&hiprehab_core::config::Config::default(), 500.0).setpoint_count(plan.duration_s());
+    let n = Checker::new(&hiprehab_core::config::Config::default(), 500.0)
+        .setpoint_count(plan.duration_s());
     assert_eq!(n, 751); // 1.5 s at 500 Hz, both ends
     assert_well_formed(&rx, LEG_MASK_RIGHT);
     assert_eq!(

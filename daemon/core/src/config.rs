@@ -261,6 +261,19 @@ pub struct RobotConfig {
     pub fk_method: FkMethod,
 }
 
+impl RobotConfig {
+    /// The control period in whole nanoseconds, rounded to the nearest: the one conversion every
+    /// process uses (the clock, the watchdogs, the histograms, the SYNC producer).
+    pub fn period_ns(&self) -> u64 {
+        (self.period_s * 1e9).round() as u64
+    }
+
+    /// The configured legs' mask ([`Leg::bit`] of each), as in every message's `leg_mask`.
+    pub fn leg_mask(&self) -> u8 {
+        Leg::mask_of(&self.legs)
+    }
+}
+
 impl Default for RobotConfig {
     fn default() -> Self {
         Self {

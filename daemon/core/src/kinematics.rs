@@ -31,6 +31,36 @@ pub enum Leg {
 }
 
 impl Leg {
+    /// Both legs, in index order.
+    pub const ALL: [Leg; 2] = [Leg::Right, Leg::Left];
+
+    /// The leg's index in every per-leg array and message (right 0, left 1; shm-types'
+    /// `LEG_RIGHT`/`LEG_LEFT` are pinned to it at compile time in hiprehabd).
+    pub const fn index(self) -> usize {
+        match self {
+            Leg::Right => 0,
+            Leg::Left => 1,
+        }
+    }
+
+    /// The leg's bit in a leg mask: `1 << index`.
+    pub const fn bit(self) -> u8 {
+        1 << self.index()
+    }
+
+    /// The mask of `legs` (bit [`Leg::bit`] of each).
+    pub fn mask_of(legs: &[Leg]) -> u8 {
+        legs.iter().fold(0, |m, l| m | l.bit())
+    }
+
+    /// `right` / `left`, as in the config and on the command line.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Leg::Right => "right",
+            Leg::Left => "left",
+        }
+    }
+
     /// +1 for the right leg, −1 for the left (the sign applied to every x coordinate).
     pub fn mirror_sign(self) -> f64 {
         match self {

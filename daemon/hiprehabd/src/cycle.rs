@@ -59,15 +59,11 @@ impl CycleParams {
     /// From a validated configuration.
     pub fn from_config(cfg: &Config) -> Self {
         let l = &cfg.limits;
-        let mut leg_mask = 0u8;
-        for leg in &cfg.robot.legs {
-            leg_mask |= 1 << leg_index(*leg);
-        }
         let m = l.pose_margin_deg;
         let rom = |r: [f64; 2]| [(r[0] - m).to_radians(), (r[1] + m).to_radians()];
         Self {
             period_s: cfg.robot.period_s,
-            leg_mask,
+            leg_mask: cfg.robot.leg_mask(),
             feedback_timeout_cycles: cfg.daemon.feedback_timeout_cycles,
             max_late_cycles_in_row: cfg.daemon.max_late_cycles_in_row,
             fk_method: cfg.robot.fk_method,
@@ -81,13 +77,9 @@ impl CycleParams {
     }
 }
 
-/// Shared-memory leg index of a leg.
-pub fn leg_index(leg: Leg) -> u8 {
-    match leg {
-        Leg::Right => LEG_RIGHT,
-        Leg::Left => LEG_LEFT,
-    }
-}
+// The wire's leg indices are the core's (one fact: `Leg::index`).
+const _: () =
+    assert!(Leg::Right.index() == LEG_RIGHT as usize && Leg::Left.index() == LEG_LEFT as usize);
 
 /// What an operator request did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -174,7 +166,7 @@ impl Cycle {
         let p = CycleParams::from_config(cfg);
         let mut mechs = [None, None];
         for leg in &cfg.robot.legs {
-            mechs[leg_index(*leg) as usize] = Some(Mechanism::new(&cfg.geometry, *leg));
+            mechs[leg.index()] = Some(Mechanism::new(&cfg.geometry, *leg));
         }
         let sp = ShaperParams::from_limits(
             &cfg.limits,

@@ -418,7 +418,7 @@ fn rt_main(
     let mut cycle = Cycle::new(&cfg);
     let mut cmd = MotorCommand::default();
     let mut tel = Telemetry::zeroed();
-    let period_ns = Duration::from_secs_f64(cfg.robot.period_s).as_nanos() as u64;
+    let period_ns = cfg.robot.period_ns();
     // Slots at multiples of the period on CLOCK_MONOTONIC: motor-io samples the drives
     // `motor_io.sample_lead_us` before each of them on its own aligned grid (PROTOCOL.md §7).
     let mut grid = Grid::aligned(period_ns, 0, rt::now_ns());
@@ -581,7 +581,7 @@ fn service_main(
     motor_io_exe: std::path::PathBuf,
 ) -> Histograms {
     let mut hist = Histograms::new();
-    let period_ns = (cfg.robot.period_s * 1e9) as u64;
+    let period_ns = cfg.robot.period_ns();
     let iox = match hiprehab_shm::config_from_env() {
         Ok(c) => c,
         Err(e) => {
@@ -657,7 +657,7 @@ fn service_main(
                 let r = *req.payload();
                 let mut resp = ControlResponse::answering(&r);
                 resp.protocol_version = PROTOCOL_VERSION;
-                resp.leg_mask = cfg_leg_mask(&cfg);
+                resp.leg_mask = cfg.robot.leg_mask();
                 let fill = |resp: &mut ControlResponse, last: &CycleReport| {
                     resp.uptime_ns = started.elapsed().as_nanos() as u64;
                     resp.cycle = last.cycle;
@@ -742,7 +742,7 @@ fn service_main(
                     let r = *req.payload();
                     let mut resp = ControlResponse::answering(&r);
                     resp.protocol_version = PROTOCOL_VERSION;
-                    resp.leg_mask = cfg_leg_mask(&cfg);
+                    resp.leg_mask = cfg.robot.leg_mask();
                     resp.uptime_ns = started.elapsed().as_nanos() as u64;
                     resp.cycle = last.cycle;
                     resp.counters = last.counters;
@@ -784,19 +784,12 @@ fn service_main(
     hist
 }
 
-fn cfg_leg_mask(cfg: &Config) -> u8 {
-    cfg.robot
-        .legs
-        .iter()
-        .fold(0, |m, l| m | 1 << crate::cycle::leg_index(*l))
-}
-
 /// The configured motors (1-based, config leg order as in the emulator) with their largest
 /// `i2t_frac` of the run.
 fn i2t_frac_max(cfg: &Config, shared: &Shared) -> Vec<(usize, f64)> {
     let mut out = Vec::new();
     for leg in &cfg.robot.legs {
-        let base = usize::from(crate::cycle::leg_index(*leg)) * 3;
+        let base = leg.index() * 3;
         for j in 0..3 {
             out.push((
                 out.len() + 1,

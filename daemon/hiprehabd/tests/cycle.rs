@@ -135,7 +135,7 @@ fn enable_needs_feedback() {
 fn track_flexion(leg: Leg) -> f64 {
     let mut cfg = Config::default();
     cfg.robot.legs = vec![leg];
-    let li = hiprehabd::cycle::leg_index(leg);
+    let li = leg.index();
     let mut b = Bench::new(cfg);
     b.step(None);
     assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
@@ -157,7 +157,7 @@ fn track_flexion(leg: Leg) -> f64 {
         b.step(Some(setpoint(
             k,
             b.k * MS + MS,
-            li,
+            li as u8,
             [a, 0.0, 0.0],
             [v, 0.0, 0.0],
         )));
@@ -170,10 +170,10 @@ fn track_flexion(leg: Leg) -> f64 {
         if t > 1.0 {
             let th = mech.ik(&Pose::new(a, 0.0, 0.0)).unwrap().theta_rad;
             for (j, th_j) in th.iter().enumerate() {
-                let m = b.tel.motors[li as usize * 3 + j].meas_rad;
+                let m = b.tel.motors[li * 3 + j].meas_rad;
                 worst = worst.max((m - th_j).abs());
             }
-            let fk = b.tel.legs[li as usize].pose_fk_rad;
+            let fk = b.tel.legs[li].pose_fk_rad;
             assert!((fk[0] - a).abs().to_degrees() < 1.0);
         }
     }

@@ -328,7 +328,7 @@ fn main() {
     };
     let cfg = hiprehab_core::config::Config::load(&args.config)
         .unwrap_or_else(|e| bad(format!("{}: {e}", args.config.display())));
-    let period_ns = (cfg.robot.period_s * 1e9).round() as u64;
+    let period_ns = cfg.robot.period_ns();
     // a witness that could not run (cyclictest needs SCHED_FIFO) matters only if there is a fault
     let w = std::fs::read_to_string(&args.witness)
         .map_err(|e| e.to_string())
