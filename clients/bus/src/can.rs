@@ -33,7 +33,7 @@
 
 use core::fmt;
 
-use crate::motor::{DriveMode, DriveStatus, MotorCommand, MotorFeedback};
+use crate::motor::{DriveMode, DriveStatus, WireCommand, WireFeedback};
 use crate::seq::{Admission, ReplayGuard};
 use crate::wire::{Reader, Writer};
 
@@ -226,16 +226,12 @@ pub struct CanCommand {
     /// command frame sent, brakes and zero commands included, so each is newer than the last).
     pub seq: u8,
     /// What each slot's drive applies.
-    pub motors: [MotorCommand; COMMAND_SLOTS],
+    pub motors: [WireCommand; COMMAND_SLOTS],
 }
 
 impl CanCommand {
     /// The command numbered `number` by the master (only its low byte goes on the wire).
-    pub const fn numbered(
-        node: NodeId,
-        number: u64,
-        motors: [MotorCommand; COMMAND_SLOTS],
-    ) -> Self {
+    pub const fn numbered(node: NodeId, number: u64, motors: [WireCommand; COMMAND_SLOTS]) -> Self {
         Self {
             node,
             seq: number as u8,
@@ -335,7 +331,7 @@ pub struct CanFeedback {
     /// Sequence byte of the last command applied when sampled.
     pub seq_echo: u8,
     /// Measured state.
-    pub feedback: MotorFeedback,
+    pub feedback: WireFeedback,
 }
 
 impl CanFeedback {
@@ -944,11 +940,11 @@ pub fn decode(frame: &CanFrame, nodes: NodeSet) -> Result<CanMessage, CanDecodeE
             if modes & MODE_RESERVED_MASK != 0 {
                 return Err(bad(CanField::Mode, modes.into()));
             }
-            let mut motors = [MotorCommand::DISABLED; COMMAND_SLOTS];
+            let mut motors = [WireCommand::DISABLED; COMMAND_SLOTS];
             for (k, (m, voltage_mv)) in motors.iter_mut().zip(volts).enumerate() {
                 let raw = (modes >> (MODE_BITS_PER_SLOT * k as u32)) & 0b11;
                 let mode = DriveMode::from_u8(raw).ok_or(bad(CanField::Mode, modes.into()))?;
-                *m = MotorCommand { voltage_mv, mode };
+                *m = WireCommand { voltage_mv, mode };
             }
             CanMessage::Command(CanCommand { node, seq, motors })
         }
@@ -962,7 +958,7 @@ pub fn decode(frame: &CanFrame, nodes: NodeSet) -> Result<CanMessage, CanDecodeE
             CanMessage::Feedback(CanFeedback {
                 node,
                 seq_echo,
-                feedback: MotorFeedback {
+                feedback: WireFeedback {
                     encoder_counts,
                     current_ma,
                     status,

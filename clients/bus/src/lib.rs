@@ -57,4 +57,4 @@ pub mod serial;
 pub mod units;
 mod wire;
 
-pub use motor::{DriveMode, DriveStatus, MotorCommand, MotorFeedback};
+pub use motor::{DriveMode, DriveStatus, WireCommand, WireFeedback};

@@ -1,4 +1,6 @@
-//! Per-motor command and feedback values shared by the CAN and serial codecs.
+//! Per-motor command and feedback values shared by the CAN and serial codecs: [`WireCommand`]
+//! and [`WireFeedback`], distinct from the shared-memory messages of all motors
+//! (`hiprehab_shm::MotorCommand`/`MotorFeedback`).
 
 use core::fmt;
 use core::ops::BitOr;
@@ -128,9 +130,10 @@ impl fmt::Debug for DriveStatus {
     }
 }
 
-/// One motor's command for one control cycle.
+/// One motor's command for one control cycle, as the buses carry it (the shared-memory message
+/// of all motors is `hiprehab_shm::MotorCommand`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub struct MotorCommand {
+pub struct WireCommand {
     /// Terminal voltage to apply, millivolts (±32.767 V). Only acted on in
     /// [`DriveMode::Voltage`]; senders put 0 in the other modes.
     pub voltage_mv: i16,
@@ -138,7 +141,7 @@ pub struct MotorCommand {
     pub mode: DriveMode,
 }
 
-impl MotorCommand {
+impl WireCommand {
     /// Output stage off, zero voltage.
     pub const DISABLED: Self = Self {
         voltage_mv: 0,
@@ -160,9 +163,10 @@ impl MotorCommand {
 }
 
 /// One motor's measured state, sampled when the drive received the command
-/// it answers.
+/// it answers, as the buses carry it (the shared-memory message of all motors is
+/// `hiprehab_shm::MotorFeedback`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub struct MotorFeedback {
+pub struct WireFeedback {
     /// Multi-turn encoder position, counts (wraps as i32).
     pub encoder_counts: i32,
     /// Motor current, milliamps (±32.767 A).

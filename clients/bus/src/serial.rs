@@ -31,7 +31,7 @@
 use cobs::{DecodeResult, DecoderState};
 
 use crate::crc::crc16_ccitt_false;
-use crate::motor::{DriveMode, DriveStatus, MotorCommand, MotorFeedback};
+use crate::motor::{DriveMode, DriveStatus, WireCommand, WireFeedback};
 use crate::wire::{Reader, Writer};
 
 /// Protocol version byte.
@@ -232,7 +232,7 @@ pub struct SerialCommand {
     /// Low 32 bits of the daemon's control cycle.
     pub cycle: u32,
     count: u8,
-    motors: [MotorCommand; SERIAL_MAX_MOTORS],
+    motors: [WireCommand; SERIAL_MAX_MOTORS],
 }
 
 /// Feedback frame: every motor of the link, answering one command frame.
@@ -248,7 +248,7 @@ pub struct SerialFeedback {
     /// oversize, length, version, type, motor count, value (wrapping).
     pub rx_frame_errors: u16,
     count: u8,
-    motors: [MotorFeedback; SERIAL_MAX_MOTORS],
+    motors: [WireFeedback; SERIAL_MAX_MOTORS],
 }
 
 /// Sample request: the drive side samples every motor when it arrives and
@@ -303,7 +303,7 @@ pub enum SerialMessage {
     Sample(SerialSampleRequest),
 }
 
-const EMPTY_FEEDBACK: MotorFeedback = MotorFeedback {
+const EMPTY_FEEDBACK: WireFeedback = WireFeedback {
     encoder_counts: 0,
     current_ma: 0,
     status: DriveStatus::EMPTY,
@@ -324,9 +324,9 @@ fn copy_prefix<T: Copy>(dst: &mut [T; SERIAL_MAX_MOTORS], src: &[T]) {
 
 impl SerialCommand {
     /// Command for `motors` (1 to 6, in link order).
-    pub fn new(seq: u16, cycle: u32, motors: &[MotorCommand]) -> Result<Self, SerialEncodeError> {
+    pub fn new(seq: u16, cycle: u32, motors: &[WireCommand]) -> Result<Self, SerialEncodeError> {
         let count = motor_count(motors.len())?;
-        let mut all = [MotorCommand::DISABLED; SERIAL_MAX_MOTORS];
+        let mut all = [WireCommand::DISABLED; SERIAL_MAX_MOTORS];
         copy_prefix(&mut all, motors);
         Ok(Self {
             seq,
@@ -337,7 +337,7 @@ impl SerialCommand {
     }
 
     /// The motor commands, in link order.
-    pub fn motors(&self) -> &[MotorCommand] {
+    pub fn motors(&self) -> &[WireCommand] {
         self.motors.get(..usize::from(self.count)).unwrap_or(&[])
     }
 
@@ -365,7 +365,7 @@ impl SerialFeedback {
     pub fn new(
         seq: u16,
         cycle_echo: u32,
-        motors: &[MotorFeedback],
+        motors: &[WireFeedback],
         rx_crc_errors: u16,
         rx_frame_errors: u16,
     ) -> Result<Self, SerialEncodeError> {
@@ -383,7 +383,7 @@ impl SerialFeedback {
     }
 
     /// The motor feedback records, in link order.
-    pub fn motors(&self) -> &[MotorFeedback] {
+    pub fn motors(&self) -> &[WireFeedback] {
         self.motors.get(..usize::from(self.count)).unwrap_or(&[])
     }
 
@@ -595,12 +595,12 @@ fn parse(body: &[u8]) -> Result<SerialMessage, SerialDecodeError> {
             count,
         }))
     } else if msg_type == MSG_COMMAND {
-        let mut motors = [MotorCommand::DISABLED; SERIAL_MAX_MOTORS];
+        let mut motors = [WireCommand::DISABLED; SERIAL_MAX_MOTORS];
         for (i, slot) in motors.iter_mut().take(n).enumerate() {
             let voltage_mv = r.i16().ok_or(bad_length)?;
             let mode = r.u8().ok_or(bad_length)?;
             let mode = DriveMode::from_u8(mode).ok_or(bad_value(SerialField::Mode, i, mode))?;
-            *slot = MotorCommand { voltage_mv, mode };
+            *slot = WireCommand { voltage_mv, mode };
         }
         Ok(SerialMessage::Command(SerialCommand {
             seq,
@@ -616,7 +616,7 @@ fn parse(body: &[u8]) -> Result<SerialMessage, SerialDecodeError> {
             let status = r.u8().ok_or(bad_length)?;
             let status =
                 DriveStatus::from_bits(status).ok_or(bad_value(SerialField::Status, i, status))?;
-            *slot = MotorFeedback {
+            *slot = WireFeedback {
                 encoder_counts,
                 current_ma,
                 status,

@@ -12,7 +12,7 @@ use hiprehab_bus::can::{
     TPDO2_EVERY_N_CYCLES,
 };
 use hiprehab_bus::serial::{SerialCommand, SerialFeedback, SerialSampleRequest};
-use hiprehab_bus::{DriveStatus, MotorCommand, MotorFeedback};
+use hiprehab_bus::{DriveStatus, WireCommand, WireFeedback};
 
 const MS: f64 = 1e-3;
 
@@ -48,12 +48,12 @@ fn frame_bits() {
 #[test]
 fn protocol_frames_are_the_budgeted_sizes() {
     let n = NodeId::new(1).unwrap();
-    let cmd = CanMessage::from(CanCommand::numbered(n, 0, [MotorCommand::DISABLED; 3])).encode();
+    let cmd = CanMessage::from(CanCommand::numbered(n, 0, [WireCommand::DISABLED; 3])).encode();
     let sync = CanMessage::Sync.encode();
     let fb = CanMessage::from(CanFeedback {
         node: n,
         seq_echo: 0,
-        feedback: MotorFeedback {
+        feedback: WireFeedback {
             encoder_counts: 0,
             current_ma: 0,
             status: DriveStatus::EMPTY,
@@ -92,8 +92,8 @@ fn protocol_frames_are_the_budgeted_sizes() {
             panic!("9600 baud cannot fit");
         };
         let mut buf = [0u8; 64];
-        let c = SerialCommand::new(0, 0, &vec![MotorCommand::DISABLED; motors]).unwrap();
-        let fb = MotorFeedback {
+        let c = SerialCommand::new(0, 0, &vec![WireCommand::DISABLED; motors]).unwrap();
+        let fb = WireFeedback {
             encoder_counts: 0,
             current_ma: 0,
             status: DriveStatus::EMPTY,

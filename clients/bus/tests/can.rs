@@ -5,7 +5,7 @@ use hiprehab_bus::can::{
     CanField, CanFrame, CanMessage, DriveCycleCounter, EmcyCode, Emergency, ErrorRegister,
     Heartbeat, Nmt, NmtCommand, NmtState, NodeId, NodeSet, NodeSetError,
 };
-use hiprehab_bus::{DriveMode, DriveStatus, MotorCommand, MotorFeedback};
+use hiprehab_bus::{DriveMode, DriveStatus, WireCommand, WireFeedback};
 use proptest::prelude::*;
 
 fn node(n: u8) -> NodeId {
@@ -27,9 +27,9 @@ fn golden() -> Vec<(CanMessage, CanFrame)> {
                 node(1),
                 0x1234_5678,
                 [
-                    MotorCommand::voltage(-1000),
-                    MotorCommand::voltage(2000),
-                    MotorCommand::BRAKE,
+                    WireCommand::voltage(-1000),
+                    WireCommand::voltage(2000),
+                    WireCommand::BRAKE,
                 ],
             )
             .into(),
@@ -41,7 +41,7 @@ fn golden() -> Vec<(CanMessage, CanFrame)> {
             CanFeedback {
                 node: node(4),
                 seq_echo: 0x78,
-                feedback: MotorFeedback {
+                feedback: WireFeedback {
                     encoder_counts: 100_000,
                     current_ma: -250,
                     status: DriveStatus::ENABLED | DriveStatus::OVER_CURRENT,
@@ -123,7 +123,7 @@ fn golden_frames() {
 
 #[test]
 fn command_seq_is_cycle_low_byte() {
-    let c = CanCommand::numbered(node(1), 0x1_DEAD_BE01, [MotorCommand::DISABLED; 3]);
+    let c = CanCommand::numbered(node(1), 0x1_DEAD_BE01, [WireCommand::DISABLED; 3]);
     assert_eq!(c.seq, 0x01);
     let f = CanMessage::from(c).encode();
     assert_eq!((f.len, f.data[6], f.data[7]), (8, 0x00, 0x01));
@@ -187,7 +187,7 @@ fn answered_cycle_maps_echo_to_command() {
     let fb = |seq_echo| CanFeedback {
         node: node(1),
         seq_echo,
-        feedback: MotorFeedback {
+        feedback: WireFeedback {
             encoder_counts: 0,
             current_ma: 0,
             status: DriveStatus::EMPTY,
@@ -425,9 +425,9 @@ fn node_id() -> impl Strategy<Value = NodeId> {
     (1u8..=127).prop_map(node)
 }
 
-fn motor_feedback() -> impl Strategy<Value = MotorFeedback> {
+fn motor_feedback() -> impl Strategy<Value = WireFeedback> {
     (any::<i32>(), any::<i16>(), 0u8..0x80).prop_map(|(encoder_counts, current_ma, s)| {
-        MotorFeedback {
+        WireFeedback {
             encoder_counts,
             current_ma,
             status: DriveStatus::from_bits(s).unwrap(),
@@ -466,7 +466,7 @@ fn can_message() -> impl Strategy<Value = CanMessage> {
                 CanMessage::Command(CanCommand {
                     node,
                     seq,
-                    motors: m.map(|(voltage_mv, mode)| MotorCommand { voltage_mv, mode }),
+                    motors: m.map(|(voltage_mv, mode)| WireCommand { voltage_mv, mode }),
                 })
             }),
         Just(CanMessage::Sync),

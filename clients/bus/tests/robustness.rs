@@ -7,7 +7,7 @@ use hiprehab_bus::serial::{
     SerialCommand, SerialDecodeError, SerialDecoder, SerialFeedback, SerialMessage,
     SERIAL_MAX_WIRE_LEN, SERIAL_RX_BUFFER_LEN,
 };
-use hiprehab_bus::{DriveMode, DriveStatus, MotorCommand, MotorFeedback};
+use hiprehab_bus::{DriveMode, DriveStatus, WireCommand, WireFeedback};
 use proptest::prelude::*;
 
 fn valid_frame() -> impl Strategy<Value = Vec<u8>> {
@@ -22,7 +22,7 @@ fn valid_frame() -> impl Strategy<Value = Vec<u8>> {
         .prop_map(|(is_cmd, seq, cycle, n, vals, small)| {
             let msg = if is_cmd {
                 let m: Vec<_> = (0..n)
-                    .map(|i| MotorCommand {
+                    .map(|i| WireCommand {
                         voltage_mv: vals[i] as i16,
                         mode: DriveMode::from_u8(small[i] % 3).unwrap(),
                     })
@@ -30,7 +30,7 @@ fn valid_frame() -> impl Strategy<Value = Vec<u8>> {
                 SerialMessage::Command(SerialCommand::new(seq, cycle, &m).unwrap())
             } else {
                 let m: Vec<_> = (0..n)
-                    .map(|i| MotorFeedback {
+                    .map(|i| WireFeedback {
                         encoder_counts: vals[i],
                         current_ma: (vals[i] >> 8) as i16,
                         status: DriveStatus::from_bits(small[i] & 0x7F).unwrap(),

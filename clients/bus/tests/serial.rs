@@ -11,7 +11,7 @@ use hiprehab_bus::serial::{
     SerialField, SerialMessage, SerialSampleRequest, SERIAL_MAX_MOTORS, SERIAL_MAX_WIRE_LEN,
     SERIAL_RX_BUFFER_LEN,
 };
-use hiprehab_bus::{DriveMode, DriveStatus, MotorCommand, MotorFeedback};
+use hiprehab_bus::{DriveMode, DriveStatus, WireCommand, WireFeedback};
 use proptest::prelude::*;
 
 fn encode(msg: &SerialMessage) -> Vec<u8> {
@@ -32,9 +32,9 @@ fn golden_command() -> SerialCommand {
         0x0102,
         0x0A0B_0C0D,
         &[
-            MotorCommand::voltage(1000),
-            MotorCommand::BRAKE,
-            MotorCommand::voltage(-1),
+            WireCommand::voltage(1000),
+            WireCommand::BRAKE,
+            WireCommand::voltage(-1),
         ],
     )
     .unwrap()
@@ -44,7 +44,7 @@ fn golden_feedback() -> SerialFeedback {
     SerialFeedback::new(
         0xBEEF,
         0x0A0B_0C0D,
-        &[MotorFeedback {
+        &[WireFeedback {
             encoder_counts: -2,
             current_ma: 1500,
             status: DriveStatus::ENABLED,
@@ -114,12 +114,12 @@ fn frame_lengths() {
     for n in 1..=SERIAL_MAX_MOTORS {
         assert_eq!(command_body_len(n), 11 + 3 * n);
         assert_eq!(feedback_body_len(n), 15 + 7 * n);
-        let cmd = SerialCommand::new(0, 0, &vec![MotorCommand::DISABLED; n]).unwrap();
+        let cmd = SerialCommand::new(0, 0, &vec![WireCommand::DISABLED; n]).unwrap();
         let fb = SerialFeedback::new(
             0,
             0,
             &vec![
-                MotorFeedback {
+                WireFeedback {
                     encoder_counts: 0,
                     current_ma: 0,
                     status: DriveStatus::EMPTY
@@ -187,10 +187,10 @@ fn construction_errors() {
         Err(SerialEncodeError::BadMotorCount { count: 0 })
     );
     assert_eq!(
-        SerialCommand::new(0, 0, &[MotorCommand::DISABLED; 7]),
+        SerialCommand::new(0, 0, &[WireCommand::DISABLED; 7]),
         Err(SerialEncodeError::BadMotorCount { count: 7 })
     );
-    let fb = MotorFeedback {
+    let fb = WireFeedback {
         encoder_counts: 0,
         current_ma: 0,
         status: DriveStatus::EMPTY,
@@ -443,16 +443,16 @@ fn error_messages_are_readable() {
     );
 }
 
-fn motor_command() -> impl Strategy<Value = MotorCommand> {
-    (any::<i16>(), 0u8..3).prop_map(|(voltage_mv, m)| MotorCommand {
+fn motor_command() -> impl Strategy<Value = WireCommand> {
+    (any::<i16>(), 0u8..3).prop_map(|(voltage_mv, m)| WireCommand {
         voltage_mv,
         mode: DriveMode::from_u8(m).unwrap(),
     })
 }
 
-fn motor_feedback() -> impl Strategy<Value = MotorFeedback> {
+fn motor_feedback() -> impl Strategy<Value = WireFeedback> {
     (any::<i32>(), any::<i16>(), 0u8..0x80).prop_map(|(encoder_counts, current_ma, s)| {
-        MotorFeedback {
+        WireFeedback {
             encoder_counts,
             current_ma,
             status: DriveStatus::from_bits(s).unwrap(),

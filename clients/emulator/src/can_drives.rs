@@ -26,7 +26,7 @@ use hiprehab_bus::can::{
     HEARTBEAT_PERIOD_MS, TPDO2_EVERY_N_CYCLES,
 };
 use hiprehab_bus::units::amps_to_ma;
-use hiprehab_bus::{DriveStatus, MotorCommand};
+use hiprehab_bus::{DriveStatus, WireCommand};
 
 use crate::inject::{Injector, Verdict};
 use crate::rig::Rig;
@@ -252,11 +252,11 @@ impl CanDrives {
             NmtCommand::Start => self.nodes[k].state = NmtState::Operational,
             NmtCommand::Stop => {
                 self.nodes[k].state = NmtState::Stopped;
-                rig.apply(motor, MotorCommand::DISABLED, now_ns);
+                rig.apply(motor, WireCommand::DISABLED, now_ns);
             }
             NmtCommand::EnterPreOperational => {
                 self.nodes[k].state = NmtState::PreOperational;
-                rig.apply(motor, MotorCommand::DISABLED, now_ns);
+                rig.apply(motor, WireCommand::DISABLED, now_ns);
             }
             NmtCommand::ResetNode | NmtCommand::ResetCommunication => {
                 rig.step_to(now_ns);
@@ -402,7 +402,7 @@ mod tests {
         CanMessage::from(CanCommand::numbered(
             ids()[0],
             cycle,
-            [MotorCommand::voltage(mv); 3],
+            [WireCommand::voltage(mv); 3],
         ))
         .encode()
     }
@@ -543,7 +543,7 @@ mod tests {
         let wrong = CanMessage::from(CanCommand::numbered(
             ids()[1],
             12,
-            [MotorCommand::voltage(12_000); 3],
+            [WireCommand::voltage(12_000); 3],
         ))
         .encode();
         d.on_frame(&mut rig, &mut inj, &wrong, 3 * MS, &mut out);

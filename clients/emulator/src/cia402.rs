@@ -48,7 +48,7 @@ use hiprehab_bus::cia402::{
     OBJ_RATED_TORQUE, OBJ_STATUSWORD, OBJ_SUPPORTED_MODES, OBJ_TARGET_TORQUE, OBJ_TARGET_VELOCITY,
     OBJ_TORQUE_ACTUAL, OBJ_VELOCITY_ACTUAL,
 };
-use hiprehab_bus::{DriveMode, MotorCommand};
+use hiprehab_bus::{DriveMode, WireCommand};
 
 use crate::can_drives::CanDriveStats;
 use crate::inject::{Injector, Verdict};
@@ -754,7 +754,7 @@ impl Cia402Drives {
         }
         n.power = n.power.on_fault();
         self.cia_stats.faults += 1;
-        rig.apply(n.motor, MotorCommand::DISABLED, now_ns);
+        rig.apply(n.motor, WireCommand::DISABLED, now_ns);
         self.refresh(rig, k, now_ns);
         self.emcy(inj, k, code, now_ns, out);
     }
@@ -806,13 +806,13 @@ impl Cia402Drives {
                 let u = self.scale.resistance_ohm * i
                     + self.scale.back_emf_v_s_per_rad * self.scale.gear_ratio * omega;
                 let u = u.clamp(-self.rated_voltage_v, self.rated_voltage_v);
-                MotorCommand::voltage((u * 1000.0).round() as i16)
+                WireCommand::voltage((u * 1000.0).round() as i16)
             }
-            PowerState::QuickStopActive => MotorCommand {
+            PowerState::QuickStopActive => WireCommand {
                 voltage_mv: 0,
                 mode: DriveMode::Brake,
             },
-            _ => MotorCommand::DISABLED,
+            _ => WireCommand::DISABLED,
         };
         rig.apply(n.motor, cmd, now_ns);
     }
@@ -1087,7 +1087,7 @@ impl Cia402Drives {
                     n.od = Od::defaults(id, &self.scale, self.faults.sdo_abort_index);
                     n.power = PowerState::SwitchOnDisabled;
                     n.prev_cw = Controlword(0);
-                    rig.apply(n.motor, MotorCommand::DISABLED, now_ns);
+                    rig.apply(n.motor, WireCommand::DISABLED, now_ns);
                 } else {
                     let keep = n.od.clone();
                     n.od = Od::defaults(id, &self.scale, self.faults.sdo_abort_index);

@@ -47,7 +47,7 @@
 
 use hiprehab_bus::can::{EmcyCode, COMMAND_TIMEOUT_MS};
 use hiprehab_bus::units::{amps_to_ma, counts_to_wire, mv_to_volts};
-use hiprehab_bus::{DriveMode, DriveStatus, MotorCommand, MotorFeedback};
+use hiprehab_bus::{DriveMode, DriveStatus, WireCommand, WireFeedback};
 use hiprehab_core::config::Config;
 use hiprehab_core::kinematics::{FkMethod, Leg, Mechanism};
 use hiprehab_core::plant::{MotorPlant, PlantConfig, PlantConfigError};
@@ -111,7 +111,7 @@ pub struct DriveEvent {
 struct Motor {
     plant: MotorPlant,
     /// Latched command (mode and voltage), applied since the last command.
-    cmd: MotorCommand,
+    cmd: WireCommand,
     /// Guarding armed (a command was received since start / reset) and the last one's time.
     last_cmd_ns: Option<u64>,
     timed_out: bool,
@@ -182,7 +182,7 @@ impl Rig {
         let motors = (0..legs.len() * 3)
             .map(|_| Motor {
                 plant: proto.clone(),
-                cmd: MotorCommand::DISABLED,
+                cmd: WireCommand::DISABLED,
                 last_cmd_ns: None,
                 timed_out: false,
                 latched: DriveStatus::EMPTY,
@@ -421,9 +421,9 @@ impl Rig {
     }
 
     /// The feedback of motor `i` now: encoder count (frozen if stuck), current, status.
-    pub fn sample(&self, i: usize) -> MotorFeedback {
+    pub fn sample(&self, i: usize) -> WireFeedback {
         let Some(m) = self.motors.get(i) else {
-            return MotorFeedback {
+            return WireFeedback {
                 encoder_counts: 0,
                 current_ma: 0,
                 status: DriveStatus::FAULT,
@@ -437,7 +437,7 @@ impl Rig {
         if m.output_enabled() {
             status = status | DriveStatus::ENABLED;
         }
-        MotorFeedback {
+        WireFeedback {
             encoder_counts: counts_to_wire(counts),
             current_ma: amps_to_ma(m.plant.current_a()),
             status,
@@ -445,7 +445,7 @@ impl Rig {
     }
 
     /// Latch `cmd` for motor `i`, received at `now_ns` (arms / feeds the guarding).
-    pub fn apply(&mut self, i: usize, cmd: MotorCommand, now_ns: u64) {
+    pub fn apply(&mut self, i: usize, cmd: WireCommand, now_ns: u64) {
         if let Some(m) = self.motors.get_mut(i) {
             m.cmd = cmd;
             m.last_cmd_ns = Some(now_ns);
@@ -463,7 +463,7 @@ impl Rig {
     /// Returns `true` if no fault remains.
     pub fn reset(&mut self, i: usize) -> bool {
         if let Some(m) = self.motors.get_mut(i) {
-            m.cmd = MotorCommand::DISABLED;
+            m.cmd = WireCommand::DISABLED;
             m.last_cmd_ns = None;
             m.timed_out = false;
             // An injected over-current is permanent (a broken power stage): it stays. An
@@ -522,10 +522,10 @@ mod tests {
         let mut r = rig(Guarding::UntilNextCommand, MotorFaults::default());
         assert_eq!(r.len(), 3);
         assert_eq!(r.sample(0).status, DriveStatus::EMPTY);
-        r.apply(0, MotorCommand::voltage(6000), 0);
+        r.apply(0, WireCommand::voltage(6000), 0);
         for k in 1..=50 {
             r.step_to(k * MS);
-            r.apply(0, MotorCommand::voltage(6000), k * MS);
+            r.apply(0, WireCommand::voltage(6000), k * MS);
         }
         let s = r.sample(0);
         assert!(s.encoder_counts > 100, "{s:?}");
@@ -543,7 +543,7 @@ mod tests {
     #[test]
     fn guarding_until_next_command_and_latched() {
         let mut r = rig(Guarding::UntilNextCommand, MotorFaults::default());
-        r.apply(0, MotorCommand::voltage(3000), 0);
+        r.apply(0, WireCommand::voltage(3000), 0);
         r.step_to(5 * MS);
         r.guard(5 * MS);
         assert!(!r.sample(0).status.contains(DriveStatus::COMMAND_TIMEOUT));
@@ -563,14 +563,14 @@ mod tests {
                 code: EmcyCode::GUARDING
             }]
         );
-        r.apply(0, MotorCommand::voltage(3000), 6 * MS);
+        r.apply(0, WireCommand::voltage(3000), 6 * MS);
         assert_eq!(r.sample(0).status, DriveStatus::ENABLED);
 
         let mut r = rig(Guarding::Latched, MotorFaults::default());
-        r.apply(1, MotorCommand::voltage(3000), 0);
+        r.apply(1, WireCommand::voltage(3000), 0);
         r.step_to(10 * MS);
         r.guard(10 * MS);
-        r.apply(1, MotorCommand::voltage(3000), 10 * MS);
+        r.apply(1, WireCommand::voltage(3000), 10 * MS);
         let s = r.sample(1);
         assert!(s
             .status
@@ -588,12 +588,12 @@ mod tests {
         let mut r = rig(Guarding::Latched, MotorFaults::default());
         for k in 0..=2 {
             r.step_to(k * MS);
-            r.apply(0, MotorCommand::voltage(1000), k * MS);
+            r.apply(0, WireCommand::voltage(1000), k * MS);
         }
         r.guard(2 * MS);
         for k in 3..40 {
             r.step_to(k * MS);
-            r.apply(0, MotorCommand::voltage(1000), k * MS);
+            r.apply(0, WireCommand::voltage(1000), k * MS);
         }
         r.step_to(40 * MS);
         r.guard(40 * MS);
@@ -620,7 +620,7 @@ mod tests {
         let mut r = rig(Guarding::UntilNextCommand, faults);
         for k in 0..40 {
             for i in 0..3 {
-                r.apply(i, MotorCommand::voltage(6000), k * MS);
+                r.apply(i, WireCommand::voltage(6000), k * MS);
             }
             r.step_to((k + 1) * MS);
         }
@@ -680,7 +680,7 @@ mod tests {
         // 12 V against the stop: the drive's 4.6 A peak, 4 × the rated heat, steady 425 °C.
         let mut k = 0;
         while r.sample(1).status.contains(DriveStatus::ENABLED) || k == 0 {
-            r.apply(1, MotorCommand::voltage(12_000), k * MS);
+            r.apply(1, WireCommand::voltage(12_000), k * MS);
             k += 1;
             r.step_to(k * MS);
             assert!(k < 1000, "no over-temperature after 1 s");

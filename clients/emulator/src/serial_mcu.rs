@@ -12,7 +12,7 @@ use hiprehab_bus::serial::{
     SerialCommand, SerialDecodeError, SerialDecoder, SerialFeedback, SerialMessage,
     SERIAL_MAX_MOTORS, SERIAL_MAX_WIRE_LEN,
 };
-use hiprehab_bus::MotorFeedback;
+use hiprehab_bus::WireFeedback;
 
 use crate::inject::{Injector, Verdict};
 use crate::rig::Rig;
@@ -158,7 +158,7 @@ impl SerialMcu {
     /// Samples every motor at the request's arrival and appends the feedback frame.
     fn answer(&mut self, rig: &mut Rig, inj: &mut Injector, now_ns: u64, out: &mut Vec<u8>) {
         rig.step_to(now_ns);
-        let mut fb = [MotorFeedback {
+        let mut fb = [WireFeedback {
             encoder_counts: 0,
             current_ma: 0,
             status: hiprehab_bus::DriveStatus::EMPTY,
@@ -213,7 +213,7 @@ mod tests {
     use crate::inject::LinkFaults;
     use crate::rig::{Guarding, MotorFaults};
     use hiprehab_bus::serial::{SerialCommand, SerialSampleRequest};
-    use hiprehab_bus::MotorCommand;
+    use hiprehab_bus::WireCommand;
     use hiprehab_core::config::Config;
 
     fn setup() -> (Rig, Injector, SerialMcu) {
@@ -233,7 +233,7 @@ mod tests {
     }
 
     fn command(seq: u16, cycle: u32, mv: i16) -> Vec<u8> {
-        let c = SerialCommand::new(seq, cycle, &[MotorCommand::voltage(mv); 3]).unwrap();
+        let c = SerialCommand::new(seq, cycle, &[WireCommand::voltage(mv); 3]).unwrap();
         let mut buf = [0u8; 64];
         let n = c.encode(&mut buf).unwrap();
         buf[..n].to_vec()
@@ -323,7 +323,7 @@ mod tests {
         bad_crc[crc_byte] ^= 0x01;
         mcu.on_bytes(&mut rig, &mut inj, &bad_crc, 0, &mut out);
         // A command for 1 motor on a 3-motor link, and garbage.
-        let one = SerialCommand::new(1, 2, &[MotorCommand::DISABLED]).unwrap();
+        let one = SerialCommand::new(1, 2, &[WireCommand::DISABLED]).unwrap();
         let mut buf = [0u8; 64];
         let n = one.encode(&mut buf).unwrap();
         mcu.on_bytes(&mut rig, &mut inj, &buf[..n], 0, &mut out);

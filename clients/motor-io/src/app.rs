@@ -29,7 +29,6 @@ use crate::edge::EdgeLimits;
 use crate::engine::{EngineConfig, MotorIo, Stats, DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS};
 use crate::estop_input;
 use crate::legs_text;
-use crate::link::FeedbackGate;
 use crate::serial::{SerialBackend, SerialSettings};
 use crate::sim::SimBackend;
 use crate::source::{self, SourceGate};
@@ -280,8 +279,8 @@ impl Ports {
     }
 
     /// Publishes `fb` (just produced by the engine from `backend`) if the backend's
-    /// [`FeedbackGate`] says there is something new, with the cycle the data answers.
-    fn publish_gated<B: FeedbackGate>(&self, backend: &B, fb: &MotorFeedback, io: &mut IoCounters) {
+    /// [`MotorBackend::publishable`] says there is something new, with the cycle the data answers.
+    fn publish_gated<B: MotorBackend>(&self, backend: &B, fb: &MotorFeedback, io: &mut IoCounters) {
         if !backend.publishable() {
             io.unpublished += 1;
             return;
@@ -421,7 +420,7 @@ pub fn sample_grid(config: &Config, now_ns: u64) -> Grid {
     Grid::aligned(period_ns, period_ns - lead_ns % period_ns, now_ns)
 }
 
-fn run_with<B: MotorBackend + FeedbackGate>(
+fn run_with<B: MotorBackend>(
     args: &Args,
     config: &Config,
     engine_cfg: EngineConfig,

@@ -42,8 +42,8 @@ impl BackendError {
     }
 }
 
-/// The motors behind one interface: the simulated plant ([`crate::sim::SimBackend`]) now, the
-/// serial and CAN drives later.
+/// The motors behind one interface: the simulated plant ([`crate::sim::SimBackend`]), the serial
+/// and the CAN drives, all driven by the same loop ([`crate::engine::MotorIo`]).
 ///
 /// Per command the loop calls `write` at once (apply the command: a bus backend sends its frames,
 /// which the drives do not answer). On its own grid, `motor_io.sample_lead_us` before each
@@ -93,6 +93,23 @@ pub trait MotorBackend {
     fn operator_reset(&mut self, now_ns: u64) {
         let _ = now_ns;
     }
+
+    /// The daemon cycle the motor data of the last `read` answers (a bus backend's answers may
+    /// be late, [`crate::link`]); default `None`: the command's (the in-process plant).
+    fn answered_cycle(&self) -> Option<u64> {
+        None
+    }
+
+    /// `true` when the last `read` produced something to publish: a new answer of every drive,
+    /// or an error to report ([`crate::link`]); default: always (the in-process plant).
+    fn publishable(&self) -> bool {
+        true
+    }
+
+    /// Backend counters for the exit summary; default: none.
+    fn summary(&self) -> Option<String> {
+        None
+    }
 }
 
 impl<B: MotorBackend + ?Sized> MotorBackend for Box<B> {
@@ -116,5 +133,14 @@ impl<B: MotorBackend + ?Sized> MotorBackend for Box<B> {
     }
     fn operator_reset(&mut self, now_ns: u64) {
         (**self).operator_reset(now_ns)
+    }
+    fn answered_cycle(&self) -> Option<u64> {
+        (**self).answered_cycle()
+    }
+    fn publishable(&self) -> bool {
+        (**self).publishable()
+    }
+    fn summary(&self) -> Option<String> {
+        (**self).summary()
     }
 }

@@ -29,8 +29,8 @@
 //!   command it applied.
 //! * `read`: `ppoll`s the sockets until every drive answered this SYNC (its TPDO1 echo mapped back
 //!   to the newest number sent with that low byte, and so to its cycle; the oldest of the drives' is
-//!   [`FeedbackGate::answered_cycle`]) or `[motor_io] feedback_timeout_s` after the SYNC. Missing
-//!   answers count as `bus.dropped_frames`; what is published when is the [`FeedbackGate`] rule
+//!   [`MotorBackend::answered_cycle`]) or `[motor_io] feedback_timeout_s` after the SYNC. Missing
+//!   answers count as `bus.dropped_frames`; what is published when is the feedback gate
 //!   of [`crate::link`] (every drive answered → one feedback). The sample time is the SYNC's send
 //!   time plus its wire time (47 bits at the bit rate), capped at the first answer's arrival.
 //!
@@ -67,7 +67,7 @@ use hiprehab_bus::can::{
     CanCommand, CanDecoder, CanFrame, CanMessage, EmcyCode, Nmt, NmtCommand, NmtState, NodeId,
     NodeSet, COB_EMCY, COB_HEARTBEAT, COB_TPDO1, COB_TPDO2, HEARTBEAT_PERIOD_MS, SYNC_DLC,
 };
-use hiprehab_bus::{DriveStatus, MotorCommand};
+use hiprehab_bus::{DriveStatus, WireCommand};
 use hiprehab_core::config::Config;
 use hiprehab_shm::{
     backend, motor_fault, BusCounters, MotorFaultBits, MotorFeedback, MAX_MOTORS, MOTORS_PER_LEG,
@@ -75,7 +75,7 @@ use hiprehab_shm::{
 
 use crate::backend::{BackendError, MotorBackend};
 use crate::command::{Drive, ValidatedCommand};
-use crate::link::{add_wrapping, FeedbackGate, MotorLink};
+use crate::link::{add_wrapping, MotorLink};
 use crate::units::DriveUnits;
 
 /// SocketCAN error classes (`linux/can/error.h`, in the CAN id of an error frame).
@@ -914,7 +914,7 @@ impl<P: CanPort> MotorBackend for CanBackend<P> {
                     .nodes
                     .iter()
                     .any(|n| self.heartbeat_lost(n, t));
-            let mut motors = [MotorCommand::DISABLED; MOTORS_PER_LEG];
+            let mut motors = [WireCommand::DISABLED; MOTORS_PER_LEG];
             for (k, wire_cmd) in motors.iter_mut().enumerate() {
                 let slot = self.buses[b].nodes[k].slot;
                 let drive = if stop_leg {
@@ -1059,9 +1059,7 @@ impl<P: CanPort> MotorBackend for CanBackend<P> {
         (self.publish, self.answered) = (publish, answered);
         result
     }
-}
 
-impl<P: CanPort> FeedbackGate for CanBackend<P> {
     fn answered_cycle(&self) -> Option<u64> {
         self.answered
     }
@@ -1121,7 +1119,7 @@ pub(crate) fn send_counted<P: CanPort>(
     }
 }
 
-/// The feedback gate at the end of a CAN read, the same for both CAN backends ([`FeedbackGate`]):
+/// The feedback gate at the end of a CAN read, the same for both CAN backends ([`MotorBackend::publishable`]):
 /// publish when every drive answered this SYNC (each link fresh), on a time-out (`missing`: bit
 /// `1 << slot` per drive without an answer) or on a bus fault; what is published consumes the
 /// links' fresh marks; the answered cycle is the oldest of the drives'. Returns the read's result,

@@ -35,7 +35,7 @@
 //! * `request_sample`: one SYNC per bus (the RPDO acts on arrival, the SYNC samples every TPDO).
 //! * `read`: waits until every drive's TPDO1 (statusword, position, current) answered this SYNC,
 //!   bounded by `motor_io.feedback_timeout_s`; misses are counted in `bus.dropped_frames`, the
-//!   [`FeedbackGate`] rule is the `can` backend's. Position in joint rad through
+//!   feedback gate ([`MotorBackend::publishable`]) is the `can` backend's. Position in joint rad through
 //!   [`DriveUnits`](crate::units::DriveUnits) (`[plant]`'s encoder and gear), velocity the difference of consecutive
 //!   samples ([`MotorLink`]), current `0x6078` ‰ of `0x6075`. The answered cycle is the daemon
 //!   cycle of the last RPDO sent before the SYNC.
@@ -90,7 +90,7 @@ use crate::can::{
 };
 use crate::command::{Drive, ValidatedCommand};
 use crate::eds::{check_drive, Eds, ObjectRead};
-use crate::link::{add_wrapping, FeedbackGate, MotorLink};
+use crate::link::{add_wrapping, MotorLink};
 
 /// The master's node id: its heartbeat `0x700 + 127` is what the drives consume. No drive may
 /// use it.
@@ -854,7 +854,7 @@ impl<P: CanPort> Cia402Backend<P> {
                     node.state,
                     Some(PowerState::OperationEnabled) | Some(PowerState::QuickStopActive)
                 );
-                let fb = hiprehab_bus::MotorFeedback {
+                let fb = hiprehab_bus::WireFeedback {
                     encoder_counts: pdo.position_counts,
                     current_ma: 0,
                     status: if powered {
@@ -1190,9 +1190,7 @@ impl<P: CanPort> MotorBackend for Cia402Backend<P> {
         (self.publish, self.answered) = (publish, answered);
         result
     }
-}
 
-impl<P: CanPort> FeedbackGate for Cia402Backend<P> {
     fn answered_cycle(&self) -> Option<u64> {
         self.answered
     }

@@ -26,8 +26,9 @@
 //!   (docs/PROTOCOL.md §9.8).
 //! * [`eds`]: a drive's EDS/DCF file (CiA 306) and the check, before the first frame, of every
 //!   object `can_cia402` writes, reads and maps against it (`motor_io.eds_files`, §9.10).
-//! * [`link`]: what the bus backends share: feedback → shm state, status → fault bits, and the
-//!   [`FeedbackGate`] (publish only new answers, with the cycle they answer).
+//! * [`link`]: what the bus backends share: feedback → shm state, status → fault bits, and why
+//!   a bus backend gates what is published ([`MotorBackend::publishable`]: only new answers, with
+//!   the cycle they answer).
 //! * [`units`]: the one place where the bus backends convert counts ↔ rad, mA ↔ A, mV ↔ V.
 //! * [`command`]: [`ValidatedCommand`], the only form of a command a backend ever sees.
 //! * [`engine`]: [`MotorIo`], the loop logic without I/O: validation, watchdog, feedback.
@@ -107,7 +108,6 @@ pub use edge::EdgeLimits;
 pub use engine::{
     EngineConfig, MotorIo, Stats, DEFAULT_COMMAND_TIMEOUT_NS, DEFAULT_TIMEOUT_FEEDBACK_PERIOD_NS,
 };
-pub use link::FeedbackGate;
 pub use serial::SerialBackend;
 pub use sim::SimBackend;
 

@@ -1,6 +1,7 @@
-//! What the serial and CAN backends share: the per-motor state built from feedback frames, the
-//! mapping of drive status bits to the shm status/fault bits, and [`FeedbackGate`], which tells
-//! the loop which daemon cycle the motor data answers and whether a read produced anything new.
+//! What the serial and CAN backends share: the per-motor state built from feedback frames and the
+//! mapping of drive status bits to the shm status/fault bits, and why a bus backend gates what
+//! the loop publishes ([`crate::MotorBackend::answered_cycle`], [`crate::MotorBackend::publishable`]: which
+//! daemon cycle the motor data answers and whether a read produced anything new).
 //!
 //! # Why a gate
 //!
@@ -11,7 +12,7 @@
 //! (`daemon.feedback_timeout_cycles`, counted in its executed cycles) decides when that becomes a
 //! fault. Publishing the old sample again would reset that check and record a bogus round trip.
 //! A late answer that arrives during the next command's read is published with the cycle it
-//! answers ([`FeedbackGate::answered_cycle`]), so the daemon measures the true round trip. When
+//! answers ([`crate::MotorBackend::answered_cycle`]), so the daemon measures the true round trip. When
 //! a drive has left `daemon.feedback_timeout_cycles` commands in a row unanswered and has not
 //! answered for that many periods (both: a stalled daemon that sent nothing does not count), the
 //! backend's `read` fails with [`crate::BackendError::Timeout`] and motor-io publishes every
@@ -22,41 +23,7 @@ use hiprehab_bus::DriveStatus;
 use hiprehab_shm::{motor_fault, motor_status, MotorFaultBits, MotorState};
 
 use crate::command::Drive;
-use crate::sim::SimBackend;
 use crate::units::DriveUnits;
-
-/// What a backend tells the loop beyond [`crate::MotorBackend`] (see the module documentation).
-pub trait FeedbackGate {
-    /// The daemon cycle the motor data of the last read answers; `None`: the command's (sim).
-    fn answered_cycle(&self) -> Option<u64> {
-        None
-    }
-
-    /// `true` when the last read produced something to publish: a new answer of every drive, or
-    /// an error to report.
-    fn publishable(&self) -> bool {
-        true
-    }
-
-    /// Backend counters for the exit summary.
-    fn summary(&self) -> Option<String> {
-        None
-    }
-}
-
-impl FeedbackGate for SimBackend {}
-
-impl<B: FeedbackGate + ?Sized> FeedbackGate for Box<B> {
-    fn answered_cycle(&self) -> Option<u64> {
-        (**self).answered_cycle()
-    }
-    fn publishable(&self) -> bool {
-        (**self).publishable()
-    }
-    fn summary(&self) -> Option<String> {
-        (**self).summary()
-    }
-}
 
 /// The shm fault bits a drive's status reports.
 ///
@@ -148,7 +115,7 @@ impl MotorLink {
     pub fn on_feedback(
         &mut self,
         units: &DriveUnits,
-        fb: &hiprehab_bus::MotorFeedback,
+        fb: &hiprehab_bus::WireFeedback,
         cycle: u64,
         now_ns: u64,
         period_s: f64,
@@ -163,7 +130,7 @@ impl MotorLink {
     pub fn on_sample(
         &mut self,
         units: &DriveUnits,
-        fb: &hiprehab_bus::MotorFeedback,
+        fb: &hiprehab_bus::WireFeedback,
         sample: u64,
         cycle: u64,
         now_ns: u64,
@@ -268,7 +235,7 @@ mod tests {
     fn feedback_to_state() {
         let u = DriveUnits::new(PlantConfig::default());
         let mut m = MotorLink::default();
-        let fb = |c: i32, ma: i16| hiprehab_bus::MotorFeedback {
+        let fb = |c: i32, ma: i16| hiprehab_bus::WireFeedback {
             encoder_counts: c,
             current_ma: ma,
             status: DriveStatus::ENABLED,

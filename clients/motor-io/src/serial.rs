@@ -22,7 +22,7 @@
 //!   `bus.crc_errors` (bad CRC) or `bus.rx_errors` (any other reason), and the MCU's own receive
 //!   error counters from the feedback trailer are added to the same two counters.
 //!
-//! What is published when is documented in [`crate::link`] (the [`FeedbackGate`]): one feedback
+//! What is published when is documented in [`crate::link`] (the feedback gate, [`MotorBackend::publishable`]): one feedback
 //! per answer, echoing the cycle it answers, and `COMM_TIMEOUT` on every motor of the link once
 //! the MCU left `daemon.feedback_timeout_cycles` sample requests in a row unanswered (and as many
 //! periods passed).
@@ -79,7 +79,7 @@ use hiprehab_bus::serial::{
     sample_body_len, wire_len, SerialCommand, SerialDecodeError, SerialDecoder, SerialMessage,
     SerialSampleRequest, SERIAL_MAX_WIRE_LEN,
 };
-use hiprehab_bus::MotorCommand;
+use hiprehab_bus::WireCommand;
 use hiprehab_core::config::Config;
 use hiprehab_shm::{
     active_motor_slots, backend, motor_count_for_mask, BusCounters, MotorFeedback, MAX_MOTORS,
@@ -87,7 +87,7 @@ use hiprehab_shm::{
 
 use crate::backend::{BackendError, MotorBackend};
 use crate::command::ValidatedCommand;
-use crate::link::{add_wrapping, FeedbackGate, MotorLink};
+use crate::link::{add_wrapping, MotorLink};
 use crate::units::DriveUnits;
 
 /// Default period of the reopen attempts after a hang-up, ns (500 ms): the link comes back
@@ -546,7 +546,7 @@ impl MotorBackend for SerialBackend {
     /// attempt when one is due, else `Err(Io(NotConnected))` at once and nothing sent (the MCU's
     /// guarding has stopped the motors, PROTOCOL.md §3.3).
     fn write(&mut self, cmd: &ValidatedCommand, now_ns: u64) -> Result<(), BackendError> {
-        let mut wire = [MotorCommand::DISABLED; MAX_MOTORS];
+        let mut wire = [WireCommand::DISABLED; MAX_MOTORS];
         for (k, w) in wire.iter_mut().enumerate().take(self.n) {
             let drive = cmd.drive(self.slots[k]);
             let (c, saturated) = self.settings.units.command(drive);
@@ -680,9 +680,7 @@ impl MotorBackend for SerialBackend {
         self.answered = self.motors[0].answered_cycle;
         result
     }
-}
 
-impl FeedbackGate for SerialBackend {
     fn answered_cycle(&self) -> Option<u64> {
         self.answered
     }
@@ -736,9 +734,7 @@ mod tests {
 
     use hiprehab_bus::serial::SerialFeedback;
     use hiprehab_bus::DriveStatus;
-    use hiprehab_shm::{
-        motor_status, MotorCommand as ShmCommand, MotorDrive, MotorFaultBits, LEG_MASK_RIGHT,
-    };
+    use hiprehab_shm::{motor_status, MotorCommand, MotorDrive, MotorFaultBits, LEG_MASK_RIGHT};
 
     use super::*;
 
@@ -801,7 +797,7 @@ mod tests {
                 std::thread::sleep(Duration::from_micros(200));
             }
             let cmd = *self.commands.last().expect("a command before the request");
-            let m = hiprehab_bus::MotorFeedback {
+            let m = hiprehab_bus::WireFeedback {
                 encoder_counts: counts,
                 current_ma: 100,
                 status: DriveStatus::ENABLED,
@@ -835,7 +831,7 @@ mod tests {
 
     fn command(cycle: u64) -> ValidatedCommand {
         let now = clock_ns();
-        let mut c = ShmCommand::disabled(cycle, now, LEG_MASK_RIGHT);
+        let mut c = MotorCommand::disabled(cycle, now, LEG_MASK_RIGHT);
         c.enable = 1;
         for m in &mut c.motors[..3] {
             *m = MotorDrive::voltage(2.0);

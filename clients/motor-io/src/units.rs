@@ -1,11 +1,11 @@
 //! The one place where motor-io's bus backends convert between the wire and SI: counts ↔ joint
 //! radians (gear ratio and encoder resolution of `[plant]`, through the plant model's own
 //! [`counts_to_joint_rad`] / [`joint_rad_to_counts`]), mA ↔ A and mV ↔ V (through
-//! [`hiprehab_bus::units`], shared with the emulator), and a [`Drive`] → wire [`MotorCommand`]
+//! [`hiprehab_bus::units`], shared with the emulator), and a [`Drive`] → wire [`WireCommand`]
 //! with the rated-voltage clamp.
 
 use hiprehab_bus::units::{ma_to_amps, mv_to_volts, volts_to_mv};
-use hiprehab_bus::MotorCommand;
+use hiprehab_bus::WireCommand;
 use hiprehab_core::plant::{counts_to_joint_rad, joint_rad_to_counts, PlantConfig};
 
 use crate::command::Drive;
@@ -49,16 +49,16 @@ impl DriveUnits {
 
     /// The wire command for `drive`: the voltage clamped to ±`plant.rated_voltage_v` and rounded
     /// to mV; `true` when the clamp cut it (reported as `SATURATED`).
-    pub fn command(&self, drive: Drive) -> (MotorCommand, bool) {
+    pub fn command(&self, drive: Drive) -> (WireCommand, bool) {
         match drive {
             Drive::Voltage(v) => {
                 let r = self.plant.rated_voltage_v;
                 let clamped = v.clamp(-r, r);
                 let (mv, sat) = volts_to_mv(clamped);
-                (MotorCommand::voltage(mv), sat || v.abs() > r)
+                (WireCommand::voltage(mv), sat || v.abs() > r)
             }
-            Drive::Brake => (MotorCommand::BRAKE, false),
-            Drive::Off => (MotorCommand::DISABLED, false),
+            Drive::Brake => (WireCommand::BRAKE, false),
+            Drive::Off => (WireCommand::DISABLED, false),
         }
     }
 }
@@ -94,21 +94,21 @@ mod tests {
         assert_eq!(u.voltage_v(24_000), 24.0);
         assert_eq!(
             u.command(Drive::Voltage(1.2345)),
-            (MotorCommand::voltage(1235), false)
+            (WireCommand::voltage(1235), false)
         );
         assert_eq!(
             u.command(Drive::Voltage(-3.0)),
-            (MotorCommand::voltage(-3000), false)
+            (WireCommand::voltage(-3000), false)
         );
         assert_eq!(
             u.command(Drive::Voltage(30.0)),
-            (MotorCommand::voltage(24_000), true)
+            (WireCommand::voltage(24_000), true)
         );
         assert_eq!(
             u.command(Drive::Voltage(-1e9)),
-            (MotorCommand::voltage(-24_000), true)
+            (WireCommand::voltage(-24_000), true)
         );
         assert_eq!(u.command(Drive::Brake).0.mode, DriveMode::Brake);
-        assert_eq!(u.command(Drive::Off).0, MotorCommand::DISABLED);
+        assert_eq!(u.command(Drive::Off).0, WireCommand::DISABLED);
     }
 }

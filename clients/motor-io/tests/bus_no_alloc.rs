@@ -16,7 +16,7 @@ use hiprehab_emulator::inject::{Injector, LinkFaults};
 use hiprehab_emulator::rig::{Guarding, MotorFaults, Rig};
 use hiprehab_motor_io::can::{CanBackend, CanPort, CanSettings, RxFrame, TxError};
 use hiprehab_motor_io::serial::{SerialBackend, SerialSettings};
-use hiprehab_motor_io::{EngineConfig, FeedbackGate, MotorBackend, MotorIo};
+use hiprehab_motor_io::{EngineConfig, MotorBackend, MotorIo};
 use hiprehab_rt::alloc_count::{self, set_thread_counting as set_counting, CountingAllocator};
 use hiprehab_shm::{monotonic_now_ns, MotorCommand, MotorDrive, LEG_MASK_RIGHT};
 
@@ -25,7 +25,7 @@ static GLOBAL: CountingAllocator = CountingAllocator;
 
 /// Runs `cycles` cycles on this thread; returns the allocations counted and the feedback that
 /// would have been published.
-fn drive_loop<B: MotorBackend + FeedbackGate>(io: &mut MotorIo<B>, cycles: u64) -> (u64, u64) {
+fn drive_loop<B: MotorBackend>(io: &mut MotorIo<B>, cycles: u64) -> (u64, u64) {
     let mut published = 0;
     set_counting(true);
     assert!(

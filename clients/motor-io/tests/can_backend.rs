@@ -21,7 +21,7 @@ use hiprehab_motor_io::can::{
     classify_raw, err, master_filter_ids, CanBackend, CanPort, CanSettings, RxFrame, SocketPort,
     TxError,
 };
-use hiprehab_motor_io::{BackendError, FeedbackGate, MotorBackend, ValidatedCommand};
+use hiprehab_motor_io::{BackendError, MotorBackend, ValidatedCommand};
 use hiprehab_shm::{
     monotonic_now_ns, motor_fault, motor_status, MotorCommand, MotorDrive, MotorFeedback,
     LEG_MASK_RIGHT,

@@ -18,7 +18,7 @@ use hiprehab_emulator::inject::{Injector, LinkFaults};
 use hiprehab_emulator::rig::{Guarding, MotorFaults, Rig};
 use hiprehab_motor_io::can::{CanPort, RxFrame, TxError};
 use hiprehab_motor_io::can_cia402::{cia402_filter_ids, Cia402Backend, Cia402Settings};
-use hiprehab_motor_io::{BackendError, FeedbackGate, MotorBackend, ValidatedCommand};
+use hiprehab_motor_io::{BackendError, MotorBackend, ValidatedCommand};
 use hiprehab_shm::{
     monotonic_now_ns, motor_fault, motor_status, MotorCommand, MotorDrive, MotorFeedback,
     LEG_MASK_RIGHT,

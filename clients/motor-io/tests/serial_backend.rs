@@ -13,7 +13,7 @@ use hiprehab_core::config::Config;
 use hiprehab_emulator::inject::{Injector, LinkFaults};
 use hiprehab_emulator::rig::{Guarding, MotorFaults, Rig};
 use hiprehab_motor_io::serial::{SerialBackend, SerialSettings};
-use hiprehab_motor_io::{BackendError, FeedbackGate, MotorBackend, ValidatedCommand};
+use hiprehab_motor_io::{BackendError, MotorBackend, ValidatedCommand};
 use hiprehab_shm::{
     monotonic_now_ns, motor_fault, motor_status, MotorCommand, MotorDrive, MotorFeedback,
     LEG_MASK_RIGHT,
