@@ -339,6 +339,17 @@ pub struct IkSolution {
     pub prismatic_m: [f64; 3],
 }
 
+/// A pose reference in joint space ([`Mechanism::reference`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointReference {
+    /// The IK solution of the pose.
+    pub ik: IkSolution,
+    /// Joint reference rates θ̇ = J·q̇, rad/s.
+    pub rate_rad_s: [f64; 3],
+    /// The pose-to-joint Jacobian ∂θ/∂q at the pose.
+    pub jacobian: Matrix3<f64>,
+}
+
 /// Quasi-Newton variant for the forward kinematics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -690,13 +701,34 @@ impl Mechanism {
     /// The pose-to-joint Jacobian ∂θ/∂q (rad/rad) at a pose, by implicit differentiation of the
     /// plane constraints: ∂θ/∂q = −(∂f/∂θ)⁻¹ ∂f/∂q. Used to map joint torques to pose space.
     pub fn joint_jacobian(&self, pose: &Pose) -> Result<Matrix3<f64>, IkError> {
-        let sol = self.ik(pose)?;
-        let (normals, _) = self.normals(&sol.theta_rad);
+        self.joint_jacobian_at(pose, &self.ik(pose)?.theta_rad)
+    }
+
+    /// The joint reference of a pose reference `pose` moving at `rate_rad_s` (α̇, β̇, γ̇): IK
+    /// once, the pose-to-joint Jacobian at that solution, and the joint rates θ̇ = J·q̇. What the
+    /// daemon's cycle and the simulation use every period (one IK per leg).
+    pub fn reference(&self, pose: &Pose, rate_rad_s: &[f64; 3]) -> Result<JointReference, IkError> {
+        let ik = self.ik(pose)?;
+        let jacobian = self.joint_jacobian_at(pose, &ik.theta_rad)?;
+        let thd = jacobian * Vector3::from(*rate_rad_s);
+        Ok(JointReference {
+            ik,
+            rate_rad_s: [thd[0], thd[1], thd[2]],
+            jacobian,
+        })
+    }
+
+    /// [`Mechanism::joint_jacobian`] at a pose whose IK solution `theta_rad` is known.
+    fn joint_jacobian_at(
+        &self,
+        pose: &Pose,
+        theta_rad: &[f64; 3],
+    ) -> Result<Matrix3<f64>, IkError> {
+        let (normals, dirs) = self.normals(theta_rad);
         let (_, jq) = self.residual_and_jacobian(&pose.as_vector(), &normals);
         // ∂f_i/∂θ_i = (s × ∂u/∂θ)·w = −(s × ... ) : ∂n/∂θ = s × (s × u) = −u⊥ = −u.
         let r = pose.rotation();
         let mut jt = Matrix3::zeros();
-        let (_, dirs) = self.normals(&sol.theta_rad);
         for i in 0..3 {
             let w = self.o + r * self.v[i] - self.a[i];
             jt[(i, i)] = -dirs[i].dot(&w);
@@ -757,6 +789,27 @@ mod tests {
 
     fn mech(leg: Leg) -> Mechanism {
         Mechanism::new(&GeometryConfig::default(), leg)
+    }
+
+    #[test]
+    fn reference_is_ik_and_the_joint_jacobian_of_the_same_pose() {
+        for leg in Leg::ALL {
+            let m = mech(leg);
+            for (a, b, g) in [(0.0, 0.0, 0.0), (20.0, -10.0, 5.0), (-15.0, 12.0, -8.0)] {
+                let pose = Pose::from_deg(a, b, g);
+                let q_dot = [0.3, -0.2, 0.1];
+                let r = m.reference(&pose, &q_dot).unwrap();
+                assert_eq!(r.ik, m.ik(&pose).unwrap());
+                let jac = m.joint_jacobian(&pose).unwrap();
+                assert_eq!(r.jacobian, jac);
+                let thd = jac * Vector3::from(q_dot);
+                assert_eq!(r.rate_rad_s, [thd[0], thd[1], thd[2]]);
+            }
+            assert_eq!(
+                m.reference(&Pose::new(f64::NAN, 0.0, 0.0), &[0.0; 3]),
+                Err(m.ik(&Pose::new(f64::NAN, 0.0, 0.0)).unwrap_err())
+            );
+        }
     }
 
     #[test]

@@ -253,21 +253,13 @@ pub fn run_pose_sine(
             Pose::new(q[0], q[1], q[2])
         };
         let pose = pose_at(t);
-        let ik = mech
-            .ik(&pose)
-            .map_err(|source| SimError::Ik { t_s: t, source })?;
         // Joint reference velocity by the pose-to-joint Jacobian (exact): θ̇ = J·q̇.
-        let jac = mech
-            .joint_jacobian(&pose)
-            .map_err(|source| SimError::Ik { t_s: t, source })?;
-        let mut qd = nalgebra::Vector3::zeros();
+        let mut qd = [0.0; 3];
         qd[axis.index()] = motion.sample(t).vel_rad_s;
-        let thd = jac * qd;
-        let refs = [
-            (ik.theta_rad[0], thd[0]),
-            (ik.theta_rad[1], thd[1]),
-            (ik.theta_rad[2], thd[2]),
-        ];
+        let r = mech
+            .reference(&pose, &qd)
+            .map_err(|source| SimError::Ik { t_s: t, source })?;
+        let refs = std::array::from_fn(|j| (r.ik.theta_rad[j], r.rate_rad_s[j]));
         let mut rec = Record::default();
         legs.cycle(t, refs, &mut rec);
         rec.pose_ref = pose.to_array();
