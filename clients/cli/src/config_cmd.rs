@@ -10,7 +10,9 @@
 
 use std::path::{Path, PathBuf};
 
-use hiprehab_core::config::{locate, Config, ConfigLocation, ConfigSource, CONFIG_VERSION};
+use hiprehab_core::config::{
+    locate, BackendKind, Config, ConfigLocation, ConfigSource, CONFIG_VERSION,
+};
 
 /// Exit status of an invalid configuration (hiprehabd's for a bad config too).
 pub const EXIT_INVALID: i32 = 2;
@@ -47,8 +49,8 @@ pub fn check(path: &Path) -> Result<Vec<String>, String> {
         cfg.robot.period_s,
         hiprehab_core::config::ROM_GRID_POINTS
     ));
-    match cfg.motor_io.backend.as_str() {
-        "serial" => {
+    match cfg.motor_io.backend {
+        BackendKind::Serial => {
             let s = hiprehab_motor_io::serial::SerialSettings::from_config(&cfg, None, None);
             let load = s
                 .check_budget()
@@ -60,7 +62,7 @@ pub fn check(path: &Path) -> Result<Vec<String>, String> {
                 load.load * 100.0
             ));
         }
-        "can" => {
+        BackendKind::Can => {
             let s = hiprehab_motor_io::can::CanSettings::from_config(&cfg, None)
                 .map_err(|e| format!("motor_io: {e}"))?;
             s.check_budget()
@@ -70,7 +72,7 @@ pub fn check(path: &Path) -> Result<Vec<String>, String> {
                 hiprehab_motor_io::can::budget_text(&s)
             ));
         }
-        "can_cia402" => {
+        BackendKind::CanCia402 => {
             let s = hiprehab_motor_io::can_cia402::Cia402Settings::from_config(&cfg, None)
                 .map_err(|e| format!("motor_io: {e}"))?;
             s.check_budget()
@@ -86,7 +88,7 @@ pub fn check(path: &Path) -> Result<Vec<String>, String> {
                 out.push(format!("motor_io: {files} drives' EDS/DCF files allow every object the master writes, reads and maps"));
             }
         }
-        other => out.push(format!("motor_io: backend {other}")),
+        BackendKind::Sim => out.push("motor_io: backend sim".into()),
     }
     let l = &cfg.logger;
     out.push(format!(

@@ -335,15 +335,7 @@ struct Drained {
 /// start-up message; the caller prints the returned summary.
 pub fn run(args: &Args) -> anyhow::Result<Summary> {
     let (config, _) = Config::find_and_load(args.config.as_deref()).map_err(|e| anyhow!(e))?;
-    let kind = match args.backend {
-        Some(k) => k,
-        None => BackendKind::from_config_name(&config.motor_io.backend).ok_or_else(|| {
-            anyhow!(
-                "config: motor_io.backend {:?} unknown",
-                config.motor_io.backend
-            )
-        })?,
-    };
+    let kind = args.backend.unwrap_or(config.motor_io.backend);
     let period_ns = config.robot.period_ns();
     let command_timeout_ns = args.command_timeout_ms * 1_000_000;
     if command_timeout_ns < 2 * period_ns {

@@ -3,44 +3,8 @@
 use std::path::PathBuf;
 
 use clap::Parser;
+pub use hiprehab_core::config::BackendKind;
 use hiprehab_core::config::RtPolicy;
-
-/// Which [`crate::MotorBackend`] to run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum BackendKind {
-    /// The core's plant in-process, paced by real time (`SimBackend`).
-    Sim,
-    /// MCU serial link, COBS + CRC-16 (`SerialBackend`).
-    Serial,
-    /// SocketCAN, one bus per leg, CANopen-style (`CanBackend`).
-    Can,
-    /// SocketCAN, one bus per leg, CiA 402 servo drives (`Cia402Backend`).
-    #[value(name = "can_cia402")]
-    CanCia402,
-}
-
-impl BackendKind {
-    /// The name used in the config file and on the command line.
-    pub const fn as_str(self) -> &'static str {
-        match self {
-            BackendKind::Sim => "sim",
-            BackendKind::Serial => "serial",
-            BackendKind::Can => "can",
-            BackendKind::CanCia402 => "can_cia402",
-        }
-    }
-
-    /// Parses `motor_io.backend` of the config.
-    pub fn from_config_name(name: &str) -> Option<Self> {
-        match name {
-            "sim" => Some(BackendKind::Sim),
-            "serial" => Some(BackendKind::Serial),
-            "can" => Some(BackendKind::Can),
-            "can_cia402" => Some(BackendKind::CanCia402),
-            _ => None,
-        }
-    }
-}
 
 /// hiprehab motor I/O: subscribes to the daemon's motor commands, drives the motors through one
 /// backend and publishes their feedback; stops every motor when commands stop.

@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use hiprehab_bus::can::{CanFrame, NodeId};
 use hiprehab_bus::cia402::{Controlword, LegRpdo, PowerState};
-use hiprehab_core::config::Config;
+use hiprehab_core::config::{BackendKind, Config};
 use hiprehab_emulator::cia402::{drive_filters, Cia402Drives, Cia402Faults};
 use hiprehab_emulator::inject::{Injector, LinkFaults};
 use hiprehab_emulator::rig::{Guarding, MotorFaults, Rig};
@@ -139,7 +139,7 @@ fn config() -> Config {
     cfg.daemon.feedback_timeout_cycles = 50;
     cfg.motor_io.sample_lead_us = 600;
     cfg.motor_io.drive_command_timeout_ms = DEADLINE_MS as _;
-    cfg.motor_io.backend = "can_cia402".into();
+    cfg.motor_io.backend = BackendKind::CanCia402;
     cfg
 }
 

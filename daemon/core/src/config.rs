@@ -411,6 +411,61 @@ pub enum RtPolicy {
     Degrade,
 }
 
+/// The motor backend of hiprehab-motor-io: `motor_io.backend`, and motor-io's `--backend` (a clap
+/// `ValueEnum` with this crate's `clap` feature). A name outside [`BackendKind::ALL`] is refused
+/// when the file is read, naming the key.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(try_from = "String", into = "&'static str")]
+pub enum BackendKind {
+    /// The core's plant in-process, paced by real time.
+    Sim,
+    /// MCU serial link, COBS + CRC-16.
+    Serial,
+    /// SocketCAN, one bus per leg, the project's CANopen-style drives.
+    Can,
+    /// SocketCAN, one bus per leg, CiA 402 servo drives.
+    #[cfg_attr(feature = "clap", value(name = "can_cia402"))]
+    CanCia402,
+}
+
+impl BackendKind {
+    /// Every backend, in the order of the docs.
+    pub const ALL: [Self; 4] = [Self::Sim, Self::Serial, Self::Can, Self::CanCia402];
+
+    /// The name in the config file and on the command line.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::Sim => "sim",
+            Self::Serial => "serial",
+            Self::Can => "can",
+            Self::CanCia402 => "can_cia402",
+        }
+    }
+}
+
+impl From<BackendKind> for &'static str {
+    fn from(kind: BackendKind) -> Self {
+        kind.as_str()
+    }
+}
+
+impl TryFrom<String> for BackendKind {
+    type Error = String;
+    fn try_from(name: String) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.as_str() == name)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Self::ALL.iter().map(|k| k.as_str()).collect();
+                format!(
+                    "motor_io.backend: one of {}; got {name:?}",
+                    names.join(", ")
+                )
+            })
+    }
+}
+
 /// Real-time daemon settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -463,7 +518,7 @@ pub const MAX_SAMPLE_LEAD_FRAC: f64 = 0.7;
 pub struct MotorIoConfig {
     /// Backend: `sim`, `serial`, `can` (the project's CANopen-style drives) or `can_cia402`
     /// (CiA 402 servo drives, docs/PROTOCOL.md §9).
-    pub backend: String,
+    pub backend: BackendKind,
     /// CPU core of the motor-io thread.
     pub cpu: usize,
     /// SCHED_FIFO priority of the motor-io thread.
@@ -504,7 +559,7 @@ pub struct MotorIoConfig {
 impl Default for MotorIoConfig {
     fn default() -> Self {
         Self {
-            backend: "sim".into(),
+            backend: BackendKind::Sim,
             cpu: 0,
             priority: 70,
             serial_device: "/dev/ttyUSB0".into(),
@@ -1139,12 +1194,6 @@ impl Config {
         check_positive("daemon.setpoint_stop_s", d.setpoint_stop_s)?;
         check_positive("daemon.motor_io_dead_s", d.motor_io_dead_s)?;
         let m = &self.motor_io;
-        if !["sim", "serial", "can", "can_cia402"].contains(&m.backend.as_str()) {
-            return Err(ConfigError::Invalid(format!(
-                "motor_io.backend: one of sim, serial, can, can_cia402; got {:?}",
-                m.backend
-            )));
-        }
         if m.priority == 0 || m.priority > 99 {
             return Err(ConfigError::Invalid(format!(
                 "motor_io.priority: must be 1..=99, got {}",
