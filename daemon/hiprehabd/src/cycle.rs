@@ -1,6 +1,11 @@
-//! One control cycle, ros2_control style: **read** (newest feedback and setpoints, validated) →
-//! **update** (shaped reference → IK → fuzzy PD per motor → saturate) → **write** (the command),
-//! then **post** (warm-started FK of the measured joints, safety checks, telemetry).
+//! One control cycle, [`Cycle::step`]: **read** (the wake-up; the feedback, setpoints and operator
+//! request received since the last cycle, validated) → **check** (every fault cause of the measured
+//! state: watchdogs, the drives' faults, supply, bus, I²t, and the warm-started FK of the measured
+//! joints with its joint, current, singularity and pose checks) → **update** (the state machine;
+//! while Enabled the shaped reference → IK → fuzzy PD + feed-forward per motor → saturate, with
+//! their causes: IK, joint range, tracking error) → **write** (the command) → **post** (the
+//! telemetry). The causes of a cycle are one accumulator that the supervisor sees once, before the
+//! command is written: a cycle's command is judged before it goes out.
 //!
 //! Pure code over plain data (shm-types structs in, shm-types structs out): no I/O, no clock, no
 //! allocation, no lock, no print. The process glue in [`crate::daemon`] moves samples in and out.
@@ -98,6 +103,53 @@ pub enum RequestOutcome {
     NotApplicable,
 }
 
+/// An operator request's outcome and the state right after it (before the cycle's update).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RequestResult {
+    /// What the request did.
+    pub outcome: RequestOutcome,
+    /// State after the request.
+    pub state: State,
+    /// Latched faults after the request.
+    pub faults: FaultBits,
+}
+
+/// Everything one cycle is given: its wake-up and what the daemon received since the last one.
+#[derive(Debug, Clone, Copy)]
+pub struct CycleInputs<'a> {
+    /// The grid slot this cycle woke for, ns (CLOCK_MONOTONIC).
+    pub scheduled_ns: u64,
+    /// When it woke, ns: the cycle's time.
+    pub woke_ns: u64,
+    /// Grid slots skipped before this one (0: on time).
+    pub missed: u64,
+    /// The previous cycle ended after this cycle's slot (known only once its telemetry was out,
+    /// so counted here).
+    pub previous_overran: bool,
+    /// motor-io counted alive by the daemon's node monitor.
+    pub motor_io_alive: bool,
+    /// Feedback samples received since the last cycle, oldest first (the newest valid one is used;
+    /// every one is counted).
+    pub feedback: &'a [MotorFeedback],
+    /// Setpoint samples received since the last cycle, oldest first.
+    pub setpoints: &'a [PoseSetpoint],
+    /// One operator request (state commands; others are `NotApplicable`).
+    pub request: Option<ControlCommand>,
+}
+
+/// What one cycle decided.
+#[derive(Debug, Clone, Copy)]
+pub struct CycleOutputs {
+    /// The command to publish.
+    pub command: MotorCommand,
+    /// The cycle's telemetry; `compute_ns` is filled by [`Cycle::command_sent`].
+    pub telemetry: Telemetry,
+    /// The result of [`CycleInputs::request`], if there was one.
+    pub request: Option<RequestResult>,
+    /// Round trip of the newest feedback of this cycle that echoed a command of ours, ns (0: none).
+    pub round_trip_ns: u64,
+}
+
 /// The control cycle of every configured leg.
 pub struct Cycle {
     p: CycleParams,
@@ -135,8 +187,6 @@ pub struct Cycle {
     // update/post side
     cycle: u64,
     now_ns: u64,
-    pre: FaultBits,
-    post: FaultBits,
     fk_pose: [Pose; MAX_LEGS],
     fk_iter: [u32; MAX_LEGS],
     fk_cond: [f64; MAX_LEGS],
@@ -146,7 +196,6 @@ pub struct Cycle {
     ffs: [FeedForward; MAX_MOTORS],
     /// The leg's gravity model of the feed-forward (`[gravity]`, None = off).
     gravity: Option<hiprehab_core::gravity::LegGravity>,
-    motor_io_alive: bool,
     // thermal protection (docs/THERMAL.md): one I²t estimator per motor slot, run every cycle in
     // every state, never reset by reset/enable.
     plant: PlantConfig,
@@ -158,6 +207,7 @@ pub struct Cycle {
     thermal_last_ns: u64,
     /// Active `warning` bits of this cycle.
     warnings: u32,
+    out: CycleOutputs,
 }
 
 impl Cycle {
@@ -199,8 +249,6 @@ impl Cycle {
             last_rtt_ns: 0,
             cycle: 0,
             now_ns: 0,
-            pre: FaultBits::empty(),
-            post: FaultBits::empty(),
             fk_pose: [Pose::ZERO; MAX_LEGS],
             fk_iter: [0; MAX_LEGS],
             fk_cond: [0.0; MAX_LEGS],
@@ -214,7 +262,6 @@ impl Cycle {
                 )
             }),
             gravity: cfg.gravity.model(),
-            motor_io_alive: true,
             plant: cfg.plant,
             thermal_p: ThermalParams::new(&cfg.thermal, &cfg.plant),
             thermal: [ThermalState::default(); MAX_MOTORS],
@@ -225,8 +272,39 @@ impl Cycle {
             i2t_frac_max: [0.0; MAX_MOTORS],
             thermal_last_ns: 0,
             warnings: 0,
+            out: CycleOutputs {
+                command: MotorCommand::default(),
+                telemetry: Telemetry::zeroed(),
+                request: None,
+                round_trip_ns: 0,
+            },
             p,
         }
+    }
+
+    /// Run one executed cycle (read → check → update → write → post, see the module doc) and
+    /// return what it decided. Call once per wake-up of the grid.
+    ///
+    /// After publishing [`CycleOutputs::command`], call [`Cycle::command_sent`] with the time it
+    /// went out: that time is known only after the publish (I/O, the daemon's), and it is the
+    /// start of the round trip a later feedback proves and the end of the cycle's compute time.
+    pub fn step(&mut self, inp: &CycleInputs) -> &CycleOutputs {
+        self.read(inp);
+        let feedback_causes = self.check(inp.motor_io_alive);
+        let pose_causes = self.check_measured_pose();
+        self.update(feedback_causes, pose_causes);
+        self.write();
+        self.post(inp);
+        &self.out
+    }
+
+    /// The acknowledgement of [`Cycle::step`]'s command: it was published at `sent_ns`. Records
+    /// the send time for the round trip and completes the telemetry's `compute_ns` (wake-up to
+    /// publish); returns the telemetry to publish.
+    pub fn command_sent(&mut self, sent_ns: u64) -> &Telemetry {
+        self.sent[(self.cycle as usize) % SENT_RING] = (self.cycle, sent_ns);
+        self.out.telemetry.compute_ns = sent_ns.saturating_sub(self.now_ns);
+        &self.out.telemetry
     }
 
     /// The thermal status of motor slot `slot` after the last update (docs/THERMAL.md).
@@ -301,11 +379,6 @@ impl Cycle {
         c
     }
 
-    /// Mutable counters (the glue adds deadline misses and overruns).
-    pub fn counters_mut(&mut self) -> &mut Counters {
-        &mut self.counters
-    }
-
     /// Setpoints the daemon never received, from the gaps in the received sequence numbers (a
     /// flood faster than the cycle drains overwrites the oldest of the subscriber's 4 samples):
     /// with `counters.accepted_setpoints` and `rejected_setpoints`, which count received samples
@@ -324,31 +397,46 @@ impl Cycle {
         self.p.leg_mask
     }
 
-    /// Round trip of the newest feedback that echoed a command of ours, ns (0 if none).
-    pub fn last_round_trip_ns(&self) -> u64 {
-        self.last_rtt_ns
-    }
-
-    // ---------------------------------------------------------------- read
-
-    /// The longest run of late wake-ups in a row so far (see [`Cycle::note_wake`]).
+    /// The longest run of late wake-ups in a row so far (`CycleInputs::missed` > 0).
     pub fn late_cycles_in_row_max(&self) -> u32 {
         self.late_cycles_in_row_max
     }
 
-    /// Account this cycle's wake-up: `missed` periods were skipped before it (0: on time).
-    /// Call once per executed cycle, before [`Cycle::update`].
-    pub fn note_wake(&mut self, missed: u64) {
-        self.late_cycles_in_row = if missed > 0 {
+    // ---------------------------------------------------------------- read
+
+    /// The wake-up, the received samples in order, the operator's request. The feedback is
+    /// judged against the previous cycle's number (it answers that cycle's command).
+    fn read(&mut self, inp: &CycleInputs) {
+        self.late_cycles_in_row = if inp.missed > 0 {
             self.late_cycles_in_row.saturating_add(1)
         } else {
             0
         };
         self.late_cycles_in_row_max = self.late_cycles_in_row_max.max(self.late_cycles_in_row);
+        self.counters.deadline_misses += inp.missed;
+        self.counters.overruns += u64::from(inp.previous_overran);
+        self.out.round_trip_ns = 0;
+        for fb in inp.feedback {
+            if let Some(rtt_ns) = self.on_feedback(fb) {
+                self.out.round_trip_ns = rtt_ns;
+            }
+        }
+        self.cycle += 1;
+        self.now_ns = inp.woke_ns;
+        self.counters.cycles += 1;
+        self.cycles_since_fb = self.cycles_since_fb.saturating_add(1);
+        for sp in inp.setpoints {
+            let _ = self.on_setpoint(sp, inp.woke_ns);
+        }
+        self.out.request = inp.request.map(|c| RequestResult {
+            outcome: self.request(c),
+            state: self.sup.state(),
+            faults: self.sup.latched(),
+        });
     }
 
     /// Offer one received feedback sample. Returns the round trip (ns) it proves, if any.
-    pub fn on_feedback(&mut self, fb: &MotorFeedback) -> Option<u64> {
+    fn on_feedback(&mut self, fb: &MotorFeedback) -> Option<u64> {
         if fb.validate(self.p.leg_mask).is_err() {
             self.counters.stale_feedback += 1;
             self.fb_bad_since_last = true;
@@ -362,7 +450,7 @@ impl Cycle {
         // A drive that stopped itself (guarding, motor-io's watchdog) while we command it: one
         // sample is a transient stop that the next command ended (a serial MCU resumes, and the
         // loop tolerates a stall, e.g. a stalled machine); several in a row mean the drive no
-        // longer follows (a CANopen drive latches its guarding fault). See `update`.
+        // longer follows (a CANopen drive latches its guarding fault). See `check`.
         if self.sup.is_enabled()
             && fb
                 .any_motor_fault()
@@ -401,7 +489,7 @@ impl Cycle {
     }
 
     /// Offer one received setpoint sample at `now_ns`.
-    pub fn on_setpoint(&mut self, sp: &PoseSetpoint, now_ns: u64) -> Result<(), SetpointReject> {
+    fn on_setpoint(&mut self, sp: &PoseSetpoint, now_ns: u64) -> Result<(), SetpointReject> {
         if self.setpoint_rx_seq != 0 && sp.sequence > self.setpoint_rx_seq {
             self.setpoints_missed = self
                 .setpoints_missed
@@ -447,7 +535,7 @@ impl Cycle {
     }
 
     /// Apply an operator request (state commands only).
-    pub fn request(&mut self, cmd: ControlCommand) -> RequestOutcome {
+    fn request(&mut self, cmd: ControlCommand) -> RequestOutcome {
         match cmd {
             ControlCommand::Enable => {
                 if !self.have_fb {
@@ -475,10 +563,7 @@ impl Cycle {
                 RequestOutcome::Accepted
             }
             ControlCommand::Reset => match self.sup.reset() {
-                Ok(()) => {
-                    self.post = FaultBits::empty();
-                    RequestOutcome::Accepted
-                }
+                Ok(()) => RequestOutcome::Accepted,
                 Err(e) => RequestOutcome::Refused(e),
             },
             _ => RequestOutcome::NotApplicable,
@@ -496,33 +581,22 @@ impl Cycle {
         }
     }
 
-    // ---------------------------------------------------------------- update + write
+    // ---------------------------------------------------------------- check
 
-    /// Compute the command of executed cycle `cycle` at `now_ns`. `motor_io_alive` comes from the
-    /// glue's node monitor.
-    pub fn update(
-        &mut self,
-        cycle: u64,
-        now_ns: u64,
-        motor_io_alive: bool,
-        cmd: &mut MotorCommand,
-    ) {
-        self.cycle = cycle;
-        self.now_ns = now_ns;
-        self.motor_io_alive = motor_io_alive;
-        self.counters.cycles += 1;
-        self.cycles_since_fb = self.cycles_since_fb.saturating_add(1);
-        let mut pre = FaultBits::empty();
+    /// The fault causes of the feedback in use: its watchdogs and what the drives, the supply and
+    /// the bus report, and the I²t estimate. With any of them the feedback is not controlled on.
+    fn check(&mut self, motor_io_alive: bool) -> FaultBits {
+        let mut causes = FaultBits::empty();
         if self.have_fb && self.cycles_since_fb > self.p.feedback_timeout_cycles {
-            pre |= fault::FEEDBACK_STALE;
+            causes |= fault::FEEDBACK_STALE;
         }
         if !motor_io_alive {
-            pre |= fault::MOTOR_IO_DEAD;
+            causes |= fault::MOTOR_IO_DEAD;
         }
         if self.late_cycles_in_row > self.p.max_late_cycles_in_row {
-            pre |= fault::DEADLINE_MISS;
+            causes |= fault::DEADLINE_MISS;
         }
-        pre |= self.update_thermal(now_ns);
+        causes |= self.update_thermal(self.now_ns);
         if self.have_fb {
             // COMMAND_TIMEOUT means a drive stopped itself because commands were missing (drive
             // guarding, or motor-io's watchdog), e.g. before this daemon started. While disabled
@@ -538,53 +612,146 @@ impl Cycle {
                 .is_empty()
                 || stopped_for_good
             {
-                pre |= fault::MOTOR_FAULT;
+                causes |= fault::MOTOR_FAULT;
             }
             if self
                 .fb
                 .any_motor_fault()
                 .intersects(motor_fault::OVERCURRENT)
             {
-                pre |= fault::OVERCURRENT;
+                causes |= fault::OVERCURRENT;
             }
             if self.fb.supply_voltage_v > 0.0 && (self.fb.supply_voltage_v > self.p.supply_v[1]) {
-                pre |= fault::OVERVOLTAGE;
+                causes |= fault::OVERVOLTAGE;
             }
             if self.fb.supply_voltage_v > 0.0 && self.fb.supply_voltage_v < self.p.supply_v[0] {
-                pre |= fault::UNDERVOLTAGE;
+                causes |= fault::UNDERVOLTAGE;
             }
             // A bus-off since the previous feedback: latched. The cause is the event, not the
             // cumulative count (which never goes down), so a reset is possible once the bus is
             // back; while it is still off, motor-io reports CommTimeout on its motors.
             if self.fb.bus.bus_off_count != self.bus_off_seen {
-                pre |= fault::BUS_FAULT;
+                causes |= fault::BUS_FAULT;
                 self.bus_off_seen = self.fb.bus.bus_off_count;
             }
         }
         if self.fb_bad_since_last {
             // Feedback that fails validation (wrong legs, non-finite values) is a configuration or
             // wire problem: never control on it.
-            pre |= fault::CONFIG_MISMATCH;
+            causes |= fault::CONFIG_MISMATCH;
             self.fb_bad_since_last = false;
         }
-        self.pre = pre;
-        self.sup.update(pre | self.post);
+        causes
+    }
 
-        *cmd = self.zero_command();
-        match self.sup.state() {
-            State::Enabled => self.drive(cmd),
-            State::EStop => {
-                for leg in 0..MAX_LEGS {
-                    if self.mechs[leg].is_some() {
-                        for j in 0..3 {
-                            cmd.motors[leg * 3 + j] = MotorDrive::brake();
+    /// FK of the measured joints (warm-started at the last pose), and the joint range, current,
+    /// singularity and pose-range checks of the measured state.
+    fn check_measured_pose(&mut self) -> FaultBits {
+        let mut causes = FaultBits::empty();
+        for leg in 0..MAX_LEGS {
+            let Some(mech) = self.mechs[leg] else {
+                continue;
+            };
+            if !self.have_fb {
+                continue;
+            }
+            let m = [
+                self.fb.motors[leg * 3].angle_rad,
+                self.fb.motors[leg * 3 + 1].angle_rad,
+                self.fb.motors[leg * 3 + 2].angle_rad,
+            ];
+            for (j, th) in m.iter().enumerate() {
+                if !(*th >= self.p.joint_rad[0] && *th <= self.p.joint_rad[1]) {
+                    causes |= fault::JOINT_LIMIT;
+                }
+                if self.fb.motors[leg * 3 + j].current_a.abs() > self.p.max_current_a {
+                    causes |= fault::OVERCURRENT;
+                }
+            }
+            match mech.fk(&m, &self.fk_pose[leg], self.p.fk_method) {
+                Ok(s) => {
+                    self.fk_pose[leg] = s.pose;
+                    self.fk_iter[leg] = s.iterations;
+                    self.fk_cond[leg] = s.condition;
+                    if s.condition > self.p.max_condition {
+                        causes |= fault::SINGULARITY;
+                    }
+                    let q = s.pose.to_array();
+                    for (&q_k, [lo, hi]) in q.iter().zip(self.p.rom_margin_rad) {
+                        if !(q_k >= lo && q_k <= hi) {
+                            causes |= fault::POSE_LIMIT;
                         }
                     }
                 }
-                self.hold_outputs();
+                Err(_) => {
+                    // Retry from the initial pose once (e.g. after a motor-io restart) before failing.
+                    match mech.fk(&m, &Pose::ZERO, self.p.fk_method) {
+                        Ok(s) => {
+                            self.fk_pose[leg] = s.pose;
+                            self.fk_iter[leg] = s.iterations;
+                            self.fk_cond[leg] = s.condition;
+                        }
+                        Err(_) => causes |= fault::FK_FAILURE,
+                    }
+                }
             }
-            State::Disabled | State::Fault => self.hold_outputs(),
         }
+        causes
+    }
+
+    // ---------------------------------------------------------------- update + write
+
+    /// The reference, the controllers and the state machine. While Enabled on usable feedback
+    /// (no `feedback_causes`) the reference and then the controllers run and add their causes to
+    /// the accumulator, which the supervisor sees once with the measured pose's (Enabled ⇒ nothing
+    /// latched, so any cause faults and the command goes out as zero drive).
+    fn update(&mut self, feedback_causes: FaultBits, pose_causes: FaultBits) {
+        let mut causes = feedback_causes;
+        let mut controlled = false;
+        if self.sup.is_enabled() && causes.is_empty() {
+            let mut loads_nm = [[0.0f64; 3]; MAX_LEGS];
+            causes |= self.reference(&mut loads_nm);
+            if causes.is_empty() {
+                causes |= self.control(&loads_nm);
+                controlled = true;
+            }
+        }
+        self.sup.update(causes | pose_causes);
+        match self.sup.state() {
+            State::Enabled => {}
+            // The controllers ran and a cause latched (their tracking error, the measured pose):
+            // the telemetry keeps the errors and the unsaturated output, u as sent (0 V).
+            _ if controlled => {
+                for o in &mut self.outs {
+                    o.u_v = 0.0;
+                }
+            }
+            _ => self.hold_outputs(),
+        }
+    }
+
+    /// The command: the controllers' outputs while Enabled, brake in EStop, else zero drive.
+    fn write(&mut self) {
+        let mut cmd = self.zero_command();
+        match self.sup.state() {
+            State::Enabled => {
+                cmd.enable = 1;
+                for slot in 0..MAX_MOTORS {
+                    if self.mechs[slot / 3].is_some() {
+                        cmd.motors[slot] = MotorDrive::voltage(self.outs[slot].u_v);
+                    }
+                }
+            }
+            State::EStop => {
+                for slot in 0..MAX_MOTORS {
+                    if self.mechs[slot / 3].is_some() {
+                        cmd.motors[slot] = MotorDrive::brake();
+                    }
+                }
+            }
+            State::Disabled | State::Fault => {}
+        }
+        self.out.command = cmd;
     }
 
     /// This cycle's command with every configured motor at zero drive (not enabled): what
@@ -614,106 +781,85 @@ impl Cycle {
         }
     }
 
-    fn drive(&mut self, cmd: &mut MotorCommand) {
-        let dt = self.p.period_s;
+    /// Advance every leg's shaped reference and map it to joint space (IK once per leg): the
+    /// joint references in `refs`, the gravity loads at the reference pose in `loads_nm`.
+    /// Returns the causes (IK failure, a reference joint out of range).
+    fn reference(&mut self, loads_nm: &mut [[f64; 3]; MAX_LEGS]) -> FaultBits {
         let mut causes = FaultBits::empty();
-        let mut thetas = [[0.0f64; 3]; MAX_LEGS];
-        let mut rates = [[0.0f64; 3]; MAX_LEGS];
-        let mut loads = [[0.0f64; 3]; MAX_LEGS];
         for leg in 0..MAX_LEGS {
             let Some(mech) = self.mechs[leg] else {
                 continue;
             };
-            self.shapers[leg].advance(dt, self.now_ns);
+            self.shapers[leg].advance(self.p.period_s, self.now_ns);
             let p = self.shapers[leg].pos_rad();
-            let v = self.shapers[leg].vel_rad_s();
             let pose = Pose::new(p[0], p[1], p[2]);
-            match (mech.ik(&pose), mech.joint_jacobian(&pose)) {
-                (Ok(ik), Ok(jac)) => {
-                    let thd = jac * nalgebra::Vector3::new(v[0], v[1], v[2]);
-                    // The leg's gravity at the reference pose, when modelled (a singular pose
-                    // keeps no load: the feed-forward only helps, the PD still corrects).
-                    if let Some(g) = &self.gravity {
-                        loads[leg] = g
-                            .joint_loads_with_jacobian_nm(&jac, &pose)
-                            .unwrap_or([0.0; 3]);
-                    }
-                    for j in 0..3 {
-                        let th = ik.theta_rad[j];
-                        if !(th >= self.p.joint_rad[0] && th <= self.p.joint_rad[1]) {
-                            causes |= fault::JOINT_LIMIT;
-                        }
-                        thetas[leg][j] = th;
-                        rates[leg][j] = thd[j];
-                    }
+            let Ok(r) = mech.reference(&pose, &self.shapers[leg].vel_rad_s()) else {
+                causes |= fault::IK_FAILURE;
+                continue;
+            };
+            // The leg's gravity at the reference pose, when modelled (a singular pose keeps no
+            // load: the feed-forward only helps, the PD still corrects).
+            if let Some(g) = &self.gravity {
+                loads_nm[leg] = g
+                    .joint_loads_with_jacobian_nm(&r.jacobian, &pose)
+                    .unwrap_or([0.0; 3]);
+            }
+            for j in 0..3 {
+                let th = r.ik.theta_rad[j];
+                if !(th >= self.p.joint_rad[0] && th <= self.p.joint_rad[1]) {
+                    causes |= fault::JOINT_LIMIT;
                 }
-                _ => causes |= fault::IK_FAILURE,
+                self.refs[leg * 3 + j] = (th, r.rate_rad_s[j]);
             }
         }
-        if !causes.is_empty() {
-            self.pre |= causes;
-            self.sup.update(self.pre | self.post);
-            self.hold_outputs();
-            return;
-        }
-        cmd.enable = 1;
-        let mut tracking = FaultBits::empty();
+        causes
+    }
+
+    /// One controller step per motor on this cycle's feedback, thermally derated. Returns the
+    /// tracking error cause: judged on this cycle's feedback before anything goes out.
+    fn control(&mut self, loads_nm: &[[f64; 3]; MAX_LEGS]) -> FaultBits {
+        let mut causes = FaultBits::empty();
         for leg in 0..MAX_LEGS {
             if self.mechs[leg].is_none() {
                 continue;
             }
             for j in 0..3 {
                 let slot = leg * 3 + j;
-                let meas = self.fb.motors[slot].angle_rad;
+                let (th_ref, rate_ref) = self.refs[slot];
                 // The reference at the measurement's sample time (docs/CONTROL.md): the
                 // feedback is `age` old at the wake-up.
                 let u_ff_v = self.ffs[slot].update(
-                    rates[leg][j],
-                    loads[leg][j],
+                    rate_ref,
+                    loads_nm[leg][j],
                     self.ctrls[slot].config().feedforward_lead_s,
                 );
                 let acc = self.ffs[slot].acc_rad_s2();
-                let (r_s, v_s) =
-                    reference_at_sample(thetas[leg][j], rates[leg][j], acc, self.feedback_age_s());
+                let (r_s, v_s) = reference_at_sample(th_ref, rate_ref, acc, self.feedback_age_s());
                 let out = self.ctrls[slot].step_at(&StepInput {
                     ref_rad: r_s,
                     ref_vel_rad_s: v_s,
-                    meas_rad: meas,
+                    meas_rad: self.fb.motors[slot].angle_rad,
                     meas_sample_ns: self.fb.timestamp_ns,
                     ref_acc_rad_s2: acc,
                     u_ff_v,
                 });
-                // The tracking error is judged on this cycle's feedback before anything goes
-                // out (NaN fails it too): the command computed on it never does.
+                // NaN fails it too: the command computed on it never goes out.
                 if !(out.e_rad.abs() <= self.p.max_tracking_error_rad) {
-                    tracking |= fault::TRACKING_ERROR;
+                    causes |= fault::TRACKING_ERROR;
                 }
-                self.refs[slot] = (thetas[leg][j], rates[leg][j]);
                 self.outs[slot] = out;
                 // Thermal derating: the steady current stays within the allowed current. While
                 // the allowed current is the drive's peak, the drive's own limit enforces it
                 // within each sample period (a steady-state clamp would only cut its transients).
                 let th = self.thermal_st[slot];
-                let u_v = if th.derate {
+                if th.derate {
                     let w = self.fb.motors[slot].velocity_rad_s;
-                    thermal::limit_voltage(out.u_v, w, th.current_limit_a, &self.plant).0
-                } else {
-                    out.u_v
-                };
-                self.outs[slot].u_v = u_v;
-                cmd.motors[slot] = MotorDrive::voltage(u_v);
+                    self.outs[slot].u_v =
+                        thermal::limit_voltage(out.u_v, w, th.current_limit_a, &self.plant).0;
+                }
             }
         }
-        if !tracking.is_empty() {
-            // Latched now: the command goes out as Fault's, zero drive. The telemetry keeps the
-            // errors and the controller's unsaturated output that tripped it, u as sent (0 V).
-            self.pre |= tracking;
-            self.sup.update(self.pre | self.post);
-            *cmd = self.zero_command();
-            for o in &mut self.outs {
-                o.u_v = 0.0;
-            }
-        }
+        causes
     }
 
     /// Age of the feedback in use at this cycle's wake-up, s: wake-up minus the drives' sample
@@ -732,71 +878,17 @@ impl Cycle {
         }
     }
 
-    /// Record when the command of `cycle` was published (for the round trip).
-    pub fn command_sent(&mut self, cycle: u64, t_ns: u64) {
-        self.sent[(cycle as usize) % SENT_RING] = (cycle, t_ns);
-    }
-
     // ---------------------------------------------------------------- post
 
-    /// FK of the measured joints, safety checks, telemetry.
-    pub fn post(&mut self, tel: &mut Telemetry) {
-        let mut post = FaultBits::empty();
-        for leg in 0..MAX_LEGS {
-            let Some(mech) = self.mechs[leg] else {
-                continue;
-            };
-            if !self.have_fb {
-                continue;
-            }
-            let m = [
-                self.fb.motors[leg * 3].angle_rad,
-                self.fb.motors[leg * 3 + 1].angle_rad,
-                self.fb.motors[leg * 3 + 2].angle_rad,
-            ];
-            for (j, th) in m.iter().enumerate() {
-                if !(*th >= self.p.joint_rad[0] && *th <= self.p.joint_rad[1]) {
-                    post |= fault::JOINT_LIMIT;
-                }
-                if self.fb.motors[leg * 3 + j].current_a.abs() > self.p.max_current_a {
-                    post |= fault::OVERCURRENT;
-                }
-            }
-            match mech.fk(&m, &self.fk_pose[leg], self.p.fk_method) {
-                Ok(s) => {
-                    self.fk_pose[leg] = s.pose;
-                    self.fk_iter[leg] = s.iterations;
-                    self.fk_cond[leg] = s.condition;
-                    if s.condition > self.p.max_condition {
-                        post |= fault::SINGULARITY;
-                    }
-                    let q = s.pose.to_array();
-                    for (&q_k, [lo, hi]) in q.iter().zip(self.p.rom_margin_rad) {
-                        if !(q_k >= lo && q_k <= hi) {
-                            post |= fault::POSE_LIMIT;
-                        }
-                    }
-                }
-                Err(_) => {
-                    // Retry from the initial pose once (e.g. after a motor-io restart) before failing.
-                    match mech.fk(&m, &Pose::ZERO, self.p.fk_method) {
-                        Ok(s) => {
-                            self.fk_pose[leg] = s.pose;
-                            self.fk_iter[leg] = s.iterations;
-                            self.fk_cond[leg] = s.condition;
-                        }
-                        Err(_) => post |= fault::FK_FAILURE,
-                    }
-                }
-            }
-        }
-        self.post = post;
-        self.sup.update(self.pre | post);
-        self.fill_telemetry(tel);
+    /// The cycle's telemetry (`compute_ns` follows in [`Cycle::command_sent`]).
+    fn post(&mut self, inp: &CycleInputs) {
+        let mut tel = Telemetry::zeroed();
+        self.fill_telemetry(&mut tel);
+        tel.wake_latency_ns = inp.woke_ns.saturating_sub(inp.scheduled_ns);
+        self.out.telemetry = tel;
     }
 
     fn fill_telemetry(&self, tel: &mut Telemetry) {
-        *tel = Telemetry::zeroed();
         tel.cycle = self.cycle;
         tel.timestamp_ns = self.now_ns;
         tel.setpoint_sequence = self.setpoint_seq;

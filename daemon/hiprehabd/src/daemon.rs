@@ -1,8 +1,9 @@
 //! The daemon process: three threads.
 //!
 //! - **real-time thread** (SCHED_FIFO, pinned, memory locked, TLSF allocator): the 1 kHz loop —
-//!   wait on the absolute grid → drain feedback and setpoints → [`Cycle::update`] → publish the
-//!   command and notify motor-io → [`Cycle::post`] → publish telemetry → push a [`CycleReport`].
+//!   wait on the absolute grid → drain feedback and setpoints, take one operator request →
+//!   [`Cycle::step`] (everything decided) → publish the command and notify motor-io →
+//!   [`Cycle::command_sent`] → publish the telemetry → push a [`CycleReport`].
 //!   It never prints, logs, locks or blocks on a peer; its only I/O are its iceoryx2 samples.
 //! - **service thread** (normal priority): the operator request-response server, histograms,
 //!   motor-io liveness (iceoryx2 node list, dead-node clean-up), systemd watchdog.
@@ -10,7 +11,7 @@
 //!
 //! The threads talk through wait-free SPSC rings (rtrb) and atomics only.
 
-use crate::cycle::{Cycle, RequestOutcome};
+use crate::cycle::{Cycle, CycleInputs, RequestOutcome};
 use crate::timing::{Histograms, TimingSample};
 use anyhow::{bail, Context, Result};
 use hiprehab_core::config::{Config, RtPolicy};
@@ -19,7 +20,7 @@ use hiprehab_shm::iceoryx2::node::NodeView;
 use hiprehab_shm::iceoryx2::prelude::*;
 use hiprehab_shm::{
     error_code, qos, ControlCommand, ControlResponse, Counters, FaultBits, MotorCommand,
-    MotorFaultBits, State, Telemetry, PROTOCOL_VERSION,
+    MotorFaultBits, MotorFeedback, PoseSetpoint, State, PROTOCOL_VERSION,
 };
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -416,8 +417,8 @@ fn rt_main(
         qos::notifier(&tel_event).map_err(|e| fail(format!("telemetry notifier: {e}")))?;
 
     let mut cycle = Cycle::new(&cfg);
-    let mut cmd = MotorCommand::default();
-    let mut tel = Telemetry::zeroed();
+    let mut feedback = [MotorFeedback::default(); DRAIN_SAMPLES];
+    let mut setpoints = [PoseSetpoint::default(); DRAIN_SAMPLES];
     let period_ns = cfg.robot.period_ns();
     // Slots at multiples of the period on CLOCK_MONOTONIC: motor-io samples the drives
     // `motor_io.sample_lead_us` before each of them on its own aligned grid (PROTOCOL.md §7).
@@ -428,7 +429,7 @@ fn rt_main(
     // From here on: no print, no log, no lock, heap only from the TLSF pool.
     RtAllocator::enter_rt();
     let mut executed: u64 = 0;
-    let mut dropped_reports: u64 = 0;
+    let mut overran = false;
     let mut steady_start = (0u64, 0u64, 0u64);
     while !shared.stop.load(Ordering::Relaxed) {
         let wake = grid.wait();
@@ -441,83 +442,61 @@ fn rt_main(
                 st.pool_frees,
             );
         }
-        cycle.note_wake(wake.missed);
-        let counters = cycle.counters_mut();
-        counters.deadline_misses += wake.missed;
-
-        // read
-        let mut rtt = 0u64;
-        while let Ok(Some(s)) = fb_sub.receive() {
-            if let Some(r) = cycle.on_feedback(s.payload()) {
-                rtt = r;
-            }
-        }
-        while let Ok(Some(s)) = sp_sub.receive() {
-            let _ = cycle.on_setpoint(s.payload(), wake.woke_ns);
-        }
-        while let Ok(m) = commands.pop() {
-            let outcome = cycle.request(m.command);
-            let reject = match outcome {
-                RequestOutcome::Refused(r) => fixed_text(match r {
-                    crate::supervisor::Refusal::FaultLatched => "faults latched: reset first",
-                    crate::supervisor::Refusal::CauseActive => "a fault cause is still active",
-                    crate::supervisor::Refusal::InvalidState(_) => "not allowed in this state",
-                }),
-                RequestOutcome::NoFeedback => {
-                    fixed_text("no motor feedback yet: is hiprehab-motor-io running?")
-                }
-                RequestOutcome::DrivesNotReady(_) => {
-                    fixed_text("drive stopped (CommandTimeout): motor-io recovers it, retry")
-                }
-                _ => [0; 64],
-            };
+        // read: everything received since the last cycle, one operator request
+        let n_fb = drain(&mut feedback, || {
+            fb_sub.receive().ok().flatten().map(|s| *s.payload())
+        });
+        let n_sp = drain(&mut setpoints, || {
+            sp_sub.receive().ok().flatten().map(|s| *s.payload())
+        });
+        let request = commands.pop().ok();
+        let out = cycle.step(&CycleInputs {
+            scheduled_ns: wake.scheduled_ns,
+            woke_ns: wake.woke_ns,
+            missed: wake.missed,
+            previous_overran: overran,
+            motor_io_alive: shared.motor_io_alive.load(Ordering::Relaxed),
+            feedback: &feedback[..n_fb],
+            setpoints: &setpoints[..n_sp],
+            request: request.map(|m| m.command),
+        });
+        if let (Some(m), Some(r)) = (request, out.request) {
             let _ = results.push(CommandResult {
                 request_id: m.request_id,
-                outcome,
-                state: cycle.state(),
-                faults: cycle.faults(),
-                last_reject: reject,
+                outcome: r.outcome,
+                state: r.state,
+                faults: r.faults,
+                last_reject: refusal_text(r.outcome),
             });
         }
+        let rtt = out.round_trip_ns;
 
-        // update + write
-        let alive = shared.motor_io_alive.load(Ordering::Relaxed);
-        cycle.update(executed, wake.woke_ns, alive, &mut cmd);
+        // write
         if let Ok(sample) = cmd_pub.loan_uninit() {
-            let sample = sample.write_payload(cmd);
-            let _ = sample.send();
+            let _ = sample.write_payload(out.command).send();
         }
-        let sent_ns = rt::now_ns();
-        cycle.command_sent(executed, sent_ns);
+        let tel = *cycle.command_sent(rt::now_ns());
         let _ = cmd_notifier.notify();
-        let compute_ns = sent_ns.saturating_sub(wake.woke_ns);
 
-        // post: FK, safety, telemetry
-        cycle.post(&mut tel);
-        tel.wake_latency_ns = wake.woke_ns - wake.scheduled_ns;
-        tel.compute_ns = compute_ns;
+        // post
         if let Ok(sample) = tel_pub.loan_uninit() {
             let _ = sample.write_payload(tel).send();
         }
         let _ = tel_notifier.notify();
-        let end_ns = rt::now_ns();
-        let overrun = end_ns > grid.next_ns();
-        if overrun {
-            cycle.counters_mut().overruns += 1;
-        }
+        overran = rt::now_ns() > grid.next_ns();
         let report = CycleReport {
             timing: TimingSample {
                 wake_latency_ns: tel.wake_latency_ns,
-                compute_ns,
+                compute_ns: tel.compute_ns,
                 round_trip_ns: rtt,
                 feedback_age_ns: tel.feedback_age_ns,
                 missed: wake.missed,
-                overrun,
+                overrun: overran,
             },
             cycle: executed,
-            state: cycle.state().as_u8(),
-            faults: cycle.faults(),
-            counters: cycle.counters(),
+            state: tel.state,
+            faults: tel.fault_bits,
+            counters: tel.counters,
             last_reject: cycle.last_reject(),
             motor_faults: tel
                 .motors
@@ -526,9 +505,7 @@ fn rt_main(
             warnings: tel.warning_bits,
             i2t_frac: std::array::from_fn(|k| tel.motors[k].i2t_frac),
         };
-        if reports.push(report).is_err() {
-            dropped_reports += 1;
-        }
+        let _ = reports.push(report);
         shared.cycles.store(executed, Ordering::Relaxed);
     }
     if executed >= WARMUP_CYCLES {
@@ -559,15 +536,52 @@ fn rt_main(
         a.store(f.to_bits(), Ordering::SeqCst);
     }
     // Shutdown: a last zero command, so motor-io stops driving at once.
-    cmd = MotorCommand::disabled(executed + 1, rt::now_ns(), cycle.leg_mask());
+    let mut cmd = MotorCommand::disabled(executed + 1, rt::now_ns(), cycle.leg_mask());
     cmd.motor_count = hiprehab_shm::motor_count_for_mask(cycle.leg_mask());
     if let Ok(sample) = cmd_pub.loan_uninit() {
         let _ = sample.write_payload(cmd).send();
     }
     let _ = cmd_notifier.notify();
     RtAllocator::leave_rt();
-    let _ = dropped_reports;
     Ok(())
+}
+
+/// Samples the real-time thread takes from one subscriber per cycle: twice a subscriber's buffer
+/// (4, `qos.rs`; more arrive only while it drains).
+const DRAIN_SAMPLES: usize = 8;
+
+/// Receive every waiting sample into `buf`, the newest `N` kept in arrival order (a flood beyond
+/// `N` drops the oldest, as a full subscriber buffer does). Returns how many are kept.
+fn drain<T: Copy, const N: usize>(buf: &mut [T; N], mut next: impl FnMut() -> Option<T>) -> usize {
+    let mut n = 0;
+    while let Some(x) = next() {
+        if n == N {
+            buf.rotate_left(1);
+            buf[N - 1] = x;
+        } else {
+            buf[n] = x;
+            n += 1;
+        }
+    }
+    n
+}
+
+/// The operator's text for a refused request (`ControlResponse::message`).
+fn refusal_text(outcome: RequestOutcome) -> [u8; 64] {
+    match outcome {
+        RequestOutcome::Refused(r) => fixed_text(match r {
+            crate::supervisor::Refusal::FaultLatched => "faults latched: reset first",
+            crate::supervisor::Refusal::CauseActive => "a fault cause is still active",
+            crate::supervisor::Refusal::InvalidState(_) => "not allowed in this state",
+        }),
+        RequestOutcome::NoFeedback => {
+            fixed_text("no motor feedback yet: is hiprehab-motor-io running?")
+        }
+        RequestOutcome::DrivesNotReady(_) => {
+            fixed_text("drive stopped (CommandTimeout): motor-io recovers it, retry")
+        }
+        _ => [0; 64],
+    }
 }
 
 /// The service thread; returns the histograms at shutdown.

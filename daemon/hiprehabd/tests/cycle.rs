@@ -9,7 +9,7 @@ use hiprehab_shm::{
     fault, ControlCommand, MotorCommand, MotorFaultBits, MotorFeedback, MotorMode, PoseSetpoint,
     State, Telemetry,
 };
-use hiprehabd::cycle::{Cycle, RequestOutcome};
+use hiprehabd::cycle::{Cycle, CycleInputs, RequestOutcome};
 
 /// Counts the calling thread's allocations (the test harness allocates concurrently).
 #[global_allocator]
@@ -17,12 +17,72 @@ static GLOBAL: CountingAllocator = CountingAllocator;
 
 const MS: u64 = 1_000_000;
 
+/// What the daemon drains for one cycle: received samples in order (fixed capacity, no heap).
+struct Inbox {
+    feedback: [MotorFeedback; 4],
+    n_feedback: usize,
+    setpoints: [PoseSetpoint; 4],
+    n_setpoints: usize,
+    /// Grid slots skipped before the next cycle.
+    missed: u64,
+}
+
+impl Inbox {
+    fn new() -> Self {
+        Self {
+            feedback: [MotorFeedback::default(); 4],
+            n_feedback: 0,
+            setpoints: [PoseSetpoint::default(); 4],
+            n_setpoints: 0,
+            missed: 0,
+        }
+    }
+
+    fn feedback(&mut self, fb: MotorFeedback) {
+        self.feedback[self.n_feedback] = fb;
+        self.n_feedback += 1;
+    }
+
+    fn setpoint(&mut self, sp: PoseSetpoint) {
+        self.setpoints[self.n_setpoints] = sp;
+        self.n_setpoints += 1;
+    }
+
+    /// One cycle at `now_ns` with everything received, as the daemon runs it: `step`, then the
+    /// command's publish at `now_ns + 10 µs`. Returns the command, the telemetry, the request's
+    /// outcome.
+    fn run(
+        &mut self,
+        cycle: &mut Cycle,
+        now_ns: u64,
+        motor_io_alive: bool,
+        request: Option<ControlCommand>,
+    ) -> (MotorCommand, Telemetry, Option<RequestOutcome>) {
+        let out = cycle.step(&CycleInputs {
+            scheduled_ns: now_ns,
+            woke_ns: now_ns,
+            missed: self.missed,
+            previous_overran: false,
+            motor_io_alive,
+            feedback: &self.feedback[..self.n_feedback],
+            setpoints: &self.setpoints[..self.n_setpoints],
+            request,
+        });
+        let (cmd, outcome) = (out.command, out.request.map(|r| r.outcome));
+        let tel = *cycle.command_sent(now_ns + 10_000);
+        self.n_feedback = 0;
+        self.n_setpoints = 0;
+        self.missed = 0;
+        (cmd, tel, outcome)
+    }
+}
+
 /// A simulated motor-io: the core plant per motor, answering each command.
 struct Bench {
     cycle: Cycle,
+    inbox: Inbox,
     plants: Vec<MotorPlant>,
     fb: MotorFeedback,
-    cmd: MotorCommand,
     tel: Telemetry,
     k: u64,
     seq: u64,
@@ -36,9 +96,9 @@ impl Bench {
         let mask = hiprehabd::cycle::CycleParams::from_config(&cfg).leg_mask;
         let mut b = Self {
             cycle: Cycle::new(&cfg),
+            inbox: Inbox::new(),
             plants: (0..n).map(|_| MotorPlant::new(cfg.plant)).collect(),
             fb: MotorFeedback::for_legs(mask),
-            cmd: MotorCommand::default(),
             tel: Telemetry::zeroed(),
             k: 0,
             seq: 0,
@@ -64,25 +124,28 @@ impl Bench {
             self.fb.motors[s].velocity_rad_s = self.plants[i].joint_velocity_rad_s();
             self.fb.motors[s].current_a = self.plants[i].current_a();
         }
-        let fb = self.fb;
-        self.cycle.on_feedback(&fb);
+        self.inbox.feedback(self.fb);
     }
 
     /// One executed cycle; returns the command.
     fn step(&mut self, setpoint: Option<PoseSetpoint>) -> MotorCommand {
+        self.step_with(setpoint, None).0
+    }
+
+    /// One executed cycle with an operator request; returns the command and its outcome.
+    fn step_with(
+        &mut self,
+        setpoint: Option<PoseSetpoint>,
+        request: Option<ControlCommand>,
+    ) -> (MotorCommand, Option<RequestOutcome>) {
         self.k += 1;
-        let now = self.k * MS;
         if let Some(sp) = setpoint {
-            let _ = self.cycle.on_setpoint(&sp, now);
+            self.inbox.setpoint(sp);
         }
-        let mut cmd = self.cmd;
-        self.cycle
-            .update(self.k, now, self.motor_io_alive, &mut cmd);
-        self.cycle.command_sent(self.k, now + 10_000);
-        let mut tel = self.tel;
-        self.cycle.post(&mut tel);
+        let (cmd, tel, outcome) =
+            self.inbox
+                .run(&mut self.cycle, self.k * MS, self.motor_io_alive, request);
         self.tel = tel;
-        self.cmd = cmd;
         for (i, s) in self.slots().enumerate() {
             let u = match MotorMode::from_u8(cmd.motors[s].mode) {
                 Some(MotorMode::Voltage) => cmd.motors[s].voltage_v,
@@ -93,11 +156,12 @@ impl Bench {
         if self.answer {
             self.publish_feedback(self.k);
         }
-        cmd
+        (cmd, outcome)
     }
 
+    /// A cycle carrying the operator request `c`; its outcome.
     fn request(&mut self, c: ControlCommand) -> RequestOutcome {
-        self.cycle.request(c)
+        self.step_with(None, Some(c)).1.unwrap()
     }
 }
 
@@ -126,10 +190,9 @@ fn starts_disabled_commands_zero_and_ignores_setpoints_until_enabled() {
 fn enable_needs_feedback() {
     let cfg = Config::default();
     let mut c = Cycle::new(&cfg);
-    assert_eq!(
-        c.request(ControlCommand::Enable),
-        RequestOutcome::NoFeedback
-    );
+    let (cmd, _, outcome) = Inbox::new().run(&mut c, MS, true, Some(ControlCommand::Enable));
+    assert_eq!(outcome, Some(RequestOutcome::NoFeedback));
+    assert!(all_zero(&cmd));
 }
 
 fn track_flexion(leg: Leg) -> f64 {
@@ -315,7 +378,7 @@ fn non_finite_feedback_is_never_used() {
     let mut bad = b.fb;
     bad.sequence += 100;
     bad.motors[0].angle_rad = f64::NAN;
-    b.cycle.on_feedback(&bad);
+    b.inbox.feedback(bad);
     let cmd = b.step(None);
     assert_eq!(b.cycle.state(), State::Fault);
     assert!(b.cycle.faults().intersects(fault::CONFIG_MISMATCH));
@@ -339,9 +402,7 @@ fn the_cycle_does_not_allocate() {
         let t = k as f64 * 0.001;
         let a = 0.05 * (t - 0.2).min(1.0) * (3.0 * t).sin();
         b.step(Some(setpoint(k, b.k * MS + MS, 0, [a, 0.0, 0.0], [0.0; 3])));
-        let _ = b
-            .cycle
-            .on_setpoint(&setpoint(k, 0, 0, [f64::NAN; 3], [0.0; 3]), b.k * MS);
+        b.inbox.setpoint(setpoint(k, 0, 0, [f64::NAN; 3], [0.0; 3]));
     }
     assert_eq!(
         alloc_count::thread_allocs() - before,
@@ -438,20 +499,19 @@ fn late_wake_ups_in_a_row_latch_deadline_miss_but_one_long_stall_does_not() {
     b.step(None);
     assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
     // One stall of 20 periods, then on time: one late cycle, tolerated.
-    b.cycle.note_wake(20);
+    b.inbox.missed = 20;
     b.step(None);
     for _ in 0..5 {
-        b.cycle.note_wake(0);
         b.step(None);
     }
     assert_eq!(b.cycle.state(), State::Enabled);
     // `max` late cycles in a row: still tolerated; one more: DeadlineMiss.
     for _ in 0..max {
-        b.cycle.note_wake(1);
+        b.inbox.missed = 1;
         b.step(None);
     }
     assert_eq!(b.cycle.state(), State::Enabled);
-    b.cycle.note_wake(1);
+    b.inbox.missed = 1;
     let cmd = b.step(None);
     assert_eq!(b.cycle.state(), State::Fault);
     assert!(b.cycle.faults().intersects(fault::DEADLINE_MISS));
@@ -459,7 +519,6 @@ fn late_wake_ups_in_a_row_latch_deadline_miss_but_one_long_stall_does_not() {
     assert_eq!(b.cycle.late_cycles_in_row_max(), max + 1);
     // Reset needs the cause gone: refused while still late, accepted once on time.
     assert_ne!(b.request(ControlCommand::Reset), RequestOutcome::Accepted);
-    b.cycle.note_wake(0);
     b.step(None);
     assert_eq!(b.request(ControlCommand::Reset), RequestOutcome::Accepted);
 }
@@ -497,6 +556,7 @@ fn a_bus_off_latches_bus_fault_and_reset_works_once_the_bus_is_back() {
 /// (`a = exp(−T·R/L)`, exact for a constant voltage), clamped to the drive's peak.
 struct BlockedLeg {
     cycle: Cycle,
+    inbox: Inbox,
     cfg: Config,
     fb: MotorFeedback,
     current_a: [f64; 3],
@@ -507,6 +567,7 @@ impl BlockedLeg {
     fn new(cfg: Config) -> Self {
         let mut b = Self {
             cycle: Cycle::new(&cfg),
+            inbox: Inbox::new(),
             fb: MotorFeedback::for_legs(1),
             cfg,
             current_a: [0.0; 3],
@@ -523,22 +584,26 @@ impl BlockedLeg {
         for j in 0..3 {
             self.fb.motors[j].current_a = self.current_a[j];
         }
-        let fb = self.fb;
-        self.cycle.on_feedback(&fb);
+        self.inbox.feedback(self.fb);
     }
 
     /// One cycle holding pose `alpha_rad`; returns the command and the telemetry.
     fn step(&mut self, alpha_rad: f64) -> (MotorCommand, Telemetry) {
+        let (cmd, tel, _) = self.step_with(alpha_rad, None);
+        (cmd, tel)
+    }
+
+    /// [`BlockedLeg::step`] with an operator request; its outcome too.
+    fn step_with(
+        &mut self,
+        alpha_rad: f64,
+        request: Option<ControlCommand>,
+    ) -> (MotorCommand, Telemetry, Option<RequestOutcome>) {
         self.k += 1;
         let now = self.k * MS;
-        let _ = self.cycle.on_setpoint(
-            &setpoint(self.k, now, 0, [alpha_rad, 0.0, 0.0], [0.0; 3]),
-            now,
-        );
-        let mut cmd = MotorCommand::default();
-        self.cycle.update(self.k, now, true, &mut cmd);
-        let mut tel = Telemetry::zeroed();
-        self.cycle.post(&mut tel);
+        self.inbox
+            .setpoint(setpoint(self.k, now, 0, [alpha_rad, 0.0, 0.0], [0.0; 3]));
+        let (cmd, tel, outcome) = self.inbox.run(&mut self.cycle, now, true, request);
         let p = &self.cfg.plant;
         let a = (-0.001 * p.resistance_ohm / p.inductance_h).exp();
         for j in 0..3 {
@@ -551,7 +616,12 @@ impl BlockedLeg {
             self.current_a[j] = i.clamp(-p.current_limit_a, p.current_limit_a);
         }
         self.answer(self.k);
-        (cmd, tel)
+        (cmd, tel, outcome)
+    }
+
+    /// A cycle holding pose `alpha_rad` with the operator request `c`; its outcome.
+    fn request(&mut self, alpha_rad: f64, c: ControlCommand) -> RequestOutcome {
+        self.step_with(alpha_rad, Some(c)).2.unwrap()
     }
 }
 
@@ -573,7 +643,7 @@ fn a_blocked_motor_warns_then_derates_to_the_rated_current_and_never_passes_its_
     let mut b = BlockedLeg::new(thermal_config(1.0, 1.0));
     b.step(0.0);
     assert_eq!(
-        b.cycle.request(ControlCommand::Enable),
+        b.request(0.0, ControlCommand::Enable),
         RequestOutcome::Accepted
     );
     let alpha = 1f64.to_radians();
@@ -638,7 +708,7 @@ fn a_thermal_trip_latches_zeroes_the_motors_refuses_reset_until_cooled_and_survi
     let mut b = BlockedLeg::new(thermal_config(1.0, 0.9));
     b.step(0.0);
     assert_eq!(
-        b.cycle.request(ControlCommand::Enable),
+        b.request(0.0, ControlCommand::Enable),
         RequestOutcome::Accepted
     );
     let alpha = 1f64.to_radians();
@@ -662,13 +732,16 @@ fn a_thermal_trip_latches_zeroes_the_motors_refuses_reset_until_cooled_and_survi
     }
     assert!(tripped_at.is_some(), "no trip in 10 s");
     // From now on: zero commands; reset refused while the load is above the reset level (0.5).
+    // A reset in every cycle: judged on the previous cycle's causes, whose load is `f`.
     let mut refused = 0;
     let mut cooled_at = None;
+    let (cmd, tel) = b.step(alpha);
+    assert!(all_zero(&cmd));
+    let mut f = tel.motors[0].i2t_frac;
     for k in 1..=5_000u64 {
-        let (cmd, tel) = b.step(alpha);
+        let (cmd, tel, outcome) = b.step_with(alpha, Some(ControlCommand::Reset));
         assert!(all_zero(&cmd), "cycle {k}");
-        let f = tel.motors[0].i2t_frac;
-        match b.cycle.request(ControlCommand::Reset) {
+        match outcome.unwrap() {
             RequestOutcome::Refused(hiprehabd::supervisor::Refusal::CauseActive) => {
                 assert!(f > 0.5, "cycle {k}: refused at {f}");
                 refused += 1;
@@ -680,6 +753,7 @@ fn a_thermal_trip_latches_zeroes_the_motors_refuses_reset_until_cooled_and_survi
             }
             o => panic!("cycle {k}: {o:?}"),
         }
+        f = tel.motors[0].i2t_frac;
     }
     // Cooling at 0 A from x ≥ 0.9 to 0.45 (= 0.5 × 0.9): τ·ln 2 = 693 ms.
     let cooled_at = cooled_at.expect("reset never accepted");
@@ -703,7 +777,7 @@ fn a_thermal_trip_latches_zeroes_the_motors_refuses_reset_until_cooled_and_survi
     }
     assert!(b.cycle.thermal_status(0).unwrap().i2t_frac < st.i2t_frac);
     assert_eq!(
-        b.cycle.request(ControlCommand::Enable),
+        b.request(0.0, ControlCommand::Enable),
         RequestOutcome::Accepted
     );
 }
@@ -794,8 +868,10 @@ fn reset_works_after_a_motor_io_restart_and_replayed_feedback_stays_rejected() {
     replay.sequence = 10;
     replay.timestamp_ns = 10 * MS;
     let stale_before = b.cycle.counters().stale_feedback;
-    b.cycle.on_feedback(&replay);
+    b.inbox.feedback(replay);
+    b.step(None);
     assert_eq!(b.cycle.counters().stale_feedback, stale_before + 1);
+    assert_eq!(b.cycle.state(), State::Enabled);
     // motor-io restarts while Enabled: its samples (from 1, newer timestamps) are refused and the
     // feedback goes stale: Fault, zero command.
     b.seq = 0;
@@ -824,7 +900,8 @@ fn reset_works_after_a_motor_io_restart_and_replayed_feedback_stays_rejected() {
     let mut replay = fresh;
     replay.sequence = fresh.sequence - 1;
     replay.timestamp_ns = fresh.timestamp_ns - MS;
-    b.cycle.on_feedback(&replay);
+    b.inbox.feedback(replay);
+    b.step(None);
     assert_eq!(b.cycle.counters().stale_feedback, stale_before + 1);
     // And the robot can be enabled on the new motor-io's feedback and track.
     assert_eq!(b.request(ControlCommand::Enable), RequestOutcome::Accepted);
@@ -849,9 +926,8 @@ fn setpoints_overwritten_before_the_cycle_drains_them_are_counted() {
         for s in 0..300u64 {
             seq += 1;
             if s >= 296 {
-                b.cycle
-                    .on_setpoint(&setpoint(seq, now, 0, [f64::NAN, 0.0, 0.0], [0.0; 3]), now)
-                    .unwrap_err();
+                b.inbox
+                    .setpoint(setpoint(seq, now, 0, [f64::NAN, 0.0, 0.0], [0.0; 3]));
             }
         }
         b.step(None);
@@ -887,7 +963,7 @@ fn a_tracking_error_latches_before_the_command_computed_on_it_goes_out() {
     fb.sequence = b.seq;
     fb.timestamp_ns += 1;
     fb.motors[0].angle_rad += jump_rad;
-    b.cycle.on_feedback(&fb);
+    b.inbox.feedback(fb);
     let cmd = b.step(None);
     assert_eq!(b.cycle.state(), State::Fault);
     assert!(b.cycle.faults().contains(fault::TRACKING_ERROR));
