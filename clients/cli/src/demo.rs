@@ -148,7 +148,7 @@ fn cap_effective(bit: u32) -> bool {
 
 /// Whether this process — and so its children, which inherit credentials and limits — may run
 /// SCHED_FIFO at `priority` and lock its memory. `Err` names what is missing.
-fn rt_privileges(priority: i32) -> std::result::Result<(), String> {
+pub(crate) fn rt_privileges(priority: i32) -> std::result::Result<(), String> {
     let mut missing = Vec::new();
     // SCHED_FIFO, tried on a short-lived thread: covers CAP_SYS_NICE, RLIMIT_RTPRIO and a cgroup
     // without a real-time budget alike.

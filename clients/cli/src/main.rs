@@ -1,6 +1,7 @@
 //! `hiprehab`: the command line. Thin: parsing and formatting only, the work is in the core.
 
 mod analyze;
+mod bench;
 mod config_cmd;
 mod control;
 mod demo;
@@ -53,6 +54,11 @@ enum Cmd {
     /// (hiprehab-planner, a Rust or Python custom planner) at it, and runs until Ctrl-C, which
     /// disables and stops every process (exit 0; 1 when a process of the stack failed).
     Stack(StackArgs),
+    /// The loop's wake-up latency against cyclictest's: rounds of cyclictest alone on the
+    /// daemon's CPU, priority and period, then `hiprehab demo` (Enabled and moving); writes
+    /// per-round and pooled percentiles, late wake-ups and their ratios to OUT/bench.json and
+    /// OUT/bench.md (BENCHMARKS.md §2). Needs root (SCHED_FIFO) and cyclictest (rt-tests).
+    Bench(BenchArgs),
     /// Render a log (MCAP or CSV from hiprehab-logger) as PNG/SVG plots and a Markdown summary.
     Report(ReportArgs),
     /// Export a recording: `export csv LOG --out FILE` writes every MCAP part of the log's
@@ -92,6 +98,25 @@ enum ConfigSub {
     },
     /// Print the configuration file the binaries would read, and why.
     Path,
+}
+
+#[derive(clap::Args, Debug)]
+struct BenchArgs {
+    /// Rounds, each cyclictest then the loop.
+    #[arg(long, default_value_t = 3)]
+    rounds: u32,
+    /// cyclictest's duration per round, s (about the session's length).
+    #[arg(long, default_value_t = 25)]
+    cyclictest_s: u32,
+    /// The loop rounds' planner session.
+    #[arg(long, default_value = "config/sessions/paper.toml")]
+    session: PathBuf,
+    /// Output directory.
+    #[arg(long, default_value = "out/bench")]
+    out: PathBuf,
+    /// The demo's motor side.
+    #[arg(long, value_parser = ["serial", "sim"], default_value = "serial")]
+    backend: String,
 }
 
 #[derive(clap::Args, Debug)]
@@ -384,6 +409,19 @@ fn run(cli: Cli) -> Result<()> {
             gravity: a.gravity,
         });
     }
+    if let Cmd::Bench(a) = &cli.cmd {
+        let report = bench::run(&bench::BenchOptions {
+            config: hiprehab_core::config::locate(cli.config.as_deref())?.path,
+            session: a.session.clone(),
+            rounds: a.rounds,
+            cyclictest_s: a.cyclictest_s,
+            out: a.out.clone(),
+            backend: a.backend.clone(),
+        })?;
+        print!("{}", bench::markdown(&report));
+        println!("{}", a.out.join("bench.json").display());
+        return Ok(());
+    }
     if let Cmd::Report(a) = &cli.cmd {
         let out = a
             .out_dir
@@ -406,7 +444,7 @@ fn run(cli: Cli) -> Result<()> {
     }
     let cfg = load_config(&cli.config)?;
     match cli.cmd {
-        Cmd::Demo(_) | Cmd::Stack(_) | Cmd::Report(_) | Cmd::Export { .. } => {
+        Cmd::Demo(_) | Cmd::Stack(_) | Cmd::Bench(_) | Cmd::Report(_) | Cmd::Export { .. } => {
             unreachable!("handled above")
         }
         Cmd::Status(_)
