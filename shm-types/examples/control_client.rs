@@ -33,7 +33,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let service = qos::open_control_service(&node)?;
     let client = qos::control_client(&service)?;
 
-    let request_id = monotonic_now_ns(); // any unique number
+    let request_id = now_ns(); // any unique number
     let pending = client.send_copy(ControlRequest::new(request_id, command))?;
     let start = Instant::now();
     loop {

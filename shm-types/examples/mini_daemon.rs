@@ -38,17 +38,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     let period = Duration::from_millis(1);
     let started = Instant::now();
-    let started_ns = monotonic_now_ns();
+    let started_ns = now_ns();
     let mut next = started;
     let mut state = State::Disabled;
     let mut t = Telemetry::default();
     println!("mini_daemon running for {seconds} s");
     while started.elapsed().as_secs_f64() < seconds && node.wait(Duration::ZERO).is_ok() {
-        let now_ns = monotonic_now_ns();
+        let woke_ns = now_ns();
         t.cycle += 1;
         t.counters.cycles += 1;
         t.wake_latency_ns = Instant::now().saturating_duration_since(next).as_nanos() as u64;
-        t.timestamp_ns = now_ns;
+        t.timestamp_ns = woke_ns;
 
         // Newest valid setpoint wins; older buffered ones are only counted.
         while let Some(sample) = setpoints.receive()? {
@@ -106,14 +106,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             response.state = state.as_u8();
             response.fault_bits = t.fault_bits;
             response.cycle = t.cycle;
-            response.uptime_ns = now_ns - started_ns;
+            response.uptime_ns = woke_ns - started_ns;
             response.leg_mask = t.leg_mask;
             response.counters = t.counters;
             request.send_copy(response)?;
         }
 
         t.state = state.as_u8();
-        t.compute_ns = monotonic_now_ns() - now_ns;
+        t.compute_ns = now_ns() - woke_ns;
         telemetry.loan_uninit()?.write_payload(t).send()?;
         telemetry_event.notify()?;
 

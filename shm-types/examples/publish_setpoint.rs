@@ -60,7 +60,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ];
 
         sequence += 1;
-        let mut setpoint = PoseSetpoint::new(sequence, monotonic_now_ns());
+        let mut setpoint = PoseSetpoint::new(sequence, now_ns());
         for leg in active_legs(leg_mask) {
             setpoint.set_leg(leg, angle, rate);
         }

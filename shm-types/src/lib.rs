@@ -11,7 +11,7 @@
 //! * the complete quality of service of every service in one place, [`qos`], with helpers that
 //!   open each service and create each port with exactly the same settings from every process,
 //! * the iceoryx2 runtime helpers [`iceoryx2_config`], [`config_from_env`], [`create_node`],
-//!   [`cleanup_dead_nodes`] and the common clock [`monotonic_now_ns`],
+//!   [`cleanup_dead_nodes`] and the common clock [`now_ns`],
 //! * pure validation of incoming data ([`PoseSetpoint::validate`], [`MotorFeedback::validate`], …).
 //!
 //! The wire format is documented field by field in `docs/SHM.md`.
@@ -30,7 +30,7 @@
 //!   different protocol versions refuse to connect (`IncompatibleTypes`) instead of
 //!   misinterpreting each other's bytes.
 //! * All `*_ns` timestamps are `CLOCK_MONOTONIC` nanoseconds of this host
-//!   ([`monotonic_now_ns`]); `0` means "not set".
+//!   ([`now_ns`]); `0` means "not set".
 //! * Units live in field names: `_rad`, `_rad_s`, `_v`, `_a`, `_ns`.
 //!
 //! ## Motor slots
@@ -68,7 +68,7 @@ pub use error::ShmError;
 pub use messages::*;
 pub use runtime::{
     age_ns, cleanup_dead_nodes, config_from_env, create_node, iceoryx2_config, monotonic_now_ns,
-    CleanupReport, DEFAULT_PREFIX, ENV_PREFIX, ENV_ROOT, MAX_ROOT_AND_PREFIX_LEN,
+    now_ns, CleanupReport, DEFAULT_PREFIX, ENV_PREFIX, ENV_ROOT, MAX_ROOT_AND_PREFIX_LEN,
 };
 pub use validate::ValidationError;
 

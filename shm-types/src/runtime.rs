@@ -150,8 +150,13 @@ pub fn cleanup_dead_nodes<S: Service>(config: &Config) -> Result<CleanupReport, 
 }
 
 /// `CLOCK_MONOTONIC` now, ns: the clock of every `*_ns` timestamp in the protocol (shared by
-/// all processes of the host, not affected by wall-clock changes). The one implementation is
-/// [`hiprehab_rt::now_ns`]; this is its name in the protocol.
+/// all processes of the host, not affected by wall-clock changes); [`hiprehab_rt::now_ns`], the
+/// one implementation and the one name.
+pub use hiprehab_rt::now_ns;
+
+/// The former name of [`now_ns`], kept only until motor-io, the emulator and the logger use
+/// `now_ns` (issue 15); new code uses `now_ns`.
+#[doc(hidden)]
 pub use hiprehab_rt::now_ns as monotonic_now_ns;
 
 /// Age of a protocol timestamp at `now_ns`: `None` if `stamp_ns` is unset (0) or in the future.

@@ -19,7 +19,7 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use iceoryx2::config::Config;
 use iceoryx2::prelude::{ipc, Node, SignalHandlingMode};
 
-use crate::{create_node, iceoryx2_config, monotonic_now_ns, ENV_PREFIX, ENV_ROOT};
+use crate::{create_node, iceoryx2_config, now_ns, ENV_PREFIX, ENV_ROOT};
 
 const SHM_DIR: &str = "/dev/shm";
 
@@ -50,7 +50,7 @@ impl TestDomain {
             "{}x{}x{}",
             std::process::id(),
             COUNTER.fetch_add(1, Ordering::Relaxed),
-            monotonic_now_ns() % 1_000_000
+            now_ns() % 1_000_000
         );
         let prefix = format!("hrt_{tag}_{unique}_");
         let mut base = std::env::temp_dir();

@@ -336,8 +336,8 @@ fn request_validation() {
 
 #[test]
 fn timestamps() {
-    let a = monotonic_now_ns();
-    let b = monotonic_now_ns();
+    let a = now_ns();
+    let b = now_ns();
     assert!(a > 0 && b >= a);
     assert_eq!(age_ns(100, 40), Some(60));
     assert_eq!(age_ns(100, 0), None);

@@ -52,13 +52,13 @@ fn round_trip<T: core::fmt::Debug + ZeroCopySend + Copy + PartialEq + 'static>(
 }
 
 fn sample_setpoint() -> PoseSetpoint {
-    PoseSetpoint::new(7, monotonic_now_ns())
+    PoseSetpoint::new(7, now_ns())
         .with_leg(LEG_RIGHT, [0.1, -0.2, 0.3], [1.0, 2.0, 3.0])
         .with_leg(LEG_LEFT, [-0.1, 0.2, -0.3], [0.0; 3])
 }
 
 fn sample_command() -> MotorCommand {
-    let mut c = MotorCommand::disabled(42, monotonic_now_ns(), LEG_MASK_BOTH);
+    let mut c = MotorCommand::disabled(42, now_ns(), LEG_MASK_BOTH);
     c.enable = 1;
     for slot in active_motor_slots(LEG_MASK_BOTH) {
         c.motors[slot] = MotorDrive::voltage(slot as f64 - 2.5);
@@ -71,7 +71,7 @@ fn sample_feedback() -> MotorFeedback {
     let mut f = MotorFeedback::for_legs(LEG_MASK_RIGHT);
     f.cycle = 42;
     f.sequence = 1;
-    f.timestamp_ns = monotonic_now_ns();
+    f.timestamp_ns = now_ns();
     f.backend_id = backend::EMULATOR;
     f.supply_voltage_v = 24.0;
     f.bus.crc_errors = 3;
@@ -90,7 +90,7 @@ fn sample_feedback() -> MotorFeedback {
 fn sample_telemetry() -> Telemetry {
     let mut t = Telemetry {
         cycle: 1000,
-        timestamp_ns: monotonic_now_ns(),
+        timestamp_ns: now_ns(),
         state: State::Enabled.as_u8(),
         fault_bits: fault::TRACKING_ERROR | fault::SINGULARITY,
         ..Telemetry::default()

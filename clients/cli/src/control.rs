@@ -185,7 +185,7 @@ pub fn request(command: ControlCommand, timeout: Duration) -> Result<ControlResp
         );
     }
     let client = qos::control_client(&service)?;
-    let id = std::process::id() as u64 ^ (hiprehab_shm::monotonic_now_ns() << 20);
+    let id = std::process::id() as u64 ^ (hiprehab_shm::now_ns() << 20);
     let pending = client
         .send_copy(ControlRequest::new(id, command))
         .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))?;

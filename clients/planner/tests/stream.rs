@@ -138,7 +138,7 @@ fn a_second_planner_is_refused_and_sigint_stops_smoothly() {
     );
 
     drain(&sub, &mut rx);
-    let signalled_ns = hiprehab_shm::monotonic_now_ns();
+    let signalled_ns = hiprehab_shm::now_ns();
     // SAFETY: plain kill(2) of our own child.
     assert_eq!(unsafe { libc::kill(first.id() as i32, libc::SIGINT) }, 0);
     let status = collect_until_exit(&sub, &mut first, &mut rx, TIMEOUT);
@@ -233,7 +233,7 @@ fn waits_for_enabled_continues_the_sequence_and_stops_on_a_fault() {
             tel.fault_bits = fault::TRACKING_ERROR;
         }
         tel.cycle += 1;
-        tel.timestamp_ns = hiprehab_shm::monotonic_now_ns();
+        tel.timestamp_ns = hiprehab_shm::now_ns();
         tel_pub
             .loan_uninit()
             .unwrap()
@@ -454,7 +454,7 @@ fn with_mock_daemon(
         drain(&sub, &mut rx);
         if step(start.elapsed().as_secs_f64(), &mut tel, &rx) {
             tel.cycle += 1;
-            tel.timestamp_ns = hiprehab_shm::monotonic_now_ns();
+            tel.timestamp_ns = hiprehab_shm::now_ns();
             tel_pub
                 .loan_uninit()
                 .unwrap()
