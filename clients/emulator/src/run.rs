@@ -101,28 +101,6 @@ impl core::fmt::Display for Summary {
     }
 }
 
-/// Applies `--cpu` / `--priority` with `hiprehab-rt`'s steps, in the order of
-/// [`hiprehab_rt::setup_realtime`] and each only when asked for: with `--priority` the memory is
-/// locked and the stack pre-faulted, with `--cpu` the thread is pinned, then it becomes
-/// `SCHED_FIFO`. A failure is a warning naming the missing right (the emulator is a test tool and
-/// runs without it).
-fn setup_realtime(args: &Args) {
-    let mut problems = Vec::new();
-    if args.priority.is_some() {
-        problems.extend(hiprehab_rt::lock_memory().err());
-        hiprehab_rt::prefault_stack(hiprehab_rt::setup::SETUP_STACK_PREFAULT_BYTES);
-    }
-    if let Some(cpu) = args.cpu {
-        problems.extend(hiprehab_rt::pin_to_cpu(cpu).err());
-    }
-    if let Some(priority) = args.priority {
-        problems.extend(hiprehab_rt::set_fifo(priority).err());
-    }
-    for p in problems {
-        eprintln!("hiprehab-emulator: warning: {p}; running without it");
-    }
-}
-
 /// `ppoll` on `fds` for at most `timeout_ns`; returns which are readable (or failed: the read
 /// then reports why).
 fn wait_readable(fds: &[RawFd], timeout_ns: u64, readable: &mut [bool]) -> std::io::Result<()> {
@@ -489,7 +467,9 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
         None => "no gravity".into(),
     };
     let faults_text = describe_faults(&link_faults, &motor_faults);
-    setup_realtime(args);
+    // `--cpu` / `--priority`, each step only when asked for; a failure is a warning naming the
+    // missing right (the emulator is a test tool and runs without it).
+    let _ = hiprehab_rt::apply_realtime("hiprehab-emulator", args.cpu, args.priority, false);
     let start_ns = monotonic_now_ns();
     let is_can = !args.can.is_empty();
     let guarding = if is_can && args.profile == CanProfile::Mcu {

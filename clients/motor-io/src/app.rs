@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context};
 use hiprehab_core::config::{Config, RtPolicy};
-use hiprehab_rt::{setup_realtime, Grid, RtAllocator};
+use hiprehab_rt::{apply_realtime, Grid, RtAllocator};
 use hiprehab_shm::iceoryx2::port::listener::{Listener, ListenerWaitError};
 use hiprehab_shm::iceoryx2::port::notifier::Notifier;
 use hiprehab_shm::iceoryx2::port::publisher::PublisherCreateError;
@@ -436,21 +436,13 @@ fn run_with<B: MotorBackend>(
     // After the shared memory is mapped, so mlockall(MCL_CURRENT) locks it too.
     let cpu = args.cpu.unwrap_or(config.motor_io.cpu);
     let priority = args.priority.unwrap_or(config.motor_io.priority);
-    let rt = setup_realtime(cpu, priority);
-    if !rt.is_complete() {
-        let problems: Vec<String> = rt.problems.iter().map(ToString::to_string).collect();
-        match args.rt {
-            RtPolicy::Require => bail!(
-                "real-time set-up failed (--rt require): {}; grant the missing rights or run with --rt degrade",
-                problems.join("; ")
-            ),
-            RtPolicy::Degrade => eprintln!(
-                "hiprehab-motor-io: WARNING: running WITHOUT real-time guarantees (--rt degrade), \
-                 NOT FOR USE WITH A PATIENT: {}",
-                problems.join("; ")
-            ),
-        }
-    }
+    let rt = apply_realtime(
+        "hiprehab-motor-io",
+        Some(cpu),
+        Some(priority),
+        args.rt == RtPolicy::Require,
+    )
+    .map_err(|e| anyhow!(e))?;
 
     // Pre-fault the pool after mlockall (MCL_FUTURE locks it too); the loop thread uses it below.
     RtAllocator::init();

@@ -37,8 +37,9 @@
 //!   [`RtPolicy`](hiprehab_core::config::RtPolicy), as `daemon.rt_policy` and hiprehabd's `--rt` do.
 //!
 //! The real-time plumbing is the shared `hiprehab-rt` crate: `mlockall`, pinning and
-//! `SCHED_FIFO` with messages that name a missing right (`hiprehab_rt::setup_realtime`), and the
-//! binary's global allocator `hiprehab_rt::RtAllocator`, which serves the loop thread from a
+//! `SCHED_FIFO` with messages that name a missing right, `--rt` applied by
+//! `hiprehab_rt::apply_realtime`, and the binary's global allocator `hiprehab_rt::RtAllocator`,
+//! which serves the loop thread from a
 //! static TLSF pool.
 //!
 //! ## Invariants

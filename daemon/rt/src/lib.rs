@@ -13,8 +13,8 @@
 //! * [`kernel`]: [`kernel::probe_can_raw`], whether this kernel can open a raw CAN socket.
 //! * [`setup`]: [`lock_memory`] (`mlockall`), [`pin_to_cpu`], [`set_fifo`] (`SCHED_FIFO`),
 //!   [`prefault_stack`], each failing with an [`RtProblem`] that names the missing right, and
-//!   [`setup_realtime`], all of them in order with the failures collected ([`RtSetup`]). Whether
-//!   a failure refuses or degrades is the caller's policy.
+//!   [`setup_realtime`], all of them in order with the failures collected ([`RtSetup`]), and
+//!   [`apply_realtime`], which adds the policy: a failure refuses or degrades with one warning.
 //! * [`rt_alloc`]: [`RtAllocator`], the global allocator that serves a real-time thread from a
 //!   static, pre-faulted TLSF pool (O(1), no system call) and every other thread from the system
 //!   allocator, counting the system allocations of each thread.
@@ -35,5 +35,6 @@ pub use clock::{next_aligned_ns, now_ns, sleep_until_ns, Grid, Wake};
 pub use poll::{failed_without_input, poll_in, ppoll_ns};
 pub use rt_alloc::{RtAllocStats, RtAllocator};
 pub use setup::{
-    lock_memory, pin_to_cpu, prefault_stack, set_fifo, setup_realtime, RtProblem, RtSetup,
+    apply_realtime, lock_memory, pin_to_cpu, prefault_stack, set_fifo, setup_realtime, RtProblem,
+    RtSetup,
 };

@@ -2,8 +2,8 @@
 //!
 //! Each step is a function returning an [`RtProblem`] that names the missing right, so a process
 //! can refuse with that message (policy "require") or print it once and run degraded
-//! ("degrade"); the policy itself is the caller's. [`setup_realtime`] runs every step in the
-//! right order and collects what failed.
+//! ("degrade"). [`setup_realtime`] runs the steps asked for in the right order and collects what
+//! failed; [`apply_realtime`], the one set-up of every process, adds the policy.
 
 use core::fmt;
 
@@ -212,26 +212,61 @@ impl RtSetup {
     }
 }
 
-/// Locks memory, pre-faults [`SETUP_STACK_PREFAULT_BYTES`] of stack, pins the calling thread to
-/// `cpu` and makes it `SCHED_FIFO` at `priority`, in that order (pinned before it becomes
-/// real-time); every step is attempted, failures are collected. Call on the loop thread, after
-/// every other thread was started (threads inherit the policy) and the shared memory is mapped.
-pub fn setup_realtime(cpu: usize, priority: u8) -> RtSetup {
+/// Locks memory and pre-faults [`SETUP_STACK_PREFAULT_BYTES`] of stack, pins the calling thread
+/// to `cpu` and makes it `SCHED_FIFO` at `priority`, in that order (pinned before it becomes
+/// real-time), each step only when asked for: memory and stack with a `priority`, pinning with a
+/// `cpu`. Every step asked for is attempted, failures are collected. Call on the loop thread,
+/// after every other thread was started (threads inherit the policy) and the shared memory is
+/// mapped.
+pub fn setup_realtime(cpu: Option<usize>, priority: Option<u8>) -> RtSetup {
     let mut setup = RtSetup::default();
-    match lock_memory() {
-        Ok(()) => setup.memory_locked = true,
-        Err(p) => setup.problems.push(p),
+    if priority.is_some() {
+        match lock_memory() {
+            Ok(()) => setup.memory_locked = true,
+            Err(p) => setup.problems.push(p),
+        }
+        prefault_stack(SETUP_STACK_PREFAULT_BYTES);
     }
-    prefault_stack(SETUP_STACK_PREFAULT_BYTES);
-    match pin_to_cpu(cpu) {
-        Ok(()) => setup.cpu = Some(cpu),
-        Err(p) => setup.problems.push(p),
+    if let Some(cpu) = cpu {
+        match pin_to_cpu(cpu) {
+            Ok(()) => setup.cpu = Some(cpu),
+            Err(p) => setup.problems.push(p),
+        }
     }
-    match set_fifo(priority) {
-        Ok(()) => setup.fifo_priority = Some(priority),
-        Err(p) => setup.problems.push(p),
+    if let Some(priority) = priority {
+        match set_fifo(priority) {
+            Ok(()) => setup.fifo_priority = Some(priority),
+            Err(p) => setup.problems.push(p),
+        }
     }
     setup
+}
+
+/// The one real-time set-up of a process: [`setup_realtime`], then the policy (`require`: the
+/// `RtPolicy` of `hiprehab_core::config`, `--rt`). A failed step refuses with `require` (the
+/// `Err` names every missing right); without it, one warning on stderr prefixed with `process`,
+/// and the process runs degraded.
+pub fn apply_realtime(
+    process: &str,
+    cpu: Option<usize>,
+    priority: Option<u8>,
+    require: bool,
+) -> Result<RtSetup, String> {
+    let setup = setup_realtime(cpu, priority);
+    if setup.is_complete() {
+        return Ok(setup);
+    }
+    let problems: Vec<String> = setup.problems.iter().map(ToString::to_string).collect();
+    let problems = problems.join("; ");
+    if require {
+        return Err(format!(
+            "real-time set-up failed (--rt require): {problems}; grant the missing rights or run with --rt degrade"
+        ));
+    }
+    eprintln!(
+        "{process}: WARNING: running WITHOUT real-time guarantees, NOT FOR USE WITH A PATIENT: {problems}"
+    );
+    Ok(setup)
 }
 
 #[cfg(test)]
@@ -288,6 +323,23 @@ mod tests {
             s.summary(),
             "SCHED_OTHER, unpinned, memory NOT locked (DEGRADED)"
         );
+    }
+
+    #[test]
+    fn the_policy_refuses_or_degrades_on_a_failed_step() {
+        let e = apply_realtime("t", Some(100_000), None, true).unwrap_err();
+        assert!(
+            e.contains("CPU 100000") && e.contains("--rt degrade"),
+            "{e}"
+        );
+        let s = apply_realtime("t", Some(100_000), None, false).unwrap();
+        assert_eq!(s.problems.len(), 1);
+        assert_eq!(
+            (s.cpu, s.fifo_priority, s.memory_locked),
+            (None, None, false)
+        );
+        let none = apply_realtime("t", None, None, true).unwrap();
+        assert!(none.is_complete(), "nothing asked, nothing failed");
     }
 
     #[test]
