@@ -19,7 +19,8 @@
 //! # Drive model
 //!
 //! * Voltage mode: the voltage clamped to ±`plant.rated_voltage_v`, then the plant's current
-//!   limit. Brake and disabled: 0 V at the terminals (as motor-io's sim backend).
+//!   limit. Brake and disabled: 0 V at the terminals (the core's [`hiprehab_core::drive`], as
+//!   motor-io's sim backend).
 //! * Guarding: a motor that received no command for [`COMMAND_TIMEOUT_MS`] (armed by its first
 //!   command) turns its output off and reports `COMMAND_TIMEOUT`. With
 //!   [`Guarding::Latched`] (CAN) it also latches `FAULT` until [`Rig::reset`] (NMT reset node);
@@ -49,6 +50,7 @@ use hiprehab_bus::can::{EmcyCode, COMMAND_TIMEOUT_MS};
 use hiprehab_bus::units::{amps_to_ma, counts_to_wire, mv_to_volts};
 use hiprehab_bus::{DriveMode, DriveStatus, WireCommand, WireFeedback};
 use hiprehab_core::config::Config;
+use hiprehab_core::drive::{self, Output, StepClock};
 use hiprehab_core::kinematics::{FkMethod, Leg, Mechanism};
 use hiprehab_core::plant::{MotorPlant, PlantConfig, PlantConfigError};
 
@@ -57,7 +59,7 @@ use crate::gravity::{LegGravity, LegLoad};
 /// Most motors of a rig (two legs).
 pub const MAX_MOTORS: usize = 6;
 /// Largest single plant step, ns; a longer gap is clamped and counted.
-pub const MAX_STEP_NS: u64 = 10_000_000;
+pub const MAX_STEP_NS: u64 = drive::MAX_STEP_NS;
 /// Guarding time, ns.
 pub const COMMAND_TIMEOUT_NS: u64 = COMMAND_TIMEOUT_MS as u64 * 1_000_000;
 /// Ambient (and start) temperature of the windings, °C.
@@ -157,7 +159,7 @@ pub struct Rig {
     guarding: Guarding,
     faults: MotorFaults,
     start_ns: u64,
-    last_step_ns: u64,
+    clock: StepClock,
     events: Vec<DriveEvent>,
     stats: RigStats,
     /// A drive without a command for this long stops and faults (`motor_io.drive_command_timeout_ms`).
@@ -202,7 +204,7 @@ impl Rig {
             guarding,
             faults,
             start_ns: now_ns,
-            last_step_ns: now_ns,
+            clock: StepClock::new(Some(now_ns), MAX_STEP_NS),
             events: Vec::with_capacity(8),
             stats: RigStats::default(),
             command_timeout_ns: COMMAND_TIMEOUT_NS,
@@ -274,6 +276,7 @@ impl Rig {
     /// The counters.
     pub fn stats(&self) -> RigStats {
         let mut s = self.stats;
+        s.clamped_steps = self.clock.clamped_steps();
         s.gravity_failures = self
             .legs
             .iter()
@@ -291,17 +294,9 @@ impl Rig {
     /// Advance every plant to `now_ns` (see the module documentation), then fire the injected
     /// faults that are due. Guarding is [`Rig::guard`]'s job.
     pub fn step_to(&mut self, now_ns: u64) {
-        let elapsed = now_ns.saturating_sub(self.last_step_ns);
-        self.last_step_ns = self.last_step_ns.max(now_ns);
-        let step_ns = if elapsed > MAX_STEP_NS {
-            self.stats.clamped_steps += 1;
-            MAX_STEP_NS
-        } else {
-            elapsed
-        };
+        let step_ns = self.clock.advance(now_ns);
         if step_ns > 0 {
             let dt_s = step_ns as f64 * 1e-9;
-            let rated = self.plant_cfg.rated_voltage_v;
             for (leg_i, (_, load)) in self.legs.iter_mut().enumerate() {
                 let base = leg_i * 3;
                 let loads = match load {
@@ -316,10 +311,12 @@ impl Rig {
                     None => [0.0; 3],
                 };
                 for (j, m) in self.motors[base..base + 3].iter_mut().enumerate() {
-                    let v = if m.output_enabled() && m.cmd.mode == DriveMode::Voltage {
-                        mv_to_volts(m.cmd.voltage_mv).clamp(-rated, rated)
+                    let output = if !m.output_enabled() {
+                        Output::Off
+                    } else if m.cmd.mode == DriveMode::Voltage {
+                        Output::Voltage(mv_to_volts(m.cmd.voltage_mv))
                     } else {
-                        0.0
+                        Output::Brake
                     };
                     let mut load = loads[j];
                     if let Some((i, stop_rad)) = self.faults.end_stop {
@@ -328,7 +325,7 @@ impl Rig {
                         }
                     }
                     let i0 = m.plant.current_a();
-                    m.plant.step(v, dt_s, load);
+                    drive::step(&mut m.plant, output, dt_s, load);
                     let i1 = m.plant.current_a();
                     m.winding_c = winding_step_c(
                         &self.plant_cfg,

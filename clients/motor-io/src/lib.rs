@@ -39,8 +39,7 @@
 //! The real-time plumbing is the shared `hiprehab-rt` crate: `mlockall`, pinning and
 //! `SCHED_FIFO` with messages that name a missing right, `--rt` applied by
 //! `hiprehab_rt::apply_realtime`, and the binary's global allocator `hiprehab_rt::RtAllocator`,
-//! which serves the loop thread from a
-//! static TLSF pool.
+//! which serves the loop thread from a static TLSF pool.
 //!
 //! ## Invariants
 //!

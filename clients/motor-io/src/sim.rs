@@ -24,13 +24,13 @@
 //!
 //! # Drive model
 //!
+//! The core's [`hiprehab_core::drive`], as the emulator's drives:
+//!
 //! * [`Drive::Voltage`]: the voltage clamped to ±`plant.rated_voltage_v` (then the plant's own
 //!   drive current limit); status `ENABLED | VOLTAGE_MODE`, plus `SATURATED` when the rated clamp
 //!   or the current limit cut the command.
-//! * [`Drive::Brake`]: the winding shorted, modelled as 0 V at the terminals (back-EMF braking
-//!   through the winding resistance, current-limited); status `ENABLED | BRAKE`.
-//! * [`Drive::Off`] (disabled, watchdog, invalid command): also 0 V at the terminals. A real
-//!   disabled stage free-wheels (open winding); 0 V is the conservative model (it brakes).
+//! * [`Drive::Brake`]: the winding shorted, 0 V at the terminals; status `ENABLED | BRAKE`.
+//! * [`Drive::Off`] (disabled, watchdog, invalid command): also 0 V at the terminals.
 //!
 //! # Feedback
 //!
@@ -45,6 +45,7 @@
 //! * `supply_voltage_v` = the rated voltage; bus counters zero.
 
 use hiprehab_core::config::Config;
+use hiprehab_core::drive::{self, Output, StepClock};
 use hiprehab_core::plant::{MotorPlant, PlantConfig, PlantConfigError};
 use hiprehab_shm::{
     active_motor_slots, backend, motor_status, BusCounters, MotorFaultBits, MotorFeedback,
@@ -55,10 +56,7 @@ use crate::backend::{BackendError, MotorBackend};
 use crate::command::{Drive, ValidatedCommand};
 
 /// Default largest plant step per read, ns (10 ms; see the module documentation).
-pub const DEFAULT_MAX_STEP_NS: u64 = 10_000_000;
-
-/// Tolerance below which the plant's applied voltage counts as the commanded one, V.
-const SATURATION_EPS_V: f64 = 1e-9;
+pub const DEFAULT_MAX_STEP_NS: u64 = drive::MAX_STEP_NS;
 
 /// Status bits the simulated drives always report.
 pub const SIM_BASE_STATUS: u32 =
@@ -71,12 +69,9 @@ pub struct SimBackend {
     rated_voltage_v: f64,
     plants: [Option<MotorPlant>; MAX_MOTORS],
     drives: [Drive; MAX_MOTORS],
-    max_step_ns: u64,
-    last_step_ns: Option<u64>,
+    clock: StepClock,
     prev_angle_rad: [f64; MAX_MOTORS],
     velocity_rad_s: [f64; MAX_MOTORS],
-    clamped_steps: u64,
-    lost_time_ns: u64,
 }
 
 impl SimBackend {
@@ -99,18 +94,15 @@ impl SimBackend {
             rated_voltage_v: plant.rated_voltage_v,
             plants,
             drives: [Drive::Off; MAX_MOTORS],
-            max_step_ns: DEFAULT_MAX_STEP_NS,
-            last_step_ns: None,
+            clock: StepClock::new(None, DEFAULT_MAX_STEP_NS),
             prev_angle_rad: [0.0; MAX_MOTORS],
             velocity_rad_s: [0.0; MAX_MOTORS],
-            clamped_steps: 0,
-            lost_time_ns: 0,
         })
     }
 
     /// Sets the largest plant step per read (≥ 1 ns).
     pub fn with_max_step_ns(mut self, max_step_ns: u64) -> Self {
-        self.max_step_ns = max_step_ns.max(1);
+        self.clock = self.clock.with_max_step_ns(max_step_ns);
         self
     }
 
@@ -141,23 +133,12 @@ impl SimBackend {
 
     /// Reads whose elapsed time exceeded the maximum step.
     pub fn clamped_steps(&self) -> u64 {
-        self.clamped_steps
+        self.clock.clamped_steps()
     }
 
     /// Real time not integrated because of the step clamp, ns.
     pub fn lost_time_ns(&self) -> u64 {
-        self.lost_time_ns
-    }
-
-    /// Terminal voltage commanded to the plant for `drive`, and whether it was clamped.
-    fn terminal_voltage(&self, drive: Drive) -> (f64, bool) {
-        match drive {
-            Drive::Voltage(v) => {
-                let r = self.rated_voltage_v;
-                (v.clamp(-r, r), v.abs() > r)
-            }
-            Drive::Brake | Drive::Off => (0.0, false),
-        }
+        self.clock.lost_time_ns()
     }
 }
 
@@ -192,30 +173,19 @@ impl MotorBackend for SimBackend {
     }
 
     fn read(&mut self, now_ns: u64, out: &mut MotorFeedback) -> Result<(), BackendError> {
-        let elapsed_ns = match self.last_step_ns {
-            Some(t) => now_ns.saturating_sub(t),
-            None => 0,
-        };
-        // Never go back in time, even if a caller passes an older `now_ns`.
-        self.last_step_ns = Some(self.last_step_ns.map_or(now_ns, |t| t.max(now_ns)));
-        let step_ns = if elapsed_ns > self.max_step_ns {
-            self.clamped_steps += 1;
-            self.lost_time_ns += elapsed_ns - self.max_step_ns;
-            self.max_step_ns
-        } else {
-            elapsed_ns
-        };
-        let dt_s = step_ns as f64 * 1e-9;
+        let dt_s = self.clock.advance(now_ns) as f64 * 1e-9;
         for slot in 0..MAX_MOTORS {
             let drive = self.drives[slot];
-            let (voltage_v, clamped) = self.terminal_voltage(drive);
             let Some(plant) = self.plants[slot].as_mut() else {
                 out.motors[slot] = MotorState::zeroed();
                 continue;
             };
-            if dt_s > 0.0 {
-                plant.step(voltage_v, dt_s, 0.0);
-            }
+            let output = match drive {
+                Drive::Voltage(v) => Output::Voltage(v),
+                Drive::Brake => Output::Brake,
+                Drive::Off => Output::Off,
+            };
+            let saturated = drive::step(plant, output, dt_s, 0.0);
             let angle_rad = plant.encoder_joint_angle_rad();
             if dt_s > 0.0 {
                 self.velocity_rad_s[slot] = (angle_rad - self.prev_angle_rad[slot]) / dt_s;
@@ -225,9 +195,7 @@ impl MotorBackend for SimBackend {
             match drive {
                 Drive::Voltage(_) => {
                     status |= motor_status::ENABLED | motor_status::VOLTAGE_MODE;
-                    let current_limited = dt_s > 0.0
-                        && (plant.applied_voltage_v() - voltage_v).abs() > SATURATION_EPS_V;
-                    if clamped || current_limited {
+                    if saturated {
                         status |= motor_status::SATURATED;
                     }
                 }
