@@ -24,8 +24,8 @@ pub struct BenchOptions {
     /// The config every process of the demo reads (its `[daemon]` cpu/priority and the period
     /// are cyclictest's too).
     pub config: PathBuf,
-    /// The planner session of each loop round.
-    pub session: PathBuf,
+    /// The planner session of each loop round (`None`: the demo's built-in one).
+    pub session: Option<PathBuf>,
     /// Rounds (each: cyclictest, then the loop).
     pub rounds: u32,
     /// cyclictest's duration per round, s.
@@ -186,8 +186,11 @@ fn demo(opts: &BenchOptions, out: &Path) -> Result<Histogram<u64>> {
         .arg("--config")
         .arg(&opts.config)
         .arg("demo")
-        .arg("--session")
-        .arg(&opts.session)
+        .args(
+            opts.session
+                .iter()
+                .flat_map(|s| [std::ffi::OsStr::new("--session"), s.as_os_str()]),
+        )
         .arg("--out")
         .arg(out)
         .arg("--backend")
@@ -291,7 +294,9 @@ pub fn run(opts: &BenchOptions) -> Result<Report> {
         eprintln!(
             "hiprehab bench: round {k}/{}: the loop (hiprehab demo, {})",
             opts.rounds,
-            opts.session.display()
+            opts.session
+                .as_ref()
+                .map_or("the paper's session".into(), |s| s.display().to_string())
         );
         let lp = demo(opts, &dir.join("demo"))?;
         let c = Comparison::new(&ct, &lp, period_ns);

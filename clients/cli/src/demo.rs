@@ -43,9 +43,9 @@ use std::time::{Duration, Instant};
 pub struct DemoOptions {
     /// Config file for every process.
     pub config: PathBuf,
-    /// Session file for the planner; `None`: a bare stack (`hiprehab stack`), no planner, runs
-    /// until a signal.
-    pub session: Option<PathBuf>,
+    /// The planner's session; `None`: a bare stack (`hiprehab stack`), no planner, runs until a
+    /// signal.
+    pub session: Option<Session>,
     /// Bare stack only: enable the daemon once it has motor feedback.
     pub enable: bool,
     /// Output directory (logs, plots, process logs).
@@ -56,6 +56,20 @@ pub struct DemoOptions {
     /// and the daemon's feed-forward models it (`[gravity]` of the config, switched on).
     pub gravity: bool,
 }
+
+/// The session the demo runs.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Session {
+    /// A session file.
+    File(PathBuf),
+    /// The paper's session (config/sessions/paper.toml), compiled in.
+    BuiltIn,
+}
+
+/// config/sessions/paper.toml, compiled in ([`Session::BuiltIn`]).
+const BUILT_IN_SESSION: &str = include_str!("../../../config/sessions/paper.toml");
+/// The file it is written to in the output directory.
+const BUILT_IN_SESSION_NAME: &str = "session-paper.toml";
 
 /// The demo was stopped by a signal; the process exits with [`Interrupted::exit_code`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -432,16 +446,29 @@ fn wait_until(what: &str, timeout: Duration, mut f: impl FnMut() -> Result<bool>
 /// Run the demo. `Err(Interrupted)` (see [`Interrupted::exit_code`]) after SIGINT/SIGTERM.
 pub fn run(opts: DemoOptions) -> Result<()> {
     install_signal_handlers()?;
+    // Inputs first: nothing is created for a run that cannot start.
+    let user_cfg = std::fs::canonicalize(&opts.config)
+        .with_context(|| format!("config {}", opts.config.display()))?;
+    let session_file = match &opts.session {
+        Some(Session::File(s)) => {
+            Some(std::fs::canonicalize(s).with_context(|| format!("session {}", s.display()))?)
+        }
+        Some(Session::BuiltIn) | None => None,
+    };
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("creating {}", opts.out.display()))?;
     let out = std::fs::canonicalize(&opts.out)?;
-    let user_cfg = std::fs::canonicalize(&opts.config)
-        .with_context(|| format!("config {}", opts.config.display()))?;
-    let session = opts
-        .session
-        .as_ref()
-        .map(|s| std::fs::canonicalize(s).with_context(|| format!("session {}", s.display())))
-        .transpose()?;
+    let session = match (&opts.session, session_file) {
+        (Some(Session::BuiltIn), _) => {
+            // The planner reads a file: the compiled-in session, written where the run's other
+            // files go, so the demo runs from any directory (an installed package too).
+            let p = out.join(BUILT_IN_SESSION_NAME);
+            std::fs::write(&p, BUILT_IN_SESSION)
+                .with_context(|| format!("writing {}", p.display()))?;
+            Some(p)
+        }
+        (_, file) => file,
+    };
     let (me, tag) = if session.is_some() {
         ("hiprehab demo", "hrdemo")
     } else {

@@ -108,9 +108,9 @@ struct BenchArgs {
     /// cyclictest's duration per round, s (about the session's length).
     #[arg(long, default_value_t = 25)]
     cyclictest_s: u32,
-    /// The loop rounds' planner session.
-    #[arg(long, default_value = "config/sessions/paper.toml")]
-    session: PathBuf,
+    /// The loop rounds' planner session (default: the demo's, the paper's session).
+    #[arg(long)]
+    session: Option<PathBuf>,
     /// Output directory.
     #[arg(long, default_value = "out/bench")]
     out: PathBuf,
@@ -138,9 +138,10 @@ struct StackArgs {
 
 #[derive(clap::Args, Debug)]
 struct DemoArgs {
-    /// Planner session (exercises).
-    #[arg(long, default_value = "config/sessions/paper.toml")]
-    session: PathBuf,
+    /// Planner session (exercises). Default: the paper's session, compiled in (the checkout's
+    /// config/sessions/paper.toml), so the demo runs from any directory.
+    #[arg(long)]
+    session: Option<PathBuf>,
     /// Output directory (logs, plots, timing histograms, process logs).
     #[arg(long, default_value = "out/demo")]
     out: PathBuf,
@@ -392,7 +393,11 @@ fn run(cli: Cli) -> Result<()> {
     if let Cmd::Demo(a) = &cli.cmd {
         return demo::run(demo::DemoOptions {
             config: hiprehab_core::config::locate(cli.config.as_deref())?.path,
-            session: Some(a.session.clone()),
+            session: Some(
+                a.session
+                    .clone()
+                    .map_or(demo::Session::BuiltIn, demo::Session::File),
+            ),
             enable: true,
             out: a.out.clone(),
             backend: a.backend.clone(),
