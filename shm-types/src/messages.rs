@@ -423,7 +423,8 @@ pub struct Counters {
     pub stale_feedback: u64,
     /// Setpoints accepted.
     pub accepted_setpoints: u64,
-    /// Feedback samples received.
+    /// Feedback samples accepted: valid and newer than the last accepted one (received = this +
+    /// `stale_feedback`).
     pub feedback_received: u64,
     /// Transitions into `Fault` or `EStop`.
     pub fault_events: u64,

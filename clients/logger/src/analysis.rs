@@ -132,28 +132,38 @@ pub struct ExerciseMark {
 
 /// Parses an exercise-marks file: one `name,start_s,end_s` per line (seconds since the first
 /// logged sample), `#` comments and blank lines ignored, an optional `name,start_s,end_s` header.
+/// Each line is read by the `csv` crate: quoted fields (a name with a comma) are accepted, as
+/// are a UTF-8 BOM and CRLF line ends.
 pub fn parse_marks(text: &str) -> anyhow::Result<Vec<ExerciseMark>> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut out = Vec::new();
-    for (n, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') || line.starts_with("name,") {
+    let mut header_allowed = true;
+    for (n, line) in text.lines().enumerate().map(|(n, l)| (n + 1, l.trim())) {
+        if line.is_empty() || line.starts_with('#') {
             continue;
         }
-        let f: Vec<&str> = line.split(',').map(str::trim).collect();
-        anyhow::ensure!(
-            f.len() == 3,
-            "marks line {}: expected name,start_s,end_s",
-            n + 1
-        );
-        let start_s: f64 = f[1]
-            .parse()
-            .map_err(|e| anyhow::anyhow!("marks line {}: {e}", n + 1))?;
-        let end_s: f64 = f[2]
-            .parse()
-            .map_err(|e| anyhow::anyhow!("marks line {}: {e}", n + 1))?;
-        anyhow::ensure!(end_s > start_s, "marks line {}: end before start", n + 1);
+        let mut r = csv::ReaderBuilder::new()
+            .has_headers(false)
+            .flexible(true)
+            .trim(csv::Trim::All)
+            .from_reader(line.as_bytes());
+        let rec = r.records().next().expect("a non-blank line is a record");
+        let rec = rec.map_err(|e| anyhow::anyhow!("marks line {n}: {e}"))?;
+        if std::mem::take(&mut header_allowed) && rec.get(0) == Some("name") {
+            continue;
+        }
+        let f: Vec<&str> = rec.iter().collect();
+        let [name, start_s, end_s] = f[..] else {
+            anyhow::bail!("marks line {n}: expected name,start_s,end_s");
+        };
+        let num = |v: &str| {
+            v.parse::<f64>()
+                .map_err(|e| anyhow::anyhow!("marks line {n}: {v:?}: {e}"))
+        };
+        let (start_s, end_s) = (num(start_s)?, num(end_s)?);
+        anyhow::ensure!(end_s > start_s, "marks line {n}: end before start");
         out.push(ExerciseMark {
-            name: f[0].to_owned(),
+            name: name.to_owned(),
             start_s,
             end_s,
         });
@@ -1549,6 +1559,13 @@ mod tests {
     #[test]
     fn marks_replace_motion_detection() {
         let marks = parse_marks("name,start_s,end_s\n# c\nlift, 0.5, 1.5\n").unwrap();
+        let doctored =
+            "\u{feff}\"name\",\"start_s\",\"end_s\"\r\n# c\r\n\r\n\"lift\", 0.5, 1.5\r\n";
+        assert_eq!(parse_marks(doctored).unwrap(), marks);
+        let e = parse_marks("a,1\n").unwrap_err().to_string();
+        assert!(e.contains("line 1"), "{e}");
+        let e = parse_marks("# c\na,2,x\n").unwrap_err().to_string();
+        assert!(e.contains("line 2") && e.contains("\"x\""), "{e}");
         let mut a = Analyzer::new(AnalyzerConfig::default(), marks);
         for k in 0..2000u64 {
             let mut s = tel(k + 1, k as f64 * 1e-3);

@@ -31,13 +31,18 @@
 //! (gains stay V/rad, V/(rad/s)). Columns follow the `leg_mask` of the file's first sample.
 
 use std::fmt::Write as _;
+use std::sync::OnceLock;
 
+use anyhow::{bail, Context};
 use hiprehab_shm::codes::join_names;
 use hiprehab_shm::{
     active_legs, active_motor_slots, BusCounters, Counters, FaultBits, LegTelemetry,
-    MotorFaultBits, MotorTelemetry, State, Telemetry, MAX_MOTORS, MOTORS_PER_LEG,
+    MotorFaultBits, MotorTelemetry, State, Telemetry, LEG_MASK_BOTH, MAX_LEGS, MAX_MOTORS,
+    MOTORS_PER_LEG,
 };
-use serde::{Deserialize, Serialize};
+use serde::de::{self, DeserializeSeed, IgnoredAny, MapAccess, Visitor};
+use serde::ser::SerializeMap;
+use serde::{Deserialize, Serialize, Serializer};
 use serde_json::{json, Value};
 
 /// MCAP topic of the telemetry channel.
@@ -53,7 +58,7 @@ pub const EVENTS_SCHEMA_NAME: &str = "hiprehab.logger.Event";
 pub const MOTOR_NAMES: [&str; MAX_MOTORS] =
     ["right1", "right2", "right3", "left1", "left2", "left3"];
 /// JSON names of the legs.
-pub const LEG_NAMES: [&str; 2] = ["right", "left"];
+pub const LEG_NAMES: [&str; MAX_LEGS] = ["right", "left"];
 /// Names of the pose angles `[α, β, γ]`.
 pub const AXIS_NAMES: [&str; 3] = ["alpha", "beta", "gamma"];
 
@@ -66,16 +71,268 @@ pub fn motor_label(slot: usize) -> String {
     )
 }
 
+/// Name of a state code ("enabled"), `"undefined"` for an unknown code.
+pub fn state_name(code: u8) -> &'static str {
+    State::from_u8(code)
+        .map(State::as_str)
+        .unwrap_or("undefined")
+}
+
+// ---------------------------------------------------------------------------------------------
+// The schema: one table per level of the record
+// ---------------------------------------------------------------------------------------------
+
+/// How a field is recorded. Its JSON key is the field's name; its CSV column is the name with
+/// the level's prefix (`bus_`, `right_`, `right1_`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    /// An unsigned integer or a bit set's bits: JSON integer, CSV as is.
+    Int,
+    /// An `f64` in the unit of its name: JSON number (`null` when not finite), CSV as is (`nan`).
+    Num,
+    /// An angle (rad) or angular rate (rad/s): JSON as [`Kind::Num`]; CSV in degrees (deg/s), the
+    /// column named with `_deg` for `_rad`.
+    Deg,
+    /// `[α, β, γ]` in rad or rad/s: JSON `{alpha, beta, gamma}`; CSV one column per axis in
+    /// degrees, `<axis>_<name without pose_, _deg for _rad>` (`alpha_ref_rate_deg_s`).
+    Axes,
+    /// Text derived from other fields, for reading: written, ignored when read back.
+    Text,
+}
+
+/// A field's value.
+#[derive(Debug, Clone, PartialEq)]
+enum Val {
+    Int(u64),
+    Num(f64),
+    Axes([f64; 3]),
+    Text(String),
+}
+
+/// One recorded field of the struct `S`: one row of a level's table.
+struct Field<S> {
+    name: &'static str,
+    kind: Kind,
+    /// The schema's description.
+    desc: &'static str,
+    get: fn(&S) -> Val,
+    /// Sets the field (a no-op for [`Kind::Text`]); fails on a value of another kind or range.
+    set: fn(&mut S, Val) -> anyhow::Result<()>,
+}
+
+/// One level of the record (a struct): a JSON object, a group of CSV columns.
+struct Level<S: 'static> {
+    desc: &'static str,
+    fields: &'static [Field<S>],
+}
+
+/// Integer fields: plain integers and bit sets.
+trait IntField: Sized {
+    fn to_u64(&self) -> u64;
+    fn from_u64(v: u64) -> Option<Self>;
+}
+
+macro_rules! int_field {
+    ($($t:ty),*) => {$(
+        impl IntField for $t {
+            fn to_u64(&self) -> u64 {
+                u64::from(*self)
+            }
+            fn from_u64(v: u64) -> Option<Self> {
+                <$t>::try_from(v).ok()
+            }
+        }
+    )*};
+}
+int_field!(u8, u32, u64);
+
+macro_rules! bits_field {
+    ($($t:ty),*) => {$(
+        impl IntField for $t {
+            fn to_u64(&self) -> u64 {
+                u64::from(self.bits())
+            }
+            fn from_u64(v: u64) -> Option<Self> {
+                u32::try_from(v).ok().map(<$t>::from_bits_retain)
+            }
+        }
+    )*};
+}
+bits_field!(FaultBits, MotorFaultBits);
+
+impl Val {
+    fn int<T: IntField>(self) -> anyhow::Result<T> {
+        match self {
+            Val::Int(v) => T::from_u64(v).with_context(|| format!("{v} is out of range")),
+            v => bail!("{v:?} is not an integer"),
+        }
+    }
+    fn num(self) -> anyhow::Result<f64> {
+        match self {
+            Val::Num(v) => Ok(v),
+            v => bail!("{v:?} is not a number"),
+        }
+    }
+    fn axes(self) -> anyhow::Result<[f64; 3]> {
+        match self {
+            Val::Axes(v) => Ok(v),
+            v => bail!("{v:?} is not a pose"),
+        }
+    }
+}
+
+/// One row of a table: `name: Kind, "description";` (`Text(fn(&S) -> String)` for a derived text).
+macro_rules! field {
+    ($s:ty, $name:ident, Int, $desc:literal) => {
+        Field::<$s> {
+            name: stringify!($name),
+            kind: Kind::Int,
+            desc: $desc,
+            get: |s| Val::Int(IntField::to_u64(&s.$name)),
+            set: |s, v| {
+                s.$name = v.int()?;
+                Ok(())
+            },
+        }
+    };
+    ($s:ty, $name:ident, Axes, $desc:literal) => {
+        Field::<$s> {
+            name: stringify!($name),
+            kind: Kind::Axes,
+            desc: $desc,
+            get: |s| Val::Axes(s.$name),
+            set: |s, v| {
+                s.$name = v.axes()?;
+                Ok(())
+            },
+        }
+    };
+    ($s:ty, $name:ident, Text($text:expr), $desc:literal) => {
+        Field::<$s> {
+            name: stringify!($name),
+            kind: Kind::Text,
+            desc: $desc,
+            get: |s| {
+                let text: fn(&$s) -> String = $text;
+                Val::Text(text(s))
+            },
+            set: |_, _| Ok(()),
+        }
+    };
+    ($s:ty, $name:ident, $kind:ident, $desc:literal) => {
+        Field::<$s> {
+            name: stringify!($name),
+            kind: Kind::$kind,
+            desc: $desc,
+            get: |s| Val::Num(s.$name),
+            set: |s, v| {
+                s.$name = v.num()?;
+                Ok(())
+            },
+        }
+    };
+}
+
+macro_rules! level {
+    ($s:ty, $desc:literal, { $($name:ident: $kind:ident $(($text:expr))?, $fdesc:literal;)* }) => {
+        Level::<$s> {
+            desc: $desc,
+            fields: &[$(field!($s, $name, $kind $(($text))?, $fdesc)),*],
+        }
+    };
+}
+
+/// The top level; followed in JSON and CSV by `counters`, `bus`, `legs` and `motors`.
+static TOP: Level<Telemetry> = level!(Telemetry,
+    "hiprehab Telemetry (docs/SHM.md), one message per 1 kHz control cycle; SI units", {
+    cycle: Int, "control cycle number (+1 per executed cycle)";
+    timestamp_ns: Int, "actual wake-up time, CLOCK_MONOTONIC ns";
+    state: Int, "daemon state: 0 disabled, 1 enabled, 2 fault, 3 estop";
+    state_name: Text(|t| state_name(t.state).to_owned()), "state as text";
+    fault_bits: Int, "latched system fault bits";
+    faults: Text(|t| join_names(t.fault_names())), "fault names joined with |, or none";
+    leg_mask: Int, "legs present: 1 right, 2 left";
+    motor_count: Int, "3 × legs present";
+    setpoint_sequence: Int, "PoseSetpoint.sequence in use";
+    setpoint_timestamp_ns: Int, "PoseSetpoint.timestamp_ns in use";
+    feedback_cycle: Int, "MotorFeedback.cycle used this cycle";
+    feedback_timestamp_ns: Int, "MotorFeedback.timestamp_ns used this cycle";
+    wake_latency_ns: Int, "actual − scheduled wake-up, ns";
+    compute_ns: Int, "wake-up → command published, ns";
+    round_trip_ns: Int, "command published → feedback received, ns (0 = not yet)";
+    feedback_age_ns: Int, "wake-up − sampling time of the feedback used, ns (0 = no feedback yet)";
+    supply_voltage_v: Num, "supply voltage, V";
+    warning_bits: Int, "active (not latched) warning bits of this cycle";
+});
+
+/// `counters` (CSV: no prefix). The meanings are those of shm-types' `Counters` doc comments
+/// (the test `counter_descriptions_are_shm_types_doc_comments` keeps them equal).
+static COUNTERS: Level<Counters> = level!(Counters,
+    "daemon event counters since start or the last ResetStats", {
+    cycles: Int, "Control cycles run.";
+    deadline_misses: Int, "Periods skipped because the wake-up came one period or more late (never caught up).";
+    overruns: Int, "Cycles whose work ran past the next period's scheduled wake-up.";
+    rejected_setpoints: Int, "Setpoints rejected by validation (NaN/inf, leg mask, range of motion, stale).";
+    stale_feedback: Int, "Feedback samples rejected: failing validation (legs, non-finite values) or not newer than the last accepted one (a repeat or a replay; a restarted motor-io starts a new sequence).";
+    accepted_setpoints: Int, "Setpoints accepted.";
+    feedback_received: Int, "Feedback samples accepted: valid and newer than the last accepted one (received = this + `stale_feedback`).";
+    fault_events: Int, "Transitions into `Fault` or `EStop`.";
+});
+
+/// `bus` (CSV prefix `bus_`).
+static BUS: Level<BusCounters> = level!(BusCounters, "bus counters from the latest feedback", {
+    rx_errors: Int, "receive errors";
+    tx_errors: Int, "transmit errors";
+    crc_errors: Int, "frames with a bad checksum";
+    dropped_frames: Int, "frames lost";
+    bus_off_count: Int, "bus-off / port reopen count";
+});
+
+/// `legs.<leg>` (CSV prefix `<leg>_`), for the legs in `leg_mask`.
+static LEG: Level<LegTelemetry> = level!(LegTelemetry, "kinematics of one leg", {
+    pose_ref_rad: Axes, "pose reference in use";
+    pose_ref_rate_rad_s: Axes, "pose reference rate";
+    pose_fk_rad: Axes, "forward kinematics of the measured motor angles";
+    jacobian_condition: Num, "Jacobian condition number at the FK pose (1 isotropic)";
+    fk_iterations: Int, "FK solver iterations this cycle";
+});
+
+/// `motors.<motor>` (CSV prefix `<motor>_`), for the motors of the legs in `leg_mask`.
+static MOTOR: Level<MotorTelemetry> = level!(MotorTelemetry,
+    "controller state of one motor (joint side, after the gearbox)", {
+    ref_rad: Deg, "reference motor angle θ_ref (from IK), rad";
+    ref_vel_rad_s: Deg, "reference motor velocity, rad/s";
+    meas_rad: Deg, "measured motor angle, rad";
+    meas_vel_rad_s: Deg, "measured motor velocity, rad/s";
+    e_rad: Deg, "tracking error e = θ_ref − θ_meas, rad";
+    edot_rad_s: Deg, "filtered error derivative, rad/s";
+    kp_v_per_rad: Num, "effective proportional gain, V/rad";
+    kd_v_per_rad_s: Num, "effective derivative gain, V/(rad/s)";
+    u_v: Num, "commanded voltage after saturation, V";
+    u_unsat_v: Num, "controller output before saturation, V";
+    u_ff_v: Num, "model feed-forward part of u_unsat_v, V (0 = feed-forward off)";
+    i2t_frac: Num, "thermal I²t load of the winding over its trip level (0 cold, 1 trip)";
+    current_limit_a: Num, "current the daemon allows this motor now, A";
+    current_a: Num, "measured current, A";
+    status: Int, "motor_status bits";
+    fault: Int, "motor_fault bits";
+});
+
+/// The nested objects of the top level, in order.
+const GROUPS: [&str; 4] = ["counters", "bus", "legs", "motors"];
+const LEGS_DESC: &str = "legs present in leg_mask";
+const MOTORS_DESC: &str = "motors present (right1..3 = slots 0..2, left1..3 = slots 3..5)";
+
 // ---------------------------------------------------------------------------------------------
 // JSON
 // ---------------------------------------------------------------------------------------------
 
 /// An `f64` that is written as `null` when not finite and read back as NaN.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct F(pub f64);
+struct F(f64);
 
 impl Serialize for F {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         if self.0.is_finite() {
             s.serialize_f64(self.0)
         } else {
@@ -90,400 +347,297 @@ impl<'de> Deserialize<'de> for F {
     }
 }
 
-/// `[α, β, γ]` as named fields.
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
-pub struct Axes {
-    /// α, about X.
-    pub alpha: F,
-    /// β, about Y.
-    pub beta: F,
-    /// γ, about Z.
-    pub gamma: F,
+/// `[α, β, γ]` as named fields ([`AXIS_NAMES`]).
+#[derive(Serialize, Deserialize)]
+struct Axes {
+    alpha: F,
+    beta: F,
+    gamma: F,
 }
 
-impl From<[f64; 3]> for Axes {
-    fn from(v: [f64; 3]) -> Self {
-        Axes {
-            alpha: F(v[0]),
-            beta: F(v[1]),
-            gamma: F(v[2]),
+impl Serialize for Val {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Val::Int(v) => s.serialize_u64(*v),
+            Val::Num(v) => F(*v).serialize(s),
+            Val::Axes([a, b, g]) => Axes {
+                alpha: F(*a),
+                beta: F(*b),
+                gamma: F(*g),
+            }
+            .serialize(s),
+            Val::Text(v) => s.serialize_str(v),
         }
     }
 }
 
-impl From<Axes> for [f64; 3] {
-    fn from(a: Axes) -> Self {
-        [a.alpha.0, a.beta.0, a.gamma.0]
-    }
-}
+/// A struct of `level` as a JSON object.
+struct Obj<'a, S: 'static>(&'a Level<S>, &'a S);
 
-/// [`LegTelemetry`] in JSON.
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
-pub struct LegJson {
-    /// Pose reference, rad.
-    pub pose_ref_rad: Axes,
-    /// Pose reference rate, rad/s.
-    pub pose_ref_rate_rad_s: Axes,
-    /// FK pose of the measured motor angles, rad.
-    pub pose_fk_rad: Axes,
-    /// Jacobian condition number at the FK pose.
-    pub jacobian_condition: F,
-    /// FK solver iterations.
-    pub fk_iterations: u32,
-}
-
-impl From<&LegTelemetry> for LegJson {
-    fn from(l: &LegTelemetry) -> Self {
-        LegJson {
-            pose_ref_rad: l.pose_ref_rad.into(),
-            pose_ref_rate_rad_s: l.pose_ref_rate_rad_s.into(),
-            pose_fk_rad: l.pose_fk_rad.into(),
-            jacobian_condition: F(l.jacobian_condition),
-            fk_iterations: l.fk_iterations,
+impl<S> Obj<'_, S> {
+    fn entries<M: SerializeMap>(&self, m: &mut M) -> Result<(), M::Error> {
+        for f in self.0.fields {
+            m.serialize_entry(f.name, &(f.get)(self.1))?;
         }
+        Ok(())
     }
 }
 
-impl From<&LegJson> for LegTelemetry {
-    fn from(l: &LegJson) -> Self {
-        LegTelemetry {
-            pose_ref_rad: l.pose_ref_rad.into(),
-            pose_ref_rate_rad_s: l.pose_ref_rate_rad_s.into(),
-            pose_fk_rad: l.pose_fk_rad.into(),
-            jacobian_condition: l.jacobian_condition.0,
-            fk_iterations: l.fk_iterations,
-            _reserved0: 0,
+impl<S> Serialize for Obj<'_, S> {
+    fn serialize<Se: Serializer>(&self, s: Se) -> Result<Se::Ok, Se::Error> {
+        let mut m = s.serialize_map(Some(self.0.fields.len()))?;
+        self.entries(&mut m)?;
+        m.end()
+    }
+}
+
+/// The present ones of `N` named structs (legs, motors) as a JSON object.
+struct Slots<'a, S: 'static, const N: usize> {
+    names: &'a [&'a str; N],
+    level: &'a Level<S>,
+    slots: &'a [S; N],
+    present: [bool; N],
+}
+
+impl<S, const N: usize> Serialize for Slots<'_, S, N> {
+    fn serialize<Se: Serializer>(&self, s: Se) -> Result<Se::Ok, Se::Error> {
+        let mut m = s.serialize_map(None)?;
+        for i in (0..N).filter(|&i| self.present[i]) {
+            m.serialize_entry(self.names[i], &Obj(self.level, &self.slots[i]))?;
         }
+        m.end()
     }
 }
 
-/// [`MotorTelemetry`] in JSON.
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
-#[allow(missing_docs)]
-pub struct MotorJson {
-    pub ref_rad: F,
-    pub ref_vel_rad_s: F,
-    pub meas_rad: F,
-    pub meas_vel_rad_s: F,
-    pub e_rad: F,
-    pub edot_rad_s: F,
-    pub kp_v_per_rad: F,
-    pub kd_v_per_rad_s: F,
-    pub u_v: F,
-    pub u_unsat_v: F,
-    pub u_ff_v: F,
-    pub i2t_frac: F,
-    pub current_limit_a: F,
-    pub current_a: F,
-    pub status: u32,
-    pub fault: u32,
+fn legs_present(leg_mask: u8) -> [bool; MAX_LEGS] {
+    std::array::from_fn(|leg| active_legs(leg_mask).any(|l| l as usize == leg))
 }
 
-impl From<&MotorTelemetry> for MotorJson {
-    fn from(m: &MotorTelemetry) -> Self {
-        MotorJson {
-            ref_rad: F(m.ref_rad),
-            ref_vel_rad_s: F(m.ref_vel_rad_s),
-            meas_rad: F(m.meas_rad),
-            meas_vel_rad_s: F(m.meas_vel_rad_s),
-            e_rad: F(m.e_rad),
-            edot_rad_s: F(m.edot_rad_s),
-            kp_v_per_rad: F(m.kp_v_per_rad),
-            kd_v_per_rad_s: F(m.kd_v_per_rad_s),
-            u_v: F(m.u_v),
-            u_unsat_v: F(m.u_unsat_v),
-            u_ff_v: F(m.u_ff_v),
-            i2t_frac: F(m.i2t_frac),
-            current_limit_a: F(m.current_limit_a),
-            current_a: F(m.current_a),
-            status: m.status,
-            fault: m.fault.bits(),
-        }
-    }
-}
-
-impl From<&MotorJson> for MotorTelemetry {
-    fn from(m: &MotorJson) -> Self {
-        MotorTelemetry {
-            ref_rad: m.ref_rad.0,
-            ref_vel_rad_s: m.ref_vel_rad_s.0,
-            meas_rad: m.meas_rad.0,
-            meas_vel_rad_s: m.meas_vel_rad_s.0,
-            e_rad: m.e_rad.0,
-            edot_rad_s: m.edot_rad_s.0,
-            kp_v_per_rad: m.kp_v_per_rad.0,
-            kd_v_per_rad_s: m.kd_v_per_rad_s.0,
-            u_v: m.u_v.0,
-            u_unsat_v: m.u_unsat_v.0,
-            u_ff_v: m.u_ff_v.0,
-            i2t_frac: m.i2t_frac.0,
-            current_limit_a: m.current_limit_a.0,
-            current_a: m.current_a.0,
-            status: m.status,
-            fault: MotorFaultBits::from_bits_retain(m.fault),
-        }
-    }
-}
-
-/// Legs present in the sample.
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
-#[allow(missing_docs)]
-pub struct LegsJson {
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub right: Option<LegJson>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub left: Option<LegJson>,
-}
-
-/// Motors present in the sample.
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
-#[allow(missing_docs)]
-pub struct MotorsJson {
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub right1: Option<MotorJson>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub right2: Option<MotorJson>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub right3: Option<MotorJson>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub left1: Option<MotorJson>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub left2: Option<MotorJson>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub left3: Option<MotorJson>,
-}
-
-impl MotorsJson {
-    fn slot_mut(&mut self, slot: usize) -> &mut Option<MotorJson> {
-        match slot {
-            0 => &mut self.right1,
-            1 => &mut self.right2,
-            2 => &mut self.right3,
-            3 => &mut self.left1,
-            4 => &mut self.left2,
-            _ => &mut self.left3,
-        }
-    }
-
-    fn slots(&self) -> [Option<&MotorJson>; MAX_MOTORS] {
-        [
-            self.right1.as_ref(),
-            self.right2.as_ref(),
-            self.right3.as_ref(),
-            self.left1.as_ref(),
-            self.left2.as_ref(),
-            self.left3.as_ref(),
-        ]
-    }
-}
-
-/// [`Counters`] in JSON (same field names).
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
-#[allow(missing_docs)]
-pub struct CountersJson {
-    pub cycles: u64,
-    pub deadline_misses: u64,
-    pub overruns: u64,
-    pub rejected_setpoints: u64,
-    pub stale_feedback: u64,
-    pub accepted_setpoints: u64,
-    pub feedback_received: u64,
-    pub fault_events: u64,
-}
-
-/// [`BusCounters`] in JSON (same field names, no padding).
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
-#[allow(missing_docs)]
-pub struct BusJson {
-    pub rx_errors: u32,
-    pub tx_errors: u32,
-    pub crc_errors: u32,
-    pub dropped_frames: u32,
-    pub bus_off_count: u32,
+fn motors_present(leg_mask: u8) -> [bool; MAX_MOTORS] {
+    std::array::from_fn(|slot| active_motor_slots(leg_mask).any(|s| s == slot))
 }
 
 /// The whole JSON message of one [`Telemetry`] sample.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
-#[allow(missing_docs)]
-pub struct TelemetryJson {
-    pub cycle: u64,
-    pub timestamp_ns: u64,
-    pub state: u8,
-    /// Derived from `state` (ignored when reading).
-    #[serde(default, skip_deserializing)]
-    pub state_name: &'static str,
-    pub fault_bits: u32,
-    /// Derived from `fault_bits` (ignored when reading).
-    #[serde(default, skip_deserializing)]
-    pub faults: String,
-    pub leg_mask: u8,
-    pub motor_count: u8,
-    pub setpoint_sequence: u64,
-    pub setpoint_timestamp_ns: u64,
-    pub feedback_cycle: u64,
-    pub feedback_timestamp_ns: u64,
-    pub wake_latency_ns: u64,
-    pub compute_ns: u64,
-    pub round_trip_ns: u64,
-    pub feedback_age_ns: u64,
-    pub supply_voltage_v: F,
-    pub warning_bits: u32,
-    pub counters: CountersJson,
-    pub bus: BusJson,
-    pub legs: LegsJson,
-    pub motors: MotorsJson,
-}
+struct Message<'a>(&'a Telemetry);
 
-/// Name of a state code ("enabled"), `"undefined"` for an unknown code.
-pub fn state_name(code: u8) -> &'static str {
-    State::from_u8(code)
-        .map(State::as_str)
-        .unwrap_or("undefined")
-}
-
-impl From<&Telemetry> for TelemetryJson {
-    fn from(t: &Telemetry) -> Self {
-        let c = &t.counters;
-        let b = &t.bus;
-        let mut legs = LegsJson::default();
-        for leg in active_legs(t.leg_mask) {
-            let j = Some(LegJson::from(&t.legs[leg as usize]));
-            if leg == 0 {
-                legs.right = j;
-            } else {
-                legs.left = j;
-            }
-        }
-        let mut motors = MotorsJson::default();
-        for slot in active_motor_slots(t.leg_mask) {
-            *motors.slot_mut(slot) = Some(MotorJson::from(&t.motors[slot]));
-        }
-        TelemetryJson {
-            cycle: t.cycle,
-            timestamp_ns: t.timestamp_ns,
-            state: t.state,
-            state_name: state_name(t.state),
-            fault_bits: t.fault_bits.bits(),
-            faults: join_names(t.fault_names()),
-            leg_mask: t.leg_mask,
-            motor_count: t.motor_count,
-            setpoint_sequence: t.setpoint_sequence,
-            setpoint_timestamp_ns: t.setpoint_timestamp_ns,
-            feedback_cycle: t.feedback_cycle,
-            feedback_timestamp_ns: t.feedback_timestamp_ns,
-            wake_latency_ns: t.wake_latency_ns,
-            compute_ns: t.compute_ns,
-            round_trip_ns: t.round_trip_ns,
-            feedback_age_ns: t.feedback_age_ns,
-            supply_voltage_v: F(t.supply_voltage_v),
-            warning_bits: t.warning_bits,
-            counters: CountersJson {
-                cycles: c.cycles,
-                deadline_misses: c.deadline_misses,
-                overruns: c.overruns,
-                rejected_setpoints: c.rejected_setpoints,
-                stale_feedback: c.stale_feedback,
-                accepted_setpoints: c.accepted_setpoints,
-                feedback_received: c.feedback_received,
-                fault_events: c.fault_events,
-            },
-            bus: BusJson {
-                rx_errors: b.rx_errors,
-                tx_errors: b.tx_errors,
-                crc_errors: b.crc_errors,
-                dropped_frames: b.dropped_frames,
-                bus_off_count: b.bus_off_count,
-            },
-            legs,
-            motors,
-        }
+impl Serialize for Message<'_> {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let t = self.0;
+        let mut m = s.serialize_map(None)?;
+        Obj(&TOP, t).entries(&mut m)?;
+        m.serialize_entry(GROUPS[0], &Obj(&COUNTERS, &t.counters))?;
+        m.serialize_entry(GROUPS[1], &Obj(&BUS, &t.bus))?;
+        let (legs, motors) = (legs_present(t.leg_mask), motors_present(t.leg_mask));
+        let legs = Slots {
+            names: &LEG_NAMES,
+            level: &LEG,
+            slots: &t.legs,
+            present: legs,
+        };
+        m.serialize_entry(GROUPS[2], &legs)?;
+        let motors = Slots {
+            names: &MOTOR_NAMES,
+            level: &MOTOR,
+            slots: &t.motors,
+            present: motors,
+        };
+        m.serialize_entry(GROUPS[3], &motors)?;
+        m.end()
     }
 }
 
-impl From<&TelemetryJson> for Telemetry {
-    fn from(j: &TelemetryJson) -> Self {
-        let mut t = Telemetry::zeroed();
-        t.cycle = j.cycle;
-        t.timestamp_ns = j.timestamp_ns;
-        t.state = j.state;
-        t.fault_bits = FaultBits::from_bits_retain(j.fault_bits);
-        t.leg_mask = j.leg_mask;
-        t.motor_count = j.motor_count;
-        t.setpoint_sequence = j.setpoint_sequence;
-        t.setpoint_timestamp_ns = j.setpoint_timestamp_ns;
-        t.feedback_cycle = j.feedback_cycle;
-        t.feedback_timestamp_ns = j.feedback_timestamp_ns;
-        t.wake_latency_ns = j.wake_latency_ns;
-        t.compute_ns = j.compute_ns;
-        t.round_trip_ns = j.round_trip_ns;
-        t.feedback_age_ns = j.feedback_age_ns;
-        t.supply_voltage_v = j.supply_voltage_v.0;
-        t.warning_bits = j.warning_bits;
-        let c = &j.counters;
-        t.counters = Counters {
-            cycles: c.cycles,
-            deadline_misses: c.deadline_misses,
-            overruns: c.overruns,
-            rejected_setpoints: c.rejected_setpoints,
-            stale_feedback: c.stale_feedback,
-            accepted_setpoints: c.accepted_setpoints,
-            feedback_received: c.feedback_received,
-            fault_events: c.fault_events,
-        };
-        let b = &j.bus;
-        t.bus = BusCounters {
-            rx_errors: b.rx_errors,
-            tx_errors: b.tx_errors,
-            crc_errors: b.crc_errors,
-            dropped_frames: b.dropped_frames,
-            bus_off_count: b.bus_off_count,
-            _reserved0: 0,
-        };
-        if let Some(l) = &j.legs.right {
-            t.legs[0] = l.into();
+/// A key of a JSON object: its index by `find`, `None` for an unknown key (ignored, as is its
+/// value).
+struct Key<'a>(&'a dyn Fn(&str) -> Option<usize>);
+
+impl<'de> DeserializeSeed<'de> for Key<'_> {
+    type Value = Option<usize>;
+    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<Self::Value, D::Error> {
+        d.deserialize_str(self)
+    }
+}
+
+impl Visitor<'_> for Key<'_> {
+    type Value = Option<usize>;
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("a field name")
+    }
+    fn visit_str<E: de::Error>(self, v: &str) -> Result<Self::Value, E> {
+        Ok((self.0)(v))
+    }
+}
+
+/// Reads the next key of `m`: the index of one of `level`'s fields (`0..n`) or of `extra`
+/// (`n..`).
+fn next_key<'de, S, A: MapAccess<'de>>(
+    m: &mut A,
+    level: &Level<S>,
+    extra: &[&str],
+) -> Result<Option<Option<usize>>, A::Error> {
+    let n = level.fields.len();
+    let find = |v: &str| {
+        let field = level.fields.iter().position(|f| f.name == v);
+        field.or_else(|| extra.iter().position(|e| *e == v).map(|i| n + i))
+    };
+    m.next_key_seed(Key(&find))
+}
+
+/// Reads the value of `level`'s field `f` into `s`.
+fn read_field<'de, S, A: MapAccess<'de>>(
+    m: &mut A,
+    f: &Field<S>,
+    s: &mut S,
+) -> Result<(), A::Error> {
+    let v = match f.kind {
+        Kind::Int => Val::Int(m.next_value()?),
+        Kind::Num | Kind::Deg => Val::Num(m.next_value::<F>()?.0),
+        Kind::Axes => {
+            let a: Axes = m.next_value()?;
+            Val::Axes([a.alpha.0, a.beta.0, a.gamma.0])
         }
-        if let Some(l) = &j.legs.left {
-            t.legs[1] = l.into();
-        }
-        for (slot, m) in j.motors.slots().into_iter().enumerate() {
-            if let Some(m) = m {
-                t.motors[slot] = m.into();
+        Kind::Text => return m.next_value::<IgnoredAny>().map(drop),
+    };
+    (f.set)(s, v).map_err(|e| de::Error::custom(format!("{}: {e}", f.name)))
+}
+
+/// Fails unless every field of `level` (derived text apart) and every `extra` key was `seen`.
+fn check_seen<E: de::Error, S>(
+    level: &Level<S>,
+    extra: &[&'static str],
+    seen: u64,
+) -> Result<(), E> {
+    let fields = level.fields.iter().map(|f| (f.name, f.kind != Kind::Text));
+    let required = fields.chain(extra.iter().map(|e| (*e, true)));
+    match required
+        .enumerate()
+        .find(|(i, (_, req))| *req && seen & 1 << i == 0)
+    {
+        Some((_, (name, _))) => Err(E::missing_field(name)),
+        None => Ok(()),
+    }
+}
+
+/// Reads a JSON object of `level` into a struct (unknown keys ignored).
+struct ObjSeed<'a, S: 'static>(&'a Level<S>, &'a mut S);
+
+impl<'de, S> DeserializeSeed<'de> for ObjSeed<'_, S> {
+    type Value = ();
+    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<(), D::Error> {
+        d.deserialize_map(self)
+    }
+}
+
+impl<'de, S> Visitor<'de> for ObjSeed<'_, S> {
+    type Value = ();
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str(self.0.desc)
+    }
+    fn visit_map<A: MapAccess<'de>>(self, mut m: A) -> Result<(), A::Error> {
+        let mut seen = 0u64;
+        while let Some(key) = next_key(&mut m, self.0, &[])? {
+            match key {
+                Some(i) => {
+                    read_field(&mut m, &self.0.fields[i], self.1)?;
+                    seen |= 1 << i;
+                }
+                None => drop(m.next_value::<IgnoredAny>()?),
             }
         }
-        t
+        check_seen(self.0, &[], seen)
+    }
+}
+
+/// Reads a JSON object of named structs (legs, motors) into their slots.
+struct SlotsSeed<'a, S: 'static, const N: usize> {
+    names: &'a [&'a str; N],
+    level: &'a Level<S>,
+    slots: &'a mut [S; N],
+}
+
+impl<'de, S, const N: usize> DeserializeSeed<'de> for SlotsSeed<'_, S, N> {
+    type Value = ();
+    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<(), D::Error> {
+        d.deserialize_map(self)
+    }
+}
+
+impl<'de, S, const N: usize> Visitor<'de> for SlotsSeed<'_, S, N> {
+    type Value = ();
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        write!(f, "an object of {}", self.names.join(", "))
+    }
+    fn visit_map<A: MapAccess<'de>>(self, mut m: A) -> Result<(), A::Error> {
+        let names = self.names;
+        while let Some(key) = m.next_key_seed(Key(&|v| names.iter().position(|n| *n == v)))? {
+            match key {
+                Some(i) => m.next_value_seed(ObjSeed(self.level, &mut self.slots[i]))?,
+                None => drop(m.next_value::<IgnoredAny>()?),
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Reads a whole message.
+struct MessageSeed<'a>(&'a mut Telemetry);
+
+impl<'de> Visitor<'de> for MessageSeed<'_> {
+    type Value = ();
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str(TOP.desc)
+    }
+    fn visit_map<A: MapAccess<'de>>(self, mut m: A) -> Result<(), A::Error> {
+        let t = self.0;
+        let n = TOP.fields.len();
+        let mut seen = 0u64;
+        while let Some(key) = next_key(&mut m, &TOP, &GROUPS)? {
+            let Some(i) = key else {
+                m.next_value::<IgnoredAny>()?;
+                continue;
+            };
+            seen |= 1 << i;
+            match i.checked_sub(n) {
+                None => read_field(&mut m, &TOP.fields[i], t)?,
+                Some(0) => m.next_value_seed(ObjSeed(&COUNTERS, &mut t.counters))?,
+                Some(1) => m.next_value_seed(ObjSeed(&BUS, &mut t.bus))?,
+                Some(2) => m.next_value_seed(SlotsSeed {
+                    names: &LEG_NAMES,
+                    level: &LEG,
+                    slots: &mut t.legs,
+                })?,
+                Some(_) => m.next_value_seed(SlotsSeed {
+                    names: &MOTOR_NAMES,
+                    level: &MOTOR,
+                    slots: &mut t.motors,
+                })?,
+            }
+        }
+        check_seen(&TOP, &GROUPS, seen)
     }
 }
 
 /// Appends the JSON message of `t` to `out` (cleared first).
 pub fn encode_json(t: &Telemetry, out: &mut Vec<u8>) {
     out.clear();
-    serde_json::to_writer(&mut *out, &TelemetryJson::from(t)).expect("serialising to a Vec");
+    serde_json::to_writer(&mut *out, &Message(t)).expect("serialising to a Vec");
 }
 
 /// Decodes a JSON message written by [`encode_json`].
 pub fn decode_json(data: &[u8]) -> Result<Telemetry, serde_json::Error> {
-    let j: TelemetryJson = serde_json::from_slice(data)?;
-    Ok(Telemetry::from(&j))
-}
-
-fn num(desc: &str) -> Value {
-    json!({"type": ["number", "null"], "description": desc})
-}
-
-fn int(desc: &str) -> Value {
-    json!({"type": "integer", "minimum": 0, "description": desc})
+    use serde::Deserializer as _;
+    let mut t = Telemetry::zeroed();
+    let mut d = serde_json::Deserializer::from_slice(data);
+    (&mut d).deserialize_map(MessageSeed(&mut t))?;
+    d.end()?;
+    Ok(t)
 }
 
 fn object(desc: &str, props: Vec<(&str, Value)>, required: bool) -> Value {
     let names: Vec<&str> = props.iter().map(|(k, _)| *k).collect();
-    let mut map = serde_json::Map::new();
-    for (k, v) in props {
-        map.insert(k.to_owned(), v);
-    }
     let mut o = json!({
         "type": "object",
         "description": desc,
-        "properties": Value::Object(map),
+        "properties": Value::Object(props.into_iter().map(|(k, v)| (k.to_owned(), v)).collect()),
         "additionalProperties": false,
     });
     if required {
@@ -492,171 +646,51 @@ fn object(desc: &str, props: Vec<(&str, Value)>, required: bool) -> Value {
     o
 }
 
-fn axes(desc: &str, unit: &str) -> Value {
-    object(
-        desc,
-        vec![
-            ("alpha", num(&format!("α, about X (flexion +), {unit}"))),
-            ("beta", num(&format!("β, about Y, {unit}"))),
-            ("gamma", num(&format!("γ, about Z, {unit}"))),
-        ],
-        true,
-    )
+/// The unit of a field from its name's suffix (docs/CONVENTIONS.md).
+fn unit_of(name: &str) -> &'static str {
+    if name.ends_with("_rad_s") {
+        "rad/s"
+    } else {
+        "rad"
+    }
+}
+
+impl<S> Level<S> {
+    /// The JSON Schema of the level's object (every field required), `extra` properties added.
+    fn schema(&self, extra: Vec<(&str, Value)>) -> Value {
+        let props = self.fields.iter().map(|f| {
+            let num = |desc: &str| json!({"type": ["number", "null"], "description": desc});
+            let v = match f.kind {
+                Kind::Int => json!({"type": "integer", "minimum": 0, "description": f.desc}),
+                Kind::Num | Kind::Deg => num(f.desc),
+                Kind::Text => json!({"type": "string", "description": f.desc}),
+                Kind::Axes => {
+                    let unit = unit_of(f.name);
+                    let about = ["α, about X (flexion +)", "β, about Y", "γ, about Z"];
+                    let axes = AXIS_NAMES.iter().zip(about);
+                    let axes = axes.map(|(a, d)| (*a, num(&format!("{d}, {unit}"))));
+                    object(f.desc, axes.collect(), true)
+                }
+            };
+            (f.name, v)
+        });
+        object(self.desc, props.chain(extra).collect(), true)
+    }
 }
 
 /// The JSON Schema (draft 2020-12) of the telemetry messages, as stored in the MCAP schema
 /// record (`encoding = "jsonschema"`).
 pub fn telemetry_json_schema() -> Value {
-    let leg = object(
-        "kinematics of one leg",
-        vec![
-            ("pose_ref_rad", axes("pose reference in use", "rad")),
-            ("pose_ref_rate_rad_s", axes("pose reference rate", "rad/s")),
-            (
-                "pose_fk_rad",
-                axes("forward kinematics of the measured motor angles", "rad"),
-            ),
-            (
-                "jacobian_condition",
-                num("Jacobian condition number at the FK pose (1 isotropic)"),
-            ),
-            ("fk_iterations", int("FK solver iterations this cycle")),
-        ],
-        true,
-    );
-    let motor = object(
-        "controller state of one motor (joint side, after the gearbox)",
-        vec![
-            ("ref_rad", num("reference motor angle θ_ref (from IK), rad")),
-            ("ref_vel_rad_s", num("reference motor velocity, rad/s")),
-            ("meas_rad", num("measured motor angle, rad")),
-            ("meas_vel_rad_s", num("measured motor velocity, rad/s")),
-            ("e_rad", num("tracking error e = θ_ref − θ_meas, rad")),
-            ("edot_rad_s", num("filtered error derivative, rad/s")),
-            ("kp_v_per_rad", num("effective proportional gain, V/rad")),
-            (
-                "kd_v_per_rad_s",
-                num("effective derivative gain, V/(rad/s)"),
-            ),
-            ("u_v", num("commanded voltage after saturation, V")),
-            ("u_unsat_v", num("controller output before saturation, V")),
-            (
-                "u_ff_v",
-                num("model feed-forward part of u_unsat_v, V (0 = feed-forward off)"),
-            ),
-            (
-                "i2t_frac",
-                num("thermal I²t load of the winding over its trip level (0 cold, 1 trip)"),
-            ),
-            (
-                "current_limit_a",
-                num("current the daemon allows this motor now, A"),
-            ),
-            ("current_a", num("measured current, A")),
-            ("status", int("motor_status bits")),
-            ("fault", int("motor_fault bits")),
-        ],
-        true,
-    );
-    let counters = object(
-        "daemon event counters since start or the last ResetStats",
-        vec![
-            ("cycles", int("control cycles run")),
-            (
-                "deadline_misses",
-                int("periods skipped: the wake-up came one period or more late (never caught up)"),
-            ),
-            (
-                "overruns",
-                int("cycles whose work ran past the next period's scheduled wake-up"),
-            ),
-            ("rejected_setpoints", int("setpoints rejected")),
-            (
-                "stale_feedback",
-                int("feedback samples rejected: invalid, or not newer than the last accepted"),
-            ),
-            ("accepted_setpoints", int("setpoints accepted")),
-            ("feedback_received", int("feedback samples received")),
-            ("fault_events", int("transitions into Fault or EStop")),
-        ],
-        true,
-    );
-    let bus = object(
-        "bus counters from the latest feedback",
-        vec![
-            ("rx_errors", int("receive errors")),
-            ("tx_errors", int("transmit errors")),
-            ("crc_errors", int("frames with a bad checksum")),
-            ("dropped_frames", int("frames lost")),
-            ("bus_off_count", int("bus-off / port reopen count")),
-        ],
-        true,
-    );
-    let legs = object(
-        "legs present in leg_mask",
-        LEG_NAMES.iter().map(|n| (*n, leg.clone())).collect(),
-        false,
-    );
-    let motors = object(
-        "motors present (right1..3 = slots 0..2, left1..3 = slots 3..5)",
-        MOTOR_NAMES.iter().map(|n| (*n, motor.clone())).collect(),
-        false,
-    );
-    let mut schema = object(
-        "hiprehab Telemetry (docs/SHM.md), one message per 1 kHz control cycle; SI units",
-        vec![
-            ("cycle", int("control cycle number (+1 per executed cycle)")),
-            (
-                "timestamp_ns",
-                int("actual wake-up time, CLOCK_MONOTONIC ns"),
-            ),
-            (
-                "state",
-                int("daemon state: 0 disabled, 1 enabled, 2 fault, 3 estop"),
-            ),
-            (
-                "state_name",
-                json!({"type": "string", "description": "state as text"}),
-            ),
-            ("fault_bits", int("latched system fault bits")),
-            (
-                "faults",
-                json!({"type": "string", "description": "fault names joined with |, or none"}),
-            ),
-            ("leg_mask", int("legs present: 1 right, 2 left")),
-            ("motor_count", int("3 × legs present")),
-            ("setpoint_sequence", int("PoseSetpoint.sequence in use")),
-            (
-                "setpoint_timestamp_ns",
-                int("PoseSetpoint.timestamp_ns in use"),
-            ),
-            ("feedback_cycle", int("MotorFeedback.cycle used this cycle")),
-            (
-                "feedback_timestamp_ns",
-                int("MotorFeedback.timestamp_ns used this cycle"),
-            ),
-            ("wake_latency_ns", int("actual − scheduled wake-up, ns")),
-            ("compute_ns", int("wake-up → command published, ns")),
-            (
-                "round_trip_ns",
-                int("command published → feedback received, ns (0 = not yet)"),
-            ),
-            (
-                "feedback_age_ns",
-                int("wake-up − sampling time of the feedback used, ns (0 = no feedback yet)"),
-            ),
-            ("supply_voltage_v", num("supply voltage, V")),
-            (
-                "warning_bits",
-                int("active (not latched) warning bits of this cycle"),
-            ),
-            ("counters", counters),
-            ("bus", bus),
-            ("legs", legs),
-            ("motors", motors),
-        ],
-        true,
-    );
+    let leg = LEG.schema(vec![]);
+    let motor = MOTOR.schema(vec![]);
+    let legs = LEG_NAMES.iter().map(|n| (*n, leg.clone())).collect();
+    let motors = MOTOR_NAMES.iter().map(|n| (*n, motor.clone())).collect();
+    let mut schema = TOP.schema(vec![
+        (GROUPS[0], COUNTERS.schema(vec![])),
+        (GROUPS[1], BUS.schema(vec![])),
+        (GROUPS[2], object(LEGS_DESC, legs, false)),
+        (GROUPS[3], object(MOTORS_DESC, motors, false)),
+    ]);
     let obj = schema.as_object_mut().expect("object");
     obj.insert(
         "$schema".into(),
@@ -689,274 +723,219 @@ pub fn events_json_schema() -> Value {
 // CSV
 // ---------------------------------------------------------------------------------------------
 
-/// Header line (without newline) of the CSV file for samples with `leg_mask`.
-pub fn csv_header(leg_mask: u8) -> String {
-    let mut h = String::from(
-        "cycle,timestamp_ns,state,state_name,fault_bits,faults,leg_mask,motor_count,\
-         setpoint_sequence,setpoint_timestamp_ns,feedback_cycle,feedback_timestamp_ns,\
-         wake_latency_ns,compute_ns,round_trip_ns,feedback_age_ns,supply_voltage_v,warning_bits,\
-         cycles,deadline_misses,overruns,rejected_setpoints,stale_feedback,accepted_setpoints,\
-         feedback_received,fault_events,\
-         bus_rx_errors,bus_tx_errors,bus_crc_errors,bus_dropped_frames,bus_bus_off_count",
-    );
-    for leg in active_legs(leg_mask) {
-        let l = LEG_NAMES[leg as usize];
-        for (kind, unit) in [("ref", "deg"), ("ref_rate", "deg_s"), ("fk", "deg")] {
-            for a in AXIS_NAMES {
-                write!(h, ",{l}_{a}_{kind}_{unit}").unwrap();
-            }
-        }
-        write!(h, ",{l}_jacobian_condition,{l}_fk_iterations").unwrap();
-    }
-    for slot in active_motor_slots(leg_mask) {
-        let m = MOTOR_NAMES[slot];
-        for f in [
-            "ref_deg",
-            "ref_vel_deg_s",
-            "meas_deg",
-            "meas_vel_deg_s",
-            "e_deg",
-            "edot_deg_s",
-            "kp_v_per_rad",
-            "kd_v_per_rad_s",
-            "u_v",
-            "u_unsat_v",
-            "u_ff_v",
-            "i2t_frac",
-            "current_limit_a",
-            "current_a",
-            "status",
-            "fault",
-        ] {
-            write!(h, ",{m}_{f}").unwrap();
-        }
-    }
-    h
+/// Where a CSV column's field lives.
+#[derive(Debug, Clone, Copy)]
+enum At {
+    Top,
+    Counters,
+    Bus,
+    Leg(usize),
+    Motor(usize),
 }
 
-fn fnum(out: &mut String, v: f64) {
-    if v.is_finite() {
-        write!(out, ",{v}").unwrap();
-    } else {
-        out.push_str(",nan");
+/// One CSV column: field `field` of the level at `at` (axis `axis` of a [`Kind::Axes`]).
+#[derive(Debug)]
+struct Column {
+    name: String,
+    at: At,
+    field: usize,
+    axis: usize,
+}
+
+impl Column {
+    fn kind(&self) -> Kind {
+        let f = self.field;
+        match self.at {
+            At::Top => TOP.fields[f].kind,
+            At::Counters => COUNTERS.fields[f].kind,
+            At::Bus => BUS.fields[f].kind,
+            At::Leg(_) => LEG.fields[f].kind,
+            At::Motor(_) => MOTOR.fields[f].kind,
+        }
     }
+
+    fn get(&self, t: &Telemetry) -> Val {
+        let f = self.field;
+        match self.at {
+            At::Top => (TOP.fields[f].get)(t),
+            At::Counters => (COUNTERS.fields[f].get)(&t.counters),
+            At::Bus => (BUS.fields[f].get)(&t.bus),
+            At::Leg(l) => (LEG.fields[f].get)(&t.legs[l]),
+            At::Motor(m) => (MOTOR.fields[f].get)(&t.motors[m]),
+        }
+    }
+
+    /// Sets the column's value (one axis of a [`Kind::Axes`] field: `Val::Num`).
+    fn set(&self, t: &mut Telemetry, v: Val) -> anyhow::Result<()> {
+        let v = match (self.get(t), v) {
+            (Val::Axes(mut a), Val::Num(x)) => {
+                a[self.axis] = x;
+                Val::Axes(a)
+            }
+            (_, v) => v,
+        };
+        let f = self.field;
+        match self.at {
+            At::Top => (TOP.fields[f].set)(t, v),
+            At::Counters => (COUNTERS.fields[f].set)(&mut t.counters, v),
+            At::Bus => (BUS.fields[f].set)(&mut t.bus, v),
+            At::Leg(l) => (LEG.fields[f].set)(&mut t.legs[l], v),
+            At::Motor(m) => (MOTOR.fields[f].set)(&mut t.motors[m], v),
+        }
+    }
+}
+
+fn push_columns<S>(out: &mut Vec<Column>, level: &Level<S>, prefix: &str, at: At) {
+    for (field, f) in level.fields.iter().enumerate() {
+        let deg = || f.name.replace("_rad", "_deg");
+        match f.kind {
+            Kind::Axes => {
+                let stem = deg();
+                let stem = stem.strip_prefix("pose_").unwrap_or(&stem);
+                for (axis, a) in AXIS_NAMES.iter().enumerate() {
+                    let name = format!("{prefix}{a}_{stem}");
+                    out.push(Column {
+                        name,
+                        at,
+                        field,
+                        axis,
+                    });
+                }
+            }
+            Kind::Deg => out.push(Column {
+                name: format!("{prefix}{}", deg()),
+                at,
+                field,
+                axis: 0,
+            }),
+            _ => out.push(Column {
+                name: format!("{prefix}{}", f.name),
+                at,
+                field,
+                axis: 0,
+            }),
+        }
+    }
+}
+
+/// The columns of a file for samples with `leg_mask` (computed once per mask).
+fn columns(leg_mask: u8) -> &'static [Column] {
+    static COLUMNS: OnceLock<Vec<Vec<Column>>> = OnceLock::new();
+    let all = COLUMNS.get_or_init(|| {
+        (0..=LEG_MASK_BOTH)
+            .map(|mask| {
+                let mut c = Vec::new();
+                push_columns(&mut c, &TOP, "", At::Top);
+                push_columns(&mut c, &COUNTERS, "", At::Counters);
+                push_columns(&mut c, &BUS, "bus_", At::Bus);
+                for leg in active_legs(mask).map(usize::from) {
+                    push_columns(&mut c, &LEG, &format!("{}_", LEG_NAMES[leg]), At::Leg(leg));
+                }
+                for slot in active_motor_slots(mask) {
+                    let prefix = format!("{}_", MOTOR_NAMES[slot]);
+                    push_columns(&mut c, &MOTOR, &prefix, At::Motor(slot));
+                }
+                c
+            })
+            .collect()
+    });
+    &all[usize::from(leg_mask & LEG_MASK_BOTH)]
+}
+
+/// Header line (without newline) of the CSV file for samples with `leg_mask`.
+pub fn csv_header(leg_mask: u8) -> String {
+    let names: Vec<&str> = columns(leg_mask).iter().map(|c| c.name.as_str()).collect();
+    names.join(",")
 }
 
 /// Appends the CSV row of `t` (with a trailing newline) for a file whose columns follow
 /// `leg_mask` ([`csv_header`]).
 pub fn csv_row(t: &Telemetry, leg_mask: u8, out: &mut String) {
-    let c = &t.counters;
-    let b = &t.bus;
-    write!(
-        out,
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-        t.cycle,
-        t.timestamp_ns,
-        t.state,
-        state_name(t.state),
-        t.fault_bits.bits(),
-        join_names(t.fault_names()),
-        t.leg_mask,
-        t.motor_count,
-        t.setpoint_sequence,
-        t.setpoint_timestamp_ns,
-        t.feedback_cycle,
-        t.feedback_timestamp_ns,
-        t.wake_latency_ns,
-        t.compute_ns,
-        t.round_trip_ns,
-        t.feedback_age_ns
-    )
-    .unwrap();
-    fnum(out, t.supply_voltage_v);
-    write!(
-        out,
-        ",{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-        t.warning_bits,
-        c.cycles,
-        c.deadline_misses,
-        c.overruns,
-        c.rejected_setpoints,
-        c.stale_feedback,
-        c.accepted_setpoints,
-        c.feedback_received,
-        c.fault_events,
-        b.rx_errors,
-        b.tx_errors,
-        b.crc_errors,
-        b.dropped_frames,
-        b.bus_off_count
-    )
-    .unwrap();
-    for leg in active_legs(leg_mask) {
-        let l = &t.legs[leg as usize];
-        for v in l
-            .pose_ref_rad
-            .iter()
-            .chain(&l.pose_ref_rate_rad_s)
-            .chain(&l.pose_fk_rad)
-        {
-            fnum(out, v.to_degrees());
+    for (i, c) in columns(leg_mask).iter().enumerate() {
+        if i > 0 {
+            out.push(',');
         }
-        fnum(out, l.jacobian_condition);
-        write!(out, ",{}", l.fk_iterations).unwrap();
-    }
-    for slot in active_motor_slots(leg_mask) {
-        let m = &t.motors[slot];
-        for v in [
-            m.ref_rad.to_degrees(),
-            m.ref_vel_rad_s.to_degrees(),
-            m.meas_rad.to_degrees(),
-            m.meas_vel_rad_s.to_degrees(),
-            m.e_rad.to_degrees(),
-            m.edot_rad_s.to_degrees(),
-            m.kp_v_per_rad,
-            m.kd_v_per_rad_s,
-            m.u_v,
-            m.u_unsat_v,
-            m.u_ff_v,
-            m.i2t_frac,
-            m.current_limit_a,
-            m.current_a,
-        ] {
-            fnum(out, v);
+        let num = |out: &mut String, v: f64| {
+            if v.is_finite() {
+                write!(out, "{v}").unwrap();
+            } else {
+                out.push_str("nan");
+            }
+        };
+        match (c.kind(), c.get(t)) {
+            (Kind::Deg, Val::Num(v)) => num(out, v.to_degrees()),
+            (_, Val::Num(v)) => num(out, v),
+            (_, Val::Axes(a)) => num(out, a[c.axis].to_degrees()),
+            (_, Val::Int(v)) => write!(out, "{v}").unwrap(),
+            (_, Val::Text(v)) => out.push_str(&v),
         }
-        write!(out, ",{},{}", m.status, m.fault.bits()).unwrap();
     }
     out.push('\n');
 }
 
-/// Parses a CSV file written with [`csv_header`]/[`csv_row`] back into telemetry samples
-/// (degrees converted back to rad; derived text columns ignored).
-pub fn parse_csv(text: &str) -> anyhow::Result<Vec<Telemetry>> {
-    use anyhow::{bail, Context};
-    let mut lines = text.lines();
-    let header = lines.next().context("empty CSV file")?;
-    let cols: Vec<&str> = header.split(',').collect();
-    if cols.first() != Some(&"cycle") {
-        bail!("not a hiprehab-logger CSV file (first column is not `cycle`)");
-    }
-    let mut out = Vec::new();
-    for (n, line) in lines.enumerate() {
-        if line.is_empty() {
-            continue;
-        }
-        let vals: Vec<&str> = line.split(',').collect();
-        if vals.len() != cols.len() {
-            // a row cut short by a crash: stop there
-            if n > 0 {
-                break;
-            }
-            bail!(
-                "CSV row {} has {} columns, header {}",
-                n + 2,
-                vals.len(),
-                cols.len()
-            );
-        }
-        let mut t = Telemetry::zeroed();
-        for (name, v) in cols.iter().zip(&vals) {
-            set_csv_field(&mut t, name, v)
-                .with_context(|| format!("CSV row {} column {name}", n + 2))?;
-        }
-        out.push(t);
-    }
-    Ok(out)
-}
-
-fn set_csv_field(t: &mut Telemetry, name: &str, v: &str) -> anyhow::Result<()> {
-    let f = || -> anyhow::Result<f64> {
+/// Sets column `c` of `t` from its CSV text `v` (degrees back to rad).
+fn set_csv_field(t: &mut Telemetry, c: &Column, v: &str) -> anyhow::Result<()> {
+    let num = || -> anyhow::Result<f64> {
         Ok(if v == "nan" {
             f64::NAN
         } else {
             v.parse::<f64>()?
         })
     };
-    let u = || -> anyhow::Result<u64> { Ok(v.parse::<u64>()?) };
-    match name {
-        "cycle" => t.cycle = u()?,
-        "timestamp_ns" => t.timestamp_ns = u()?,
-        "state" => t.state = u()? as u8,
-        "fault_bits" => t.fault_bits = FaultBits::from_bits_retain(u()? as u32),
-        "leg_mask" => t.leg_mask = u()? as u8,
-        "motor_count" => t.motor_count = u()? as u8,
-        "setpoint_sequence" => t.setpoint_sequence = u()?,
-        "setpoint_timestamp_ns" => t.setpoint_timestamp_ns = u()?,
-        "feedback_cycle" => t.feedback_cycle = u()?,
-        "feedback_timestamp_ns" => t.feedback_timestamp_ns = u()?,
-        "wake_latency_ns" => t.wake_latency_ns = u()?,
-        "compute_ns" => t.compute_ns = u()?,
-        "round_trip_ns" => t.round_trip_ns = u()?,
-        "feedback_age_ns" => t.feedback_age_ns = u()?,
-        "supply_voltage_v" => t.supply_voltage_v = f()?,
-        "warning_bits" => t.warning_bits = u()? as u32,
-        "cycles" => t.counters.cycles = u()?,
-        "deadline_misses" => t.counters.deadline_misses = u()?,
-        "overruns" => t.counters.overruns = u()?,
-        "rejected_setpoints" => t.counters.rejected_setpoints = u()?,
-        "stale_feedback" => t.counters.stale_feedback = u()?,
-        "accepted_setpoints" => t.counters.accepted_setpoints = u()?,
-        "feedback_received" => t.counters.feedback_received = u()?,
-        "fault_events" => t.counters.fault_events = u()?,
-        "bus_rx_errors" => t.bus.rx_errors = u()? as u32,
-        "bus_tx_errors" => t.bus.tx_errors = u()? as u32,
-        "bus_crc_errors" => t.bus.crc_errors = u()? as u32,
-        "bus_dropped_frames" => t.bus.dropped_frames = u()? as u32,
-        "bus_bus_off_count" => t.bus.bus_off_count = u()? as u32,
-        "state_name" | "faults" => {}
-        _ => {
-            if let Some(slot) = MOTOR_NAMES
-                .iter()
-                .position(|m| name.starts_with(&format!("{m}_")))
-            {
-                let field = &name[MOTOR_NAMES[slot].len() + 1..];
-                let m = &mut t.motors[slot];
-                match field {
-                    "ref_deg" => m.ref_rad = f()?.to_radians(),
-                    "ref_vel_deg_s" => m.ref_vel_rad_s = f()?.to_radians(),
-                    "meas_deg" => m.meas_rad = f()?.to_radians(),
-                    "meas_vel_deg_s" => m.meas_vel_rad_s = f()?.to_radians(),
-                    "e_deg" => m.e_rad = f()?.to_radians(),
-                    "edot_deg_s" => m.edot_rad_s = f()?.to_radians(),
-                    "kp_v_per_rad" => m.kp_v_per_rad = f()?,
-                    "kd_v_per_rad_s" => m.kd_v_per_rad_s = f()?,
-                    "u_v" => m.u_v = f()?,
-                    "u_unsat_v" => m.u_unsat_v = f()?,
-                    "u_ff_v" => m.u_ff_v = f()?,
-                    "i2t_frac" => m.i2t_frac = f()?,
-                    "current_limit_a" => m.current_limit_a = f()?,
-                    "current_a" => m.current_a = f()?,
-                    "status" => m.status = u()? as u32,
-                    "fault" => m.fault = MotorFaultBits::from_bits_retain(u()? as u32),
-                    _ => {}
-                }
-            } else if let Some(leg) = LEG_NAMES
-                .iter()
-                .position(|l| name.starts_with(&format!("{l}_")))
-            {
-                let field = &name[LEG_NAMES[leg].len() + 1..];
-                let l = &mut t.legs[leg];
-                match field {
-                    "jacobian_condition" => l.jacobian_condition = f()?,
-                    "fk_iterations" => l.fk_iterations = u()? as u32,
-                    _ => {
-                        for (i, a) in AXIS_NAMES.iter().enumerate() {
-                            if let Some(rest) = field.strip_prefix(&format!("{a}_")) {
-                                let x = f()?.to_radians();
-                                match rest {
-                                    "ref_deg" => l.pose_ref_rad[i] = x,
-                                    "ref_rate_deg_s" => l.pose_ref_rate_rad_s[i] = x,
-                                    "fk_deg" => l.pose_fk_rad[i] = x,
-                                    _ => {}
-                                }
-                            }
-                        }
-                    }
-                }
+    let v = match c.kind() {
+        Kind::Int => Val::Int(v.parse()?),
+        Kind::Num => Val::Num(num()?),
+        Kind::Deg | Kind::Axes => Val::Num(num()?.to_radians()),
+        Kind::Text => return Ok(()),
+    };
+    c.set(t, v)
+}
+
+/// Parses a CSV file written with [`csv_header`]/[`csv_row`] back into telemetry samples
+/// (degrees converted back to rad; derived text and unknown columns ignored). Read by the `csv`
+/// crate: a UTF-8 BOM, quoted fields and CRLF line ends are accepted. A last row cut short (a
+/// crash while writing) ends the file.
+pub fn parse_csv(text: &str) -> anyhow::Result<Vec<Telemetry>> {
+    let mut r = csv::ReaderBuilder::new()
+        .flexible(true)
+        .from_reader(text.as_bytes());
+    let header = r.headers().context("CSV header")?.clone();
+    if header.is_empty() {
+        bail!("empty CSV file");
+    }
+    if header.get(0) != Some("cycle") {
+        bail!("not a hiprehab-logger CSV file (first column is not `cycle`)");
+    }
+    let all = columns(LEG_MASK_BOTH);
+    let cols: Vec<Option<&Column>> = header
+        .iter()
+        .map(|h| all.iter().find(|c| c.name == h))
+        .collect();
+    let mut out = Vec::new();
+    for (n, rec) in r.records().enumerate() {
+        let rec = rec.with_context(|| format!("CSV row {}", n + 2))?;
+        let line = rec.position().map_or(n as u64 + 2, |p| p.line());
+        if rec.len() != header.len() {
+            // a row cut short by a crash: stop there
+            if n > 0 {
+                break;
+            }
+            bail!(
+                "CSV line {line} has {} columns, header {}",
+                rec.len(),
+                header.len()
+            );
+        }
+        let mut t = Telemetry::zeroed();
+        for (c, v) in cols.iter().zip(rec.iter()) {
+            if let Some(c) = c {
+                set_csv_field(&mut t, c, v)
+                    .with_context(|| format!("CSV line {line} column {}", c.name))?;
             }
         }
+        out.push(t);
     }
-    Ok(())
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -1097,5 +1076,121 @@ mod tests {
             s.lines().next().unwrap().split(',').count(),
             s.lines().nth(1).unwrap().split(',').count()
         );
+    }
+
+    /// `path` of every leaf of a JSON value (`motors.right1.ref_rad`), or of a schema's
+    /// properties when `schema`.
+    fn leaves(v: &Value, path: &str, schema: bool, out: &mut Vec<String>) {
+        let map = if schema { v.get("properties") } else { Some(v) };
+        match map.and_then(Value::as_object) {
+            Some(m) => {
+                for (k, x) in m {
+                    let p = if path.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{path}.{k}")
+                    };
+                    leaves(x, &p, schema, out);
+                }
+            }
+            None => out.push(path.to_owned()),
+        }
+    }
+
+    /// The CSV column of a JSON leaf, as docs/RECORDINGS.md states the rule: flattened with `_`,
+    /// counters without their prefix, angles in degrees, a pose's axis first.
+    fn csv_column_of(path: &str) -> String {
+        let p: Vec<&str> = path.split('.').collect();
+        let deg = |s: &str| s.replace("_rad", "_deg");
+        match p[..] {
+            [top] => top.to_owned(),
+            ["counters", c] => c.to_owned(),
+            ["bus", b] => format!("bus_{b}"),
+            ["legs", l, pose, axis] => format!("{l}_{axis}_{}", deg(&pose["pose_".len()..])),
+            ["legs", l, f] => format!("{l}_{f}"),
+            ["motors", m, f] if f.contains("_rad") && !f.contains("_per_rad") => {
+                format!("{m}_{}", deg(f))
+            }
+            ["motors", m, f] => format!("{m}_{f}"),
+            _ => panic!("unexpected path {path}"),
+        }
+    }
+
+    #[test]
+    fn csv_header_schema_and_json_keys_are_the_same_fields() {
+        let mut t = sample(1);
+        t.leg_mask = hiprehab_shm::LEG_MASK_BOTH;
+        let mut buf = Vec::new();
+        encode_json(&t, &mut buf);
+        let (mut json, mut schema) = (Vec::new(), Vec::new());
+        leaves(&serde_json::from_slice(&buf).unwrap(), "", false, &mut json);
+        leaves(&telemetry_json_schema(), "", true, &mut schema);
+        json.sort();
+        schema.sort();
+        assert_eq!(json, schema);
+        let header = csv_header(hiprehab_shm::LEG_MASK_BOTH);
+        let mut csv: Vec<&str> = header.split(',').collect();
+        let mut from_json: Vec<String> = json.iter().map(|p| csv_column_of(p)).collect();
+        csv.sort_unstable();
+        from_json.sort();
+        assert_eq!(csv, from_json);
+        assert_eq!(csv.len(), 31 + 2 * 11 + 6 * 16);
+    }
+
+    /// The counters' descriptions in the schema are shm-types' doc comments of `Counters`, word
+    /// for word: their meaning is written once (the daemon counts them, messages.rs says how).
+    #[test]
+    fn counter_descriptions_are_shm_types_doc_comments() {
+        let src = include_str!("../../../shm-types/src/messages.rs");
+        let body = &src[src.find("pub struct Counters {").unwrap()..];
+        let body = &body[..body.find("\n}").unwrap()];
+        let mut doc = Vec::new();
+        let mut docs = Vec::new();
+        for line in body.lines().skip(1).map(str::trim) {
+            if let Some(d) = line.strip_prefix("///") {
+                doc.push(d.trim());
+            } else if let Some(field) = line.strip_prefix("pub ") {
+                let name = &field[..field.find(':').unwrap()];
+                docs.push((name, doc.join(" ")));
+                doc.clear();
+            }
+        }
+        let table: Vec<(&str, String)> = COUNTERS
+            .fields
+            .iter()
+            .map(|f| (f.name, f.desc.to_owned()))
+            .collect();
+        assert_eq!(table, docs);
+    }
+
+    #[test]
+    fn csv_with_bom_quoted_header_and_crlf_reads_the_same() {
+        let rows: Vec<Telemetry> = (1..=3).map(sample).collect();
+        let mut s = csv_header(1);
+        s.push('\n');
+        for r in &rows {
+            csv_row(r, 1, &mut s);
+        }
+        let plain = parse_csv(&s).unwrap();
+        let (header, body) = s.split_once('\n').unwrap();
+        let quoted: Vec<String> = header.split(',').map(|c| format!("\"{c}\"")).collect();
+        let doctored = format!(
+            "\u{feff}{}\r\n{}",
+            quoted.join(","),
+            body.replace('\n', "\r\n")
+        );
+        let back = parse_csv(&doctored).unwrap();
+        assert_eq!(format!("{plain:?}"), format!("{back:?}"));
+        assert_eq!(back.len(), 3);
+        // a last row cut short ends the file; a first one is an error
+        let cut = &s[..s.len() - 10];
+        assert_eq!(parse_csv(cut).unwrap().len(), 2);
+        let first = &s[..s.find('\n').unwrap() + 20];
+        assert!(parse_csv(first)
+            .unwrap_err()
+            .to_string()
+            .contains("columns"));
+        assert!(parse_csv("").unwrap_err().to_string().contains("empty"));
+        assert!(parse_csv("a,b\n1,2\n").is_err());
     }
 }
