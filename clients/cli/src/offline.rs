@@ -78,22 +78,22 @@ pub fn ik_trajectory(cfg: &Config, leg: Leg, path: &Path, output: Option<&Path>)
 /// The pure part of [`ik_trajectory`]: errors name the row (1-based line number).
 pub fn ik_trajectory_text(cfg: &Config, leg: Leg, text: &str) -> Result<String> {
     let mech = Mechanism::new(&cfg.geometry, leg);
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty());
+    // the csv crate's reading of each line: a BOM, quoted fields, CRLF accepted
+    let mut lines = hiprehab_log::record::csv_lines(text, None);
     let Some((_, header)) = lines.next() else {
         bail!("empty file: expected header t_s,alpha_deg,beta_deg,gamma_deg")
     };
-    let cols: Vec<&str> = header.split(',').map(str::trim).collect();
+    let cols = header?;
     if cols != ["t_s", "alpha_deg", "beta_deg", "gamma_deg"] {
-        bail!("line 1: header must be t_s,alpha_deg,beta_deg,gamma_deg, got {header:?}");
+        bail!(
+            "line 1: header must be t_s,alpha_deg,beta_deg,gamma_deg, got {:?}",
+            cols.join(",")
+        );
     }
     let mut out = String::from("t_s,theta1_deg,theta2_deg,theta3_deg\n");
     let mut last_t = f64::NEG_INFINITY;
-    for (i, line) in lines {
-        let row = i + 1;
-        let f: Vec<&str> = line.split(',').map(str::trim).collect();
+    for (row, f) in lines {
+        let f = f?;
         if f.len() != 4 {
             bail!("line {row}: expected 4 fields, got {}", f.len());
         }
@@ -470,6 +470,9 @@ mod tests {
         assert_eq!(lines.len(), 3);
         let f: Vec<f64> = lines[2].split(',').map(|x| x.parse().unwrap()).collect();
         assert!(f[1] > 0.0 && f[2].abs() < 1e-12 && (f[1] - f[3]).abs() < 1e-9);
+        let doctored =
+            "\u{feff}\"t_s\",\"alpha_deg\",\"beta_deg\",\"gamma_deg\"\r\n0,0,0,0\r\n0.1,10,0,0\r\n";
+        assert_eq!(ik_trajectory_text(&cfg, Leg::Right, doctored).unwrap(), ok);
         for (text, needle) in [
             (
                 "t_s,alpha_deg,beta_deg,gamma_deg\n0,0,0,0\n0.1,abc,0,0\n",
@@ -483,6 +486,7 @@ mod tests {
             ),
             ("t_s,alpha_deg,beta_deg,gamma_deg\n0,150,0,0\n", "line 2"),
             ("time,a,b,c\n", "header"),
+            ("\u{feff}time,a,b,c\n", "header"),
         ] {
             let e = ik_trajectory_text(&cfg, Leg::Right, text)
                 .unwrap_err()

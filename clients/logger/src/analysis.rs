@@ -70,6 +70,8 @@ use hiprehab_shm::{
 
 use serde::{Deserialize, Serialize};
 
+use anyhow::Context as _;
+
 use crate::record::{motor_label, state_name, AXIS_NAMES, LEG_NAMES, MOTOR_NAMES};
 use hiprehab_core::quality::{self, MotorSignals, PaperMotion};
 
@@ -132,28 +134,15 @@ pub struct ExerciseMark {
 
 /// Parses an exercise-marks file: one `name,start_s,end_s` per line (seconds since the first
 /// logged sample), `#` comments and blank lines ignored, an optional `name,start_s,end_s` header.
-/// Each line is read by the `csv` crate: quoted fields (a name with a comma) are accepted, as
-/// are a UTF-8 BOM and CRLF line ends.
+/// Read by [`crate::record::csv_lines`]: quoted fields (a name with a comma), a UTF-8 BOM, CRLF.
 pub fn parse_marks(text: &str) -> anyhow::Result<Vec<ExerciseMark>> {
-    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut out = Vec::new();
-    let mut header_allowed = true;
-    for (n, line) in text.lines().enumerate().map(|(n, l)| (n + 1, l.trim())) {
-        if line.is_empty() || line.starts_with('#') {
+    for (i, (n, rec)) in crate::record::csv_lines(text, Some('#')).enumerate() {
+        let f = rec.context("marks")?;
+        if i == 0 && f.first().map(String::as_str) == Some("name") {
             continue;
         }
-        let mut r = csv::ReaderBuilder::new()
-            .has_headers(false)
-            .flexible(true)
-            .trim(csv::Trim::All)
-            .from_reader(line.as_bytes());
-        let rec = r.records().next().expect("a non-blank line is a record");
-        let rec = rec.map_err(|e| anyhow::anyhow!("marks line {n}: {e}"))?;
-        if std::mem::take(&mut header_allowed) && rec.get(0) == Some("name") {
-            continue;
-        }
-        let f: Vec<&str> = rec.iter().collect();
-        let [name, start_s, end_s] = f[..] else {
+        let [name, start_s, end_s] = &f[..] else {
             anyhow::bail!("marks line {n}: expected name,start_s,end_s");
         };
         let num = |v: &str| {

@@ -891,6 +891,30 @@ fn set_csv_field(t: &mut Telemetry, c: &Column, v: &str) -> anyhow::Result<()> {
     c.set(t, v)
 }
 
+/// The records of a line-oriented CSV text (one record per line: marks files, trajectories),
+/// each with its 1-based line number and its fields, trimmed. Each line is read by the `csv`
+/// crate (quoted fields); a UTF-8 BOM, CRLF, blank lines and, with `comment`, lines starting with
+/// it are skipped.
+pub fn csv_lines(
+    text: &str,
+    comment: Option<char>,
+) -> impl Iterator<Item = (usize, anyhow::Result<Vec<String>>)> + '_ {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    let lines = text.lines().enumerate().map(|(n, l)| (n + 1, l.trim()));
+    let kept =
+        lines.filter(move |(_, l)| !l.is_empty() && comment.is_none_or(|c| !l.starts_with(c)));
+    kept.map(|(n, line)| {
+        let mut r = csv::ReaderBuilder::new()
+            .has_headers(false)
+            .flexible(true)
+            .trim(csv::Trim::All)
+            .from_reader(line.as_bytes());
+        let rec = r.records().next().expect("a non-blank line is a record");
+        let fields = rec.map(|r| r.iter().map(str::to_owned).collect());
+        (n, fields.with_context(|| format!("line {n}")))
+    })
+}
+
 /// Parses a CSV file written with [`csv_header`]/[`csv_row`] back into telemetry samples
 /// (degrees converted back to rad; derived text and unknown columns ignored). Read by the `csv`
 /// crate: a UTF-8 BOM, quoted fields and CRLF line ends are accepted. A last row cut short (a
