@@ -1201,7 +1201,7 @@ mod tests {
         let doctored = format!(
             "\u{feff}{}\r\n{}",
             quoted.join(","),
-            body.replace('\n', "\r\n")
+            body.replace('\n', "\r\n\r\n")
         );
         let back = parse_csv(&doctored).unwrap();
         assert_eq!(format!("{plain:?}"), format!("{back:?}"));
