@@ -29,6 +29,13 @@
 //! One row per sample, the same fields flattened with `_` (`right1_e_deg`, `right_alpha_fk_deg`),
 //! but angles in degrees and angular rates in deg/s as docs/CONVENTIONS.md asks of CSV files
 //! (gains stay V/rad, V/(rad/s)). Columns follow the `leg_mask` of the file's first sample.
+//!
+//! # One table per level
+//!
+//! Both formats, the JSON's decoding, the schema and the CSV reader are generated from one table
+//! per level of the record (`TOP`, `COUNTERS`, `BUS`, `LEG`, `MOTOR`: name, kind, description):
+//! a new Telemetry field is one line in its table. `Kind` says how a field is written (integer,
+//! number, angle in degrees in CSV, pose, derived text).
 
 use std::fmt::Write as _;
 use std::sync::OnceLock;
