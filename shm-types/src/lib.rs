@@ -26,7 +26,7 @@
 //!   and by the layout tests, so a change that would break another process's binary layout
 //!   fails to build.
 //! * `zeroed()` is a `const` all-zero value; `Default` is the one-leg (right leg) configuration.
-//! * An explicit iceoryx2 type name `hiprehab_core::v<PROTOCOL_VERSION>::<Type>` so that processes of
+//! * An explicit iceoryx2 type name `hiprehab::v<PROTOCOL_VERSION>::<Type>` so that processes of
 //!   different protocol versions refuse to connect (`IncompatibleTypes`) instead of
 //!   misinterpreting each other's bytes.
 //! * All `*_ns` timestamps are `CLOCK_MONOTONIC` nanoseconds of this host

@@ -289,7 +289,7 @@ fn type_names_are_explicit_and_versioned() {
         (type_name::<LatencyStats>(), "LatencyStats"),
     ];
     for (name, ty) in names {
-        assert_eq!(name, format!("hiprehab_core::v{PROTOCOL_VERSION}::{ty}"));
+        assert_eq!(name, format!("hiprehab::v{PROTOCOL_VERSION}::{ty}"));
     }
 }
 
