@@ -67,8 +67,8 @@ pub use domain::{Domain, DomainError};
 pub use error::ShmError;
 pub use messages::*;
 pub use runtime::{
-    age_ns, cleanup_dead_nodes, config_from_env, create_node, iceoryx2_config, monotonic_now_ns,
-    now_ns, CleanupReport, DEFAULT_PREFIX, ENV_PREFIX, ENV_ROOT, MAX_ROOT_AND_PREFIX_LEN,
+    age_ns, cleanup_dead_nodes, config_from_env, create_node, iceoryx2_config, now_ns,
+    CleanupReport, DEFAULT_PREFIX, ENV_PREFIX, ENV_ROOT, MAX_ROOT_AND_PREFIX_LEN,
 };
 pub use validate::ValidationError;
 

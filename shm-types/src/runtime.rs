@@ -154,11 +154,6 @@ pub fn cleanup_dead_nodes<S: Service>(config: &Config) -> Result<CleanupReport, 
 /// one implementation and the one name.
 pub use hiprehab_rt::now_ns;
 
-/// The former name of [`now_ns`], kept only until motor-io, the emulator and the logger use
-/// `now_ns` (issue 15); new code uses `now_ns`.
-#[doc(hidden)]
-pub use hiprehab_rt::now_ns as monotonic_now_ns;
-
 /// Age of a protocol timestamp at `now_ns`: `None` if `stamp_ns` is unset (0) or in the future.
 pub const fn age_ns(now_ns: u64, stamp_ns: u64) -> Option<u64> {
     if stamp_ns == 0 || stamp_ns > now_ns {

@@ -418,8 +418,8 @@ impl Probe {
     /// Publish a setpoint for leg 0 (right).
     pub fn send_pose(&mut self, angle_rad: [f64; 3], rate_rad_s: [f64; 3]) {
         self.seq += 1;
-        let sp = PoseSetpoint::new(self.seq, hiprehab_shm::monotonic_now_ns())
-            .with_leg(0, angle_rad, rate_rad_s);
+        let sp =
+            PoseSetpoint::new(self.seq, hiprehab_shm::now_ns()).with_leg(0, angle_rad, rate_rad_s);
         let p = self
             .setpoint
             .as_ref()

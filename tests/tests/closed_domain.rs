@@ -821,9 +821,9 @@ fn a_member_stops_every_motor_over_the_serial_link_with_the_daemon_frozen() {
         {
             let mut s = seen.lock().unwrap();
             s.braked_ns = None;
-            s.armed_ns = Some(hiprehab_shm::monotonic_now_ns());
+            s.armed_ns = Some(hiprehab_shm::now_ns());
         }
-        let t0 = hiprehab_shm::monotonic_now_ns();
+        let t0 = hiprehab_shm::now_ns();
         let mut estop = as_user(&member, &env, &cli, &["estop"]);
         let child = estop
             .stdin(Stdio::null())
@@ -905,7 +905,7 @@ fn a_member_stops_every_motor_over_the_serial_link_with_the_daemon_frozen() {
     {
         let mut s = seen.lock().unwrap();
         s.braked_ns = None;
-        s.armed_ns = Some(hiprehab_shm::monotonic_now_ns());
+        s.armed_ns = Some(hiprehab_shm::now_ns());
     }
     nix::sys::signal::kill(pid_of(&motor_io), nix::sys::signal::Signal::SIGUSR1).unwrap();
     wait_until(

@@ -65,7 +65,7 @@ fn a_hostile_command_publisher_without_the_daemon_moves_nothing() {
     let t0 = Instant::now();
     let mut cycle = 1;
     while t0.elapsed() < Duration::from_millis(800) {
-        let mut c = MotorCommand::disabled(cycle, hiprehab_shm::monotonic_now_ns(), LEG_MASK_RIGHT);
+        let mut c = MotorCommand::disabled(cycle, hiprehab_shm::now_ns(), LEG_MASK_RIGHT);
         c.enable = 1;
         for m in &mut c.motors[..3] {
             *m = MotorDrive::voltage(24.0);
@@ -289,7 +289,7 @@ fn a_frozen_daemon_cannot_block_the_estop() {
     s.signal("hiprehabd", nix::sys::signal::Signal::SIGSTOP);
     std::thread::sleep(Duration::from_millis(100));
     let _ = newest(&fb);
-    let sent_ns = hiprehab_shm::monotonic_now_ns();
+    let sent_ns = hiprehab_shm::now_ns();
     let cli = s
         .command("hiprehab")
         .arg("estop")
@@ -306,7 +306,7 @@ fn a_frozen_daemon_cannot_block_the_estop() {
             }
         }
         assert!(
-            hiprehab_shm::monotonic_now_ns() - sent_ns < 5_000_000_000,
+            hiprehab_shm::now_ns() - sent_ns < 5_000_000_000,
             "no braked feedback within 5 s of `hiprehab estop` with the daemon frozen\n{}",
             s.logs("motor-io")
         );

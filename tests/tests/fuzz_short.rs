@@ -89,7 +89,7 @@ fn every_fuzz_target_on_its_corpus_and_random_inputs() {
     let seed = std::env::var("HIPREHAB_FUZZ_SEED")
         .ok()
         .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| hiprehab_shm::monotonic_now_ns() | 1);
+        .unwrap_or_else(|| hiprehab_shm::now_ns() | 1);
     let corpus_root = hiprehab_tests::repo_root().join("fuzz/corpus");
     for (name, body) in checks::TARGETS {
         let dir = corpus_root.join(name);

@@ -29,7 +29,7 @@ use crate::serial_mcu::SerialMcu;
 pub const TICK_NS: u64 = 1_000_000;
 
 /// `CLOCK_MONOTONIC`, ns (the one clock of every hiprehab process).
-pub use hiprehab_rt::now_ns as monotonic_now_ns;
+pub use hiprehab_rt::now_ns;
 
 /// What one run did.
 #[derive(Debug, Clone, Default)]
@@ -470,7 +470,7 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
     // `--cpu` / `--priority`, each step only when asked for; a failure is a warning naming the
     // missing right (the emulator is a test tool and runs without it).
     let _ = hiprehab_rt::apply_realtime("hiprehab-emulator", args.cpu, args.priority, false);
-    let start_ns = monotonic_now_ns();
+    let start_ns = now_ns();
     let is_can = !args.can.is_empty();
     let guarding = if is_can && args.profile == CanProfile::Mcu {
         Guarding::Latched
@@ -634,7 +634,7 @@ pub fn serve_serial(
     // A sender that opens its port first sends one delimiter (PROTOCOL.md §3.1).
     write_nonblocking(fd, &[0]);
     while !shutdown.load(Ordering::SeqCst) {
-        let now = monotonic_now_ns();
+        let now = now_ns();
         if deadline_ns.is_some_and(|d| now >= d) {
             break;
         }
@@ -643,7 +643,7 @@ pub fn serve_serial(
             wake = wake.min(*due);
         }
         wait_readable(&[fd], wake.saturating_sub(now), &mut readable).context("ppoll")?;
-        let now = monotonic_now_ns();
+        let now = now_ns();
         if readable[0] {
             loop {
                 // SAFETY: valid buffer; non-blocking descriptor.
@@ -689,7 +689,7 @@ pub fn serve_serial(
     let s = mcu.stats();
     let r = rig.stats();
     Ok(Summary {
-        runtime_s: (monotonic_now_ns() - start_ns) as f64 * 1e-9,
+        runtime_s: (now_ns() - start_ns) as f64 * 1e-9,
         frames_rx: s.frames_rx,
         frames_tx: s.frames_tx,
         frames_bad: s.frames_bad,
@@ -743,7 +743,7 @@ fn run_can(
     let mut tx_overflow = 0u64;
     let mut armed = false;
     while !shutdown.load(Ordering::SeqCst) {
-        let now = monotonic_now_ns();
+        let now = now_ns();
         if deadline_ns.is_some_and(|d| now >= d) {
             break;
         }
@@ -762,7 +762,7 @@ fn run_can(
             wake = wake.min(*due);
         }
         wait_readable(&fds, wake.saturating_sub(now), &mut readable).context("ppoll")?;
-        let now = monotonic_now_ns();
+        let now = now_ns();
         let wall_now = std::time::SystemTime::now();
         for b in 0..buses.len() {
             if !readable[b] {
@@ -814,7 +814,7 @@ fn run_can(
         }
     }
     let mut s = Summary {
-        runtime_s: (monotonic_now_ns() - start_ns) as f64 * 1e-9,
+        runtime_s: (now_ns() - start_ns) as f64 * 1e-9,
         tx_overflow,
         injected: inj.stats(),
         ..Summary::default()

@@ -623,7 +623,7 @@ fn close(setup: &Setup, shared: &Shared, mut rec: Recording, reason: &str, out: 
             last_cycle: Some(b),
             count: Some(b - a + 1),
             cause: Some("queue_overflow".into()),
-            timestamp_ns: hiprehab_shm::monotonic_now_ns(),
+            timestamp_ns: hiprehab_shm::now_ns(),
         };
         rec.event(&ev, lw, setup.logger.retry_s);
     }

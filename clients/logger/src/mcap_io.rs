@@ -654,7 +654,7 @@ pub fn clock_pair() -> (u128, u64) {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos())
         .unwrap_or(0);
-    (unix, hiprehab_shm::monotonic_now_ns())
+    (unix, hiprehab_shm::now_ns())
 }
 
 /// `<session>_NNN.<ext>`.

@@ -183,7 +183,7 @@ impl Daemon {
 /// (t = cycle time) for two periods starting at cycle 2001, a constant 0.1° error.
 fn fill(t: &mut Telemetry, c: u64, rate_hz: f64) {
     t.cycle = c;
-    t.timestamp_ns = hiprehab_shm::monotonic_now_ns();
+    t.timestamp_ns = hiprehab_shm::now_ns();
     t.counters.cycles = c;
     t.state = if c > 1000 {
         State::Enabled.as_u8()

@@ -17,8 +17,8 @@ use hiprehab_shm::iceoryx2::service::builder::publish_subscribe::{
 };
 use hiprehab_shm::qos::{self, HiPublisher, HiSubscriber};
 use hiprehab_shm::{
-    backend, cleanup_dead_nodes, config_from_env, create_node, monotonic_now_ns, MotorCommand,
-    MotorFeedback, ShmError, ENV_PREFIX, PROTOCOL_VERSION,
+    backend, cleanup_dead_nodes, config_from_env, create_node, now_ns, MotorCommand, MotorFeedback,
+    ShmError, ENV_PREFIX, PROTOCOL_VERSION,
 };
 
 use crate::backend::MotorBackend;
@@ -360,8 +360,7 @@ pub fn run(args: &Args) -> anyhow::Result<Summary> {
             let settings =
                 SerialSettings::from_config(&config, args.serial_device.as_deref(), args.baud);
             let load = settings.check_budget().map_err(|e| anyhow!(e))?;
-            let serial =
-                SerialBackend::open(settings, monotonic_now_ns()).map_err(|e| anyhow!(e))?;
+            let serial = SerialBackend::open(settings, now_ns()).map_err(|e| anyhow!(e))?;
             eprintln!(
                 "hiprehab-motor-io: serial {} at {} baud, {} motors, link load {:.1} % of the cycle, \
                  feedback timeout {} µs",
@@ -470,7 +469,7 @@ fn run_with<B: MotorBackend>(
     )
     .context("starting the E-stop socket's thread")?;
 
-    let start_ns = monotonic_now_ns();
+    let start_ns = now_ns();
     let mut engine = MotorIo::new(backend_impl, engine_cfg, start_ns);
     let prefix = std::env::var(ENV_PREFIX)
         .ok()
@@ -490,7 +489,7 @@ fn run_with<B: MotorBackend>(
 
     let mut io = IoCounters::default();
     let started = Instant::now();
-    let fb = *engine.startup(monotonic_now_ns());
+    let fb = *engine.startup(now_ns());
     ports.publish_gated(engine.backend(), &fb, &mut io);
     // From here until the loop ends, this thread's heap comes from the TLSF pool: the
     // steady-state cycle makes no system allocation.
@@ -500,10 +499,10 @@ fn run_with<B: MotorBackend>(
     let pool_before = RtAllocator::stats().pool_allocs;
 
     let mut fatal = None;
-    let mut grid = sample_grid(config, monotonic_now_ns());
+    let mut grid = sample_grid(config, now_ns());
     estop_input::unblock_in_this_thread();
     while !shutdown.load(Ordering::SeqCst) {
-        let now_ns = monotonic_now_ns();
+        let now_ns = hiprehab_rt::now_ns();
         let budget_ns = engine
             .wait_budget_ns(now_ns)
             .min(MAX_WAIT_NS)
@@ -514,7 +513,7 @@ fn run_with<B: MotorBackend>(
         }
         // Commands are forwarded at once; a command and a due sample in the same wake-up: the
         // command first, so the sample shows it applied.
-        let now_ns = monotonic_now_ns();
+        let now_ns = hiprehab_rt::now_ns();
         // The E-stop input first: nothing after it in this wake-up can move a motor.
         if estop_input::take_trip() {
             let fb = *engine.trip_estop(now_ns);
@@ -524,7 +523,7 @@ fn run_with<B: MotorBackend>(
             engine.request_estop_release(now_ns);
         }
         let drained = ports.drain_commands(gate.authorised(), &mut io);
-        let now_ns = monotonic_now_ns();
+        let now_ns = hiprehab_rt::now_ns();
         if let Some(cmd) = drained.foreign {
             engine.on_foreign_command(&cmd, drained.foreign_received, now_ns);
         }
@@ -540,7 +539,7 @@ fn run_with<B: MotorBackend>(
                 ports.publish_gated(engine.backend(), &fb, &mut io);
             }
         }
-        if let Some(fb) = engine.poll(monotonic_now_ns()).copied() {
+        if let Some(fb) = engine.poll(hiprehab_rt::now_ns()).copied() {
             ports.publish_gated(engine.backend(), &fb, &mut io);
         }
     }
@@ -550,7 +549,7 @@ fn run_with<B: MotorBackend>(
     RtAllocator::leave_rt();
     let loop_allocations = pool_serves_loop.then(|| system_after - system_before);
     // Motors off and a last feedback before the ports go.
-    let fb = *engine.shutdown(monotonic_now_ns());
+    let fb = *engine.shutdown(now_ns());
     ports.publish_gated(engine.backend(), &fb, &mut io);
     let runtime = started.elapsed();
     estop_input::block_in_this_thread();

@@ -55,7 +55,7 @@ impl BackendError {
 /// thread:
 ///
 /// * **allocation-free** and bounded in time (no unbounded waits, no blocking on a dead peer);
-/// * `now_ns` is `CLOCK_MONOTONIC` ([`hiprehab_shm::monotonic_now_ns`]) taken by the loop just
+/// * `now_ns` is `CLOCK_MONOTONIC` ([`hiprehab_shm::now_ns`]) taken by the loop just
 ///   before the call, non-decreasing from call to call;
 /// * `write` must leave the motors in the commanded state or, on `Err`, in a state that does not
 ///   drive them (zero output);

@@ -458,7 +458,7 @@ pub struct CanBackend<P: CanPort> {
 }
 
 pub(crate) fn clock_ns() -> u64 {
-    hiprehab_shm::monotonic_now_ns()
+    hiprehab_shm::now_ns()
 }
 
 /// Waits up to `timeout_ns` for input on the ports' descriptors (at most 4; `None`: a

@@ -249,7 +249,7 @@ fn set_nonblocking(fd: RawFd) -> std::io::Result<()> {
 }
 
 fn clock_ns() -> u64 {
-    hiprehab_shm::monotonic_now_ns()
+    hiprehab_shm::now_ns()
 }
 
 /// Opens `settings.device` 8N1 raw, exclusive (`serialport`: `O_NONBLOCK` open, so it never

@@ -18,7 +18,7 @@ use hiprehab_motor_io::can::{CanBackend, CanPort, CanSettings, RxFrame, TxError}
 use hiprehab_motor_io::serial::{SerialBackend, SerialSettings};
 use hiprehab_motor_io::{EngineConfig, MotorBackend, MotorIo};
 use hiprehab_rt::alloc_count::{self, set_thread_counting as set_counting, CountingAllocator};
-use hiprehab_shm::{monotonic_now_ns, MotorCommand, MotorDrive, LEG_MASK_RIGHT};
+use hiprehab_shm::{now_ns, MotorCommand, MotorDrive, LEG_MASK_RIGHT};
 
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
@@ -34,7 +34,7 @@ fn drive_loop<B: MotorBackend>(io: &mut MotorIo<B>, cycles: u64) -> (u64, u64) {
     );
     let before = alloc_count::thread_allocs();
     for k in 1..=cycles {
-        let now = monotonic_now_ns();
+        let now = now_ns();
         let mut c = MotorCommand::disabled(k, now - 1_000, LEG_MASK_RIGHT);
         c.enable = 1;
         for s in 0..3 {
@@ -45,12 +45,12 @@ fn drive_loop<B: MotorBackend>(io: &mut MotorIo<B>, cycles: u64) -> (u64, u64) {
         set_counting(false);
         std::thread::sleep(Duration::from_micros(400));
         set_counting(true);
-        let fb = io.sample(monotonic_now_ns());
+        let fb = io.sample(now_ns());
         std::hint::black_box(fb.motors[0].angle_rad);
         if io.backend().publishable() {
             published += 1;
         }
-        let _ = io.poll(monotonic_now_ns());
+        let _ = io.poll(now_ns());
         set_counting(false);
         std::thread::sleep(Duration::from_micros(400));
         set_counting(true);
@@ -68,7 +68,7 @@ fn serial_cycle_does_not_allocate() {
     let stop = Arc::new(AtomicBool::new(false));
     let (m, s) = (Arc::clone(&master), Arc::clone(&stop));
     let emu = std::thread::spawn(move || {
-        let start = monotonic_now_ns();
+        let start = now_ns();
         let mut rig = Rig::from_config(
             &Config::default(),
             None,
@@ -84,13 +84,9 @@ fn serial_cycle_does_not_allocate() {
     let mut cfg = Config::default();
     cfg.motor_io.feedback_timeout_s = 0.0009;
     let settings = SerialSettings::from_config(&cfg, Some(&path), None);
-    let backend = SerialBackend::open(settings, monotonic_now_ns()).unwrap();
-    let mut io = MotorIo::new(
-        backend,
-        EngineConfig::new(LEG_MASK_RIGHT),
-        monotonic_now_ns(),
-    );
-    io.startup(monotonic_now_ns());
+    let backend = SerialBackend::open(settings, now_ns()).unwrap();
+    let mut io = MotorIo::new(backend, EngineConfig::new(LEG_MASK_RIGHT), now_ns());
+    io.startup(now_ns());
     let (allocs, published) = drive_loop(&mut io, 1000);
     stop.store(true, Ordering::SeqCst);
     emu.join().unwrap();
@@ -118,13 +114,8 @@ impl FakeBus {
 impl CanPort for FakeBus {
     fn send(&mut self, frame: &CanFrame) -> Result<(), TxError> {
         let was = set_counting(false);
-        self.drives.on_frame(
-            &mut self.rig,
-            &mut self.inj,
-            frame,
-            monotonic_now_ns(),
-            &mut self.out,
-        );
+        self.drives
+            .on_frame(&mut self.rig, &mut self.inj, frame, now_ns(), &mut self.out);
         self.deliver();
         set_counting(was);
         Ok(())
@@ -132,7 +123,7 @@ impl CanPort for FakeBus {
 
     fn recv(&mut self) -> Result<Option<RxFrame>, std::io::ErrorKind> {
         let was = set_counting(false);
-        let now = monotonic_now_ns();
+        let now = now_ns();
         self.rig.step_to(now);
         self.drives
             .tick(&mut self.rig, &mut self.inj, now, &mut self.out);
@@ -149,7 +140,7 @@ impl CanPort for FakeBus {
 
 #[test]
 fn can_cycle_does_not_allocate() {
-    let now = monotonic_now_ns();
+    let now = now_ns();
     let ids: Vec<NodeId> = [1, 2, 3].iter().map(|&i| NodeId::new(i).unwrap()).collect();
     let fake = FakeBus {
         rig: Rig::from_config(
@@ -170,12 +161,8 @@ fn can_cycle_does_not_allocate() {
     cfg.motor_io.sample_lead_us = 600;
     let settings = CanSettings::from_config(&cfg, Some("fake0")).unwrap();
     let backend = CanBackend::with_ports(settings, vec![fake]).unwrap();
-    let mut io = MotorIo::new(
-        backend,
-        EngineConfig::new(LEG_MASK_RIGHT),
-        monotonic_now_ns(),
-    );
-    io.startup(monotonic_now_ns());
+    let mut io = MotorIo::new(backend, EngineConfig::new(LEG_MASK_RIGHT), now_ns());
+    io.startup(now_ns());
     let (allocs, published) = drive_loop(&mut io, 1000);
     assert!(published > 900, "{published}");
     assert_eq!(allocs, 0, "allocations in the CAN cycle");
@@ -193,13 +180,8 @@ struct Cia402Fake {
 impl CanPort for Cia402Fake {
     fn send(&mut self, frame: &CanFrame) -> Result<(), TxError> {
         let was = set_counting(false);
-        self.drives.on_frame(
-            &mut self.rig,
-            &mut self.inj,
-            frame,
-            monotonic_now_ns(),
-            &mut self.out,
-        );
+        self.drives
+            .on_frame(&mut self.rig, &mut self.inj, frame, now_ns(), &mut self.out);
         self.rx.extend(self.out.drain(..).map(RxFrame::Data));
         set_counting(was);
         Ok(())
@@ -207,7 +189,7 @@ impl CanPort for Cia402Fake {
 
     fn recv(&mut self) -> Result<Option<RxFrame>, std::io::ErrorKind> {
         let was = set_counting(false);
-        let now = monotonic_now_ns();
+        let now = now_ns();
         self.rig.step_to(now);
         self.drives
             .tick(&mut self.rig, &mut self.inj, now, &mut self.out);
@@ -225,7 +207,7 @@ impl CanPort for Cia402Fake {
 #[test]
 fn can_cia402_cycle_does_not_allocate() {
     use hiprehab_motor_io::can_cia402::{Cia402Backend, Cia402Settings};
-    let now = monotonic_now_ns();
+    let now = now_ns();
     let ids: Vec<NodeId> = [1, 2, 3].iter().map(|&i| NodeId::new(i).unwrap()).collect();
     let mut cfg = Config::default();
     cfg.motor_io.sample_lead_us = 600;
@@ -243,12 +225,8 @@ fn can_cia402_cycle_does_not_allocate() {
     };
     let settings = Cia402Settings::from_config(&cfg, Some("fake0")).unwrap();
     let backend = Cia402Backend::with_ports(settings, vec![fake]).unwrap();
-    let mut io = MotorIo::new(
-        backend,
-        EngineConfig::new(LEG_MASK_RIGHT),
-        monotonic_now_ns(),
-    );
-    io.startup(monotonic_now_ns());
+    let mut io = MotorIo::new(backend, EngineConfig::new(LEG_MASK_RIGHT), now_ns());
+    io.startup(now_ns());
     let (allocs, published) = drive_loop(&mut io, 1000);
     assert!(published > 900, "{published}");
     assert_eq!(

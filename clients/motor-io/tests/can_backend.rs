@@ -23,8 +23,7 @@ use hiprehab_motor_io::can::{
 };
 use hiprehab_motor_io::{BackendError, MotorBackend, ValidatedCommand};
 use hiprehab_shm::{
-    monotonic_now_ns, motor_fault, motor_status, MotorCommand, MotorDrive, MotorFeedback,
-    LEG_MASK_RIGHT,
+    motor_fault, motor_status, now_ns, MotorCommand, MotorDrive, MotorFeedback, LEG_MASK_RIGHT,
 };
 
 /// The drives of one bus behind a synchronous fake port.
@@ -46,7 +45,7 @@ struct FakeBus {
 
 impl FakeBus {
     fn new(faults: MotorFaults, ids: &[u8]) -> Self {
-        let now = monotonic_now_ns();
+        let now = now_ns();
         let rig = Rig::from_config(&config(), None, Guarding::Latched, faults, now).unwrap();
         let ids: Vec<NodeId> = ids.iter().map(|&i| NodeId::new(i).unwrap()).collect();
         Self {
@@ -93,7 +92,7 @@ impl CanPort for FakeBus {
             return Ok(());
         }
         let mut out = Vec::new();
-        let now = monotonic_now_ns();
+        let now = now_ns();
         self.drives
             .on_frame(&mut self.rig, &mut self.inj, frame, now, &mut out);
         self.deliver(out);
@@ -102,7 +101,7 @@ impl CanPort for FakeBus {
 
     fn recv(&mut self) -> Result<Option<RxFrame>, std::io::ErrorKind> {
         let mut out = Vec::new();
-        let now = monotonic_now_ns();
+        let now = now_ns();
         self.rig.step_to(now);
         // Every frame sent so far has been delivered (send() hands it over at once): the
         // drives' guarding is judged now, as the emulator does after draining its socket.
@@ -140,7 +139,7 @@ fn backend(faults: MotorFaults) -> CanBackend<FakeBus> {
 }
 
 fn command(cycle: u64, drive: MotorDrive) -> ValidatedCommand {
-    let now = monotonic_now_ns();
+    let now = now_ns();
     let mut c = MotorCommand::disabled(cycle, now, LEG_MASK_RIGHT);
     c.enable = 1;
     for s in 0..3 {
@@ -160,12 +159,12 @@ struct Step {
 
 /// One cycle as motor-io runs it: the command, then (on the sample grid) the SYNC and the read.
 fn step(b: &mut CanBackend<FakeBus>, cycle: u64, drive: MotorDrive) -> Step {
-    b.write(&command(cycle, drive), monotonic_now_ns()).unwrap();
-    let before = monotonic_now_ns();
+    b.write(&command(cycle, drive), now_ns()).unwrap();
+    let before = now_ns();
     b.request_sample(before).unwrap();
-    let after = monotonic_now_ns();
+    let after = now_ns();
     let mut fb = MotorFeedback::for_legs(LEG_MASK_RIGHT);
-    let result = b.read(monotonic_now_ns(), &mut fb);
+    let result = b.read(now_ns(), &mut fb);
     Step {
         fb,
         publish: b.publishable(),
@@ -345,12 +344,12 @@ fn enobufs_is_counted_and_the_next_cycle_sends_again() {
     assert!(s.publish && s.result.is_ok());
     assert_eq!(s.cycle, Some(11));
     // The SYNC refused: no answers within the feedback timeout, three missing, nothing published.
-    b.write(&command(12, MotorDrive::voltage(1.0)), monotonic_now_ns())
+    b.write(&command(12, MotorDrive::voltage(1.0)), now_ns())
         .unwrap();
     b.port_mut(0).unwrap().queue_full = 1;
-    b.request_sample(monotonic_now_ns()).unwrap();
+    b.request_sample(now_ns()).unwrap();
     let mut fb = MotorFeedback::for_legs(LEG_MASK_RIGHT);
-    assert!(b.read(monotonic_now_ns(), &mut fb).is_ok());
+    assert!(b.read(now_ns(), &mut fb).is_ok());
     assert!(!b.publishable());
     assert_eq!(fb.bus.tx_errors, 2);
     assert_eq!(fb.bus.dropped_frames, 3);
@@ -365,7 +364,7 @@ fn the_drives_answer_the_sync_not_the_command() {
     run(&mut b, 1..10, MotorDrive::voltage(1.0));
     // Commands alone produce no answer: nothing to publish until the SYNC.
     for c in 10..13 {
-        b.write(&command(c, MotorDrive::voltage(1.0)), monotonic_now_ns())
+        b.write(&command(c, MotorDrive::voltage(1.0)), now_ns())
             .unwrap();
     }
     assert!(b.port_mut(0).unwrap().rx.iter().all(|f| !matches!(
@@ -373,18 +372,18 @@ fn the_drives_answer_the_sync_not_the_command() {
         RxFrame::Data(d) if (0x181..=0x183).contains(&d.id)
     )));
     // The SYNC: one TPDO1 per drive, showing the last command (12) applied.
-    b.request_sample(monotonic_now_ns()).unwrap();
+    b.request_sample(now_ns()).unwrap();
     let mut fb = MotorFeedback::for_legs(LEG_MASK_RIGHT);
-    assert!(b.read(monotonic_now_ns(), &mut fb).is_ok());
+    assert!(b.read(now_ns(), &mut fb).is_ok());
     assert!(b.publishable());
     assert_eq!(b.answered_cycle(), Some(12));
     // A second read without a new SYNC has nothing new.
-    assert!(b.read(monotonic_now_ns(), &mut fb).is_ok());
+    assert!(b.read(now_ns(), &mut fb).is_ok());
     assert!(!b.publishable());
     // Two SYNCs without a command in between (the watchdog's slow rate): both answered, still 12.
     for _ in 0..2 {
-        b.request_sample(monotonic_now_ns()).unwrap();
-        assert!(b.read(monotonic_now_ns(), &mut fb).is_ok());
+        b.request_sample(now_ns()).unwrap();
+        assert!(b.read(now_ns(), &mut fb).is_ok());
         assert!(b.publishable());
         assert_eq!(b.answered_cycle(), Some(12));
     }
@@ -568,11 +567,8 @@ fn commands_repeating_a_cycle_are_applied_not_refused_as_replays() {
     run(&mut b, 1..21, MotorDrive::voltage(1.0));
     // The trip: a brake for the cycle just commanded, twice (the trip and the latch's re-brake).
     for _ in 0..2 {
-        b.write(
-            &ValidatedCommand::braked(20, LEG_MASK_RIGHT),
-            monotonic_now_ns(),
-        )
-        .unwrap();
+        b.write(&ValidatedCommand::braked(20, LEG_MASK_RIGHT), now_ns())
+            .unwrap();
     }
     let bus = b.port_mut(0).unwrap();
     assert_eq!(
@@ -582,9 +578,9 @@ fn commands_repeating_a_cycle_are_applied_not_refused_as_replays() {
     );
     let last: Vec<DriveMode> = bus.commands.iter().rev().take(3).map(|c| c.1).collect();
     assert!(last.iter().all(|m| *m == DriveMode::Brake), "{last:?}");
-    b.request_sample(monotonic_now_ns()).unwrap();
+    b.request_sample(now_ns()).unwrap();
     let mut fb = MotorFeedback::for_legs(LEG_MASK_RIGHT);
-    assert!(b.read(monotonic_now_ns(), &mut fb).is_ok());
+    assert!(b.read(now_ns(), &mut fb).is_ok());
     assert_eq!(
         b.answered_cycle(),
         Some(20),
@@ -594,11 +590,8 @@ fn commands_repeating_a_cycle_are_applied_not_refused_as_replays() {
     for c in 21..130 {
         step(&mut b, c, MotorDrive::voltage(0.5));
         if c % 10 == 0 {
-            b.write(
-                &ValidatedCommand::braked(c, LEG_MASK_RIGHT),
-                monotonic_now_ns(),
-            )
-            .unwrap();
+            b.write(&ValidatedCommand::braked(c, LEG_MASK_RIGHT), now_ns())
+                .unwrap();
         }
         std::thread::sleep(Duration::from_micros(900));
     }

@@ -20,8 +20,7 @@ use hiprehab_motor_io::can::{CanPort, RxFrame, TxError};
 use hiprehab_motor_io::can_cia402::{cia402_filter_ids, Cia402Backend, Cia402Settings};
 use hiprehab_motor_io::{BackendError, MotorBackend, ValidatedCommand};
 use hiprehab_shm::{
-    monotonic_now_ns, motor_fault, motor_status, MotorCommand, MotorDrive, MotorFeedback,
-    LEG_MASK_RIGHT,
+    motor_fault, motor_status, now_ns, MotorCommand, MotorDrive, MotorFeedback, LEG_MASK_RIGHT,
 };
 
 /// The CiA 402 drives of one bus behind a synchronous fake port.
@@ -45,7 +44,7 @@ struct FakeBus {
 
 impl FakeBus {
     fn new(faults: Cia402Faults, ids: &[u8]) -> Self {
-        let now = monotonic_now_ns();
+        let now = now_ns();
         let rig = Rig::from_config(
             &config(),
             None,
@@ -108,7 +107,7 @@ impl CanPort for FakeBus {
             return Ok(());
         }
         let mut out = Vec::new();
-        let now = monotonic_now_ns();
+        let now = now_ns();
         self.drives
             .on_frame(&mut self.rig, &mut self.inj, frame, now, &mut out);
         self.deliver(out);
@@ -117,7 +116,7 @@ impl CanPort for FakeBus {
 
     fn recv(&mut self) -> Result<Option<RxFrame>, std::io::ErrorKind> {
         let mut out = Vec::new();
-        let now = monotonic_now_ns();
+        let now = now_ns();
         self.rig.step_to(now);
         self.drives
             .tick(&mut self.rig, &mut self.inj, now, &mut out);
@@ -153,7 +152,7 @@ fn backend(faults: Cia402Faults) -> Cia402Backend<FakeBus> {
 }
 
 fn command(cycle: u64, drive: Option<MotorDrive>) -> ValidatedCommand {
-    let now = monotonic_now_ns();
+    let now = now_ns();
     let mut c = MotorCommand::disabled(cycle, now, LEG_MASK_RIGHT);
     if let Some(d) = drive {
         c.enable = 1;
@@ -172,10 +171,10 @@ struct Step {
 }
 
 fn step_with(b: &mut Cia402Backend<FakeBus>, cmd: &ValidatedCommand) -> Step {
-    b.write(cmd, monotonic_now_ns()).unwrap();
-    b.request_sample(monotonic_now_ns()).unwrap();
+    b.write(cmd, now_ns()).unwrap();
+    b.request_sample(now_ns()).unwrap();
     let mut fb = MotorFeedback::for_legs(LEG_MASK_RIGHT);
-    let result = b.read(monotonic_now_ns(), &mut fb);
+    let result = b.read(now_ns(), &mut fb);
     Step {
         fb,
         publish: b.publishable(),
@@ -431,9 +430,9 @@ fn a_drive_faulting_by_itself_is_reported_and_only_the_operator_resets_it() {
     // Commanded off for longer than the automatic recovery period: not a watchdog fault, so it
     // stays faulted.
     let c = c + 20;
-    let t0 = monotonic_now_ns();
+    let t0 = now_ns();
     let mut k = c;
-    while monotonic_now_ns() - t0 < 1_100_000_000 {
+    while now_ns() - t0 < 1_100_000_000 {
         run(&mut b, k..k + 1, None);
         k += 1;
     }
@@ -515,8 +514,8 @@ fn a_deadline_fault_while_off_is_reset_by_itself_and_never_enables() {
     // No RPDO for longer than the deadline (0x1400:05): EMCY 0x8250, Fault.
     std::thread::sleep(Duration::from_millis(DEADLINE_MS + 50));
     let mut fb = MotorFeedback::for_legs(LEG_MASK_RIGHT);
-    b.request_sample(monotonic_now_ns()).unwrap();
-    let _ = b.read(monotonic_now_ns(), &mut fb);
+    b.request_sample(now_ns()).unwrap();
+    let _ = b.read(now_ns(), &mut fb);
     assert_eq!(power(&mut b, 0), Some(PowerState::Fault));
     assert_eq!(
         fb.motors[0].fault,
@@ -544,10 +543,10 @@ fn heartbeat_loss_is_reported_and_stops_the_leg() {
     assert_eq!(power(&mut b, 0), Some(PowerState::OperationEnabled));
     b.port_mut(0).unwrap().mute_heartbeat.push(2);
     // > heartbeat_timeout_ms (250 ms) of cycles: node 2 is lost.
-    let t0 = monotonic_now_ns();
+    let t0 = now_ns();
     let mut c = 20;
     let mut s = step_with(&mut b, &command(c, Some(MotorDrive::voltage(1.0))));
-    while monotonic_now_ns() - t0 < 400_000_000 {
+    while now_ns() - t0 < 400_000_000 {
         c += 1;
         s = step_with(&mut b, &command(c, Some(MotorDrive::voltage(1.0))));
         std::thread::sleep(Duration::from_micros(900));
@@ -610,11 +609,11 @@ fn the_operators_reset_reaches_the_drives_through_the_engine() {
         emcy: Some((0, 0.1)),
         ..Default::default()
     });
-    let mut io = MotorIo::new(b, EngineConfig::new(LEG_MASK_RIGHT), monotonic_now_ns());
-    io.startup(monotonic_now_ns());
+    let mut io = MotorIo::new(b, EngineConfig::new(LEG_MASK_RIGHT), now_ns());
+    io.startup(now_ns());
     let mut cycle = 1;
     let mut tick = |io: &mut MotorIo<Cia402Backend<FakeBus>>, enable: bool| {
-        let now = monotonic_now_ns();
+        let now = now_ns();
         let mut c = MotorCommand::disabled(cycle, now - 1_000, LEG_MASK_RIGHT);
         if enable {
             c.enable = 1;
@@ -624,13 +623,13 @@ fn the_operators_reset_reaches_the_drives_through_the_engine() {
         }
         cycle += 1;
         io.on_command(&c, 1, now);
-        let fb = *io.sample(monotonic_now_ns());
+        let fb = *io.sample(now_ns());
         std::thread::sleep(Duration::from_micros(900));
         fb
     };
-    let t0 = monotonic_now_ns();
+    let t0 = now_ns();
     let mut fb = tick(&mut io, false);
-    while monotonic_now_ns() - t0 < 300_000_000 {
+    while now_ns() - t0 < 300_000_000 {
         fb = tick(&mut io, false);
     }
     assert!(
@@ -639,7 +638,7 @@ fn the_operators_reset_reaches_the_drives_through_the_engine() {
         fb.motors[0]
     );
     // A reset requested while the daemon is enabled waits for a command that enables no leg.
-    io.request_estop_release(monotonic_now_ns());
+    io.request_estop_release(now_ns());
     for _ in 0..5 {
         fb = tick(&mut io, true);
     }
@@ -660,9 +659,9 @@ fn the_operators_reset_reaches_the_drives_through_the_engine() {
         Some(PowerState::SwitchOnDisabled)
     );
     // A request not followed by a disabled command within 1 s is dropped.
-    io.request_estop_release(monotonic_now_ns());
-    let t1 = monotonic_now_ns();
-    while monotonic_now_ns() - t1 < 1_100_000_000 {
+    io.request_estop_release(now_ns());
+    let t1 = now_ns();
+    while now_ns() - t1 < 1_100_000_000 {
         tick(&mut io, true);
     }
     tick(&mut io, false);

@@ -15,7 +15,7 @@ use hiprehab_shm::iceoryx2::prelude::{ipc, CallbackProgression, Node};
 use hiprehab_shm::qos::{self, HiPublisher, HiSubscriber};
 use hiprehab_shm::testing::TestDomain;
 use hiprehab_shm::{
-    backend, monotonic_now_ns, motor_fault, motor_status, MotorCommand, MotorDrive, MotorFeedback,
+    backend, motor_fault, motor_status, now_ns, MotorCommand, MotorDrive, MotorFeedback,
     LEG_MASK_BOTH, LEG_MASK_RIGHT,
 };
 
@@ -58,7 +58,7 @@ impl FakeDaemon {
 
     /// Publishes `cmd` stamped now and notifies, as the daemon does.
     fn send(&self, mut cmd: MotorCommand) {
-        cmd.timestamp_ns = monotonic_now_ns();
+        cmd.timestamp_ns = now_ns();
         self.commands.send_copy(cmd).unwrap();
         self.command_event.notify().unwrap();
     }
@@ -257,7 +257,7 @@ fn drives_the_sim_echoes_cycles_times_out_and_exits_cleanly() {
     let mut fb = start;
     let mut last_sent_ns = 0;
     for k in 1..=200 {
-        last_sent_ns = monotonic_now_ns();
+        last_sent_ns = now_ns();
         daemon.send(enabled(k, LEG_MASK_RIGHT, MotorDrive::voltage(2.0)));
         fb = daemon.wait_for("echoing the command", |fb| fb.cycle == k);
         assert!(fb.sequence > last_seq, "sequence increases");
@@ -267,7 +267,7 @@ fn drives_the_sim_echoes_cycles_times_out_and_exits_cleanly() {
         assert!(fb.any_motor_fault().is_empty(), "cycle {k}: {fb:?}");
         assert!(fb.motors[0].angle_rad >= last_angle, "monotonic under +2 V");
         last_angle = fb.motors[0].angle_rad;
-        assert!(fb.timestamp_ns > 0 && fb.timestamp_ns <= monotonic_now_ns());
+        assert!(fb.timestamp_ns > 0 && fb.timestamp_ns <= now_ns());
         std::thread::sleep(Duration::from_millis(1));
     }
     for m in &fb.motors[..3] {

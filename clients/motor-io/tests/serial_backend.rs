@@ -15,8 +15,7 @@ use hiprehab_emulator::rig::{Guarding, MotorFaults, Rig};
 use hiprehab_motor_io::serial::{SerialBackend, SerialSettings};
 use hiprehab_motor_io::{BackendError, MotorBackend, ValidatedCommand};
 use hiprehab_shm::{
-    monotonic_now_ns, motor_fault, motor_status, MotorCommand, MotorDrive, MotorFeedback,
-    LEG_MASK_RIGHT,
+    motor_fault, motor_status, now_ns, MotorCommand, MotorDrive, MotorFeedback, LEG_MASK_RIGHT,
 };
 
 struct Emulator {
@@ -35,7 +34,7 @@ impl Emulator {
         let stop = Arc::new(AtomicBool::new(false));
         let (m, s) = (Arc::clone(&master), Arc::clone(&stop));
         let thread = std::thread::spawn(move || {
-            let start = monotonic_now_ns();
+            let start = now_ns();
             let mut rig = Rig::from_config(
                 &Config::default(),
                 None,
@@ -72,7 +71,7 @@ fn settings(path: &str) -> SerialSettings {
 }
 
 fn command(cycle: u64, volts: f64) -> ValidatedCommand {
-    let now = monotonic_now_ns();
+    let now = now_ns();
     let mut c = MotorCommand::disabled(cycle, now, LEG_MASK_RIGHT);
     c.enable = 1;
     for s in 0..3 {
@@ -88,30 +87,30 @@ type Exchange = (MotorFeedback, bool, Option<u64>, Result<(), BackendError>);
 /// Runs `cycles` exchanges at 1 kHz: a command, half a period later a sample request and its read.
 fn exchange(b: &mut SerialBackend, first: u64, cycles: u64, volts: f64) -> Vec<Exchange> {
     let mut out = Vec::new();
-    let t0 = monotonic_now_ns();
+    let t0 = now_ns();
     for k in 0..cycles {
         let due = t0 + k * 1_000_000;
-        while monotonic_now_ns() < due {
+        while now_ns() < due {
             std::thread::sleep(Duration::from_micros(100));
         }
         let cmd = command(first + k, volts);
-        b.write(&cmd, monotonic_now_ns()).unwrap();
+        b.write(&cmd, now_ns()).unwrap();
         // The sample half a period later (the loop's sample grid).
-        while monotonic_now_ns() < due + 500_000 {
+        while now_ns() < due + 500_000 {
             std::thread::sleep(Duration::from_micros(100));
         }
-        let requested_ns = monotonic_now_ns();
+        let requested_ns = now_ns();
         b.request_sample(requested_ns).unwrap();
         let timeouts = b.stats().timeouts;
         let mut fb = MotorFeedback::for_legs(LEG_MASK_RIGHT);
-        let r = b.read(monotonic_now_ns(), &mut fb);
+        let r = b.read(now_ns(), &mut fb);
         if b.publishable() && r.is_ok() {
             // Sampled before the read returned; after this request went out if it was answered
             // (a read that timed out still holds the sample of an earlier, late answer).
             let t = b.sample_time_ns().unwrap();
             let answered = b.stats().timeouts == timeouts;
             assert!(
-                (!answered || t >= requested_ns) && t <= monotonic_now_ns(),
+                (!answered || t >= requested_ns) && t <= now_ns(),
                 "sample time {t}, request sent at {requested_ns}, answered {answered}"
             );
         }
@@ -123,7 +122,7 @@ fn exchange(b: &mut SerialBackend, first: u64, cycles: u64, volts: f64) -> Vec<E
 #[test]
 fn tracks_the_emulated_motors_over_a_pty() {
     let emu = Emulator::start(LinkFaults::default(), MotorFaults::default());
-    let mut b = SerialBackend::open(settings(&emu.path), monotonic_now_ns()).unwrap();
+    let mut b = SerialBackend::open(settings(&emu.path), now_ns()).unwrap();
     let res = exchange(&mut b, 1, 400, 6.0);
     // Almost every exchange is answered within the bound on an idle machine.
     let published: Vec<_> = res.iter().filter(|r| r.1).collect();
@@ -175,7 +174,7 @@ fn corruption_and_drops_are_counted_and_tolerated() {
         },
         MotorFaults::default(),
     );
-    let mut b = SerialBackend::open(settings(&emu.path), monotonic_now_ns()).unwrap();
+    let mut b = SerialBackend::open(settings(&emu.path), now_ns()).unwrap();
     let res = exchange(&mut b, 1, 600, 0.0);
     let (last, ..) = res.last().unwrap();
     assert!(
@@ -208,7 +207,7 @@ fn silent_link_times_out_with_comm_timeout() {
         },
         MotorFaults::default(),
     );
-    let mut b = SerialBackend::open(settings(&emu.path), monotonic_now_ns()).unwrap();
+    let mut b = SerialBackend::open(settings(&emu.path), now_ns()).unwrap();
     let res = exchange(&mut b, 1, 400, 0.0);
     // Answers, then nothing (not published), then the link timeout (50 ms): Err, published,
     // COMM_TIMEOUT on every motor, the echoed cycle frozen.
@@ -248,7 +247,7 @@ fn budget_is_checked_before_opening() {
             baud: 115_200,
             ..settings("/nonexistent")
         },
-        monotonic_now_ns(),
+        now_ns(),
     )
     .unwrap_err();
     assert!(
@@ -261,14 +260,14 @@ fn budget_is_checked_before_opening() {
             sample_lead_us: 300,
             ..settings("/nonexistent")
         },
-        monotonic_now_ns(),
+        now_ns(),
     )
     .unwrap_err();
     assert!(
         e.contains("motor_io.sample_lead_us") && e.contains("at least 365 µs"),
         "{e}"
     );
-    let e = SerialBackend::open(settings("/nonexistent/tty"), monotonic_now_ns()).unwrap_err();
+    let e = SerialBackend::open(settings("/nonexistent/tty"), now_ns()).unwrap_err();
     assert!(e.contains("opening serial device /nonexistent/tty"), "{e}");
     let _ = motor_fault::COMM_TIMEOUT;
 }
