@@ -173,16 +173,6 @@ struct Shared {
 /// Cycles after which the real-time thread is in steady state (services connected, pools warm).
 pub const WARMUP_CYCLES: u64 = 1000;
 
-fn report_rt_problem(policy: RtPolicy, what: &str, err: &dyn std::fmt::Display) -> Result<()> {
-    match policy {
-        RtPolicy::Require => bail!("{what}: {err}\n  (set daemon.rt_policy = \"degrade\" or pass --rt degrade to run without it, with worse timing)"),
-        RtPolicy::Degrade => {
-            eprintln!("hiprehabd: WARNING: running DEGRADED, without real-time guarantees: {what}: {err}");
-            Ok(())
-        }
-    }
-}
-
 /// Run the daemon until SIGINT/SIGTERM (or `opts.duration`). Returns the shutdown summary text.
 pub fn run(cfg: Config, opts: Options) -> Result<String> {
     let policy = opts.rt_policy.unwrap_or(cfg.daemon.rt_policy);
@@ -195,9 +185,6 @@ pub fn run(cfg: Config, opts: Options) -> Result<String> {
             "hiprehabd: removed the stale resources of {} dead iceoryx2 node(s)",
             cleaned.cleaned
         );
-    }
-    if let Err(e) = rt::lock_memory() {
-        report_rt_problem(policy, "memory locking", &e)?;
     }
     RtAllocator::init();
 
@@ -381,17 +368,15 @@ fn rt_main(
         let _ = setup.send(Err(e.clone()));
         anyhow::anyhow!(e)
     };
-    // Scheduling: refuse or degrade, per policy.
-    if let Err(e) = rt::set_fifo(cfg.daemon.priority) {
-        if let Err(e) = report_rt_problem(policy, "real-time scheduling", &e) {
-            return Err(fail(format!("{e:#}")));
-        }
-    }
-    if let Err(e) = rt::pin_to_cpu(cfg.daemon.cpu) {
-        if let Err(e) = report_rt_problem(policy, "CPU pinning", &e) {
-            return Err(fail(format!("{e:#}")));
-        }
-    }
+    // Memory locked, pinned, SCHED_FIFO: the one set-up of every real-time process (refuse or
+    // degrade, per policy), then the loop thread's deeper stack pre-faulted.
+    rt::apply_realtime(
+        "hiprehabd",
+        Some(cfg.daemon.cpu),
+        Some(cfg.daemon.priority),
+        policy == RtPolicy::Require,
+    )
+    .map_err(fail)?;
     rt::prefault_stack(512 * 1024);
     let iox = hiprehab_shm::config_from_env().map_err(|e| fail(e.to_string()))?;
     let node =

@@ -264,7 +264,7 @@ pub fn apply_realtime(
         ));
     }
     eprintln!(
-        "{process}: WARNING: running WITHOUT real-time guarantees, NOT FOR USE WITH A PATIENT: {problems}"
+        "{process}: WARNING: running DEGRADED, WITHOUT real-time guarantees, NOT FOR USE WITH A PATIENT: {problems}"
     );
     Ok(setup)
 }
