@@ -689,6 +689,103 @@ impl TorqueScale {
     }
 }
 
+/// The motor speed the back-EMF term of [`TorqueScale::volts_to_target_torque`] is evaluated at
+/// (docs/PROTOCOL.md §9.5): the speed when the torque about to be sent starts to act, predicted
+/// from the last measured speed and the torques commanded since, with the no-load model
+/// `J_m · dω_m/dt = τ_m`.
+///
+/// A drive in cyclic synchronous torque regulates its current, so the back-EMF that damps a
+/// voltage-driven motor exists only as the master's term `k_e · ω_m`. Evaluated at a stale speed it
+/// stops damping: over a gap of `n` periods without answers the master would hold the torque of
+/// the last measured speed while the motor accelerates, and a drive that emulates the voltage
+/// motor (our emulator) adds `k_e · (ω_now − ω_stale)` of positive feedback. Evaluated at the
+/// measured speed one and a half periods old (the velocity is the difference of the last two
+/// answers, the command acts from the next SYNC on), the sampled term is a loop of its own with
+/// the delay; with `a = T/τ_mech` (`τ_mech = J_m·R/(k_t·k_e)`) it is unstable from `a ≈ 1`: 20 Hz
+/// here (T = 50 ms, τ_mech = 34 ms). The prediction removes that delay for the model: the pole
+/// of the sampled back-EMF loop is `1 − a`, stable up to `T < 2·τ_mech`, and a gap of answers
+/// decays the torque as the voltage-driven motor's current would.
+///
+/// The load (gravity, the person, friction) is not in the model: the prediction's error over
+/// `n` periods is `n·T·τ_load/J_m` and ends at the next answer. At 1 kHz with fresh answers the
+/// correction is `1.5 · T/τ_mech ≈ 4 %` of the back-EMF term.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SpeedPredictor {
+    /// `T / J_m`, s/(kg·m²): the motor speed gained per N·m held for one period.
+    period_over_inertia: f64,
+    /// Motor turns per joint turn.
+    gear_ratio: f64,
+    /// The predicted motor speed, rad/s.
+    omega_m_rad_s: f64,
+    /// The measurement the prediction started from (the answer's sample number).
+    sample: Option<u64>,
+    /// Motor torque commanded by the last two commands, N·m (`[last, the one before]`).
+    torque_nm: [f64; 2],
+}
+
+impl SpeedPredictor {
+    /// Measured speed is the mean over the last answer interval: its age, in periods, when the
+    /// command computed on it starts to act (half an interval + the period to the next SYNC).
+    pub const MEASUREMENT_LAG_PERIODS: f64 = 1.5;
+
+    /// A predictor for a motor of motor-side inertia `motor_inertia_kg_m2` at control period
+    /// `period_s` (both positive and finite; [`Self::is_valid`]).
+    pub const fn new(period_s: f64, motor_inertia_kg_m2: f64, gear_ratio: f64) -> Self {
+        Self {
+            period_over_inertia: period_s / motor_inertia_kg_m2,
+            gear_ratio,
+            omega_m_rad_s: 0.0,
+            sample: None,
+            torque_nm: [0.0; 2],
+        }
+    }
+
+    /// Whether the parameters were positive and finite.
+    pub fn is_valid(&self) -> bool {
+        self.period_over_inertia.is_finite()
+            && self.period_over_inertia > 0.0
+            && self.gear_ratio.is_finite()
+            && self.gear_ratio > 0.0
+    }
+
+    /// The joint speed (rad/s) at which the next command's torque starts to act. `sample` is the
+    /// last answer's sample number and `measured_joint_rad_s` its speed: a new sample restarts
+    /// the prediction from it, the same sample again (no answer since) advances it by one period.
+    pub fn joint_velocity_rad_s(&mut self, sample: Option<u64>, measured_joint_rad_s: f64) -> f64 {
+        let [last, before] = self.torque_nm;
+        if sample.is_some() && sample != self.sample {
+            self.sample = sample;
+            // Half an interval of the torque before the last, then the last one's whole period.
+            self.omega_m_rad_s = self.gear_ratio * measured_joint_rad_s
+                + self.period_over_inertia
+                    * (last + (Self::MEASUREMENT_LAG_PERIODS - 1.0) * before);
+        } else {
+            self.omega_m_rad_s += self.period_over_inertia * last;
+        }
+        if !self.omega_m_rad_s.is_finite() {
+            self.omega_m_rad_s = self.gear_ratio * measured_joint_rad_s;
+        }
+        self.omega_m_rad_s / self.gear_ratio
+    }
+
+    /// Records the motor torque that went out with the command (0 when the drive gets none).
+    pub fn commanded(&mut self, motor_torque_nm: f64) {
+        let t = if motor_torque_nm.is_finite() {
+            motor_torque_nm
+        } else {
+            0.0
+        };
+        self.torque_nm = [t, self.torque_nm[0]];
+    }
+
+    /// Forget the history (drive re-enabled, rebooted, re-referenced).
+    pub fn reset(&mut self) {
+        self.omega_m_rad_s = 0.0;
+        self.sample = None;
+        self.torque_nm = [0.0; 2];
+    }
+}
+
 /// One SDO write of a drive's boot configuration: `len` (1, 2 or 4) little-endian bytes of
 /// `value` into `address`; `verify`: the value it must read back (the last write of that
 /// object in the sequence).

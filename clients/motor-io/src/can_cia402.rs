@@ -72,8 +72,8 @@ use hiprehab_bus::can::{
 use hiprehab_bus::canopen::{classify, Cob, ObjectAddress, SdoClient, SdoStep, COB_SDO_TX};
 use hiprehab_bus::cia402::{
     boot_writes, BootConfig, BootStep, Controlword, DriveBoot, DriveTpdo1, DriveTpdo2, LegPower,
-    LegRequest, LegRpdo, PowerState, TorqueScale, OBJ_MAX_TORQUE, OBJ_RATED_CURRENT,
-    OBJ_RATED_TORQUE,
+    LegRequest, LegRpdo, PowerState, SpeedPredictor, TorqueScale, OBJ_MAX_TORQUE,
+    OBJ_RATED_CURRENT, OBJ_RATED_TORQUE,
 };
 use hiprehab_bus::DriveStatus;
 use hiprehab_core::config::Config;
@@ -326,6 +326,8 @@ struct Node {
     slot: usize,
     link: MotorLink,
     scale: TorqueScale,
+    /// The speed the back-EMF term is evaluated at (PROTOCOL §9.5).
+    speed: SpeedPredictor,
     last_heartbeat_ns: Option<u64>,
     nmt: Option<NmtState>,
     emcy_faults: MotorFaultBits,
@@ -447,6 +449,14 @@ impl<P: CanPort> Cia402Backend<P> {
         }
         let master = NodeId::new(MASTER_NODE).ok_or("master node id")?;
         let placeholder = settings.scale(1, 1, 1);
+        let speed = SpeedPredictor::new(
+            settings.can.period_s,
+            settings.plant.motor_side_inertia_kg_m2(),
+            settings.plant.gear_ratio,
+        );
+        if !speed.is_valid() {
+            return Err("can_cia402: period, motor inertia and gear must be positive".into());
+        }
         let buses = settings
             .can
             .buses
@@ -460,6 +470,7 @@ impl<P: CanPort> Cia402Backend<P> {
                     slot: spec.first_slot + k,
                     link: MotorLink::default(),
                     scale: placeholder,
+                    speed,
                     last_heartbeat_ns: None,
                     nmt: None,
                     emcy_faults: MotorFaultBits::empty(),
@@ -1004,12 +1015,13 @@ impl<P: CanPort> MotorBackend for Cia402Backend<P> {
             let mut torque = [0i16; MOTORS_PER_LEG];
             for k in 0..MOTORS_PER_LEG {
                 let node = &mut self.buses[b].nodes[k];
+                let omega = node
+                    .speed
+                    .joint_velocity_rad_s(node.link.sample, node.link.velocity_rad_s);
                 let (tq, saturated) = match (request, drives[k]) {
                     (LegRequest::Enable, Drive::Voltage(v)) => {
                         let clamped = v.clamp(-rated, rated);
-                        let (tq, cut) = node
-                            .scale
-                            .volts_to_target_torque(clamped, node.link.velocity_rad_s);
+                        let (tq, cut) = node.scale.volts_to_target_torque(clamped, omega);
                         (tq, cut || v.abs() > rated)
                     }
                     _ => (0, false),
@@ -1029,6 +1041,9 @@ impl<P: CanPort> MotorBackend for Cia402Backend<P> {
                 // the cycle in which one of them left Operation enabled by itself (EMCY, fault)
                 // while the daemon still commands Enable.
                 torque = [0; MOTORS_PER_LEG];
+            }
+            for (node, &tq) in bus.nodes.iter_mut().zip(&torque) {
+                node.speed.commanded(node.scale.torque_nm(tq));
             }
             let f = LegRpdo {
                 controlword,

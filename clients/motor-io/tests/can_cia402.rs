@@ -11,7 +11,7 @@ use std::rc::Rc;
 use std::time::Duration;
 
 use hiprehab_bus::can::{CanFrame, NodeId};
-use hiprehab_bus::cia402::{Controlword, LegRpdo, PowerState};
+use hiprehab_bus::cia402::{Controlword, LegRpdo, PowerState, SpeedPredictor};
 use hiprehab_core::config::{BackendKind, Config};
 use hiprehab_emulator::cia402::{drive_filters, Cia402Drives, Cia402Faults};
 use hiprehab_emulator::inject::{Injector, LinkFaults};
@@ -321,21 +321,31 @@ fn enable_torque_then_disable_and_quick_stop() {
     for k in 0..3 {
         assert_eq!(power(&mut b, k), Some(PowerState::OperationEnabled));
     }
-    // +V → the target torque the plant's model gives at the measured speed.
+    // +V → the target torque the plant's model gives at the speed predicted from the measured
+    // one and the torques sent since (PROTOCOL §9.5; the drives answer every SYNC here, so each
+    // command sees a new answer). `predicted` mirrors the backend's predictor from the RPDOs on
+    // the wire; it has their whole history after two commands.
     let p = config().plant;
     let scale = b.scale(0).unwrap();
+    let mut predicted = SpeedPredictor::new(
+        settings().can.period_s,
+        p.motor_side_inertia_kg_m2(),
+        p.gear_ratio,
+    );
     let mut prev_velocity = 0.0;
     let mut s = None;
     for c in 9..200 {
         let st = step_with(&mut b, &command(c, Some(MotorDrive::voltage(v))));
-        let current_a = (v - p.ke_v_s_per_rad() * p.gear_ratio * prev_velocity) / p.resistance_ohm;
+        let w = predicted.joint_velocity_rad_s(Some(c), prev_velocity);
+        let current_a = (v - p.ke_v_s_per_rad() * p.gear_ratio * w) / p.resistance_ohm;
         let expected =
             (p.ct_nm_per_a() * current_a * 1e6 / f64::from(scale.rated_torque_mnm)).round();
         let sent = last_rpdo(&mut b);
+        predicted.commanded(scale.torque_nm(sent.torque_permille[0]));
         assert_eq!(sent.controlword, Controlword::CMD_ENABLE_OPERATION);
         assert!(
-            (f64::from(sent.torque_permille[0]) - expected).abs() <= 1.0,
-            "cycle {c}: {} ‰ sent, {expected} ‰ expected at {prev_velocity} rad/s",
+            c < 11 || (f64::from(sent.torque_permille[0]) - expected).abs() <= 1.0,
+            "cycle {c}: {} ‰ sent, {expected} ‰ expected at {w} rad/s ({prev_velocity} measured)",
             sent.torque_permille[0]
         );
         prev_velocity = st.fb.motors[0].velocity_rad_s;
