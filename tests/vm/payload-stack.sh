@@ -39,6 +39,20 @@ case $legs in
        mio_iface=""; emu_can="--can vcan0 --can vcan1"; buses="vcan0 vcan1" ;;
     *) echo "stack: hiprehab.legs=$legs (1 or 2)"; exit 1 ;;
 esac
+# Both legs with CiA 402 drives: 125 Hz in the guest. Under TCG the emulated CPU cannot answer
+# six drives' SYNCs (four frames each) on two buses at 250 Hz: runs of 2026-12-17/18 lost answers
+# to 40-46 % of the SYNCs and ran blind for up to 120 ms (motor-io's "answers missing in time").
+# The wire's arithmetic is per cycle (bits per SYNC), so the bus budget measured is the same;
+# `hiprehab analyze` gives this PD 14.0 / 10.4 dB and 58 / 51 ° at 6 / 12 ms feedback age at
+# 125 Hz (15.8 / 11.6 dB, 61 / 54 ° at 250 Hz). The watchdogs stay at the same time in cycles
+# of the longer period (50 × 8 ms = 100 × 4 ms), the answer window at 3/4 of the period.
+if [ "$legs" = 2 ] && [ "$backend" = can_cia402 ]; then
+    sed -i -e 's/^period_s = 0.004 .*/period_s = 0.008/' -e 's/^feedback_timeout_s = 0.003/feedback_timeout_s = 0.006/' \
+        -e 's/^feedback_timeout_cycles = 100/feedback_timeout_cycles = 50/' -e 's/^max_late_cycles_in_row = 100 /max_late_cycles_in_row = 50 /' \
+        -e 's/^\[controller\].*/&\nvelocity_observer_hz = 40.0/' "$cfg"
+    grep -q '^period_s = 0.008' "$cfg" && grep -q '^feedback_timeout_cycles = 50' "$cfg" && grep -q '^velocity_observer_hz = 40.0' "$cfg" \
+        || { echo "stack: could not make the two-leg CiA 402 config"; exit 1; }
+fi
 echo "$legs" > legs.txt
 case $backend in
     can) profile=mcu ;;
