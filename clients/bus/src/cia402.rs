@@ -690,24 +690,26 @@ impl TorqueScale {
 }
 
 /// The motor speed the back-EMF term of [`TorqueScale::volts_to_target_torque`] is evaluated at
-/// (docs/PROTOCOL.md §9.5): the speed when the torque about to be sent starts to act, predicted
-/// from the last measured speed and the torques commanded since, with the no-load model
-/// `J_m · dω_m/dt = τ_m`.
+/// (docs/PROTOCOL.md §9.5): the speed when the torque about to be sent starts to act, at the next
+/// SYNC, predicted from the last measured speed and the torques the drive held since, with the
+/// no-load model `J_m · dω_m/dt = τ_m`.
 ///
 /// A drive in cyclic synchronous torque regulates its current, so the back-EMF that damps a
 /// voltage-driven motor exists only as the master's term `k_e · ω_m`. Evaluated at a stale speed it
-/// stops damping: over a gap of `n` periods without answers the master would hold the torque of
-/// the last measured speed while the motor accelerates, and a drive that emulates the voltage
-/// motor (our emulator) adds `k_e · (ω_now − ω_stale)` of positive feedback. Evaluated at the
-/// measured speed one and a half periods old (the velocity is the difference of the last two
-/// answers, the command acts from the next SYNC on), the sampled term is a loop of its own with
-/// the delay; with `a = T/τ_mech` (`τ_mech = J_m·R/(k_t·k_e)`) it is unstable from `a ≈ 1`: 20 Hz
-/// here (T = 50 ms, τ_mech = 34 ms). The prediction removes that delay for the model: the pole
-/// of the sampled back-EMF loop is `1 − a`, stable up to `T < 2·τ_mech`, and a gap of answers
-/// decays the torque as the voltage-driven motor's current would.
+/// stops damping: over a gap of answers the master would hold the torque of the last measured
+/// speed while the motor accelerates, and a drive that emulates the voltage motor (our emulator)
+/// adds `k_e · (ω_now − ω_stale)` of positive feedback. Evaluated at the measured speed (the mean
+/// over the last answer interval, 1.5 periods old when the torque acts), the sampled term is a
+/// loop of its own with the delay; with `a = T/τ_mech` (`τ_mech = J_m·R/(k_t·k_e)`) it is
+/// unstable from `a ≈ 1`: 20 Hz here (T = 50 ms, τ_mech = 34 ms). The prediction removes that
+/// delay for the model: the sampled loop's pole is `1 − a`, stable up to `T < 2·τ_mech`, and a
+/// gap of answers decays the torque as the voltage motor's current would.
 ///
-/// The load (gravity, the person, friction) is not in the model: the prediction's error over
-/// `n` periods is `n·T·τ_load/J_m` and ends at the next answer. At 1 kHz with fresh answers the
+/// The torques are keyed by SYNC, not by command: a drive takes the target last received before a
+/// SYNC for the period after it ([`Self::on_sync`]), so a command that comes late (none before a
+/// SYNC, two in one period) is counted in the periods the drive held it. The load (gravity, the
+/// person, friction) is not in the model: the prediction's error is `n·T·τ_load/J_m` after `n`
+/// periods without an answer and ends at the next one. At 1 kHz with fresh answers the
 /// correction is `1.5 · T/τ_mech ≈ 4 %` of the back-EMF term.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SpeedPredictor {
@@ -715,18 +717,22 @@ pub struct SpeedPredictor {
     period_over_inertia: f64,
     /// Motor turns per joint turn.
     gear_ratio: f64,
-    /// The predicted motor speed, rad/s.
-    omega_m_rad_s: f64,
-    /// The measurement the prediction started from (the answer's sample number).
-    sample: Option<u64>,
-    /// Motor torque commanded by the last two commands, N·m (`[last, the one before]`).
-    torque_nm: [f64; 2],
+    /// The motor torque of the last command, N·m (the drive takes it at the next SYNC).
+    sent_nm: f64,
+    /// The torque the drive held after each of the last SYNCs, by SYNC number mod the length.
+    held_nm: [f64; SpeedPredictor::HISTORY],
+    /// The last SYNC recorded.
+    last_sync: Option<u64>,
 }
 
 impl SpeedPredictor {
     /// Measured speed is the mean over the last answer interval: its age, in periods, when the
     /// command computed on it starts to act (half an interval + the period to the next SYNC).
     pub const MEASUREMENT_LAG_PERIODS: f64 = 1.5;
+    /// SYNCs of torque history: an answer older than that is advanced over this many periods
+    /// only. It covers the longest feedback gap any configuration allows before the daemon
+    /// faults (`daemon.feedback_timeout_cycles` ≤ 125 · 1 ms … 63 · 8 ms, 20 in production).
+    pub const HISTORY: usize = 128;
 
     /// A predictor for a motor of motor-side inertia `motor_inertia_kg_m2` at control period
     /// `period_s` (both positive and finite; [`Self::is_valid`]).
@@ -734,9 +740,9 @@ impl SpeedPredictor {
         Self {
             period_over_inertia: period_s / motor_inertia_kg_m2,
             gear_ratio,
-            omega_m_rad_s: 0.0,
-            sample: None,
-            torque_nm: [0.0; 2],
+            sent_nm: 0.0,
+            held_nm: [0.0; Self::HISTORY],
+            last_sync: None,
         }
     }
 
@@ -748,41 +754,72 @@ impl SpeedPredictor {
             && self.gear_ratio > 0.0
     }
 
-    /// The joint speed (rad/s) at which the next command's torque starts to act. `sample` is the
-    /// last answer's sample number and `measured_joint_rad_s` its speed: a new sample restarts
-    /// the prediction from it, the same sample again (no answer since) advances it by one period.
-    pub fn joint_velocity_rad_s(&mut self, sample: Option<u64>, measured_joint_rad_s: f64) -> f64 {
-        let [last, before] = self.torque_nm;
-        if sample.is_some() && sample != self.sample {
-            self.sample = sample;
-            // Half an interval of the torque before the last, then the last one's whole period.
-            self.omega_m_rad_s = self.gear_ratio * measured_joint_rad_s
-                + self.period_over_inertia
-                    * (last + (Self::MEASUREMENT_LAG_PERIODS - 1.0) * before);
-        } else {
-            self.omega_m_rad_s += self.period_over_inertia * last;
+    fn held(&self, sync: u64) -> f64 {
+        match self.last_sync {
+            Some(last) if sync <= last && last - sync < Self::HISTORY as u64 => {
+                self.held_nm[(sync % Self::HISTORY as u64) as usize]
+            }
+            _ => 0.0,
         }
-        if !self.omega_m_rad_s.is_finite() {
-            self.omega_m_rad_s = self.gear_ratio * measured_joint_rad_s;
-        }
-        self.omega_m_rad_s / self.gear_ratio
     }
 
-    /// Records the motor torque that went out with the command (0 when the drive gets none).
+    /// The joint speed (rad/s) at which the next command's torque starts to act (at the SYNC
+    /// after the last one recorded). `sample` is the SYNC number the last answer answered (its
+    /// speed the mean over the interval ending there), `measured_joint_rad_s` that speed.
+    pub fn joint_velocity_rad_s(&self, sample: Option<u64>, measured_joint_rad_s: f64) -> f64 {
+        let (Some(m), Some(now)) = (sample, self.last_sync) else {
+            return measured_joint_rad_s;
+        };
+        // Half of the interval the measurement is the mean of, then every period from its SYNC
+        // to the next one.
+        let first = m.max(now.saturating_sub(Self::HISTORY as u64 - 2));
+        let mut torque_periods =
+            (Self::MEASUREMENT_LAG_PERIODS - 1.0) * self.held(m.wrapping_sub(1));
+        for s in first..=now {
+            torque_periods += self.held(s);
+        }
+        let w = measured_joint_rad_s + self.period_over_inertia * torque_periods / self.gear_ratio;
+        if w.is_finite() {
+            w
+        } else {
+            measured_joint_rad_s
+        }
+    }
+
+    /// Records the motor torque of the command that went out (0 when the drive gets none).
     pub fn commanded(&mut self, motor_torque_nm: f64) {
-        let t = if motor_torque_nm.is_finite() {
+        self.sent_nm = if motor_torque_nm.is_finite() {
             motor_torque_nm
         } else {
             0.0
         };
-        self.torque_nm = [t, self.torque_nm[0]];
+    }
+
+    /// SYNC number `sync` went out: the drive holds the last command's torque until the next.
+    pub fn on_sync(&mut self, sync: u64) {
+        if let Some(last) = self.last_sync {
+            // SYNCs not recorded in between held the same torque.
+            for s in last.saturating_add(1)..sync.min(last.saturating_add(Self::HISTORY as u64)) {
+                self.held_nm[(s % Self::HISTORY as u64) as usize] = self.sent_nm;
+            }
+        }
+        self.held_nm[(sync % Self::HISTORY as u64) as usize] = self.sent_nm;
+        self.last_sync = Some(sync);
     }
 
     /// Forget the history (drive re-enabled, rebooted, re-referenced).
     pub fn reset(&mut self) {
-        self.omega_m_rad_s = 0.0;
-        self.sample = None;
-        self.torque_nm = [0.0; 2];
+        *self = Self::new_like(self);
+    }
+
+    const fn new_like(p: &Self) -> Self {
+        Self {
+            period_over_inertia: p.period_over_inertia,
+            gear_ratio: p.gear_ratio,
+            sent_nm: 0.0,
+            held_nm: [0.0; Self::HISTORY],
+            last_sync: None,
+        }
     }
 }
 

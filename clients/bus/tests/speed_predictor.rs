@@ -38,7 +38,9 @@ fn run(period_s: f64, periods: usize, volts: f64, lost: &[usize], predict: bool)
     let mut torque = 0.0_f64;
     let mut out = Vec::with_capacity(periods);
     for n in 0..periods {
-        // SYNC n: the drive answers its position (unless lost) and takes the command sent before.
+        // SYNC n: the drive takes the command sent before it and answers its position (unless
+        // lost).
+        p.on_sync(n as u64);
         if !lost.contains(&n) {
             // As motor-io's link: the angle difference over the cycles between the two answers.
             let joint = theta / GEAR;
@@ -121,23 +123,49 @@ fn a_gap_of_answers_decays_the_torque_as_the_voltage_motors_current_would() {
 }
 
 #[test]
-fn a_new_answer_restarts_the_prediction_from_the_measurement() {
+fn the_prediction_adds_the_torques_the_drive_held_since_the_measurement() {
     let mut p = SpeedPredictor::new(0.001, J_M, GEAR);
+    // Before any SYNC there is nothing to add.
+    assert_eq!(p.joint_velocity_rad_s(Some(0), 0.5), 0.5);
+    let per = |nm: f64| 0.001 / J_M * nm / GEAR; // joint rad/s per N·m held for a period
     p.commanded(0.01);
+    p.on_sync(1); // the drive holds 0.01 N·m over [1, 2]
     let a = p.joint_velocity_rad_s(Some(1), 0.5);
-    // 0.5 rad/s at the joint + 1.5 periods of 0.01 N·m (1 period of the last, half of the one
-    // before, which is 0 here: only one command so far) on J_m.
-    let expect = 0.5 + 0.001 / J_M * 0.01 / GEAR;
-    assert!((a - expect).abs() < 1e-12, "{a} vs {expect}");
-    p.commanded(0.01);
-    let b = p.joint_velocity_rad_s(Some(1), 0.5); // no answer since: one more period
-    assert!((b - (a + 0.001 / J_M * 0.01 / GEAR)).abs() < 1e-12);
-    p.commanded(0.0);
+    // Half of [0, 1] (nothing held) and [1, 2].
+    assert!((a - (0.5 + per(0.01))).abs() < 1e-12, "{a}");
+    p.commanded(0.02);
+    p.on_sync(2);
+    // No answer since SYNC 1: [1, 2] and [2, 3] on top of it.
+    let b = p.joint_velocity_rad_s(Some(1), 0.5);
+    assert!((b - (0.5 + per(0.03))).abs() < 1e-12, "{b}");
+    // The answer of SYNC 2: half of [1, 2], then [2, 3].
     let c = p.joint_velocity_rad_s(Some(2), -0.25);
-    let expect = -0.25 + 0.001 / J_M * (0.0 + 0.5 * 0.01) / GEAR;
-    assert!((c - expect).abs() < 1e-12, "{c} vs {expect}");
+    assert!((c - (-0.25 + per(0.5 * 0.01 + 0.02))).abs() < 1e-12, "{c}");
+    // A SYNC without a new command: the drive holds the last one again; two commands in one
+    // period: only the last counts.
+    p.on_sync(3);
+    p.commanded(0.5);
+    p.commanded(-0.04);
+    p.on_sync(4);
+    let d = p.joint_velocity_rad_s(Some(4), 0.0);
+    assert!((d - per(0.5 * 0.02 - 0.04)).abs() < 1e-12, "{d}");
+    // SYNCs not recorded (6, 7) held the same torque as the one recorded after them.
+    p.on_sync(8);
+    let e = p.joint_velocity_rad_s(Some(4), 0.0);
+    assert!((e - per(0.5 * 0.02 - 0.04 * 5.0)).abs() < 1e-12, "{e}");
+    // An answer older than the history counts the history only.
+    for s in 9..(SpeedPredictor::HISTORY as u64 + 40) {
+        p.on_sync(s);
+    }
+    let f = p.joint_velocity_rad_s(Some(1), 0.0);
+    let n = (SpeedPredictor::HISTORY - 1) as f64; // the last HISTORY - 1 SYNCs, all at -0.04
+    assert!(
+        (f - per(-0.04 * n)).abs() < 1e-9,
+        "{f} vs {}",
+        per(-0.04 * n)
+    );
     p.reset();
-    assert_eq!(p.joint_velocity_rad_s(None, 0.0), 0.0);
+    assert_eq!(p.joint_velocity_rad_s(Some(1), 0.25), 0.25);
     assert!(!SpeedPredictor::new(0.0, J_M, GEAR).is_valid());
     assert!(!SpeedPredictor::new(0.001, f64::NAN, GEAR).is_valid());
 }

@@ -1074,6 +1074,11 @@ impl<P: CanPort> MotorBackend for Cia402Backend<P> {
             }
         }
         self.syncs += 1;
+        for bus in &mut self.buses {
+            for node in &mut bus.nodes {
+                node.speed.on_sync(self.syncs);
+            }
+        }
         self.judged = false;
         self.sync_ns = now_ns;
         self.sync_cycle = self.last_sent_cycle;

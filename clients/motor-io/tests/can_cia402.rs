@@ -324,7 +324,8 @@ fn enable_torque_then_disable_and_quick_stop() {
     // +V → the target torque the plant's model gives at the speed predicted from the measured
     // one and the torques sent since (PROTOCOL §9.5; the drives answer every SYNC here, so each
     // command sees a new answer). `predicted` mirrors the backend's predictor from the RPDOs on
-    // the wire; it has their whole history after two commands.
+    // the wire (one SYNC per cycle, the SYNCs numbered by cycle here); it has their whole
+    // history after two commands.
     let p = config().plant;
     let scale = b.scale(0).unwrap();
     let mut predicted = SpeedPredictor::new(
@@ -336,12 +337,13 @@ fn enable_torque_then_disable_and_quick_stop() {
     let mut s = None;
     for c in 9..200 {
         let st = step_with(&mut b, &command(c, Some(MotorDrive::voltage(v))));
-        let w = predicted.joint_velocity_rad_s(Some(c), prev_velocity);
+        let w = predicted.joint_velocity_rad_s(Some(c - 1), prev_velocity);
         let current_a = (v - p.ke_v_s_per_rad() * p.gear_ratio * w) / p.resistance_ohm;
         let expected =
             (p.ct_nm_per_a() * current_a * 1e6 / f64::from(scale.rated_torque_mnm)).round();
         let sent = last_rpdo(&mut b);
         predicted.commanded(scale.torque_nm(sent.torque_permille[0]));
+        predicted.on_sync(c);
         assert_eq!(sent.controlword, Controlword::CMD_ENABLE_OPERATION);
         assert!(
             c < 11 || (f64::from(sent.torque_permille[0]) - expected).abs() <= 1.0,
