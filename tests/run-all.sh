@@ -51,6 +51,8 @@ if [[ -x tests/vm/run-vm-test.sh ]]; then
         # 900 s: the motion part and six fault cases (qemu 603 s of them on the idle machine, 2026-12-17) (tests/vm/README.md); the payload keeps 150 s
         # of its time-out for sending the results, so a slow guest fails with results, not a hang.
         HIPREHAB_VM_OUT=out/vm-cia402 HIPREHAB_BIN_DIR=target/release HIPREHAB_VM_CONFIG_DIR=tests/vm/stack-config HIPREHAB_VM_TIMEOUT=900 HIPREHAB_VM_APPEND="noirqdebug hiprehab.backend=can_cia402" tests/vm/run-vm-test.sh stack
+        step "PREEMPT_RT VM, both legs with CiA 402 drives, one bus each (vcan0 nodes 1-3, vcan1 nodes 4-6; the guest at 125 Hz, BENCHMARKS.md §4)"
+        HIPREHAB_VM_OUT=out/vm-cia402-2legs HIPREHAB_BIN_DIR=target/release HIPREHAB_VM_CONFIG_DIR=tests/vm/stack-config HIPREHAB_VM_TIMEOUT=420 HIPREHAB_VM_APPEND="noirqdebug hiprehab.backend=can_cia402 hiprehab.legs=2" tests/vm/run-vm-test.sh stack
     else
         tests/vm/run-vm-test.sh smoke
     fi

@@ -299,8 +299,16 @@ def check_run(out, case, want, cpd):
             if len(s) < 8:
                 fail(case, f"node {node}: only {len(s)} TPDO1 after the latch")
                 continue
-            if any(sw & 0x6F == 0x27 for _, sw, _ in s[2:]):
-                fail(case, f"node {node} still reports Operation enabled after the latch")
+            # The drives take the first 'off' RPDO at the SYNC after it: every answer to a later
+            # SYNC must have left Operation enabled. (Counting answers after the last enabled RPDO
+            # instead failed under TCG when an older SYNC's answers came in late: 2026-12-18.)
+            d = after[0][0]
+            syncs = [i for i, cob, _ in bus if cob == 0x080 and i > d][:2]
+            if len(syncs) < 2:
+                fail(case, "fewer than two SYNCs after the first RPDO that commands the drives off")
+                continue
+            if any(sw & 0x6F == 0x27 for i, sw, _ in s if i > syncs[1]):
+                fail(case, f"node {node} still reports Operation enabled a SYNC after the master commanded it off")
             msg = still([p / cpd for i, _, p in s if i < mk[4]], case, f"wire node {node} position")
             if msg:
                 fail(case, msg)

@@ -21,7 +21,9 @@ file adds is what a drive's firmware adds on top of a CANopen stack:
   filled through its mapping — nothing here knows which objects motor-io maps.
 * The CiA 402 power state machine driven by the controlword of the RPDO; cyclic synchronous
   torque on a motor + load model of its own (motor-side inertia and viscous damping, torque =
-  target torque 0x6071 · rated torque 0x6076, only in Operation enabled, clamped to 0x6072).
+  target torque 0x6071 · rated torque 0x6076, only in Operation enabled, clamped to 0x6072),
+  latched at each SYNC for the period that follows (until 2026-12-18 the model ran the interval
+  before a SYNC on the target received during it: a drive a period ahead of any real one).
 * On every SYNC each TPDO whose transmission type divides the SYNC count (type 1 every SYNC).
 * Deadline monitoring of the RPDO (`0x1400:05`) and the heartbeat consumer (`0x1016:01`) while in
   Operation enabled, acting per `0x6007` (1: fault, EMCY 0x8250 / 0x8130).
@@ -361,27 +363,34 @@ class Drive:
         return self.stored(0x6076, 0, self.node.object_dictionary[0x6076].default) / 1000.0
 
     def update_model(self, now):
+        """Called at each SYNC: runs the motor over the interval since the last SYNC on the torque
+        latched then, and latches the target received since for the interval that starts now
+        (CiA 402 cyclic synchronous modes: a synchronous RPDO's target takes effect at the SYNC
+        after it, for the period that follows; the position answered is the one at this SYNC)."""
         dt = min(max(now - self.last_model_t, 0.0), 0.05)
         self.last_model_t = now
         rated = self.rated_torque_nm()
         if self.state == "operation_enabled" and self.stored(0x6060, 0, 0) == CST:
-            limit = self.stored(0x6072, 0, self.node.object_dictionary[0x6072].default)
-            permille = max(-limit, min(limit, self.stored(0x6071, 0, 0)))
-            tau = permille * rated / 1000.0
+            tau = self.torque_nm                 # latched at the last SYNC
         elif self.state == "quick_stop_active":
             tau = -QUICK_STOP_NM_S * self.omega
             if abs(self.omega) < STILL_RAD_S:
                 self.set_state("switch_on_disabled", "quick stop: motor still")
                 tau = 0.0
         else:
-            tau = 0.0
+            tau = 0.0                            # disabled: the torque is off at once
         # J ω' = τ − b ω, exact over dt
         w_inf = tau / DAMPING_NM_S
         a = math.exp(-DAMPING_NM_S * dt / INERTIA_KG_M2)
         w0 = self.omega
         self.omega = w_inf + (w0 - w_inf) * a
         self.theta += w_inf * dt + (w0 - w_inf) * (1 - a) * INERTIA_KG_M2 / DAMPING_NM_S
-        self.torque_nm = tau
+        if self.state == "operation_enabled" and self.stored(0x6060, 0, 0) == CST:
+            limit = self.stored(0x6072, 0, self.node.object_dictionary[0x6072].default)
+            permille = max(-limit, min(limit, self.stored(0x6071, 0, 0)))
+            self.torque_nm = permille * rated / 1000.0
+        else:
+            self.torque_nm = tau
 
 
 def attach(network, nodes, eds, log):
