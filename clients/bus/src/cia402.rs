@@ -757,7 +757,7 @@ impl SpeedPredictor {
     fn held(&self, sync: u64) -> f64 {
         match self.last_sync {
             Some(last) if sync <= last && last - sync < Self::HISTORY as u64 => {
-                self.held_nm[(sync % Self::HISTORY as u64) as usize]
+                self.held_nm.get(Self::slot(sync)).copied().unwrap_or(0.0)
             }
             _ => 0.0,
         }
@@ -800,11 +800,23 @@ impl SpeedPredictor {
         if let Some(last) = self.last_sync {
             // SYNCs not recorded in between held the same torque.
             for s in last.saturating_add(1)..sync.min(last.saturating_add(Self::HISTORY as u64)) {
-                self.held_nm[(s % Self::HISTORY as u64) as usize] = self.sent_nm;
+                self.hold(s);
             }
         }
-        self.held_nm[(sync % Self::HISTORY as u64) as usize] = self.sent_nm;
+        self.hold(sync);
         self.last_sync = Some(sync);
+    }
+
+    /// The history slot of SYNC `sync`.
+    const fn slot(sync: u64) -> usize {
+        (sync % Self::HISTORY as u64) as usize
+    }
+
+    /// SYNC `sync` holds the last command's torque.
+    fn hold(&mut self, sync: u64) {
+        if let Some(h) = self.held_nm.get_mut(Self::slot(sync)) {
+            *h = self.sent_nm;
+        }
     }
 
     /// Forget the history (drive re-enabled, rebooted, re-referenced).
