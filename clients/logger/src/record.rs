@@ -906,20 +906,8 @@ pub fn csv_lines(
     text: &str,
     comment: Option<char>,
 ) -> impl Iterator<Item = (usize, anyhow::Result<Vec<String>>)> + '_ {
-    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-    let lines = text.lines().enumerate().map(|(n, l)| (n + 1, l.trim()));
-    let kept =
-        lines.filter(move |(_, l)| !l.is_empty() && comment.is_none_or(|c| !l.starts_with(c)));
-    kept.map(|(n, line)| {
-        let mut r = csv::ReaderBuilder::new()
-            .has_headers(false)
-            .flexible(true)
-            .trim(csv::Trim::All)
-            .from_reader(line.as_bytes());
-        let rec = r.records().next().expect("a non-blank line is a record");
-        let fields = rec.map(|r| r.iter().map(str::to_owned).collect());
-        (n, fields.with_context(|| format!("line {n}")))
-    })
+    hiprehab_core::csv_text::lines(text, comment)
+        .map(|(n, fields)| (n, fields.with_context(|| format!("line {n}"))))
 }
 
 /// Parses a CSV file written with [`csv_header`]/[`csv_row`] back into telemetry samples

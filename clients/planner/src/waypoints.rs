@@ -105,20 +105,17 @@ pub fn parse_csv(text: &str, origin: &str) -> Result<Vec<Waypoint>, WaypointErro
     };
     let mut rows: Vec<Waypoint> = Vec::new();
     let mut header_seen = false;
-    for (i, raw) in text.lines().enumerate() {
-        let line = i + 1;
-        let content = raw.trim();
-        if content.is_empty() || content.starts_with('#') {
-            continue;
-        }
-        let fields: Vec<&str> = content.split(',').map(str::trim).collect();
+    // One record per line through the csv crate: a spreadsheet's BOM and quoted header pass.
+    for (line, fields) in hiprehab_core::csv_text::lines(text, Some('#')) {
+        let fields = fields.map_err(|e| err(line, format!("not CSV: {e}")))?;
         if !header_seen {
             if fields != CSV_HEADER {
                 return Err(err(
                     line,
                     format!(
-                        "expected the header `{}`, found `{content}`",
-                        CSV_HEADER.join(",")
+                        "expected the header `{}`, found `{}`",
+                        CSV_HEADER.join(","),
+                        fields.join(",")
                     ),
                 ));
             }
@@ -371,6 +368,22 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn a_spreadsheets_file_with_a_bom_quotes_and_crlf_reads_the_same() {
+        let excel = "\u{feff}\"t_s\",\"alpha_deg\",\"beta_deg\",\"gamma_deg\"\r\n0,0,0,0\r\n\"1.0\", 20, 0, 0\r\n2.5, 20, -10, 5\r\n4.0,0,0,0\r\n";
+        let a = Waypoints::from_csv_str(CSV, "t.csv", Interp::MinJerk).unwrap();
+        let b = Waypoints::from_csv_str(excel, "excel.csv", Interp::MinJerk).unwrap();
+        assert_eq!(a.times_s(), b.times_s());
+        assert_eq!(a.poses_rad(), b.poses_rad());
+        // A line that is not CSV (an unclosed quote) names its line.
+        let bad = "t_s,alpha_deg,beta_deg,gamma_deg\n0,0,0,0\n\"1.0, 20, 0, 0\n";
+        let e = Waypoints::from_csv_str(bad, "bad.csv", Interp::MinJerk).unwrap_err();
+        assert!(
+            e.to_string().contains("bad.csv") && e.to_string().contains('3'),
+            "{e}"
+        );
     }
 
     #[test]

@@ -17,6 +17,7 @@
 pub mod analysis;
 pub mod config;
 pub mod controller;
+pub mod csv_text;
 pub mod drive;
 pub mod fuzzy;
 pub mod gravity;
