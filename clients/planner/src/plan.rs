@@ -71,7 +71,7 @@ pub struct Segment {
     content: Content,
 }
 
-/// Poses of both leg slots (index [`LEG_RIGHT`], [`LEG_LEFT`]); only configured legs are
+/// Poses of both leg slots (index [`hiprehab_shm::LEG_RIGHT`], [`hiprehab_shm::LEG_LEFT`]); only configured legs are
 /// meaningful, the others are at rest at zero.
 pub type LegSamples = [PoseSample; MAX_LEGS];
 
