@@ -299,16 +299,21 @@ def check_run(out, case, want, cpd):
             if len(s) < 8:
                 fail(case, f"node {node}: only {len(s)} TPDO1 after the latch")
                 continue
-            # The drives take the first 'off' RPDO at the SYNC after it: every answer to a later
-            # SYNC must have left Operation enabled. (Counting answers after the last enabled RPDO
-            # instead failed under TCG when an older SYNC's answers came in late: 2026-12-18.)
+            # The drives take the first 'off' RPDO at the SYNC after it. Answers carry no SYNC
+            # number and under TCG those of several SYNCs come in a burst (2026-12-18: three
+            # SYNCs' answers after the third), so: Operation enabled only before the node's first
+            # other state, that state reached within five SYNCs of the first 'off' RPDO, and never
+            # Operation enabled again.
             d = after[0][0]
-            syncs = [i for i, cob, _ in bus if cob == 0x080 and i > d][:2]
-            if len(syncs) < 2:
-                fail(case, "fewer than two SYNCs after the first RPDO that commands the drives off")
+            syncs = [i for i, cob, _ in bus if cob == 0x080 and i > d]
+            if len(syncs) < 6:
+                fail(case, "fewer than six SYNCs after the first RPDO that commands the drives off")
                 continue
-            if any(sw & 0x6F == 0x27 for i, sw, _ in s if i > syncs[1]):
-                fail(case, f"node {node} still reports Operation enabled a SYNC after the master commanded it off")
+            left = next((i for i, sw, _ in s if sw & 0x6F != 0x27), None)
+            if left is None or left > syncs[5]:
+                fail(case, f"node {node} still reports Operation enabled five SYNCs after the master commanded it off")
+            elif any(sw & 0x6F == 0x27 for i, sw, _ in s if i > left):
+                fail(case, f"node {node} reports Operation enabled again after leaving it")
             msg = still([p / cpd for i, _, p in s if i < mk[4]], case, f"wire node {node} position")
             if msg:
                 fail(case, msg)
