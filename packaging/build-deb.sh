@@ -16,7 +16,7 @@ TOP=$(cd "$HERE/.." && pwd)
 BIN_DIR=${HIPREHAB_BIN_DIR:-$TOP/target/release}
 OUT=${1:-$TOP/out/deb}
 # the binaries, one list (systemd/verify.sh has the same names: the programs the units may run)
-BINARIES="hiprehabd hiprehab-motor-io hiprehab-emulator hiprehab-logger hiprehab-planner hiprehab"
+BINARIES="hiprehabd hiprehab-motor-io hiprehab-emulator hiprehab-logger hiprehab-planner hiprehab-bridge hiprehab"
 die() { echo "build-deb: FAIL: $*" >&2; exit 1; }
 for t in dpkg-deb dpkg-shlibdeps strip gzip; do
     command -v "$t" >/dev/null || die "$t not found (apt-get install dpkg-dev binutils)"
@@ -53,6 +53,7 @@ install -m 644 "$TOP"/systemd/bench/* "$P/usr/share/hiprehab/bench/"
 
 # the configuration (conffile) and the example sessions
 install -m 644 "$TOP/config/hiprehab.toml" "$P/etc/hiprehab/hiprehab.toml"
+install -m 644 "$TOP/config/bridge.toml" "$P/etc/hiprehab/bridge.toml"
 install -m 644 "$TOP"/config/sessions/*.toml "$DOC/examples/sessions/"
 
 # docs (every unit's Documentation= points here)

@@ -20,7 +20,7 @@ HERE=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 MAX_EXPOSURE=${HIPREHAB_VERIFY_MAX_EXPOSURE:-3.0}
 CACHE=${HIPREHAB_VERIFY_CACHE:-/var/cache/hiprehab-verify}
 # what the package installs to /usr/bin (units may reference only these)
-BINARIES="hiprehabd hiprehab-motor-io hiprehab-emulator hiprehab-logger hiprehab-planner hiprehab"
+BINARIES="hiprehabd hiprehab-motor-io hiprehab-emulator hiprehab-logger hiprehab-planner hiprehab-bridge hiprehab"
 
 fails=0
 ok()   { printf 'verify: ok   %s\n' "$*"; }
