@@ -11,9 +11,12 @@
 //! Every MCAP part is self-contained: profile empty, zstd-compressed chunks, the schema
 //! `hiprehab.v1.Telemetry` (`jsonschema`) and channel [`TELEMETRY_TOPIC`] (`json`), the events
 //! channel [`EVENTS_TOPIC`], and a metadata record `hiprehab` (logger and protocol version,
-//! session, part, wall-clock and CLOCK_MONOTONIC at start, so monotonic log times can be mapped
-//! to UTC). Message `log_time` and `publish_time` are the sample's `timestamp_ns`
-//! (CLOCK_MONOTONIC, as every timestamp of the protocol), `sequence` is the cycle (mod 2³²).
+//! session, part, wall-clock and CLOCK_MONOTONIC at start, `log_time_offset_ns`). Message
+//! `log_time` and `publish_time` are Unix-epoch ns, as MCAP and Foxglove tools expect: the
+//! sample's `timestamp_ns` (CLOCK_MONOTONIC, as every timestamp of the protocol, kept as it is in
+//! the message) mapped by the session's [`EpochClock`], whose offset is `log_time_offset_ns`;
+//! `sequence` is the cycle (mod 2³²). The bridge's Foxglove view stamps its messages with the
+//! same mapping.
 //! The writer finishes a chunk at least every second of data so a crash loses at most about a
 //! second; the readers here accept a part without its summary section (a crashed logger).
 
@@ -175,9 +178,38 @@ struct Part {
     info: PartInfo,
 }
 
+/// The one mapping from CLOCK_MONOTONIC (every timestamp of the protocol) to Unix-epoch ns, the
+/// time base MCAP and Foxglove tools expect of `log_time`: the offset CLOCK_REALTIME −
+/// CLOCK_MONOTONIC, taken once, so the times of one recording or one live view stay as
+/// monotonic as the clock they come from when the wall clock is stepped later (NTP).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EpochClock {
+    /// CLOCK_REALTIME − CLOCK_MONOTONIC, ns (the metadata's `log_time_offset_ns`).
+    pub offset_ns: i64,
+}
+
+impl EpochClock {
+    /// The offset now ([`clock_pair`]).
+    pub fn now() -> Self {
+        let (unix_ns, monotonic_ns) = clock_pair();
+        let offset = unix_ns as i128 - i128::from(monotonic_ns);
+        EpochClock {
+            offset_ns: offset.clamp(i64::MIN.into(), i64::MAX.into()) as i64,
+        }
+    }
+
+    /// Unix-epoch ns of a CLOCK_MONOTONIC timestamp (0 for one before the epoch: an unset clock).
+    pub fn epoch_ns(self, monotonic_ns: u64) -> u64 {
+        let t = i128::from(monotonic_ns) + i128::from(self.offset_ns);
+        t.clamp(0, u64::MAX.into()) as u64
+    }
+}
+
 /// Writes a session: MCAP parts (and CSV), rotating.
 pub struct LogWriter {
     opts: LogOptions,
+    /// The session's `log_time` mapping, taken when the session is created.
+    epoch: EpochClock,
     session: PathBuf,
     part_index: usize,
     current: Option<Part>,
@@ -244,6 +276,7 @@ impl LogWriter {
         let session = free_session(&opts.out_dir, stem);
         Ok(LogWriter {
             opts,
+            epoch: EpochClock::now(),
             session,
             part_index: 0,
             current: None,
@@ -414,6 +447,10 @@ impl LogWriter {
         md.insert("part_opened_utc".into(), utc_rfc3339(unix_ns));
         md.insert("part_opened_unix_ns".into(), unix_ns.to_string());
         md.insert("part_opened_monotonic_ns".into(), mono_ns.to_string());
+        md.insert(
+            "log_time_offset_ns".into(),
+            self.epoch.offset_ns.to_string(),
+        );
         md.insert("leg_mask".into(), leg_mask.to_string());
         mcap.write_metadata(&mcap::records::Metadata {
             name: "hiprehab".into(),
@@ -556,13 +593,14 @@ impl LogWriter {
         let flush_ns = self.opts.flush_ns;
         let json = std::mem::take(&mut self.json);
         let mut csv = std::mem::take(&mut self.csv);
+        let log_time = self.epoch.epoch_ns(t.timestamp_ns);
         let p = self.part_for(t)?;
         p.mcap.write_to_known_channel(
             &mcap::records::MessageHeader {
                 channel_id: p.telemetry_channel,
                 sequence: t.cycle as u32,
-                log_time: t.timestamp_ns,
-                publish_time: t.timestamp_ns,
+                log_time,
+                publish_time: log_time,
             },
             &json,
         )?;
@@ -598,6 +636,7 @@ impl LogWriter {
             let p = self.open_part(hiprehab_shm::DEFAULT_LEG_MASK)?;
             self.current = Some(p);
         }
+        let log_time = self.epoch.epoch_ns(ev.timestamp_ns);
         let p = self.current.as_mut().expect("part");
         let data = serde_json::to_vec(ev)?;
         p.events_seq += 1;
@@ -605,8 +644,8 @@ impl LogWriter {
             &mcap::records::MessageHeader {
                 channel_id: p.events_channel,
                 sequence: p.events_seq,
-                log_time: ev.timestamp_ns,
-                publish_time: ev.timestamp_ns,
+                log_time,
+                publish_time: log_time,
             },
             &data,
         )?;
@@ -1003,6 +1042,59 @@ mod tests {
         let (back, _) = read_mcap_samples(&path).unwrap();
         assert!(back.len() >= 2800, "{} of 3000 recovered", back.len());
         assert_same(&back, &samples[..back.len()]);
+    }
+
+    /// `(log_time, publish_time, message)` of every telemetry message of an MCAP file.
+    fn raw_telemetry(path: &Path) -> Vec<(u64, u64, Vec<u8>)> {
+        let data = std::fs::read(path).unwrap();
+        mcap::MessageStream::new(&data)
+            .unwrap()
+            .map(Result::unwrap)
+            .filter(|m| m.channel.topic == TELEMETRY_TOPIC)
+            .map(|m| (m.log_time, m.publish_time, m.data.into_owned()))
+            .collect()
+    }
+
+    #[test]
+    fn log_time_is_epoch_ns_and_timestamp_ns_stays_monotonic() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = LogWriter::create(LogOptions::new(dir.path()), "E").unwrap();
+        let epoch = w.epoch;
+        let mut t = Telemetry::default();
+        for c in 1..=50 {
+            t.cycle = c;
+            t.timestamp_ns = hiprehab_shm::now_ns();
+            w.write(&t).unwrap();
+        }
+        let parts = w.finish().unwrap();
+        let (unix_now, mono_now) = clock_pair();
+        let raw = raw_telemetry(&parts[0].mcap);
+        assert_eq!(raw.len(), 50);
+        let mut last = 0;
+        for (log_time, publish_time, data) in raw {
+            let back = decode_json(&data).unwrap();
+            assert_eq!(log_time, publish_time);
+            assert_eq!(log_time, epoch.epoch_ns(back.timestamp_ns));
+            // log_time: the wall clock, within seconds
+            let age_s = (unix_now as f64 - log_time as f64) / 1e9;
+            assert!((0.0..5.0).contains(&age_s), "log_time {age_s} s from now");
+            // timestamp_ns: CLOCK_MONOTONIC, as written
+            let age_s = (mono_now as f64 - back.timestamp_ns as f64) / 1e9;
+            assert!(
+                (0.0..5.0).contains(&age_s),
+                "timestamp_ns {age_s} s from now"
+            );
+            assert!(back.timestamp_ns >= last);
+            last = back.timestamp_ns;
+        }
+        let (_, stats) = read_mcap_events(&parts[0].mcap).unwrap();
+        assert_eq!(
+            stats.metadata["log_time_offset_ns"],
+            epoch.offset_ns.to_string()
+        );
+        // an unset clock (offset below -timestamp) maps to the epoch, never wraps
+        let unset = EpochClock { offset_ns: -10 };
+        assert_eq!((unset.epoch_ns(3), unset.epoch_ns(13)), (0, 3));
     }
 
     #[test]

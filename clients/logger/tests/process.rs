@@ -1,7 +1,8 @@
 //! The real `hiprehab-logger` binary against telemetry published from the test in an isolated
 //! iceoryx2 domain (`TestDomain`), paced at 1 kHz with the daemon's QoS and the telemetry event:
 //!
-//! * completeness: 12 000 cycles (12 s) → the MCAP holds every cycle, no gap;
+//! * completeness: 12 000 cycles (12 s) → the MCAP holds every cycle, no gap; its `log_time`s
+//!   are Unix-epoch ns of the recording's time, its `timestamp_ns` CLOCK_MONOTONIC;
 //! * a slow disk (`--test-slow-writer-ms`) loses nothing while the queue holds;
 //! * a queue overflow is detected, attributed and reported as gaps, never silent;
 //! * headroom: 3 kHz (three times the control rate) is still recorded completely;
@@ -18,7 +19,10 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use hiprehab_log::mcap_io::{read_mcap_samples, session_parts, LogEvent};
+use hiprehab_log::mcap_io::{
+    clock_pair, read_mcap_events, read_mcap_samples, session_parts, LogEvent,
+};
+use hiprehab_log::record::{decode_json, TELEMETRY_TOPIC};
 use hiprehab_log::summary::Summary;
 use hiprehab_shm::iceoryx2::prelude::*;
 use hiprehab_shm::testing::TestDomain;
@@ -219,6 +223,43 @@ fn logged_cycles(parts: &[PathBuf]) -> (Vec<u64>, Vec<LogEvent>) {
     (cycles, events)
 }
 
+/// Every telemetry message of `parts` was stamped between `from` and `to` (`clock_pair`s): its
+/// `log_time` (= `publish_time`) on the wall clock in Unix-epoch ns, its JSON `timestamp_ns` on
+/// CLOCK_MONOTONIC, the two the part's `log_time_offset_ns` apart.
+fn assert_epoch_log_times(parts: &[PathBuf], from: (u128, u64), to: (u128, u64)) {
+    for p in parts {
+        let (_, stats) = read_mcap_events(p).unwrap();
+        let offset: i128 = stats.metadata["log_time_offset_ns"].parse().unwrap();
+        let data = std::fs::read(p).unwrap();
+        let mut n = 0;
+        for m in mcap::MessageStream::new(&data).unwrap() {
+            let m = m.unwrap();
+            if m.channel.topic != TELEMETRY_TOPIC {
+                continue;
+            }
+            let t = decode_json(&m.data).unwrap();
+            assert_eq!(m.log_time, m.publish_time);
+            assert_eq!(i128::from(m.log_time), i128::from(t.timestamp_ns) + offset);
+            // a clock step during the test moves the wall clock, not the recording: 1 s slack
+            let slack = 1_000_000_000;
+            assert!(
+                (from.0.saturating_sub(slack)..=to.0 + slack).contains(&u128::from(m.log_time)),
+                "{}: log_time {} outside the test's wall-clock time {from:?}..{to:?}",
+                p.display(),
+                m.log_time
+            );
+            assert!(
+                (from.1..=to.1).contains(&t.timestamp_ns),
+                "{}: timestamp_ns {} is not the test's CLOCK_MONOTONIC {from:?}..{to:?}",
+                p.display(),
+                t.timestamp_ns
+            );
+            n += 1;
+        }
+        assert!(n > 0, "{}: no telemetry", p.display());
+    }
+}
+
 #[test]
 fn every_cycle_of_12000_at_1khz_is_logged() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -228,7 +269,9 @@ fn every_cycle_of_12000_at_1khz_is_logged() {
     let mut logger = Logger::start(&domain, tmp.path(), &["--csv", "--rotate-s", "5"]);
     daemon.wait_for_logger(&mut logger);
     let n = 12_000;
+    let from = clock_pair();
     let rate = daemon.publish(n, 1000.0);
+    let to = clock_pair();
     std::thread::sleep(Duration::from_millis(200));
     let (summary, parts, stderr) = logger.stop(Duration::from_secs(20));
     let l = summary.logger.as_ref().unwrap();
@@ -261,6 +304,7 @@ fn every_cycle_of_12000_at_1khz_is_logged() {
     for p in &parts {
         assert!(p.with_extension("csv").exists());
     }
+    assert_epoch_log_times(&parts, from, to);
     // the summary found the exercise: one flexion segment of two 1-s periods
     assert_eq!(a.segments.len(), 1, "{:?}", a.segments);
     let s = &a.segments[0];
