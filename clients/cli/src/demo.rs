@@ -55,6 +55,9 @@ pub struct DemoOptions {
     /// The patient's leg weighs on the motors: the emulator loads them with the leg's gravity
     /// and the daemon's feed-forward models it (`[gravity]` of the config, switched on).
     pub gravity: bool,
+    /// Bare stack only: also run `hiprehab-bridge` with this configuration (docs/BRIDGE.md:
+    /// the operator console, the Foxglove live view, Zenoh), in the stack's domain.
+    pub bridge: Option<PathBuf>,
 }
 
 /// The session the demo runs.
@@ -292,8 +295,9 @@ struct Procs {
 }
 
 /// Stop order and patience: motion source first, the motor side last.
-const STOP_ORDER: [(&str, Duration); 5] = [
+const STOP_ORDER: [(&str, Duration); 6] = [
     ("planner", Duration::from_secs(3)),
+    ("bridge", Duration::from_secs(5)),
     ("logger", Duration::from_secs(20)),
     ("hiprehabd", Duration::from_secs(10)),
     ("motor-io", Duration::from_secs(5)),
@@ -534,7 +538,7 @@ pub fn run(opts: DemoOptions) -> Result<()> {
         .parent()
         .map(Path::to_path_buf)
         .context("binary directory")?;
-    build_siblings_under_cargo(&bin_dir)?;
+    build_siblings_under_cargo(&bin_dir, opts.bridge.is_some())?;
     // A private iceoryx2 domain: a production stack on the same machine is never touched.
     let domain = Domain::new(tag)?;
     println!(
@@ -596,11 +600,14 @@ const STACK_BINS: [&str; 5] = [
     "hiprehab-planner",
 ];
 
+/// The bridge's binary (`hiprehab stack --bridge`).
+const BRIDGE_BIN: &str = "hiprehab-bridge";
+
 /// Under `cargo run` (README's main command), `cargo` built only this binary: build the stack's
 /// other binaries with the same profile first, so a fresh clone works and a changed
 /// tree never runs stale processes. Outside cargo (an installed stack) nothing is built; missing
 /// binaries are reported when they are started.
-fn build_siblings_under_cargo(bin_dir: &Path) -> Result<()> {
+fn build_siblings_under_cargo(bin_dir: &Path, with_bridge: bool) -> Result<()> {
     let Some(cargo) = std::env::var_os("CARGO") else {
         return Ok(());
     };
@@ -617,6 +624,11 @@ fn build_siblings_under_cargo(bin_dir: &Path) -> Result<()> {
     cmd.args(["build", "--bins", "-p", "hiprehab-cli"]);
     for b in STACK_BINS {
         cmd.args(["-p", b]);
+    }
+    // only when asked for: the bridge's Zenoh and HTTP stacks are the largest build of the
+    // workspace, and the demo does not need them
+    if with_bridge {
+        cmd.args(["-p", BRIDGE_BIN]);
     }
     match profile {
         "release" => {
@@ -750,6 +762,18 @@ fn run_stack(
     // No enable after a Ctrl-C during the start-up.
     check_signal()?;
     let Some(session) = session else {
+        if let Some(bridge_cfg) = &opts.bridge {
+            procs.spawn(
+                "bridge",
+                BRIDGE_BIN,
+                &["--config".into(), bridge_cfg.display().to_string()],
+            )?;
+            wait_until("the bridge", Duration::from_secs(10), || {
+                running(&mut procs, "bridge")?;
+                Ok(procs.log("bridge").contains("hiprehab-bridge: running"))
+            })
+            .map_err(|e| with_log(e, "bridge", &procs))?;
+        }
         return bare_stack(procs, opts, cfg, out, &logs, domain);
     };
     let r = request(ControlCommand::Enable)?;
@@ -910,6 +934,12 @@ fn bare_stack(
     );
     println!("    cargo run -p hiprehab-planner --example external_planner -- --config {c}");
     println!("    python3 clients/python/examples/custom_planner.py --config {c}");
+    if let Some(bridge_cfg) = &opts.bridge {
+        println!("  the bridge runs with {}:", bridge_cfg.display());
+        for line in bridge_addresses(bridge_cfg) {
+            println!("    {line}");
+        }
+    }
     let started = Instant::now();
     let watched: Vec<&'static str> = procs.list.iter().map(|p| p.name).collect();
     let mut shown: Option<(Option<State>, hiprehab_shm::FaultBits)> = None;
@@ -952,6 +982,46 @@ fn bare_stack(
     }
     finish(procs, started, "stack stopped", "", out, logs)?;
     outcome
+}
+
+/// What a newcomer opens: the enabled listeners of a bridge configuration (its own defaults
+/// when a key is absent are the bridge's; only what the file says is shown).
+fn bridge_addresses(path: &Path) -> Vec<String> {
+    let Ok(v) = std::fs::read_to_string(path)
+        .map_err(|e| e.to_string())
+        .and_then(|t| t.parse::<toml::Table>().map_err(|e| e.to_string()))
+    else {
+        return vec![];
+    };
+    let on = |s: &str| {
+        v.get(s)
+            .and_then(|t| t.get("enabled"))
+            .and_then(|e| e.as_bool())
+            == Some(true)
+    };
+    let at = |s: &str| {
+        v.get(s)
+            .and_then(|t| t.get("listen"))
+            .and_then(|l| l.as_str())
+            .map(str::to_string)
+    };
+    let mut out = vec![];
+    if on("console") {
+        if let Some(a) = at("console") {
+            out.push(format!("operator console: http://{a}/"));
+        }
+    }
+    if on("foxglove") {
+        if let Some(a) = at("foxglove") {
+            out.push(format!(
+                "Foxglove live view: ws://{a} (layout config/foxglove/hiprehab.layout.json)"
+            ));
+        }
+    }
+    if on("zenoh") {
+        out.push("Zenoh: see [zenoh] in the file".into());
+    }
+    out
 }
 
 /// Disables the daemon, stops every process and prints the summary: final state and counters,

@@ -134,6 +134,10 @@ struct StackArgs {
     /// Enable the daemon once it has motor feedback (otherwise: `hiprehab enable` in the domain).
     #[arg(long)]
     enable: bool,
+    /// Also run hiprehab-bridge with this configuration, in the stack's domain: the operator
+    /// console, the Foxglove live view, Zenoh (docs/BRIDGE.md; e.g. config/bridge.toml).
+    #[arg(long, value_name = "FILE")]
+    bridge: Option<PathBuf>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -402,6 +406,7 @@ fn run(cli: Cli) -> Result<()> {
             out: a.out.clone(),
             backend: a.backend.clone(),
             gravity: a.gravity,
+            bridge: None,
         });
     }
     if let Cmd::Stack(a) = &cli.cmd {
@@ -412,6 +417,7 @@ fn run(cli: Cli) -> Result<()> {
             out: a.out.clone(),
             backend: a.backend.clone(),
             gravity: a.gravity,
+            bridge: a.bridge.clone(),
         });
     }
     if let Cmd::Bench(a) = &cli.cmd {
