@@ -88,6 +88,57 @@ pub fn estop_socket(config: &Config) -> PathBuf {
     in_root(config, ESTOP_SOCKET_NAME)
 }
 
+/// Why a datagram did not reach motor-io's E-stop socket ([`send`]).
+#[derive(Debug)]
+pub struct SendError {
+    /// The socket.
+    pub path: PathBuf,
+    /// What the kernel said.
+    pub source: std::io::Error,
+}
+
+impl std::fmt::Display for SendError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let hint = match self.source.kind() {
+            std::io::ErrorKind::NotFound => " (is hiprehab-motor-io running?)",
+            std::io::ErrorKind::ConnectionRefused => " (a stale socket: motor-io is not running)",
+            std::io::ErrorKind::PermissionDenied => {
+                " (only the service user and members of its group may use it)"
+            }
+            std::io::ErrorKind::WouldBlock => " (its queue is full: motor-io is not reading it)",
+            _ => "",
+        };
+        write!(
+            f,
+            "sending to motor-io's E-stop socket {}: {}{hint}",
+            self.path.display(),
+            self.source
+        )
+    }
+}
+
+impl std::error::Error for SendError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        Some(&self.source)
+    }
+}
+
+/// Sends `request` as one datagram to the E-stop socket of the domain of `config`
+/// ([`estop_socket`]). Needs no iceoryx2 node, no daemon and not motor-io's uid: a member of the
+/// service's group may send. Never blocks (a full queue is an error). Returns the socket's path.
+/// Used by `hiprehab estop`/`reset` and the bridge's console.
+pub fn send(request: EstopRequest, config: &Config) -> Result<PathBuf, SendError> {
+    let path = estop_socket(config);
+    let sent = std::os::unix::net::UnixDatagram::unbound().and_then(|socket| {
+        socket.set_nonblocking(true)?;
+        socket.send_to(request.encode(), &path)
+    });
+    match sent {
+        Ok(_) => Ok(path),
+        Err(source) => Err(SendError { path, source }),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -111,6 +162,29 @@ mod tests {
         }
         assert_eq!(EstopRequest::decode(b""), None);
         assert_eq!(EstopRequest::decode(b"\x01estop"), None);
+    }
+
+    #[test]
+    fn send_delivers_one_datagram_and_names_a_missing_socket() {
+        let root = std::env::temp_dir().join(format!("hiprehab-estop-send-{}", std::process::id()));
+        std::fs::create_dir_all(&root).unwrap();
+        let config = crate::iceoryx2_config(Some("t_"), Some(&root)).unwrap();
+        let e = send(EstopRequest::Trip, &config).unwrap_err();
+        assert_eq!(e.source.kind(), std::io::ErrorKind::NotFound);
+        assert!(
+            e.to_string().contains("is hiprehab-motor-io running?"),
+            "{e}"
+        );
+        let rx = std::os::unix::net::UnixDatagram::bind(estop_socket(&config)).unwrap();
+        assert_eq!(
+            send(EstopRequest::Trip, &config).unwrap(),
+            estop_socket(&config)
+        );
+        let mut buf = [0u8; 64];
+        let n = rx.recv(&mut buf).unwrap();
+        assert_eq!(EstopRequest::decode(&buf[..n]), Some(EstopRequest::Trip));
+        drop(rx);
+        std::fs::remove_dir_all(&root).unwrap();
     }
 
     #[test]

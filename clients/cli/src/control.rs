@@ -21,39 +21,10 @@ fn domain_config() -> Result<hiprehab_shm::iceoryx2::config::Config> {
     )?)
 }
 
-/// motor-io's E-stop socket (docs/PROTOCOL.md §8): sends `request` as one datagram to
-/// `<root>/<prefix>estop.sock`. Needs no iceoryx2 node, no daemon and not motor-io's uid: a
-/// member of the service's group may send. Never blocks (a full queue is an error). Returns the
-/// socket's path.
+/// motor-io's E-stop socket (docs/PROTOCOL.md §8, [`hiprehab_shm::estop::send`]) of this
+/// domain. Returns the socket's path.
 pub fn send_to_motor_io(request: hiprehab_shm::estop::EstopRequest) -> Result<std::path::PathBuf> {
-    let path = hiprehab_shm::estop::estop_socket(&domain_config()?);
-    let socket =
-        std::os::unix::net::UnixDatagram::unbound().context("creating a datagram socket")?;
-    socket
-        .set_nonblocking(true)
-        .context("making the datagram socket non-blocking")?;
-    match socket.send_to(request.encode(), &path) {
-        Ok(_) => Ok(path),
-        Err(e) => {
-            let hint = match e.kind() {
-                std::io::ErrorKind::NotFound => " (is hiprehab-motor-io running?)",
-                std::io::ErrorKind::ConnectionRefused => {
-                    " (a stale socket: motor-io is not running)"
-                }
-                std::io::ErrorKind::PermissionDenied => {
-                    " (only the service user and members of its group may use it)"
-                }
-                std::io::ErrorKind::WouldBlock => {
-                    " (its queue is full: motor-io is not reading it)"
-                }
-                _ => "",
-            };
-            bail!(
-                "sending to motor-io's E-stop socket {}: {e}{hint}",
-                path.display()
-            )
-        }
-    }
+    Ok(hiprehab_shm::estop::send(request, &domain_config()?)?)
 }
 
 /// motor-io's E-stop signal input (docs/PROTOCOL.md §8): sends `sig` to the motor-io of this
