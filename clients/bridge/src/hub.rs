@@ -209,11 +209,12 @@ impl Hub {
             match ready_rx.recv() {
                 Ok(Ok(())) => {}
                 Ok(Err(e)) => {
-                    hub.shutdown();
+                    // the setup error is the one worth reporting
+                    let _ = hub.shutdown();
                     return Err(e);
                 }
                 Err(_) => {
-                    hub.shutdown();
+                    let _ = hub.shutdown();
                     bail!("a bridge thread stopped while starting");
                 }
             }
