@@ -6,7 +6,7 @@
 //! * [`hub`]: the one seam to the stack — telemetry in (bounded fan-out, drops counted), the
 //!   daemon's control service, and (when allowed) the single setpoint publisher.
 //! * [`zenoh_link`]: telemetry out and setpoints in over Zenoh, allow-listed and rate-limited.
-//! * [`foxglove_view`]: the live view for Foxglove/Lichtblick (foxglove.websocket.v1), with the
+//! * [`foxglove_view`]: the live view for Foxglove/Lichtblick (the Foxglove WebSocket protocol, `foxglove.sdk.v1`), with the
 //!   channels and JSON schemas of the MCAP recordings.
 //! * [`console`]: the operator console in the browser; every action through the daemon's
 //!   control service, control only with the token, a dead-man heartbeat while enabled.
