@@ -379,6 +379,99 @@ fn the_dead_man_disables_when_the_heartbeats_stop_and_a_session_runs_and_stops()
     );
 }
 
+#[test]
+fn the_estop_reaches_motor_io_when_the_daemon_is_frozen_and_reset_releases_it() {
+    use hiprehab_shm::{motor_fault, motor_status, qos};
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (mut s, mut p) = start_stack("console-frozen");
+    // no heartbeat in this test: the dead-man stays out of it
+    let addr = start_bridge(&mut s, "bridge", true, 10_000);
+    let node = s.dom.node("console-feedback");
+    let fb_service = qos::open_feedback_service(&node).expect("feedback service");
+    let fb = qos::subscriber(&fb_service, None).expect("feedback subscriber");
+    let newest = || {
+        let mut last = None;
+        while let Ok(Some(f)) = fb.receive() {
+            last = Some(*f.payload());
+        }
+        last
+    };
+    assert_eq!(post(&addr, "/api/enable", Some(TOKEN)).0, 200);
+    p.wait_for(T, "Enabled by the console", |t| {
+        t.state == State::Enabled as u8
+    });
+
+    s.signal("hiprehabd", nix::sys::signal::Signal::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(100));
+    let sent = Instant::now();
+    let request = {
+        let addr = addr.clone();
+        std::thread::spawn(move || {
+            let answer = post(&addr, "/api/estop", Some(TOKEN));
+            (answer, Instant::now())
+        })
+    };
+    let braked = loop {
+        if let Some(f) = newest() {
+            if f.motors[..3].iter().all(|m| {
+                m.fault.intersects(motor_fault::ESTOP) && m.status & motor_status::BRAKE != 0
+            }) {
+                break sent.elapsed();
+            }
+        }
+        assert!(
+            sent.elapsed() < T,
+            "motor-io did not brake with the daemon frozen\n{}",
+            s.logs("motor-io")
+        );
+        std::thread::sleep(Duration::from_micros(500));
+    };
+    let ((status, v), answered_at) = request.join().unwrap();
+    let answered = answered_at - sent;
+    eprintln!("console E-stop, daemon frozen: motors braked (feedback seen) {braked:?} after the request, answered after {answered:?}");
+    assert_eq!(status, 200, "{v}");
+    assert_eq!(v["accepted"], true, "{v}");
+    assert!(
+        v["direct"].as_str().unwrap().contains("took the stop"),
+        "motor-io's socket took it: {v}"
+    );
+    assert_eq!(console_stat(&addr, "estop_direct"), 1);
+    // the console waits 200 ms for the daemon before it uses motor-io's socket
+    assert!(
+        braked < Duration::from_millis(200 + 250),
+        "braked {braked:?} after the console's E-stop"
+    );
+    s.signal("hiprehabd", nix::sys::signal::Signal::SIGCONT);
+    p.wait_for(T, "the daemon left Enabled on motor-io's EStop", |t| {
+        t.state != State::Enabled as u8
+    });
+    // the console's reset releases motor-io's latch and resets the daemon (retried while the
+    // daemon still sees the latched feedback)
+    let start = Instant::now();
+    loop {
+        let (status, v) = post(&addr, "/api/reset", Some(TOKEN));
+        if status == 200 {
+            break;
+        }
+        assert!(
+            start.elapsed() < T,
+            "the console's reset never succeeded: {v}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    p.wait_for(T, "Disabled after the console's reset", |t| {
+        t.state == State::Disabled as u8
+    });
+    std::thread::sleep(Duration::from_millis(50));
+    let f = newest().expect("feedback");
+    assert!(
+        f.motors[..3]
+            .iter()
+            .all(|m| !m.fault.intersects(motor_fault::ESTOP)),
+        "motor-io released: {f:?}"
+    );
+}
+
 /// What the browser test needs, or why it cannot run.
 fn browser_tools() -> Result<(PathBuf, PathBuf), String> {
     let node = Command::new("node").arg("--version").output();
