@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Runs a Python planner in a cached virtualenv with the hiprehab package (clients/python, pip
-# install -e: its pyproject.toml and the iceoryx2 pin of requirements.txt) installed.
+# install -e with the zenoh extra of hiprehab.remote: its pyproject.toml and the iceoryx2 pin of
+# requirements.txt) installed.
 #
 #   tests/python_planner.sh [PLANNER.py] [ARGS...]   # default planner: clients/python/hiprehab_planner.py
 #   tests/python_planner.sh --setup                  # only create/update the venv
@@ -29,7 +30,7 @@ setup() {
         "$python" -m venv "$venv" || { echo "[python_planner] FAIL: '$python -m venv' (Debian: apt-get install python3-venv)" >&2; exit 1; }
     fi
     "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r "$req"
-    "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "$root/clients/python"
+    "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "$root/clients/python[zenoh]"
     echo "$want" > "$stamp"
 }
 
