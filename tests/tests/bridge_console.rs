@@ -472,6 +472,89 @@ fn the_estop_reaches_motor_io_when_the_daemon_is_frozen_and_reset_releases_it() 
     );
 }
 
+type Ws = tungstenite::WebSocket<TcpStream>;
+
+/// A live client, or the HTTP status that refused it.
+fn live(addr: &str) -> Result<Ws, u16> {
+    let stream = TcpStream::connect(addr).expect("connect to the console");
+    stream.set_read_timeout(Some(T)).unwrap();
+    match tungstenite::client(format!("ws://{addr}/api/live"), stream) {
+        Ok((ws, _)) => Ok(ws),
+        Err(tungstenite::HandshakeError::Failure(tungstenite::Error::Http(resp))) => {
+            Err(resp.status().as_u16())
+        }
+        Err(e) => panic!("live connection: {e}"),
+    }
+}
+
+fn frame(ws: &mut Ws) -> Value {
+    loop {
+        if let tungstenite::Message::Text(t) = ws.read().expect("a live frame") {
+            return serde_json::from_str(t.as_str()).expect("JSON");
+        }
+    }
+}
+
+#[test]
+fn the_live_stream_is_decimated_to_the_rate_and_its_clients_are_bounded() {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (mut s, _p) = start_stack("console-live");
+    let addr = start_bridge(&mut s, "bridge", true, 1000);
+    let mut ws = live(&addr).expect("a live client");
+    // 50 Hz from 1 kHz telemetry: about 20 samples per frame, the newest with its period's worst
+    let first = frame(&mut ws);
+    let start = Instant::now();
+    let mut frames = 0u32;
+    let mut samples = 0u64;
+    let mut last_cycle = first["telemetry"]["cycle"].as_u64().unwrap();
+    while start.elapsed() < Duration::from_secs(2) {
+        let f = frame(&mut ws);
+        let cycle = f["telemetry"]["cycle"]
+            .as_u64()
+            .expect("telemetry in every frame");
+        assert!(
+            cycle > last_cycle,
+            "frames carry newer samples: {cycle} after {last_cycle}"
+        );
+        last_cycle = cycle;
+        samples += f["period"]["samples"].as_u64().unwrap();
+        assert!(
+            f["period"]["wake_latency_max_us"].as_f64().unwrap()
+                >= f["telemetry"]["timing"]["wake_latency_us"]
+                    .as_f64()
+                    .unwrap()
+        );
+        assert_eq!(f["console"]["token_configured"], true);
+        frames += 1;
+    }
+    let rate_hz = f64::from(frames) / start.elapsed().as_secs_f64();
+    eprintln!(
+        "live: {rate_hz:.1} frames/s, {:.1} samples per frame",
+        samples as f64 / f64::from(frames)
+    );
+    assert!(
+        (35.0..=52.0).contains(&rate_hz),
+        "{rate_hz:.1} frames/s at rate_hz 50"
+    );
+    assert!(
+        samples as f64 / f64::from(frames) > 10.0,
+        "decimated: {samples} samples in {frames} frames"
+    );
+    // at most 8 clients: the ninth is refused and counted; a place given back is taken again
+    let mut more: Vec<Ws> = (0..7).map(|_| live(&addr).expect("clients 2..8")).collect();
+    assert_eq!(live(&addr).err(), Some(503), "a ninth client");
+    assert_eq!(console_stat(&addr, "live_refused"), 1);
+    assert_eq!(console_stat(&addr, "live_clients"), 8);
+    more.pop().unwrap().close(None).unwrap();
+    let start = Instant::now();
+    while console_stat(&addr, "live_clients") != 7 {
+        assert!(start.elapsed() < T, "a closed client kept its place");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut again = live(&addr).expect("the place given back");
+    assert!(frame(&mut again)["telemetry"]["cycle"].as_u64().unwrap() > 0);
+}
+
 /// What the browser test needs, or why it cannot run.
 fn browser_tools() -> Result<(PathBuf, PathBuf), String> {
     let node = Command::new("node").arg("--version").output();

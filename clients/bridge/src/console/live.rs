@@ -27,12 +27,23 @@ pub const SEND_TIMEOUT: Duration = Duration::from_secs(2);
 /// A frame at least this often, telemetry or not.
 pub const KEEPALIVE: Duration = Duration::from_millis(500);
 
+/// One place of [`MAX_LIVE_CLIENTS`], given back when dropped (also when the upgrade never
+/// completes and the connection's closure is dropped unrun).
+struct Place(Shared);
+
+impl Drop for Place {
+    fn drop(&mut self) {
+        self.0.counters.live_clients.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
 /// `GET /api/live`.
 pub(crate) async fn upgrade(State(c): State<Shared>, ws: WebSocketUpgrade) -> Response {
     let counters = &c.counters;
     let now = counters.live_clients.fetch_add(1, Ordering::Relaxed);
+    let place = Place(c.clone());
     if now >= MAX_LIVE_CLIENTS {
-        counters.live_clients.fetch_sub(1, Ordering::Relaxed);
+        drop(place);
         bump(&counters.live_refused);
         return refusal(
             StatusCode::SERVICE_UNAVAILABLE,
@@ -40,8 +51,8 @@ pub(crate) async fn upgrade(State(c): State<Shared>, ws: WebSocketUpgrade) -> Re
         );
     }
     ws.on_upgrade(move |socket| async move {
-        serve_client(&c, socket).await;
-        c.counters.live_clients.fetch_sub(1, Ordering::Relaxed);
+        serve_client(&place.0, socket).await;
+        drop(place);
     })
     .into_response()
 }
