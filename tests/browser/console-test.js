@@ -8,7 +8,8 @@
 // other line, or the end of stdin, stops it). Steps: `live` (the page loaded and its cycle
 // counter changed), `enabled` (token entered, Enable pressed, the page shows Enabled), `session`
 // (session `short.toml` chosen and started, the page shows it running, 4 s of motion), `estop`
-// (E-STOP pressed while it runs, the page shows EStop). Screenshots go to DIR (`SHOT <path>` lines). A failure
+// (E-STOP pressed while it runs, the page shows EStop), `refused` (Enable pressed again: the
+// page shows the daemon's refusal). Screenshots go to DIR (`SHOT <path>` lines). A failure
 // prints `FAIL <message>` and exits 1; a console error or an uncaught exception of the page is a
 // failure.
 'use strict';
@@ -50,7 +51,12 @@ async function main() {
   });
   const problems = [];
   const page = context.pages()[0] || await context.newPage();
-  page.on('console', (m) => { if (m.type() === 'error') problems.push('console error: ' + m.text()); });
+  // Chromium logs every 4xx answer of fetch() as a console error; the page shows those (a refusal)
+  // itself, so only other errors count
+  const expected = /^Failed to load resource: the server responded with a status of (401|403|409)/;
+  page.on('console', (m) => {
+    if (m.type() === 'error' && !expected.test(m.text())) problems.push('console error: ' + m.text());
+  });
   page.on('pageerror', (e) => problems.push('page error: ' + e.message));
   const check = () => { if (problems.length) throw new Error(problems.join('; ')); };
   const shot = async (name) => {
@@ -98,8 +104,15 @@ async function main() {
     if (!estop.startsWith('E-STOP: accepted')) throw new Error(`the page shows ${JSON.stringify(estop)} after E-STOP`);
     await page.waitForTimeout(300);
     check();
-    await shot('console-estop.png');
     await step('estop', { answer: estop });
+
+    // the daemon's refusal, shown as it gave it: no Enable out of EStop
+    await page.click('#btn-enable');
+    await page.waitForFunction(() => document.getElementById('answer').textContent.startsWith('enable: REFUSED'), null, { timeout: 5000 });
+    const refused = await page.textContent('#answer');
+    check();
+    await shot('console-estop.png');
+    await step('refused', { answer: refused });
   } catch (e) {
     try { await shot('console-failure.png'); } catch (_) { /* the failure is reported below */ }
     throw e;

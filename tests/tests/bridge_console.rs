@@ -688,10 +688,18 @@ fn a_browser_sees_live_values_enables_and_stops() {
         accepted > 1000,
         "the session streamed only {accepted} setpoints"
     );
-    let moved = p.last.legs[0].pose_ref_rad[0].abs().to_degrees();
+    // the largest |α| of the reference over one second of the 0.5 Hz, 5° sine
+    let mut moved: f64 = 0.0;
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(1) {
+        for t in p.poll_all() {
+            moved = moved.max(t.legs[0].pose_ref_rad[0].abs().to_degrees());
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
     assert!(
-        moved > 0.05,
-        "the session does not move the reference (α {moved}°)"
+        moved > 1.0,
+        "the session does not move the reference (|α| ≤ {moved}° for 1 s)"
     );
     writeln!(stdin, "next").unwrap();
 
@@ -709,6 +717,21 @@ fn a_browser_sees_live_values_enables_and_stops() {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
+    writeln!(stdin, "next").unwrap();
+
+    let refused = step(&s, "refused");
+    let text = refused["answer"].as_str().unwrap();
+    // the verdict, the state and the daemon's error and message as it gave them
+    assert!(
+        text.starts_with("enable: REFUSED — state estop") && text.matches(" — ").count() >= 2,
+        "the page shows the daemon's refusal: {text}"
+    );
+    stays(
+        &mut p,
+        State::EStop,
+        Duration::from_millis(200),
+        "a refused Enable from the page changed the daemon",
+    );
     writeln!(stdin, "next").unwrap();
     let st = node.wait().unwrap();
     assert!(
