@@ -470,6 +470,24 @@ fn the_estop_reaches_motor_io_when_the_daemon_is_frozen_and_reset_releases_it() 
             .all(|m| !m.fault.intersects(motor_fault::ESTOP)),
         "motor-io released: {f:?}"
     );
+
+    // a bridge that stops while the robot is enabled from its console disables it first
+    assert_eq!(post(&addr, "/api/enable", Some(TOKEN)).0, 200);
+    p.wait_for(T, "Enabled by the console", |t| {
+        t.state == State::Enabled as u8
+    });
+    s.signal("bridge", nix::sys::signal::Signal::SIGTERM);
+    let st = s.wait("bridge", T);
+    assert!(st.success(), "the bridge exited {st}: {}", s.logs("bridge"));
+    p.wait_for(T, "Disabled by the stopping bridge", |t| {
+        t.state == State::Disabled as u8
+    });
+    assert!(
+        s.logs("bridge")
+            .contains("dead-man: the bridge is stopping; Disable accepted"),
+        "{}",
+        s.logs("bridge")
+    );
 }
 
 type Ws = tungstenite::WebSocket<TcpStream>;
