@@ -368,7 +368,10 @@ mod tests {
         assert!(c.token_file.is_none());
         assert!(c.console.listen.ip().is_loopback());
         assert!(c.foxglove.listen.ip().is_loopback());
-        assert!(!c.zenoh_allows("setpoint"), "setpoints in must be asked for");
+        assert!(
+            !c.zenoh_allows("setpoint"),
+            "setpoints in must be asked for"
+        );
         assert!(c.token().unwrap().is_none());
     }
 
@@ -397,11 +400,23 @@ mod tests {
         for (text, setting) in [
             ("[zenoh]\nallow = [\"motor_command\"]\n", "zenoh.allow"),
             ("[zenoh]\nkey_prefix = \"a/*\"\n", "zenoh.key_prefix"),
-            ("[zenoh]\ntelemetry_rate_hz = 0.0\n", "zenoh.telemetry_rate_hz"),
-            ("[zenoh]\nsetpoint_max_rate_hz = 5000.0\n", "zenoh.setpoint_max_rate_hz"),
-            ("[zenoh]\nlisten = [\"udp/127.0.0.1:7447\"]\n", "zenoh.listen/connect"),
+            (
+                "[zenoh]\ntelemetry_rate_hz = 0.0\n",
+                "zenoh.telemetry_rate_hz",
+            ),
+            (
+                "[zenoh]\nsetpoint_max_rate_hz = 5000.0\n",
+                "zenoh.setpoint_max_rate_hz",
+            ),
+            (
+                "[zenoh]\nlisten = [\"udp/127.0.0.1:7447\"]\n",
+                "zenoh.listen/connect",
+            ),
             ("[console]\nrate_hz = nan\n", "console.rate_hz"),
-            ("[console]\ndeadman_timeout_ms = 50\n", "console.deadman_timeout_ms"),
+            (
+                "[console]\ndeadman_timeout_ms = 50\n",
+                "console.deadman_timeout_ms",
+            ),
         ] {
             let e = parse(text).unwrap_err();
             assert!(e.to_string().starts_with(setting), "{text}: {e}");
@@ -416,10 +431,20 @@ mod tests {
         let p = dir.path().join("token");
         let cfg = |p: &Path| parse(&format!("token_file = {:?}\n", p.to_str().unwrap())).unwrap();
         std::fs::write(&p, "short\n").unwrap();
-        assert!(cfg(&p).token().unwrap_err().to_string().starts_with("token_file"));
+        assert!(cfg(&p)
+            .token()
+            .unwrap_err()
+            .to_string()
+            .starts_with("token_file"));
         std::fs::write(&p, "0123456789abcdef0123\n").unwrap();
-        assert_eq!(cfg(&p).token().unwrap().as_deref(), Some("0123456789abcdef0123"));
+        assert_eq!(
+            cfg(&p).token().unwrap().as_deref(),
+            Some("0123456789abcdef0123")
+        );
         let missing = dir.path().join("none");
-        assert!(matches!(cfg(&missing).token(), Err(ConfigError::Read { .. })));
+        assert!(matches!(
+            cfg(&missing).token(),
+            Err(ConfigError::Read { .. })
+        ));
     }
 }

@@ -341,11 +341,8 @@ fn telemetry_thread(
 ) -> Result<()> {
     let setup = || -> Result<_> {
         let config = config_from_env()?;
-        let node = create_node::<ipc::Service>(
-            &node_name("tel"),
-            &config,
-            SignalHandlingMode::Disabled,
-        )?;
+        let node =
+            create_node::<ipc::Service>(&node_name("tel"), &config, SignalHandlingMode::Disabled)?;
         let service = qos::open_telemetry_service(&node).context("the telemetry service")?;
         let subscriber = qos::subscriber(&service, None).context("the telemetry subscriber")?;
         let event = qos::open_telemetry_event(&node).context("the telemetry event")?;
@@ -401,11 +398,8 @@ fn control_thread(
 ) -> Result<()> {
     let setup = || -> Result<_> {
         let config = config_from_env()?;
-        let node = create_node::<ipc::Service>(
-            &node_name("ctl"),
-            &config,
-            SignalHandlingMode::Disabled,
-        )?;
+        let node =
+            create_node::<ipc::Service>(&node_name("ctl"), &config, SignalHandlingMode::Disabled)?;
         let service = qos::open_control_service(&node).context("the control service")?;
         let client = qos::control_client(&service).context("the control client")?;
         Ok((node, service, client))
@@ -477,11 +471,8 @@ fn setpoint_thread(
         let config = config_from_env()?;
         // a crashed planner or bridge would otherwise still hold the single publisher slot
         let _ = hiprehab_shm::cleanup_dead_nodes::<ipc::Service>(&config);
-        let node = create_node::<ipc::Service>(
-            &node_name("sp"),
-            &config,
-            SignalHandlingMode::Disabled,
-        )?;
+        let node =
+            create_node::<ipc::Service>(&node_name("sp"), &config, SignalHandlingMode::Disabled)?;
         let service = qos::open_setpoint_service(&node).context("the setpoint service")?;
         let publisher = match qos::publisher(&service, &qos::POSE_SETPOINT) {
             Ok(p) => p,

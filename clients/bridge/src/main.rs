@@ -38,11 +38,20 @@ fn run(args: Args) -> Result<()> {
     };
     let token = config.token()?;
     if args.check {
-        println!("{config:#?}\ntoken: {}", if token.is_some() { "set" } else { "none (view only)" });
+        println!(
+            "{config:#?}\ntoken: {}",
+            if token.is_some() {
+                "set"
+            } else {
+                "none (view only)"
+            }
+        );
         return Ok(());
     }
     if !(config.zenoh.enabled || config.foxglove.enabled || config.console.enabled) {
-        anyhow::bail!("nothing to do: enable [zenoh], [foxglove] or [console] in the configuration");
+        anyhow::bail!(
+            "nothing to do: enable [zenoh], [foxglove] or [console] in the configuration"
+        );
     }
     let hub = Hub::start(HubOptions {
         relay_setpoints: config.zenoh_allows("setpoint"),
@@ -67,7 +76,10 @@ fn run(args: Args) -> Result<()> {
     let result = runtime.block_on(async {
         let mut tasks = tokio::task::JoinSet::new();
         if bridge.config.zenoh.enabled {
-            tasks.spawn(named("zenoh", zenoh_link::serve(bridge.clone(), stop_rx.clone())));
+            tasks.spawn(named(
+                "zenoh",
+                zenoh_link::serve(bridge.clone(), stop_rx.clone()),
+            ));
         }
         if bridge.config.foxglove.enabled {
             tasks.spawn(named(
@@ -76,7 +88,10 @@ fn run(args: Args) -> Result<()> {
             ));
         }
         if bridge.config.console.enabled {
-            tasks.spawn(named("console", console::serve(bridge.clone(), stop_rx.clone())));
+            tasks.spawn(named(
+                "console",
+                console::serve(bridge.clone(), stop_rx.clone()),
+            ));
         }
         eprintln!("hiprehab-bridge: running ({} service(s))", tasks.len());
         let mut first: Result<()> = Ok(());

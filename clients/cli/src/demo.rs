@@ -763,10 +763,11 @@ fn run_stack(
     check_signal()?;
     let Some(session) = session else {
         if let Some(bridge_cfg) = &opts.bridge {
+            let derived = stack_bridge_config(bridge_cfg, cfg, &opts.config, &procs.bin_dir, out)?;
             procs.spawn(
                 "bridge",
                 BRIDGE_BIN,
-                &["--config".into(), bridge_cfg.display().to_string()],
+                &["--config".into(), derived.display().to_string()],
             )?;
             wait_until("the bridge", Duration::from_secs(10), || {
                 running(&mut procs, "bridge")?;
@@ -982,6 +983,84 @@ fn bare_stack(
     }
     finish(procs, started, "stack stopped", "", out, logs)?;
     outcome
+}
+
+/// The bridge's configuration for this stack: `file` with the console's planner pointed at
+/// this stack (its config `stack_cfg`, the planner binary next to this one), its sessions
+/// `<dir of robot_cfg>/sessions` when the file names no existing directory, and, when the file
+/// names no token, a new random token in `out/bridge.token` (mode 0600) so the console can
+/// control. Written to `out/bridge-config.toml`; what was set is printed.
+fn stack_bridge_config(
+    file: &Path,
+    stack_cfg: &Path,
+    robot_cfg: &Path,
+    bin_dir: &Path,
+    out: &Path,
+) -> Result<PathBuf> {
+    use std::io::{Read, Write};
+    let text = std::fs::read_to_string(file)
+        .with_context(|| format!("reading the bridge configuration {}", file.display()))?;
+    let mut t: toml::Table = text
+        .parse()
+        .with_context(|| format!("parsing the bridge configuration {}", file.display()))?;
+    let abs = |p: &Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+    if t.get("token_file").is_none() {
+        let mut raw = [0u8; 24];
+        std::fs::File::open("/dev/urandom")
+            .and_then(|mut f| f.read_exact(&mut raw))
+            .context("reading /dev/urandom for the console's token")?;
+        let token: String = raw.iter().map(|b| format!("{b:02x}")).collect();
+        let path = abs(&out.join("bridge.token"));
+        {
+            use std::os::unix::fs::OpenOptionsExt;
+            let mut f = std::fs::OpenOptions::new()
+                .write(true)
+                .create(true)
+                .truncate(true)
+                .mode(0o600)
+                .open(&path)
+                .with_context(|| format!("writing {}", path.display()))?;
+            writeln!(f, "{token}")?;
+        }
+        println!(
+            "  the console's operator token (in {}): {token}",
+            path.display()
+        );
+        t.insert("token_file".into(), path.display().to_string().into());
+    }
+    if let Some(console) = t.get_mut("console").and_then(|c| c.as_table_mut()) {
+        console.insert(
+            "robot_config".into(),
+            abs(stack_cfg).display().to_string().into(),
+        );
+        console.insert(
+            "planner_bin".into(),
+            abs(&bin_dir.join("hiprehab-planner"))
+                .display()
+                .to_string()
+                .into(),
+        );
+        let has_dir = console
+            .get("sessions_dir")
+            .and_then(|d| d.as_str())
+            .is_some_and(|d| Path::new(d).is_dir());
+        if !has_dir {
+            let dir = robot_cfg
+                .parent()
+                .unwrap_or(Path::new("."))
+                .join("sessions");
+            if dir.is_dir() {
+                console.insert(
+                    "sessions_dir".into(),
+                    abs(&dir).display().to_string().into(),
+                );
+            }
+        }
+    }
+    let derived = out.join("bridge-config.toml");
+    std::fs::write(&derived, toml::to_string(&t)?)
+        .with_context(|| format!("writing {}", derived.display()))?;
+    Ok(derived)
 }
 
 /// What a newcomer opens: the enabled listeners of a bridge configuration (its own defaults
