@@ -4,13 +4,13 @@
 //! | route | token | what |
 //! | --- | --- | --- |
 //! | `GET /`, `/console.js`, `/console.css` | no | the page (embedded in the binary, no build step) |
-//! | `GET /api/state` | no | the newest telemetry ([`view::telemetry_json`]) and the console's own state |
-//! | `GET /api/live` | no | WebSocket: the same JSON at `console.rate_hz` ([`live`]) |
+//! | `GET /api/state` | no | the newest telemetry (`view.rs`) and the console's own state |
+//! | `GET /api/live` | no | WebSocket: the same JSON at `console.rate_hz` (`live.rs`) |
 //! | `GET /api/sessions` | no | the `*.toml` files of `console.sessions_dir` |
 //! | `GET /api/stats` | no | every service's counters ([`crate::Bridge::stats`]) |
-//! | `POST /api/enable`, `/api/disable`, `/api/reset`, `/api/estop` | yes | one control request each ([`control`]) |
-//! | `POST /api/heartbeat` | yes | the dead-man heartbeat ([`deadman`]) |
-//! | `POST /api/session/start` (`{"session": "<file>.toml"}`), `/api/session/stop` | yes | the planner child ([`session`]) |
+//! | `POST /api/enable`, `/api/disable`, `/api/reset`, `/api/estop` | yes | one control request each (`control.rs`) |
+//! | `POST /api/heartbeat` | yes | the dead-man heartbeat (`deadman.rs`) |
+//! | `POST /api/session/start` (`{"session": "<file>.toml"}`), `/api/session/stop` | yes | the planner child (`session.rs`) |
 //!
 //! Control needs `Authorization: Bearer <token>` ([`crate::Bridge::token_matches`]): a missing
 //! or wrong token is answered 401 and counted, and with no token configured every control
@@ -60,7 +60,7 @@ pub struct ConsoleCounters {
     pub sessions_refused: AtomicU64,
     /// Live clients connected now.
     pub live_clients: AtomicU64,
-    /// Live connections refused because [`live::MAX_LIVE_CLIENTS`] were connected.
+    /// Live connections refused because the most live clients (8, `live.rs`) were connected.
     pub live_refused: AtomicU64,
     /// Live frames sent.
     pub live_frames_sent: AtomicU64,
