@@ -496,8 +496,10 @@ fn scenario() {
     assert_eq!(delta(&r, "/zenoh/setpoint/received"), 306, "{r}");
     assert_eq!(delta(&r, "/zenoh/setpoint/malformed"), 6, "{r}");
     assert_eq!(delta(&r, "/zenoh/setpoint/repeated"), 0, "{r}");
+    // the burst outruns the hub's queue of 8 at times: those are refused there, and counted
+    let hub_refused = delta(&r, "/zenoh/setpoint/hub_refused");
     assert_eq!(
-        forwarded + limited,
+        forwarded + limited + hub_refused,
         300,
         "every well-formed message accounted for: {r}"
     );
