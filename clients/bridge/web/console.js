@@ -79,8 +79,10 @@ function record(t, period) {
   lastTelemetryAt = performance.now();
   push(history.wake, now, period ? period.wake_latency_max_us : t.timing.wake_latency_us);
   for (const m of t.motors) {
-    const hs = history.motors[m.name] || (history.motors[m.name] = { ref: [], meas: [] });
+    const hs = history.motors[m.name] || (history.motors[m.name] = { ref: [], meas: [], u: [], uu: [], i: [], ilim: [], nilim: [] });
     push(hs.ref, now, m.ref_deg); push(hs.meas, now, m.meas_deg);
+    push(hs.u, now, m.u_v); push(hs.uu, now, m.u_unsat_v);
+    push(hs.i, now, m.current_a); push(hs.ilim, now, m.current_limit_a); push(hs.nilim, now, -m.current_limit_a);
   }
   for (const l of t.legs) {
     const hs = history.legs[l.name] || (history.legs[l.name] = { ref: [[], [], []], meas: [[], [], []] });
@@ -117,6 +119,16 @@ function render(t, period) {
     const hs = history.motors[m.name];
     // the reference drawn last, dashed, so it shows where it covers the measured angle
     plot(el.querySelector('canvas'), [{ data: hs.meas, color: '#2563eb' }, { data: hs.ref, color: '#111827', dash: true }], '°');
+    // the command signal, judged as a control engineer judges it: u as sent against the
+    // controller's unsaturated output (they part where it saturates), the current against the
+    // limit the daemon allows now
+    if (!el.querySelector('.plot-u')) {
+      el.insertAdjacentHTML('beforeend',
+        '<canvas class="plot plot-u" width="440" height="70"></canvas><div class="legend"><i class="k-u"></i>u sent <i class="k-ref"></i>u unsaturated (dashed)</div>' +
+        '<canvas class="plot plot-i" width="440" height="70"></canvas><div class="legend"><i class="k-i"></i>current <i class="k-lim"></i>± allowed (dashed)</div>');
+    }
+    plot(el.querySelector('.plot-u'), [{ data: hs.u, color: '#dc2626' }, { data: hs.uu, color: '#111827', dash: true }], 'V');
+    plot(el.querySelector('.plot-i'), [{ data: hs.i, color: '#059669' }, { data: hs.ilim, color: '#9ca3af', dash: true }, { data: hs.nilim, color: '#9ca3af', dash: true }], 'A');
   }
   for (const l of t.legs) {
     const legend = AXES.map((a, i) => `<i class="k-axis${i}"></i>${a}`).join('');

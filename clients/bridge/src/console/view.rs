@@ -21,7 +21,9 @@ pub fn telemetry_json(t: &Telemetry, now_ns: u64) -> Value {
                 "meas_deg": m.meas_rad.to_degrees(),
                 "e_deg": m.e_rad.to_degrees(),
                 "u_v": m.u_v,
+                "u_unsat_v": m.u_unsat_v,
                 "current_a": m.current_a,
+                "current_limit_a": m.current_limit_a,
                 "faults": motor_fault::names(m.fault).collect::<Vec<_>>(),
             })
         })
