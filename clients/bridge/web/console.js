@@ -97,7 +97,8 @@ function render(t, period) {
   $('faults').className = t.faults.length ? 'active' : '';
   $('warnings').textContent = t.warnings.length ? t.warnings.join(', ') : 'none';
   $('cycle').textContent = t.cycle;
-  $('supply').textContent = fmt(t.supply_voltage_v, 1);
+  // 0 means the drives do not report it (the MCU link, CiA 402 drives): docs/SHM.md
+  $('supply').textContent = t.supply_voltage_v > 0 ? fmt(t.supply_voltage_v, 1) + ' V' : 'not reported';
   const tm = t.timing;
   $('t-wake').textContent = fmt(tm.wake_latency_us, 1);
   $('t-wake-max').textContent = fmt(period ? period.wake_latency_max_us : null, 1);
