@@ -327,6 +327,12 @@ fn spawn(
         .with_context(|| format!("starting thread {name}"))
 }
 
+/// Report a thread's setup to [`Hub::start`] (ready, or the error, which the thread returns too).
+fn announce<T>(ready: &std::sync::mpsc::Sender<Result<()>>, setup: Result<T>) -> Result<T> {
+    let _ = ready.send(setup.as_ref().map(|_| ()).map_err(|e| anyhow!("{e:#}")));
+    setup
+}
+
 fn node_name(role: &str) -> String {
     format!("hiprehab-bridge-{role}-{}", std::process::id())
 }
@@ -349,16 +355,7 @@ fn telemetry_thread(
         let listener = qos::listener(&event).context("the telemetry listener")?;
         Ok((node, service, subscriber, event, listener))
     };
-    let (_node, _service, subscriber, _event, listener) = match setup() {
-        Ok(x) => {
-            let _ = ready.send(Ok(()));
-            x
-        }
-        Err(e) => {
-            let _ = ready.send(Err(anyhow!("{e:#}")));
-            return Err(e);
-        }
-    };
+    let (_node, _service, subscriber, _event, listener) = announce(&ready, setup())?;
     let mut last_cycle: Option<u64> = None;
     while !stop.load(Ordering::Relaxed) {
         match listener.timed_wait(|_| {}, TELEMETRY_WAIT) {
@@ -404,16 +401,7 @@ fn control_thread(
         let client = qos::control_client(&service).context("the control client")?;
         Ok((node, service, client))
     };
-    let (_node, service, client) = match setup() {
-        Ok(x) => {
-            let _ = ready.send(Ok(()));
-            x
-        }
-        Err(e) => {
-            let _ = ready.send(Err(anyhow!("{e:#}")));
-            return Err(e);
-        }
-    };
+    let (_node, service, client) = announce(&ready, setup())?;
     let mut next_id = (std::process::id() as u64) << 32;
     while !stop.load(Ordering::Relaxed) {
         let job = match jobs.recv_timeout(TELEMETRY_WAIT) {
@@ -484,16 +472,7 @@ fn setpoint_thread(
         };
         Ok((node, service, publisher))
     };
-    let (_node, _service, publisher) = match setup() {
-        Ok(x) => {
-            let _ = ready.send(Ok(()));
-            x
-        }
-        Err(e) => {
-            let _ = ready.send(Err(anyhow!("{e:#}")));
-            return Err(e);
-        }
-    };
+    let (_node, _service, publisher) = announce(&ready, setup())?;
     let mut sequence = 0u64;
     while !stop.load(Ordering::Relaxed) {
         let mut sp = match queue.recv_timeout(TELEMETRY_WAIT) {
