@@ -12,10 +12,11 @@
 //! | `POST /api/heartbeat` | yes | the dead-man heartbeat (`deadman.rs`) |
 //! | `POST /api/session/start` (`{"session": "<file>.toml"}`), `/api/session/stop` | yes | the planner child (`session.rs`) |
 //!
-//! Control needs `Authorization: Bearer <token>` ([`crate::Bridge::token_matches`]): a missing
-//! or wrong token is answered 401 and counted, and with no token configured every control
-//! request is answered 403. The token travels in a header, never in a cookie, so another web
-//! page the operator's browser opens cannot send a request with it.
+//! Control needs `Authorization: Bearer <token>`, the scheme in any case (RFC 7235), the token
+//! exactly ([`crate::Bridge::token_matches`]): a missing or wrong token is answered 401 and
+//! counted, and with no token configured every control request is answered 403. The token
+//! travels in a header, never in a cookie, so another web page the operator's browser opens
+//! cannot send a request with it.
 
 mod control;
 mod deadman;
@@ -138,26 +139,37 @@ impl Console {
                 "this bridge has no operator token (token_file is not set in its configuration): the console is view-only",
             ));
         }
-        let presented = headers
-            .get(header::AUTHORIZATION)
-            .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "));
-        match presented {
-            Some(t) if self.bridge.token_matches(t) => Ok(()),
-            other => {
-                bump(&self.counters.auth_refused);
-                let what = if other.is_some() {
-                    "the operator token is wrong"
-                } else {
-                    "control needs the operator token (Authorization: Bearer <token>)"
-                };
-                let mut r = refusal(StatusCode::UNAUTHORIZED, what);
-                r.headers_mut()
-                    .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
-                Err(r)
-            }
-        }
+        let Some(what) = token_refusal(headers, |t| self.bridge.token_matches(t)) else {
+            return Ok(());
+        };
+        bump(&self.counters.auth_refused);
+        let mut r = refusal(StatusCode::UNAUTHORIZED, what);
+        r.headers_mut()
+            .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+        Err(r)
     }
+}
+
+/// Why `headers` may not control (`None`: they may), `matches` judging the presented token.
+fn token_refusal(headers: &HeaderMap, matches: impl Fn(&str) -> bool) -> Option<&'static str> {
+    let presented = headers
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(bearer_token);
+    match presented {
+        Some(t) if matches(t) => None,
+        Some(_) => Some("the operator token is wrong"),
+        None => Some("control needs the operator token (Authorization: Bearer <token>)"),
+    }
+}
+
+/// The token of an `Authorization` value `Bearer <token>`: the scheme in any case (RFC 7235
+/// §2.1), one or more spaces, the token as sent (RFC 6750 §2.1). `None` for another scheme or
+/// no token.
+fn bearer_token(value: &str) -> Option<&str> {
+    let (scheme, token) = value.split_once(' ')?;
+    let token = token.trim_start_matches(' ');
+    (scheme.eq_ignore_ascii_case("bearer") && !token.is_empty()).then_some(token)
 }
 
 /// A refusal as JSON: `{"accepted": false, "error": <status>, "message": …}`.
@@ -270,4 +282,51 @@ pub async fn serve(
     let _ = reaper.await;
     deadman::on_exit(&console).await;
     served
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn refusal_of(authorization: Option<&str>) -> Option<&'static str> {
+        let mut headers = HeaderMap::new();
+        if let Some(v) = authorization {
+            headers.insert(header::AUTHORIZATION, HeaderValue::from_str(v).unwrap());
+        }
+        token_refusal(&headers, |t| t == "s3cret")
+    }
+
+    #[test]
+    fn the_scheme_is_case_insensitive_and_the_token_exact() {
+        for ok in [
+            "Bearer s3cret",
+            "bearer s3cret",
+            "BEARER s3cret",
+            "bEaReR   s3cret",
+        ] {
+            assert_eq!(refusal_of(Some(ok)), None, "{ok}");
+        }
+        for wrong in [
+            "Bearer S3CRET",
+            "bearer s3cre",
+            "Bearer s3cret ",
+            "Bearer s3cret2",
+        ] {
+            let why = refusal_of(Some(wrong)).unwrap_or_else(|| panic!("{wrong} accepted"));
+            assert!(why.contains("wrong"), "{wrong}: {why}");
+        }
+        let missing = [
+            None,
+            Some("s3cret"),
+            Some("Bearer"),
+            Some("Bearer "),
+            Some("Bearers3cret"),
+            Some("Basic s3cret"),
+            Some("Basic czNjcmV0"),
+        ];
+        for m in missing {
+            let why = refusal_of(m).unwrap_or_else(|| panic!("{m:?} accepted"));
+            assert!(why.contains("needs the operator token"), "{m:?}: {why}");
+        }
+    }
 }
