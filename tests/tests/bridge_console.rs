@@ -311,30 +311,21 @@ fn the_dead_man_disables_when_the_heartbeats_stop_and_a_session_runs_and_stops()
             }
         })
     };
-    let start_body = json!({ "session": "short.toml" });
-    let (status, v) = http(
-        &addr,
-        "POST",
-        "/api/session/start",
-        Some(TOKEN),
-        Some(&start_body),
-    );
+    let start_session = |session: &str| {
+        let body = json!({ "session": session });
+        http(
+            &addr,
+            "POST",
+            "/api/session/start",
+            Some(TOKEN),
+            Some(&body),
+        )
+    };
+    let (status, v) = start_session("short.toml");
     assert_eq!(status, 200, "{v}");
-    let (status, v) = http(
-        &addr,
-        "POST",
-        "/api/session/start",
-        Some(TOKEN),
-        Some(&start_body),
-    );
+    let (status, v) = start_session("short.toml");
     assert_eq!(status, 409, "at most one session: {v}");
-    let (status, v) = http(
-        &addr,
-        "POST",
-        "/api/session/start",
-        Some(TOKEN),
-        Some(&json!({ "session": "../hiprehab.toml" })),
-    );
+    let (status, v) = start_session("../hiprehab.toml");
     assert_eq!(status, 404, "only an offered name: {v}");
     assert_eq!(post(&addr, "/api/enable", Some(TOKEN)).0, 200);
     p.wait_for(T, "Enabled for the session", |t| {
