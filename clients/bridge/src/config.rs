@@ -101,7 +101,8 @@ pub struct ZenohConfig {
     /// The services relayed (allow-list): `"telemetry"` (out), `"setpoint"` (in).
     #[serde(default = "default_allow")]
     pub allow: Vec<String>,
-    /// Telemetry published at most this often (decimated from 1 kHz), Hz.
+    /// Telemetry published at most this often (decimated from 1 kHz), Hz; at least
+    /// [`MIN_TELEMETRY_HZ_WITH_SETPOINTS`] when `"setpoint"` is allowed.
     #[serde(default = "default_zenoh_telemetry_hz")]
     pub telemetry_rate_hz: f64,
     /// Setpoints accepted at most this often; faster ones are dropped and counted, Hz.
@@ -207,6 +208,18 @@ impl Default for BridgeConfig {
 /// The services the Zenoh link may relay.
 pub const ZENOH_SERVICES: [&str; 2] = ["telemetry", "setpoint"];
 
+/// How long a remote planner goes without telemetry before it ends its stream, s: the SDK's
+/// supervision time-out (`hiprehab_planner::stream::TELEMETRY_TIMEOUT_S`, and
+/// `TELEMETRY_TIMEOUT_S` of `clients/python/hiprehab/robot.py`), restated here because the
+/// bridge does not depend on the SDK.
+pub const REMOTE_TELEMETRY_TIMEOUT_S: f64 = 0.5;
+
+/// The least `zenoh.telemetry_rate_hz` when `"setpoint"` is allowed, Hz: 5 samples in every
+/// [`REMOTE_TELEMETRY_TIMEOUT_S`], so one late or lost sample does not end a remote planner's
+/// stream. With only `"telemetry"` allowed any rate is accepted (nobody's supervision hangs on
+/// it).
+pub const MIN_TELEMETRY_HZ_WITH_SETPOINTS: f64 = 5.0 / REMOTE_TELEMETRY_TIMEOUT_S;
+
 /// The least token length accepted, characters.
 pub const MIN_TOKEN_LEN: usize = 16;
 
@@ -278,6 +291,17 @@ impl BridgeConfig {
             ));
         }
         check_rate("zenoh.telemetry_rate_hz", z.telemetry_rate_hz, 1000.0)?;
+        if z.allow.iter().any(|s| s == "setpoint")
+            && z.telemetry_rate_hz < MIN_TELEMETRY_HZ_WITH_SETPOINTS
+        {
+            return Err(invalid(
+                "zenoh.telemetry_rate_hz",
+                format!(
+                    "{} Hz with \"setpoint\" in zenoh.allow; a remote planner streaming through this bridge ends its stream after {REMOTE_TELEMETRY_TIMEOUT_S} s without telemetry, so at least {MIN_TELEMETRY_HZ_WITH_SETPOINTS} Hz (any rate when only \"telemetry\" is allowed)",
+                    z.telemetry_rate_hz
+                ),
+            ));
+        }
         check_rate("zenoh.setpoint_max_rate_hz", z.setpoint_max_rate_hz, 1000.0)?;
         for e in z.listen.iter().chain(&z.connect) {
             if !e.starts_with("tcp/") {
@@ -423,6 +447,25 @@ mod tests {
         }
         let e = parse("[console]\nlisten_port = 1\n").unwrap_err();
         assert!(e.to_string().contains("unknown field"), "{e}");
+    }
+
+    #[test]
+    fn setpoints_in_need_telemetry_fast_enough_for_the_remote_supervision() {
+        let zenoh = |allow: &str, hz: f64| {
+            parse(&format!(
+                "[zenoh]\nallow = {allow}\ntelemetry_rate_hz = {hz:?}\n"
+            ))
+        };
+        let low = MIN_TELEMETRY_HZ_WITH_SETPOINTS * 0.9;
+        let e = zenoh("[\"telemetry\", \"setpoint\"]", low).unwrap_err();
+        assert!(
+            e.to_string().starts_with("zenoh.telemetry_rate_hz:")
+                && e.to_string().contains("without telemetry"),
+            "{e}"
+        );
+        assert!(zenoh("[\"setpoint\"]", low).is_err());
+        zenoh("[\"setpoint\"]", MIN_TELEMETRY_HZ_WITH_SETPOINTS).unwrap();
+        zenoh("[\"telemetry\"]", 1.0).unwrap();
     }
 
     #[test]
