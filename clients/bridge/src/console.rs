@@ -35,6 +35,8 @@ use axum::routing::{get, post};
 use axum::{Json, Router};
 use serde_json::{json, Value};
 
+pub use live::MAX_LIVE_CLIENTS;
+
 /// The console's counters (`/api/stats` under `"console"`).
 #[derive(Debug, Default)]
 pub struct ConsoleCounters {
@@ -61,7 +63,7 @@ pub struct ConsoleCounters {
     pub sessions_refused: AtomicU64,
     /// Live clients connected now.
     pub live_clients: AtomicU64,
-    /// Live connections refused because the most live clients (8, `live.rs`) were connected.
+    /// Live connections refused because [`MAX_LIVE_CLIENTS`] live clients were connected.
     pub live_refused: AtomicU64,
     /// Live frames sent.
     pub live_frames_sent: AtomicU64,
