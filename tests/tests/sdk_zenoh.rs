@@ -1,7 +1,9 @@
-//! The Python SDK's Zenoh transport (`hiprehab.remote`, issue 14 item 3) against a real stack:
-//! daemon, motor-io (sim) and `hiprehab-bridge` with `"telemetry"` and `"setpoint"` allowed on a
-//! loopback port, and the ~20-line example clients/python/examples/remote_planner.py run as a
-//! user runs it (the venv of tests/python_planner.sh, the package with its `zenoh` extra).
+//! The SDKs' Zenoh transports (issue 14 item 3) against a real stack: daemon, motor-io (sim) and
+//! `hiprehab-bridge` with `"telemetry"` and `"setpoint"` allowed on a loopback port, and the
+//! ~20-line examples run as a user runs them: Python's clients/python/examples/remote_planner.py
+//! (`hiprehab.remote`; the venv of tests/python_planner.sh, the package with its `zenoh` extra),
+//! Rust's clients/planner/examples/remote_flexion.rs (`custom::run_main --connect`, the
+//! `zenoh` feature's `remote::ZenohTransport`). Both stream the same motion.
 //!
 //! Checked on the daemon's own telemetry (iceoryx2, every cycle): the remote stream tracked
 //! (the daemon's setpoint sequence advanced by about the setpoints the SDK sent, nothing
@@ -14,7 +16,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hiprehab_shm::{fault_names, State, Telemetry};
-use hiprehab_tests::{repo_root, test_config, Probe, Stack, TrackingJudge, PERIOD_NS};
+use hiprehab_tests::{bin_dir, repo_root, test_config, Probe, Stack, TrackingJudge, PERIOD_NS};
 
 const T: Duration = Duration::from_secs(20);
 const RATE_HZ: f64 = 100.0;
@@ -33,26 +35,52 @@ struct Run {
     seen: Vec<Telemetry>,
 }
 
-/// Run remote_planner.py against `endpoint` with `args`; SIGINT after `interrupt_after`.
+/// Which SDK's example to run.
+#[derive(Debug, Clone, Copy)]
+enum Sdk {
+    Python,
+    Rust,
+}
+
+/// Run `sdk`'s example (`cycles` cycles of the motion) against `endpoint`; SIGINT after
+/// `interrupt_after`.
 fn run_example(
     s: &Stack,
     p: &mut Probe,
+    sdk: Sdk,
     endpoint: &str,
-    args: &[&str],
+    cycles: u32,
     interrupt_after: Option<Duration>,
 ) -> Run {
-    let child = Command::new(repo_root().join("tests/python_planner.sh"))
-        .arg(repo_root().join("clients/python/examples/remote_planner.py"))
+    let mut cmd = match sdk {
+        Sdk::Python => {
+            let mut c = Command::new(repo_root().join("tests/python_planner.sh"));
+            c.arg(repo_root().join("clients/python/examples/remote_planner.py"))
+                .args(["--cycles", &cycles.to_string()]);
+            c
+        }
+        Sdk::Rust => {
+            let exe = bin_dir().join("examples/remote_flexion");
+            assert!(
+                exe.exists(),
+                "{} not built: run `cargo build -p hiprehab-planner --features zenoh --examples`",
+                exe.display()
+            );
+            let mut c = Command::new(exe);
+            c.env("REMOTE_FLEXION_CYCLES", cycles.to_string());
+            c
+        }
+    };
+    let child = cmd
         .args(["--connect", endpoint, "--config"])
         .arg(&s.cfg_path)
         .args(["--rate-hz", &RATE_HZ.to_string()])
-        .args(args)
         .current_dir(repo_root())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
-        .expect("spawn remote_planner.py");
-    // python_planner.sh execs the interpreter: the pid is the planner's
+        .unwrap_or_else(|e| panic!("spawn the {sdk:?} example: {e}"));
+    // python_planner.sh execs the interpreter: the pid is the planner's, in both cases
     let pid = nix::unistd::Pid::from_raw(child.id() as i32);
     let h = std::thread::spawn(move || child.wait_with_output().expect("planner output"));
     let (start, mut seen, mut interrupted) = (Instant::now(), Vec::new(), false);
@@ -147,21 +175,35 @@ fn assert_tracked(r: &Run, what: &str) -> Telemetry {
 fn the_python_sdk_streams_over_zenoh_through_the_bridge() {
     hiprehab_tests::retry_while_too_disturbed(
         "the_python_sdk_streams_over_zenoh_through_the_bridge",
-        scenario,
+        || scenario(Sdk::Python),
     );
 }
 
-fn scenario() {
-    let setup = Command::new(repo_root().join("tests/python_planner.sh"))
-        .arg("--setup")
-        .output()
-        .expect("tests/python_planner.sh --setup");
-    assert!(
-        setup.status.success(),
-        "venv: {}",
-        String::from_utf8_lossy(&setup.stderr)
+#[test]
+fn the_rust_sdk_streams_over_zenoh_through_the_bridge() {
+    hiprehab_tests::retry_while_too_disturbed(
+        "the_rust_sdk_streams_over_zenoh_through_the_bridge",
+        || scenario(Sdk::Rust),
     );
-    let mut s = Stack::new("sdkzenoh", test_config());
+}
+
+fn scenario(sdk: Sdk) {
+    if let Sdk::Python = sdk {
+        let setup = Command::new(repo_root().join("tests/python_planner.sh"))
+            .arg("--setup")
+            .output()
+            .expect("tests/python_planner.sh --setup");
+        assert!(
+            setup.status.success(),
+            "venv: {}",
+            String::from_utf8_lossy(&setup.stderr)
+        );
+    }
+    let name = match sdk {
+        Sdk::Python => "sdkzenohpy",
+        Sdk::Rust => "sdkzenohrs",
+    };
+    let mut s = Stack::new(name, test_config());
     s.start_daemon();
     s.start_motor_io();
     let mut p = Probe::new(&s, false);
@@ -169,39 +211,14 @@ fn scenario() {
         t.counters.feedback_received > 10
     });
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let bridge_cfg = s.tmp.path().join("bridge.toml");
-    std::fs::write(
-        &bridge_cfg,
-        format!("[zenoh]\nenabled = true\nlisten = [\"{endpoint}\"]\nallow = [\"telemetry\", \"setpoint\"]\n"),
-    )
-    .expect("write bridge.toml");
-    s.spawn(
-        "bridge",
-        "hiprehab-bridge",
-        &["--config", &bridge_cfg.display().to_string()],
-    );
-    let start = Instant::now();
-    while !s.logs("bridge").contains("zenoh on") {
-        assert!(
-            start.elapsed() < T,
-            "the bridge did not start: {}",
-            s.logs("bridge")
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    start_bridge(&mut s, "bridge", &endpoint, r#"["telemetry", "setpoint"]"#);
     let (ok, v) = s.cli_json(&["enable"]);
     assert!(ok, "enable: {v}\nhiprehabd: {}", s.logs("hiprehabd"));
     p.wait_for(T, "Enabled", |t| t.state == State::Enabled as u8);
 
     // To completion: approach, ramp in, two cycles, ramp out, at rest.
-    let r = run_example(&s, &mut p, &endpoint, &["--cycles", "2"], None);
-    assert_eq!(
-        r.code,
-        Some(0),
-        "remote_planner.py:\n{}\n{}",
-        r.stdout,
-        r.stderr
-    );
+    let r = run_example(&s, &mut p, sdk, &endpoint, 2, None);
+    assert_eq!(r.code, Some(0), "{sdk:?}:\n{}\n{}", r.stdout, r.stderr);
     // a stall of this loaded machine's (the planner's gap > 0.8 × hold) is re-entered, as the
     // local transport does: counted, not a failure
     assert!(r.stdout.contains("completed: "), "{}", r.stdout);
@@ -209,17 +226,11 @@ fn scenario() {
 
     // SIGINT mid-motion: the SDK's smooth stop; the daemon stays Enabled, holding the pose the
     // stream came to rest at.
-    let r = run_example(
-        &s,
-        &mut p,
-        &endpoint,
-        &["--cycles", "4"],
-        Some(Duration::from_secs(4)),
-    );
+    let r = run_example(&s, &mut p, sdk, &endpoint, 4, Some(Duration::from_secs(4)));
     assert_eq!(
         r.code,
         Some(130),
-        "remote_planner.py after SIGINT:\n{}\n{}",
+        "{sdk:?} after SIGINT:\n{}\n{}",
         r.stdout,
         r.stderr
     );
@@ -245,4 +256,62 @@ fn scenario() {
     s.signal("bridge", nix::sys::signal::Signal::SIGTERM);
     let st = s.wait("bridge", T);
     assert!(st.success(), "the bridge exited {st}: {}", s.logs("bridge"));
+
+    // A bridge that takes no setpoints (view only), and no bridge at all: refused with exit 1
+    // and a message naming why, nothing sent (the daemon's sequence does not move).
+    let view = format!("tcp/127.0.0.1:{}", free_port());
+    start_bridge(&mut s, "bridge-view", &view, r#"["telemetry"]"#);
+    let nobody = format!("tcp/127.0.0.1:{}", free_port());
+    for (endpoint, why) in [(&view, "does not subscribe"), (&nobody, "cannot reach")] {
+        let before = p.wait_for(T, "telemetry", |_| true).setpoint_sequence;
+        let r = run_example(&s, &mut p, sdk, endpoint, 1, None);
+        assert_eq!(
+            r.code,
+            Some(1),
+            "{sdk:?} at {endpoint}:\n{}\n{}",
+            r.stdout,
+            r.stderr
+        );
+        assert!(
+            r.stderr.contains(why),
+            "{sdk:?} at {endpoint}: {why:?} not in\n{}",
+            r.stderr
+        );
+        let after = r.seen.last().expect("telemetry").setpoint_sequence;
+        assert_eq!(
+            after, before,
+            "{sdk:?} at {endpoint}: setpoints reached the daemon"
+        );
+    }
+    s.signal("bridge-view", nix::sys::signal::Signal::SIGTERM);
+    let st = s.wait("bridge-view", T);
+    assert!(
+        st.success(),
+        "the view-only bridge exited {st}: {}",
+        s.logs("bridge-view")
+    );
+}
+
+/// Start `hiprehab-bridge` as `name` with Zenoh on `endpoint`, `allow` its allow-list (TOML).
+fn start_bridge(s: &mut Stack, name: &str, endpoint: &str, allow: &str) {
+    let cfg = s.tmp.path().join(format!("{name}.toml"));
+    std::fs::write(
+        &cfg,
+        format!("[zenoh]\nenabled = true\nlisten = [\"{endpoint}\"]\nallow = {allow}\n"),
+    )
+    .expect("write the bridge's config");
+    s.spawn(
+        name,
+        "hiprehab-bridge",
+        &["--config", &cfg.display().to_string()],
+    );
+    let start = Instant::now();
+    while !s.logs(name).contains("zenoh on") {
+        assert!(
+            start.elapsed() < T,
+            "{name} did not start: {}",
+            s.logs(name)
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }

@@ -209,10 +209,9 @@ impl Default for BridgeConfig {
 pub const ZENOH_SERVICES: [&str; 2] = ["telemetry", "setpoint"];
 
 /// How long a remote planner goes without telemetry before it ends its stream, s: the SDK's
-/// supervision time-out (`hiprehab_planner::stream::TELEMETRY_TIMEOUT_S`, and
-/// `TELEMETRY_TIMEOUT_S` of `clients/python/hiprehab/robot.py`), restated here because the
-/// bridge does not depend on the SDK.
-pub const REMOTE_TELEMETRY_TIMEOUT_S: f64 = 0.5;
+/// supervision time-out (Python's `TELEMETRY_TIMEOUT_S` of clients/python/hiprehab/robot.py is
+/// the same, checked by clients/planner/tests/python_layout.rs).
+pub use hiprehab_planner::stream::TELEMETRY_TIMEOUT_S as REMOTE_TELEMETRY_TIMEOUT_S;
 
 /// The least `zenoh.telemetry_rate_hz` when `"setpoint"` is allowed, Hz: 5 samples in every
 /// [`REMOTE_TELEMETRY_TIMEOUT_S`], so one late or lost sample does not end a remote planner's

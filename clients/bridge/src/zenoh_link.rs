@@ -31,20 +31,17 @@ use std::time::Duration;
 
 use anyhow::{anyhow, Context, Result};
 use hdrhistogram::Histogram;
-use hiprehab_shm::{PoseSetpoint, LEG_MASK_BOTH, MAX_LEGS};
-use serde::{Deserialize, Serialize};
+use hiprehab_shm::PoseSetpoint;
 use zenoh::qos::CongestionControl;
+
+/// The wire format, shared with the SDK that speaks it.
+pub use hiprehab_planner::remote::{
+    decode_setpoint, Keys, LegMsg, SetpointMsg, SETPOINT_KEY, SETPOINT_MAX_BYTES, STATS_KEY,
+    TELEMETRY_KEY,
+};
 
 use crate::config::ZenohConfig;
 
-/// Key of the telemetry, after the prefix.
-pub const TELEMETRY_KEY: &str = "telemetry";
-/// Key of the setpoints, after the prefix.
-pub const SETPOINT_KEY: &str = "setpoint";
-/// Key of the stats queryable, after the prefix.
-pub const STATS_KEY: &str = "bridge/stats";
-/// A setpoint message longer than this is refused unread, bytes.
-pub const SETPOINT_MAX_BYTES: usize = 4096;
 /// A remote stream silent this long is over: the next setpoint starts a new stream, whatever
 /// its sequence (a restarted planner numbers from 1 again), ns.
 pub const NEW_STREAM_AFTER_NS: u64 = 200_000_000;
@@ -57,118 +54,6 @@ pub const MIN_BURST_TOKENS: f64 = 4.0;
 const QUERY_QUEUE: usize = 8;
 /// Largest latency or jitter the histograms hold (larger values are clamped), ns.
 const HIST_MAX_NS: u64 = 60_000_000_000;
-
-/// The keys of a prefix.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Keys {
-    /// `<prefix>/telemetry`.
-    pub telemetry: String,
-    /// `<prefix>/setpoint`.
-    pub setpoint: String,
-    /// `<prefix>/bridge/stats`.
-    pub stats: String,
-}
-
-impl Keys {
-    /// The keys under `prefix` (`zenoh.key_prefix`).
-    pub fn new(prefix: &str) -> Self {
-        Keys {
-            telemetry: format!("{prefix}/{TELEMETRY_KEY}"),
-            setpoint: format!("{prefix}/{SETPOINT_KEY}"),
-            stats: format!("{prefix}/{STATS_KEY}"),
-        }
-    }
-}
-
-/// One leg's pose in a [`SetpointMsg`] (the fields of `LegPose`, docs/SETPOINT_API.md).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct LegMsg {
-    /// `[α, β, γ]`, rad.
-    pub angle_rad: [f64; 3],
-    /// `[α̇, β̇, γ̇]`, rad/s.
-    pub rate_rad_s: [f64; 3],
-}
-
-/// The setpoint message on `<prefix>/setpoint` (JSON; docs/BRIDGE.md §3).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SetpointMsg {
-    /// Legs present (bit 0 right, bit 1 left).
-    pub leg_mask: u8,
-    /// One pose per bit of `leg_mask`, lowest bit first.
-    pub legs: Vec<LegMsg>,
-    /// The remote's sequence number, +1 per message.
-    pub sequence: u64,
-    /// When the remote sent it, its CLOCK_MONOTONIC ns (latency only; the bridge re-stamps).
-    pub sent_ns: u64,
-}
-
-impl SetpointMsg {
-    /// The message of `sp`'s legs.
-    pub fn from_pose(sp: &PoseSetpoint, sequence: u64, sent_ns: u64) -> Self {
-        SetpointMsg {
-            leg_mask: sp.leg_mask,
-            legs: hiprehab_shm::active_legs(sp.leg_mask)
-                .map(|l| {
-                    let p = &sp.legs[l as usize];
-                    LegMsg {
-                        angle_rad: p.angle_rad,
-                        rate_rad_s: p.rate_rad_s,
-                    }
-                })
-                .collect(),
-            sequence,
-            sent_ns,
-        }
-    }
-
-    /// The pose setpoint (sequence and timestamp 0: the hub stamps them), or why not.
-    pub fn to_pose(&self) -> Result<PoseSetpoint, String> {
-        if self.leg_mask == 0 || self.leg_mask & !LEG_MASK_BOTH != 0 {
-            return Err(format!(
-                "leg_mask {:#04x}: known legs are 0x01 and 0x02",
-                self.leg_mask
-            ));
-        }
-        let legs: Vec<u8> = hiprehab_shm::active_legs(self.leg_mask).collect();
-        if legs.len() != self.legs.len() {
-            return Err(format!(
-                "{} leg(s) for leg_mask {:#04x}, which names {}",
-                self.legs.len(),
-                self.leg_mask,
-                legs.len()
-            ));
-        }
-        let mut sp = PoseSetpoint::new(0, 0);
-        for (&leg, pose) in legs.iter().zip(&self.legs) {
-            if !pose
-                .angle_rad
-                .iter()
-                .chain(&pose.rate_rad_s)
-                .all(|v| v.is_finite())
-            {
-                return Err(format!("leg {leg}: a non-finite angle or rate"));
-            }
-            debug_assert!((leg as usize) < MAX_LEGS);
-            sp.set_leg(leg, pose.angle_rad, pose.rate_rad_s);
-        }
-        Ok(sp)
-    }
-}
-
-/// Decode a message of `<prefix>/setpoint` strictly: its [`SetpointMsg`] and pose, or why not.
-pub fn decode_setpoint(bytes: &[u8]) -> Result<(SetpointMsg, PoseSetpoint), String> {
-    if bytes.len() > SETPOINT_MAX_BYTES {
-        return Err(format!(
-            "{} bytes; at most {SETPOINT_MAX_BYTES}",
-            bytes.len()
-        ));
-    }
-    let msg: SetpointMsg = serde_json::from_slice(bytes).map_err(|e| e.to_string())?;
-    let sp = msg.to_pose()?;
-    Ok((msg, sp))
-}
 
 /// The token bucket's capacity at `rate_hz`.
 pub fn burst_tokens(rate_hz: f64) -> f64 {
@@ -571,36 +456,6 @@ mod tests {
     fn msg(seq: u64, sent_ns: u64) -> Vec<u8> {
         let sp = PoseSetpoint::new(0, 0).with_leg(0, [0.1, 0.0, 0.0], [0.0; 3]);
         serde_json::to_vec(&SetpointMsg::from_pose(&sp, seq, sent_ns)).unwrap()
-    }
-
-    #[test]
-    fn the_message_round_trips_and_strays_are_refused() {
-        let sp = PoseSetpoint::new(0, 0)
-            .with_leg(0, [0.1, -0.2, 0.3], [1.0, 2.0, 3.0])
-            .with_leg(1, [0.4, 0.5, 0.6], [0.0; 3]);
-        let bytes = serde_json::to_vec(&SetpointMsg::from_pose(&sp, 7, 11)).unwrap();
-        let (m, back) = decode_setpoint(&bytes).unwrap();
-        assert_eq!((m.sequence, m.sent_ns), (7, 11));
-        assert_eq!(back.leg_mask, sp.leg_mask);
-        assert_eq!(back.legs, sp.legs);
-        let leg = r#"{"angle_rad":[0,0,0],"rate_rad_s":[0,0,0]}"#;
-        for (bad, why) in [
-            (format!(r#"{{"leg_mask":1,"legs":[{leg}],"sequence":1,"sent_ns":1,"x":0}}"#), "unknown field"),
-            (r#"{"leg_mask":1,"legs":[{"angle_rad":[0,0],"rate_rad_s":[0,0,0]}],"sequence":1,"sent_ns":1}"#.into(), "length"),
-            (r#"{"leg_mask":1,"legs":[{"angle_rad":[1e999,0,0],"rate_rad_s":[0,0,0]}],"sequence":1,"sent_ns":1}"#.into(), "number"),
-            (format!(r#"{{"leg_mask":3,"legs":[{leg}],"sequence":1,"sent_ns":1}}"#), "names 2"),
-            (format!(r#"{{"leg_mask":4,"legs":[{leg}],"sequence":1,"sent_ns":1}}"#), "known legs"),
-            (format!(r#"{{"leg_mask":1,"legs":[{leg}],"sent_ns":1}}"#), "missing field"),
-            (format!(r#"{{"leg_mask":1,"legs":[{leg}],"sequence":-1,"sent_ns":1}}"#), "invalid value"),
-            ("not json".into(), "expected"),
-            (" ".repeat(SETPOINT_MAX_BYTES + 1), "bytes"),
-        ] {
-            let e = decode_setpoint(bad.as_bytes()).unwrap_err();
-            assert!(e.contains(why), "{bad}: {e}");
-        }
-        let mut m = SetpointMsg::from_pose(&sp, 1, 1);
-        m.legs[1].rate_rad_s[2] = f64::NAN;
-        assert!(m.to_pose().unwrap_err().contains("non-finite"));
     }
 
     #[test]

@@ -58,14 +58,29 @@ fn parse_pose_deg(s: &str) -> Result<[f64; 3], String> {
     }
 }
 
-/// Checks (`--check`) or streams `session` with `args`; `source` names where the session came
-/// from in the `--check` summary. Returns the exit code.
+/// Checks (`--check`) or streams `session` with `args` over iceoryx2 on this machine; `source`
+/// names where the session came from in the `--check` summary. Returns the exit code.
 pub fn run_session(
     program: &str,
     cfg: &Config,
     session: &Session,
     args: &RunArgs,
     source: &str,
+) -> i32 {
+    run_session_on(program, cfg, session, args, source, &|| {
+        Streamer::open_named(&session.name)
+    })
+}
+
+/// [`run_session`] with the streamer `open` opens (after the checks of the flags and the
+/// signal handlers, not for `--check`): another [`crate::Transport`].
+pub fn run_session_on(
+    program: &str,
+    cfg: &Config,
+    session: &Session,
+    args: &RunArgs,
+    source: &str,
+    open: &dyn Fn() -> Result<Streamer, crate::RunError>,
 ) -> i32 {
     if let Err(e) = validate_rate(args.rate_hz, cfg.daemon.setpoint_hold_s) {
         return fail(program, exit_code::REFUSED, e);
@@ -121,7 +136,7 @@ pub fn run_session(
             format!("installing SIGINT/SIGTERM handlers: {e}"),
         );
     }
-    let streamer = match Streamer::open_named(&session.name) {
+    let streamer = match open() {
         Ok(s) => s,
         Err(e) => return fail(program, e.exit_code(), e),
     };

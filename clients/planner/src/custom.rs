@@ -217,11 +217,17 @@ pub struct CustomArgs {
     pub config: PathBuf,
     #[command(flatten)]
     pub run: crate::cli::RunArgs,
+    /// `--connect`: through hiprehab-bridge from another computer (the `zenoh` feature).
+    #[cfg(feature = "zenoh")]
+    #[command(flatten)]
+    pub remote: crate::remote::RemoteArgs,
 }
 
 /// A complete planner program for `trajectory`: parses [`CustomArgs`] from the command line,
 /// loads the configuration, then checks and streams it exactly as `hiprehab-planner` streams a
-/// session ([`crate::cli::run_session`]). Returns the process exit code (0 done, 2 refused,
+/// session ([`crate::cli::run_session`]); with the `zenoh` feature and `--connect ENDPOINT`,
+/// through hiprehab-bridge from another computer (`remote::ZenohTransport`), the same checks,
+/// pacing, supervision and smooth stop. Returns the process exit code (0 done, 2 refused,
 /// 3 another publisher, 4 not Enabled, 5 the daemon left Enabled or did not accept, 130/143
 /// stopped by a signal after the smooth stop).
 pub fn run_main<T: Trajectory + 'static>(name: &str, trajectory: T) -> i32 {
@@ -234,6 +240,21 @@ pub fn run_main<T: Trajectory + 'static>(name: &str, trajectory: T) -> i32 {
         Ok(s) => s,
         Err(e) => return crate::cli::fail(name, crate::stream::exit_code::REFUSED, e),
     };
+    #[cfg(feature = "zenoh")]
+    if let Some(endpoint) = &args.remote.connect {
+        let prefix = &args.remote.key_prefix;
+        return crate::cli::run_session_on(
+            name,
+            &cfg,
+            &session,
+            &args.run,
+            "custom trajectory",
+            &|| {
+                crate::remote::ZenohTransport::connect(endpoint, prefix)
+                    .map(crate::Streamer::with_transport)
+            },
+        );
+    }
     crate::cli::run_session(name, &cfg, &session, &args.run, "custom trajectory")
 }
 

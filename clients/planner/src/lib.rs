@@ -114,6 +114,7 @@ pub mod cli;
 pub mod custom;
 pub mod motion;
 pub mod plan;
+pub mod remote;
 pub mod session;
 pub mod signal;
 pub mod stream;
@@ -124,7 +125,7 @@ pub use custom::{CustomMotion, Trajectory};
 pub use motion::{Motion, PoseSample};
 pub use plan::{Plan, StopRamp};
 pub use session::{Exercise, Session, SessionError};
-pub use stream::{RunError, RunOptions, RunReport, Streamer};
+pub use stream::{Iox2Transport, RunError, RunOptions, RunReport, Streamer, Transport};
 
 /// Smallest setpoint rate the planner publishes at, Hz.
 pub const MIN_RATE_HZ: f64 = 100.0;

@@ -278,27 +278,21 @@ impl TelemetryWatch {
         }
     }
 
-    /// Takes every buffered sample; returns how many arrived.
-    fn drain(&mut self, sub: &HiSubscriber<Telemetry>) -> Result<usize, RunError> {
+    /// Takes every sample the transport received; returns how many arrived.
+    fn drain(&mut self, transport: &dyn Transport) -> Result<usize, RunError> {
         let mut n = 0;
-        loop {
-            match sub.receive() {
-                Ok(Some(s)) => {
-                    let t: Telemetry = *s.payload();
-                    self.last_rx_ns = rt::now_ns();
-                    let enabled = t.state == State::Enabled.as_u8();
-                    if enabled {
-                        self.seen_enabled = true;
-                    } else if self.seen_enabled && self.departed.is_none() {
-                        self.departed = Some(t);
-                    }
-                    self.latest = Some(t);
-                    n += 1;
-                }
-                Ok(None) => return Ok(n),
-                Err(e) => return Err(RunError::Runtime(format!("receiving telemetry: {e}"))),
+        transport.receive(&mut |t: Telemetry| {
+            self.last_rx_ns = rt::now_ns();
+            let enabled = t.state == State::Enabled.as_u8();
+            if enabled {
+                self.seen_enabled = true;
+            } else if self.seen_enabled && self.departed.is_none() {
+                self.departed = Some(t);
             }
-        }
+            self.latest = Some(t);
+            n += 1;
+        })?;
+        Ok(n)
     }
 
     fn tracking_error_rad(&self) -> Option<f64> {
@@ -319,32 +313,42 @@ fn state_text(t: &Telemetry) -> (String, String) {
     (state, join_names(fault_names(t.fault_bits)))
 }
 
-/// Everything needed to stream.
-pub struct Streamer {
+/// How a [`Streamer`] reaches hiprehabd: its telemetry in, our setpoints out. The streamer's
+/// checks, pacing and supervision are the same over every transport.
+///
+/// * [`Iox2Transport`]: iceoryx2 zero-copy samples on this machine (the default);
+/// * `remote::ZenohTransport` (the crate's `zenoh` feature): through `hiprehab-bridge` from
+///   another computer (docs/BRIDGE.md §3).
+pub trait Transport {
+    /// Hand every telemetry sample received since the last call to `f`, oldest first. The
+    /// sample's `setpoint_sequence` must be comparable with the sequences passed to
+    /// [`Transport::send`] (the daemon's own when the setpoints reach it unchanged).
+    fn receive(&self, f: &mut dyn FnMut(Telemetry)) -> Result<(), RunError>;
+    /// Publish one setpoint (its sequence our numbering, its timestamp this machine's
+    /// CLOCK_MONOTONIC now).
+    fn send(&self, sp: &PoseSetpoint) -> Result<(), RunError>;
+    /// Before anything else of a run: a transport that cannot deliver setpoints refuses here,
+    /// before the daemon is waited for.
+    fn begin(&self, _out: &mut dyn Write) -> Result<(), RunError> {
+        Ok(())
+    }
+    /// After a run, however it ended: what the transport saw (for example setpoints refused on
+    /// the way).
+    fn end(&self, _out: &mut dyn Write) {}
+}
+
+/// The local transport: iceoryx2 samples in the domain of `$HIPREHAB_IOX2_PREFIX` /
+/// `$HIPREHAB_IOX2_ROOT`; the telemetry subscriber and the (single) setpoint publisher.
+pub struct Iox2Transport {
     node: Node<ipc::Service>,
     publisher: HiPublisher<PoseSetpoint>,
     telemetry: HiSubscriber<Telemetry>,
 }
 
-impl Streamer {
-    /// Join the iceoryx2 domain of `$HIPREHAB_IOX2_PREFIX` / `$HIPREHAB_IOX2_ROOT`, subscribe to
-    /// telemetry and create the (single) setpoint publisher.
-    pub fn open() -> Result<Self, RunError> {
-        Self::open_as(NODE_NAME)
-    }
-
-    /// [`Streamer::open`] with the node named `hiprehab-planner:<session>` (the session's name
-    /// cut to what a node name holds), so the logger names the session's recording after it.
-    pub fn open_named(session: &str) -> Result<Self, RunError> {
-        let mut name = format!("{NODE_NAME}:{session}");
-        let max = hiprehab_shm::iceoryx2::prelude::NodeName::max_len();
-        while name.len() > max {
-            name.pop();
-        }
-        Self::open_as(&name)
-    }
-
-    fn open_as(node_name: &str) -> Result<Self, RunError> {
+impl Iox2Transport {
+    /// Join the domain as node `node_name`, subscribe to telemetry and create the setpoint
+    /// publisher (a second one is refused: [`RunError::Busy`]).
+    pub fn open(node_name: &str) -> Result<Self, RunError> {
         let config = hiprehab_shm::config_from_env().map_err(rt_err("iceoryx2 configuration"))?;
         // A crashed planner would otherwise still hold the single publisher slot.
         let _ = hiprehab_shm::cleanup_dead_nodes::<ipc::Service>(&config);
@@ -380,6 +384,61 @@ impl Streamer {
     pub fn node(&self) -> &Node<ipc::Service> {
         &self.node
     }
+}
+
+impl Transport for Iox2Transport {
+    fn receive(&self, f: &mut dyn FnMut(Telemetry)) -> Result<(), RunError> {
+        loop {
+            match self.telemetry.receive() {
+                Ok(Some(s)) => f(*s.payload()),
+                Ok(None) => return Ok(()),
+                Err(e) => return Err(RunError::Runtime(format!("receiving telemetry: {e}"))),
+            }
+        }
+    }
+
+    fn send(&self, sp: &PoseSetpoint) -> Result<(), RunError> {
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| RunError::Runtime(format!("loaning a setpoint sample: {e}")))?;
+        sample
+            .write_payload(*sp)
+            .send()
+            .map_err(|e| RunError::Runtime(format!("sending a setpoint: {e}")))?;
+        Ok(())
+    }
+}
+
+/// Everything needed to stream: a [`Transport`] to the daemon.
+pub struct Streamer {
+    transport: Box<dyn Transport>,
+}
+
+impl Streamer {
+    /// Join the iceoryx2 domain of `$HIPREHAB_IOX2_PREFIX` / `$HIPREHAB_IOX2_ROOT`, subscribe to
+    /// telemetry and create the (single) setpoint publisher ([`Iox2Transport`]).
+    pub fn open() -> Result<Self, RunError> {
+        Ok(Self::with_transport(Iox2Transport::open(NODE_NAME)?))
+    }
+
+    /// [`Streamer::open`] with the node named `hiprehab-planner:<session>` (the session's name
+    /// cut to what a node name holds), so the logger names the session's recording after it.
+    pub fn open_named(session: &str) -> Result<Self, RunError> {
+        let mut name = format!("{NODE_NAME}:{session}");
+        let max = hiprehab_shm::iceoryx2::prelude::NodeName::max_len();
+        while name.len() > max {
+            name.pop();
+        }
+        Ok(Self::with_transport(Iox2Transport::open(&name)?))
+    }
+
+    /// A streamer over `transport`.
+    pub fn with_transport(transport: impl Transport + 'static) -> Self {
+        Self {
+            transport: Box::new(transport),
+        }
+    }
 
     fn publish(&self, seq: u64, plan: &Plan, s: &crate::plan::LegSamples) -> Result<(), RunError> {
         let mut sp = PoseSetpoint::new(seq, rt::now_ns());
@@ -387,20 +446,26 @@ impl Streamer {
             let li = leg.index();
             sp.set_leg(li as u8, s[li].pos_rad, s[li].vel_rad_s);
         }
-        let sample = self
-            .publisher
-            .loan_uninit()
-            .map_err(|e| RunError::Runtime(format!("loaning a setpoint sample: {e}")))?;
-        sample
-            .write_payload(sp)
-            .send()
-            .map_err(|e| RunError::Runtime(format!("sending a setpoint: {e}")))?;
-        Ok(())
+        self.transport.send(&sp)
     }
 
     /// Wait for Enabled (or probe briefly for telemetry), plan from the current pose, check,
-    /// stream. `out` receives the progress lines.
+    /// stream. `out` receives the progress lines, and at the end the transport's own report
+    /// ([`Transport::end`]).
     pub fn run(
+        &self,
+        cfg: &Config,
+        session: &Session,
+        opts: &RunOptions,
+        out: &mut dyn Write,
+    ) -> Result<RunReport, RunError> {
+        self.transport.begin(out)?;
+        let r = self.stream(cfg, session, opts, out);
+        self.transport.end(out);
+        r
+    }
+
+    fn stream(
         &self,
         cfg: &Config,
         session: &Session,
@@ -419,7 +484,7 @@ impl Streamer {
         let started = rt::now_ns();
         let mut last_note = 0u64;
         loop {
-            watch.drain(&self.telemetry)?;
+            watch.drain(self.transport.as_ref())?;
             if let Some(sig) = signal::take_signal() {
                 w(
                     out,
@@ -641,7 +706,7 @@ impl Streamer {
                 |plan: &Plan, t: f64| plan.segments()[plan.segment_index_at(t)].label.clone();
 
             // Supervision.
-            if watch.drain(&self.telemetry)? > 0 {
+            if watch.drain(self.transport.as_ref())? > 0 {
                 seq_at_telemetry = seq;
             }
             if let Some(t) = &watch.departed {

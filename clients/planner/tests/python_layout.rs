@@ -305,3 +305,29 @@ fn the_python_package_pins_the_iceoryx2_of_the_workspace() {
         "clients/python/requirements.txt must pin {pin}"
     );
 }
+
+/// `NAME = value` of a module-level constant in a Python source (one name per line).
+fn python_const(src: &str, name: &str) -> f64 {
+    src.lines()
+        .find_map(|l| {
+            l.strip_prefix(name)?
+                .trim_start()
+                .strip_prefix('=')
+                .map(str::trim)
+        })
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no `{name} = <number>` line"))
+}
+
+#[test]
+fn the_python_sdk_supervises_with_the_rust_sdks_constants() {
+    use hiprehab_planner::stream::{REST_RATE_DEG_S, TELEMETRY_TIMEOUT_S};
+    let robot = std::fs::read_to_string(root().join("clients/python/hiprehab/robot.py")).unwrap();
+    // the bridge refuses a telemetry rate too low for this time-out (its config.rs) and both
+    // SDKs end a stream on it: one value
+    assert_eq!(
+        python_const(&robot, "TELEMETRY_TIMEOUT_S"),
+        TELEMETRY_TIMEOUT_S
+    );
+    assert_eq!(python_const(&robot, "REST_RATE_DEG_S"), REST_RATE_DEG_S);
+}
