@@ -850,9 +850,43 @@ pub struct ConfigWrite {
     pub verify: bool,
 }
 
+/// The interpolation time period `0x60C2` (CiA 402): `value · 10^index` s. In the cyclic
+/// synchronous modes it is the SYNC period, the interval over which the drive applies (and, in
+/// many drives, interpolates or monitors) each target: the control period of the stack.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct InterpolationPeriod {
+    /// `0x60C2:01`, 1..=255.
+    pub value: u8,
+    /// `0x60C2:02`, the power of ten, −6..=0 (µs to s).
+    pub index: i8,
+}
+
+impl InterpolationPeriod {
+    /// The exact encoding of `period_ns`, the coarsest index first (1 ms → 1 · 10⁻³,
+    /// 4 ms → 4 · 10⁻³, 50 ms → 5 · 10⁻²); `None` when no value 1..=255 at an index −6..=0 holds
+    /// it exactly (not a whole number of µs, or above 255 s).
+    pub fn from_ns(period_ns: u64) -> Option<Self> {
+        (-6i8..=0).rev().find_map(|index| {
+            let unit_ns = 10u64.pow((index + 9) as u32);
+            let value = period_ns / unit_ns;
+            (period_ns % unit_ns == 0 && (1..=255).contains(&value)).then_some(Self {
+                value: value as u8,
+                index,
+            })
+        })
+    }
+
+    /// The period it encodes, ns.
+    pub fn ns(self) -> u64 {
+        u64::from(self.value) * 10u64.pow((i32::from(self.index) + 9) as u32)
+    }
+}
+
 /// What a drive is configured with at boot (docs/PROTOCOL.md §9.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct BootConfig {
+    /// The interpolation period `0x60C2`: the control (SYNC) period.
+    pub interpolation: InterpolationPeriod,
     /// The drive's node.
     pub node: NodeId,
     /// Its slot in the leg's RPDO (0..3: the joint index).
@@ -872,8 +906,8 @@ pub struct BootConfig {
 /// Writes of [`boot_writes`].
 pub const BOOT_WRITES: usize = 31;
 
-/// The SDO writes of a drive's boot configuration, in order: cyclic synchronous torque, 1 ms
-/// interpolation period, abort connection = fault, RPDO1 (the leg's frame, its slot; type 255,
+/// The SDO writes of a drive's boot configuration, in order: cyclic synchronous torque, the
+/// interpolation period (the control period), abort connection = fault, RPDO1 (the leg's frame, its slot; type 255,
 /// deadline monitoring), TPDO1 (type 1), TPDO2 (type [`TPDO2_EVERY_N_SYNCS`]), heartbeat
 /// producer and consumer. Each PDO is made invalid, its mapping cleared, written and counted,
 /// then made valid again, as CiA 301 requires. `None` for a slot ≥ 3.
@@ -903,8 +937,18 @@ pub fn boot_writes(c: &BootConfig) -> Option<[ConfigWrite; BOOT_WRITES]> {
             OperationMode::CyclicSyncTorque.code() as u8 as u32,
             1,
         ),
-        w(OBJ_INTERPOLATION_PERIOD, 1, 1, 1),
-        w(OBJ_INTERPOLATION_PERIOD, 2, (-3i8) as u8 as u32, 1),
+        w(
+            OBJ_INTERPOLATION_PERIOD,
+            1,
+            u32::from(c.interpolation.value),
+            1,
+        ),
+        w(
+            OBJ_INTERPOLATION_PERIOD,
+            2,
+            c.interpolation.index as u8 as u32,
+            1,
+        ),
         w(
             OBJ_ABORT_CONNECTION,
             0,

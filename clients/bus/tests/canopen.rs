@@ -667,8 +667,9 @@ proptest! {
 
 #[test]
 fn boot_configuration_sequence() {
-    use hiprehab_bus::cia402::{boot_writes, BootConfig, BOOT_WRITES};
+    use hiprehab_bus::cia402::{boot_writes, BootConfig, InterpolationPeriod, BOOT_WRITES};
     let c = BootConfig {
+        interpolation: InterpolationPeriod::from_ns(4_000_000).unwrap(),
         node: node(5),
         slot: 1,
         leg_first_node: node(4),
@@ -686,7 +687,24 @@ fn boot_configuration_sequence() {
             .unwrap()
     };
     assert_eq!((find(0x6060, 0).value, find(0x6060, 0).len), (10, 1));
-    assert_eq!(find(0x60C2, 2).value, 0xFD, "10^-3 s");
+    assert_eq!(
+        (find(0x60C2, 1).value, find(0x60C2, 2).value),
+        (4, 0xFD),
+        "the control period, 4 · 10^-3 s"
+    );
+    // another period, another encoding: the drive runs at the stack's period, not a constant
+    let slow = boot_writes(&BootConfig {
+        interpolation: InterpolationPeriod::from_ns(50_000_000).unwrap(),
+        ..c
+    })
+    .unwrap();
+    let at = |i: u16, s: u8| {
+        slow.iter()
+            .find(|x| x.address == ObjectAddress::new(i, s))
+            .unwrap()
+            .value
+    };
+    assert_eq!((at(0x60C2, 1), at(0x60C2, 2)), (5, 0xFE), "5 · 10^-2 s");
     assert_eq!(
         find(0x1400, 1).value,
         0x204,
@@ -897,6 +915,7 @@ mod drive_boot {
 
     fn cfg() -> BootConfig {
         BootConfig {
+            interpolation: hiprehab_bus::cia402::InterpolationPeriod::from_ns(MS).unwrap(),
             node: node(5),
             slot: 1,
             leg_first_node: node(4),
@@ -1031,4 +1050,29 @@ mod drive_boot {
             "node 5: 0x1400:05 reads back 0x32 after writing 0x5"
         );
     }
+}
+
+#[test]
+fn the_interpolation_period_encodes_every_period_exactly_or_not_at_all() {
+    use hiprehab_bus::cia402::InterpolationPeriod as P;
+    let p = |ns| P::from_ns(ns).map(|p| (p.value, p.index));
+    assert_eq!(p(1_000_000), Some((1, -3)));
+    assert_eq!(p(4_000_000), Some((4, -3)));
+    assert_eq!(p(8_000_000), Some((8, -3)));
+    assert_eq!(p(50_000_000), Some((5, -2)));
+    assert_eq!(p(250_000), Some((25, -5)));
+    assert_eq!(p(1_000_000_000), Some((1, 0)));
+    assert_eq!(p(255_000_000_000), Some((255, 0)));
+    // not a whole number of µs, zero, or above 255 s: no encoding
+    assert_eq!(p(1_000_500), None);
+    assert_eq!(p(0), None);
+    assert_eq!(p(256_000_000_000), None);
+    // every whole-µs period up to 255 ms that has an encoding decodes to itself
+    for us in 1..=255_000u64 {
+        if let Some(e) = P::from_ns(us * 1000) {
+            assert_eq!(e.ns(), us * 1000, "{us} µs");
+            assert!((1..=255).contains(&e.value) && (-6..=0).contains(&e.index));
+        }
+    }
+    assert!(P::from_ns(123_000).is_some() && P::from_ns(1_234_000).is_none());
 }

@@ -1320,6 +1320,8 @@ mod tests {
         fn configure(&mut self) {
             for (slot, node) in ids().into_iter().enumerate() {
                 let c = BootConfig {
+                    interpolation: hiprehab_bus::cia402::InterpolationPeriod::from_ns(4_000_000)
+                        .unwrap(),
                     node,
                     slot,
                     leg_first_node: ids()[0],

@@ -71,9 +71,9 @@ use hiprehab_bus::can::{
 };
 use hiprehab_bus::canopen::{classify, Cob, ObjectAddress, SdoClient, SdoStep, COB_SDO_TX};
 use hiprehab_bus::cia402::{
-    boot_writes, BootConfig, BootStep, Controlword, DriveBoot, DriveTpdo1, DriveTpdo2, LegPower,
-    LegRequest, LegRpdo, PowerState, SpeedPredictor, TorqueScale, OBJ_MAX_TORQUE,
-    OBJ_RATED_CURRENT, OBJ_RATED_TORQUE,
+    boot_writes, BootConfig, BootStep, Controlword, DriveBoot, DriveTpdo1, DriveTpdo2,
+    InterpolationPeriod, LegPower, LegRequest, LegRpdo, PowerState, SpeedPredictor, TorqueScale,
+    OBJ_MAX_TORQUE, OBJ_RATED_CURRENT, OBJ_RATED_TORQUE,
 };
 use hiprehab_bus::DriveStatus;
 use hiprehab_core::config::Config;
@@ -173,6 +173,8 @@ pub struct Cia402Settings {
     pub sdo_timeout_ns: u64,
     /// Per bus and slot the drive's EDS/DCF file, if one is given (`motor_io.eds_files`).
     pub eds: Vec<[Option<DriveEds>; MOTORS_PER_LEG]>,
+    /// The drives' interpolation period `0x60C2`: `robot.period_s`, the SYNC period.
+    pub interpolation: InterpolationPeriod,
 }
 
 impl Cia402Settings {
@@ -198,6 +200,12 @@ impl Cia402Settings {
             }
             eds.push(files);
         }
+        let interpolation = InterpolationPeriod::from_ns(config.robot.period_ns()).ok_or_else(|| {
+            format!(
+                "robot.period_s: {} s cannot be the drives' interpolation period 0x60C2 (value 1..255 × 10^index s, index -6..0: a whole number of µs, e.g. 0.001 or 0.004)",
+                config.robot.period_s
+            )
+        })?;
         let ms = |v: u32, key: &str| {
             u16::try_from(v).map_err(|_| format!("motor_io.{key}: {v} ms does not fit a u16"))
         };
@@ -215,6 +223,7 @@ impl Cia402Settings {
             boot_timeout_ns: BOOT_TIMEOUT_NS,
             sdo_timeout_ns: SDO_TIMEOUT_NS,
             eds,
+            interpolation,
         })
     }
 
@@ -223,6 +232,7 @@ impl Cia402Settings {
     pub fn boot_config(&self, bus: usize, slot: usize) -> Option<BootConfig> {
         let nodes = &self.can.buses.get(bus)?.nodes;
         Some(BootConfig {
+            interpolation: self.interpolation,
             node: *nodes.get(slot)?,
             slot,
             leg_first_node: nodes[0],

@@ -728,6 +728,7 @@ mod tests {
     /// The boot writes of slot `slot` of the leg at nodes 1, 2, 3.
     fn writes(slot: usize) -> [ConfigWrite; BOOT_WRITES] {
         boot_writes(&BootConfig {
+            interpolation: hiprehab_bus::cia402::InterpolationPeriod::from_ns(1_000_000).unwrap(),
             node: node(1 + slot as u8),
             slot,
             leg_first_node: node(1),

@@ -812,3 +812,29 @@ fn an_eds_that_cannot_be_read_or_parsed_is_refused_naming_the_key() {
         "{e}"
     );
 }
+
+#[test]
+fn the_drives_interpolation_period_is_the_control_period() {
+    let cfg = config();
+    let s = settings();
+    for slot in 0..3 {
+        let b = s.boot_config(0, slot).expect("the right leg's drives");
+        assert_eq!(b.interpolation.ns(), cfg.robot.period_ns(), "slot {slot}");
+    }
+    // 4 ms: the 0x60C2 writes of the boot sequence say 4 · 10^-3 s
+    let mut c = config();
+    c.robot.period_s = 0.004;
+    let s4 = Cia402Settings::from_config(&c, Some("fake0")).unwrap();
+    let w = hiprehab_bus::cia402::boot_writes(&s4.boot_config(0, 0).unwrap()).unwrap();
+    let v = |sub: u8| {
+        w.iter()
+            .find(|x| x.address == hiprehab_bus::canopen::ObjectAddress::new(0x60C2, sub))
+            .unwrap()
+            .value
+    };
+    assert_eq!((v(1), v(2) as u8 as i8), (4, -3));
+    // a period 0x60C2 cannot hold is refused, naming the setting
+    c.robot.period_s = 0.0010005;
+    let e = Cia402Settings::from_config(&c, Some("fake0")).unwrap_err();
+    assert!(e.contains("robot.period_s") && e.contains("0x60C2"), "{e}");
+}
