@@ -869,7 +869,7 @@ impl InterpolationPeriod {
         (-6i8..=0).rev().find_map(|index| {
             let unit_ns = 10u64.pow((index + 9) as u32);
             let value = period_ns / unit_ns;
-            (period_ns % unit_ns == 0 && (1..=255).contains(&value)).then_some(Self {
+            (period_ns.is_multiple_of(unit_ns) && (1..=255).contains(&value)).then_some(Self {
                 value: value as u8,
                 index,
             })
