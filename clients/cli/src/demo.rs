@@ -539,6 +539,11 @@ pub fn run(opts: DemoOptions) -> Result<()> {
         .map(Path::to_path_buf)
         .context("binary directory")?;
     build_siblings_under_cargo(&bin_dir, opts.bridge.is_some())?;
+    // The bridge's file is derived and checked before any process starts: a mistake in it
+    // fails here, naming the setting, not after the stack came up.
+    if let Some(file) = &opts.bridge {
+        stack_bridge_config(file, &cfg, &opts.config, &bin_dir, &out)?;
+    }
     // A private iceoryx2 domain: a production stack on the same machine is never touched.
     let domain = Domain::new(tag)?;
     println!(
@@ -602,6 +607,9 @@ const STACK_BINS: [&str; 5] = [
 
 /// The bridge's binary (`hiprehab stack --bridge`).
 const BRIDGE_BIN: &str = "hiprehab-bridge";
+
+/// The bridge's configuration `hiprehab stack --bridge` derives, in the output directory.
+const STACK_BRIDGE_CONFIG: &str = "bridge-config.toml";
 
 /// Under `cargo run` (README's main command), `cargo` built only this binary: build the stack's
 /// other binaries with the same profile first, so a fresh clone works and a changed
@@ -762,8 +770,8 @@ fn run_stack(
     // No enable after a Ctrl-C during the start-up.
     check_signal()?;
     let Some(session) = session else {
-        if let Some(bridge_cfg) = &opts.bridge {
-            let derived = stack_bridge_config(bridge_cfg, cfg, &opts.config, &procs.bin_dir, out)?;
+        if opts.bridge.is_some() {
+            let derived = out.join(STACK_BRIDGE_CONFIG);
             procs.spawn(
                 "bridge",
                 BRIDGE_BIN,
@@ -989,14 +997,15 @@ fn bare_stack(
 /// this stack (its config `stack_cfg`, the planner binary next to this one), its sessions
 /// `<dir of robot_cfg>/sessions` when the file names no existing directory, and, when the file
 /// names no token, a new random token in `out/bridge.token` (mode 0600) so the console can
-/// control. Written to `out/bridge-config.toml`; what was set is printed.
+/// control. Written to `out/`[`STACK_BRIDGE_CONFIG`], then checked by the bridge itself
+/// (`--check`: its error names the setting); what was set is printed.
 fn stack_bridge_config(
     file: &Path,
     stack_cfg: &Path,
     robot_cfg: &Path,
     bin_dir: &Path,
     out: &Path,
-) -> Result<PathBuf> {
+) -> Result<()> {
     use std::io::{Read, Write};
     let text = std::fs::read_to_string(file)
         .with_context(|| format!("reading the bridge configuration {}", file.display()))?;
@@ -1057,10 +1066,24 @@ fn stack_bridge_config(
             }
         }
     }
-    let derived = out.join("bridge-config.toml");
+    let derived = out.join(STACK_BRIDGE_CONFIG);
     std::fs::write(&derived, toml::to_string(&t)?)
         .with_context(|| format!("writing {}", derived.display()))?;
-    Ok(derived)
+    let bridge = bin_dir.join(BRIDGE_BIN);
+    let check = Command::new(&bridge)
+        .arg("--check")
+        .arg("--config")
+        .arg(&derived)
+        .output()
+        .with_context(|| format!("running {} --check", bridge.display()))?;
+    if !check.status.success() {
+        bail!(
+            "the bridge configuration {} is refused: {}",
+            file.display(),
+            String::from_utf8_lossy(&check.stderr).trim()
+        );
+    }
+    Ok(())
 }
 
 /// What a newcomer opens: the enabled listeners of a bridge configuration (its own defaults
