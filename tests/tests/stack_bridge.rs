@@ -369,5 +369,11 @@ fn a_bad_bridge_file_fails_before_anything_starts_naming_the_key() {
         "the stack started before checking the bridge file:\n{}",
         s.dump()
     );
+    // no token is told, and none is left on disk, for a configuration that never ran
+    assert!(
+        !s.stdout().contains("operator token") && !s.out.join("bridge.token").exists(),
+        "a token for a refused configuration:\n{}",
+        s.dump()
+    );
     s.assert_nothing_left();
 }

@@ -1013,6 +1013,8 @@ fn stack_bridge_config(
         .parse()
         .with_context(|| format!("parsing the bridge configuration {}", file.display()))?;
     let abs = |p: &Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+    // the fresh token is told only once the derived configuration passed the bridge's check
+    let mut fresh_token = None;
     if t.get("token_file").is_none() {
         let mut raw = [0u8; 24];
         std::fs::File::open("/dev/urandom")
@@ -1031,11 +1033,8 @@ fn stack_bridge_config(
                 .with_context(|| format!("writing {}", path.display()))?;
             writeln!(f, "{token}")?;
         }
-        println!(
-            "  the console's operator token (in {}): {token}",
-            path.display()
-        );
         t.insert("token_file".into(), path.display().to_string().into());
+        fresh_token = Some((token, path));
     }
     if let Some(console) = t.get_mut("console").and_then(|c| c.as_table_mut()) {
         console.insert(
@@ -1077,10 +1076,19 @@ fn stack_bridge_config(
         .output()
         .with_context(|| format!("running {} --check", bridge.display()))?;
     if !check.status.success() {
+        if let Some((_, path)) = &fresh_token {
+            let _ = std::fs::remove_file(path);
+        }
         bail!(
             "the bridge configuration {} is refused: {}",
             file.display(),
             String::from_utf8_lossy(&check.stderr).trim()
+        );
+    }
+    if let Some((token, path)) = fresh_token {
+        println!(
+            "  the console's operator token (in {}): {token}",
+            path.display()
         );
     }
     Ok(())
