@@ -192,9 +192,18 @@ def load_frames(path):
     return [m for m in can.LogReader(path) if not m.is_error_frame]
 
 
-def run(frames, events, eds, nodes, status_dir=None, master=127):
+#: The nodes whose joint the payload's motion leaves still: payload.sh's flexion (a sine about α)
+#: keeps θ21 at exactly 0 (`hiprehab ik --pose-deg=15,0,0`: θ11 = θ31 = 14.7°, θ21 = 0), so
+#: node 2 must get no torque and not move while nodes 1 and 3 do. A drive whose slot 1 took
+#: another slot's torque (the dummy-mapping finding, PROTOCOL.md §9.9) would move it.
+STILL_IN_FLEXION = (2,)
+#: A still joint moves less than this during the motion, counts (0.045° of joint).
+STILL_SPAN_COUNTS = 100
+
+
+def run(frames, events, eds, nodes, status_dir=None, master=127, still=STILL_IN_FLEXION):
     """Every check over the frames; returns (results, report lines). A result is
-    (name, ok, detail)."""
+    (name, ok, detail). `still`: the nodes the motion leaves at rest."""
     views = {n: NodeView(n, eds) for n in nodes}
     by_cob = {}
     syncs = []
@@ -330,7 +339,11 @@ def run(frames, events, eds, nodes, status_dir=None, master=127):
         check(f"{p}: zero target torque whenever the controlword is not enable operation", not nonzero_off,
               f"{len(nonzero_off)} non-zero torques outside enable operation")
         moving = [x for t, x in v.torque if t_enable <= t <= (t_motion_done or t_disable) and x != 0]
-        check(f"{p}: torque commanded during the motion", len(moving) > 10, f"{len(moving)} non-zero torques")
+        if n in still:
+            check(f"{p}: no torque during the motion (its joint is still in it)", not moving,
+                  f"{len(moving)} non-zero torques")
+        else:
+            check(f"{p}: torque commanded during the motion", len(moving) > 10, f"{len(moving)} non-zero torques")
         # statusword
         sts = collapse([(t, power_state(s)) for t, s in v.status])
         names = [s for _, s in sts]
@@ -357,6 +370,10 @@ def run(frames, events, eds, nodes, status_dir=None, master=127):
         span = (max(pos) - min(pos)) if pos else 0
         v.span = span
         rep.append(f"{p}: position span during the motion {span} counts")
+    for n in still:
+        if n in views:
+            check(f"node {n}: did not move during the motion (span ≤ {STILL_SPAN_COUNTS} counts)",
+                  views[n].span <= STILL_SPAN_COUNTS, f"span {views[n].span} counts")
     spans = [v.span for v in views.values()]
     check("the joints moved (position span ≥ 4000 counts, 1.8° of joint, on some drive)",
           spans and max(spans) >= 4000, f"spans {spans}")

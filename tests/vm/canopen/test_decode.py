@@ -125,8 +125,15 @@ def main():
         d = bytearray(fr[i].data); d[6:8] = struct.pack("<h", 5); fr[i].data = d
     case("torque while disabled (slot 2)", "node 3: zero target torque whenever the controlword is not enable operation",
          torque_off)
-    case("no torque during the motion (slot 1)", "node 2: torque commanded during the motion",
-         rpdo_edit(lambda m: True, lambda d: d.__setitem__(slice(4, 6), b"\x00\x00")))
+    case("no torque during the motion (slot 0)", "node 1: torque commanded during the motion",
+         rpdo_edit(lambda m: True, lambda d: d.__setitem__(slice(2, 4), b"\x00\x00")))
+    case("torque on the still joint (slot 1)", "node 2: no torque during the motion (its joint is still in it)",
+         rpdo_edit(lambda m: t_en <= m.timestamp <= t_done, lambda d: d.__setitem__(slice(4, 6), b"\x05\x00")))
+    case("the still joint moved (node 2 as node 1: a slot taken twice)",
+         "node 2: did not move during the motion (span ≤ 100 counts)",
+         lambda fr: [m.__setattr__("data", bytearray(m.data[:2]) + bytearray(n1.data[2:6]) + bytearray(m.data[6:]))
+                     for m, n1 in zip([x for x in fr if x.arbitration_id == 0x182 and len(x.data) == 8],
+                                      [x for x in fr if x.arbitration_id == 0x181 and len(x.data) == 8])])
 
     def tpdo_edit(cob, pred, fn):
         def f(fr):
