@@ -279,10 +279,15 @@ impl Shaper {
                     (self.pos_rad[k], 0.0)
                 };
                 let d = tp - self.pos_rad[k];
-                // Feedback velocity: first order towards the target, but never faster than what
-                // still allows stopping at the target with the acceleration limit.
-                let v_brake = (2.0 * a_lim * d.abs()).sqrt();
-                tv + (d / self.p.tau_s).clamp(-v_brake, v_brake)
+                // Feedback velocity: first order towards the target, discretised exactly (the
+                // share 1 − e^(−dt/τ) of the gap closed per period, never more than the gap:
+                // d/τ itself overshoots once dt > 2τ, and the reference alternated about the
+                // target at every cycle, at 20 Hz against τ = 10 ms), and never faster than
+                // what still allows stopping at the target with the acceleration limit in this
+                // velocity-then-position update (the edges' discrete bound).
+                let pull_per_s = -(-dt_s / self.p.tau_s).exp_m1() / dt_s;
+                let v_brake = self.p.edge_speed_rad_s(d.abs(), dt_s);
+                tv + (d * pull_per_s).clamp(-v_brake, v_brake)
             };
             // Rate limit, then the range-of-motion envelope (both edges).
             let v_cmd = v_want.clamp(-v_max, v_max).clamp(
@@ -341,6 +346,71 @@ mod tests {
         }
         assert_eq!(s.pos_rad(), [0.0; 3]);
         assert_eq!(s.vel_rad_s(), [0.0; 3]);
+    }
+
+    /// A step of the target (a held setpoint 1° away), then a ramp like the canopen VM test's
+    /// 20 Hz cycle against a 100 Hz stream: at every period from 1 kHz to 20 Hz the reference
+    /// approaches without overshoot and never alternates about the target (the plain d/τ pull
+    /// overshot by 4× the gap per period at 20 Hz, τ = 10 ms: a limit cycle).
+    #[test]
+    fn the_reference_approaches_without_overshoot_at_any_period() {
+        for period_s in [0.001, 0.004, 0.008, 0.02, 0.05] {
+            let mut s = Shaper::new(params(), [0.0; 3]);
+            let step_rad = 1f64.to_radians();
+            s.offer(1, [step_rad, 0.0, 0.0], [0.0; 3], MS).unwrap();
+            let period_ns = (period_s * 1e9) as u64;
+            let mut prev_gap = step_rad;
+            let mut t_ns = MS;
+            // a stream of held steps every 50 ms (the setpoint stays fresh)
+            for k in 0..(1.0 / period_s) as u64 {
+                t_ns += period_ns;
+                if k % ((0.05f64 / period_s).ceil() as u64).max(1) == 0 {
+                    s.offer(2 + k, [step_rad, 0.0, 0.0], [0.0; 3], t_ns)
+                        .unwrap();
+                }
+                s.advance(period_s, t_ns);
+                let gap = step_rad - s.pos_rad()[0];
+                assert!(
+                    gap >= -1e-12 && gap <= prev_gap + 1e-12,
+                    "{period_s} s: gap {:.4}° after {:.4}° (overshoot or divergence) at cycle {k}",
+                    gap.to_degrees(),
+                    prev_gap.to_degrees()
+                );
+                prev_gap = gap;
+            }
+            assert!(
+                prev_gap.to_degrees() < 0.01,
+                "{period_s} s: {:.4}° left after 1 s",
+                prev_gap.to_degrees()
+            );
+            // a ramp to 15°/s sampled by the cycle: the reference's rate keeps one sign
+            let mut s = Shaper::new(params(), [0.0; 3]);
+            let rate = 15f64.to_radians();
+            let mut t_ns = MS;
+            let mut flips = 0;
+            let mut last_v = 0.0f64;
+            for k in 1..(2.0 / period_s) as u64 {
+                t_ns += period_ns;
+                let t = k as f64 * period_s;
+                // rate·t/0.5 up to 0.5 s, then rate: the pose its integral
+                let (pos, vel) = if t < 0.5 {
+                    (rate * t * t, rate * t / 0.5)
+                } else {
+                    (rate * (t - 0.25), rate)
+                };
+                s.offer(k, [pos, 0.0, 0.0], [vel, 0.0, 0.0], t_ns).unwrap();
+                s.advance(period_s, t_ns);
+                let v = s.vel_rad_s()[0];
+                if v * last_v < 0.0 {
+                    flips += 1;
+                }
+                last_v = v;
+            }
+            assert_eq!(
+                flips, 0,
+                "{period_s} s: the reference's rate changed sign {flips} times"
+            );
+        }
     }
 
     #[test]
