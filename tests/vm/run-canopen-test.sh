@@ -11,7 +11,7 @@
 #   tests/vm/run-canopen-test.sh
 #
 # Environment (defaults): HIPREHAB_BIN_DIR (target/release: hiprehabd hiprehab-motor-io
-# hiprehab-planner hiprehab), HIPREHAB_VM_CACHE (/var/cache/hiprehab-vm), HIPREHAB_VM_OUT
+# hiprehab-logger hiprehab-planner hiprehab), HIPREHAB_VM_CACHE (/var/cache/hiprehab-vm), HIPREHAB_VM_OUT
 # (./out/vm-canopen), HIPREHAB_VM_SUITE (the host's codename), HIPREHAB_VM_ROOTFS_FRESH (0),
 # HIPREHAB_VM_TIMEOUT (900 s), HIPREHAB_VM_PAYLOAD_TIMEOUT (600 s), HIPREHAB_VM_MEM (1024),
 # HIPREHAB_VM_SMP (2), HIPREHAB_VM_KEEP (0), HIPREHAB_VM_STACK_CONFIG
@@ -39,7 +39,7 @@ SMP=${HIPREHAB_VM_SMP:-2}
 KEEP=${HIPREHAB_VM_KEEP:-0}
 BIN_DIR=${HIPREHAB_BIN_DIR:-$TOP/target/release}
 STACK_CONFIG=${HIPREHAB_VM_STACK_CONFIG:-$HERE/stack-config/hiprehab.toml}
-BINS="hiprehabd hiprehab-motor-io hiprehab-planner hiprehab"
+BINS="hiprehabd hiprehab-motor-io hiprehab-logger hiprehab-planner hiprehab"
 META_PKG=linux-image-rt-amd64
 # The independent CANopen implementation: the canopen package from PyPI, pinned by version and
 # wheel hash; python-can is Debian's python3-can (4.1.0 in bookworm).
@@ -127,7 +127,7 @@ sed -e 's/^period_s = 0\.004 .*/period_s = 0.05           # canopen VM test: 20 
     -e 's/^feedback_timeout_cycles = 100.*/feedback_timeout_cycles = 10  # canopen VM test: 0.5 s at 20 Hz/' \
     -e 's/^max_late_cycles_in_row = 100.*/max_late_cycles_in_row = 20  # canopen VM test: 1 s at 20 Hz/' \
     -e '/^velocity_estimator = "difference"/a velocity_observer_hz = 10.0  # canopen VM test: the Nyquist frequency at 20 Hz (unused by "difference")\nfeedforward_acc_cutoff_hz = 10.0  # canopen VM test: the Nyquist frequency at 20 Hz' \
-    -e 's/^kp0_v_per_rad = 60.0 .*/kp0_v_per_rad = 20.0  # canopen VM test: 20 Hz needs a lower bandwidth (hiprehab analyze below)/' \
+    -e 's/^kp0_v_per_rad = 60.0 .*/kp0_v_per_rad = 10.0  # canopen VM test: 20 Hz with CiA 402 timing needs a lower bandwidth (hiprehab analyze below)/' \
     -e 's/^kd0_v_per_rad_s = 1.0 .*/kd0_v_per_rad_s = 0.5  # canopen VM test: 20 Hz/' \
     -e 's|^eds_files = \[\] .*|eds_files = [["/opt/hiprehab-canopen/drive.eds", "/opt/hiprehab-canopen/drive.eds", "/opt/hiprehab-canopen/drive.eds"], ["", "", ""]]  # canopen VM test: the drives'"'"' own EDS, checked by motor-io before its first frame|' \
     "$STACK_CONFIG" > "$R/etc/hiprehab/hiprehab.toml"
@@ -139,14 +139,18 @@ sed -e "s|/opt/hiprehab-canopen/drive.eds|$HERE/canopen/drive.eds|g" -e 's/^back
 grep -qx 'backend = "can_cia402"' "$WORK/hiprehab-host-eds.toml" || die "stack-config/hiprehab.toml: no 'backend = \"can\"' line"
 HIPREHAB_CONFIG= "$BIN_DIR/hiprehab" config check "$WORK/hiprehab-host-eds.toml" >&2 || die "canopen/drive.eds does not pass motor-io's EDS check (hiprehab config check)"
 grep -qF 'eds_files = [["/opt/hiprehab-canopen/drive.eds"' "$R/etc/hiprehab/hiprehab.toml" || die "stack-config/hiprehab.toml: no 'eds_files = []' line to derive the drives' EDS from"
-for k in 'kp0_v_per_rad = 20.0 ' 'kd0_v_per_rad_s = 0.5 ' 'period_s = 0.05 ' 'feedback_timeout_s = 0.04 ' 'feedback_timeout_cycles = 10 ' 'max_late_cycles_in_row = 20 ' 'velocity_observer_hz = 10.0 ' 'feedforward_acc_cutoff_hz = 10.0 '; do
+for k in 'kp0_v_per_rad = 10.0 ' 'kd0_v_per_rad_s = 0.5 ' 'period_s = 0.05 ' 'feedback_timeout_s = 0.04 ' 'feedback_timeout_cycles = 10 ' 'max_late_cycles_in_row = 20 ' 'velocity_observer_hz = 10.0 ' 'feedforward_acc_cutoff_hz = 10.0 '; do
     grep -q "^$k" "$R/etc/hiprehab/hiprehab.toml" || die "stack-config/hiprehab.toml: no line to derive '$k' from"
 done
 HIPREHAB_CONFIG= "$BIN_DIR/hiprehab" config check "$R/etc/hiprehab/hiprehab.toml" >&2 || die "the derived 20 Hz config does not pass hiprehab config check"
 # The 1 kHz-tuned PD of the VM config at 20 Hz has GM 6.0 dB / PM 34° (run 7 latched
-# TrackingError): the derived gains must meet ≥ 6 dB / ≥ 45° at this period with the Python drives'
-# late answers (feedback age half a period, 25 ms).
-"$BIN_DIR/hiprehab" --config "$WORK/hiprehab-host-eds.toml" analyze --feedback-age-us 25000 --out "$WORK/analyze" >&2 \
+# TrackingError): the derived gains must meet ≥ 6 dB / ≥ 45° at this period with CiA 402's timing
+# and the Python drives' late answers: the target acts at the SYNC after it (cyclic synchronous
+# modes), one period after the daemon's wake-up (--command-delay-us 50000), and the feedback is
+# a period old at the wake-up (runs 9-11 and 12-13: p50 51 ms). Kp 20 / Kd 0.5 had 9.3 dB / 62°
+# with the 25 ms and no command delay this check used before 2026-12-18, but 2.9 dB / 27° with
+# these; Kp 10 / Kd 0.5 has 8.5 dB / 64° (6.3 dB / 52° at the p99 age, 100 ms).
+"$BIN_DIR/hiprehab" --config "$WORK/hiprehab-host-eds.toml" analyze --feedback-age-us 51000 --command-delay-us 50000 --out "$WORK/analyze" >&2 \
     || die "the derived 20 Hz controller does not meet the stability margins (hiprehab analyze)"
 mkdir -p "$OUT" && cp "$WORK/analyze/analysis.json" "$WORK/analyze/bode.png" "$OUT/"
 install -m 755 "$HERE/canopen/guest-init.sh" "$R/sbin/hiprehab-canopen-init"

@@ -199,6 +199,13 @@ def load_frames(path):
 STILL_IN_FLEXION = (2,)
 #: A still joint moves less than this during the motion, counts (0.045° of joint).
 STILL_SPAN_COUNTS = 100
+#: A moving joint's target torque swings from beyond −x to beyond +x (x = SIGN_FLIP_MIN_PCT % of
+#: 0x6072) in at most this share of consecutive RPDOs, %. Near zero the torque may dither, and at
+#: 20 Hz the master's back-EMF term (PROTOCOL §9.5: pole 1 − T/τ_mech ≈ −0.45) rings for a few
+#: SYNCs of < 90 ‰ at each reversal; a loop oscillating at the Nyquist frequency swings at
+#: nearly every SYNC (2026-12-18, before the shaper's exact pull: 72–78 % at ±1200–1800 ‰).
+MAX_SIGN_FLIP_PCT = 10
+SIGN_FLIP_MIN_PCT = 5
 
 
 def run(frames, events, eds, nodes, status_dir=None, master=127, still=STILL_IN_FLEXION):
@@ -344,6 +351,18 @@ def run(frames, events, eds, nodes, status_dir=None, master=127, still=STILL_IN_
                   f"{len(moving)} non-zero torques")
         else:
             check(f"{p}: torque commanded during the motion", len(moving) > 10, f"{len(moving)} non-zero torques")
+            # the command signal, as a control engineer judges it: a loop that tracks by
+            # saturating, or by a limit cycle at the Nyquist frequency, is a defect
+            during = [x for t, x in v.torque if t_enable <= t <= (t_motion_done or t_disable)]
+            big = SIGN_FLIP_MIN_PCT * limit / 100
+            flips = sum(1 for a, b in zip(during, during[1:]) if a * b < 0 and min(abs(a), abs(b)) >= big)
+            check(f"{p}: no limit cycle (the target torque swings across ±{SIGN_FLIP_MIN_PCT} % of 0x6072 in ≤ {MAX_SIGN_FLIP_PCT} % of consecutive RPDOs)",
+                  during and 100 * flips <= MAX_SIGN_FLIP_PCT * max(len(during) - 1, 1),
+                  f"{flips} such swings in {len(during)} RPDOs, peak {max((abs(x) for x in during), default=0)} ‰")
+            clipped = sum(1 for x in during if abs(x) >= limit)
+            check(f"{p}: not saturated (|target torque| < 0x6072 = {limit} ‰ in ≥ 99 % of the motion's RPDOs)",
+                  during and 100 * clipped <= len(during), f"{clipped} of {len(during)} at the limit, "
+                  f"peak {max((abs(x) for x in during), default=0)} ‰")
         # statusword
         sts = collapse([(t, power_state(s)) for t, s in v.status])
         names = [s for _, s in sts]

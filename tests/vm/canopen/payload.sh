@@ -1,8 +1,8 @@
 #!/bin/sh
 # The CANopen interop payload (guest, cwd /results): three CiA 402 drives built on the
 # independent `canopen` Python package (drive.py) on vcan0, and OUR stack against them —
-# hiprehabd, hiprehab-motor-io --backend can_cia402, the operator CLI (enable, a short
-# hiprehab-planner sine, disable). The bus is captured with candump -L; events.txt holds the
+# hiprehabd, hiprehab-motor-io --backend can_cia402, hiprehab-logger (CSV in logs/), the
+# operator CLI (enable, a short hiprehab-planner sine, disable). The bus is captured with candump -L; events.txt holds the
 # wall-clock time of each operator step (candump's clock), for the host's decoder (decode.py).
 set -eu
 R=${RESULTS:-/results}
@@ -25,7 +25,10 @@ uname -a > uname.txt
 cat /sys/kernel/realtime > realtime.txt
 python3 -c 'import canopen, can; print("canopen", canopen.__version__, canopen.__file__); print("python-can", can.__version__, can.__file__)' > versions.txt
 cat versions.txt
-candump -L "$IF" > candump.log 2> candump.err & pid_candump=$!; pids="$pid_candump $pids"
+# The capture at SCHED_FIFO 50 (below the drives, the only other work above it is ours) with a
+# 4 MB socket buffer: at SCHED_OTHER under TCG candump lost the odd frame behind the real-time
+# processes (an SDO answer of a boot missing from the capture although motor-io got it).
+chrt -f 50 candump -L -r 4194304 "$IF" > candump.log 2> candump.err & pid_candump=$!; pids="$pid_candump $pids"
 sleep 1
 # The drives are hardware that no scheduler delays: SCHED_FIFO 60, below motor-io (70) and the
 # daemon (80), as payload-stack.sh runs our emulator. At SCHED_OTHER, on a loaded host, an SDO
@@ -38,6 +41,8 @@ until [ "$(cat drive-events.log 2>/dev/null | grep -c "powered on")" -ge 3 ]; do
 done
 event drives-up
 start hiprehabd hiprehabd --config "$cfg" --rt require
+# the daemon's telemetry, every cycle (u, its terms, e): what the decoder cannot see on the bus
+start logger hiprehab-logger --config "$cfg" --out-dir "$R/logs" --name canopen --continuous --csv
 sleep 3
 event motor-io-start
 # --command-timeout-ms as payload-stack.sh (TCG); --sdo-timeout-ms 5000: the python drives answer
@@ -72,7 +77,7 @@ hiprehab disable --json > disable.json
 sleep 3
 hiprehab status --json > status-disabled.json
 event stop
-for n in motor-io hiprehabd drive; do stop "$n"; done
+for n in logger motor-io hiprehabd drive; do stop "$n"; done
 kill "$pid_candump" 2>/dev/null || true; wait "$pid_candump" 2>/dev/null || true
 echo "payload: candump captured $(wc -l < candump.log) frames"
 cat exit-codes.txt

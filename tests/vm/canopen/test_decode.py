@@ -127,6 +127,17 @@ def main():
          torque_off)
     case("no torque during the motion (slot 0)", "node 1: torque commanded during the motion",
          rpdo_edit(lambda m: True, lambda d: d.__setitem__(slice(2, 4), b"\x00\x00")))
+    def alternate(fr):
+        k = [0]
+        for m in fr:
+            if m.arbitration_id == 0x201 and len(m.data) == 8 and t_en <= m.timestamp <= t_done:
+                k[0] += 1
+                d = bytearray(m.data); d[2:4] = struct.pack("<h", 500 if k[0] % 2 else -500); m.data = d
+    case("a limit cycle on node 1 (the torque's sign flips every SYNC)",
+         "node 1: no limit cycle (the target torque swings across ±5 % of 0x6072 in ≤ 10 % of consecutive RPDOs)", alternate)
+    case("node 3 saturated (the torque at 0x6072 for the motion)",
+         "node 3: not saturated (|target torque| < 0x6072 = 1800 ‰ in ≥ 99 % of the motion's RPDOs)",
+         rpdo_edit(lambda m: t_en <= m.timestamp <= t_done, lambda d: d.__setitem__(slice(6, 8), struct.pack("<h", 1800))))
     case("torque on the still joint (slot 1)", "node 2: no torque during the motion (its joint is still in it)",
          rpdo_edit(lambda m: t_en <= m.timestamp <= t_done, lambda d: d.__setitem__(slice(4, 6), b"\x05\x00")))
     case("the still joint moved (node 2 as node 1: a slot taken twice)",
