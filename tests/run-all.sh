@@ -5,7 +5,7 @@
 #   API docs warning-free,
 #   the short soak, 4. systemd units verify,
 #   5. the PREEMPT_RT VM tests (whole stack over SocketCAN vcan in qemu: the MCU-style drives, then
-#   CiA 402 drives), 6. the Debian package (packaging/build-deb.sh) booted under systemd in the
+#   CiA 402 drives, then CiA 402 drives of an independent CANopen library, canopen), 6. the Debian package (packaging/build-deb.sh) booted under systemd in the
 #   VM, the short variant (tests/vm/run-systemd-test.sh --short; the full list runs apart).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -53,6 +53,10 @@ if [[ -x tests/vm/run-vm-test.sh ]]; then
         HIPREHAB_VM_OUT=out/vm-cia402 HIPREHAB_BIN_DIR=target/release HIPREHAB_VM_CONFIG_DIR=tests/vm/stack-config HIPREHAB_VM_TIMEOUT=900 HIPREHAB_VM_APPEND="noirqdebug hiprehab.backend=can_cia402" tests/vm/run-vm-test.sh stack
         step "PREEMPT_RT VM, both legs with CiA 402 drives, one bus each (vcan0 nodes 1-3, vcan1 nodes 4-6; the guest at 125 Hz, BENCHMARKS.md §4)"
         HIPREHAB_VM_OUT=out/vm-cia402-2legs HIPREHAB_BIN_DIR=target/release HIPREHAB_VM_CONFIG_DIR=tests/vm/stack-config HIPREHAB_VM_TIMEOUT=420 HIPREHAB_VM_APPEND="noirqdebug hiprehab.backend=can_cia402 hiprehab.legs=2" tests/vm/run-vm-test.sh stack
+        step "PREEMPT_RT VM, CANopen interop: motor-io's can_cia402 against three drives built on the independent canopen Python package, the capture decoded on the host by python-can + canopen (tests/vm/run-canopen-test.sh)"
+        # its own Debian root fs (python3, python3-can; mmdebstrap, cached in /var/cache/hiprehab-vm) and
+        # the canopen wheel pinned by hash; the guest at 20 Hz (the Python drives under TCG); ≈ 4-6 min
+        HIPREHAB_VM_OUT=out/vm-canopen HIPREHAB_BIN_DIR=target/release tests/vm/run-canopen-test.sh
     else
         tests/vm/run-vm-test.sh smoke
     fi

@@ -843,6 +843,22 @@ pub fn domain_processes(prefix: &str) -> Vec<DomainProcess> {
     out
 }
 
+/// Asserts that a process named each of `want` runs in the iceoryx2 domain `prefix`, and returns
+/// the names of all the domain's processes (for further checks, e.g. that one is absent).
+pub fn assert_running_in_domain(prefix: &str, want: &[&str]) -> Vec<String> {
+    let procs: Vec<String> = domain_processes(prefix)
+        .into_iter()
+        .map(|p| p.name)
+        .collect();
+    for w in want {
+        assert!(
+            procs.iter().any(|p| p == w),
+            "{w} not running in the domain {prefix}: {procs:?}"
+        );
+    }
+    procs
+}
+
 /// SIGKILL every process of [`domain_processes`] (clean-up after a failed test).
 pub fn kill_domain_processes(prefix: &str) {
     for p in domain_processes(prefix) {

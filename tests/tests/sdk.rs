@@ -9,7 +9,9 @@
 //! Needs the examples built (`cargo build --workspace --examples`, tests/run-all.sh does) and
 //! the Python venv of tests/python_planner.sh (created on first use from PyPI).
 
-use hiprehab_tests::{bin, bin_dir, domain_processes, iceoryx2_leftovers, repo_root};
+use hiprehab_tests::{
+    assert_running_in_domain, bin, bin_dir, domain_processes, iceoryx2_leftovers, repo_root,
+};
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -88,21 +90,15 @@ impl BareStack {
             format!("hrstack{}_", s.child.id()),
             "the stack's prefix is its pid's"
         );
-        let procs: Vec<String> = domain_processes(&s.prefix)
-            .into_iter()
-            .map(|p| p.name)
-            .collect();
-        for want in [
-            "hiprehab-emulator",
-            "hiprehab-motor-io",
-            "hiprehabd",
-            "hiprehab-logger",
-        ] {
-            assert!(
-                procs.iter().any(|p| p == want),
-                "{want} not running in the stack's domain: {procs:?}"
-            );
-        }
+        let procs = assert_running_in_domain(
+            &s.prefix,
+            &[
+                "hiprehab-emulator",
+                "hiprehab-motor-io",
+                "hiprehabd",
+                "hiprehab-logger",
+            ],
+        );
         assert!(
             !procs.iter().any(|p| p == "hiprehab-planner"),
             "a bare stack runs no planner: {procs:?}"

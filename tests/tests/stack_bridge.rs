@@ -18,7 +18,9 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use hiprehab_tests::{bin, bin_dir, domain_processes, iceoryx2_leftovers, repo_root};
+use hiprehab_tests::{
+    assert_running_in_domain, bin, bin_dir, domain_processes, iceoryx2_leftovers, repo_root,
+};
 use serde_json::Value;
 
 /// One stack at a time on the 2-core machine.
@@ -255,22 +257,16 @@ fn the_stack_runs_the_bridge_with_a_fresh_token_and_stops_it_on_ctrl_c() {
     );
 
     // Every process in the stack's one domain, the bridge included.
-    let procs: Vec<String> = domain_processes(&s.prefix())
-        .into_iter()
-        .map(|p| p.name)
-        .collect();
-    for want in [
-        "hiprehab-emulator",
-        "hiprehab-motor-io",
-        "hiprehabd",
-        "hiprehab-logger",
-        "hiprehab-bridge",
-    ] {
-        assert!(
-            procs.iter().any(|p| p == want),
-            "{want} not running in the stack's domain: {procs:?}"
-        );
-    }
+    assert_running_in_domain(
+        &s.prefix(),
+        &[
+            "hiprehab-emulator",
+            "hiprehab-motor-io",
+            "hiprehabd",
+            "hiprehab-logger",
+            "hiprehab-bridge",
+        ],
+    );
 
     // Live state: the daemon's telemetry through the console, the token configured.
     let start = Instant::now();
